@@ -1,0 +1,202 @@
+//! The `radarmoseve` command line: one binary, one subcommand per job.
+
+use crate::config::{Config, FpsStart};
+use crate::model::{Model, Task, Trace};
+use crate::{device, fsutil, neighbours, weights};
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use std::ffi::OsString;
+use std::path::PathBuf;
+use tch::Tensor;
+
+#[derive(Parser)]
+#[command(
+    name = "radarmoseve",
+    version,
+    about = "RadarMOSEVE on libtorch: radar ego-velocity estimation and moving object segmentation"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// `--config FILE` plus Hydra-style `key.sub=value` overrides.
+#[derive(Args, Debug)]
+struct ConfigArgs {
+    /// YAML experiment file; the built-in defaults when absent.
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Overrides such as `model.transformer_dim=128 batch_size=8`.
+    overrides: Vec<String>,
+}
+
+impl ConfigArgs {
+    fn load(&self) -> Result<Config> {
+        Config::load(self.config.as_deref(), &self.overrides)
+    }
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print versions, threads, and CUDA and native-kernel availability.
+    Info,
+    /// Print the resolved config (file plus overrides), optionally saving it.
+    Config {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        /// Also write the resolved config here (never replacing a different file).
+        #[arg(long)]
+        save: Option<PathBuf>,
+    },
+    /// Convert a reference `.pth` checkpoint into safetensors, checked against the model.
+    Import {
+        #[arg(long)]
+        task: Task,
+        #[arg(long = "from")]
+        from: PathBuf,
+        #[arg(long)]
+        to: PathBuf,
+        #[command(flatten)]
+        cfg: ConfigArgs,
+    },
+    /// Run a network in eval mode (FPS from the first point) on `x1`, `x2` of a safetensors file.
+    Forward {
+        #[arg(long)]
+        task: Task,
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long)]
+        inputs: PathBuf,
+        #[arg(long)]
+        output: PathBuf,
+        /// Replace `--output` if it exists.
+        #[arg(long)]
+        force: bool,
+        #[command(flatten)]
+        cfg: ConfigArgs,
+    },
+}
+
+pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
+    match Cli::parse_from(args).command {
+        Command::Info => info(),
+        Command::Config { cfg, save } => {
+            let cfg = cfg.load()?;
+            print!("{}", cfg.to_yaml());
+            if let Some(path) = save {
+                cfg.save(&path)?;
+                eprintln!("saved {}", path.display());
+            }
+            Ok(())
+        }
+        Command::Import {
+            task,
+            from,
+            to,
+            cfg,
+        } => {
+            let cfg = cfg.load()?;
+            let model = Model::new(task, &cfg, tch::Device::Cpu);
+            let imported = weights::import_pth(&from, &to, &model.vs)?;
+            let epoch = imported
+                .epoch
+                .map_or("no epoch recorded".to_string(), |e| format!("epoch {e}"));
+            println!(
+                "wrote {} ({} tensors, {epoch})",
+                to.display(),
+                model.vs.variables().len()
+            );
+            Ok(())
+        }
+        Command::Forward {
+            task,
+            weights: w,
+            inputs,
+            output,
+            force,
+            cfg,
+        } => forward(task, &w, &inputs, &output, force, &cfg.load()?),
+    }
+}
+
+fn info() -> Result<()> {
+    println!("radarmoseve {}", env!("CARGO_PKG_VERSION"));
+    println!(
+        "tch 0.24.0, libtorch {}",
+        env!("RADARMOSEVE_LIBTORCH_VERSION")
+    );
+    println!("libtorch lib: {}", env!("RADARMOSEVE_LIBTORCH_LIB"));
+    println!("threads: {} (libtorch intra-op)", tch::get_num_threads());
+    let n = tch::Cuda::device_count();
+    println!(
+        "cuda: {} ({n} devices, cudnn {})",
+        tch::Cuda::is_available(),
+        tch::Cuda::cudnn_is_available()
+    );
+    println!(
+        "native neighbour kernels (ffi/): {}",
+        if neighbours::NATIVE_AVAILABLE {
+            "built"
+        } else {
+            "not built, `native` uses `rust`"
+        }
+    );
+    Ok(())
+}
+
+fn forward(
+    task: Task,
+    w: &std::path::Path,
+    inputs: &std::path::Path,
+    output: &std::path::Path,
+    force: bool,
+    cfg: &Config,
+) -> Result<()> {
+    if output.exists() && !force {
+        bail!("{} exists; pass --force to replace it", output.display());
+    }
+    let device = device::init_runtime(cfg)?;
+    let mut model = Model::new(task, cfg, device);
+    model.shared.nb.fps_start = FpsStart::First;
+    weights::load(&model.vs, w)?;
+    let read = Tensor::read_safetensors(inputs)
+        .with_context(|| format!("cannot read {}", inputs.display()))?;
+    let get = |name: &str| -> Result<Tensor> {
+        let t = read
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, t)| t.to_device(device))
+            .with_context(|| {
+                format!(
+                    "{}: no tensor `{name}` (expected x1 and x2, B×N×4)",
+                    inputs.display()
+                )
+            })?;
+        let size = t.size();
+        if size.len() != 3 || size[2] != 4 {
+            bail!(
+                "{}: `{name}` has shape {size:?}, expected B×N×4",
+                inputs.display()
+            );
+        }
+        if size[1] != cfg.num_point {
+            bail!(
+                "{}: `{name}` has N = {}, but num_point = {}; pass num_point={}",
+                inputs.display(),
+                size[1],
+                cfg.num_point,
+                size[1]
+            );
+        }
+        Ok(t)
+    };
+    let (x1, x2) = (get("x1")?, get("x2")?);
+    let out = tch::no_grad(|| model.forward(&x1, &x2, false, &mut Trace::off()));
+    let out = out.to_device(tch::Device::Cpu).contiguous();
+    fsutil::replace_atomic(output, |tmp| {
+        Tensor::write_safetensors(&[("output", &out)], tmp)
+            .with_context(|| format!("cannot write {}", tmp.display()))
+    })?;
+    println!("wrote {} (output {:?})", output.display(), out.size());
+    Ok(())
+}

@@ -1,0 +1,280 @@
+//! Experiment configuration: YAML files with Hydra-style `key.sub=value` overrides,
+//! deserialised into typed structs and checked for impossible values.
+//!
+//! Top-level and `model.*` key names follow the reference's config files, so that a file
+//! written for the reference reads the same here.
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Name of the run folder under `checkpoints/`.
+    pub experiment: String,
+    /// Points sampled per frame; every level of the encoder divides it by 4.
+    pub num_point: i64,
+    pub batch_size: i64,
+    pub epoch: i64,
+    pub learning_rate: f64,
+    pub weight_decay: f64,
+    /// Factor applied to the learning rate and the BN momentum every `step_size` epochs.
+    pub lr_decay: f64,
+    pub step_size: i64,
+    pub optimizer: Optimizer,
+    pub data_path: String,
+    pub seed: i64,
+    /// `auto`, `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+    /// libtorch intra-op threads; 0 keeps libtorch's default.
+    pub num_threads: i64,
+    pub model: ModelConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Optimizer {
+    Adam,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    pub nneighbor: i64,
+    pub nblocks: i64,
+    pub transformer_dim: i64,
+    /// Point features fed to the network: x, y, z, v.
+    pub input_dim: i64,
+    /// Radius of the object-attention ball query, in metres.
+    pub ball_radius: f64,
+    /// Dropout probability of every attention block.
+    pub dropout: f64,
+    pub fps_start: FpsStart,
+    pub neighbours: NeighbourBackend,
+}
+
+/// Where farthest point sampling starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FpsStart {
+    /// A uniformly random point per batch element and call, as the reference does.
+    Random,
+    /// Index 0: deterministic, used by export and the golden checks.
+    First,
+}
+
+/// Which implementation of the neighbour search the model uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NeighbourBackend {
+    /// libtorch ops: any device, traceable.
+    Torch,
+    /// Threaded Rust on the CPU.
+    Rust,
+    /// C++ kernels from `ffi/`.
+    Native,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            experiment: "radarmoseve".into(),
+            num_point: 512,
+            batch_size: 4,
+            epoch: 60,
+            learning_rate: 1e-3,
+            weight_decay: 1e-3,
+            lr_decay: 0.5,
+            step_size: 20,
+            optimizer: Optimizer::Adam,
+            data_path: "data/radarmoseve".into(),
+            seed: 3108,
+            device: "auto".into(),
+            num_threads: 0,
+            model: ModelConfig::default(),
+        }
+    }
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            nneighbor: 16,
+            nblocks: 2,
+            transformer_dim: 512,
+            input_dim: 4,
+            ball_radius: 2.0,
+            dropout: 0.2,
+            fps_start: FpsStart::Random,
+            neighbours: NeighbourBackend::Torch,
+        }
+    }
+}
+
+impl Config {
+    /// Reads `path` (or the defaults when `None`), applies `key=value` overrides in order
+    /// and validates the result.
+    pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config> {
+        let (mut doc, origin) = match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("cannot read config file {}", p.display()))?;
+                let doc: serde_yaml::Value = serde_yaml::from_str(&text)
+                    .with_context(|| format!("{}: not valid YAML", p.display()))?;
+                (doc, p.display().to_string())
+            }
+            None => (
+                serde_yaml::Value::Mapping(Default::default()),
+                "<defaults>".to_string(),
+            ),
+        };
+        if doc.is_null() {
+            doc = serde_yaml::Value::Mapping(Default::default());
+        }
+        for o in overrides {
+            apply_override(&mut doc, o)?;
+        }
+        let cfg: Config = serde_yaml::from_value(doc)
+            .map_err(|e| anyhow::anyhow!("{origin}: {e}{}", allowed_hint(&e.to_string())))?;
+        cfg.validate()
+            .with_context(|| format!("{origin}: invalid config"))?;
+        Ok(cfg)
+    }
+
+    pub fn to_yaml(&self) -> String {
+        serde_yaml::to_string(self).expect("a Config always serialises")
+    }
+
+    /// Writes the resolved config, refusing to replace a different existing file.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = self.to_yaml();
+        if let Ok(existing) = std::fs::read_to_string(path) {
+            if existing == text {
+                return Ok(());
+            }
+            bail!(
+                "{} exists with a different config; not overwriting it",
+                path.display()
+            );
+        }
+        crate::fsutil::write_atomic(path, text.as_bytes())
+    }
+
+    /// Number of points at encoder level `i` (0 = full resolution), as the reference
+    /// computes it from the configured `num_point`.
+    pub fn level_points(&self, i: i64) -> i64 {
+        self.num_point / 4i64.pow(i as u32)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let m = &self.model;
+        positive("num_point", self.num_point)?;
+        positive("batch_size", self.batch_size)?;
+        positive("epoch", self.epoch)?;
+        positive("step_size", self.step_size)?;
+        positive("model.nneighbor", m.nneighbor)?;
+        positive("model.transformer_dim", m.transformer_dim)?;
+        if !(1..=6).contains(&m.nblocks) {
+            bail!("model.nblocks = {}: allowed values are 1 to 6", m.nblocks);
+        }
+        let div = 4i64.pow(m.nblocks as u32);
+        if self.num_point % div != 0 {
+            bail!(
+                "num_point = {}: must be divisible by 4^nblocks = {div} (model.nblocks = {}), \
+                 for example {}",
+                self.num_point,
+                m.nblocks,
+                (self.num_point / div).max(1) * div
+            );
+        }
+        if m.input_dim != 4 {
+            bail!(
+                "model.input_dim = {}: only 4 (x, y, z, v) is supported",
+                m.input_dim
+            );
+        }
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            bail!(
+                "learning_rate = {}: must be a positive number",
+                self.learning_rate
+            );
+        }
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            bail!(
+                "weight_decay = {}: must be zero or positive",
+                self.weight_decay
+            );
+        }
+        if !(self.lr_decay > 0.0 && self.lr_decay <= 1.0) {
+            bail!("lr_decay = {}: must be in (0, 1]", self.lr_decay);
+        }
+        if !(m.ball_radius > 0.0 && m.ball_radius.is_finite()) {
+            bail!(
+                "model.ball_radius = {}: must be a positive distance in metres",
+                m.ball_radius
+            );
+        }
+        if !(0.0..1.0).contains(&m.dropout) {
+            bail!("model.dropout = {}: must be in [0, 1)", m.dropout);
+        }
+        if self.num_threads < 0 {
+            bail!(
+                "num_threads = {}: must be 0 (libtorch default) or positive",
+                self.num_threads
+            );
+        }
+        crate::device::parse(&self.device).context("key `device`")?;
+        Ok(())
+    }
+}
+
+fn positive(key: &str, v: i64) -> Result<()> {
+    if v <= 0 {
+        bail!("{key} = {v}: must be a positive integer");
+    }
+    Ok(())
+}
+
+/// serde names the offending field and its type; add the allowed keys where it does not.
+fn allowed_hint(msg: &str) -> &'static str {
+    if msg.contains("unknown variant") {
+        ""
+    } else if msg.contains("unknown field") {
+        " (see configs/eve.yaml for every key)"
+    } else {
+        ""
+    }
+}
+
+/// Sets `a.b.c=value` in the YAML tree, creating mappings on the way. The value is parsed
+/// as YAML, so `8`, `1e-3`, `true` and `[1, 2]` get their natural types.
+fn apply_override(doc: &mut serde_yaml::Value, spec: &str) -> Result<()> {
+    let (key, raw) = spec
+        .split_once('=')
+        .with_context(|| format!("override `{spec}`: expected key=value, e.g. batch_size=8"))?;
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        bail!("override `{spec}`: empty key segment");
+    }
+    let value: serde_yaml::Value = serde_yaml::from_str(raw)
+        .with_context(|| format!("override `{spec}`: value is not valid YAML"))?;
+    let mut node = doc;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let map = node.as_mapping_mut().with_context(|| {
+            format!(
+                "override `{spec}`: `{}` is not a section",
+                parts[..i].join(".")
+            )
+        })?;
+        let k = serde_yaml::Value::String((*part).to_string());
+        if i + 1 == parts.len() {
+            map.insert(k, value);
+            return Ok(());
+        }
+        node = map
+            .entry(k)
+            .or_insert_with(|| serde_yaml::Value::Mapping(Default::default()));
+    }
+    unreachable!("a key has at least one segment")
+}

@@ -1,0 +1,45 @@
+//! The `device` config key: `auto`, `cpu`, `cuda` or `cuda:N`.
+
+use anyhow::{bail, Result};
+use tch::Device;
+
+/// What the user asked for, before looking at the machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceChoice {
+    Auto,
+    Cpu,
+    Cuda(usize),
+}
+
+pub fn parse(s: &str) -> Result<DeviceChoice> {
+    Ok(match s {
+        "auto" => DeviceChoice::Auto,
+        "cpu" => DeviceChoice::Cpu,
+        "cuda" => DeviceChoice::Cuda(0),
+        _ => match s.strip_prefix("cuda:").map(str::parse::<usize>) {
+            Some(Ok(n)) => DeviceChoice::Cuda(n),
+            _ => bail!("`{s}` is not a device: allowed are auto, cpu, cuda, cuda:N"),
+        },
+    })
+}
+
+/// Resolves the choice on this machine; asking for CUDA where there is none is an error
+/// rather than a silent fallback to the CPU.
+pub fn resolve(s: &str) -> Result<Device> {
+    let n = tch::Cuda::device_count() as usize;
+    Ok(match parse(s)? {
+        DeviceChoice::Auto if n > 0 => Device::Cuda(0),
+        DeviceChoice::Auto | DeviceChoice::Cpu => Device::Cpu,
+        DeviceChoice::Cuda(i) if i < n => Device::Cuda(i),
+        DeviceChoice::Cuda(i) => bail!("device `{s}`: CUDA device {i} requested, {n} available"),
+    })
+}
+
+/// Applies the config's threads and seed to libtorch and returns the device to run on.
+pub fn init_runtime(cfg: &crate::config::Config) -> Result<Device> {
+    if cfg.num_threads > 0 {
+        tch::set_num_threads(cfg.num_threads as i32);
+    }
+    tch::manual_seed(cfg.seed);
+    resolve(&cfg.device)
+}

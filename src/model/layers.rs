@@ -1,0 +1,182 @@
+//! Linear, BatchNorm and MLP layers with PyTorch's parameter names, PyTorch's default
+//! initialisation, and a BatchNorm momentum that the trainer can change per epoch.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use tch::nn::{Init, Path};
+use tch::{Kind, Tensor};
+
+/// What the layers need to know about the current forward pass.
+#[derive(Debug, Clone, Copy)]
+pub struct Mode {
+    pub train: bool,
+    /// Dropout probability used when training.
+    pub dropout: f64,
+}
+
+impl Mode {
+    pub fn eval() -> Self {
+        Mode {
+            train: false,
+            dropout: 0.0,
+        }
+    }
+
+    pub fn dropout(&self, x: Tensor) -> Tensor {
+        if self.train && self.dropout > 0.0 {
+            x.dropout(self.dropout, true)
+        } else {
+            x
+        }
+    }
+}
+
+/// PyTorch's default for Linear and Conv weights and biases: U(-1/sqrt(fan_in), 1/sqrt(fan_in))
+/// (kaiming_uniform with a = sqrt(5) gives the same bound for the weights).
+fn pytorch_uniform(p: &Path, name: &str, dims: &[i64], fan_in: i64) -> Tensor {
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    p.var(
+        name,
+        dims,
+        Init::Uniform {
+            lo: -bound,
+            up: bound,
+        },
+    )
+}
+
+#[derive(Debug)]
+pub struct Linear {
+    pub weight: Tensor,
+    pub bias: Option<Tensor>,
+}
+
+impl Linear {
+    pub fn new(p: &Path, c_in: i64, c_out: i64, bias: bool) -> Self {
+        Self::with_weight_shape(p, c_in, &[c_out, c_in], bias)
+    }
+
+    /// A 1×1 Conv2d, stored as `[c_out, c_in, 1, 1]` and applied over the last axis.
+    pub fn conv1x1(p: &Path, c_in: i64, c_out: i64) -> Self {
+        Self::with_weight_shape(p, c_in, &[c_out, c_in, 1, 1], true)
+    }
+
+    fn with_weight_shape(p: &Path, c_in: i64, shape: &[i64], bias: bool) -> Self {
+        let weight = pytorch_uniform(p, "weight", shape, c_in);
+        let bias = bias.then(|| pytorch_uniform(p, "bias", &shape[..1], c_in));
+        Linear { weight, bias }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let w = &self.weight;
+        let w = if w.dim() == 2 {
+            w.shallow_clone()
+        } else {
+            w.flatten(1, -1)
+        };
+        x.linear(&w, self.bias.as_ref())
+    }
+}
+
+/// A momentum shared by every BatchNorm of a model, so the trainer can decay it per epoch.
+#[derive(Debug, Clone)]
+pub struct BnMomentum(Arc<AtomicU64>);
+
+impl BnMomentum {
+    pub fn new(m: f64) -> Self {
+        BnMomentum(Arc::new(AtomicU64::new(m.to_bits())))
+    }
+    pub fn get(&self) -> f64 {
+        f64::from_bits(self.0.load(Ordering::Relaxed))
+    }
+    pub fn set(&self, m: f64) {
+        self.0.store(m.to_bits(), Ordering::Relaxed)
+    }
+}
+
+/// BatchNorm over the last axis (the channel axis), with statistics over all others:
+/// BatchNorm1d/2d of the reference after its axis swaps.
+#[derive(Debug)]
+pub struct BatchNorm {
+    weight: Tensor,
+    bias: Tensor,
+    running_mean: Tensor,
+    running_var: Tensor,
+    num_batches_tracked: Tensor,
+    momentum: BnMomentum,
+}
+
+impl BatchNorm {
+    pub fn new(p: &Path, c: i64, momentum: &BnMomentum) -> Self {
+        let num_batches_tracked = p.add(
+            "num_batches_tracked",
+            Tensor::zeros([], (Kind::Int64, p.device())),
+            false,
+        );
+        BatchNorm {
+            weight: p.var("weight", &[c], Init::Const(1.0)),
+            bias: p.var("bias", &[c], Init::Const(0.0)),
+            running_mean: p.zeros_no_train("running_mean", &[c]),
+            running_var: p.ones_no_train("running_var", &[c]),
+            num_batches_tracked,
+            momentum: momentum.clone(),
+        }
+    }
+
+    pub fn forward(&self, x: &Tensor, mode: Mode) -> Tensor {
+        let shape = x.size();
+        let c = *shape.last().unwrap();
+        let flat = x.reshape([-1, c]);
+        let y = flat.batch_norm(
+            Some(&self.weight),
+            Some(&self.bias),
+            Some(&self.running_mean),
+            Some(&self.running_var),
+            mode.train,
+            self.momentum.get(),
+            1e-5,
+            true,
+        );
+        if mode.train {
+            tch::no_grad(|| {
+                let mut n = self.num_batches_tracked.shallow_clone();
+                let _ = n.g_add_scalar_(1);
+            });
+        }
+        y.view(shape.as_slice())
+    }
+}
+
+/// Linear layers at Sequential indices 0, 2, 4, … with a ReLU between them (and after the
+/// last one when `trailing_relu`), as the reference's `nn.Sequential` blocks are written.
+#[derive(Debug)]
+pub struct Mlp {
+    layers: Vec<Linear>,
+    trailing_relu: bool,
+}
+
+impl Mlp {
+    pub fn new(p: &Path, dims: &[i64], trailing_relu: bool) -> Self {
+        let layers = dims
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| Linear::new(&(p / (2 * i)), w[0], w[1], true))
+            .collect();
+        Mlp {
+            layers,
+            trailing_relu,
+        }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let last = self.layers.len() - 1;
+        let mut x = x.shallow_clone();
+        for (i, l) in self.layers.iter().enumerate() {
+            x = l.forward(&x);
+            if i < last || self.trailing_relu {
+                x = x.relu();
+            }
+        }
+        x
+    }
+}

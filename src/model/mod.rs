@@ -1,0 +1,101 @@
+//! The RadarMOSEVE networks as libtorch tensors, with the reference's state_dict names.
+
+mod attention;
+mod layers;
+mod networks;
+mod trace;
+mod transition;
+
+pub use layers::{BnMomentum, Mode};
+pub use networks::{EveNet, MosNet, Shared};
+pub use trace::Trace;
+
+use crate::config::Config;
+use crate::neighbours::NeighbourSearch;
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::{Device, Tensor};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Task {
+    /// Ego-velocity estimation.
+    Eve,
+    /// Moving object segmentation.
+    Mos,
+}
+
+impl std::fmt::Display for Task {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Task::Eve => "eve",
+            Task::Mos => "mos",
+        })
+    }
+}
+
+#[derive(Debug)]
+enum Net {
+    Eve(EveNet),
+    Mos(MosNet),
+}
+
+/// A network with its variables, ready to train, evaluate or save.
+#[derive(Debug)]
+pub struct Model {
+    pub vs: VarStore,
+    pub task: Task,
+    pub shared: Shared,
+    net: Net,
+    dropout: f64,
+}
+
+/// The first BatchNorm momentum of the schedule (PyTorch's default).
+pub const BN_MOMENTUM_START: f64 = 0.1;
+
+impl Model {
+    /// Builds the network with PyTorch's default initialisation from the current torch seed.
+    pub fn new(task: Task, cfg: &Config, device: Device) -> Model {
+        let vs = VarStore::new(device);
+        let shared = Shared {
+            nb: NeighbourSearch::new(cfg.model.neighbours, cfg.model.fps_start),
+            bn_momentum: BnMomentum::new(BN_MOMENTUM_START),
+        };
+        let net = match task {
+            Task::Eve => Net::Eve(EveNet::new(&vs.root(), cfg, &shared.bn_momentum)),
+            Task::Mos => Net::Mos(MosNet::new(&vs.root(), cfg, &shared.bn_momentum)),
+        };
+        Model {
+            vs,
+            task,
+            shared,
+            net,
+            dropout: cfg.model.dropout,
+        }
+    }
+
+    /// EVE: ego speed `B×1`; MOS: logits `B×N×2`. `x1` is the current frame, `x2` the
+    /// previous one, both `B×N×4`.
+    pub fn forward(&self, x1: &Tensor, x2: &Tensor, train: bool, trace: &mut Trace) -> Tensor {
+        let mode = Mode {
+            train,
+            dropout: self.dropout,
+        };
+        match &self.net {
+            Net::Eve(n) => n.forward(x1, x2, &self.shared, mode, trace),
+            Net::Mos(n) => n.forward(x1, x2, &self.shared, mode, trace),
+        }
+    }
+
+    pub fn set_bn_momentum(&self, m: f64) {
+        self.shared.bn_momentum.set(m)
+    }
+
+    pub fn num_parameters(&self) -> i64 {
+        self.vs
+            .trainable_variables()
+            .iter()
+            .map(Tensor::numel)
+            .sum::<usize>() as i64
+    }
+}

@@ -1,0 +1,246 @@
+//! The encoder shared by both tasks, the EVE regressor and the MOS U-Net.
+
+use super::attention::{Neighbourhood, PointAttention};
+use super::layers::{BnMomentum, Mlp, Mode};
+use super::trace::Trace;
+use super::transition::{TransitionDown, TransitionUp};
+use crate::config::Config;
+use crate::neighbours::NeighbourSearch;
+use tch::nn::Path;
+use tch::{Kind, Tensor};
+
+/// Settings every layer of one network shares.
+#[derive(Debug, Clone)]
+pub struct Shared {
+    pub nb: NeighbourSearch,
+    pub bn_momentum: BnMomentum,
+}
+
+/// Channels of encoder level `i` (0 = full resolution).
+fn level_channels(i: i64) -> i64 {
+    32 << i
+}
+
+/// One resolution level of a frame: positions and features.
+pub struct Level {
+    pub xyz: Tensor,
+    pub feats: Tensor,
+}
+
+/// Point-transformer encoder applied to both frames with the same weights, then
+/// cross-attention between their coarsest levels.
+#[derive(Debug)]
+pub struct Encoder {
+    fc1: Mlp,
+    transformer1: PointAttention,
+    transition_downs: Vec<TransitionDown>,
+    transformers: Vec<PointAttention>,
+    cross_attention: PointAttention,
+}
+
+impl Encoder {
+    fn new(p: &Path, cfg: &Config, deep_cross_position: bool, bn: &BnMomentum) -> Self {
+        let m = &cfg.model;
+        let (d, k) = (m.transformer_dim, m.nneighbor);
+        let ball = Neighbourhood::Ball(m.ball_radius);
+        let mut transition_downs = Vec::new();
+        let mut transformers = Vec::new();
+        for i in 0..m.nblocks {
+            let c = level_channels(i + 1);
+            let td = TransitionDown::new(
+                &(p / "transition_downs" / i),
+                cfg.level_points(i + 1),
+                k,
+                &[c / 2 + 3, c, c],
+                bn,
+            );
+            transition_downs.push(td);
+            let hood = if i == 0 { ball } else { Neighbourhood::Dilated };
+            transformers.push(PointAttention::self_attention(
+                &(p / "transformers" / i),
+                c,
+                d,
+                k,
+                hood,
+            ));
+        }
+        let top = level_channels(m.nblocks);
+        Encoder {
+            fc1: Mlp::new(&(p / "fc1"), &[m.input_dim, 32, 32], false),
+            transformer1: PointAttention::self_attention(&(p / "transformer1"), 32, d, k, ball),
+            transition_downs,
+            transformers,
+            cross_attention: PointAttention::cross_attention(
+                &(p / "cross_attention"),
+                top,
+                d,
+                k,
+                deep_cross_position,
+            ),
+        }
+    }
+
+    fn frame(&self, x: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Vec<Level> {
+        let xyz = x.narrow(-1, 0, 3);
+        let (feats, attn) = self
+            .transformer1
+            .forward_self(&xyz, &self.fc1.forward(x), &s.nb, mode);
+        trace.record("transformer1", &[&feats, &attn]);
+        let mut levels = vec![Level { xyz, feats }];
+        for (i, (td, tf)) in self
+            .transition_downs
+            .iter()
+            .zip(&self.transformers)
+            .enumerate()
+        {
+            let last = levels.last().unwrap();
+            let (xyz, f) = td.forward(&last.xyz, &last.feats, &s.nb, mode);
+            trace.record(&format!("transition_downs.{i}"), &[&xyz, &f]);
+            let (feats, attn) = tf.forward_self(&xyz, &f, &s.nb, mode);
+            trace.record(&format!("transformers.{i}"), &[&feats, &attn]);
+            levels.push(Level { xyz, feats });
+        }
+        levels
+    }
+
+    /// The current frame's cross-attended coarsest features and all its levels.
+    fn forward(
+        &self,
+        x1: &Tensor,
+        x2: &Tensor,
+        s: &Shared,
+        mode: Mode,
+        trace: &mut Trace,
+    ) -> (Tensor, Vec<Level>) {
+        let current = self.frame(x1, s, mode, trace);
+        let previous = self.frame(x2, s, mode, trace);
+        let (c, p) = (current.last().unwrap(), previous.last().unwrap());
+        let (f, attn) =
+            self.cross_attention
+                .forward_cross((&c.xyz, &c.feats), (&p.xyz, &p.feats), &s.nb, mode);
+        trace.record("cross_attention", &[&f, &attn]);
+        (f, current)
+    }
+}
+
+/// Ego-velocity estimation: (current, previous frame) → forward ego speed `B×1`.
+#[derive(Debug)]
+pub struct EveNet {
+    backbone: Encoder,
+    fc_speed2: Mlp,
+    fc_speed3: Mlp,
+}
+
+impl EveNet {
+    pub fn new(p: &Path, cfg: &Config, bn: &BnMomentum) -> Self {
+        let top = level_channels(cfg.model.nblocks);
+        EveNet {
+            backbone: Encoder::new(&(p / "backbone"), cfg, false, bn),
+            fc_speed2: Mlp::new(&(p / "fc_speed2"), &[top, 256], true),
+            fc_speed3: Mlp::new(&(p / "fc_speed3"), &[256, 64, 1], false),
+        }
+    }
+
+    pub fn forward(
+        &self,
+        x1: &Tensor,
+        x2: &Tensor,
+        s: &Shared,
+        mode: Mode,
+        trace: &mut Trace,
+    ) -> Tensor {
+        let (f, _) = self.backbone.forward(x1, x2, s, mode, trace);
+        let pooled = f.mean_dim(1, false, Kind::Float);
+        self.fc_speed3.forward(&self.fc_speed2.forward(&pooled))
+    }
+}
+
+/// Moving object segmentation: (compensated current, compensated previous) → logits `B×N×2`.
+#[derive(Debug)]
+pub struct MosNet {
+    encoder: Encoder,
+    fc2: Mlp,
+    transformer2: PointAttention,
+    transition_ups: Vec<TransitionUp>,
+    transformers: Vec<PointAttention>,
+    mlp: Mlp,
+}
+
+impl MosNet {
+    pub fn new(p: &Path, cfg: &Config, bn: &BnMomentum) -> Self {
+        let m = &cfg.model;
+        let (d, k, nblocks) = (m.transformer_dim, m.nneighbor, m.nblocks);
+        let top = level_channels(nblocks);
+        let mut transition_ups = Vec::new();
+        let mut transformers = Vec::new();
+        for i in 0..nblocks {
+            let (coarse, fine) = (level_channels(nblocks - i), level_channels(nblocks - i - 1));
+            transition_ups.push(TransitionUp::new(
+                &(p / "transition_ups" / i),
+                coarse,
+                fine,
+                fine,
+                bn,
+            ));
+            // Ball attention at full resolution, dilated on every coarser level.
+            let hood = if i + 1 == nblocks {
+                Neighbourhood::Ball(m.ball_radius)
+            } else {
+                Neighbourhood::Dilated
+            };
+            transformers.push(PointAttention::self_attention(
+                &(p / "transformers" / i),
+                fine,
+                d,
+                k,
+                hood,
+            ));
+        }
+        MosNet {
+            encoder: Encoder::new(&(p / "encoder"), cfg, true, bn),
+            fc2: Mlp::new(&(p / "fc2"), &[top, 512, 512, top], false),
+            transformer2: PointAttention::self_attention(
+                &(p / "transformer2"),
+                top,
+                d,
+                k,
+                Neighbourhood::Dilated,
+            ),
+            transition_ups,
+            transformers,
+            mlp: Mlp::new(&(p / "mlp"), &[32, 64, 64, 2], false),
+        }
+    }
+
+    pub fn forward(
+        &self,
+        x1: &Tensor,
+        x2: &Tensor,
+        s: &Shared,
+        mode: Mode,
+        trace: &mut Trace,
+    ) -> Tensor {
+        let (f, levels) = self.encoder.forward(x1, x2, s, mode, trace);
+        let top = levels.last().unwrap();
+        let (mut feats, attn) =
+            self.transformer2
+                .forward_self(&top.xyz, &self.fc2.forward(&f), &s.nb, mode);
+        trace.record("decoder.transformer2", &[&feats, &attn]);
+        let mut xyz = top.xyz.shallow_clone();
+        for (i, (tu, tf)) in self
+            .transition_ups
+            .iter()
+            .zip(&self.transformers)
+            .enumerate()
+        {
+            let fine = &levels[levels.len() - 2 - i];
+            let up = tu.forward((&xyz, &feats), (&fine.xyz, &fine.feats), &s.nb, mode);
+            trace.record(&format!("decoder.transition_ups.{i}"), &[&up]);
+            let (f, attn) = tf.forward_self(&fine.xyz, &up, &s.nb, mode);
+            trace.record(&format!("decoder.transformers.{i}"), &[&f, &attn]);
+            feats = f;
+            xyz = fine.xyz.shallow_clone();
+        }
+        self.mlp.forward(&feats)
+    }
+}

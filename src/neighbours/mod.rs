@@ -1,0 +1,180 @@
+//! Neighbour search: farthest point sampling, kNN, dilated kNN and ball query.
+//!
+//! Three backends share one interface and return identical int64 indices: `torch`
+//! (libtorch ops, any device, traceable), `rust` (threaded CPU) and `native` (C++ kernels
+//! from `ffi/`). All follow the tie rule of the reference spec: candidates in ascending
+//! squared distance, exact ties broken by the lower index (a stable sort), with squared
+//! distances summed as dx*dx + dy*dy + dz*dz in float32.
+
+mod cpu;
+mod native;
+mod torch_ops;
+
+use crate::config::{FpsStart, NeighbourBackend};
+use tch::{Device, Kind, Tensor};
+
+pub use native::AVAILABLE as NATIVE_AVAILABLE;
+
+/// One neighbour-search setting, shared by every layer of a model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NeighbourSearch {
+    pub backend: NeighbourBackend,
+    pub fps_start: FpsStart,
+}
+
+/// The kinds of sorted-column queries: kNN keeps the K nearest, dilated kNN every second
+/// one of the 2K nearest.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Columns {
+    pub limit: i64,
+    pub step: i64,
+}
+
+impl Columns {
+    pub fn width(self, m: i64) -> i64 {
+        let keep = m.min(self.limit);
+        (keep + self.step - 1) / self.step
+    }
+}
+
+impl NeighbourSearch {
+    pub fn new(backend: NeighbourBackend, fps_start: FpsStart) -> Self {
+        NeighbourSearch { backend, fps_start }
+    }
+
+    /// The backend that actually runs: `native` falls back to `rust` where the C++
+    /// kernels were not built.
+    pub fn effective_backend(&self) -> NeighbourBackend {
+        match self.backend {
+            NeighbourBackend::Native if !NATIVE_AVAILABLE => NeighbourBackend::Rust,
+            b => b,
+        }
+    }
+
+    /// Farthest point sampling of `s` indices per batch element of `xyz` (`B×N×3`): `B×S`.
+    pub fn fps(&self, xyz: &Tensor, s: i64) -> Tensor {
+        let (b, n, _) = xyz.size3().expect("fps expects B×N×3");
+        assert!(s <= n, "fps: cannot sample {s} of {n} points");
+        let starts = match self.fps_start {
+            FpsStart::First => vec![0i64; b as usize],
+            FpsStart::Random => {
+                Vec::<i64>::try_from(Tensor::randint(n, [b], (Kind::Int64, Device::Cpu)))
+                    .expect("int64 starts")
+            }
+        };
+        match self.effective_backend() {
+            NeighbourBackend::Torch => torch_ops::fps(&as_f32(xyz), s, &starts),
+            backend => on_cpu(xyz, |x| cpu::fps(backend, x, b, n, s, &starts), [b, s]),
+        }
+    }
+
+    /// The `k` nearest of `p` (`B×M×3`) for each query of `q` (`B×Q×3`): `B×Q×min(M,k)`.
+    pub fn knn(&self, q: &Tensor, p: &Tensor, k: i64) -> Tensor {
+        self.sorted_columns(q, p, Columns { limit: k, step: 1 })
+    }
+
+    /// Scenario attention's dilated kNN: sorted columns 0, 2, 4, … below 2k.
+    pub fn dilated_knn(&self, q: &Tensor, p: &Tensor, k: i64) -> Tensor {
+        self.sorted_columns(
+            q,
+            p,
+            Columns {
+                limit: 2 * k,
+                step: 2,
+            },
+        )
+    }
+
+    /// Object attention's ball query: the first `k` indices (ascending) within `radius`,
+    /// padded with the first one: always `B×Q×k`.
+    pub fn ball_query(&self, q: &Tensor, p: &Tensor, radius: f64, k: i64) -> Tensor {
+        let (b, nq, m) = shapes(q, p);
+        let r2 = (radius * radius) as f32;
+        match self.effective_backend() {
+            NeighbourBackend::Torch => torch_ops::ball_query(&as_f32(q), &as_f32(p), r2, k),
+            backend => on_cpu2(
+                q,
+                p,
+                |qv, pv| cpu::ball_query(backend, qv, pv, b, nq, m, r2, k),
+                [b, nq, k],
+            ),
+        }
+    }
+
+    fn sorted_columns(&self, q: &Tensor, p: &Tensor, cols: Columns) -> Tensor {
+        let (b, nq, m) = shapes(q, p);
+        match self.effective_backend() {
+            NeighbourBackend::Torch => torch_ops::sorted_columns(&as_f32(q), &as_f32(p), cols),
+            backend => on_cpu2(
+                q,
+                p,
+                |qv, pv| cpu::sorted_columns(backend, qv, pv, b, nq, m, cols),
+                [b, nq, cols.width(m)],
+            ),
+        }
+    }
+}
+
+/// Gathers `t` (`B×M×C`) at `idx` (`B×S` or `B×S×K`): `B×S[×K]×C`. Differentiable in `t`.
+pub fn gather(t: &Tensor, idx: &Tensor) -> Tensor {
+    let (b, m, c) = t.size3().expect("gather expects B×M×C");
+    let offsets = (Tensor::arange(b, (Kind::Int64, idx.device())) * m).view(
+        [b].iter()
+            .copied()
+            .chain(std::iter::repeat_n(1, idx.dim() - 1))
+            .collect::<Vec<_>>()
+            .as_slice(),
+    );
+    let flat = (idx + offsets).flatten(0, -1);
+    let mut shape = idx.size();
+    shape.push(c);
+    t.reshape([b * m, c])
+        .index_select(0, &flat)
+        .view(shape.as_slice())
+}
+
+/// Squared distances `B×Q×M` in the shared rounding order.
+pub fn square_distance(q: &Tensor, p: &Tensor) -> Tensor {
+    torch_ops::square_distance(q, p)
+}
+
+fn shapes(q: &Tensor, p: &Tensor) -> (i64, i64, i64) {
+    let (b, nq, _) = q.size3().expect("queries must be B×Q×3");
+    let (bp, m, _) = p.size3().expect("points must be B×M×3");
+    assert_eq!(b, bp, "queries and points have different batch sizes");
+    (b, nq, m)
+}
+
+fn as_f32(t: &Tensor) -> Tensor {
+    t.to_kind(Kind::Float)
+}
+
+fn host_f32(t: &Tensor) -> Vec<f32> {
+    let t = t
+        .detach()
+        .to_device(Device::Cpu)
+        .to_kind(Kind::Float)
+        .contiguous();
+    Vec::<f32>::try_from(t.flatten(0, -1)).expect("float32 host copy")
+}
+
+fn to_index_tensor(out: Vec<i64>, shape: &[i64], device: Device) -> Tensor {
+    Tensor::from_slice(&out).view(shape).to_device(device)
+}
+
+fn on_cpu<const R: usize>(
+    x: &Tensor,
+    f: impl FnOnce(&[f32]) -> Vec<i64>,
+    shape: [i64; R],
+) -> Tensor {
+    to_index_tensor(f(&host_f32(x)), &shape, x.device())
+}
+
+fn on_cpu2<const R: usize>(
+    q: &Tensor,
+    p: &Tensor,
+    f: impl FnOnce(&[f32], &[f32]) -> Vec<i64>,
+    shape: [i64; R],
+) -> Tensor {
+    to_index_tensor(f(&host_f32(q), &host_f32(p)), &shape, q.device())
+}

@@ -1,0 +1,57 @@
+//! The `torch` backend: only libtorch ops, so it runs on any device and traces into
+//! TorchScript.
+
+use super::Columns;
+use tch::{Kind, Tensor};
+
+pub fn square_distance(q: &Tensor, p: &Tensor) -> Tensor {
+    let diff = |c: i64| q.select(2, c).unsqueeze(2) - p.select(2, c).unsqueeze(1);
+    let (dx, dy, dz) = (diff(0), diff(1), diff(2));
+    &dx * &dx + &dy * &dy + &dz * &dz
+}
+
+pub fn sorted_columns(q: &Tensor, p: &Tensor, cols: Columns) -> Tensor {
+    let m = p.size()[1];
+    let keep = m.min(cols.limit);
+    let (_, order) = square_distance(q, p).sort_stable(true, -1, false);
+    order.narrow(-1, 0, keep).slice(-1, 0, keep, cols.step)
+}
+
+pub fn ball_query(q: &Tensor, p: &Tensor, r2: f32, k: i64) -> Tensor {
+    let (b, nq, _) = q.size3().unwrap();
+    let m = p.size()[1];
+    let outside = square_distance(q, p).gt(r2 as f64);
+    let candidates = Tensor::arange(m, (Kind::Int64, q.device()))
+        .expand([b, nq, m], false)
+        .masked_fill(&outside, m);
+    // Indices are unique below m, so the sort order needs no tie rule.
+    let (sorted, _) = candidates.sort(-1, false);
+    let kept = sorted.narrow(-1, 0, k.min(m));
+    let first = kept.narrow(-1, 0, 1);
+    let kept = if k > m {
+        Tensor::cat(
+            &[kept.shallow_clone(), first.expand([b, nq, k - m], false)],
+            -1,
+        )
+    } else {
+        kept
+    };
+    // An empty ball (a cross query) falls back to index 0, as the CPU backends do.
+    let first = first.where_self(&first.ne(m), &first.zeros_like());
+    kept.where_self(&kept.ne(m), &first.expand([b, nq, k], false))
+}
+
+pub fn fps(xyz: &Tensor, s: i64, starts: &[i64]) -> Tensor {
+    let (b, n, _) = xyz.size3().unwrap();
+    let mut dist = Tensor::full([b, n], 1e10, (Kind::Float, xyz.device()));
+    let mut far = Tensor::from_slice(starts).to_device(xyz.device());
+    let mut picks = Vec::with_capacity(s as usize);
+    for _ in 0..s {
+        let centre = xyz.gather(1, &far.view([b, 1, 1]).expand([b, 1, 3], false), false);
+        let d = square_distance(xyz, &centre).squeeze_dim(-1);
+        dist = dist.minimum(&d);
+        picks.push(far);
+        far = dist.argmax(-1, false);
+    }
+    Tensor::stack(&picks, 1)
+}

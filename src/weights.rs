@@ -1,0 +1,177 @@
+//! Checkpoints as safetensors with the reference's state_dict names, so that
+//! `model.load_state_dict(safetensors.torch.load_file(f))` works on the reference model,
+//! and conversion of the reference trainer's `.pth` files.
+
+use crate::fsutil::replace_atomic;
+use anyhow::{bail, Context, Result};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use tch::nn::VarStore;
+use tch::{Device, Tensor};
+
+/// How many mismatches of each kind an error lists.
+const SHOWN: usize = 8;
+
+/// Writes every variable (parameters and buffers) atomically.
+pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
+    let tensors: BTreeMap<String, Tensor> = vs
+        .variables()
+        .into_iter()
+        .map(|(k, v)| (k, v.detach().to_device(Device::Cpu).contiguous()))
+        .collect();
+    let named: Vec<(&String, &Tensor)> = tensors.iter().collect();
+    replace_atomic(path, |tmp| {
+        Tensor::write_safetensors(&named, tmp)
+            .with_context(|| format!("cannot write {}", tmp.display()))
+    })
+}
+
+/// Loads `path` into `vs`, all or nothing: every key must be present with the same shape
+/// and dtype, and the file may hold no others.
+pub fn load(vs: &VarStore, path: &Path) -> Result<()> {
+    let found: BTreeMap<String, Tensor> = Tensor::read_safetensors(path)
+        .with_context(|| format!("cannot read weights {}", path.display()))?
+        .into_iter()
+        .collect();
+    let expected = vs.variables();
+    let problems = mismatches(&expected, &found);
+    if !problems.is_empty() {
+        bail!(
+            "{}: does not fit the configured model ({} problems; nothing was loaded):\n  {}",
+            path.display(),
+            problems.len(),
+            problems.join("\n  ")
+        );
+    }
+    tch::no_grad(|| {
+        for (name, var) in &expected {
+            let mut var = var.shallow_clone();
+            var.copy_(&found[name]);
+        }
+    });
+    Ok(())
+}
+
+/// Human-readable differences between the model's variables and a file's tensors: the
+/// first few of each kind, with a count of the rest.
+fn mismatches(
+    expected: &std::collections::HashMap<String, Tensor>,
+    found: &BTreeMap<String, Tensor>,
+) -> Vec<String> {
+    let mut expected_keys: Vec<&String> = expected.keys().collect();
+    expected_keys.sort();
+    let missing: Vec<String> = expected_keys
+        .iter()
+        .filter(|k| !found.contains_key(**k))
+        .map(|k| format!("missing key {k} {:?}", expected[*k].size()))
+        .collect();
+    let unexpected: Vec<String> = found
+        .iter()
+        .filter(|(k, _)| !expected.contains_key(*k))
+        .map(|(k, t)| format!("unexpected key {k} {:?}", t.size()))
+        .collect();
+    let wrong: Vec<String> = expected_keys
+        .iter()
+        .filter_map(|k| {
+            let (e, f) = (&expected[*k], found.get(*k)?);
+            (e.size() != f.size() || e.kind() != f.kind()).then(|| {
+                format!(
+                    "{k}: model has {:?} {:?}, file has {:?} {:?}",
+                    e.kind(),
+                    e.size(),
+                    f.kind(),
+                    f.size()
+                )
+            })
+        })
+        .collect();
+    [missing, unexpected, wrong]
+        .into_iter()
+        .flat_map(|group| {
+            let extra = group.len().saturating_sub(SHOWN);
+            let mut shown: Vec<String> = group.into_iter().take(SHOWN).collect();
+            if extra > 0 {
+                shown.push(format!("… and {extra} more like the above"));
+            }
+            shown
+        })
+        .collect()
+}
+
+/// The Python interpreter used to read pickled `.pth` files: `RADARMOSEVE_PYTHON`, else the
+/// project's `.venv`, else `python3`.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("RADARMOSEVE_PYTHON") {
+        return p.into();
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    if venv.exists() {
+        venv
+    } else {
+        "python3".into()
+    }
+}
+
+const PTH_TO_SAFETENSORS: &str = r#"
+import sys, torch
+from safetensors.torch import save_file
+src, dst = sys.argv[1], sys.argv[2]
+obj = torch.load(src, map_location="cpu", weights_only=True)
+epoch = None
+if isinstance(obj, dict) and "model_state_dict" in obj:
+    epoch, sd = obj.get("epoch"), obj["model_state_dict"]
+elif isinstance(obj, dict):
+    sd = obj
+else:
+    sys.exit(f"{src}: neither a state_dict nor a checkpoint dict (found {type(obj).__name__})")
+bad = [k for k, v in sd.items() if not torch.is_tensor(v)]
+if bad:
+    sys.exit(f"{src}: entries that are not tensors: {bad[:5]}")
+# DataParallel checkpoints prefix every key with "module.".
+sd = {(k[7:] if k.startswith("module.") else k): v.detach().contiguous().clone() for k, v in sd.items()}
+save_file(sd, dst)
+print("" if epoch is None else epoch)
+"#;
+
+/// What `import_pth` found in the checkpoint.
+#[derive(Debug)]
+pub struct Imported {
+    pub epoch: Option<i64>,
+}
+
+/// Converts a reference checkpoint (a `torch.save` of `{model_state_dict, optimizer_state_dict,
+/// epoch}`, or a bare state_dict) into safetensors at `to`, after checking that it fits `vs`.
+/// Refuses to replace an existing `to`.
+pub fn import_pth(from: &Path, to: &Path, vs: &VarStore) -> Result<Imported> {
+    if to.exists() {
+        bail!("{} already exists; not overwriting it", to.display());
+    }
+    let mut epoch = None;
+    replace_atomic(to, |tmp| {
+        let out = Command::new(python())
+            .arg("-c")
+            .arg(PTH_TO_SAFETENSORS)
+            .arg(from)
+            .arg(tmp)
+            .output()
+            .with_context(|| {
+                format!(
+                    "cannot run {} to read {}",
+                    python().display(),
+                    from.display()
+                )
+            })?;
+        if !out.status.success() {
+            bail!(
+                "cannot convert {}: {}",
+                from.display(),
+                String::from_utf8_lossy(&out.stderr).trim()
+            );
+        }
+        epoch = String::from_utf8_lossy(&out.stdout).trim().parse().ok();
+        load(vs, tmp)
+            .with_context(|| format!("{} (converted from {})", to.display(), from.display()))
+    })?;
+    Ok(Imported { epoch })
+}
