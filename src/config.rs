@@ -115,27 +115,25 @@ impl Config {
     /// Reads `path` (or the defaults when `None`), applies `key=value` overrides in order
     /// and validates the result.
     pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config> {
-        let (mut doc, origin) = match path {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("cannot read config file {}", p.display()))?;
-                let doc: serde_yaml::Value = serde_yaml::from_str(&text)
-                    .with_context(|| format!("{}: not valid YAML", p.display()))?;
-                (doc, p.display().to_string())
-            }
-            None => (
-                serde_yaml::Value::Mapping(Default::default()),
-                "<defaults>".to_string(),
-            ),
+        let origin = path.map_or("<defaults>".to_string(), |p| p.display().to_string());
+        let text = match path {
+            Some(p) => std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read config file {origin}"))?,
+            None => String::new(),
         };
-        if doc.is_null() {
-            doc = serde_yaml::Value::Mapping(Default::default());
-        }
-        for o in overrides {
-            apply_override(&mut doc, o)?;
-        }
-        let cfg: Config = serde_yaml::from_value(doc)
-            .map_err(|e| anyhow::anyhow!("{origin}: {e}{}", allowed_hint(&e.to_string())))?;
+        let text = if text.trim().is_empty() { "{}" } else { text.as_str() };
+        let cfg: Config = if overrides.is_empty() {
+            // Straight from the text, so that errors carry the file's line numbers.
+            let de = serde_yaml::Deserializer::from_str(text);
+            serde_path_to_error::deserialize(de).map_err(|e| describe(&origin, e))?
+        } else {
+            let mut doc: serde_yaml::Value =
+                serde_yaml::from_str(text).with_context(|| format!("{origin}: not valid YAML"))?;
+            for o in overrides {
+                apply_override(&mut doc, o)?;
+            }
+            serde_path_to_error::deserialize(doc).map_err(|e| describe(&origin, e))?
+        };
         cfg.validate()
             .with_context(|| format!("{origin}: invalid config"))?;
         Ok(cfg)
@@ -235,14 +233,17 @@ fn positive(key: &str, v: i64) -> Result<()> {
     Ok(())
 }
 
-/// serde names the offending field and its type; add the allowed keys where it does not.
-fn allowed_hint(msg: &str) -> &'static str {
-    if msg.contains("unknown variant") {
-        ""
-    } else if msg.contains("unknown field") {
-        " (see configs/eve.yaml for every key)"
+/// "file: key `model.nneighbor`: invalid type …": every error names the file and the key.
+fn describe<E: std::fmt::Display>(origin: &str, e: serde_path_to_error::Error<E>) -> anyhow::Error {
+    let key = e.path().to_string();
+    let inner = e.into_inner().to_string();
+    // serde_yaml sometimes names the path itself.
+    let inner = inner.strip_prefix(&format!("{key}: ")).map(str::to_string).unwrap_or(inner);
+    let hint = if inner.contains("unknown field") { " (configs/eve.yaml lists every key)" } else { "" };
+    if key == "." || key.is_empty() {
+        anyhow::anyhow!("{origin}: {inner}{hint}")
     } else {
-        ""
+        anyhow::anyhow!("{origin}: key `{key}`: {inner}{hint}")
     }
 }
 

@@ -30,16 +30,20 @@ pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
 /// Loads `path` into `vs`, all or nothing: every key must be present with the same shape
 /// and dtype, and the file may hold no others.
 pub fn load(vs: &VarStore, path: &Path) -> Result<()> {
+    load_as(vs, path, &path.display().to_string())
+}
+
+/// `load`, with errors naming `label` (the file the user gave) rather than `path`.
+fn load_as(vs: &VarStore, path: &Path, label: &str) -> Result<()> {
     let found: BTreeMap<String, Tensor> = Tensor::read_safetensors(path)
-        .with_context(|| format!("cannot read weights {}", path.display()))?
+        .with_context(|| format!("cannot read weights {label}"))?
         .into_iter()
         .collect();
     let expected = vs.variables();
     let problems = mismatches(&expected, &found);
     if !problems.is_empty() {
         bail!(
-            "{}: does not fit the configured model ({} problems; nothing was loaded):\n  {}",
-            path.display(),
+            "{label}: does not fit the configured model ({} problems; nothing was loaded):\n  {}",
             problems.len(),
             problems.join("\n  ")
         );

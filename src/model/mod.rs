@@ -1,12 +1,12 @@
 //! The RadarMOSEVE networks as libtorch tensors, with the reference's state_dict names.
 
 mod attention;
-mod layers;
+pub mod layers;
 mod networks;
 mod trace;
 mod transition;
 
-pub use layers::{BnMomentum, Mode};
+pub use layers::{BatchNorm, BnMomentum, Linear, Mode};
 pub use networks::{EveNet, MosNet, Shared};
 pub use trace::Trace;
 

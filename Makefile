@@ -1,0 +1,43 @@
+# radarmoseve: set-up, build, test, demo and benchmarks. Every target sets itself up.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+TORCH_VERSION := 2.11.0
+STAMP := $(VENV)/.torch-$(TORCH_VERSION)
+BIN := target/release/radarmoseve
+
+# tch builds against the PyTorch wheel in .venv (there is no separate libtorch download).
+export LIBTORCH_USE_PYTORCH := 1
+export VIRTUAL_ENV := $(CURDIR)/$(VENV)
+export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
+
+.PHONY: setup build test demo bench fmt lint clean
+
+setup: $(STAMP)
+
+$(STAMP):
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION) safetensors numpy
+	touch $@
+
+build: setup
+	cargo build --release
+
+test: build
+	cargo test --release
+
+demo: build
+	./scripts/demo.sh
+
+bench: build
+	$(BIN) bench
+
+fmt:
+	cargo fmt --all
+
+lint:
+	cargo fmt --all -- --check
+	cargo clippy --release --all-targets -- -D warnings
+
+clean:
+	cargo clean

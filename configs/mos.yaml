@@ -1,0 +1,23 @@
+# MOS stage with the paper's values (spec section 7): 50 epochs, step 10.
+experiment: mos
+num_point: 512
+batch_size: 4
+epoch: 50
+learning_rate: 1.0e-3
+weight_decay: 1.0e-3
+lr_decay: 0.5
+step_size: 10
+optimizer: Adam
+data_path: data/radarmoseve
+seed: 3108
+device: auto
+num_threads: 0
+model:
+  nneighbor: 16
+  nblocks: 2
+  transformer_dim: 512
+  input_dim: 4
+  ball_radius: 2.0
+  dropout: 0.2
+  fps_start: random
+  neighbours: torch
