@@ -37,7 +37,60 @@ impl ConfigArgs {
 }
 
 #[derive(Subcommand)]
+enum DataCommand {
+    /// Frames, usable pairs per split and why the others were dropped, points per frame,
+    /// moving share and ego-speed range.
+    Stats {
+        dir: PathBuf,
+        #[command(flatten)]
+        cfg: ConfigArgs,
+    },
+}
+
+/// The formats `convert` reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SourceFormat {
+    Moseve,
+    Vod,
+    Tj4d,
+    Nuscenes,
+}
+
+#[derive(Subcommand)]
 enum Command {
+    /// Generate a synthetic 4D-radar sequence in the RadarMOSEVE layout.
+    Synth {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_enum, default_value = "road")]
+        preset: crate::data::synth::Preset,
+        #[arg(long, default_value_t = 600)]
+        frames: u32,
+        #[arg(long, default_value_t = 3108)]
+        seed: u64,
+    },
+    /// Inspect a dataset.
+    Data {
+        #[command(subcommand)]
+        command: DataCommand,
+    },
+    /// Write any supported source into the RadarMOSEVE layout (never writing into SRC).
+    Convert {
+        #[arg(long = "from", value_enum)]
+        format: SourceFormat,
+        src: PathBuf,
+        #[arg(long)]
+        to: PathBuf,
+        /// The split that the converted frames are listed in.
+        #[arg(long, value_enum, default_value = "test")]
+        split: crate::data::Split,
+        /// VoD: a folder of RadarMOSEVE point files whose label column labels the frames.
+        #[arg(long)]
+        labels: Option<PathBuf>,
+        /// VoD: |v_r_compensated| (m/s) above which a point is pseudo-labelled moving.
+        #[arg(long, default_value_t = 0.5)]
+        pseudo_threshold: f32,
+    },
     /// Print versions, threads, and CUDA and native-kernel availability.
     Info,
     /// Print the resolved config (file plus overrides), optionally saving it.
@@ -80,6 +133,58 @@ enum Command {
 pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     match Cli::parse_from(args).command {
         Command::Info => info(),
+        Command::Synth {
+            out,
+            preset,
+            frames,
+            seed,
+        } => {
+            let params = crate::data::synth::SynthParams::new(preset, frames, seed);
+            let (frames, splits, meta) = crate::data::synth::generate(&params);
+            crate::data::moseve::write(&out, &frames, &splits, &meta)?;
+            let points: usize = frames.iter().map(|f| f.points.len()).sum();
+            println!(
+                "wrote {} frames ({points} points) to {}",
+                frames.len(),
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Data {
+            command: DataCommand::Stats { dir, cfg },
+        } => {
+            let cfg = cfg.load()?;
+            let ds = crate::data::moseve::read(&dir)?;
+            print!(
+                "{}",
+                crate::data::stats::report(
+                    &ds,
+                    cfg.data.frame_interval,
+                    cfg.data.min_static_points
+                )
+            );
+            Ok(())
+        }
+        Command::Convert {
+            format,
+            src,
+            to,
+            split,
+            labels,
+            pseudo_threshold,
+        } => {
+            let opts = crate::data::vod::VodOptions {
+                labels,
+                pseudo_threshold,
+            };
+            let n = crate::data::convert::convert(format, &src, &to, split, &opts)?;
+            println!(
+                "wrote {n} frames from {} to {} (split {split})",
+                src.display(),
+                to.display()
+            );
+            Ok(())
+        }
         Command::Config { cfg, save } => {
             let cfg = cfg.load()?;
             print!("{}", cfg.to_yaml());

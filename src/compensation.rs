@@ -16,3 +16,33 @@ pub fn forward_projection(xyz: &Tensor) -> Tensor {
         .sqrt();
     xyz.select(-1, 1) / xy_norm.clamp_min(MIN_XY_NORM)
 }
+
+fn xy_norm(x: &Tensor) -> Tensor {
+    x.narrow(-1, 0, 2)
+        .square()
+        .sum_dim_intlist(-1, true, x.kind())
+        .sqrt()
+}
+
+/// Moves the radial velocity of `…×4` points into the XY plane: v ← v / cos φ with
+/// cos φ = |xy| / |xyz|. Points on the sensor's vertical axis keep their v.
+pub fn to_xy_plane(x: &Tensor) -> Tensor {
+    let xy = xy_norm(x);
+    let xyz = x
+        .narrow(-1, 0, 3)
+        .square()
+        .sum_dim_intlist(-1, true, x.kind())
+        .sqrt();
+    let inv_cos =
+        (&xyz / xy.clamp_min(MIN_XY_NORM)).where_self(&xy.ge(MIN_XY_NORM), &xyz.ones_like());
+    Tensor::cat(&[x.narrow(-1, 0, 3), x.narrow(-1, 3, 1) * inv_cos], -1)
+}
+
+/// Velocity compensation: v' = v + ŝ · y / |xy| for points already in the XY plane
+/// (`B×N×4`), with one forward speed per frame (`B` or `B×1`). Static points end near 0.
+pub fn compensate(x: &Tensor, speed: &Tensor) -> Tensor {
+    let b = x.size()[0];
+    let s = speed.reshape([b, 1]).to_kind(x.kind());
+    let v = x.select(-1, 3) + s * forward_projection(&x.narrow(-1, 0, 3));
+    Tensor::cat(&[x.narrow(-1, 0, 3), v.unsqueeze(-1)], -1)
+}

@@ -30,6 +30,35 @@ pub struct Config {
     /// libtorch intra-op threads; 0 keeps libtorch's default.
     pub num_threads: i64,
     pub model: ModelConfig,
+    pub data: DataConfig,
+}
+
+/// Pairing, sampling and augmentation (spec section 5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataConfig {
+    /// a: the previous frame of t is t − a.
+    pub frame_interval: u32,
+    /// A pair needs more than this many static points in each frame.
+    pub min_static_points: usize,
+    /// EVE: xyz scale factor range, one factor for both frames.
+    pub scale_range: [f64; 2],
+    /// MOS: xyz shift U(−s, s)^3, one shift for both frames.
+    pub shift: f64,
+    /// MOS: noise U(−n, n) on each frame's compensation speed in training.
+    pub speed_noise: f64,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        DataConfig {
+            frame_interval: 10,
+            min_static_points: 5,
+            scale_range: [0.8, 1.25],
+            shift: 0.1,
+            speed_noise: 0.2,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -92,6 +121,7 @@ impl Default for Config {
             device: "auto".into(),
             num_threads: 0,
             model: ModelConfig::default(),
+            data: DataConfig::default(),
         }
     }
 }
@@ -121,7 +151,11 @@ impl Config {
                 .with_context(|| format!("cannot read config file {origin}"))?,
             None => String::new(),
         };
-        let text = if text.trim().is_empty() { "{}" } else { text.as_str() };
+        let text = if text.trim().is_empty() {
+            "{}"
+        } else {
+            text.as_str()
+        };
         let cfg: Config = if overrides.is_empty() {
             // Straight from the text, so that errors carry the file's line numbers.
             let de = serde_yaml::Deserializer::from_str(text);
@@ -222,6 +256,19 @@ impl Config {
             );
         }
         crate::device::parse(&self.device).context("key `device`")?;
+        let d = &self.data;
+        if d.frame_interval == 0 {
+            bail!("data.frame_interval = 0: must be at least 1 frame");
+        }
+        if !(d.scale_range[0] > 0.0 && d.scale_range[0] <= d.scale_range[1]) {
+            bail!(
+                "data.scale_range = {:?}: must be [lo, hi] with 0 < lo <= hi",
+                d.scale_range
+            );
+        }
+        if !(d.shift >= 0.0 && d.speed_noise >= 0.0) {
+            bail!("data.shift and data.speed_noise must be zero or positive");
+        }
         Ok(())
     }
 }
@@ -238,8 +285,15 @@ fn describe<E: std::fmt::Display>(origin: &str, e: serde_path_to_error::Error<E>
     let key = e.path().to_string();
     let inner = e.into_inner().to_string();
     // serde_yaml sometimes names the path itself.
-    let inner = inner.strip_prefix(&format!("{key}: ")).map(str::to_string).unwrap_or(inner);
-    let hint = if inner.contains("unknown field") { " (configs/eve.yaml lists every key)" } else { "" };
+    let inner = inner
+        .strip_prefix(&format!("{key}: "))
+        .map(str::to_string)
+        .unwrap_or(inner);
+    let hint = if inner.contains("unknown field") {
+        " (configs/eve.yaml lists every key)"
+    } else {
+        ""
+    };
     if key == "." || key.is_empty() {
         anyhow::anyhow!("{origin}: {inner}{hint}")
     } else {

@@ -4,9 +4,11 @@
 pub mod cli;
 pub mod compensation;
 pub mod config;
+pub mod data;
 pub mod device;
 pub mod fsutil;
 pub mod loss;
 pub mod model;
 pub mod neighbours;
+pub mod rng;
 pub mod weights;

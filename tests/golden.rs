@@ -10,7 +10,11 @@ use radarmoseve::model::{Model, Task, Trace};
 use radarmoseve::weights;
 use tch::Device;
 
-const BACKENDS: [NeighbourBackend; 3] = [NeighbourBackend::Torch, NeighbourBackend::Rust, NeighbourBackend::Native];
+const BACKENDS: [NeighbourBackend; 3] = [
+    NeighbourBackend::Torch,
+    NeighbourBackend::Rust,
+    NeighbourBackend::Native,
+];
 
 fn golden_config(backend: NeighbourBackend, dropout: f64) -> Config {
     let mut cfg = Config::default();
@@ -23,14 +27,25 @@ fn golden_config(backend: NeighbourBackend, dropout: f64) -> Config {
     cfg
 }
 
-fn golden_model(dir: &std::path::Path, task: Task, backend: NeighbourBackend, dropout: f64) -> Model {
+fn golden_model(
+    dir: &std::path::Path,
+    task: Task,
+    backend: NeighbourBackend,
+    dropout: f64,
+) -> Model {
     let model = Model::new(task, &golden_config(backend, dropout), Device::Cpu);
-    weights::load(&model.vs, &dir.join(format!("small.{task}.weights.safetensors"))).unwrap();
+    weights::load(
+        &model.vs,
+        &dir.join(format!("small.{task}.weights.safetensors")),
+    )
+    .unwrap();
     model
 }
 
 fn check_eval(task: Task) {
-    let Some(dir) = shared_dir("golden") else { return };
+    let Some(dir) = shared_dir("golden") else {
+        return;
+    };
     let g = read(&dir.join(format!("small.{task}.eval.safetensors")));
     for backend in BACKENDS {
         let model = golden_model(&dir, task, backend, 0.2);
@@ -52,8 +67,15 @@ fn check_eval(task: Task) {
             assert!(e <= 1e-4, "{task} {backend:?}: {key} rel err {e}");
             worst = worst.max(e);
         }
-        assert_eq!(trace.tensors.len(), expected.len(), "{task}: recorded intermediates the golden file lacks");
-        println!("{task} {backend:?}: {} intermediates, worst rel err {worst:.3e}", expected.len());
+        assert_eq!(
+            trace.tensors.len(),
+            expected.len(),
+            "{task}: recorded intermediates the golden file lacks"
+        );
+        println!(
+            "{task} {backend:?}: {} intermediates, worst rel err {worst:.3e}",
+            expected.len()
+        );
     }
 }
 
@@ -70,7 +92,9 @@ fn mos_eval_matches_reference() {
 /// Train mode with dropout 0: output, loss, every gradient and the BN buffers after one
 /// forward (two BN updates per layer, one per frame).
 fn check_train(task: Task) {
-    let Some(dir) = shared_dir("golden") else { return };
+    let Some(dir) = shared_dir("golden") else {
+        return;
+    };
     let g = read(&dir.join(format!("small.{task}.train.safetensors")));
     for backend in [NeighbourBackend::Torch, NeighbourBackend::Rust] {
         let model = golden_model(&dir, task, backend, 0.0);
@@ -113,7 +137,10 @@ fn check_train(task: Task) {
                     rel_err(&ours, expected)
                 };
                 if e > 1e-4 {
-                    println!("  {task} {backend:?}: grad.{key} rel err {e:.3e} (norm {:.3e})", expected.norm().double_value(&[]));
+                    println!(
+                        "  {task} {backend:?}: grad.{key} rel err {e:.3e} (norm {:.3e})",
+                        expected.norm().double_value(&[])
+                    );
                 }
                 assert!(e <= 1e-3, "{task} {backend:?}: grad.{key} rel err {e}");
                 worst_grad = worst_grad.max(e);
@@ -129,8 +156,16 @@ fn check_train(task: Task) {
                 buffers += 1;
             }
         }
-        assert_eq!(grads, model.vs.trainable_variables().len(), "{task}: every parameter has a golden gradient");
-        assert_eq!(grads + buffers, vars.len(), "{task}: every buffer is checked");
+        assert_eq!(
+            grads,
+            model.vs.trainable_variables().len(),
+            "{task}: every parameter has a golden gradient"
+        );
+        assert_eq!(
+            grads + buffers,
+            vars.len(),
+            "{task}: every buffer is checked"
+        );
         println!("{task} {backend:?}: loss rel err {e:.3e}, {grads} grads (worst {worst_grad:.3e}; {zeros} analytically zero), {buffers} buffers");
     }
 }
@@ -147,7 +182,9 @@ fn mos_train_step_matches_reference() {
 
 #[test]
 fn forward_command_reproduces_golden_outputs() {
-    let Some(dir) = shared_dir("golden") else { return };
+    let Some(dir) = shared_dir("golden") else {
+        return;
+    };
     let tmp = common::tmpdir("forward");
     for task in [Task::Eve, Task::Mos] {
         let out = tmp.join(format!("{task}.safetensors"));
@@ -174,7 +211,9 @@ fn forward_command_reproduces_golden_outputs() {
 fn fps_picks_match_golden_centres() {
     // The transition-down outputs are the FPS-picked positions: identical picks give
     // identical positions, bit for bit.
-    let Some(dir) = shared_dir("golden") else { return };
+    let Some(dir) = shared_dir("golden") else {
+        return;
+    };
     let g = read(&dir.join("small.eve.eval.safetensors"));
     for backend in BACKENDS {
         let model = golden_model(&dir, Task::Eve, backend, 0.2);
@@ -182,7 +221,10 @@ fn fps_picks_match_golden_centres() {
         let _ = tch::no_grad(|| model.forward(&g["x1"], &g["x2"], false, &mut trace));
         for (k, t) in &trace.tensors {
             if k.starts_with("inter.transition_downs.") && k.contains(".0#") {
-                assert!(t.equal(&g[k]), "{backend:?}: {k} differs: FPS picked other points");
+                assert!(
+                    t.equal(&g[k]),
+                    "{backend:?}: {k} differs: FPS picked other points"
+                );
             }
         }
     }

@@ -5,7 +5,11 @@ use radarmoseve::config::{FpsStart, NeighbourBackend};
 use radarmoseve::neighbours::NeighbourSearch;
 use tch::{Device, Kind, Tensor};
 
-const BACKENDS: [NeighbourBackend; 3] = [NeighbourBackend::Torch, NeighbourBackend::Rust, NeighbourBackend::Native];
+const BACKENDS: [NeighbourBackend; 3] = [
+    NeighbourBackend::Torch,
+    NeighbourBackend::Rust,
+    NeighbourBackend::Native,
+];
 
 fn search(b: NeighbourBackend) -> NeighbourSearch {
     NeighbourSearch::new(b, FpsStart::First)
@@ -29,7 +33,11 @@ fn rows(t: &Tensor) -> Vec<Vec<Vec<i64>>> {
     let (b, q, k) = t.size3().unwrap();
     let flat = Vec::<i64>::try_from(t.flatten(0, -1)).unwrap();
     (0..b as usize)
-        .map(|bi| (0..q as usize).map(|qi| flat[(bi * q as usize + qi) * k as usize..][..k as usize].to_vec()).collect())
+        .map(|bi| {
+            (0..q as usize)
+                .map(|qi| flat[(bi * q as usize + qi) * k as usize..][..k as usize].to_vec())
+                .collect()
+        })
         .collect()
 }
 
@@ -37,7 +45,14 @@ fn points(t: &Tensor) -> Vec<Vec<[f32; 3]>> {
     let (b, n, _) = t.size3().unwrap();
     let flat = Vec::<f32>::try_from(t.contiguous().flatten(0, -1)).unwrap();
     (0..b as usize)
-        .map(|bi| (0..n as usize).map(|j| { let o = (bi * n as usize + j) * 3; [flat[o], flat[o + 1], flat[o + 2]] }).collect())
+        .map(|bi| {
+            (0..n as usize)
+                .map(|j| {
+                    let o = (bi * n as usize + j) * 3;
+                    [flat[o], flat[o + 1], flat[o + 2]]
+                })
+                .collect()
+        })
         .collect()
 }
 
@@ -55,8 +70,15 @@ fn brute_sorted(q: &Tensor, p: &Tensor, limit: usize, step: usize) -> Vec<Vec<Ve
             qb.iter()
                 .map(|qi| {
                     let mut order: Vec<usize> = (0..pb.len()).collect();
-                    order.sort_by(|&a, &b| d2(*qi, pb[a]).total_cmp(&d2(*qi, pb[b])).then(a.cmp(&b)));
-                    order.into_iter().take(limit).step_by(step).map(|j| j as i64).collect()
+                    order.sort_by(|&a, &b| {
+                        d2(*qi, pb[a]).total_cmp(&d2(*qi, pb[b])).then(a.cmp(&b))
+                    });
+                    order
+                        .into_iter()
+                        .take(limit)
+                        .step_by(step)
+                        .map(|j| j as i64)
+                        .collect()
                 })
                 .collect()
         })
@@ -71,7 +93,11 @@ fn brute_ball(q: &Tensor, p: &Tensor, r: f64, k: usize) -> Vec<Vec<Vec<i64>>> {
         .map(|(qb, pb)| {
             qb.iter()
                 .map(|qi| {
-                    let mut inside: Vec<i64> = (0..pb.len()).filter(|&j| d2(*qi, pb[j]) <= r2).map(|j| j as i64).take(k).collect();
+                    let mut inside: Vec<i64> = (0..pb.len())
+                        .filter(|&j| d2(*qi, pb[j]) <= r2)
+                        .map(|j| j as i64)
+                        .take(k)
+                        .collect();
                     let fill = inside.first().copied().unwrap_or(0);
                     inside.resize(k, fill);
                     inside
@@ -106,13 +132,25 @@ fn check_all(q: &Tensor, p: &Tensor, k: i64, label: &str) {
     for backend in BACKENDS {
         let nb = search(backend);
         let knn = nb.knn(q, p, k);
-        assert_eq!(rows(&knn), brute_sorted(q, p, k as usize, 1), "{label}: {backend:?} knn");
+        assert_eq!(
+            rows(&knn),
+            brute_sorted(q, p, k as usize, 1),
+            "{label}: {backend:?} knn"
+        );
         assert_eq!(knn.size()[2], (k as usize).min(m) as i64);
         let dil = nb.dilated_knn(q, p, k);
-        assert_eq!(rows(&dil), brute_sorted(q, p, 2 * k as usize, 2), "{label}: {backend:?} dilated knn");
+        assert_eq!(
+            rows(&dil),
+            brute_sorted(q, p, 2 * k as usize, 2),
+            "{label}: {backend:?} dilated knn"
+        );
         assert_eq!(dil.size()[2], ((2 * k as usize).min(m)).div_ceil(2) as i64);
         let ball = nb.ball_query(q, p, 2.0, k);
-        assert_eq!(rows(&ball), brute_ball(q, p, 2.0, k as usize), "{label}: {backend:?} ball query");
+        assert_eq!(
+            rows(&ball),
+            brute_ball(q, p, 2.0, k as usize),
+            "{label}: {backend:?} ball query"
+        );
         assert_eq!(ball.kind(), Kind::Int64);
     }
 }
@@ -149,17 +187,27 @@ fn ball_with_a_single_point_repeats_it() {
     let p = Tensor::from_slice(&[0f32, 1.0, 0.0, 10.0, 1.0, 0.0, 20.0, 1.0, 0.0]).view([1, 3, 3]);
     for backend in BACKENDS {
         let ball = search(backend).ball_query(&p, &p, 2.0, 4);
-        assert_eq!(rows(&ball), vec![vec![vec![0; 4], vec![1; 4], vec![2; 4]]], "{backend:?}");
+        assert_eq!(
+            rows(&ball),
+            vec![vec![vec![0; 4], vec![1; 4], vec![2; 4]]],
+            "{backend:?}"
+        );
     }
 }
 
 #[test]
 fn fps_backends_agree_and_follow_the_definition() {
-    for (x, label) in [(cloud(3, 400, 7), "random"), (duplicated(3, 400, 30, 8), "duplicates")] {
+    for (x, label) in [
+        (cloud(3, 400, 7), "random"),
+        (duplicated(3, 400, 30, 8), "duplicates"),
+    ] {
         let want = brute_fps(&x, 100);
         for backend in BACKENDS {
             let got = search(backend).fps(&x, 100);
-            let got: Vec<Vec<i64>> = rows(&got.unsqueeze(-1)).into_iter().map(|r| r.into_iter().flatten().collect()).collect();
+            let got: Vec<Vec<i64>> = rows(&got.unsqueeze(-1))
+                .into_iter()
+                .map(|r| r.into_iter().flatten().collect())
+                .collect();
             assert_eq!(got, want, "{label}: {backend:?} fps");
         }
     }

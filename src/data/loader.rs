@@ -1,0 +1,88 @@
+//! Batches for one epoch, drawn and collated on a background thread so that the trainer
+//! never waits on data. Everything random derives from (seed, epoch, position), so a
+//! resumed epoch sees the same batches as an uninterrupted one.
+
+use super::sampling::{collate, draw, Batch, SampleSpec};
+use super::Dataset;
+use crate::rng::Rng;
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::sync::Arc;
+
+/// Batches prepared ahead of the one being trained on.
+const PREFETCH: usize = 4;
+
+/// How one pass over a split is cut into batches.
+#[derive(Debug, Clone)]
+pub struct EpochPlan {
+    pub pairs: Vec<(u32, u32)>,
+    pub batch_size: usize,
+    /// Training drops the last incomplete batch; evaluation keeps it.
+    pub drop_last: bool,
+    pub shuffle: bool,
+    pub seed: u64,
+    pub epoch: u64,
+}
+
+impl EpochPlan {
+    pub fn num_batches(&self) -> usize {
+        if self.drop_last {
+            self.pairs.len() / self.batch_size
+        } else {
+            self.pairs.len().div_ceil(self.batch_size)
+        }
+    }
+
+    fn order(&self) -> Vec<(u32, u32)> {
+        let mut pairs = self.pairs.clone();
+        if self.shuffle {
+            Rng::derive(self.seed, &[self.epoch, 0x5348_5546]).shuffle(&mut pairs);
+        }
+        pairs
+    }
+}
+
+/// An iterator over an epoch's batches, fed by a background thread.
+pub struct Batches {
+    rx: Receiver<Batch>,
+    len: usize,
+}
+
+impl Iterator for Batches {
+    type Item = Batch;
+    fn next(&mut self) -> Option<Batch> {
+        self.rx.recv().ok()
+    }
+}
+
+impl Batches {
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+pub fn batches(ds: Arc<Dataset>, spec: SampleSpec, plan: EpochPlan) -> Batches {
+    let len = plan.num_batches();
+    let (tx, rx) = sync_channel(PREFETCH);
+    std::thread::spawn(move || {
+        let order = plan.order();
+        for (bi, chunk) in order.chunks(plan.batch_size).take(len).enumerate() {
+            let samples: Vec<_> = chunk
+                .iter()
+                .enumerate()
+                .map(|(i, &pair)| {
+                    let mut rng = Rng::derive(plan.seed, &[plan.epoch, bi as u64, i as u64]);
+                    draw(&ds, pair, &spec, &mut rng)
+                })
+                .collect();
+            // The receiver is gone when the trainer stops early: end quietly.
+            if tx.send(collate(&samples, spec.num_point)).is_err() {
+                return;
+            }
+        }
+    });
+    Batches { rx, len }
+}

@@ -1,0 +1,240 @@
+//! Radar frames, datasets in the RadarMOSEVE layout, readers for public datasets, the
+//! synthetic generator, and the sampling pipeline that feeds the trainer.
+
+pub mod convert;
+pub mod loader;
+pub mod moseve;
+pub mod nuscenes;
+pub mod pairs;
+pub mod sampling;
+pub mod stats;
+pub mod synth;
+pub mod tj4d;
+pub mod vod;
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// One radar scan in this project's convention: x lateral (right), y forward, z up,
+/// v the measured radial (Doppler) velocity, negative for a static point ahead of a
+/// forward-moving sensor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// The frame number (`000123.xyz` is 123).
+    pub number: u32,
+    pub points: Vec<[f32; 4]>,
+    /// Per-point labels, 0 static and 1 moving, where known.
+    pub labels: Option<Vec<u8>>,
+    /// Forward ego speed in m/s, where known.
+    pub ego_speed: Option<f32>,
+}
+
+impl Frame {
+    pub fn static_points(&self) -> usize {
+        self.labels
+            .as_ref()
+            .map_or(0, |l| l.iter().filter(|&&x| x == 0).count())
+    }
+
+    pub fn moving_points(&self) -> usize {
+        self.labels
+            .as_ref()
+            .map_or(0, |l| l.iter().filter(|&&x| x == 1).count())
+    }
+}
+
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Val,
+    Test,
+}
+
+impl Split {
+    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
+}
+
+impl std::fmt::Display for Split {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Where a dataset's labels come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LabelKind {
+    /// Annotated (LiDAR-based, as RadarMOSEVE) or exact (synthetic).
+    #[default]
+    Truth,
+    /// Derived from the sensor's own ego-compensated Doppler above a threshold.
+    Pseudo,
+    /// Unknown: the label column is a placeholder.
+    None,
+}
+
+/// `meta.yaml` of a dataset written by this project. The reference layout has none; a
+/// missing file means labelled frames with ground-truth speed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LayoutMeta {
+    /// Where the frames came from: `moseve`, `vod`, `tj4d`, `nuscenes`, `synth`.
+    pub source: String,
+    pub labels: LabelKind,
+    /// Whether `speed/` holds real ego speeds.
+    pub speed: bool,
+    /// Anything else the writer recorded (generator parameters, conversion settings).
+    #[serde(flatten)]
+    pub extra: BTreeMap<String, serde_yaml::Value>,
+}
+
+impl Default for LayoutMeta {
+    fn default() -> Self {
+        LayoutMeta {
+            source: "moseve".into(),
+            labels: LabelKind::Truth,
+            speed: true,
+            extra: BTreeMap::new(),
+        }
+    }
+}
+
+/// A dataset in memory: every frame named by a split list, parsed once.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub root: PathBuf,
+    pub meta: LayoutMeta,
+    pub frames: BTreeMap<u32, Frame>,
+    pub splits: BTreeMap<Split, Vec<u32>>,
+}
+
+impl Dataset {
+    pub fn split(&self, s: Split) -> &[u32] {
+        self.splits.get(&s).map_or(&[], Vec::as_slice)
+    }
+
+    pub fn split_of(&self, number: u32) -> Option<Split> {
+        Split::ALL
+            .into_iter()
+            .find(|s| self.split(*s).contains(&number))
+    }
+}
+
+/// A KITTI-style binary point file: little-endian float32 records of `cols` columns.
+/// Errors name the file and the problem; NaN and Inf are refused with the record number.
+pub(crate) fn read_f32_records(
+    path: &std::path::Path,
+    cols: usize,
+) -> anyhow::Result<Vec<Vec<f32>>> {
+    use anyhow::{bail, Context};
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let record = cols * 4;
+    if bytes.len() % record != 0 {
+        bail!(
+            "{}: {} bytes is not a whole number of {cols}-column float32 records ({record} bytes each); wrong format?",
+            path.display(),
+            bytes.len()
+        );
+    }
+    let values: Vec<f32> = bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    let rows: Vec<Vec<f32>> = values.chunks_exact(cols).map(<[f32]>::to_vec).collect();
+    if let Some(i) = rows.iter().position(|r| r.iter().any(|v| !v.is_finite())) {
+        bail!("{}: record {i} holds NaN or Inf", path.display());
+    }
+    Ok(rows)
+}
+
+/// Frame files in `dir` with extension `ext`, sorted by name.
+pub(crate) fn list_files(
+    dir: &std::path::Path,
+    ext: &str,
+) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    use anyhow::Context;
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot list {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == ext))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        anyhow::bail!("{}: no .{ext} files", dir.display());
+    }
+    Ok(files)
+}
+
+/// Least-squares ego velocity from per-point ego-motion Doppler `delta_i = −v_ego · u_i`
+/// (u the unit direction of each point). Returns the velocity and the median |residual|.
+pub(crate) fn fit_ego_velocity<const D: usize>(
+    dirs: &[[f64; D]],
+    delta: &[f64],
+) -> Option<([f64; D], f64)> {
+    // Normal equations (AᵀA) v = Aᵀb with A = −u.
+    let mut ata = [[0f64; D]; D];
+    let mut atb = [0f64; D];
+    for (u, d) in dirs.iter().zip(delta) {
+        for r in 0..D {
+            atb[r] += -u[r] * d;
+            for c in 0..D {
+                ata[r][c] += u[r] * u[c];
+            }
+        }
+    }
+    let v = solve(ata, atb)?;
+    let mut res: Vec<f64> = dirs
+        .iter()
+        .zip(delta)
+        .map(|(u, d)| (-(0..D).map(|k| u[k] * v[k]).sum::<f64>() - d).abs())
+        .collect();
+    res.sort_by(f64::total_cmp);
+    Some((v, res[res.len() / 2]))
+}
+
+/// Gaussian elimination with partial pivoting for the small normal equations.
+fn solve<const D: usize>(mut a: [[f64; D]; D], mut b: [f64; D]) -> Option<[f64; D]> {
+    for col in 0..D {
+        let pivot = (col..D).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() < 1e-9 {
+            return None;
+        }
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        for row in col + 1..D {
+            let f = a[row][col] / a[col][col];
+            for k in col..D {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0f64; D];
+    for row in (0..D).rev() {
+        let s: f64 = (row + 1..D).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    Some(x)
+}

@@ -1,0 +1,252 @@
+//! The RadarMOSEVE layout: `points/%06d.xyz` (`x y z v label`, label 0 static, 252
+//! moving), `speed/%06d.txt` (first number: forward ego speed, m/s), and `train.txt`,
+//! `val.txt`, `test.txt` listing frame files. This project adds an optional `meta.yaml`.
+
+use super::{Dataset, Frame, LabelKind, LayoutMeta, Split};
+use anyhow::{bail, Context, Result};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The label value the reference's files use for moving points.
+pub const MOVING_LABEL: u32 = 252;
+
+pub fn frame_file(number: u32) -> String {
+    format!("{number:06}.xyz")
+}
+
+/// Reads the dataset at `root`: the split lists, then every frame they name.
+pub fn read(root: &Path) -> Result<Dataset> {
+    if !root.is_dir() {
+        bail!("{}: no such dataset folder", root.display());
+    }
+    let meta_path = root.join("meta.yaml");
+    let meta: LayoutMeta = if meta_path.exists() {
+        let text = std::fs::read_to_string(&meta_path)
+            .with_context(|| format!("cannot read {}", meta_path.display()))?;
+        serde_yaml::from_str(&text)
+            .with_context(|| format!("{}: not a dataset meta file", meta_path.display()))?
+    } else {
+        LayoutMeta::default()
+    };
+    let mut splits = BTreeMap::new();
+    let mut frames = BTreeMap::new();
+    for split in Split::ALL {
+        let list = read_split(root, split)?;
+        for &(number, ref line_ref) in &list {
+            if frames.contains_key(&number) {
+                continue;
+            }
+            let path = root.join("points").join(frame_file(number));
+            if !path.exists() {
+                bail!(
+                    "{line_ref}: names frame {} but {} does not exist",
+                    frame_file(number),
+                    path.display()
+                );
+            }
+            let frame = read_frame(root, number, &meta)?;
+            frames.insert(number, frame);
+        }
+        splits.insert(split, list.into_iter().map(|(n, _)| n).collect());
+    }
+    Ok(Dataset {
+        root: root.to_path_buf(),
+        meta,
+        frames,
+        splits,
+    })
+}
+
+/// A split file's frame numbers, each with "file:line" for errors.
+fn read_split(root: &Path, split: Split) -> Result<Vec<(u32, String)>> {
+    let path = root.join(format!("{split}.txt"));
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "cannot read split list {} (a dataset has train.txt, val.txt and test.txt)",
+            path.display()
+        )
+    })?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let entry = line.trim();
+        if entry.is_empty() {
+            continue;
+        }
+        let where_ = format!("{}:{}", path.display(), i + 1);
+        let stem = Path::new(entry)
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or(entry);
+        let number: u32 = stem.parse().with_context(|| {
+            format!("{where_}: `{entry}` is not a frame file such as 000123.xyz")
+        })?;
+        out.push((number, where_));
+    }
+    Ok(out)
+}
+
+fn read_frame(root: &Path, number: u32, meta: &LayoutMeta) -> Result<Frame> {
+    let path = root.join("points").join(frame_file(number));
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let (points, labels) = parse_points(&text, &path, meta.labels != LabelKind::None)?;
+    let ego_speed = if meta.speed {
+        Some(read_speed(root, number)?)
+    } else {
+        None
+    };
+    Ok(Frame {
+        number,
+        points,
+        labels,
+        ego_speed,
+    })
+}
+
+/// Parses `x y z v label` lines (`x y z v` where the dataset has no labels).
+pub fn parse_points(
+    text: &str,
+    path: &Path,
+    labelled: bool,
+) -> Result<(Vec<[f32; 4]>, Option<Vec<u8>>)> {
+    let mut points = Vec::new();
+    let mut labels = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        if fields.is_empty() {
+            continue;
+        }
+        let at = || format!("{}:{}", path.display(), i + 1);
+        let want = if labelled { 5 } else { 4 };
+        if fields.len() != want && !(fields.len() == 5 && !labelled) {
+            bail!(
+                "{}: {} columns, expected {want} (x y z v{})",
+                at(),
+                fields.len(),
+                if labelled { " label" } else { "" }
+            );
+        }
+        let mut p = [0f32; 4];
+        for (c, slot) in p.iter_mut().enumerate() {
+            let v: f32 = fields[c].parse().with_context(|| {
+                format!("{}: column {} `{}` is not a number", at(), c + 1, fields[c])
+            })?;
+            if !v.is_finite() {
+                bail!(
+                    "{}: column {} is {v}; coordinates and velocities must be finite",
+                    at(),
+                    c + 1
+                );
+            }
+            *slot = v;
+        }
+        points.push(p);
+        if labelled {
+            labels.push(match fields[4].parse::<f64>() {
+                Ok(l) if l == 0.0 => 0,
+                Ok(l) if l == 1.0 || l == MOVING_LABEL as f64 => 1,
+                _ => bail!(
+                    "{}: label `{}`: expected 0 (static) or {MOVING_LABEL} (moving)",
+                    at(),
+                    fields[4]
+                ),
+            });
+        }
+    }
+    Ok((points, labelled.then_some(labels)))
+}
+
+fn read_speed(root: &Path, number: u32) -> Result<f32> {
+    let path = root.join("speed").join(format!("{number:06}.txt"));
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "missing speed file {} for frame {number:06}",
+            path.display()
+        )
+    })?;
+    let first = text
+        .split_whitespace()
+        .next()
+        .with_context(|| format!("{}: empty speed file", path.display()))?;
+    let s: f32 = first
+        .parse()
+        .with_context(|| format!("{}:1: `{first}` is not a speed", path.display()))?;
+    if !s.is_finite() {
+        bail!("{}:1: speed is {s}", path.display());
+    }
+    Ok(s)
+}
+
+/// Writes frames and splits as a new dataset folder. The folder is assembled beside `dst`
+/// and renamed into place, so a crash leaves no half-written dataset, and an existing
+/// `dst` is never touched.
+pub fn write(
+    dst: &Path,
+    frames: &[Frame],
+    splits: &BTreeMap<Split, Vec<u32>>,
+    meta: &LayoutMeta,
+) -> Result<()> {
+    if dst.exists() {
+        bail!(
+            "{} already exists; choose a new folder (nothing was written)",
+            dst.display()
+        );
+    }
+    let tmp = crate::fsutil::temp_path(dst);
+    let _ = std::fs::remove_dir_all(&tmp);
+    let result = write_into(&tmp, frames, splits, meta).and_then(|()| {
+        std::fs::rename(&tmp, dst)
+            .with_context(|| format!("cannot move {} to {}", tmp.display(), dst.display()))
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+fn write_into(
+    dir: &Path,
+    frames: &[Frame],
+    splits: &BTreeMap<Split, Vec<u32>>,
+    meta: &LayoutMeta,
+) -> Result<()> {
+    let mkdir = |p: PathBuf| {
+        std::fs::create_dir_all(&p).with_context(|| format!("cannot create {}", p.display()))
+    };
+    mkdir(dir.join("points"))?;
+    mkdir(dir.join("speed"))?;
+    for f in frames {
+        let mut text = String::with_capacity(f.points.len() * 40);
+        for (i, p) in f.points.iter().enumerate() {
+            let label = f
+                .labels
+                .as_ref()
+                .map_or(0, |l| if l[i] == 1 { MOVING_LABEL } else { 0 });
+            writeln!(
+                text,
+                "{:.4} {:.4} {:.4} {:.4} {label}",
+                p[0], p[1], p[2], p[3]
+            )
+            .unwrap();
+        }
+        std::fs::write(dir.join("points").join(frame_file(f.number)), text)?;
+        if let Some(s) = f.ego_speed {
+            std::fs::write(
+                dir.join("speed").join(format!("{:06}.txt", f.number)),
+                format!("{s:.4}\n"),
+            )?;
+        }
+    }
+    for split in Split::ALL {
+        let list: String = splits
+            .get(&split)
+            .into_iter()
+            .flatten()
+            .map(|n| frame_file(*n) + "\n")
+            .collect();
+        std::fs::write(dir.join(format!("{split}.txt")), list)?;
+    }
+    std::fs::write(dir.join("meta.yaml"), serde_yaml::to_string(meta)?)?;
+    Ok(())
+}

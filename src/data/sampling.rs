@@ -1,0 +1,143 @@
+//! Drawing one training or evaluation sample from a frame pair: resampling with
+//! replacement, the XY-plane velocity, augmentation and (for MOS) compensation.
+
+use super::Dataset;
+use crate::compensation::{compensate, to_xy_plane};
+use crate::rng::Rng;
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use tch::{Kind, Tensor};
+
+/// Training augmentation (spec section 5); `None` in evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Augment {
+    /// EVE: one xyz scale factor U(lo, hi) for both frames.
+    pub scale: Option<(f64, f64)>,
+    /// MOS: one xyz offset U(−s, s)^3 for both frames.
+    pub shift: Option<f64>,
+    /// MOS: uniform noise U(−n, n) on each frame's compensation speed.
+    pub speed_noise: f64,
+}
+
+/// How samples are drawn for one stage and split.
+#[derive(Debug, Clone)]
+pub struct SampleSpec {
+    pub num_point: usize,
+    pub augment: Option<Augment>,
+    /// MOS: the EVE-predicted speed of every frame; frames are compensated with it.
+    pub compensation: Option<Arc<BTreeMap<u32, f32>>>,
+}
+
+/// One drawn pair, before collation.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub frames: (u32, u32),
+    raw: [Vec<f32>; 2],
+    seg: [Vec<i64>; 2],
+    speed: f32,
+    scale: f32,
+    shift: [f32; 3],
+    comp_speed: Option<[f32; 2]>,
+}
+
+/// Uniform resampling with replacement to `n` points, as flat `x y z v` and labels.
+fn resample(
+    points: &[[f32; 4]],
+    labels: Option<&Vec<u8>>,
+    n: usize,
+    rng: &mut Rng,
+) -> (Vec<f32>, Vec<i64>) {
+    let mut xs = Vec::with_capacity(n * 4);
+    let mut seg = Vec::with_capacity(n);
+    for _ in 0..n {
+        let j = rng.below(points.len());
+        xs.extend_from_slice(&points[j]);
+        seg.push(labels.map_or(0, |l| l[j] as i64));
+    }
+    (xs, seg)
+}
+
+pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rng) -> Sample {
+    let (cur, old) = (&ds.frames[&t], &ds.frames[&prev]);
+    let (raw1, seg1) = resample(&cur.points, cur.labels.as_ref(), spec.num_point, rng);
+    let (raw2, seg2) = resample(&old.points, old.labels.as_ref(), spec.num_point, rng);
+    let aug = spec.augment;
+    let scale = aug
+        .and_then(|a| a.scale)
+        .map_or(1.0, |(lo, hi)| rng.uniform(lo, hi)) as f32;
+    let shift = match aug.and_then(|a| a.shift) {
+        Some(s) => [
+            rng.uniform(-s, s) as f32,
+            rng.uniform(-s, s) as f32,
+            rng.uniform(-s, s) as f32,
+        ],
+        None => [0.0; 3],
+    };
+    let comp_speed = spec.compensation.as_ref().map(|speeds| {
+        let noise = aug.map_or(0.0, |a| a.speed_noise);
+        let mut noisy = |f: u32| {
+            speeds[&f]
+                + if noise > 0.0 {
+                    rng.uniform(-noise, noise) as f32
+                } else {
+                    0.0
+                }
+        };
+        [noisy(t), noisy(prev)]
+    });
+    Sample {
+        frames: (t, prev),
+        raw: [raw1, raw2],
+        seg: [seg1, seg2],
+        speed: cur.ego_speed.unwrap_or(f32::NAN),
+        scale,
+        shift,
+        comp_speed,
+    }
+}
+
+/// Network-ready tensors of a batch (CPU).
+#[derive(Debug)]
+pub struct Batch {
+    /// Current frame `B×N×4`, v in the XY plane (and compensated for MOS).
+    pub x1: Tensor,
+    /// Previous frame.
+    pub x2: Tensor,
+    /// Labels of the current frame `B×N` (int64).
+    pub seg1: Tensor,
+    /// Ground-truth forward speed of the current frame `B×1` (NaN where unknown).
+    pub speed: Tensor,
+    pub frames: Vec<(u32, u32)>,
+}
+
+pub fn collate(samples: &[Sample], num_point: usize) -> Batch {
+    let b = samples.len() as i64;
+    let n = num_point as i64;
+    let stack = |f: &dyn Fn(&Sample) -> &[f32], cols: i64| {
+        let flat: Vec<f32> = samples.iter().flat_map(|s| f(s).iter().copied()).collect();
+        Tensor::from_slice(&flat).view([b, -1, cols])
+    };
+    let scale = stack(&|s| std::slice::from_ref(&s.scale), 1);
+    let shift = stack(&|s| &s.shift, 3);
+    let frame = |i: usize| {
+        let mut x = to_xy_plane(&stack(&|s| &s.raw[i], 4));
+        if samples[0].comp_speed.is_some() {
+            let speeds: Vec<f32> = samples.iter().map(|s| s.comp_speed.unwrap()[i]).collect();
+            x = compensate(&x, &Tensor::from_slice(&speeds));
+        }
+        let xyz = x.narrow(-1, 0, 3) * &scale + &shift;
+        Tensor::cat(&[xyz, x.narrow(-1, 3, 1)], -1)
+    };
+    let seg: Vec<i64> = samples
+        .iter()
+        .flat_map(|s| s.seg[0].iter().copied())
+        .collect();
+    let speed: Vec<f32> = samples.iter().map(|s| s.speed).collect();
+    Batch {
+        x1: frame(0),
+        x2: frame(1),
+        seg1: Tensor::from_slice(&seg).view([b, n]).to_kind(Kind::Int64),
+        speed: Tensor::from_slice(&speed).view([b, 1]),
+        frames: samples.iter().map(|s| s.frames).collect(),
+    }
+}

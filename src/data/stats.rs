@@ -1,0 +1,74 @@
+//! `radarmoseve data stats`: what a dataset offers the trainer.
+
+use super::pairs::eve_pairs;
+use super::{Dataset, Split};
+use std::fmt::Write as _;
+
+pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
+    let mut out = String::new();
+    let frames: Vec<_> = ds.frames.values().collect();
+    let _ = writeln!(
+        out,
+        "dataset {} (source {}, labels {:?}, speed {})",
+        ds.root.display(),
+        ds.meta.source,
+        ds.meta.labels,
+        if ds.meta.speed { "known" } else { "unknown" }
+    );
+    let _ = writeln!(out, "frames: {}", frames.len());
+    let mut counts: Vec<usize> = frames.iter().map(|f| f.points.len()).collect();
+    counts.sort_unstable();
+    if let (Some(min), Some(max)) = (counts.first(), counts.last()) {
+        let mean = counts.iter().sum::<usize>() as f64 / counts.len() as f64;
+        let _ = writeln!(
+            out,
+            "points per frame: min {min}, median {}, mean {mean:.1}, max {max}",
+            counts[counts.len() / 2]
+        );
+    }
+    let empty = counts.iter().filter(|&&c| c == 0).count();
+    if empty > 0 {
+        let _ = writeln!(out, "empty frames: {empty} (their pairs are dropped)");
+    }
+    let total: usize = counts.iter().sum();
+    let moving: usize = frames.iter().map(|f| f.moving_points()).sum();
+    if total > 0 && ds.meta.labels != super::LabelKind::None {
+        let _ = writeln!(
+            out,
+            "moving share: {:.1} % of points ({:?} labels)",
+            100.0 * moving as f64 / total as f64,
+            ds.meta.labels
+        );
+        let dominated = frames
+            .iter()
+            .filter(|f| f.moving_points() * 2 > f.points.len())
+            .count();
+        let _ = writeln!(out, "frames dominated by moving points: {dominated}");
+    }
+    let speeds: Vec<f32> = frames.iter().filter_map(|f| f.ego_speed).collect();
+    if !speeds.is_empty() {
+        let (lo, hi) = speeds
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &s| (a.min(s), b.max(s)));
+        let stopped = speeds.iter().filter(|s| s.abs() < 0.1).count();
+        let _ = writeln!(
+            out,
+            "ego speed: {lo:.2} to {hi:.2} m/s, {stopped} frames stopped (< 0.1 m/s)"
+        );
+    }
+    let _ = writeln!(
+        out,
+        "pairs (t, t-{interval}) per split, each frame with more than {min_static} static points:"
+    );
+    for split in Split::ALL {
+        let p = eve_pairs(ds, split, interval, min_static, ds.meta.speed);
+        let _ = writeln!(
+            out,
+            "  {split:5}: {:5} frames, {:5} usable pairs, dropped {}",
+            ds.split(split).len(),
+            p.pairs.len(),
+            p.dropped_summary()
+        );
+    }
+    out
+}
