@@ -56,8 +56,65 @@ pub enum SourceFormat {
     Nuscenes,
 }
 
+/// `--resume` and `--force` of the stage commands.
+#[derive(Args, Debug, Clone, Copy)]
+struct StageFlags {
+    /// Continue an interrupted stage from its last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Redo stages whose outputs already exist.
+    #[arg(long)]
+    force: bool,
+}
+
+impl StageFlags {
+    fn options(self) -> crate::train::StageOptions {
+        crate::train::StageOptions {
+            resume: self.resume,
+            force: self.force,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// Train the ego-velocity network.
+    TrainEve {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        #[command(flatten)]
+        flags: StageFlags,
+    },
+    /// Predict every frame's speed with the best EVE model into the run's velocity_pred/.
+    Compensate {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        #[command(flatten)]
+        flags: StageFlags,
+    },
+    /// Train the moving-object network on frames compensated with the EVE predictions.
+    TrainMos {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        #[command(flatten)]
+        flags: StageFlags,
+    },
+    /// train-eve, compensate, train-mos and evaluate, in order.
+    Pipeline {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        #[command(flatten)]
+        flags: StageFlags,
+    },
+    /// The paper's tables for a run: learned models and classical baselines.
+    Evaluate {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long, value_enum, default_value = "test")]
+        split: crate::data::Split,
+        /// Overrides of the run's config, such as `data_path=...`.
+        overrides: Vec<String>,
+    },
     /// Generate a synthetic 4D-radar sequence in the RadarMOSEVE layout.
     Synth {
         #[arg(long)]
@@ -131,7 +188,67 @@ enum Command {
 }
 
 pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
-    match Cli::parse_from(args).command {
+    let command = Cli::parse_from(args).command;
+    if let Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } = command
+    {
+        // Ctrl-C stops after the current batch with `last` saved.
+        let _ = ctrlc::set_handler(|| {
+            crate::train::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst);
+            eprintln!("\nstopping after this batch (Ctrl-C again to kill)…");
+        });
+    }
+    let result = dispatch(command);
+    if let Err(e) = &result {
+        if let Some(stopped) = e.downcast_ref::<crate::train::Stopped>() {
+            let again: Vec<String> = std::env::args()
+                .filter(|a| a != "--resume" && a != "--force")
+                .collect();
+            eprintln!("{stopped}\nresume with: {} --resume", again.join(" "));
+        }
+    }
+    result
+}
+
+fn dispatch(command: Command) -> Result<()> {
+    use crate::model::Task;
+    use crate::train::{compensate, train_stage, Session};
+    match command {
+        Command::TrainEve { cfg, flags } => {
+            let s = Session::open(cfg.load()?, flags.force)?;
+            train_stage(&s, Task::Eve, flags.options()).map(|_| ())
+        }
+        Command::Compensate { cfg, flags } => {
+            let s = Session::open(cfg.load()?, flags.force)?;
+            compensate(&s, flags.force).map(|_| ())
+        }
+        Command::TrainMos { cfg, flags } => {
+            let s = Session::open(cfg.load()?, flags.force)?;
+            train_stage(&s, Task::Mos, flags.options()).map(|_| ())
+        }
+        Command::Pipeline { cfg, flags } => {
+            let s = Session::open(cfg.load()?, flags.force)?;
+            let t0 = std::time::Instant::now();
+            train_stage(&s, Task::Eve, flags.options())?;
+            compensate(&s, flags.force)?;
+            train_stage(&s, Task::Mos, flags.options())?;
+            let results = crate::evaluate::evaluate(&s, crate::data::Split::Test)?;
+            crate::evaluate::write(&s, &results)?;
+            println!(
+                "pipeline finished in {:.1}s; run folder {}",
+                t0.elapsed().as_secs_f64(),
+                s.run.root.display()
+            );
+            Ok(())
+        }
+        Command::Evaluate {
+            run,
+            split,
+            overrides,
+        } => {
+            let s = Session::existing(&run, &overrides)?;
+            let results = crate::evaluate::evaluate(&s, split)?;
+            crate::evaluate::write(&s, &results)
+        }
         Command::Info => info(),
         Command::Synth {
             out,

@@ -31,6 +31,81 @@ pub struct Config {
     pub num_threads: i64,
     pub model: ModelConfig,
     pub data: DataConfig,
+    pub train: TrainConfig,
+    /// Stage-specific values that override the top-level ones (the paper trains EVE for 60
+    /// epochs with step 20 and MOS for 50 with step 10).
+    pub eve: StageConfig,
+    pub mos: StageConfig,
+    pub baselines: BaselineConfig,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StageConfig {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub epoch: Option<i64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub step_size: Option<i64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub batch_size: Option<i64>,
+}
+
+/// Schedule floors, loss weights and where runs go.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub lr_floor: f64,
+    /// BatchNorm momentum at epoch 0, decayed by `lr_decay` every `step_size` epochs.
+    pub bn_momentum: f64,
+    pub bn_momentum_floor: f64,
+    /// MOS cross-entropy weights for (static, moving).
+    pub class_weights: [f64; 2],
+    /// Run folders are `<out_dir>/<experiment>`.
+    pub out_dir: String,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            lr_floor: 1e-5,
+            bn_momentum: 0.1,
+            bn_momentum_floor: 0.01,
+            class_weights: [1.0, 1.0],
+            out_dir: "checkpoints".into(),
+        }
+    }
+}
+
+/// The classical baselines of the paper (spec section 9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BaselineConfig {
+    /// RANSAC inlier threshold on the XY-plane Doppler residual (m/s).
+    pub ransac_threshold: f64,
+    pub ransac_iterations: usize,
+    /// A point moves when its compensated |v'| exceeds this (m/s).
+    pub mos_threshold: f64,
+}
+
+impl Default for BaselineConfig {
+    fn default() -> Self {
+        BaselineConfig {
+            ransac_threshold: 0.25,
+            ransac_iterations: 200,
+            mos_threshold: 0.6,
+        }
+    }
+}
+
+/// Training settings of one stage after stage overrides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StageSettings {
+    pub epochs: i64,
+    pub step_size: i64,
+    pub learning_rate: f64,
+    pub batch_size: i64,
 }
 
 /// Pairing, sampling and augmentation (spec section 5).
@@ -122,6 +197,10 @@ impl Default for Config {
             num_threads: 0,
             model: ModelConfig::default(),
             data: DataConfig::default(),
+            train: TrainConfig::default(),
+            eve: StageConfig::default(),
+            mos: StageConfig::default(),
+            baselines: BaselineConfig::default(),
         }
     }
 }
@@ -198,6 +277,19 @@ impl Config {
         self.num_point / 4i64.pow(i as u32)
     }
 
+    pub fn stage(&self, task: crate::model::Task) -> StageSettings {
+        let s = match task {
+            crate::model::Task::Eve => &self.eve,
+            crate::model::Task::Mos => &self.mos,
+        };
+        StageSettings {
+            epochs: s.epoch.unwrap_or(self.epoch),
+            step_size: s.step_size.unwrap_or(self.step_size),
+            learning_rate: s.learning_rate.unwrap_or(self.learning_rate),
+            batch_size: s.batch_size.unwrap_or(self.batch_size),
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         let m = &self.model;
         positive("num_point", self.num_point)?;
@@ -268,6 +360,37 @@ impl Config {
         }
         if !(d.shift >= 0.0 && d.speed_noise >= 0.0) {
             bail!("data.shift and data.speed_noise must be zero or positive");
+        }
+        for (name, st) in [("eve", &self.eve), ("mos", &self.mos)] {
+            for (key, v) in [
+                ("epoch", st.epoch),
+                ("step_size", st.step_size),
+                ("batch_size", st.batch_size),
+            ] {
+                if let Some(v) = v {
+                    positive(&format!("{name}.{key}"), v)?;
+                }
+            }
+            if st
+                .learning_rate
+                .is_some_and(|lr| !(lr > 0.0 && lr.is_finite()))
+            {
+                bail!("{name}.learning_rate: must be a positive number");
+            }
+        }
+        let t = &self.train;
+        if !(t.class_weights.iter().all(|w| *w >= 0.0) && t.class_weights.iter().any(|w| *w > 0.0))
+        {
+            bail!(
+                "train.class_weights = {:?}: must be non-negative and not both zero",
+                t.class_weights
+            );
+        }
+        if !(0.0..=1.0).contains(&t.bn_momentum) || !(0.0..=1.0).contains(&t.bn_momentum_floor) {
+            bail!("train.bn_momentum and train.bn_momentum_floor must be in [0, 1]");
+        }
+        if self.baselines.ransac_iterations == 0 || self.baselines.ransac_threshold <= 0.0 {
+            bail!("baselines.ransac_iterations and baselines.ransac_threshold must be positive");
         }
         Ok(())
     }

@@ -1,14 +1,18 @@
 //! radarmoseve: RadarMOSEVE (AAAI 2024) on libtorch. Ego-velocity estimation and moving
 //! object segmentation from a single 4D mmWave radar.
 
+pub mod baselines;
 pub mod cli;
 pub mod compensation;
 pub mod config;
 pub mod data;
 pub mod device;
+pub mod evaluate;
 pub mod fsutil;
 pub mod loss;
+pub mod metrics;
 pub mod model;
 pub mod neighbours;
 pub mod rng;
+pub mod train;
 pub mod weights;

@@ -78,8 +78,9 @@ impl SynthParams {
             ghost_rate: 0.08,
             spurious_per_frame: 3.0,
             moving_threshold: 0.3,
-            // About ten blocks, so that even short sequences give every split some frames.
-            block_frames: (frames / 10).clamp(20, 60),
+            // About eight blocks, so that short sequences give every split some frames, and
+            // at least 50 frames each, so that MOS pairs (t, t-a, t-2a at a = 10) fit.
+            block_frames: (frames / 8).clamp(50, 100),
         }
     }
 }
