@@ -30,7 +30,7 @@ demo: build
 	./scripts/demo.sh
 
 bench: build
-	$(BIN) bench
+	$(BIN) bench --config configs/eve.yaml num_threads=2 model.neighbours=rust
 
 fmt:
 	cargo fmt --all

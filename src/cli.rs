@@ -106,6 +106,20 @@ enum Command {
         #[command(flatten)]
         flags: StageFlags,
     },
+    /// Time training steps, inference, neighbour backends and the loader (default model size).
+    Bench {
+        /// Print JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Timed runs per benchmark, after one warm-up.
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Largest N of the neighbour-search benchmarks (512, 2048, 8192, …).
+        #[arg(long, default_value_t = 8192)]
+        max_points: i64,
+        #[command(flatten)]
+        cfg: ConfigArgs,
+    },
     /// The paper's tables for a run: learned models and classical baselines.
     Evaluate {
         #[arg(long)]
@@ -238,6 +252,33 @@ fn dispatch(command: Command) -> Result<()> {
                 t0.elapsed().as_secs_f64(),
                 s.run.root.display()
             );
+            Ok(())
+        }
+        Command::Bench {
+            json,
+            runs,
+            max_points,
+            cfg,
+        } => {
+            let cfg = cfg.load()?;
+            device::init_runtime(&cfg)?;
+            eprintln!(
+                "bench: {} threads, D = {}, K = {}, N = {}",
+                tch::get_num_threads(),
+                cfg.model.transformer_dim,
+                cfg.model.nneighbor,
+                cfg.num_point
+            );
+            let rows = crate::bench::run(&crate::bench::BenchOptions {
+                runs,
+                max_points,
+                cfg,
+            });
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                print!("{}", crate::bench::table(&rows));
+            }
             Ok(())
         }
         Command::Evaluate {

@@ -161,7 +161,7 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
             .into_iter()
             .map(|(b, sp)| (b, Some(sp)));
         mos.push(MosRow {
-            method: format!("|v'| > {th} m/s, RANSAC speed"),
+            method: format!("abs(v') > {th} m/s, RANSAC speed"),
             metrics: threshold_mos(ransac, th),
         });
         let plan = EpochPlan {
@@ -179,7 +179,7 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         };
         let learned_speed = batches(s.data.clone(), spec, plan).map(|b| (b, None));
         mos.push(MosRow {
-            method: format!("|v'| > {th} m/s, EVE speed"),
+            method: format!("abs(v') > {th} m/s, EVE speed"),
             metrics: threshold_mos(learned_speed, th),
         });
     } else {

@@ -2,6 +2,7 @@
 //! object segmentation from a single 4D mmWave radar.
 
 pub mod baselines;
+pub mod bench;
 pub mod cli;
 pub mod compensation;
 pub mod config;

@@ -84,6 +84,7 @@ pub struct MosAccumulator {
 }
 
 impl MosAccumulator {
+    #[allow(clippy::needless_range_loop)]
     pub fn add_frame(&mut self, pred: &[i64], truth: &[i64]) {
         let mut c = [[0u64; 2]; 2];
         for (p, t) in pred.iter().zip(truth) {

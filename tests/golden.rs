@@ -17,8 +17,10 @@ const BACKENDS: [NeighbourBackend; 3] = [
 ];
 
 fn golden_config(backend: NeighbourBackend, dropout: f64) -> Config {
-    let mut cfg = Config::default();
-    cfg.num_point = 128;
+    let mut cfg = Config {
+        num_point: 128,
+        ..Config::default()
+    };
     cfg.model.transformer_dim = 64;
     cfg.model.fps_start = FpsStart::First;
     cfg.model.neighbours = backend;

@@ -215,6 +215,7 @@ pub(crate) fn fit_ego_velocity<const D: usize>(
 }
 
 /// Gaussian elimination with partial pivoting for the small normal equations.
+#[allow(clippy::needless_range_loop)]
 fn solve<const D: usize>(mut a: [[f64; D]; D], mut b: [f64; D]) -> Option<[f64; D]> {
     for col in 0..D {
         let pivot = (col..D).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;

@@ -105,11 +105,10 @@ fn read_frame(root: &Path, number: u32, meta: &LayoutMeta) -> Result<Frame> {
 }
 
 /// Parses `x y z v label` lines (`x y z v` where the dataset has no labels).
-pub fn parse_points(
-    text: &str,
-    path: &Path,
-    labelled: bool,
-) -> Result<(Vec<[f32; 4]>, Option<Vec<u8>>)> {
+/// Points `x y z v` and, for a labelled dataset, their 0/1 labels.
+pub type ParsedPoints = (Vec<[f32; 4]>, Option<Vec<u8>>);
+
+pub fn parse_points(text: &str, path: &Path, labelled: bool) -> Result<ParsedPoints> {
     let mut points = Vec::new();
     let mut labels = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -119,7 +118,9 @@ pub fn parse_points(
         }
         let at = || format!("{}:{}", path.display(), i + 1);
         let want = if labelled { 5 } else { 4 };
-        if fields.len() != want && !(fields.len() == 5 && !labelled) {
+        // An unlabelled dataset may still carry a placeholder label column.
+        let placeholder = !labelled && fields.len() == 5;
+        if fields.len() != want && !placeholder {
             bail!(
                 "{}: {} columns, expected {want} (x y z v{})",
                 at(),
@@ -144,7 +145,7 @@ pub fn parse_points(
         points.push(p);
         if labelled {
             labels.push(match fields[4].parse::<f64>() {
-                Ok(l) if l == 0.0 => 0,
+                Ok(0.0) => 0,
                 Ok(l) if l == 1.0 || l == MOVING_LABEL as f64 => 1,
                 _ => bail!(
                     "{}: label `{}`: expected 0 (static) or {MOVING_LABEL} (moving)",

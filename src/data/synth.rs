@@ -408,6 +408,7 @@ fn spawn_agents(params: &SynthParams, poses: &[Pose], rng: &mut Rng) -> Vec<Obje
     agents
 }
 
+#[allow(clippy::too_many_arguments)]
 fn agent(
     p: &Pose,
     t: f64,

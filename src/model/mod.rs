@@ -36,8 +36,8 @@ impl std::fmt::Display for Task {
 
 #[derive(Debug)]
 enum Net {
-    Eve(EveNet),
-    Mos(MosNet),
+    Eve(Box<EveNet>),
+    Mos(Box<MosNet>),
 }
 
 /// A network with its variables, ready to train, evaluate or save.
@@ -62,8 +62,8 @@ impl Model {
             bn_momentum: BnMomentum::new(BN_MOMENTUM_START),
         };
         let net = match task {
-            Task::Eve => Net::Eve(EveNet::new(&vs.root(), cfg, &shared.bn_momentum)),
-            Task::Mos => Net::Mos(MosNet::new(&vs.root(), cfg, &shared.bn_momentum)),
+            Task::Eve => Net::Eve(Box::new(EveNet::new(&vs.root(), cfg, &shared.bn_momentum))),
+            Task::Mos => Net::Mos(Box::new(MosNet::new(&vs.root(), cfg, &shared.bn_momentum))),
         };
         Model {
             vs,

@@ -230,12 +230,15 @@ fn predict(
     })
 }
 
+/// One EVE prediction: (current, previous frame), predicted and true speed.
+pub type SpeedRow = ((u32, u32), f32, f32);
+
 /// EVE metrics of `model` over the given pairs.
 pub fn evaluate_eve(
     s: &Session,
     model: &Model,
     pairs: Vec<(u32, u32)>,
-) -> (EveMetrics, Vec<((u32, u32), f32, f32)>) {
+) -> (EveMetrics, Vec<SpeedRow>) {
     let mut rows = Vec::new();
     for (b, out) in predict(
         model,

@@ -1,0 +1,293 @@
+//! `radarmoseve bench`: training steps, inference, neighbour backends and the data loader,
+//! timed as medians after a warm-up, with peak memory and achieved GFLOP/s.
+
+use crate::config::{Config, FpsStart, NeighbourBackend};
+use crate::data::loader::{batches, EpochPlan};
+use crate::data::pairs::eve_pairs;
+use crate::data::sampling::SampleSpec;
+use crate::data::synth::{generate, Preset, SynthParams};
+use crate::data::{Dataset, Split};
+use crate::loss::{eve_loss, mos_loss};
+use crate::model::{Model, Task, Trace};
+use crate::neighbours::NeighbourSearch;
+use crate::train::optim::Adam;
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::Instant;
+use tch::{Device, Kind, Tensor};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchRow {
+    pub name: String,
+    pub median_s: f64,
+    pub runs: usize,
+    /// Peak resident memory of the process during the measurement (GB), where readable.
+    pub peak_rss_gb: Option<f64>,
+    pub gflop: Option<f64>,
+    pub gflops_per_s: Option<f64>,
+    /// Throughput for the data loader (samples/s).
+    pub samples_per_s: Option<f64>,
+}
+
+/// Knobs of a benchmark run.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    pub runs: usize,
+    /// Largest N for the neighbour benchmarks.
+    pub max_points: i64,
+    pub cfg: Config,
+}
+
+/// Resets the kernel's peak-RSS counter so that the next reading is this measurement's.
+fn reset_peak() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+fn peak_rss_gb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()?;
+    Some(kb / 1024.0 / 1024.0)
+}
+
+fn time(runs: usize, mut f: impl FnMut()) -> (f64, Option<f64>) {
+    f(); // warm-up
+    reset_peak();
+    let mut times: Vec<f64> = (0..runs.max(1))
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    (times[times.len() / 2], peak_rss_gb())
+}
+
+/// Radar-like frames `B×N×4`: x ±20 m, y 1–50 m, z ±2 m, v −10–4 m/s.
+fn radar_batch(b: i64, n: i64) -> Tensor {
+    let u = Tensor::rand([b, n, 4], (Kind::Float, Device::Cpu));
+    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0])
+        + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
+}
+
+/// Forward FLOPs (multiply-adds × 2) of the matrix products of one network at batch `b`.
+pub fn forward_gflop(cfg: &Config, task: Task, b: i64) -> f64 {
+    let m = &cfg.model;
+    let (d, k) = (m.transformer_dim as f64, m.nneighbor as f64);
+    let lin = |rows: f64, i: f64, o: f64| 2.0 * rows * i * o;
+    let attention = |n: f64, kk: f64, dp: f64, deep: bool| {
+        let per_point = lin(1.0, dp, d) * 2.0 + 3.0 * lin(1.0, d, d) + lin(1.0, d, dp);
+        let per_pair =
+            lin(1.0, 3.0, d) + lin(1.0, d, d) * if deep { 2.0 } else { 1.0 } + 2.0 * lin(1.0, d, d);
+        n * per_point + n * kk * per_pair
+    };
+    let dilated = |n: f64| (2.0 * k).min(n).div_euclid(2.0).max(1.0);
+    let ball = |n: f64| k.min(n).max(1.0);
+    let n0 = cfg.num_point as f64;
+    let mut frame = lin(n0, 4.0, 32.0) + lin(n0, 32.0, 32.0) + attention(n0, ball(n0), 32.0, false);
+    for i in 0..m.nblocks {
+        let n = cfg.level_points(i + 1) as f64;
+        let c = (32 << (i + 1)) as f64;
+        frame += lin(n * k, c / 2.0 + 3.0, c) + lin(n * k, c, c);
+        let kk = if i == 0 { ball(n) } else { dilated(n) };
+        frame += attention(n, kk, c, false);
+    }
+    let top_n = cfg.level_points(m.nblocks) as f64;
+    let top_c = (32 << m.nblocks) as f64;
+    let mut total = 2.0 * frame + attention(top_n, dilated(top_n), top_c, task == Task::Mos);
+    match task {
+        Task::Eve => total += lin(1.0, top_c, 256.0) + lin(1.0, 256.0, 64.0) + lin(1.0, 64.0, 1.0),
+        Task::Mos => {
+            total += lin(top_n, top_c, 512.0) + lin(top_n, 512.0, 512.0) + lin(top_n, 512.0, top_c);
+            total += attention(top_n, dilated(top_n), top_c, false);
+            for i in 0..m.nblocks {
+                let level = m.nblocks - i - 1;
+                let n = cfg.level_points(level) as f64;
+                let (coarse, fine) = ((32 << (level + 1)) as f64, (32 << level) as f64);
+                total += lin(cfg.level_points(level + 1) as f64, coarse, fine) + lin(n, fine, fine);
+                total += attention(
+                    n,
+                    if level == 0 { ball(n) } else { dilated(n) },
+                    fine,
+                    false,
+                );
+            }
+            total += lin(n0, 32.0, 64.0) + lin(n0, 64.0, 64.0) + lin(n0, 64.0, 2.0);
+        }
+    }
+    total * b as f64 / 1e9
+}
+
+fn row(
+    name: &str,
+    (median_s, peak): (f64, Option<f64>),
+    runs: usize,
+    gflop: Option<f64>,
+) -> BenchRow {
+    BenchRow {
+        name: name.into(),
+        median_s,
+        runs,
+        peak_rss_gb: peak,
+        gflop,
+        gflops_per_s: gflop.map(|g| g / median_s),
+        samples_per_s: None,
+    }
+}
+
+fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
+    let cfg = &opts.cfg;
+    tch::manual_seed(cfg.seed);
+    let model = Model::new(task, cfg, Device::Cpu);
+    let mut opt = Adam::new(&model.vs, cfg.weight_decay);
+    let b = 4;
+    let (x1, x2) = (radar_batch(b, cfg.num_point), radar_batch(b, cfg.num_point));
+    let seg = Tensor::randint(2, [b, cfg.num_point], (Kind::Int64, Device::Cpu));
+    let speed = Tensor::rand([b, 1], (Kind::Float, Device::Cpu)) * 15.0;
+    let timing = time(opts.runs, || {
+        let out = model.forward(&x1, &x2, true, &mut Trace::off());
+        let loss = match task {
+            Task::Eve => eve_loss(&out, &speed, &x1, &seg).total,
+            Task::Mos => mos_loss(&out, &seg, None),
+        };
+        opt.zero_grad();
+        loss.backward();
+        opt.step(1e-3);
+    });
+    // Backward costs about twice the forward's products.
+    row(
+        &format!("{task} training step, batch {b}"),
+        timing,
+        opts.runs,
+        Some(3.0 * forward_gflop(cfg, task, b)),
+    )
+}
+
+fn inference(opts: &BenchOptions) -> BenchRow {
+    let cfg = &opts.cfg;
+    let eve = Model::new(Task::Eve, cfg, Device::Cpu);
+    let mos = Model::new(Task::Mos, cfg, Device::Cpu);
+    let (x1, x2) = (radar_batch(1, cfg.num_point), radar_batch(1, cfg.num_point));
+    let timing = time(opts.runs, || {
+        tch::no_grad(|| {
+            let s = eve.forward(&x1, &x2, false, &mut Trace::off());
+            let c1 = crate::compensation::compensate(&x1, &s);
+            let c2 = crate::compensation::compensate(&x2, &s);
+            let _ = mos.forward(&c1, &c2, false, &mut Trace::off());
+        })
+    });
+    let gflop = forward_gflop(cfg, Task::Eve, 1) + forward_gflop(cfg, Task::Mos, 1);
+    row(
+        "inference EVE + MOS, batch 1",
+        timing,
+        opts.runs,
+        Some(gflop),
+    )
+}
+
+fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
+    let mut rows = Vec::new();
+    let k = opts.cfg.model.nneighbor;
+    let mut n = 512;
+    while n <= opts.max_points {
+        let x = radar_batch(1, n).narrow(-1, 0, 3).contiguous();
+        for backend in [
+            NeighbourBackend::Torch,
+            NeighbourBackend::Rust,
+            NeighbourBackend::Native,
+        ] {
+            let nb = NeighbourSearch::new(backend, FpsStart::First);
+            let timing = time(opts.runs, || {
+                let _ = nb.knn(&x, &x, k);
+                let _ = nb.dilated_knn(&x, &x, k);
+                let _ = nb.ball_query(&x, &x, 2.0, k);
+                let _ = nb.fps(&x, n / 4);
+            });
+            rows.push(row(
+                &format!("neighbours {backend:?} N={n} (kNN + dilated + ball + FPS N/4)")
+                    .to_lowercase(),
+                timing,
+                opts.runs,
+                None,
+            ));
+        }
+        n *= 4;
+    }
+    rows
+}
+
+fn loader(opts: &BenchOptions) -> BenchRow {
+    let (frames, splits, meta) = generate(&SynthParams::new(Preset::Road, 400, 1));
+    let ds = Arc::new(Dataset {
+        root: "<memory>".into(),
+        meta,
+        frames: frames.into_iter().map(|f| (f.number, f)).collect(),
+        splits,
+    });
+    let pairs = eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
+    let spec = SampleSpec {
+        num_point: opts.cfg.num_point as usize,
+        augment: None,
+        compensation: None,
+    };
+    let mut samples = 0;
+    let t = Instant::now();
+    for epoch in 0..3 {
+        let plan = EpochPlan {
+            pairs: pairs.clone(),
+            batch_size: 4,
+            drop_last: true,
+            shuffle: true,
+            seed: 1,
+            epoch,
+        };
+        samples += batches(ds.clone(), spec.clone(), plan)
+            .map(|b| b.frames.len())
+            .sum::<usize>();
+    }
+    let secs = t.elapsed().as_secs_f64();
+    BenchRow {
+        name: format!("data loader, {} points per frame", opts.cfg.num_point),
+        median_s: secs / samples as f64,
+        runs: samples,
+        peak_rss_gb: None,
+        gflop: None,
+        gflops_per_s: None,
+        samples_per_s: Some(samples as f64 / secs),
+    }
+}
+
+pub fn run(opts: &BenchOptions) -> Vec<BenchRow> {
+    let mut rows = vec![
+        train_step(opts, Task::Eve),
+        train_step(opts, Task::Mos),
+        inference(opts),
+    ];
+    rows.extend(neighbours(opts));
+    rows.push(loader(opts));
+    rows
+}
+
+pub fn table(rows: &[BenchRow]) -> String {
+    let mut out = String::from("| benchmark | median | peak RSS | GFLOP | GFLOP/s | samples/s |\n|---|---|---|---|---|---|\n");
+    let opt = |v: Option<f64>, digits: usize| v.map_or("".to_string(), |x| format!("{x:.digits$}"));
+    for r in rows {
+        out.push_str(&format!(
+            "| {} | {:.4} s | {} | {} | {} | {} |\n",
+            r.name,
+            r.median_s,
+            r.peak_rss_gb
+                .map_or(String::new(), |g| format!("{g:.2} GB")),
+            opt(r.gflop, 1),
+            opt(r.gflops_per_s, 1),
+            opt(r.samples_per_s, 0)
+        ));
+    }
+    out
+}

@@ -1,0 +1,406 @@
+//! Readers on real bytes (`../shared/data/real`), the synthetic generator's physics, the
+//! sampling pipeline, and the errors for bad input.
+
+mod common;
+
+use radarmoseve::baselines::ransac_ego_velocity;
+use radarmoseve::compensation::{compensate, to_xy_plane};
+use radarmoseve::data::loader::{batches, EpochPlan};
+use radarmoseve::data::sampling::SampleSpec;
+use radarmoseve::data::synth::{generate, Preset, SynthParams};
+use radarmoseve::data::{moseve, nuscenes, pairs, tj4d, vod, Frame, LabelKind, Split};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use tch::Tensor;
+
+fn err_text<T: std::fmt::Debug>(r: anyhow::Result<T>) -> String {
+    format!("{:#}", r.expect_err("should fail"))
+}
+
+fn xy_plane_points(f: &Frame) -> Vec<[f32; 4]> {
+    let x = Tensor::from_slice(&f.points.iter().flatten().copied().collect::<Vec<f32>>())
+        .view([1, -1, 4]);
+    let flat = Vec::<f32>::try_from(to_xy_plane(&x).flatten(0, -1)).unwrap();
+    flat.chunks_exact(4)
+        .map(|c| [c[0], c[1], c[2], c[3]])
+        .collect()
+}
+
+#[test]
+fn vod_frames_give_the_speed_their_own_compensation_implies() {
+    let Some(real) = common::shared_dir("data/real") else {
+        return;
+    };
+    let frames = vod::read(&real.join("vod_example"), &vod::VodOptions::default()).unwrap();
+    assert_eq!(
+        frames.iter().map(|f| f.frame.number).collect::<Vec<_>>(),
+        vec![549, 1047, 1201]
+    );
+    let raw = std::fs::read(real.join("vod_example/radar/training/velodyne/00549.bin")).unwrap();
+    let first: Vec<f32> = raw[..28]
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect();
+    for f in &frames {
+        // The relation v_r − v_r_comp = −v_ego · û holds to the millimetre per second.
+        assert!(
+            f.fit_residual < 0.01,
+            "frame {}: median residual {}",
+            f.frame.number,
+            f.fit_residual
+        );
+        assert_eq!(f.frame.ego_speed, Some(f.ego_velocity[0] as f32));
+        assert!(
+            f.ego_velocity[0] > 1.0 && f.ego_velocity[0] < 4.0,
+            "{:?}",
+            f.ego_velocity
+        );
+        assert_eq!(f.labels, LabelKind::Pseudo);
+        let labels = f.frame.labels.as_ref().unwrap();
+        assert!(labels.contains(&0) && labels.len() == f.frame.points.len());
+        // RANSAC on the raw Doppler agrees with the speed the compensation implies.
+        let fit = ransac_ego_velocity(&xy_plane_points(&f.frame), 0.2, 300, 1).unwrap();
+        let e = (fit.forward_speed() - f.ego_velocity[0]).abs();
+        assert!(
+            e < 0.1,
+            "frame {}: RANSAC {} vs implied {}",
+            f.frame.number,
+            fit.forward_speed(),
+            f.ego_velocity[0]
+        );
+    }
+    // Axes: VoD x forward, y left → x right, y forward.
+    let p = frames[0].frame.points[0];
+    assert_eq!(
+        (p[0], p[1], p[2], p[3]),
+        (-first[1], first[0], first[2], first[4])
+    );
+}
+
+#[test]
+fn tj4d_frames_read_and_ransac_speed_is_consistent() {
+    let Some(real) = common::shared_dir("data/real") else {
+        return;
+    };
+    let frames = tj4d::read(&real.join("tj4d_sample")).unwrap();
+    assert_eq!(frames.len(), 41);
+    assert_eq!((frames[0].number, frames[40].number), (70070, 70110));
+    let speeds: Vec<f64> = frames
+        .iter()
+        .map(|f| {
+            assert!(
+                (2000..4000).contains(&f.points.len())
+                    && f.labels.is_none()
+                    && f.ego_speed.is_none()
+            );
+            ransac_ego_velocity(&xy_plane_points(f), 0.25, 300, 7)
+                .unwrap()
+                .forward_speed()
+        })
+        .collect();
+    for w in speeds.windows(2) {
+        assert!(
+            (w[1] - w[0]).abs() < 0.5,
+            "RANSAC speed jumps between consecutive frames: {speeds:?}"
+        );
+    }
+    assert!(
+        speeds.iter().all(|s| *s > 0.5),
+        "the car drives forward: {speeds:?}"
+    );
+}
+
+#[test]
+fn nuscenes_sweeps_read_points_records_and_imply_ego_velocity() {
+    let Some(real) = common::shared_dir("data/real") else {
+        return;
+    };
+    let sweeps = nuscenes::read(&real.join("nuscenes_radar")).unwrap();
+    assert_eq!(sweeps.len(), 2);
+    for s in &sweeps {
+        assert_eq!(
+            s.frame.points.len(),
+            125,
+            "{}: POINTS records only, no padding",
+            s.file
+        );
+        assert!(s
+            .frame
+            .points
+            .iter()
+            .all(|p| p[2] == 0.0 && p.iter().all(|v| v.is_finite())));
+        assert!(s.ego_velocity.is_some());
+    }
+    let bad = common::tmpdir("pcd").join("bad.pcd");
+    std::fs::write(&bad, b"# .PCD v0.7\nFIELDS x y\nSIZE 4 4\n").unwrap();
+    assert!(err_text(nuscenes::read_sweep(&bad, 0)).contains("unreadable PCD header"));
+}
+
+#[test]
+fn synthetic_sequences_are_deterministic_and_physical() {
+    let params = SynthParams::new(Preset::Road, 300, 11);
+    let (frames, splits, meta) = generate(&params);
+    let dir = common::tmpdir("synth");
+    moseve::write(&dir.join("a"), &frames, &splits, &meta).unwrap();
+    let (f2, s2, m2) = generate(&params);
+    moseve::write(&dir.join("b"), &f2, &s2, &m2).unwrap();
+    for name in [
+        "points/000123.xyz",
+        "speed/000123.txt",
+        "train.txt",
+        "test.txt",
+        "meta.yaml",
+    ] {
+        assert_eq!(
+            std::fs::read(dir.join("a").join(name)).unwrap(),
+            std::fs::read(dir.join("b").join(name)).unwrap(),
+            "{name}"
+        );
+    }
+    assert!(
+        moseve::write(&dir.join("a"), &frames, &splits, &meta).is_err(),
+        "never overwrites"
+    );
+
+    // Splits are disjoint contiguous blocks covering every frame.
+    let mut all: Vec<u32> = splits.values().flatten().copied().collect();
+    all.sort();
+    assert_eq!(all, (0..300).collect::<Vec<_>>());
+    assert!(Split::ALL.iter().all(|s| !splits[s].is_empty()));
+
+    // Compensated with the true speed, static points sit near 0 and moving ones do not.
+    let (mut stat, mut mov) = (Vec::new(), Vec::new());
+    for f in &frames {
+        assert!(
+            (params.min_points..=params.max_points).contains(&f.points.len()),
+            "{} points",
+            f.points.len()
+        );
+        let speed = f.ego_speed.unwrap();
+        assert!((0.0..=15.0).contains(&speed));
+        let x = Tensor::from_slice(&f.points.iter().flatten().copied().collect::<Vec<f32>>())
+            .view([1, -1, 4]);
+        let v = Vec::<f32>::try_from(
+            compensate(&to_xy_plane(&x), &Tensor::from_slice(&[speed]))
+                .select(-1, 3)
+                .flatten(0, -1),
+        )
+        .unwrap();
+        for (vi, l) in v.iter().zip(f.labels.as_ref().unwrap()) {
+            if *l == 1 {
+                mov.push(vi.abs())
+            } else {
+                stat.push(vi.abs())
+            }
+        }
+    }
+    let median = |v: &mut Vec<f32>| {
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    let (ms, mm) = (median(&mut stat), median(&mut mov));
+    assert!(ms < 0.2, "static median |v'| {ms}");
+    assert!(mm > 1.0, "moving median |v'| {mm}");
+    let speeds: Vec<f32> = frames.iter().map(|f| f.ego_speed.unwrap()).collect();
+    assert!(
+        speeds.iter().any(|s| *s < 0.1) && speeds.iter().any(|s| *s > 8.0),
+        "stops and fast driving"
+    );
+
+    let (wf, _, _) = generate(&SynthParams::new(Preset::Water, 100, 3));
+    assert!(wf.iter().all(|f| !f.points.is_empty()));
+}
+
+fn write_layout(
+    dir: &Path,
+    frames: &[(&str, &str)],
+    speed: &[(&str, &str)],
+    splits: &[(&str, &str)],
+) -> PathBuf {
+    std::fs::create_dir_all(dir.join("points")).unwrap();
+    std::fs::create_dir_all(dir.join("speed")).unwrap();
+    for (name, text) in frames {
+        std::fs::write(dir.join("points").join(name), text).unwrap();
+    }
+    for (name, text) in speed {
+        std::fs::write(dir.join("speed").join(name), text).unwrap();
+    }
+    for s in ["train", "val", "test"] {
+        let text = splits.iter().find(|(n, _)| *n == s).map_or("", |(_, t)| t);
+        std::fs::write(dir.join(format!("{s}.txt")), text).unwrap();
+    }
+    dir.to_path_buf()
+}
+
+#[test]
+fn bad_input_names_the_file_line_and_problem() {
+    let base = common::tmpdir("bad");
+    let good = "1 10 0 -2 0\n2 12 0 -3 252\n";
+    let case = |name: &str, pts: &str, speed: bool, split: &str| {
+        let frames = [("000001.xyz", good), ("000002.xyz", pts)];
+        let sp: &[(&str, &str)] = if speed {
+            &[("000001.txt", "3.0\n"), ("000002.txt", "3.0 0 0\n")]
+        } else {
+            &[("000001.txt", "3.0\n")]
+        };
+        err_text(moseve::read(&write_layout(
+            &base.join(name),
+            &frames,
+            sp,
+            &[("train", split)],
+        )))
+    };
+    let both = "000001.xyz\n000002.xyz\n";
+    let e = case("malformed", "1 10 0 -2 0\n1 x 0 -2 0\n", true, both);
+    assert!(
+        e.contains("000002.xyz:2") && e.contains("`x` is not a number"),
+        "{e}"
+    );
+    let e = case("columns", "1 10 0 -2\n", true, both);
+    assert!(
+        e.contains("000002.xyz:1") && e.contains("4 columns, expected 5"),
+        "{e}"
+    );
+    let e = case("nan", "1 10 0 NaN 0\n", true, both);
+    assert!(e.contains("000002.xyz:1") && e.contains("finite"), "{e}");
+    let e = case("label", "1 10 0 -2 7\n", true, both);
+    assert!(e.contains("label `7`"), "{e}");
+    let e = case("speed", good, false, both);
+    assert!(
+        e.contains("missing speed file") && e.contains("000002.txt"),
+        "{e}"
+    );
+    let e = case("split", good, true, "000001.xyz\n000009.xyz\n");
+    assert!(e.contains("train.txt:2") && e.contains("000009.xyz"), "{e}");
+    let e = err_text(moseve::read(&base.join("nowhere")));
+    assert!(e.contains("no such dataset folder"), "{e}");
+
+    // An empty frame is a documented filter: counted, not an error.
+    let dir = write_layout(
+        &base.join("empty"),
+        &[
+            ("000000.xyz", good),
+            ("000010.xyz", ""),
+            ("000020.xyz", good),
+        ],
+        &[
+            ("000000.txt", "1"),
+            ("000010.txt", "1"),
+            ("000020.txt", "1"),
+        ],
+        &[("train", "000000.xyz\n000010.xyz\n000020.xyz\n")],
+    );
+    let ds = moseve::read(&dir).unwrap();
+    let p = pairs::eve_pairs(&ds, Split::Train, 10, 0, true);
+    assert_eq!(p.pairs.len(), 0);
+    assert_eq!(p.dropped.get(pairs::FEW_STATIC), Some(&2));
+    assert_eq!(p.dropped.get(pairs::NO_PREVIOUS), Some(&1));
+
+    let bin = base.join("short.bin");
+    std::fs::write(&bin, [0u8; 30]).unwrap();
+    assert!(err_text(tj4d::read_frame(&bin)).contains("not a whole number of 8-column"));
+}
+
+#[test]
+fn points_at_the_origin_give_no_nan() {
+    let x = Tensor::from_slice(&[
+        0f32, 0.0, 0.0, -1.0, 0.0, 0.0, 2.0, 1.5, 3.0, 4.0, 0.0, -2.0,
+    ])
+    .view([1, 3, 4]);
+    let y = compensate(&to_xy_plane(&x), &Tensor::from_slice(&[5f32]));
+    assert!(y.isfinite().all().int64_value(&[]) == 1, "{y}");
+    let loss = radarmoseve::loss::eve_loss(
+        &Tensor::from_slice(&[1f32]).view([1, 1]),
+        &Tensor::from_slice(&[1f32]).view([1, 1]),
+        &x,
+        &Tensor::zeros([1, 3], (tch::Kind::Int64, tch::Device::Cpu)),
+    );
+    assert!(loss.total.double_value(&[]).is_finite());
+}
+
+#[test]
+fn convert_writes_a_new_layout_and_never_into_the_source() {
+    let Some(real) = common::shared_dir("data/real") else {
+        return;
+    };
+    let out = common::tmpdir("convert");
+    let opts = vod::VodOptions::default();
+    let inside = real.join("vod_example/converted");
+    let e = err_text(radarmoseve::data::convert::convert(
+        radarmoseve::cli::SourceFormat::Vod,
+        &real.join("vod_example"),
+        &inside,
+        Split::Test,
+        &opts,
+    ));
+    assert!(
+        e.contains("never writes into the source") && !inside.exists(),
+        "{e}"
+    );
+    for (fmt, src, n) in [
+        (radarmoseve::cli::SourceFormat::Vod, "vod_example", 3),
+        (radarmoseve::cli::SourceFormat::Tj4d, "tj4d_sample", 41),
+        (
+            radarmoseve::cli::SourceFormat::Nuscenes,
+            "nuscenes_radar",
+            2,
+        ),
+    ] {
+        let dst = out.join(src);
+        assert_eq!(
+            radarmoseve::data::convert::convert(fmt, &real.join(src), &dst, Split::Test, &opts)
+                .unwrap(),
+            n
+        );
+        let ds = moseve::read(&dst).unwrap();
+        assert_eq!(ds.split(Split::Test).len(), n);
+        let stats = radarmoseve::data::stats::report(&ds, 10, 5);
+        assert!(stats.contains(&format!("frames: {n}")), "{stats}");
+    }
+    assert_eq!(
+        moseve::read(&out.join("vod_example")).unwrap().meta.labels,
+        LabelKind::Pseudo
+    );
+    assert_eq!(
+        moseve::read(&out.join("tj4d_sample")).unwrap().meta.labels,
+        LabelKind::None
+    );
+}
+
+#[test]
+fn loader_is_deterministic_resamples_and_augments() {
+    let (frames, splits, meta) = generate(&SynthParams::new(Preset::Road, 200, 4));
+    let dir = common::tmpdir("loader").join("ds");
+    moseve::write(&dir, &frames, &splits, &meta).unwrap();
+    let ds = Arc::new(moseve::read(&dir).unwrap());
+    let p = pairs::eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
+    let plan = |epoch| EpochPlan {
+        pairs: p.clone(),
+        batch_size: 4,
+        drop_last: true,
+        shuffle: true,
+        seed: 3108,
+        epoch,
+    };
+    let spec = SampleSpec {
+        num_point: 1024,
+        augment: None,
+        compensation: None,
+    };
+    let a: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
+    let b: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
+    let c: Vec<_> = batches(ds.clone(), spec.clone(), plan(1)).take(2).collect();
+    assert_eq!(
+        batches(ds.clone(), spec.clone(), plan(0)).len(),
+        p.len() / 4
+    );
+    assert!(a[0].x1.equal(&b[0].x1) && a[1].x2.equal(&b[1].x2) && a[0].frames == b[0].frames);
+    assert!(a[0].frames != c[0].frames, "another epoch shuffles anew");
+    // 1024 samples of a frame with fewer points: drawn with replacement.
+    assert_eq!(a[0].x1.size(), vec![4, 1024, 4]);
+    let (t, _) = a[0].frames[0];
+    assert!(ds.frames[&t].points.len() < 1024);
+    // Speed ground truth comes with the batch.
+    let s = Vec::<f32>::try_from(a[0].speed.flatten(0, -1)).unwrap();
+    assert_eq!(s[0], ds.frames[&t].ego_speed.unwrap());
+}

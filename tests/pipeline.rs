@@ -1,0 +1,272 @@
+//! CI smoke training: the whole pipeline (train-eve, compensate, train-mos, evaluate) on a
+//! tiny synthetic dataset with a tiny model, through the real binary.
+
+mod common;
+
+use protobuf::Message;
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+const EVE_EPOCHS: usize = 4;
+const MOS_EPOCHS: usize = 3;
+
+fn dataset(dir: &Path) -> PathBuf {
+    let data = dir.join("data");
+    let out = Command::new(common::bin())
+        .args(["synth", "--frames", "400", "--seed", "9", "--out"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    data
+}
+
+fn args(data: &Path, out: &Path) -> Vec<String> {
+    vec![
+        "--config".into(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml").into(),
+        format!("data_path={}", data.display()),
+        format!("train.out_dir={}", out.display()),
+        format!("eve.epoch={EVE_EPOCHS}"),
+        format!("mos.epoch={MOS_EPOCHS}"),
+        "step_size=2".into(),
+    ]
+}
+
+fn run(cmd: &str, args: &[String]) -> String {
+    let out = Command::new(common::bin())
+        .arg(cmd)
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{cmd} failed:\n{text}");
+    text
+}
+
+fn metrics(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// Scalars of every TensorBoard event file under `dir`: tag → values by step.
+fn tensorboard_scalars(dir: &Path) -> BTreeMap<String, Vec<(i64, f32)>> {
+    let mut out: BTreeMap<String, Vec<(i64, f32)>> = BTreeMap::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let bytes = std::fs::read(entry.unwrap().path()).unwrap();
+        let mut pos = 0;
+        // TFRecord: u64 length, u32 crc, payload, u32 crc.
+        while pos + 12 <= bytes.len() {
+            let len = u64::from_le_bytes(bytes[pos..pos + 8].try_into().unwrap()) as usize;
+            let payload = &bytes[pos + 12..pos + 12 + len];
+            pos += 12 + len + 4;
+            let event = tensorboard_proto::event::Event::parse_from_bytes(payload).unwrap();
+            if event.has_summary() {
+                for v in event.get_summary().get_value() {
+                    out.entry(v.get_tag().to_string())
+                        .or_default()
+                        .push((event.get_step(), v.get_simple_value()));
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn smoke_pipeline_trains_logs_and_evaluates() {
+    let dir = common::tmpdir("smoke");
+    let data = dataset(&dir);
+    let a = args(&data, &dir.join("runs"));
+    let log = run("pipeline", &a);
+    let run_dir = dir.join("runs/tiny");
+    for f in [
+        "config.yaml",
+        "eve/best.safetensors",
+        "eve/last.safetensors",
+        "eve/optimizer.safetensors",
+        "mos/best.safetensors",
+        "mos/last.safetensors",
+        "velocity_pred/predictions.csv",
+        "metrics.jsonl",
+        "results.json",
+        "results.md",
+    ] {
+        assert!(run_dir.join(f).exists(), "missing {f}\n{log}");
+    }
+    assert!(
+        std::fs::read_dir(run_dir.join("velocity_pred"))
+            .unwrap()
+            .count()
+            > 50
+    );
+    assert!(
+        log.contains("| RANSAC (Kellner 2013) |") && log.contains("| RadarMOSEVE (learned) |"),
+        "{log}"
+    );
+
+    // One metrics line per epoch per stage, every loss finite, and the losses fall.
+    let m = metrics(&run_dir);
+    let stage = |s: &str| m.iter().filter(|r| r["stage"] == s).collect::<Vec<_>>();
+    let (eve, mos) = (stage("eve"), stage("mos"));
+    assert_eq!((eve.len(), mos.len()), (EVE_EPOCHS, MOS_EPOCHS));
+    for (rows, name) in [(&eve, "eve"), (&mos, "mos")] {
+        let losses: Vec<f64> = rows
+            .iter()
+            .map(|r| r["train_loss"].as_f64().unwrap())
+            .collect();
+        assert!(losses.iter().all(|l| l.is_finite()), "{name}: {losses:?}");
+        assert!(
+            losses.last().unwrap() < losses.first().unwrap(),
+            "{name}: loss does not fall: {losses:?}"
+        );
+        for (i, r) in rows.iter().enumerate() {
+            assert_eq!(r["epoch"].as_i64(), Some(i as i64));
+            for key in ["lr", "bn_momentum", "epoch_time_s"] {
+                assert!(r[key].is_number(), "{name} epoch {i} lacks {key}");
+            }
+        }
+    }
+    assert!(eve[0]["val_mae"].is_number() && mos[0]["val_miou"].is_number());
+
+    // TensorBoard holds the same scalars, one per epoch.
+    let tb = tensorboard_scalars(&run_dir.join("tb"));
+    for tag in [
+        "eve/train_loss",
+        "eve/val_mae",
+        "eve/lr",
+        "mos/train_loss",
+        "mos/val_miou",
+        "mos/bn_momentum",
+    ] {
+        let values = tb
+            .get(tag)
+            .unwrap_or_else(|| panic!("no {tag} in {:?}", tb.keys()));
+        let want = if tag.starts_with("eve") {
+            EVE_EPOCHS
+        } else {
+            MOS_EPOCHS
+        };
+        assert_eq!(values.len(), want, "{tag}");
+    }
+    let first_loss = eve[0]["train_loss"].as_f64().unwrap() as f32;
+    assert!((tb["eve/train_loss"][0].1 - first_loss).abs() < 1e-4);
+
+    // A second run finds every stage done and skips it.
+    let again = run("pipeline", &a);
+    assert!(
+        again.contains("eve: finished earlier")
+            && again.contains("compensate:")
+            && again.contains("skipping"),
+        "{again}"
+    );
+    // A changed config on the same run folder is refused rather than mixed in.
+    let mut changed = a.clone();
+    changed.push("learning_rate=0.01".into());
+    let out = Command::new(common::bin())
+        .arg("train-eve")
+        .args(&changed)
+        .output()
+        .unwrap();
+    assert!(
+        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("different config")
+    );
+}
+
+#[test]
+fn interrupted_and_resumed_training_equals_an_uninterrupted_run() {
+    let dir = common::tmpdir("resume");
+    let data = dataset(&dir);
+    let whole = args(&data, &dir.join("whole"));
+    run("train-eve", &whole);
+
+    // Ctrl-C during the second epoch, then --resume.
+    let cut = args(&data, &dir.join("cut"));
+    let mut child = Command::new(common::bin())
+        .arg("train-eve")
+        .args(&cut)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut sent = false;
+    // Read to the end: the trainer keeps printing until it stops.
+    for line in stdout.lines() {
+        let line = line.unwrap();
+        // The summary line of the first epoch, not its progress lines.
+        if !sent && line.starts_with("eve epoch 1/") && line.contains(": loss") {
+            Command::new("kill")
+                .args(["-INT", &child.id().to_string()])
+                .status()
+                .unwrap();
+            sent = true;
+        }
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the run was not interrupted");
+    assert!(
+        stderr.contains("resume with:") && stderr.contains("--resume"),
+        "{stderr}"
+    );
+    let done = metrics(&dir.join("cut/tiny")).len();
+    assert!(
+        (1..EVE_EPOCHS).contains(&done),
+        "{done} epochs before the interrupt"
+    );
+
+    let mut resume = cut.clone();
+    resume.push("--resume".into());
+    let log = run("train-eve", &resume);
+    assert!(
+        log.contains(&format!("resuming after epoch {done}")),
+        "{log}"
+    );
+
+    let load = |p: PathBuf| common::read(&p);
+    for file in [
+        "last.safetensors",
+        "best.safetensors",
+        "optimizer.safetensors",
+    ] {
+        let (a, b) = (
+            load(dir.join("whole/tiny/eve").join(file)),
+            load(dir.join("cut/tiny/eve").join(file)),
+        );
+        assert_eq!(a.len(), b.len());
+        for (k, t) in &a {
+            assert!(
+                t.equal(&b[k]),
+                "{file}: {k} differs between the resumed and the uninterrupted run"
+            );
+        }
+    }
+    let strip = |rows: Vec<serde_json::Value>| -> Vec<serde_json::Value> {
+        rows.into_iter()
+            .map(|mut r| {
+                let o = r.as_object_mut().unwrap();
+                o.remove("epoch_time_s");
+                o.remove("train_samples_per_s");
+                r
+            })
+            .collect()
+    };
+    assert_eq!(
+        strip(metrics(&dir.join("whole/tiny"))),
+        strip(metrics(&dir.join("cut/tiny")))
+    );
+}
