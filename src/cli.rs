@@ -106,6 +106,17 @@ enum Command {
         #[command(flatten)]
         flags: StageFlags,
     },
+    /// Export a run's best models to TorchScript: eve.pt, mos.pt and moseve.pt.
+    Export {
+        #[arg(long)]
+        run: PathBuf,
+        /// Where to write them (default: <run>/export).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace existing files.
+        #[arg(long)]
+        force: bool,
+    },
     /// Time training steps, inference, neighbour backends and the loader (default model size).
     Bench {
         /// Print JSON instead of the table.
@@ -252,6 +263,12 @@ fn dispatch(command: Command) -> Result<()> {
                 t0.elapsed().as_secs_f64(),
                 s.run.root.display()
             );
+            Ok(())
+        }
+        Command::Export { run, out, force } => {
+            for p in crate::export::export(&run, out.as_deref(), force)? {
+                println!("wrote {}", p.display());
+            }
             Ok(())
         }
         Command::Bench {

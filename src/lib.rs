@@ -9,6 +9,7 @@ pub mod config;
 pub mod data;
 pub mod device;
 pub mod evaluate;
+pub mod export;
 pub mod fsutil;
 pub mod loss;
 pub mod metrics;

@@ -115,22 +115,14 @@ impl NeighbourSearch {
     }
 }
 
-/// Gathers `t` (`B×M×C`) at `idx` (`B×S` or `B×S×K`): `B×S[×K]×C`. Differentiable in `t`.
+/// Gathers `t` (`B×M×C`) at `idx` (`B×S` or `B×S×K`): `B×S[×K]×C`. Differentiable in `t`,
+/// and built from device-agnostic ops so that traced graphs run on any device.
 pub fn gather(t: &Tensor, idx: &Tensor) -> Tensor {
-    let (b, m, c) = t.size3().expect("gather expects B×M×C");
-    let offsets = (Tensor::arange(b, (Kind::Int64, idx.device())) * m).view(
-        [b].iter()
-            .copied()
-            .chain(std::iter::repeat_n(1, idx.dim() - 1))
-            .collect::<Vec<_>>()
-            .as_slice(),
-    );
-    let flat = (idx + offsets).flatten(0, -1);
+    let (b, _, c) = t.size3().expect("gather expects B×M×C");
+    let flat = idx.reshape([b, -1, 1]).expand([b, -1, c], false);
     let mut shape = idx.size();
     shape.push(c);
-    t.reshape([b * m, c])
-        .index_select(0, &flat)
-        .view(shape.as_slice())
+    t.gather(1, &flat, false).view(shape.as_slice())
 }
 
 /// Squared distances `B×Q×M` in the shared rounding order.

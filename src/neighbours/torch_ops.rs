@@ -1,5 +1,7 @@
 //! The `torch` backend: only libtorch ops, so it runs on any device and traces into
-//! TorchScript.
+//! TorchScript. Index ranges and fill values derive from the inputs (`ones_like`, …) rather
+//! than from tensors created on a named device, so that a graph traced on the CPU also
+//! runs on CUDA.
 
 use super::Columns;
 use tch::{Kind, Tensor};
@@ -20,10 +22,11 @@ pub fn sorted_columns(q: &Tensor, p: &Tensor, cols: Columns) -> Tensor {
 pub fn ball_query(q: &Tensor, p: &Tensor, r2: f32, k: i64) -> Tensor {
     let (b, nq, _) = q.size3().unwrap();
     let m = p.size()[1];
-    let outside = square_distance(q, p).gt(r2 as f64);
-    let candidates = Tensor::arange(m, (Kind::Int64, q.device()))
-        .expand([b, nq, m], false)
-        .masked_fill(&outside, m);
+    let d = square_distance(q, p);
+    let outside = d.gt(r2 as f64);
+    // 0, 1, …, m − 1 along the last axis.
+    let candidates = d.ones_like().to_kind(Kind::Int64).cumsum(-1, Kind::Int64) - 1;
+    let candidates = candidates.masked_fill(&outside, m);
     // Indices are unique below m, so the sort order needs no tie rule.
     let (sorted, _) = candidates.sort(-1, false);
     let kept = sorted.narrow(-1, 0, k.min(m));
@@ -42,9 +45,14 @@ pub fn ball_query(q: &Tensor, p: &Tensor, r2: f32, k: i64) -> Tensor {
 }
 
 pub fn fps(xyz: &Tensor, s: i64, starts: &[i64]) -> Tensor {
-    let (b, n, _) = xyz.size3().unwrap();
-    let mut dist = Tensor::full([b, n], 1e10, (Kind::Float, xyz.device()));
-    let mut far = Tensor::from_slice(starts).to_device(xyz.device());
+    let (b, _, _) = xyz.size3().unwrap();
+    let first_coord = xyz.select(-1, 0);
+    let mut dist = first_coord.ones_like() * 1e10;
+    let mut far = if starts.iter().all(|&i| i == 0) {
+        first_coord.select(-1, 0).zeros_like().to_kind(Kind::Int64)
+    } else {
+        Tensor::from_slice(starts).to_device(xyz.device())
+    };
     let mut picks = Vec::with_capacity(s as usize);
     for _ in 0..s {
         let centre = xyz.gather(1, &far.view([b, 1, 1]).expand([b, 1, 3], false), false);

@@ -1,0 +1,175 @@
+//! TorchScript export of a run's best models, traced through libtorch: `eve.pt`, `mos.pt`
+//! and the deployable `moseve.pt` (three raw frames → ego speed and per-point logits).
+//!
+//! The traced graphs use the `torch` neighbour backend and FPS from the first point, so
+//! they are self-contained and deterministic. Tracing fixes the shapes: every input is
+//! `1×N×4` with N = `num_point` of the run.
+
+use crate::compensation::{compensate, to_xy_plane};
+use crate::config::Config;
+use crate::config::{FpsStart, NeighbourBackend};
+use crate::fsutil::replace_atomic;
+use crate::model::{Model, Task, Trace};
+use crate::train::run::RunDir;
+use crate::weights;
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use tch::{CModule, Device, Kind, Tensor};
+
+/// The deployable model: EVE on (t, t−a) and (t−a, t−2a), compensation of both frames
+/// with their own speed, then MOS. Inputs are raw frames (radial velocity as measured).
+pub struct Deployable {
+    pub eve: Model,
+    pub mos: Model,
+}
+
+impl Deployable {
+    /// Loads the run's best models, set up for export: torch neighbour ops, FPS from the
+    /// first point.
+    pub fn from_run(cfg: &Config, run: &RunDir) -> Result<Deployable> {
+        let load = |task: Task| -> Result<Model> {
+            let mut m = Model::new(task, cfg, Device::Cpu);
+            m.shared.nb.backend = NeighbourBackend::Torch;
+            m.shared.nb.fps_start = FpsStart::First;
+            let best = run.best(task);
+            if !best.exists() {
+                bail!("{}: no {task} model in this run", best.display());
+            }
+            weights::load(&m.vs, &best)?;
+            // Weights become constants of the traced graph, which must not require grad.
+            m.vs.freeze();
+            Ok(m)
+        };
+        Ok(Deployable {
+            eve: load(Task::Eve)?,
+            mos: load(Task::Mos)?,
+        })
+    }
+
+    /// Ego speed (`B×1`) of the current frame from the network inputs (v in the XY plane).
+    pub fn eve(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
+        self.eve.forward(x1, x2, false, &mut Trace::off())
+    }
+
+    /// Logits (`B×N×2`) from compensated frames.
+    pub fn mos(&self, c1: &Tensor, c2: &Tensor) -> Tensor {
+        self.mos.forward(c1, c2, false, &mut Trace::off())
+    }
+
+    /// (P_t, P_{t−a}, P_{t−2a}) raw → (ego speed of t `B×1`, logits of t `B×N×2`).
+    pub fn forward(&self, p0: &Tensor, p1: &Tensor, p2: &Tensor) -> (Tensor, Tensor) {
+        let (x0, x1, x2) = (to_xy_plane(p0), to_xy_plane(p1), to_xy_plane(p2));
+        let s0 = self.eve(&x0, &x1);
+        let s1 = self.eve(&x1, &x2);
+        let logits = self.mos(&compensate(&x0, &s0), &compensate(&x1, &s1));
+        (s0, logits)
+    }
+}
+
+fn example(n: i64, seed: i64) -> Tensor {
+    tch::manual_seed(seed);
+    let u = Tensor::rand([1, n, 4], (Kind::Float, Device::Cpu));
+    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0])
+        + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
+}
+
+fn trace_to(
+    path: &Path,
+    name: &str,
+    inputs: &[Tensor],
+    f: &mut dyn FnMut(&[Tensor]) -> Vec<Tensor>,
+) -> Result<()> {
+    let module = tch::no_grad(|| {
+        CModule::create_by_tracing(name, "forward", inputs, &mut |x: &[Tensor]| f(x))
+    })
+    .with_context(|| format!("tracing {name}"))?;
+    replace_atomic(path, |tmp| {
+        module
+            .save(tmp)
+            .with_context(|| format!("cannot write {}", tmp.display()))
+    })
+}
+
+/// Writes `eve.pt`, `mos.pt` and `moseve.pt` into `out` (default: `<run>/export`).
+/// Existing files are replaced only with `force`.
+pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
+    let run = RunDir {
+        root: run_dir.to_path_buf(),
+    };
+    let cfg = Config::load(Some(&run.config_path()), &[])
+        .with_context(|| format!("{}: not a run folder", run_dir.display()))?;
+    let out = out.map_or_else(|| run.root.join("export"), Path::to_path_buf);
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let d = Deployable::from_run(&cfg, &run)?;
+    let n = cfg.num_point;
+    let ex: Vec<Tensor> = (0..3).map(|i| example(n, 100 + i)).collect();
+    let xy: Vec<Tensor> = ex.iter().map(to_xy_plane).collect();
+    let paths = [
+        out.join("eve.pt"),
+        out.join("mos.pt"),
+        out.join("moseve.pt"),
+    ];
+    if let Some(p) = paths.iter().find(|p| p.exists() && !force) {
+        bail!("{} exists; pass --force to replace it", p.display());
+    }
+    trace_to(&paths[0], "eve", &xy[..2], &mut |x| {
+        vec![d.eve(&x[0], &x[1])]
+    })?;
+    trace_to(&paths[1], "mos", &xy[..2], &mut |x| {
+        vec![d.mos(&x[0], &x[1])]
+    })?;
+    // A traced method returns one tensor, so the whole is traced with speed and logits
+    // packed side by side and wrapped by TorchScript into the (speed, logits) pair.
+    let packed = crate::fsutil::temp_path(&out.join("moseve-packed.pt"));
+    trace_to(&packed, "moseve", &ex, &mut |x| {
+        let (speed, logits) = d.forward(&x[0], &x[1], &x[2]);
+        let (b, n, _) = logits.size3().unwrap();
+        vec![Tensor::cat(
+            &[logits, speed.unsqueeze(1).expand([b, n, 1], false)],
+            -1,
+        )]
+    })?;
+    let wrapped = replace_atomic(&paths[2], |tmp| wrap_pair(&packed, tmp));
+    let _ = std::fs::remove_file(&packed);
+    wrapped?;
+    Ok(paths.to_vec())
+}
+
+const WRAP_PAIR: &str = r#"
+import sys, torch
+from typing import Tuple
+
+class MosEve(torch.nn.Module):
+    """(P_t, P_t-a, P_t-2a) raw frames 1xNx4 -> (ego speed of t 1x1, logits of t 1xNx2)."""
+    def __init__(self, packed):
+        super().__init__()
+        self.packed = packed
+
+    def forward(self, p0: torch.Tensor, p1: torch.Tensor, p2: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        out = self.packed(p0, p1, p2)
+        return out[:, 0, 2:3], out[:, :, 0:2]
+
+torch.jit.script(MosEve(torch.jit.load(sys.argv[1]))).save(sys.argv[2])
+"#;
+
+fn wrap_pair(packed: &Path, dst: &Path) -> Result<()> {
+    let python = weights::python();
+    // TorchScript compiles from source files, not from `python -c`.
+    let script = crate::fsutil::temp_path(&packed.with_extension("py"));
+    std::fs::write(&script, WRAP_PAIR)?;
+    let out = std::process::Command::new(&python)
+        .arg(&script)
+        .arg(packed)
+        .arg(dst)
+        .output();
+    let _ = std::fs::remove_file(&script);
+    let out =
+        out.with_context(|| format!("cannot run {} to assemble moseve.pt", python.display()))?;
+    if !out.status.success() {
+        bail!(
+            "assembling moseve.pt failed: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    Ok(())
+}
