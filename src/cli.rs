@@ -117,6 +117,21 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// Ego speed and a moving probability for every point of every frame of a sequence.
+    Infer {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, value_enum, default_value = "moseve")]
+        format: SourceFormat,
+        /// A new folder for frames/*.txt and summary.csv.
+        #[arg(long)]
+        out: PathBuf,
+        /// Predictions per point (each a different resampling).
+        #[arg(long, default_value_t = 3)]
+        votes: usize,
+    },
     /// Time training steps, inference, neighbour backends and the loader (default model size).
     Bench {
         /// Print JSON instead of the table.
@@ -269,6 +284,24 @@ fn dispatch(command: Command) -> Result<()> {
             for p in crate::export::export(&run, out.as_deref(), force)? {
                 println!("wrote {}", p.display());
             }
+            Ok(())
+        }
+        Command::Infer {
+            run,
+            data,
+            format,
+            out,
+            votes,
+        } => {
+            let s = crate::infer::infer(&run, &data, format, &out, votes)?;
+            println!(
+                "infer: {} frames, {} predicted, {} without enough history (the first frames), {:.2} frames/s; wrote {}",
+                s.frames,
+                s.predicted,
+                s.without_history,
+                s.frames_per_s,
+                out.display()
+            );
             Ok(())
         }
         Command::Bench {

@@ -24,12 +24,17 @@ pub struct Deployable {
 }
 
 impl Deployable {
-    /// Loads the run's best models, set up for export: torch neighbour ops, FPS from the
-    /// first point.
-    pub fn from_run(cfg: &Config, run: &RunDir) -> Result<Deployable> {
+    /// Loads the run's best models with FPS from the first point, so that results repeat.
+    /// Export uses the `torch` backend on the CPU; inference any backend and device.
+    pub fn from_run(
+        cfg: &Config,
+        run: &RunDir,
+        backend: NeighbourBackend,
+        device: Device,
+    ) -> Result<Deployable> {
         let load = |task: Task| -> Result<Model> {
-            let mut m = Model::new(task, cfg, Device::Cpu);
-            m.shared.nb.backend = NeighbourBackend::Torch;
+            let mut m = Model::new(task, cfg, device);
+            m.shared.nb.backend = backend;
             m.shared.nb.fps_start = FpsStart::First;
             let best = run.best(task);
             if !best.exists() {
@@ -100,7 +105,7 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
         .with_context(|| format!("{}: not a run folder", run_dir.display()))?;
     let out = out.map_or_else(|| run.root.join("export"), Path::to_path_buf);
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let d = Deployable::from_run(&cfg, &run)?;
+    let d = Deployable::from_run(&cfg, &run, NeighbourBackend::Torch, Device::Cpu)?;
     let n = cfg.num_point;
     let ex: Vec<Tensor> = (0..3).map(|i| example(n, 100 + i)).collect();
     let xy: Vec<Tensor> = ex.iter().map(to_xy_plane).collect();

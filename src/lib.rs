@@ -11,6 +11,7 @@ pub mod device;
 pub mod evaluate;
 pub mod export;
 pub mod fsutil;
+pub mod infer;
 pub mod loss;
 pub mod metrics;
 pub mod model;

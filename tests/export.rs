@@ -56,11 +56,14 @@ fn exported_models_agree_with_rust_in_python_and_tch() {
 
     // Inputs the export never saw (it traced with seeds 100–102).
     let p: Vec<Tensor> = (0..3).map(|i| frame(cfg.num_point, 7 + i)).collect();
+    let run = RunDir {
+        root: dir.join("run"),
+    };
     let d = Deployable::from_run(
         &cfg,
-        &RunDir {
-            root: dir.join("run"),
-        },
+        &run,
+        radarmoseve::config::NeighbourBackend::Torch,
+        Device::Cpu,
     )
     .unwrap();
     let (speed, logits) = tch::no_grad(|| d.forward(&p[0], &p[1], &p[2]));
@@ -124,4 +127,77 @@ save_file({"speed": s.contiguous(), "logits": l.contiguous()}, sys.argv[3])
         }
         other => panic!("python torch.jit.load failed: {other:?}"),
     }
+}
+
+#[test]
+fn infer_covers_every_point_and_reports_frames_without_history() {
+    let dir = common::tmpdir("infer");
+    make_run(&dir.join("run"));
+    let data = dir.join("data");
+    let out = std::process::Command::new(common::bin())
+        .args(["synth", "--frames", "60", "--seed", "2", "--out"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let dst = dir.join("pred");
+    let s = radarmoseve::infer::infer(
+        &dir.join("run"),
+        &data,
+        radarmoseve::cli::SourceFormat::Moseve,
+        &dst,
+        2,
+    )
+    .unwrap();
+    // Frames 0–19 lack t − 10 or t − 20.
+    assert_eq!((s.frames, s.predicted, s.without_history), (60, 40, 20));
+    let summary = std::fs::read_to_string(dst.join("summary.csv")).unwrap();
+    assert_eq!(summary.lines().count(), 61);
+    assert!(summary.lines().nth(1).unwrap().contains("no history"));
+    let ds = radarmoseve::data::moseve::read(&data).unwrap();
+    for n in [20u32, 35, 59] {
+        let text = std::fs::read_to_string(dst.join(format!("frames/{n:06}.txt"))).unwrap();
+        let rows: Vec<Vec<f32>> = text
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(|l| l.split(' ').map(|v| v.parse().unwrap()).collect())
+            .collect();
+        let frame = &ds.frames[&n];
+        // Every input point, in input order, with a probability and a label.
+        assert_eq!(rows.len(), frame.points.len(), "frame {n}");
+        assert!(
+            frame.points.len() > 64,
+            "more points than one network input"
+        );
+        for (r, p) in rows.iter().zip(&frame.points) {
+            assert!((r[0] - p[0]).abs() < 1e-3 && (r[3] - p[3]).abs() < 1e-3);
+            assert!(
+                (0.0..=1.0).contains(&r[4])
+                    && (r[5] == 0.0 || r[5] == 1.0)
+                    && (r[5] == 1.0) == (r[4] > 0.5)
+            );
+        }
+    }
+    assert!(
+        radarmoseve::infer::infer(
+            &dir.join("run"),
+            &data,
+            radarmoseve::cli::SourceFormat::Moseve,
+            &dst,
+            2
+        )
+        .is_err(),
+        "never overwrites"
+    );
+    assert!(
+        radarmoseve::infer::infer(
+            &dir.join("run"),
+            &data,
+            radarmoseve::cli::SourceFormat::Moseve,
+            &data.join("x"),
+            2
+        )
+        .is_err(),
+        "never writes into the source"
+    );
 }
