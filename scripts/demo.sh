@@ -13,3 +13,4 @@ fi
 start=$(date +%s)
 "$BIN" pipeline --config configs/demo.yaml "data_path=$DATA" "$@"
 echo "demo pipeline wall time: $(( $(date +%s) - start )) s"
+"$BIN" render --run checkpoints/demo "data_path=$DATA"

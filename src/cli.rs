@@ -132,6 +132,19 @@ enum Command {
         #[arg(long, default_value_t = 3)]
         votes: usize,
     },
+    /// Pictures of a run: bird's-eye views, ego speed over the test split, training curves.
+    Render {
+        #[arg(long)]
+        run: PathBuf,
+        /// Frame numbers to draw (default: three test frames).
+        #[arg(long, value_delimiter = ',')]
+        frames: Option<Vec<u32>>,
+        /// Where to write the PNGs (default: <run>/pictures).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Overrides of the run's config, such as `data_path=...`.
+        overrides: Vec<String>,
+    },
     /// Time training steps, inference, neighbour backends and the loader (default model size).
     Bench {
         /// Print JSON instead of the table.
@@ -302,6 +315,18 @@ fn dispatch(command: Command) -> Result<()> {
                 s.frames_per_s,
                 out.display()
             );
+            Ok(())
+        }
+        Command::Render {
+            run,
+            frames,
+            out,
+            overrides,
+        } => {
+            let s = Session::existing(&run, &overrides)?;
+            for p in crate::render::render_run(&s, frames, out.as_deref())? {
+                println!("wrote {}", p.display());
+            }
             Ok(())
         }
         Command::Bench {

@@ -59,7 +59,8 @@ fn resample(frame: &Frame, n: usize, rng: &mut Rng) -> Tensor {
     to_tensor(&rows)
 }
 
-struct Predictor<'a> {
+/// Whole-frame predictions from a run's networks.
+pub struct Predictor<'a> {
     net: &'a Deployable,
     n: usize,
     votes: usize,
@@ -67,7 +68,28 @@ struct Predictor<'a> {
     device: Device,
 }
 
-impl Predictor<'_> {
+impl<'a> Predictor<'a> {
+    pub fn new(net: &'a Deployable, cfg: &Config, device: Device, votes: usize) -> Self {
+        Predictor {
+            net,
+            n: cfg.num_point as usize,
+            votes: votes.max(1),
+            batch: cfg.batch_size.max(1) as usize,
+            device,
+        }
+    }
+
+    /// The ego speed of `cur` and the moving probability of each of its points, from the
+    /// frames t − a (`prev`) and t − 2a (`older`). Repeatable for a given `seed`.
+    pub fn frame(&self, cur: &Frame, prev: &Frame, older: &Frame, seed: u64) -> (f32, Vec<f32>) {
+        let mut rng = Rng::derive(seed, &[cur.number as u64]);
+        tch::no_grad(|| {
+            let s0 = self.speed(cur, prev, &mut rng);
+            let s1 = self.speed(prev, older, &mut rng);
+            (s0, self.moving(cur, prev, (s0, s1), &mut rng))
+        })
+    }
+
     /// Mean EVE speed of `votes` resamples of (current, previous).
     fn speed(&self, cur: &Frame, prev: &Frame, rng: &mut Rng) -> f32 {
         let x1 = Tensor::stack(
@@ -173,13 +195,7 @@ pub fn infer(
     let frames = read_frames(format, src)?;
     let by_number: BTreeMap<u32, &Frame> = frames.iter().map(|f| (f.number, f)).collect();
     let a = cfg.data.frame_interval;
-    let p = Predictor {
-        net: &net,
-        n: cfg.num_point as usize,
-        votes: votes.max(1),
-        batch: cfg.batch_size.max(1) as usize,
-        device,
-    };
+    let p = Predictor::new(&net, &cfg, device, votes);
 
     let tmp = crate::fsutil::temp_path(out);
     let _ = std::fs::remove_dir_all(&tmp);
@@ -204,12 +220,7 @@ pub fn infer(
             );
             continue;
         };
-        let mut rng = Rng::derive(cfg.seed as u64, &[f.number as u64]);
-        let (speed, prob) = tch::no_grad(|| {
-            let s0 = p.speed(f, prev, &mut rng);
-            let s1 = p.speed(prev, older, &mut rng);
-            (s0, p.moving(f, prev, (s0, s1), &mut rng))
-        });
+        let (speed, prob) = p.frame(f, prev, older, cfg.seed as u64);
         let mut text = format!(
             "# frame {:06}: predicted ego speed {speed:.4} m/s; columns x y z v p_moving label\n",
             f.number

@@ -16,6 +16,7 @@ pub mod loss;
 pub mod metrics;
 pub mod model;
 pub mod neighbours;
+pub mod render;
 pub mod rng;
 pub mod train;
 pub mod weights;

@@ -201,3 +201,49 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         "never writes into the source"
     );
 }
+
+#[test]
+fn render_writes_valid_pngs_of_the_expected_size() {
+    use radarmoseve::render::{bev, curves, speed_plot, BEV_SIZE, CURVES_SIZE, MOVING, PLOT_SIZE};
+    let dir = common::tmpdir("render");
+    let frame = radarmoseve::data::Frame {
+        number: 7,
+        points: vec![
+            [1.0, 10.0, 0.0, -3.0],
+            [-4.0, 20.0, 0.5, 2.0],
+            [3.0, 30.0, 0.0, -5.0],
+        ],
+        labels: Some(vec![1, 0, 1]),
+        ego_speed: Some(5.0),
+    };
+    let pictures = [
+        (
+            "bev.png",
+            bev(&frame, &[0.9, 0.2, 0.1], &[0.0, 2.0, -1.0], 5.0, "frame 7"),
+            (BEV_SIZE, BEV_SIZE),
+        ),
+        (
+            "speed.png",
+            speed_plot(&[(1, 1.0, 1.1, 0.9), (2, 2.0, 2.1, 2.2)], "speed"),
+            PLOT_SIZE,
+        ),
+        ("curves.png", curves(&[]), CURVES_SIZE),
+    ];
+    for (name, canvas, (w, h)) in pictures {
+        let path = dir.join(name);
+        canvas.save(&path).unwrap();
+        let img = image::open(&path)
+            .unwrap_or_else(|e| panic!("{name} is not a valid PNG: {e}"))
+            .to_rgb8();
+        assert_eq!((img.width(), img.height()), (w, h), "{name}");
+        if name == "bev.png" {
+            // The true moving point is drawn in the paper's red; the missed one in blue.
+            assert!(img.pixels().any(|p| p.0 == MOVING), "no moving-true pixels");
+            assert!(
+                img.pixels()
+                    .any(|p| p.0 == radarmoseve::render::FALSE_STATIC),
+                "no false-static pixels"
+            );
+        }
+    }
+}

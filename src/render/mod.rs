@@ -1,0 +1,274 @@
+//! `radarmoseve render`: bird's-eye views of frames in the paper's colours, the ego speed
+//! over a sequence (prediction, ground truth, RANSAC), and training curves.
+
+pub mod canvas;
+
+use crate::baselines::ransac_ego_velocity;
+use crate::compensation::to_xy_plane;
+use crate::data::{Frame, Split};
+use crate::export::Deployable;
+use crate::infer::Predictor;
+use crate::model::Task;
+use crate::train::run::EpochRecord;
+use crate::train::Session;
+use anyhow::{bail, Context, Result};
+use canvas::{range, Axes, Canvas, Colour, BLACK};
+use std::path::{Path, PathBuf};
+use tch::Tensor;
+
+/// The paper's colours: moving true, static true, false moving, false static.
+pub const MOVING: Colour = [220, 30, 30];
+pub const STATIC: Colour = [150, 150, 150];
+pub const FALSE_MOVING: Colour = [30, 170, 50];
+pub const FALSE_STATIC: Colour = [40, 80, 230];
+const ORANGE: Colour = [240, 140, 20];
+
+pub const BEV_SIZE: u32 = 800;
+pub const PLOT_SIZE: (u32, u32) = (1000, 500);
+pub const CURVES_SIZE: (u32, u32) = (1200, 800);
+
+/// Bird's-eye view of one frame: x right, y forward, the sensor at the bottom centre.
+/// With labels, points are coloured by outcome; without, by prediction, with an arrow for
+/// each point's compensated radial velocity.
+pub fn bev(
+    frame: &Frame,
+    moving_prob: &[f32],
+    compensated_v: &[f32],
+    speed: f32,
+    title: &str,
+) -> Canvas {
+    let mut c = Canvas::new(BEV_SIZE, BEV_SIZE);
+    let reach = frame
+        .points
+        .iter()
+        .map(|p| p[0].abs().max(p[1] / 2.0))
+        .fold(10f32, f32::max)
+        .min(80.0) as f64;
+    let ax = Axes {
+        left: 60.0,
+        top: 50.0,
+        width: 700.0,
+        height: 700.0,
+        x: (-reach, reach),
+        y: (-0.05 * reach, 1.95 * reach),
+    };
+    ax.draw(&mut c, title, "x (m, right)", "y (m)");
+    c.dot(ax.px(0.0), ax.py(0.0), 5.0, BLACK);
+    let labelled = frame.labels.as_ref();
+    for (i, p) in frame.points.iter().enumerate() {
+        let pred = moving_prob[i] > 0.5;
+        let colour = match labelled.map(|l| l[i] == 1) {
+            Some(true) if pred => MOVING,
+            Some(true) => FALSE_STATIC,
+            Some(false) if pred => FALSE_MOVING,
+            Some(false) => STATIC,
+            None if pred => MOVING,
+            None => STATIC,
+        };
+        let (x, y) = (ax.px(p[0] as f64), ax.py(p[1] as f64));
+        if labelled.is_none() {
+            // Radial arrow: 1 m/s of compensated Doppler draws 1 m.
+            let n = (p[0] as f64).hypot(p[1] as f64).max(1e-6);
+            let v = compensated_v[i] as f64;
+            let (ex, ey) = (
+                ax.px(p[0] as f64 + v * p[0] as f64 / n),
+                ax.py(p[1] as f64 + v * p[1] as f64 / n),
+            );
+            c.line(x, y, ex, ey, 1.0, ORANGE);
+        }
+        c.dot(x, y, 3.0, colour);
+    }
+    let legend: Vec<(&str, Colour)> = if labelled.is_some() {
+        vec![
+            ("moving (true)", MOVING),
+            ("static (true)", STATIC),
+            ("false moving", FALSE_MOVING),
+            ("false static", FALSE_STATIC),
+        ]
+    } else {
+        vec![
+            ("moving (predicted)", MOVING),
+            ("static (predicted)", STATIC),
+            ("compensated Doppler", ORANGE),
+        ]
+    };
+    ax.legend(&mut c, &legend);
+    let s = format!("ego speed {speed:.2} m/s, {} points", frame.points.len());
+    c.text(60, BEV_SIZE as i64 - 22, &s, 1, BLACK);
+    c
+}
+
+/// A row of the speed plot: frame, predicted, true (NaN where unknown), RANSAC.
+pub type SpeedRow = (u32, f64, f64, f64);
+
+pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Canvas {
+    let mut c = Canvas::new(PLOT_SIZE.0, PLOT_SIZE.1);
+    let x = range(rows.iter().map(|r| r.0 as f64), 0.02);
+    let y = range(rows.iter().flat_map(|r| [r.1, r.2, r.3]), 0.1);
+    let ax = Axes {
+        left: 70.0,
+        top: 50.0,
+        width: PLOT_SIZE.0 as f64 - 110.0,
+        height: PLOT_SIZE.1 as f64 - 110.0,
+        x,
+        y,
+    };
+    ax.draw(&mut c, title, "frame", "m/s");
+    let series =
+        |f: &dyn Fn(&SpeedRow) -> f64| rows.iter().map(|r| (r.0 as f64, f(r))).collect::<Vec<_>>();
+    ax.series(&mut c, &series(&|r| r.2), 3.0, STATIC);
+    ax.series(&mut c, &series(&|r| r.3), 2.0, FALSE_STATIC);
+    ax.series(&mut c, &series(&|r| r.1), 2.0, MOVING);
+    ax.legend(
+        &mut c,
+        &[
+            ("predicted (EVE)", MOVING),
+            ("ground truth", STATIC),
+            ("RANSAC", FALSE_STATIC),
+        ],
+    );
+    c
+}
+
+/// Four panels from metrics.jsonl: EVE loss and validation MAE, MOS loss and validation mIoU.
+pub fn curves(records: &[EpochRecord]) -> Canvas {
+    let mut c = Canvas::new(CURVES_SIZE.0, CURVES_SIZE.1);
+    let panels = [
+        (Task::Eve, "train_loss", "EVE training loss"),
+        (Task::Eve, "val_mae", "EVE val MAE (m/s)"),
+        (Task::Mos, "train_loss", "MOS training loss"),
+        (Task::Mos, "val_miou", "MOS val mIoU"),
+    ];
+    for (i, (task, key, title)) in panels.iter().enumerate() {
+        let pts: Vec<(f64, f64)> = records
+            .iter()
+            .filter(|r| r.stage == *task)
+            .filter_map(|r| r.values.get(*key).map(|v| (r.epoch as f64 + 1.0, *v)))
+            .collect();
+        let (col, row) = ((i % 2) as f64, (i / 2) as f64);
+        let ax = Axes {
+            left: 80.0 + col * 600.0,
+            top: 50.0 + row * 400.0,
+            width: 480.0,
+            height: 300.0,
+            x: range(pts.iter().map(|p| p.0), 0.05),
+            y: range(pts.iter().map(|p| p.1), 0.1),
+        };
+        ax.draw(&mut c, title, "epoch", "");
+        ax.series(
+            &mut c,
+            &pts,
+            2.0,
+            if *task == Task::Eve {
+                FALSE_STATIC
+            } else {
+                MOVING
+            },
+        );
+    }
+    c
+}
+
+/// Frames of the test split that have the history MOS needs, a few spread over it.
+fn default_frames(s: &Session) -> Vec<u32> {
+    let a = s.cfg.data.frame_interval;
+    let test = s.data.split(Split::Test);
+    let ok: Vec<u32> = test
+        .iter()
+        .copied()
+        .filter(|&t| t >= 2 * a && test.contains(&(t - a)) && test.contains(&(t - 2 * a)))
+        .collect();
+    [ok.len() / 4, ok.len() / 2, 3 * ok.len() / 4]
+        .iter()
+        .filter_map(|&i| ok.get(i).copied())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect()
+}
+
+/// Renders a run's pictures into `out` (default `<run>/pictures`); returns their paths.
+pub fn render_run(
+    s: &Session,
+    frames: Option<Vec<u32>>,
+    out: Option<&Path>,
+) -> Result<Vec<PathBuf>> {
+    let out = out.map_or_else(|| s.run.root.join("pictures"), Path::to_path_buf);
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut written = Vec::new();
+    let net = Deployable::from_run(&s.cfg, &s.run, s.cfg.model.neighbours, s.device)?;
+    let predictor = Predictor::new(&net, &s.cfg, s.device, 2);
+    let a = s.cfg.data.frame_interval;
+    for n in frames.unwrap_or_else(|| default_frames(s)) {
+        let get = |k: u32| {
+            s.data
+                .frames
+                .get(&k)
+                .with_context(|| format!("frame {k} is not in the dataset"))
+        };
+        let (cur, prev, older) = (
+            get(n)?,
+            get(n.checked_sub(a).unwrap_or(u32::MAX))?,
+            get(n.checked_sub(2 * a).unwrap_or(u32::MAX))?,
+        );
+        let (speed, prob) = predictor.frame(cur, prev, older, s.cfg.seed as u64);
+        let x = to_xy_plane(
+            &Tensor::from_slice(&cur.points.iter().flatten().copied().collect::<Vec<f32>>())
+                .view([1, -1, 4]),
+        );
+        let v = crate::compensation::compensate(&x, &Tensor::from_slice(&[speed]));
+        let v = Vec::<f32>::try_from(v.select(-1, 3).flatten(0, -1))?;
+        let title = format!("frame {n:06}");
+        let path = out.join(format!("bev_{n:06}.png"));
+        bev(cur, &prob, &v, speed, &title).save(&path)?;
+        written.push(path);
+    }
+
+    let pred = s.run.velocity_pred().join("predictions.csv");
+    if pred.exists() {
+        let text = std::fs::read_to_string(&pred)?;
+        let b = &s.cfg.baselines;
+        let mut rows = Vec::new();
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            if f.len() < 5 || f[1] != "test" {
+                continue;
+            }
+            let n: u32 = f[0].parse()?;
+            let frame = &s.data.frames[&n];
+            let x = to_xy_plane(
+                &Tensor::from_slice(&frame.points.iter().flatten().copied().collect::<Vec<f32>>())
+                    .view([-1, 4]),
+            );
+            let flat = Vec::<f32>::try_from(x.flatten(0, -1))?;
+            let pts: Vec<[f32; 4]> = flat
+                .chunks_exact(4)
+                .map(|c| [c[0], c[1], c[2], c[3]])
+                .collect();
+            let ransac =
+                ransac_ego_velocity(&pts, b.ransac_threshold, b.ransac_iterations, n as u64)
+                    .map_or(f64::NAN, |r| r.forward_speed());
+            rows.push((n, f[3].parse()?, f[4].parse().unwrap_or(f64::NAN), ransac));
+        }
+        if !rows.is_empty() {
+            let path = out.join("speed.png");
+            speed_plot(&rows, "ego speed, test split").save(&path)?;
+            written.push(path);
+        }
+    }
+
+    let metrics = s.run.root.join("metrics.jsonl");
+    if metrics.exists() {
+        let records: Vec<EpochRecord> = std::fs::read_to_string(&metrics)?
+            .lines()
+            .map(serde_json::from_str)
+            .collect::<std::result::Result<_, _>>()
+            .with_context(|| format!("{}: damaged", metrics.display()))?;
+        let path = out.join("curves.png");
+        curves(&records).save(&path)?;
+        written.push(path);
+    }
+    if written.is_empty() {
+        bail!("nothing to render in {}", s.run.root.display());
+    }
+    Ok(written)
+}
