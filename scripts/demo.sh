@@ -14,3 +14,4 @@ start=$(date +%s)
 "$BIN" pipeline --config configs/demo.yaml "data_path=$DATA" "$@"
 echo "demo pipeline wall time: $(( $(date +%s) - start )) s"
 "$BIN" render --run checkpoints/demo "data_path=$DATA"
+"$BIN" export --run checkpoints/demo --force

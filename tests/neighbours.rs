@@ -3,7 +3,8 @@
 
 use radarmoseve::config::{FpsStart, NeighbourBackend};
 use radarmoseve::neighbours::NeighbourSearch;
-use tch::{Device, Kind, Tensor};
+use radarmoseve::rng::Rng;
+use tch::{Kind, Tensor};
 
 const BACKENDS: [NeighbourBackend; 3] = [
     NeighbourBackend::Torch,
@@ -17,16 +18,28 @@ fn search(b: NeighbourBackend) -> NeighbourSearch {
 
 /// Radar-like clouds: x ±20, y 1–50, z ±2 metres.
 fn cloud(b: i64, n: i64, seed: i64) -> Tensor {
-    tch::manual_seed(seed);
-    let u = Tensor::rand([b, n, 3], (Kind::Float, Device::Cpu));
-    u * Tensor::from_slice(&[40f32, 49.0, 4.0]) + Tensor::from_slice(&[-20f32, 1.0, -2.0])
+    // The project's own generator: tests run in parallel threads and share torch's RNG.
+    let mut rng = Rng::new(seed as u64);
+    let v: Vec<f32> = (0..b * n)
+        .flat_map(|_| {
+            [
+                rng.uniform(-20.0, 20.0) as f32,
+                rng.uniform(1.0, 50.0) as f32,
+                rng.uniform(-2.0, 2.0) as f32,
+            ]
+        })
+        .collect();
+    Tensor::from_slice(&v).view([b, n, 3])
 }
 
 /// A cloud resampled with replacement from a few distinct points: exact ties everywhere.
 fn duplicated(b: i64, n: i64, distinct: i64, seed: i64) -> Tensor {
     let base = cloud(b, distinct, seed) * 0.05; // small, so that the 2 m balls hold many
-    let idx = Tensor::randint(distinct, [b, n], (Kind::Int64, Device::Cpu));
-    radarmoseve::neighbours::gather(&base, &idx)
+    let mut rng = Rng::new(seed as u64 + 1000);
+    let idx: Vec<i64> = (0..b * n)
+        .map(|_| rng.below(distinct as usize) as i64)
+        .collect();
+    radarmoseve::neighbours::gather(&base, &Tensor::from_slice(&idx).view([b, n]))
 }
 
 fn rows(t: &Tensor) -> Vec<Vec<Vec<i64>>> {

@@ -38,6 +38,11 @@ fn adam_matches_libtorch_adam_with_l2_weight_decay() {
     };
     let (vs_a, wa, ba) = make();
     let (vs_b, wb, bb) = make();
+    // Tests share the torch RNG across threads: copy rather than rely on the seed.
+    tch::no_grad(|| {
+        wb.shallow_clone().copy_(&wa);
+        bb.shallow_clone().copy_(&ba);
+    });
     let mut ours = Adam::new(&vs_a, 1e-2);
     let mut theirs = tch::nn::Adam {
         beta1: 0.9,
