@@ -12,9 +12,7 @@ fn main() {
 fn link_libtorch() {
     println!("cargo:rerun-if-env-changed=DEP_TCH_LIBTORCH_LIB");
     let Ok(lib) = env::var("DEP_TCH_LIBTORCH_LIB") else {
-        println!(
-            "cargo:warning=DEP_TCH_LIBTORCH_LIB is not set: binaries will need LD_LIBRARY_PATH"
-        );
+        println!("cargo:warning=DEP_TCH_LIBTORCH_LIB is not set: binaries will need LD_LIBRARY_PATH");
         println!("cargo:rustc-env=RADARMOSEVE_LIBTORCH_LIB=unknown");
         println!("cargo:rustc-env=RADARMOSEVE_LIBTORCH_VERSION=unknown");
         return;
@@ -24,10 +22,7 @@ fn link_libtorch() {
     let version = std::fs::read_to_string(version_py)
         .ok()
         .and_then(|t| {
-            t.lines().find_map(|l| {
-                l.strip_prefix("__version__ = ")
-                    .map(|v| v.trim_matches(['\'', '"']).to_string())
-            })
+            t.lines().find_map(|l| l.strip_prefix("__version__ = ").map(|v| v.trim_matches(['\'', '"']).to_string()))
         })
         .unwrap_or_else(|| "unknown".into());
     println!("cargo:rustc-env=RADARMOSEVE_LIBTORCH_VERSION={version}");
@@ -58,8 +53,6 @@ fn build_native_kernels() {
     match built {
         Ok(()) => println!("cargo:rustc-cfg=native_kernels"),
         // Without a C++ compiler the `native` backend falls back to `rust`.
-        Err(e) => println!(
-            "cargo:warning=native neighbour kernels not built ({e}); using the rust backend"
-        ),
+        Err(e) => println!("cargo:warning=native neighbour kernels not built ({e}); using the rust backend"),
     }
 }

@@ -31,16 +31,8 @@ fn least_squares(rows: &[([f64; 2], f64)]) -> Option<[f64; 2]> {
 
 /// RANSAC over points whose v is in the XY plane: minimal samples of two points, inliers
 /// within `threshold` m/s, then a least-squares refit on the inliers. Deterministic in `seed`.
-pub fn ransac_ego_velocity(
-    points: &[[f32; 4]],
-    threshold: f64,
-    iterations: usize,
-    seed: u64,
-) -> Option<EgoFit> {
-    let rows: Vec<([f64; 2], f64)> = points
-        .iter()
-        .filter_map(|p| unit_xy(p).map(|u| (u, p[3] as f64)))
-        .collect();
+pub fn ransac_ego_velocity(points: &[[f32; 4]], threshold: f64, iterations: usize, seed: u64) -> Option<EgoFit> {
+    let rows: Vec<([f64; 2], f64)> = points.iter().filter_map(|p| unit_xy(p).map(|u| (u, p[3] as f64))).collect();
     if rows.len() < 2 {
         return None;
     }
@@ -62,22 +54,12 @@ pub fn ransac_ego_velocity(
         }
     }
     let (v, _) = best?;
-    let inliers: Vec<([f64; 2], f64)> = rows
-        .iter()
-        .copied()
-        .filter(|r| residual(v, r) < threshold)
-        .collect();
+    let inliers: Vec<([f64; 2], f64)> = rows.iter().copied().filter(|r| residual(v, r) < threshold).collect();
     let refit = least_squares(&inliers).unwrap_or(v);
-    Some(EgoFit {
-        velocity: refit,
-        inliers: count(refit),
-    })
+    Some(EgoFit { velocity: refit, inliers: count(refit) })
 }
 
 /// MOS baseline: moving where the compensated |v'| exceeds `threshold`.
 pub fn threshold_moving(compensated_v: &[f32], threshold: f64) -> Vec<i64> {
-    compensated_v
-        .iter()
-        .map(|v| (v.abs() as f64 > threshold) as i64)
-        .collect()
+    compensated_v.iter().map(|v| (v.abs() as f64 > threshold) as i64).collect()
 }

@@ -45,13 +45,7 @@ fn reset_peak() {
 
 fn peak_rss_gb() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let kb: f64 = status
-        .lines()
-        .find(|l| l.starts_with("VmHWM:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()?;
+    let kb: f64 = status.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0 / 1024.0)
 }
 
@@ -72,8 +66,7 @@ fn time(runs: usize, mut f: impl FnMut()) -> (f64, Option<f64>) {
 /// Radar-like frames `B×N×4`: x ±20 m, y 1–50 m, z ±2 m, v −10–4 m/s.
 fn radar_batch(b: i64, n: i64) -> Tensor {
     let u = Tensor::rand([b, n, 4], (Kind::Float, Device::Cpu));
-    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0])
-        + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
+    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0]) + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
 }
 
 /// Forward FLOPs (multiply-adds × 2) of the matrix products of one network at batch `b`.
@@ -83,8 +76,7 @@ pub fn forward_gflop(cfg: &Config, task: Task, b: i64) -> f64 {
     let lin = |rows: f64, i: f64, o: f64| 2.0 * rows * i * o;
     let attention = |n: f64, kk: f64, dp: f64, deep: bool| {
         let per_point = lin(1.0, dp, d) * 2.0 + 3.0 * lin(1.0, d, d) + lin(1.0, d, dp);
-        let per_pair =
-            lin(1.0, 3.0, d) + lin(1.0, d, d) * if deep { 2.0 } else { 1.0 } + 2.0 * lin(1.0, d, d);
+        let per_pair = lin(1.0, 3.0, d) + lin(1.0, d, d) * if deep { 2.0 } else { 1.0 } + 2.0 * lin(1.0, d, d);
         n * per_point + n * kk * per_pair
     };
     let dilated = |n: f64| (2.0 * k).min(n).div_euclid(2.0).max(1.0);
@@ -111,12 +103,7 @@ pub fn forward_gflop(cfg: &Config, task: Task, b: i64) -> f64 {
                 let n = cfg.level_points(level) as f64;
                 let (coarse, fine) = ((32 << (level + 1)) as f64, (32 << level) as f64);
                 total += lin(cfg.level_points(level + 1) as f64, coarse, fine) + lin(n, fine, fine);
-                total += attention(
-                    n,
-                    if level == 0 { ball(n) } else { dilated(n) },
-                    fine,
-                    false,
-                );
+                total += attention(n, if level == 0 { ball(n) } else { dilated(n) }, fine, false);
             }
             total += lin(n0, 32.0, 64.0) + lin(n0, 64.0, 64.0) + lin(n0, 64.0, 2.0);
         }
@@ -124,12 +111,7 @@ pub fn forward_gflop(cfg: &Config, task: Task, b: i64) -> f64 {
     total * b as f64 / 1e9
 }
 
-fn row(
-    name: &str,
-    (median_s, peak): (f64, Option<f64>),
-    runs: usize,
-    gflop: Option<f64>,
-) -> BenchRow {
+fn row(name: &str, (median_s, peak): (f64, Option<f64>), runs: usize, gflop: Option<f64>) -> BenchRow {
     BenchRow {
         name: name.into(),
         median_s,
@@ -161,12 +143,7 @@ fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
         opt.step(1e-3);
     });
     // Backward costs about twice the forward's products.
-    row(
-        &format!("{task} training step, batch {b}"),
-        timing,
-        opts.runs,
-        Some(3.0 * forward_gflop(cfg, task, b)),
-    )
+    row(&format!("{task} training step, batch {b}"), timing, opts.runs, Some(3.0 * forward_gflop(cfg, task, b)))
 }
 
 fn inference(opts: &BenchOptions) -> BenchRow {
@@ -183,12 +160,7 @@ fn inference(opts: &BenchOptions) -> BenchRow {
         })
     });
     let gflop = forward_gflop(cfg, Task::Eve, 1) + forward_gflop(cfg, Task::Mos, 1);
-    row(
-        "inference EVE + MOS, batch 1",
-        timing,
-        opts.runs,
-        Some(gflop),
-    )
+    row("inference EVE + MOS, batch 1", timing, opts.runs, Some(gflop))
 }
 
 fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
@@ -197,11 +169,7 @@ fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
     let mut n = 512;
     while n <= opts.max_points {
         let x = radar_batch(1, n).narrow(-1, 0, 3).contiguous();
-        for backend in [
-            NeighbourBackend::Torch,
-            NeighbourBackend::Rust,
-            NeighbourBackend::Native,
-        ] {
+        for backend in [NeighbourBackend::Torch, NeighbourBackend::Rust, NeighbourBackend::Native] {
             let nb = NeighbourSearch::new(backend, FpsStart::First);
             let timing = time(opts.runs, || {
                 let _ = nb.knn(&x, &x, k);
@@ -210,8 +178,7 @@ fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
                 let _ = nb.fps(&x, n / 4);
             });
             rows.push(row(
-                &format!("neighbours {backend:?} N={n} (kNN + dilated + ball + FPS N/4)")
-                    .to_lowercase(),
+                &format!("neighbours {backend:?} N={n} (kNN + dilated + ball + FPS N/4)").to_lowercase(),
                 timing,
                 opts.runs,
                 None,
@@ -231,25 +198,12 @@ fn loader(opts: &BenchOptions) -> BenchRow {
         splits,
     });
     let pairs = eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
-    let spec = SampleSpec {
-        num_point: opts.cfg.num_point as usize,
-        augment: None,
-        compensation: None,
-    };
+    let spec = SampleSpec { num_point: opts.cfg.num_point as usize, augment: None, compensation: None };
     let mut samples = 0;
     let t = Instant::now();
     for epoch in 0..3 {
-        let plan = EpochPlan {
-            pairs: pairs.clone(),
-            batch_size: 4,
-            drop_last: true,
-            shuffle: true,
-            seed: 1,
-            epoch,
-        };
-        samples += batches(ds.clone(), spec.clone(), plan)
-            .map(|b| b.frames.len())
-            .sum::<usize>();
+        let plan = EpochPlan { pairs: pairs.clone(), batch_size: 4, drop_last: true, shuffle: true, seed: 1, epoch };
+        samples += batches(ds.clone(), spec.clone(), plan).map(|b| b.frames.len()).sum::<usize>();
     }
     let secs = t.elapsed().as_secs_f64();
     BenchRow {
@@ -264,26 +218,22 @@ fn loader(opts: &BenchOptions) -> BenchRow {
 }
 
 pub fn run(opts: &BenchOptions) -> Vec<BenchRow> {
-    let mut rows = vec![
-        train_step(opts, Task::Eve),
-        train_step(opts, Task::Mos),
-        inference(opts),
-    ];
+    let mut rows = vec![train_step(opts, Task::Eve), train_step(opts, Task::Mos), inference(opts)];
     rows.extend(neighbours(opts));
     rows.push(loader(opts));
     rows
 }
 
 pub fn table(rows: &[BenchRow]) -> String {
-    let mut out = String::from("| benchmark | median | peak RSS | GFLOP | GFLOP/s | samples/s |\n|---|---|---|---|---|---|\n");
+    let mut out =
+        String::from("| benchmark | median | peak RSS | GFLOP | GFLOP/s | samples/s |\n|---|---|---|---|---|---|\n");
     let opt = |v: Option<f64>, digits: usize| v.map_or("".to_string(), |x| format!("{x:.digits$}"));
     for r in rows {
         out.push_str(&format!(
             "| {} | {:.4} s | {} | {} | {} | {} |\n",
             r.name,
             r.median_s,
-            r.peak_rss_gb
-                .map_or(String::new(), |g| format!("{g:.2} GB")),
+            r.peak_rss_gb.map_or(String::new(), |g| format!("{g:.2} GB")),
             opt(r.gflop, 1),
             opt(r.gflops_per_s, 1),
             opt(r.samples_per_s, 0)

@@ -69,10 +69,7 @@ struct StageFlags {
 
 impl StageFlags {
     fn options(self) -> crate::train::StageOptions {
-        crate::train::StageOptions {
-            resume: self.resume,
-            force: self.force,
-        }
+        crate::train::StageOptions { resume: self.resume, force: self.force }
     }
 }
 
@@ -242,8 +239,7 @@ enum Command {
 
 pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     let command = Cli::parse_from(args).command;
-    if let Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } = command
-    {
+    if let Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } = command {
         // Ctrl-C stops after the current batch with `last` saved.
         let _ = ctrlc::set_handler(|| {
             crate::train::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst);
@@ -253,9 +249,7 @@ pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     let result = dispatch(command);
     if let Err(e) = &result {
         if let Some(stopped) = e.downcast_ref::<crate::train::Stopped>() {
-            let again: Vec<String> = std::env::args()
-                .filter(|a| a != "--resume" && a != "--force")
-                .collect();
+            let again: Vec<String> = std::env::args().filter(|a| a != "--resume" && a != "--force").collect();
             eprintln!("{stopped}\nresume with: {} --resume", again.join(" "));
         }
     }
@@ -286,11 +280,7 @@ fn dispatch(command: Command) -> Result<()> {
             train_stage(&s, Task::Mos, flags.options())?;
             let results = crate::evaluate::evaluate(&s, crate::data::Split::Test)?;
             crate::evaluate::write(&s, &results)?;
-            println!(
-                "pipeline finished in {:.1}s; run folder {}",
-                t0.elapsed().as_secs_f64(),
-                s.run.root.display()
-            );
+            println!("pipeline finished in {:.1}s; run folder {}", t0.elapsed().as_secs_f64(), s.run.root.display());
             Ok(())
         }
         Command::Export { run, out, force } => {
@@ -299,13 +289,7 @@ fn dispatch(command: Command) -> Result<()> {
             }
             Ok(())
         }
-        Command::Infer {
-            run,
-            data,
-            format,
-            out,
-            votes,
-        } => {
+        Command::Infer { run, data, format, out, votes } => {
             let s = crate::infer::infer(&run, &data, format, &out, votes)?;
             println!(
                 "infer: {} frames, {} predicted, {} without enough history (the first frames), {:.2} frames/s; wrote {}",
@@ -317,24 +301,14 @@ fn dispatch(command: Command) -> Result<()> {
             );
             Ok(())
         }
-        Command::Render {
-            run,
-            frames,
-            out,
-            overrides,
-        } => {
+        Command::Render { run, frames, out, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             for p in crate::render::render_run(&s, frames, out.as_deref())? {
                 println!("wrote {}", p.display());
             }
             Ok(())
         }
-        Command::Bench {
-            json,
-            runs,
-            max_points,
-            cfg,
-        } => {
+        Command::Bench { json, runs, max_points, cfg } => {
             let cfg = cfg.load()?;
             device::init_runtime(&cfg)?;
             eprintln!(
@@ -344,11 +318,7 @@ fn dispatch(command: Command) -> Result<()> {
                 cfg.model.nneighbor,
                 cfg.num_point
             );
-            let rows = crate::bench::run(&crate::bench::BenchOptions {
-                runs,
-                max_points,
-                cfg,
-            });
+            let rows = crate::bench::run(&crate::bench::BenchOptions { runs, max_points, cfg });
             if json {
                 println!("{}", serde_json::to_string_pretty(&rows)?);
             } else {
@@ -356,66 +326,30 @@ fn dispatch(command: Command) -> Result<()> {
             }
             Ok(())
         }
-        Command::Evaluate {
-            run,
-            split,
-            overrides,
-        } => {
+        Command::Evaluate { run, split, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             let results = crate::evaluate::evaluate(&s, split)?;
             crate::evaluate::write(&s, &results)
         }
         Command::Info => info(),
-        Command::Synth {
-            out,
-            preset,
-            frames,
-            seed,
-        } => {
+        Command::Synth { out, preset, frames, seed } => {
             let params = crate::data::synth::SynthParams::new(preset, frames, seed);
             let (frames, splits, meta) = crate::data::synth::generate(&params);
             crate::data::moseve::write(&out, &frames, &splits, &meta)?;
             let points: usize = frames.iter().map(|f| f.points.len()).sum();
-            println!(
-                "wrote {} frames ({points} points) to {}",
-                frames.len(),
-                out.display()
-            );
+            println!("wrote {} frames ({points} points) to {}", frames.len(), out.display());
             Ok(())
         }
-        Command::Data {
-            command: DataCommand::Stats { dir, cfg },
-        } => {
+        Command::Data { command: DataCommand::Stats { dir, cfg } } => {
             let cfg = cfg.load()?;
             let ds = crate::data::moseve::read(&dir)?;
-            print!(
-                "{}",
-                crate::data::stats::report(
-                    &ds,
-                    cfg.data.frame_interval,
-                    cfg.data.min_static_points
-                )
-            );
+            print!("{}", crate::data::stats::report(&ds, cfg.data.frame_interval, cfg.data.min_static_points));
             Ok(())
         }
-        Command::Convert {
-            format,
-            src,
-            to,
-            split,
-            labels,
-            pseudo_threshold,
-        } => {
-            let opts = crate::data::vod::VodOptions {
-                labels,
-                pseudo_threshold,
-            };
+        Command::Convert { format, src, to, split, labels, pseudo_threshold } => {
+            let opts = crate::data::vod::VodOptions { labels, pseudo_threshold };
             let n = crate::data::convert::convert(format, &src, &to, split, &opts)?;
-            println!(
-                "wrote {n} frames from {} to {} (split {split})",
-                src.display(),
-                to.display()
-            );
+            println!("wrote {n} frames from {} to {} (split {split})", src.display(), to.display());
             Ok(())
         }
         Command::Config { cfg, save } => {
@@ -427,57 +361,30 @@ fn dispatch(command: Command) -> Result<()> {
             }
             Ok(())
         }
-        Command::Import {
-            task,
-            from,
-            to,
-            cfg,
-        } => {
+        Command::Import { task, from, to, cfg } => {
             let cfg = cfg.load()?;
             let model = Model::new(task, &cfg, tch::Device::Cpu);
             let imported = weights::import_pth(&from, &to, &model.vs)?;
-            let epoch = imported
-                .epoch
-                .map_or("no epoch recorded".to_string(), |e| format!("epoch {e}"));
-            println!(
-                "wrote {} ({} tensors, {epoch})",
-                to.display(),
-                model.vs.variables().len()
-            );
+            let epoch = imported.epoch.map_or("no epoch recorded".to_string(), |e| format!("epoch {e}"));
+            println!("wrote {} ({} tensors, {epoch})", to.display(), model.vs.variables().len());
             Ok(())
         }
-        Command::Forward {
-            task,
-            weights: w,
-            inputs,
-            output,
-            force,
-            cfg,
-        } => forward(task, &w, &inputs, &output, force, &cfg.load()?),
+        Command::Forward { task, weights: w, inputs, output, force, cfg } => {
+            forward(task, &w, &inputs, &output, force, &cfg.load()?)
+        }
     }
 }
 
 fn info() -> Result<()> {
     println!("radarmoseve {}", env!("CARGO_PKG_VERSION"));
-    println!(
-        "tch 0.24.0, libtorch {}",
-        env!("RADARMOSEVE_LIBTORCH_VERSION")
-    );
+    println!("tch 0.24.0, libtorch {}", env!("RADARMOSEVE_LIBTORCH_VERSION"));
     println!("libtorch lib: {}", env!("RADARMOSEVE_LIBTORCH_LIB"));
     println!("threads: {} (libtorch intra-op)", tch::get_num_threads());
     let n = tch::Cuda::device_count();
-    println!(
-        "cuda: {} ({n} devices, cudnn {})",
-        tch::Cuda::is_available(),
-        tch::Cuda::cudnn_is_available()
-    );
+    println!("cuda: {} ({n} devices, cudnn {})", tch::Cuda::is_available(), tch::Cuda::cudnn_is_available());
     println!(
         "native neighbour kernels (ffi/): {}",
-        if neighbours::NATIVE_AVAILABLE {
-            "built"
-        } else {
-            "not built, `native` uses `rust`"
-        }
+        if neighbours::NATIVE_AVAILABLE { "built" } else { "not built, `native` uses `rust`" }
     );
     Ok(())
 }
@@ -497,25 +404,16 @@ fn forward(
     let mut model = Model::new(task, cfg, device);
     model.shared.nb.fps_start = FpsStart::First;
     weights::load(&model.vs, w)?;
-    let read = Tensor::read_safetensors(inputs)
-        .with_context(|| format!("cannot read {}", inputs.display()))?;
+    let read = Tensor::read_safetensors(inputs).with_context(|| format!("cannot read {}", inputs.display()))?;
     let get = |name: &str| -> Result<Tensor> {
         let t = read
             .iter()
             .find(|(k, _)| k == name)
             .map(|(_, t)| t.to_device(device))
-            .with_context(|| {
-                format!(
-                    "{}: no tensor `{name}` (expected x1 and x2, B×N×4)",
-                    inputs.display()
-                )
-            })?;
+            .with_context(|| format!("{}: no tensor `{name}` (expected x1 and x2, B×N×4)", inputs.display()))?;
         let size = t.size();
         if size.len() != 3 || size[2] != 4 {
-            bail!(
-                "{}: `{name}` has shape {size:?}, expected B×N×4",
-                inputs.display()
-            );
+            bail!("{}: `{name}` has shape {size:?}, expected B×N×4", inputs.display());
         }
         if size[1] != cfg.num_point {
             bail!(
@@ -532,8 +430,7 @@ fn forward(
     let out = tch::no_grad(|| model.forward(&x1, &x2, false, &mut Trace::off()));
     let out = out.to_device(tch::Device::Cpu).contiguous();
     fsutil::replace_atomic(output, |tmp| {
-        Tensor::write_safetensors(&[("output", &out)], tmp)
-            .with_context(|| format!("cannot write {}", tmp.display()))
+        Tensor::write_safetensors(&[("output", &out)], tmp).with_context(|| format!("cannot write {}", tmp.display()))
     })?;
     println!("wrote {} (output {:?})", output.display(), out.size());
     Ok(())

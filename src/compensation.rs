@@ -9,32 +9,20 @@ const MIN_XY_NORM: f64 = 1e-6;
 
 /// y / |xy| for `…×3` positions: how much of a forward ego speed a point's radial velocity sees.
 pub fn forward_projection(xyz: &Tensor) -> Tensor {
-    let xy_norm = xyz
-        .narrow(-1, 0, 2)
-        .square()
-        .sum_dim_intlist(-1, false, xyz.kind())
-        .sqrt();
+    let xy_norm = xyz.narrow(-1, 0, 2).square().sum_dim_intlist(-1, false, xyz.kind()).sqrt();
     xyz.select(-1, 1) / xy_norm.clamp_min(MIN_XY_NORM)
 }
 
 fn xy_norm(x: &Tensor) -> Tensor {
-    x.narrow(-1, 0, 2)
-        .square()
-        .sum_dim_intlist(-1, true, x.kind())
-        .sqrt()
+    x.narrow(-1, 0, 2).square().sum_dim_intlist(-1, true, x.kind()).sqrt()
 }
 
 /// Moves the radial velocity of `…×4` points into the XY plane: v ← v / cos φ with
 /// cos φ = |xy| / |xyz|. Points on the sensor's vertical axis keep their v.
 pub fn to_xy_plane(x: &Tensor) -> Tensor {
     let xy = xy_norm(x);
-    let xyz = x
-        .narrow(-1, 0, 3)
-        .square()
-        .sum_dim_intlist(-1, true, x.kind())
-        .sqrt();
-    let inv_cos =
-        (&xyz / xy.clamp_min(MIN_XY_NORM)).where_self(&xy.ge(MIN_XY_NORM), &xyz.ones_like());
+    let xyz = x.narrow(-1, 0, 3).square().sum_dim_intlist(-1, true, x.kind()).sqrt();
+    let inv_cos = (&xyz / xy.clamp_min(MIN_XY_NORM)).where_self(&xy.ge(MIN_XY_NORM), &xyz.ones_like());
     Tensor::cat(&[x.narrow(-1, 0, 3), x.narrow(-1, 3, 1) * inv_cos], -1)
 }
 

@@ -29,6 +29,9 @@ pub struct Config {
     pub device: String,
     /// libtorch intra-op threads; 0 keeps libtorch's default.
     pub num_threads: i64,
+    /// `f32`, or `bf16`: mixed precision with bf16 matrix products (AMX or CUDA) and
+    /// float32 master weights, normalisation and losses.
+    pub precision: Precision,
     pub model: ModelConfig,
     pub data: DataConfig,
     pub train: TrainConfig,
@@ -91,11 +94,7 @@ pub struct BaselineConfig {
 
 impl Default for BaselineConfig {
     fn default() -> Self {
-        BaselineConfig {
-            ransac_threshold: 0.25,
-            ransac_iterations: 200,
-            mos_threshold: 0.6,
-        }
+        BaselineConfig { ransac_threshold: 0.25, ransac_iterations: 200, mos_threshold: 0.6 }
     }
 }
 
@@ -126,19 +125,21 @@ pub struct DataConfig {
 
 impl Default for DataConfig {
     fn default() -> Self {
-        DataConfig {
-            frame_interval: 10,
-            min_static_points: 5,
-            scale_range: [0.8, 1.25],
-            shift: 0.1,
-            speed_noise: 0.2,
-        }
+        DataConfig { frame_interval: 10, min_static_points: 5, scale_range: [0.8, 1.25], shift: 0.1, speed_noise: 0.2 }
     }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Optimizer {
     Adam,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    Bf16,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -195,6 +196,7 @@ impl Default for Config {
             seed: 3108,
             device: "auto".into(),
             num_threads: 0,
+            precision: Precision::F32,
             model: ModelConfig::default(),
             data: DataConfig::default(),
             train: TrainConfig::default(),
@@ -226,15 +228,10 @@ impl Config {
     pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config> {
         let origin = path.map_or("<defaults>".to_string(), |p| p.display().to_string());
         let text = match path {
-            Some(p) => std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read config file {origin}"))?,
+            Some(p) => std::fs::read_to_string(p).with_context(|| format!("cannot read config file {origin}"))?,
             None => String::new(),
         };
-        let text = if text.trim().is_empty() {
-            "{}"
-        } else {
-            text.as_str()
-        };
+        let text = if text.trim().is_empty() { "{}" } else { text.as_str() };
         let cfg: Config = if overrides.is_empty() {
             // Straight from the text, so that errors carry the file's line numbers.
             let de = serde_yaml::Deserializer::from_str(text);
@@ -247,8 +244,7 @@ impl Config {
             }
             serde_path_to_error::deserialize(doc).map_err(|e| describe(&origin, e))?
         };
-        cfg.validate()
-            .with_context(|| format!("{origin}: invalid config"))?;
+        cfg.validate().with_context(|| format!("{origin}: invalid config"))?;
         Ok(cfg)
     }
 
@@ -263,10 +259,7 @@ impl Config {
             if existing == text {
                 return Ok(());
             }
-            bail!(
-                "{} exists with a different config; not overwriting it",
-                path.display()
-            );
+            bail!("{} exists with a different config; not overwriting it", path.display());
         }
         crate::fsutil::write_atomic(path, text.as_bytes())
     }
@@ -312,40 +305,25 @@ impl Config {
             );
         }
         if m.input_dim != 4 {
-            bail!(
-                "model.input_dim = {}: only 4 (x, y, z, v) is supported",
-                m.input_dim
-            );
+            bail!("model.input_dim = {}: only 4 (x, y, z, v) is supported", m.input_dim);
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            bail!(
-                "learning_rate = {}: must be a positive number",
-                self.learning_rate
-            );
+            bail!("learning_rate = {}: must be a positive number", self.learning_rate);
         }
         if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
-            bail!(
-                "weight_decay = {}: must be zero or positive",
-                self.weight_decay
-            );
+            bail!("weight_decay = {}: must be zero or positive", self.weight_decay);
         }
         if !(self.lr_decay > 0.0 && self.lr_decay <= 1.0) {
             bail!("lr_decay = {}: must be in (0, 1]", self.lr_decay);
         }
         if !(m.ball_radius > 0.0 && m.ball_radius.is_finite()) {
-            bail!(
-                "model.ball_radius = {}: must be a positive distance in metres",
-                m.ball_radius
-            );
+            bail!("model.ball_radius = {}: must be a positive distance in metres", m.ball_radius);
         }
         if !(0.0..1.0).contains(&m.dropout) {
             bail!("model.dropout = {}: must be in [0, 1)", m.dropout);
         }
         if self.num_threads < 0 {
-            bail!(
-                "num_threads = {}: must be 0 (libtorch default) or positive",
-                self.num_threads
-            );
+            bail!("num_threads = {}: must be 0 (libtorch default) or positive", self.num_threads);
         }
         crate::device::parse(&self.device).context("key `device`")?;
         let d = &self.data;
@@ -353,38 +331,24 @@ impl Config {
             bail!("data.frame_interval = 0: must be at least 1 frame");
         }
         if !(d.scale_range[0] > 0.0 && d.scale_range[0] <= d.scale_range[1]) {
-            bail!(
-                "data.scale_range = {:?}: must be [lo, hi] with 0 < lo <= hi",
-                d.scale_range
-            );
+            bail!("data.scale_range = {:?}: must be [lo, hi] with 0 < lo <= hi", d.scale_range);
         }
         if !(d.shift >= 0.0 && d.speed_noise >= 0.0) {
             bail!("data.shift and data.speed_noise must be zero or positive");
         }
         for (name, st) in [("eve", &self.eve), ("mos", &self.mos)] {
-            for (key, v) in [
-                ("epoch", st.epoch),
-                ("step_size", st.step_size),
-                ("batch_size", st.batch_size),
-            ] {
+            for (key, v) in [("epoch", st.epoch), ("step_size", st.step_size), ("batch_size", st.batch_size)] {
                 if let Some(v) = v {
                     positive(&format!("{name}.{key}"), v)?;
                 }
             }
-            if st
-                .learning_rate
-                .is_some_and(|lr| !(lr > 0.0 && lr.is_finite()))
-            {
+            if st.learning_rate.is_some_and(|lr| !(lr > 0.0 && lr.is_finite())) {
                 bail!("{name}.learning_rate: must be a positive number");
             }
         }
         let t = &self.train;
-        if !(t.class_weights.iter().all(|w| *w >= 0.0) && t.class_weights.iter().any(|w| *w > 0.0))
-        {
-            bail!(
-                "train.class_weights = {:?}: must be non-negative and not both zero",
-                t.class_weights
-            );
+        if !(t.class_weights.iter().all(|w| *w >= 0.0) && t.class_weights.iter().any(|w| *w > 0.0)) {
+            bail!("train.class_weights = {:?}: must be non-negative and not both zero", t.class_weights);
         }
         if !(0.0..=1.0).contains(&t.bn_momentum) || !(0.0..=1.0).contains(&t.bn_momentum_floor) {
             bail!("train.bn_momentum and train.bn_momentum_floor must be in [0, 1]");
@@ -408,15 +372,8 @@ fn describe<E: std::fmt::Display>(origin: &str, e: serde_path_to_error::Error<E>
     let key = e.path().to_string();
     let inner = e.into_inner().to_string();
     // serde_yaml sometimes names the path itself.
-    let inner = inner
-        .strip_prefix(&format!("{key}: "))
-        .map(str::to_string)
-        .unwrap_or(inner);
-    let hint = if inner.contains("unknown field") {
-        " (configs/eve.yaml lists every key)"
-    } else {
-        ""
-    };
+    let inner = inner.strip_prefix(&format!("{key}: ")).map(str::to_string).unwrap_or(inner);
+    let hint = if inner.contains("unknown field") { " (configs/eve.yaml lists every key)" } else { "" };
     if key == "." || key.is_empty() {
         anyhow::anyhow!("{origin}: {inner}{hint}")
     } else {
@@ -427,32 +384,26 @@ fn describe<E: std::fmt::Display>(origin: &str, e: serde_path_to_error::Error<E>
 /// Sets `a.b.c=value` in the YAML tree, creating mappings on the way. The value is parsed
 /// as YAML, so `8`, `1e-3`, `true` and `[1, 2]` get their natural types.
 fn apply_override(doc: &mut serde_yaml::Value, spec: &str) -> Result<()> {
-    let (key, raw) = spec
-        .split_once('=')
-        .with_context(|| format!("override `{spec}`: expected key=value, e.g. batch_size=8"))?;
+    let (key, raw) =
+        spec.split_once('=').with_context(|| format!("override `{spec}`: expected key=value, e.g. batch_size=8"))?;
     let key = key.trim();
     if key.is_empty() || key.split('.').any(str::is_empty) {
         bail!("override `{spec}`: empty key segment");
     }
-    let value: serde_yaml::Value = serde_yaml::from_str(raw)
-        .with_context(|| format!("override `{spec}`: value is not valid YAML"))?;
+    let value: serde_yaml::Value =
+        serde_yaml::from_str(raw).with_context(|| format!("override `{spec}`: value is not valid YAML"))?;
     let mut node = doc;
     let parts: Vec<&str> = key.split('.').collect();
     for (i, part) in parts.iter().enumerate() {
-        let map = node.as_mapping_mut().with_context(|| {
-            format!(
-                "override `{spec}`: `{}` is not a section",
-                parts[..i].join(".")
-            )
-        })?;
+        let map = node
+            .as_mapping_mut()
+            .with_context(|| format!("override `{spec}`: `{}` is not a section", parts[..i].join(".")))?;
         let k = serde_yaml::Value::String((*part).to_string());
         if i + 1 == parts.len() {
             map.insert(k, value);
             return Ok(());
         }
-        node = map
-            .entry(k)
-            .or_insert_with(|| serde_yaml::Value::Mapping(Default::default()));
+        node = map.entry(k).or_insert_with(|| serde_yaml::Value::Mapping(Default::default()));
     }
     unreachable!("a key has at least one segment")
 }

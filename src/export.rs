@@ -26,12 +26,7 @@ pub struct Deployable {
 impl Deployable {
     /// Loads the run's best models with FPS from the first point, so that results repeat.
     /// Export uses the `torch` backend on the CPU; inference any backend and device.
-    pub fn from_run(
-        cfg: &Config,
-        run: &RunDir,
-        backend: NeighbourBackend,
-        device: Device,
-    ) -> Result<Deployable> {
+    pub fn from_run(cfg: &Config, run: &RunDir, backend: NeighbourBackend, device: Device) -> Result<Deployable> {
         let load = |task: Task| -> Result<Model> {
             let mut m = Model::new(task, cfg, device);
             m.shared.nb.backend = backend;
@@ -45,10 +40,7 @@ impl Deployable {
             m.vs.freeze();
             Ok(m)
         };
-        Ok(Deployable {
-            eve: load(Task::Eve)?,
-            mos: load(Task::Mos)?,
-        })
+        Ok(Deployable { eve: load(Task::Eve)?, mos: load(Task::Mos)? })
     }
 
     /// Ego speed (`B×1`) of the current frame from the network inputs (v in the XY plane).
@@ -74,33 +66,19 @@ impl Deployable {
 fn example(n: i64, seed: i64) -> Tensor {
     tch::manual_seed(seed);
     let u = Tensor::rand([1, n, 4], (Kind::Float, Device::Cpu));
-    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0])
-        + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
+    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0]) + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
 }
 
-fn trace_to(
-    path: &Path,
-    name: &str,
-    inputs: &[Tensor],
-    f: &mut dyn FnMut(&[Tensor]) -> Vec<Tensor>,
-) -> Result<()> {
-    let module = tch::no_grad(|| {
-        CModule::create_by_tracing(name, "forward", inputs, &mut |x: &[Tensor]| f(x))
-    })
-    .with_context(|| format!("tracing {name}"))?;
-    replace_atomic(path, |tmp| {
-        module
-            .save(tmp)
-            .with_context(|| format!("cannot write {}", tmp.display()))
-    })
+fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tensor]) -> Vec<Tensor>) -> Result<()> {
+    let module = tch::no_grad(|| CModule::create_by_tracing(name, "forward", inputs, &mut |x: &[Tensor]| f(x)))
+        .with_context(|| format!("tracing {name}"))?;
+    replace_atomic(path, |tmp| module.save(tmp).with_context(|| format!("cannot write {}", tmp.display())))
 }
 
 /// Writes `eve.pt`, `mos.pt` and `moseve.pt` into `out` (default: `<run>/export`).
 /// Existing files are replaced only with `force`.
 pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
-    let run = RunDir {
-        root: run_dir.to_path_buf(),
-    };
+    let run = RunDir { root: run_dir.to_path_buf() };
     let cfg = Config::load(Some(&run.config_path()), &[])
         .with_context(|| format!("{}: not a run folder", run_dir.display()))?;
     let out = out.map_or_else(|| run.root.join("export"), Path::to_path_buf);
@@ -109,30 +87,19 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let n = cfg.num_point;
     let ex: Vec<Tensor> = (0..3).map(|i| example(n, 100 + i)).collect();
     let xy: Vec<Tensor> = ex.iter().map(to_xy_plane).collect();
-    let paths = [
-        out.join("eve.pt"),
-        out.join("mos.pt"),
-        out.join("moseve.pt"),
-    ];
+    let paths = [out.join("eve.pt"), out.join("mos.pt"), out.join("moseve.pt")];
     if let Some(p) = paths.iter().find(|p| p.exists() && !force) {
         bail!("{} exists; pass --force to replace it", p.display());
     }
-    trace_to(&paths[0], "eve", &xy[..2], &mut |x| {
-        vec![d.eve(&x[0], &x[1])]
-    })?;
-    trace_to(&paths[1], "mos", &xy[..2], &mut |x| {
-        vec![d.mos(&x[0], &x[1])]
-    })?;
+    trace_to(&paths[0], "eve", &xy[..2], &mut |x| vec![d.eve(&x[0], &x[1])])?;
+    trace_to(&paths[1], "mos", &xy[..2], &mut |x| vec![d.mos(&x[0], &x[1])])?;
     // A traced method returns one tensor, so the whole is traced with speed and logits
     // packed side by side and wrapped by TorchScript into the (speed, logits) pair.
     let packed = crate::fsutil::temp_path(&out.join("moseve-packed.pt"));
     trace_to(&packed, "moseve", &ex, &mut |x| {
         let (speed, logits) = d.forward(&x[0], &x[1], &x[2]);
         let (b, n, _) = logits.size3().unwrap();
-        vec![Tensor::cat(
-            &[logits, speed.unsqueeze(1).expand([b, n, 1], false)],
-            -1,
-        )]
+        vec![Tensor::cat(&[logits, speed.unsqueeze(1).expand([b, n, 1], false)], -1)]
     })?;
     let wrapped = replace_atomic(&paths[2], |tmp| wrap_pair(&packed, tmp));
     let _ = std::fs::remove_file(&packed);
@@ -162,19 +129,11 @@ fn wrap_pair(packed: &Path, dst: &Path) -> Result<()> {
     // TorchScript compiles from source files, not from `python -c`.
     let script = crate::fsutil::temp_path(&packed.with_extension("py"));
     std::fs::write(&script, WRAP_PAIR)?;
-    let out = std::process::Command::new(&python)
-        .arg(&script)
-        .arg(packed)
-        .arg(dst)
-        .output();
+    let out = std::process::Command::new(&python).arg(&script).arg(packed).arg(dst).output();
     let _ = std::fs::remove_file(&script);
-    let out =
-        out.with_context(|| format!("cannot run {} to assemble moseve.pt", python.display()))?;
+    let out = out.with_context(|| format!("cannot run {} to assemble moseve.pt", python.display()))?;
     if !out.status.success() {
-        bail!(
-            "assembling moseve.pt failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
+        bail!("assembling moseve.pt failed: {}", String::from_utf8_lossy(&out.stderr).trim());
     }
     Ok(())
 }

@@ -17,8 +17,7 @@ pub fn replace_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> R
     }
     let tmp = temp_path(path);
     let result = write(&tmp).and_then(|()| {
-        std::fs::rename(&tmp, path)
-            .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+        std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
     });
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
@@ -27,7 +26,5 @@ pub fn replace_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> R
 }
 
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    replace_atomic(path, |tmp| {
-        std::fs::write(tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))
-    })
+    replace_atomic(path, |tmp| std::fs::write(tmp, bytes).with_context(|| format!("cannot write {}", tmp.display())))
 }

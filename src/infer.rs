@@ -36,10 +36,7 @@ pub struct InferSummary {
 pub fn read_frames(format: SourceFormat, src: &Path) -> Result<Vec<Frame>> {
     let mut frames = match format {
         SourceFormat::Moseve => moseve::read(src)?.frames.into_values().collect(),
-        SourceFormat::Vod => vod::read(src, &vod::VodOptions::default())?
-            .into_iter()
-            .map(|f| f.frame)
-            .collect(),
+        SourceFormat::Vod => vod::read(src, &vod::VodOptions::default())?.into_iter().map(|f| f.frame).collect(),
         SourceFormat::Tj4d => tj4d::read(src)?,
         SourceFormat::Nuscenes => nuscenes::read(src)?.into_iter().map(|s| s.frame).collect(),
     };
@@ -53,9 +50,7 @@ fn to_tensor(rows: &[[f32; 4]]) -> Tensor {
 
 /// `n` points of `frame` drawn uniformly with replacement.
 fn resample(frame: &Frame, n: usize, rng: &mut Rng) -> Tensor {
-    let rows: Vec<[f32; 4]> = (0..n)
-        .map(|_| frame.points[rng.below(frame.points.len())])
-        .collect();
+    let rows: Vec<[f32; 4]> = (0..n).map(|_| frame.points[rng.below(frame.points.len())]).collect();
     to_tensor(&rows)
 }
 
@@ -70,13 +65,7 @@ pub struct Predictor<'a> {
 
 impl<'a> Predictor<'a> {
     pub fn new(net: &'a Deployable, cfg: &Config, device: Device, votes: usize) -> Self {
-        Predictor {
-            net,
-            n: cfg.num_point as usize,
-            votes: votes.max(1),
-            batch: cfg.batch_size.max(1) as usize,
-            device,
-        }
+        Predictor { net, n: cfg.num_point as usize, votes: votes.max(1), batch: cfg.batch_size.max(1) as usize, device }
     }
 
     /// The ego speed of `cur` and the moving probability of each of its points, from the
@@ -92,22 +81,9 @@ impl<'a> Predictor<'a> {
 
     /// Mean EVE speed of `votes` resamples of (current, previous).
     fn speed(&self, cur: &Frame, prev: &Frame, rng: &mut Rng) -> f32 {
-        let x1 = Tensor::stack(
-            &(0..self.votes)
-                .map(|_| resample(cur, self.n, rng))
-                .collect::<Vec<_>>(),
-            0,
-        );
-        let x2 = Tensor::stack(
-            &(0..self.votes)
-                .map(|_| resample(prev, self.n, rng))
-                .collect::<Vec<_>>(),
-            0,
-        );
-        let s = self.net.eve(
-            &to_xy_plane(&x1.to_device(self.device)),
-            &to_xy_plane(&x2.to_device(self.device)),
-        );
+        let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, rng)).collect::<Vec<_>>(), 0);
+        let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
+        let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
         s.mean(Kind::Float).double_value(&[]) as f32
     }
 
@@ -135,59 +111,33 @@ impl<'a> Predictor<'a> {
                     .collect::<Vec<_>>(),
                 0,
             );
-            let x2 = Tensor::stack(
-                &group
-                    .iter()
-                    .map(|_| resample(prev, self.n, rng))
-                    .collect::<Vec<_>>(),
-                0,
-            );
+            let x2 = Tensor::stack(&group.iter().map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
             let b = group.len() as i64;
             let s1 = Tensor::full([b, 1], speeds.0 as f64, (Kind::Float, self.device));
             let s2 = Tensor::full([b, 1], speeds.1 as f64, (Kind::Float, self.device));
             let c1 = compensate(&to_xy_plane(&x1.to_device(self.device)), &s1);
             let c2 = compensate(&to_xy_plane(&x2.to_device(self.device)), &s2);
-            let prob = self
-                .net
-                .mos(&c1, &c2)
-                .softmax(-1, Kind::Float)
-                .select(-1, 1)
-                .to_device(Device::Cpu);
+            let prob = self.net.mos(&c1, &c2).softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
             let prob = Vec::<f32>::try_from(prob.flatten(0, -1)).unwrap();
             for (j, &i) in group.iter().flatten().enumerate() {
                 sum[i] += prob[j] as f64;
                 count[i] += 1;
             }
         }
-        sum.iter()
-            .zip(&count)
-            .map(|(s, c)| (s / *c as f64) as f32)
-            .collect()
+        sum.iter().zip(&count).map(|(s, c)| (s / *c as f64) as f32).collect()
     }
 }
 
 /// Runs over `src` and writes `frames/%06d.txt` and `summary.csv` into the new folder `out`.
-pub fn infer(
-    run_dir: &Path,
-    src: &Path,
-    format: SourceFormat,
-    out: &Path,
-    votes: usize,
-) -> Result<InferSummary> {
+pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, votes: usize) -> Result<InferSummary> {
     let (src_abs, out_abs) = (std::path::absolute(src)?, std::path::absolute(out)?);
     if out_abs.starts_with(&src_abs) {
-        bail!(
-            "{} is inside the source {}: infer never writes into the source",
-            out.display(),
-            src.display()
-        );
+        bail!("{} is inside the source {}: infer never writes into the source", out.display(), src.display());
     }
     if out.exists() {
         bail!("{} already exists; choose a new folder", out.display());
     }
-    let run = RunDir {
-        root: run_dir.to_path_buf(),
-    };
+    let run = RunDir { root: run_dir.to_path_buf() };
     let cfg = Config::load(Some(&run.config_path()), &[])
         .with_context(|| format!("{}: not a run folder", run_dir.display()))?;
     let device = crate::device::init_runtime(&cfg)?;
@@ -205,10 +155,8 @@ pub fn infer(
     let t0 = Instant::now();
     for f in &frames {
         let truth = f.ego_speed.map_or(String::new(), |s| format!("{s:.4}"));
-        let history = f
-            .number
-            .checked_sub(a)
-            .and_then(|p1| Some((by_number.get(&p1)?, by_number.get(&p1.checked_sub(a)?)?)));
+        let history =
+            f.number.checked_sub(a).and_then(|p1| Some((by_number.get(&p1)?, by_number.get(&p1.checked_sub(a)?)?)));
         let Some((prev, older)) = history.filter(|_| !f.points.is_empty()) else {
             without_history += 1;
             let _ = writeln!(
@@ -221,36 +169,21 @@ pub fn infer(
             continue;
         };
         let (speed, prob) = p.frame(f, prev, older, cfg.seed as u64);
-        let mut text = format!(
-            "# frame {:06}: predicted ego speed {speed:.4} m/s; columns x y z v p_moving label\n",
-            f.number
-        );
+        let mut text =
+            format!("# frame {:06}: predicted ego speed {speed:.4} m/s; columns x y z v p_moving label\n", f.number);
         let mut moving = 0;
         for (pt, pr) in f.points.iter().zip(&prob) {
             let label = (*pr > 0.5) as u8;
             moving += label as usize;
-            let _ = writeln!(
-                text,
-                "{:.4} {:.4} {:.4} {:.4} {pr:.4} {label}",
-                pt[0], pt[1], pt[2], pt[3]
-            );
+            let _ = writeln!(text, "{:.4} {:.4} {:.4} {:.4} {pr:.4} {label}", pt[0], pt[1], pt[2], pt[3]);
         }
-        std::fs::write(
-            tmp.join("frames").join(format!("{:06}.txt", f.number)),
-            text,
-        )?;
-        let _ = writeln!(
-            csv,
-            "{},{},ok,{speed:.4},{moving},{truth}",
-            f.number,
-            f.points.len()
-        );
+        std::fs::write(tmp.join("frames").join(format!("{:06}.txt", f.number)), text)?;
+        let _ = writeln!(csv, "{},{},ok,{speed:.4},{moving},{truth}", f.number, f.points.len());
         predicted += 1;
     }
     let secs = t0.elapsed().as_secs_f64();
     std::fs::write(tmp.join("summary.csv"), csv)?;
-    std::fs::rename(&tmp, out)
-        .with_context(|| format!("cannot move {} to {}", tmp.display(), out.display()))?;
+    std::fs::rename(&tmp, out).with_context(|| format!("cannot move {} to {}", tmp.display(), out.display()))?;
     Ok(InferSummary {
         frames: frames.len(),
         predicted,

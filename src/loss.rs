@@ -19,20 +19,10 @@ pub fn eve_loss(pred: &Tensor, target: &Tensor, x1: &Tensor, seg: &Tensor) -> Ev
     let residual = (v + pred * forward_projection(&x1.narrow(-1, 0, 3))).abs();
     let static_mask = seg.eq(0);
     let doppler = residual.masked_select(&static_mask).mean(Kind::Float);
-    EveLoss {
-        total: &mse + &doppler,
-        mse,
-        doppler,
-    }
+    EveLoss { total: &mse + &doppler, mse, doppler }
 }
 
 /// Cross entropy over all points with per-class weights (static, moving).
 pub fn mos_loss(logits: &Tensor, seg: &Tensor, class_weights: Option<&Tensor>) -> Tensor {
-    logits.reshape([-1, 2]).cross_entropy_loss(
-        &seg.reshape([-1]),
-        class_weights,
-        Reduction::Mean,
-        -100,
-        0.0,
-    )
+    logits.reshape([-1, 2]).cross_entropy_loss(&seg.reshape([-1]), class_weights, Reduction::Mean, -100, 0.0)
 }

@@ -18,16 +18,8 @@ impl EveMetrics {
     pub fn compute(pred: &[f32], truth: &[f32]) -> EveMetrics {
         assert_eq!(pred.len(), truth.len());
         // No frames: every number is undefined, not zero.
-        let n = if pred.is_empty() {
-            f64::NAN
-        } else {
-            pred.len() as f64
-        };
-        let err: Vec<f64> = pred
-            .iter()
-            .zip(truth)
-            .map(|(p, t)| (p - t).abs() as f64)
-            .collect();
+        let n = if pred.is_empty() { f64::NAN } else { pred.len() as f64 };
+        let err: Vec<f64> = pred.iter().zip(truth).map(|(p, t)| (p - t).abs() as f64).collect();
         let within = |th: f64| err.iter().filter(|e| **e < th).count() as f64 / n;
         EveMetrics {
             frames: pred.len(),
@@ -50,11 +42,7 @@ pub struct PerClass {
 
 impl PerClass {
     fn new(static_: f64, moving: f64) -> Self {
-        PerClass {
-            static_,
-            moving,
-            mean: (static_ + moving) / 2.0,
-        }
+        PerClass { static_, moving, mean: (static_ + moving) / 2.0 }
     }
 }
 
@@ -94,11 +82,7 @@ impl MosAccumulator {
             let other = 1 - class;
             let tp = c[class][class];
             let union = tp + c[class][other] + c[other][class];
-            self.iou_sum[class] += if union == 0 {
-                1.0
-            } else {
-                tp as f64 / union as f64
-            };
+            self.iou_sum[class] += if union == 0 { 1.0 } else { tp as f64 / union as f64 };
             for p in 0..2 {
                 self.confusion[class][p] += c[class][p];
             }
@@ -110,14 +94,7 @@ impl MosAccumulator {
         let c = &self.confusion;
         if self.frames == 0 {
             let nan = PerClass::new(f64::NAN, f64::NAN);
-            return MosMetrics {
-                frames: 0,
-                points: 0,
-                iou_per_frame: nan,
-                iou_confusion: nan,
-                f1: nan,
-                accuracy: nan,
-            };
+            return MosMetrics { frames: 0, points: 0, iou_per_frame: nan, iou_confusion: nan, f1: nan, accuracy: nan };
         }
         let ratio = |a: u64, b: u64| if b == 0 { 1.0 } else { a as f64 / b as f64 };
         let per = |f: &dyn Fn(usize) -> f64| PerClass::new(f(0), f(1));

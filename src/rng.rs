@@ -18,16 +18,12 @@ impl Rng {
             x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             x ^ (x >> 31)
         };
-        Rng {
-            s: [next(), next(), next(), next()],
-        }
+        Rng { s: [next(), next(), next(), next()] }
     }
 
     /// A stream for one purpose derived from a base seed and some keys (epoch, sample, …).
     pub fn derive(seed: u64, keys: &[u64]) -> Self {
-        let mixed = keys.iter().fold(seed, |acc, k| {
-            Rng::new(acc ^ k.wrapping_mul(0xA24B_AED4_963E_E407)).next_u64()
-        });
+        let mixed = keys.iter().fold(seed, |acc, k| Rng::new(acc ^ k.wrapping_mul(0xA24B_AED4_963E_E407)).next_u64());
         Rng::new(mixed)
     }
 

@@ -15,15 +15,11 @@ const SHOWN: usize = 8;
 
 /// Writes every variable (parameters and buffers) atomically.
 pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
-    let tensors: BTreeMap<String, Tensor> = vs
-        .variables()
-        .into_iter()
-        .map(|(k, v)| (k, v.detach().to_device(Device::Cpu).contiguous()))
-        .collect();
+    let tensors: BTreeMap<String, Tensor> =
+        vs.variables().into_iter().map(|(k, v)| (k, v.detach().to_device(Device::Cpu).contiguous())).collect();
     let named: Vec<(&String, &Tensor)> = tensors.iter().collect();
     replace_atomic(path, |tmp| {
-        Tensor::write_safetensors(&named, tmp)
-            .with_context(|| format!("cannot write {}", tmp.display()))
+        Tensor::write_safetensors(&named, tmp).with_context(|| format!("cannot write {}", tmp.display()))
     })
 }
 
@@ -35,10 +31,8 @@ pub fn load(vs: &VarStore, path: &Path) -> Result<()> {
 
 /// `load`, with errors naming `label` (the file the user gave) rather than `path`.
 fn load_as(vs: &VarStore, path: &Path, label: &str) -> Result<()> {
-    let found: BTreeMap<String, Tensor> = Tensor::read_safetensors(path)
-        .with_context(|| format!("cannot read weights {label}"))?
-        .into_iter()
-        .collect();
+    let found: BTreeMap<String, Tensor> =
+        Tensor::read_safetensors(path).with_context(|| format!("cannot read weights {label}"))?.into_iter().collect();
     let expected = vs.variables();
     let problems = mismatches(&expected, &found);
     if !problems.is_empty() {
@@ -59,10 +53,7 @@ fn load_as(vs: &VarStore, path: &Path, label: &str) -> Result<()> {
 
 /// Human-readable differences between the model's variables and a file's tensors: the
 /// first few of each kind, with a count of the rest.
-fn mismatches(
-    expected: &std::collections::HashMap<String, Tensor>,
-    found: &BTreeMap<String, Tensor>,
-) -> Vec<String> {
+fn mismatches(expected: &std::collections::HashMap<String, Tensor>, found: &BTreeMap<String, Tensor>) -> Vec<String> {
     let mut expected_keys: Vec<&String> = expected.keys().collect();
     expected_keys.sort();
     let missing: Vec<String> = expected_keys
@@ -80,13 +71,7 @@ fn mismatches(
         .filter_map(|k| {
             let (e, f) = (&expected[*k], found.get(*k)?);
             (e.size() != f.size() || e.kind() != f.kind()).then(|| {
-                format!(
-                    "{k}: model has {:?} {:?}, file has {:?} {:?}",
-                    e.kind(),
-                    e.size(),
-                    f.kind(),
-                    f.size()
-                )
+                format!("{k}: model has {:?} {:?}, file has {:?} {:?}", e.kind(), e.size(), f.kind(), f.size())
             })
         })
         .collect();
@@ -159,23 +144,12 @@ pub fn import_pth(from: &Path, to: &Path, vs: &VarStore) -> Result<Imported> {
             .arg(from)
             .arg(tmp)
             .output()
-            .with_context(|| {
-                format!(
-                    "cannot run {} to read {}",
-                    python().display(),
-                    from.display()
-                )
-            })?;
+            .with_context(|| format!("cannot run {} to read {}", python().display(), from.display()))?;
         if !out.status.success() {
-            bail!(
-                "cannot convert {}: {}",
-                from.display(),
-                String::from_utf8_lossy(&out.stderr).trim()
-            );
+            bail!("cannot convert {}: {}", from.display(), String::from_utf8_lossy(&out.stderr).trim());
         }
         epoch = String::from_utf8_lossy(&out.stdout).trim().parse().ok();
-        load(vs, tmp)
-            .with_context(|| format!("{} (converted from {})", to.display(), from.display()))
+        load(vs, tmp).with_context(|| format!("{} (converted from {})", to.display(), from.display()))
     })?;
     Ok(Imported { epoch })
 }

@@ -9,17 +9,11 @@ fn configs() -> PathBuf {
 
 fn err(file: Option<&Path>, overrides: &[&str]) -> String {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    format!(
-        "{:#}",
-        Config::load(file, &o).expect_err("config should be rejected")
-    )
+    format!("{:#}", Config::load(file, &o).expect_err("config should be rejected"))
 }
 
 fn write(name: &str, text: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!(
-        "radarmoseve-cfg-{}-{name}.yaml",
-        std::process::id()
-    ));
+    let p = std::env::temp_dir().join(format!("radarmoseve-cfg-{}-{name}.yaml", std::process::id()));
     std::fs::write(&p, text).unwrap();
     p
 }
@@ -27,28 +21,9 @@ fn write(name: &str, text: &str) -> PathBuf {
 #[test]
 fn shipped_configs_hold_the_paper_values() {
     let eve = Config::load(Some(&configs().join("eve.yaml")), &[]).unwrap();
-    assert_eq!(
-        (
-            eve.epoch,
-            eve.step_size,
-            eve.batch_size,
-            eve.num_point,
-            eve.seed
-        ),
-        (60, 20, 4, 512, 3108)
-    );
-    assert_eq!(
-        (eve.learning_rate, eve.weight_decay, eve.lr_decay),
-        (1e-3, 1e-3, 0.5)
-    );
-    assert_eq!(
-        (
-            eve.model.nneighbor,
-            eve.model.nblocks,
-            eve.model.transformer_dim
-        ),
-        (16, 2, 512)
-    );
+    assert_eq!((eve.epoch, eve.step_size, eve.batch_size, eve.num_point, eve.seed), (60, 20, 4, 512, 3108));
+    assert_eq!((eve.learning_rate, eve.weight_decay, eve.lr_decay), (1e-3, 1e-3, 0.5));
+    assert_eq!((eve.model.nneighbor, eve.model.nblocks, eve.model.transformer_dim), (16, 2, 512));
     let mos = Config::load(Some(&configs().join("mos.yaml")), &[]).unwrap();
     assert_eq!((mos.epoch, mos.step_size), (50, 10));
     let tiny = Config::load(Some(&configs().join("tiny.yaml")), &[]).unwrap();
@@ -79,17 +54,8 @@ fn overrides_set_nested_keys_with_their_types() {
 #[test]
 fn unknown_keys_name_the_key_and_the_allowed_ones() {
     let e = err(Some(&configs().join("eve.yaml")), &["model.nneighbour=8"]);
-    assert!(
-        e.contains("model.nneighbour") && e.contains("`nneighbor`"),
-        "{e}"
-    );
-    let e = err(
-        Some(&write(
-            "unknown",
-            "num_point: 512\nmodell:\n  nneighbor: 3\n",
-        )),
-        &[],
-    );
+    assert!(e.contains("model.nneighbour") && e.contains("`nneighbor`"), "{e}");
+    let e = err(Some(&write("unknown", "num_point: 512\nmodell:\n  nneighbor: 3\n")), &[]);
     assert!(e.contains("`modell`") && e.contains("line 2"), "{e}");
 }
 
@@ -97,28 +63,17 @@ fn unknown_keys_name_the_key_and_the_allowed_ones() {
 fn wrong_types_name_the_key_file_and_line() {
     let f = write("type", "num_point: 512\nmodel:\n  nneighbor: sixteen\n");
     let e = err(Some(&f), &[]);
-    assert!(
-        e.contains(&f.display().to_string())
-            && e.contains("model.nneighbor")
-            && e.contains("line 3"),
-        "{e}"
-    );
+    assert!(e.contains(&f.display().to_string()) && e.contains("model.nneighbor") && e.contains("line 3"), "{e}");
     let e = err(None, &["batch_size=abc"]);
     assert!(e.contains("batch_size") && e.contains("\"abc\""), "{e}");
     let e = err(None, &["model.fps_start=middle"]);
-    assert!(
-        e.contains("model.fps_start") && e.contains("`random` or `first`"),
-        "{e}"
-    );
+    assert!(e.contains("model.fps_start") && e.contains("`random` or `first`"), "{e}");
 }
 
 #[test]
 fn impossible_values_say_what_is_allowed() {
     let e = err(None, &["num_point=100"]);
-    assert!(
-        e.contains("num_point = 100") && e.contains("4^nblocks = 16") && e.contains("96"),
-        "{e}"
-    );
+    assert!(e.contains("num_point = 100") && e.contains("4^nblocks = 16") && e.contains("96"), "{e}");
     let e = err(None, &["model.nblocks=3", "num_point=96"]);
     assert!(e.contains("4^nblocks = 64"), "{e}");
     assert!(err(None, &["model.dropout=1.5"]).contains("model.dropout"));

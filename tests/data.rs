@@ -18,12 +18,9 @@ fn err_text<T: std::fmt::Debug>(r: anyhow::Result<T>) -> String {
 }
 
 fn xy_plane_points(f: &Frame) -> Vec<[f32; 4]> {
-    let x = Tensor::from_slice(&f.points.iter().flatten().copied().collect::<Vec<f32>>())
-        .view([1, -1, 4]);
+    let x = Tensor::from_slice(&f.points.iter().flatten().copied().collect::<Vec<f32>>()).view([1, -1, 4]);
     let flat = Vec::<f32>::try_from(to_xy_plane(&x).flatten(0, -1)).unwrap();
-    flat.chunks_exact(4)
-        .map(|c| [c[0], c[1], c[2], c[3]])
-        .collect()
+    flat.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect()
 }
 
 #[test]
@@ -32,49 +29,25 @@ fn vod_frames_give_the_speed_their_own_compensation_implies() {
         return;
     };
     let frames = vod::read(&real.join("vod_example"), &vod::VodOptions::default()).unwrap();
-    assert_eq!(
-        frames.iter().map(|f| f.frame.number).collect::<Vec<_>>(),
-        vec![549, 1047, 1201]
-    );
+    assert_eq!(frames.iter().map(|f| f.frame.number).collect::<Vec<_>>(), vec![549, 1047, 1201]);
     let raw = std::fs::read(real.join("vod_example/radar/training/velodyne/00549.bin")).unwrap();
-    let first: Vec<f32> = raw[..28]
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
-        .collect();
+    let first: Vec<f32> = raw[..28].chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
     for f in &frames {
         // The relation v_r − v_r_comp = −v_ego · û holds to the millimetre per second.
-        assert!(
-            f.fit_residual < 0.01,
-            "frame {}: median residual {}",
-            f.frame.number,
-            f.fit_residual
-        );
+        assert!(f.fit_residual < 0.01, "frame {}: median residual {}", f.frame.number, f.fit_residual);
         assert_eq!(f.frame.ego_speed, Some(f.ego_velocity[0] as f32));
-        assert!(
-            f.ego_velocity[0] > 1.0 && f.ego_velocity[0] < 4.0,
-            "{:?}",
-            f.ego_velocity
-        );
+        assert!(f.ego_velocity[0] > 1.0 && f.ego_velocity[0] < 4.0, "{:?}", f.ego_velocity);
         assert_eq!(f.labels, LabelKind::Pseudo);
         let labels = f.frame.labels.as_ref().unwrap();
         assert!(labels.contains(&0) && labels.len() == f.frame.points.len());
         // RANSAC on the raw Doppler agrees with the speed the compensation implies.
         let fit = ransac_ego_velocity(&xy_plane_points(&f.frame), 0.2, 300, 1).unwrap();
         let e = (fit.forward_speed() - f.ego_velocity[0]).abs();
-        assert!(
-            e < 0.1,
-            "frame {}: RANSAC {} vs implied {}",
-            f.frame.number,
-            fit.forward_speed(),
-            f.ego_velocity[0]
-        );
+        assert!(e < 0.1, "frame {}: RANSAC {} vs implied {}", f.frame.number, fit.forward_speed(), f.ego_velocity[0]);
     }
     // Axes: VoD x forward, y left → x right, y forward.
     let p = frames[0].frame.points[0];
-    assert_eq!(
-        (p[0], p[1], p[2], p[3]),
-        (-first[1], first[0], first[2], first[4])
-    );
+    assert_eq!((p[0], p[1], p[2], p[3]), (-first[1], first[0], first[2], first[4]));
 }
 
 #[test]
@@ -88,26 +61,14 @@ fn tj4d_frames_read_and_ransac_speed_is_consistent() {
     let speeds: Vec<f64> = frames
         .iter()
         .map(|f| {
-            assert!(
-                (2000..4000).contains(&f.points.len())
-                    && f.labels.is_none()
-                    && f.ego_speed.is_none()
-            );
-            ransac_ego_velocity(&xy_plane_points(f), 0.25, 300, 7)
-                .unwrap()
-                .forward_speed()
+            assert!((2000..4000).contains(&f.points.len()) && f.labels.is_none() && f.ego_speed.is_none());
+            ransac_ego_velocity(&xy_plane_points(f), 0.25, 300, 7).unwrap().forward_speed()
         })
         .collect();
     for w in speeds.windows(2) {
-        assert!(
-            (w[1] - w[0]).abs() < 0.5,
-            "RANSAC speed jumps between consecutive frames: {speeds:?}"
-        );
+        assert!((w[1] - w[0]).abs() < 0.5, "RANSAC speed jumps between consecutive frames: {speeds:?}");
     }
-    assert!(
-        speeds.iter().all(|s| *s > 0.5),
-        "the car drives forward: {speeds:?}"
-    );
+    assert!(speeds.iter().all(|s| *s > 0.5), "the car drives forward: {speeds:?}");
 }
 
 #[test]
@@ -118,17 +79,8 @@ fn nuscenes_sweeps_read_points_records_and_imply_ego_velocity() {
     let sweeps = nuscenes::read(&real.join("nuscenes_radar")).unwrap();
     assert_eq!(sweeps.len(), 2);
     for s in &sweeps {
-        assert_eq!(
-            s.frame.points.len(),
-            125,
-            "{}: POINTS records only, no padding",
-            s.file
-        );
-        assert!(s
-            .frame
-            .points
-            .iter()
-            .all(|p| p[2] == 0.0 && p.iter().all(|v| v.is_finite())));
+        assert_eq!(s.frame.points.len(), 125, "{}: POINTS records only, no padding", s.file);
+        assert!(s.frame.points.iter().all(|p| p[2] == 0.0 && p.iter().all(|v| v.is_finite())));
         assert!(s.ego_velocity.is_some());
     }
     let bad = common::tmpdir("pcd").join("bad.pcd");
@@ -144,23 +96,14 @@ fn synthetic_sequences_are_deterministic_and_physical() {
     moseve::write(&dir.join("a"), &frames, &splits, &meta).unwrap();
     let (f2, s2, m2) = generate(&params);
     moseve::write(&dir.join("b"), &f2, &s2, &m2).unwrap();
-    for name in [
-        "points/000123.xyz",
-        "speed/000123.txt",
-        "train.txt",
-        "test.txt",
-        "meta.yaml",
-    ] {
+    for name in ["points/000123.xyz", "speed/000123.txt", "train.txt", "test.txt", "meta.yaml"] {
         assert_eq!(
             std::fs::read(dir.join("a").join(name)).unwrap(),
             std::fs::read(dir.join("b").join(name)).unwrap(),
             "{name}"
         );
     }
-    assert!(
-        moseve::write(&dir.join("a"), &frames, &splits, &meta).is_err(),
-        "never overwrites"
-    );
+    assert!(moseve::write(&dir.join("a"), &frames, &splits, &meta).is_err(), "never overwrites");
 
     // Splits are disjoint contiguous blocks covering every frame.
     let mut all: Vec<u32> = splits.values().flatten().copied().collect();
@@ -171,19 +114,12 @@ fn synthetic_sequences_are_deterministic_and_physical() {
     // Compensated with the true speed, static points sit near 0 and moving ones do not.
     let (mut stat, mut mov) = (Vec::new(), Vec::new());
     for f in &frames {
-        assert!(
-            (params.min_points..=params.max_points).contains(&f.points.len()),
-            "{} points",
-            f.points.len()
-        );
+        assert!((params.min_points..=params.max_points).contains(&f.points.len()), "{} points", f.points.len());
         let speed = f.ego_speed.unwrap();
         assert!((0.0..=15.0).contains(&speed));
-        let x = Tensor::from_slice(&f.points.iter().flatten().copied().collect::<Vec<f32>>())
-            .view([1, -1, 4]);
+        let x = Tensor::from_slice(&f.points.iter().flatten().copied().collect::<Vec<f32>>()).view([1, -1, 4]);
         let v = Vec::<f32>::try_from(
-            compensate(&to_xy_plane(&x), &Tensor::from_slice(&[speed]))
-                .select(-1, 3)
-                .flatten(0, -1),
+            compensate(&to_xy_plane(&x), &Tensor::from_slice(&[speed])).select(-1, 3).flatten(0, -1),
         )
         .unwrap();
         for (vi, l) in v.iter().zip(f.labels.as_ref().unwrap()) {
@@ -202,21 +138,13 @@ fn synthetic_sequences_are_deterministic_and_physical() {
     assert!(ms < 0.2, "static median |v'| {ms}");
     assert!(mm > 1.0, "moving median |v'| {mm}");
     let speeds: Vec<f32> = frames.iter().map(|f| f.ego_speed.unwrap()).collect();
-    assert!(
-        speeds.iter().any(|s| *s < 0.1) && speeds.iter().any(|s| *s > 8.0),
-        "stops and fast driving"
-    );
+    assert!(speeds.iter().any(|s| *s < 0.1) && speeds.iter().any(|s| *s > 8.0), "stops and fast driving");
 
     let (wf, _, _) = generate(&SynthParams::new(Preset::Water, 100, 3));
     assert!(wf.iter().all(|f| !f.points.is_empty()));
 }
 
-fn write_layout(
-    dir: &Path,
-    frames: &[(&str, &str)],
-    speed: &[(&str, &str)],
-    splits: &[(&str, &str)],
-) -> PathBuf {
+fn write_layout(dir: &Path, frames: &[(&str, &str)], speed: &[(&str, &str)], splits: &[(&str, &str)]) -> PathBuf {
     std::fs::create_dir_all(dir.join("points")).unwrap();
     std::fs::create_dir_all(dir.join("speed")).unwrap();
     for (name, text) in frames {
@@ -238,38 +166,21 @@ fn bad_input_names_the_file_line_and_problem() {
     let good = "1 10 0 -2 0\n2 12 0 -3 252\n";
     let case = |name: &str, pts: &str, speed: bool, split: &str| {
         let frames = [("000001.xyz", good), ("000002.xyz", pts)];
-        let sp: &[(&str, &str)] = if speed {
-            &[("000001.txt", "3.0\n"), ("000002.txt", "3.0 0 0\n")]
-        } else {
-            &[("000001.txt", "3.0\n")]
-        };
-        err_text(moseve::read(&write_layout(
-            &base.join(name),
-            &frames,
-            sp,
-            &[("train", split)],
-        )))
+        let sp: &[(&str, &str)] =
+            if speed { &[("000001.txt", "3.0\n"), ("000002.txt", "3.0 0 0\n")] } else { &[("000001.txt", "3.0\n")] };
+        err_text(moseve::read(&write_layout(&base.join(name), &frames, sp, &[("train", split)])))
     };
     let both = "000001.xyz\n000002.xyz\n";
     let e = case("malformed", "1 10 0 -2 0\n1 x 0 -2 0\n", true, both);
-    assert!(
-        e.contains("000002.xyz:2") && e.contains("`x` is not a number"),
-        "{e}"
-    );
+    assert!(e.contains("000002.xyz:2") && e.contains("`x` is not a number"), "{e}");
     let e = case("columns", "1 10 0 -2\n", true, both);
-    assert!(
-        e.contains("000002.xyz:1") && e.contains("4 columns, expected 5"),
-        "{e}"
-    );
+    assert!(e.contains("000002.xyz:1") && e.contains("4 columns, expected 5"), "{e}");
     let e = case("nan", "1 10 0 NaN 0\n", true, both);
     assert!(e.contains("000002.xyz:1") && e.contains("finite"), "{e}");
     let e = case("label", "1 10 0 -2 7\n", true, both);
     assert!(e.contains("label `7`"), "{e}");
     let e = case("speed", good, false, both);
-    assert!(
-        e.contains("missing speed file") && e.contains("000002.txt"),
-        "{e}"
-    );
+    assert!(e.contains("missing speed file") && e.contains("000002.txt"), "{e}");
     let e = case("split", good, true, "000001.xyz\n000009.xyz\n");
     assert!(e.contains("train.txt:2") && e.contains("000009.xyz"), "{e}");
     let e = err_text(moseve::read(&base.join("nowhere")));
@@ -278,16 +189,8 @@ fn bad_input_names_the_file_line_and_problem() {
     // An empty frame is a documented filter: counted, not an error.
     let dir = write_layout(
         &base.join("empty"),
-        &[
-            ("000000.xyz", good),
-            ("000010.xyz", ""),
-            ("000020.xyz", good),
-        ],
-        &[
-            ("000000.txt", "1"),
-            ("000010.txt", "1"),
-            ("000020.txt", "1"),
-        ],
+        &[("000000.xyz", good), ("000010.xyz", ""), ("000020.xyz", good)],
+        &[("000000.txt", "1"), ("000010.txt", "1"), ("000020.txt", "1")],
         &[("train", "000000.xyz\n000010.xyz\n000020.xyz\n")],
     );
     let ds = moseve::read(&dir).unwrap();
@@ -303,10 +206,7 @@ fn bad_input_names_the_file_line_and_problem() {
 
 #[test]
 fn points_at_the_origin_give_no_nan() {
-    let x = Tensor::from_slice(&[
-        0f32, 0.0, 0.0, -1.0, 0.0, 0.0, 2.0, 1.5, 3.0, 4.0, 0.0, -2.0,
-    ])
-    .view([1, 3, 4]);
+    let x = Tensor::from_slice(&[0f32, 0.0, 0.0, -1.0, 0.0, 0.0, 2.0, 1.5, 3.0, 4.0, 0.0, -2.0]).view([1, 3, 4]);
     let y = compensate(&to_xy_plane(&x), &Tensor::from_slice(&[5f32]));
     assert!(y.isfinite().all().int64_value(&[]) == 1, "{y}");
     let loss = radarmoseve::loss::eve_loss(
@@ -333,38 +233,21 @@ fn convert_writes_a_new_layout_and_never_into_the_source() {
         Split::Test,
         &opts,
     ));
-    assert!(
-        e.contains("never writes into the source") && !inside.exists(),
-        "{e}"
-    );
+    assert!(e.contains("never writes into the source") && !inside.exists(), "{e}");
     for (fmt, src, n) in [
         (radarmoseve::cli::SourceFormat::Vod, "vod_example", 3),
         (radarmoseve::cli::SourceFormat::Tj4d, "tj4d_sample", 41),
-        (
-            radarmoseve::cli::SourceFormat::Nuscenes,
-            "nuscenes_radar",
-            2,
-        ),
+        (radarmoseve::cli::SourceFormat::Nuscenes, "nuscenes_radar", 2),
     ] {
         let dst = out.join(src);
-        assert_eq!(
-            radarmoseve::data::convert::convert(fmt, &real.join(src), &dst, Split::Test, &opts)
-                .unwrap(),
-            n
-        );
+        assert_eq!(radarmoseve::data::convert::convert(fmt, &real.join(src), &dst, Split::Test, &opts).unwrap(), n);
         let ds = moseve::read(&dst).unwrap();
         assert_eq!(ds.split(Split::Test).len(), n);
         let stats = radarmoseve::data::stats::report(&ds, 10, 5);
         assert!(stats.contains(&format!("frames: {n}")), "{stats}");
     }
-    assert_eq!(
-        moseve::read(&out.join("vod_example")).unwrap().meta.labels,
-        LabelKind::Pseudo
-    );
-    assert_eq!(
-        moseve::read(&out.join("tj4d_sample")).unwrap().meta.labels,
-        LabelKind::None
-    );
+    assert_eq!(moseve::read(&out.join("vod_example")).unwrap().meta.labels, LabelKind::Pseudo);
+    assert_eq!(moseve::read(&out.join("tj4d_sample")).unwrap().meta.labels, LabelKind::None);
 }
 
 #[test]
@@ -374,26 +257,12 @@ fn loader_is_deterministic_resamples_and_augments() {
     moseve::write(&dir, &frames, &splits, &meta).unwrap();
     let ds = Arc::new(moseve::read(&dir).unwrap());
     let p = pairs::eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
-    let plan = |epoch| EpochPlan {
-        pairs: p.clone(),
-        batch_size: 4,
-        drop_last: true,
-        shuffle: true,
-        seed: 3108,
-        epoch,
-    };
-    let spec = SampleSpec {
-        num_point: 1024,
-        augment: None,
-        compensation: None,
-    };
+    let plan = |epoch| EpochPlan { pairs: p.clone(), batch_size: 4, drop_last: true, shuffle: true, seed: 3108, epoch };
+    let spec = SampleSpec { num_point: 1024, augment: None, compensation: None };
     let a: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let b: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let c: Vec<_> = batches(ds.clone(), spec.clone(), plan(1)).take(2).collect();
-    assert_eq!(
-        batches(ds.clone(), spec.clone(), plan(0)).len(),
-        p.len() / 4
-    );
+    assert_eq!(batches(ds.clone(), spec.clone(), plan(0)).len(), p.len() / 4);
     assert!(a[0].x1.equal(&b[0].x1) && a[1].x2.equal(&b[1].x2) && a[0].frames == b[0].frames);
     assert!(a[0].frames != c[0].frames, "another epoch shuffles anew");
     // 1024 samples of a frame with fewer points: drawn with replacement.

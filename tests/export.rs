@@ -13,17 +13,8 @@ use tch::{CModule, Device, IValue, Kind, Tensor};
 
 /// A run folder with untrained (randomly initialised) best models of the tiny config.
 fn make_run(dir: &Path) -> Config {
-    let cfg = Config::load(
-        Some(Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/configs/tiny.yaml"
-        ))),
-        &[],
-    )
-    .unwrap();
-    let run = RunDir {
-        root: dir.to_path_buf(),
-    };
+    let cfg = Config::load(Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"))), &[]).unwrap();
+    let run = RunDir { root: dir.to_path_buf() };
     run.bind_config(&cfg, false).unwrap();
     for (task, seed) in [(Task::Eve, 1), (Task::Mos, 2)] {
         tch::manual_seed(seed);
@@ -36,8 +27,7 @@ fn make_run(dir: &Path) -> Config {
 fn frame(n: i64, seed: i64) -> Tensor {
     tch::manual_seed(seed);
     let u = Tensor::rand([1, n, 4], (Kind::Float, Device::Cpu));
-    u * Tensor::from_slice(&[30f32, 40.0, 3.0, 12.0])
-        + Tensor::from_slice(&[-15f32, 2.0, -1.0, -9.0])
+    u * Tensor::from_slice(&[30f32, 40.0, 3.0, 12.0]) + Tensor::from_slice(&[-15f32, 2.0, -1.0, -9.0])
 }
 
 fn rel(a: &Tensor, b: &Tensor) -> f64 {
@@ -49,56 +39,29 @@ fn exported_models_agree_with_rust_in_python_and_tch() {
     let dir = common::tmpdir("export");
     let cfg = make_run(&dir.join("run"));
     let paths = export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
-    assert!(
-        export(&dir.join("run"), Some(&dir.join("out")), false).is_err(),
-        "never overwrites without --force"
-    );
+    assert!(export(&dir.join("run"), Some(&dir.join("out")), false).is_err(), "never overwrites without --force");
 
     // Inputs the export never saw (it traced with seeds 100–102).
     let p: Vec<Tensor> = (0..3).map(|i| frame(cfg.num_point, 7 + i)).collect();
-    let run = RunDir {
-        root: dir.join("run"),
-    };
-    let d = Deployable::from_run(
-        &cfg,
-        &run,
-        radarmoseve::config::NeighbourBackend::Torch,
-        Device::Cpu,
-    )
-    .unwrap();
+    let run = RunDir { root: dir.join("run") };
+    let d = Deployable::from_run(&cfg, &run, radarmoseve::config::NeighbourBackend::Torch, Device::Cpu).unwrap();
     let (speed, logits) = tch::no_grad(|| d.forward(&p[0], &p[1], &p[2]));
-    let xy: Vec<Tensor> = p
-        .iter()
-        .map(radarmoseve::compensation::to_xy_plane)
-        .collect();
+    let xy: Vec<Tensor> = p.iter().map(radarmoseve::compensation::to_xy_plane).collect();
     let eve = tch::no_grad(|| d.eve(&xy[0], &xy[1]));
     assert_eq!(logits.size(), vec![1, cfg.num_point, 2]);
 
     // tch's CModule.
     let moseve = CModule::load(&paths[2]).unwrap();
-    let out = moseve
-        .forward_is(
-            &p.iter()
-                .map(|t| IValue::Tensor(t.shallow_clone()))
-                .collect::<Vec<_>>(),
-        )
-        .unwrap();
-    let IValue::Tuple(items) = out else {
-        panic!("moseve.pt returns a pair, got {out:?}")
-    };
-    let (IValue::Tensor(s), IValue::Tensor(l)) = (&items[0], &items[1]) else {
-        panic!("tensors expected")
-    };
+    let out = moseve.forward_is(&p.iter().map(|t| IValue::Tensor(t.shallow_clone())).collect::<Vec<_>>()).unwrap();
+    let IValue::Tuple(items) = out else { panic!("moseve.pt returns a pair, got {out:?}") };
+    let (IValue::Tensor(s), IValue::Tensor(l)) = (&items[0], &items[1]) else { panic!("tensors expected") };
     assert!(
         rel(s, &speed) < 1e-5 && rel(l, &logits) < 1e-5,
         "tch: speed {} logits {}",
         rel(s, &speed),
         rel(l, &logits)
     );
-    let e = CModule::load(&paths[0])
-        .unwrap()
-        .forward_ts(&[&xy[0], &xy[1]])
-        .unwrap();
+    let e = CModule::load(&paths[0]).unwrap().forward_ts(&[&xy[0], &xy[1]]).unwrap();
     assert!(rel(&e, &eve) < 1e-5);
 
     // Python's torch.jit.load, from the .venv.
@@ -141,14 +104,8 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         .unwrap();
     assert!(out.status.success());
     let dst = dir.join("pred");
-    let s = radarmoseve::infer::infer(
-        &dir.join("run"),
-        &data,
-        radarmoseve::cli::SourceFormat::Moseve,
-        &dst,
-        2,
-    )
-    .unwrap();
+    let s =
+        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::cli::SourceFormat::Moseve, &dst, 2).unwrap();
     // Frames 0–19 lack t − 10 or t − 20.
     assert_eq!((s.frames, s.predicted, s.without_history), (60, 40, 20));
     let summary = std::fs::read_to_string(dst.join("summary.csv")).unwrap();
@@ -165,39 +122,19 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         let frame = &ds.frames[&n];
         // Every input point, in input order, with a probability and a label.
         assert_eq!(rows.len(), frame.points.len(), "frame {n}");
-        assert!(
-            frame.points.len() > 64,
-            "more points than one network input"
-        );
+        assert!(frame.points.len() > 64, "more points than one network input");
         for (r, p) in rows.iter().zip(&frame.points) {
             assert!((r[0] - p[0]).abs() < 1e-3 && (r[3] - p[3]).abs() < 1e-3);
-            assert!(
-                (0.0..=1.0).contains(&r[4])
-                    && (r[5] == 0.0 || r[5] == 1.0)
-                    && (r[5] == 1.0) == (r[4] > 0.5)
-            );
+            assert!((0.0..=1.0).contains(&r[4]) && (r[5] == 0.0 || r[5] == 1.0) && (r[5] == 1.0) == (r[4] > 0.5));
         }
     }
     assert!(
-        radarmoseve::infer::infer(
-            &dir.join("run"),
-            &data,
-            radarmoseve::cli::SourceFormat::Moseve,
-            &dst,
-            2
-        )
-        .is_err(),
+        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::cli::SourceFormat::Moseve, &dst, 2).is_err(),
         "never overwrites"
     );
     assert!(
-        radarmoseve::infer::infer(
-            &dir.join("run"),
-            &data,
-            radarmoseve::cli::SourceFormat::Moseve,
-            &data.join("x"),
-            2
-        )
-        .is_err(),
+        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::cli::SourceFormat::Moseve, &data.join("x"), 2)
+            .is_err(),
         "never writes into the source"
     );
 }
@@ -208,42 +145,24 @@ fn render_writes_valid_pngs_of_the_expected_size() {
     let dir = common::tmpdir("render");
     let frame = radarmoseve::data::Frame {
         number: 7,
-        points: vec![
-            [1.0, 10.0, 0.0, -3.0],
-            [-4.0, 20.0, 0.5, 2.0],
-            [3.0, 30.0, 0.0, -5.0],
-        ],
+        points: vec![[1.0, 10.0, 0.0, -3.0], [-4.0, 20.0, 0.5, 2.0], [3.0, 30.0, 0.0, -5.0]],
         labels: Some(vec![1, 0, 1]),
         ego_speed: Some(5.0),
     };
     let pictures = [
-        (
-            "bev.png",
-            bev(&frame, &[0.9, 0.2, 0.1], &[0.0, 2.0, -1.0], 5.0, "frame 7"),
-            (BEV_SIZE, BEV_SIZE),
-        ),
-        (
-            "speed.png",
-            speed_plot(&[(1, 1.0, 1.1, 0.9), (2, 2.0, 2.1, 2.2)], "speed"),
-            PLOT_SIZE,
-        ),
+        ("bev.png", bev(&frame, &[0.9, 0.2, 0.1], &[0.0, 2.0, -1.0], 5.0, "frame 7"), (BEV_SIZE, BEV_SIZE)),
+        ("speed.png", speed_plot(&[(1, 1.0, 1.1, 0.9), (2, 2.0, 2.1, 2.2)], "speed"), PLOT_SIZE),
         ("curves.png", curves(&[]), CURVES_SIZE),
     ];
     for (name, canvas, (w, h)) in pictures {
         let path = dir.join(name);
         canvas.save(&path).unwrap();
-        let img = image::open(&path)
-            .unwrap_or_else(|e| panic!("{name} is not a valid PNG: {e}"))
-            .to_rgb8();
+        let img = image::open(&path).unwrap_or_else(|e| panic!("{name} is not a valid PNG: {e}")).to_rgb8();
         assert_eq!((img.width(), img.height()), (w, h), "{name}");
         if name == "bev.png" {
             // The true moving point is drawn in the paper's red; the missed one in blue.
             assert!(img.pixels().any(|p| p.0 == MOVING), "no moving-true pixels");
-            assert!(
-                img.pixels()
-                    .any(|p| p.0 == radarmoseve::render::FALSE_STATIC),
-                "no false-static pixels"
-            );
+            assert!(img.pixels().any(|p| p.0 == radarmoseve::render::FALSE_STATIC), "no false-static pixels");
         }
     }
 }

@@ -10,17 +10,10 @@ use radarmoseve::model::{Model, Task, Trace};
 use radarmoseve::weights;
 use tch::Device;
 
-const BACKENDS: [NeighbourBackend; 3] = [
-    NeighbourBackend::Torch,
-    NeighbourBackend::Rust,
-    NeighbourBackend::Native,
-];
+const BACKENDS: [NeighbourBackend; 3] = [NeighbourBackend::Torch, NeighbourBackend::Rust, NeighbourBackend::Native];
 
 fn golden_config(backend: NeighbourBackend, dropout: f64) -> Config {
-    let mut cfg = Config {
-        num_point: 128,
-        ..Config::default()
-    };
+    let mut cfg = Config { num_point: 128, ..Config::default() };
     cfg.model.transformer_dim = 64;
     cfg.model.fps_start = FpsStart::First;
     cfg.model.neighbours = backend;
@@ -29,18 +22,9 @@ fn golden_config(backend: NeighbourBackend, dropout: f64) -> Config {
     cfg
 }
 
-fn golden_model(
-    dir: &std::path::Path,
-    task: Task,
-    backend: NeighbourBackend,
-    dropout: f64,
-) -> Model {
+fn golden_model(dir: &std::path::Path, task: Task, backend: NeighbourBackend, dropout: f64) -> Model {
     let model = Model::new(task, &golden_config(backend, dropout), Device::Cpu);
-    weights::load(
-        &model.vs,
-        &dir.join(format!("small.{task}.weights.safetensors")),
-    )
-    .unwrap();
+    weights::load(&model.vs, &dir.join(format!("small.{task}.weights.safetensors"))).unwrap();
     model
 }
 
@@ -69,15 +53,8 @@ fn check_eval(task: Task) {
             assert!(e <= 1e-4, "{task} {backend:?}: {key} rel err {e}");
             worst = worst.max(e);
         }
-        assert_eq!(
-            trace.tensors.len(),
-            expected.len(),
-            "{task}: recorded intermediates the golden file lacks"
-        );
-        println!(
-            "{task} {backend:?}: {} intermediates, worst rel err {worst:.3e}",
-            expected.len()
-        );
+        assert_eq!(trace.tensors.len(), expected.len(), "{task}: recorded intermediates the golden file lacks");
+        println!("{task} {backend:?}: {} intermediates, worst rel err {worst:.3e}", expected.len());
     }
 }
 
@@ -158,16 +135,8 @@ fn check_train(task: Task) {
                 buffers += 1;
             }
         }
-        assert_eq!(
-            grads,
-            model.vs.trainable_variables().len(),
-            "{task}: every parameter has a golden gradient"
-        );
-        assert_eq!(
-            grads + buffers,
-            vars.len(),
-            "{task}: every buffer is checked"
-        );
+        assert_eq!(grads, model.vs.trainable_variables().len(), "{task}: every parameter has a golden gradient");
+        assert_eq!(grads + buffers, vars.len(), "{task}: every buffer is checked");
         println!("{task} {backend:?}: loss rel err {e:.3e}, {grads} grads (worst {worst_grad:.3e}; {zeros} analytically zero), {buffers} buffers");
     }
 }
@@ -223,10 +192,7 @@ fn fps_picks_match_golden_centres() {
         let _ = tch::no_grad(|| model.forward(&g["x1"], &g["x2"], false, &mut trace));
         for (k, t) in &trace.tensors {
             if k.starts_with("inter.transition_downs.") && k.contains(".0#") {
-                assert!(
-                    t.equal(&g[k]),
-                    "{backend:?}: {k} differs: FPS picked other points"
-                );
+                assert!(t.equal(&g[k]), "{backend:?}: {k} differs: FPS picked other points");
             }
         }
     }

@@ -6,11 +6,7 @@ use radarmoseve::neighbours::NeighbourSearch;
 use radarmoseve::rng::Rng;
 use tch::{Kind, Tensor};
 
-const BACKENDS: [NeighbourBackend; 3] = [
-    NeighbourBackend::Torch,
-    NeighbourBackend::Rust,
-    NeighbourBackend::Native,
-];
+const BACKENDS: [NeighbourBackend; 3] = [NeighbourBackend::Torch, NeighbourBackend::Rust, NeighbourBackend::Native];
 
 fn search(b: NeighbourBackend) -> NeighbourSearch {
     NeighbourSearch::new(b, FpsStart::First)
@@ -21,13 +17,7 @@ fn cloud(b: i64, n: i64, seed: i64) -> Tensor {
     // The project's own generator: tests run in parallel threads and share torch's RNG.
     let mut rng = Rng::new(seed as u64);
     let v: Vec<f32> = (0..b * n)
-        .flat_map(|_| {
-            [
-                rng.uniform(-20.0, 20.0) as f32,
-                rng.uniform(1.0, 50.0) as f32,
-                rng.uniform(-2.0, 2.0) as f32,
-            ]
-        })
+        .flat_map(|_| [rng.uniform(-20.0, 20.0) as f32, rng.uniform(1.0, 50.0) as f32, rng.uniform(-2.0, 2.0) as f32])
         .collect();
     Tensor::from_slice(&v).view([b, n, 3])
 }
@@ -36,9 +26,7 @@ fn cloud(b: i64, n: i64, seed: i64) -> Tensor {
 fn duplicated(b: i64, n: i64, distinct: i64, seed: i64) -> Tensor {
     let base = cloud(b, distinct, seed) * 0.05; // small, so that the 2 m balls hold many
     let mut rng = Rng::new(seed as u64 + 1000);
-    let idx: Vec<i64> = (0..b * n)
-        .map(|_| rng.below(distinct as usize) as i64)
-        .collect();
+    let idx: Vec<i64> = (0..b * n).map(|_| rng.below(distinct as usize) as i64).collect();
     radarmoseve::neighbours::gather(&base, &Tensor::from_slice(&idx).view([b, n]))
 }
 
@@ -47,9 +35,7 @@ fn rows(t: &Tensor) -> Vec<Vec<Vec<i64>>> {
     let flat = Vec::<i64>::try_from(t.flatten(0, -1)).unwrap();
     (0..b as usize)
         .map(|bi| {
-            (0..q as usize)
-                .map(|qi| flat[(bi * q as usize + qi) * k as usize..][..k as usize].to_vec())
-                .collect()
+            (0..q as usize).map(|qi| flat[(bi * q as usize + qi) * k as usize..][..k as usize].to_vec()).collect()
         })
         .collect()
 }
@@ -83,15 +69,8 @@ fn brute_sorted(q: &Tensor, p: &Tensor, limit: usize, step: usize) -> Vec<Vec<Ve
             qb.iter()
                 .map(|qi| {
                     let mut order: Vec<usize> = (0..pb.len()).collect();
-                    order.sort_by(|&a, &b| {
-                        d2(*qi, pb[a]).total_cmp(&d2(*qi, pb[b])).then(a.cmp(&b))
-                    });
-                    order
-                        .into_iter()
-                        .take(limit)
-                        .step_by(step)
-                        .map(|j| j as i64)
-                        .collect()
+                    order.sort_by(|&a, &b| d2(*qi, pb[a]).total_cmp(&d2(*qi, pb[b])).then(a.cmp(&b)));
+                    order.into_iter().take(limit).step_by(step).map(|j| j as i64).collect()
                 })
                 .collect()
         })
@@ -106,11 +85,8 @@ fn brute_ball(q: &Tensor, p: &Tensor, r: f64, k: usize) -> Vec<Vec<Vec<i64>>> {
         .map(|(qb, pb)| {
             qb.iter()
                 .map(|qi| {
-                    let mut inside: Vec<i64> = (0..pb.len())
-                        .filter(|&j| d2(*qi, pb[j]) <= r2)
-                        .map(|j| j as i64)
-                        .take(k)
-                        .collect();
+                    let mut inside: Vec<i64> =
+                        (0..pb.len()).filter(|&j| d2(*qi, pb[j]) <= r2).map(|j| j as i64).take(k).collect();
                     let fill = inside.first().copied().unwrap_or(0);
                     inside.resize(k, fill);
                     inside
@@ -145,25 +121,13 @@ fn check_all(q: &Tensor, p: &Tensor, k: i64, label: &str) {
     for backend in BACKENDS {
         let nb = search(backend);
         let knn = nb.knn(q, p, k);
-        assert_eq!(
-            rows(&knn),
-            brute_sorted(q, p, k as usize, 1),
-            "{label}: {backend:?} knn"
-        );
+        assert_eq!(rows(&knn), brute_sorted(q, p, k as usize, 1), "{label}: {backend:?} knn");
         assert_eq!(knn.size()[2], (k as usize).min(m) as i64);
         let dil = nb.dilated_knn(q, p, k);
-        assert_eq!(
-            rows(&dil),
-            brute_sorted(q, p, 2 * k as usize, 2),
-            "{label}: {backend:?} dilated knn"
-        );
+        assert_eq!(rows(&dil), brute_sorted(q, p, 2 * k as usize, 2), "{label}: {backend:?} dilated knn");
         assert_eq!(dil.size()[2], ((2 * k as usize).min(m)).div_ceil(2) as i64);
         let ball = nb.ball_query(q, p, 2.0, k);
-        assert_eq!(
-            rows(&ball),
-            brute_ball(q, p, 2.0, k as usize),
-            "{label}: {backend:?} ball query"
-        );
+        assert_eq!(rows(&ball), brute_ball(q, p, 2.0, k as usize), "{label}: {backend:?} ball query");
         assert_eq!(ball.kind(), Kind::Int64);
     }
 }
@@ -200,27 +164,18 @@ fn ball_with_a_single_point_repeats_it() {
     let p = Tensor::from_slice(&[0f32, 1.0, 0.0, 10.0, 1.0, 0.0, 20.0, 1.0, 0.0]).view([1, 3, 3]);
     for backend in BACKENDS {
         let ball = search(backend).ball_query(&p, &p, 2.0, 4);
-        assert_eq!(
-            rows(&ball),
-            vec![vec![vec![0; 4], vec![1; 4], vec![2; 4]]],
-            "{backend:?}"
-        );
+        assert_eq!(rows(&ball), vec![vec![vec![0; 4], vec![1; 4], vec![2; 4]]], "{backend:?}");
     }
 }
 
 #[test]
 fn fps_backends_agree_and_follow_the_definition() {
-    for (x, label) in [
-        (cloud(3, 400, 7), "random"),
-        (duplicated(3, 400, 30, 8), "duplicates"),
-    ] {
+    for (x, label) in [(cloud(3, 400, 7), "random"), (duplicated(3, 400, 30, 8), "duplicates")] {
         let want = brute_fps(&x, 100);
         for backend in BACKENDS {
             let got = search(backend).fps(&x, 100);
-            let got: Vec<Vec<i64>> = rows(&got.unsqueeze(-1))
-                .into_iter()
-                .map(|r| r.into_iter().flatten().collect())
-                .collect();
+            let got: Vec<Vec<i64>> =
+                rows(&got.unsqueeze(-1)).into_iter().map(|r| r.into_iter().flatten().collect()).collect();
             assert_eq!(got, want, "{label}: {backend:?} fps");
         }
     }

@@ -19,11 +19,7 @@ fn dataset(dir: &Path) -> PathBuf {
         .arg(&data)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     data
 }
 
@@ -40,16 +36,8 @@ fn args(data: &Path, out: &Path) -> Vec<String> {
 }
 
 fn run(cmd: &str, args: &[String]) -> String {
-    let out = Command::new(common::bin())
-        .arg(cmd)
-        .args(args)
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = Command::new(common::bin()).arg(cmd).args(args).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{cmd} failed:\n{text}");
     text
 }
@@ -76,9 +64,7 @@ fn tensorboard_scalars(dir: &Path) -> BTreeMap<String, Vec<(i64, f32)>> {
             let event = tensorboard_proto::event::Event::parse_from_bytes(payload).unwrap();
             if event.has_summary() {
                 for v in event.get_summary().get_value() {
-                    out.entry(v.get_tag().to_string())
-                        .or_default()
-                        .push((event.get_step(), v.get_simple_value()));
+                    out.entry(v.get_tag().to_string()).or_default().push((event.get_step(), v.get_simple_value()));
                 }
             }
         }
@@ -107,16 +93,8 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     ] {
         assert!(run_dir.join(f).exists(), "missing {f}\n{log}");
     }
-    assert!(
-        std::fs::read_dir(run_dir.join("velocity_pred"))
-            .unwrap()
-            .count()
-            > 50
-    );
-    assert!(
-        log.contains("| RANSAC (Kellner 2013) |") && log.contains("| RadarMOSEVE (learned) |"),
-        "{log}"
-    );
+    assert!(std::fs::read_dir(run_dir.join("velocity_pred")).unwrap().count() > 50);
+    assert!(log.contains("| RANSAC (Kellner 2013) |") && log.contains("| RadarMOSEVE (learned) |"), "{log}");
 
     // One metrics line per epoch per stage, every loss finite, and the losses fall.
     let m = metrics(&run_dir);
@@ -124,15 +102,9 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     let (eve, mos) = (stage("eve"), stage("mos"));
     assert_eq!((eve.len(), mos.len()), (EVE_EPOCHS, MOS_EPOCHS));
     for (rows, name) in [(&eve, "eve"), (&mos, "mos")] {
-        let losses: Vec<f64> = rows
-            .iter()
-            .map(|r| r["train_loss"].as_f64().unwrap())
-            .collect();
+        let losses: Vec<f64> = rows.iter().map(|r| r["train_loss"].as_f64().unwrap()).collect();
         assert!(losses.iter().all(|l| l.is_finite()), "{name}: {losses:?}");
-        assert!(
-            losses.last().unwrap() < losses.first().unwrap(),
-            "{name}: loss does not fall: {losses:?}"
-        );
+        assert!(losses.last().unwrap() < losses.first().unwrap(), "{name}: loss does not fall: {losses:?}");
         for (i, r) in rows.iter().enumerate() {
             assert_eq!(r["epoch"].as_i64(), Some(i as i64));
             for key in ["lr", "bn_momentum", "epoch_time_s"] {
@@ -144,22 +116,9 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
 
     // TensorBoard holds the same scalars, one per epoch.
     let tb = tensorboard_scalars(&run_dir.join("tb"));
-    for tag in [
-        "eve/train_loss",
-        "eve/val_mae",
-        "eve/lr",
-        "mos/train_loss",
-        "mos/val_miou",
-        "mos/bn_momentum",
-    ] {
-        let values = tb
-            .get(tag)
-            .unwrap_or_else(|| panic!("no {tag} in {:?}", tb.keys()));
-        let want = if tag.starts_with("eve") {
-            EVE_EPOCHS
-        } else {
-            MOS_EPOCHS
-        };
+    for tag in ["eve/train_loss", "eve/val_mae", "eve/lr", "mos/train_loss", "mos/val_miou", "mos/bn_momentum"] {
+        let values = tb.get(tag).unwrap_or_else(|| panic!("no {tag} in {:?}", tb.keys()));
+        let want = if tag.starts_with("eve") { EVE_EPOCHS } else { MOS_EPOCHS };
         assert_eq!(values.len(), want, "{tag}");
     }
     let first_loss = eve[0]["train_loss"].as_f64().unwrap() as f32;
@@ -168,22 +127,14 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     // A second run finds every stage done and skips it.
     let again = run("pipeline", &a);
     assert!(
-        again.contains("eve: finished earlier")
-            && again.contains("compensate:")
-            && again.contains("skipping"),
+        again.contains("eve: finished earlier") && again.contains("compensate:") && again.contains("skipping"),
         "{again}"
     );
     // A changed config on the same run folder is refused rather than mixed in.
     let mut changed = a.clone();
     changed.push("learning_rate=0.01".into());
-    let out = Command::new(common::bin())
-        .arg("train-eve")
-        .args(&changed)
-        .output()
-        .unwrap();
-    assert!(
-        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("different config")
-    );
+    let out = Command::new(common::bin()).arg("train-eve").args(&changed).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("different config"));
 }
 
 #[test]
@@ -209,50 +160,28 @@ fn interrupted_and_resumed_training_equals_an_uninterrupted_run() {
         let line = line.unwrap();
         // The summary line of the first epoch, not its progress lines.
         if !sent && line.starts_with("eve epoch 1/") && line.contains(": loss") {
-            Command::new("kill")
-                .args(["-INT", &child.id().to_string()])
-                .status()
-                .unwrap();
+            Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
             sent = true;
         }
     }
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "the run was not interrupted");
-    assert!(
-        stderr.contains("resume with:") && stderr.contains("--resume"),
-        "{stderr}"
-    );
+    assert!(stderr.contains("resume with:") && stderr.contains("--resume"), "{stderr}");
     let done = metrics(&dir.join("cut/tiny")).len();
-    assert!(
-        (1..EVE_EPOCHS).contains(&done),
-        "{done} epochs before the interrupt"
-    );
+    assert!((1..EVE_EPOCHS).contains(&done), "{done} epochs before the interrupt");
 
     let mut resume = cut.clone();
     resume.push("--resume".into());
     let log = run("train-eve", &resume);
-    assert!(
-        log.contains(&format!("resuming after epoch {done}")),
-        "{log}"
-    );
+    assert!(log.contains(&format!("resuming after epoch {done}")), "{log}");
 
     let load = |p: PathBuf| common::read(&p);
-    for file in [
-        "last.safetensors",
-        "best.safetensors",
-        "optimizer.safetensors",
-    ] {
-        let (a, b) = (
-            load(dir.join("whole/tiny/eve").join(file)),
-            load(dir.join("cut/tiny/eve").join(file)),
-        );
+    for file in ["last.safetensors", "best.safetensors", "optimizer.safetensors"] {
+        let (a, b) = (load(dir.join("whole/tiny/eve").join(file)), load(dir.join("cut/tiny/eve").join(file)));
         assert_eq!(a.len(), b.len());
         for (k, t) in &a {
-            assert!(
-                t.equal(&b[k]),
-                "{file}: {k} differs between the resumed and the uninterrupted run"
-            );
+            assert!(t.equal(&b[k]), "{file}: {k} differs between the resumed and the uninterrupted run");
         }
     }
     let strip = |rows: Vec<serde_json::Value>| -> Vec<serde_json::Value> {
@@ -265,8 +194,5 @@ fn interrupted_and_resumed_training_equals_an_uninterrupted_run() {
             })
             .collect()
     };
-    assert_eq!(
-        strip(metrics(&dir.join("whole/tiny"))),
-        strip(metrics(&dir.join("cut/tiny")))
-    );
+    assert_eq!(strip(metrics(&dir.join("whole/tiny"))), strip(metrics(&dir.join("cut/tiny"))));
 }

@@ -18,22 +18,8 @@ fn adam_matches_libtorch_adam_with_l2_weight_decay() {
     let make = || {
         let vs = VarStore::new(Device::Cpu);
         tch::manual_seed(6);
-        let w = vs.root().var(
-            "w",
-            &[8, 4],
-            Init::Randn {
-                mean: 0.0,
-                stdev: 1.0,
-            },
-        );
-        let b = vs.root().var(
-            "b",
-            &[4],
-            Init::Randn {
-                mean: 0.0,
-                stdev: 1.0,
-            },
-        );
+        let w = vs.root().var("w", &[8, 4], Init::Randn { mean: 0.0, stdev: 1.0 });
+        let b = vs.root().var("b", &[4], Init::Randn { mean: 0.0, stdev: 1.0 });
         (vs, w, b)
     };
     let (vs_a, wa, ba) = make();
@@ -44,15 +30,8 @@ fn adam_matches_libtorch_adam_with_l2_weight_decay() {
         bb.shallow_clone().copy_(&ba);
     });
     let mut ours = Adam::new(&vs_a, 1e-2);
-    let mut theirs = tch::nn::Adam {
-        beta1: 0.9,
-        beta2: 0.999,
-        wd: 1e-2,
-        eps: 1e-8,
-        amsgrad: false,
-    }
-    .build(&vs_b, 0.05)
-    .unwrap();
+    let mut theirs =
+        tch::nn::Adam { beta1: 0.9, beta2: 0.999, wd: 1e-2, eps: 1e-8, amsgrad: false }.build(&vs_b, 0.05).unwrap();
     for step in 0..20 {
         let lr = if step < 10 { 0.05 } else { 0.025 };
         theirs.set_lr(lr);
@@ -63,14 +42,8 @@ fn adam_matches_libtorch_adam_with_l2_weight_decay() {
         loss(&wb, &bb, &x).backward();
         theirs.step();
     }
-    let rel =
-        |a: &Tensor, b: &Tensor| (a - b).norm().double_value(&[]) / b.norm().double_value(&[]);
-    assert!(
-        rel(&wa, &wb) < 1e-5 && rel(&ba, &bb) < 1e-5,
-        "w {} b {}",
-        rel(&wa, &wb),
-        rel(&ba, &bb)
-    );
+    let rel = |a: &Tensor, b: &Tensor| (a - b).norm().double_value(&[]) / b.norm().double_value(&[]);
+    assert!(rel(&wa, &wb) < 1e-5 && rel(&ba, &bb) < 1e-5, "w {} b {}", rel(&wa, &wb), rel(&ba, &bb));
     assert_eq!(ours.steps(), 20);
 }
 
@@ -79,14 +52,7 @@ fn adam_state_round_trips() {
     let make = || {
         let vs = VarStore::new(Device::Cpu);
         tch::manual_seed(1);
-        let w = vs.root().var(
-            "w",
-            &[3, 3],
-            Init::Randn {
-                mean: 0.0,
-                stdev: 1.0,
-            },
-        );
+        let w = vs.root().var("w", &[3, 3], Init::Randn { mean: 0.0, stdev: 1.0 });
         (vs, w)
     };
     let x = Tensor::ones([2, 3], (Kind::Float, Device::Cpu));
@@ -97,10 +63,7 @@ fn adam_state_round_trips() {
         x.matmul(&w).square().sum(Kind::Float).backward();
         a.step(0.1);
     }
-    let path = std::env::temp_dir().join(format!(
-        "radarmoseve-adam-{}.safetensors",
-        std::process::id()
-    ));
+    let path = std::env::temp_dir().join(format!("radarmoseve-adam-{}.safetensors", std::process::id()));
     a.save(&path).unwrap();
     let (vs2, w2) = make();
     tch::no_grad(|| w2.shallow_clone().copy_(&w));
@@ -116,31 +79,18 @@ fn adam_state_round_trips() {
 
 #[test]
 fn schedules_decay_by_steps_with_floors() {
-    let lr: Vec<f64> = (0..70)
-        .map(|e| step_decay(1e-3, 0.5, 20, 1e-5, e))
-        .collect();
-    assert_eq!(
-        (lr[0], lr[19], lr[20], lr[40], lr[69]),
-        (1e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4)
-    );
+    let lr: Vec<f64> = (0..70).map(|e| step_decay(1e-3, 0.5, 20, 1e-5, e)).collect();
+    assert_eq!((lr[0], lr[19], lr[20], lr[40], lr[69]), (1e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4));
     assert_eq!(step_decay(1e-3, 0.5, 1, 1e-5, 30), 1e-5);
     let bn: Vec<f64> = (0..50).map(|e| step_decay(0.1, 0.5, 10, 0.01, e)).collect();
-    assert_eq!(
-        (bn[0], bn[10], bn[20], bn[30], bn[49]),
-        (0.1, 0.05, 0.025, 0.0125, 0.01)
-    );
+    assert_eq!((bn[0], bn[10], bn[20], bn[30], bn[49]), (0.1, 0.05, 0.025, 0.0125, 0.01));
 }
 
 #[test]
 fn metrics_follow_the_definitions() {
     let m = EveMetrics::compute(&[1.0, 2.0, 3.0, 4.0], &[1.05, 2.2, 3.4, 5.0]);
-    assert!(
-        (m.mae - 0.4125).abs() < 1e-6 && (m.mse - (0.0025 + 0.04 + 0.16 + 1.0) / 4.0).abs() < 1e-6
-    );
-    assert_eq!(
-        (m.precision_0_1, m.precision_0_3, m.precision_0_5),
-        (0.25, 0.5, 0.75)
-    );
+    assert!((m.mae - 0.4125).abs() < 1e-6 && (m.mse - (0.0025 + 0.04 + 0.16 + 1.0) / 4.0).abs() < 1e-6);
+    assert_eq!((m.precision_0_1, m.precision_0_3, m.precision_0_5), (0.25, 0.5, 0.75));
 
     let mut acc = MosAccumulator::default();
     // Frame 1: 2 TP moving, 1 FP, 1 FN, 4 TN. Frame 2: all static, predicted static.
@@ -151,23 +101,10 @@ fn metrics_follow_the_definitions() {
     assert!((r.iou_per_frame.moving - 0.75).abs() < 1e-9);
     assert!((r.iou_per_frame.static_ - (4.0 / 6.0 + 1.0) / 2.0).abs() < 1e-9);
     // Confusion: moving TP 2, FP 1, FN 1; static TP 6, FP 1, FN 1.
-    assert!(
-        (r.iou_confusion.moving - 0.5).abs() < 1e-9
-            && (r.iou_confusion.static_ - 6.0 / 8.0).abs() < 1e-9
-    );
+    assert!((r.iou_confusion.moving - 0.5).abs() < 1e-9 && (r.iou_confusion.static_ - 6.0 / 8.0).abs() < 1e-9);
     assert!((r.f1.moving - 4.0 / 6.0).abs() < 1e-9);
-    assert!(
-        (r.accuracy.moving - 2.0 / 3.0).abs() < 1e-9
-            && (r.accuracy.static_ - 6.0 / 7.0).abs() < 1e-9
-    );
-    assert!(
-        MosAccumulator::default()
-            .finish()
-            .iou_per_frame
-            .mean
-            .is_nan(),
-        "no frames: undefined, not zero"
-    );
+    assert!((r.accuracy.moving - 2.0 / 3.0).abs() < 1e-9 && (r.accuracy.static_ - 6.0 / 7.0).abs() < 1e-9);
+    assert!(MosAccumulator::default().finish().iou_per_frame.mean.is_nan(), "no frames: undefined, not zero");
 }
 
 #[test]
@@ -188,4 +125,26 @@ fn ransac_recovers_the_speed_despite_a_moving_minority() {
     assert!((fit.forward_speed() - speed).abs() < 0.05, "{fit:?}");
     assert!(fit.inliers > 120 && fit.inliers < 150, "{fit:?}");
     assert_eq!(threshold_moving(&[0.1, -0.9, 0.5], 0.6), vec![0, 1, 0]);
+}
+
+#[test]
+fn cpu_dropout_keeps_the_expected_share_scales_and_replays() {
+    use radarmoseve::model::Mode;
+    let x = Tensor::ones([1_000_000], (Kind::Float, Device::Cpu));
+    let train = Mode { train: true, dropout: 0.2 };
+    tch::manual_seed(3);
+    let a = train.dropout(x.shallow_clone());
+    tch::manual_seed(3);
+    let b = train.dropout(x.shallow_clone());
+    assert!(a.equal(&b), "the same torch seed replays the mask");
+    let kept = a.ne(0.0).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+    assert!((kept - 0.8).abs() < 0.003, "kept share {kept}");
+    assert!((a.max().double_value(&[]) - 1.25).abs() < 1e-6, "kept values are scaled by 1 / (1 - p)");
+    assert!((a.mean(Kind::Float).double_value(&[]) - 1.0).abs() < 0.005, "the expectation is preserved");
+    assert!(Mode::eval().dropout(x.shallow_clone()).equal(&x));
+    // Gradients flow through the kept entries only, scaled the same way.
+    let w = Tensor::ones([1000], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+    let y = train.dropout(&w * 1.0);
+    y.sum(Kind::Float).backward();
+    assert!(w.grad().equal(&(y.detach())), "d(dropout)/dx equals the mask");
 }

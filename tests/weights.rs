@@ -13,11 +13,7 @@ use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 fn small_config() -> Config {
-    Config::load(
-        None,
-        &["num_point=128".into(), "model.transformer_dim=64".into()],
-    )
-    .unwrap()
+    Config::load(None, &["num_point=128".into(), "model.transformer_dim=64".into()]).unwrap()
 }
 
 fn python_available() -> bool {
@@ -26,26 +22,14 @@ fn python_available() -> bool {
         .output()
         .is_ok_and(|o| o.status.success());
     if !ok {
-        eprintln!(
-            "SKIPPED: no Python with torch and safetensors ({}); run `make setup`",
-            weights::python().display()
-        );
+        eprintln!("SKIPPED: no Python with torch and safetensors ({}); run `make setup`", weights::python().display());
     }
     ok
 }
 
 fn python(script: &str, args: &[&Path]) -> String {
-    let out = Command::new(weights::python())
-        .arg("-c")
-        .arg(script)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "python failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = Command::new(weights::python()).arg("-c").arg(script).args(args).output().unwrap();
+    assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap()
 }
 
@@ -55,14 +39,8 @@ fn key_lines(vs: &VarStore) -> Vec<String> {
         .variables()
         .iter()
         .map(|(k, t)| {
-            let dtype = if t.kind() == Kind::Int64 {
-                "int64"
-            } else {
-                "float32"
-            };
-            format!("{k} {dtype} {:?}", t.size())
-                .replace(',', ", ")
-                .replace(",  ", ", ")
+            let dtype = if t.kind() == Kind::Int64 { "int64" } else { "float32" };
+            format!("{k} {dtype} {:?}", t.size()).replace(',', ", ").replace(",  ", ", ")
         })
         .collect();
     lines.sort();
@@ -72,14 +50,8 @@ fn key_lines(vs: &VarStore) -> Vec<String> {
 #[test]
 fn default_models_have_the_reference_parameter_counts() {
     let cfg = Config::default();
-    assert_eq!(
-        Model::new(Task::Eve, &cfg, Device::Cpu).num_parameters(),
-        6_751_841
-    );
-    assert_eq!(
-        Model::new(Task::Mos, &cfg, Device::Cpu).num_parameters(),
-        12_342_146
-    );
+    assert_eq!(Model::new(Task::Eve, &cfg, Device::Cpu).num_parameters(), 6_751_841);
+    assert_eq!(Model::new(Task::Mos, &cfg, Device::Cpu).num_parameters(), 12_342_146);
 }
 
 #[test]
@@ -96,10 +68,7 @@ fn state_dict_names_shapes_and_dtypes_match_the_spec() {
             .collect();
         want.sort();
         let model = Model::new(task, &Config::default(), Device::Cpu);
-        let got: Vec<String> = key_lines(&model.vs)
-            .iter()
-            .map(|l| l.replace(", ", ",").replace(',', ", "))
-            .collect();
+        let got: Vec<String> = key_lines(&model.vs).iter().map(|l| l.replace(", ", ",").replace(',', ", ")).collect();
         assert_eq!(got, want, "{task}: state_dict differs from the spec");
     }
 }
@@ -120,18 +89,13 @@ fn saved_weights_load_in_python_with_reference_dtypes_and_back_here() {
     );
     let got: Vec<String> = listing.lines().map(str::to_string).collect();
     assert_eq!(got, key_lines(&model.vs));
-    assert!(
-        listing.contains("encoder.transition_downs.0.sa.mlp_bns.0.num_batches_tracked int64 []")
-    );
+    assert!(listing.contains("encoder.transition_downs.0.sa.mlp_bns.0.num_batches_tracked int64 []"));
     // And back: a fresh model (another init) loads the file exactly.
     tch::manual_seed(99);
     let other = Model::new(Task::Mos, &small_config(), Device::Cpu);
     weights::load(&other.vs, &path).unwrap();
     for (k, v) in model.vs.variables() {
-        assert!(
-            v.equal(&other.vs.variables()[&k]),
-            "{k} differs after the round trip"
-        );
+        assert!(v.equal(&other.vs.variables()[&k]), "{k} differs after the round trip");
     }
 }
 
@@ -157,26 +121,17 @@ fn import_converts_reference_checkpoints() {
     python(MAKE_PTH, &[&st, &full, &bare]);
 
     for (pth, epoch) in [(&full, Some(7)), (&bare, None)] {
-        let to = dir.join(format!(
-            "{}.safetensors",
-            pth.file_stem().unwrap().to_string_lossy()
-        ));
+        let to = dir.join(format!("{}.safetensors", pth.file_stem().unwrap().to_string_lossy()));
         let target = Model::new(Task::Eve, &small_config(), Device::Cpu);
         let imported = weights::import_pth(pth, &to, &target.vs).unwrap();
         assert_eq!(imported.epoch, epoch);
         for (k, v) in source.vs.variables() {
-            assert!(
-                v.equal(&target.vs.variables()[&k]),
-                "{k} differs after import"
-            );
+            assert!(v.equal(&target.vs.variables()[&k]), "{k} differs after import");
         }
         // The file on disk is the checkpoint too, and it is never overwritten.
         let again = Model::new(Task::Eve, &small_config(), Device::Cpu);
         weights::load(&again.vs, &to).unwrap();
-        assert!(weights::import_pth(pth, &to, &again.vs)
-            .unwrap_err()
-            .to_string()
-            .contains("not overwriting"));
+        assert!(weights::import_pth(pth, &to, &again.vs).unwrap_err().to_string().contains("not overwriting"));
     }
 
     // The command line does the same and refuses a model that does not fit.
@@ -190,11 +145,13 @@ fn import_converts_reference_checkpoints() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    assert!(stderr.contains("does not fit") && stderr.contains("backbone.cross_attention.fc1.0.weight: model has Float [32, 128], file has Float [64, 128]"), "{stderr}");
     assert!(
-        !dir.join("wrong.safetensors").exists(),
-        "a rejected import leaves no file"
+        stderr.contains("does not fit")
+            && stderr
+                .contains("backbone.cross_attention.fc1.0.weight: model has Float [32, 128], file has Float [64, 128]"),
+        "{stderr}"
     );
+    assert!(!dir.join("wrong.safetensors").exists(), "a rejected import leaves no file");
 }
 
 #[test]
@@ -206,29 +163,19 @@ fn loading_is_all_or_nothing_and_lists_the_mismatches() {
     let mos = Model::new(Task::Mos, &small_config(), Device::Cpu);
     let before = mos.vs.variables()["encoder.fc1.0.weight"].copy();
     let e = format!("{:#}", weights::load(&mos.vs, &path).unwrap_err());
-    assert!(
-        e.contains("missing key encoder.") && e.contains("unexpected key backbone."),
-        "{e}"
-    );
-    assert!(
-        e.contains("and ") && e.contains("more"),
-        "long lists are cut: {e}"
-    );
-    assert!(
-        before.equal(&mos.vs.variables()["encoder.fc1.0.weight"]),
-        "nothing was loaded"
-    );
+    assert!(e.contains("missing key encoder.") && e.contains("unexpected key backbone."), "{e}");
+    assert!(e.contains("and ") && e.contains("more"), "long lists are cut: {e}");
+    assert!(before.equal(&mos.vs.variables()["encoder.fc1.0.weight"]), "nothing was loaded");
     let wider = Model::new(
         Task::Eve,
-        &Config::load(
-            None,
-            &["num_point=128".into(), "model.transformer_dim=32".into()],
-        )
-        .unwrap(),
+        &Config::load(None, &["num_point=128".into(), "model.transformer_dim=32".into()]).unwrap(),
         Device::Cpu,
     );
     let e = format!("{:#}", weights::load(&wider.vs, &path).unwrap_err());
-    assert!(e.contains("backbone.cross_attention.fc1.0.weight: model has Float [32, 128], file has Float [64, 128]"), "{e}");
+    assert!(
+        e.contains("backbone.cross_attention.fc1.0.weight: model has Float [32, 128], file has Float [64, 128]"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -246,26 +193,15 @@ fn default_init_follows_pytorch() {
         let bound = 1.0 / f64::sqrt(fan_in);
         let max = w.abs().max().double_value(&[]);
         let std = w.std(true).double_value(&[]);
-        assert!(
-            max <= bound && max > 0.9 * bound,
-            "{key}: max |w| {max}, bound {bound}"
-        );
+        assert!(max <= bound && max > 0.9 * bound, "{key}: max |w| {max}, bound {bound}");
         let want = bound / 3f64.sqrt();
-        assert!(
-            (std - want).abs() < 0.1 * want,
-            "{key}: std {std}, uniform gives {want}"
-        );
+        assert!((std - want).abs() < 0.1 * want, "{key}: std {std}, uniform gives {want}");
     }
     let bn = "backbone.transition_downs.0.sa.mlp_bns.0";
     assert!(vars[&format!("{bn}.weight")].equal(&Tensor::ones([64], (Kind::Float, Device::Cpu))));
     assert!(vars[&format!("{bn}.bias")].equal(&Tensor::zeros([64], (Kind::Float, Device::Cpu))));
-    assert!(
-        vars[&format!("{bn}.running_var")].equal(&Tensor::ones([64], (Kind::Float, Device::Cpu)))
-    );
-    assert_eq!(
-        vars[&format!("{bn}.num_batches_tracked")].int64_value(&[]),
-        0
-    );
+    assert!(vars[&format!("{bn}.running_var")].equal(&Tensor::ones([64], (Kind::Float, Device::Cpu))));
+    assert_eq!(vars[&format!("{bn}.num_batches_tracked")].int64_value(&[]), 0);
 }
 
 #[test]
@@ -275,10 +211,7 @@ fn batchnorm_momentum_is_changeable_and_counts_batches() {
     let bn = BatchNorm::new(&vs.root(), 3, &momentum);
     tch::manual_seed(3);
     let x = Tensor::randn([40, 3], (Kind::Float, Device::Cpu)) * 2.0 + 1.0;
-    let train = Mode {
-        train: true,
-        dropout: 0.0,
-    };
+    let train = Mode { train: true, dropout: 0.0 };
     let vars = vs.variables();
     let (mean, var) = (x.mean_dim(0, false, Kind::Float), x.var_dim(0, true, false));
     let _ = bn.forward(&x, train);
@@ -302,7 +235,6 @@ fn train_forward_updates_each_bn_twice() {
     let model = Model::new(Task::Eve, &small_config(), Device::Cpu);
     let x = Tensor::randn([2, 128, 4], (Kind::Float, Device::Cpu)) * 5.0;
     let _ = model.forward(&x, &x.flip([1]), true, &mut Trace::off());
-    let n = model.vs.variables()["backbone.transition_downs.1.sa.mlp_bns.1.num_batches_tracked"]
-        .int64_value(&[]);
+    let n = model.vs.variables()["backbone.transition_downs.1.sa.mlp_bns.1.num_batches_tracked"].int64_value(&[]);
     assert_eq!(n, 2, "one update per frame");
 }

@@ -32,31 +32,15 @@ pub struct Frame {
 
 impl Frame {
     pub fn static_points(&self) -> usize {
-        self.labels
-            .as_ref()
-            .map_or(0, |l| l.iter().filter(|&&x| x == 0).count())
+        self.labels.as_ref().map_or(0, |l| l.iter().filter(|&&x| x == 0).count())
     }
 
     pub fn moving_points(&self) -> usize {
-        self.labels
-            .as_ref()
-            .map_or(0, |l| l.iter().filter(|&&x| x == 1).count())
+        self.labels.as_ref().map_or(0, |l| l.iter().filter(|&&x| x == 1).count())
     }
 }
 
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    PartialOrd,
-    Ord,
-    Hash,
-    Serialize,
-    Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
     Train,
@@ -112,12 +96,7 @@ pub struct LayoutMeta {
 
 impl Default for LayoutMeta {
     fn default() -> Self {
-        LayoutMeta {
-            source: "moseve".into(),
-            labels: LabelKind::Truth,
-            speed: true,
-            extra: BTreeMap::new(),
-        }
+        LayoutMeta { source: "moseve".into(), labels: LabelKind::Truth, speed: true, extra: BTreeMap::new() }
     }
 }
 
@@ -136,18 +115,13 @@ impl Dataset {
     }
 
     pub fn split_of(&self, number: u32) -> Option<Split> {
-        Split::ALL
-            .into_iter()
-            .find(|s| self.split(*s).contains(&number))
+        Split::ALL.into_iter().find(|s| self.split(*s).contains(&number))
     }
 }
 
 /// A KITTI-style binary point file: little-endian float32 records of `cols` columns.
 /// Errors name the file and the problem; NaN and Inf are refused with the record number.
-pub(crate) fn read_f32_records(
-    path: &std::path::Path,
-    cols: usize,
-) -> anyhow::Result<Vec<Vec<f32>>> {
+pub(crate) fn read_f32_records(path: &std::path::Path, cols: usize) -> anyhow::Result<Vec<Vec<f32>>> {
     use anyhow::{bail, Context};
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let record = cols * 4;
@@ -158,10 +132,7 @@ pub(crate) fn read_f32_records(
             bytes.len()
         );
     }
-    let values: Vec<f32> = bytes
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
+    let values: Vec<f32> = bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
     let rows: Vec<Vec<f32>> = values.chunks_exact(cols).map(<[f32]>::to_vec).collect();
     if let Some(i) = rows.iter().position(|r| r.iter().any(|v| !v.is_finite())) {
         bail!("{}: record {i} holds NaN or Inf", path.display());
@@ -170,10 +141,7 @@ pub(crate) fn read_f32_records(
 }
 
 /// Frame files in `dir` with extension `ext`, sorted by name.
-pub(crate) fn list_files(
-    dir: &std::path::Path,
-    ext: &str,
-) -> anyhow::Result<Vec<std::path::PathBuf>> {
+pub(crate) fn list_files(dir: &std::path::Path, ext: &str) -> anyhow::Result<Vec<std::path::PathBuf>> {
     use anyhow::Context;
     let mut files: Vec<_> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot list {}", dir.display()))?
@@ -189,10 +157,7 @@ pub(crate) fn list_files(
 
 /// Least-squares ego velocity from per-point ego-motion Doppler `delta_i = −v_ego · u_i`
 /// (u the unit direction of each point). Returns the velocity and the median |residual|.
-pub(crate) fn fit_ego_velocity<const D: usize>(
-    dirs: &[[f64; D]],
-    delta: &[f64],
-) -> Option<([f64; D], f64)> {
+pub(crate) fn fit_ego_velocity<const D: usize>(dirs: &[[f64; D]], delta: &[f64]) -> Option<([f64; D], f64)> {
     // Normal equations (AᵀA) v = Aᵀb with A = −u.
     let mut ata = [[0f64; D]; D];
     let mut atb = [0f64; D];
@@ -205,11 +170,8 @@ pub(crate) fn fit_ego_velocity<const D: usize>(
         }
     }
     let v = solve(ata, atb)?;
-    let mut res: Vec<f64> = dirs
-        .iter()
-        .zip(delta)
-        .map(|(u, d)| (-(0..D).map(|k| u[k] * v[k]).sum::<f64>() - d).abs())
-        .collect();
+    let mut res: Vec<f64> =
+        dirs.iter().zip(delta).map(|(u, d)| (-(0..D).map(|k| u[k] * v[k]).sum::<f64>() - d).abs()).collect();
     res.sort_by(f64::total_cmp);
     Some((v, res[res.len() / 2]))
 }

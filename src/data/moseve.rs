@@ -22,10 +22,9 @@ pub fn read(root: &Path) -> Result<Dataset> {
     }
     let meta_path = root.join("meta.yaml");
     let meta: LayoutMeta = if meta_path.exists() {
-        let text = std::fs::read_to_string(&meta_path)
-            .with_context(|| format!("cannot read {}", meta_path.display()))?;
-        serde_yaml::from_str(&text)
-            .with_context(|| format!("{}: not a dataset meta file", meta_path.display()))?
+        let text =
+            std::fs::read_to_string(&meta_path).with_context(|| format!("cannot read {}", meta_path.display()))?;
+        serde_yaml::from_str(&text).with_context(|| format!("{}: not a dataset meta file", meta_path.display()))?
     } else {
         LayoutMeta::default()
     };
@@ -39,33 +38,21 @@ pub fn read(root: &Path) -> Result<Dataset> {
             }
             let path = root.join("points").join(frame_file(number));
             if !path.exists() {
-                bail!(
-                    "{line_ref}: names frame {} but {} does not exist",
-                    frame_file(number),
-                    path.display()
-                );
+                bail!("{line_ref}: names frame {} but {} does not exist", frame_file(number), path.display());
             }
             let frame = read_frame(root, number, &meta)?;
             frames.insert(number, frame);
         }
         splits.insert(split, list.into_iter().map(|(n, _)| n).collect());
     }
-    Ok(Dataset {
-        root: root.to_path_buf(),
-        meta,
-        frames,
-        splits,
-    })
+    Ok(Dataset { root: root.to_path_buf(), meta, frames, splits })
 }
 
 /// A split file's frame numbers, each with "file:line" for errors.
 fn read_split(root: &Path, split: Split) -> Result<Vec<(u32, String)>> {
     let path = root.join(format!("{split}.txt"));
     let text = std::fs::read_to_string(&path).with_context(|| {
-        format!(
-            "cannot read split list {} (a dataset has train.txt, val.txt and test.txt)",
-            path.display()
-        )
+        format!("cannot read split list {} (a dataset has train.txt, val.txt and test.txt)", path.display())
     })?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -74,13 +61,9 @@ fn read_split(root: &Path, split: Split) -> Result<Vec<(u32, String)>> {
             continue;
         }
         let where_ = format!("{}:{}", path.display(), i + 1);
-        let stem = Path::new(entry)
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or(entry);
-        let number: u32 = stem.parse().with_context(|| {
-            format!("{where_}: `{entry}` is not a frame file such as 000123.xyz")
-        })?;
+        let stem = Path::new(entry).file_stem().and_then(|s| s.to_str()).unwrap_or(entry);
+        let number: u32 =
+            stem.parse().with_context(|| format!("{where_}: `{entry}` is not a frame file such as 000123.xyz"))?;
         out.push((number, where_));
     }
     Ok(out)
@@ -88,20 +71,10 @@ fn read_split(root: &Path, split: Split) -> Result<Vec<(u32, String)>> {
 
 fn read_frame(root: &Path, number: u32, meta: &LayoutMeta) -> Result<Frame> {
     let path = root.join("points").join(frame_file(number));
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let (points, labels) = parse_points(&text, &path, meta.labels != LabelKind::None)?;
-    let ego_speed = if meta.speed {
-        Some(read_speed(root, number)?)
-    } else {
-        None
-    };
-    Ok(Frame {
-        number,
-        points,
-        labels,
-        ego_speed,
-    })
+    let ego_speed = if meta.speed { Some(read_speed(root, number)?) } else { None };
+    Ok(Frame { number, points, labels, ego_speed })
 }
 
 /// Parses `x y z v label` lines (`x y z v` where the dataset has no labels).
@@ -130,15 +103,11 @@ pub fn parse_points(text: &str, path: &Path, labelled: bool) -> Result<ParsedPoi
         }
         let mut p = [0f32; 4];
         for (c, slot) in p.iter_mut().enumerate() {
-            let v: f32 = fields[c].parse().with_context(|| {
-                format!("{}: column {} `{}` is not a number", at(), c + 1, fields[c])
-            })?;
+            let v: f32 = fields[c]
+                .parse()
+                .with_context(|| format!("{}: column {} `{}` is not a number", at(), c + 1, fields[c]))?;
             if !v.is_finite() {
-                bail!(
-                    "{}: column {} is {v}; coordinates and velocities must be finite",
-                    at(),
-                    c + 1
-                );
+                bail!("{}: column {} is {v}; coordinates and velocities must be finite", at(), c + 1);
             }
             *slot = v;
         }
@@ -147,11 +116,7 @@ pub fn parse_points(text: &str, path: &Path, labelled: bool) -> Result<ParsedPoi
             labels.push(match fields[4].parse::<f64>() {
                 Ok(0.0) => 0,
                 Ok(l) if l == 1.0 || l == MOVING_LABEL as f64 => 1,
-                _ => bail!(
-                    "{}: label `{}`: expected 0 (static) or {MOVING_LABEL} (moving)",
-                    at(),
-                    fields[4]
-                ),
+                _ => bail!("{}: label `{}`: expected 0 (static) or {MOVING_LABEL} (moving)", at(), fields[4]),
             });
         }
     }
@@ -160,19 +125,10 @@ pub fn parse_points(text: &str, path: &Path, labelled: bool) -> Result<ParsedPoi
 
 fn read_speed(root: &Path, number: u32) -> Result<f32> {
     let path = root.join("speed").join(format!("{number:06}.txt"));
-    let text = std::fs::read_to_string(&path).with_context(|| {
-        format!(
-            "missing speed file {} for frame {number:06}",
-            path.display()
-        )
-    })?;
-    let first = text
-        .split_whitespace()
-        .next()
-        .with_context(|| format!("{}: empty speed file", path.display()))?;
-    let s: f32 = first
-        .parse()
-        .with_context(|| format!("{}:1: `{first}` is not a speed", path.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("missing speed file {} for frame {number:06}", path.display()))?;
+    let first = text.split_whitespace().next().with_context(|| format!("{}: empty speed file", path.display()))?;
+    let s: f32 = first.parse().with_context(|| format!("{}:1: `{first}` is not a speed", path.display()))?;
     if !s.is_finite() {
         bail!("{}:1: speed is {s}", path.display());
     }
@@ -182,23 +138,14 @@ fn read_speed(root: &Path, number: u32) -> Result<f32> {
 /// Writes frames and splits as a new dataset folder. The folder is assembled beside `dst`
 /// and renamed into place, so a crash leaves no half-written dataset, and an existing
 /// `dst` is never touched.
-pub fn write(
-    dst: &Path,
-    frames: &[Frame],
-    splits: &BTreeMap<Split, Vec<u32>>,
-    meta: &LayoutMeta,
-) -> Result<()> {
+pub fn write(dst: &Path, frames: &[Frame], splits: &BTreeMap<Split, Vec<u32>>, meta: &LayoutMeta) -> Result<()> {
     if dst.exists() {
-        bail!(
-            "{} already exists; choose a new folder (nothing was written)",
-            dst.display()
-        );
+        bail!("{} already exists; choose a new folder (nothing was written)", dst.display());
     }
     let tmp = crate::fsutil::temp_path(dst);
     let _ = std::fs::remove_dir_all(&tmp);
     let result = write_into(&tmp, frames, splits, meta).and_then(|()| {
-        std::fs::rename(&tmp, dst)
-            .with_context(|| format!("cannot move {} to {}", tmp.display(), dst.display()))
+        std::fs::rename(&tmp, dst).with_context(|| format!("cannot move {} to {}", tmp.display(), dst.display()))
     });
     if result.is_err() {
         let _ = std::fs::remove_dir_all(&tmp);
@@ -206,46 +153,23 @@ pub fn write(
     result
 }
 
-fn write_into(
-    dir: &Path,
-    frames: &[Frame],
-    splits: &BTreeMap<Split, Vec<u32>>,
-    meta: &LayoutMeta,
-) -> Result<()> {
-    let mkdir = |p: PathBuf| {
-        std::fs::create_dir_all(&p).with_context(|| format!("cannot create {}", p.display()))
-    };
+fn write_into(dir: &Path, frames: &[Frame], splits: &BTreeMap<Split, Vec<u32>>, meta: &LayoutMeta) -> Result<()> {
+    let mkdir = |p: PathBuf| std::fs::create_dir_all(&p).with_context(|| format!("cannot create {}", p.display()));
     mkdir(dir.join("points"))?;
     mkdir(dir.join("speed"))?;
     for f in frames {
         let mut text = String::with_capacity(f.points.len() * 40);
         for (i, p) in f.points.iter().enumerate() {
-            let label = f
-                .labels
-                .as_ref()
-                .map_or(0, |l| if l[i] == 1 { MOVING_LABEL } else { 0 });
-            writeln!(
-                text,
-                "{:.4} {:.4} {:.4} {:.4} {label}",
-                p[0], p[1], p[2], p[3]
-            )
-            .unwrap();
+            let label = f.labels.as_ref().map_or(0, |l| if l[i] == 1 { MOVING_LABEL } else { 0 });
+            writeln!(text, "{:.4} {:.4} {:.4} {:.4} {label}", p[0], p[1], p[2], p[3]).unwrap();
         }
         std::fs::write(dir.join("points").join(frame_file(f.number)), text)?;
         if let Some(s) = f.ego_speed {
-            std::fs::write(
-                dir.join("speed").join(format!("{:06}.txt", f.number)),
-                format!("{s:.4}\n"),
-            )?;
+            std::fs::write(dir.join("speed").join(format!("{:06}.txt", f.number)), format!("{s:.4}\n"))?;
         }
     }
     for split in Split::ALL {
-        let list: String = splits
-            .get(&split)
-            .into_iter()
-            .flatten()
-            .map(|n| frame_file(*n) + "\n")
-            .collect();
+        let list: String = splits.get(&split).into_iter().flatten().map(|n| frame_file(*n) + "\n").collect();
         std::fs::write(dir.join(format!("{split}.txt")), list)?;
     }
     std::fs::write(dir.join("meta.yaml"), serde_yaml::to_string(meta)?)?;

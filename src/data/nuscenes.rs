@@ -32,9 +32,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
             .iter()
             .position(|&b| b == b'\n')
             .map(|e| pos + e)
-            .with_context(|| {
-                format!("{}: unreadable PCD header: no `DATA` line", path.display())
-            })?;
+            .with_context(|| format!("{}: unreadable PCD header: no `DATA` line", path.display()))?;
         let line = std::str::from_utf8(&bytes[pos..end])
             .with_context(|| format!("{}: unreadable PCD header (not text)", path.display()))?;
         pos = end + 1;
@@ -50,12 +48,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
                     .collect::<Result<_, _>>()
                     .with_context(|| format!("{}: bad SIZE line", path.display()))?
             }
-            "TYPE" => {
-                types = rest
-                    .iter()
-                    .map(|s| s.chars().next().unwrap_or('?'))
-                    .collect()
-            }
+            "TYPE" => types = rest.iter().map(|s| s.chars().next().unwrap_or('?')).collect(),
             "COUNT" => {
                 counts = rest
                     .iter()
@@ -72,11 +65,7 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
             }
             "DATA" => {
                 if rest.first() != Some(&"binary") {
-                    bail!(
-                        "{}: PCD `DATA {}` is not supported, only `DATA binary`",
-                        path.display(),
-                        rest.join(" ")
-                    );
+                    bail!("{}: PCD `DATA {}` is not supported, only `DATA binary`", path.display(), rest.join(" "));
                 }
                 break;
             }
@@ -84,26 +73,15 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
         }
     }
     if fields.is_empty() || sizes.len() != fields.len() || types.len() != fields.len() {
-        bail!(
-            "{}: unreadable PCD header: FIELDS, SIZE and TYPE disagree",
-            path.display()
-        );
+        bail!("{}: unreadable PCD header: FIELDS, SIZE and TYPE disagree", path.display());
     }
     if counts.is_empty() {
         counts = vec![1; fields.len()];
     }
     if counts.iter().any(|&c| c != 1) {
-        bail!(
-            "{}: PCD fields with COUNT other than 1 are not supported",
-            path.display()
-        );
+        bail!("{}: PCD fields with COUNT other than 1 are not supported", path.display());
     }
-    let fields = fields
-        .into_iter()
-        .zip(sizes)
-        .zip(types)
-        .map(|((f, s), t)| (f, s, t))
-        .collect();
+    let fields = fields.into_iter().zip(sizes).zip(types).map(|((f, s), t)| (f, s, t)).collect();
     Ok(Header {
         fields,
         points: points.with_context(|| format!("{}: PCD header lacks POINTS", path.display()))?,
@@ -112,16 +90,8 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
 }
 
 pub fn read(src: &Path) -> Result<Vec<NuscenesSweep>> {
-    let files = if src.is_file() {
-        vec![src.to_path_buf()]
-    } else {
-        list_files(src, "pcd")?
-    };
-    files
-        .iter()
-        .enumerate()
-        .map(|(i, p)| read_sweep(p, i as u32))
-        .collect()
+    let files = if src.is_file() { vec![src.to_path_buf()] } else { list_files(src, "pcd")? };
+    files.iter().enumerate().map(|(i, p)| read_sweep(p, i as u32)).collect()
 }
 
 pub fn read_sweep(path: &Path, number: u32) -> Result<NuscenesSweep> {
@@ -140,36 +110,18 @@ pub fn read_sweep(path: &Path, number: u32) -> Result<NuscenesSweep> {
             None => bail!("{}: PCD has no field `{name}`", path.display()),
         }
     };
-    let (ox, oy, oz, ovx, ovy) = (
-        float("x")?,
-        float("y")?,
-        float("z")?,
-        float("vx")?,
-        float("vy")?,
-    );
+    let (ox, oy, oz, ovx, ovy) = (float("x")?, float("y")?, float("z")?, float("vx")?, float("vy")?);
     let comp = (float("vx_comp").ok(), float("vy_comp").ok());
     let payload = &bytes[h.data_start..];
     if payload.len() < h.points * record {
-        bail!(
-            "{}: POINTS {} × {record} bytes, but only {} bytes of data",
-            path.display(),
-            h.points,
-            payload.len()
-        );
+        bail!("{}: POINTS {} × {record} bytes, but only {} bytes of data", path.display(), h.points, payload.len());
     }
-    let at =
-        |rec: &[u8], o: usize| f32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]);
+    let at = |rec: &[u8], o: usize| f32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]);
     let mut points = Vec::with_capacity(h.points);
     let (mut dirs, mut delta) = (Vec::new(), Vec::new());
     // Only POINTS records: the payload may carry zero padding after them.
     for (i, rec) in payload.chunks_exact(record).take(h.points).enumerate() {
-        let (x, y, z, vx, vy) = (
-            at(rec, ox),
-            at(rec, oy),
-            at(rec, oz),
-            at(rec, ovx),
-            at(rec, ovy),
-        );
+        let (x, y, z, vx, vy) = (at(rec, ox), at(rec, oy), at(rec, oz), at(rec, ovx), at(rec, ovy));
         if ![x, y, z, vx, vy].iter().all(|v| v.is_finite()) {
             bail!("{}: record {i} holds NaN or Inf", path.display());
         }
@@ -189,19 +141,6 @@ pub fn read_sweep(path: &Path, number: u32) -> Result<NuscenesSweep> {
         bail!("{}: empty sweep (POINTS 0)", path.display());
     }
     let ego_velocity = fit_ego_velocity(&dirs, &delta).map(|(v, _)| v);
-    let frame = Frame {
-        number,
-        points,
-        labels: None,
-        ego_speed: ego_velocity.map(|v| v[0] as f32),
-    };
-    Ok(NuscenesSweep {
-        frame,
-        file: path
-            .file_name()
-            .unwrap_or_default()
-            .to_string_lossy()
-            .into(),
-        ego_velocity,
-    })
+    let frame = Frame { number, points, labels: None, ego_speed: ego_velocity.map(|v| v[0] as f32) };
+    Ok(NuscenesSweep { frame, file: path.file_name().unwrap_or_default().to_string_lossy().into(), ego_velocity })
 }

@@ -20,11 +20,7 @@ impl Pairs {
         if self.dropped.is_empty() {
             return "none".into();
         }
-        self.dropped
-            .iter()
-            .map(|(k, v)| format!("{v} {k}"))
-            .collect::<Vec<_>>()
-            .join(", ")
+        self.dropped.iter().map(|(k, v)| format!("{v} {k}")).collect::<Vec<_>>().join(", ")
     }
 
     fn drop(&mut self, why: &'static str) {
@@ -40,13 +36,7 @@ pub const NO_PREDICTION: &str = "without EVE predictions for t, t-a and t-2a";
 /// The reference's rule: both frames in the same split and each with more than
 /// `min_static` static points. `require_speed` also drops pairs whose current frame has no
 /// ego speed (EVE training needs it).
-pub fn eve_pairs(
-    ds: &Dataset,
-    split: Split,
-    interval: u32,
-    min_static: usize,
-    require_speed: bool,
-) -> Pairs {
+pub fn eve_pairs(ds: &Dataset, split: Split, interval: u32, min_static: usize, require_speed: bool) -> Pairs {
     let members: HashSet<u32> = ds.split(split).iter().copied().collect();
     let mut out = Pairs::default();
     for &t in ds.split(split) {
@@ -72,11 +62,7 @@ pub fn predictable_frames(ds: &Dataset, split: Split, interval: u32) -> Vec<(u32
     let members: HashSet<u32> = ds.split(split).iter().copied().collect();
     ds.split(split)
         .iter()
-        .filter_map(|&t| {
-            t.checked_sub(interval)
-                .filter(|p| members.contains(p))
-                .map(|p| (t, p))
-        })
+        .filter_map(|&t| t.checked_sub(interval).filter(|p| members.contains(p)).map(|p| (t, p)))
         .collect()
 }
 

@@ -41,12 +41,7 @@ pub struct Sample {
 }
 
 /// Uniform resampling with replacement to `n` points, as flat `x y z v` and labels.
-fn resample(
-    points: &[[f32; 4]],
-    labels: Option<&Vec<u8>>,
-    n: usize,
-    rng: &mut Rng,
-) -> (Vec<f32>, Vec<i64>) {
+fn resample(points: &[[f32; 4]], labels: Option<&Vec<u8>>, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<i64>) {
     let mut xs = Vec::with_capacity(n * 4);
     let mut seg = Vec::with_capacity(n);
     for _ in 0..n {
@@ -62,27 +57,14 @@ pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rn
     let (raw1, seg1) = resample(&cur.points, cur.labels.as_ref(), spec.num_point, rng);
     let (raw2, seg2) = resample(&old.points, old.labels.as_ref(), spec.num_point, rng);
     let aug = spec.augment;
-    let scale = aug
-        .and_then(|a| a.scale)
-        .map_or(1.0, |(lo, hi)| rng.uniform(lo, hi)) as f32;
+    let scale = aug.and_then(|a| a.scale).map_or(1.0, |(lo, hi)| rng.uniform(lo, hi)) as f32;
     let shift = match aug.and_then(|a| a.shift) {
-        Some(s) => [
-            rng.uniform(-s, s) as f32,
-            rng.uniform(-s, s) as f32,
-            rng.uniform(-s, s) as f32,
-        ],
+        Some(s) => [rng.uniform(-s, s) as f32, rng.uniform(-s, s) as f32, rng.uniform(-s, s) as f32],
         None => [0.0; 3],
     };
     let comp_speed = spec.compensation.as_ref().map(|speeds| {
         let noise = aug.map_or(0.0, |a| a.speed_noise);
-        let mut noisy = |f: u32| {
-            speeds[&f]
-                + if noise > 0.0 {
-                    rng.uniform(-noise, noise) as f32
-                } else {
-                    0.0
-                }
-        };
+        let mut noisy = |f: u32| speeds[&f] + if noise > 0.0 { rng.uniform(-noise, noise) as f32 } else { 0.0 };
         [noisy(t), noisy(prev)]
     });
     Sample {
@@ -128,10 +110,7 @@ pub fn collate(samples: &[Sample], num_point: usize) -> Batch {
         let xyz = x.narrow(-1, 0, 3) * &scale + &shift;
         Tensor::cat(&[xyz, x.narrow(-1, 3, 1)], -1)
     };
-    let seg: Vec<i64> = samples
-        .iter()
-        .flat_map(|s| s.seg[0].iter().copied())
-        .collect();
+    let seg: Vec<i64> = samples.iter().flat_map(|s| s.seg[0].iter().copied()).collect();
     let speed: Vec<f32> = samples.iter().map(|s| s.speed).collect();
     Batch {
         x1: frame(0),

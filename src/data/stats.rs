@@ -39,27 +39,16 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
             100.0 * moving as f64 / total as f64,
             ds.meta.labels
         );
-        let dominated = frames
-            .iter()
-            .filter(|f| f.moving_points() * 2 > f.points.len())
-            .count();
+        let dominated = frames.iter().filter(|f| f.moving_points() * 2 > f.points.len()).count();
         let _ = writeln!(out, "frames dominated by moving points: {dominated}");
     }
     let speeds: Vec<f32> = frames.iter().filter_map(|f| f.ego_speed).collect();
     if !speeds.is_empty() {
-        let (lo, hi) = speeds
-            .iter()
-            .fold((f32::MAX, f32::MIN), |(a, b), &s| (a.min(s), b.max(s)));
+        let (lo, hi) = speeds.iter().fold((f32::MAX, f32::MIN), |(a, b), &s| (a.min(s), b.max(s)));
         let stopped = speeds.iter().filter(|s| s.abs() < 0.1).count();
-        let _ = writeln!(
-            out,
-            "ego speed: {lo:.2} to {hi:.2} m/s, {stopped} frames stopped (< 0.1 m/s)"
-        );
+        let _ = writeln!(out, "ego speed: {lo:.2} to {hi:.2} m/s, {stopped} frames stopped (< 0.1 m/s)");
     }
-    let _ = writeln!(
-        out,
-        "pairs (t, t-{interval}) per split, each frame with more than {min_static} static points:"
-    );
+    let _ = writeln!(out, "pairs (t, t-{interval}) per split, each frame with more than {min_static} static points:");
     for split in Split::ALL {
         let p = eve_pairs(ds, split, interval, min_static, ds.meta.speed);
         let _ = writeln!(

@@ -108,10 +108,7 @@ struct Object {
 impl Object {
     fn position(&self, t: f64) -> [f64; 2] {
         let dt = t - self.born;
-        [
-            self.origin[0] + self.velocity[0] * dt,
-            self.origin[1] + self.velocity[1] * dt,
-        ]
+        [self.origin[0] + self.velocity[0] * dt, self.origin[1] + self.velocity[1] * dt]
     }
 
     fn speed(&self) -> f64 {
@@ -143,21 +140,14 @@ fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// A point at `lateral` metres to the right of the path pose and `ahead` metres forward.
 fn offset(p: &Pose, lateral: f64, ahead: f64) -> [f64; 2] {
     let (f, r) = (forward(p.heading), right(p.heading));
-    [
-        p.xy[0] + lateral * r[0] + ahead * f[0],
-        p.xy[1] + lateral * r[1] + ahead * f[1],
-    ]
+    [p.xy[0] + lateral * r[0] + ahead * f[0], p.xy[1] + lateral * r[1] + ahead * f[1]]
 }
 
 /// Smooth speed profile with stops and accelerations, and a slowly varying yaw rate.
 fn trajectory(params: &SynthParams, rng: &mut Rng) -> Vec<Pose> {
     let dt = 1.0 / params.rate_hz;
     let mut poses = Vec::with_capacity(params.frames as usize);
-    let mut pose = Pose {
-        xy: [0.0, 0.0],
-        heading: 0.0,
-        speed: rng.uniform(0.0, params.max_sensor_speed),
-    };
+    let mut pose = Pose { xy: [0.0, 0.0], heading: 0.0, speed: rng.uniform(0.0, params.max_sensor_speed) };
     let mut target = pose.speed;
     let mut hold = 0.0;
     let yaw_period = rng.uniform(20.0, 40.0);
@@ -168,11 +158,7 @@ fn trajectory(params: &SynthParams, rng: &mut Rng) -> Vec<Pose> {
         hold -= dt;
         if hold <= 0.0 {
             // A stop now and then, otherwise a new cruise speed.
-            target = if rng.chance(0.2) {
-                0.0
-            } else {
-                rng.uniform(1.5, params.max_sensor_speed)
-            };
+            target = if rng.chance(0.2) { 0.0 } else { rng.uniform(1.5, params.max_sensor_speed) };
             hold = rng.uniform(3.0, 8.0);
         }
         let accel = (target - pose.speed).clamp(-2.5 * dt, 2.0 * dt);
@@ -182,10 +168,7 @@ fn trajectory(params: &SynthParams, rng: &mut Rng) -> Vec<Pose> {
             * (pose.speed / params.max_sensor_speed).min(1.0);
         pose.heading += yaw_rate * dt;
         let f = forward(pose.heading);
-        pose.xy = [
-            pose.xy[0] + f[0] * pose.speed * dt,
-            pose.xy[1] + f[1] * pose.speed * dt,
-        ];
+        pose.xy = [pose.xy[0] + f[0] * pose.speed * dt, pose.xy[1] + f[1] * pose.speed * dt];
     }
     poses
 }
@@ -209,20 +192,14 @@ fn boxes(l: f64, w: f64, h: f64, spacing: f64, rng: &mut Rng) -> Scatterers {
     }
     // Strong reflectors (wheel houses, plates) add jittered points.
     for _ in 0..3 {
-        out.push([
-            rng.uniform(-w / 2.0, w / 2.0),
-            rng.uniform(-l / 2.0, l / 2.0),
-            rng.uniform(0.2, h),
-        ]);
+        out.push([rng.uniform(-w / 2.0, w / 2.0), rng.uniform(-l / 2.0, l / 2.0), rng.uniform(0.2, h)]);
     }
     out
 }
 
 fn column(height: f64, spacing: f64) -> Scatterers {
     let n = (height / spacing).ceil().max(1.0) as usize;
-    (0..n)
-        .map(|i| [0.0, 0.0, (i as f64 + 0.5) * height / n as f64])
-        .collect()
+    (0..n).map(|i| [0.0, 0.0, (i as f64 + 0.5) * height / n as f64]).collect()
 }
 
 fn wall(length: f64, height: f64, spacing: f64, rng: &mut Rng) -> Scatterers {
@@ -231,10 +208,7 @@ fn wall(length: f64, height: f64, spacing: f64, rng: &mut Rng) -> Scatterers {
         .flat_map(|i| {
             let y = -length / 2.0 + (i as f64 + 0.5) * length / n as f64;
             let z = rng.uniform(0.2, height);
-            [
-                [rng.uniform(-0.1, 0.1), y, z],
-                [rng.uniform(-0.1, 0.1), y, rng.uniform(0.2, height)],
-            ]
+            [[rng.uniform(-0.1, 0.1), y, z], [rng.uniform(-0.1, 0.1), y, rng.uniform(0.2, height)]]
         })
         .collect()
 }
@@ -278,10 +252,7 @@ fn static_world(params: &SynthParams, poses: &[Pose], rng: &mut Rng) -> (Vec<Obj
         }
         let base = stations[i].0;
         let ahead = s - stations[i].1;
-        let p = Pose {
-            xy: offset(&base, 0.0, ahead),
-            ..base
-        };
+        let p = Pose { xy: offset(&base, 0.0, ahead), ..base };
         if s >= next_at {
             match params.preset {
                 Preset::Road => road_segment(&p, rng, &mut objects, &mut walls),
@@ -306,25 +277,12 @@ fn road_segment(p: &Pose, rng: &mut Rng, objects: &mut Vec<Object>, walls: &mut 
         if rng.chance(0.7) {
             let lateral = side * rng.uniform(8.0, 14.0);
             let xy = offset(p, lateral, 0.0);
-            objects.push(still(
-                xy,
-                p.heading,
-                wall(10.0, rng.uniform(3.0, 10.0), 0.8, rng),
-                0.8,
-            ));
-            walls.push(Wall {
-                point: xy,
-                heading: p.heading,
-            });
+            objects.push(still(xy, p.heading, wall(10.0, rng.uniform(3.0, 10.0), 0.8, rng), 0.8));
+            walls.push(Wall { point: xy, heading: p.heading });
         }
         if rng.chance(0.4) {
             let xy = offset(p, side * rng.uniform(4.0, 5.0), 0.0);
-            objects.push(still(
-                xy,
-                p.heading,
-                (0..10).map(|i| [0.0, i as f64 - 4.5, 0.6]).collect(),
-                0.6,
-            ));
+            objects.push(still(xy, p.heading, (0..10).map(|i| [0.0, i as f64 - 4.5, 0.6]).collect(), 0.6));
         }
         if rng.chance(0.5) {
             let xy = offset(p, side * rng.uniform(5.0, 7.0), rng.uniform(-5.0, 5.0));
@@ -337,15 +295,7 @@ fn road_segment(p: &Pose, rng: &mut Rng, objects: &mut Vec<Object>, walls: &mut 
         if rng.chance(0.3) {
             // Vegetation: a loose cluster.
             let xy = offset(p, side * rng.uniform(6.0, 12.0), rng.uniform(-5.0, 5.0));
-            let pts = (0..8)
-                .map(|_| {
-                    [
-                        rng.uniform(-1.5, 1.5),
-                        rng.uniform(-1.5, 1.5),
-                        rng.uniform(0.3, 3.0),
-                    ]
-                })
-                .collect();
+            let pts = (0..8).map(|_| [rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(0.3, 3.0)]).collect();
             objects.push(still(xy, 0.0, pts, 0.4));
         }
     }
@@ -354,22 +304,12 @@ fn road_segment(p: &Pose, rng: &mut Rng, objects: &mut Vec<Object>, walls: &mut 
 fn water_segment(p: &Pose, rng: &mut Rng, objects: &mut Vec<Object>, walls: &mut Vec<Wall>) {
     let shore = rng.uniform(20.0, 40.0);
     let xy = offset(p, shore, 0.0);
-    objects.push(still(
-        xy,
-        p.heading,
-        wall(10.0, rng.uniform(1.0, 4.0), 0.9, rng),
-        0.7,
-    ));
-    walls.push(Wall {
-        point: xy,
-        heading: p.heading,
-    });
+    objects.push(still(xy, p.heading, wall(10.0, rng.uniform(1.0, 4.0), 0.9, rng), 0.7));
+    walls.push(Wall { point: xy, heading: p.heading });
     if rng.chance(0.25) {
         // A pier from the shore towards the water.
         let len = rng.uniform(8.0, 20.0);
-        let pts = (0..(len as usize))
-            .map(|i| [-(i as f64), rng.uniform(-1.0, 1.0), rng.uniform(0.5, 1.5)])
-            .collect();
+        let pts = (0..(len as usize)).map(|i| [-(i as f64), rng.uniform(-1.0, 1.0), rng.uniform(0.5, 1.5)]).collect();
         objects.push(still(xy, p.heading, pts, 0.8));
     }
     if rng.chance(0.3) {
@@ -452,81 +392,26 @@ fn road_agent(p: &Pose, t: f64, rng: &mut Rng) -> Object {
         let oncoming = rng.chance(0.5);
         let heading = if oncoming { p.heading + PI } else { p.heading };
         let lateral = if oncoming { -3.5 } else { 3.5 };
-        agent(
-            p,
-            t,
-            lateral,
-            ahead,
-            heading,
-            rng.uniform(5.0, 18.0),
-            boxes(4.5, 1.8, 1.5, 0.6, rng),
-            1.0,
-        )
+        agent(p, t, lateral, ahead, heading, rng.uniform(5.0, 18.0), boxes(4.5, 1.8, 1.5, 0.6, rng), 1.0)
     } else if kind < 0.7 {
-        let heading = if rng.chance(0.7) {
-            p.heading
-        } else {
-            p.heading + PI
-        };
-        agent(
-            p,
-            t,
-            rng.uniform(2.0, 3.0),
-            ahead,
-            heading,
-            rng.uniform(3.0, 7.0),
-            boxes(1.8, 0.5, 1.7, 0.5, rng),
-            0.5,
-        )
+        let heading = if rng.chance(0.7) { p.heading } else { p.heading + PI };
+        agent(p, t, rng.uniform(2.0, 3.0), ahead, heading, rng.uniform(3.0, 7.0), boxes(1.8, 0.5, 1.7, 0.5, rng), 0.5)
     } else {
         // Pedestrians on the sidewalk, some crossing, some waiting (static).
         let crossing = rng.chance(0.3);
         let side = if rng.chance(0.5) { 1.0 } else { -1.0 };
-        let heading = if crossing {
-            p.heading - side * PI / 2.0
-        } else {
-            p.heading + if rng.chance(0.5) { 0.0 } else { PI }
-        };
-        let speed = if rng.chance(0.15) {
-            0.0
-        } else {
-            rng.uniform(0.9, 1.8)
-        };
-        agent(
-            p,
-            t,
-            side * rng.uniform(5.5, 7.0),
-            ahead.min(35.0),
-            heading,
-            speed,
-            column(1.7, 0.5),
-            0.35,
-        )
+        let heading =
+            if crossing { p.heading - side * PI / 2.0 } else { p.heading + if rng.chance(0.5) { 0.0 } else { PI } };
+        let speed = if rng.chance(0.15) { 0.0 } else { rng.uniform(0.9, 1.8) };
+        agent(p, t, side * rng.uniform(5.5, 7.0), ahead.min(35.0), heading, speed, column(1.7, 0.5), 0.35)
     }
 }
 
 fn water_agent(p: &Pose, t: f64, rng: &mut Rng) -> Object {
-    let (l, w, h) = if rng.chance(0.6) {
-        (5.0, 2.0, 1.5)
-    } else {
-        (rng.uniform(8.0, 15.0), 3.5, 3.0)
-    };
+    let (l, w, h) = if rng.chance(0.6) { (5.0, 2.0, 1.5) } else { (rng.uniform(8.0, 15.0), 3.5, 3.0) };
     let heading = p.heading + rng.uniform(-0.6, 0.6) + if rng.chance(0.4) { PI } else { 0.0 };
-    let speed = if rng.chance(0.2) {
-        (p.speed + rng.uniform(-0.4, 0.4)).max(0.0)
-    } else {
-        rng.uniform(2.0, 10.0)
-    };
-    agent(
-        p,
-        t,
-        rng.uniform(-20.0, 15.0),
-        rng.uniform(10.0, 60.0),
-        heading,
-        speed,
-        boxes(l, w, h, 1.5, rng),
-        0.6,
-    )
+    let speed = if rng.chance(0.2) { (p.speed + rng.uniform(-0.4, 0.4)).max(0.0) } else { rng.uniform(2.0, 10.0) };
+    agent(p, t, rng.uniform(-20.0, 15.0), rng.uniform(10.0, 60.0), heading, speed, boxes(l, w, h, 1.5, rng), 0.6)
 }
 
 /// One detection before labelling.
@@ -538,11 +423,7 @@ struct Detection {
 /// Sensor-frame position of a world point at height `z`.
 fn to_sensor(p: &Pose, xy: [f64; 2], z: f64) -> [f64; 3] {
     let d = [xy[0] - p.xy[0], xy[1] - p.xy[1]];
-    [
-        dot(d, right(p.heading)),
-        dot(d, forward(p.heading)),
-        z - SENSOR_HEIGHT,
-    ]
+    [dot(d, right(p.heading)), dot(d, forward(p.heading)), z - SENSOR_HEIGHT]
 }
 
 const SENSOR_HEIGHT: f64 = 0.8;
@@ -561,18 +442,12 @@ fn in_view(params: &SynthParams, s: [f64; 3]) -> bool {
 /// axes): the Doppler of the true position, then range and angle noise on the position.
 fn measure(params: &SynthParams, s: [f64; 3], v_rel: [f64; 3], rng: &mut Rng) -> [f32; 4] {
     let r = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
-    let doppler = (v_rel[0] * s[0] + v_rel[1] * s[1] + v_rel[2] * s[2]) / r
-        + params.doppler_noise * rng.normal();
+    let doppler = (v_rel[0] * s[0] + v_rel[1] * s[1] + v_rel[2] * s[2]) / r + params.doppler_noise * rng.normal();
     let rn = r + params.range_noise * rng.normal();
     let az = s[0].atan2(s[1]) + params.azimuth_noise_deg.to_radians() * rng.normal();
     let el = (s[2] / r).asin() + params.elevation_noise_deg.to_radians() * rng.normal();
     let horizontal = rn * el.cos();
-    [
-        (horizontal * az.sin()) as f32,
-        (horizontal * az.cos()) as f32,
-        (rn * el.sin()) as f32,
-        doppler as f32,
-    ]
+    [(horizontal * az.sin()) as f32, (horizontal * az.cos()) as f32, (rn * el.sin()) as f32, doppler as f32]
 }
 
 fn detect_frame(
@@ -597,38 +472,23 @@ fn detect_frame(
             continue;
         }
         let v_world = obj.velocity;
-        let v_obj = [
-            dot(v_world, right(pose.heading)),
-            dot(v_world, forward(pose.heading)),
-        ];
+        let v_obj = [dot(v_world, right(pose.heading)), dot(v_world, forward(pose.heading))];
         let moving = obj.speed() > params.moving_threshold;
         let (r_dir, f_dir) = (right(obj.heading), forward(obj.heading));
         for sc in &obj.scatterers {
-            let xy = [
-                centre[0] + sc[0] * r_dir[0] + sc[1] * f_dir[0],
-                centre[1] + sc[0] * r_dir[1] + sc[1] * f_dir[1],
-            ];
+            let xy = [centre[0] + sc[0] * r_dir[0] + sc[1] * f_dir[0], centre[1] + sc[0] * r_dir[1] + sc[1] * f_dir[1]];
             let s = to_sensor(pose, xy, sc[2]);
             if !in_view(params, s) {
                 continue;
             }
             let range = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
-            let p_det = params.detection_probability
-                * obj.reflectivity
-                * (-range / params.detection_range).exp();
+            let p_det = params.detection_probability * obj.reflectivity * (-range / params.detection_range).exp();
             if !rng.chance(p_det) {
                 continue;
             }
-            let vz = if obj.bob > 0.0 {
-                obj.bob * (2.0 * PI * t / 3.0 + sc[2]).sin()
-            } else {
-                0.0
-            };
+            let vz = if obj.bob > 0.0 { obj.bob * (2.0 * PI * t / 3.0 + sc[2]).sin() } else { 0.0 };
             let v_rel = [v_obj[0] - v_sensor[0], v_obj[1] - v_sensor[1], vz];
-            out.push(Detection {
-                point: measure(params, s, v_rel, rng),
-                moving,
-            });
+            out.push(Detection { point: measure(params, s, v_rel, rng), moving });
             if moving && rng.chance(params.ghost_rate) {
                 ghosts.push((xy, sc[2], v_rel));
             }
@@ -637,10 +497,7 @@ fn detect_frame(
     // Multipath: the echo of a moving object bounced off a wall appears mirrored behind it,
     // with the object's Doppler. LiDAR sees nothing there: labelled static.
     for (xy, z, v_rel) in ghosts {
-        let Some(w) = walls
-            .iter()
-            .min_by(|a, b| dist_to(a, xy).total_cmp(&dist_to(b, xy)))
-        else {
+        let Some(w) = walls.iter().min_by(|a, b| dist_to(a, xy).total_cmp(&dist_to(b, xy))) else {
             continue;
         };
         let n = right(w.heading);
@@ -648,10 +505,7 @@ fn detect_frame(
         let mirrored = [xy[0] - 2.0 * d * n[0], xy[1] - 2.0 * d * n[1]];
         let s = to_sensor(pose, mirrored, z);
         if in_view(params, s) {
-            out.push(Detection {
-                point: measure(params, s, v_rel, rng),
-                moving: false,
-            });
+            out.push(Detection { point: measure(params, s, v_rel, rng), moving: false });
         }
     }
     clutter(params, pose, rng, &mut out);
@@ -671,21 +525,14 @@ fn dist_to(w: &Wall, xy: [f64; 2]) -> f64 {
 fn clutter(params: &SynthParams, pose: &Pose, rng: &mut Rng, out: &mut Vec<Detection>) {
     let water = params.preset == Preset::Water;
     let spurious = (params.spurious_per_frame * 2.0 * rng.f64()).round() as usize;
-    let wanted =
-        params.min_points.saturating_sub(out.len()) + rng.below(15) + if water { 25 } else { 0 };
+    let wanted = params.min_points.saturating_sub(out.len()) + rng.below(15) + if water { 25 } else { 0 };
     for k in 0..wanted + spurious {
         let r = rng.uniform(2.0, if water { 30.0 } else { params.max_range * 0.6 });
-        let az = rng
-            .uniform(-params.fov_azimuth_deg, params.fov_azimuth_deg)
-            .to_radians();
+        let az = rng.uniform(-params.fov_azimuth_deg, params.fov_azimuth_deg).to_radians();
         let s = [
             r * az.sin(),
             r * az.cos(),
-            if water {
-                -SENSOR_HEIGHT + rng.uniform(-0.2, 0.3)
-            } else {
-                rng.uniform(-SENSOR_HEIGHT, 1.0)
-            },
+            if water { -SENSOR_HEIGHT + rng.uniform(-0.2, 0.3) } else { rng.uniform(-SENSOR_HEIGHT, 1.0) },
         ];
         let mut v_rel = [0.0, -pose.speed, 0.0];
         if water {
@@ -695,33 +542,19 @@ fn clutter(params: &SynthParams, pose: &Pose, rng: &mut Rng, out: &mut Vec<Detec
         if k >= wanted {
             point[3] = rng.uniform(-12.0, 12.0) as f32;
         }
-        out.push(Detection {
-            point,
-            moving: false,
-        });
+        out.push(Detection { point, moving: false });
     }
 }
 
 /// Contiguous blocks of frames per split, in a repeating pattern (about 70/15/15), so that
 /// neighbouring frames never straddle train and test.
 fn split_blocks(params: &SynthParams) -> BTreeMap<Split, Vec<u32>> {
-    const PATTERN: [Split; 7] = [
-        Split::Train,
-        Split::Train,
-        Split::Val,
-        Split::Train,
-        Split::Train,
-        Split::Test,
-        Split::Train,
-    ];
-    let mut splits: BTreeMap<Split, Vec<u32>> =
-        Split::ALL.iter().map(|s| (*s, Vec::new())).collect();
+    const PATTERN: [Split; 7] =
+        [Split::Train, Split::Train, Split::Val, Split::Train, Split::Train, Split::Test, Split::Train];
+    let mut splits: BTreeMap<Split, Vec<u32>> = Split::ALL.iter().map(|s| (*s, Vec::new())).collect();
     for f in 0..params.frames {
         let block = (f / params.block_frames.max(1)) as usize;
-        splits
-            .get_mut(&PATTERN[block % PATTERN.len()])
-            .unwrap()
-            .push(f);
+        splits.get_mut(&PATTERN[block % PATTERN.len()]).unwrap().push(f);
     }
     splits
 }
@@ -746,15 +579,7 @@ pub fn generate(params: &SynthParams) -> (Vec<Frame>, BTreeMap<Split, Vec<u32>>,
         })
         .collect();
     let mut extra = BTreeMap::new();
-    extra.insert(
-        "generator".to_string(),
-        serde_yaml::to_value(params).expect("params serialise"),
-    );
-    let meta = LayoutMeta {
-        source: "synth".into(),
-        labels: LabelKind::Truth,
-        speed: true,
-        extra,
-    };
+    extra.insert("generator".to_string(), serde_yaml::to_value(params).expect("params serialise"));
+    let meta = LayoutMeta { source: "synth".into(), labels: LabelKind::Truth, speed: true, extra };
     (frames, split_blocks(params), meta)
 }

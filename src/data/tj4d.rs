@@ -16,10 +16,7 @@ pub fn velodyne_dir(src: &Path) -> PathBuf {
 }
 
 pub fn read(src: &Path) -> Result<Vec<Frame>> {
-    list_files(&velodyne_dir(src), "bin")?
-        .iter()
-        .map(|p| read_frame(p))
-        .collect()
+    list_files(&velodyne_dir(src), "bin")?.iter().map(|p| read_frame(p)).collect()
 }
 
 pub fn read_frame(path: &Path) -> Result<Frame> {
@@ -29,10 +26,5 @@ pub fn read_frame(path: &Path) -> Result<Frame> {
     }
     // x forward, y left → x right, y forward.
     let points = rows.iter().map(|r| [-r[1], r[0], r[2], r[3]]).collect();
-    Ok(Frame {
-        number: frame_number(path)?,
-        points,
-        labels: None,
-        ego_speed: None,
-    })
+    Ok(Frame { number: frame_number(path)?, points, labels: None, ego_speed: None })
 }

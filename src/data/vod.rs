@@ -16,10 +16,7 @@ pub struct VodOptions {
 
 impl Default for VodOptions {
     fn default() -> Self {
-        VodOptions {
-            labels: None,
-            pseudo_threshold: 0.5,
-        }
+        VodOptions { labels: None, pseudo_threshold: 0.5 }
     }
 }
 
@@ -47,10 +44,7 @@ pub fn velodyne_dir(src: &Path) -> PathBuf {
 }
 
 pub fn read(src: &Path, opts: &VodOptions) -> Result<Vec<VodFrame>> {
-    list_files(&velodyne_dir(src), "bin")?
-        .iter()
-        .map(|p| read_frame(p, opts))
-        .collect()
+    list_files(&velodyne_dir(src), "bin")?.iter().map(|p| read_frame(p, opts)).collect()
 }
 
 pub fn read_frame(path: &Path, opts: &VodOptions) -> Result<VodFrame> {
@@ -66,40 +60,17 @@ pub fn read_frame(path: &Path, opts: &VodOptions) -> Result<VodFrame> {
         .iter()
         .filter_map(|r| {
             let n = ((r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) as f64).sqrt();
-            (n > 1e-3).then(|| {
-                (
-                    [r[0] as f64 / n, r[1] as f64 / n, r[2] as f64 / n],
-                    (r[4] - r[5]) as f64,
-                )
-            })
+            (n > 1e-3).then(|| ([r[0] as f64 / n, r[1] as f64 / n, r[2] as f64 / n], (r[4] - r[5]) as f64))
         })
         .unzip();
     let (ego_velocity, fit_residual) = fit_ego_velocity(&dirs, &delta)
         .with_context(|| format!("{}: too few points to fit the ego velocity", path.display()))?;
     let (labels, kind) = match &opts.labels {
-        Some(dir) => (
-            external_labels(dir, number, points.len())?,
-            LabelKind::Truth,
-        ),
-        None => (
-            rows.iter()
-                .map(|r| (r[5].abs() > opts.pseudo_threshold) as u8)
-                .collect(),
-            LabelKind::Pseudo,
-        ),
+        Some(dir) => (external_labels(dir, number, points.len())?, LabelKind::Truth),
+        None => (rows.iter().map(|r| (r[5].abs() > opts.pseudo_threshold) as u8).collect(), LabelKind::Pseudo),
     };
-    let frame = Frame {
-        number,
-        points,
-        labels: Some(labels),
-        ego_speed: Some(ego_velocity[0] as f32),
-    };
-    Ok(VodFrame {
-        frame,
-        ego_velocity,
-        fit_residual,
-        labels: kind,
-    })
+    let frame = Frame { number, points, labels: Some(labels), ego_speed: Some(ego_velocity[0] as f32) };
+    Ok(VodFrame { frame, ego_velocity, fit_residual, labels: kind })
 }
 
 fn external_labels(dir: &Path, number: u32, n: usize) -> Result<Vec<u8>> {
@@ -108,20 +79,12 @@ fn external_labels(dir: &Path, number: u32, n: usize) -> Result<Vec<u8>> {
         .with_context(|| format!("missing label file {} for frame {number}", path.display()))?;
     let (points, labels) = moseve::parse_points(&text, &path, true)?;
     if points.len() != n {
-        bail!(
-            "{}: {} labelled points, but the radar frame has {n}",
-            path.display(),
-            points.len()
-        );
+        bail!("{}: {} labelled points, but the radar frame has {n}", path.display(), points.len());
     }
     Ok(labels.expect("labelled parse"))
 }
 
 pub(crate) fn frame_number(path: &Path) -> Result<u32> {
-    let stem = path
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or_default();
-    stem.parse()
-        .with_context(|| format!("{}: the file name is not a frame number", path.display()))
+    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+    stem.parse().with_context(|| format!("{}: the file name is not a frame number", path.display()))
 }

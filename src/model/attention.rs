@@ -1,10 +1,10 @@
 //! Point-transformer attention: self-attention over a ball or dilated-kNN neighbourhood,
 //! and cross-attention from the current frame to the previous one.
 
-use super::layers::{Linear, Mlp, Mode};
+use super::layers::{full_precision, Linear, Mlp, Mode};
 use crate::neighbours::{gather, NeighbourSearch};
 use tch::nn::Path;
-use tch::Tensor;
+use tch::{Kind, Tensor};
 
 /// Which neighbours a query attends to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,14 +37,7 @@ pub type Attended = (Tensor, Tensor);
 impl PointAttention {
     /// SelfAttention(d_points, D, K, mode).
     pub fn self_attention(p: &Path, d_points: i64, dim: i64, k: i64, hood: Neighbourhood) -> Self {
-        Self::new(
-            p,
-            d_points,
-            dim,
-            k,
-            hood,
-            Mlp::new(&(p / "fc_delta"), &[3, dim, dim], false),
-        )
+        Self::new(p, d_points, dim, k, hood, Mlp::new(&(p / "fc_delta"), &[3, dim, dim], false))
     }
 
     /// CrossAttention(d_points, D, K, task): the MOS variant has a deeper position encoding.
@@ -63,10 +56,7 @@ impl PointAttention {
             fc1: Linear::new(&(p / "fc1" / 0), d_points, dim, true),
             fc2: Linear::new(&(p / "fc2" / 0), dim, d_points, true),
             fc_delta,
-            fc_gamma: [
-                Linear::new(&(&fg / 0), dim, dim, true),
-                Linear::new(&(&fg / 3), dim, dim, true),
-            ],
+            fc_gamma: [Linear::new(&(&fg / 0), dim, dim, true), Linear::new(&(&fg / 3), dim, dim, true)],
             w_qs: Linear::new(&(p / "w_qs" / 0), dim, dim, false),
             w_ks: Linear::new(&(p / "w_ks" / 0), dim, dim, false),
             w_vs: Linear::new(&(p / "w_vs" / 0), dim, dim, false),
@@ -77,13 +67,7 @@ impl PointAttention {
     }
 
     /// Each point of `xyz` (`B×N×3`, features `f`) attends to its own neighbourhood.
-    pub fn forward_self(
-        &self,
-        xyz: &Tensor,
-        f: &Tensor,
-        nb: &NeighbourSearch,
-        mode: Mode,
-    ) -> Attended {
+    pub fn forward_self(&self, xyz: &Tensor, f: &Tensor, nb: &NeighbourSearch, mode: Mode) -> Attended {
         let idx = match self.hood {
             Neighbourhood::Ball(r) => nb.ball_query(xyz, xyz, r, self.k),
             Neighbourhood::Dilated => nb.dilated_knn(xyz, xyz, self.k),
@@ -121,13 +105,11 @@ impl PointAttention {
         let q = mode.dropout(self.w_qs.forward(x_q));
         let k = gather(&mode.dropout(self.w_ks.forward(x_kv)), idx);
         let v = gather(&mode.dropout(self.w_vs.forward(x_kv)), idx);
-        let pos = self
-            .fc_delta
-            .forward(&(xyz_q.unsqueeze(2) - gather(xyz_kv, idx)));
+        let pos = self.fc_delta.forward(&(xyz_q.unsqueeze(2) - gather(xyz_kv, idx)));
         let a = mode.dropout(self.fc_gamma[0].forward(&(q.unsqueeze(2) - k + &pos)));
         let a = mode.dropout(self.fc_gamma[1].forward(&a.relu()));
         let kind = a.kind();
-        let a = (a / (self.dim as f64).sqrt()).softmax(-2, kind);
+        let a = full_precision(&(a / (self.dim as f64).sqrt())).softmax(-2, Kind::Float).to_kind(kind);
         let r = (&a * (v + pos)).sum_dim_intlist(2, false, a.kind());
         (mode.dropout(self.fc2.forward(&r)) + residual, a)
     }

@@ -1,6 +1,8 @@
 //! Linear, BatchNorm and MLP layers with PyTorch's parameter names, PyTorch's default
 //! initialisation, and a BatchNorm momentum that the trainer can change per epoch.
 
+use crate::config::Precision;
+use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use tch::nn::{Init, Path};
@@ -16,18 +18,68 @@ pub struct Mode {
 
 impl Mode {
     pub fn eval() -> Self {
-        Mode {
-            train: false,
-            dropout: 0.0,
-        }
+        Mode { train: false, dropout: 0.0 }
     }
 
     pub fn dropout(&self, x: Tensor) -> Tensor {
-        if self.train && self.dropout > 0.0 {
-            x.dropout(self.dropout, true)
-        } else {
+        if !(self.train && self.dropout > 0.0) {
             x
+        } else if x.device() == tch::Device::Cpu {
+            cpu_dropout(&x, self.dropout)
+        } else {
+            x.dropout(self.dropout, true)
         }
+    }
+}
+
+/// Inverted dropout with the keep mask drawn by the project's xoshiro generator on all
+/// cores: libtorch's CPU Bernoulli sampling was a sixth of the reference's training time.
+/// The stream is seeded from torch's generator, so `tch::manual_seed` still replays it.
+fn cpu_dropout(x: &Tensor, p: f64) -> Tensor {
+    let seed = Tensor::randint(i64::MAX, [1], (Kind::Int64, tch::Device::Cpu)).int64_value(&[0]) as u64;
+    let n = x.numel();
+    // Keep where a 16-bit draw falls below (1 − p)·2^16.
+    let threshold = ((1.0 - p) * 65536.0).round() as u32;
+    let mut mask = vec![false; n];
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
+    let chunk = n.div_ceil(threads).next_multiple_of(4).max(4);
+    std::thread::scope(|scope| {
+        for (i, part) in mask.chunks_mut(chunk).enumerate() {
+            scope.spawn(move || {
+                let mut rng = crate::rng::Rng::derive(seed, &[i as u64]);
+                for quad in part.chunks_mut(4) {
+                    let r = rng.next_u64();
+                    for (j, m) in quad.iter_mut().enumerate() {
+                        *m = ((r >> (16 * j)) & 0xFFFF) < threshold as u64;
+                    }
+                }
+            });
+        }
+    });
+    let keep = Tensor::from_slice(&mask).view(x.size().as_slice());
+    x * keep * (1.0 / (1.0 - p))
+}
+
+thread_local! {
+    /// Whether matrix products run in bf16 on this thread, as torch.autocast does.
+    static BF16: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with the matrix products of every Linear in `precision`; the previous setting
+/// is restored afterwards.
+pub fn with_precision<T>(precision: Precision, f: impl FnOnce() -> T) -> T {
+    let before = BF16.with(|c| c.replace(precision == Precision::Bf16));
+    let out = f();
+    BF16.with(|c| c.set(before));
+    out
+}
+
+/// The dtype that normalisation and softmax compute in: float32 whatever the products use.
+pub fn full_precision(x: &Tensor) -> Tensor {
+    if x.kind() == Kind::BFloat16 {
+        x.to_kind(Kind::Float)
+    } else {
+        x.shallow_clone()
     }
 }
 
@@ -35,14 +87,7 @@ impl Mode {
 /// (kaiming_uniform with a = sqrt(5) gives the same bound for the weights).
 fn pytorch_uniform(p: &Path, name: &str, dims: &[i64], fan_in: i64) -> Tensor {
     let bound = 1.0 / (fan_in as f64).sqrt();
-    p.var(
-        name,
-        dims,
-        Init::Uniform {
-            lo: -bound,
-            up: bound,
-        },
-    )
+    p.var(name, dims, Init::Uniform { lo: -bound, up: bound })
 }
 
 #[derive(Debug)]
@@ -69,12 +114,13 @@ impl Linear {
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let w = &self.weight;
-        let w = if w.dim() == 2 {
-            w.shallow_clone()
+        let w = if w.dim() == 2 { w.shallow_clone() } else { w.flatten(1, -1) };
+        if BF16.with(Cell::get) {
+            let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
+            x.to_kind(Kind::BFloat16).linear(&bf(&w), self.bias.as_ref().map(bf))
         } else {
-            w.flatten(1, -1)
-        };
-        x.linear(&w, self.bias.as_ref())
+            x.linear(&w, self.bias.as_ref())
+        }
     }
 }
 
@@ -108,11 +154,7 @@ pub struct BatchNorm {
 
 impl BatchNorm {
     pub fn new(p: &Path, c: i64, momentum: &BnMomentum) -> Self {
-        let num_batches_tracked = p.add(
-            "num_batches_tracked",
-            Tensor::zeros([], (Kind::Int64, p.device())),
-            false,
-        );
+        let num_batches_tracked = p.add("num_batches_tracked", Tensor::zeros([], (Kind::Int64, p.device())), false);
         BatchNorm {
             weight: p.var("weight", &[c], Init::Const(1.0)),
             bias: p.var("bias", &[c], Init::Const(0.0)),
@@ -126,7 +168,7 @@ impl BatchNorm {
     pub fn forward(&self, x: &Tensor, mode: Mode) -> Tensor {
         let shape = x.size();
         let c = *shape.last().unwrap();
-        let flat = x.reshape([-1, c]);
+        let flat = full_precision(x).reshape([-1, c]);
         let y = flat.batch_norm(
             Some(&self.weight),
             Some(&self.bias),
@@ -157,15 +199,8 @@ pub struct Mlp {
 
 impl Mlp {
     pub fn new(p: &Path, dims: &[i64], trailing_relu: bool) -> Self {
-        let layers = dims
-            .windows(2)
-            .enumerate()
-            .map(|(i, w)| Linear::new(&(p / (2 * i)), w[0], w[1], true))
-            .collect();
-        Mlp {
-            layers,
-            trailing_relu,
-        }
+        let layers = dims.windows(2).enumerate().map(|(i, w)| Linear::new(&(p / (2 * i)), w[0], w[1], true)).collect();
+        Mlp { layers, trailing_relu }
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {

@@ -48,6 +48,7 @@ pub struct Model {
     pub shared: Shared,
     net: Net,
     dropout: f64,
+    pub precision: crate::config::Precision,
 }
 
 /// The first BatchNorm momentum of the schedule (PyTorch's default).
@@ -65,26 +66,19 @@ impl Model {
             Task::Eve => Net::Eve(Box::new(EveNet::new(&vs.root(), cfg, &shared.bn_momentum))),
             Task::Mos => Net::Mos(Box::new(MosNet::new(&vs.root(), cfg, &shared.bn_momentum))),
         };
-        Model {
-            vs,
-            task,
-            shared,
-            net,
-            dropout: cfg.model.dropout,
-        }
+        Model { vs, task, shared, net, dropout: cfg.model.dropout, precision: cfg.precision }
     }
 
     /// EVE: ego speed `B×1`; MOS: logits `B×N×2`. `x1` is the current frame, `x2` the
     /// previous one, both `B×N×4`.
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, train: bool, trace: &mut Trace) -> Tensor {
-        let mode = Mode {
-            train,
-            dropout: self.dropout,
-        };
-        match &self.net {
+        let mode = Mode { train, dropout: self.dropout };
+        let out = layers::with_precision(self.precision, || match &self.net {
             Net::Eve(n) => n.forward(x1, x2, &self.shared, mode, trace),
             Net::Mos(n) => n.forward(x1, x2, &self.shared, mode, trace),
-        }
+        });
+        // Losses and metrics always see float32.
+        layers::full_precision(&out)
     }
 
     pub fn set_bn_momentum(&self, m: f64) {
@@ -92,10 +86,6 @@ impl Model {
     }
 
     pub fn num_parameters(&self) -> i64 {
-        self.vs
-            .trainable_variables()
-            .iter()
-            .map(Tensor::numel)
-            .sum::<usize>() as i64
+        self.vs.trainable_variables().iter().map(Tensor::numel).sum::<usize>() as i64
     }
 }

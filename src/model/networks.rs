@@ -47,22 +47,11 @@ impl Encoder {
         let mut transformers = Vec::new();
         for i in 0..m.nblocks {
             let c = level_channels(i + 1);
-            let td = TransitionDown::new(
-                &(p / "transition_downs" / i),
-                cfg.level_points(i + 1),
-                k,
-                &[c / 2 + 3, c, c],
-                bn,
-            );
+            let td =
+                TransitionDown::new(&(p / "transition_downs" / i), cfg.level_points(i + 1), k, &[c / 2 + 3, c, c], bn);
             transition_downs.push(td);
             let hood = if i == 0 { ball } else { Neighbourhood::Dilated };
-            transformers.push(PointAttention::self_attention(
-                &(p / "transformers" / i),
-                c,
-                d,
-                k,
-                hood,
-            ));
+            transformers.push(PointAttention::self_attention(&(p / "transformers" / i), c, d, k, hood));
         }
         let top = level_channels(m.nblocks);
         Encoder {
@@ -70,29 +59,16 @@ impl Encoder {
             transformer1: PointAttention::self_attention(&(p / "transformer1"), 32, d, k, ball),
             transition_downs,
             transformers,
-            cross_attention: PointAttention::cross_attention(
-                &(p / "cross_attention"),
-                top,
-                d,
-                k,
-                deep_cross_position,
-            ),
+            cross_attention: PointAttention::cross_attention(&(p / "cross_attention"), top, d, k, deep_cross_position),
         }
     }
 
     fn frame(&self, x: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Vec<Level> {
         let xyz = x.narrow(-1, 0, 3);
-        let (feats, attn) = self
-            .transformer1
-            .forward_self(&xyz, &self.fc1.forward(x), &s.nb, mode);
+        let (feats, attn) = self.transformer1.forward_self(&xyz, &self.fc1.forward(x), &s.nb, mode);
         trace.record("transformer1", &[&feats, &attn]);
         let mut levels = vec![Level { xyz, feats }];
-        for (i, (td, tf)) in self
-            .transition_downs
-            .iter()
-            .zip(&self.transformers)
-            .enumerate()
-        {
+        for (i, (td, tf)) in self.transition_downs.iter().zip(&self.transformers).enumerate() {
             let last = levels.last().unwrap();
             let (xyz, f) = td.forward(&last.xyz, &last.feats, &s.nb, mode);
             trace.record(&format!("transition_downs.{i}"), &[&xyz, &f]);
@@ -104,20 +80,11 @@ impl Encoder {
     }
 
     /// The current frame's cross-attended coarsest features and all its levels.
-    fn forward(
-        &self,
-        x1: &Tensor,
-        x2: &Tensor,
-        s: &Shared,
-        mode: Mode,
-        trace: &mut Trace,
-    ) -> (Tensor, Vec<Level>) {
+    fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> (Tensor, Vec<Level>) {
         let current = self.frame(x1, s, mode, trace);
         let previous = self.frame(x2, s, mode, trace);
         let (c, p) = (current.last().unwrap(), previous.last().unwrap());
-        let (f, attn) =
-            self.cross_attention
-                .forward_cross((&c.xyz, &c.feats), (&p.xyz, &p.feats), &s.nb, mode);
+        let (f, attn) = self.cross_attention.forward_cross((&c.xyz, &c.feats), (&p.xyz, &p.feats), &s.nb, mode);
         trace.record("cross_attention", &[&f, &attn]);
         (f, current)
     }
@@ -141,14 +108,7 @@ impl EveNet {
         }
     }
 
-    pub fn forward(
-        &self,
-        x1: &Tensor,
-        x2: &Tensor,
-        s: &Shared,
-        mode: Mode,
-        trace: &mut Trace,
-    ) -> Tensor {
+    pub fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
         let (f, _) = self.backbone.forward(x1, x2, s, mode, trace);
         let pooled = f.mean_dim(1, false, Kind::Float);
         self.fc_speed3.forward(&self.fc_speed2.forward(&pooled))
@@ -175,64 +135,28 @@ impl MosNet {
         let mut transformers = Vec::new();
         for i in 0..nblocks {
             let (coarse, fine) = (level_channels(nblocks - i), level_channels(nblocks - i - 1));
-            transition_ups.push(TransitionUp::new(
-                &(p / "transition_ups" / i),
-                coarse,
-                fine,
-                fine,
-                bn,
-            ));
+            transition_ups.push(TransitionUp::new(&(p / "transition_ups" / i), coarse, fine, fine, bn));
             // Ball attention at full resolution, dilated on every coarser level.
-            let hood = if i + 1 == nblocks {
-                Neighbourhood::Ball(m.ball_radius)
-            } else {
-                Neighbourhood::Dilated
-            };
-            transformers.push(PointAttention::self_attention(
-                &(p / "transformers" / i),
-                fine,
-                d,
-                k,
-                hood,
-            ));
+            let hood = if i + 1 == nblocks { Neighbourhood::Ball(m.ball_radius) } else { Neighbourhood::Dilated };
+            transformers.push(PointAttention::self_attention(&(p / "transformers" / i), fine, d, k, hood));
         }
         MosNet {
             encoder: Encoder::new(&(p / "encoder"), cfg, true, bn),
             fc2: Mlp::new(&(p / "fc2"), &[top, 512, 512, top], false),
-            transformer2: PointAttention::self_attention(
-                &(p / "transformer2"),
-                top,
-                d,
-                k,
-                Neighbourhood::Dilated,
-            ),
+            transformer2: PointAttention::self_attention(&(p / "transformer2"), top, d, k, Neighbourhood::Dilated),
             transition_ups,
             transformers,
             mlp: Mlp::new(&(p / "mlp"), &[32, 64, 64, 2], false),
         }
     }
 
-    pub fn forward(
-        &self,
-        x1: &Tensor,
-        x2: &Tensor,
-        s: &Shared,
-        mode: Mode,
-        trace: &mut Trace,
-    ) -> Tensor {
+    pub fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
         let (f, levels) = self.encoder.forward(x1, x2, s, mode, trace);
         let top = levels.last().unwrap();
-        let (mut feats, attn) =
-            self.transformer2
-                .forward_self(&top.xyz, &self.fc2.forward(&f), &s.nb, mode);
+        let (mut feats, attn) = self.transformer2.forward_self(&top.xyz, &self.fc2.forward(&f), &s.nb, mode);
         trace.record("decoder.transformer2", &[&feats, &attn]);
         let mut xyz = top.xyz.shallow_clone();
-        for (i, (tu, tf)) in self
-            .transition_ups
-            .iter()
-            .zip(&self.transformers)
-            .enumerate()
-        {
+        for (i, (tu, tf)) in self.transition_ups.iter().zip(&self.transformers).enumerate() {
             let fine = &levels[levels.len() - 2 - i];
             let up = tu.forward((&xyz, &feats), (&fine.xyz, &fine.feats), &s.nb, mode);
             trace.record(&format!("decoder.transition_ups.{i}"), &[&up]);

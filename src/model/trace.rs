@@ -17,10 +17,7 @@ impl Trace {
     }
 
     pub fn on() -> Self {
-        Trace {
-            enabled: true,
-            ..Trace::default()
-        }
+        Trace { enabled: true, ..Trace::default() }
     }
 
     pub fn record(&mut self, module: &str, outputs: &[&Tensor]) {
@@ -29,10 +26,7 @@ impl Trace {
         }
         let call = self.calls.entry(module.to_string()).or_insert(0);
         for (i, t) in outputs.iter().enumerate() {
-            self.tensors.push((
-                format!("inter.{module}.{i}#{call}"),
-                t.detach().shallow_clone(),
-            ));
+            self.tensors.push((format!("inter.{module}.{i}#{call}"), t.detach().shallow_clone()));
         }
         *call += 1;
     }

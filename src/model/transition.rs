@@ -23,27 +23,13 @@ impl TransitionDown {
             .enumerate()
             .map(|(i, w)| Linear::conv1x1(&(&sa / "mlp_convs" / i), w[0], w[1]))
             .collect();
-        let bns = channels[1..]
-            .iter()
-            .enumerate()
-            .map(|(i, &c)| BatchNorm::new(&(&sa / "mlp_bns" / i), c, bn))
-            .collect();
-        TransitionDown {
-            convs,
-            bns,
-            npoint,
-            k,
-        }
+        let bns =
+            channels[1..].iter().enumerate().map(|(i, &c)| BatchNorm::new(&(&sa / "mlp_bns" / i), c, bn)).collect();
+        TransitionDown { convs, bns, npoint, k }
     }
 
     /// Returns the sampled centres (`B×S×3`) and their pooled features (`B×S×c`).
-    pub fn forward(
-        &self,
-        xyz: &Tensor,
-        f: &Tensor,
-        nb: &NeighbourSearch,
-        mode: Mode,
-    ) -> (Tensor, Tensor) {
+    pub fn forward(&self, xyz: &Tensor, f: &Tensor, nb: &NeighbourSearch, mode: Mode) -> (Tensor, Tensor) {
         let new_xyz = gather(xyz, &nb.fps(xyz, self.npoint));
         let idx = nb.knn(&new_xyz, xyz, self.k);
         let offsets = gather(xyz, &idx) - new_xyz.unsqueeze(2);
@@ -68,15 +54,9 @@ impl TransitionUp {
     pub fn new(p: &Path, dim1: i64, dim2: i64, dim_out: i64, bn: &BnMomentum) -> Self {
         let branch = |name: &str, c_in: i64| {
             let q = p / name;
-            (
-                Linear::new(&(&q / 0), c_in, dim_out, true),
-                BatchNorm::new(&(&q / 2), dim_out, bn),
-            )
+            (Linear::new(&(&q / 0), c_in, dim_out, true), BatchNorm::new(&(&q / 2), dim_out, bn))
         };
-        TransitionUp {
-            fc1: branch("fc1", dim1),
-            fc2: branch("fc2", dim2),
-        }
+        TransitionUp { fc1: branch("fc1", dim1), fc2: branch("fc2", dim2) }
     }
 
     pub fn forward(
@@ -86,23 +66,14 @@ impl TransitionUp {
         nb: &NeighbourSearch,
         mode: Mode,
     ) -> Tensor {
-        let a = self
-            .fc1
-            .1
-            .forward(&self.fc1.0.forward(f_coarse), mode)
-            .relu();
+        let a = self.fc1.1.forward(&self.fc1.0.forward(f_coarse), mode).relu();
         let b = self.fc2.1.forward(&self.fc2.0.forward(f_fine), mode).relu();
         interpolate(xyz_fine, xyz_coarse, &a, nb) + b
     }
 }
 
 /// Features of `coarse` carried to each fine point with weights 1 / (d² + 1e-8).
-fn interpolate(
-    xyz_fine: &Tensor,
-    xyz_coarse: &Tensor,
-    f_coarse: &Tensor,
-    nb: &NeighbourSearch,
-) -> Tensor {
+fn interpolate(xyz_fine: &Tensor, xyz_coarse: &Tensor, f_coarse: &Tensor, nb: &NeighbourSearch) -> Tensor {
     let (b, n, _) = xyz_fine.size3().unwrap();
     let (_, s, c) = f_coarse.size3().unwrap();
     if s == 1 {
@@ -111,11 +82,7 @@ fn interpolate(
     let idx = nb.knn(xyz_fine, xyz_coarse, 3);
     let neighbours = gather(xyz_coarse, &idx);
     // Distances of each fine point to its own neighbours, in the shared rounding order.
-    let d2 = square_distance(
-        &xyz_fine.reshape([b * n, 1, 3]),
-        &neighbours.reshape([b * n, -1, 3]),
-    )
-    .view([b, n, -1]);
+    let d2 = square_distance(&xyz_fine.reshape([b * n, 1, 3]), &neighbours.reshape([b * n, -1, 3])).view([b, n, -1]);
     let recip = (d2 + 1e-8).reciprocal();
     let w = &recip / recip.sum_dim_intlist(-1, true, recip.kind());
     (gather(f_coarse, &idx) * w.unsqueeze(-1)).sum_dim_intlist(2, false, f_coarse.kind())

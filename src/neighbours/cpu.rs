@@ -21,12 +21,7 @@ pub(crate) fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
 
 /// Runs `block(batch, first_query, out_rows)` over every (batch element, query block),
 /// spread over the available threads. `out` holds `b * nq` rows of `width` indices.
-fn par_blocks(
-    out: &mut [i64],
-    nq: usize,
-    width: usize,
-    block: impl Fn(usize, usize, &mut [i64]) + Sync,
-) {
+fn par_blocks(out: &mut [i64], nq: usize, width: usize, block: impl Fn(usize, usize, &mut [i64]) + Sync) {
     if width == 0 || nq == 0 {
         return;
     }
@@ -38,24 +33,17 @@ fn par_blocks(
     }
     let n_threads = threads().min(items.len()).max(1);
     if n_threads == 1 {
-        items
-            .into_iter()
-            .for_each(|(b, q0, chunk)| block(b, q0, chunk));
+        items.into_iter().for_each(|(b, q0, chunk)| block(b, q0, chunk));
         return;
     }
-    let mut buckets: Vec<Vec<(usize, usize, &mut [i64])>> =
-        (0..n_threads).map(|_| Vec::new()).collect();
+    let mut buckets: Vec<Vec<(usize, usize, &mut [i64])>> = (0..n_threads).map(|_| Vec::new()).collect();
     for (i, item) in items.into_iter().enumerate() {
         buckets[i % n_threads].push(item);
     }
     std::thread::scope(|scope| {
         for bucket in buckets {
             let block = &block;
-            scope.spawn(move || {
-                bucket
-                    .into_iter()
-                    .for_each(|(b, q0, chunk)| block(b, q0, chunk))
-            });
+            scope.spawn(move || bucket.into_iter().for_each(|(b, q0, chunk)| block(b, q0, chunk)));
         }
     });
 }
@@ -106,14 +94,7 @@ pub fn ball_query(
     out
 }
 
-pub fn fps(
-    backend: NeighbourBackend,
-    xyz: &[f32],
-    b: i64,
-    n: i64,
-    s: i64,
-    starts: &[i64],
-) -> Vec<i64> {
+pub fn fps(backend: NeighbourBackend, xyz: &[f32], b: i64, n: i64, s: i64, starts: &[i64]) -> Vec<i64> {
     let (n, s) = (n as usize, s as usize);
     let mut out = vec![0i64; b as usize * s];
     // One work item per batch element: FPS is sequential within a cloud.

@@ -58,8 +58,7 @@ impl NeighbourSearch {
         let starts = match self.fps_start {
             FpsStart::First => vec![0i64; b as usize],
             FpsStart::Random => {
-                Vec::<i64>::try_from(Tensor::randint(n, [b], (Kind::Int64, Device::Cpu)))
-                    .expect("int64 starts")
+                Vec::<i64>::try_from(Tensor::randint(n, [b], (Kind::Int64, Device::Cpu))).expect("int64 starts")
             }
         };
         match self.effective_backend() {
@@ -75,14 +74,7 @@ impl NeighbourSearch {
 
     /// Scenario attention's dilated kNN: sorted columns 0, 2, 4, … below 2k.
     pub fn dilated_knn(&self, q: &Tensor, p: &Tensor, k: i64) -> Tensor {
-        self.sorted_columns(
-            q,
-            p,
-            Columns {
-                limit: 2 * k,
-                step: 2,
-            },
-        )
+        self.sorted_columns(q, p, Columns { limit: 2 * k, step: 2 })
     }
 
     /// Object attention's ball query: the first `k` indices (ascending) within `radius`,
@@ -92,12 +84,7 @@ impl NeighbourSearch {
         let r2 = (radius * radius) as f32;
         match self.effective_backend() {
             NeighbourBackend::Torch => torch_ops::ball_query(&as_f32(q), &as_f32(p), r2, k),
-            backend => on_cpu2(
-                q,
-                p,
-                |qv, pv| cpu::ball_query(backend, qv, pv, b, nq, m, r2, k),
-                [b, nq, k],
-            ),
+            backend => on_cpu2(q, p, |qv, pv| cpu::ball_query(backend, qv, pv, b, nq, m, r2, k), [b, nq, k]),
         }
     }
 
@@ -105,24 +92,25 @@ impl NeighbourSearch {
         let (b, nq, m) = shapes(q, p);
         match self.effective_backend() {
             NeighbourBackend::Torch => torch_ops::sorted_columns(&as_f32(q), &as_f32(p), cols),
-            backend => on_cpu2(
-                q,
-                p,
-                |qv, pv| cpu::sorted_columns(backend, qv, pv, b, nq, m, cols),
-                [b, nq, cols.width(m)],
-            ),
+            backend => {
+                on_cpu2(q, p, |qv, pv| cpu::sorted_columns(backend, qv, pv, b, nq, m, cols), [b, nq, cols.width(m)])
+            }
         }
     }
 }
 
-/// Gathers `t` (`B×M×C`) at `idx` (`B×S` or `B×S×K`): `B×S[×K]×C`. Differentiable in `t`,
-/// and built from device-agnostic ops so that traced graphs run on any device.
+/// Gathers `t` (`B×M×C`) at `idx` (`B×S` or `B×S×K`): `B×S[×K]×C`. Differentiable in `t`.
+/// Rows are picked with `index_select` over the flattened batch (about twice as fast as
+/// `gather` on the CPU); the batch offsets derive from `idx` itself rather than from a
+/// tensor made on a named device, so that traced graphs run on any device.
 pub fn gather(t: &Tensor, idx: &Tensor) -> Tensor {
-    let (b, _, c) = t.size3().expect("gather expects B×M×C");
-    let flat = idx.reshape([b, -1, 1]).expand([b, -1, c], false);
+    let (b, m, c) = t.size3().expect("gather expects B×M×C");
+    let rows = idx.reshape([b, -1]);
+    let batch = rows.select(1, 0).ones_like().cumsum(0, Kind::Int64) - 1;
+    let flat = (rows + batch.unsqueeze(1) * m).flatten(0, -1);
     let mut shape = idx.size();
     shape.push(c);
-    t.gather(1, &flat, false).view(shape.as_slice())
+    t.reshape([b * m, c]).index_select(0, &flat).view(shape.as_slice())
 }
 
 /// Squared distances `B×Q×M` in the shared rounding order.
@@ -142,11 +130,7 @@ fn as_f32(t: &Tensor) -> Tensor {
 }
 
 fn host_f32(t: &Tensor) -> Vec<f32> {
-    let t = t
-        .detach()
-        .to_device(Device::Cpu)
-        .to_kind(Kind::Float)
-        .contiguous();
+    let t = t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
     Vec::<f32>::try_from(t.flatten(0, -1)).expect("float32 host copy")
 }
 
@@ -154,11 +138,7 @@ fn to_index_tensor(out: Vec<i64>, shape: &[i64], device: Device) -> Tensor {
     Tensor::from_slice(&out).view(shape).to_device(device)
 }
 
-fn on_cpu<const R: usize>(
-    x: &Tensor,
-    f: impl FnOnce(&[f32]) -> Vec<i64>,
-    shape: [i64; R],
-) -> Tensor {
+fn on_cpu<const R: usize>(x: &Tensor, f: impl FnOnce(&[f32]) -> Vec<i64>, shape: [i64; R]) -> Tensor {
     to_index_tensor(f(&host_f32(x)), &shape, x.device())
 }
 

@@ -8,24 +8,8 @@ pub const AVAILABLE: bool = cfg!(native_kernels);
 #[cfg(native_kernels)]
 mod sys {
     extern "C" {
-        pub fn rmn_sorted_columns(
-            q: *const f32,
-            nq: i64,
-            p: *const f32,
-            np: i64,
-            limit: i64,
-            step: i64,
-            out: *mut i64,
-        );
-        pub fn rmn_ball_query(
-            q: *const f32,
-            nq: i64,
-            p: *const f32,
-            np: i64,
-            r2: f32,
-            k: i64,
-            out: *mut i64,
-        );
+        pub fn rmn_sorted_columns(q: *const f32, nq: i64, p: *const f32, np: i64, limit: i64, step: i64, out: *mut i64);
+        pub fn rmn_ball_query(q: *const f32, nq: i64, p: *const f32, np: i64, r2: f32, k: i64, out: *mut i64);
         pub fn rmn_fps(p: *const f32, n: i64, s: i64, start: i64, out: *mut i64);
     }
 }
@@ -36,15 +20,7 @@ pub fn sorted_columns(queries: &[f32], points: &[f32], cols: Columns, out: &mut 
     assert_eq!(out.len() as i64, nq * cols.width(m));
     // SAFETY: the slices hold nq and m xyz triples and `out` nq rows of the kernel's width.
     unsafe {
-        sys::rmn_sorted_columns(
-            queries.as_ptr(),
-            nq,
-            points.as_ptr(),
-            m,
-            cols.limit,
-            cols.step,
-            out.as_mut_ptr(),
-        )
+        sys::rmn_sorted_columns(queries.as_ptr(), nq, points.as_ptr(), m, cols.limit, cols.step, out.as_mut_ptr())
     }
 }
 
@@ -53,17 +29,7 @@ pub fn ball_query(queries: &[f32], points: &[f32], r2: f32, k: usize, out: &mut 
     let (nq, m) = ((queries.len() / 3) as i64, (points.len() / 3) as i64);
     assert_eq!(out.len(), nq as usize * k);
     // SAFETY: as above, with rows of k indices.
-    unsafe {
-        sys::rmn_ball_query(
-            queries.as_ptr(),
-            nq,
-            points.as_ptr(),
-            m,
-            r2,
-            k as i64,
-            out.as_mut_ptr(),
-        )
-    }
+    unsafe { sys::rmn_ball_query(queries.as_ptr(), nq, points.as_ptr(), m, r2, k as i64, out.as_mut_ptr()) }
 }
 
 #[cfg(native_kernels)]
@@ -71,15 +37,7 @@ pub fn fps(cloud: &[f32], start: i64, picks: &mut [i64]) {
     let n = (cloud.len() / 3) as i64;
     assert!((0..n).contains(&start) && picks.len() as i64 <= n);
     // SAFETY: `cloud` holds n triples, `start` is one of them and `picks` has s slots.
-    unsafe {
-        sys::rmn_fps(
-            cloud.as_ptr(),
-            n,
-            picks.len() as i64,
-            start,
-            picks.as_mut_ptr(),
-        )
-    }
+    unsafe { sys::rmn_fps(cloud.as_ptr(), n, picks.len() as i64, start, picks.as_mut_ptr()) }
 }
 
 #[cfg(not(native_kernels))]

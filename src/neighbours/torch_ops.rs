@@ -31,14 +31,7 @@ pub fn ball_query(q: &Tensor, p: &Tensor, r2: f32, k: i64) -> Tensor {
     let (sorted, _) = candidates.sort(-1, false);
     let kept = sorted.narrow(-1, 0, k.min(m));
     let first = kept.narrow(-1, 0, 1);
-    let kept = if k > m {
-        Tensor::cat(
-            &[kept.shallow_clone(), first.expand([b, nq, k - m], false)],
-            -1,
-        )
-    } else {
-        kept
-    };
+    let kept = if k > m { Tensor::cat(&[kept.shallow_clone(), first.expand([b, nq, k - m], false)], -1) } else { kept };
     // An empty ball (a cross query) falls back to index 0, as the CPU backends do.
     let first = first.where_self(&first.ne(m), &first.zeros_like());
     kept.where_self(&kept.ne(m), &first.expand([b, nq, k], false))

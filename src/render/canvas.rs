@@ -17,9 +17,7 @@ pub struct Canvas {
 
 impl Canvas {
     pub fn new(w: u32, h: u32) -> Canvas {
-        Canvas {
-            img: RgbImage::from_pixel(w, h, Rgb(WHITE)),
-        }
+        Canvas { img: RgbImage::from_pixel(w, h, Rgb(WHITE)) }
     }
 
     pub fn width(&self) -> u32 {
@@ -73,10 +71,7 @@ impl Canvas {
     pub fn text(&mut self, x: i64, y: i64, s: &str, scale: i64, c: Colour) {
         use font8x8::UnicodeFonts;
         for (i, ch) in s.chars().enumerate() {
-            let glyph = font8x8::BASIC_FONTS
-                .get(ch)
-                .or_else(|| font8x8::BASIC_FONTS.get('?'))
-                .unwrap_or([0; 8]);
+            let glyph = font8x8::BASIC_FONTS.get(ch).or_else(|| font8x8::BASIC_FONTS.get('?')).unwrap_or([0; 8]);
             for (row, bits) in glyph.iter().enumerate() {
                 for col in 0..8 {
                     if bits >> col & 1 == 1 {
@@ -116,11 +111,7 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
     let span = (hi - lo).abs().max(1e-12);
     let raw = span / 5.0;
     let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0]
-        .iter()
-        .map(|m| m * mag)
-        .find(|s| span / s <= 6.0)
-        .unwrap_or(10.0 * mag);
+    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|s| span / s <= 6.0).unwrap_or(10.0 * mag);
     let mut t = (lo / step).ceil() * step;
     let mut out = Vec::new();
     while t <= hi + step * 1e-9 {
@@ -155,75 +146,31 @@ impl Axes {
             let x = self.px(t);
             c.line(x, self.top, x, self.top + self.height, 1.0, GRID);
             let s = label(t);
-            c.text(
-                x as i64 - Canvas::text_width(&s, 1) / 2,
-                (self.top + self.height) as i64 + 6,
-                &s,
-                1,
-                BLACK,
-            );
+            c.text(x as i64 - Canvas::text_width(&s, 1) / 2, (self.top + self.height) as i64 + 6, &s, 1, BLACK);
         }
         for t in ticks(self.y.0, self.y.1) {
             let y = self.py(t);
             c.line(self.left, y, self.left + self.width, y, 1.0, GRID);
             let s = label(t);
-            c.text(
-                self.left as i64 - Canvas::text_width(&s, 1) - 6,
-                y as i64 - 4,
-                &s,
-                1,
-                BLACK,
-            );
+            c.text(self.left as i64 - Canvas::text_width(&s, 1) - 6, y as i64 - 4, &s, 1, BLACK);
         }
-        let (l, t, r, b) = (
-            self.left,
-            self.top,
-            self.left + self.width,
-            self.top + self.height,
-        );
+        let (l, t, r, b) = (self.left, self.top, self.left + self.width, self.top + self.height);
         for (x0, y0, x1, y1) in [(l, t, r, t), (r, t, r, b), (l, b, r, b), (l, t, l, b)] {
             c.line(x0, y0, x1, y1, 1.0, BLACK);
         }
         c.text(l as i64, t as i64 - 22, title, 2, BLACK);
-        c.text(
-            (l + self.width / 2.0) as i64 - Canvas::text_width(xname, 1) / 2,
-            b as i64 + 20,
-            xname,
-            1,
-            BLACK,
-        );
-        c.text(
-            l as i64 - 6 - Canvas::text_width(yname, 1).min(l as i64 - 6),
-            t as i64 - 10,
-            yname,
-            1,
-            BLACK,
-        );
+        c.text((l + self.width / 2.0) as i64 - Canvas::text_width(xname, 1) / 2, b as i64 + 20, xname, 1, BLACK);
+        c.text(l as i64 - 6 - Canvas::text_width(yname, 1).min(l as i64 - 6), t as i64 - 10, yname, 1, BLACK);
     }
 
     /// A polyline through the finite points of a series.
     pub fn series(&self, c: &mut Canvas, pts: &[(f64, f64)], width: f64, colour: Colour) {
-        let finite: Vec<_> = pts
-            .iter()
-            .filter(|(x, y)| x.is_finite() && y.is_finite())
-            .collect();
+        let finite: Vec<_> = pts.iter().filter(|(x, y)| x.is_finite() && y.is_finite()).collect();
         for w in finite.windows(2) {
-            c.line(
-                self.px(w[0].0),
-                self.py(w[0].1),
-                self.px(w[1].0),
-                self.py(w[1].1),
-                width,
-                colour,
-            );
+            c.line(self.px(w[0].0), self.py(w[0].1), self.px(w[1].0), self.py(w[1].1), width, colour);
         }
         if finite.len() == 1 {
-            c.dot(
-                self.px(finite[0].0),
-                self.py(finite[0].1),
-                width + 1.0,
-                colour,
-            );
+            c.dot(self.px(finite[0].0), self.py(finite[0].1), width + 1.0, colour);
         }
     }
 
@@ -241,9 +188,7 @@ impl Axes {
 
 /// Data range of some values with a margin, never empty.
 pub fn range(values: impl Iterator<Item = f64>, margin: f64) -> (f64, f64) {
-    let (lo, hi) = values
-        .filter(|v| v.is_finite())
-        .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = values.filter(|v| v.is_finite()).fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
     if lo > hi {
         return (0.0, 1.0);
     }

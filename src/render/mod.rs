@@ -30,20 +30,9 @@ pub const CURVES_SIZE: (u32, u32) = (1200, 800);
 /// Bird's-eye view of one frame: x right, y forward, the sensor at the bottom centre.
 /// With labels, points are coloured by outcome; without, by prediction, with an arrow for
 /// each point's compensated radial velocity.
-pub fn bev(
-    frame: &Frame,
-    moving_prob: &[f32],
-    compensated_v: &[f32],
-    speed: f32,
-    title: &str,
-) -> Canvas {
+pub fn bev(frame: &Frame, moving_prob: &[f32], compensated_v: &[f32], speed: f32, title: &str) -> Canvas {
     let mut c = Canvas::new(BEV_SIZE, BEV_SIZE);
-    let reach = frame
-        .points
-        .iter()
-        .map(|p| p[0].abs().max(p[1] / 2.0))
-        .fold(10f32, f32::max)
-        .min(80.0) as f64;
+    let reach = frame.points.iter().map(|p| p[0].abs().max(p[1] / 2.0)).fold(10f32, f32::max).min(80.0) as f64;
     let ax = Axes {
         left: 60.0,
         top: 50.0,
@@ -70,10 +59,7 @@ pub fn bev(
             // Radial arrow: 1 m/s of compensated Doppler draws 1 m.
             let n = (p[0] as f64).hypot(p[1] as f64).max(1e-6);
             let v = compensated_v[i] as f64;
-            let (ex, ey) = (
-                ax.px(p[0] as f64 + v * p[0] as f64 / n),
-                ax.py(p[1] as f64 + v * p[1] as f64 / n),
-            );
+            let (ex, ey) = (ax.px(p[0] as f64 + v * p[0] as f64 / n), ax.py(p[1] as f64 + v * p[1] as f64 / n));
             c.line(x, y, ex, ey, 1.0, ORANGE);
         }
         c.dot(x, y, 3.0, colour);
@@ -86,11 +72,7 @@ pub fn bev(
             ("false static", FALSE_STATIC),
         ]
     } else {
-        vec![
-            ("moving (predicted)", MOVING),
-            ("static (predicted)", STATIC),
-            ("compensated Doppler", ORANGE),
-        ]
+        vec![("moving (predicted)", MOVING), ("static (predicted)", STATIC), ("compensated Doppler", ORANGE)]
     };
     ax.legend(&mut c, &legend);
     let s = format!("ego speed {speed:.2} m/s, {} points", frame.points.len());
@@ -105,28 +87,14 @@ pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Canvas {
     let mut c = Canvas::new(PLOT_SIZE.0, PLOT_SIZE.1);
     let x = range(rows.iter().map(|r| r.0 as f64), 0.02);
     let y = range(rows.iter().flat_map(|r| [r.1, r.2, r.3]), 0.1);
-    let ax = Axes {
-        left: 70.0,
-        top: 50.0,
-        width: PLOT_SIZE.0 as f64 - 110.0,
-        height: PLOT_SIZE.1 as f64 - 110.0,
-        x,
-        y,
-    };
+    let ax =
+        Axes { left: 70.0, top: 50.0, width: PLOT_SIZE.0 as f64 - 110.0, height: PLOT_SIZE.1 as f64 - 110.0, x, y };
     ax.draw(&mut c, title, "frame", "m/s");
-    let series =
-        |f: &dyn Fn(&SpeedRow) -> f64| rows.iter().map(|r| (r.0 as f64, f(r))).collect::<Vec<_>>();
+    let series = |f: &dyn Fn(&SpeedRow) -> f64| rows.iter().map(|r| (r.0 as f64, f(r))).collect::<Vec<_>>();
     ax.series(&mut c, &series(&|r| r.2), 3.0, STATIC);
     ax.series(&mut c, &series(&|r| r.3), 2.0, FALSE_STATIC);
     ax.series(&mut c, &series(&|r| r.1), 2.0, MOVING);
-    ax.legend(
-        &mut c,
-        &[
-            ("predicted (EVE)", MOVING),
-            ("ground truth", STATIC),
-            ("RANSAC", FALSE_STATIC),
-        ],
-    );
+    ax.legend(&mut c, &[("predicted (EVE)", MOVING), ("ground truth", STATIC), ("RANSAC", FALSE_STATIC)]);
     c
 }
 
@@ -155,16 +123,7 @@ pub fn curves(records: &[EpochRecord]) -> Canvas {
             y: range(pts.iter().map(|p| p.1), 0.1),
         };
         ax.draw(&mut c, title, "epoch", "");
-        ax.series(
-            &mut c,
-            &pts,
-            2.0,
-            if *task == Task::Eve {
-                FALSE_STATIC
-            } else {
-                MOVING
-            },
-        );
+        ax.series(&mut c, &pts, 2.0, if *task == Task::Eve { FALSE_STATIC } else { MOVING });
     }
     c
 }
@@ -187,11 +146,7 @@ fn default_frames(s: &Session) -> Vec<u32> {
 }
 
 /// Renders a run's pictures into `out` (default `<run>/pictures`); returns their paths.
-pub fn render_run(
-    s: &Session,
-    frames: Option<Vec<u32>>,
-    out: Option<&Path>,
-) -> Result<Vec<PathBuf>> {
+pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>) -> Result<Vec<PathBuf>> {
     let out = out.map_or_else(|| s.run.root.join("pictures"), Path::to_path_buf);
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut written = Vec::new();
@@ -199,21 +154,12 @@ pub fn render_run(
     let predictor = Predictor::new(&net, &s.cfg, s.device, 2);
     let a = s.cfg.data.frame_interval;
     for n in frames.unwrap_or_else(|| default_frames(s)) {
-        let get = |k: u32| {
-            s.data
-                .frames
-                .get(&k)
-                .with_context(|| format!("frame {k} is not in the dataset"))
-        };
-        let (cur, prev, older) = (
-            get(n)?,
-            get(n.checked_sub(a).unwrap_or(u32::MAX))?,
-            get(n.checked_sub(2 * a).unwrap_or(u32::MAX))?,
-        );
+        let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
+        let (cur, prev, older) =
+            (get(n)?, get(n.checked_sub(a).unwrap_or(u32::MAX))?, get(n.checked_sub(2 * a).unwrap_or(u32::MAX))?);
         let (speed, prob) = predictor.frame(cur, prev, older, s.cfg.seed as u64);
         let x = to_xy_plane(
-            &Tensor::from_slice(&cur.points.iter().flatten().copied().collect::<Vec<f32>>())
-                .view([1, -1, 4]),
+            &Tensor::from_slice(&cur.points.iter().flatten().copied().collect::<Vec<f32>>()).view([1, -1, 4]),
         );
         let v = crate::compensation::compensate(&x, &Tensor::from_slice(&[speed]));
         let v = Vec::<f32>::try_from(v.select(-1, 3).flatten(0, -1))?;
@@ -236,17 +182,12 @@ pub fn render_run(
             let n: u32 = f[0].parse()?;
             let frame = &s.data.frames[&n];
             let x = to_xy_plane(
-                &Tensor::from_slice(&frame.points.iter().flatten().copied().collect::<Vec<f32>>())
-                    .view([-1, 4]),
+                &Tensor::from_slice(&frame.points.iter().flatten().copied().collect::<Vec<f32>>()).view([-1, 4]),
             );
             let flat = Vec::<f32>::try_from(x.flatten(0, -1))?;
-            let pts: Vec<[f32; 4]> = flat
-                .chunks_exact(4)
-                .map(|c| [c[0], c[1], c[2], c[3]])
-                .collect();
-            let ransac =
-                ransac_ego_velocity(&pts, b.ransac_threshold, b.ransac_iterations, n as u64)
-                    .map_or(f64::NAN, |r| r.forward_speed());
+            let pts: Vec<[f32; 4]> = flat.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
+            let ransac = ransac_ego_velocity(&pts, b.ransac_threshold, b.ransac_iterations, n as u64)
+                .map_or(f64::NAN, |r| r.forward_speed());
             rows.push((n, f[3].parse()?, f[4].parse().unwrap_or(f64::NAN), ransac));
         }
         if !rows.is_empty() {

@@ -48,10 +48,7 @@ impl std::fmt::Display for Stopped {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Stopped::Interrupted { task, epochs_done } => {
-                write!(
-                    f,
-                    "interrupted: the {task} stage has {epochs_done} finished epochs saved"
-                )
+                write!(f, "interrupted: the {task} stage has {epochs_done} finished epochs saved")
             }
         }
     }
@@ -90,9 +87,7 @@ impl Session {
 
     /// A session on an existing run folder, with the config it holds (plus overrides).
     pub fn existing(dir: &Path, overrides: &[String]) -> Result<Session> {
-        let run = RunDir {
-            root: dir.to_path_buf(),
-        };
+        let run = RunDir { root: dir.to_path_buf() };
         let cfg = Config::load(Some(&run.config_path()), overrides)
             .with_context(|| format!("{}: not a run folder", dir.display()))?;
         Session::with_run(cfg, run)
@@ -101,60 +96,31 @@ impl Session {
     fn with_run(cfg: Config, run: RunDir) -> Result<Session> {
         let device = crate::device::init_runtime(&cfg)?;
         let data = Arc::new(crate::data::moseve::read(Path::new(&cfg.data_path)).with_context(|| {
-            format!("data_path = {}: cannot read the dataset (make one with `radarmoseve synth --out DIR`)", cfg.data_path)
+            format!(
+                "data_path = {}: cannot read the dataset (make one with `radarmoseve synth --out DIR`)",
+                cfg.data_path
+            )
         })?);
-        Ok(Session {
-            cfg,
-            run,
-            data,
-            device,
-        })
+        Ok(Session { cfg, run, data, device })
     }
 
     fn pairs(&self, task: Task, split: Split, speeds: Option<&BTreeMap<u32, f32>>) -> Pairs {
         let d = &self.cfg.data;
         match (task, speeds) {
-            (Task::Mos, Some(s)) => mos_pairs(
-                &self.data,
-                split,
-                d.frame_interval,
-                d.min_static_points,
-                &|f| s.contains_key(&f),
-            ),
-            _ => eve_pairs(
-                &self.data,
-                split,
-                d.frame_interval,
-                d.min_static_points,
-                true,
-            ),
+            (Task::Mos, Some(s)) => {
+                mos_pairs(&self.data, split, d.frame_interval, d.min_static_points, &|f| s.contains_key(&f))
+            }
+            _ => eve_pairs(&self.data, split, d.frame_interval, d.min_static_points, true),
         }
     }
 
-    fn spec(
-        &self,
-        task: Task,
-        train: bool,
-        speeds: Option<&Arc<BTreeMap<u32, f32>>>,
-    ) -> SampleSpec {
+    fn spec(&self, task: Task, train: bool, speeds: Option<&Arc<BTreeMap<u32, f32>>>) -> SampleSpec {
         let d = &self.cfg.data;
         let augment = train.then(|| match task {
-            Task::Eve => Augment {
-                scale: Some((d.scale_range[0], d.scale_range[1])),
-                shift: None,
-                speed_noise: 0.0,
-            },
-            Task::Mos => Augment {
-                scale: None,
-                shift: Some(d.shift),
-                speed_noise: d.speed_noise,
-            },
+            Task::Eve => Augment { scale: Some((d.scale_range[0], d.scale_range[1])), shift: None, speed_noise: 0.0 },
+            Task::Mos => Augment { scale: None, shift: Some(d.shift), speed_noise: d.speed_noise },
         });
-        SampleSpec {
-            num_point: self.cfg.num_point as usize,
-            augment,
-            compensation: speeds.cloned(),
-        }
+        SampleSpec { num_point: self.cfg.num_point as usize, augment, compensation: speeds.cloned() }
     }
 
     fn eval_batches(
@@ -178,10 +144,7 @@ impl Session {
     pub fn predicted_speeds(&self) -> Result<Arc<BTreeMap<u32, f32>>> {
         let dir = self.run.velocity_pred();
         if !dir.is_dir() {
-            bail!(
-                "{}: no velocity predictions; run `radarmoseve compensate` (or `pipeline`) first",
-                dir.display()
-            );
+            bail!("{}: no velocity predictions; run `radarmoseve compensate` (or `pipeline`) first", dir.display());
         }
         let mut out = BTreeMap::new();
         for p in crate::data::list_files(&dir, "txt")? {
@@ -191,10 +154,7 @@ impl Session {
                 .and_then(|s| s.parse().ok())
                 .with_context(|| format!("{}: not a frame file", p.display()))?;
             let text = std::fs::read_to_string(&p)?;
-            let v: f32 = text
-                .trim()
-                .parse()
-                .with_context(|| format!("{}: not a speed", p.display()))?;
+            let v: f32 = text.trim().parse().with_context(|| format!("{}: not a speed", p.display()))?;
             out.insert(n, v);
         }
         Ok(Arc::new(out))
@@ -208,22 +168,12 @@ impl Session {
 }
 
 /// Runs a model over batches in eval mode, returning (frames, output) per batch.
-fn predict(
-    model: &Model,
-    batches: impl Iterator<Item = Batch>,
-    device: Device,
-    seed: i64,
-) -> Vec<(Batch, Tensor)> {
+fn predict(model: &Model, batches: impl Iterator<Item = Batch>, device: Device, seed: i64) -> Vec<(Batch, Tensor)> {
     tch::manual_seed(seed);
     tch::no_grad(|| {
         batches
             .map(|b| {
-                let out = model.forward(
-                    &b.x1.to_device(device),
-                    &b.x2.to_device(device),
-                    false,
-                    &mut Trace::off(),
-                );
+                let out = model.forward(&b.x1.to_device(device), &b.x2.to_device(device), false, &mut Trace::off());
                 (b, out.to_device(Device::Cpu))
             })
             .collect()
@@ -234,18 +184,9 @@ fn predict(
 pub type SpeedRow = ((u32, u32), f32, f32);
 
 /// EVE metrics of `model` over the given pairs.
-pub fn evaluate_eve(
-    s: &Session,
-    model: &Model,
-    pairs: Vec<(u32, u32)>,
-) -> (EveMetrics, Vec<SpeedRow>) {
+pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> (EveMetrics, Vec<SpeedRow>) {
     let mut rows = Vec::new();
-    for (b, out) in predict(
-        model,
-        s.eval_batches(Task::Eve, pairs, None),
-        s.device,
-        s.cfg.seed,
-    ) {
+    for (b, out) in predict(model, s.eval_batches(Task::Eve, pairs, None), s.device, s.cfg.seed) {
         let pred = Vec::<f32>::try_from(out.flatten(0, -1)).unwrap();
         let truth = Vec::<f32>::try_from(b.speed.flatten(0, -1)).unwrap();
         for ((f, p), t) in b.frames.iter().zip(pred).zip(truth) {
@@ -264,12 +205,7 @@ pub fn evaluate_mos(
     speeds: &Arc<BTreeMap<u32, f32>>,
 ) -> MosMetrics {
     let mut acc = MosAccumulator::default();
-    for (b, logits) in predict(
-        model,
-        s.eval_batches(Task::Mos, pairs, Some(speeds)),
-        s.device,
-        s.cfg.seed,
-    ) {
+    for (b, logits) in predict(model, s.eval_batches(Task::Mos, pairs, Some(speeds)), s.device, s.cfg.seed) {
         let pred = logits.argmax(-1, false);
         for i in 0..b.frames.len() as i64 {
             let p = Vec::<i64>::try_from(pred.get(i)).unwrap();
@@ -317,8 +253,7 @@ struct Board(tensorboard_rs::summary_writer::SummaryWriter);
 impl Board {
     fn log(&mut self, r: &EpochRecord) {
         for (k, v) in &r.values {
-            self.0
-                .add_scalar(&format!("{}/{k}", r.stage), *v as f32, r.epoch as usize);
+            self.0.add_scalar(&format!("{}/{k}", r.stage), *v as f32, r.epoch as usize);
         }
         self.0.flush();
     }
@@ -330,7 +265,10 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
     let existing = s.run.state(task)?;
     let mut state = match existing {
         Some(st) if st.finished && !opts.force => {
-            println!("{task}: finished earlier ({} epochs, best epoch {:?}); skipping (--force redoes it)", st.epochs_done, st.best_epoch);
+            println!(
+                "{task}: finished earlier ({} epochs, best epoch {:?}); skipping (--force redoes it)",
+                st.epochs_done, st.best_epoch
+            );
             return Ok(st);
         }
         Some(st) if opts.resume && !opts.force => {
@@ -345,8 +283,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
         _ => None,
     };
     if state.is_none() && stage_dir.exists() {
-        std::fs::remove_dir_all(&stage_dir)
-            .with_context(|| format!("cannot clear {}", stage_dir.display()))?;
+        std::fs::remove_dir_all(&stage_dir).with_context(|| format!("cannot clear {}", stage_dir.display()))?;
     }
     std::fs::create_dir_all(&stage_dir)?;
 
@@ -365,11 +302,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
     );
     let st: StageSettings = s.cfg.stage(task);
     if train.pairs.len() < st.batch_size as usize {
-        bail!(
-            "{task}: {} train pairs, fewer than one batch of {}",
-            train.pairs.len(),
-            st.batch_size
-        );
+        bail!("{task}: {} train pairs, fewer than one batch of {}", train.pairs.len(), st.batch_size);
     }
     if val.pairs.is_empty() {
         println!("{task}: warning: no val pairs; `best` will be the last epoch");
@@ -392,30 +325,16 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
         history: Vec::new(),
         finished: false,
     });
-    let class_weights =
-        Tensor::from_slice(&s.cfg.train.class_weights.map(|w| w as f32)).to_device(s.device);
-    let mut board = Board(tensorboard_rs::summary_writer::SummaryWriter::new(
-        s.run.tb(),
-    ));
+    let class_weights = Tensor::from_slice(&s.cfg.train.class_weights.map(|w| w as f32)).to_device(s.device);
+    let mut board = Board(tensorboard_rs::summary_writer::SummaryWriter::new(s.run.tb()));
     let (key, higher_better) = selection(task);
 
     for epoch in start..st.epochs {
         let t0 = Instant::now();
         tch::manual_seed(epoch_seed(&s.cfg, task, epoch));
-        let lr = step_decay(
-            st.learning_rate,
-            s.cfg.lr_decay,
-            st.step_size,
-            s.cfg.train.lr_floor,
-            epoch,
-        );
-        let bn = step_decay(
-            s.cfg.train.bn_momentum,
-            s.cfg.lr_decay,
-            st.step_size,
-            s.cfg.train.bn_momentum_floor,
-            epoch,
-        );
+        let lr = step_decay(st.learning_rate, s.cfg.lr_decay, st.step_size, s.cfg.train.lr_floor, epoch);
+        let bn =
+            step_decay(s.cfg.train.bn_momentum, s.cfg.lr_decay, st.step_size, s.cfg.train.bn_momentum_floor, epoch);
         model.set_bn_momentum(bn);
         let plan = EpochPlan {
             pairs: train.pairs.clone(),
@@ -426,10 +345,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
             epoch: epoch as u64,
         };
         let loader = batches(s.data.clone(), s.spec(task, true, speeds.as_ref()), plan);
-        let mut bar = Progress::new(
-            format!("{task} epoch {}/{}", epoch + 1, st.epochs),
-            loader.len(),
-        );
+        let mut bar = Progress::new(format!("{task} epoch {}/{}", epoch + 1, st.epochs), loader.len());
         let mut sums: BTreeMap<&str, f64> = BTreeMap::new();
         let mut n_batches = 0usize;
         let mut samples = 0usize;
@@ -440,10 +356,8 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
             let (loss, parts) = match task {
                 Task::Eve => {
                     let l = eve_loss(&out, &b.speed.to_device(s.device), &x1, &seg);
-                    let parts = vec![
-                        ("train_mse", l.mse.double_value(&[])),
-                        ("train_doppler", l.doppler.double_value(&[])),
-                    ];
+                    let parts =
+                        vec![("train_mse", l.mse.double_value(&[])), ("train_doppler", l.doppler.double_value(&[]))];
                     (l.total, parts)
                 }
                 Task::Mos => (mos_loss(&out, &seg, Some(&class_weights)), vec![]),
@@ -471,19 +385,13 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
             bar.tick(b.frames.len(), value);
             if INTERRUPTED.load(Ordering::SeqCst) {
                 bar.finish();
-                return Err(Stopped::Interrupted {
-                    task,
-                    epochs_done: state.epochs_done,
-                }
-                .into());
+                return Err(Stopped::Interrupted { task, epochs_done: state.epochs_done }.into());
             }
         }
         bar.finish();
         let train_time = t0.elapsed().as_secs_f64();
-        let mut values: BTreeMap<String, f64> = sums
-            .iter()
-            .map(|(k, v)| (k.to_string(), v / n_batches.max(1) as f64))
-            .collect();
+        let mut values: BTreeMap<String, f64> =
+            sums.iter().map(|(k, v)| (k.to_string(), v / n_batches.max(1) as f64)).collect();
         match task {
             Task::Eve => {
                 let (m, _) = evaluate_eve(s, &model, val.pairs.clone());
@@ -497,14 +405,8 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
         values.insert("lr".into(), lr);
         values.insert("bn_momentum".into(), bn);
         values.insert("epoch_time_s".into(), t0.elapsed().as_secs_f64());
-        values.insert(
-            "train_samples_per_s".into(),
-            samples as f64 / train_time.max(1e-9),
-        );
-        let score = values
-            .get(key)
-            .copied()
-            .filter(|v| v.is_finite() && !val.pairs.is_empty());
+        values.insert("train_samples_per_s".into(), samples as f64 / train_time.max(1e-9));
+        let score = values.get(key).copied().filter(|v| v.is_finite() && !val.pairs.is_empty());
         // Ties go to the later epoch, as the reference selects.
         let better = match (score, state.best_value) {
             (_, None) => true,
@@ -524,11 +426,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
             state.best_epoch = Some(epoch);
             state.best_value = score;
         }
-        let record = EpochRecord {
-            stage: task,
-            epoch,
-            values,
-        };
+        let record = EpochRecord { stage: task, epoch, values };
         println!("{}", epoch_line(&record, st.epochs, better));
         state.epochs_done = epoch + 1;
         state.history.push(record.clone());
@@ -548,12 +446,9 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
 fn epoch_line(r: &EpochRecord, epochs: i64, best: bool) -> String {
     let v = |k: &str| r.values.get(k).copied().unwrap_or(f64::NAN);
     let main = match r.stage {
-        Task::Eve => format!(
-            "val MAE {:.3} m/s, MSE {:.3}, prec@0.3 {:.2}",
-            v("val_mae"),
-            v("val_mse"),
-            v("val_prec_0.3")
-        ),
+        Task::Eve => {
+            format!("val MAE {:.3} m/s, MSE {:.3}, prec@0.3 {:.2}", v("val_mae"), v("val_mse"), v("val_prec_0.3"))
+        }
         Task::Mos => format!(
             "val mIoU {:.3} (moving IoU {:.3}), F1 moving {:.3}",
             v("val_miou"),
@@ -578,19 +473,13 @@ fn epoch_line(r: &EpochRecord, epochs: i64, best: bool) -> String {
 pub fn compensate(s: &Session, force: bool) -> Result<usize> {
     let dir = s.run.velocity_pred();
     if dir.exists() && !force {
-        println!(
-            "compensate: {} exists; skipping (--force redoes it)",
-            dir.display()
-        );
+        println!("compensate: {} exists; skipping (--force redoes it)", dir.display());
         return Ok(0);
     }
     let model = s.model(Task::Eve);
     let best = s.run.best(Task::Eve);
     if !best.exists() {
-        bail!(
-            "{}: no EVE model; run `radarmoseve train-eve` first",
-            best.display()
-        );
+        bail!("{}: no EVE model; run `radarmoseve train-eve` first", best.display());
     }
     weights::load(&model.vs, &best)?;
     let tmp = crate::fsutil::temp_path(&dir);
@@ -606,11 +495,7 @@ pub fn compensate(s: &Session, force: bool) -> Result<usize> {
             std::fs::write(tmp.join(format!("{t:06}.txt")), format!("{pred:.6}\n"))?;
             csv.push_str(&format!(
                 "{t},{split},{prev},{pred:.6},{}\n",
-                if truth.is_nan() {
-                    String::new()
-                } else {
-                    format!("{truth:.6}")
-                }
+                if truth.is_nan() { String::new() } else { format!("{truth:.6}") }
             ));
         }
         println!(

@@ -25,9 +25,7 @@ impl Adam {
         let mut params: Vec<(String, Tensor)> = vs
             .variables()
             .into_iter()
-            .filter(|(_, t)| {
-                t.requires_grad() && trainable.iter().any(|v| v.data_ptr() == t.data_ptr())
-            })
+            .filter(|(_, t)| t.requires_grad() && trainable.iter().any(|v| v.data_ptr() == t.data_ptr()))
             .collect();
         params.sort_by(|a, b| a.0.cmp(&b.0));
         let zeros = |p: &[(String, Tensor)]| p.iter().map(|(_, t)| t.zeros_like()).collect();
@@ -63,17 +61,11 @@ impl Adam {
                 if !g.defined() {
                     continue;
                 }
-                let g = if self.weight_decay != 0.0 {
-                    g + &*p * self.weight_decay
-                } else {
-                    g
-                };
+                let g = if self.weight_decay != 0.0 { g + &*p * self.weight_decay } else { g };
                 let m = &mut self.exp_avg[i];
                 let _ = m.lerp_(&g, 1.0 - self.beta1);
                 let v = &mut self.exp_avg_sq[i];
-                let _ = v
-                    .g_mul_scalar_(self.beta2)
-                    .g_add_(&(&g * &g * (1.0 - self.beta2)));
+                let _ = v.g_mul_scalar_(self.beta2).g_add_(&(&g * &g * (1.0 - self.beta2)));
                 let denom = v.sqrt() / bias2.sqrt() + self.eps;
                 let _ = p.g_sub_(&(&*m / denom * (lr / bias1)));
             }
@@ -88,19 +80,12 @@ impl Adam {
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, Tensor)> = Vec::new();
         for (i, (name, _)) in self.params.iter().enumerate() {
-            named.push((
-                format!("exp_avg.{name}"),
-                self.exp_avg[i].to_device(tch::Device::Cpu),
-            ));
-            named.push((
-                format!("exp_avg_sq.{name}"),
-                self.exp_avg_sq[i].to_device(tch::Device::Cpu),
-            ));
+            named.push((format!("exp_avg.{name}"), self.exp_avg[i].to_device(tch::Device::Cpu)));
+            named.push((format!("exp_avg_sq.{name}"), self.exp_avg_sq[i].to_device(tch::Device::Cpu)));
         }
         named.push(("step".into(), Tensor::from_slice(&[self.step])));
         crate::fsutil::replace_atomic(path, |tmp| {
-            Tensor::write_safetensors(&named, tmp)
-                .with_context(|| format!("cannot write {}", tmp.display()))
+            Tensor::write_safetensors(&named, tmp).with_context(|| format!("cannot write {}", tmp.display()))
         })
     }
 
@@ -110,19 +95,11 @@ impl Adam {
             .into_iter()
             .collect();
         let get = |k: &str, like: &Tensor| -> Result<Tensor> {
-            let t = found.get(k).with_context(|| {
-                format!(
-                    "{}: no `{k}`: the state is from another model",
-                    path.display()
-                )
-            })?;
+            let t = found
+                .get(k)
+                .with_context(|| format!("{}: no `{k}`: the state is from another model", path.display()))?;
             if t.size() != like.size() {
-                bail!(
-                    "{}: `{k}` has shape {:?}, the model needs {:?}",
-                    path.display(),
-                    t.size(),
-                    like.size()
-                );
+                bail!("{}: `{k}` has shape {:?}, the model needs {:?}", path.display(), t.size(), like.size());
             }
             Ok(t.to_device(like.device()))
         };
@@ -130,10 +107,7 @@ impl Adam {
             self.exp_avg[i] = get(&format!("exp_avg.{name}"), p)?;
             self.exp_avg_sq[i] = get(&format!("exp_avg_sq.{name}"), p)?;
         }
-        self.step = found
-            .get("step")
-            .with_context(|| format!("{}: no `step`", path.display()))?
-            .int64_value(&[0]);
+        self.step = found.get("step").with_context(|| format!("{}: no `step`", path.display()))?.int64_value(&[0]);
         Ok(())
     }
 }

@@ -35,9 +35,7 @@ pub struct StageState {
 
 impl RunDir {
     pub fn for_config(cfg: &Config) -> RunDir {
-        RunDir {
-            root: Path::new(&cfg.train.out_dir).join(&cfg.experiment),
-        }
+        RunDir { root: Path::new(&cfg.train.out_dir).join(&cfg.experiment) }
     }
 
     pub fn stage_dir(&self, task: Task) -> PathBuf {
@@ -77,18 +75,12 @@ impl RunDir {
         if !p.exists() {
             return Ok(None);
         }
-        let text =
-            std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-        Ok(Some(serde_json::from_str(&text).with_context(|| {
-            format!("{}: damaged stage state", p.display())
-        })?))
+        let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+        Ok(Some(serde_json::from_str(&text).with_context(|| format!("{}: damaged stage state", p.display()))?))
     }
 
     pub fn save_state(&self, task: Task, state: &StageState) -> Result<()> {
-        write_atomic(
-            &self.state_path(task),
-            serde_json::to_string_pretty(state)?.as_bytes(),
-        )?;
+        write_atomic(&self.state_path(task), serde_json::to_string_pretty(state)?.as_bytes())?;
         self.write_metrics()
     }
 
@@ -118,8 +110,7 @@ impl RunDir {
             }
             return Ok(());
         }
-        std::fs::create_dir_all(&self.root)
-            .with_context(|| format!("cannot create {}", self.root.display()))?;
+        std::fs::create_dir_all(&self.root).with_context(|| format!("cannot create {}", self.root.display()))?;
         write_atomic(&path, cfg.to_yaml().as_bytes())
     }
 }

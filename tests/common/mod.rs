@@ -8,25 +8,17 @@ use tch::Tensor;
 /// `../shared` beside the repository, where the golden tensors and real recordings live.
 /// Users who clone the project do not have it: tests that need it skip, saying so.
 pub fn shared_dir(sub: &str) -> Option<PathBuf> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared")
-        .join(sub);
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared").join(sub);
     if dir.exists() {
         Some(dir)
     } else {
-        eprintln!(
-            "SKIPPED: {} is absent (it ships beside the repository, not in it)",
-            dir.display()
-        );
+        eprintln!("SKIPPED: {} is absent (it ships beside the repository, not in it)", dir.display());
         None
     }
 }
 
 pub fn read(path: &std::path::Path) -> HashMap<String, Tensor> {
-    Tensor::read_safetensors(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-        .into_iter()
-        .collect()
+    Tensor::read_safetensors(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).into_iter().collect()
 }
 
 /// ‖a − b‖ / ‖b‖ (or ‖a‖ where b is all zeros).
