@@ -14,6 +14,8 @@ data_path: data/demo
 seed: 3108
 device: auto
 num_threads: 2
+# Faster CPU training for a little more memory: the demo model is small.
+allocator_cache: true
 model:
   nneighbor: 16
   nblocks: 2

@@ -12,6 +12,8 @@ data_path: data/radarmoseve
 seed: 3108
 device: auto
 num_threads: 0
+precision: f32
+allocator_cache: false
 model:
   nneighbor: 16
   nblocks: 2

@@ -32,6 +32,8 @@ pub struct Config {
     /// `f32`, or `bf16`: mixed precision with bf16 matrix products (AMX or CUDA) and
     /// float32 master weights, normalisation and losses.
     pub precision: Precision,
+    /// Keep freed memory in the process (faster CPU training, higher peak memory).
+    pub allocator_cache: bool,
     pub model: ModelConfig,
     pub data: DataConfig,
     pub train: TrainConfig,
@@ -197,6 +199,7 @@ impl Default for Config {
             device: "auto".into(),
             num_threads: 0,
             precision: Precision::F32,
+            allocator_cache: false,
             model: ModelConfig::default(),
             data: DataConfig::default(),
             train: TrainConfig::default(),

@@ -40,6 +40,29 @@ pub fn init_runtime(cfg: &crate::config::Config) -> Result<Device> {
     if cfg.num_threads > 0 {
         tch::set_num_threads(cfg.num_threads as i32);
     }
+    if cfg.allocator_cache {
+        tune_allocator();
+    }
     tch::manual_seed(cfg.seed);
     resolve(&cfg.device)
+}
+
+/// Keeps freed large blocks in the heap instead of returning them to the kernel: libtorch
+/// allocates and frees tensors of tens of megabytes per layer, and with glibc's defaults
+/// each one is a fresh mmap whose pages fault in again on first touch. Faster training,
+/// at the price of a higher peak resident memory (numbers in BENCHMARKS.md).
+pub fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        const M_TRIM_THRESHOLD: i32 = -1;
+        const M_MMAP_THRESHOLD: i32 = -3;
+        extern "C" {
+            fn mallopt(param: i32, value: i32) -> i32;
+        }
+        // SAFETY: mallopt only adjusts glibc's allocator parameters.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 1 << 30);
+            mallopt(M_TRIM_THRESHOLD, i32::MAX);
+        }
+    }
 }

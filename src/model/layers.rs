@@ -115,12 +115,19 @@ impl Linear {
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let w = &self.weight;
         let w = if w.dim() == 2 { w.shallow_clone() } else { w.flatten(1, -1) };
-        if BF16.with(Cell::get) {
+        // As rows of a 2-D matrix, libtorch fuses the bias into the product (addmm); on
+        // 4-D inputs it adds it in a separate pass over the largest tensors.
+        let shape = x.size();
+        let rows = x.reshape([-1, *shape.last().unwrap()]);
+        let y = if BF16.with(Cell::get) {
             let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
-            x.to_kind(Kind::BFloat16).linear(&bf(&w), self.bias.as_ref().map(bf))
+            rows.to_kind(Kind::BFloat16).linear(&bf(&w), self.bias.as_ref().map(bf))
         } else {
-            x.linear(&w, self.bias.as_ref())
-        }
+            rows.linear(&w, self.bias.as_ref())
+        };
+        let mut out_shape = shape;
+        *out_shape.last_mut().unwrap() = y.size()[1];
+        y.view(out_shape.as_slice())
     }
 }
 

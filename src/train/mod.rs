@@ -282,8 +282,13 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
         ),
         _ => None,
     };
-    if state.is_none() && stage_dir.exists() {
-        std::fs::remove_dir_all(&stage_dir).with_context(|| format!("cannot clear {}", stage_dir.display()))?;
+    if state.is_none() {
+        clear(&stage_dir)?;
+        if task == Task::Eve {
+            // Velocity predictions and MOS derive from the EVE model being replaced.
+            clear(&s.run.velocity_pred())?;
+            clear(&s.run.stage_dir(Task::Mos))?;
+        }
     }
     std::fs::create_dir_all(&stage_dir)?;
 
@@ -506,12 +511,21 @@ pub fn compensate(s: &Session, force: bool) -> Result<usize> {
         n += rows.len();
     }
     std::fs::write(tmp.join("predictions.csv"), csv)?;
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir)?;
-    }
+    clear(&dir)?;
+    // A MOS model trained on other predictions no longer fits.
+    clear(&s.run.stage_dir(Task::Mos))?;
     std::fs::rename(&tmp, &dir)?;
     println!("compensate: wrote {n} predictions to {}", dir.display());
     Ok(n)
+}
+
+/// Removes a stage output of this run that is about to be replaced, saying so.
+fn clear(dir: &Path) -> Result<()> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+        println!("removed {} (outdated by this stage)", dir.display());
+    }
+    Ok(())
 }
 
 /// Speeds as a `B×1` tensor for the compensation function.
