@@ -440,10 +440,12 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
     }
     state.finished = true;
     s.run.save_state(task, &state)?;
+    // What training bought: the selection metric after the first epoch and at the best.
+    let first = state.history.first().and_then(|r| r.values.get(key)).copied().unwrap_or(f64::NAN);
     println!(
-        "{task}: done; best epoch {} ({key} {:.4})",
-        state.best_epoch.map_or(0, |e| e + 1),
-        state.best_value.unwrap_or(f64::NAN)
+        "{task}: done; {key} {first:.4} after epoch 1, {:.4} at the best epoch {}",
+        state.best_value.unwrap_or(f64::NAN),
+        state.best_epoch.map_or(0, |e| e + 1)
     );
     Ok(state)
 }
