@@ -3,9 +3,8 @@
 
 use crate::baselines::{ransac_ego_velocity, threshold_moving};
 use crate::compensation::compensate;
-use crate::data::loader::{batches, EpochPlan};
 use crate::data::pairs::{eve_pairs, mos_pairs};
-use crate::data::sampling::{Batch, SampleSpec};
+use crate::data::sampling::Batch;
 use crate::data::Split;
 use crate::fsutil::write_atomic;
 use crate::metrics::{EveMetrics, MosAccumulator, MosMetrics};
@@ -40,23 +39,10 @@ pub struct Results {
     pub notes: Vec<String>,
 }
 
-/// The same 512-point samples the learned models see in evaluation, uncompensated.
-fn raw_batches(s: &Session, pairs: Vec<(u32, u32)>) -> impl Iterator<Item = Batch> {
-    let plan = EpochPlan {
-        pairs,
-        batch_size: s.cfg.batch_size as usize,
-        drop_last: false,
-        shuffle: false,
-        seed: s.cfg.seed as u64,
-        epoch: u64::MAX,
-    };
-    batches(s.data.clone(), SampleSpec { num_point: s.cfg.num_point as usize, augment: None, compensation: None }, plan)
-}
-
 /// Runs RANSAC on every sample of `pairs`; returns per-sample speeds with the batches.
 fn ransac_speeds(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<(Batch, Vec<f32>)> {
     let b = &s.cfg.baselines;
-    raw_batches(s, pairs)
+    s.eval_batches(Task::Eve, pairs, None)
         .map(|batch| {
             let speeds = (0..batch.frames.len() as i64)
                 .map(|i| {
@@ -127,17 +113,7 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         let th = s.cfg.baselines.mos_threshold;
         let ransac = ransac_speeds(s, mos_p.pairs.clone()).into_iter().map(|(b, sp)| (b, Some(sp)));
         mos.push(MosRow { method: format!("abs(v') > {th} m/s, RANSAC speed"), metrics: threshold_mos(ransac, th) });
-        let plan = EpochPlan {
-            pairs: mos_p.pairs.clone(),
-            batch_size: s.cfg.batch_size as usize,
-            drop_last: false,
-            shuffle: false,
-            seed: s.cfg.seed as u64,
-            epoch: u64::MAX,
-        };
-        let spec =
-            SampleSpec { num_point: s.cfg.num_point as usize, augment: None, compensation: Some(speeds.clone()) };
-        let learned_speed = batches(s.data.clone(), spec, plan).map(|b| (b, None));
+        let learned_speed = s.eval_batches(Task::Mos, mos_p.pairs.clone(), Some(&speeds)).map(|b| (b, None));
         mos.push(MosRow {
             method: format!("abs(v') > {th} m/s, EVE speed"),
             metrics: threshold_mos(learned_speed, th),

@@ -23,7 +23,15 @@ pub struct EpochPlan {
     pub epoch: u64,
 }
 
+/// The sample stream of evaluation: the same points every epoch, so that epochs compare.
+const EVAL_EPOCH: u64 = u64::MAX;
+
 impl EpochPlan {
+    /// One pass in order, keeping the last batch, with the same samples every time.
+    pub fn evaluation(pairs: Vec<(u32, u32)>, batch_size: usize, seed: u64) -> Self {
+        EpochPlan { pairs, batch_size, drop_last: false, shuffle: false, seed, epoch: EVAL_EPOCH }
+    }
+
     pub fn num_batches(&self) -> usize {
         if self.drop_last {
             self.pairs.len() / self.batch_size

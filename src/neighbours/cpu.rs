@@ -48,50 +48,41 @@ fn par_blocks(out: &mut [i64], nq: usize, width: usize, block: impl Fn(usize, us
     });
 }
 
-pub fn sorted_columns(
-    backend: NeighbourBackend,
-    q: &[f32],
-    p: &[f32],
-    b: i64,
-    nq: i64,
-    m: i64,
-    cols: Columns,
-) -> Vec<i64> {
-    let (nq, m, width) = (nq as usize, m as usize, cols.width(m) as usize);
-    let mut out = vec![0i64; b as usize * nq * width];
-    par_blocks(&mut out, nq, width, |bi, q0, rows| {
-        let queries = &q[(bi * nq + q0) * 3..(bi * nq + q0 + rows.len() / width) * 3];
-        let points = &p[bi * m * 3..(bi + 1) * m * 3];
-        match backend {
-            NeighbourBackend::Native => native::sorted_columns(queries, points, cols, rows),
-            _ => rust_sorted_columns(queries, points, cols, rows),
-        }
-    });
-    out
+/// Host copies of a batch of query clouds (`b×nq×3`) and point clouds (`b×m×3`).
+pub struct Clouds<'a> {
+    pub q: &'a [f32],
+    pub p: &'a [f32],
+    pub b: usize,
+    pub nq: usize,
+    pub m: usize,
 }
 
-#[allow(clippy::too_many_arguments)]
-pub fn ball_query(
-    backend: NeighbourBackend,
-    q: &[f32],
-    p: &[f32],
-    b: i64,
-    nq: i64,
-    m: i64,
-    r2: f32,
-    k: i64,
-) -> Vec<i64> {
-    let (nq, m, k) = (nq as usize, m as usize, k as usize);
-    let mut out = vec![0i64; b as usize * nq * k];
-    par_blocks(&mut out, nq, k, |bi, q0, rows| {
-        let queries = &q[(bi * nq + q0) * 3..(bi * nq + q0 + rows.len() / k) * 3];
-        let points = &p[bi * m * 3..(bi + 1) * m * 3];
-        match backend {
+impl Clouds<'_> {
+    /// Runs `kernel(queries, points, rows)` over every query block and returns the `b·nq`
+    /// rows of `width` indices it fills.
+    fn query_blocks(&self, width: usize, kernel: impl Fn(&[f32], &[f32], &mut [i64]) + Sync) -> Vec<i64> {
+        let (nq, m) = (self.nq, self.m);
+        let mut out = vec![0i64; self.b * nq * width];
+        par_blocks(&mut out, nq, width, |bi, q0, rows| {
+            let queries = &self.q[(bi * nq + q0) * 3..(bi * nq + q0 + rows.len() / width) * 3];
+            kernel(queries, &self.p[bi * m * 3..(bi + 1) * m * 3], rows)
+        });
+        out
+    }
+
+    pub fn sorted_columns(&self, backend: NeighbourBackend, cols: Columns) -> Vec<i64> {
+        self.query_blocks(cols.width(self.m as i64) as usize, |queries, points, rows| match backend {
+            NeighbourBackend::Native => native::sorted_columns(queries, points, cols, rows),
+            _ => rust_sorted_columns(queries, points, cols, rows),
+        })
+    }
+
+    pub fn ball_query(&self, backend: NeighbourBackend, r2: f32, k: usize) -> Vec<i64> {
+        self.query_blocks(k, |queries, points, rows| match backend {
             NeighbourBackend::Native => native::ball_query(queries, points, r2, k, rows),
             _ => rust_ball_query(queries, points, r2, k, rows),
-        }
-    });
-    out
+        })
+    }
 }
 
 pub fn fps(backend: NeighbourBackend, xyz: &[f32], b: i64, n: i64, s: i64, starts: &[i64]) -> Vec<i64> {

@@ -80,11 +80,11 @@ impl NeighbourSearch {
     /// Object attention's ball query: the first `k` indices (ascending) within `radius`,
     /// padded with the first one: always `B×Q×k`.
     pub fn ball_query(&self, q: &Tensor, p: &Tensor, radius: f64, k: i64) -> Tensor {
-        let (b, nq, m) = shapes(q, p);
+        let (b, nq, _) = shapes(q, p);
         let r2 = (radius * radius) as f32;
         match self.effective_backend() {
             NeighbourBackend::Torch => torch_ops::ball_query(&as_f32(q), &as_f32(p), r2, k),
-            backend => on_cpu2(q, p, |qv, pv| cpu::ball_query(backend, qv, pv, b, nq, m, r2, k), [b, nq, k]),
+            backend => on_cpu2(q, p, |c| c.ball_query(backend, r2, k as usize), [b, nq, k]),
         }
     }
 
@@ -92,9 +92,7 @@ impl NeighbourSearch {
         let (b, nq, m) = shapes(q, p);
         match self.effective_backend() {
             NeighbourBackend::Torch => torch_ops::sorted_columns(&as_f32(q), &as_f32(p), cols),
-            backend => {
-                on_cpu2(q, p, |qv, pv| cpu::sorted_columns(backend, qv, pv, b, nq, m, cols), [b, nq, cols.width(m)])
-            }
+            backend => on_cpu2(q, p, |c| c.sorted_columns(backend, cols), [b, nq, cols.width(m)]),
         }
     }
 }
@@ -142,11 +140,15 @@ fn on_cpu<const R: usize>(x: &Tensor, f: impl FnOnce(&[f32]) -> Vec<i64>, shape:
     to_index_tensor(f(&host_f32(x)), &shape, x.device())
 }
 
+/// Runs a CPU query kernel on host copies of `q` and `p`; the indices go back to `q`'s device.
 fn on_cpu2<const R: usize>(
     q: &Tensor,
     p: &Tensor,
-    f: impl FnOnce(&[f32], &[f32]) -> Vec<i64>,
+    f: impl FnOnce(&cpu::Clouds) -> Vec<i64>,
     shape: [i64; R],
 ) -> Tensor {
-    to_index_tensor(f(&host_f32(q), &host_f32(p)), &shape, q.device())
+    let (b, nq, m) = shapes(q, p);
+    let (qv, pv) = (host_f32(q), host_f32(p));
+    let clouds = cpu::Clouds { q: &qv, p: &pv, b: b as usize, nq: nq as usize, m: m as usize };
+    to_index_tensor(f(&clouds), &shape, q.device())
 }

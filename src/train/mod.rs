@@ -66,9 +66,6 @@ fn epoch_seed(cfg: &Config, task: Task, epoch: i64) -> i64 {
     crate::rng::Rng::derive(cfg.seed as u64, &[tag, epoch as u64]).next_u64() as i64 & i64::MAX
 }
 
-/// The sample stream of evaluation: the same points every epoch, so epochs compare.
-const EVAL_EPOCH: u64 = u64::MAX;
-
 /// Everything a stage needs, shared by the stage commands.
 pub struct Session {
     pub cfg: Config,
@@ -123,20 +120,15 @@ impl Session {
         SampleSpec { num_point: self.cfg.num_point as usize, augment, compensation: speeds.cloned() }
     }
 
-    fn eval_batches(
+    /// Evaluation samples of `task` (uncompensated for EVE, compensated with `speeds` for
+    /// MOS): the same points every time.
+    pub fn eval_batches(
         &self,
         task: Task,
         pairs: Vec<(u32, u32)>,
         speeds: Option<&Arc<BTreeMap<u32, f32>>>,
     ) -> crate::data::loader::Batches {
-        let plan = EpochPlan {
-            pairs,
-            batch_size: self.cfg.stage(task).batch_size as usize,
-            drop_last: false,
-            shuffle: false,
-            seed: self.cfg.seed as u64,
-            epoch: EVAL_EPOCH,
-        };
+        let plan = EpochPlan::evaluation(pairs, self.cfg.stage(task).batch_size as usize, self.cfg.seed as u64);
         batches(self.data.clone(), self.spec(task, false, speeds), plan)
     }
 
