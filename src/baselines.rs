@@ -63,3 +63,72 @@ pub fn ransac_ego_velocity(points: &[[f32; 4]], threshold: f64, iterations: usiz
 pub fn threshold_moving(compensated_v: &[f32], threshold: f64) -> Vec<i64> {
     compensated_v.iter().map(|v| (v.abs() as f64 > threshold) as i64).collect()
 }
+
+/// Point-to-point ICP in the XY plane aligning the current frame onto the previous one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IcpFit {
+    /// Rotation (rad) and translation (m) taking current-frame points into the previous frame.
+    pub angle: f64,
+    pub translation: [f64; 2],
+    /// Distance of each current point to its nearest previous point after alignment.
+    pub residuals: Vec<f64>,
+}
+
+impl IcpFit {
+    /// Forward speed over `dt` seconds: static points seen from a sensor that moved d
+    /// forward sit d closer, so the alignment shifts them forward by d.
+    pub fn forward_speed(&self, dt: f64) -> f64 {
+        self.translation[1] / dt
+    }
+}
+
+fn nearest(p: [f64; 2], cloud: &[[f64; 2]]) -> (usize, f64) {
+    cloud
+        .iter()
+        .enumerate()
+        .map(|(j, q)| (j, (p[0] - q[0]).hypot(p[1] - q[1])))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .expect("a non-empty cloud")
+}
+
+/// ICP with pairs farther than `max_distance` rejected; the closed-form 2-D rigid fit per
+/// iteration. `None` when too few pairs remain.
+pub fn icp(cur: &[[f32; 4]], prev: &[[f32; 4]], iterations: usize, max_distance: f64) -> Option<IcpFit> {
+    let xy = |c: &[[f32; 4]]| c.iter().map(|p| [p[0] as f64, p[1] as f64]).collect::<Vec<_>>();
+    let (src, dst) = (xy(cur), xy(prev));
+    if src.len() < 3 || dst.len() < 3 {
+        return None;
+    }
+    let (mut angle, mut t) = (0.0f64, [0.0f64; 2]);
+    let apply = |p: [f64; 2], a: f64, t: [f64; 2]| {
+        [a.cos() * p[0] - a.sin() * p[1] + t[0], a.sin() * p[0] + a.cos() * p[1] + t[1]]
+    };
+    for _ in 0..iterations {
+        let pairs: Vec<([f64; 2], [f64; 2])> = src
+            .iter()
+            .filter_map(|&p| {
+                let (j, d) = nearest(apply(p, angle, t), &dst);
+                (d < max_distance).then_some((p, dst[j]))
+            })
+            .collect();
+        if pairs.len() < 3 {
+            return None;
+        }
+        let n = pairs.len() as f64;
+        let mean = |f: &dyn Fn(&([f64; 2], [f64; 2])) -> [f64; 2]| {
+            pairs.iter().map(f).fold([0.0, 0.0], |a, b| [a[0] + b[0] / n, a[1] + b[1] / n])
+        };
+        let (ms, md) = (mean(&|p| p.0), mean(&|p| p.1));
+        let (mut sxx, mut sxy) = (0.0, 0.0);
+        for (s, d) in &pairs {
+            let (a, b) = ([s[0] - ms[0], s[1] - ms[1]], [d[0] - md[0], d[1] - md[1]]);
+            sxx += a[0] * b[0] + a[1] * b[1];
+            sxy += a[0] * b[1] - a[1] * b[0];
+        }
+        angle = sxy.atan2(sxx);
+        let r = apply(ms, angle, [0.0, 0.0]);
+        t = [md[0] - r[0], md[1] - r[1]];
+    }
+    let residuals = src.iter().map(|&p| nearest(apply(p, angle, t), &dst).1).collect();
+    Some(IcpFit { angle, translation: t, residuals })
+}

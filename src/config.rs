@@ -92,11 +92,23 @@ pub struct BaselineConfig {
     pub ransac_iterations: usize,
     /// A point moves when its compensated |v'| exceeds this (m/s).
     pub mos_threshold: f64,
+    pub icp_iterations: usize,
+    /// ICP rejects nearest-neighbour pairs farther apart than this (m).
+    pub icp_max_distance: f64,
+    /// ICP's MOS: a point moves when its residual after alignment exceeds this (m).
+    pub icp_moving_residual: f64,
 }
 
 impl Default for BaselineConfig {
     fn default() -> Self {
-        BaselineConfig { ransac_threshold: 0.25, ransac_iterations: 200, mos_threshold: 0.6 }
+        BaselineConfig {
+            ransac_threshold: 0.25,
+            ransac_iterations: 200,
+            mos_threshold: 0.6,
+            icp_iterations: 20,
+            icp_max_distance: 3.0,
+            icp_moving_residual: 1.0,
+        }
     }
 }
 
@@ -123,11 +135,20 @@ pub struct DataConfig {
     pub shift: f64,
     /// MOS: noise U(−n, n) on each frame's compensation speed in training.
     pub speed_noise: f64,
+    /// Radar frame rate (Hz): turns ICP's displacement over a frames into a speed.
+    pub frame_rate_hz: f64,
 }
 
 impl Default for DataConfig {
     fn default() -> Self {
-        DataConfig { frame_interval: 10, min_static_points: 5, scale_range: [0.8, 1.25], shift: 0.1, speed_noise: 0.2 }
+        DataConfig {
+            frame_interval: 10,
+            min_static_points: 5,
+            scale_range: [0.8, 1.25],
+            shift: 0.1,
+            speed_noise: 0.2,
+            frame_rate_hz: 10.0,
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! `radarmoseve evaluate`: the paper's tables for a run, the learned models next to the
 //! classical baselines, written to `results.json` and `results.md`.
 
-use crate::baselines::{ransac_ego_velocity, threshold_moving};
+use crate::baselines::{icp, ransac_ego_velocity, threshold_moving, IcpFit};
 use crate::compensation::compensate;
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::sampling::Batch;
@@ -14,6 +14,7 @@ use crate::weights;
 use anyhow::{bail, Result};
 use serde::Serialize;
 use std::fmt::Write as _;
+use tch::Tensor;
 
 #[derive(Debug, Serialize)]
 pub struct EveRow {
@@ -39,34 +40,80 @@ pub struct Results {
     pub notes: Vec<String>,
 }
 
-/// Runs RANSAC on every sample of `pairs`; returns per-sample speeds with the batches.
-fn ransac_speeds(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<(Batch, Vec<f32>)> {
-    let b = &s.cfg.baselines;
-    s.eval_batches(Task::Eve, pairs, None)
-        .map(|batch| {
-            let speeds = (0..batch.frames.len() as i64)
-                .map(|i| {
-                    let flat = Vec::<f32>::try_from(batch.x1.get(i).flatten(0, -1)).unwrap();
-                    let pts: Vec<[f32; 4]> = flat.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
-                    let seed = batch.frames[i as usize].0 as u64 ^ s.cfg.seed as u64;
-                    ransac_ego_velocity(&pts, b.ransac_threshold, b.ransac_iterations, seed)
-                        .map_or(0.0, |f| f.forward_speed() as f32)
-                })
-                .collect();
-            (batch, speeds)
-        })
-        .collect()
+/// One evaluation sample as plain points: the current and previous frame (v in the XY
+/// plane, uncompensated), the true speed and the current frame's labels.
+struct RawSample {
+    frame: u32,
+    cur: Vec<[f32; 4]>,
+    prev: Vec<[f32; 4]>,
+    speed: f32,
+    seg: Vec<i64>,
 }
 
-fn threshold_mos(batches: impl Iterator<Item = (Batch, Option<Vec<f32>>)>, threshold: f64) -> MosMetrics {
+fn points(t: &Tensor) -> Vec<[f32; 4]> {
+    Vec::<f32>::try_from(t.flatten(0, -1)).unwrap().chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect()
+}
+
+/// The same samples the learned EVE model is evaluated on.
+fn raw_samples(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<RawSample> {
+    let mut out = Vec::new();
+    for b in s.eval_batches(Task::Eve, pairs, None) {
+        let speeds = Vec::<f32>::try_from(b.speed.flatten(0, -1)).unwrap();
+        for (i, &(frame, _)) in b.frames.iter().enumerate() {
+            let row = i as i64;
+            out.push(RawSample {
+                frame,
+                cur: points(&b.x1.get(row)),
+                prev: points(&b.x2.get(row)),
+                speed: speeds[i],
+                seg: Vec::<i64>::try_from(b.seg1.get(row)).unwrap(),
+            });
+        }
+    }
+    out
+}
+
+fn ransac_speed(s: &Session, x: &RawSample) -> f32 {
+    let b = &s.cfg.baselines;
+    let seed = x.frame as u64 ^ s.cfg.seed as u64;
+    ransac_ego_velocity(&x.cur, b.ransac_threshold, b.ransac_iterations, seed).map_or(0.0, |f| f.forward_speed() as f32)
+}
+
+fn icp_fit(s: &Session, x: &RawSample) -> Option<IcpFit> {
+    icp(&x.cur, &x.prev, s.cfg.baselines.icp_iterations, s.cfg.baselines.icp_max_distance)
+}
+
+/// Seconds between frame t and frame t − a.
+fn pair_dt(s: &Session) -> f64 {
+    s.cfg.data.frame_interval as f64 / s.cfg.data.frame_rate_hz
+}
+
+fn eve_row(method: &str, samples: &[RawSample], speed: impl Fn(&RawSample) -> f32) -> EveRow {
+    let (p, t): (Vec<f32>, Vec<f32>) = samples.iter().map(|x| (speed(x), x.speed)).unzip();
+    EveRow { method: method.into(), metrics: EveMetrics::compute(&p, &t) }
+}
+
+fn mos_row(method: String, samples: &[RawSample], moving: impl Fn(&RawSample) -> Vec<i64>) -> MosRow {
     let mut acc = MosAccumulator::default();
-    for (b, speeds) in batches {
-        let x = match speeds {
-            Some(sp) => compensate(&b.x1, &crate::train::speeds_tensor(&sp)),
-            None => b.x1.shallow_clone(),
-        };
+    for x in samples {
+        acc.add_frame(&moving(x), &x.seg);
+    }
+    MosRow { method, metrics: acc.finish() }
+}
+
+/// |v'| > threshold after compensating the current frame with `speed`.
+fn compensated_threshold(x: &RawSample, speed: f32, threshold: f64) -> Vec<i64> {
+    let t = Tensor::from_slice(&x.cur.iter().flatten().copied().collect::<Vec<f32>>()).view([1, -1, 4]);
+    let v = Vec::<f32>::try_from(compensate(&t, &Tensor::from_slice(&[speed])).select(-1, 3).flatten(0, -1)).unwrap();
+    threshold_moving(&v, threshold)
+}
+
+/// |v'| > threshold on batches already compensated with the EVE predictions.
+fn threshold_mos(batches: impl Iterator<Item = Batch>, threshold: f64) -> MosMetrics {
+    let mut acc = MosAccumulator::default();
+    for b in batches {
         for i in 0..b.frames.len() as i64 {
-            let v = Vec::<f32>::try_from(x.get(i).select(-1, 3)).unwrap();
+            let v = Vec::<f32>::try_from(b.x1.get(i).select(-1, 3)).unwrap();
             acc.add_frame(&threshold_moving(&v, threshold), &Vec::<i64>::try_from(b.seg1.get(i)).unwrap());
         }
     }
@@ -93,12 +140,11 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
     weights::load(&eve_model.vs, &s.run.best(Task::Eve))?;
     let (m, _) = evaluate_eve(s, &eve_model, eve_p.pairs.clone());
     eve.push(EveRow { method: "RadarMOSEVE (learned)".into(), metrics: m });
-    let ransac = ransac_speeds(s, eve_p.pairs.clone());
-    let (p, t): (Vec<f32>, Vec<f32>) = ransac
-        .iter()
-        .flat_map(|(b, sp)| sp.iter().copied().zip(Vec::<f32>::try_from(b.speed.flatten(0, -1)).unwrap()))
-        .unzip();
-    eve.push(EveRow { method: "RANSAC (Kellner 2013)".into(), metrics: EveMetrics::compute(&p, &t) });
+    let samples = raw_samples(s, eve_p.pairs.clone());
+    eve.push(eve_row("RANSAC (Kellner 2013)", &samples, |x| ransac_speed(s, x)));
+    let dt = pair_dt(s);
+    eve.push(eve_row("ICP (point-to-point)", &samples, |x| icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32)));
+    notes.push(format!("ICP aligns frame t onto t-{} over {dt} s (data.frame_rate_hz)", s.cfg.data.frame_interval));
 
     let mut mos = Vec::new();
     let speeds = s.predicted_speeds()?;
@@ -111,9 +157,15 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
             metrics: evaluate_mos(s, &mos_model, mos_p.pairs.clone(), &speeds),
         });
         let th = s.cfg.baselines.mos_threshold;
-        let ransac = ransac_speeds(s, mos_p.pairs.clone()).into_iter().map(|(b, sp)| (b, Some(sp)));
-        mos.push(MosRow { method: format!("abs(v') > {th} m/s, RANSAC speed"), metrics: threshold_mos(ransac, th) });
-        let learned_speed = s.eval_batches(Task::Mos, mos_p.pairs.clone(), Some(&speeds)).map(|b| (b, None));
+        let samples = raw_samples(s, mos_p.pairs.clone());
+        let method = format!("abs(v') > {th} m/s, RANSAC speed");
+        mos.push(mos_row(method, &samples, |x| compensated_threshold(x, ransac_speed(s, x), th)));
+        let r = s.cfg.baselines.icp_moving_residual;
+        mos.push(mos_row(format!("ICP residual > {r} m"), &samples, |x| match icp_fit(s, x) {
+            Some(f) => f.residuals.iter().map(|d| (*d > r) as i64).collect(),
+            None => vec![0; x.seg.len()],
+        }));
+        let learned_speed = s.eval_batches(Task::Mos, mos_p.pairs.clone(), Some(&speeds));
         mos.push(MosRow {
             method: format!("abs(v') > {th} m/s, EVE speed"),
             metrics: threshold_mos(learned_speed, th),

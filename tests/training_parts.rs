@@ -148,3 +148,17 @@ fn cpu_dropout_keeps_the_expected_share_scales_and_replays() {
     y.sum(Kind::Float).backward();
     assert!(w.grad().equal(&(y.detach())), "d(dropout)/dx equals the mask");
 }
+
+#[test]
+fn icp_recovers_a_forward_displacement() {
+    use radarmoseve::baselines::icp;
+    let mut rng = radarmoseve::rng::Rng::new(4);
+    // Static structure seen from t − a, then from t after the sensor moved 3 m forward.
+    let prev: Vec<[f32; 4]> =
+        (0..300).map(|_| [rng.uniform(-20.0, 20.0) as f32, rng.uniform(5.0, 60.0) as f32, 0.0, 0.0]).collect();
+    let cur: Vec<[f32; 4]> = prev.iter().map(|p| [p[0], p[1] - 3.0, 0.0, 0.0]).collect();
+    let fit = icp(&cur, &prev, 30, 5.0).unwrap();
+    assert!((fit.translation[1] - 3.0).abs() < 0.05 && fit.translation[0].abs() < 0.05, "{:?}", fit.translation);
+    assert!((fit.forward_speed(1.0) - 3.0).abs() < 0.05);
+    assert!(fit.residuals.iter().all(|r| *r < 0.1));
+}

@@ -23,7 +23,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
 /// Set by Ctrl-C; the trainer stops after the current batch.
 pub static INTERRUPTED: AtomicBool = AtomicBool::new(false);
@@ -520,9 +520,4 @@ fn clear(dir: &Path) -> Result<()> {
         println!("removed {} (outdated by this stage)", dir.display());
     }
     Ok(())
-}
-
-/// Speeds as a `B×1` tensor for the compensation function.
-pub fn speeds_tensor(v: &[f32]) -> Tensor {
-    Tensor::from_slice(v).view([-1, 1]).to_kind(Kind::Float)
 }
