@@ -82,6 +82,9 @@ impl IcpFit {
     }
 }
 
+/// A current-frame point and its nearest previous-frame point.
+type Match = ([f64; 2], [f64; 2]);
+
 fn nearest(p: [f64; 2], cloud: &[[f64; 2]]) -> (usize, f64) {
     cloud
         .iter()
@@ -104,7 +107,7 @@ pub fn icp(cur: &[[f32; 4]], prev: &[[f32; 4]], iterations: usize, max_distance:
         [a.cos() * p[0] - a.sin() * p[1] + t[0], a.sin() * p[0] + a.cos() * p[1] + t[1]]
     };
     for _ in 0..iterations {
-        let pairs: Vec<([f64; 2], [f64; 2])> = src
+        let pairs: Vec<Match> = src
             .iter()
             .filter_map(|&p| {
                 let (j, d) = nearest(apply(p, angle, t), &dst);
@@ -115,7 +118,7 @@ pub fn icp(cur: &[[f32; 4]], prev: &[[f32; 4]], iterations: usize, max_distance:
             return None;
         }
         let n = pairs.len() as f64;
-        let mean = |f: &dyn Fn(&([f64; 2], [f64; 2])) -> [f64; 2]| {
+        let mean = |f: &dyn Fn(&Match) -> [f64; 2]| {
             pairs.iter().map(f).fold([0.0, 0.0], |a, b| [a[0] + b[0] / n, a[1] + b[1] / n])
         };
         let (ms, md) = (mean(&|p| p.0), mean(&|p| p.1));
