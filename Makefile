@@ -24,6 +24,7 @@ build: setup
 	cargo build --release
 
 test: build
+	@[ -d ../shared ] || echo "note: ../shared is absent, so the golden-parity and real-data tests skip (run with -- --nocapture to see each SKIPPED line)"
 	cargo test --release
 
 demo: build
