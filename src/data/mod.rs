@@ -113,10 +113,6 @@ impl Dataset {
     pub fn split(&self, s: Split) -> &[u32] {
         self.splits.get(&s).map_or(&[], Vec::as_slice)
     }
-
-    pub fn split_of(&self, number: u32) -> Option<Split> {
-        Split::ALL.into_iter().find(|s| self.split(*s).contains(&number))
-    }
 }
 
 /// A KITTI-style binary point file: little-endian float32 records of `cols` columns.

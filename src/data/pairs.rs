@@ -11,10 +11,6 @@ pub struct Pairs {
 }
 
 impl Pairs {
-    pub fn dropped_total(&self) -> usize {
-        self.dropped.values().sum()
-    }
-
     /// "12 no previous frame in the split, 3 too few static points" for logs.
     pub fn dropped_summary(&self) -> String {
         if self.dropped.is_empty() {
