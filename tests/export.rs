@@ -125,7 +125,9 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         assert!(frame.points.len() > 64, "more points than one network input");
         for (r, p) in rows.iter().zip(&frame.points) {
             assert!((r[0] - p[0]).abs() < 1e-3 && (r[3] - p[3]).abs() < 1e-3);
-            assert!((0.0..=1.0).contains(&r[4]) && (r[5] == 0.0 || r[5] == 1.0) && (r[5] == 1.0) == (r[4] > 0.5));
+            // p is printed to 4 decimals, so a label at p = 0.5000 may go either way.
+            assert!((0.0..=1.0).contains(&r[4]) && (r[5] == 0.0 || r[5] == 1.0), "{r:?}");
+            assert!((r[4] - 0.5).abs() < 1e-3 || (r[5] == 1.0) == (r[4] > 0.5), "{r:?}");
         }
     }
     assert!(

@@ -1,7 +1,7 @@
 //! Point-transformer attention: self-attention over a ball or dilated-kNN neighbourhood,
 //! and cross-attention from the current frame to the previous one.
 
-use super::layers::{full_precision, Linear, Mlp, Mode};
+use super::layers::{full_precision, relu_in_place, Linear, Mlp, Mode};
 use crate::neighbours::{gather, NeighbourSearch};
 use tch::nn::Path;
 use tch::{Kind, Tensor};
@@ -106,11 +106,19 @@ impl PointAttention {
         let k = gather(&mode.dropout(self.w_ks.forward(x_kv)), idx);
         let v = gather(&mode.dropout(self.w_vs.forward(x_kv)), idx);
         let pos = self.fc_delta.forward(&(xyz_q.unsqueeze(2) - gather(xyz_kv, idx)));
-        let a = mode.dropout(self.fc_gamma[0].forward(&(q.unsqueeze(2) - k + &pos)));
-        let a = mode.dropout(self.fc_gamma[1].forward(&a.relu()));
+        // In-place steps only touch fresh temporaries whose producers did not keep them
+        // for backward (a difference, a gather, a product), saving a pass of allocation
+        // over the B×N×K×D tensors.
+        let mut qk = q.unsqueeze(2) - k;
+        let _ = qk.g_add_(&pos);
+        let a = mode.dropout(self.fc_gamma[0].forward(&qk));
+        let mut a = mode.dropout(self.fc_gamma[1].forward(&relu_in_place(a)));
         let kind = a.kind();
-        let a = full_precision(&(a / (self.dim as f64).sqrt())).softmax(-2, Kind::Float).to_kind(kind);
-        let r = (&a * (v + pos)).sum_dim_intlist(2, false, a.kind());
+        let _ = a.g_div_scalar_((self.dim as f64).sqrt());
+        let a = full_precision(&a).softmax(-2, Kind::Float).to_kind(kind);
+        let mut vp = v;
+        let _ = vp.g_add_(&pos);
+        let r = (&a * vp).sum_dim_intlist(2, false, a.kind());
         (mode.dropout(self.fc2.forward(&r)) + residual, a)
     }
 }

@@ -196,6 +196,14 @@ impl BatchNorm {
     }
 }
 
+/// ReLU over a freshly computed activation, in place: the ops that produce it (products,
+/// BatchNorm, dropout) keep their inputs for backward, not their outputs, so autograd is
+/// unaffected, and the largest tensors are not allocated twice.
+pub fn relu_in_place(mut x: Tensor) -> Tensor {
+    let _ = x.relu_();
+    x
+}
+
 /// Linear layers at Sequential indices 0, 2, 4, … with a ReLU between them (and after the
 /// last one when `trailing_relu`), as the reference's `nn.Sequential` blocks are written.
 #[derive(Debug)]
@@ -216,7 +224,7 @@ impl Mlp {
         for (i, l) in self.layers.iter().enumerate() {
             x = l.forward(&x);
             if i < last || self.trailing_relu {
-                x = x.relu();
+                x = relu_in_place(x);
             }
         }
         x
