@@ -60,40 +60,30 @@ fn d2(a: [f32; 3], b: [f32; 3]) -> f32 {
     dx * dx + dy * dy + dz * dz
 }
 
-/// The definition: sort all candidates by (distance, index), keep columns 0, step, … < limit.
-fn brute_sorted(q: &Tensor, p: &Tensor, limit: usize, step: usize) -> Vec<Vec<Vec<i64>>> {
+/// `row(query, candidates)` for every query of every batch element.
+fn per_query(q: &Tensor, p: &Tensor, row: impl Fn([f32; 3], &[[f32; 3]]) -> Vec<i64>) -> Vec<Vec<Vec<i64>>> {
     let (qs, ps) = (points(q), points(p));
-    qs.iter()
-        .zip(&ps)
-        .map(|(qb, pb)| {
-            qb.iter()
-                .map(|qi| {
-                    let mut order: Vec<usize> = (0..pb.len()).collect();
-                    order.sort_by(|&a, &b| d2(*qi, pb[a]).total_cmp(&d2(*qi, pb[b])).then(a.cmp(&b)));
-                    order.into_iter().take(limit).step_by(step).map(|j| j as i64).collect()
-                })
-                .collect()
-        })
-        .collect()
+    qs.iter().zip(&ps).map(|(qb, pb)| qb.iter().map(|qi| row(*qi, pb)).collect()).collect()
 }
 
+/// The definition: sort all candidates by (distance, index), keep columns 0, step, … < limit.
+fn brute_sorted(q: &Tensor, p: &Tensor, limit: usize, step: usize) -> Vec<Vec<Vec<i64>>> {
+    per_query(q, p, |qi, pb| {
+        let mut order: Vec<usize> = (0..pb.len()).collect();
+        order.sort_by(|&a, &b| d2(qi, pb[a]).total_cmp(&d2(qi, pb[b])).then(a.cmp(&b)));
+        order.into_iter().take(limit).step_by(step).map(|j| j as i64).collect()
+    })
+}
+
+/// The definition: the first k indices within the radius, padded with the first.
 fn brute_ball(q: &Tensor, p: &Tensor, r: f64, k: usize) -> Vec<Vec<Vec<i64>>> {
     let r2 = (r * r) as f32;
-    let (qs, ps) = (points(q), points(p));
-    qs.iter()
-        .zip(&ps)
-        .map(|(qb, pb)| {
-            qb.iter()
-                .map(|qi| {
-                    let mut inside: Vec<i64> =
-                        (0..pb.len()).filter(|&j| d2(*qi, pb[j]) <= r2).map(|j| j as i64).take(k).collect();
-                    let fill = inside.first().copied().unwrap_or(0);
-                    inside.resize(k, fill);
-                    inside
-                })
-                .collect()
-        })
-        .collect()
+    per_query(q, p, |qi, pb| {
+        let mut inside: Vec<i64> = (0..pb.len()).filter(|&j| d2(qi, pb[j]) <= r2).map(|j| j as i64).take(k).collect();
+        let fill = inside.first().copied().unwrap_or(0);
+        inside.resize(k, fill);
+        inside
+    })
 }
 
 fn brute_fps(x: &Tensor, s: usize) -> Vec<Vec<i64>> {
