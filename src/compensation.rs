@@ -1,6 +1,7 @@
 //! Ego-motion and Doppler: a static point straight ahead of a sensor moving forward at
 //! speed s has radial velocity (in the XY plane) v = −s · y / |xy|.
 
+use crate::data::{points_to_tensor, tensor_to_points};
 use tch::Tensor;
 
 /// Points closer than this to the sensor's vertical axis get no Doppler projection rather
@@ -33,4 +34,16 @@ pub fn compensate(x: &Tensor, speed: &Tensor) -> Tensor {
     let s = speed.reshape([b, 1]).to_kind(x.kind());
     let v = x.select(-1, 3) + s * forward_projection(&x.narrow(-1, 0, 3));
     Tensor::cat(&[x.narrow(-1, 0, 3), v.unsqueeze(-1)], -1)
+}
+
+/// A frame's raw points with v moved into the XY plane (the baselines' input).
+pub fn xy_plane_points(raw: &[[f32; 4]]) -> Vec<[f32; 4]> {
+    tensor_to_points(&to_xy_plane(&points_to_tensor(raw)))
+}
+
+/// The compensated radial velocity v' of each raw point, for a forward ego speed.
+pub fn compensated_doppler(raw: &[[f32; 4]], speed: f32) -> Vec<f32> {
+    let x = to_xy_plane(&points_to_tensor(raw).unsqueeze(0));
+    Vec::<f32>::try_from(compensate(&x, &Tensor::from_slice(&[speed])).select(-1, 3).flatten(0, -1))
+        .expect("float32 velocities")
 }

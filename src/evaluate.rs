@@ -5,7 +5,7 @@ use crate::baselines::{icp, ransac_ego_velocity, threshold_moving, IcpFit};
 use crate::compensation::compensate;
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::sampling::Batch;
-use crate::data::Split;
+use crate::data::{points_to_tensor, tensor_to_points, Split};
 use crate::fsutil::write_atomic;
 use crate::metrics::{EveMetrics, MosAccumulator, MosMetrics};
 use crate::model::Task;
@@ -50,10 +50,6 @@ struct RawSample {
     seg: Vec<i64>,
 }
 
-fn points(t: &Tensor) -> Vec<[f32; 4]> {
-    Vec::<f32>::try_from(t.flatten(0, -1)).unwrap().chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect()
-}
-
 /// The same samples the learned EVE model is evaluated on.
 fn raw_samples(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<RawSample> {
     let mut out = Vec::new();
@@ -63,8 +59,8 @@ fn raw_samples(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<RawSample> {
             let row = i as i64;
             out.push(RawSample {
                 frame,
-                cur: points(&b.x1.get(row)),
-                prev: points(&b.x2.get(row)),
+                cur: tensor_to_points(&b.x1.get(row)),
+                prev: tensor_to_points(&b.x2.get(row)),
                 speed: speeds[i],
                 seg: Vec::<i64>::try_from(b.seg1.get(row)).unwrap(),
             });
@@ -103,7 +99,7 @@ fn mos_row(method: String, samples: &[RawSample], moving: impl Fn(&RawSample) ->
 
 /// |v'| > threshold after compensating the current frame with `speed`.
 fn compensated_threshold(x: &RawSample, speed: f32, threshold: f64) -> Vec<i64> {
-    let t = Tensor::from_slice(&x.cur.iter().flatten().copied().collect::<Vec<f32>>()).view([1, -1, 4]);
+    let t = points_to_tensor(&x.cur).unsqueeze(0);
     let v = Vec::<f32>::try_from(compensate(&t, &Tensor::from_slice(&[speed])).select(-1, 3).flatten(0, -1)).unwrap();
     threshold_moving(&v, threshold)
 }

@@ -12,7 +12,7 @@
 use crate::cli::SourceFormat;
 use crate::compensation::{compensate, to_xy_plane};
 use crate::config::Config;
-use crate::data::{moseve, nuscenes, tj4d, vod, Frame};
+use crate::data::{moseve, nuscenes, points_to_tensor, tj4d, vod, Frame};
 use crate::export::Deployable;
 use crate::rng::Rng;
 use crate::train::run::RunDir;
@@ -44,14 +44,10 @@ pub fn read_frames(format: SourceFormat, src: &Path) -> Result<Vec<Frame>> {
     Ok(frames)
 }
 
-fn to_tensor(rows: &[[f32; 4]]) -> Tensor {
-    Tensor::from_slice(&rows.iter().flatten().copied().collect::<Vec<f32>>()).view([-1, 4])
-}
-
 /// `n` points of `frame` drawn uniformly with replacement.
 fn resample(frame: &Frame, n: usize, rng: &mut Rng) -> Tensor {
     let rows: Vec<[f32; 4]> = (0..n).map(|_| frame.points[rng.below(frame.points.len())]).collect();
-    to_tensor(&rows)
+    points_to_tensor(&rows)
 }
 
 /// Whole-frame predictions from a run's networks.
@@ -69,20 +65,30 @@ impl<'a> Predictor<'a> {
     }
 
     /// The ego speed of `cur` and the moving probability of each of its points, from the
-    /// frames t − a (`prev`) and t − 2a (`older`). Repeatable for a given `seed`.
-    pub fn frame(&self, cur: &Frame, prev: &Frame, older: &Frame, seed: u64) -> (f32, Vec<f32>) {
-        let mut rng = Rng::derive(seed, &[cur.number as u64]);
+    /// frames t − a (`prev`) and t − 2a (`older`). Repeatable for a given `seed`. Speeds
+    /// already predicted go in `speeds` and come out of it, so that each frame's speed is
+    /// computed once and compensates it identically as current and as previous frame.
+    pub fn frame(
+        &self,
+        (cur, prev, older): (&Frame, &Frame, &Frame),
+        seed: u64,
+        speeds: &mut BTreeMap<u32, f32>,
+    ) -> (f32, Vec<f32>) {
         tch::no_grad(|| {
-            let s0 = self.speed(cur, prev, &mut rng);
-            let s1 = self.speed(prev, older, &mut rng);
+            let mut speed_of =
+                |f: &Frame, before: &Frame| *speeds.entry(f.number).or_insert_with(|| self.speed(f, before, seed));
+            let (s0, s1) = (speed_of(cur, prev), speed_of(prev, older));
+            let mut rng = Rng::derive(seed, &[cur.number as u64, 2]);
             (s0, self.moving(cur, prev, (s0, s1), &mut rng))
         })
     }
 
-    /// Mean EVE speed of `votes` resamples of (current, previous).
-    fn speed(&self, cur: &Frame, prev: &Frame, rng: &mut Rng) -> f32 {
-        let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, rng)).collect::<Vec<_>>(), 0);
-        let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
+    /// Mean EVE speed of `votes` resamples of (current, previous): a function of the frame
+    /// and the seed alone.
+    fn speed(&self, cur: &Frame, prev: &Frame, seed: u64) -> f32 {
+        let mut rng = Rng::derive(seed, &[cur.number as u64, 1]);
+        let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, &mut rng)).collect::<Vec<_>>(), 0);
+        let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
         s.mean(Kind::Float).double_value(&[]) as f32
     }
@@ -107,7 +113,7 @@ impl<'a> Predictor<'a> {
             let x1 = Tensor::stack(
                 &group
                     .iter()
-                    .map(|idx| to_tensor(&idx.iter().map(|&i| cur.points[i]).collect::<Vec<_>>()))
+                    .map(|idx| points_to_tensor(&idx.iter().map(|&i| cur.points[i]).collect::<Vec<_>>()))
                     .collect::<Vec<_>>(),
                 0,
             );
@@ -152,6 +158,7 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, votes
     std::fs::create_dir_all(tmp.join("frames"))?;
     let mut csv = String::from("frame,points,status,predicted_speed,moving_points,true_speed\n");
     let (mut predicted, mut without_history) = (0, 0);
+    let mut speeds = BTreeMap::new();
     let t0 = Instant::now();
     for f in &frames {
         let truth = f.ego_speed.map_or(String::new(), |s| format!("{s:.4}"));
@@ -168,7 +175,7 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, votes
             );
             continue;
         };
-        let (speed, prob) = p.frame(f, prev, older, cfg.seed as u64);
+        let (speed, prob) = p.frame((f, prev, older), cfg.seed as u64, &mut speeds);
         let mut text =
             format!("# frame {:06}: predicted ego speed {speed:.4} m/s; columns x y z v p_moving label\n", f.number);
         let mut moving = 0;

@@ -4,23 +4,17 @@
 mod common;
 
 use radarmoseve::baselines::ransac_ego_velocity;
-use radarmoseve::compensation::{compensate, to_xy_plane};
+use radarmoseve::compensation::{compensate, compensated_doppler, to_xy_plane, xy_plane_points};
 use radarmoseve::data::loader::{batches, EpochPlan};
 use radarmoseve::data::sampling::SampleSpec;
 use radarmoseve::data::synth::{generate, Preset, SynthParams};
-use radarmoseve::data::{moseve, nuscenes, pairs, tj4d, vod, Frame, LabelKind, Split};
+use radarmoseve::data::{moseve, nuscenes, pairs, tj4d, vod, LabelKind, Split};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tch::Tensor;
 
 fn err_text<T: std::fmt::Debug>(r: anyhow::Result<T>) -> String {
     format!("{:#}", r.expect_err("should fail"))
-}
-
-fn xy_plane_points(f: &Frame) -> Vec<[f32; 4]> {
-    let x = Tensor::from_slice(&f.points.iter().flatten().copied().collect::<Vec<f32>>()).view([1, -1, 4]);
-    let flat = Vec::<f32>::try_from(to_xy_plane(&x).flatten(0, -1)).unwrap();
-    flat.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect()
 }
 
 #[test]
@@ -41,7 +35,7 @@ fn vod_frames_give_the_speed_their_own_compensation_implies() {
         let labels = f.frame.labels.as_ref().unwrap();
         assert!(labels.contains(&0) && labels.len() == f.frame.points.len());
         // RANSAC on the raw Doppler agrees with the speed the compensation implies.
-        let fit = ransac_ego_velocity(&xy_plane_points(&f.frame), 0.2, 300, 1).unwrap();
+        let fit = ransac_ego_velocity(&xy_plane_points(&f.frame.points), 0.2, 300, 1).unwrap();
         let e = (fit.forward_speed() - f.ego_velocity[0]).abs();
         assert!(e < 0.1, "frame {}: RANSAC {} vs implied {}", f.frame.number, fit.forward_speed(), f.ego_velocity[0]);
     }
@@ -62,7 +56,7 @@ fn tj4d_frames_read_and_ransac_speed_is_consistent() {
         .iter()
         .map(|f| {
             assert!((2000..4000).contains(&f.points.len()) && f.labels.is_none() && f.ego_speed.is_none());
-            ransac_ego_velocity(&xy_plane_points(f), 0.25, 300, 7).unwrap().forward_speed()
+            ransac_ego_velocity(&xy_plane_points(&f.points), 0.25, 300, 7).unwrap().forward_speed()
         })
         .collect();
     for w in speeds.windows(2) {
@@ -117,11 +111,7 @@ fn synthetic_sequences_are_deterministic_and_physical() {
         assert!((params.min_points..=params.max_points).contains(&f.points.len()), "{} points", f.points.len());
         let speed = f.ego_speed.unwrap();
         assert!((0.0..=15.0).contains(&speed));
-        let x = Tensor::from_slice(&f.points.iter().flatten().copied().collect::<Vec<f32>>()).view([1, -1, 4]);
-        let v = Vec::<f32>::try_from(
-            compensate(&to_xy_plane(&x), &Tensor::from_slice(&[speed])).select(-1, 3).flatten(0, -1),
-        )
-        .unwrap();
+        let v = compensated_doppler(&f.points, speed);
         for (vi, l) in v.iter().zip(f.labels.as_ref().unwrap()) {
             if *l == 1 {
                 mov.push(vi.abs())

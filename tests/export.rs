@@ -139,6 +139,10 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
             .is_err(),
         "never writes into the source"
     );
+    // Each frame's speed depends on the frame and the seed alone: a second run agrees.
+    let again = dir.join("pred2");
+    radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::cli::SourceFormat::Moseve, &again, 2).unwrap();
+    assert_eq!(std::fs::read_to_string(again.join("summary.csv")).unwrap(), summary);
 }
 
 #[test]

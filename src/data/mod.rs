@@ -197,3 +197,14 @@ fn solve<const D: usize>(mut a: [[f64; D]; D], mut b: [f64; D]) -> Option<[f64; 
     }
     Some(x)
 }
+
+/// Points as an `N×4` tensor.
+pub fn points_to_tensor(points: &[[f32; 4]]) -> tch::Tensor {
+    tch::Tensor::from_slice(&points.iter().flatten().copied().collect::<Vec<f32>>()).view([-1, 4])
+}
+
+/// A `…×4` tensor as points.
+pub fn tensor_to_points(t: &tch::Tensor) -> Vec<[f32; 4]> {
+    let flat = Vec::<f32>::try_from(t.to_kind(tch::Kind::Float).flatten(0, -1)).expect("float32 points");
+    flat.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect()
+}

@@ -22,6 +22,15 @@ struct Header {
     data_start: usize,
 }
 
+/// The values of a numeric header line such as `SIZE 4 4 4 1`.
+fn numbers(words: &[&str], key: &str, path: &Path) -> Result<Vec<usize>> {
+    words
+        .iter()
+        .map(|s| s.parse::<usize>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{}: bad {key} line", path.display()))
+}
+
 fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
     let mut fields = Vec::new();
     let (mut sizes, mut types, mut counts) = (Vec::new(), Vec::new(), Vec::new());
@@ -41,21 +50,9 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
         let rest: Vec<&str> = words.collect();
         match key {
             "FIELDS" => fields = rest.iter().map(|s| s.to_string()).collect(),
-            "SIZE" => {
-                sizes = rest
-                    .iter()
-                    .map(|s| s.parse::<usize>())
-                    .collect::<Result<_, _>>()
-                    .with_context(|| format!("{}: bad SIZE line", path.display()))?
-            }
+            "SIZE" => sizes = numbers(&rest, "SIZE", path)?,
             "TYPE" => types = rest.iter().map(|s| s.chars().next().unwrap_or('?')).collect(),
-            "COUNT" => {
-                counts = rest
-                    .iter()
-                    .map(|s| s.parse::<usize>())
-                    .collect::<Result<_, _>>()
-                    .with_context(|| format!("{}: bad COUNT line", path.display()))?
-            }
+            "COUNT" => counts = numbers(&rest, "COUNT", path)?,
             "POINTS" => {
                 points = Some(
                     rest.first()

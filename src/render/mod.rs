@@ -4,7 +4,7 @@
 pub mod canvas;
 
 use crate::baselines::ransac_ego_velocity;
-use crate::compensation::to_xy_plane;
+use crate::compensation::xy_plane_points;
 use crate::data::{Frame, Split};
 use crate::export::Deployable;
 use crate::infer::Predictor;
@@ -14,7 +14,6 @@ use crate::train::Session;
 use anyhow::{bail, Context, Result};
 use canvas::{range, Axes, Canvas, Colour, BLACK};
 use std::path::{Path, PathBuf};
-use tch::Tensor;
 
 /// The paper's colours: moving true, static true, false moving, false static.
 pub const MOVING: Colour = [220, 30, 30];
@@ -157,12 +156,8 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>) -> 
         let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
         let (cur, prev, older) =
             (get(n)?, get(n.checked_sub(a).unwrap_or(u32::MAX))?, get(n.checked_sub(2 * a).unwrap_or(u32::MAX))?);
-        let (speed, prob) = predictor.frame(cur, prev, older, s.cfg.seed as u64);
-        let x = to_xy_plane(
-            &Tensor::from_slice(&cur.points.iter().flatten().copied().collect::<Vec<f32>>()).view([1, -1, 4]),
-        );
-        let v = crate::compensation::compensate(&x, &Tensor::from_slice(&[speed]));
-        let v = Vec::<f32>::try_from(v.select(-1, 3).flatten(0, -1))?;
+        let (speed, prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
+        let v = crate::compensation::compensated_doppler(&cur.points, speed);
         let title = format!("frame {n:06}");
         let path = out.join(format!("bev_{n:06}.png"));
         bev(cur, &prob, &v, speed, &title).save(&path)?;
@@ -180,12 +175,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>) -> 
                 continue;
             }
             let n: u32 = f[0].parse()?;
-            let frame = &s.data.frames[&n];
-            let x = to_xy_plane(
-                &Tensor::from_slice(&frame.points.iter().flatten().copied().collect::<Vec<f32>>()).view([-1, 4]),
-            );
-            let flat = Vec::<f32>::try_from(x.flatten(0, -1))?;
-            let pts: Vec<[f32; 4]> = flat.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
+            let pts = xy_plane_points(&s.data.frames[&n].points);
             let ransac = ransac_ego_velocity(&pts, b.ransac_threshold, b.ransac_iterations, n as u64)
                 .map_or(f64::NAN, |r| r.forward_speed());
             rows.push((n, f[3].parse()?, f[4].parse().unwrap_or(f64::NAN), ransac));

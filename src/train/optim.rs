@@ -21,12 +21,8 @@ pub struct Adam {
 
 impl Adam {
     pub fn new(vs: &VarStore, weight_decay: f64) -> Self {
-        let trainable: Vec<Tensor> = vs.trainable_variables();
-        let mut params: Vec<(String, Tensor)> = vs
-            .variables()
-            .into_iter()
-            .filter(|(_, t)| t.requires_grad() && trainable.iter().any(|v| v.data_ptr() == t.data_ptr()))
-            .collect();
+        // Buffers (running statistics, counters) never require grad.
+        let mut params: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         params.sort_by(|a, b| a.0.cmp(&b.0));
         let zeros = |p: &[(String, Tensor)]| p.iter().map(|(_, t)| t.zeros_like()).collect();
         Adam {
