@@ -1,4 +1,4 @@
-//! The paper's classical baselines (spec section 9): RANSAC ego speed from the static
+//! The paper's classical baselines (Tables 1–2; docs/reference.md): RANSAC ego speed from the static
 //! majority's Doppler (Kellner et al. 2013), and MOS by a threshold on the compensated
 //! velocity.
 

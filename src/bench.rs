@@ -1,15 +1,16 @@
 //! `radarmoseve bench`: training steps, inference, neighbour backends and the data loader,
 //! timed as medians after a warm-up, with peak memory and achieved GFLOP/s.
 
-use crate::config::{Config, FpsStart, NeighbourBackend};
+use crate::config::Config;
 use crate::data::loader::{batches, EpochPlan};
 use crate::data::pairs::eve_pairs;
 use crate::data::sampling::SampleSpec;
-use crate::data::synth::{generate, Preset, SynthParams};
+use crate::data::synth::{generate, uniform_frames, Preset, SynthParams};
 use crate::data::{Dataset, Split};
 use crate::loss::{eve_loss, mos_loss};
-use crate::model::{Model, Task, Trace};
-use crate::neighbours::NeighbourSearch;
+use crate::model::{level_channels, Model, Trace};
+use crate::neighbours::{FpsStart, NeighbourBackend, NeighbourSearch};
+use crate::task::Task;
 use crate::train::optim::Adam;
 use serde::Serialize;
 use std::sync::Arc;
@@ -63,14 +64,9 @@ fn time(runs: usize, mut f: impl FnMut()) -> (f64, Option<f64>) {
     (times[times.len() / 2], peak_rss_gb())
 }
 
-/// Radar-like frames `B×N×4`: x ±20 m, y 1–50 m, z ±2 m, v −10–4 m/s.
-fn radar_batch(b: i64, n: i64) -> Tensor {
-    let u = Tensor::rand([b, n, 4], (Kind::Float, Device::Cpu));
-    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0]) + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
-}
-
 /// Forward FLOPs (multiply-adds × 2) of the matrix products of one network at batch `b`.
 pub fn forward_gflop(cfg: &Config, task: Task, b: i64) -> f64 {
+    let net = cfg.net();
     let m = &cfg.model;
     let (d, k) = (m.transformer_dim as f64, m.nneighbor as f64);
     let lin = |rows: f64, i: f64, o: f64| 2.0 * rows * i * o;
@@ -84,14 +80,14 @@ pub fn forward_gflop(cfg: &Config, task: Task, b: i64) -> f64 {
     let n0 = cfg.num_point as f64;
     let mut frame = lin(n0, 4.0, 32.0) + lin(n0, 32.0, 32.0) + attention(n0, ball(n0), 32.0, false);
     for i in 0..m.nblocks {
-        let n = cfg.level_points(i + 1) as f64;
-        let c = (32 << (i + 1)) as f64;
+        let n = net.level_points(i + 1) as f64;
+        let c = level_channels(i + 1) as f64;
         frame += lin(n * k, c / 2.0 + 3.0, c) + lin(n * k, c, c);
         let kk = if i == 0 { ball(n) } else { dilated(n) };
         frame += attention(n, kk, c, false);
     }
-    let top_n = cfg.level_points(m.nblocks) as f64;
-    let top_c = (32 << m.nblocks) as f64;
+    let top_n = net.level_points(m.nblocks) as f64;
+    let top_c = level_channels(m.nblocks) as f64;
     let mut total = 2.0 * frame + attention(top_n, dilated(top_n), top_c, task == Task::Mos);
     match task {
         Task::Eve => total += lin(1.0, top_c, 256.0) + lin(1.0, 256.0, 64.0) + lin(1.0, 64.0, 1.0),
@@ -100,9 +96,9 @@ pub fn forward_gflop(cfg: &Config, task: Task, b: i64) -> f64 {
             total += attention(top_n, dilated(top_n), top_c, false);
             for i in 0..m.nblocks {
                 let level = m.nblocks - i - 1;
-                let n = cfg.level_points(level) as f64;
-                let (coarse, fine) = ((32 << (level + 1)) as f64, (32 << level) as f64);
-                total += lin(cfg.level_points(level + 1) as f64, coarse, fine) + lin(n, fine, fine);
+                let n = net.level_points(level) as f64;
+                let (coarse, fine) = (level_channels(level + 1) as f64, level_channels(level) as f64);
+                total += lin(net.level_points(level + 1) as f64, coarse, fine) + lin(n, fine, fine);
                 total += attention(n, if level == 0 { ball(n) } else { dilated(n) }, fine, false);
             }
             total += lin(n0, 32.0, 64.0) + lin(n0, 64.0, 64.0) + lin(n0, 64.0, 2.0);
@@ -126,10 +122,10 @@ fn row(name: &str, (median_s, peak): (f64, Option<f64>), runs: usize, gflop: Opt
 fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
     let cfg = &opts.cfg;
     tch::manual_seed(cfg.seed);
-    let model = Model::new(task, cfg, Device::Cpu);
+    let model = Model::new(task, &cfg.net(), Device::Cpu);
     let mut opt = Adam::new(&model.vs, cfg.weight_decay);
     let b = 4;
-    let (x1, x2) = (radar_batch(b, cfg.num_point), radar_batch(b, cfg.num_point));
+    let (x1, x2) = (uniform_frames(b, cfg.num_point), uniform_frames(b, cfg.num_point));
     let seg = Tensor::randint(2, [b, cfg.num_point], (Kind::Int64, Device::Cpu));
     let speed = Tensor::rand([b, 1], (Kind::Float, Device::Cpu)) * 15.0;
     let timing = time(opts.runs, || {
@@ -148,9 +144,9 @@ fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
 
 fn inference(opts: &BenchOptions) -> BenchRow {
     let cfg = &opts.cfg;
-    let eve = Model::new(Task::Eve, cfg, Device::Cpu);
-    let mos = Model::new(Task::Mos, cfg, Device::Cpu);
-    let (x1, x2) = (radar_batch(1, cfg.num_point), radar_batch(1, cfg.num_point));
+    let eve = Model::new(Task::Eve, &cfg.net(), Device::Cpu);
+    let mos = Model::new(Task::Mos, &cfg.net(), Device::Cpu);
+    let (x1, x2) = (uniform_frames(1, cfg.num_point), uniform_frames(1, cfg.num_point));
     let timing = time(opts.runs, || {
         tch::no_grad(|| {
             let s = eve.forward(&x1, &x2, false, &mut Trace::off());
@@ -168,7 +164,7 @@ fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
     let k = opts.cfg.model.nneighbor;
     let mut n = 512;
     while n <= opts.max_points {
-        let x = radar_batch(1, n).narrow(-1, 0, 3).contiguous();
+        let x = uniform_frames(1, n).narrow(-1, 0, 3).contiguous();
         for backend in [NeighbourBackend::Torch, NeighbourBackend::Rust, NeighbourBackend::Native] {
             let nb = NeighbourSearch::new(backend, FpsStart::First);
             let timing = time(opts.runs, || {

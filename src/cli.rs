@@ -1,13 +1,17 @@
 //! The `radarmoseve` command line: one binary, one subcommand per job.
 
-use crate::config::{Config, FpsStart};
-use crate::model::{Model, Task, Trace};
-use crate::{device, fsutil, neighbours, weights};
-use anyhow::{bail, Context, Result};
+use crate::config::Config;
+use crate::data::source::SourceFormat;
+use crate::data::Split;
+use crate::model::Model;
+use crate::run::Session;
+use crate::task::Task;
+use crate::train::{predict_velocities, train_stage, StageOptions, StopSignal, Stopped};
+use crate::{device, neighbours, weights};
+use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 use std::ffi::OsString;
 use std::path::PathBuf;
-use tch::Tensor;
 
 #[derive(Parser)]
 #[command(
@@ -47,15 +51,6 @@ enum DataCommand {
     },
 }
 
-/// The formats `convert` reads.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum SourceFormat {
-    Moseve,
-    Vod,
-    Tj4d,
-    Nuscenes,
-}
-
 /// `--resume` and `--force` of the stage commands.
 #[derive(Args, Debug, Clone, Copy)]
 struct StageFlags {
@@ -68,8 +63,8 @@ struct StageFlags {
 }
 
 impl StageFlags {
-    fn options(self) -> crate::train::StageOptions {
-        crate::train::StageOptions { resume: self.resume, force: self.force }
+    fn options(self) -> StageOptions {
+        StageOptions { resume: self.resume, force: self.force }
     }
 }
 
@@ -161,7 +156,7 @@ enum Command {
         #[arg(long)]
         run: PathBuf,
         #[arg(long, value_enum, default_value = "test")]
-        split: crate::data::Split,
+        split: Split,
         /// Overrides of the run's config, such as `data_path=...`.
         overrides: Vec<String>,
     },
@@ -190,7 +185,7 @@ enum Command {
         to: PathBuf,
         /// The split that the converted frames are listed in.
         #[arg(long, value_enum, default_value = "test")]
-        split: crate::data::Split,
+        split: Split,
         /// VoD: a folder of RadarMOSEVE point files whose label column labels the frames.
         #[arg(long)]
         labels: Option<PathBuf>,
@@ -239,16 +234,18 @@ enum Command {
 
 pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     let command = Cli::parse_from(args).command;
+    let stop = StopSignal::default();
     if let Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } = command {
         // Ctrl-C stops after the current batch with `last` saved.
-        let _ = ctrlc::set_handler(|| {
-            crate::train::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst);
+        let on_signal = stop.clone();
+        let _ = ctrlc::set_handler(move || {
+            on_signal.stop();
             eprintln!("\nstopping after this batch (Ctrl-C again to kill)…");
         });
     }
-    let result = dispatch(command);
+    let result = dispatch(command, &stop);
     if let Err(e) = &result {
-        if let Some(stopped) = e.downcast_ref::<crate::train::Stopped>() {
+        if let Some(stopped) = e.downcast_ref::<Stopped>() {
             let again: Vec<String> = std::env::args().filter(|a| a != "--resume" && a != "--force").collect();
             eprintln!("{stopped}\nresume with: {} --resume", again.join(" "));
         }
@@ -256,90 +253,41 @@ pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     result
 }
 
-fn dispatch(command: Command) -> Result<()> {
-    use crate::model::Task;
-    use crate::train::{compensate, train_stage, Session};
+fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
     match command {
         Command::TrainEve { cfg, flags } => {
             let s = Session::open(cfg.load()?, flags.force)?;
-            train_stage(&s, Task::Eve, flags.options()).map(|_| ())
+            train_stage(&s, Task::Eve, flags.options(), stop).map(|_| ())
         }
         Command::Compensate { cfg, flags } => {
             let s = Session::open(cfg.load()?, flags.force)?;
-            compensate(&s, flags.force).map(|_| ())
+            predict_velocities(&s, flags.force).map(|_| ())
         }
         Command::TrainMos { cfg, flags } => {
             let s = Session::open(cfg.load()?, flags.force)?;
-            train_stage(&s, Task::Mos, flags.options()).map(|_| ())
+            train_stage(&s, Task::Mos, flags.options(), stop).map(|_| ())
         }
-        Command::Pipeline { cfg, flags } => {
-            let s = Session::open(cfg.load()?, flags.force)?;
-            let t0 = std::time::Instant::now();
-            train_stage(&s, Task::Eve, flags.options())?;
-            compensate(&s, flags.force)?;
-            train_stage(&s, Task::Mos, flags.options())?;
-            let results = crate::evaluate::evaluate(&s, crate::data::Split::Test)?;
-            crate::evaluate::write(&s, &results)?;
-            println!("pipeline finished in {:.1}s; run folder {}", t0.elapsed().as_secs_f64(), s.run.root.display());
-            Ok(())
-        }
+        Command::Pipeline { cfg, flags } => pipeline(cfg.load()?, flags, stop),
         Command::Export { run, out, force } => {
-            for p in crate::export::export(&run, out.as_deref(), force)? {
-                println!("wrote {}", p.display());
-            }
+            crate::export::export(&run, out.as_deref(), force)?.iter().for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Infer { run, data, format, out, votes } => {
-            let s = crate::infer::infer(&run, &data, format, &out, votes)?;
-            println!(
-                "infer: {} frames, {} predicted, {} without enough history (the first frames), {:.2} frames/s; wrote {}",
-                s.frames,
-                s.predicted,
-                s.without_history,
-                s.frames_per_s,
-                out.display()
-            );
-            Ok(())
-        }
+        Command::Infer { run, data, format, out, votes } => infer(&run, &data, format, &out, votes),
         Command::Render { run, frames, out, overrides } => {
             let s = Session::existing(&run, &overrides)?;
-            for p in crate::render::render_run(&s, frames, out.as_deref())? {
-                println!("wrote {}", p.display());
-            }
+            crate::render::render_run(&s, frames, out.as_deref())?
+                .iter()
+                .for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Bench { json, runs, max_points, cfg } => {
-            let cfg = cfg.load()?;
-            device::init_runtime(&cfg)?;
-            eprintln!(
-                "bench: {} threads, D = {}, K = {}, N = {}",
-                tch::get_num_threads(),
-                cfg.model.transformer_dim,
-                cfg.model.nneighbor,
-                cfg.num_point
-            );
-            let rows = crate::bench::run(&crate::bench::BenchOptions { runs, max_points, cfg });
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rows)?);
-            } else {
-                print!("{}", crate::bench::table(&rows));
-            }
-            Ok(())
-        }
+        Command::Bench { json, runs, max_points, cfg } => bench(json, runs, max_points, cfg.load()?),
         Command::Evaluate { run, split, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             let results = crate::evaluate::evaluate(&s, split)?;
             crate::evaluate::write(&s, &results)
         }
         Command::Info => info(),
-        Command::Synth { out, preset, frames, seed } => {
-            let params = crate::data::synth::SynthParams::new(preset, frames, seed);
-            let (frames, splits, meta) = crate::data::synth::generate(&params);
-            crate::data::moseve::write(&out, &frames, &splits, &meta)?;
-            let points: usize = frames.iter().map(|f| f.points.len()).sum();
-            println!("wrote {} frames ({points} points) to {}", frames.len(), out.display());
-            Ok(())
-        }
+        Command::Synth { out, preset, frames, seed } => synth(&out, preset, frames, seed),
         Command::Data { command: DataCommand::Stats { dir, cfg } } => {
             let cfg = cfg.load()?;
             let ds = crate::data::moseve::read(&dir)?;
@@ -362,17 +310,77 @@ fn dispatch(command: Command) -> Result<()> {
             Ok(())
         }
         Command::Import { task, from, to, cfg } => {
-            let cfg = cfg.load()?;
-            let model = Model::new(task, &cfg, tch::Device::Cpu);
+            let model = Model::new(task, &cfg.load()?.net(), tch::Device::Cpu);
             let imported = weights::import_pth(&from, &to, &model.vs)?;
             let epoch = imported.epoch.map_or("no epoch recorded".to_string(), |e| format!("epoch {e}"));
             println!("wrote {} ({} tensors, {epoch})", to.display(), model.vs.variables().len());
             Ok(())
         }
         Command::Forward { task, weights: w, inputs, output, force, cfg } => {
-            forward(task, &w, &inputs, &output, force, &cfg.load()?)
+            let size = crate::predict::forward_file(task, &w, &inputs, &output, force, &cfg.load()?)?;
+            println!("wrote {} (output {size:?})", output.display());
+            Ok(())
         }
     }
+}
+
+/// The three stages, then the evaluation tables of the test split.
+fn pipeline(cfg: Config, flags: StageFlags, stop: &StopSignal) -> Result<()> {
+    let s = Session::open(cfg, flags.force)?;
+    let t0 = std::time::Instant::now();
+    train_stage(&s, Task::Eve, flags.options(), stop)?;
+    predict_velocities(&s, flags.force)?;
+    train_stage(&s, Task::Mos, flags.options(), stop)?;
+    let results = crate::evaluate::evaluate(&s, Split::Test)?;
+    crate::evaluate::write(&s, &results)?;
+    println!("pipeline finished in {:.1}s; run folder {}", t0.elapsed().as_secs_f64(), s.run.root.display());
+    Ok(())
+}
+
+fn infer(
+    run: &std::path::Path,
+    data: &std::path::Path,
+    format: SourceFormat,
+    out: &std::path::Path,
+    votes: usize,
+) -> Result<()> {
+    let s = crate::infer::infer(run, data, format, out, votes)?;
+    println!(
+        "infer: {} frames, {} predicted, {} without enough history (the first frames), {:.2} frames/s; wrote {}",
+        s.frames,
+        s.predicted,
+        s.without_history,
+        s.frames_per_s,
+        out.display()
+    );
+    Ok(())
+}
+
+fn bench(json: bool, runs: usize, max_points: i64, cfg: Config) -> Result<()> {
+    device::init_runtime(&cfg.runtime())?;
+    eprintln!(
+        "bench: {} threads, D = {}, K = {}, N = {}",
+        tch::get_num_threads(),
+        cfg.model.transformer_dim,
+        cfg.model.nneighbor,
+        cfg.num_point
+    );
+    let rows = crate::bench::run(&crate::bench::BenchOptions { runs, max_points, cfg });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        print!("{}", crate::bench::table(&rows));
+    }
+    Ok(())
+}
+
+fn synth(out: &std::path::Path, preset: crate::data::synth::Preset, frames: u32, seed: u64) -> Result<()> {
+    let params = crate::data::synth::SynthParams::new(preset, frames, seed);
+    let (frames, splits, meta) = crate::data::synth::generate(&params);
+    crate::data::moseve::write(out, &frames, &splits, &meta)?;
+    let points: usize = frames.iter().map(|f| f.points.len()).sum();
+    println!("wrote {} frames ({points} points) to {}", frames.len(), out.display());
+    Ok(())
 }
 
 fn info() -> Result<()> {
@@ -386,52 +394,5 @@ fn info() -> Result<()> {
         "native neighbour kernels (ffi/): {}",
         if neighbours::NATIVE_AVAILABLE { "built" } else { "not built, `native` uses `rust`" }
     );
-    Ok(())
-}
-
-fn forward(
-    task: Task,
-    w: &std::path::Path,
-    inputs: &std::path::Path,
-    output: &std::path::Path,
-    force: bool,
-    cfg: &Config,
-) -> Result<()> {
-    if output.exists() && !force {
-        bail!("{} exists; pass --force to replace it", output.display());
-    }
-    let device = device::init_runtime(cfg)?;
-    let mut model = Model::new(task, cfg, device);
-    model.shared.nb.fps_start = FpsStart::First;
-    weights::load(&model.vs, w)?;
-    let read = Tensor::read_safetensors(inputs).with_context(|| format!("cannot read {}", inputs.display()))?;
-    let get = |name: &str| -> Result<Tensor> {
-        let t = read
-            .iter()
-            .find(|(k, _)| k == name)
-            .map(|(_, t)| t.to_device(device))
-            .with_context(|| format!("{}: no tensor `{name}` (expected x1 and x2, B×N×4)", inputs.display()))?;
-        let size = t.size();
-        if size.len() != 3 || size[2] != 4 {
-            bail!("{}: `{name}` has shape {size:?}, expected B×N×4", inputs.display());
-        }
-        if size[1] != cfg.num_point {
-            bail!(
-                "{}: `{name}` has N = {}, but num_point = {}; pass num_point={}",
-                inputs.display(),
-                size[1],
-                cfg.num_point,
-                size[1]
-            );
-        }
-        Ok(t)
-    };
-    let (x1, x2) = (get("x1")?, get("x2")?);
-    let out = tch::no_grad(|| model.forward(&x1, &x2, false, &mut Trace::off()));
-    let out = out.to_device(tch::Device::Cpu).contiguous();
-    fsutil::replace_atomic(output, |tmp| {
-        Tensor::write_safetensors(&[("output", &out)], tmp).with_context(|| format!("cannot write {}", tmp.display()))
-    })?;
-    println!("wrote {} (output {:?})", output.display(), out.size());
     Ok(())
 }

@@ -4,6 +4,9 @@
 //! Top-level and `model.*` key names follow the reference's config files, so that a file
 //! written for the reference reads the same here.
 
+use crate::device::Runtime;
+use crate::neighbours::{FpsStart, NeighbourBackend};
+use crate::task::Task;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -83,7 +86,7 @@ impl Default for TrainConfig {
     }
 }
 
-/// The classical baselines of the paper (spec section 9).
+/// The classical baselines of the paper (Tables 1–2; docs/reference.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BaselineConfig {
@@ -112,6 +115,23 @@ impl Default for BaselineConfig {
     }
 }
 
+/// The part of an experiment that shapes a network: the `model` section, the points per
+/// frame (every encoder level divides it by 4) and the precision of the matrix products.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetConfig {
+    pub model: ModelConfig,
+    pub num_point: i64,
+    pub precision: Precision,
+}
+
+impl NetConfig {
+    /// Number of points at encoder level `i` (0 = full resolution), as the reference
+    /// computes it from the configured `num_point`.
+    pub fn level_points(&self, i: i64) -> i64 {
+        self.num_point / 4i64.pow(i as u32)
+    }
+}
+
 /// Training settings of one stage after stage overrides.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StageSettings {
@@ -121,7 +141,7 @@ pub struct StageSettings {
     pub batch_size: i64,
 }
 
-/// Pairing, sampling and augmentation (spec section 5).
+/// Pairing, sampling and augmentation (docs/reference.md, Data pipeline).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
@@ -179,28 +199,6 @@ pub struct ModelConfig {
     pub dropout: f64,
     pub fps_start: FpsStart,
     pub neighbours: NeighbourBackend,
-}
-
-/// Where farthest point sampling starts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum FpsStart {
-    /// A uniformly random point per batch element and call, as the reference does.
-    Random,
-    /// Index 0: deterministic, used by export and the golden checks.
-    First,
-}
-
-/// Which implementation of the neighbour search the model uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum NeighbourBackend {
-    /// libtorch ops: any device, traceable.
-    Torch,
-    /// Threaded Rust on the CPU.
-    Rust,
-    /// C++ kernels from `ffi/`.
-    Native,
 }
 
 impl Default for Config {
@@ -288,16 +286,25 @@ impl Config {
         crate::fsutil::write_atomic(path, text.as_bytes())
     }
 
-    /// Number of points at encoder level `i` (0 = full resolution), as the reference
-    /// computes it from the configured `num_point`.
-    pub fn level_points(&self, i: i64) -> i64 {
-        self.num_point / 4i64.pow(i as u32)
+    /// What the networks are built from.
+    pub fn net(&self) -> NetConfig {
+        NetConfig { model: self.model.clone(), num_point: self.num_point, precision: self.precision }
     }
 
-    pub fn stage(&self, task: crate::model::Task) -> StageSettings {
+    /// What libtorch is set up with before a command runs.
+    pub fn runtime(&self) -> Runtime {
+        Runtime {
+            device: self.device.clone(),
+            num_threads: self.num_threads,
+            allocator_cache: self.allocator_cache,
+            seed: self.seed,
+        }
+    }
+
+    pub fn stage(&self, task: Task) -> StageSettings {
         let s = match task {
-            crate::model::Task::Eve => &self.eve,
-            crate::model::Task::Mos => &self.mos,
+            Task::Eve => &self.eve,
+            Task::Mos => &self.mos,
         };
         StageSettings {
             epochs: s.epoch.unwrap_or(self.epoch),
@@ -430,4 +437,44 @@ fn apply_override(doc: &mut serde_yaml::Value, spec: &str) -> Result<()> {
         node = map.entry(k).or_insert_with(|| serde_yaml::Value::Mapping(Default::default()));
     }
     unreachable!("a key has at least one segment")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::apply_override;
+    use serde_yaml::Value;
+
+    fn doc(text: &str) -> Value {
+        serde_yaml::from_str(text).unwrap()
+    }
+
+    #[test]
+    fn an_override_sets_a_nested_key_with_its_yaml_type() {
+        let mut d = doc("model:\n  nblocks: 2\n");
+        apply_override(&mut d, "model.transformer_dim=128").unwrap();
+        apply_override(&mut d, "learning_rate=1e-3").unwrap();
+        apply_override(&mut d, "train.class_weights=[1, 3]").unwrap();
+        assert_eq!(d["model"]["transformer_dim"], Value::from(128));
+        assert_eq!(d["model"]["nblocks"], Value::from(2), "siblings are kept");
+        assert_eq!(d["learning_rate"].as_f64(), Some(1e-3));
+        assert_eq!(d["train"]["class_weights"][1], Value::from(3), "missing sections are created");
+    }
+
+    #[test]
+    fn a_later_override_wins_and_the_value_may_hold_an_equals_sign() {
+        let mut d = doc("{}");
+        apply_override(&mut d, "experiment=a").unwrap();
+        apply_override(&mut d, "experiment=b=c").unwrap();
+        assert_eq!(d["experiment"], Value::from("b=c"));
+    }
+
+    #[test]
+    fn malformed_overrides_are_refused_with_the_override_named() {
+        let mut d = doc("seed: 1\n");
+        let err = |spec: &str, d: &mut Value| format!("{:#}", apply_override(d, spec).unwrap_err());
+        assert!(err("batch_size", &mut d).contains("expected key=value"));
+        assert!(err("model..k=1", &mut d).contains("empty key segment"));
+        assert!(err("seed.x=1", &mut d).contains("`seed` is not a section"));
+        assert!(err("seed=[1", &mut d).contains("`seed=[1`: value is not valid YAML"));
+    }
 }

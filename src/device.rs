@@ -35,16 +35,27 @@ pub fn resolve(s: &str) -> Result<Device> {
     })
 }
 
-/// Applies the config's threads and seed to libtorch and returns the device to run on.
-pub fn init_runtime(cfg: &crate::config::Config) -> Result<Device> {
-    if cfg.num_threads > 0 {
-        tch::set_num_threads(cfg.num_threads as i32);
+/// The config keys that set up libtorch for a command.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Runtime {
+    /// `auto`, `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+    /// libtorch intra-op threads; 0 keeps libtorch's default.
+    pub num_threads: i64,
+    pub allocator_cache: bool,
+    pub seed: i64,
+}
+
+/// Applies threads, allocator and seed to libtorch and returns the device to run on.
+pub fn init_runtime(rt: &Runtime) -> Result<Device> {
+    if rt.num_threads > 0 {
+        tch::set_num_threads(rt.num_threads as i32);
     }
-    if cfg.allocator_cache {
+    if rt.allocator_cache {
         tune_allocator();
     }
-    tch::manual_seed(cfg.seed);
-    resolve(&cfg.device)
+    tch::manual_seed(rt.seed);
+    resolve(&rt.device)
 }
 
 /// Keeps freed large blocks in the heap instead of returning them to the kernel: libtorch

@@ -5,68 +5,20 @@
 //! they are self-contained and deterministic. Tracing fixes the shapes: every input is
 //! `1×N×4` with N = `num_point` of the run.
 
-use crate::compensation::{compensate, to_xy_plane};
-use crate::config::Config;
-use crate::config::{FpsStart, NeighbourBackend};
+use crate::compensation::to_xy_plane;
 use crate::fsutil::replace_atomic;
-use crate::model::{Model, Task, Trace};
-use crate::train::run::RunDir;
+use crate::neighbours::NeighbourBackend;
+use crate::predict::Deployable;
+use crate::run::RunDir;
 use crate::weights;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
-use tch::{CModule, Device, Kind, Tensor};
+use tch::{CModule, Device, Tensor};
 
-/// The deployable model: EVE on (t, t−a) and (t−a, t−2a), compensation of both frames
-/// with their own speed, then MOS. Inputs are raw frames (radial velocity as measured).
-pub struct Deployable {
-    pub eve: Model,
-    pub mos: Model,
-}
-
-impl Deployable {
-    /// Loads the run's best models with FPS from the first point, so that results repeat.
-    /// Export uses the `torch` backend on the CPU; inference any backend and device.
-    pub fn from_run(cfg: &Config, run: &RunDir, backend: NeighbourBackend, device: Device) -> Result<Deployable> {
-        let load = |task: Task| -> Result<Model> {
-            let mut m = Model::new(task, cfg, device);
-            m.shared.nb.backend = backend;
-            m.shared.nb.fps_start = FpsStart::First;
-            let best = run.best(task);
-            if !best.exists() {
-                bail!("{}: no {task} model in this run", best.display());
-            }
-            weights::load(&m.vs, &best)?;
-            // Weights become constants of the traced graph, which must not require grad.
-            m.vs.freeze();
-            Ok(m)
-        };
-        Ok(Deployable { eve: load(Task::Eve)?, mos: load(Task::Mos)? })
-    }
-
-    /// Ego speed (`B×1`) of the current frame from the network inputs (v in the XY plane).
-    pub fn eve(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
-        self.eve.forward(x1, x2, false, &mut Trace::off())
-    }
-
-    /// Logits (`B×N×2`) from compensated frames.
-    pub fn mos(&self, c1: &Tensor, c2: &Tensor) -> Tensor {
-        self.mos.forward(c1, c2, false, &mut Trace::off())
-    }
-
-    /// (P_t, P_{t−a}, P_{t−2a}) raw → (ego speed of t `B×1`, logits of t `B×N×2`).
-    pub fn forward(&self, p0: &Tensor, p1: &Tensor, p2: &Tensor) -> (Tensor, Tensor) {
-        let (x0, x1, x2) = (to_xy_plane(p0), to_xy_plane(p1), to_xy_plane(p2));
-        let s0 = self.eve(&x0, &x1);
-        let s1 = self.eve(&x1, &x2);
-        let logits = self.mos(&compensate(&x0, &s0), &compensate(&x1, &s1));
-        (s0, logits)
-    }
-}
-
+/// A frame of `n` uniformly random points to trace with.
 fn example(n: i64, seed: i64) -> Tensor {
     tch::manual_seed(seed);
-    let u = Tensor::rand([1, n, 4], (Kind::Float, Device::Cpu));
-    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0]) + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
+    crate::data::synth::uniform_frames(1, n)
 }
 
 fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tensor]) -> Vec<Tensor>) -> Result<()> {
@@ -78,9 +30,7 @@ fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tens
 /// Writes `eve.pt`, `mos.pt` and `moseve.pt` into `out` (default: `<run>/export`).
 /// Existing files are replaced only with `force`.
 pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
-    let run = RunDir { root: run_dir.to_path_buf() };
-    let cfg = Config::load(Some(&run.config_path()), &[])
-        .with_context(|| format!("{}: not a run folder", run_dir.display()))?;
+    let (run, cfg) = RunDir::open(run_dir, &[])?;
     let out = out.map_or_else(|| run.root.join("export"), Path::to_path_buf);
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let d = Deployable::from_run(&cfg, &run, NeighbourBackend::Torch, Device::Cpu)?;

@@ -28,3 +28,119 @@ pub fn replace_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> R
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     replace_atomic(path, |tmp| std::fs::write(tmp, bytes).with_context(|| format!("cannot write {}", tmp.display())))
 }
+
+/// Assembles a folder through `fill` in a temporary sibling, then renames it to `dst`, so
+/// a crash never leaves a half-written folder. An existing `dst` is refused, or swapped
+/// out and removed when `replace`. A failed `fill` removes the temporary.
+pub fn write_dir_atomic(dst: &Path, replace: bool, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    if dst.exists() && !replace {
+        anyhow::bail!("{} already exists; choose a new folder (nothing was written)", dst.display());
+    }
+    let tmp = temp_path(dst);
+    let _ = std::fs::remove_dir_all(&tmp);
+    let result = std::fs::create_dir_all(&tmp)
+        .with_context(|| format!("cannot create {}", tmp.display()))
+        .and_then(|()| fill(&tmp))
+        .and_then(|()| swap_in(&tmp, dst));
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+/// Renames `tmp` to `dst`, moving an existing `dst` aside first and removing it after.
+fn swap_in(tmp: &Path, dst: &Path) -> Result<()> {
+    let old = dst.exists().then(|| {
+        let mut name = dst.file_name().unwrap_or_default().to_os_string();
+        name.push(format!(".old{}", std::process::id()));
+        dst.with_file_name(name)
+    });
+    if let Some(old) = &old {
+        std::fs::rename(dst, old).with_context(|| format!("cannot move {} aside", dst.display()))?;
+    }
+    std::fs::rename(tmp, dst).with_context(|| format!("cannot move {} to {}", tmp.display(), dst.display()))?;
+    if let Some(old) = &old {
+        std::fs::remove_dir_all(old).with_context(|| format!("cannot remove {}", old.display()))?;
+    }
+    Ok(())
+}
+
+/// `path` made absolute with every symbolic link resolved, also where its last parts do
+/// not exist yet: the deepest existing ancestor is resolved and the rest appended.
+pub fn resolved(path: &Path) -> Result<PathBuf> {
+    let abs = std::path::absolute(path).with_context(|| format!("cannot resolve {}", path.display()))?;
+    let mut existing = abs.as_path();
+    let mut rest = Vec::new();
+    while !existing.exists() {
+        match (existing.parent(), existing.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name.to_os_string());
+                existing = parent;
+            }
+            _ => break,
+        }
+    }
+    let mut out = existing.canonicalize().with_context(|| format!("cannot resolve {}", existing.display()))?;
+    out.extend(rest.iter().rev());
+    Ok(out)
+}
+
+/// Refuses an output folder inside the source, after following symbolic links on both.
+pub fn ensure_outside(out: &Path, src: &Path, command: &str) -> Result<()> {
+    if resolved(out)?.starts_with(resolved(src)?) {
+        anyhow::bail!(
+            "{} is inside the source {} (after following links): {command} never writes into the source",
+            out.display(),
+            src.display()
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("radarmoseve-fsutil-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_failed_folder_write_leaves_neither_the_folder_nor_its_temporary() {
+        let dir = scratch("failed");
+        let dst = dir.join("out");
+        let r = write_dir_atomic(&dst, false, |tmp| {
+            std::fs::write(tmp.join("half"), "x")?;
+            anyhow::bail!("disk full")
+        });
+        assert!(r.is_err());
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "nothing is left in {}", dir.display());
+    }
+
+    #[test]
+    fn a_folder_is_replaced_only_when_asked() {
+        let dir = scratch("replace");
+        let dst = dir.join("out");
+        write_dir_atomic(&dst, false, |tmp| Ok(std::fs::write(tmp.join("a"), "1")?)).unwrap();
+        let again = write_dir_atomic(&dst, false, |tmp| Ok(std::fs::write(tmp.join("b"), "2")?));
+        assert!(format!("{:#}", again.unwrap_err()).contains("already exists"));
+        assert!(dst.join("a").exists() && !dst.join("b").exists());
+        write_dir_atomic(&dst, true, |tmp| Ok(std::fs::write(tmp.join("b"), "2")?)).unwrap();
+        assert!(!dst.join("a").exists() && dst.join("b").exists());
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "no temporary or old copy is left");
+    }
+
+    #[test]
+    fn resolving_follows_links_through_parts_that_do_not_exist_yet() {
+        let dir = scratch("links");
+        std::fs::create_dir_all(dir.join("data/inner")).unwrap();
+        std::os::unix::fs::symlink(dir.join("data/inner"), dir.join("link")).unwrap();
+        let out = resolved(&dir.join("link/new/sub")).unwrap();
+        assert_eq!(out, dir.canonicalize().unwrap().join("data/inner/new/sub"));
+        assert!(ensure_outside(&dir.join("link/new"), &dir.join("data"), "convert").is_err());
+        assert!(ensure_outside(&dir.join("elsewhere"), &dir.join("data"), "convert").is_ok());
+    }
+}

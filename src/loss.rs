@@ -1,4 +1,4 @@
-//! Training losses of the reference (spec section 6).
+//! Training losses of the authors' code (docs/reference.md, Losses).
 
 use crate::compensation::forward_projection;
 use tch::{Kind, Reduction, Tensor};

@@ -1,4 +1,4 @@
-//! The paper's metrics (spec section 8): EVE speed errors and MOS IoU, F1 and accuracy.
+//! The paper's metrics (Tables 1–2; docs/reference.md, Metrics): EVE speed errors and MOS IoU, F1 and accuracy.
 
 use serde::Serialize;
 

@@ -1,6 +1,7 @@
 //! Config files, overrides and the errors a user sees for bad ones.
 
-use radarmoseve::config::{Config, FpsStart, NeighbourBackend};
+use radarmoseve::config::Config;
+use radarmoseve::neighbours::{FpsStart, NeighbourBackend};
 use std::path::{Path, PathBuf};
 
 fn configs() -> PathBuf {

@@ -217,7 +217,7 @@ fn convert_writes_a_new_layout_and_never_into_the_source() {
     let opts = vod::VodOptions::default();
     let inside = real.join("vod_example/converted");
     let e = err_text(radarmoseve::data::convert::convert(
-        radarmoseve::cli::SourceFormat::Vod,
+        radarmoseve::data::source::SourceFormat::Vod,
         &real.join("vod_example"),
         &inside,
         Split::Test,
@@ -225,9 +225,9 @@ fn convert_writes_a_new_layout_and_never_into_the_source() {
     ));
     assert!(e.contains("never writes into the source") && !inside.exists(), "{e}");
     for (fmt, src, n) in [
-        (radarmoseve::cli::SourceFormat::Vod, "vod_example", 3),
-        (radarmoseve::cli::SourceFormat::Tj4d, "tj4d_sample", 41),
-        (radarmoseve::cli::SourceFormat::Nuscenes, "nuscenes_radar", 2),
+        (radarmoseve::data::source::SourceFormat::Vod, "vod_example", 3),
+        (radarmoseve::data::source::SourceFormat::Tj4d, "tj4d_sample", 41),
+        (radarmoseve::data::source::SourceFormat::Nuscenes, "nuscenes_radar", 2),
     ] {
         let dst = out.join(src);
         assert_eq!(radarmoseve::data::convert::convert(fmt, &real.join(src), &dst, Split::Test, &opts).unwrap(), n);

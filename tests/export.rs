@@ -4,9 +4,11 @@
 mod common;
 
 use radarmoseve::config::Config;
-use radarmoseve::export::{export, Deployable};
-use radarmoseve::model::{Model, Task};
-use radarmoseve::train::run::RunDir;
+use radarmoseve::export::export;
+use radarmoseve::model::Model;
+use radarmoseve::predict::Deployable;
+use radarmoseve::run::RunDir;
+use radarmoseve::task::Task;
 use radarmoseve::weights;
 use std::path::Path;
 use tch::{CModule, Device, IValue, Kind, Tensor};
@@ -18,7 +20,7 @@ fn make_run(dir: &Path) -> Config {
     run.bind_config(&cfg, false).unwrap();
     for (task, seed) in [(Task::Eve, 1), (Task::Mos, 2)] {
         tch::manual_seed(seed);
-        let m = Model::new(task, &cfg, Device::Cpu);
+        let m = Model::new(task, &cfg.net(), Device::Cpu);
         weights::save(&m.vs, &run.best(task)).unwrap();
     }
     cfg
@@ -44,7 +46,7 @@ fn exported_models_agree_with_rust_in_python_and_tch() {
     // Inputs the export never saw (it traced with seeds 100–102).
     let p: Vec<Tensor> = (0..3).map(|i| frame(cfg.num_point, 7 + i)).collect();
     let run = RunDir { root: dir.join("run") };
-    let d = Deployable::from_run(&cfg, &run, radarmoseve::config::NeighbourBackend::Torch, Device::Cpu).unwrap();
+    let d = Deployable::from_run(&cfg, &run, radarmoseve::neighbours::NeighbourBackend::Torch, Device::Cpu).unwrap();
     let (speed, logits) = tch::no_grad(|| d.forward(&p[0], &p[1], &p[2]));
     let xy: Vec<Tensor> = p.iter().map(radarmoseve::compensation::to_xy_plane).collect();
     let eve = tch::no_grad(|| d.eve(&xy[0], &xy[1]));
@@ -105,7 +107,8 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     assert!(out.status.success());
     let dst = dir.join("pred");
     let s =
-        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::cli::SourceFormat::Moseve, &dst, 2).unwrap();
+        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &dst, 2)
+            .unwrap();
     // Frames 0–19 lack t − 10 or t − 20.
     assert_eq!((s.frames, s.predicted, s.without_history), (60, 40, 20));
     let summary = std::fs::read_to_string(dst.join("summary.csv")).unwrap();
@@ -131,17 +134,25 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         }
     }
     assert!(
-        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::cli::SourceFormat::Moseve, &dst, 2).is_err(),
+        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &dst, 2)
+            .is_err(),
         "never overwrites"
     );
     assert!(
-        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::cli::SourceFormat::Moseve, &data.join("x"), 2)
-            .is_err(),
+        radarmoseve::infer::infer(
+            &dir.join("run"),
+            &data,
+            radarmoseve::data::source::SourceFormat::Moseve,
+            &data.join("x"),
+            2
+        )
+        .is_err(),
         "never writes into the source"
     );
     // Each frame's speed depends on the frame and the seed alone: a second run agrees.
     let again = dir.join("pred2");
-    radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::cli::SourceFormat::Moseve, &again, 2).unwrap();
+    radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &again, 2)
+        .unwrap();
     assert_eq!(std::fs::read_to_string(again.join("summary.csv")).unwrap(), summary);
 }
 

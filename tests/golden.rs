@@ -4,9 +4,11 @@
 mod common;
 
 use common::{read, rel_err, shared_dir};
-use radarmoseve::config::{Config, FpsStart, NeighbourBackend};
+use radarmoseve::config::Config;
 use radarmoseve::loss::{eve_loss, mos_loss};
-use radarmoseve::model::{Model, Task, Trace};
+use radarmoseve::model::{Model, Trace};
+use radarmoseve::neighbours::{FpsStart, NeighbourBackend};
+use radarmoseve::task::Task;
 use radarmoseve::weights;
 use tch::Device;
 
@@ -23,7 +25,7 @@ fn golden_config(backend: NeighbourBackend, dropout: f64) -> Config {
 }
 
 fn golden_model(dir: &std::path::Path, task: Task, backend: NeighbourBackend, dropout: f64) -> Model {
-    let model = Model::new(task, &golden_config(backend, dropout), Device::Cpu);
+    let model = Model::new(task, &golden_config(backend, dropout).net(), Device::Cpu);
     weights::load(&model.vs, &dir.join(format!("small.{task}.weights.safetensors"))).unwrap();
     model
 }

@@ -1,8 +1,8 @@
 //! The three neighbour backends agree with each other and with brute-force definitions,
 //! on random clouds, on clouds full of exact duplicates and on the edge cases.
 
-use radarmoseve::config::{FpsStart, NeighbourBackend};
 use radarmoseve::neighbours::NeighbourSearch;
+use radarmoseve::neighbours::{FpsStart, NeighbourBackend};
 use radarmoseve::rng::Rng;
 use tch::{Kind, Tensor};
 

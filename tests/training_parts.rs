@@ -162,3 +162,40 @@ fn icp_recovers_a_forward_displacement() {
     assert!((fit.forward_speed(1.0) - 3.0).abs() < 0.05);
     assert!(fit.residuals.iter().all(|r| *r < 0.1));
 }
+
+/// A stage stops on its stop signal after the current batch, with nothing saved as a
+/// finished epoch, and a stage run without the signal then starts over cleanly.
+#[test]
+fn a_stop_signal_ends_a_stage_after_one_batch_without_a_process_signal() {
+    use radarmoseve::config::Config;
+    use radarmoseve::run::Session;
+    use radarmoseve::task::Task;
+    use radarmoseve::train::{train_stage, StageOptions, StopSignal, Stopped};
+
+    let dir = std::env::temp_dir().join(format!("radarmoseve-test-stop-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let params = radarmoseve::data::synth::SynthParams::new(radarmoseve::data::synth::Preset::Road, 120, 5);
+    let (frames, splits, meta) = radarmoseve::data::synth::generate(&params);
+    radarmoseve::data::moseve::write(&dir.join("data"), &frames, &splits, &meta).unwrap();
+    let cfg = Config::load(
+        Some(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"))),
+        &[
+            format!("data_path={}", dir.join("data").display()),
+            format!("train.out_dir={}", dir.join("runs").display()),
+            "epoch=1".into(),
+        ],
+    )
+    .unwrap();
+    let s = Session::open(cfg, false).unwrap();
+    let stop = StopSignal::default();
+    stop.stop();
+    let err = train_stage(&s, Task::Eve, StageOptions::default(), &stop).unwrap_err();
+    match err.downcast_ref::<Stopped>() {
+        Some(Stopped::Interrupted { task: Task::Eve, epochs_done: 0 }) => {}
+        other => panic!("expected a stop with 0 epochs saved, got {other:?} ({err:#})"),
+    }
+    assert!(!s.run.last(Task::Eve).exists(), "an unfinished epoch is never saved as `last`");
+    let state = train_stage(&s, Task::Eve, StageOptions::default(), &StopSignal::default()).unwrap();
+    assert!(state.finished && state.epochs_done == 1);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -5,7 +5,8 @@
 mod common;
 
 use radarmoseve::config::Config;
-use radarmoseve::model::{BatchNorm, BnMomentum, Mode, Model, Task, Trace};
+use radarmoseve::model::{BatchNorm, BnMomentum, Mode, Model, Trace};
+use radarmoseve::task::Task;
 use radarmoseve::weights;
 use std::path::Path;
 use std::process::Command;
@@ -50,8 +51,8 @@ fn key_lines(vs: &VarStore) -> Vec<String> {
 #[test]
 fn default_models_have_the_reference_parameter_counts() {
     let cfg = Config::default();
-    assert_eq!(Model::new(Task::Eve, &cfg, Device::Cpu).num_parameters(), 6_751_841);
-    assert_eq!(Model::new(Task::Mos, &cfg, Device::Cpu).num_parameters(), 12_342_146);
+    assert_eq!(Model::new(Task::Eve, &cfg.net(), Device::Cpu).num_parameters(), 6_751_841);
+    assert_eq!(Model::new(Task::Mos, &cfg.net(), Device::Cpu).num_parameters(), 12_342_146);
 }
 
 #[test]
@@ -67,7 +68,7 @@ fn state_dict_names_shapes_and_dtypes_match_the_spec() {
             .map(|l| l.replace(", ", ",").replace(',', ", "))
             .collect();
         want.sort();
-        let model = Model::new(task, &Config::default(), Device::Cpu);
+        let model = Model::new(task, &Config::default().net(), Device::Cpu);
         let got: Vec<String> = key_lines(&model.vs).iter().map(|l| l.replace(", ", ",").replace(',', ", ")).collect();
         assert_eq!(got, want, "{task}: state_dict differs from the spec");
     }
@@ -79,7 +80,7 @@ fn saved_weights_load_in_python_with_reference_dtypes_and_back_here() {
         return;
     }
     let dir = common::tmpdir("save");
-    let model = Model::new(Task::Mos, &small_config(), Device::Cpu);
+    let model = Model::new(Task::Mos, &small_config().net(), Device::Cpu);
     let path = dir.join("mos.safetensors");
     weights::save(&model.vs, &path).unwrap();
     let listing = python(
@@ -92,7 +93,7 @@ fn saved_weights_load_in_python_with_reference_dtypes_and_back_here() {
     assert!(listing.contains("encoder.transition_downs.0.sa.mlp_bns.0.num_batches_tracked int64 []"));
     // And back: a fresh model (another init) loads the file exactly.
     tch::manual_seed(99);
-    let other = Model::new(Task::Mos, &small_config(), Device::Cpu);
+    let other = Model::new(Task::Mos, &small_config().net(), Device::Cpu);
     weights::load(&other.vs, &path).unwrap();
     for (k, v) in model.vs.variables() {
         assert!(v.equal(&other.vs.variables()[&k]), "{k} differs after the round trip");
@@ -114,7 +115,7 @@ fn import_converts_reference_checkpoints() {
         return;
     }
     let dir = common::tmpdir("import");
-    let source = Model::new(Task::Eve, &small_config(), Device::Cpu);
+    let source = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
     let st = dir.join("source.safetensors");
     weights::save(&source.vs, &st).unwrap();
     let (full, bare) = (dir.join("ckpt.pth"), dir.join("bare.pth"));
@@ -122,14 +123,14 @@ fn import_converts_reference_checkpoints() {
 
     for (pth, epoch) in [(&full, Some(7)), (&bare, None)] {
         let to = dir.join(format!("{}.safetensors", pth.file_stem().unwrap().to_string_lossy()));
-        let target = Model::new(Task::Eve, &small_config(), Device::Cpu);
+        let target = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
         let imported = weights::import_pth(pth, &to, &target.vs).unwrap();
         assert_eq!(imported.epoch, epoch);
         for (k, v) in source.vs.variables() {
             assert!(v.equal(&target.vs.variables()[&k]), "{k} differs after import");
         }
         // The file on disk is the checkpoint too, and it is never overwritten.
-        let again = Model::new(Task::Eve, &small_config(), Device::Cpu);
+        let again = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
         weights::load(&again.vs, &to).unwrap();
         assert!(weights::import_pth(pth, &to, &again.vs).unwrap_err().to_string().contains("not overwriting"));
     }
@@ -157,10 +158,10 @@ fn import_converts_reference_checkpoints() {
 #[test]
 fn loading_is_all_or_nothing_and_lists_the_mismatches() {
     let dir = common::tmpdir("mismatch");
-    let eve = Model::new(Task::Eve, &small_config(), Device::Cpu);
+    let eve = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
     let path = dir.join("eve.safetensors");
     weights::save(&eve.vs, &path).unwrap();
-    let mos = Model::new(Task::Mos, &small_config(), Device::Cpu);
+    let mos = Model::new(Task::Mos, &small_config().net(), Device::Cpu);
     let before = mos.vs.variables()["encoder.fc1.0.weight"].copy();
     let e = format!("{:#}", weights::load(&mos.vs, &path).unwrap_err());
     assert!(e.contains("missing key encoder.") && e.contains("unexpected key backbone."), "{e}");
@@ -168,7 +169,7 @@ fn loading_is_all_or_nothing_and_lists_the_mismatches() {
     assert!(before.equal(&mos.vs.variables()["encoder.fc1.0.weight"]), "nothing was loaded");
     let wider = Model::new(
         Task::Eve,
-        &Config::load(None, &["num_point=128".into(), "model.transformer_dim=32".into()]).unwrap(),
+        &Config::load(None, &["num_point=128".into(), "model.transformer_dim=32".into()]).unwrap().net(),
         Device::Cpu,
     );
     let e = format!("{:#}", weights::load(&wider.vs, &path).unwrap_err());
@@ -181,7 +182,7 @@ fn loading_is_all_or_nothing_and_lists_the_mismatches() {
 #[test]
 fn default_init_follows_pytorch() {
     tch::manual_seed(1);
-    let model = Model::new(Task::Eve, &Config::default(), Device::Cpu);
+    let model = Model::new(Task::Eve, &Config::default().net(), Device::Cpu);
     let vars = model.vs.variables();
     // nn.Linear(512, 512): U(-1/sqrt(512), 1/sqrt(512)) for weight and bias.
     for (key, fan_in) in [
@@ -232,7 +233,7 @@ fn batchnorm_momentum_is_changeable_and_counts_batches() {
 
 #[test]
 fn train_forward_updates_each_bn_twice() {
-    let model = Model::new(Task::Eve, &small_config(), Device::Cpu);
+    let model = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
     let x = Tensor::randn([2, 128, 4], (Kind::Float, Device::Cpu)) * 5.0;
     let _ = model.forward(&x, &x.flip([1]), true, &mut Trace::off());
     let n = model.vs.variables()["backbone.transition_downs.1.sa.mlp_bns.1.num_batches_tracked"].int64_value(&[]);

@@ -7,6 +7,7 @@ pub mod moseve;
 pub mod nuscenes;
 pub mod pairs;
 pub mod sampling;
+pub mod source;
 pub mod stats;
 pub mod synth;
 pub mod tj4d;

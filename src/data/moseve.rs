@@ -139,18 +139,7 @@ fn read_speed(root: &Path, number: u32) -> Result<f32> {
 /// and renamed into place, so a crash leaves no half-written dataset, and an existing
 /// `dst` is never touched.
 pub fn write(dst: &Path, frames: &[Frame], splits: &BTreeMap<Split, Vec<u32>>, meta: &LayoutMeta) -> Result<()> {
-    if dst.exists() {
-        bail!("{} already exists; choose a new folder (nothing was written)", dst.display());
-    }
-    let tmp = crate::fsutil::temp_path(dst);
-    let _ = std::fs::remove_dir_all(&tmp);
-    let result = write_into(&tmp, frames, splits, meta).and_then(|()| {
-        std::fs::rename(&tmp, dst).with_context(|| format!("cannot move {} to {}", tmp.display(), dst.display()))
-    });
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    result
+    crate::fsutil::write_dir_atomic(dst, false, |tmp| write_into(tmp, frames, splits, meta))
 }
 
 fn write_into(dir: &Path, frames: &[Frame], splits: &BTreeMap<Split, Vec<u32>>, meta: &LayoutMeta) -> Result<()> {

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use tch::{Kind, Tensor};
 
-/// Training augmentation (spec section 5); `None` in evaluation.
+/// Training augmentation (docs/reference.md, Data pipeline); `None` in evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Augment {
     /// EVE: one xyz scale factor U(lo, hi) for both frames.
@@ -41,7 +41,7 @@ pub struct Sample {
 }
 
 /// Uniform resampling with replacement to `n` points, as flat `x y z v` and labels.
-fn resample(points: &[[f32; 4]], labels: Option<&Vec<u8>>, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<i64>) {
+pub(crate) fn resample(points: &[[f32; 4]], labels: Option<&Vec<u8>>, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<i64>) {
     let mut xs = Vec::with_capacity(n * 4);
     let mut seg = Vec::with_capacity(n);
     for _ in 0..n {

@@ -583,3 +583,11 @@ pub fn generate(params: &SynthParams) -> (Vec<Frame>, BTreeMap<Split, Vec<u32>>,
     let meta = LayoutMeta { source: "synth".into(), labels: LabelKind::Truth, speed: true, extra };
     (frames, split_blocks(params), meta)
 }
+
+/// Uniformly random radar-like points `B×N×4` from the torch generator: x ±20 m,
+/// y 1–50 m, z ±2 m, v −10–4 m/s. For timing and tracing, where no scene is needed.
+pub fn uniform_frames(b: i64, n: i64) -> tch::Tensor {
+    use tch::{Device, Kind, Tensor};
+    let u = Tensor::rand([b, n, 4], (Kind::Float, Device::Cpu));
+    u * Tensor::from_slice(&[40f32, 49.0, 4.0, 14.0]) + Tensor::from_slice(&[-20f32, 1.0, -2.0, -10.0])
+}

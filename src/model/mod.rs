@@ -7,32 +7,14 @@ mod trace;
 mod transition;
 
 pub use layers::{BatchNorm, BnMomentum, Linear, Mode};
-pub use networks::{EveNet, MosNet, Shared};
+pub use networks::{level_channels, EveNet, MosNet, Shared};
 pub use trace::Trace;
 
-use crate::config::Config;
+use crate::config::{NetConfig, Precision};
 use crate::neighbours::NeighbourSearch;
-use serde::{Deserialize, Serialize};
+use crate::task::Task;
 use tch::nn::VarStore;
 use tch::{Device, Tensor};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum Task {
-    /// Ego-velocity estimation.
-    Eve,
-    /// Moving object segmentation.
-    Mos,
-}
-
-impl std::fmt::Display for Task {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Task::Eve => "eve",
-            Task::Mos => "mos",
-        })
-    }
-}
 
 #[derive(Debug)]
 enum Net {
@@ -48,7 +30,7 @@ pub struct Model {
     pub shared: Shared,
     net: Net,
     dropout: f64,
-    pub precision: crate::config::Precision,
+    pub precision: Precision,
 }
 
 /// The first BatchNorm momentum of the schedule (PyTorch's default).
@@ -56,17 +38,18 @@ pub const BN_MOMENTUM_START: f64 = 0.1;
 
 impl Model {
     /// Builds the network with PyTorch's default initialisation from the current torch seed.
-    pub fn new(task: Task, cfg: &Config, device: Device) -> Model {
+    pub fn new(task: Task, net: &NetConfig, device: Device) -> Model {
         let vs = VarStore::new(device);
         let shared = Shared {
-            nb: NeighbourSearch::new(cfg.model.neighbours, cfg.model.fps_start),
+            nb: NeighbourSearch::new(net.model.neighbours, net.model.fps_start),
             bn_momentum: BnMomentum::new(BN_MOMENTUM_START),
         };
-        let net = match task {
-            Task::Eve => Net::Eve(Box::new(EveNet::new(&vs.root(), cfg, &shared.bn_momentum))),
-            Task::Mos => Net::Mos(Box::new(MosNet::new(&vs.root(), cfg, &shared.bn_momentum))),
+        let bn = &shared.bn_momentum;
+        let layers = match task {
+            Task::Eve => Net::Eve(Box::new(EveNet::new(&vs.root(), net, bn))),
+            Task::Mos => Net::Mos(Box::new(MosNet::new(&vs.root(), net, bn))),
         };
-        Model { vs, task, shared, net, dropout: cfg.model.dropout, precision: cfg.precision }
+        Model { vs, task, shared, net: layers, dropout: net.model.dropout, precision: net.precision }
     }
 
     /// EVE: ego speed `B×1`; MOS: logits `B×N×2`. `x1` is the current frame, `x2` the

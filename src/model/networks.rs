@@ -4,7 +4,7 @@ use super::attention::{Neighbourhood, PointAttention};
 use super::layers::{BnMomentum, Mlp, Mode};
 use super::trace::Trace;
 use super::transition::{TransitionDown, TransitionUp};
-use crate::config::Config;
+use crate::config::NetConfig;
 use crate::neighbours::NeighbourSearch;
 use tch::nn::Path;
 use tch::{Kind, Tensor};
@@ -17,7 +17,7 @@ pub struct Shared {
 }
 
 /// Channels of encoder level `i` (0 = full resolution).
-fn level_channels(i: i64) -> i64 {
+pub fn level_channels(i: i64) -> i64 {
     32 << i
 }
 
@@ -39,7 +39,7 @@ pub struct Encoder {
 }
 
 impl Encoder {
-    fn new(p: &Path, cfg: &Config, deep_cross_position: bool, bn: &BnMomentum) -> Self {
+    fn new(p: &Path, cfg: &NetConfig, deep_cross_position: bool, bn: &BnMomentum) -> Self {
         let m = &cfg.model;
         let (d, k) = (m.transformer_dim, m.nneighbor);
         let ball = Neighbourhood::Ball(m.ball_radius);
@@ -99,7 +99,7 @@ pub struct EveNet {
 }
 
 impl EveNet {
-    pub fn new(p: &Path, cfg: &Config, bn: &BnMomentum) -> Self {
+    pub fn new(p: &Path, cfg: &NetConfig, bn: &BnMomentum) -> Self {
         let top = level_channels(cfg.model.nblocks);
         EveNet {
             backbone: Encoder::new(&(p / "backbone"), cfg, false, bn),
@@ -127,7 +127,7 @@ pub struct MosNet {
 }
 
 impl MosNet {
-    pub fn new(p: &Path, cfg: &Config, bn: &BnMomentum) -> Self {
+    pub fn new(p: &Path, cfg: &NetConfig, bn: &BnMomentum) -> Self {
         let m = &cfg.model;
         let (d, k, nblocks) = (m.transformer_dim, m.nneighbor, m.nblocks);
         let top = level_channels(nblocks);

@@ -1,8 +1,8 @@
 //! The CPU backends: work split over threads by batch element and query block, each block
 //! run by the pure-Rust kernels below or by the C++ kernels of `ffi/`.
 
+use super::NeighbourBackend;
 use super::{native, Columns};
-use crate::config::NeighbourBackend;
 
 /// Queries per work item: enough to amortise a thread hand-off.
 const QUERY_BLOCK: usize = 64;

@@ -2,7 +2,7 @@
 //!
 //! Three backends share one interface and return identical int64 indices: `torch`
 //! (libtorch ops, any device, traceable), `rust` (threaded CPU) and `native` (C++ kernels
-//! from `ffi/`). All follow the tie rule of the reference spec: candidates in ascending
+//! from `ffi/`). All follow the tie rule of the authors' code: candidates in ascending
 //! squared distance, exact ties broken by the lower index (a stable sort), with squared
 //! distances summed as dx*dx + dy*dy + dz*dz in float32.
 
@@ -10,10 +10,32 @@ mod cpu;
 mod native;
 mod torch_ops;
 
-use crate::config::{FpsStart, NeighbourBackend};
+use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 pub use native::AVAILABLE as NATIVE_AVAILABLE;
+
+/// Where farthest point sampling starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FpsStart {
+    /// A uniformly random point per batch element and call, as the reference does.
+    Random,
+    /// Index 0: deterministic, used by export and the golden checks.
+    First,
+}
+
+/// Which implementation of the neighbour search the model uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NeighbourBackend {
+    /// libtorch ops: any device, traceable.
+    Torch,
+    /// Threaded Rust on the CPU.
+    Rust,
+    /// C++ kernels from `ffi/`.
+    Native,
+}
 
 /// One neighbour-search setting, shared by every layer of a model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

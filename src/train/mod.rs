@@ -1,32 +1,48 @@
-//! The staged trainer: EVE training → velocity compensation pass → MOS training, with
-//! per-epoch metrics, model selection, atomic checkpoints and exact resume.
+//! The staged trainer: EVE training → velocity pass → MOS training, with per-epoch
+//! metrics, model selection, atomic checkpoints and exact resume.
+//!
+//! One stage reads as the loop of `train_stage`: start or resume, then per epoch
+//! `train_epoch` (the batch loop), validation through the stage's `Objective`, the
+//! best-epoch choice and `save_epoch`.
 
+pub mod objective;
 pub mod optim;
 pub mod progress;
-pub mod run;
+mod velocities;
 
-use crate::config::{Config, StageSettings};
+pub use velocities::predict_velocities;
+
+use crate::config::StageSettings;
 use crate::data::loader::{batches, EpochPlan};
-use crate::data::pairs::{eve_pairs, mos_pairs, predictable_frames, Pairs};
-use crate::data::sampling::{Augment, Batch, SampleSpec};
-use crate::data::{Dataset, Split};
-use crate::loss::{eve_loss, mos_loss};
-use crate::metrics::{EveMetrics, MosAccumulator, MosMetrics};
-use crate::model::{Model, Task, Trace};
+use crate::data::pairs::Pairs;
+use crate::data::Split;
+use crate::model::{Model, Trace};
+use crate::run::{EpochRecord, Session, StageState};
+use crate::task::Task;
 use crate::weights;
 use anyhow::{bail, Context, Result};
+use objective::{objective, Objective, Values};
 use optim::{step_decay, Adam};
 use progress::Progress;
-use run::{EpochRecord, RunDir, StageState};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
-use tch::{Device, Tensor};
 
-/// Set by Ctrl-C; the trainer stops after the current batch.
-pub static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+/// Asks a running stage to stop after the current batch (Ctrl-C sets it).
+#[derive(Debug, Clone, Default)]
+pub struct StopSignal(Arc<AtomicBool>);
+
+impl StopSignal {
+    pub fn stop(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    pub fn is_set(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
 
 /// How a stage command treats existing outputs.
 #[derive(Debug, Clone, Copy, Default)]
@@ -40,7 +56,7 @@ pub struct StageOptions {
 /// Why a stage stopped early.
 #[derive(Debug)]
 pub enum Stopped {
-    /// Ctrl-C: `last` holds the last finished epoch.
+    /// The stop signal: `last` holds the last finished epoch.
     Interrupted { task: Task, epochs_done: i64 },
 }
 
@@ -58,185 +74,12 @@ impl std::error::Error for Stopped {}
 
 /// The torch seed of one stage's epoch: dropout masks and random FPS starts replay exactly
 /// on resume.
-fn epoch_seed(cfg: &Config, task: Task, epoch: i64) -> i64 {
+fn epoch_seed(seed: i64, task: Task, epoch: i64) -> i64 {
     let tag = match task {
         Task::Eve => 1,
         Task::Mos => 2,
     };
-    crate::rng::Rng::derive(cfg.seed as u64, &[tag, epoch as u64]).next_u64() as i64 & i64::MAX
-}
-
-/// Everything a stage needs, shared by the stage commands.
-pub struct Session {
-    pub cfg: Config,
-    pub run: RunDir,
-    pub data: Arc<Dataset>,
-    pub device: Device,
-}
-
-impl Session {
-    /// Opens the run of `cfg` (`<train.out_dir>/<experiment>`), recording its config.
-    pub fn open(cfg: Config, force: bool) -> Result<Session> {
-        let run = RunDir::for_config(&cfg);
-        run.bind_config(&cfg, force)?;
-        Session::with_run(cfg, run)
-    }
-
-    /// A session on an existing run folder, with the config it holds (plus overrides).
-    pub fn existing(dir: &Path, overrides: &[String]) -> Result<Session> {
-        let run = RunDir { root: dir.to_path_buf() };
-        let cfg = Config::load(Some(&run.config_path()), overrides)
-            .with_context(|| format!("{}: not a run folder", dir.display()))?;
-        Session::with_run(cfg, run)
-    }
-
-    fn with_run(cfg: Config, run: RunDir) -> Result<Session> {
-        let device = crate::device::init_runtime(&cfg)?;
-        let data = Arc::new(crate::data::moseve::read(Path::new(&cfg.data_path)).with_context(|| {
-            format!(
-                "data_path = {}: cannot read the dataset (make one with `radarmoseve synth --out DIR`)",
-                cfg.data_path
-            )
-        })?);
-        Ok(Session { cfg, run, data, device })
-    }
-
-    fn pairs(&self, task: Task, split: Split, speeds: Option<&BTreeMap<u32, f32>>) -> Pairs {
-        let d = &self.cfg.data;
-        match (task, speeds) {
-            (Task::Mos, Some(s)) => {
-                mos_pairs(&self.data, split, d.frame_interval, d.min_static_points, &|f| s.contains_key(&f))
-            }
-            _ => eve_pairs(&self.data, split, d.frame_interval, d.min_static_points, true),
-        }
-    }
-
-    fn spec(&self, task: Task, train: bool, speeds: Option<&Arc<BTreeMap<u32, f32>>>) -> SampleSpec {
-        let d = &self.cfg.data;
-        let augment = train.then(|| match task {
-            Task::Eve => Augment { scale: Some((d.scale_range[0], d.scale_range[1])), shift: None, speed_noise: 0.0 },
-            Task::Mos => Augment { scale: None, shift: Some(d.shift), speed_noise: d.speed_noise },
-        });
-        SampleSpec { num_point: self.cfg.num_point as usize, augment, compensation: speeds.cloned() }
-    }
-
-    /// Evaluation samples of `task` (uncompensated for EVE, compensated with `speeds` for
-    /// MOS): the same points every time.
-    pub fn eval_batches(
-        &self,
-        task: Task,
-        pairs: Vec<(u32, u32)>,
-        speeds: Option<&Arc<BTreeMap<u32, f32>>>,
-    ) -> crate::data::loader::Batches {
-        let plan = EpochPlan::evaluation(pairs, self.cfg.stage(task).batch_size as usize, self.cfg.seed as u64);
-        batches(self.data.clone(), self.spec(task, false, speeds), plan)
-    }
-
-    /// Loads the velocity predictions of the compensation pass.
-    pub fn predicted_speeds(&self) -> Result<Arc<BTreeMap<u32, f32>>> {
-        let dir = self.run.velocity_pred();
-        if !dir.is_dir() {
-            bail!("{}: no velocity predictions; run `radarmoseve compensate` (or `pipeline`) first", dir.display());
-        }
-        let mut out = BTreeMap::new();
-        for p in crate::data::list_files(&dir, "txt")? {
-            let n: u32 = p
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .and_then(|s| s.parse().ok())
-                .with_context(|| format!("{}: not a frame file", p.display()))?;
-            let text = std::fs::read_to_string(&p)?;
-            let v: f32 = text.trim().parse().with_context(|| format!("{}: not a speed", p.display()))?;
-            out.insert(n, v);
-        }
-        Ok(Arc::new(out))
-    }
-
-    /// Builds the stage's network, moved to the session's device.
-    pub fn model(&self, task: Task) -> Model {
-        tch::manual_seed(self.cfg.seed);
-        Model::new(task, &self.cfg, self.device)
-    }
-}
-
-/// Runs a model over batches in eval mode, returning (frames, output) per batch.
-fn predict(model: &Model, batches: impl Iterator<Item = Batch>, device: Device, seed: i64) -> Vec<(Batch, Tensor)> {
-    tch::manual_seed(seed);
-    tch::no_grad(|| {
-        batches
-            .map(|b| {
-                let out = model.forward(&b.x1.to_device(device), &b.x2.to_device(device), false, &mut Trace::off());
-                (b, out.to_device(Device::Cpu))
-            })
-            .collect()
-    })
-}
-
-/// One EVE prediction: (current, previous frame), predicted and true speed.
-pub type SpeedRow = ((u32, u32), f32, f32);
-
-/// EVE metrics of `model` over the given pairs.
-pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> (EveMetrics, Vec<SpeedRow>) {
-    let mut rows = Vec::new();
-    for (b, out) in predict(model, s.eval_batches(Task::Eve, pairs, None), s.device, s.cfg.seed) {
-        let pred = Vec::<f32>::try_from(out.flatten(0, -1)).unwrap();
-        let truth = Vec::<f32>::try_from(b.speed.flatten(0, -1)).unwrap();
-        for ((f, p), t) in b.frames.iter().zip(pred).zip(truth) {
-            rows.push((*f, p, t));
-        }
-    }
-    let (p, t): (Vec<f32>, Vec<f32>) = rows.iter().map(|r| (r.1, r.2)).unzip();
-    (EveMetrics::compute(&p, &t), rows)
-}
-
-/// MOS metrics of `model` over the given pairs, compensated with `speeds`.
-pub fn evaluate_mos(
-    s: &Session,
-    model: &Model,
-    pairs: Vec<(u32, u32)>,
-    speeds: &Arc<BTreeMap<u32, f32>>,
-) -> MosMetrics {
-    let mut acc = MosAccumulator::default();
-    for (b, logits) in predict(model, s.eval_batches(Task::Mos, pairs, Some(speeds)), s.device, s.cfg.seed) {
-        let pred = logits.argmax(-1, false);
-        for i in 0..b.frames.len() as i64 {
-            let p = Vec::<i64>::try_from(pred.get(i)).unwrap();
-            let t = Vec::<i64>::try_from(b.seg1.get(i)).unwrap();
-            acc.add_frame(&p, &t);
-        }
-    }
-    acc.finish()
-}
-
-/// The value model selection looks at, and whether higher is better.
-fn selection(task: Task) -> (&'static str, bool) {
-    match task {
-        Task::Eve => ("val_mae", false),
-        Task::Mos => ("val_miou", true),
-    }
-}
-
-fn eve_values(m: &EveMetrics) -> [(&'static str, f64); 5] {
-    [
-        ("val_mae", m.mae),
-        ("val_mse", m.mse),
-        ("val_prec_0.1", m.precision_0_1),
-        ("val_prec_0.3", m.precision_0_3),
-        ("val_prec_0.5", m.precision_0_5),
-    ]
-}
-
-fn mos_values(m: &MosMetrics) -> [(&'static str, f64); 8] {
-    [
-        ("val_miou", m.iou_per_frame.mean),
-        ("val_iou_moving", m.iou_per_frame.moving),
-        ("val_iou_static", m.iou_per_frame.static_),
-        ("val_miou_confusion", m.iou_confusion.mean),
-        ("val_f1_moving", m.f1.moving),
-        ("val_f1_mean", m.f1.mean),
-        ("val_acc_moving", m.accuracy.moving),
-        ("val_acc_static", m.accuracy.static_),
-    ]
+    crate::rng::Rng::derive(seed as u64, &[tag, epoch as u64]).next_u64() as i64 & i64::MAX
 }
 
 /// TensorBoard scalars under `tb/`, flushed every epoch so that a live TensorBoard follows.
@@ -251,30 +94,39 @@ impl Board {
     }
 }
 
-/// Trains one stage. Returns the stage state; Ctrl-C returns a `Stopped` error.
-pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageState> {
+/// Where a stage begins.
+enum Start {
+    /// Finished earlier and not forced: nothing to do.
+    Done(StageState),
+    Resume(StageState),
+    Fresh,
+}
+
+/// Decides between skipping, resuming and starting over; starting over removes the
+/// stage's outputs and, for EVE, everything derived from them.
+fn resume_or_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
     let stage_dir = s.run.stage_dir(task);
-    let existing = s.run.state(task)?;
-    let mut state = match existing {
+    let start = match s.run.state(task)? {
         Some(st) if st.finished && !opts.force => {
             println!(
-                "{task}: finished earlier ({} epochs, best epoch {:?}); skipping (--force redoes it)",
-                st.epochs_done, st.best_epoch
+                "{task}: finished earlier ({} epochs, best epoch {}); skipping (--force redoes it)",
+                st.epochs_done,
+                st.best_epoch.map_or("none".to_string(), |e| (e + 1).to_string())
             );
-            return Ok(st);
+            return Ok(Start::Done(st));
         }
         Some(st) if opts.resume && !opts.force => {
             println!("{task}: resuming after epoch {}", st.epochs_done);
-            Some(st)
+            Start::Resume(st)
         }
         Some(st) if !opts.force => bail!(
             "{}: an unfinished {task} stage ({} epochs done); pass --resume to continue it or --force to start over",
             stage_dir.display(),
             st.epochs_done
         ),
-        _ => None,
+        _ => Start::Fresh,
     };
-    if state.is_none() {
+    if let Start::Fresh = start {
         clear(&stage_dir)?;
         if task == Task::Eve {
             // Velocity predictions and MOS derive from the EVE model being replaced.
@@ -282,14 +134,15 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
             clear(&s.run.stage_dir(Task::Mos))?;
         }
     }
-    std::fs::create_dir_all(&stage_dir)?;
+    std::fs::create_dir_all(&stage_dir).with_context(|| format!("cannot create {}", stage_dir.display()))?;
+    Ok(start)
+}
 
-    let speeds = match task {
-        Task::Eve => None,
-        Task::Mos => Some(s.predicted_speeds()?),
-    };
-    let train = s.pairs(task, Split::Train, speeds.as_deref());
-    let val = s.pairs(task, Split::Val, speeds.as_deref());
+/// The train and val pairs of a stage, reported with what was dropped.
+fn stage_pairs(s: &Session, obj: &dyn Objective, st: &StageSettings) -> Result<(Pairs, Pairs)> {
+    let task = obj.task();
+    let speeds = obj.speeds().map(|a| a.as_ref());
+    let (train, val) = (s.pairs(task, Split::Train, speeds), s.pairs(task, Split::Val, speeds));
     println!(
         "{task}: {} train pairs (dropped {}), {} val pairs (dropped {})",
         train.pairs.len(),
@@ -297,134 +150,60 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
         val.pairs.len(),
         val.dropped_summary()
     );
-    let st: StageSettings = s.cfg.stage(task);
     if train.pairs.len() < st.batch_size as usize {
         bail!("{task}: {} train pairs, fewer than one batch of {}", train.pairs.len(), st.batch_size);
     }
     if val.pairs.is_empty() {
         println!("{task}: warning: no val pairs; `best` will be the last epoch");
     }
+    Ok((train, val))
+}
 
+/// Trains one stage. Returns the stage state; a stop signal returns a `Stopped` error.
+pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSignal) -> Result<StageState> {
+    let start = resume_or_start(s, task, opts)?;
+    if let Start::Done(state) = start {
+        return Ok(state);
+    }
+    let obj = objective(s, task)?;
+    let st = s.cfg.stage(task);
+    let (train, val) = stage_pairs(s, obj.as_ref(), &st)?;
     let model = s.model(task);
     let mut opt = Adam::new(&model.vs, s.cfg.weight_decay);
-    let start = match &state {
-        Some(st) => {
+    let mut state = match start {
+        Start::Resume(state) => {
             weights::load(&model.vs, &s.run.last(task))?;
             opt.load(&s.run.optimizer(task))?;
-            st.epochs_done
+            state
         }
-        None => 0,
+        _ => StageState::default(),
     };
-    let mut state = state.take().unwrap_or(StageState {
-        epochs_done: 0,
-        best_epoch: None,
-        best_value: None,
-        history: Vec::new(),
-        finished: false,
-    });
-    let class_weights = Tensor::from_slice(&s.cfg.train.class_weights.map(|w| w as f32)).to_device(s.device);
     let mut board = Board(tensorboard_rs::summary_writer::SummaryWriter::new(s.run.tb()));
-    let (key, higher_better) = selection(task);
-
-    for epoch in start..st.epochs {
+    let selection = obj.selection();
+    for epoch in state.epochs_done..st.epochs {
         let t0 = Instant::now();
-        tch::manual_seed(epoch_seed(&s.cfg, task, epoch));
+        tch::manual_seed(epoch_seed(s.cfg.seed, task, epoch));
         let lr = step_decay(st.learning_rate, s.cfg.lr_decay, st.step_size, s.cfg.train.lr_floor, epoch);
-        let bn =
-            step_decay(s.cfg.train.bn_momentum, s.cfg.lr_decay, st.step_size, s.cfg.train.bn_momentum_floor, epoch);
+        let t = &s.cfg.train;
+        let bn = step_decay(t.bn_momentum, s.cfg.lr_decay, st.step_size, t.bn_momentum_floor, epoch);
         model.set_bn_momentum(bn);
-        let plan = EpochPlan {
-            pairs: train.pairs.clone(),
-            batch_size: st.batch_size as usize,
-            drop_last: true,
-            shuffle: true,
-            seed: s.cfg.seed as u64,
-            epoch: epoch as u64,
-        };
-        let loader = batches(s.data.clone(), s.spec(task, true, speeds.as_ref()), plan);
-        let mut bar = Progress::new(format!("{task} epoch {}/{}", epoch + 1, st.epochs), loader.len());
-        let mut sums: BTreeMap<&str, f64> = BTreeMap::new();
-        let mut n_batches = 0usize;
-        let mut samples = 0usize;
-        for b in loader {
-            let (x1, x2) = (b.x1.to_device(s.device), b.x2.to_device(s.device));
-            let seg = b.seg1.to_device(s.device);
-            let out = model.forward(&x1, &x2, true, &mut Trace::off());
-            let (loss, parts) = match task {
-                Task::Eve => {
-                    let l = eve_loss(&out, &b.speed.to_device(s.device), &x1, &seg);
-                    let parts =
-                        vec![("train_mse", l.mse.double_value(&[])), ("train_doppler", l.doppler.double_value(&[]))];
-                    (l.total, parts)
-                }
-                Task::Mos => (mos_loss(&out, &seg, Some(&class_weights)), vec![]),
-            };
-            let value = loss.double_value(&[]);
-            if !value.is_finite() {
-                bar.finish();
-                bail!(
-                    "{task} epoch {}: the loss is {value} at batch {} (frames {:?}); stopping. `last` keeps epoch {}",
-                    epoch + 1,
-                    n_batches + 1,
-                    b.frames,
-                    state.epochs_done
-                );
-            }
-            opt.zero_grad();
-            loss.backward();
-            opt.step(lr);
-            *sums.entry("train_loss").or_default() += value;
-            for (k, v) in parts {
-                *sums.entry(k).or_default() += v;
-            }
-            n_batches += 1;
-            samples += b.frames.len();
-            bar.tick(b.frames.len(), value);
-            if INTERRUPTED.load(Ordering::SeqCst) {
-                bar.finish();
-                return Err(Stopped::Interrupted { task, epochs_done: state.epochs_done }.into());
-            }
-        }
-        bar.finish();
+        let step = EpochStep { s, obj: obj.as_ref(), model: &model, settings: &st, epoch, lr };
+        let (mut values, samples) = step.train(&mut opt, &train, state.epochs_done, stop)?;
         let train_time = t0.elapsed().as_secs_f64();
-        let mut values: BTreeMap<String, f64> =
-            sums.iter().map(|(k, v)| (k.to_string(), v / n_batches.max(1) as f64)).collect();
-        match task {
-            Task::Eve => {
-                let (m, _) = evaluate_eve(s, &model, val.pairs.clone());
-                values.extend(eve_values(&m).map(|(k, v)| (k.to_string(), v)));
-            }
-            Task::Mos => {
-                let m = evaluate_mos(s, &model, val.pairs.clone(), speeds.as_ref().unwrap());
-                values.extend(mos_values(&m).map(|(k, v)| (k.to_string(), v)));
-            }
-        }
+        values.extend(obj.validate(s, &model, val.pairs.clone()));
         values.insert("lr".into(), lr);
         values.insert("bn_momentum".into(), bn);
         values.insert("epoch_time_s".into(), t0.elapsed().as_secs_f64());
         values.insert("train_samples_per_s".into(), samples as f64 / train_time.max(1e-9));
-        let score = values.get(key).copied().filter(|v| v.is_finite() && !val.pairs.is_empty());
-        // Ties go to the later epoch, as the reference selects.
-        let better = match (score, state.best_value) {
-            (_, None) => true,
-            (Some(v), Some(b)) => {
-                if higher_better {
-                    v >= b
-                } else {
-                    v <= b
-                }
-            }
-            (None, Some(_)) => val.pairs.is_empty(),
-        };
-        weights::save(&model.vs, &s.run.last(task))?;
-        opt.save(&s.run.optimizer(task))?;
+        let score = values.get(selection.key).copied().filter(|v| v.is_finite() && !val.pairs.is_empty());
+        let better = selection.better(score, state.best_value, !val.pairs.is_empty());
+        save_epoch(s, task, &model, &opt, better)?;
         if better {
-            weights::save(&model.vs, &s.run.best(task))?;
             state.best_epoch = Some(epoch);
             state.best_value = score;
         }
         let record = EpochRecord { stage: task, epoch, values };
-        println!("{}", epoch_line(&record, st.epochs, better));
+        println!("{}", epoch_line(&record, st.epochs, &obj.summary(&record.values), better));
         state.epochs_done = epoch + 1;
         state.history.push(record.clone());
         s.run.save_state(task, &state)?;
@@ -432,31 +211,88 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions) -> Result<StageS
     }
     state.finished = true;
     s.run.save_state(task, &state)?;
-    // What training bought: the selection metric after the first epoch and at the best.
-    let first = state.history.first().and_then(|r| r.values.get(key)).copied().unwrap_or(f64::NAN);
-    println!(
-        "{task}: done; {key} {first:.4} after epoch 1, {:.4} at the best epoch {}",
-        state.best_value.unwrap_or(f64::NAN),
-        state.best_epoch.map_or(0, |e| e + 1)
-    );
+    println!("{}", done_line(task, selection.key, &state));
     Ok(state)
 }
 
-fn epoch_line(r: &EpochRecord, epochs: i64, best: bool) -> String {
-    let v = |k: &str| r.values.get(k).copied().unwrap_or(f64::NAN);
-    let main = match r.stage {
-        Task::Eve => {
-            format!("val MAE {:.3} m/s, MSE {:.3}, prec@0.3 {:.2}", v("val_mae"), v("val_mse"), v("val_prec_0.3"))
+/// One epoch's batch loop of one stage.
+struct EpochStep<'a> {
+    s: &'a Session,
+    obj: &'a dyn Objective,
+    model: &'a Model,
+    settings: &'a StageSettings,
+    epoch: i64,
+    lr: f64,
+}
+
+impl EpochStep<'_> {
+    /// Trains on every batch of the epoch's plan; returns the mean of each logged loss and
+    /// the number of samples seen. `saved` is the epoch count `last` holds, for messages.
+    fn train(&self, opt: &mut Adam, train: &Pairs, saved: i64, stop: &StopSignal) -> Result<(Values, usize)> {
+        let (s, task, device) = (self.s, self.obj.task(), self.s.device);
+        let plan = EpochPlan {
+            pairs: train.pairs.clone(),
+            batch_size: self.settings.batch_size as usize,
+            drop_last: true,
+            shuffle: true,
+            seed: s.cfg.seed as u64,
+            epoch: self.epoch as u64,
+        };
+        let loader = batches(s.data.clone(), s.spec(task, true, self.obj.speeds()), plan);
+        let mut bar = Progress::new(format!("{task} epoch {}/{}", self.epoch + 1, self.settings.epochs), loader.len());
+        let mut sums: BTreeMap<&str, f64> = BTreeMap::new();
+        let (mut n_batches, mut samples) = (0usize, 0usize);
+        for b in loader {
+            let (x1, x2) = (b.x1.to_device(device), b.x2.to_device(device));
+            let seg = b.seg1.to_device(device);
+            let out = self.model.forward(&x1, &x2, true, &mut Trace::off());
+            let (loss, parts) = self.obj.loss(&out, &b, &x1, &seg);
+            let value = loss.double_value(&[]);
+            if !value.is_finite() {
+                bar.finish();
+                bail!(
+                    "{task} epoch {}: the loss is {value} at batch {} (frames {:?}); stopping. `last` keeps epoch {saved}",
+                    self.epoch + 1,
+                    n_batches + 1,
+                    b.frames,
+                );
+            }
+            opt.zero_grad();
+            loss.backward();
+            opt.step(self.lr);
+            *sums.entry("train_loss").or_default() += value;
+            for (k, v) in parts {
+                *sums.entry(k).or_default() += v;
+            }
+            n_batches += 1;
+            samples += b.frames.len();
+            bar.tick(b.frames.len(), value);
+            if stop.is_set() {
+                bar.finish();
+                return Err(Stopped::Interrupted { task, epochs_done: saved }.into());
+            }
         }
-        Task::Mos => format!(
-            "val mIoU {:.3} (moving IoU {:.3}), F1 moving {:.3}",
-            v("val_miou"),
-            v("val_iou_moving"),
-            v("val_f1_moving")
-        ),
-    };
+        bar.finish();
+        let means = sums.iter().map(|(k, v)| (k.to_string(), v / n_batches.max(1) as f64)).collect();
+        Ok((means, samples))
+    }
+}
+
+/// Saves `last` and the optimizer after an epoch, and `best` when it is the best so far.
+fn save_epoch(s: &Session, task: Task, model: &Model, opt: &Adam, best: bool) -> Result<()> {
+    weights::save(&model.vs, &s.run.last(task))?;
+    opt.save(&s.run.optimizer(task))?;
+    if best {
+        weights::save(&model.vs, &s.run.best(task))?;
+    }
+    Ok(())
+}
+
+/// The console line of one epoch.
+fn epoch_line(r: &EpochRecord, epochs: i64, summary: &str, best: bool) -> String {
+    let v = |k: &str| r.values.get(k).copied().unwrap_or(f64::NAN);
     format!(
-        "{} epoch {}/{epochs}: loss {:.4}, {main}, lr {:.1e}, bn {:.3}, {:.1}s{}",
+        "{} epoch {}/{epochs}: loss {:.4}, {summary}, lr {:.1e}, bn {:.3}, {:.1}s{}",
         r.stage,
         r.epoch + 1,
         v("train_loss"),
@@ -467,50 +303,14 @@ fn epoch_line(r: &EpochRecord, epochs: i64, best: bool) -> String {
     )
 }
 
-/// The compensation pass: the best EVE model predicts the speed of every frame of every
-/// split that has frame t − a, written to `velocity_pred/` in the run (never the dataset).
-pub fn compensate(s: &Session, force: bool) -> Result<usize> {
-    let dir = s.run.velocity_pred();
-    if dir.exists() && !force {
-        println!("compensate: {} exists; skipping (--force redoes it)", dir.display());
-        return Ok(0);
-    }
-    let model = s.model(Task::Eve);
-    let best = s.run.best(Task::Eve);
-    if !best.exists() {
-        bail!("{}: no EVE model; run `radarmoseve train-eve` first", best.display());
-    }
-    weights::load(&model.vs, &best)?;
-    let tmp = crate::fsutil::temp_path(&dir);
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp)?;
-    let mut csv = String::from("frame,split,previous,predicted_speed,true_speed\n");
-    let mut n = 0;
-    for split in Split::ALL {
-        let frames = predictable_frames(&s.data, split, s.cfg.data.frame_interval);
-        let skipped = s.data.split(split).len() - frames.len();
-        let (_, rows) = evaluate_eve(s, &model, frames);
-        for ((t, prev), pred, truth) in &rows {
-            std::fs::write(tmp.join(format!("{t:06}.txt")), format!("{pred:.6}\n"))?;
-            csv.push_str(&format!(
-                "{t},{split},{prev},{pred:.6},{}\n",
-                if truth.is_nan() { String::new() } else { format!("{truth:.6}") }
-            ));
-        }
-        println!(
-            "compensate: {split}: {} frames predicted, {skipped} without frame t-{} in the split",
-            rows.len(),
-            s.cfg.data.frame_interval
-        );
-        n += rows.len();
-    }
-    std::fs::write(tmp.join("predictions.csv"), csv)?;
-    clear(&dir)?;
-    // A MOS model trained on other predictions no longer fits.
-    clear(&s.run.stage_dir(Task::Mos))?;
-    std::fs::rename(&tmp, &dir)?;
-    println!("compensate: wrote {n} predictions to {}", dir.display());
-    Ok(n)
+/// What training bought: the selection metric after the first epoch and at the best.
+fn done_line(task: Task, key: &str, state: &StageState) -> String {
+    let first = state.history.first().and_then(|r| r.values.get(key)).copied().unwrap_or(f64::NAN);
+    format!(
+        "{task}: done; {key} {first:.4} after epoch 1, {:.4} at the best epoch {}",
+        state.best_value.unwrap_or(f64::NAN),
+        state.best_epoch.map_or(0, |e| e + 1)
+    )
 }
 
 /// Removes a stage output of this run that is about to be replaced, saying so.
@@ -520,4 +320,51 @@ fn clear(dir: &Path) -> Result<()> {
         println!("removed {} (outdated by this stage)", dir.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(values: &[(&str, f64)]) -> EpochRecord {
+        EpochRecord { stage: Task::Eve, epoch: 2, values: values.iter().map(|(k, v)| (k.to_string(), *v)).collect() }
+    }
+
+    #[test]
+    fn the_epoch_line_counts_from_one_and_marks_the_best() {
+        let r = record(&[("train_loss", 1.23456), ("lr", 0.001), ("bn_momentum", 0.05), ("epoch_time_s", 12.34)]);
+        assert_eq!(
+            epoch_line(&r, 10, "val MAE 0.500 m/s", true),
+            "eve epoch 3/10: loss 1.2346, val MAE 0.500 m/s, lr 1.0e-3, bn 0.050, 12.3s *best"
+        );
+        assert!(!epoch_line(&r, 10, "x", false).contains("best"));
+    }
+
+    #[test]
+    fn a_missing_value_prints_as_nan_rather_than_a_number() {
+        assert!(epoch_line(&record(&[]), 1, "x", false).contains("loss NaN"));
+    }
+
+    #[test]
+    fn the_done_line_names_the_best_epoch_counting_from_one() {
+        let state = StageState {
+            epochs_done: 3,
+            best_epoch: Some(1),
+            best_value: Some(0.25),
+            history: vec![record(&[("val_mae", 0.9)])],
+            finished: true,
+        };
+        assert_eq!(
+            done_line(Task::Eve, "val_mae", &state),
+            "eve: done; val_mae 0.9000 after epoch 1, 0.2500 at the best epoch 2"
+        );
+    }
+
+    #[test]
+    fn epoch_seeds_differ_by_stage_and_epoch_and_repeat() {
+        assert_eq!(epoch_seed(3108, Task::Eve, 4), epoch_seed(3108, Task::Eve, 4));
+        assert_ne!(epoch_seed(3108, Task::Eve, 4), epoch_seed(3108, Task::Mos, 4));
+        assert_ne!(epoch_seed(3108, Task::Eve, 4), epoch_seed(3108, Task::Eve, 5));
+        assert!(epoch_seed(3108, Task::Mos, 0) >= 0);
+    }
 }

@@ -1,9 +1,14 @@
 //! The run folder: `config.yaml`, `eve/`, `mos/`, `velocity_pred/`, `metrics.jsonl`, `tb/`,
-//! `results.*`, and the per-stage state that makes a stage resumable.
+//! `results.*`, and the per-stage state that makes a stage resumable. Every command that
+//! reads or writes a run goes through here; `Session` adds the run's dataset and device.
+
+mod session;
+
+pub use session::Session;
 
 use crate::config::Config;
 use crate::fsutil::write_atomic;
-use crate::model::Task;
+use crate::task::Task;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -24,7 +29,7 @@ pub struct EpochRecord {
 }
 
 /// What a stage has done so far; written after every epoch.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct StageState {
     pub epochs_done: i64,
     pub best_epoch: Option<i64>,
@@ -36,6 +41,14 @@ pub struct StageState {
 impl RunDir {
     pub fn for_config(cfg: &Config) -> RunDir {
         RunDir { root: Path::new(&cfg.train.out_dir).join(&cfg.experiment) }
+    }
+
+    /// An existing run folder and the config it was made with, plus `overrides`.
+    pub fn open(dir: &Path, overrides: &[String]) -> Result<(RunDir, Config)> {
+        let run = RunDir { root: dir.to_path_buf() };
+        let cfg = Config::load(Some(&run.config_path()), overrides)
+            .with_context(|| format!("{}: not a run folder", dir.display()))?;
+        Ok((run, cfg))
     }
 
     pub fn stage_dir(&self, task: Task) -> PathBuf {
@@ -95,6 +108,32 @@ impl RunDir {
             }
         }
         write_atomic(&self.root.join("metrics.jsonl"), text.as_bytes())
+    }
+
+    /// Writes one frame's predicted speed into a velocity folder being assembled.
+    pub fn write_speed(dir: &Path, frame: u32, speed: f32) -> Result<()> {
+        let path = dir.join(format!("{frame:06}.txt"));
+        std::fs::write(&path, format!("{speed:.6}\n")).with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// The EVE speed of every frame that the velocity pass predicted.
+    pub fn predicted_speeds(&self) -> Result<BTreeMap<u32, f32>> {
+        let dir = self.velocity_pred();
+        if !dir.is_dir() {
+            bail!("{}: no velocity predictions; run `radarmoseve compensate` (or `pipeline`) first", dir.display());
+        }
+        let mut out = BTreeMap::new();
+        for p in crate::data::list_files(&dir, "txt")? {
+            let n: u32 = p
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .and_then(|s| s.parse().ok())
+                .with_context(|| format!("{}: not a frame file", p.display()))?;
+            let text = std::fs::read_to_string(&p)?;
+            let v: f32 = text.trim().parse().with_context(|| format!("{}: not a speed", p.display()))?;
+            out.insert(n, v);
+        }
+        Ok(out)
     }
 
     /// Records the resolved config; a run keeps one config for all its stages.

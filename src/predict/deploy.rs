@@ -1,0 +1,58 @@
+//! The run's best EVE and MOS models loaded together, as deployment uses them.
+
+use crate::compensation::{compensate, to_xy_plane};
+use crate::config::Config;
+use crate::model::{Model, Trace};
+use crate::neighbours::{FpsStart, NeighbourBackend};
+use crate::run::RunDir;
+use crate::task::Task;
+use crate::weights;
+use anyhow::{bail, Result};
+use tch::{Device, Tensor};
+
+/// The deployable model: EVE on (t, t−a) and (t−a, t−2a), compensation of both frames
+/// with their own speed, then MOS. Inputs are raw frames (radial velocity as measured).
+pub struct Deployable {
+    pub eve: Model,
+    pub mos: Model,
+}
+
+impl Deployable {
+    /// Loads the run's best models with FPS from the first point, so that results repeat.
+    /// Export uses the `torch` backend on the CPU; inference any backend and device.
+    pub fn from_run(cfg: &Config, run: &RunDir, backend: NeighbourBackend, device: Device) -> Result<Deployable> {
+        let load = |task: Task| -> Result<Model> {
+            let mut m = Model::new(task, &cfg.net(), device);
+            m.shared.nb.backend = backend;
+            m.shared.nb.fps_start = FpsStart::First;
+            let best = run.best(task);
+            if !best.exists() {
+                bail!("{}: no {task} model in this run", best.display());
+            }
+            weights::load(&m.vs, &best)?;
+            // Weights become constants of the traced graph, which must not require grad.
+            m.vs.freeze();
+            Ok(m)
+        };
+        Ok(Deployable { eve: load(Task::Eve)?, mos: load(Task::Mos)? })
+    }
+
+    /// Ego speed (`B×1`) of the current frame from the network inputs (v in the XY plane).
+    pub fn eve(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
+        self.eve.forward(x1, x2, false, &mut Trace::off())
+    }
+
+    /// Logits (`B×N×2`) from compensated frames.
+    pub fn mos(&self, c1: &Tensor, c2: &Tensor) -> Tensor {
+        self.mos.forward(c1, c2, false, &mut Trace::off())
+    }
+
+    /// (P_t, P_{t−a}, P_{t−2a}) raw → (ego speed of t `B×1`, logits of t `B×N×2`).
+    pub fn forward(&self, p0: &Tensor, p1: &Tensor, p2: &Tensor) -> (Tensor, Tensor) {
+        let (x0, x1, x2) = (to_xy_plane(p0), to_xy_plane(p1), to_xy_plane(p2));
+        let s0 = self.eve(&x0, &x1);
+        let s1 = self.eve(&x1, &x2);
+        let logits = self.mos(&compensate(&x0, &s0), &compensate(&x1, &s1));
+        (s0, logits)
+    }
+}

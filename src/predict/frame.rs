@@ -1,0 +1,107 @@
+//! Whole-frame predictions for recordings: every point of frame t gets a moving
+//! probability, although the networks see `num_point` points at a time.
+//!
+//! Frame t is cut into chunks of `num_point` points from a random permutation (the last
+//! chunk filled up with random points of the frame), and each chunk goes through MOS with
+//! a fresh resample of frame t − a. This is repeated `votes` times with new permutations,
+//! and each point's moving probability is the mean over all the chunks it appeared in:
+//! every point gets at least `votes` predictions. The ego speed of a frame is the mean of
+//! `votes` EVE predictions on independent resamples of (t, t − a).
+
+use super::Deployable;
+use crate::compensation::{compensate, to_xy_plane};
+use crate::config::Config;
+use crate::data::{points_to_tensor, sampling, Frame};
+use crate::rng::Rng;
+use std::collections::BTreeMap;
+use tch::{Device, Kind, Tensor};
+
+/// `n` points of `frame` drawn uniformly with replacement, as training samples them.
+fn resample(frame: &Frame, n: usize, rng: &mut Rng) -> Tensor {
+    let (xs, _) = sampling::resample(&frame.points, None, n, rng);
+    Tensor::from_slice(&xs).view([-1, 4])
+}
+
+/// Whole-frame predictions from a run's networks.
+pub struct Predictor<'a> {
+    net: &'a Deployable,
+    n: usize,
+    votes: usize,
+    batch: usize,
+    device: Device,
+}
+
+impl<'a> Predictor<'a> {
+    pub fn new(net: &'a Deployable, cfg: &Config, device: Device, votes: usize) -> Self {
+        Predictor { net, n: cfg.num_point as usize, votes: votes.max(1), batch: cfg.batch_size.max(1) as usize, device }
+    }
+
+    /// The ego speed of `cur` and the moving probability of each of its points, from the
+    /// frames t − a (`prev`) and t − 2a (`older`). Repeatable for a given `seed`. Speeds
+    /// already predicted go in `speeds` and come out of it, so that each frame's speed is
+    /// computed once and compensates it identically as current and as previous frame.
+    pub fn frame(
+        &self,
+        (cur, prev, older): (&Frame, &Frame, &Frame),
+        seed: u64,
+        speeds: &mut BTreeMap<u32, f32>,
+    ) -> (f32, Vec<f32>) {
+        tch::no_grad(|| {
+            let mut speed_of =
+                |f: &Frame, before: &Frame| *speeds.entry(f.number).or_insert_with(|| self.speed(f, before, seed));
+            let (s0, s1) = (speed_of(cur, prev), speed_of(prev, older));
+            let mut rng = Rng::derive(seed, &[cur.number as u64, 2]);
+            (s0, self.moving(cur, prev, (s0, s1), &mut rng))
+        })
+    }
+
+    /// Mean EVE speed of `votes` resamples of (current, previous): a function of the frame
+    /// and the seed alone.
+    fn speed(&self, cur: &Frame, prev: &Frame, seed: u64) -> f32 {
+        let mut rng = Rng::derive(seed, &[cur.number as u64, 1]);
+        let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, &mut rng)).collect::<Vec<_>>(), 0);
+        let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, &mut rng)).collect::<Vec<_>>(), 0);
+        let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
+        s.mean(Kind::Float).double_value(&[]) as f32
+    }
+
+    /// Moving probability of every point of `cur`.
+    fn moving(&self, cur: &Frame, prev: &Frame, speeds: (f32, f32), rng: &mut Rng) -> Vec<f32> {
+        let m = cur.points.len();
+        let mut chunks: Vec<Vec<usize>> = Vec::new();
+        for _ in 0..self.votes {
+            let mut order: Vec<usize> = (0..m).collect();
+            rng.shuffle(&mut order);
+            for c in order.chunks(self.n) {
+                let mut idx = c.to_vec();
+                while idx.len() < self.n {
+                    idx.push(rng.below(m));
+                }
+                chunks.push(idx);
+            }
+        }
+        let (mut sum, mut count) = (vec![0f64; m], vec![0u32; m]);
+        for group in chunks.chunks(self.batch) {
+            let x1 = Tensor::stack(
+                &group
+                    .iter()
+                    .map(|idx| points_to_tensor(&idx.iter().map(|&i| cur.points[i]).collect::<Vec<_>>()))
+                    .collect::<Vec<_>>(),
+                0,
+            );
+            let x2 = Tensor::stack(&group.iter().map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
+            let b = group.len() as i64;
+            let s1 = Tensor::full([b, 1], speeds.0 as f64, (Kind::Float, self.device));
+            let s2 = Tensor::full([b, 1], speeds.1 as f64, (Kind::Float, self.device));
+            let c1 = compensate(&to_xy_plane(&x1.to_device(self.device)), &s1);
+            let c2 = compensate(&to_xy_plane(&x2.to_device(self.device)), &s2);
+            let prob = self.net.mos(&c1, &c2).softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
+            let prob = Vec::<f32>::try_from(prob.flatten(0, -1)).unwrap();
+            for (j, &i) in group.iter().flatten().enumerate() {
+                sum[i] += prob[j] as f64;
+                count[i] += 1;
+            }
+        }
+        sum.iter().zip(&count).map(|(s, c)| (s / *c as f64) as f32).collect()
+    }
+}
