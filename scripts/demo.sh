@@ -13,5 +13,5 @@ fi
 start=$(date +%s)
 "$BIN" pipeline --config configs/demo.yaml "data_path=$DATA" "$@"
 echo "demo pipeline wall time: $(( $(date +%s) - start )) s"
-"$BIN" render --run checkpoints/demo "data_path=$DATA"
+"$BIN" render --run checkpoints/demo --force "data_path=$DATA"
 "$BIN" export --run checkpoints/demo --force

@@ -134,6 +134,9 @@ enum Command {
         /// Where to write the PNGs (default: <run>/pictures).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Replace existing pictures.
+        #[arg(long)]
+        force: bool,
         /// Overrides of the run's config, such as `data_path=...`.
         overrides: Vec<String>,
     },
@@ -273,9 +276,9 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             Ok(())
         }
         Command::Infer { run, data, format, out, votes } => infer(&run, &data, format, &out, votes),
-        Command::Render { run, frames, out, overrides } => {
+        Command::Render { run, frames, out, force, overrides } => {
             let s = Session::existing(&run, &overrides)?;
-            crate::render::render_run(&s, frames, out.as_deref())?
+            crate::render::render_run(&s, frames, out.as_deref(), force)?
                 .iter()
                 .for_each(|p| println!("wrote {}", p.display()));
             Ok(())

@@ -253,14 +253,19 @@ impl Config {
             Some(p) => std::fs::read_to_string(p).with_context(|| format!("cannot read config file {origin}"))?,
             None => String::new(),
         };
+        check_size(&origin, &text)?;
         let text = if text.trim().is_empty() { "{}" } else { text.as_str() };
+        let origin =
+            if overrides.is_empty() { origin } else { format!("{origin} with overrides `{}`", overrides.join(" ")) };
+        // A syntax error (an unclosed `[`) is reported as one, with its line, before any
+        // key is looked at.
+        let doc: serde_yaml::Value = serde_yaml::from_str(text).with_context(|| format!("{origin}: not valid YAML"))?;
         let cfg: Config = if overrides.is_empty() {
             // Straight from the text, so that errors carry the file's line numbers.
             let de = serde_yaml::Deserializer::from_str(text);
             serde_path_to_error::deserialize(de).map_err(|e| describe(&origin, e))?
         } else {
-            let mut doc: serde_yaml::Value =
-                serde_yaml::from_str(text).with_context(|| format!("{origin}: not valid YAML"))?;
+            let mut doc = doc;
             for o in overrides {
                 apply_override(&mut doc, o)?;
             }
@@ -315,6 +320,10 @@ impl Config {
     }
 
     pub fn validate(&self) -> Result<()> {
+        let e = &self.experiment;
+        if e.is_empty() || e == "." || e == ".." || e.contains(['/', '\\']) || e.contains('\0') {
+            bail!("experiment = `{e}`: must be one folder name, without `/`, `\\` or `..`");
+        }
         let m = &self.model;
         positive("num_point", self.num_point)?;
         positive("batch_size", self.batch_size)?;
@@ -389,6 +398,31 @@ impl Config {
         }
         Ok(())
     }
+}
+
+/// Largest config file read, and deepest nesting of `[` / `{` or of indentation: far above
+/// any real experiment, far below what makes the YAML parser take minutes.
+const MAX_CONFIG_BYTES: usize = 1 << 20;
+const MAX_CONFIG_DEPTH: usize = 64;
+
+fn check_size(origin: &str, text: &str) -> Result<()> {
+    if text.len() > MAX_CONFIG_BYTES {
+        bail!("{origin}: {} bytes; a config file is at most {MAX_CONFIG_BYTES} bytes", text.len());
+    }
+    let (mut depth, mut deepest) = (0usize, 0usize);
+    for c in text.chars() {
+        match c {
+            '[' | '{' => depth += 1,
+            ']' | '}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+        deepest = deepest.max(depth);
+    }
+    let indent = text.lines().map(|l| l.len() - l.trim_start().len()).max().unwrap_or(0);
+    if deepest > MAX_CONFIG_DEPTH || indent > 2 * MAX_CONFIG_DEPTH {
+        bail!("{origin}: nested deeper than {MAX_CONFIG_DEPTH} levels; not an experiment config");
+    }
+    Ok(())
 }
 
 fn positive(key: &str, v: i64) -> Result<()> {

@@ -76,11 +76,16 @@ torch.jit.script(MosEve(torch.jit.load(sys.argv[1]))).save(sys.argv[2])
 
 fn wrap_pair(packed: &Path, dst: &Path) -> Result<()> {
     let python = weights::python();
-    // TorchScript compiles from source files, not from `python -c`.
-    let script = crate::fsutil::temp_path(&packed.with_extension("py"));
+    // TorchScript compiles from source files, not from `python -c`. The script goes into a
+    // private folder, never the output folder, and -I keeps every folder the user or an
+    // attacker controls (the script's, the working one, PYTHONPATH) off the module path.
+    let private = crate::fsutil::temp_path(&std::env::temp_dir().join("radarmoseve-export"));
+    let _ = std::fs::remove_dir_all(&private);
+    std::fs::create_dir(&private).with_context(|| format!("cannot create {}", private.display()))?;
+    let script = private.join("wrap_pair.py");
     std::fs::write(&script, WRAP_PAIR)?;
-    let out = std::process::Command::new(&python).arg(&script).arg(packed).arg(dst).output();
-    let _ = std::fs::remove_file(&script);
+    let out = std::process::Command::new(&python).arg("-I").arg(&script).arg(packed).arg(dst).output();
+    let _ = std::fs::remove_dir_all(&private);
     let out = out.with_context(|| format!("cannot run {} to assemble moseve.pt", python.display()))?;
     if !out.status.success() {
         bail!("assembling moseve.pt failed: {}", String::from_utf8_lossy(&out.stderr).trim());

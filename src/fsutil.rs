@@ -16,13 +16,27 @@ pub fn replace_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> R
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let tmp = temp_path(path);
-    let result = write(&tmp).and_then(|()| {
+    let result = injected_failure(path).and_then(|()| write(&tmp)).and_then(|()| {
         std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
     });
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
     result
+}
+
+/// Test hook: `RADARMOSEVE_FAIL_WRITE=N` makes the N-th atomic file write of the process
+/// fail as a full disk would, so that tests can interrupt a save at each of its writes.
+fn injected_failure(path: &Path) -> Result<()> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static WRITES: AtomicUsize = AtomicUsize::new(0);
+    let Some(n) = std::env::var("RADARMOSEVE_FAIL_WRITE").ok().and_then(|v| v.parse::<usize>().ok()) else {
+        return Ok(());
+    };
+    if WRITES.fetch_add(1, Ordering::SeqCst) + 1 == n {
+        anyhow::bail!("cannot write {}: injected failure (RADARMOSEVE_FAIL_WRITE={n})", path.display());
+    }
+    Ok(())
 }
 
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -95,6 +109,41 @@ pub fn ensure_outside(out: &Path, src: &Path, command: &str) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Removes `NAME.tmpPID` and `NAME.oldPID` entries in `dir` left by processes that no
+/// longer run (a kill between writing and renaming). Best effort: errors are ignored.
+pub fn sweep_stale(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(pid) = stale_pid(&name) else { continue };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            let path = entry.path();
+            let removed = if path.is_dir() { std::fs::remove_dir_all(&path) } else { std::fs::remove_file(&path) };
+            if removed.is_ok() {
+                eprintln!("removed {} (left by process {pid}, which has ended)", path.display());
+            }
+        }
+    }
+}
+
+/// The process number of a temporary name `NAME.tmpPID` or `NAME.oldPID`.
+fn stale_pid(name: &str) -> Option<u32> {
+    let (_, tail) = name.rsplit_once('.')?;
+    let digits = tail.strip_prefix("tmp").or_else(|| tail.strip_prefix("old"))?;
+    digits.parse().ok()
+}
+
+/// A content hash of a file (64-bit FNV-1a, hex): enough to tell which write a checkpoint
+/// came from, not a defence against tampering.
+pub fn content_hash(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+    }
+    Ok(format!("{h:016x}"))
 }
 
 #[cfg(test)]

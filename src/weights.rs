@@ -34,11 +34,10 @@ fn load_as(vs: &VarStore, path: &Path, label: &str) -> Result<()> {
     let found: BTreeMap<String, Tensor> =
         Tensor::read_safetensors(path).with_context(|| format!("cannot read weights {label}"))?.into_iter().collect();
     let expected = vs.variables();
-    let problems = mismatches(&expected, &found);
-    if !problems.is_empty() {
+    let (total, problems) = mismatches(&expected, &found);
+    if total > 0 {
         bail!(
-            "{label}: does not fit the configured model ({} problems; nothing was loaded):\n  {}",
-            problems.len(),
+            "{label}: does not fit the configured model ({total} problems; nothing was loaded):\n  {}",
             problems.join("\n  ")
         );
     }
@@ -51,9 +50,12 @@ fn load_as(vs: &VarStore, path: &Path, label: &str) -> Result<()> {
     Ok(())
 }
 
-/// Human-readable differences between the model's variables and a file's tensors: the
-/// first few of each kind, with a count of the rest.
-fn mismatches(expected: &std::collections::HashMap<String, Tensor>, found: &BTreeMap<String, Tensor>) -> Vec<String> {
+/// The number of differences between the model's variables and a file's tensors, and
+/// their description: the first few of each kind, with a count of the rest.
+fn mismatches(
+    expected: &std::collections::HashMap<String, Tensor>,
+    found: &BTreeMap<String, Tensor>,
+) -> (usize, Vec<String>) {
     let mut expected_keys: Vec<&String> = expected.keys().collect();
     expected_keys.sort();
     let missing: Vec<String> = expected_keys
@@ -75,7 +77,8 @@ fn mismatches(expected: &std::collections::HashMap<String, Tensor>, found: &BTre
             })
         })
         .collect();
-    [missing, unexpected, wrong]
+    let total = missing.len() + unexpected.len() + wrong.len();
+    let lines = [missing, unexpected, wrong]
         .into_iter()
         .flat_map(|group| {
             let extra = group.len().saturating_sub(SHOWN);
@@ -85,7 +88,8 @@ fn mismatches(expected: &std::collections::HashMap<String, Tensor>, found: &BTre
             }
             shown
         })
-        .collect()
+        .collect();
+    (total, lines)
 }
 
 /// The Python interpreter used to read pickled `.pth` files: `RADARMOSEVE_PYTHON`, else the
@@ -138,7 +142,9 @@ pub fn import_pth(from: &Path, to: &Path, vs: &VarStore) -> Result<Imported> {
     }
     let mut epoch = None;
     replace_atomic(to, |tmp| {
+        // -I: no working folder, PYTHONPATH or user site on the module path.
         let out = Command::new(python())
+            .arg("-I")
             .arg("-c")
             .arg(PTH_TO_SAFETENSORS)
             .arg(from)

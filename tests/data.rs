@@ -174,7 +174,11 @@ fn bad_input_names_the_file_line_and_problem() {
     let e = case("split", good, true, "000001.xyz\n000009.xyz\n");
     assert!(e.contains("train.txt:2") && e.contains("000009.xyz"), "{e}");
     let e = err_text(moseve::read(&base.join("nowhere")));
-    assert!(e.contains("no such dataset folder"), "{e}");
+    assert!(e.contains("cannot open the dataset folder") && e.contains("No such file"), "{e}");
+    std::os::unix::fs::symlink(base.join("loop-b"), base.join("loop-a")).unwrap();
+    std::os::unix::fs::symlink(base.join("loop-a"), base.join("loop-b")).unwrap();
+    let e = err_text(moseve::read(&base.join("loop-a")));
+    assert!(e.contains("symbolic links"), "a loop of links is named as one: {e}");
 
     // An empty frame is a documented filter: counted, not an error.
     let dir = write_layout(

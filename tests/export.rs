@@ -183,3 +183,71 @@ fn render_writes_valid_pngs_of_the_expected_size() {
         }
     }
 }
+
+/// Export assembles moseve.pt with Python: a `torch.py` planted in the output folder or the
+/// working folder must not run.
+#[test]
+fn export_runs_no_python_module_from_the_output_or_working_folder() {
+    let dir = common::tmpdir("export-planted");
+    make_run(&dir.join("run"));
+    let out = dir.join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let marker = dir.join("planted-ran");
+    let plant = format!("open({:?}, 'w').write('ran')\n", marker.display().to_string());
+    std::fs::write(out.join("torch.py"), &plant).unwrap();
+    std::fs::write(dir.join("torch.py"), &plant).unwrap();
+    let o = std::process::Command::new(common::bin())
+        .current_dir(&dir)
+        .args(["export", "--run", "run", "--out", "out"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!marker.exists(), "a planted module ran");
+    assert!(out.join("moseve.pt").exists());
+}
+
+/// `render` never replaces pictures without --force, and fails before creating a folder.
+#[test]
+fn render_keeps_existing_pictures_without_force() {
+    let dir = common::tmpdir("render-force");
+    let data = dir.join("data");
+    let o = std::process::Command::new(common::bin())
+        .args(["synth", "--frames", "60", "--seed", "2", "--out"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    make_run(&dir.join("run"));
+    let render = |extra: &[&str]| {
+        std::process::Command::new(common::bin())
+            .args(["render", "--run"])
+            .arg(dir.join("run"))
+            .args(["--frames", "40", "--out"])
+            .arg(dir.join("pics"))
+            .args(extra)
+            .arg(format!("data_path={}", data.display()))
+            .output()
+            .unwrap()
+    };
+    let mine = dir.join("pics/bev_000040.png");
+    std::fs::create_dir_all(mine.parent().unwrap()).unwrap();
+    std::fs::write(&mine, b"the user's own file").unwrap();
+    let o = render(&[]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("bev_000040.png exists") && e.contains("--force"), "{e}");
+    assert_eq!(std::fs::read(&mine).unwrap(), b"the user's own file");
+    let o = render(&["--force"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ne!(std::fs::read(&mine).unwrap(), b"the user's own file");
+    std::fs::remove_dir_all(dir.join("pics")).unwrap();
+    let o = std::process::Command::new(common::bin())
+        .args(["render", "--run"])
+        .arg(dir.join("run"))
+        .args(["--frames", "99999", "--out"])
+        .arg(dir.join("pics"))
+        .arg(format!("data_path={}", data.display()))
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && !dir.join("pics").exists(), "a failed render leaves no folder");
+}

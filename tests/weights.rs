@@ -166,6 +166,8 @@ fn loading_is_all_or_nothing_and_lists_the_mismatches() {
     let e = format!("{:#}", weights::load(&mos.vs, &path).unwrap_err());
     assert!(e.contains("missing key encoder.") && e.contains("unexpected key backbone."), "{e}");
     assert!(e.contains("and ") && e.contains("more"), "long lists are cut: {e}");
+    let total = mos.vs.variables().len() + eve.vs.variables().len();
+    assert!(e.contains(&format!("({total} problems;")), "the header counts every problem, not the lines: {e}");
     assert!(before.equal(&mos.vs.variables()["encoder.fc1.0.weight"]), "nothing was loaded");
     let wider = Model::new(
         Task::Eve,

@@ -17,8 +17,11 @@ pub fn frame_file(number: u32) -> String {
 
 /// Reads the dataset at `root`: the split lists, then every frame they name.
 pub fn read(root: &Path) -> Result<Dataset> {
-    if !root.is_dir() {
-        bail!("{}: no such dataset folder", root.display());
+    // The system's reason (a loop of links, no permission) rather than "does not exist".
+    let info =
+        std::fs::metadata(root).with_context(|| format!("{}: cannot open the dataset folder", root.display()))?;
+    if !info.is_dir() {
+        bail!("{}: not a dataset folder", root.display());
     }
     let meta_path = root.join("meta.yaml");
     let meta: LayoutMeta = if meta_path.exists() {
@@ -30,20 +33,32 @@ pub fn read(root: &Path) -> Result<Dataset> {
     };
     let mut splits = BTreeMap::new();
     let mut frames = BTreeMap::new();
+    let mut listed: BTreeMap<u32, String> = BTreeMap::new();
+    let mut longer_speed_files = 0;
     for split in Split::ALL {
         let list = read_split(root, split)?;
         for &(number, ref line_ref) in &list {
-            if frames.contains_key(&number) {
-                continue;
+            if let Some(first) = listed.insert(number, line_ref.clone()) {
+                bail!(
+                    "{line_ref}: frame {} is listed again (first at {first}); a frame belongs to one split, once",
+                    frame_file(number)
+                );
             }
             let path = root.join("points").join(frame_file(number));
             if !path.exists() {
                 bail!("{line_ref}: names frame {} but {} does not exist", frame_file(number), path.display());
             }
-            let frame = read_frame(root, number, &meta)?;
+            let (frame, more) = read_frame(root, number, &meta)?;
+            longer_speed_files += more as usize;
             frames.insert(number, frame);
         }
         splits.insert(split, list.into_iter().map(|(n, _)| n).collect());
+    }
+    if longer_speed_files > 0 {
+        eprintln!(
+            "note: {}: {longer_speed_files} speed files hold more than one number; the first (the forward speed) is used, as the reference reads them",
+            root.join("speed").display()
+        );
     }
     Ok(Dataset { root: root.to_path_buf(), meta, frames, splits })
 }
@@ -69,12 +84,16 @@ fn read_split(root: &Path, split: Split) -> Result<Vec<(u32, String)>> {
     Ok(out)
 }
 
-fn read_frame(root: &Path, number: u32, meta: &LayoutMeta) -> Result<Frame> {
+/// The frame, and whether its speed file holds more numbers than the forward speed.
+fn read_frame(root: &Path, number: u32, meta: &LayoutMeta) -> Result<(Frame, bool)> {
     let path = root.join("points").join(frame_file(number));
     let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let (points, labels) = parse_points(&text, &path, meta.labels != LabelKind::None)?;
-    let ego_speed = if meta.speed { Some(read_speed(root, number)?) } else { None };
-    Ok(Frame { number, points, labels, ego_speed })
+    let (ego_speed, more) = match meta.speed {
+        true => read_speed(root, number).map(|(s, more)| (Some(s), more))?,
+        false => (None, false),
+    };
+    Ok((Frame { number, points, labels, ego_speed }, more))
 }
 
 /// Parses `x y z v label` lines (`x y z v` where the dataset has no labels).
@@ -116,23 +135,25 @@ pub fn parse_points(text: &str, path: &Path, labelled: bool) -> Result<ParsedPoi
             labels.push(match fields[4].parse::<f64>() {
                 Ok(0.0) => 0,
                 Ok(l) if l == 1.0 || l == MOVING_LABEL as f64 => 1,
-                _ => bail!("{}: label `{}`: expected 0 (static) or {MOVING_LABEL} (moving)", at(), fields[4]),
+                _ => bail!("{}: label `{}`: expected 0 (static), or 1 or {MOVING_LABEL} (moving)", at(), fields[4]),
             });
         }
     }
     Ok((points, labelled.then_some(labels)))
 }
 
-fn read_speed(root: &Path, number: u32) -> Result<f32> {
+/// The first number of the speed file (the forward speed), and whether more follow.
+fn read_speed(root: &Path, number: u32) -> Result<(f32, bool)> {
     let path = root.join("speed").join(format!("{number:06}.txt"));
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("missing speed file {} for frame {number:06}", path.display()))?;
-    let first = text.split_whitespace().next().with_context(|| format!("{}: empty speed file", path.display()))?;
+    let mut numbers = text.split_whitespace();
+    let first = numbers.next().with_context(|| format!("{}: empty speed file", path.display()))?;
     let s: f32 = first.parse().with_context(|| format!("{}:1: `{first}` is not a speed", path.display()))?;
     if !s.is_finite() {
         bail!("{}:1: speed is {s}", path.display());
     }
-    Ok(s)
+    Ok((s, numbers.next().is_some()))
 }
 
 /// Writes frames and splits as a new dataset folder. The folder is assembled beside `dst`

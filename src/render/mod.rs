@@ -143,23 +143,33 @@ fn default_frames(s: &Session) -> Vec<u32> {
 }
 
 /// Renders a run's pictures into `out` (default `<run>/pictures`); returns their paths.
-pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>) -> Result<Vec<PathBuf>> {
+/// Existing pictures are replaced only with `force`.
+pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
     let out = out.map_or_else(|| s.run.root.join("pictures"), Path::to_path_buf);
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    crate::fsutil::ensure_outside(&out, &s.data.root, "render")?;
+    let frames = frames.unwrap_or_else(|| default_frames(s));
+    let names = frames.iter().map(|n| format!("bev_{n:06}.png")).chain(["speed.png".into(), "curves.png".into()]);
+    if let Some(p) = names.map(|n| out.join(n)).find(|p| p.exists() && !force) {
+        bail!("{} exists; pass --force to replace the pictures in {}", p.display(), out.display());
+    }
+    let save = |c: Canvas, name: &str| -> Result<PathBuf> {
+        std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+        let path = out.join(name);
+        c.save(&path)?;
+        Ok(path)
+    };
     let mut written = Vec::new();
     let net = Deployable::from_run(&s.cfg, &s.run, s.cfg.model.neighbours, s.device)?;
     let predictor = Predictor::new(&net, &s.cfg, s.device, 2);
     let a = s.cfg.data.frame_interval;
-    for n in frames.unwrap_or_else(|| default_frames(s)) {
+    for n in frames {
         let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
         let (cur, prev, older) =
             (get(n)?, get(n.checked_sub(a).unwrap_or(u32::MAX))?, get(n.checked_sub(2 * a).unwrap_or(u32::MAX))?);
         let (speed, prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
         let v = crate::compensation::compensated_doppler(&cur.points, speed);
         let title = format!("frame {n:06}");
-        let path = out.join(format!("bev_{n:06}.png"));
-        bev(cur, &prob, &v, speed, &title).save(&path)?;
-        written.push(path);
+        written.push(save(bev(cur, &prob, &v, speed, &title), &format!("bev_{n:06}.png"))?);
     }
 
     let pred = s.run.velocity_pred().join("predictions.csv");
@@ -179,9 +189,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>) -> 
             rows.push((n, f[3].parse()?, f[4].parse().unwrap_or(f64::NAN), ransac));
         }
         if !rows.is_empty() {
-            let path = out.join("speed.png");
-            speed_plot(&rows, "ego speed, test split").save(&path)?;
-            written.push(path);
+            written.push(save(speed_plot(&rows, "ego speed, test split"), "speed.png")?);
         }
     }
 
@@ -192,9 +200,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>) -> 
             .map(serde_json::from_str)
             .collect::<std::result::Result<_, _>>()
             .with_context(|| format!("{}: damaged", metrics.display()))?;
-        let path = out.join("curves.png");
-        curves(&records).save(&path)?;
-        written.push(path);
+        written.push(save(curves(&records), "curves.png")?);
     }
     if written.is_empty() {
         bail!("nothing to render in {}", s.run.root.display());

@@ -20,12 +20,38 @@ pub struct RunDir {
 }
 
 /// One epoch of one stage: every scalar logged (losses, metrics, LR, BN momentum, time).
+/// An undefined metric (NaN) is written as JSON `null` and read back as NaN.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(from = "StoredRecord")]
 pub struct EpochRecord {
     pub stage: Task,
     pub epoch: i64,
     #[serde(flatten)]
     pub values: BTreeMap<String, f64>,
+}
+
+/// An epoch record as stored, where a value may be `null`.
+#[derive(Deserialize)]
+struct StoredRecord {
+    stage: Task,
+    epoch: i64,
+    #[serde(flatten)]
+    values: BTreeMap<String, Option<f64>>,
+}
+
+impl From<StoredRecord> for EpochRecord {
+    fn from(r: StoredRecord) -> Self {
+        let values = r.values.into_iter().map(|(k, v)| (k, v.unwrap_or(f64::NAN))).collect();
+        EpochRecord { stage: r.stage, epoch: r.epoch, values }
+    }
+}
+
+/// An exclusive advisory lock on a run folder, held for the life of the process that
+/// writes it. The kernel releases it when the process ends, however it ends, so a killed
+/// run never blocks the next one.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
 }
 
 /// What a stage has done so far; written after every epoch.
@@ -36,11 +62,48 @@ pub struct StageState {
     pub best_value: Option<f64>,
     pub history: Vec<EpochRecord>,
     pub finished: bool,
+    /// The checkpoint files this state belongs to, by name, with their content hashes.
+    /// Writing the state commits them as one set (see `RunDir::commit`).
+    #[serde(default)]
+    pub files: BTreeMap<String, String>,
 }
 
 impl RunDir {
     pub fn for_config(cfg: &Config) -> RunDir {
         RunDir { root: Path::new(&cfg.train.out_dir).join(&cfg.experiment) }
+    }
+
+    /// Takes the run folder for this process (creating it), or names the process that
+    /// holds it. Stale temporaries of dead processes are swept on the way.
+    pub fn lock(&self) -> Result<RunLock> {
+        use std::io::{Read, Seek, Write};
+        std::fs::create_dir_all(&self.root).with_context(|| format!("cannot create {}", self.root.display()))?;
+        let path = self.root.join(".lock");
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut pid = String::new();
+                let _ = file.read_to_string(&mut pid);
+                bail!("run folder {} is in use by process {}", self.root.display(), pid.trim());
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(e).with_context(|| format!("cannot lock {}", path.display()));
+            }
+        }
+        file.set_len(0)?;
+        file.rewind()?;
+        write!(file, "{}", std::process::id())?;
+        for dir in [self.root.clone(), self.stage_dir(Task::Eve), self.stage_dir(Task::Mos)] {
+            crate::fsutil::sweep_stale(&dir);
+        }
+        Ok(RunLock { _file: file })
     }
 
     /// An existing run folder and the config it was made with, plus `overrides`.
@@ -90,6 +153,66 @@ impl RunDir {
         }
         let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
         Ok(Some(serde_json::from_str(&text).with_context(|| format!("{}: damaged stage state", p.display()))?))
+    }
+
+    /// A stage's checkpoint file is first written under this name, then committed.
+    pub fn staged(path: &Path) -> PathBuf {
+        let mut name = path.as_os_str().to_os_string();
+        name.push(".new");
+        PathBuf::from(name)
+    }
+
+    /// Commits one epoch's checkpoint set: the files already written as `staged(path)` are
+    /// hashed into `state`, the state is written atomically (the commit point), and then
+    /// they are renamed into place. A crash before the state is written leaves the old set;
+    /// a crash after it leaves staged files that `recover` renames in.
+    pub fn commit(&self, task: Task, state: &mut StageState, paths: &[PathBuf]) -> Result<()> {
+        for p in paths {
+            let name = p.file_name().context("a checkpoint file name")?.to_string_lossy().into_owned();
+            state.files.insert(name, crate::fsutil::content_hash(&Self::staged(p))?);
+        }
+        self.save_state(task, state)?;
+        for p in paths {
+            let staged = Self::staged(p);
+            std::fs::rename(&staged, p)
+                .with_context(|| format!("cannot move {} to {}", staged.display(), p.display()))?;
+        }
+        Ok(())
+    }
+
+    /// The stage's state with its checkpoint set made whole: staged files that the state
+    /// committed are renamed in, uncommitted ones removed. A set that still does not match
+    /// the state is refused, naming the file.
+    pub fn recover(&self, task: Task) -> Result<Option<StageState>> {
+        let dir = self.stage_dir(task);
+        let state = self.state(task)?;
+        for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            let staged = entry.path();
+            let Some(name) = staged.file_name().and_then(|n| n.to_str()).and_then(|n| n.strip_suffix(".new")) else {
+                continue;
+            };
+            let committed = state.as_ref().and_then(|s| s.files.get(name));
+            if committed.is_some_and(|h| crate::fsutil::content_hash(&staged).is_ok_and(|got| &got == h)) {
+                std::fs::rename(&staged, dir.join(name))?;
+                println!("{task}: completed the interrupted save of {name}");
+            } else {
+                std::fs::remove_file(&staged)?;
+                println!("{task}: discarded {}, written by an epoch that did not finish", staged.display());
+            }
+        }
+        let Some(state) = state else { return Ok(None) };
+        for (name, hash) in &state.files {
+            let path = dir.join(name);
+            if crate::fsutil::content_hash(&path).ok().as_ref() != Some(hash) {
+                bail!(
+                    "{}: does not match {} (epoch {}); the stage's checkpoints are inconsistent, so it cannot resume exactly. --force starts the stage over",
+                    path.display(),
+                    self.state_path(task).display(),
+                    state.epochs_done
+                );
+            }
+        }
+        Ok(Some(state))
     }
 
     pub fn save_state(&self, task: Task, state: &StageState) -> Result<()> {

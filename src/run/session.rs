@@ -1,7 +1,7 @@
 //! A run opened for work: its config, folder, dataset and device, and how its samples are
 //! drawn for each task.
 
-use super::RunDir;
+use super::{RunDir, RunLock};
 use crate::config::Config;
 use crate::data::loader::{batches, Batches, EpochPlan};
 use crate::data::pairs::{eve_pairs, mos_pairs, Pairs};
@@ -21,14 +21,18 @@ pub struct Session {
     pub run: RunDir,
     pub data: Arc<Dataset>,
     pub device: Device,
+    _lock: RunLock,
 }
 
 impl Session {
-    /// Opens the run of `cfg` (`<train.out_dir>/<experiment>`), recording its config.
+    /// Opens the run of `cfg` (`<train.out_dir>/<experiment>`) for writing. Its config is
+    /// recorded only once the dataset has been read, so that a failed start does not bind
+    /// the experiment name to a broken config.
     pub fn open(cfg: Config, force: bool) -> Result<Session> {
         let run = RunDir::for_config(&cfg);
-        run.bind_config(&cfg, force)?;
-        Session::with_run(cfg, run)
+        let s = Session::with_run(cfg, run)?;
+        s.run.bind_config(&s.cfg, force)?;
+        Ok(s)
     }
 
     /// A session on an existing run folder, with the config it holds (plus overrides).
@@ -38,6 +42,7 @@ impl Session {
     }
 
     fn with_run(cfg: Config, run: RunDir) -> Result<Session> {
+        let lock = run.lock()?;
         let device = crate::device::init_runtime(&cfg.runtime())?;
         let data = Arc::new(crate::data::moseve::read(Path::new(&cfg.data_path)).with_context(|| {
             format!(
@@ -45,7 +50,7 @@ impl Session {
                 cfg.data_path
             )
         })?);
-        Ok(Session { cfg, run, data, device })
+        Ok(Session { cfg, run, data, device, _lock: lock })
     }
 
     /// The (t, t − a) pairs of a split for `task`: MOS pairs need a predicted speed for

@@ -17,7 +17,7 @@ use crate::data::loader::{batches, EpochPlan};
 use crate::data::pairs::Pairs;
 use crate::data::Split;
 use crate::model::{Model, Trace};
-use crate::run::{EpochRecord, Session, StageState};
+use crate::run::{EpochRecord, RunDir, Session, StageState};
 use crate::task::Task;
 use crate::weights;
 use anyhow::{bail, Context, Result};
@@ -25,7 +25,7 @@ use objective::{objective, Objective, Values};
 use optim::{step_decay, Adam};
 use progress::Progress;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -106,7 +106,12 @@ enum Start {
 /// stage's outputs and, for EVE, everything derived from them.
 fn resume_or_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
     let stage_dir = s.run.stage_dir(task);
-    let start = match s.run.state(task)? {
+    // A damaged or inconsistent state stops a resume, never a start-over.
+    let existing = match s.run.recover(task) {
+        Err(_) if opts.force => None,
+        other => other?,
+    };
+    let start = match existing {
         Some(st) if st.finished && !opts.force => {
             println!(
                 "{task}: finished earlier ({} epochs, best epoch {}); skipping (--force redoes it)",
@@ -197,7 +202,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         values.insert("train_samples_per_s".into(), samples as f64 / train_time.max(1e-9));
         let score = values.get(selection.key).copied().filter(|v| v.is_finite() && !val.pairs.is_empty());
         let better = selection.better(score, state.best_value, !val.pairs.is_empty());
-        save_epoch(s, task, &model, &opt, better)?;
+        let staged = stage_checkpoints(s, task, &model, &opt, better)?;
         if better {
             state.best_epoch = Some(epoch);
             state.best_value = score;
@@ -206,7 +211,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         println!("{}", epoch_line(&record, st.epochs, &obj.summary(&record.values), better));
         state.epochs_done = epoch + 1;
         state.history.push(record.clone());
-        s.run.save_state(task, &state)?;
+        s.run.commit(task, &mut state, &staged)?;
         board.log(&record);
     }
     state.finished = true;
@@ -278,14 +283,19 @@ impl EpochStep<'_> {
     }
 }
 
-/// Saves `last` and the optimizer after an epoch, and `best` when it is the best so far.
-fn save_epoch(s: &Session, task: Task, model: &Model, opt: &Adam, best: bool) -> Result<()> {
-    weights::save(&model.vs, &s.run.last(task))?;
-    opt.save(&s.run.optimizer(task))?;
+/// Writes `last` and the optimizer after an epoch, and `best` when it is the best so far,
+/// as staged files for `RunDir::commit`; returns their final paths.
+fn stage_checkpoints(s: &Session, task: Task, model: &Model, opt: &Adam, best: bool) -> Result<Vec<PathBuf>> {
+    let (last, optimizer) = (s.run.last(task), s.run.optimizer(task));
+    weights::save(&model.vs, &RunDir::staged(&last))?;
+    opt.save(&RunDir::staged(&optimizer))?;
+    let mut paths = vec![last, optimizer];
     if best {
-        weights::save(&model.vs, &s.run.best(task))?;
+        let best = s.run.best(task);
+        weights::save(&model.vs, &RunDir::staged(&best))?;
+        paths.push(best);
     }
-    Ok(())
+    Ok(paths)
 }
 
 /// The console line of one epoch.
@@ -353,6 +363,7 @@ mod tests {
             best_value: Some(0.25),
             history: vec![record(&[("val_mae", 0.9)])],
             finished: true,
+            files: Default::default(),
         };
         assert_eq!(
             done_line(Task::Eve, "val_mae", &state),

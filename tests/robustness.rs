@@ -1,0 +1,346 @@
+//! The project tried as a hostile user would: interrupted saves, concurrent writers, bad
+//! splits and speeds, undefined metrics, planted Python modules, links into the dataset,
+//! names that escape the run folder, and malformed or random input to every reader.
+//! Each case checks the exit status, that the message names the file, key or line, and
+//! that nothing outside the intended output changed.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn synth(dir: &Path, frames: u32) -> PathBuf {
+    let data = dir.join("data");
+    let out = Command::new(common::bin())
+        .args(["synth", "--frames", &frames.to_string(), "--seed", "4", "--out"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    data
+}
+
+fn tiny(data: &Path, runs: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args = vec![
+        "--config".to_string(),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml").to_string(),
+        format!("data_path={}", data.display()),
+        format!("train.out_dir={}", runs.display()),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args
+}
+
+fn run_env(cmd: &str, args: &[String], env: &[(&str, String)]) -> Output {
+    let mut c = Command::new(common::bin());
+    c.arg(cmd).args(args);
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// Exit 1 with a message (not a panic's 101), and the message.
+fn refused(o: &Output) -> String {
+    assert_eq!(o.status.code(), Some(1), "expected a clear refusal, got {:?}:\n{}", o.status, text(o));
+    text(o)
+}
+
+/// Every file under `dir` with its content hash, to show that nothing changed.
+fn checksums(dir: &Path) -> BTreeMap<PathBuf, String> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.clone(), radarmoseve::fsutil::content_hash(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+fn stage_files(run: &Path) -> Vec<(String, Vec<u8>)> {
+    ["last.safetensors", "best.safetensors", "optimizer.safetensors"]
+        .iter()
+        .map(|f| (f.to_string(), std::fs::read(run.join("eve").join(f)).unwrap()))
+        .collect()
+}
+
+/// metrics.jsonl without the timing fields, which differ between runs.
+fn metrics(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            for k in ["epoch_time_s", "train_samples_per_s"] {
+                v.as_object_mut().unwrap().remove(k);
+            }
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_save_that_fails_at_any_of_its_writes_resumes_exactly() {
+    let dir = common::tmpdir("robust-save");
+    let data = synth(&dir, 160);
+    let runs = dir.join("runs");
+    let base = tiny(&data, &runs, &["eve.epoch=2", "step_size=1"]);
+    let with = |name: &str| [base.clone(), vec![format!("experiment={name}")]].concat();
+    let o = run_env("train-eve", &with("whole"), &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (want_files, want_metrics) = (stage_files(&runs.join("whole")), metrics(&runs.join("whole")));
+    // Writes: config.yaml, then per epoch last, optimizer, (best,) state.json and
+    // metrics.jsonl, then the finished state. Fail each write of epoch 2 in turn.
+    let mut failed = 0;
+    for n in 7..=14 {
+        let name = format!("fail{n}");
+        let o = run_env("train-eve", &with(&name), &[("RADARMOSEVE_FAIL_WRITE", n.to_string())]);
+        if o.status.success() {
+            continue; // fewer writes than n
+        }
+        failed += 1;
+        assert!(text(&o).contains("injected failure"), "{}", text(&o));
+        let o = run_env("train-eve", &[with(&name), vec!["--resume".into()]].concat(), &[]);
+        assert!(o.status.success(), "resume after a failed write {n}:\n{}", text(&o));
+        let run = runs.join(&name);
+        assert_eq!(stage_files(&run), want_files, "write {n}: the checkpoints differ from an uninterrupted run");
+        assert_eq!(metrics(&run), want_metrics, "write {n}: metrics.jsonl differs");
+        let left: Vec<_> = std::fs::read_dir(run.join("eve")).unwrap().flatten().map(|e| e.file_name()).collect();
+        assert!(left.iter().all(|f| !f.to_string_lossy().ends_with(".new")), "write {n}: staged files left: {left:?}");
+    }
+    assert!(failed >= 5, "only {failed} of the epoch-2 writes were interrupted");
+}
+
+#[test]
+fn a_checkpoint_that_does_not_match_its_state_is_refused_and_force_starts_over() {
+    let dir = common::tmpdir("robust-mismatch");
+    let data = synth(&dir, 120);
+    let runs = dir.join("runs");
+    let args = tiny(&data, &runs, &["eve.epoch=2"]);
+    assert!(run_env("train-eve", &[args.clone(), vec!["eve.epoch=1".into()]].concat(), &[]).status.success());
+    // Another epoch's weights in place of `last`: the set no longer matches state.json.
+    let run = runs.join("tiny");
+    std::fs::copy(run.join("eve/optimizer.safetensors"), run.join("eve/last.safetensors")).unwrap();
+    let e =
+        refused(&run_env("train-eve", &[args.clone(), vec!["eve.epoch=1".into(), "--resume".into()]].concat(), &[]));
+    assert!(e.contains("last.safetensors") && e.contains("does not match") && e.contains("--force"), "{e}");
+    let o = run_env("train-eve", &[args, vec!["eve.epoch=1".into(), "--force".into()]].concat(), &[]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn a_second_writer_of_a_run_folder_is_refused_with_the_holder_named() {
+    let dir = common::tmpdir("robust-lock");
+    let data = synth(&dir, 120);
+    let runs = dir.join("runs");
+    let run = radarmoseve::run::RunDir { root: runs.join("tiny") };
+    let lock = run.lock().unwrap();
+    let before = checksums(&run.root);
+    let e = refused(&run_env("pipeline", &tiny(&data, &runs, &[]), &[]));
+    assert!(e.contains("is in use by process") && e.contains(&std::process::id().to_string()), "{e}");
+    assert_eq!(checksums(&run.root), before, "the refused writer changed the run folder");
+    drop(lock);
+    // The lock of a process that has ended never blocks.
+    let o = run_env("train-eve", &tiny(&data, &runs, &["eve.epoch=1"]), &[]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn experiment_names_stay_inside_the_output_folder() {
+    let dir = common::tmpdir("robust-name");
+    let runs = dir.join("runs");
+    for name in ["../../x", "a/b", "..", "''"] {
+        let e = refused(&run_env("train-eve", &tiny(&dir, &runs, &[&format!("experiment={name}")]), &[]));
+        assert!(e.contains("experiment") && e.contains("one folder name"), "{name}: {e}");
+    }
+    assert!(!runs.exists() && !dir.join("x").exists());
+}
+
+#[test]
+fn duplicate_and_overlapping_split_entries_are_refused_and_long_speed_files_counted() {
+    let dir = common::tmpdir("robust-splits");
+    let data = synth(&dir, 60);
+    let stats = |d: &Path| run_env("data", &["stats".into(), d.display().to_string()], &[]);
+    let train = std::fs::read_to_string(data.join("train.txt")).unwrap();
+    let first = train.lines().next().unwrap().to_string();
+
+    let twice = dir.join("twice");
+    copy_dataset(&data, &twice);
+    std::fs::write(twice.join("train.txt"), format!("{train}{first}\n")).unwrap();
+    let e = refused(&stats(&twice));
+    let n = train.lines().count() + 1;
+    assert!(e.contains(&format!("train.txt:{n}")) && e.contains("listed again") && e.contains("train.txt:1"), "{e}");
+
+    let leak = dir.join("leak");
+    copy_dataset(&data, &leak);
+    let val = std::fs::read_to_string(leak.join("val.txt")).unwrap();
+    std::fs::write(leak.join("val.txt"), format!("{first}\n{val}")).unwrap();
+    let e = refused(&stats(&leak));
+    assert!(e.contains("val.txt:1") && e.contains("listed again") && e.contains("train.txt:1"), "{e}");
+
+    let long = dir.join("long");
+    copy_dataset(&data, &long);
+    for n in [0, 1, 2] {
+        let p = long.join("speed").join(format!("{n:06}.txt"));
+        let s = std::fs::read_to_string(&p).unwrap();
+        std::fs::write(&p, format!("{} 2.0\n", s.trim())).unwrap();
+    }
+    let o = stats(&long);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("3 speed files hold more than one number"), "{}", text(&o));
+}
+
+fn copy_dataset(src: &Path, dst: &Path) {
+    for sub in ["", "points", "speed"] {
+        std::fs::create_dir_all(dst.join(sub)).unwrap();
+        for e in std::fs::read_dir(src.join(sub)).unwrap().flatten() {
+            if e.path().is_file() {
+                std::fs::copy(e.path(), dst.join(sub).join(e.file_name())).unwrap();
+            }
+        }
+    }
+}
+
+#[test]
+fn an_empty_val_split_leaves_a_run_that_resumes_and_restarts() {
+    let dir = common::tmpdir("robust-noval");
+    let data = synth(&dir, 120);
+    std::fs::write(data.join("val.txt"), "").unwrap();
+    let runs = dir.join("runs");
+    let args = tiny(&data, &runs, &["eve.epoch=1"]);
+    let o = run_env("train-eve", &args, &[]);
+    assert!(o.status.success() && text(&o).contains("no val pairs"), "{}", text(&o));
+    let state = std::fs::read_to_string(runs.join("tiny/eve/state.json")).unwrap();
+    assert!(state.contains("null"), "undefined metrics are stored as null: {state}");
+    for extra in [vec![], vec!["--resume".to_string()], vec!["--force".to_string()]] {
+        let o = run_env("train-eve", &[args.clone(), extra.clone()].concat(), &[]);
+        assert!(o.status.success(), "{extra:?}: {}", text(&o));
+    }
+}
+
+#[test]
+fn a_failed_start_does_not_bind_the_experiment_name() {
+    let dir = common::tmpdir("robust-failed-start");
+    let data = synth(&dir, 120);
+    let runs = dir.join("runs");
+    let e = refused(&run_env("train-eve", &tiny(&dir.join("nonexistent"), &runs, &["eve.epoch=1"]), &[]));
+    assert!(e.contains("nonexistent"), "{e}");
+    assert!(!runs.join("tiny/config.yaml").exists());
+    let o = run_env("train-eve", &tiny(&data, &runs, &["eve.epoch=1"]), &[]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn temporaries_of_ended_processes_are_swept() {
+    let dir = common::tmpdir("robust-sweep");
+    let data = synth(&dir, 120);
+    let runs = dir.join("runs");
+    // No process has a number this large (pid_max is at most 2^22).
+    let stale = runs.join("tiny/velocity_pred.tmp4999999");
+    std::fs::create_dir_all(stale.join("inner")).unwrap();
+    let o = run_env("train-eve", &tiny(&data, &runs, &["eve.epoch=1"]), &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(!stale.exists() && text(&o).contains("left by process 4999999"), "{}", text(&o));
+}
+
+#[test]
+fn outputs_through_a_link_into_the_source_are_refused() {
+    let dir = common::tmpdir("robust-links");
+    let data = synth(&dir, 30);
+    std::os::unix::fs::symlink(data.join("points"), dir.join("link")).unwrap();
+    let before = checksums(&data);
+    let args = ["--from", "moseve"].iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let to = dir.join("link/sub");
+    let e = refused(&run_env(
+        "convert",
+        &[args, vec![data.display().to_string(), "--to".into(), to.display().to_string()]].concat(),
+        &[],
+    ));
+    assert!(e.contains("never writes into the source"), "{e}");
+    assert_eq!(checksums(&data), before);
+}
+
+#[test]
+fn import_runs_no_python_module_from_the_working_folder() {
+    let dir = common::tmpdir("robust-planted");
+    let marker = dir.join("planted-ran");
+    for module in ["safetensors.py", "torch.py"] {
+        std::fs::write(dir.join(module), format!("open({:?}, 'w').write('ran')\n", marker.display().to_string()))
+            .unwrap();
+    }
+    std::fs::write(dir.join("x.pth"), b"not a checkpoint").unwrap();
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml");
+    let o = Command::new(common::bin())
+        .current_dir(&dir)
+        .args(["import", "--task", "eve", "--from", "x.pth", "--to", "x.safetensors", "--config", cfg])
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(!marker.exists(), "a module from the working folder ran");
+}
+
+#[test]
+fn forward_checks_its_inputs_instead_of_panicking() {
+    let dir = common::tmpdir("robust-forward");
+    let cfg = radarmoseve::config::Config::load(
+        Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"))),
+        &[],
+    )
+    .unwrap();
+    let model = radarmoseve::model::Model::new(radarmoseve::task::Task::Eve, &cfg.net(), tch::Device::Cpu);
+    let w = dir.join("w.safetensors");
+    radarmoseve::weights::save(&model.vs, &w).unwrap();
+    let n = cfg.num_point;
+    let ok = || tch::Tensor::ones([2, n, 4], (tch::Kind::Float, tch::Device::Cpu));
+    let cases: Vec<(&str, tch::Tensor, tch::Tensor, &str)> = vec![
+        ("batch", ok(), tch::Tensor::ones([3, n, 4], (tch::Kind::Float, tch::Device::Cpu)), "batch size"),
+        ("double", ok().to_kind(tch::Kind::Double), ok(), "float32"),
+        ("int", ok(), ok().to_kind(tch::Kind::Int64), "float32"),
+        ("nan", ok() * f64::NAN, ok(), "NaN"),
+        ("odd", tch::Tensor::ones([2, 7, 4], (tch::Kind::Float, tch::Device::Cpu)), ok(), "positive multiple"),
+    ];
+    for (name, x1, x2, want) in cases {
+        let inputs = dir.join(format!("{name}.safetensors"));
+        tch::Tensor::write_safetensors(&[("x1", &x1), ("x2", &x2)], &inputs).unwrap();
+        let o = Command::new(common::bin())
+            .args(["forward", "--task", "eve", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml")])
+            .arg("--weights")
+            .arg(&w)
+            .arg("--inputs")
+            .arg(&inputs)
+            .arg("--output")
+            .arg(dir.join(format!("{name}.out")))
+            .output()
+            .unwrap();
+        let e = refused(&o);
+        assert!(e.contains(want) && e.contains(&format!("{name}.safetensors")), "{name}: {e}");
+    }
+}
+
+#[test]
+fn deeply_nested_or_huge_configs_are_refused_quickly() {
+    let dir = common::tmpdir("robust-nested");
+    let nested = dir.join("nested.yaml");
+    std::fs::write(&nested, format!("model: {}{}", "[".repeat(100_000), "]".repeat(100_000))).unwrap();
+    let t = std::time::Instant::now();
+    let e = format!("{:#}", radarmoseve::config::Config::load(Some(&nested), &[]).unwrap_err());
+    assert!(e.contains("nested.yaml") && e.contains("nested deeper"), "{e}");
+    assert!(t.elapsed().as_secs() < 5, "took {:?}", t.elapsed());
+    let open = dir.join("open.yaml");
+    std::fs::write(&open, "seed: 1\nmodel:\n  nneighbor: [16\n").unwrap();
+    let e = format!("{:#}", radarmoseve::config::Config::load(Some(&open), &[]).unwrap_err());
+    assert!(e.contains("open.yaml: not valid YAML") && e.contains("line"), "an unclosed [ is a syntax error: {e}");
+    let e = format!("{:#}", radarmoseve::config::Config::load(None, &["seed=abc".into()]).unwrap_err());
+    assert!(e.contains("with overrides `seed=abc`"), "an override's error names the override: {e}");
+}
