@@ -291,6 +291,24 @@ impl Config {
         crate::fsutil::write_atomic(path, text.as_bytes())
     }
 
+    /// Settings that are allowed but do not do what they seem to, said once when a run
+    /// opens: neighbourhoods larger than a level's points are cut to the points there.
+    pub fn notes(&self) -> Vec<String> {
+        let net = self.net();
+        let k = self.model.nneighbor;
+        (1..=self.model.nblocks)
+            .map(|i| (i, net.level_points(i)))
+            .find(|&(_, n)| n < k)
+            .map(|(i, n)| {
+                format!(
+                    "model.nneighbor = {k} is more than the {n} points of encoder level {i} (num_point / 4^{i}); \
+                     neighbourhoods there hold the {n} points available, as in the reference"
+                )
+            })
+            .into_iter()
+            .collect()
+    }
+
     /// What the networks are built from.
     pub fn net(&self) -> NetConfig {
         NetConfig { model: self.model.clone(), num_point: self.num_point, precision: self.precision }
@@ -342,6 +360,13 @@ impl Config {
                 self.num_point,
                 m.nblocks,
                 (self.num_point / div).max(1) * div
+            );
+        }
+        if m.nneighbor > self.num_point {
+            bail!(
+                "model.nneighbor = {}: more than num_point = {}, so every neighbourhood would be the whole frame",
+                m.nneighbor,
+                self.num_point
             );
         }
         if m.input_dim != 4 {

@@ -41,11 +41,14 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, votes
             let truth = f.ego_speed.map_or(String::new(), |s| format!("{s:.4}"));
             let history =
                 f.number.checked_sub(a).and_then(|p1| Some((by_number.get(&p1)?, by_number.get(&p1.checked_sub(a)?)?)));
-            let Some((prev, older)) = history.filter(|_| !f.points.is_empty()) else {
+            // Every frame involved must have points to resample.
+            let usable =
+                |(p, o): &(&&Frame, &&Frame)| !f.points.is_empty() && !p.points.is_empty() && !o.points.is_empty();
+            let Some((prev, older)) = history.filter(usable) else {
                 without_history += 1;
                 let _ = writeln!(
                     csv,
-                    "{},{},no history (needs frames t-{a} and t-{}),,,{truth}",
+                    "{},{},no history (needs frames t-{a} and t-{} with points),,,{truth}",
                     f.number,
                     f.points.len(),
                     2 * a

@@ -96,3 +96,18 @@ fn saving_never_replaces_a_different_file() {
     assert!(other.save(&p).is_err());
     assert_eq!(Config::load(Some(&p), &[]).unwrap(), cfg);
 }
+
+#[test]
+fn neighbourhoods_larger_than_the_frame_are_refused_and_larger_than_a_level_noted() {
+    let e = format!("{:#}", Config::load(None, &["model.nneighbor=600".into()]).unwrap_err());
+    assert!(e.contains("model.nneighbor = 600") && e.contains("num_point = 512"), "{e}");
+    assert!(
+        Config::load(None, &[]).unwrap().notes().is_empty(),
+        "the paper's model has 32 points at its coarsest level"
+    );
+    let tiny = Config::load(Some(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"))), &[])
+        .unwrap();
+    let notes = tiny.notes();
+    assert_eq!(notes.len(), 1, "{notes:?}");
+    assert!(notes[0].contains("nneighbor = 8") && notes[0].contains("the 4 points of encoder level 2"), "{notes:?}");
+}

@@ -154,6 +154,13 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &again, 2)
         .unwrap();
     assert_eq!(std::fs::read_to_string(again.join("summary.csv")).unwrap(), summary);
+    // A frame without points gives no history to itself and to the frames that need it.
+    std::fs::write(data.join("points/000030.xyz"), "").unwrap();
+    let empty = dir.join("pred3");
+    let s =
+        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &empty, 2)
+            .unwrap();
+    assert_eq!((s.predicted, s.without_history), (37, 23), "frames 30, 40 and 50 lack usable history");
 }
 
 #[test]

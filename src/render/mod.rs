@@ -166,6 +166,9 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
         let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
         let (cur, prev, older) =
             (get(n)?, get(n.checked_sub(a).unwrap_or(u32::MAX))?, get(n.checked_sub(2 * a).unwrap_or(u32::MAX))?);
+        if let Some(empty) = [cur, prev, older].iter().find(|f| f.points.is_empty()) {
+            bail!("frame {} has no points; frame {n} needs points in frames t, t-{a} and t-{}", empty.number, 2 * a);
+        }
         let (speed, prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
         let v = crate::compensation::compensated_doppler(&cur.points, speed);
         let title = format!("frame {n:06}");

@@ -43,6 +43,9 @@ impl Session {
 
     fn with_run(cfg: Config, run: RunDir) -> Result<Session> {
         let lock = run.lock()?;
+        for note in cfg.notes() {
+            println!("note: {note}");
+        }
         let device = crate::device::init_runtime(&cfg.runtime())?;
         let data = Arc::new(crate::data::moseve::read(Path::new(&cfg.data_path)).with_context(|| {
             format!(
