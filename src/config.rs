@@ -342,11 +342,30 @@ impl Config {
         if e.is_empty() || e == "." || e == ".." || e.contains(['/', '\\']) || e.contains('\0') {
             bail!("experiment = `{e}`: must be one folder name, without `/`, `\\` or `..`");
         }
-        let m = &self.model;
-        positive("num_point", self.num_point)?;
+        self.validate_model()?;
         positive("batch_size", self.batch_size)?;
         positive("epoch", self.epoch)?;
         positive("step_size", self.step_size)?;
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            bail!("learning_rate = {}: must be a positive number", self.learning_rate);
+        }
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            bail!("weight_decay = {}: must be zero or positive", self.weight_decay);
+        }
+        if !(self.lr_decay > 0.0 && self.lr_decay <= 1.0) {
+            bail!("lr_decay = {}: must be in (0, 1]", self.lr_decay);
+        }
+        if self.num_threads < 0 {
+            bail!("num_threads = {}: must be 0 (libtorch default) or positive", self.num_threads);
+        }
+        crate::device::parse(&self.device).context("key `device`")?;
+        self.validate_stages()
+    }
+
+    /// The network's shape: every level's points, neighbourhood and channel settings.
+    fn validate_model(&self) -> Result<()> {
+        let m = &self.model;
+        positive("num_point", self.num_point)?;
         positive("model.nneighbor", m.nneighbor)?;
         positive("model.transformer_dim", m.transformer_dim)?;
         if !(1..=6).contains(&m.nblocks) {
@@ -372,25 +391,17 @@ impl Config {
         if m.input_dim != 4 {
             bail!("model.input_dim = {}: only 4 (x, y, z, v) is supported", m.input_dim);
         }
-        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            bail!("learning_rate = {}: must be a positive number", self.learning_rate);
-        }
-        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
-            bail!("weight_decay = {}: must be zero or positive", self.weight_decay);
-        }
-        if !(self.lr_decay > 0.0 && self.lr_decay <= 1.0) {
-            bail!("lr_decay = {}: must be in (0, 1]", self.lr_decay);
-        }
         if !(m.ball_radius > 0.0 && m.ball_radius.is_finite()) {
             bail!("model.ball_radius = {}: must be a positive distance in metres", m.ball_radius);
         }
         if !(0.0..1.0).contains(&m.dropout) {
             bail!("model.dropout = {}: must be in [0, 1)", m.dropout);
         }
-        if self.num_threads < 0 {
-            bail!("num_threads = {}: must be 0 (libtorch default) or positive", self.num_threads);
-        }
-        crate::device::parse(&self.device).context("key `device`")?;
+        Ok(())
+    }
+
+    /// Data, stage schedules, training settings and baselines.
+    fn validate_stages(&self) -> Result<()> {
         let d = &self.data;
         if d.frame_interval == 0 {
             bail!("data.frame_interval = 0: must be at least 1 frame");
