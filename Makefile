@@ -32,8 +32,8 @@ demo: build
 
 # This project, then the PyTorch reference computation, side by side on the same machine.
 bench: build
-	$(BIN) bench --config configs/eve.yaml num_threads=2 model.neighbours=rust
-	$(BIN) bench --config configs/eve.yaml num_threads=2 model.neighbours=rust allocator_cache=true --max-points 512
+	$(BIN) bench --config configs/paper.yaml num_threads=2 model.neighbours=rust
+	$(BIN) bench --config configs/paper.yaml num_threads=2 model.neighbours=rust allocator_cache=true --max-points 512
 	$(PY) scripts/reference_bench.py --threads 2
 
 fmt:

@@ -4,6 +4,7 @@
 //! Top-level and `model.*` key names follow the reference's config files, so that a file
 //! written for the reference reads the same here.
 
+use crate::data::pairs::VelocityFrames;
 use crate::device::Runtime;
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::task::Task;
@@ -157,6 +158,9 @@ pub struct DataConfig {
     pub speed_noise: f64,
     /// Radar frame rate (Hz): turns ICP's displacement over a frames into a speed.
     pub frame_rate_hz: f64,
+    /// Which frames the velocity pass predicts: `reference` (those whose pair passes the
+    /// EVE filter, as the authors' code) or `all` (every frame with t − a, as at deployment).
+    pub velocity_frames: VelocityFrames,
 }
 
 impl Default for DataConfig {
@@ -168,6 +172,7 @@ impl Default for DataConfig {
             shift: 0.1,
             speed_noise: 0.2,
             frame_rate_hz: 10.0,
+            velocity_frames: VelocityFrames::Reference,
         }
     }
 }
@@ -259,13 +264,17 @@ impl Config {
             if overrides.is_empty() { origin } else { format!("{origin} with overrides `{}`", overrides.join(" ")) };
         // A syntax error (an unclosed `[`) is reported as one, with its line, before any
         // key is looked at.
-        let doc: serde_yaml::Value = serde_yaml::from_str(text).with_context(|| format!("{origin}: not valid YAML"))?;
-        let cfg: Config = if overrides.is_empty() {
+        let mut doc: serde_yaml::Value =
+            serde_yaml::from_str(text).with_context(|| format!("{origin}: not valid YAML"))?;
+        let authors = crate::config_hydra::translate(&mut doc, path.and_then(Path::parent), &origin)?;
+        for line in &authors {
+            eprintln!("{origin}: {line}");
+        }
+        let cfg: Config = if overrides.is_empty() && authors.is_empty() {
             // Straight from the text, so that errors carry the file's line numbers.
             let de = serde_yaml::Deserializer::from_str(text);
             serde_path_to_error::deserialize(de).map_err(|e| describe(&origin, e))?
         } else {
-            let mut doc = doc;
             for o in overrides {
                 apply_override(&mut doc, o)?;
             }
@@ -474,7 +483,7 @@ fn describe<E: std::fmt::Display>(origin: &str, e: serde_path_to_error::Error<E>
     let inner = e.into_inner().to_string();
     // serde_yaml sometimes names the path itself.
     let inner = inner.strip_prefix(&format!("{key}: ")).map(str::to_string).unwrap_or(inner);
-    let hint = if inner.contains("unknown field") { " (configs/eve.yaml lists every key)" } else { "" };
+    let hint = if inner.contains("unknown field") { " (configs/paper.yaml lists every key)" } else { "" };
     if key == "." || key.is_empty() {
         anyhow::anyhow!("{origin}: {inner}{hint}")
     } else {

@@ -130,7 +130,8 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         ),
         "MOS IoU (frame): the reference's per-frame IoU averaged over frames; IoU (confusion): over the whole split"
             .into(),
-        "accuracy per class is the class recall over all points, as the reference computes it".into(),
+        "accuracy per class is the class recall over all points, as the reference computes it; acc (all points) is correct points over all points, the reference's \"test Accuracy\"".into(),
+        "F1 is computed from the confusion matrix of the whole split, not per frame".into(),
     ];
     let mut eve = Vec::new();
     let eve_model = s.model(Task::Eve);
@@ -188,13 +189,13 @@ pub fn markdown(r: &Results) -> String {
     }
     if !r.mos.is_empty() {
         let _ = writeln!(out, "\n## Moving object segmentation ({} split, {} frame pairs)\n", r.split, r.mos_pairs);
-        let _ = writeln!(out, "| method | IoU static | IoU moving | mIoU (frame) | mIoU (confusion) | F1 static | F1 moving | acc static | acc moving |");
-        let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(out, "| method | IoU static | IoU moving | mIoU (frame) | mIoU (confusion) | F1 static | F1 moving | acc static | acc moving | acc (all points) |");
+        let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
         for row in &r.mos {
             let m = &row.metrics;
             let _ = writeln!(
                 out,
-                "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+                "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
                 row.method,
                 m.iou_per_frame.static_,
                 m.iou_per_frame.moving,
@@ -203,7 +204,8 @@ pub fn markdown(r: &Results) -> String {
                 m.f1.static_,
                 m.f1.moving,
                 m.accuracy.static_,
-                m.accuracy.moving
+                m.accuracy.moving,
+                m.overall_accuracy
             );
         }
     }

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod cli;
 pub mod compensation;
 pub mod config;
+mod config_hydra;
 pub mod data;
 pub mod device;
 pub mod evaluate;

@@ -60,6 +60,8 @@ pub struct MosMetrics {
     pub f1: PerClass,
     /// The reference's per-class accuracy: the class recall over all points.
     pub accuracy: PerClass,
+    /// Correct points over all points, the reference's "test Accuracy".
+    pub overall_accuracy: f64,
 }
 
 /// Accumulates frames' predictions and labels.
@@ -94,7 +96,15 @@ impl MosAccumulator {
         let c = &self.confusion;
         if self.frames == 0 {
             let nan = PerClass::new(f64::NAN, f64::NAN);
-            return MosMetrics { frames: 0, points: 0, iou_per_frame: nan, iou_confusion: nan, f1: nan, accuracy: nan };
+            return MosMetrics {
+                frames: 0,
+                points: 0,
+                iou_per_frame: nan,
+                iou_confusion: nan,
+                f1: nan,
+                accuracy: nan,
+                overall_accuracy: f64::NAN,
+            };
         }
         let ratio = |a: u64, b: u64| if b == 0 { 1.0 } else { a as f64 / b as f64 };
         let per = |f: &dyn Fn(usize) -> f64| PerClass::new(f(0), f(1));
@@ -106,6 +116,7 @@ impl MosAccumulator {
             iou_confusion: per(&|k| ratio(c[k][k], c[k][k] + c[k][1 - k] + c[1 - k][k])),
             f1: per(&|k| ratio(2 * c[k][k], 2 * c[k][k] + c[k][1 - k] + c[1 - k][k])),
             accuracy: per(&|k| ratio(c[k][k], c[k][k] + c[k][1 - k])),
+            overall_accuracy: ratio(c[0][0] + c[1][1], c.iter().flatten().sum()),
         }
     }
 }

@@ -2,6 +2,7 @@
 
 use radarmoseve::config::Config;
 use radarmoseve::neighbours::{FpsStart, NeighbourBackend};
+use radarmoseve::task::Task;
 use std::path::{Path, PathBuf};
 
 fn configs() -> PathBuf {
@@ -21,12 +22,14 @@ fn write(name: &str, text: &str) -> PathBuf {
 
 #[test]
 fn shipped_configs_hold_the_paper_values() {
-    let eve = Config::load(Some(&configs().join("eve.yaml")), &[]).unwrap();
-    assert_eq!((eve.epoch, eve.step_size, eve.batch_size, eve.num_point, eve.seed), (60, 20, 4, 512, 3108));
+    let eve = Config::load(Some(&configs().join("paper.yaml")), &[]).unwrap();
+    assert_eq!((eve.batch_size, eve.num_point, eve.seed), (4, 512, 3108));
     assert_eq!((eve.learning_rate, eve.weight_decay, eve.lr_decay), (1e-3, 1e-3, 0.5));
     assert_eq!((eve.model.nneighbor, eve.model.nblocks, eve.model.transformer_dim), (16, 2, 512));
-    let mos = Config::load(Some(&configs().join("mos.yaml")), &[]).unwrap();
-    assert_eq!((mos.epoch, mos.step_size), (50, 10));
+    // One pipeline runs both of the paper's schedules: EVE 60 epochs, step 20; MOS 50, step 10.
+    let (e, m) = (eve.stage(Task::Eve), eve.stage(Task::Mos));
+    assert_eq!((e.epochs, e.step_size, e.learning_rate, e.batch_size), (60, 20, 1e-3, 4));
+    assert_eq!((m.epochs, m.step_size, m.learning_rate, m.batch_size), (50, 10, 1e-3, 4));
     let tiny = Config::load(Some(&configs().join("tiny.yaml")), &[]).unwrap();
     assert!(tiny.model.transformer_dim < eve.model.transformer_dim);
 }
@@ -41,7 +44,7 @@ fn overrides_set_nested_keys_with_their_types() {
         "learning_rate=5e-4",
     ];
     let o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
-    let cfg = Config::load(Some(&configs().join("eve.yaml")), &o).unwrap();
+    let cfg = Config::load(Some(&configs().join("paper.yaml")), &o).unwrap();
     assert_eq!(cfg.model.transformer_dim, 128);
     assert_eq!(cfg.batch_size, 8);
     assert_eq!(cfg.model.fps_start, FpsStart::First);
@@ -54,7 +57,7 @@ fn overrides_set_nested_keys_with_their_types() {
 
 #[test]
 fn unknown_keys_name_the_key_and_the_allowed_ones() {
-    let e = err(Some(&configs().join("eve.yaml")), &["model.nneighbour=8"]);
+    let e = err(Some(&configs().join("paper.yaml")), &["model.nneighbour=8"]);
     assert!(e.contains("model.nneighbour") && e.contains("`nneighbor`"), "{e}");
     let e = err(Some(&write("unknown", "num_point: 512\nmodell:\n  nneighbor: 3\n")), &[]);
     assert!(e.contains("`modell`") && e.contains("line 2"), "{e}");
@@ -110,4 +113,63 @@ fn neighbourhoods_larger_than_the_frame_are_refused_and_larger_than_a_level_note
     let notes = tiny.notes();
     assert_eq!(notes.len(), 1, "{notes:?}");
     assert!(notes[0].contains("nneighbor = 8") && notes[0].contains("the 4 points of encoder level 2"), "{notes:?}");
+}
+
+/// The authors' Hydra files, in exactly their shape: `config/eve.yaml` and `config/mos.yaml`
+/// with a `defaults` list naming `config/model/EVE.yaml` and `MOS.yaml`.
+fn authors_configs(dir: &std::path::Path) -> std::path::PathBuf {
+    let config = dir.join("config");
+    std::fs::create_dir_all(config.join("model")).unwrap();
+    for (task, name, head) in [("eve", "EVE", "output_dim: 1"), ("mos", "MOS", "num_class: 2")] {
+        let text = format!(
+            "defaults:\n  - model: {name}\n\nbatch_size: 4\nepoch: 1000\nlearning_rate: 1e-3\ngpu: 0\nnum_point: 512\n\
+             optimizer: Adam\nweight_decay: 1e-3\nnormal: False\nlr_decay: 0.5\nstep_size: 10\n{head}\n\
+             description: ''\ndata_path: /data/RadarMOSEVE\n\nhydra:\n  run:\n    dir: log/{task}/${{model.name}}\n\
+             \x20 sweep:\n    dir: log/{task}\n    subdir: ${{model.name}}\n"
+        );
+        std::fs::write(config.join(format!("{task}.yaml")), text).unwrap();
+        let model = format!("nneighbor: 16\nnblocks: 2\ntransformer_dim: 512\nname: {name}\n");
+        std::fs::write(config.join("model").join(format!("{name}.yaml")), model).unwrap();
+    }
+    config
+}
+
+#[test]
+fn the_authors_hydra_files_load_as_they_are_and_say_what_each_key_became() {
+    let dir = std::env::temp_dir().join(format!("radarmoseve-test-hydra-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = authors_configs(&dir);
+    for task in ["eve", "mos"] {
+        let cfg = Config::load(Some(&config.join(format!("{task}.yaml"))), &["device=cpu".into()]).unwrap();
+        assert_eq!((cfg.epoch, cfg.step_size, cfg.batch_size, cfg.num_point), (1000, 10, 4, 512));
+        assert_eq!((cfg.learning_rate, cfg.weight_decay, cfg.lr_decay), (1e-3, 1e-3, 0.5));
+        assert_eq!((cfg.model.nneighbor, cfg.model.nblocks, cfg.model.transformer_dim), (16, 2, 512));
+        assert_eq!((cfg.data_path.as_str(), cfg.device.as_str()), ("/data/RadarMOSEVE", "cpu"));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_radarmoseve"))
+            .args(["config", "--config"])
+            .arg(config.join(format!("{task}.yaml")))
+            .output()
+            .unwrap();
+        let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "{stderr}");
+        assert!(stdout.contains("device: cuda:0"), "gpu: 0 maps to the device:\n{stdout}");
+        for said in ["gpu = 0", "normal = False", "hydra: ignored", "description", "model.name", "defaults: model:"] {
+            assert!(stderr.contains(said), "no line for `{said}`:\n{stderr}");
+        }
+        let head = if task == "eve" { "output_dim = 1" } else { "num_class = 2" };
+        assert!(stderr.contains(head), "{stderr}");
+    }
+    // What does not fit is refused, naming the key.
+    let eve = config.join("eve.yaml");
+    let text = std::fs::read_to_string(&eve).unwrap();
+    std::fs::write(&eve, text.replace("output_dim: 1", "output_dim: 3")).unwrap();
+    let e = format!("{:#}", Config::load(Some(&eve), &[]).unwrap_err());
+    assert!(e.contains("output_dim") && e.contains("eve.yaml"), "{e}");
+    std::fs::write(&eve, text.replace("normal: False", "normal: True")).unwrap();
+    let e = format!("{:#}", Config::load(Some(&eve), &[]).unwrap_err());
+    assert!(e.contains("`normal`") && e.contains("not supported"), "{e}");
+    std::fs::remove_file(config.join("model/EVE.yaml")).unwrap();
+    std::fs::write(&eve, &text).unwrap();
+    let e = format!("{:#}", Config::load(Some(&eve), &[]).unwrap_err());
+    assert!(e.contains("model: EVE") && e.contains("EVE.yaml"), "{e}");
 }

@@ -267,3 +267,43 @@ fn loader_is_deterministic_resamples_and_augments() {
     let s = Vec::<f32>::try_from(a[0].speed.flatten(0, -1)).unwrap();
     assert_eq!(s[0], ds.frames[&t].ego_speed.unwrap());
 }
+
+/// What `synth` and `convert` write reads under the authors' rules: 5-column point files,
+/// split files of `NNNNNN.xyz` lines, and speed files that `np.loadtxt(f)[[0]]` indexes
+/// (a file of one number is a 0-d array there, and indexing it fails).
+#[test]
+fn written_datasets_follow_the_reference_reading_rules() {
+    let dir = common::tmpdir("reference-layout");
+    let (frames, splits, meta) = generate(&SynthParams::new(Preset::Road, 30, 3));
+    let data = dir.join("data");
+    moseve::write(&data, &frames, &splits, &meta).unwrap();
+    for split in ["train", "val", "test"] {
+        for line in std::fs::read_to_string(data.join(format!("{split}.txt"))).unwrap().lines() {
+            let (stem, ext) = line.split_once('.').unwrap();
+            assert!(stem.len() == 6 && stem.bytes().all(|b| b.is_ascii_digit()) && ext == "xyz", "{split}: {line}");
+        }
+    }
+    let f = &frames[7];
+    let points = std::fs::read_to_string(data.join("points/000007.xyz")).unwrap();
+    assert!(points.lines().all(|l| l.split_whitespace().count() == 5), "5 columns");
+    let speed = std::fs::read_to_string(data.join("speed/000007.txt")).unwrap();
+    let numbers: Vec<f32> = speed.split_whitespace().map(|v| v.parse().unwrap()).collect();
+    assert!(numbers.len() >= 2, "{speed}");
+    assert!((numbers[0] - f.ego_speed.unwrap()).abs() < 1e-3, "forward speed first");
+    // The authors' loader itself, in the .venv's Python.
+    let script = "import sys, numpy as np\nv = np.loadtxt(sys.argv[1])\nprint(float(v[[0]][0]))";
+    match std::process::Command::new(radarmoseve::weights::python())
+        .args(["-I", "-c", script])
+        .arg(data.join("speed/000007.txt"))
+        .output()
+    {
+        Ok(o) if o.status.success() => {
+            let read: f32 = String::from_utf8_lossy(&o.stdout).trim().parse().unwrap();
+            assert!((read - numbers[0]).abs() < 1e-6, "np.loadtxt(...)[[0]] reads {read}");
+        }
+        other => eprintln!("SKIPPED: the .venv's Python with numpy is not available ({other:?})"),
+    }
+    // And this project reads both forms, silently.
+    let back = moseve::read(&data).unwrap().frames[&7].ego_speed.unwrap();
+    assert!((back - f.ego_speed.unwrap()).abs() < 1e-4, "{back}");
+}

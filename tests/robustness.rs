@@ -194,11 +194,12 @@ fn duplicate_and_overlapping_split_entries_are_refused_and_long_speed_files_coun
     for n in [0, 1, 2] {
         let p = long.join("speed").join(format!("{n:06}.txt"));
         let s = std::fs::read_to_string(&p).unwrap();
-        std::fs::write(&p, format!("{} 2.0\n", s.trim())).unwrap();
+        let forward = s.split_whitespace().next().unwrap().to_string();
+        std::fs::write(&p, format!("{forward} 2.0\n")).unwrap();
     }
     let o = stats(&long);
     assert!(o.status.success(), "{}", text(&o));
-    assert!(text(&o).contains("3 speed files hold more than one number"), "{}", text(&o));
+    assert!(text(&o).contains("3 speed files hold neither 1 nor 3 numbers"), "{}", text(&o));
 }
 
 fn copy_dataset(src: &Path, dst: &Path) {

@@ -104,6 +104,8 @@ fn metrics_follow_the_definitions() {
     assert!((r.iou_confusion.moving - 0.5).abs() < 1e-9 && (r.iou_confusion.static_ - 6.0 / 8.0).abs() < 1e-9);
     assert!((r.f1.moving - 4.0 / 6.0).abs() < 1e-9);
     assert!((r.accuracy.moving - 2.0 / 3.0).abs() < 1e-9 && (r.accuracy.static_ - 6.0 / 7.0).abs() < 1e-9);
+    // Overall: 8 of the 10 points correct.
+    assert!((r.overall_accuracy - 0.8).abs() < 1e-9);
     assert!(MosAccumulator::default().finish().iou_per_frame.mean.is_nan(), "no frames: undefined, not zero");
 }
 

@@ -34,7 +34,7 @@ pub fn read(root: &Path) -> Result<Dataset> {
     let mut splits = BTreeMap::new();
     let mut frames = BTreeMap::new();
     let mut listed: BTreeMap<u32, String> = BTreeMap::new();
-    let mut longer_speed_files = 0;
+    let mut odd_speed_files = 0;
     for split in Split::ALL {
         let list = read_split(root, split)?;
         for &(number, ref line_ref) in &list {
@@ -48,15 +48,15 @@ pub fn read(root: &Path) -> Result<Dataset> {
             if !path.exists() {
                 bail!("{line_ref}: names frame {} but {} does not exist", frame_file(number), path.display());
             }
-            let (frame, more) = read_frame(root, number, &meta)?;
-            longer_speed_files += more as usize;
+            let (frame, odd) = read_frame(root, number, &meta)?;
+            odd_speed_files += odd as usize;
             frames.insert(number, frame);
         }
         splits.insert(split, list.into_iter().map(|(n, _)| n).collect());
     }
-    if longer_speed_files > 0 {
+    if odd_speed_files > 0 {
         eprintln!(
-            "note: {}: {longer_speed_files} speed files hold more than one number; the first (the forward speed) is used, as the reference reads them",
+            "note: {}: {odd_speed_files} speed files hold neither 1 nor 3 numbers; the first (the forward speed) is used, as the reference reads them",
             root.join("speed").display()
         );
     }
@@ -84,16 +84,16 @@ fn read_split(root: &Path, split: Split) -> Result<Vec<(u32, String)>> {
     Ok(out)
 }
 
-/// The frame, and whether its speed file holds more numbers than the forward speed.
+/// The frame, and whether its speed file has an unexpected count of numbers.
 fn read_frame(root: &Path, number: u32, meta: &LayoutMeta) -> Result<(Frame, bool)> {
     let path = root.join("points").join(frame_file(number));
     let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let (points, labels) = parse_points(&text, &path, meta.labels != LabelKind::None)?;
-    let (ego_speed, more) = match meta.speed {
-        true => read_speed(root, number).map(|(s, more)| (Some(s), more))?,
+    let (ego_speed, odd) = match meta.speed {
+        true => read_speed(root, number).map(|(s, odd)| (Some(s), odd))?,
         false => (None, false),
     };
-    Ok((Frame { number, points, labels, ego_speed }, more))
+    Ok((Frame { number, points, labels, ego_speed }, odd))
 }
 
 /// Parses `x y z v label` lines (`x y z v` where the dataset has no labels).
@@ -142,7 +142,9 @@ pub fn parse_points(text: &str, path: &Path, labelled: bool) -> Result<ParsedPoi
     Ok((points, labelled.then_some(labels)))
 }
 
-/// The first number of the speed file (the forward speed), and whether more follow.
+/// The first number of the speed file (the forward speed), and whether the file holds a
+/// count of numbers other than the two layouts read here: the forward speed alone, or
+/// forward, lateral and vertical speed as this project writes them.
 fn read_speed(root: &Path, number: u32) -> Result<(f32, bool)> {
     let path = root.join("speed").join(format!("{number:06}.txt"));
     let text = std::fs::read_to_string(&path)
@@ -153,7 +155,8 @@ fn read_speed(root: &Path, number: u32) -> Result<(f32, bool)> {
     if !s.is_finite() {
         bail!("{}:1: speed is {s}", path.display());
     }
-    Ok((s, numbers.next().is_some()))
+    let rest = numbers.count();
+    Ok((s, rest != 0 && rest != 2))
 }
 
 /// Writes frames and splits as a new dataset folder. The folder is assembled beside `dst`
@@ -175,7 +178,9 @@ fn write_into(dir: &Path, frames: &[Frame], splits: &BTreeMap<Split, Vec<u32>>, 
         }
         std::fs::write(dir.join("points").join(frame_file(f.number)), text)?;
         if let Some(s) = f.ego_speed {
-            std::fs::write(dir.join("speed").join(format!("{:06}.txt", f.number)), format!("{s:.4}\n"))?;
+            // The authors' loader indexes the file's values (`velocity[[0]]`), which fails on a
+            // file of one number: forward, lateral and vertical speed, the last two 0 here.
+            std::fs::write(dir.join("speed").join(format!("{:06}.txt", f.number)), format!("{s:.4} 0 0\n"))?;
         }
     }
     for split in Split::ALL {

@@ -1,6 +1,6 @@
 //! `radarmoseve data stats`: what a dataset offers the trainer.
 
-use super::pairs::eve_pairs;
+use super::pairs::{eve_pairs, mos_pairs, velocity_frames, VelocityFrames};
 use super::{Dataset, Split};
 use std::fmt::Write as _;
 
@@ -58,6 +58,26 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
             p.pairs.len(),
             p.dropped_summary()
         );
+    }
+    let _ = writeln!(
+        out,
+        "MOS pairs (EVE predictions needed for t, t-{interval} and t-{}), by velocity_frames:",
+        2 * interval
+    );
+    for (rule, name) in [(VelocityFrames::Reference, "reference"), (VelocityFrames::All, "all")] {
+        let predicted: std::collections::HashSet<u32> = Split::ALL
+            .iter()
+            .flat_map(|&s| velocity_frames(ds, s, interval, min_static, rule))
+            .map(|(t, _)| t)
+            .collect();
+        let counts: Vec<String> = Split::ALL
+            .iter()
+            .map(|&s| {
+                let n = mos_pairs(ds, s, interval, min_static, &|f| predicted.contains(&f)).pairs.len();
+                format!("{s} {n}")
+            })
+            .collect();
+        let _ = writeln!(out, "  {name:9}: {}", counts.join(", "));
     }
     out
 }

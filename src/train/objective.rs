@@ -132,6 +132,7 @@ pub fn mos_values(m: &MosMetrics) -> Values {
         ("val_f1_mean", m.f1.mean),
         ("val_acc_moving", m.accuracy.moving),
         ("val_acc_static", m.accuracy.static_),
+        ("val_acc", m.overall_accuracy),
     ])
 }
 

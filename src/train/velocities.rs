@@ -1,8 +1,9 @@
-//! The velocity pass between the stages: the best EVE model predicts the speed of every
-//! frame that has frame t − a in its split, into the run's `velocity_pred/` (never the
-//! dataset). MOS compensates its frames with these speeds.
+//! The velocity pass between the stages: the best EVE model predicts the speed of the
+//! frames `data.velocity_frames` names (by default the reference's: those whose pair
+//! (t, t − a) passes the EVE filter) into the run's `velocity_pred/` (never the dataset).
+//! MOS compensates its frames with these speeds.
 
-use crate::data::pairs::predictable_frames;
+use crate::data::pairs::{velocity_frames, VelocityFrames};
 use crate::data::Split;
 use crate::predict::evaluate_eve;
 use crate::run::{RunDir, Session};
@@ -31,7 +32,8 @@ pub fn predict_velocities(s: &Session, force: bool) -> Result<usize> {
     crate::fsutil::write_dir_atomic(&dir, true, |tmp| {
         let mut csv = String::from("frame,split,previous,predicted_speed,true_speed\n");
         for split in Split::ALL {
-            let frames = predictable_frames(&s.data, split, s.cfg.data.frame_interval);
+            let d = &s.cfg.data;
+            let frames = velocity_frames(&s.data, split, d.frame_interval, d.min_static_points, d.velocity_frames);
             let skipped = s.data.split(split).len() - frames.len();
             let (_, rows) = evaluate_eve(s, &model, frames);
             for ((t, prev), pred, truth) in &rows {
@@ -39,11 +41,11 @@ pub fn predict_velocities(s: &Session, force: bool) -> Result<usize> {
                 let truth = if truth.is_nan() { String::new() } else { format!("{truth:.6}") };
                 csv.push_str(&format!("{t},{split},{prev},{pred:.6},{truth}\n"));
             }
-            println!(
-                "compensate: {split}: {} frames predicted, {skipped} without frame t-{} in the split",
-                rows.len(),
-                s.cfg.data.frame_interval
-            );
+            let why = match d.velocity_frames {
+                VelocityFrames::Reference => "whose pair (t, t-a) fails the EVE filter",
+                VelocityFrames::All => "without frame t-a in the split",
+            };
+            println!("compensate: {split}: {} frames predicted, {skipped} {why}", rows.len());
             n += rows.len();
         }
         std::fs::write(tmp.join("predictions.csv"), csv)?;
