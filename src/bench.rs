@@ -131,7 +131,7 @@ fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
     let timing = time(opts.runs, || {
         let out = model.forward(&x1, &x2, true, &mut Trace::off());
         let loss = match task {
-            Task::Eve => eve_loss(&out, &speed, &x1, &seg).total,
+            Task::Eve => eve_loss(&out, &speed, &x1, &seg, 1.0).total,
             Task::Mos => mos_loss(&out, &seg, None),
         };
         opt.zero_grad();

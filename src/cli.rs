@@ -98,6 +98,13 @@ enum Command {
         #[command(flatten)]
         flags: StageFlags,
     },
+    /// Run a study file: variants × seeds of the pipeline, then mean ± std tables.
+    Study {
+        /// A study YAML file (see studies/).
+        file: PathBuf,
+        /// Overrides applied to every run, such as `data_path=...` or `eve.epoch=2`.
+        overrides: Vec<String>,
+    },
     /// Export a run's best models to TorchScript: eve.pt, mos.pt and moseve.pt.
     Export {
         #[arg(long)]
@@ -238,7 +245,9 @@ enum Command {
 pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     let command = Cli::parse_from(args).command;
     let stop = StopSignal::default();
-    if let Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } = command {
+    if let Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } | Command::Study { .. } =
+        command
+    {
         // Ctrl-C stops after the current batch with `last` saved.
         let on_signal = stop.clone();
         let _ = ctrlc::set_handler(move || {
@@ -270,7 +279,15 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             let s = Session::open(cfg.load()?, flags.force)?;
             train_stage(&s, Task::Mos, flags.options(), stop).map(|_| ())
         }
-        Command::Pipeline { cfg, flags } => pipeline(cfg.load()?, flags, stop),
+        Command::Pipeline { cfg, flags } => {
+            let s = Session::open(cfg.load()?, flags.force)?;
+            crate::pipeline::pipeline(&s, flags.options(), stop).map(|_| ())
+        }
+        Command::Study { file, overrides } => {
+            let root = crate::study::run(&file, &overrides, stop)?;
+            println!("study: wrote {} and results.md", root.join("results.json").display());
+            Ok(())
+        }
         Command::Export { run, out, force } => {
             crate::export::export(&run, out.as_deref(), force)?.iter().for_each(|p| println!("wrote {}", p.display()));
             Ok(())
@@ -325,19 +342,6 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             Ok(())
         }
     }
-}
-
-/// The three stages, then the evaluation tables of the test split.
-fn pipeline(cfg: Config, flags: StageFlags, stop: &StopSignal) -> Result<()> {
-    let s = Session::open(cfg, flags.force)?;
-    let t0 = std::time::Instant::now();
-    train_stage(&s, Task::Eve, flags.options(), stop)?;
-    predict_velocities(&s, flags.force)?;
-    train_stage(&s, Task::Mos, flags.options(), stop)?;
-    let results = crate::evaluate::evaluate(&s, Split::Test)?;
-    crate::evaluate::write(&s, &results)?;
-    println!("pipeline finished in {:.1}s; run folder {}", t0.elapsed().as_secs_f64(), s.run.root.display());
-    Ok(())
 }
 
 fn infer(

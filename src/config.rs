@@ -71,6 +71,9 @@ pub struct TrainConfig {
     pub bn_momentum_floor: f64,
     /// MOS cross-entropy weights for (static, moving).
     pub class_weights: [f64; 2],
+    /// Weight of EVE's Doppler loss next to its MSE (1 as the reference; 0 turns it off, the
+    /// paper's supplementary ablation).
+    pub doppler_loss_weight: f64,
     /// Run folders are `<out_dir>/<experiment>`.
     pub out_dir: String,
 }
@@ -82,6 +85,7 @@ impl Default for TrainConfig {
             bn_momentum: 0.1,
             bn_momentum_floor: 0.01,
             class_weights: [1.0, 1.0],
+            doppler_loss_weight: 1.0,
             out_dir: "checkpoints".into(),
         }
     }
@@ -204,6 +208,43 @@ pub struct ModelConfig {
     pub dropout: f64,
     pub fps_start: FpsStart,
     pub neighbours: NeighbourBackend,
+    /// Ablations of the paper's Table 3: object attention by ball query (the paper) or the
+    /// original Point Transformer's kNN.
+    pub object_attention: ObjectAttention,
+    /// Scenario attention by dilated kNN (the paper) or plain kNN.
+    pub scenario_attention: ScenarioAttention,
+    /// Cross-attention from the current frame to the previous one (the paper); without it
+    /// the current frame's coarsest features go on alone and the previous frame is unused.
+    pub cross_attention: bool,
+    /// Table 4: EVE sees x, y, z and the radial velocity (the paper), or x, y, z only.
+    pub eve_velocity: bool,
+    /// Table 4: MOS sees the compensated velocity (the paper), the raw one, or none.
+    pub mos_velocity: MosVelocity,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObjectAttention {
+    #[default]
+    Ball,
+    Knn,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScenarioAttention {
+    #[default]
+    Dilated,
+    Knn,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MosVelocity {
+    #[default]
+    Compensated,
+    Raw,
+    None,
 }
 
 impl Default for Config {
@@ -245,6 +286,11 @@ impl Default for ModelConfig {
             dropout: 0.2,
             fps_start: FpsStart::Random,
             neighbours: NeighbourBackend::Torch,
+            object_attention: ObjectAttention::Ball,
+            scenario_attention: ScenarioAttention::Dilated,
+            cross_attention: true,
+            eve_velocity: true,
+            mos_velocity: MosVelocity::Compensated,
         }
     }
 }
@@ -434,6 +480,9 @@ impl Config {
         let t = &self.train;
         if !(t.class_weights.iter().all(|w| *w >= 0.0) && t.class_weights.iter().any(|w| *w > 0.0)) {
             bail!("train.class_weights = {:?}: must be non-negative and not both zero", t.class_weights);
+        }
+        if !(t.doppler_loss_weight >= 0.0 && t.doppler_loss_weight.is_finite()) {
+            bail!("train.doppler_loss_weight = {}: must be zero or positive", t.doppler_loss_weight);
         }
         if !(0.0..=1.0).contains(&t.bn_momentum) || !(0.0..=1.0).contains(&t.bn_momentum_floor) {
             bail!("train.bn_momentum and train.bn_momentum_floor must be in [0, 1]");

@@ -4,7 +4,6 @@
 use crate::baselines::{icp, ransac_ego_velocity, threshold_moving, IcpFit};
 use crate::compensation::compensate;
 use crate::data::pairs::{eve_pairs, mos_pairs};
-use crate::data::sampling::Batch;
 use crate::data::{points_to_tensor, tensor_to_points, Split};
 use crate::fsutil::write_atomic;
 use crate::metrics::{EveMetrics, MosAccumulator, MosMetrics};
@@ -105,18 +104,6 @@ fn compensated_threshold(x: &RawSample, speed: f32, threshold: f64) -> Vec<i64> 
     threshold_moving(&v, threshold)
 }
 
-/// |v'| > threshold on batches already compensated with the EVE predictions.
-fn threshold_mos(batches: impl Iterator<Item = Batch>, threshold: f64) -> MosMetrics {
-    let mut acc = MosAccumulator::default();
-    for b in batches {
-        for i in 0..b.frames.len() as i64 {
-            let v = Vec::<f32>::try_from(b.x1.get(i).select(-1, 3)).unwrap();
-            acc.add_frame(&threshold_moving(&v, threshold), &Vec::<i64>::try_from(b.seg1.get(i)).unwrap());
-        }
-    }
-    acc.finish()
-}
-
 pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
     let d = &s.cfg.data;
     let eve_p = eve_pairs(&s.data, split, d.frame_interval, d.min_static_points, true);
@@ -163,11 +150,8 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
             Some(f) => f.residuals.iter().map(|d| (*d > r) as i64).collect(),
             None => vec![0; x.seg.len()],
         }));
-        let learned_speed = s.eval_batches(Task::Mos, mos_p.pairs.clone(), Some(&speeds));
-        mos.push(MosRow {
-            method: format!("abs(v') > {th} m/s, EVE speed"),
-            metrics: threshold_mos(learned_speed, th),
-        });
+        let method = format!("abs(v') > {th} m/s, EVE speed");
+        mos.push(mos_row(method, &samples, |x| compensated_threshold(x, speeds[&x.frame], th)));
     } else {
         notes.push("no MOS rows: the run has no MOS model or the split no MOS pairs".into());
     }

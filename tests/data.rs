@@ -208,6 +208,7 @@ fn points_at_the_origin_give_no_nan() {
         &Tensor::from_slice(&[1f32]).view([1, 1]),
         &x,
         &Tensor::zeros([1, 3], (tch::Kind::Int64, tch::Device::Cpu)),
+        1.0,
     );
     assert!(loss.total.double_value(&[]).is_finite());
 }

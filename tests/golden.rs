@@ -84,7 +84,7 @@ fn check_train(task: Task) {
         assert!(e <= 1e-4, "{task} {backend:?}: train output rel err {e}");
         let loss = match task {
             Task::Eve => {
-                let l = eve_loss(&out, &g["v_gt"], &g["x1"], &g["seg"]);
+                let l = eve_loss(&out, &g["v_gt"], &g["x1"], &g["seg"], 1.0);
                 assert!(rel_err(&l.mse.view([1]), &g["loss_mse"]) <= 1e-4);
                 assert!(rel_err(&l.doppler.view([1]), &g["loss_doppler"]) <= 1e-4);
                 l.total

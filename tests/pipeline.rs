@@ -13,14 +13,7 @@ const EVE_EPOCHS: usize = 4;
 const MOS_EPOCHS: usize = 3;
 
 fn dataset(dir: &Path) -> PathBuf {
-    let data = dir.join("data");
-    let out = Command::new(common::bin())
-        .args(["synth", "--frames", "400", "--seed", "9", "--out"])
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    data
+    common::synth(dir, 400, 9)
 }
 
 fn args(data: &Path, out: &Path) -> Vec<String> {

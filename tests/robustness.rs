@@ -11,14 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn synth(dir: &Path, frames: u32) -> PathBuf {
-    let data = dir.join("data");
-    let out = Command::new(common::bin())
-        .args(["synth", "--frames", &frames.to_string(), "--seed", "4", "--out"])
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    data
+    common::synth(dir, frames, 4)
 }
 
 fn tiny(data: &Path, runs: &Path, extra: &[&str]) -> Vec<String> {

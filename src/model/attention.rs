@@ -13,6 +13,8 @@ pub enum Neighbourhood {
     Ball(f64),
     /// Scenario attention: every second of the 2K nearest.
     Dilated,
+    /// The original Point Transformer's: the K nearest.
+    Knn,
 }
 
 /// The shared block behind SelfAttention and CrossAttention (state_dict names `fc1`, `fc2`,
@@ -71,6 +73,7 @@ impl PointAttention {
         let idx = match self.hood {
             Neighbourhood::Ball(r) => nb.ball_query(xyz, xyz, r, self.k),
             Neighbourhood::Dilated => nb.dilated_knn(xyz, xyz, self.k),
+            Neighbourhood::Knn => nb.knn(xyz, xyz, self.k),
         };
         let x = mode.dropout(self.fc1.forward(f));
         self.attend(xyz, &x, f, xyz, &x, &idx, mode)

@@ -4,7 +4,7 @@ use super::attention::{Neighbourhood, PointAttention};
 use super::layers::{BnMomentum, Mlp, Mode};
 use super::trace::Trace;
 use super::transition::{TransitionDown, TransitionUp};
-use crate::config::NetConfig;
+use crate::config::{ModelConfig, MosVelocity, NetConfig, ObjectAttention, ScenarioAttention};
 use crate::neighbours::NeighbourSearch;
 use tch::nn::Path;
 use tch::{Kind, Tensor};
@@ -35,14 +35,33 @@ pub struct Encoder {
     transformer1: PointAttention,
     transition_downs: Vec<TransitionDown>,
     transformers: Vec<PointAttention>,
-    cross_attention: PointAttention,
+    /// Absent when the ablation switches cross-attention off.
+    cross_attention: Option<PointAttention>,
+    /// Input channels: x, y, z and, unless an ablation drops it, the velocity.
+    input_dim: i64,
+}
+
+/// The object-attention neighbourhood (ball query, or kNN in the ablation).
+fn object_hood(m: &ModelConfig) -> Neighbourhood {
+    match m.object_attention {
+        ObjectAttention::Ball => Neighbourhood::Ball(m.ball_radius),
+        ObjectAttention::Knn => Neighbourhood::Knn,
+    }
+}
+
+/// The scenario-attention neighbourhood (dilated kNN, or kNN in the ablation).
+fn scenario_hood(m: &ModelConfig) -> Neighbourhood {
+    match m.scenario_attention {
+        ScenarioAttention::Dilated => Neighbourhood::Dilated,
+        ScenarioAttention::Knn => Neighbourhood::Knn,
+    }
 }
 
 impl Encoder {
-    fn new(p: &Path, cfg: &NetConfig, deep_cross_position: bool, bn: &BnMomentum) -> Self {
+    fn new(p: &Path, cfg: &NetConfig, deep_cross_position: bool, velocity: bool, bn: &BnMomentum) -> Self {
         let m = &cfg.model;
         let (d, k) = (m.transformer_dim, m.nneighbor);
-        let ball = Neighbourhood::Ball(m.ball_radius);
+        let ball = object_hood(m);
         let mut transition_downs = Vec::new();
         let mut transformers = Vec::new();
         for i in 0..m.nblocks {
@@ -50,22 +69,27 @@ impl Encoder {
             let td =
                 TransitionDown::new(&(p / "transition_downs" / i), cfg.level_points(i + 1), k, &[c / 2 + 3, c, c], bn);
             transition_downs.push(td);
-            let hood = if i == 0 { ball } else { Neighbourhood::Dilated };
+            let hood = if i == 0 { ball } else { scenario_hood(m) };
             transformers.push(PointAttention::self_attention(&(p / "transformers" / i), c, d, k, hood));
         }
         let top = level_channels(m.nblocks);
+        let input_dim = if velocity { m.input_dim } else { 3 };
         Encoder {
-            fc1: Mlp::new(&(p / "fc1"), &[m.input_dim, 32, 32], false),
+            fc1: Mlp::new(&(p / "fc1"), &[input_dim, 32, 32], false),
             transformer1: PointAttention::self_attention(&(p / "transformer1"), 32, d, k, ball),
             transition_downs,
             transformers,
-            cross_attention: PointAttention::cross_attention(&(p / "cross_attention"), top, d, k, deep_cross_position),
+            cross_attention: m
+                .cross_attention
+                .then(|| PointAttention::cross_attention(&(p / "cross_attention"), top, d, k, deep_cross_position)),
+            input_dim,
         }
     }
 
     fn frame(&self, x: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Vec<Level> {
         let xyz = x.narrow(-1, 0, 3);
-        let (feats, attn) = self.transformer1.forward_self(&xyz, &self.fc1.forward(x), &s.nb, mode);
+        let input = if self.input_dim == 3 { xyz.shallow_clone() } else { x.shallow_clone() };
+        let (feats, attn) = self.transformer1.forward_self(&xyz, &self.fc1.forward(&input), &s.nb, mode);
         trace.record("transformer1", &[&feats, &attn]);
         let mut levels = vec![Level { xyz, feats }];
         for (i, (td, tf)) in self.transition_downs.iter().zip(&self.transformers).enumerate() {
@@ -79,12 +103,17 @@ impl Encoder {
         levels
     }
 
-    /// The current frame's cross-attended coarsest features and all its levels.
+    /// The current frame's cross-attended coarsest features and all its levels (without
+    /// cross-attention, its own coarsest features).
     fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> (Tensor, Vec<Level>) {
         let current = self.frame(x1, s, mode, trace);
+        let Some(cross) = &self.cross_attention else {
+            let f = current.last().unwrap().feats.shallow_clone();
+            return (f, current);
+        };
         let previous = self.frame(x2, s, mode, trace);
         let (c, p) = (current.last().unwrap(), previous.last().unwrap());
-        let (f, attn) = self.cross_attention.forward_cross((&c.xyz, &c.feats), (&p.xyz, &p.feats), &s.nb, mode);
+        let (f, attn) = cross.forward_cross((&c.xyz, &c.feats), (&p.xyz, &p.feats), &s.nb, mode);
         trace.record("cross_attention", &[&f, &attn]);
         (f, current)
     }
@@ -102,7 +131,7 @@ impl EveNet {
     pub fn new(p: &Path, cfg: &NetConfig, bn: &BnMomentum) -> Self {
         let top = level_channels(cfg.model.nblocks);
         EveNet {
-            backbone: Encoder::new(&(p / "backbone"), cfg, false, bn),
+            backbone: Encoder::new(&(p / "backbone"), cfg, false, cfg.model.eve_velocity, bn),
             fc_speed2: Mlp::new(&(p / "fc_speed2"), &[top, 256], true),
             fc_speed3: Mlp::new(&(p / "fc_speed3"), &[256, 64, 1], false),
         }
@@ -137,13 +166,13 @@ impl MosNet {
             let (coarse, fine) = (level_channels(nblocks - i), level_channels(nblocks - i - 1));
             transition_ups.push(TransitionUp::new(&(p / "transition_ups" / i), coarse, fine, fine, bn));
             // Ball attention at full resolution, dilated on every coarser level.
-            let hood = if i + 1 == nblocks { Neighbourhood::Ball(m.ball_radius) } else { Neighbourhood::Dilated };
+            let hood = if i + 1 == nblocks { object_hood(m) } else { scenario_hood(m) };
             transformers.push(PointAttention::self_attention(&(p / "transformers" / i), fine, d, k, hood));
         }
         MosNet {
-            encoder: Encoder::new(&(p / "encoder"), cfg, true, bn),
+            encoder: Encoder::new(&(p / "encoder"), cfg, true, m.mos_velocity != MosVelocity::None, bn),
             fc2: Mlp::new(&(p / "fc2"), &[top, 512, 512, top], false),
-            transformer2: PointAttention::self_attention(&(p / "transformer2"), top, d, k, Neighbourhood::Dilated),
+            transformer2: PointAttention::self_attention(&(p / "transformer2"), top, d, k, scenario_hood(m)),
             transition_ups,
             transformers,
             mlp: Mlp::new(&(p / "mlp"), &[32, 64, 64, 2], false),

@@ -1,7 +1,7 @@
 //! The run's best EVE and MOS models loaded together, as deployment uses them.
 
 use crate::compensation::{compensate, to_xy_plane};
-use crate::config::Config;
+use crate::config::{Config, MosVelocity};
 use crate::model::{Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
@@ -15,6 +15,8 @@ use tch::{Device, Tensor};
 pub struct Deployable {
     pub eve: Model,
     pub mos: Model,
+    /// Whether MOS takes compensated frames (the paper) or raw ones (an ablation).
+    compensated: bool,
 }
 
 impl Deployable {
@@ -34,7 +36,8 @@ impl Deployable {
             m.vs.freeze();
             Ok(m)
         };
-        Ok(Deployable { eve: load(Task::Eve)?, mos: load(Task::Mos)? })
+        let compensated = cfg.model.mos_velocity != MosVelocity::Raw;
+        Ok(Deployable { eve: load(Task::Eve)?, mos: load(Task::Mos)?, compensated })
     }
 
     /// Ego speed (`B×1`) of the current frame from the network inputs (v in the XY plane).
@@ -52,7 +55,17 @@ impl Deployable {
         let (x0, x1, x2) = (to_xy_plane(p0), to_xy_plane(p1), to_xy_plane(p2));
         let s0 = self.eve(&x0, &x1);
         let s1 = self.eve(&x1, &x2);
-        let logits = self.mos(&compensate(&x0, &s0), &compensate(&x1, &s1));
+        let logits = self.mos(&self.mos_input(&x0, &s0), &self.mos_input(&x1, &s1));
         (s0, logits)
+    }
+
+    /// A frame (v in the XY plane) as MOS takes it: compensated with its speed `B×1`,
+    /// unless the model was trained on the raw velocity.
+    pub fn mos_input(&self, x: &Tensor, speed: &Tensor) -> Tensor {
+        if self.compensated {
+            compensate(x, speed)
+        } else {
+            x.shallow_clone()
+        }
     }
 }

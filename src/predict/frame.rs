@@ -9,7 +9,7 @@
 //! `votes` EVE predictions on independent resamples of (t, t − a).
 
 use super::Deployable;
-use crate::compensation::{compensate, to_xy_plane};
+use crate::compensation::to_xy_plane;
 use crate::config::Config;
 use crate::data::{points_to_tensor, sampling, Frame};
 use crate::rng::Rng;
@@ -93,8 +93,8 @@ impl<'a> Predictor<'a> {
             let b = group.len() as i64;
             let s1 = Tensor::full([b, 1], speeds.0 as f64, (Kind::Float, self.device));
             let s2 = Tensor::full([b, 1], speeds.1 as f64, (Kind::Float, self.device));
-            let c1 = compensate(&to_xy_plane(&x1.to_device(self.device)), &s1);
-            let c2 = compensate(&to_xy_plane(&x2.to_device(self.device)), &s2);
+            let c1 = self.net.mos_input(&to_xy_plane(&x1.to_device(self.device)), &s1);
+            let c2 = self.net.mos_input(&to_xy_plane(&x2.to_device(self.device)), &s2);
             let prob = self.net.mos(&c1, &c2).softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
             let prob = Vec::<f32>::try_from(prob.flatten(0, -1)).unwrap();
             for (j, &i) in group.iter().flatten().enumerate() {

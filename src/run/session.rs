@@ -2,7 +2,7 @@
 //! drawn for each task.
 
 use super::{RunDir, RunLock};
-use crate::config::Config;
+use crate::config::{Config, MosVelocity};
 use crate::data::loader::{batches, Batches, EpochPlan};
 use crate::data::pairs::{eve_pairs, mos_pairs, Pairs};
 use crate::data::sampling::{Augment, SampleSpec};
@@ -68,9 +68,11 @@ impl Session {
         }
     }
 
-    /// How samples of `task` are drawn: augmented in training, compensated with `speeds`
-    /// for MOS.
+    /// How samples of `task` are drawn: augmented in training, and for MOS compensated with
+    /// `speeds` unless the model takes the raw velocity (the Table 4 ablation).
     pub fn spec(&self, task: Task, train: bool, speeds: Option<&Arc<BTreeMap<u32, f32>>>) -> SampleSpec {
+        let raw = task == Task::Mos && self.cfg.model.mos_velocity == MosVelocity::Raw;
+        let speeds = speeds.filter(|_| !raw);
         let d = &self.cfg.data;
         let augment = train.then(|| match task {
             Task::Eve => Augment { scale: Some((d.scale_range[0], d.scale_range[1])), shift: None, speed_noise: 0.0 },

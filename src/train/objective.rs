@@ -54,7 +54,7 @@ pub trait Objective {
 /// The objective of `task` for a session (MOS reads the velocity predictions).
 pub fn objective(s: &Session, task: Task) -> Result<Box<dyn Objective>> {
     Ok(match task {
-        Task::Eve => Box::new(EveObjective { device: s.device }),
+        Task::Eve => Box::new(EveObjective { device: s.device, doppler_weight: s.cfg.train.doppler_loss_weight }),
         Task::Mos => Box::new(MosObjective {
             speeds: s.predicted_speeds()?,
             class_weights: Tensor::from_slice(&s.cfg.train.class_weights.map(|w| w as f32)).to_device(s.device),
@@ -72,6 +72,7 @@ fn value(values: &Values, key: &str) -> f64 {
 
 struct EveObjective {
     device: Device,
+    doppler_weight: f64,
 }
 
 pub fn eve_values(m: &EveMetrics) -> Values {
@@ -98,7 +99,7 @@ impl Objective for EveObjective {
     }
 
     fn loss(&self, out: &Tensor, batch: &Batch, x1: &Tensor, seg: &Tensor) -> (Tensor, Vec<(&'static str, f64)>) {
-        let l = eve_loss(out, &batch.speed.to_device(self.device), x1, seg);
+        let l = eve_loss(out, &batch.speed.to_device(self.device), x1, seg, self.doppler_weight);
         let parts = vec![("train_mse", l.mse.double_value(&[])), ("train_doppler", l.doppler.double_value(&[]))];
         (l.total, parts)
     }

@@ -45,3 +45,15 @@ pub fn tmpdir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// A synthetic road sequence of `frames` frames written by the binary into `dir/data`.
+pub fn synth(dir: &std::path::Path, frames: u32, seed: u64) -> PathBuf {
+    let data = dir.join("data");
+    let out = std::process::Command::new(bin())
+        .args(["synth", "--frames", &frames.to_string(), "--seed", &seed.to_string(), "--out"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    data
+}

@@ -1,0 +1,288 @@
+//! Studies: a set of variants, each a list of config overrides, times a set of seeds, each
+//! an ordinary run folder `<train.out_dir>/<study>/<variant>/seed-<s>/`, aggregated into
+//! mean ± standard deviation tables in the layout of the paper's tables.
+//!
+//! A seed fixes a run completely here (the paper averages "three models trained with the
+//! same seed", which on its GPUs differ by nondeterminism), so a study uses distinct seeds.
+
+use crate::config::Config;
+use crate::fsutil::write_atomic;
+use crate::pipeline::pipeline;
+use crate::render::canvas::{Axes, Canvas, BLACK};
+use crate::run::Session;
+use crate::train::{StageOptions, StopSignal};
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// A study file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyFile {
+    /// The study's folder name under `train.out_dir`.
+    pub name: String,
+    /// The experiment config every run starts from, relative to the study file.
+    pub config: PathBuf,
+    pub seeds: Vec<i64>,
+    /// Overrides of every run.
+    #[serde(default)]
+    pub overrides: Vec<String>,
+    pub variants: Vec<Variant>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Variant {
+    pub name: String,
+    #[serde(default)]
+    pub overrides: Vec<String>,
+}
+
+/// The learned models' numbers that a study aggregates, as results.json names them.
+const EVE_KEYS: [&str; 5] = ["mae", "mse", "precision_0_1", "precision_0_3", "precision_0_5"];
+const MOS_KEYS: [(&str, &str); 10] = [
+    ("iou_per_frame.static_", "IoU static"),
+    ("iou_per_frame.moving", "IoU moving"),
+    ("iou_per_frame.mean", "mIoU"),
+    ("f1.static_", "F1 static"),
+    ("f1.moving", "F1 moving"),
+    ("f1.mean", "mean F1"),
+    ("accuracy.static_", "acc static"),
+    ("accuracy.moving", "acc moving"),
+    ("accuracy.mean", "mAcc"),
+    ("overall_accuracy", "acc (all points)"),
+];
+
+/// Mean and sample standard deviation over seeds (NaN with fewer than two).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Spread {
+    pub mean: f64,
+    pub std: f64,
+    pub n: usize,
+}
+
+impl Spread {
+    fn of(values: &[f64]) -> Spread {
+        let n = values.len();
+        let mean = values.iter().sum::<f64>() / n as f64;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0);
+        Spread { mean, std: if n > 1 { var.sqrt() } else { f64::NAN }, n }
+    }
+
+    fn cell(&self, digits: usize) -> String {
+        if self.std.is_nan() {
+            format!("{:.digits$}", self.mean)
+        } else {
+            format!("{:.digits$} ± {:.digits$}", self.mean, self.std)
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct VariantResult {
+    pub name: String,
+    pub overrides: Vec<String>,
+    pub seeds: Vec<i64>,
+    pub eve: Vec<(String, Spread)>,
+    pub mos: Vec<(String, Spread)>,
+}
+
+/// Reads a study file, checking every variant's config before any run starts.
+pub fn read(path: &Path) -> Result<StudyFile> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read study file {}", path.display()))?;
+    let de = serde_yaml::Deserializer::from_str(&text);
+    let mut study: StudyFile = serde_path_to_error::deserialize(de)
+        .map_err(|e| anyhow::anyhow!("{}: key `{}`: {}", path.display(), e.path(), e.inner()))?;
+    if study.seeds.is_empty() || study.variants.is_empty() {
+        bail!("{}: a study needs at least one seed and one variant", path.display());
+    }
+    let mut names = std::collections::BTreeSet::new();
+    for v in std::iter::once(&study.name).chain(study.variants.iter().map(|v| &v.name)) {
+        // Each becomes one folder under train.out_dir.
+        if v.is_empty() || v == "." || v == ".." || v.contains(['/', '\\']) {
+            bail!("{}: `{v}` must be one folder name, without `/`, `\\` or `..`", path.display());
+        }
+    }
+    for v in &study.variants {
+        if !names.insert(v.name.as_str()) {
+            bail!("{}: variant `{}` is listed twice", path.display(), v.name);
+        }
+    }
+    study.config = path.parent().unwrap_or(Path::new(".")).join(&study.config);
+    Ok(study)
+}
+
+/// The config of one run of the study.
+fn run_config(study: &StudyFile, variant: &Variant, seed: i64, extra: &[String], out: &Path) -> Result<Config> {
+    let mut o: Vec<String> = study.overrides.iter().chain(&variant.overrides).chain(extra).cloned().collect();
+    o.push(format!("seed={seed}"));
+    o.push(format!("experiment=seed-{seed}"));
+    o.push(format!("train.out_dir={}", out.join(&variant.name).display()));
+    Config::load(Some(&study.config), &o)
+        .with_context(|| format!("study {} variant {} seed {seed}", study.name, variant.name))
+}
+
+/// Runs every (variant, seed) not finished yet, resuming interrupted ones, then writes the
+/// aggregate into `<train.out_dir>/<study>/`; returns that folder.
+pub fn run(path: &Path, extra: &[String], stop: &StopSignal) -> Result<PathBuf> {
+    let study = read(path)?;
+    let base = Config::load(Some(&study.config), &[study.overrides.clone(), extra.to_vec()].concat())?;
+    let root = Path::new(&base.train.out_dir).join(&study.name);
+    let runs: Vec<(&Variant, i64)> =
+        study.variants.iter().flat_map(|v| study.seeds.iter().map(move |&s| (v, s))).collect();
+    let configs = runs.iter().map(|(v, s)| run_config(&study, v, *s, extra, &root)).collect::<Result<Vec<_>>>()?;
+    for (i, ((variant, seed), cfg)) in runs.iter().zip(configs).enumerate() {
+        let dir = root.join(&variant.name).join(format!("seed-{seed}"));
+        println!("study {}: run {}/{}: {} seed {seed}", study.name, i + 1, runs.len(), variant.name);
+        if dir.join("results.json").exists() {
+            println!("study {}: {} has its results; skipping", study.name, dir.display());
+            continue;
+        }
+        let s = Session::open(cfg, false)?;
+        pipeline(&s, StageOptions { resume: true, force: false }, stop)?;
+    }
+    let results = study.variants.iter().map(|v| aggregate(&root, v, &study.seeds)).collect::<Result<Vec<_>>>()?;
+    write_atomic(&root.join("results.json"), serde_json::to_string_pretty(&results)?.as_bytes())?;
+    let md = markdown(&study, &results);
+    print!("{md}");
+    write_atomic(&root.join("results.md"), md.as_bytes())?;
+    chart(&results).save(&root.join("results.png"))?;
+    Ok(root)
+}
+
+/// A number of a results.json row by its dotted key.
+fn value(row: &serde_json::Value, key: &str) -> f64 {
+    key.split('.').fold(row, |v, k| &v[k]).as_f64().unwrap_or(f64::NAN)
+}
+
+fn aggregate(root: &Path, variant: &Variant, seeds: &[i64]) -> Result<VariantResult> {
+    let mut rows = Vec::new();
+    for seed in seeds {
+        let p = root.join(&variant.name).join(format!("seed-{seed}")).join("results.json");
+        let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+        rows.push(
+            serde_json::from_str::<serde_json::Value>(&text).with_context(|| format!("{}: damaged", p.display()))?,
+        );
+    }
+    // The first row of each table is the learned model.
+    let spread =
+        |table: &str, key: &str| Spread::of(&rows.iter().map(|r| value(&r[table][0], key)).collect::<Vec<_>>());
+    Ok(VariantResult {
+        name: variant.name.clone(),
+        overrides: variant.overrides.clone(),
+        seeds: seeds.to_vec(),
+        eve: EVE_KEYS.iter().map(|k| (k.to_string(), spread("eve", k))).collect(),
+        mos: MOS_KEYS.iter().map(|(k, _)| (k.to_string(), spread("mos", k))).collect(),
+    })
+}
+
+/// Tables 1 and 2 of the paper (MOS IoU/F1/accuracy; EVE MAE/MSE/precision), one row per
+/// variant, as mean ± std over the seeds.
+pub fn markdown(study: &StudyFile, results: &[VariantResult]) -> String {
+    let mut out = String::new();
+    let seeds: Vec<String> = study.seeds.iter().map(|s| s.to_string()).collect();
+    let _ = writeln!(out, "# Study {}: mean ± std over {} seeds ({})\n", study.name, seeds.len(), seeds.join(", "));
+    let _ = writeln!(out, "## Moving object segmentation (test split, learned model)\n");
+    let names: Vec<&str> = MOS_KEYS.iter().map(|(_, n)| *n).collect();
+    let _ = writeln!(out, "| variant | {} |", names.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---|".repeat(names.len()));
+    for r in results {
+        let cells: Vec<String> = r.mos.iter().map(|(_, s)| s.cell(3)).collect();
+        let _ = writeln!(out, "| {} | {} |", r.name, cells.join(" | "));
+    }
+    let _ = writeln!(out, "\n## Ego-velocity estimation (test split, learned model)\n");
+    let _ = writeln!(out, "| variant | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 |\n|---|---|---|---|---|---|");
+    for r in results {
+        let cells: Vec<String> = r.eve.iter().map(|(_, s)| s.cell(3)).collect();
+        let _ = writeln!(out, "| {} | {} |", r.name, cells.join(" | "));
+    }
+    let _ = writeln!(out, "\n## Variants\n");
+    for r in results {
+        let o = if r.overrides.is_empty() { "the configured model".to_string() } else { r.overrides.join(" ") };
+        let _ = writeln!(out, "- {}: {o}", r.name);
+    }
+    let _ = writeln!(
+        out,
+        "\nEach seed is a separate run (a seed fixes a run completely); ± is the sample standard deviation. \
+         mIoU is the reference's per-frame IoU; F1 and accuracy come from the split's confusion matrix."
+    );
+    out
+}
+
+/// Bars of mIoU and EVE MAE per variant with ±1 std error bars.
+fn chart(results: &[VariantResult]) -> Canvas {
+    let (w, h) = (1200u32, 520u32);
+    let mut c = Canvas::new(w, h);
+    let pick = |r: &VariantResult, table: &str, key: &str| {
+        let list = if table == "mos" { &r.mos } else { &r.eve };
+        list.iter().find(|(k, _)| k == key).map(|(_, s)| *s)
+    };
+    for (panel, (table, key, title)) in
+        [("mos", "iou_per_frame.mean", "MOS mIoU"), ("eve", "mae", "EVE MAE (m/s)")].iter().enumerate()
+    {
+        let spreads: Vec<Spread> = results.iter().filter_map(|r| pick(r, table, key)).collect();
+        let top = spreads.iter().map(|s| s.mean + if s.std.is_nan() { 0.0 } else { s.std }).fold(0.0, f64::max);
+        let ax = Axes {
+            left: 70.0 + panel as f64 * 600.0,
+            top: 50.0,
+            width: 480.0,
+            height: 360.0,
+            x: (0.0, results.len() as f64),
+            y: (0.0, (top * 1.15).max(1e-3)),
+        };
+        ax.draw(&mut c, title, "", "");
+        // Bars have names, not x values: blank the numeric x tick labels.
+        let bottom = (ax.top + ax.height) as i64;
+        c.rect(ax.left as i64, bottom + 2, (ax.left + ax.width) as i64, bottom + 18, [255, 255, 255]);
+        for (i, (r, s)) in results.iter().zip(&spreads).enumerate() {
+            let (x0, x1) = (ax.px(i as f64 + 0.2), ax.px(i as f64 + 0.8));
+            c.rect(x0 as i64, ax.py(s.mean) as i64, x1 as i64, ax.py(0.0) as i64, crate::render::FALSE_STATIC);
+            if !s.std.is_nan() {
+                let xm = (x0 + x1) / 2.0;
+                c.line(xm, ax.py(s.mean - s.std), xm, ax.py(s.mean + s.std), 2.0, BLACK);
+                c.line(xm - 8.0, ax.py(s.mean + s.std), xm + 8.0, ax.py(s.mean + s.std), 2.0, BLACK);
+                c.line(xm - 8.0, ax.py(s.mean - s.std), xm + 8.0, ax.py(s.mean - s.std), 2.0, BLACK);
+            }
+            c.text(x0 as i64, (ax.top + ax.height) as i64 + 24, &r.name, 1, BLACK);
+        }
+    }
+    c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn study(text: &str) -> Result<StudyFile> {
+        let dir = std::env::temp_dir().join(format!("radarmoseve-study-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(format!("s{}.yaml", text.len()));
+        std::fs::write(&path, text).unwrap();
+        read(&path)
+    }
+
+    const HEAD: &str = "name: s\nconfig: c.yaml\nseeds: [1, 2]\n";
+
+    #[test]
+    fn a_study_file_names_its_mistakes() {
+        let ok = study(&format!("{HEAD}variants:\n  - name: a\n  - name: b\n    overrides: [seed=3]\n")).unwrap();
+        assert_eq!(ok.variants.len(), 2);
+        assert!(ok.config.ends_with("c.yaml") && ok.config.parent().is_some(), "relative to the study file");
+        let e = |t: String| format!("{:#}", study(&t).unwrap_err());
+        assert!(e(format!("{HEAD}variants:\n  - name: a\n  - name: a\n")).contains("listed twice"));
+        assert!(e(format!("{HEAD}variants:\n  - name: ../x\n")).contains("one folder name"));
+        assert!(e(format!("{HEAD}variants: []\n")).contains("at least one"));
+        assert!(e(format!("{HEAD}variants:\n  - nam: a\n")).contains("unknown field"));
+    }
+
+    #[test]
+    fn spreads_are_sample_statistics_and_undefined_for_one_seed() {
+        let s = Spread::of(&[1.0, 3.0]);
+        assert_eq!((s.mean, s.n), (2.0, 2));
+        assert!((s.std - 2f64.sqrt()).abs() < 1e-12);
+        assert_eq!(s.cell(2), "2.00 ± 1.41");
+        let one = Spread::of(&[0.5]);
+        assert!(one.std.is_nan() && one.cell(3) == "0.500");
+    }
+}

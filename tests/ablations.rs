@@ -1,0 +1,130 @@
+//! The paper's ablation switches (Tables 3 and 4, the supplementary Doppler loss): each
+//! builds a network whose parameters are a subset of the full model's, with the same names,
+//! and trains and evaluates through the ordinary pipeline.
+
+mod common;
+
+use radarmoseve::config::Config;
+use radarmoseve::model::Model;
+use radarmoseve::task::Task;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+fn tiny(overrides: &[&str]) -> Config {
+    let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"));
+    Config::load(Some(path), &overrides.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap()
+}
+
+fn shapes(cfg: &Config, task: Task) -> BTreeMap<String, Vec<i64>> {
+    let m = Model::new(task, &cfg.net(), tch::Device::Cpu);
+    m.vs.variables().into_iter().map(|(k, v)| (k, v.size())).collect()
+}
+
+#[test]
+fn every_switch_keeps_the_reference_names_and_drops_only_what_it_switches_off() {
+    for task in [Task::Eve, Task::Mos] {
+        let full = shapes(&tiny(&[]), task);
+        for switch in [
+            "model.object_attention=knn",
+            "model.scenario_attention=knn",
+            "model.cross_attention=false",
+            "model.eve_velocity=false",
+            "model.mos_velocity=none",
+            "model.mos_velocity=raw",
+        ] {
+            let variant = shapes(&tiny(&[switch]), task);
+            for (name, shape) in &variant {
+                let want =
+                    full.get(name).unwrap_or_else(|| panic!("{task} {switch}: `{name}` is not a reference name"));
+                let input_layer = name.ends_with("fc1.0.weight") && !name.contains("transformer");
+                if shape != want {
+                    assert!(
+                        input_layer && shape[1] == 3 && want[1] == 4,
+                        "{task} {switch}: {name} {shape:?} vs {want:?}"
+                    );
+                }
+            }
+            let dropped: Vec<&String> = full.keys().filter(|k| !variant.contains_key(*k)).collect();
+            if switch == "model.cross_attention=false" {
+                assert!(!dropped.is_empty() && dropped.iter().all(|k| k.contains("cross_attention")), "{dropped:?}");
+            } else {
+                assert!(dropped.is_empty(), "{task} {switch} dropped {dropped:?}");
+            }
+            let velocity_off = (task == Task::Eve && switch == "model.eve_velocity=false")
+                || (task == Task::Mos && switch == "model.mos_velocity=none");
+            let prefix = if task == Task::Eve { "backbone" } else { "encoder" };
+            assert_eq!(
+                variant[&format!("{prefix}.fc1.0.weight")][1],
+                if velocity_off { 3 } else { 4 },
+                "{task} {switch}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_switches_change_what_the_network_computes() {
+    let x1 = radarmoseve::data::synth::uniform_frames(1, 64);
+    let x2 = radarmoseve::data::synth::uniform_frames(1, 64);
+    let out = |switch: &[&str]| {
+        let cfg = tiny(&[&["model.fps_start=first", "model.dropout=0"], switch].concat());
+        tch::manual_seed(11);
+        let m = Model::new(Task::Eve, &cfg.net(), tch::Device::Cpu);
+        tch::no_grad(|| m.forward(&x1, &x2, false, &mut radarmoseve::model::Trace::off()))
+    };
+    let full = out(&[]);
+    assert!(full.equal(&out(&[])), "the same switches give the same output");
+    for switch in ["model.object_attention=knn", "model.scenario_attention=knn"] {
+        assert!(!full.equal(&out(&[switch])), "{switch} changed nothing");
+    }
+    // Without cross-attention the previous frame is not used at all.
+    let cfg = tiny(&["model.fps_start=first", "model.dropout=0", "model.cross_attention=false"]);
+    tch::manual_seed(11);
+    let m = Model::new(Task::Eve, &cfg.net(), tch::Device::Cpu);
+    let other = radarmoseve::data::synth::uniform_frames(1, 64);
+    let (a, b) = tch::no_grad(|| {
+        let t = &mut radarmoseve::model::Trace::off();
+        (m.forward(&x1, &x2, false, t), m.forward(&x1, &other, false, t))
+    });
+    assert!(a.equal(&b));
+}
+
+/// The Point Transformer baseline (kNN attention everywhere, no cross-attention, no
+/// velocity) and the raw-velocity MOS without the Doppler loss both train and evaluate.
+#[test]
+fn ablated_pipelines_train_and_evaluate() {
+    let dir = common::tmpdir("ablations");
+    let data = common::synth(&dir, 300, 6);
+    let variants: [(&str, &[&str]); 2] = [
+        (
+            "pt",
+            &[
+                "model.object_attention=knn",
+                "model.scenario_attention=knn",
+                "model.cross_attention=false",
+                "model.eve_velocity=false",
+                "model.mos_velocity=none",
+            ],
+        ),
+        ("raw", &["model.mos_velocity=raw", "train.doppler_loss_weight=0"]),
+    ];
+    for (name, switches) in variants {
+        let o = Command::new(common::bin())
+            .arg("pipeline")
+            .args(["--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml")])
+            .arg(format!("data_path={}", data.display()))
+            .arg(format!("train.out_dir={}", dir.join("runs").display()))
+            .args([&format!("experiment={name}"), "eve.epoch=1", "mos.epoch=1"])
+            .args(switches)
+            .output()
+            .unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(o.status.success(), "{name}:\n{text}");
+        let results: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("runs").join(name).join("results.json")).unwrap())
+                .unwrap();
+        assert!(results["eve"][0]["mae"].as_f64().is_some_and(f64::is_finite), "{name}: {results}");
+        assert!(results["mos"][0]["overall_accuracy"].as_f64().is_some_and(|a| (0.0..=1.0).contains(&a)), "{name}");
+    }
+}
