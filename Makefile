@@ -30,11 +30,14 @@ test: build
 demo: build
 	./scripts/demo.sh
 
-# This project, then the PyTorch reference computation, side by side on the same machine.
+# This project and the PyTorch reference computation alternating run by run, each row in
+# its own process (ratios as min / median / max over the pairs), then the neighbour
+# backends and the loader.
 bench: build
-	$(BIN) bench --config configs/paper.yaml num_threads=2 model.neighbours=rust
-	$(BIN) bench --config configs/paper.yaml num_threads=2 model.neighbours=rust allocator_cache=true --max-points 512
-	$(PY) scripts/reference_bench.py --threads 2
+	$(PY) scripts/bench_pairs.py --pairs 3 --threads 2 --json bench-f32.json
+	$(PY) scripts/bench_pairs.py --pairs 3 --threads 2 --json bench-allocator-cache.json allocator_cache=true
+	$(BIN) bench --only neighbours --config configs/paper.yaml num_threads=2
+	$(BIN) bench --only loader --config configs/paper.yaml num_threads=2
 
 fmt:
 	cargo fmt --all

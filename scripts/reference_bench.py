@@ -266,13 +266,17 @@ def main():
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--one", help=argparse.SUPPRESS)
+    ap.add_argument("--one", choices=["eve", "mos", "inference"], help="time one row in this process")
+    ap.add_argument("--check", action="store_true", help="only the golden check, as JSON")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     if a.one:
         print(json.dumps(measure(a.one, a.runs)))
         return
     golden = os.path.join(os.path.dirname(__file__), "../../shared/golden")
+    if a.check:
+        print(json.dumps({"golden_check": check_golden(golden) if os.path.isdir(golden) else None}))
+        return
     rows = {"golden_check": check_golden(golden) if os.path.isdir(golden) else None}
     for what in ["eve", "mos", "inference"]:
         out = subprocess.run([sys.executable, __file__, "--one", what, "--runs", str(a.runs), "--threads", str(a.threads)],

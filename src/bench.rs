@@ -36,7 +36,19 @@ pub struct BenchOptions {
     pub runs: usize,
     /// Largest N for the neighbour benchmarks.
     pub max_points: i64,
+    /// One group only; all of them when `None`.
+    pub only: Option<Group>,
     pub cfg: Config,
+}
+
+/// The benchmark groups; `eve`, `mos` and `inference` are the ones the reference times too.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Group {
+    Eve,
+    Mos,
+    Inference,
+    Neighbours,
+    Loader,
 }
 
 /// Resets the kernel's peak-RSS counter so that the next reading is this measurement's.
@@ -214,9 +226,23 @@ fn loader(opts: &BenchOptions) -> BenchRow {
 }
 
 pub fn run(opts: &BenchOptions) -> Vec<BenchRow> {
-    let mut rows = vec![train_step(opts, Task::Eve), train_step(opts, Task::Mos), inference(opts)];
-    rows.extend(neighbours(opts));
-    rows.push(loader(opts));
+    let wanted = |g: Group| opts.only.is_none_or(|o| o == g);
+    let mut rows = Vec::new();
+    if wanted(Group::Eve) {
+        rows.push(train_step(opts, Task::Eve));
+    }
+    if wanted(Group::Mos) {
+        rows.push(train_step(opts, Task::Mos));
+    }
+    if wanted(Group::Inference) {
+        rows.push(inference(opts));
+    }
+    if wanted(Group::Neighbours) {
+        rows.extend(neighbours(opts));
+    }
+    if wanted(Group::Loader) {
+        rows.push(loader(opts));
+    }
     rows
 }
 

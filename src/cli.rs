@@ -158,6 +158,9 @@ enum Command {
         /// Largest N of the neighbour-search benchmarks (512, 2048, 8192, …).
         #[arg(long, default_value_t = 8192)]
         max_points: i64,
+        /// Only this group (scripts/bench_pairs.py runs each in its own process).
+        #[arg(long, value_enum)]
+        only: Option<crate::bench::Group>,
         #[command(flatten)]
         cfg: ConfigArgs,
     },
@@ -300,7 +303,9 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
                 .for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Bench { json, runs, max_points, cfg } => bench(json, runs, max_points, cfg.load()?),
+        Command::Bench { json, runs, max_points, only, cfg } => {
+            bench(json, crate::bench::BenchOptions { runs, max_points, only, cfg: cfg.load()? })
+        }
         Command::Evaluate { run, split, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             let results = crate::evaluate::evaluate(&s, split)?;
@@ -363,7 +368,8 @@ fn infer(
     Ok(())
 }
 
-fn bench(json: bool, runs: usize, max_points: i64, cfg: Config) -> Result<()> {
+fn bench(json: bool, opts: crate::bench::BenchOptions) -> Result<()> {
+    let cfg = &opts.cfg;
     device::init_runtime(&cfg.runtime())?;
     eprintln!(
         "bench: {} threads, D = {}, K = {}, N = {}",
@@ -372,7 +378,7 @@ fn bench(json: bool, runs: usize, max_points: i64, cfg: Config) -> Result<()> {
         cfg.model.nneighbor,
         cfg.num_point
     );
-    let rows = crate::bench::run(&crate::bench::BenchOptions { runs, max_points, cfg });
+    let rows = crate::bench::run(&opts);
     if json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
