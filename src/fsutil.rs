@@ -47,8 +47,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// a crash never leaves a half-written folder. An existing `dst` is refused, or swapped
 /// out and removed when `replace`. A failed `fill` removes the temporary.
 pub fn write_dir_atomic(dst: &Path, replace: bool, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    if dst.exists() && !replace {
-        anyhow::bail!("{} already exists; choose a new folder (nothing was written)", dst.display());
+    if !replace {
+        ensure_new(dst)?;
     }
     let tmp = temp_path(dst);
     let _ = std::fs::remove_dir_all(&tmp);
@@ -60,6 +60,14 @@ pub fn write_dir_atomic(dst: &Path, replace: bool, fill: impl FnOnce(&Path) -> R
         let _ = std::fs::remove_dir_all(&tmp);
     }
     result
+}
+
+/// Refuses an output folder that exists already.
+pub fn ensure_new(dst: &Path) -> Result<()> {
+    if dst.exists() {
+        anyhow::bail!("{} already exists; choose a new folder (nothing was written)", dst.display());
+    }
+    Ok(())
 }
 
 /// Renames `tmp` to `dst`, moving an existing `dst` aside first and removing it after.

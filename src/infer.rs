@@ -23,6 +23,8 @@ pub struct InferSummary {
 /// Runs over `src` and writes `frames/%06d.txt` and `summary.csv` into the new folder `out`.
 pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, votes: usize) -> Result<InferSummary> {
     crate::fsutil::ensure_outside(out, src, "infer")?;
+    // Said before the models and frames load; write_dir_atomic checks again at the end.
+    crate::fsutil::ensure_new(out)?;
     let (run, cfg) = RunDir::open(run_dir, &[])?;
     let device = crate::device::init_runtime(&cfg.runtime())?;
     let net = Deployable::from_run(&cfg, &run, cfg.model.neighbours, device)?;
