@@ -393,10 +393,7 @@ impl Config {
     }
 
     pub fn validate(&self) -> Result<()> {
-        let e = &self.experiment;
-        if e.is_empty() || e == "." || e == ".." || e.contains(['/', '\\']) || e.contains('\0') {
-            bail!("experiment = `{e}`: must be one folder name, without `/`, `\\` or `..`");
-        }
+        crate::fsutil::ensure_folder_name(&self.experiment).context("key `experiment`")?;
         self.validate_model()?;
         positive("batch_size", self.batch_size)?;
         positive("epoch", self.epoch)?;

@@ -62,6 +62,15 @@ pub fn write_dir_atomic(dst: &Path, replace: bool, fill: impl FnOnce(&Path) -> R
     result
 }
 
+/// Refuses a name that is to become one folder (an experiment, a study, a variant) but
+/// would climb out of its parent or nest: empty, `.`, `..`, or holding a separator.
+pub fn ensure_folder_name(name: &str) -> Result<()> {
+    if name.is_empty() || name == "." || name == ".." || name.contains(['/', '\\', '\0']) {
+        anyhow::bail!("`{name}` must be one folder name, without `/`, `\\` or `..`");
+    }
+    Ok(())
+}
+
 /// Refuses an output folder that exists already.
 pub fn ensure_new(dst: &Path) -> Result<()> {
     if dst.exists() {

@@ -100,9 +100,7 @@ pub fn read(path: &Path) -> Result<StudyFile> {
     let mut names = std::collections::BTreeSet::new();
     for v in std::iter::once(&study.name).chain(study.variants.iter().map(|v| &v.name)) {
         // Each becomes one folder under train.out_dir.
-        if v.is_empty() || v == "." || v == ".." || v.contains(['/', '\\']) {
-            bail!("{}: `{v}` must be one folder name, without `/`, `\\` or `..`", path.display());
-        }
+        crate::fsutil::ensure_folder_name(v).with_context(|| format!("{}", path.display()))?;
     }
     for v in &study.variants {
         if !names.insert(v.name.as_str()) {
