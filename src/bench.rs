@@ -5,8 +5,8 @@ use crate::config::Config;
 use crate::data::loader::{batches, EpochPlan};
 use crate::data::pairs::eve_pairs;
 use crate::data::sampling::SampleSpec;
-use crate::data::synth::{generate, uniform_frames, Preset, SynthParams};
-use crate::data::{Dataset, Split};
+use crate::data::synth::{generate, uniform_frames, Difficulty, Preset, SynthParams};
+use crate::data::Split;
 use crate::loss::{eve_loss, mos_loss};
 use crate::model::{level_channels, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend, NeighbourSearch};
@@ -198,13 +198,7 @@ fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
 }
 
 fn loader(opts: &BenchOptions) -> BenchRow {
-    let (frames, splits, meta) = generate(&SynthParams::new(Preset::Road, 400, 1));
-    let ds = Arc::new(Dataset {
-        root: "<memory>".into(),
-        meta,
-        frames: frames.into_iter().map(|f| (f.number, f)).collect(),
-        splits,
-    });
+    let ds = Arc::new(generate(&SynthParams::new(Preset::Road, Difficulty::Standard, 400, 1)).into_dataset());
     let pairs = eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
     let spec = SampleSpec { num_point: opts.cfg.num_point as usize, augment: None, compensation: None };
     let mut samples = 0;

@@ -49,6 +49,20 @@ enum DataCommand {
         #[command(flatten)]
         cfg: ConfigArgs,
     },
+    /// The sensor statistics the synthetic generator is calibrated on (static Doppler
+    /// residual around a RANSAC ego-velocity fit, points off the fit, points per frame,
+    /// ranges), as a markdown table row, for a recording of any format.
+    Calibrate {
+        #[arg(long = "from", value_enum, default_value = "moseve")]
+        format: SourceFormat,
+        src: PathBuf,
+        /// The row's name (default: the folder name).
+        #[arg(long)]
+        name: Option<String>,
+        /// Print the table header first.
+        #[arg(long)]
+        header: bool,
+    },
 }
 
 /// `--resume` and `--force` of the stage commands.
@@ -183,6 +197,13 @@ enum Command {
         frames: u32,
         #[arg(long, default_value_t = 3108)]
         seed: u64,
+        /// `hard` adds convoys, sparse stretches, occlusion, resolution cells, a sensor ahead
+        /// of the rotation centre and odometry noise (every value recorded in meta.yaml).
+        #[arg(long, value_enum, default_value = "standard")]
+        difficulty: crate::data::synth::Difficulty,
+        /// Any generator parameter, `key=value` (repeatable), e.g. `doppler_unambiguous=13.9`.
+        #[arg(long = "set")]
+        set: Vec<String>,
     },
     /// Inspect a dataset.
     Data {
@@ -312,7 +333,16 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             crate::evaluate::write(&s, &results)
         }
         Command::Info => info(),
-        Command::Synth { out, preset, frames, seed } => synth(&out, preset, frames, seed),
+        Command::Synth { out, preset, frames, seed, difficulty, set } => synth(&out, preset, difficulty, frames, seed, &set),
+        Command::Data { command: DataCommand::Calibrate { format, src, name, header } } => {
+            let rec = crate::data::source::read(format, &src, &Default::default())?;
+            let name = name.unwrap_or_else(|| src.file_name().map_or("?".into(), |n| n.to_string_lossy().into_owned()));
+            if header {
+                println!("{}", crate::calibrate::HEADER);
+            }
+            println!("{}", crate::calibrate::row(&name, &crate::calibrate::measure(&rec.frames)));
+            Ok(())
+        }
         Command::Data { command: DataCommand::Stats { dir, cfg } } => {
             let cfg = cfg.load()?;
             let ds = crate::data::moseve::read(&dir)?;
@@ -387,12 +417,21 @@ fn bench(json: bool, opts: crate::bench::BenchOptions) -> Result<()> {
     Ok(())
 }
 
-fn synth(out: &std::path::Path, preset: crate::data::synth::Preset, frames: u32, seed: u64) -> Result<()> {
-    let params = crate::data::synth::SynthParams::new(preset, frames, seed);
-    let (frames, splits, meta) = crate::data::synth::generate(&params);
-    crate::data::moseve::write(out, &frames, &splits, &meta)?;
-    let points: usize = frames.iter().map(|f| f.points.len()).sum();
-    println!("wrote {} frames ({points} points) to {}", frames.len(), out.display());
+fn synth(
+    out: &std::path::Path,
+    preset: crate::data::synth::Preset,
+    difficulty: crate::data::synth::Difficulty,
+    frames: u32,
+    seed: u64,
+    set: &[String],
+) -> Result<()> {
+    use crate::data::categories::Category;
+    let params = crate::data::synth::SynthParams::new(preset, difficulty, frames, seed).with_overrides(set)?;
+    let data = crate::data::synth::generate(&params);
+    data.write(out)?;
+    let points: usize = data.frames.iter().map(|f| f.points.len()).sum();
+    let counts: Vec<String> = Category::ALL.iter().map(|&c| format!("{} {c}", data.count(c))).collect();
+    println!("wrote {} frames ({points} points; {}) to {}", data.frames.len(), counts.join(", "), out.display());
     Ok(())
 }
 

@@ -6,8 +6,9 @@ use crate::compensation::compensate;
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::{points_to_tensor, tensor_to_points, Split};
 use crate::fsutil::write_atomic;
-use crate::metrics::{EveMetrics, MosAccumulator, MosMetrics};
-use crate::predict::{evaluate_eve, evaluate_mos};
+use crate::data::categories::Category;
+use crate::metrics::{EveMetrics, MosMetrics};
+use crate::predict::{evaluate_eve, mos_metrics, mos_predictions, ClassRow};
 use crate::run::Session;
 use crate::task::Task;
 use crate::weights;
@@ -37,7 +38,48 @@ pub struct Results {
     pub mos_pairs: usize,
     pub eve: Vec<EveRow>,
     pub mos: Vec<MosRow>,
+    /// The same tables over the frames of each difficulty category, where the dataset
+    /// has categories (`frames.csv`).
+    pub categories: Vec<CategoryResults>,
     pub notes: Vec<String>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct CategoryResults {
+    pub category: Category,
+    pub eve_pairs: usize,
+    pub mos_pairs: usize,
+    pub eve: Vec<EveRow>,
+    pub mos: Vec<MosRow>,
+}
+
+/// A method's prediction for every evaluated frame, from which the tables of any subset
+/// of frames (all, or one category) are computed.
+struct EveMethod {
+    name: String,
+    rows: Vec<(u32, f32, f32)>,
+}
+
+struct MosMethod {
+    name: String,
+    rows: Vec<ClassRow>,
+}
+
+fn eve_rows(methods: &[EveMethod], keep: &dyn Fn(u32) -> bool) -> Vec<EveRow> {
+    methods
+        .iter()
+        .map(|m| {
+            let (p, t): (Vec<f32>, Vec<f32>) = m.rows.iter().filter(|r| keep(r.0)).map(|r| (r.1, r.2)).unzip();
+            EveRow { method: m.name.clone(), metrics: EveMetrics::compute(&p, &t) }
+        })
+        .collect()
+}
+
+fn mos_rows(methods: &[MosMethod], keep: &dyn Fn(u32) -> bool) -> Vec<MosRow> {
+    methods
+        .iter()
+        .map(|m| MosRow { method: m.name.clone(), metrics: mos_metrics(m.rows.iter().filter(|r| keep(r.0))) })
+        .collect()
 }
 
 /// One evaluation sample as plain points: the current and previous frame (v in the XY
@@ -84,17 +126,12 @@ fn pair_dt(s: &Session) -> f64 {
     s.cfg.data.frame_interval as f64 / s.cfg.data.frame_rate_hz
 }
 
-fn eve_row(method: &str, samples: &[RawSample], speed: impl Fn(&RawSample) -> f32) -> EveRow {
-    let (p, t): (Vec<f32>, Vec<f32>) = samples.iter().map(|x| (speed(x), x.speed)).unzip();
-    EveRow { method: method.into(), metrics: EveMetrics::compute(&p, &t) }
+fn eve_method(name: &str, samples: &[RawSample], speed: impl Fn(&RawSample) -> f32) -> EveMethod {
+    EveMethod { name: name.into(), rows: samples.iter().map(|x| (x.frame, speed(x), x.speed)).collect() }
 }
 
-fn mos_row(method: String, samples: &[RawSample], moving: impl Fn(&RawSample) -> Vec<i64>) -> MosRow {
-    let mut acc = MosAccumulator::default();
-    for x in samples {
-        acc.add_frame(&moving(x), &x.seg);
-    }
-    MosRow { method, metrics: acc.finish() }
+fn mos_method(name: String, samples: &[RawSample], moving: impl Fn(&RawSample) -> Vec<i64>) -> MosMethod {
+    MosMethod { name, rows: samples.iter().map(|x| (x.frame, moving(x), x.seg.clone())).collect() }
 }
 
 /// |v'| > threshold after compensating the current frame with `speed`.
@@ -120,15 +157,19 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         "accuracy per class is the class recall over all points, as the reference computes it; acc (all points) is correct points over all points, the reference's \"test Accuracy\"".into(),
         "F1 is computed from the confusion matrix of the whole split, not per frame".into(),
     ];
-    let mut eve = Vec::new();
     let eve_model = s.model(Task::Eve);
     weights::load(&eve_model.vs, &s.run.best(Task::Eve))?;
-    let (m, _) = evaluate_eve(s, &eve_model, eve_p.pairs.clone());
-    eve.push(EveRow { method: "RadarMOSEVE (learned)".into(), metrics: m });
+    let (_, learned) = evaluate_eve(s, &eve_model, eve_p.pairs.clone());
+    let mut eve = vec![EveMethod {
+        name: "RadarMOSEVE (learned)".into(),
+        rows: learned.into_iter().map(|((t, _), p, truth)| (t, p, truth)).collect(),
+    }];
     let samples = raw_samples(s, eve_p.pairs.clone());
-    eve.push(eve_row("RANSAC (Kellner 2013)", &samples, |x| ransac_speed(s, x)));
+    eve.push(eve_method("RANSAC (Kellner 2013)", &samples, |x| ransac_speed(s, x)));
     let dt = pair_dt(s);
-    eve.push(eve_row("ICP (point-to-point)", &samples, |x| icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32)));
+    eve.push(eve_method("ICP (point-to-point)", &samples, |x| {
+        icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32)
+    }));
     notes.push(format!("ICP aligns frame t onto t-{} over {dt} s (data.frame_rate_hz)", s.cfg.data.frame_interval));
 
     let mut mos = Vec::new();
@@ -137,60 +178,77 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
     if s.run.best(Task::Mos).exists() && !mos_p.pairs.is_empty() {
         let mos_model = s.model(Task::Mos);
         weights::load(&mos_model.vs, &s.run.best(Task::Mos))?;
-        mos.push(MosRow {
-            method: "RadarMOSEVE (learned)".into(),
-            metrics: evaluate_mos(s, &mos_model, mos_p.pairs.clone(), &speeds),
-        });
+        let rows = mos_predictions(s, &mos_model, mos_p.pairs.clone(), &speeds);
+        mos.push(MosMethod { name: "RadarMOSEVE (learned)".into(), rows });
         let th = s.cfg.baselines.mos_threshold;
         let samples = raw_samples(s, mos_p.pairs.clone());
         let method = format!("abs(v') > {th} m/s, RANSAC speed");
-        mos.push(mos_row(method, &samples, |x| compensated_threshold(x, ransac_speed(s, x), th)));
+        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, ransac_speed(s, x), th)));
         let r = s.cfg.baselines.icp_moving_residual;
-        mos.push(mos_row(format!("ICP residual > {r} m"), &samples, |x| match icp_fit(s, x) {
+        mos.push(mos_method(format!("ICP residual > {r} m"), &samples, |x| match icp_fit(s, x) {
             Some(f) => f.residuals.iter().map(|d| (*d > r) as i64).collect(),
             None => vec![0; x.seg.len()],
         }));
         let method = format!("abs(v') > {th} m/s, EVE speed");
-        mos.push(mos_row(method, &samples, |x| compensated_threshold(x, speeds[&x.frame], th)));
+        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speeds[&x.frame], th)));
     } else {
         notes.push("no MOS rows: the run has no MOS model or the split no MOS pairs".into());
     }
-    Ok(Results { split, eve_pairs: eve_p.pairs.len(), mos_pairs: mos_p.pairs.len(), eve, mos, notes })
+    let categories = per_category(s, &eve, &mos, &mut notes);
+    Ok(Results {
+        split,
+        eve_pairs: eve_p.pairs.len(),
+        mos_pairs: mos_p.pairs.len(),
+        eve: eve_rows(&eve, &|_| true),
+        mos: mos_rows(&mos, &|_| true),
+        categories,
+        notes,
+    })
+}
+
+/// The tables per difficulty category of the current frame (categories with no
+/// evaluated frame are left out, and said so).
+fn per_category(s: &Session, eve: &[EveMethod], mos: &[MosMethod], notes: &mut Vec<String>) -> Vec<CategoryResults> {
+    let cats = &s.data.categories;
+    if cats.is_empty() {
+        return Vec::new();
+    }
+    let count = |rows: &mut dyn Iterator<Item = u32>, c: Category| rows.filter(|f| cats.get(f) == Some(&c)).count();
+    let mut out = Vec::new();
+    for c in Category::ALL {
+        let keep = |f: u32| cats.get(&f) == Some(&c);
+        let eve_pairs = eve.first().map_or(0, |m| count(&mut m.rows.iter().map(|r| r.0), c));
+        let mos_pairs = mos.first().map_or(0, |m| count(&mut m.rows.iter().map(|r| r.0), c));
+        if eve_pairs == 0 {
+            notes.push(format!("no {c} frames among the evaluated ones"));
+            continue;
+        }
+        let mos = if mos_pairs > 0 { mos_rows(mos, &keep) } else { Vec::new() };
+        out.push(CategoryResults { category: c, eve_pairs, mos_pairs, eve: eve_rows(eve, &keep), mos });
+    }
+    let uncategorised = eve.first().map_or(0, |m| m.rows.iter().filter(|r| !cats.contains_key(&r.0)).count());
+    if uncategorised > 0 {
+        notes.push(format!("{uncategorised} evaluated frames have no category in frames.csv"));
+    }
+    notes.push("categories (frames.csv): moving-dominated, moving points form a larger consistent Doppler set than the static world; sparse, few static points; normal, the rest".into());
+    out
 }
 
 pub fn markdown(r: &Results) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "## Ego-velocity estimation ({} split, {} frame pairs)\n", r.split, r.eve_pairs);
-    let _ = writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 |");
-    let _ = writeln!(out, "|---|---|---|---|---|---|");
-    for row in &r.eve {
-        let m = &row.metrics;
-        let _ = writeln!(
-            out,
-            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
-            row.method, m.mae, m.mse, m.precision_0_1, m.precision_0_3, m.precision_0_5
-        );
-    }
+    eve_table(&mut out, &r.eve);
     if !r.mos.is_empty() {
         let _ = writeln!(out, "\n## Moving object segmentation ({} split, {} frame pairs)\n", r.split, r.mos_pairs);
-        let _ = writeln!(out, "| method | IoU static | IoU moving | mIoU (frame) | mIoU (confusion) | F1 static | F1 moving | acc static | acc moving | acc (all points) |");
-        let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
-        for row in &r.mos {
-            let m = &row.metrics;
-            let _ = writeln!(
-                out,
-                "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
-                row.method,
-                m.iou_per_frame.static_,
-                m.iou_per_frame.moving,
-                m.iou_per_frame.mean,
-                m.iou_confusion.mean,
-                m.f1.static_,
-                m.f1.moving,
-                m.accuracy.static_,
-                m.accuracy.moving,
-                m.overall_accuracy
-            );
+        mos_table(&mut out, &r.mos);
+    }
+    for c in &r.categories {
+        let _ = writeln!(out, "\n## {} frames\n", c.category);
+        let _ = writeln!(out, "Ego-velocity estimation, {} frame pairs:\n", c.eve_pairs);
+        eve_table(&mut out, &c.eve);
+        if !c.mos.is_empty() {
+            let _ = writeln!(out, "\nMoving object segmentation, {} frame pairs:\n", c.mos_pairs);
+            mos_table(&mut out, &c.mos);
         }
     }
     let _ = writeln!(out);
@@ -198,6 +256,41 @@ pub fn markdown(r: &Results) -> String {
         let _ = writeln!(out, "- {n}");
     }
     out
+}
+
+fn eve_table(out: &mut String, rows: &[EveRow]) {
+    let _ = writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    for row in rows {
+        let m = &row.metrics;
+        let _ = writeln!(
+            out,
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            row.method, m.mae, m.mse, m.precision_0_1, m.precision_0_3, m.precision_0_5
+        );
+    }
+}
+
+fn mos_table(out: &mut String, rows: &[MosRow]) {
+    let _ = writeln!(out, "| method | IoU static | IoU moving | mIoU (frame) | mIoU (confusion) | F1 static | F1 moving | acc static | acc moving | acc (all points) |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
+    for row in rows {
+        let m = &row.metrics;
+        let _ = writeln!(
+            out,
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            row.method,
+            m.iou_per_frame.static_,
+            m.iou_per_frame.moving,
+            m.iou_per_frame.mean,
+            m.iou_confusion.mean,
+            m.f1.static_,
+            m.f1.moving,
+            m.accuracy.static_,
+            m.accuracy.moving,
+            m.overall_accuracy
+        );
+    }
 }
 
 /// Prints the tables and writes `results.json` and `results.md` into the run.

@@ -3,6 +3,7 @@
 
 pub mod baselines;
 pub mod bench;
+pub mod calibrate;
 pub mod cli;
 pub mod compensation;
 pub mod config;

@@ -7,7 +7,8 @@ use radarmoseve::baselines::ransac_ego_velocity;
 use radarmoseve::compensation::{compensate, compensated_doppler, to_xy_plane, xy_plane_points};
 use radarmoseve::data::loader::{batches, EpochPlan};
 use radarmoseve::data::sampling::SampleSpec;
-use radarmoseve::data::synth::{generate, Preset, SynthParams};
+use radarmoseve::data::categories::Category;
+use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
 use radarmoseve::data::{moseve, nuscenes, pairs, tj4d, vod, LabelKind, Split};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -84,20 +85,20 @@ fn nuscenes_sweeps_read_points_records_and_imply_ego_velocity() {
 
 #[test]
 fn synthetic_sequences_are_deterministic_and_physical() {
-    let params = SynthParams::new(Preset::Road, 300, 11);
-    let (frames, splits, meta) = generate(&params);
+    let params = SynthParams::new(Preset::Road, Difficulty::Standard, 300, 11);
+    let data = generate(&params);
     let dir = common::tmpdir("synth");
-    moseve::write(&dir.join("a"), &frames, &splits, &meta).unwrap();
-    let (f2, s2, m2) = generate(&params);
-    moseve::write(&dir.join("b"), &f2, &s2, &m2).unwrap();
-    for name in ["points/000123.xyz", "speed/000123.txt", "train.txt", "test.txt", "meta.yaml"] {
+    data.write(&dir.join("a")).unwrap();
+    generate(&params).write(&dir.join("b")).unwrap();
+    let (frames, splits) = (&data.frames, &data.splits);
+    for name in ["points/000123.xyz", "speed/000123.txt", "train.txt", "test.txt", "meta.yaml", "frames.csv"] {
         assert_eq!(
             std::fs::read(dir.join("a").join(name)).unwrap(),
             std::fs::read(dir.join("b").join(name)).unwrap(),
             "{name}"
         );
     }
-    assert!(moseve::write(&dir.join("a"), &frames, &splits, &meta).is_err(), "never overwrites");
+    assert!(data.write(&dir.join("a")).is_err(), "never overwrites");
 
     // Splits are disjoint contiguous blocks covering every frame.
     let mut all: Vec<u32> = splits.values().flatten().copied().collect();
@@ -107,7 +108,7 @@ fn synthetic_sequences_are_deterministic_and_physical() {
 
     // Compensated with the true speed, static points sit near 0 and moving ones do not.
     let (mut stat, mut mov) = (Vec::new(), Vec::new());
-    for f in &frames {
+    for f in frames {
         assert!((params.min_points..=params.max_points).contains(&f.points.len()), "{} points", f.points.len());
         let speed = f.ego_speed.unwrap();
         assert!((0.0..=15.0).contains(&speed));
@@ -130,8 +131,8 @@ fn synthetic_sequences_are_deterministic_and_physical() {
     let speeds: Vec<f32> = frames.iter().map(|f| f.ego_speed.unwrap()).collect();
     assert!(speeds.iter().any(|s| *s < 0.1) && speeds.iter().any(|s| *s > 8.0), "stops and fast driving");
 
-    let (wf, _, _) = generate(&SynthParams::new(Preset::Water, 100, 3));
-    assert!(wf.iter().all(|f| !f.points.is_empty()));
+    let water = generate(&SynthParams::new(Preset::Water, Difficulty::Standard, 100, 3));
+    assert!(water.frames.iter().all(|f| !f.points.is_empty()));
 }
 
 fn write_layout(dir: &Path, frames: &[(&str, &str)], speed: &[(&str, &str)], splits: &[(&str, &str)]) -> PathBuf {
@@ -247,9 +248,8 @@ fn convert_writes_a_new_layout_and_never_into_the_source() {
 
 #[test]
 fn loader_is_deterministic_resamples_and_augments() {
-    let (frames, splits, meta) = generate(&SynthParams::new(Preset::Road, 200, 4));
     let dir = common::tmpdir("loader").join("ds");
-    moseve::write(&dir, &frames, &splits, &meta).unwrap();
+    generate(&SynthParams::new(Preset::Road, Difficulty::Standard, 200, 4)).write(&dir).unwrap();
     let ds = Arc::new(moseve::read(&dir).unwrap());
     let p = pairs::eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
     let plan = |epoch| EpochPlan { pairs: p.clone(), batch_size: 4, drop_last: true, shuffle: true, seed: 3108, epoch };
@@ -275,9 +275,10 @@ fn loader_is_deterministic_resamples_and_augments() {
 #[test]
 fn written_datasets_follow_the_reference_reading_rules() {
     let dir = common::tmpdir("reference-layout");
-    let (frames, splits, meta) = generate(&SynthParams::new(Preset::Road, 30, 3));
+    let synthetic = generate(&SynthParams::new(Preset::Road, Difficulty::Standard, 30, 3));
     let data = dir.join("data");
-    moseve::write(&data, &frames, &splits, &meta).unwrap();
+    synthetic.write(&data).unwrap();
+    let frames = &synthetic.frames;
     for split in ["train", "val", "test"] {
         for line in std::fs::read_to_string(data.join(format!("{split}.txt"))).unwrap().lines() {
             let (stem, ext) = line.split_once('.').unwrap();
@@ -307,4 +308,80 @@ fn written_datasets_follow_the_reference_reading_rules() {
     // And this project reads both forms, silently.
     let back = moseve::read(&data).unwrap().frames[&7].ego_speed.unwrap();
     assert!((back - f.ego_speed.unwrap()).abs() < 1e-4, "{back}");
+}
+
+/// RANSAC's consensus on a whole frame: (inliers, of which moving).
+fn ransac_consensus(f: &radarmoseve::data::Frame, threshold: f64) -> (usize, usize) {
+    let pts = xy_plane_points(&f.points);
+    let Some(fit) = ransac_ego_velocity(&pts, threshold, 200, f.number as u64) else {
+        return (0, 0);
+    };
+    let labels = f.labels.as_ref().unwrap();
+    pts.iter().zip(labels).fold((0, 0), |(n, m), (p, &l)| {
+        let xy = (p[0] as f64).hypot(p[1] as f64);
+        let r = p[3] as f64 + (fit.velocity[0] * p[0] as f64 + fit.velocity[1] * p[1] as f64) / xy.max(1e-9);
+        if r.abs() < threshold {
+            (n + 1, m + l as usize)
+        } else {
+            (n, m)
+        }
+    })
+}
+
+#[test]
+fn hard_synthetic_data_has_its_failure_modes_and_categories() {
+    let params = SynthParams::new(Preset::Road, Difficulty::Hard, 900, 21);
+    let data = generate(&params);
+    assert!(generate(&params).frames == data.frames, "the same seed gives the same frames");
+    // Every parameter is in meta.yaml: it reads back as the same parameters.
+    let back: SynthParams = serde_yaml::from_value(data.meta.extra["generator"].clone()).unwrap();
+    assert_eq!(back, params);
+
+    let dir = common::tmpdir("hard").join("ds");
+    data.write(&dir).unwrap();
+    let ds = moseve::read(&dir).unwrap();
+    assert_eq!(ds.categories.len(), 900, "frames.csv names every frame");
+    let count = |c| ds.categories.values().filter(|&&k| k == c).count();
+    let (normal, dominated, sparse) = (count(Category::Normal), count(Category::MovingDominated), count(Category::Sparse));
+    assert!(normal > 900 / 3 && dominated >= 20 && sparse >= 20, "{normal} normal, {dominated} dominated, {sparse} sparse");
+
+    // Where moving points form the largest consistent set, RANSAC's consensus is mostly
+    // moving points; in normal frames it is mostly static.
+    let th = SynthParams::new(Preset::Road, Difficulty::Hard, 1, 1).category_tolerance;
+    let mostly_moving = |c: Category| {
+        let frames: Vec<_> = ds.frames.values().filter(|f| ds.categories[&f.number] == c).collect();
+        let hits = frames
+            .iter()
+            .filter(|f| {
+                let (n, m) = ransac_consensus(f, th);
+                2 * m > n
+            })
+            .count();
+        hits as f64 / frames.len() as f64
+    };
+    let (in_dominated, in_normal) = (mostly_moving(Category::MovingDominated), mostly_moving(Category::Normal));
+    assert!(in_dominated > 0.8, "RANSAC follows moving points in {in_dominated:.2} of moving-dominated frames");
+    assert!(in_normal < 0.1, "and in {in_normal:.2} of normal frames");
+
+    // Occlusion hides scatterers in every stretch of the sequence.
+    let csv = std::fs::read_to_string(dir.join("frames.csv")).unwrap();
+    let occluded: Vec<usize> = csv.lines().skip(1).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect();
+    assert!(occluded.iter().filter(|&&n| n > 0).count() > 900 * 9 / 10);
+
+    // The water preset has its hard setting too, and bad category files are refused.
+    let water = generate(&SynthParams::new(Preset::Water, Difficulty::Hard, 300, 2));
+    assert!(water.count(Category::Sparse) > 0 && water.frames.iter().all(|f| !f.points.is_empty()));
+    std::fs::write(dir.join("frames.csv"), "frame,category\n3,easy\n").unwrap();
+    let e = err_text(moseve::read(&dir));
+    assert!(e.contains("frames.csv:2") && e.contains("easy"), "{e}");
+}
+
+#[test]
+fn synth_overrides_name_the_bad_key() {
+    let p = SynthParams::new(Preset::Road, Difficulty::Hard, 10, 1);
+    let set = p.clone().with_overrides(&["doppler_unambiguous=13.9".into()]).unwrap();
+    assert_eq!(set.doppler_unambiguous, 13.9);
+    let e = format!("{:#}", p.clone().with_overrides(&["doppler_noize=1".into()]).unwrap_err());
+    assert!(e.contains("doppler_noize") && e.contains("doppler_noise"), "{e}");
+    assert!(p.with_overrides(&["occlusion=maybe".into()]).is_err());
 }

@@ -176,9 +176,8 @@ fn a_stop_signal_ends_a_stage_after_one_batch_without_a_process_signal() {
 
     let dir = std::env::temp_dir().join(format!("radarmoseve-test-stop-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let params = radarmoseve::data::synth::SynthParams::new(radarmoseve::data::synth::Preset::Road, 120, 5);
-    let (frames, splits, meta) = radarmoseve::data::synth::generate(&params);
-    radarmoseve::data::moseve::write(&dir.join("data"), &frames, &splits, &meta).unwrap();
+    use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
+    generate(&SynthParams::new(Preset::Road, Difficulty::Standard, 120, 5)).write(&dir.join("data")).unwrap();
     let cfg = Config::load(
         Some(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"))),
         &[

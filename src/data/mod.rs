@@ -1,6 +1,7 @@
 //! Radar frames, datasets in the RadarMOSEVE layout, readers for public datasets, the
 //! synthetic generator, and the sampling pipeline that feeds the trainer.
 
+pub mod categories;
 pub mod convert;
 pub mod loader;
 pub mod moseve;
@@ -108,6 +109,8 @@ pub struct Dataset {
     pub meta: LayoutMeta,
     pub frames: BTreeMap<u32, Frame>,
     pub splits: BTreeMap<Split, Vec<u32>>,
+    /// Per-frame difficulty from `frames.csv`, where the dataset has one.
+    pub categories: BTreeMap<u32, categories::Category>,
 }
 
 impl Dataset {

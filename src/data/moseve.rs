@@ -60,7 +60,11 @@ pub fn read(root: &Path) -> Result<Dataset> {
             root.join("speed").display()
         );
     }
-    Ok(Dataset { root: root.to_path_buf(), meta, frames, splits })
+    let categories = super::categories::read(root)?;
+    if let Some(n) = categories.keys().find(|n| !frames.contains_key(n)) {
+        bail!("{}: frame {n} is not in any split list", root.join(super::categories::FILE).display());
+    }
+    Ok(Dataset { root: root.to_path_buf(), meta, frames, splits, categories })
 }
 
 /// A split file's frame numbers, each with "file:line" for errors.
@@ -163,7 +167,24 @@ fn read_speed(root: &Path, number: u32) -> Result<(f32, bool)> {
 /// and renamed into place, so a crash leaves no half-written dataset, and an existing
 /// `dst` is never touched.
 pub fn write(dst: &Path, frames: &[Frame], splits: &BTreeMap<Split, Vec<u32>>, meta: &LayoutMeta) -> Result<()> {
-    crate::fsutil::write_dir_atomic(dst, false, |tmp| write_into(tmp, frames, splits, meta))
+    write_with(dst, frames, splits, meta, &[])
+}
+
+/// `write`, with more files (name, text) in the dataset folder, such as `frames.csv`.
+pub fn write_with(
+    dst: &Path,
+    frames: &[Frame],
+    splits: &BTreeMap<Split, Vec<u32>>,
+    meta: &LayoutMeta,
+    files: &[(&str, &str)],
+) -> Result<()> {
+    crate::fsutil::write_dir_atomic(dst, false, |tmp| {
+        write_into(tmp, frames, splits, meta)?;
+        for (name, text) in files {
+            std::fs::write(tmp.join(name), text).with_context(|| format!("cannot write {name}"))?;
+        }
+        Ok(())
+    })
 }
 
 fn write_into(dir: &Path, frames: &[Frame], splits: &BTreeMap<Split, Vec<u32>>, meta: &LayoutMeta) -> Result<()> {

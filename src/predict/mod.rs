@@ -50,6 +50,37 @@ pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> (EveM
     (EveMetrics::compute(&p, &t), rows)
 }
 
+/// One MOS prediction: the current frame, predicted and true per-point classes.
+pub type ClassRow = (u32, Vec<i64>, Vec<i64>);
+
+/// Every MOS prediction of `model` over the given pairs, compensated with `speeds`.
+pub fn mos_predictions(
+    s: &Session,
+    model: &Model,
+    pairs: Vec<(u32, u32)>,
+    speeds: &Arc<BTreeMap<u32, f32>>,
+) -> Vec<ClassRow> {
+    let mut rows = Vec::new();
+    for (b, logits) in predict(model, s.eval_batches(Task::Mos, pairs, Some(speeds)), s.device, s.cfg.seed) {
+        let pred = logits.argmax(-1, false);
+        for (i, &(frame, _)) in b.frames.iter().enumerate() {
+            let p = Vec::<i64>::try_from(pred.get(i as i64)).expect("int64 classes");
+            let t = Vec::<i64>::try_from(b.seg1.get(i as i64)).expect("int64 labels");
+            rows.push((frame, p, t));
+        }
+    }
+    rows
+}
+
+/// The MOS metrics of rows of predictions.
+pub fn mos_metrics<'a>(rows: impl IntoIterator<Item = &'a ClassRow>) -> MosMetrics {
+    let mut acc = MosAccumulator::default();
+    for (_, p, t) in rows {
+        acc.add_frame(p, t);
+    }
+    acc.finish()
+}
+
 /// MOS metrics of `model` over the given pairs, compensated with `speeds`.
 pub fn evaluate_mos(
     s: &Session,
@@ -57,14 +88,5 @@ pub fn evaluate_mos(
     pairs: Vec<(u32, u32)>,
     speeds: &Arc<BTreeMap<u32, f32>>,
 ) -> MosMetrics {
-    let mut acc = MosAccumulator::default();
-    for (b, logits) in predict(model, s.eval_batches(Task::Mos, pairs, Some(speeds)), s.device, s.cfg.seed) {
-        let pred = logits.argmax(-1, false);
-        for i in 0..b.frames.len() as i64 {
-            let p = Vec::<i64>::try_from(pred.get(i)).expect("int64 classes");
-            let t = Vec::<i64>::try_from(b.seg1.get(i)).expect("int64 labels");
-            acc.add_frame(&p, &t);
-        }
-    }
-    acc.finish()
+    mos_metrics(&mos_predictions(s, model, pairs, speeds))
 }

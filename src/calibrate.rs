@@ -1,0 +1,94 @@
+//! `radarmoseve data calibrate`: the statistics that tie the synthetic sensor to real
+//! recordings, measured the same way on any source. Per frame, a RANSAC ego-velocity fit
+//! to the Doppler (Kellner et al. 2013, as the EVE baseline); then the spread of the
+//! residuals within 0.5 m/s of it (a robust standard deviation, 1.4826 × the median
+//! absolute deviation, so that moving points and clutter do not inflate it), the share of points
+//! far off the fit, points per frame and the range distribution.
+
+use crate::baselines::ransac_ego_velocity;
+use crate::compensation::xy_plane_points;
+use crate::data::Frame;
+use serde::Serialize;
+
+/// |residual| above this (m/s) counts as far off the fit: about 3σ of the noisiest sensor.
+pub const OFF_FIT: f64 = 0.5;
+const THRESHOLD: f64 = 0.25;
+const ITERATIONS: usize = 200;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Calibration {
+    pub frames: usize,
+    /// Points per frame: 10th percentile, median, 90th percentile.
+    pub points: [f64; 3],
+    /// Range (m): median and 90th percentile over all points.
+    pub range: [f64; 2],
+    /// Robust standard deviation (1.4826 × MAD) of the Doppler residuals within ±OFF_FIT
+    /// of the fit (m/s), median over frames.
+    pub residual_sigma: f64,
+    /// Share of all points with |residual| > OFF_FIT.
+    pub off_fit: f64,
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The Doppler residuals of a frame around its RANSAC ego-velocity fit, in the XY plane.
+fn residuals(f: &Frame) -> Option<Vec<f64>> {
+    let pts = xy_plane_points(&f.points);
+    let fit = ransac_ego_velocity(&pts, THRESHOLD, ITERATIONS, f.number as u64)?;
+    Some(
+        pts.iter()
+            .filter_map(|p| {
+                let xy = (p[0] as f64).hypot(p[1] as f64);
+                (xy > 1e-6).then(|| {
+                    p[3] as f64 + (fit.velocity[0] * p[0] as f64 + fit.velocity[1] * p[1] as f64) / xy
+                })
+            })
+            .collect(),
+    )
+}
+
+pub fn measure(frames: &[Frame]) -> Calibration {
+    let mut counts: Vec<f64> = frames.iter().map(|f| f.points.len() as f64).collect();
+    let mut ranges: Vec<f64> = frames
+        .iter()
+        .flat_map(|f| f.points.iter().map(|p| (p[0] as f64).hypot(p[1] as f64).hypot(p[2] as f64)))
+        .collect();
+    let (mut sigmas, mut off, mut total) = (Vec::new(), 0usize, 0usize);
+    for r in frames.iter().filter(|f| f.points.len() >= 10).filter_map(residuals) {
+        let mut core: Vec<f64> = r.iter().copied().filter(|x| x.abs() <= OFF_FIT).collect();
+        let m = quantile(&mut core, 0.5);
+        let mut dev: Vec<f64> = core.iter().map(|x| (x - m).abs()).collect();
+        sigmas.push(1.4826 * quantile(&mut dev, 0.5));
+        off += r.iter().filter(|x| x.abs() > OFF_FIT).count();
+        total += r.len();
+    }
+    Calibration {
+        frames: frames.len(),
+        points: [quantile(&mut counts, 0.1), quantile(&mut counts, 0.5), quantile(&mut counts, 0.9)],
+        range: [quantile(&mut ranges, 0.5), quantile(&mut ranges, 0.9)],
+        residual_sigma: quantile(&mut sigmas, 0.5),
+        off_fit: off as f64 / total.max(1) as f64,
+    }
+}
+
+pub const HEADER: &str = "| source | frames | points / frame (p10, median, p90) | range m (median, p90) | static Doppler residual σ (m/s) | points off the fit (> 0.5 m/s) |\n|---|---|---|---|---|---|";
+
+pub fn row(name: &str, c: &Calibration) -> String {
+    format!(
+        "| {name} | {} | {:.0}, {:.0}, {:.0} | {:.1}, {:.1} | {:.3} | {:.1} % |",
+        c.frames,
+        c.points[0],
+        c.points[1],
+        c.points[2],
+        c.range[0],
+        c.range[1],
+        c.residual_sigma,
+        100.0 * c.off_fit
+    )
+}
