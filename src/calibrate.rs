@@ -12,6 +12,7 @@ use serde::Serialize;
 
 /// |residual| above this (m/s) counts as far off the fit: about 3σ of the noisiest sensor.
 pub const OFF_FIT: f64 = 0.5;
+const CORE: f64 = 0.3;
 const THRESHOLD: f64 = 0.25;
 const ITERATIONS: usize = 200;
 
@@ -25,6 +26,9 @@ pub struct Calibration {
     /// Robust standard deviation (1.4826 × MAD) of the Doppler residuals within ±OFF_FIT
     /// of the fit (m/s), median over frames.
     pub residual_sigma: f64,
+    /// Plain standard deviation of the residuals within ±CORE (m/s), median over frames:
+    /// with the robust one, it shows a sharp core with wider tails (as View-of-Delft has).
+    pub residual_std: f64,
     /// Share of all points with |residual| > OFF_FIT.
     pub off_fit: f64,
 }
@@ -59,12 +63,15 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         .iter()
         .flat_map(|f| f.points.iter().map(|p| (p[0] as f64).hypot(p[1] as f64).hypot(p[2] as f64)))
         .collect();
-    let (mut sigmas, mut off, mut total) = (Vec::new(), 0usize, 0usize);
+    let (mut sigmas, mut stds, mut off, mut total) = (Vec::new(), Vec::new(), 0usize, 0usize);
     for r in frames.iter().filter(|f| f.points.len() >= 10).filter_map(residuals) {
         let mut core: Vec<f64> = r.iter().copied().filter(|x| x.abs() <= OFF_FIT).collect();
         let m = quantile(&mut core, 0.5);
         let mut dev: Vec<f64> = core.iter().map(|x| (x - m).abs()).collect();
         sigmas.push(1.4826 * quantile(&mut dev, 0.5));
+        let near: Vec<f64> = r.iter().copied().filter(|x| x.abs() <= CORE).collect();
+        let mean = near.iter().sum::<f64>() / near.len().max(1) as f64;
+        stds.push((near.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / near.len().max(1) as f64).sqrt());
         off += r.iter().filter(|x| x.abs() > OFF_FIT).count();
         total += r.len();
     }
@@ -73,15 +80,16 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         points: [quantile(&mut counts, 0.1), quantile(&mut counts, 0.5), quantile(&mut counts, 0.9)],
         range: [quantile(&mut ranges, 0.5), quantile(&mut ranges, 0.9)],
         residual_sigma: quantile(&mut sigmas, 0.5),
+        residual_std: quantile(&mut stds, 0.5),
         off_fit: off as f64 / total.max(1) as f64,
     }
 }
 
-pub const HEADER: &str = "| source | frames | points / frame (p10, median, p90) | range m (median, p90) | static Doppler residual σ (m/s) | points off the fit (> 0.5 m/s) |\n|---|---|---|---|---|---|";
+pub const HEADER: &str = "| source | frames | points / frame (p10, median, p90) | range m (median, p90) | static Doppler residual σ, robust (m/s) | std within ±0.3 (m/s) | points off the fit (> 0.5 m/s) |\n|---|---|---|---|---|---|---|";
 
 pub fn row(name: &str, c: &Calibration) -> String {
     format!(
-        "| {name} | {} | {:.0}, {:.0}, {:.0} | {:.1}, {:.1} | {:.3} | {:.1} % |",
+        "| {name} | {} | {:.0}, {:.0}, {:.0} | {:.1}, {:.1} | {:.3} | {:.3} | {:.1} % |",
         c.frames,
         c.points[0],
         c.points[1],
@@ -89,6 +97,7 @@ pub fn row(name: &str, c: &Calibration) -> String {
         c.range[0],
         c.range[1],
         c.residual_sigma,
+        c.residual_std,
         100.0 * c.off_fit
     )
 }
