@@ -49,9 +49,7 @@ fn residuals(f: &Frame) -> Option<Vec<f64>> {
         pts.iter()
             .filter_map(|p| {
                 let xy = (p[0] as f64).hypot(p[1] as f64);
-                (xy > 1e-6).then(|| {
-                    p[3] as f64 + (fit.velocity[0] * p[0] as f64 + fit.velocity[1] * p[1] as f64) / xy
-                })
+                (xy > 1e-6).then(|| p[3] as f64 + (fit.velocity[0] * p[0] as f64 + fit.velocity[1] * p[1] as f64) / xy)
             })
             .collect(),
     )

@@ -333,7 +333,9 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             crate::evaluate::write(&s, &results)
         }
         Command::Info => info(),
-        Command::Synth { out, preset, frames, seed, difficulty, set } => synth(&out, preset, difficulty, frames, seed, &set),
+        Command::Synth { out, preset, frames, seed, difficulty, set } => {
+            synth(&out, preset, difficulty, frames, seed, &set)
+        }
         Command::Data { command: DataCommand::Calibrate { format, src, name, header } } => {
             let rec = crate::data::source::read(format, &src, &Default::default())?;
             let name = name.unwrap_or_else(|| src.file_name().map_or("?".into(), |n| n.to_string_lossy().into_owned()));

@@ -3,10 +3,10 @@
 
 use crate::baselines::{icp, ransac_ego_velocity, threshold_moving, IcpFit};
 use crate::compensation::compensate;
+use crate::data::categories::Category;
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::{points_to_tensor, tensor_to_points, Split};
 use crate::fsutil::write_atomic;
-use crate::data::categories::Category;
 use crate::metrics::{EveMetrics, MosMetrics};
 use crate::predict::{evaluate_eve, mos_metrics, mos_predictions, ClassRow};
 use crate::run::Session;

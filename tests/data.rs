@@ -5,9 +5,9 @@ mod common;
 
 use radarmoseve::baselines::ransac_ego_velocity;
 use radarmoseve::compensation::{compensate, compensated_doppler, to_xy_plane, xy_plane_points};
+use radarmoseve::data::categories::Category;
 use radarmoseve::data::loader::{batches, EpochPlan};
 use radarmoseve::data::sampling::SampleSpec;
-use radarmoseve::data::categories::Category;
 use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
 use radarmoseve::data::{moseve, nuscenes, pairs, tj4d, vod, LabelKind, Split};
 use std::path::{Path, PathBuf};
@@ -342,8 +342,12 @@ fn hard_synthetic_data_has_its_failure_modes_and_categories() {
     let ds = moseve::read(&dir).unwrap();
     assert_eq!(ds.categories.len(), 900, "frames.csv names every frame");
     let count = |c| ds.categories.values().filter(|&&k| k == c).count();
-    let (normal, dominated, sparse) = (count(Category::Normal), count(Category::MovingDominated), count(Category::Sparse));
-    assert!(normal > 900 / 3 && dominated >= 20 && sparse >= 20, "{normal} normal, {dominated} dominated, {sparse} sparse");
+    let (normal, dominated, sparse) =
+        (count(Category::Normal), count(Category::MovingDominated), count(Category::Sparse));
+    assert!(
+        normal > 900 / 3 && dominated >= 20 && sparse >= 20,
+        "{normal} normal, {dominated} dominated, {sparse} sparse"
+    );
 
     // Where moving points form the largest consistent set, RANSAC's consensus is mostly
     // moving points; in normal frames it is mostly static.
@@ -384,4 +388,34 @@ fn synth_overrides_name_the_bad_key() {
     let e = format!("{:#}", p.clone().with_overrides(&["doppler_noize=1".into()]).unwrap_err());
     assert!(e.contains("doppler_noize") && e.contains("doppler_noise"), "{e}");
     assert!(p.with_overrides(&["occlusion=maybe".into()]).is_err());
+}
+
+/// The calibration statistics recover the generator's own Doppler noise (Gaussian noise
+/// plus uniform quantisation; angle noise adds a little, as it does on a real sensor), and
+/// read the real samples where they are present.
+#[test]
+fn calibration_measures_the_doppler_noise_it_is_set_to() {
+    use radarmoseve::calibrate::measure;
+    for (difficulty, expected) in [(Difficulty::Standard, 0.07f64), (Difficulty::Hard, 0.05)] {
+        let p = SynthParams::new(Preset::Road, difficulty, 400, 5);
+        let want = (expected.powi(2) + p.doppler_resolution.powi(2) / 12.0).sqrt();
+        assert_eq!(p.doppler_noise, expected);
+        let c = measure(&generate(&p).frames);
+        assert!(
+            c.residual_sigma > 0.95 * want && c.residual_sigma < 1.25 * want,
+            "{difficulty:?}: σ {} for {want}",
+            c.residual_sigma
+        );
+        assert!(c.off_fit > 0.0 && c.off_fit < 0.6 && c.points[1] > 20.0, "{c:?}");
+    }
+    let Some(real) = common::shared_dir("data/real") else { return };
+    let rec = radarmoseve::data::source::read(
+        radarmoseve::data::source::SourceFormat::Tj4d,
+        &real.join("tj4d_sample"),
+        &Default::default(),
+    )
+    .unwrap();
+    let c = measure(&rec.frames);
+    assert_eq!(c.frames, 41);
+    assert!(c.residual_sigma > 0.01 && c.residual_sigma < 0.2 && c.off_fit < 0.3, "{c:?}");
 }

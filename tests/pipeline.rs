@@ -16,6 +16,11 @@ fn dataset(dir: &Path) -> PathBuf {
     common::synth(dir, 400, 9)
 }
 
+/// The hard setting, in blocks of 50 frames so that the test split mixes categories.
+fn hard_dataset(dir: &Path) -> PathBuf {
+    common::synth_with(dir, 400, 9, &["--difficulty", "hard", "--set", "block_frames=50"])
+}
+
 fn args(data: &Path, out: &Path) -> Vec<String> {
     vec![
         "--config".into(),
@@ -68,7 +73,7 @@ fn tensorboard_scalars(dir: &Path) -> BTreeMap<String, Vec<(i64, f32)>> {
 #[test]
 fn smoke_pipeline_trains_logs_and_evaluates() {
     let dir = common::tmpdir("smoke");
-    let data = dataset(&dir);
+    let data = hard_dataset(&dir);
     let a = args(&data, &dir.join("runs"));
     let log = run("pipeline", &a);
     let run_dir = dir.join("runs/tiny");
@@ -88,6 +93,19 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     }
     assert!(std::fs::read_dir(run_dir.join("velocity_pred")).unwrap().count() > 50);
     assert!(log.contains("| RANSAC (Kellner 2013) |") && log.contains("| RadarMOSEVE (learned) |"), "{log}");
+
+    // The tables per category cover the evaluated frames, each with every method.
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
+    let cats = results["categories"].as_array().unwrap();
+    assert!(cats.len() >= 2, "{}", results["categories"]);
+    let sum = |key: &str| cats.iter().map(|c| c[key].as_u64().unwrap()).sum::<u64>();
+    assert_eq!(sum("eve_pairs"), results["eve_pairs"].as_u64().unwrap());
+    assert_eq!(sum("mos_pairs"), results["mos_pairs"].as_u64().unwrap());
+    for c in cats {
+        assert_eq!(c["eve"].as_array().unwrap().len(), results["eve"].as_array().unwrap().len());
+        assert!(log.contains(&format!("## {} frames", c["category"].as_str().unwrap())), "{log}");
+    }
 
     // One metrics line per epoch per stage, every loss finite, and the losses fall.
     let m = metrics(&run_dir);

@@ -48,9 +48,17 @@ pub fn tmpdir(name: &str) -> PathBuf {
 
 /// A synthetic road sequence of `frames` frames written by the binary into `dir/data`.
 pub fn synth(dir: &std::path::Path, frames: u32, seed: u64) -> PathBuf {
+    synth_with(dir, frames, seed, &[])
+}
+
+/// `synth` with more arguments of the command, such as `--difficulty hard`.
+#[allow(dead_code)] // not every test binary uses it
+pub fn synth_with(dir: &std::path::Path, frames: u32, seed: u64, extra: &[&str]) -> PathBuf {
     let data = dir.join("data");
     let out = std::process::Command::new(bin())
-        .args(["synth", "--frames", &frames.to_string(), "--seed", &seed.to_string(), "--out"])
+        .args(["synth", "--frames", &frames.to_string(), "--seed", &seed.to_string()])
+        .args(extra)
+        .arg("--out")
         .arg(&data)
         .output()
         .unwrap();

@@ -279,12 +279,7 @@ pub fn generate(params: &SynthParams) -> Synthetic {
         let points: Vec<[f32; 4]> = scan.detections.iter().map(|d| d.point).collect();
         let labels: Vec<u8> = scan.detections.iter().map(|d| d.moving as u8).collect();
         notes.push(classify(params, i as u32, &points, &labels, &scan));
-        frames.push(Frame {
-            number: i as u32,
-            labels: Some(labels),
-            points,
-            ego_speed: Some(speeds[i] as f32),
-        });
+        frames.push(Frame { number: i as u32, labels: Some(labels), points, ego_speed: Some(speeds[i] as f32) });
     }
     let mut extra = BTreeMap::new();
     extra.insert("generator".to_string(), serde_yaml::to_value(params).expect("params serialise"));
@@ -342,8 +337,7 @@ fn classify(params: &SynthParams, frame: u32, points: &[[f32; 4]], labels: &[u8]
             .fold((0, 0), |(n, m), (_, &l)| (n + 1, m + l as usize))
     };
     let (static_set, _) = consistent(scan.static_motion);
-    let (largest_moving_set, moving_in_it) =
-        scan.moving_motions.iter().map(|&m| consistent(m)).max().unwrap_or((0, 0));
+    let (largest_moving_set, moving_in_it) = scan.moving_motions.iter().map(|&m| consistent(m)).max().unwrap_or((0, 0));
     let category = if largest_moving_set > static_set && 2 * moving_in_it > largest_moving_set {
         Category::MovingDominated
     } else if static_set < params.sparse_static_points {

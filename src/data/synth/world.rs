@@ -56,11 +56,9 @@ impl Object {
     pub fn at(&self, t: f64, path: &Path) -> Placement {
         let dt = t - self.born;
         match self.motion {
-            Motion::Straight { origin, velocity, heading } => Placement {
-                centre: [origin[0] + velocity[0] * dt, origin[1] + velocity[1] * dt],
-                heading,
-                velocity,
-            },
+            Motion::Straight { origin, velocity, heading } => {
+                Placement { centre: [origin[0] + velocity[0] * dt, origin[1] + velocity[1] * dt], heading, velocity }
+            }
             Motion::Road { s0, speed, lateral } => {
                 let p = path.at(s0 + speed * dt);
                 let f = forward(p.heading);
