@@ -336,21 +336,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
         Command::Synth { out, preset, frames, seed, difficulty, set } => {
             synth(&out, preset, difficulty, frames, seed, &set)
         }
-        Command::Data { command: DataCommand::Calibrate { format, src, name, header } } => {
-            let rec = crate::data::source::read(format, &src, &Default::default())?;
-            let name = name.unwrap_or_else(|| src.file_name().map_or("?".into(), |n| n.to_string_lossy().into_owned()));
-            if header {
-                println!("{}", crate::calibrate::HEADER);
-            }
-            println!("{}", crate::calibrate::row(&name, &crate::calibrate::measure(&rec.frames)));
-            Ok(())
-        }
-        Command::Data { command: DataCommand::Stats { dir, cfg } } => {
-            let cfg = cfg.load()?;
-            let ds = crate::data::moseve::read(&dir)?;
-            print!("{}", crate::data::stats::report(&ds, cfg.data.frame_interval, cfg.data.min_static_points));
-            Ok(())
-        }
+        Command::Data { command } => data(command),
         Command::Convert { format, src, to, split, labels, pseudo_threshold } => {
             let opts = crate::data::vod::VodOptions { labels, pseudo_threshold };
             let n = crate::data::convert::convert(format, &src, &to, split, &opts)?;
@@ -434,6 +420,28 @@ fn synth(
     let points: usize = data.frames.iter().map(|f| f.points.len()).sum();
     let counts: Vec<String> = Category::ALL.iter().map(|&c| format!("{} {c}", data.count(c))).collect();
     println!("wrote {} frames ({points} points; {}) to {}", data.frames.len(), counts.join(", "), out.display());
+    Ok(())
+}
+
+fn data(command: DataCommand) -> Result<()> {
+    match command {
+        DataCommand::Calibrate { format, src, name, header } => calibrate(format, &src, name, header),
+        DataCommand::Stats { dir, cfg } => {
+            let cfg = cfg.load()?;
+            let ds = crate::data::moseve::read(&dir)?;
+            print!("{}", crate::data::stats::report(&ds, cfg.data.frame_interval, cfg.data.min_static_points));
+            Ok(())
+        }
+    }
+}
+
+fn calibrate(format: SourceFormat, src: &std::path::Path, name: Option<String>, header: bool) -> Result<()> {
+    let rec = crate::data::source::read(format, src, &Default::default())?;
+    let name = name.unwrap_or_else(|| src.file_name().map_or("?".into(), |n| n.to_string_lossy().into_owned()));
+    if header {
+        println!("{}", crate::calibrate::HEADER);
+    }
+    println!("{}", crate::calibrate::row(&name, &crate::calibrate::measure(&rec.frames)));
     Ok(())
 }
 

@@ -135,6 +135,20 @@ fn hidden(from: [f64; 2], xy: [f64; 2], z: f64, own: usize, occluders: &[Occlude
     })
 }
 
+/// The objects present at time `t` and near enough to be seen, with their placement.
+fn nearby(params: &SynthParams, sensor: &Sensor, t: f64, path: &Path, world: &[Object]) -> Vec<(usize, Placement)> {
+    world
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.born <= t && o.until >= t)
+        .map(|(k, o)| (k, o.at(t, path)))
+        .filter(|(_, at)| {
+            let rough = to_sensor(sensor, at.centre, 0.0);
+            rough[0].hypot(rough[1]) <= params.max_range + 20.0
+        })
+        .collect()
+}
+
 pub(super) fn detect_frame(
     params: &SynthParams,
     i: usize,
@@ -151,16 +165,7 @@ pub(super) fn detect_frame(
     let mut ghosts = Vec::new();
     let mut moving_motions = Vec::new();
     let mut occluded = 0;
-    let near: Vec<(usize, Placement)> = world
-        .iter()
-        .enumerate()
-        .filter(|(_, o)| o.born <= t && o.until >= t)
-        .map(|(k, o)| (k, o.at(t, path)))
-        .filter(|(_, at)| {
-            let rough = to_sensor(&sensor, at.centre, 0.0);
-            rough[0].hypot(rough[1]) <= params.max_range + 20.0
-        })
-        .collect();
+    let near = nearby(params, &sensor, t, path, world);
     let occluders: Vec<Occluder> = near
         .iter()
         .filter_map(|&(index, at)| world[index].footprint.map(|body| Occluder { index, at, body }))
@@ -201,20 +206,7 @@ pub(super) fn detect_frame(
             moving_motions.push(v_rel2);
         }
     }
-    // Multipath: the echo of a moving object bounced off a wall appears mirrored behind it,
-    // with the object's Doppler. LiDAR sees nothing there: labelled static.
-    for (xy, z, v_rel) in ghosts {
-        let Some(w) = walls.iter().min_by(|a, b| dist_to(a, xy).total_cmp(&dist_to(b, xy))) else {
-            continue;
-        };
-        let n = right(w.heading);
-        let d = dot([xy[0] - w.point[0], xy[1] - w.point[1]], n);
-        let mirrored = [xy[0] - 2.0 * d * n[0], xy[1] - 2.0 * d * n[1]];
-        let s = to_sensor(&sensor, mirrored, z);
-        if in_view(params, s) {
-            out.push(Detection { point: measure(params, s, v_rel, rng), moving: false });
-        }
-    }
+    multipath(params, &sensor, walls, ghosts, rng, &mut out);
     if params.range_resolution > 0.0 {
         merge_cells(params, &mut out);
     }
@@ -224,6 +216,33 @@ pub(super) fn detect_frame(
         out.truncate(params.max_points);
     }
     Scan { detections: out, occluded, static_motion: [-v_sensor[0], -v_sensor[1]], moving_motions }
+}
+
+/// A point seen by the sensor: world position, height and relative velocity.
+type Echo = ([f64; 2], f64, [f64; 3]);
+
+/// Multipath: the echo of a moving object bounced off a wall appears mirrored behind it,
+/// with the object's Doppler. LiDAR sees nothing there: labelled static.
+fn multipath(
+    params: &SynthParams,
+    sensor: &Sensor,
+    walls: &[Wall],
+    ghosts: Vec<Echo>,
+    rng: &mut Rng,
+    out: &mut Vec<Detection>,
+) {
+    for (xy, z, v_rel) in ghosts {
+        let Some(w) = walls.iter().min_by(|a, b| dist_to(a, xy).total_cmp(&dist_to(b, xy))) else {
+            continue;
+        };
+        let n = right(w.heading);
+        let d = dot([xy[0] - w.point[0], xy[1] - w.point[1]], n);
+        let mirrored = [xy[0] - 2.0 * d * n[0], xy[1] - 2.0 * d * n[1]];
+        let s = to_sensor(sensor, mirrored, z);
+        if in_view(params, s) {
+            out.push(Detection { point: measure(params, s, v_rel, rng), moving: false });
+        }
+    }
 }
 
 /// Scatterers that fall into one range–azimuth–elevation–Doppler cell are one detection
