@@ -16,9 +16,10 @@ fn dataset(dir: &Path) -> PathBuf {
     common::synth(dir, 400, 9)
 }
 
-/// The hard setting, in blocks of 50 frames so that the test split mixes categories.
+/// The hard setting, in blocks of 50 frames; at seed 4 the test split holds frames of all
+/// three categories (35 normal, 8 sparse, 7 moving-dominated).
 fn hard_dataset(dir: &Path) -> PathBuf {
-    common::synth_with(dir, 400, 9, &["--difficulty", "hard", "--set", "block_frames=50"])
+    common::synth_with(dir, 400, 4, &["--difficulty", "hard", "--set", "block_frames=50"])
 }
 
 fn args(data: &Path, out: &Path) -> Vec<String> {
