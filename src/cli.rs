@@ -116,6 +116,9 @@ enum Command {
     Study {
         /// A study YAML file (see studies/).
         file: PathBuf,
+        /// Seeds to run instead of the file's, comma-separated (`--seeds 1,2`).
+        #[arg(long, value_delimiter = ',')]
+        seeds: Option<Vec<i64>>,
         /// Overrides applied to every run, such as `data_path=...` or `eve.epoch=2`.
         overrides: Vec<String>,
     },
@@ -307,8 +310,8 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             let s = Session::open(cfg.load()?, flags.force)?;
             crate::pipeline::pipeline(&s, flags.options(), stop).map(|_| ())
         }
-        Command::Study { file, overrides } => {
-            let root = crate::study::run(&file, &overrides, stop)?;
+        Command::Study { file, seeds, overrides } => {
+            let root = crate::study::run(&file, seeds, &overrides, stop)?;
             println!("study: wrote {} and results.md", root.join("results.json").display());
             Ok(())
         }

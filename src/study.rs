@@ -123,8 +123,16 @@ fn run_config(study: &StudyFile, variant: &Variant, seed: i64, extra: &[String],
 
 /// Runs every (variant, seed) not finished yet, resuming interrupted ones, then writes the
 /// aggregate into `<train.out_dir>/<study>/`; returns that folder.
-pub fn run(path: &Path, extra: &[String], stop: &StopSignal) -> Result<PathBuf> {
-    let study = read(path)?;
+/// Runs the study at `path`; `seeds`, where given, replace the file's seeds (a quicker look
+/// with fewer of them, or more of them).
+pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], stop: &StopSignal) -> Result<PathBuf> {
+    let mut study = read(path)?;
+    if let Some(seeds) = seeds {
+        if seeds.is_empty() {
+            bail!("--seeds: give at least one seed");
+        }
+        study.seeds = seeds;
+    }
     let base = Config::load(Some(&study.config), &[study.overrides.clone(), extra.to_vec()].concat())?;
     let root = Path::new(&base.train.out_dir).join(&study.name);
     let runs: Vec<(&Variant, i64)> =
