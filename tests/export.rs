@@ -258,3 +258,38 @@ fn render_keeps_existing_pictures_without_force() {
         .unwrap();
     assert!(!o.status.success() && !dir.join("pics").exists(), "a failed render leaves no folder");
 }
+
+/// The stream's per-frame halves give what the three-frame path gives on the same samples,
+/// with each frame encoded once per network.
+#[test]
+fn the_stream_equals_the_three_frame_path() {
+    use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
+    use radarmoseve::predict::Stream;
+    let dir = common::tmpdir("stream");
+    let cfg = make_run(&dir.join("run"));
+    let run = RunDir { root: dir.join("run") };
+    let d = Deployable::from_run(&cfg, &run, radarmoseve::neighbours::NeighbourBackend::Torch, Device::Cpu).unwrap();
+    let frames = generate(&SynthParams::new(Preset::Road, Difficulty::Hard, 9, 3)).frames;
+    let a = 2;
+    let mut stream = Stream::new(&d, cfg.num_point as usize, a, 11, Device::Cpu);
+    let samples: Vec<Tensor> = frames.iter().map(|f| stream.sample(f)).collect();
+    assert!(samples[4].equal(&stream.sample(&frames[4])), "one deterministic sample a frame");
+    for (t, f) in frames.iter().enumerate() {
+        let out = stream.push(f);
+        assert!(out.sample.equal(&samples[t].squeeze_dim(0)));
+        assert_eq!((out.speed.is_some(), out.moving.is_some()), (t >= a, t >= 2 * a), "frame {t}");
+        assert!(stream.held().len() <= a && stream.held().last() == Some(&(t as u32)));
+        if t < 2 * a {
+            continue;
+        }
+        let (speed, logits) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
+        let got_speed = Tensor::from_slice(&[out.speed.unwrap()]).view([1, 1]);
+        assert!(rel(&got_speed, &speed) < 1e-5, "frame {t}: speed {got_speed} vs {speed}");
+        assert!(rel(out.logits.as_ref().unwrap(), &logits) < 1e-5, "frame {t}: logits");
+        assert_eq!(out.moving.as_ref().unwrap().len(), cfg.num_point as usize);
+    }
+    // A frame without points starts the stream over.
+    let empty = radarmoseve::data::Frame { number: 99, points: vec![], labels: None, ego_speed: None };
+    assert!(stream.push(&empty).speed.is_none() && stream.held().is_empty());
+    assert!(stream.push(&frames[0]).speed.is_none());
+}

@@ -7,7 +7,7 @@ mod trace;
 mod transition;
 
 pub use layers::{BatchNorm, BnMomentum, Linear, Mode};
-pub use networks::{level_channels, EveNet, MosNet, Shared};
+pub use networks::{level_channels, EveNet, Level, MosNet, Shared, Staged};
 pub use trace::Trace;
 
 use crate::config::{NetConfig, Precision};
@@ -62,6 +62,32 @@ impl Model {
         });
         // Losses and metrics always see float32.
         layers::full_precision(&out)
+    }
+
+    fn staged(&self) -> &dyn Staged {
+        match &self.net {
+            Net::Eve(n) => n.as_ref(),
+            Net::Mos(n) => n.as_ref(),
+        }
+    }
+
+    /// One frame's levels in eval mode: the per-frame half of `forward`, for streams.
+    pub fn encode(&self, x: &Tensor) -> Vec<Level> {
+        let mode = Mode { train: false, dropout: self.dropout };
+        layers::with_precision(self.precision, || self.staged().encode(x, &self.shared, mode))
+    }
+
+    /// The output for a frame's levels and the previous frame's, in eval mode: equal to
+    /// `forward` on the two frames.
+    pub fn decode(&self, current: &[Level], previous: Option<&[Level]>) -> Tensor {
+        let mode = Mode { train: false, dropout: self.dropout };
+        let out = layers::with_precision(self.precision, || self.staged().decode(current, previous, &self.shared, mode));
+        layers::full_precision(&out)
+    }
+
+    /// Whether the output depends on the previous frame at all.
+    pub fn uses_previous(&self) -> bool {
+        self.staged().uses_previous()
     }
 
     pub fn set_bn_momentum(&self, m: f64) {

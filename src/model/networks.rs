@@ -22,6 +22,7 @@ pub fn level_channels(i: i64) -> i64 {
 }
 
 /// One resolution level of a frame: positions and features.
+#[derive(Debug)]
 pub struct Level {
     pub xyz: Tensor,
     pub feats: Tensor,
@@ -86,6 +87,12 @@ impl Encoder {
         }
     }
 
+    /// Whether the previous frame is used (cross-attention is on).
+    fn uses_previous(&self) -> bool {
+        self.cross_attention.is_some()
+    }
+
+    /// One frame's levels, full resolution first: what a stream computes once per frame.
     fn frame(&self, x: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Vec<Level> {
         let xyz = x.narrow(-1, 0, 3);
         let input = if self.input_dim == 3 { xyz.shallow_clone() } else { x.shallow_clone() };
@@ -107,15 +114,22 @@ impl Encoder {
     /// cross-attention, its own coarsest features).
     fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> (Tensor, Vec<Level>) {
         let current = self.frame(x1, s, mode, trace);
-        let Some(cross) = &self.cross_attention else {
-            let f = current.last().unwrap().feats.shallow_clone();
-            return (f, current);
+        let previous = self.uses_previous().then(|| self.frame(x2, s, mode, trace));
+        let f = self.combine(&current, previous.as_deref(), s, mode, trace);
+        (f, current)
+    }
+
+    /// Cross-attention of the current frame's coarsest level onto the previous frame's
+    /// (without cross-attention, the current frame's coarsest features).
+    fn combine(&self, current: &[Level], previous: Option<&[Level]>, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
+        let c = current.last().unwrap();
+        let (Some(cross), Some(previous)) = (&self.cross_attention, previous) else {
+            return c.feats.shallow_clone();
         };
-        let previous = self.frame(x2, s, mode, trace);
-        let (c, p) = (current.last().unwrap(), previous.last().unwrap());
+        let p = previous.last().unwrap();
         let (f, attn) = cross.forward_cross((&c.xyz, &c.feats), (&p.xyz, &p.feats), &s.nb, mode);
         trace.record("cross_attention", &[&f, &attn]);
-        (f, current)
+        f
     }
 }
 
@@ -139,6 +153,10 @@ impl EveNet {
 
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
         let (f, _) = self.backbone.forward(x1, x2, s, mode, trace);
+        self.head(&f)
+    }
+
+    fn head(&self, f: &Tensor) -> Tensor {
         let pooled = f.mean_dim(1, false, Kind::Float);
         self.fc_speed3.forward(&self.fc_speed2.forward(&pooled))
     }
@@ -181,8 +199,12 @@ impl MosNet {
 
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
         let (f, levels) = self.encoder.forward(x1, x2, s, mode, trace);
+        self.decoder(&f, &levels, s, mode, trace)
+    }
+
+    fn decoder(&self, f: &Tensor, levels: &[Level], s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
         let top = levels.last().unwrap();
-        let (mut feats, attn) = self.transformer2.forward_self(&top.xyz, &self.fc2.forward(&f), &s.nb, mode);
+        let (mut feats, attn) = self.transformer2.forward_self(&top.xyz, &self.fc2.forward(f), &s.nb, mode);
         trace.record("decoder.transformer2", &[&feats, &attn]);
         let mut xyz = top.xyz.shallow_clone();
         for (i, (tu, tf)) in self.transition_ups.iter().zip(&self.transformers).enumerate() {
@@ -195,5 +217,44 @@ impl MosNet {
             xyz = fine.xyz.shallow_clone();
         }
         self.mlp.forward(&feats)
+    }
+}
+
+/// The per-frame half and the two-frame half of a network, for streams: `encode` runs once
+/// per frame; `decode` joins a frame's levels with the previous frame's. Together they
+/// compute exactly what `forward` computes.
+pub trait Staged {
+    fn encode(&self, x: &Tensor, s: &Shared, mode: Mode) -> Vec<Level>;
+    fn decode(&self, current: &[Level], previous: Option<&[Level]>, s: &Shared, mode: Mode) -> Tensor;
+    /// Whether `decode` reads the previous frame (cross-attention is on).
+    fn uses_previous(&self) -> bool;
+}
+
+impl Staged for EveNet {
+    fn encode(&self, x: &Tensor, s: &Shared, mode: Mode) -> Vec<Level> {
+        self.backbone.frame(x, s, mode, &mut Trace::off())
+    }
+
+    fn decode(&self, current: &[Level], previous: Option<&[Level]>, s: &Shared, mode: Mode) -> Tensor {
+        self.head(&self.backbone.combine(current, previous, s, mode, &mut Trace::off()))
+    }
+
+    fn uses_previous(&self) -> bool {
+        self.backbone.uses_previous()
+    }
+}
+
+impl Staged for MosNet {
+    fn encode(&self, x: &Tensor, s: &Shared, mode: Mode) -> Vec<Level> {
+        self.encoder.frame(x, s, mode, &mut Trace::off())
+    }
+
+    fn decode(&self, current: &[Level], previous: Option<&[Level]>, s: &Shared, mode: Mode) -> Tensor {
+        let f = self.encoder.combine(current, previous, s, mode, &mut Trace::off());
+        self.decoder(&f, current, s, mode, &mut Trace::off())
+    }
+
+    fn uses_previous(&self) -> bool {
+        self.encoder.uses_previous()
     }
 }

@@ -5,10 +5,12 @@
 mod deploy;
 mod forward;
 mod frame;
+mod stream;
 
 pub use deploy::Deployable;
 pub use forward::forward_file;
 pub use frame::Predictor;
+pub use stream::{Stream, StreamOutput};
 
 use crate::data::sampling::Batch;
 use crate::metrics::{EveMetrics, MosAccumulator, MosMetrics};

@@ -1,0 +1,109 @@
+//! Streaming prediction for a robot that sees one frame at a time.
+//!
+//! Each frame is sampled once (`num_point` points with replacement, from a stream seeded
+//! by the frame number) and goes through each network's per-frame half once: the EVE
+//! encoder when it arrives, and, as soon as its speed is known, the MOS encoder on its
+//! compensated points. When frame t arrives, frame t − a's results are in the ring and are
+//! joined with t's: EVE decodes (t, t − a) into the speed of t; MOS decodes (t, t − a),
+//! t − a compensated with its own speed computed when it arrived. The ring holds the last
+//! `a` frames, so a stream costs one encoder pass per frame per network, where the
+//! three-frame `Deployable::forward` encodes five frames.
+
+use super::Deployable;
+use crate::compensation::to_xy_plane;
+use crate::data::{sampling, Frame};
+use crate::model::Level;
+use crate::rng::Rng;
+use std::collections::VecDeque;
+use tch::{Device, Kind, Tensor};
+
+/// What the stream keeps of a frame.
+struct Entry {
+    number: u32,
+    eve: Vec<Level>,
+    /// The MOS levels of the frame compensated with its own speed: known once frame t − a
+    /// was in the ring when this frame arrived.
+    mos: Option<Vec<Level>>,
+}
+
+/// The prediction for one frame.
+#[derive(Debug)]
+pub struct StreamOutput {
+    pub frame: u32,
+    /// The sampled points, raw (`N×4`), in the order of `moving`.
+    pub sample: Tensor,
+    /// Forward ego speed: known from the a-th frame on.
+    pub speed: Option<f32>,
+    /// Per sampled point, the moving probability: known from the 2a-th frame on.
+    pub moving: Option<Vec<f32>>,
+    /// The MOS logits `1×N×2`, as the networks return them.
+    pub logits: Option<Tensor>,
+}
+
+pub struct Stream<'a> {
+    net: &'a Deployable,
+    n: usize,
+    interval: usize,
+    seed: u64,
+    device: Device,
+    ring: VecDeque<Entry>,
+}
+
+impl<'a> Stream<'a> {
+    /// A stream over frames `interval` (a) apart: frame t is paired with the one pushed
+    /// `interval` frames before it.
+    pub fn new(net: &'a Deployable, num_point: usize, interval: usize, seed: u64, device: Device) -> Self {
+        Stream { net, n: num_point, interval: interval.max(1), seed, device, ring: VecDeque::new() }
+    }
+
+    /// The frame's one sample, raw `1×N×4`: a function of the frame and the seed alone.
+    pub fn sample(&self, frame: &Frame) -> Tensor {
+        let mut rng = Rng::derive(self.seed, &[frame.number as u64, 3]);
+        let (xs, _) = sampling::resample(&frame.points, None, self.n, &mut rng);
+        Tensor::from_slice(&xs).view([1, -1, 4])
+    }
+
+    /// Takes the next frame and returns what is known of it. A frame without points
+    /// breaks the chain: the ring is emptied and the stream starts over after it.
+    pub fn push(&mut self, frame: &Frame) -> StreamOutput {
+        if frame.points.is_empty() {
+            self.ring.clear();
+            let sample = Tensor::zeros([0, 4], (Kind::Float, Device::Cpu));
+            return StreamOutput { frame: frame.number, sample, speed: None, moving: None, logits: None };
+        }
+        tch::no_grad(|| {
+            let raw = self.sample(frame);
+            let x = to_xy_plane(&raw.to_device(self.device));
+            let eve = self.net.eve.encode(&x);
+            let previous = (self.ring.len() == self.interval).then(|| self.ring.front().unwrap());
+            let speed = previous.map(|p| self.net.eve.decode(&eve, Some(&p.eve)));
+            let mos = speed.as_ref().map(|s| self.net.mos.encode(&self.net.mos_input(&x, s)));
+            let logits = match (previous, &mos) {
+                (Some(Entry { mos: Some(prev_mos), .. }), Some(cur_mos)) => {
+                    Some(self.net.mos.decode(cur_mos, Some(prev_mos)))
+                }
+                _ => None,
+            };
+            let out = StreamOutput {
+                frame: frame.number,
+                sample: raw.squeeze_dim(0),
+                speed: speed.as_ref().map(|s| s.double_value(&[0, 0]) as f32),
+                moving: logits.as_ref().map(|l| {
+                    let p = l.softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
+                    Vec::<f32>::try_from(p.flatten(0, -1)).expect("float32 probabilities")
+                }),
+                logits: logits.map(|l| l.to_device(Device::Cpu)),
+            };
+            if self.ring.len() == self.interval {
+                self.ring.pop_front();
+            }
+            self.ring.push_back(Entry { number: frame.number, eve, mos });
+            out
+        })
+    }
+
+    /// The numbers of the frames in the ring, oldest first.
+    pub fn held(&self) -> Vec<u32> {
+        self.ring.iter().map(|e| e.number).collect()
+    }
+}
