@@ -6,7 +6,8 @@ use crate::data::loader::{batches, EpochPlan};
 use crate::data::pairs::eve_pairs;
 use crate::data::sampling::SampleSpec;
 use crate::data::synth::{generate, uniform_frames, Difficulty, Preset, SynthParams};
-use crate::data::Split;
+use crate::data::{Frame, Split};
+use crate::predict::{Deployable, Stream};
 use crate::loss::{eve_loss, mos_loss};
 use crate::model::{level_channels, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend, NeighbourSearch};
@@ -47,6 +48,7 @@ pub enum Group {
     Eve,
     Mos,
     Inference,
+    Stream,
     Neighbours,
     Loader,
 }
@@ -171,6 +173,32 @@ fn inference(opts: &BenchOptions) -> BenchRow {
     row("inference EVE + MOS, batch 1", timing, opts.runs, Some(gflop))
 }
 
+/// One frame through the streaming predictor once its ring is full: each network's
+/// encoder once and its two-frame half once (frames per second = 1 / the time).
+fn stream(opts: &BenchOptions) -> BenchRow {
+    let cfg = &opts.cfg;
+    let eve = Model::new(Task::Eve, &cfg.net(), Device::Cpu);
+    let mos = Model::new(Task::Mos, &cfg.net(), Device::Cpu);
+    let net = Deployable::new(eve, mos, cfg.model.mos_velocity);
+    let a = cfg.data.frame_interval as usize;
+    let frame = |number: u32| Frame {
+        number,
+        points: crate::data::tensor_to_points(&uniform_frames(1, cfg.num_point).squeeze_dim(0)),
+        labels: None,
+        ego_speed: None,
+    };
+    let mut s = Stream::new(&net, cfg.num_point as usize, a, 1, Device::Cpu);
+    for number in 0..2 * a as u32 {
+        s.push(&frame(number));
+    }
+    let mut next = 2 * a as u32;
+    let timing = time(opts.runs, || {
+        s.push(&frame(next));
+        next += 1;
+    });
+    row("stream: one frame (EVE + MOS, each frame encoded once)", timing, opts.runs, None)
+}
+
 fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
     let mut rows = Vec::new();
     let k = opts.cfg.model.nneighbor;
@@ -230,6 +258,9 @@ pub fn run(opts: &BenchOptions) -> Vec<BenchRow> {
     }
     if wanted(Group::Inference) {
         rows.push(inference(opts));
+    }
+    if wanted(Group::Stream) {
+        rows.push(stream(opts));
     }
     if wanted(Group::Neighbours) {
         rows.extend(neighbours(opts));

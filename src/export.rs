@@ -1,5 +1,7 @@
 //! TorchScript export of a run's best models, traced through libtorch: `eve.pt`, `mos.pt`
-//! and the deployable `moseve.pt` (three raw frames → ego speed and per-point logits).
+//! and the deployable `moseve.pt` (three raw frames → ego speed and per-point logits), and
+//! the streaming pieces `stream_*.pt`, each network's per-frame and two-frame halves
+//! (README, Deployment, for the glue that runs them one frame at a time).
 //!
 //! The traced graphs use the `torch` neighbour backend and FPS from the first point, so
 //! they are self-contained and deterministic. Tracing fixes the shapes: every input is
@@ -13,7 +15,8 @@ use crate::run::RunDir;
 use crate::weights;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
-use tch::{CModule, Device, Tensor};
+use crate::model::Level;
+use tch::{CModule, Device, Kind, Tensor};
 
 /// A frame of `n` uniformly random points to trace with.
 fn example(n: i64, seed: i64) -> Tensor {
@@ -41,6 +44,7 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     if let Some(p) = paths.iter().find(|p| p.exists() && !force) {
         bail!("{} exists; pass --force to replace it", p.display());
     }
+    let stream_paths = export_stream(&d, &ex, &out, force)?;
     trace_to(&paths[0], "eve", &xy[..2], &mut |x| vec![d.eve(&x[0], &x[1])])?;
     trace_to(&paths[1], "mos", &xy[..2], &mut |x| vec![d.mos(&x[0], &x[1])])?;
     // A traced method returns one tensor, so the whole is traced with speed and logits
@@ -54,7 +58,70 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let wrapped = replace_atomic(&paths[2], |tmp| wrap_pair(&packed, tmp));
     let _ = std::fs::remove_file(&packed);
     wrapped?;
-    Ok(paths.to_vec())
+    Ok([paths.to_vec(), stream_paths].concat())
+}
+
+/// A frame's levels as one tensor `1×R×W`: every level's rows `[xyz | feats]`, one after
+/// the other, zero-padded to the widest level (a traced method returns one tensor).
+fn pack(levels: &[Level]) -> Tensor {
+    let width = levels.iter().map(|l| 3 + l.feats.size()[2]).max().unwrap_or(3);
+    let rows: Vec<Tensor> = levels
+        .iter()
+        .map(|l| {
+            let r = Tensor::cat(&[l.xyz.to_kind(Kind::Float), l.feats.to_kind(Kind::Float)], -1);
+            r.constant_pad_nd([0, width - r.size()[2]])
+        })
+        .collect();
+    Tensor::cat(&rows, 1)
+}
+
+/// The levels of `pack`, given each level's (points, channels).
+fn unpack(packed: &Tensor, shapes: &[(i64, i64)]) -> Vec<Level> {
+    let mut start = 0;
+    shapes
+        .iter()
+        .map(|&(n, c)| {
+            let rows = packed.narrow(1, start, n);
+            start += n;
+            Level { xyz: rows.narrow(-1, 0, 3), feats: rows.narrow(-1, 3, c) }
+        })
+        .collect()
+}
+
+fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
+    levels.iter().map(|l| (l.xyz.size()[1], l.feats.size()[2])).collect()
+}
+
+/// `stream_eve_encode.pt` (raw frame → packed levels), `stream_eve_decode.pt` (levels of t
+/// and t − a → speed of t), `stream_mos_encode.pt` (raw frame and its speed → packed
+/// levels of the compensated frame), `stream_mos_decode.pt` (levels of t and t − a →
+/// logits of t).
+fn export_stream(d: &Deployable, ex: &[Tensor], out: &Path, force: bool) -> Result<Vec<PathBuf>> {
+    let names = ["stream_eve_encode", "stream_eve_decode", "stream_mos_encode", "stream_mos_decode"];
+    let paths: Vec<PathBuf> = names.iter().map(|n| out.join(format!("{n}.pt"))).collect();
+    if let Some(p) = paths.iter().find(|p| p.exists() && !force) {
+        bail!("{} exists; pass --force to replace it", p.display());
+    }
+    let speed = Tensor::from_slice(&[5f32]).view([1, 1]);
+    let (eve_shapes, mos_shapes) = tch::no_grad(|| {
+        let x = to_xy_plane(&ex[0]);
+        (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &speed))))
+    });
+    let eve_packed: Vec<Tensor> = tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&to_xy_plane(p)))).collect());
+    let mos_packed: Vec<Tensor> = tch::no_grad(|| {
+        ex[..2].iter().map(|p| pack(&d.mos.encode(&d.mos_input(&to_xy_plane(p), &speed)))).collect()
+    });
+    trace_to(&paths[0], names[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
+    trace_to(&paths[1], names[1], &eve_packed, &mut |x| {
+        vec![d.eve.decode(&unpack(&x[0], &eve_shapes), Some(&unpack(&x[1], &eve_shapes)))]
+    })?;
+    trace_to(&paths[2], names[2], &[ex[0].shallow_clone(), speed.shallow_clone()], &mut |x| {
+        vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &x[1])))]
+    })?;
+    trace_to(&paths[3], names[3], &mos_packed, &mut |x| {
+        vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]
+    })?;
+    Ok(paths)
 }
 
 const WRAP_PAIR: &str = r#"

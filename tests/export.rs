@@ -260,7 +260,8 @@ fn render_keeps_existing_pictures_without_force() {
 }
 
 /// The stream's per-frame halves give what the three-frame path gives on the same samples,
-/// with each frame encoded once per network.
+/// with each frame encoded once per network; so do the exported streaming pieces, run
+/// with the glue the README gives.
 #[test]
 fn the_stream_equals_the_three_frame_path() {
     use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
@@ -273,6 +274,11 @@ fn the_stream_equals_the_three_frame_path() {
     let a = 2;
     let mut stream = Stream::new(&d, cfg.num_point as usize, a, 11, Device::Cpu);
     let samples: Vec<Tensor> = frames.iter().map(|f| stream.sample(f)).collect();
+    export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
+    let piece = |name: &str| CModule::load(dir.join("out").join(format!("stream_{name}.pt"))).unwrap();
+    let (eve_enc, eve_dec, mos_enc, mos_dec) =
+        (piece("eve_encode"), piece("eve_decode"), piece("mos_encode"), piece("mos_decode"));
+    let (mut eve_levels, mut mos_levels): (Vec<Tensor>, Vec<Option<Tensor>>) = (Vec::new(), Vec::new());
     assert!(samples[4].equal(&stream.sample(&frames[4])), "one deterministic sample a frame");
     for (t, f) in frames.iter().enumerate() {
         let out = stream.push(f);
@@ -287,6 +293,19 @@ fn the_stream_equals_the_three_frame_path() {
         assert!(rel(&got_speed, &speed) < 1e-5, "frame {t}: speed {got_speed} vs {speed}");
         assert!(rel(out.logits.as_ref().unwrap(), &logits) < 1e-5, "frame {t}: logits");
         assert_eq!(out.moving.as_ref().unwrap().len(), cfg.num_point as usize);
+    }
+    // The exported pieces, one frame at a time.
+    for (t, p) in samples.iter().enumerate() {
+        eve_levels.push(eve_enc.forward_ts(&[p]).unwrap());
+        let speed = (t >= a).then(|| eve_dec.forward_ts(&[&eve_levels[t], &eve_levels[t - a]]).unwrap());
+        mos_levels.push(speed.as_ref().map(|s| mos_enc.forward_ts(&[p, s]).unwrap()));
+        if t < 2 * a {
+            continue;
+        }
+        let cur = mos_levels[t].as_ref().unwrap();
+        let logits = mos_dec.forward_ts(&[cur, mos_levels[t - a].as_ref().unwrap()]).unwrap();
+        let (s, l) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
+        assert!(rel(speed.as_ref().unwrap(), &s) < 1e-5 && rel(&logits, &l) < 1e-5, "exported pieces, frame {t}");
     }
     // A frame without points starts the stream over.
     let empty = radarmoseve::data::Frame { number: 99, points: vec![], labels: None, ego_speed: None };

@@ -36,8 +36,12 @@ impl Deployable {
             m.vs.freeze();
             Ok(m)
         };
-        let compensated = cfg.model.mos_velocity != MosVelocity::Raw;
-        Ok(Deployable { eve: load(Task::Eve)?, mos: load(Task::Mos)?, compensated })
+        Ok(Deployable::new(load(Task::Eve)?, load(Task::Mos)?, cfg.model.mos_velocity))
+    }
+
+    /// The pair from models in memory (MOS on the velocity input it was built for).
+    pub fn new(eve: Model, mos: Model, mos_velocity: MosVelocity) -> Deployable {
+        Deployable { eve, mos, compensated: mos_velocity != MosVelocity::Raw }
     }
 
     /// Ego speed (`B×1`) of the current frame from the network inputs (v in the XY plane).
