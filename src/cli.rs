@@ -147,6 +147,10 @@ enum Command {
         /// Predictions per point (each a different resampling).
         #[arg(long, default_value_t = 3)]
         votes: usize,
+        /// One frame at a time, as a robot sees them: each frame sampled once (num_point
+        /// points) and encoded once per network; predicts the sampled points.
+        #[arg(long)]
+        stream: bool,
     },
     /// Pictures of a run: bird's-eye views, ego speed over the test split, training curves.
     Render {
@@ -319,7 +323,10 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             crate::export::export(&run, out.as_deref(), force)?.iter().for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Infer { run, data, format, out, votes } => infer(&run, &data, format, &out, votes),
+        Command::Infer { run, data, format, out, votes, stream } => {
+            let mode = if stream { crate::infer::InferMode::Stream } else { crate::infer::InferMode::Frames { votes } };
+            infer(&run, &data, format, &out, mode)
+        }
         Command::Render { run, frames, out, force, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             crate::render::render_run(&s, frames, out.as_deref(), force)?
@@ -375,9 +382,9 @@ fn infer(
     data: &std::path::Path,
     format: SourceFormat,
     out: &std::path::Path,
-    votes: usize,
+    mode: crate::infer::InferMode,
 ) -> Result<()> {
-    let s = crate::infer::infer(run, data, format, out, votes)?;
+    let s = crate::infer::infer(run, data, format, out, mode)?;
     println!(
         "infer: {} frames, {} predicted, {} without enough history (the first frames), {:.2} frames/s; wrote {}",
         s.frames,

@@ -9,13 +9,13 @@
 
 use crate::compensation::to_xy_plane;
 use crate::fsutil::replace_atomic;
+use crate::model::Level;
 use crate::neighbours::NeighbourBackend;
 use crate::predict::Deployable;
 use crate::run::RunDir;
 use crate::weights;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
-use crate::model::Level;
 use tch::{CModule, Device, Kind, Tensor};
 
 /// A frame of `n` uniformly random points to trace with.
@@ -107,10 +107,10 @@ fn export_stream(d: &Deployable, ex: &[Tensor], out: &Path, force: bool) -> Resu
         let x = to_xy_plane(&ex[0]);
         (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &speed))))
     });
-    let eve_packed: Vec<Tensor> = tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&to_xy_plane(p)))).collect());
-    let mos_packed: Vec<Tensor> = tch::no_grad(|| {
-        ex[..2].iter().map(|p| pack(&d.mos.encode(&d.mos_input(&to_xy_plane(p), &speed)))).collect()
-    });
+    let eve_packed: Vec<Tensor> =
+        tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&to_xy_plane(p)))).collect());
+    let mos_packed: Vec<Tensor> =
+        tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.mos.encode(&d.mos_input(&to_xy_plane(p), &speed)))).collect());
     trace_to(&paths[0], names[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
     trace_to(&paths[1], names[1], &eve_packed, &mut |x| {
         vec![d.eve.decode(&unpack(&x[0], &eve_shapes), Some(&unpack(&x[1], &eve_shapes)))]

@@ -1,15 +1,27 @@
-//! `radarmoseve infer`: ego speed and a moving probability for every point of every frame
-//! of a recorded sequence, through the whole-frame `Predictor`.
+//! `radarmoseve infer`: ego speed and a moving probability per point for every frame of a
+//! recorded sequence. `frames` (the default) covers every point of a frame through the
+//! whole-frame `Predictor`; `stream` runs the frames in order through the streaming
+//! `Stream`, as a robot would, predicting the one sample of `num_point` points it draws
+//! per frame.
 
 use crate::data::source::{self, SourceFormat};
 use crate::data::{vod, Frame};
-use crate::predict::{Deployable, Predictor};
+use crate::predict::{Deployable, Predictor, Stream};
 use crate::run::RunDir;
 use anyhow::Result;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
+
+/// How `infer` predicts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InferMode {
+    /// Every point of every frame, each predicted `votes` times or more.
+    Frames { votes: usize },
+    /// One frame at a time, each frame sampled and encoded once.
+    Stream,
+}
 
 /// What `infer` did, for the caller and the tests.
 #[derive(Debug, Clone)]
@@ -20,8 +32,11 @@ pub struct InferSummary {
     pub frames_per_s: f64,
 }
 
+/// One frame's result: its speed and (point, moving probability) rows, or why there is none.
+type FrameResult = std::result::Result<(f32, Vec<([f32; 4], f32)>), String>;
+
 /// Runs over `src` and writes `frames/%06d.txt` and `summary.csv` into the new folder `out`.
-pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, votes: usize) -> Result<InferSummary> {
+pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, mode: InferMode) -> Result<InferSummary> {
     crate::fsutil::ensure_outside(out, src, "infer")?;
     // Said before the models and frames load; write_dir_atomic checks again at the end.
     crate::fsutil::ensure_new(out)?;
@@ -31,45 +46,53 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, votes
     let frames = source::read(format, src, &vod::VodOptions::default())?.frames;
     let by_number: BTreeMap<u32, &Frame> = frames.iter().map(|f| (f.number, f)).collect();
     let a = cfg.data.frame_interval;
-    let p = Predictor::new(&net, &cfg, device, votes);
+    let seed = cfg.seed as u64;
     let (mut predicted, mut without_history) = (0, 0);
     let mut secs = 0.0;
     crate::fsutil::write_dir_atomic(out, false, |tmp| {
         std::fs::create_dir_all(tmp.join("frames"))?;
         let mut csv = String::from("frame,points,status,predicted_speed,moving_points,true_speed\n");
         let mut speeds = BTreeMap::new();
+        let mut stream = Stream::new(&net, cfg.num_point as usize, a as usize, seed, device);
+        let mut last: Option<u32> = None;
         let t0 = Instant::now();
         for f in &frames {
-            let truth = f.ego_speed.map_or(String::new(), |s| format!("{s:.4}"));
-            let history =
-                f.number.checked_sub(a).and_then(|p1| Some((by_number.get(&p1)?, by_number.get(&p1.checked_sub(a)?)?)));
-            // Every frame involved must have points to resample.
-            let usable =
-                |(p, o): &(&&Frame, &&Frame)| !f.points.is_empty() && !p.points.is_empty() && !o.points.is_empty();
-            let Some((prev, older)) = history.filter(usable) else {
-                without_history += 1;
-                let _ = writeln!(
-                    csv,
-                    "{},{},no history (needs frames t-{a} and t-{} with points),,,{truth}",
-                    f.number,
-                    f.points.len(),
-                    2 * a
-                );
-                continue;
+            let result = match mode {
+                InferMode::Frames { votes } => {
+                    let p = Predictor::new(&net, &cfg, device, votes);
+                    whole_frame(&p, f, &by_number, a, seed, &mut speeds)
+                }
+                InferMode::Stream => {
+                    // The stream pairs a frame with the one pushed a frames before it: a gap
+                    // in the numbering starts it over.
+                    if last.is_some_and(|n| n + 1 != f.number) {
+                        stream.reset();
+                    }
+                    last = Some(f.number);
+                    streamed(&mut stream, f, a)
+                }
             };
-            let (speed, prob) = p.frame((f, prev, older), cfg.seed as u64, &mut speeds);
+            let truth = f.ego_speed.map_or(String::new(), |s| format!("{s:.4}"));
+            let (speed, rows) = match result {
+                Ok(r) => r,
+                Err(why) => {
+                    without_history += 1;
+                    let _ = writeln!(csv, "{},{},{why},,,{truth}", f.number, f.points.len());
+                    continue;
+                }
+            };
             let mut text = format!(
                 "# frame {:06}: predicted ego speed {speed:.4} m/s; columns x y z v p_moving label\n",
                 f.number
             );
             let mut moving = 0;
-            for (pt, pr) in f.points.iter().zip(&prob) {
+            for (pt, pr) in &rows {
                 let label = (*pr > 0.5) as u8;
                 moving += label as usize;
                 let _ = writeln!(text, "{:.4} {:.4} {:.4} {:.4} {pr:.4} {label}", pt[0], pt[1], pt[2], pt[3]);
             }
             std::fs::write(tmp.join("frames").join(format!("{:06}.txt", f.number)), text)?;
-            let _ = writeln!(csv, "{},{},ok,{speed:.4},{moving},{truth}", f.number, f.points.len());
+            let _ = writeln!(csv, "{},{},ok,{speed:.4},{moving},{truth}", f.number, rows.len());
             predicted += 1;
         }
         secs = t0.elapsed().as_secs_f64();
@@ -82,4 +105,34 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, votes
         without_history,
         frames_per_s: predicted as f64 / secs.max(1e-9),
     })
+}
+
+/// Every point of `f`, from frames t − a and t − 2a of the recording.
+fn whole_frame(
+    p: &Predictor,
+    f: &Frame,
+    by_number: &BTreeMap<u32, &Frame>,
+    a: u32,
+    seed: u64,
+    speeds: &mut BTreeMap<u32, f32>,
+) -> FrameResult {
+    let history =
+        f.number.checked_sub(a).and_then(|p1| Some((by_number.get(&p1)?, by_number.get(&p1.checked_sub(a)?)?)));
+    // Every frame involved must have points to resample.
+    let usable = |(p, o): &(&&Frame, &&Frame)| !f.points.is_empty() && !p.points.is_empty() && !o.points.is_empty();
+    let Some((prev, older)) = history.filter(usable) else {
+        return Err(format!("no history (needs frames t-{a} and t-{} with points)", 2 * a));
+    };
+    let (speed, prob) = p.frame((f, prev, older), seed, speeds);
+    Ok((speed, f.points.iter().copied().zip(prob).collect()))
+}
+
+/// The stream's sample of `f`, once it has 2a frames of history.
+fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
+    let out = stream.push(f);
+    let (Some(speed), Some(moving)) = (out.speed, out.moving) else {
+        return Err(format!("no history (the stream needs the {} consecutive frames before it, with points)", 2 * a));
+    };
+    let points = crate::data::tensor_to_points(&out.sample);
+    Ok((speed, points.into_iter().zip(moving).collect()))
 }

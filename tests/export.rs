@@ -5,6 +5,7 @@ mod common;
 
 use radarmoseve::config::Config;
 use radarmoseve::export::export;
+use radarmoseve::infer::InferMode;
 use radarmoseve::model::Model;
 use radarmoseve::predict::Deployable;
 use radarmoseve::run::RunDir;
@@ -12,6 +13,8 @@ use radarmoseve::task::Task;
 use radarmoseve::weights;
 use std::path::Path;
 use tch::{CModule, Device, IValue, Kind, Tensor};
+
+const FRAMES2: InferMode = InferMode::Frames { votes: 2 };
 
 /// A run folder with untrained (randomly initialised) best models of the tiny config.
 fn make_run(dir: &Path) -> Config {
@@ -106,9 +109,14 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         .unwrap();
     assert!(out.status.success());
     let dst = dir.join("pred");
-    let s =
-        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &dst, 2)
-            .unwrap();
+    let s = radarmoseve::infer::infer(
+        &dir.join("run"),
+        &data,
+        radarmoseve::data::source::SourceFormat::Moseve,
+        &dst,
+        FRAMES2,
+    )
+    .unwrap();
     // Frames 0–19 lack t − 10 or t − 20.
     assert_eq!((s.frames, s.predicted, s.without_history), (60, 40, 20));
     let summary = std::fs::read_to_string(dst.join("summary.csv")).unwrap();
@@ -134,8 +142,14 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         }
     }
     assert!(
-        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &dst, 2)
-            .is_err(),
+        radarmoseve::infer::infer(
+            &dir.join("run"),
+            &data,
+            radarmoseve::data::source::SourceFormat::Moseve,
+            &dst,
+            FRAMES2
+        )
+        .is_err(),
         "never overwrites"
     );
     assert!(
@@ -144,23 +158,50 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
             &data,
             radarmoseve::data::source::SourceFormat::Moseve,
             &data.join("x"),
-            2
+            FRAMES2
         )
         .is_err(),
         "never writes into the source"
     );
     // Each frame's speed depends on the frame and the seed alone: a second run agrees.
     let again = dir.join("pred2");
-    radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &again, 2)
-        .unwrap();
+    radarmoseve::infer::infer(
+        &dir.join("run"),
+        &data,
+        radarmoseve::data::source::SourceFormat::Moseve,
+        &again,
+        FRAMES2,
+    )
+    .unwrap();
     assert_eq!(std::fs::read_to_string(again.join("summary.csv")).unwrap(), summary);
     // A frame without points gives no history to itself and to the frames that need it.
     std::fs::write(data.join("points/000030.xyz"), "").unwrap();
     let empty = dir.join("pred3");
-    let s =
-        radarmoseve::infer::infer(&dir.join("run"), &data, radarmoseve::data::source::SourceFormat::Moseve, &empty, 2)
-            .unwrap();
+    let s = radarmoseve::infer::infer(
+        &dir.join("run"),
+        &data,
+        radarmoseve::data::source::SourceFormat::Moseve,
+        &empty,
+        FRAMES2,
+    )
+    .unwrap();
     assert_eq!((s.predicted, s.without_history), (37, 23), "frames 30, 40 and 50 lack usable history");
+
+    // The stream predicts its one sample of each frame, from 2a consecutive frames on; the
+    // empty frame 30 starts it over, so frames 20–29 and 51–59 are predicted.
+    let streamed = dir.join("stream");
+    let s = radarmoseve::infer::infer(
+        &dir.join("run"),
+        &data,
+        radarmoseve::data::source::SourceFormat::Moseve,
+        &streamed,
+        InferMode::Stream,
+    )
+    .unwrap();
+    assert_eq!((s.predicted, s.without_history), (19, 41));
+    let text = std::fs::read_to_string(streamed.join("frames/000055.txt")).unwrap();
+    assert_eq!(text.lines().filter(|l| !l.starts_with('#')).count(), 64, "num_point sampled points");
+    assert!(!streamed.join("frames/000035.txt").exists());
 }
 
 #[test]

@@ -81,7 +81,8 @@ impl Model {
     /// `forward` on the two frames.
     pub fn decode(&self, current: &[Level], previous: Option<&[Level]>) -> Tensor {
         let mode = Mode { train: false, dropout: self.dropout };
-        let out = layers::with_precision(self.precision, || self.staged().decode(current, previous, &self.shared, mode));
+        let out =
+            layers::with_precision(self.precision, || self.staged().decode(current, previous, &self.shared, mode));
         layers::full_precision(&out)
     }
 

@@ -121,7 +121,14 @@ impl Encoder {
 
     /// Cross-attention of the current frame's coarsest level onto the previous frame's
     /// (without cross-attention, the current frame's coarsest features).
-    fn combine(&self, current: &[Level], previous: Option<&[Level]>, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
+    fn combine(
+        &self,
+        current: &[Level],
+        previous: Option<&[Level]>,
+        s: &Shared,
+        mode: Mode,
+        trace: &mut Trace,
+    ) -> Tensor {
         let c = current.last().unwrap();
         let (Some(cross), Some(previous)) = (&self.cross_attention, previous) else {
             return c.feats.shallow_clone();

@@ -67,7 +67,7 @@ impl<'a> Stream<'a> {
     /// breaks the chain: the ring is emptied and the stream starts over after it.
     pub fn push(&mut self, frame: &Frame) -> StreamOutput {
         if frame.points.is_empty() {
-            self.ring.clear();
+            self.reset();
             let sample = Tensor::zeros([0, 4], (Kind::Float, Device::Cpu));
             return StreamOutput { frame: frame.number, sample, speed: None, moving: None, logits: None };
         }
@@ -100,6 +100,11 @@ impl<'a> Stream<'a> {
             self.ring.push_back(Entry { number: frame.number, eve, mos });
             out
         })
+    }
+
+    /// Forgets every frame: the next one starts the stream over.
+    pub fn reset(&mut self) {
+        self.ring.clear();
     }
 
     /// The numbers of the frames in the ring, oldest first.
