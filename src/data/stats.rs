@@ -42,6 +42,13 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
         let dominated = frames.iter().filter(|f| f.moving_points() * 2 > f.points.len()).count();
         let _ = writeln!(out, "frames dominated by moving points: {dominated}");
     }
+    if !ds.categories.is_empty() {
+        let counts: Vec<String> = super::categories::Category::ALL
+            .iter()
+            .map(|&c| format!("{} {c}", ds.categories.values().filter(|&&k| k == c).count()))
+            .collect();
+        let _ = writeln!(out, "frame categories (frames.csv): {}", counts.join(", "));
+    }
     let speeds: Vec<f32> = frames.iter().filter_map(|f| f.ego_speed).collect();
     if !speeds.is_empty() {
         let (lo, hi) = speeds.iter().fold((f32::MAX, f32::MIN), |(a, b), &s| (a.min(s), b.max(s)));
