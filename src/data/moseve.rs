@@ -60,9 +60,15 @@ pub fn read(root: &Path) -> Result<Dataset> {
             root.join("speed").display()
         );
     }
-    let categories = super::categories::read(root)?;
-    if let Some(n) = categories.keys().find(|n| !frames.contains_key(n)) {
-        bail!("{}: frame {n} is not in any split list", root.join(super::categories::FILE).display());
+    let mut categories = super::categories::read(root)?;
+    let listed_before = categories.len();
+    categories.retain(|n, _| frames.contains_key(n));
+    if categories.len() < listed_before {
+        eprintln!(
+            "note: {}: {} frames are in no split list; their categories are not used",
+            root.join(super::categories::FILE).display(),
+            listed_before - categories.len()
+        );
     }
     Ok(Dataset { root: root.to_path_buf(), meta, frames, splits, categories })
 }
