@@ -66,6 +66,12 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
             p.dropped_summary()
         );
     }
+    mos_pair_counts(&mut out, ds, interval, min_static);
+    out
+}
+
+/// MOS pairs per split under both velocity-frame rules.
+fn mos_pair_counts(out: &mut String, ds: &Dataset, interval: u32, min_static: usize) {
     let _ = writeln!(
         out,
         "MOS pairs (EVE predictions needed for t, t-{interval} and t-{}), by velocity_frames:",
@@ -86,5 +92,4 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
             .collect();
         let _ = writeln!(out, "  {name:9}: {}", counts.join(", "));
     }
-    out
 }
