@@ -7,11 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release/radarmoseve
-DATA=data/demo-mixed
-
-if [ ! -d "$DATA" ]; then
-  "$BIN" synth --out "$DATA" --preset road --difficulty hard --frames 800 --seed 3108 --set block_frames=50
-fi
+DATA=$(scripts/demo_data.sh)
 "$BIN" data stats "$DATA" --config configs/demo.yaml
 start=$(date +%s)
 "$BIN" pipeline --config configs/demo.yaml "data_path=$DATA" "$@"

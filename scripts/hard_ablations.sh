@@ -8,10 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release/radarmoseve
-DATA=data/demo-mixed
-if [ ! -d "$DATA" ]; then
-  "$BIN" synth --out "$DATA" --preset road --difficulty hard --frames 800 --seed 3108 --set block_frames=50
-fi
+DATA=$(scripts/demo_data.sh)
 SIZE=(data_path=$DATA train.out_dir=checkpoints/hard-ablations model.transformer_dim=32 num_point=128
   batch_size=8 learning_rate=2.0e-3 weight_decay=1.0e-4 model.dropout=0.1 model.neighbours=rust
   allocator_cache=true eve.epoch=8 eve.step_size=4 mos.epoch=5 mos.step_size=2 "$@")

@@ -213,12 +213,11 @@ fn per_category(s: &Session, eve: &[EveMethod], mos: &[MosMethod], notes: &mut V
     if cats.is_empty() {
         return Vec::new();
     }
-    let count = |rows: &mut dyn Iterator<Item = u32>, c: Category| rows.filter(|f| cats.get(f) == Some(&c)).count();
     let mut out = Vec::new();
     for c in Category::ALL {
         let keep = |f: u32| cats.get(&f) == Some(&c);
-        let eve_pairs = eve.first().map_or(0, |m| count(&mut m.rows.iter().map(|r| r.0), c));
-        let mos_pairs = mos.first().map_or(0, |m| count(&mut m.rows.iter().map(|r| r.0), c));
+        let eve_pairs = eve.first().map_or(0, |m| m.rows.iter().filter(|r| keep(r.0)).count());
+        let mos_pairs = mos.first().map_or(0, |m| m.rows.iter().filter(|r| keep(r.0)).count());
         if eve_pairs == 0 {
             notes.push(format!("no {c} frames among the evaluated ones"));
             continue;
