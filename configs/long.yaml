@@ -1,7 +1,8 @@
 # The longer CPU run of the learned-versus-classical comparison (README, "Hard benchmark"):
 # the demo's model on about three times the demo's training data, the hard road setting.
 # Data quantity was the demo's first limit (its validation MAE swings from epoch to epoch
-# while the training loss keeps falling). Each seed takes about half an hour on 2 cores;
+# while the training loss keeps falling). A seed took 34 and 43 minutes on 2 cores (measured
+# with other jobs running on the machine);
 # `model.transformer_dim=128 num_point=512` gives a larger model at several times the time.
 experiment: long
 num_point: 256
