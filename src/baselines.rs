@@ -16,6 +16,12 @@ impl EgoFit {
     pub fn forward_speed(&self) -> f64 {
         self.velocity[1]
     }
+
+    /// A point's Doppler residual (m/s) around the fit, v in the XY plane; none for a
+    /// point on the sensor's vertical axis.
+    pub fn residual(&self, p: &[f32; 4]) -> Option<f64> {
+        unit_xy(p).map(|u| p[3] as f64 + self.velocity[0] * u[0] + self.velocity[1] * u[1])
+    }
 }
 
 fn unit_xy(p: &[f32; 4]) -> Option<[f64; 2]> {

@@ -45,14 +45,7 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 fn residuals(f: &Frame) -> Option<Vec<f64>> {
     let pts = xy_plane_points(&f.points);
     let fit = ransac_ego_velocity(&pts, THRESHOLD, ITERATIONS, f.number as u64)?;
-    Some(
-        pts.iter()
-            .filter_map(|p| {
-                let xy = (p[0] as f64).hypot(p[1] as f64);
-                (xy > 1e-6).then(|| p[3] as f64 + (fit.velocity[0] * p[0] as f64 + fit.velocity[1] * p[1] as f64) / xy)
-            })
-            .collect(),
-    )
+    Some(pts.iter().filter_map(|p| fit.residual(p)).collect())
 }
 
 pub fn measure(frames: &[Frame]) -> Calibration {

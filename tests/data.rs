@@ -317,14 +317,9 @@ fn ransac_consensus(f: &radarmoseve::data::Frame, threshold: f64) -> (usize, usi
         return (0, 0);
     };
     let labels = f.labels.as_ref().unwrap();
-    pts.iter().zip(labels).fold((0, 0), |(n, m), (p, &l)| {
-        let xy = (p[0] as f64).hypot(p[1] as f64);
-        let r = p[3] as f64 + (fit.velocity[0] * p[0] as f64 + fit.velocity[1] * p[1] as f64) / xy.max(1e-9);
-        if r.abs() < threshold {
-            (n + 1, m + l as usize)
-        } else {
-            (n, m)
-        }
+    pts.iter().zip(labels).fold((0, 0), |(n, m), (p, &l)| match fit.residual(p) {
+        Some(r) if r.abs() < threshold => (n + 1, m + l as usize),
+        _ => (n, m),
     })
 }
 
