@@ -4,6 +4,12 @@ VENV := .venv
 PY := $(VENV)/bin/python
 TORCH_VERSION := 2.11.0
 STAMP := $(VENV)/.torch-$(TORCH_VERSION)
+# The CUDA headers that the wheel's own CUDA headers include but it does not ship, for
+# building the NCCL backend (header-only, the wheel's CUDA 13.0).
+CUDA_HEADERS := 13.0.*
+CUDA_STAMP := $(VENV)/.cuda-headers-13.0
+# Gloo's headers, which c10d's ProcessGroupGloo.hpp includes and the wheel does not ship.
+GLOO_HEADERS := /usr/include/gloo/context.h
 BIN := target/release/radarmoseve
 
 # tch builds against the PyTorch wheel in .venv (there is no separate libtorch download).
@@ -13,12 +19,26 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 
 .PHONY: setup build test demo bench fmt lint clean
 
-setup: $(STAMP)
+setup: $(STAMP) $(CUDA_STAMP) $(GLOO_HEADERS)
 
 $(STAMP):
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION) safetensors numpy
 	touch $@
+
+$(CUDA_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check "nvidia-cuda-crt==$(CUDA_HEADERS)" "nvidia-cuda-cccl==$(CUDA_HEADERS)"
+	touch $@
+
+# Distributed training needs these; without them (no root, no apt) the build says so and
+# everything else works.
+$(GLOO_HEADERS):
+	@if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	  export DEBIAN_FRONTEND=noninteractive; \
+	  apt-get install -y -qq --no-install-recommends libgloo-dev >/dev/null 2>&1 || \
+	  { apt-get update -qq && apt-get install -y -qq --no-install-recommends libgloo-dev >/dev/null; } || \
+	  echo "note: could not install libgloo-dev; distributed training will not be built"; \
+	else echo "note: libgloo-dev is not installed (needs root and apt-get); distributed training will not be built"; fi
 
 build: setup
 	cargo build --release

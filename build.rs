@@ -1,5 +1,5 @@
 //! Links the binaries so that they run without LD_LIBRARY_PATH, and builds the native
-//! neighbour kernels in `ffi/`.
+//! neighbour kernels and the c10d shim in `ffi/`.
 
 use std::env;
 use std::path::Path;
@@ -7,6 +7,7 @@ use std::path::Path;
 fn main() {
     link_libtorch();
     build_native_kernels();
+    build_distributed();
 }
 
 fn link_libtorch() {
@@ -55,4 +56,98 @@ fn build_native_kernels() {
         // Without a C++ compiler the `native` backend falls back to `rust`.
         Err(e) => println!("cargo:warning=native neighbour kernels not built ({e}); using the rust backend"),
     }
+}
+
+/// The c10d shim (`ffi/distributed.cpp`) against the headers of the libtorch tch links.
+/// PyTorch's wheel ships c10d's headers but not Gloo's, which ProcessGroupGloo.hpp
+/// includes; Debian's libgloo-dev provides them (or GLOO_INCLUDE_DIR). Only declarations
+/// come from them: every Gloo object is made and used inside libtorch.
+fn build_distributed() {
+    println!("cargo:rerun-if-changed=ffi/distributed.cpp");
+    println!("cargo:rerun-if-changed=ffi/distributed.h");
+    println!("cargo:rerun-if-env-changed=GLOO_INCLUDE_DIR");
+    println!("cargo::rustc-check-cfg=cfg(c10d)");
+    let skip = |why: &str| println!("cargo:warning=distributed training not built: {why}");
+    let Ok(lib) = env::var("DEP_TCH_LIBTORCH_LIB") else {
+        return skip("DEP_TCH_LIBTORCH_LIB is not set");
+    };
+    let torch_include = Path::new(&lib).join("../include");
+    let gloo_include = env::var("GLOO_INCLUDE_DIR").unwrap_or_else(|_| "/usr/include".into());
+    if !Path::new(&gloo_include).join("gloo/context.h").exists() {
+        return skip(&format!(
+            "no Gloo headers in {gloo_include} (apt-get install libgloo-dev, or set GLOO_INCLUDE_DIR)"
+        ));
+    }
+    let mut build = cc::Build::new();
+    build
+        .cpp(true)
+        .file("ffi/distributed.cpp")
+        .flag("-std=c++17")
+        .define("USE_C10D_GLOO", None)
+        .define("_GLIBCXX_USE_CXX11_ABI", cxx11_abi().as_str())
+        .include(&torch_include)
+        .include(torch_include.join("torch/csrc/api/include"))
+        .include(&gloo_include)
+        // libtorch's own headers warn under -Wall; they are not ours to fix.
+        .warnings(false)
+        .opt_level(2);
+    match cuda_includes(&lib) {
+        Ok(Some(includes)) => {
+            build.define("USE_C10D_NCCL", None).define("RMD_NCCL", None);
+            for dir in includes {
+                build.include(dir);
+            }
+            println!("cargo:rustc-link-lib=c10_cuda");
+        }
+        Ok(None) => {}
+        Err(why) => println!("cargo:warning=NCCL not built (Gloo only): {why}"),
+    }
+    match build.try_compile("radarmoseve_distributed") {
+        Ok(()) => println!("cargo:rustc-cfg=c10d"),
+        Err(e) => skip(&format!("the c10d shim did not compile ({e})")),
+    }
+}
+
+/// The C++ ABI libtorch was built with, as torch-sys finds it (PyTorch's wheels use 1).
+fn cxx11_abi() -> String {
+    if let Ok(abi) = env::var("LIBTORCH_CXX11_ABI") {
+        return abi;
+    }
+    std::process::Command::new("python")
+        .args(["-c", "import torch; print(int(torch._C._GLIBCXX_USE_CXX11_ABI))"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "1".into())
+}
+
+/// The CUDA and NCCL headers for ProcessGroupNCCL where libtorch has CUDA (None where it
+/// has not): the wheel's `nvidia/*/include` folders next to `torch/`, or CUDA_HOME. The
+/// wheel's CUDA runtime headers include `crt/` and `nv/target`, which it does not ship;
+/// `make setup` adds them (nvidia-cuda-crt, nvidia-cuda-cccl).
+fn cuda_includes(lib: &str) -> Result<Option<Vec<std::path::PathBuf>>, String> {
+    println!("cargo:rerun-if-env-changed=CUDA_HOME");
+    if !Path::new(lib).join("libtorch_cuda.so").exists() {
+        return Ok(None);
+    }
+    let nvidia = Path::new(lib).join("../../nvidia");
+    let mut dirs: Vec<std::path::PathBuf> = std::fs::read_dir(&nvidia)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path().join("include"))
+        .filter(|d| d.is_dir())
+        .collect();
+    if let Ok(home) = env::var("CUDA_HOME") {
+        dirs.push(Path::new(&home).join("include"));
+    }
+    let cccl: Vec<_> = dirs.iter().map(|d| d.join("cccl")).filter(|d| d.is_dir()).collect();
+    dirs.extend(cccl);
+    for header in ["cuda_runtime_api.h", "crt/host_config.h", "nv/target", "nccl.h"] {
+        if !dirs.iter().any(|d| d.join(header).exists()) {
+            return Err(format!("no {header} under {} or CUDA_HOME", nvidia.display()));
+        }
+    }
+    Ok(Some(dirs))
 }

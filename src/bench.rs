@@ -2,7 +2,7 @@
 //! timed as medians after a warm-up, with peak memory and achieved GFLOP/s.
 
 use crate::config::Config;
-use crate::data::loader::{batches, EpochPlan};
+use crate::data::loader::{batches, EpochPlan, Shard};
 use crate::data::pairs::eve_pairs;
 use crate::data::sampling::SampleSpec;
 use crate::data::synth::{generate, uniform_frames, Difficulty, Preset, SynthParams};
@@ -232,7 +232,15 @@ fn loader(opts: &BenchOptions) -> BenchRow {
     let mut samples = 0;
     let t = Instant::now();
     for epoch in 0..3 {
-        let plan = EpochPlan { pairs: pairs.clone(), batch_size: 4, drop_last: true, shuffle: true, seed: 1, epoch };
+        let plan = EpochPlan {
+            pairs: pairs.clone(),
+            batch_size: 4,
+            drop_last: true,
+            shuffle: true,
+            seed: 1,
+            epoch,
+            shard: Shard::WHOLE,
+        };
         samples += batches(ds.clone(), spec.clone(), plan).map(|b| b.frames.len()).sum::<usize>();
     }
     let secs = t.elapsed().as_secs_f64();

@@ -8,7 +8,7 @@ use crate::run::Session;
 use crate::task::Task;
 use crate::train::{predict_velocities, train_stage, StageOptions, StopSignal, Stopped};
 use crate::{device, neighbours, weights};
-use anyhow::Result;
+use anyhow::{bail, Result};
 use clap::{Args, Parser, Subcommand};
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -275,6 +275,16 @@ enum Command {
 
 pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     let command = Cli::parse_from(args).command;
+    let distributed = matches!(
+        command,
+        Command::TrainEve { .. } | Command::Compensate { .. } | Command::TrainMos { .. } | Command::Pipeline { .. }
+    );
+    if !distributed && crate::distributed::Launch::from_env()?.is_some() {
+        bail!(
+            "this is a distributed launch (RANK and WORLD_SIZE are set), but only train-eve, compensate, train-mos \
+             and pipeline run on several ranks; run this command in one process"
+        );
+    }
     let stop = StopSignal::default();
     if let Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } | Command::Study { .. } =
         command
@@ -398,7 +408,7 @@ fn infer(
 
 fn bench(json: bool, opts: crate::bench::BenchOptions) -> Result<()> {
     let cfg = &opts.cfg;
-    device::init_runtime(&cfg.runtime())?;
+    device::init_runtime(&cfg.runtime(), 0)?;
     eprintln!(
         "bench: {} threads, D = {}, K = {}, N = {}",
         tch::get_num_threads(),
@@ -465,6 +475,11 @@ fn info() -> Result<()> {
     println!(
         "native neighbour kernels (ffi/): {}",
         if neighbours::NATIVE_AVAILABLE { "built" } else { "not built, `native` uses `rust`" }
+    );
+    let backends = if crate::distributed::Group::has_nccl() { "Gloo (CPU) and NCCL (CUDA)" } else { "Gloo (CPU)" };
+    println!(
+        "distributed training (c10d): {}",
+        if crate::distributed::AVAILABLE { backends } else { "not built (Gloo's headers were missing)" }
     );
     Ok(())
 }

@@ -6,6 +6,7 @@
 
 use crate::data::pairs::VelocityFrames;
 use crate::device::Runtime;
+use crate::distributed::DistributedConfig;
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::task::Task;
 use anyhow::{bail, Context, Result};
@@ -46,6 +47,10 @@ pub struct Config {
     pub eve: StageConfig,
     pub mos: StageConfig,
     pub baselines: BaselineConfig,
+    /// Multi-process training (used only under a torchrun-style launch). Left out of saved
+    /// configs while at its defaults, so that run folders made before it still resume.
+    #[serde(skip_serializing_if = "DistributedConfig::is_default")]
+    pub distributed: DistributedConfig,
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -271,6 +276,7 @@ impl Default for Config {
             eve: StageConfig::default(),
             mos: StageConfig::default(),
             baselines: BaselineConfig::default(),
+            distributed: DistributedConfig::default(),
         }
     }
 }

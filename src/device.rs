@@ -24,11 +24,15 @@ pub fn parse(s: &str) -> Result<DeviceChoice> {
 }
 
 /// Resolves the choice on this machine; asking for CUDA where there is none is an error
-/// rather than a silent fallback to the CPU.
-pub fn resolve(s: &str) -> Result<Device> {
+/// rather than a silent fallback to the CPU. `auto` takes GPU `local_rank`: each rank of a
+/// distributed launch its own (0 in a single process).
+pub fn resolve(s: &str, local_rank: usize) -> Result<Device> {
     let n = tch::Cuda::device_count() as usize;
     Ok(match parse(s)? {
-        DeviceChoice::Auto if n > 0 => Device::Cuda(0),
+        DeviceChoice::Auto if n > local_rank => Device::Cuda(local_rank),
+        DeviceChoice::Auto if n > 0 => {
+            bail!("device `auto`: LOCAL_RANK is {local_rank} but this machine has {n} CUDA devices")
+        }
         DeviceChoice::Auto | DeviceChoice::Cpu => Device::Cpu,
         DeviceChoice::Cuda(i) if i < n => Device::Cuda(i),
         DeviceChoice::Cuda(i) => bail!("device `{s}`: CUDA device {i} requested, {n} available"),
@@ -47,7 +51,7 @@ pub struct Runtime {
 }
 
 /// Applies threads, allocator and seed to libtorch and returns the device to run on.
-pub fn init_runtime(rt: &Runtime) -> Result<Device> {
+pub fn init_runtime(rt: &Runtime, local_rank: usize) -> Result<Device> {
     if rt.num_threads > 0 {
         tch::set_num_threads(rt.num_threads as i32);
     }
@@ -55,7 +59,7 @@ pub fn init_runtime(rt: &Runtime) -> Result<Device> {
         tune_allocator();
     }
     tch::manual_seed(rt.seed);
-    resolve(&rt.device)
+    resolve(&rt.device, local_rank)
 }
 
 /// Keeps freed large blocks in the heap instead of returning them to the kernel: libtorch

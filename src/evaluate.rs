@@ -11,7 +11,6 @@ use crate::metrics::{EveMetrics, MosMetrics};
 use crate::predict::{evaluate_eve, mos_metrics, mos_predictions, ClassRow};
 use crate::run::Session;
 use crate::task::Task;
-use crate::weights;
 use anyhow::{bail, Result};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -158,8 +157,8 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         "F1 is computed from the confusion matrix of the whole split, not per frame".into(),
     ];
     let eve_model = s.model(Task::Eve);
-    weights::load(&eve_model.vs, &s.run.best(Task::Eve))?;
-    let (_, learned) = evaluate_eve(s, &eve_model, eve_p.pairs.clone());
+    s.load_best(Task::Eve, &eve_model)?;
+    let (_, learned) = evaluate_eve(s, &eve_model, eve_p.pairs.clone())?;
     let mut eve = vec![EveMethod {
         name: "RadarMOSEVE (learned)".into(),
         rows: learned.into_iter().map(|((t, _), p, truth)| (t, p, truth)).collect(),
@@ -175,10 +174,10 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
     let mut mos = Vec::new();
     let speeds = s.predicted_speeds()?;
     let mos_p = mos_pairs(&s.data, split, d.frame_interval, d.min_static_points, &|f| speeds.contains_key(&f));
-    if s.run.best(Task::Mos).exists() && !mos_p.pairs.is_empty() {
+    if s.has_best(Task::Mos)? && !mos_p.pairs.is_empty() {
         let mos_model = s.model(Task::Mos);
-        weights::load(&mos_model.vs, &s.run.best(Task::Mos))?;
-        let rows = mos_predictions(s, &mos_model, mos_p.pairs.clone(), &speeds);
+        s.load_best(Task::Mos, &mos_model)?;
+        let rows = mos_predictions(s, &mos_model, mos_p.pairs.clone(), &speeds)?;
         mos.push(MosMethod { name: "RadarMOSEVE (learned)".into(), rows });
         let th = s.cfg.baselines.mos_threshold;
         let samples = raw_samples(s, mos_p.pairs.clone());

@@ -41,7 +41,7 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, mode:
     // Said before the models and frames load; write_dir_atomic checks again at the end.
     crate::fsutil::ensure_new(out)?;
     let (run, cfg) = RunDir::open(run_dir, &[])?;
-    let device = crate::device::init_runtime(&cfg.runtime())?;
+    let device = crate::device::init_runtime(&cfg.runtime(), 0)?;
     let net = Deployable::from_run(&cfg, &run, cfg.model.neighbours, device)?;
     let frames = source::read(format, src, &vod::VodOptions::default())?.frames;
     let by_number: BTreeMap<u32, &Frame> = frames.iter().map(|f| (f.number, f)).collect();

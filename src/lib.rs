@@ -10,6 +10,7 @@ pub mod config;
 mod config_hydra;
 pub mod data;
 pub mod device;
+pub mod distributed;
 pub mod evaluate;
 pub mod export;
 pub mod fsutil;

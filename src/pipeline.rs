@@ -13,8 +13,11 @@ pub fn pipeline(s: &Session, opts: StageOptions, stop: &StopSignal) -> Result<Re
     train_stage(s, Task::Eve, opts, stop)?;
     predict_velocities(s, opts.force)?;
     train_stage(s, Task::Mos, opts, stop)?;
+    // Every rank evaluates its share of the learned models' predictions; rank 0 writes.
     let results = evaluate(s, Split::Test)?;
-    write(s, &results)?;
+    if s.cluster.is_writer() {
+        write(s, &results)?;
+    }
     println!("pipeline finished in {:.1}s; run folder {}", t0.elapsed().as_secs_f64(), s.run.root.display());
     Ok(results)
 }

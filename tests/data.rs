@@ -6,7 +6,7 @@ mod common;
 use radarmoseve::baselines::ransac_ego_velocity;
 use radarmoseve::compensation::{compensate, compensated_doppler, to_xy_plane, xy_plane_points};
 use radarmoseve::data::categories::Category;
-use radarmoseve::data::loader::{batches, EpochPlan};
+use radarmoseve::data::loader::{batches, EpochPlan, Shard};
 use radarmoseve::data::sampling::SampleSpec;
 use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
 use radarmoseve::data::{moseve, nuscenes, pairs, tj4d, vod, LabelKind, Split};
@@ -252,7 +252,15 @@ fn loader_is_deterministic_resamples_and_augments() {
     generate(&SynthParams::new(Preset::Road, Difficulty::Standard, 200, 4)).write(&dir).unwrap();
     let ds = Arc::new(moseve::read(&dir).unwrap());
     let p = pairs::eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
-    let plan = |epoch| EpochPlan { pairs: p.clone(), batch_size: 4, drop_last: true, shuffle: true, seed: 3108, epoch };
+    let plan = |epoch| EpochPlan {
+        pairs: p.clone(),
+        batch_size: 4,
+        drop_last: true,
+        shuffle: true,
+        seed: 3108,
+        epoch,
+        shard: Shard::WHOLE,
+    };
     let spec = SampleSpec { num_point: 1024, augment: None, compensation: None };
     let a: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let b: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();

@@ -5,7 +5,7 @@
 mod common;
 
 use radarmoseve::config::Config;
-use radarmoseve::model::{BatchNorm, BnMomentum, Mode, Model, Trace};
+use radarmoseve::model::{BatchNorm, BnSettings, Mode, Model, Trace};
 use radarmoseve::task::Task;
 use radarmoseve::weights;
 use std::path::Path;
@@ -210,7 +210,7 @@ fn default_init_follows_pytorch() {
 #[test]
 fn batchnorm_momentum_is_changeable_and_counts_batches() {
     let vs = VarStore::new(Device::Cpu);
-    let momentum = BnMomentum::new(0.1);
+    let momentum = BnSettings::new(0.1);
     let bn = BatchNorm::new(&vs.root(), 3, &momentum);
     tch::manual_seed(3);
     let x = Tensor::randn([40, 3], (Kind::Float, Device::Cpu)) * 2.0 + 1.0;

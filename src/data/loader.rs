@@ -1,6 +1,11 @@
 //! Batches for one epoch, drawn and collated on a background thread so that the trainer
 //! never waits on data. Everything random derives from (seed, epoch, position), so a
 //! resumed epoch sees the same batches as an uninterrupted one.
+//!
+//! In a distributed run every batch of the plan is a global batch of `batch_size × world`
+//! pairs, and each rank draws its own slice of `batch_size`, as `DistributedSampler`
+//! shards: the ranks' samples are disjoint, and a pair is drawn with the same random
+//! numbers whatever the number of ranks.
 
 use super::sampling::{collate, draw, Batch, SampleSpec};
 use super::Dataset;
@@ -21,6 +26,18 @@ pub struct EpochPlan {
     pub shuffle: bool,
     pub seed: u64,
     pub epoch: u64,
+    pub shard: Shard,
+}
+
+/// Which slice of every global batch this process draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub rank: usize,
+    pub world: usize,
+}
+
+impl Shard {
+    pub const WHOLE: Shard = Shard { rank: 0, world: 1 };
 }
 
 /// The sample stream of evaluation: the same points every epoch, so that epochs compare.
@@ -28,16 +45,32 @@ const EVAL_EPOCH: u64 = u64::MAX;
 
 impl EpochPlan {
     /// One pass in order, keeping the last batch, with the same samples every time.
-    pub fn evaluation(pairs: Vec<(u32, u32)>, batch_size: usize, seed: u64) -> Self {
-        EpochPlan { pairs, batch_size, drop_last: false, shuffle: false, seed, epoch: EVAL_EPOCH }
+    pub fn evaluation(pairs: Vec<(u32, u32)>, batch_size: usize, seed: u64, shard: Shard) -> Self {
+        EpochPlan { pairs, batch_size, drop_last: false, shuffle: false, seed, epoch: EVAL_EPOCH, shard }
     }
 
-    pub fn num_batches(&self) -> usize {
+    fn global_batch(&self) -> usize {
+        self.batch_size * self.shard.world
+    }
+
+    fn num_global_batches(&self) -> usize {
         if self.drop_last {
-            self.pairs.len() / self.batch_size
+            self.pairs.len() / self.global_batch()
         } else {
-            self.pairs.len().div_ceil(self.batch_size)
+            self.pairs.len().div_ceil(self.global_batch())
         }
+    }
+
+    /// Where this rank's slice of global batch `k` lies in the epoch's order; empty where
+    /// the last, incomplete batch ends before it.
+    fn slice(&self, k: usize) -> std::ops::Range<usize> {
+        let start = (k * self.global_batch() + self.shard.rank * self.batch_size).min(self.pairs.len());
+        start..(start + self.batch_size).min(self.pairs.len())
+    }
+
+    /// The batches this rank draws.
+    pub fn num_batches(&self) -> usize {
+        (0..self.num_global_batches()).filter(|&k| !self.slice(k).is_empty()).count()
     }
 
     fn order(&self) -> Vec<(u32, u32)> {
@@ -77,12 +110,17 @@ pub fn batches(ds: Arc<Dataset>, spec: SampleSpec, plan: EpochPlan) -> Batches {
     let (tx, rx) = sync_channel(PREFETCH);
     std::thread::spawn(move || {
         let order = plan.order();
-        for (bi, chunk) in order.chunks(plan.batch_size).take(len).enumerate() {
-            let samples: Vec<_> = chunk
+        for k in 0..plan.num_global_batches() {
+            let slice = plan.slice(k);
+            if slice.is_empty() {
+                continue;
+            }
+            let offset = slice.start - k * plan.global_batch();
+            let samples: Vec<_> = order[slice]
                 .iter()
                 .enumerate()
                 .map(|(i, &pair)| {
-                    let mut rng = Rng::derive(plan.seed, &[plan.epoch, bi as u64, i as u64]);
+                    let mut rng = Rng::derive(plan.seed, &[plan.epoch, k as u64, (offset + i) as u64]);
                     draw(&ds, pair, &spec, &mut rng)
                 })
                 .collect();

@@ -2,9 +2,10 @@
 //! initialisation, and a BatchNorm momentum that the trainer can change per epoch.
 
 use crate::config::Precision;
+use crate::distributed::Group;
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, RwLock};
 use tch::nn::{Init, Path};
 use tch::{Kind, Tensor};
 
@@ -131,19 +132,39 @@ impl Linear {
     }
 }
 
-/// A momentum shared by every BatchNorm of a model, so the trainer can decay it per epoch.
-#[derive(Debug, Clone)]
-pub struct BnMomentum(Arc<AtomicU64>);
+/// What every BatchNorm of a model shares: the momentum, which the trainer decays per
+/// epoch, and in synchronised distributed training the group whose ranks pool their
+/// batch statistics.
+#[derive(Clone)]
+pub struct BnSettings(Arc<BnShared>);
 
-impl BnMomentum {
+struct BnShared {
+    momentum: AtomicU64,
+    sync: RwLock<Option<Arc<Group>>>,
+}
+
+impl std::fmt::Debug for BnSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "BnSettings(momentum {}, synchronised {})", self.get(), self.sync().is_some())
+    }
+}
+
+impl BnSettings {
     pub fn new(m: f64) -> Self {
-        BnMomentum(Arc::new(AtomicU64::new(m.to_bits())))
+        BnSettings(Arc::new(BnShared { momentum: AtomicU64::new(m.to_bits()), sync: RwLock::new(None) }))
     }
     pub fn get(&self) -> f64 {
-        f64::from_bits(self.0.load(Ordering::Relaxed))
+        f64::from_bits(self.0.momentum.load(Ordering::Relaxed))
     }
     pub fn set(&self, m: f64) {
-        self.0.store(m.to_bits(), Ordering::Relaxed)
+        self.0.momentum.store(m.to_bits(), Ordering::Relaxed)
+    }
+    /// Training-mode statistics over every rank of `group` (None: this process's batch).
+    pub fn set_sync(&self, group: Option<Arc<Group>>) {
+        *self.0.sync.write().expect("BatchNorm settings") = group;
+    }
+    fn sync(&self) -> Option<Arc<Group>> {
+        self.0.sync.read().expect("BatchNorm settings").clone()
     }
 }
 
@@ -156,11 +177,13 @@ pub struct BatchNorm {
     running_mean: Tensor,
     running_var: Tensor,
     num_batches_tracked: Tensor,
-    momentum: BnMomentum,
+    settings: BnSettings,
 }
 
+const BN_EPS: f64 = 1e-5;
+
 impl BatchNorm {
-    pub fn new(p: &Path, c: i64, momentum: &BnMomentum) -> Self {
+    pub fn new(p: &Path, c: i64, settings: &BnSettings) -> Self {
         let num_batches_tracked = p.add("num_batches_tracked", Tensor::zeros([], (Kind::Int64, p.device())), false);
         BatchNorm {
             weight: p.var("weight", &[c], Init::Const(1.0)),
@@ -168,7 +191,7 @@ impl BatchNorm {
             running_mean: p.zeros_no_train("running_mean", &[c]),
             running_var: p.ones_no_train("running_var", &[c]),
             num_batches_tracked,
-            momentum: momentum.clone(),
+            settings: settings.clone(),
         }
     }
 
@@ -176,16 +199,20 @@ impl BatchNorm {
         let shape = x.size();
         let c = *shape.last().unwrap();
         let flat = full_precision(x).reshape([-1, c]);
-        let y = flat.batch_norm(
-            Some(&self.weight),
-            Some(&self.bias),
-            Some(&self.running_mean),
-            Some(&self.running_var),
-            mode.train,
-            self.momentum.get(),
-            1e-5,
-            true,
-        );
+        let pooled = self.settings.sync().filter(|_| mode.train).and_then(|g| self.synchronised(&flat, &g));
+        let y = match pooled {
+            Some(y) => y,
+            None => flat.batch_norm(
+                Some(&self.weight),
+                Some(&self.bias),
+                Some(&self.running_mean),
+                Some(&self.running_var),
+                mode.train,
+                self.settings.get(),
+                BN_EPS,
+                true,
+            ),
+        };
         if mode.train {
             tch::no_grad(|| {
                 let mut n = self.num_batches_tracked.shallow_clone();
@@ -193,6 +220,37 @@ impl BatchNorm {
             });
         }
         y.view(shape.as_slice())
+    }
+
+    /// Training-mode BatchNorm with the mean and variance of the rows of every rank. Each
+    /// rank's (count, mean, biased variance) are gathered with autograd, so the backward
+    /// pass carries every rank's share of the gradient as SyncBatchNorm's does. The pooled
+    /// variance adds the spread of the ranks' means to their variances, which stays exact
+    /// where sum-of-squares formulas cancel. None when the gather fails: another rank is
+    /// gone, the step cannot go on, and the trainer's next collective reports why.
+    fn synchronised(&self, flat: &Tensor, group: &Group) -> Option<Tensor> {
+        let rows = flat.size()[0] as f64;
+        let mean = flat.mean_dim([0i64].as_slice(), false, Kind::Float);
+        let var = flat.var_correction([0i64].as_slice(), 0, false);
+        let count = Tensor::full([1], rows, (Kind::Float, flat.device()));
+        let stats = Tensor::cat(&[count, mean, var], 0);
+        let all = group.all_gather(&stats).ok()?;
+        let c = flat.size()[1];
+        let counts = all.narrow(1, 0, 1);
+        let total = counts.sum(Kind::Float);
+        let means = all.narrow(1, 1, c);
+        let vars = all.narrow(1, 1 + c, c);
+        let g_mean = (&means * &counts).sum_dim_intlist([0i64].as_slice(), false, Kind::Float) / &total;
+        let spread = (&means - &g_mean).square();
+        let g_var = ((vars + spread) * &counts).sum_dim_intlist([0i64].as_slice(), false, Kind::Float) / &total;
+        tch::no_grad(|| {
+            let n = total.double_value(&[]);
+            let m = self.settings.get();
+            let unbiased = &g_var * (n / (n - 1.0).max(1.0));
+            let _ = self.running_mean.shallow_clone().lerp_(&g_mean.detach(), m);
+            let _ = self.running_var.shallow_clone().lerp_(&unbiased.detach(), m);
+        });
+        Some((flat - g_mean) / (g_var + BN_EPS).sqrt() * &self.weight + &self.bias)
     }
 }
 

@@ -6,7 +6,7 @@ mod networks;
 mod trace;
 mod transition;
 
-pub use layers::{BatchNorm, BnMomentum, Linear, Mode};
+pub use layers::{BatchNorm, BnSettings, Linear, Mode};
 pub use networks::{level_channels, EveNet, Level, MosNet, Shared, Staged};
 pub use trace::Trace;
 
@@ -42,9 +42,9 @@ impl Model {
         let vs = VarStore::new(device);
         let shared = Shared {
             nb: NeighbourSearch::new(net.model.neighbours, net.model.fps_start),
-            bn_momentum: BnMomentum::new(BN_MOMENTUM_START),
+            bn: BnSettings::new(BN_MOMENTUM_START),
         };
-        let bn = &shared.bn_momentum;
+        let bn = &shared.bn;
         let layers = match task {
             Task::Eve => Net::Eve(Box::new(EveNet::new(&vs.root(), net, bn))),
             Task::Mos => Net::Mos(Box::new(MosNet::new(&vs.root(), net, bn))),
@@ -92,7 +92,12 @@ impl Model {
     }
 
     pub fn set_bn_momentum(&self, m: f64) {
-        self.shared.bn_momentum.set(m)
+        self.shared.bn.set(m)
+    }
+
+    /// Synchronised BatchNorm over `group`'s ranks in training (None: per rank).
+    pub fn set_bn_sync(&self, group: Option<std::sync::Arc<crate::distributed::Group>>) {
+        self.shared.bn.set_sync(group)
     }
 
     pub fn num_parameters(&self) -> i64 {

@@ -1,7 +1,7 @@
 //! The encoder shared by both tasks, the EVE regressor and the MOS U-Net.
 
 use super::attention::{Neighbourhood, PointAttention};
-use super::layers::{BnMomentum, Mlp, Mode};
+use super::layers::{BnSettings, Mlp, Mode};
 use super::trace::Trace;
 use super::transition::{TransitionDown, TransitionUp};
 use crate::config::{ModelConfig, MosVelocity, NetConfig, ObjectAttention, ScenarioAttention};
@@ -13,7 +13,7 @@ use tch::{Kind, Tensor};
 #[derive(Debug, Clone)]
 pub struct Shared {
     pub nb: NeighbourSearch,
-    pub bn_momentum: BnMomentum,
+    pub bn: BnSettings,
 }
 
 /// Channels of encoder level `i` (0 = full resolution).
@@ -59,7 +59,7 @@ fn scenario_hood(m: &ModelConfig) -> Neighbourhood {
 }
 
 impl Encoder {
-    fn new(p: &Path, cfg: &NetConfig, deep_cross_position: bool, velocity: bool, bn: &BnMomentum) -> Self {
+    fn new(p: &Path, cfg: &NetConfig, deep_cross_position: bool, velocity: bool, bn: &BnSettings) -> Self {
         let m = &cfg.model;
         let (d, k) = (m.transformer_dim, m.nneighbor);
         let ball = object_hood(m);
@@ -149,7 +149,7 @@ pub struct EveNet {
 }
 
 impl EveNet {
-    pub fn new(p: &Path, cfg: &NetConfig, bn: &BnMomentum) -> Self {
+    pub fn new(p: &Path, cfg: &NetConfig, bn: &BnSettings) -> Self {
         let top = level_channels(cfg.model.nblocks);
         EveNet {
             backbone: Encoder::new(&(p / "backbone"), cfg, false, cfg.model.eve_velocity, bn),
@@ -181,7 +181,7 @@ pub struct MosNet {
 }
 
 impl MosNet {
-    pub fn new(p: &Path, cfg: &NetConfig, bn: &BnMomentum) -> Self {
+    pub fn new(p: &Path, cfg: &NetConfig, bn: &BnSettings) -> Self {
         let m = &cfg.model;
         let (d, k, nblocks) = (m.transformer_dim, m.nneighbor, m.nblocks);
         let top = level_channels(nblocks);

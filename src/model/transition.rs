@@ -1,7 +1,7 @@
 //! Down-sampling (PointNet set abstraction with kNN grouping) and up-sampling (inverse
 //! squared-distance interpolation from the 3 nearest coarse points).
 
-use super::layers::{relu_in_place, BatchNorm, BnMomentum, Linear, Mode};
+use super::layers::{relu_in_place, BatchNorm, BnSettings, Linear, Mode};
 use crate::neighbours::{gather, square_distance, NeighbourSearch};
 use tch::nn::Path;
 use tch::Tensor;
@@ -16,7 +16,7 @@ pub struct TransitionDown {
 }
 
 impl TransitionDown {
-    pub fn new(p: &Path, npoint: i64, k: i64, channels: &[i64], bn: &BnMomentum) -> Self {
+    pub fn new(p: &Path, npoint: i64, k: i64, channels: &[i64], bn: &BnSettings) -> Self {
         let sa = p / "sa";
         let convs = channels
             .windows(2)
@@ -51,7 +51,7 @@ pub struct TransitionUp {
 }
 
 impl TransitionUp {
-    pub fn new(p: &Path, dim1: i64, dim2: i64, dim_out: i64, bn: &BnMomentum) -> Self {
+    pub fn new(p: &Path, dim1: i64, dim2: i64, dim_out: i64, bn: &BnSettings) -> Self {
         let branch = |name: &str, c_in: i64| {
             let q = p / name;
             (Linear::new(&(&q / 0), c_in, dim_out, true), BatchNorm::new(&(&q / 2), dim_out, bn))

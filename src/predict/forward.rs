@@ -24,7 +24,7 @@ pub fn forward_file(
     if output_path.exists() && !force {
         bail!("{} exists; pass --force to replace it", output_path.display());
     }
-    let device = crate::device::init_runtime(&cfg.runtime())?;
+    let device = crate::device::init_runtime(&cfg.runtime(), 0)?;
     let mut model = Model::new(task, &cfg.net(), device);
     model.shared.nb.fps_start = FpsStart::First;
     weights::load(&model.vs, weights_path)?;

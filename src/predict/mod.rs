@@ -13,13 +13,15 @@ pub use frame::Predictor;
 pub use stream::{Stream, StreamOutput};
 
 use crate::data::sampling::Batch;
+use crate::distributed::Cluster;
 use crate::metrics::{EveMetrics, MosAccumulator, MosMetrics};
 use crate::model::{Model, Trace};
 use crate::run::Session;
 use crate::task::Task;
-use std::collections::BTreeMap;
+use anyhow::Result;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// Runs a model over batches in eval mode, returning (frames, output) per batch. The torch
 /// seed is set first, so random FPS starts repeat from one evaluation to the next.
@@ -38,40 +40,68 @@ pub fn predict(model: &Model, batches: impl Iterator<Item = Batch>, device: Devi
 /// One EVE prediction: (current, previous frame), predicted and true speed.
 pub type SpeedRow = ((u32, u32), f32, f32);
 
-/// EVE metrics of `model` over the given pairs, with every prediction.
-pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> (EveMetrics, Vec<SpeedRow>) {
-    let mut rows = Vec::new();
-    for (b, out) in predict(model, s.eval_batches(Task::Eve, pairs, None), s.device, s.cfg.seed) {
-        let pred = Vec::<f32>::try_from(out.flatten(0, -1)).expect("float32 speeds");
-        let truth = Vec::<f32>::try_from(b.speed.flatten(0, -1)).expect("float32 speeds");
-        for ((f, p), t) in b.frames.iter().zip(pred).zip(truth) {
-            rows.push((*f, p, t));
-        }
+/// EVE metrics of `model` over the given pairs, with every prediction. In a distributed
+/// run each rank predicts its share and every rank gets all rows.
+pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<(EveMetrics, Vec<SpeedRow>)> {
+    let mut local = Vec::new();
+    for (b, out) in predict(model, s.eval_batches(Task::Eve, pairs.clone(), None), s.device, s.cfg.seed) {
+        let rows = Tensor::stack(&[out.reshape([-1]), b.speed.reshape([-1])], 1);
+        local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }
+    let all = assemble(&s.cluster, &pairs, local, &[2], Kind::Float)?;
+    let all = Vec::<f32>::try_from(all.reshape([-1])).expect("float32 speeds");
+    let rows: Vec<SpeedRow> = pairs.iter().zip(all.chunks(2)).map(|(&f, v)| (f, v[0], v[1])).collect();
     let (p, t): (Vec<f32>, Vec<f32>) = rows.iter().map(|r| (r.1, r.2)).unzip();
-    (EveMetrics::compute(&p, &t), rows)
+    Ok((EveMetrics::compute(&p, &t), rows))
 }
 
 /// One MOS prediction: the current frame, predicted and true per-point classes.
 pub type ClassRow = (u32, Vec<i64>, Vec<i64>);
 
-/// Every MOS prediction of `model` over the given pairs, compensated with `speeds`.
+/// Every MOS prediction of `model` over the given pairs, compensated with `speeds` (from
+/// every rank, as `evaluate_eve`).
 pub fn mos_predictions(
     s: &Session,
     model: &Model,
     pairs: Vec<(u32, u32)>,
     speeds: &Arc<BTreeMap<u32, f32>>,
-) -> Vec<ClassRow> {
-    let mut rows = Vec::new();
-    for (b, logits) in predict(model, s.eval_batches(Task::Mos, pairs, Some(speeds)), s.device, s.cfg.seed) {
-        let pred = logits.argmax(-1, false);
-        for (i, &(frame, _)) in b.frames.iter().enumerate() {
-            let p = Vec::<i64>::try_from(pred.get(i as i64)).expect("int64 classes");
-            let t = Vec::<i64>::try_from(b.seg1.get(i as i64)).expect("int64 labels");
-            rows.push((frame, p, t));
-        }
+) -> Result<Vec<ClassRow>> {
+    let mut local = Vec::new();
+    for (b, logits) in predict(model, s.eval_batches(Task::Mos, pairs.clone(), Some(speeds)), s.device, s.cfg.seed) {
+        let rows = Tensor::stack(&[logits.argmax(-1, false), b.seg1], 1);
+        local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }
-    rows
+    let n = s.cfg.num_point;
+    let all = assemble(&s.cluster, &pairs, local, &[2, n], Kind::Int64)?;
+    Ok(pairs
+        .iter()
+        .zip(all.unbind(0))
+        .map(|(&(frame, _), r)| {
+            let class = |i: i64| Vec::<i64>::try_from(r.get(i)).expect("int64 classes");
+            (frame, class(0), class(1))
+        })
+        .collect())
+}
+
+/// The rows of a sharded evaluation, one per pair in the order of `pairs`. Each rank fills
+/// the rows of the pairs it predicted and leaves zeros elsewhere; the sum over ranks then
+/// holds every row exactly, since each is added to zeros only.
+fn assemble(
+    cluster: &Cluster,
+    pairs: &[(u32, u32)],
+    local: Vec<((u32, u32), Tensor)>,
+    row: &[i64],
+    kind: Kind,
+) -> Result<Tensor> {
+    let position: HashMap<(u32, u32), i64> = pairs.iter().enumerate().map(|(i, &p)| (p, i as i64)).collect();
+    assert_eq!(position.len(), pairs.len(), "evaluation pairs must be distinct");
+    let shape: Vec<i64> = [pairs.len() as i64].iter().chain(row).copied().collect();
+    let mut all = Tensor::zeros(shape.as_slice(), (kind, Device::Cpu));
+    for (pair, values) in local {
+        all.get(position[&pair]).copy_(&values.to_kind(kind));
+    }
+    cluster.sum(&mut all)?;
+    Ok(all)
 }
 
 /// The MOS metrics of rows of predictions.
@@ -89,6 +119,6 @@ pub fn evaluate_mos(
     model: &Model,
     pairs: Vec<(u32, u32)>,
     speeds: &Arc<BTreeMap<u32, f32>>,
-) -> MosMetrics {
-    mos_metrics(&mos_predictions(s, model, pairs, speeds))
+) -> Result<MosMetrics> {
+    Ok(mos_metrics(&mos_predictions(s, model, pairs, speeds)?))
 }

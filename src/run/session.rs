@@ -7,13 +7,14 @@ use crate::data::loader::{batches, Batches, EpochPlan};
 use crate::data::pairs::{eve_pairs, mos_pairs, Pairs};
 use crate::data::sampling::{Augment, SampleSpec};
 use crate::data::{Dataset, Split};
+use crate::distributed::Cluster;
 use crate::model::Model;
 use crate::task::Task;
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
-use tch::Device;
+use tch::{Device, Tensor};
 
 /// Everything a stage, an evaluation or a picture needs.
 pub struct Session {
@@ -21,39 +22,60 @@ pub struct Session {
     pub run: RunDir,
     pub data: Arc<Dataset>,
     pub device: Device,
-    _lock: RunLock,
+    /// The ranks of a distributed launch (one otherwise).
+    pub cluster: Cluster,
+    /// Rank 0 alone holds the run folder.
+    _lock: Option<RunLock>,
 }
 
 impl Session {
     /// Opens the run of `cfg` (`<train.out_dir>/<experiment>`) for writing. Its config is
     /// recorded only once the dataset has been read, so that a failed start does not bind
     /// the experiment name to a broken config.
+    ///
+    /// Under a distributed launch (torchrun's variables) it joins the other ranks first;
+    /// only rank 0 then touches the run folder.
     pub fn open(cfg: Config, force: bool) -> Result<Session> {
+        let cluster = Cluster::from_env(&cfg.distributed)?;
         let run = RunDir::for_config(&cfg);
-        let s = Session::with_run(cfg, run)?;
-        s.run.bind_config(&s.cfg, force)?;
+        let s = Session::with_run(cfg, run, cluster)?;
+        if s.cluster.is_writer() {
+            s.run.bind_config(&s.cfg, force)?;
+        }
         Ok(s)
     }
 
     /// A session on an existing run folder, with the config it holds (plus overrides).
     pub fn existing(dir: &Path, overrides: &[String]) -> Result<Session> {
         let (run, cfg) = RunDir::open(dir, overrides)?;
-        Session::with_run(cfg, run)
+        Session::with_run(cfg, run, Cluster::single())
     }
 
-    fn with_run(cfg: Config, run: RunDir) -> Result<Session> {
-        let lock = run.lock()?;
+    fn with_run(cfg: Config, run: RunDir, cluster: Cluster) -> Result<Session> {
+        let lock = if cluster.is_writer() { Some(run.lock()?) } else { None };
+        if cluster.world() > 1 {
+            println!(
+                "distributed: {} ranks, each batch {} per rank; rank 0 writes {} and prints the progress",
+                cluster.world(),
+                cfg.batch_size,
+                run.root.display()
+            );
+        }
+        if !cluster.is_writer() {
+            // One console: the ranks would print the same lines. Errors still reach stderr.
+            crate::fsutil::silence_stdout()?;
+        }
         for note in cfg.notes() {
             println!("note: {note}");
         }
-        let device = crate::device::init_runtime(&cfg.runtime())?;
+        let device = crate::device::init_runtime(&cfg.runtime(), cluster.local_rank())?;
         let data = Arc::new(crate::data::moseve::read(Path::new(&cfg.data_path)).with_context(|| {
             format!(
                 "data_path = {}: cannot read the dataset (make one with `radarmoseve synth --out DIR`)",
                 cfg.data_path
             )
         })?);
-        Ok(Session { cfg, run, data, device, _lock: lock })
+        Ok(Session { cfg, run, data, device, cluster, _lock: lock })
     }
 
     /// The (t, t − a) pairs of a split for `task`: MOS pairs need a predicted speed for
@@ -89,13 +111,36 @@ impl Session {
         pairs: Vec<(u32, u32)>,
         speeds: Option<&Arc<BTreeMap<u32, f32>>>,
     ) -> Batches {
-        let plan = EpochPlan::evaluation(pairs, self.cfg.stage(task).batch_size as usize, self.cfg.seed as u64);
+        let batch_size = self.cfg.stage(task).batch_size as usize;
+        let plan = EpochPlan::evaluation(pairs, batch_size, self.cfg.seed as u64, self.cluster.shard());
         batches(self.data.clone(), self.spec(task, false, speeds), plan)
     }
 
-    /// The velocity predictions of the compensation pass.
+    /// The velocity predictions of the compensation pass, as rank 0 reads them.
     pub fn predicted_speeds(&self) -> Result<Arc<BTreeMap<u32, f32>>> {
-        self.run.predicted_speeds().map(Arc::new)
+        let local = if self.cluster.is_writer() { self.run.predicted_speeds()? } else { BTreeMap::new() };
+        if self.cluster.world() == 1 {
+            return Ok(Arc::new(local));
+        }
+        // Frame numbers and speeds are exact in float64.
+        let flat: Vec<f64> = local.iter().flat_map(|(&f, &v)| [f as f64, v as f64]).collect();
+        let rows = self.cluster.share_rows(Tensor::from_slice(&flat).view([-1, 2]))?;
+        let rows = Vec::<f64>::try_from(rows.reshape([-1]))?;
+        Ok(Arc::new(rows.chunks(2).map(|r| (r[0] as u32, r[1] as f32)).collect()))
+    }
+
+    /// Whether the run has a best model of `task` (as rank 0 sees the run folder).
+    pub fn has_best(&self, task: Task) -> Result<bool> {
+        Ok(self.cluster.agree(&[self.run.best(task).exists() as i64])?[0] == 1)
+    }
+
+    /// Loads the best model of `task` into `model`: rank 0 reads it from the run folder and
+    /// every other rank receives rank 0's values.
+    pub fn load_best(&self, task: Task, model: &Model) -> Result<()> {
+        if self.cluster.is_writer() {
+            crate::weights::load(&model.vs, &self.run.best(task))?;
+        }
+        self.cluster.broadcast_variables(&model.vs)
     }
 
     /// Builds the stage's network from the run's seed, moved to the session's device.

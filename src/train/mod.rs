@@ -72,14 +72,19 @@ impl std::fmt::Display for Stopped {
 
 impl std::error::Error for Stopped {}
 
-/// The torch seed of one stage's epoch: dropout masks and random FPS starts replay exactly
-/// on resume.
-fn epoch_seed(seed: i64, task: Task, epoch: i64) -> i64 {
+/// The torch seed of one stage's epoch on one rank: dropout masks and random FPS starts
+/// replay exactly on resume, and differ between ranks. Rank 0 keeps the single-process
+/// seeds.
+fn epoch_seed(seed: i64, task: Task, epoch: i64, rank: usize) -> i64 {
     let tag = match task {
         Task::Eve => 1,
         Task::Mos => 2,
     };
-    crate::rng::Rng::derive(seed as u64, &[tag, epoch as u64]).next_u64() as i64 & i64::MAX
+    let mut path = vec![tag, epoch as u64];
+    if rank > 0 {
+        path.push(rank as u64);
+    }
+    crate::rng::Rng::derive(seed as u64, &path).next_u64() as i64 & i64::MAX
 }
 
 /// TensorBoard scalars under `tb/`, flushed every epoch so that a live TensorBoard follows.
@@ -103,8 +108,37 @@ enum Start {
 }
 
 /// Decides between skipping, resuming and starting over; starting over removes the
-/// stage's outputs and, for EVE, everything derived from them.
+/// stage's outputs and, for EVE, everything derived from them. Rank 0 decides from the
+/// run folder and the other ranks follow its decision.
 fn resume_or_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
+    if !s.cluster.is_writer() {
+        let decision = s.cluster.agree(&[0, 0])?;
+        let state = StageState { epochs_done: decision[1], finished: decision[0] == DONE, ..Default::default() };
+        return match decision[0] {
+            FRESH => Ok(Start::Fresh),
+            RESUME => Ok(Start::Resume(state)),
+            DONE => Ok(Start::Done(state)),
+            _ => bail!("rank {}: rank 0 could not start the {task} stage (its output says why)", s.cluster.rank()),
+        };
+    }
+    let start = writer_start(s, task, opts);
+    let decision = match &start {
+        Ok(Start::Fresh) => [FRESH, 0],
+        Ok(Start::Resume(st)) => [RESUME, st.epochs_done],
+        Ok(Start::Done(st)) => [DONE, st.epochs_done],
+        Err(_) => [FAILED, 0],
+    };
+    s.cluster.agree(&decision)?;
+    start
+}
+
+/// `resume_or_start`'s decision as rank 0 sends it.
+const FRESH: i64 = 0;
+const RESUME: i64 = 1;
+const DONE: i64 = 2;
+const FAILED: i64 = 3;
+
+fn writer_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
     let stage_dir = s.run.stage_dir(task);
     // A damaged or inconsistent state stops a resume, never a start-over.
     let existing = match s.run.recover(task) {
@@ -174,20 +208,28 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
     let st = s.cfg.stage(task);
     let (train, val) = stage_pairs(s, obj.as_ref(), &st)?;
     let model = s.model(task);
+    model.set_bn_sync(s.cluster.batchnorm_group());
     let mut opt = Adam::new(&model.vs, s.cfg.weight_decay);
     let mut state = match start {
         Start::Resume(state) => {
-            weights::load(&model.vs, &s.run.last(task))?;
-            opt.load(&s.run.optimizer(task))?;
+            if s.cluster.is_writer() {
+                weights::load(&model.vs, &s.run.last(task))?;
+                opt.load(&s.run.optimizer(task))?;
+            }
             state
         }
         _ => StageState::default(),
     };
-    let mut board = Board(tensorboard_rs::summary_writer::SummaryWriter::new(s.run.tb()));
+    // Every replica starts from rank 0's parameters, buffers and optimizer state.
+    s.cluster.broadcast_variables(&model.vs)?;
+    opt.set_steps(s.cluster.agree(&[opt.steps()])?[0]);
+    s.cluster.broadcast(opt.moments())?;
+    let mut board =
+        s.cluster.is_writer().then(|| Board(tensorboard_rs::summary_writer::SummaryWriter::new(s.run.tb())));
     let selection = obj.selection();
     for epoch in state.epochs_done..st.epochs {
         let t0 = Instant::now();
-        tch::manual_seed(epoch_seed(s.cfg.seed, task, epoch));
+        tch::manual_seed(epoch_seed(s.cfg.seed, task, epoch, s.cluster.rank()));
         let lr = step_decay(st.learning_rate, s.cfg.lr_decay, st.step_size, s.cfg.train.lr_floor, epoch);
         let t = &s.cfg.train;
         let bn = step_decay(t.bn_momentum, s.cfg.lr_decay, st.step_size, t.bn_momentum_floor, epoch);
@@ -195,14 +237,13 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         let step = EpochStep { s, obj: obj.as_ref(), model: &model, settings: &st, epoch, lr };
         let (mut values, samples) = step.train(&mut opt, &train, state.epochs_done, stop)?;
         let train_time = t0.elapsed().as_secs_f64();
-        values.extend(obj.validate(s, &model, val.pairs.clone()));
+        values.extend(obj.validate(s, &model, val.pairs.clone())?);
         values.insert("lr".into(), lr);
         values.insert("bn_momentum".into(), bn);
         values.insert("epoch_time_s".into(), t0.elapsed().as_secs_f64());
         values.insert("train_samples_per_s".into(), samples as f64 / train_time.max(1e-9));
         let score = values.get(selection.key).copied().filter(|v| v.is_finite() && !val.pairs.is_empty());
         let better = selection.better(score, state.best_value, !val.pairs.is_empty());
-        let staged = stage_checkpoints(s, task, &model, &opt, better)?;
         if better {
             state.best_epoch = Some(epoch);
             state.best_value = score;
@@ -211,11 +252,18 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         println!("{}", epoch_line(&record, st.epochs, &obj.summary(&record.values), better));
         state.epochs_done = epoch + 1;
         state.history.push(record.clone());
-        s.run.commit(task, &mut state, &staged)?;
-        board.log(&record);
+        if s.cluster.is_writer() {
+            let staged = stage_checkpoints(s, task, &model, &opt, better)?;
+            s.run.commit(task, &mut state, &staged)?;
+        }
+        if let Some(board) = &mut board {
+            board.log(&record);
+        }
     }
     state.finished = true;
-    s.run.save_state(task, &state)?;
+    if s.cluster.is_writer() {
+        s.run.save_state(task, &state)?;
+    }
     println!("{}", done_line(task, selection.key, &state));
     Ok(state)
 }
@@ -231,8 +279,9 @@ struct EpochStep<'a> {
 }
 
 impl EpochStep<'_> {
-    /// Trains on every batch of the epoch's plan; returns the mean of each logged loss and
-    /// the number of samples seen. `saved` is the epoch count `last` holds, for messages.
+    /// Trains on every batch of the epoch's plan (this rank's slice of each); returns the
+    /// mean of each logged loss over all ranks and the number of samples all ranks saw.
+    /// `saved` is the epoch count `last` holds, for messages.
     fn train(&self, opt: &mut Adam, train: &Pairs, saved: i64, stop: &StopSignal) -> Result<(Values, usize)> {
         let (s, task, device) = (self.s, self.obj.task(), self.s.device);
         let plan = EpochPlan {
@@ -242,6 +291,7 @@ impl EpochStep<'_> {
             shuffle: true,
             seed: s.cfg.seed as u64,
             epoch: self.epoch as u64,
+            shard: s.cluster.shard(),
         };
         let loader = batches(s.data.clone(), s.spec(task, true, self.obj.speeds()), plan);
         let mut bar = Progress::new(format!("{task} epoch {}/{}", self.epoch + 1, self.settings.epochs), loader.len());
@@ -252,27 +302,34 @@ impl EpochStep<'_> {
             let seg = b.seg1.to_device(device);
             let out = self.model.forward(&x1, &x2, true, &mut Trace::off());
             let (loss, parts) = self.obj.loss(&out, &b, &x1, &seg);
-            let value = loss.double_value(&[]);
-            if !value.is_finite() {
+            opt.zero_grad();
+            loss.backward();
+            let step = s.cluster.step_values(loss.double_value(&[]), &parts, stop.is_set())?;
+            if !step.loss.is_finite() {
                 bar.finish();
                 bail!(
-                    "{task} epoch {}: the loss is {value} at batch {} (frames {:?}); stopping. `last` keeps epoch {saved}",
+                    "{task} epoch {}: the loss is {} at batch {} (frames {:?}); stopping. `last` keeps epoch {saved}",
                     self.epoch + 1,
+                    step.loss,
                     n_batches + 1,
                     b.frames,
                 );
             }
-            opt.zero_grad();
-            loss.backward();
+            let t_reduce = Instant::now();
+            s.cluster.average_gradients(&self.model.vs)?;
+            if s.cluster.world() > 1 {
+                *sums.entry("allreduce_ms_per_step").or_default() += t_reduce.elapsed().as_secs_f64() * 1e3;
+            }
             opt.step(self.lr);
-            *sums.entry("train_loss").or_default() += value;
-            for (k, v) in parts {
+            s.cluster.broadcast_buffers(&self.model.vs)?;
+            *sums.entry("train_loss").or_default() += step.loss;
+            for (k, v) in parts.iter().map(|p| p.0).zip(step.parts) {
                 *sums.entry(k).or_default() += v;
             }
             n_batches += 1;
-            samples += b.frames.len();
-            bar.tick(b.frames.len(), value);
-            if stop.is_set() {
+            samples += b.frames.len() * s.cluster.world();
+            bar.tick(b.frames.len(), step.loss);
+            if step.stop {
                 bar.finish();
                 return Err(Stopped::Interrupted { task, epochs_done: saved }.into());
             }
@@ -373,9 +430,10 @@ mod tests {
 
     #[test]
     fn epoch_seeds_differ_by_stage_and_epoch_and_repeat() {
-        assert_eq!(epoch_seed(3108, Task::Eve, 4), epoch_seed(3108, Task::Eve, 4));
-        assert_ne!(epoch_seed(3108, Task::Eve, 4), epoch_seed(3108, Task::Mos, 4));
-        assert_ne!(epoch_seed(3108, Task::Eve, 4), epoch_seed(3108, Task::Eve, 5));
-        assert!(epoch_seed(3108, Task::Mos, 0) >= 0);
+        assert_eq!(epoch_seed(3108, Task::Eve, 4, 0), epoch_seed(3108, Task::Eve, 4, 0));
+        assert_ne!(epoch_seed(3108, Task::Eve, 4, 0), epoch_seed(3108, Task::Mos, 4, 0));
+        assert_ne!(epoch_seed(3108, Task::Eve, 4, 0), epoch_seed(3108, Task::Eve, 5, 0));
+        assert_ne!(epoch_seed(3108, Task::Eve, 4, 0), epoch_seed(3108, Task::Eve, 4, 1));
+        assert!(epoch_seed(3108, Task::Mos, 0, 1) >= 0);
     }
 }

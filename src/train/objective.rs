@@ -45,8 +45,8 @@ pub trait Objective {
     fn speeds(&self) -> Option<&Arc<BTreeMap<u32, f32>>>;
     /// The batch loss, and its parts worth logging. `x1` and `seg` are on the device.
     fn loss(&self, out: &Tensor, batch: &Batch, x1: &Tensor, seg: &Tensor) -> (Tensor, Vec<(&'static str, f64)>);
-    /// Validation metrics of `model` over `pairs`.
-    fn validate(&self, s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Values;
+    /// Validation metrics of `model` over `pairs` (over every rank's share of them).
+    fn validate(&self, s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<Values>;
     /// The metrics part of the epoch line.
     fn summary(&self, values: &Values) -> String;
 }
@@ -104,8 +104,8 @@ impl Objective for EveObjective {
         (l.total, parts)
     }
 
-    fn validate(&self, s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Values {
-        eve_values(&evaluate_eve(s, model, pairs).0)
+    fn validate(&self, s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<Values> {
+        Ok(eve_values(&evaluate_eve(s, model, pairs)?.0))
     }
 
     fn summary(&self, v: &Values) -> String {
@@ -154,8 +154,8 @@ impl Objective for MosObjective {
         (mos_loss(out, seg, Some(&self.class_weights)), vec![])
     }
 
-    fn validate(&self, s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Values {
-        mos_values(&evaluate_mos(s, model, pairs, &self.speeds))
+    fn validate(&self, s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<Values> {
+        Ok(mos_values(&evaluate_mos(s, model, pairs, &self.speeds)?))
     }
 
     fn summary(&self, v: &Values) -> String {

@@ -72,6 +72,17 @@ impl Adam {
         self.step
     }
 
+    /// Sets the step count (to rank 0's, with `moments`).
+    pub fn set_steps(&mut self, step: i64) {
+        self.step = step;
+    }
+
+    /// The first and second moments, every parameter's, in name order: the state a replica
+    /// takes from rank 0.
+    pub fn moments(&self) -> Vec<Tensor> {
+        self.exp_avg.iter().chain(&self.exp_avg_sq).map(|t| t.shallow_clone()).collect()
+    }
+
     /// Writes the moments (`exp_avg.<name>`, `exp_avg_sq.<name>`) and the step count.
     pub fn save(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, Tensor)> = Vec::new();

@@ -1,47 +1,62 @@
 //! The velocity pass between the stages: the best EVE model predicts the speed of the
 //! frames `data.velocity_frames` names (by default the reference's: those whose pair
 //! (t, t − a) passes the EVE filter) into the run's `velocity_pred/` (never the dataset).
-//! MOS compensates its frames with these speeds.
+//! MOS compensates its frames with these speeds. In a distributed run each rank predicts
+//! its share and rank 0 writes the folder.
 
 use crate::data::pairs::{velocity_frames, VelocityFrames};
 use crate::data::Split;
-use crate::predict::evaluate_eve;
+use crate::predict::{evaluate_eve, SpeedRow};
 use crate::run::{RunDir, Session};
 use crate::task::Task;
-use crate::weights;
 use anyhow::{bail, Result};
 
 /// Writes `velocity_pred/` (one file per frame and `predictions.csv`); returns the number
 /// of frames predicted. An existing folder is kept unless `force`.
 pub fn predict_velocities(s: &Session, force: bool) -> Result<usize> {
     let dir = s.run.velocity_pred();
-    if dir.exists() && !force {
+    let best = s.run.best(Task::Eve);
+    let [exists, has_best] = s.cluster.agree(&[dir.exists() as i64, best.exists() as i64])?[..] else {
+        unreachable!("two values agreed")
+    };
+    if exists == 1 && !force {
         println!("compensate: {} exists; skipping (--force redoes it)", dir.display());
         return Ok(0);
     }
-    let model = s.model(Task::Eve);
-    let best = s.run.best(Task::Eve);
-    if !best.exists() {
+    if has_best == 0 {
         bail!("{}: no EVE model; run `radarmoseve train-eve` first", best.display());
     }
-    weights::load(&model.vs, &best)?;
+    let model = s.model(Task::Eve);
+    s.load_best(Task::Eve, &model)?;
+    let d = &s.cfg.data;
+    let mut predicted = Vec::new();
+    for split in Split::ALL {
+        let frames = velocity_frames(&s.data, split, d.frame_interval, d.min_static_points, d.velocity_frames);
+        let skipped = s.data.split(split).len() - frames.len();
+        predicted.push((split, evaluate_eve(s, &model, frames)?.1, skipped));
+    }
+    if !s.cluster.is_writer() {
+        return Ok(predicted.iter().map(|(_, rows, _)| rows.len()).sum());
+    }
     // A MOS model trained on other predictions no longer fits.
     super::clear(&s.run.stage_dir(Task::Mos))?;
+    write_predictions(s, &predicted)
+}
+
+/// The folder of predictions, replacing an older one whole.
+fn write_predictions(s: &Session, predicted: &[(Split, Vec<SpeedRow>, usize)]) -> Result<usize> {
+    let dir = s.run.velocity_pred();
     let replaced = dir.exists();
     let mut n = 0;
     crate::fsutil::write_dir_atomic(&dir, true, |tmp| {
         let mut csv = String::from("frame,split,previous,predicted_speed,true_speed\n");
-        for split in Split::ALL {
-            let d = &s.cfg.data;
-            let frames = velocity_frames(&s.data, split, d.frame_interval, d.min_static_points, d.velocity_frames);
-            let skipped = s.data.split(split).len() - frames.len();
-            let (_, rows) = evaluate_eve(s, &model, frames);
-            for ((t, prev), pred, truth) in &rows {
+        for (split, rows, skipped) in predicted {
+            for ((t, prev), pred, truth) in rows {
                 RunDir::write_speed(tmp, *t, *pred)?;
                 let truth = if truth.is_nan() { String::new() } else { format!("{truth:.6}") };
                 csv.push_str(&format!("{t},{split},{prev},{pred:.6},{truth}\n"));
             }
-            let why = match d.velocity_frames {
+            let why = match s.cfg.data.velocity_frames {
                 VelocityFrames::Reference => "whose pair (t, t-a) fails the EVE filter",
                 VelocityFrames::All => "without frame t-a in the split",
             };

@@ -1,0 +1,202 @@
+//! A c10d process group (TCPStore rendezvous, Gloo for CPU tensors, NCCL for CUDA tensors
+//! where built) behind the C shim in `ffi/distributed.cpp`.
+
+use super::Launch;
+use anyhow::{bail, Result};
+use std::ffi::{c_char, c_int, c_void, CString};
+use std::time::Duration;
+use tch::Tensor;
+
+/// Whether the build script compiled the c10d shim (it needs Gloo's headers).
+pub const AVAILABLE: bool = cfg!(c10d);
+
+#[repr(C)]
+struct RawGroup {
+    _private: [u8; 0],
+}
+
+#[cfg(c10d)]
+mod sys {
+    use super::*;
+
+    extern "C" {
+        pub fn rmd_group_new(
+            host: *const c_char,
+            port: c_int,
+            rank: c_int,
+            world: c_int,
+            agent_store: c_int,
+            prefix: *const c_char,
+            timeout_ms: i64,
+        ) -> *mut RawGroup;
+        pub fn rmd_group_free(g: *mut RawGroup);
+        pub fn rmd_has_nccl() -> c_int;
+        pub fn rmd_all_reduce_sum(g: *mut RawGroup, t: *mut c_void) -> c_int;
+        pub fn rmd_broadcast(g: *mut RawGroup, t: *mut c_void, root: c_int) -> c_int;
+        pub fn rmd_barrier(g: *mut RawGroup) -> c_int;
+        pub fn rmd_all_gather_autograd(g: *mut RawGroup, t: *mut c_void) -> *mut c_void;
+        fn rmd_last_error() -> *const c_char;
+    }
+
+    /// The text of the last c10d exception on this thread.
+    pub fn last_error() -> String {
+        // SAFETY: the shim returns a NUL-terminated string owned by a thread-local.
+        unsafe { std::ffi::CStr::from_ptr(rmd_last_error()) }.to_string_lossy().into_owned()
+    }
+}
+
+/// Without the shim no group can be made: joining fails with the reason.
+#[cfg(not(c10d))]
+#[allow(clippy::missing_safety_doc)]
+mod sys {
+    use super::*;
+
+    pub unsafe fn rmd_group_new(
+        _: *const c_char,
+        _: c_int,
+        _: c_int,
+        _: c_int,
+        _: c_int,
+        _: *const c_char,
+        _: i64,
+    ) -> *mut RawGroup {
+        std::ptr::null_mut()
+    }
+    pub unsafe fn rmd_group_free(_: *mut RawGroup) {}
+    pub unsafe fn rmd_has_nccl() -> c_int {
+        0
+    }
+    pub unsafe fn rmd_all_reduce_sum(_: *mut RawGroup, _: *mut c_void) -> c_int {
+        -1
+    }
+    pub unsafe fn rmd_broadcast(_: *mut RawGroup, _: *mut c_void, _: c_int) -> c_int {
+        -1
+    }
+    pub unsafe fn rmd_barrier(_: *mut RawGroup) -> c_int {
+        -1
+    }
+    pub unsafe fn rmd_all_gather_autograd(_: *mut RawGroup, _: *mut c_void) -> *mut c_void {
+        std::ptr::null_mut()
+    }
+    pub fn last_error() -> String {
+        "this build has no distributed training: Gloo's headers were missing when it was compiled \
+         (apt-get install libgloo-dev, then rebuild)"
+            .into()
+    }
+}
+
+/// One process's membership of the group. Collectives must be called in the same order
+/// on every rank; a failed one (a peer gone, a timeout) is an error, after which the group
+/// is unusable.
+pub struct Group {
+    raw: *mut RawGroup,
+    rank: usize,
+    world: usize,
+}
+
+// SAFETY: c10d process groups may be used from any thread; the trainer calls this one from
+// one thread at a time, in the order every rank shares.
+unsafe impl Send for Group {}
+unsafe impl Sync for Group {}
+
+impl Group {
+    /// Joins the group `launch` describes, waiting up to `timeout` for every rank.
+    pub fn connect(launch: &Launch, timeout: Duration) -> Result<Group> {
+        let host = CString::new(launch.master_addr.as_str())?;
+        // torchrun restarts workers with a new attempt number; their keys must not meet the
+        // failed attempt's in a store that outlives it.
+        let prefix = CString::new(format!("radarmoseve/attempt_{}/", launch.restart))?;
+        // SAFETY: the strings outlive the call; the shim copies what it keeps.
+        let raw = unsafe {
+            sys::rmd_group_new(
+                host.as_ptr(),
+                launch.master_port as c_int,
+                launch.rank as c_int,
+                launch.world as c_int,
+                launch.agent_store as c_int,
+                prefix.as_ptr(),
+                timeout.as_millis() as i64,
+            )
+        };
+        if raw.is_null() {
+            bail!(
+                "rank {} of {}: cannot join the process group at {}:{}: {}",
+                launch.rank,
+                launch.world,
+                launch.master_addr,
+                launch.master_port,
+                sys::last_error()
+            );
+        }
+        Ok(Group { raw, rank: launch.rank, world: launch.world })
+    }
+
+    pub fn rank(&self) -> usize {
+        self.rank
+    }
+
+    pub fn world(&self) -> usize {
+        self.world
+    }
+
+    /// Whether CUDA tensors can go through NCCL in this build.
+    pub fn has_nccl() -> bool {
+        // SAFETY: a constant query.
+        unsafe { sys::rmd_has_nccl() != 0 }
+    }
+
+    /// `t` becomes the element-wise sum over ranks.
+    pub fn all_reduce_sum(&self, t: &mut Tensor) -> Result<()> {
+        // SAFETY: `t` is a live tensor handle for the duration of the call.
+        self.check("all-reduce", unsafe { sys::rmd_all_reduce_sum(self.raw, t.as_mut_ptr() as *mut c_void) })
+    }
+
+    /// `t` becomes `root`'s values (same shape and kind on every rank).
+    pub fn broadcast(&self, t: &mut Tensor, root: usize) -> Result<()> {
+        // SAFETY: as above.
+        let rc = unsafe { sys::rmd_broadcast(self.raw, t.as_mut_ptr() as *mut c_void, root as c_int) };
+        self.check("broadcast", rc)
+    }
+
+    pub fn barrier(&self) -> Result<()> {
+        // SAFETY: the group is live.
+        self.check("barrier", unsafe { sys::rmd_barrier(self.raw) })
+    }
+
+    /// Every rank's `t`, stacked along a new first axis, with autograd through it: the
+    /// gradient reaching a rank's `t` is the sum over ranks of its slot's gradient.
+    pub fn all_gather(&self, t: &Tensor) -> Result<Tensor> {
+        // SAFETY: `t` is live for the call; a non-null result is a new tensor handle, owned
+        // from here on by the returned Tensor.
+        let out = unsafe { sys::rmd_all_gather_autograd(self.raw, t.as_ptr() as *mut c_void) };
+        if out.is_null() {
+            bail!(self.failure("all-gather"));
+        }
+        Ok(unsafe { Tensor::from_ptr(out as *mut _) })
+    }
+
+    fn check(&self, what: &str, rc: c_int) -> Result<()> {
+        if rc != 0 {
+            bail!(self.failure(what));
+        }
+        Ok(())
+    }
+
+    fn failure(&self, what: &str) -> String {
+        format!(
+            "rank {} of {}: the {what} failed, so another rank has stopped, failed or timed out (its own \
+             output says why); every rank stops here, and `--resume` continues from the last finished \
+             epoch. c10d says: {}",
+            self.rank,
+            self.world,
+            sys::last_error()
+        )
+    }
+}
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        // SAFETY: made by rmd_group_new and freed once.
+        unsafe { sys::rmd_group_free(self.raw) }
+    }
+}
