@@ -156,7 +156,7 @@ extern "C" void *rmd_all_gather_autograd(rmd_group *g, void *t) {
   guarded([&] {
     static auto gather = c10::Dispatcher::singleton()
                              .findSchemaOrThrow("_c10d_functional_autograd::all_gather_into_tensor", "")
-                             .typed<at::Tensor(const at::Tensor &, int64_t, std::string)>();
+                             .typed<at::Tensor(const at::Tensor &, int64_t, const std::string &)>();
     static auto wait_tensor = c10::Dispatcher::singleton()
                                   .findSchemaOrThrow("_c10d_functional::wait_tensor", "")
                                   .typed<at::Tensor(const at::Tensor &)>();
@@ -164,5 +164,6 @@ extern "C" void *rmd_all_gather_autograd(rmd_group *g, void *t) {
     at::Tensor gathered = gather.call(tensor(t).unsqueeze(0).contiguous(), g->world, g->name);
     out = new at::Tensor(wait_tensor.call(gathered));
   });
+
   return out;
 }

@@ -5,7 +5,7 @@ use crate::config::Precision;
 use crate::distributed::Group;
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, RwLock};
+use std::sync::{Arc, Mutex, RwLock};
 use tch::nn::{Init, Path};
 use tch::{Kind, Tensor};
 
@@ -141,6 +141,8 @@ pub struct BnSettings(Arc<BnShared>);
 struct BnShared {
     momentum: AtomicU64,
     sync: RwLock<Option<Arc<Group>>>,
+    /// Why a synchronised pass fell back to this rank's statistics.
+    failure: Mutex<Option<String>>,
 }
 
 impl std::fmt::Debug for BnSettings {
@@ -151,7 +153,11 @@ impl std::fmt::Debug for BnSettings {
 
 impl BnSettings {
     pub fn new(m: f64) -> Self {
-        BnSettings(Arc::new(BnShared { momentum: AtomicU64::new(m.to_bits()), sync: RwLock::new(None) }))
+        BnSettings(Arc::new(BnShared {
+            momentum: AtomicU64::new(m.to_bits()),
+            sync: RwLock::new(None),
+            failure: Mutex::new(None),
+        }))
     }
     pub fn get(&self) -> f64 {
         f64::from_bits(self.0.momentum.load(Ordering::Relaxed))
@@ -162,6 +168,11 @@ impl BnSettings {
     /// Training-mode statistics over every rank of `group` (None: this process's batch).
     pub fn set_sync(&self, group: Option<Arc<Group>>) {
         *self.0.sync.write().expect("BatchNorm settings") = group;
+    }
+    /// The failure of a synchronised pass since the last call: the step that saw it must
+    /// not go on.
+    pub fn take_failure(&self) -> Option<String> {
+        self.0.failure.lock().expect("BatchNorm settings").take()
     }
     fn sync(&self) -> Option<Arc<Group>> {
         self.0.sync.read().expect("BatchNorm settings").clone()
@@ -226,15 +237,21 @@ impl BatchNorm {
     /// rank's (count, mean, biased variance) are gathered with autograd, so the backward
     /// pass carries every rank's share of the gradient as SyncBatchNorm's does. The pooled
     /// variance adds the spread of the ranks' means to their variances, which stays exact
-    /// where sum-of-squares formulas cancel. None when the gather fails: another rank is
-    /// gone, the step cannot go on, and the trainer's next collective reports why.
+    /// where sum-of-squares formulas cancel. None when the gather fails, with the failure
+    /// kept for `BnSettings::take_failure`: the forward pass cannot return it.
     fn synchronised(&self, flat: &Tensor, group: &Group) -> Option<Tensor> {
         let rows = flat.size()[0] as f64;
         let mean = flat.mean_dim([0i64].as_slice(), false, Kind::Float);
         let var = flat.var_correction([0i64].as_slice(), 0, false);
         let count = Tensor::full([1], rows, (Kind::Float, flat.device()));
         let stats = Tensor::cat(&[count, mean, var], 0);
-        let all = group.all_gather(&stats).ok()?;
+        let all = match group.all_gather(&stats) {
+            Ok(all) => all,
+            Err(e) => {
+                *self.settings.0.failure.lock().expect("BatchNorm settings") = Some(format!("{e:#}"));
+                return None;
+            }
+        };
         let c = flat.size()[1];
         let counts = all.narrow(1, 0, 1);
         let total = counts.sum(Kind::Float);

@@ -100,6 +100,11 @@ impl Model {
         self.shared.bn.set_sync(group)
     }
 
+    /// Why the last training pass could not synchronise its BatchNorm statistics, if so.
+    pub fn take_sync_failure(&self) -> Option<String> {
+        self.shared.bn.take_failure()
+    }
+
     pub fn num_parameters(&self) -> i64 {
         self.vs.trainable_variables().iter().map(Tensor::numel).sum::<usize>() as i64
     }

@@ -301,6 +301,10 @@ impl EpochStep<'_> {
             let (x1, x2) = (b.x1.to_device(device), b.x2.to_device(device));
             let seg = b.seg1.to_device(device);
             let out = self.model.forward(&x1, &x2, true, &mut Trace::off());
+            if let Some(failure) = self.model.take_sync_failure() {
+                bar.finish();
+                bail!(failure);
+            }
             let (loss, parts) = self.obj.loss(&out, &b, &x1, &seg);
             opt.zero_grad();
             loss.backward();
