@@ -402,6 +402,14 @@ impl Config {
         crate::fsutil::ensure_folder_name(&self.experiment).context("key `experiment`")?;
         self.validate_model()?;
         positive("batch_size", self.batch_size)?;
+        for (key, v) in [
+            ("distributed.timeout_s", self.distributed.timeout_s),
+            ("distributed.bucket_mb", self.distributed.bucket_mb),
+        ] {
+            if v.is_nan() || v <= 0.0 || v.is_infinite() {
+                bail!("{key} = {v}: must be a positive number");
+            }
+        }
         positive("epoch", self.epoch)?;
         positive("step_size", self.step_size)?;
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {

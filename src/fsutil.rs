@@ -163,6 +163,23 @@ pub fn content_hash(path: &Path) -> Result<String> {
     Ok(format!("{h:016x}"))
 }
 
+/// Sends this process's standard output to /dev/null (the other ranks of a distributed run,
+/// whose lines rank 0 already prints).
+pub fn silence_stdout() -> Result<()> {
+    use std::io::Write;
+    use std::os::fd::AsRawFd;
+    extern "C" {
+        fn dup2(old: i32, new: i32) -> i32;
+    }
+    let null = std::fs::OpenOptions::new().write(true).open("/dev/null").context("cannot open /dev/null")?;
+    std::io::stdout().flush()?;
+    // SAFETY: both descriptors are open; dup2 replaces descriptor 1 atomically.
+    if unsafe { dup2(null.as_raw_fd(), 1) } < 0 {
+        bail!("cannot redirect standard output: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -209,21 +226,4 @@ mod tests {
         assert!(ensure_outside(&dir.join("link/new"), &dir.join("data"), "convert").is_err());
         assert!(ensure_outside(&dir.join("elsewhere"), &dir.join("data"), "convert").is_ok());
     }
-}
-
-/// Sends this process's standard output to /dev/null (the other ranks of a distributed run,
-/// whose lines rank 0 already prints).
-pub fn silence_stdout() -> Result<()> {
-    use std::io::Write;
-    use std::os::fd::AsRawFd;
-    extern "C" {
-        fn dup2(old: i32, new: i32) -> i32;
-    }
-    let null = std::fs::OpenOptions::new().write(true).open("/dev/null").context("cannot open /dev/null")?;
-    std::io::stdout().flush()?;
-    // SAFETY: both descriptors are open; dup2 replaces descriptor 1 atomically.
-    if unsafe { dup2(null.as_raw_fd(), 1) } < 0 {
-        bail!("cannot redirect standard output: {}", std::io::Error::last_os_error());
-    }
-    Ok(())
 }

@@ -85,6 +85,16 @@ fn impossible_values_say_what_is_allowed() {
     assert!(err(None, &["batch_size=0"]).contains("batch_size = 0"));
     assert!(err(None, &["model.ball_radius=-1"]).contains("model.ball_radius"));
     assert!(err(None, &["nonsense"]).contains("key=value"));
+    assert!(err(None, &["distributed.timeout_s=0"]).contains("distributed.timeout_s = 0"));
+    assert!(err(None, &["distributed.bucket_mb=-2"]).contains("distributed.bucket_mb"));
+}
+
+#[test]
+fn the_distributed_section_is_saved_only_where_it_differs_from_the_defaults() {
+    // Run folders made before the section existed hold configs without it and must resume.
+    assert!(!Config::default().to_yaml().contains("distributed"));
+    let synced = Config::load(None, &["distributed.sync_batchnorm=true".to_string()]).unwrap();
+    assert!(synced.to_yaml().contains("sync_batchnorm: true"));
 }
 
 #[test]

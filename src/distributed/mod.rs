@@ -64,9 +64,6 @@ impl Cluster {
         let Some(launch) = Launch::from_env()? else {
             return Ok(Cluster::single());
         };
-        if !(cfg.timeout_s > 0.0) || !(cfg.bucket_mb > 0.0) {
-            bail!("distributed.timeout_s and distributed.bucket_mb must be positive");
-        }
         let group = Group::connect(&launch, Duration::from_secs_f64(cfg.timeout_s))?;
         Ok(Cluster {
             group: Some(Arc::new(group)),

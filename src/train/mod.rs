@@ -189,8 +189,9 @@ fn stage_pairs(s: &Session, obj: &dyn Objective, st: &StageSettings) -> Result<(
         val.pairs.len(),
         val.dropped_summary()
     );
-    if train.pairs.len() < st.batch_size as usize {
-        bail!("{task}: {} train pairs, fewer than one batch of {}", train.pairs.len(), st.batch_size);
+    let global_batch = st.batch_size as usize * s.cluster.world();
+    if train.pairs.len() < global_batch {
+        bail!("{task}: {} train pairs, fewer than one batch of {global_batch}", train.pairs.len());
     }
     if val.pairs.is_empty() {
         println!("{task}: warning: no val pairs; `best` will be the last epoch");
