@@ -7,8 +7,10 @@ use super::{native, Columns};
 /// Queries per work item: enough to amortise a thread hand-off.
 const QUERY_BLOCK: usize = 64;
 
+/// As many threads as libtorch's intra-op pool (`num_threads`, or OMP_NUM_THREADS as
+/// torchrun sets it), so that ranks sharing a machine do not oversubscribe its cores.
 fn threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+    tch::get_num_threads().max(1) as usize
 }
 
 #[inline]
