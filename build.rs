@@ -8,6 +8,7 @@ fn main() {
     link_libtorch();
     build_native_kernels();
     build_distributed();
+    build_profiler();
 }
 
 fn link_libtorch() {
@@ -105,6 +106,27 @@ fn build_distributed() {
     match build.try_compile("radarmoseve_distributed") {
         Ok(()) => println!("cargo:rustc-cfg=c10d"),
         Err(e) => skip(&format!("the c10d shim did not compile ({e})")),
+    }
+}
+
+/// The shim over libtorch's operator profiler (`ffi/profile.cpp`), for `bench --profile`.
+fn build_profiler() {
+    println!("cargo:rerun-if-changed=ffi/profile.cpp");
+    println!("cargo::rustc-check-cfg=cfg(torch_profiler)");
+    let Ok(lib) = env::var("DEP_TCH_LIBTORCH_LIB") else { return };
+    let include = Path::new(&lib).join("../include");
+    let built = cc::Build::new()
+        .cpp(true)
+        .file("ffi/profile.cpp")
+        .flag("-std=c++17")
+        .define("_GLIBCXX_USE_CXX11_ABI", cxx11_abi().as_str())
+        .include(&include)
+        .include(include.join("torch/csrc/api/include"))
+        .warnings(false)
+        .try_compile("radarmoseve_profile");
+    match built {
+        Ok(()) => println!("cargo:rustc-cfg=torch_profiler"),
+        Err(e) => println!("cargo:warning=bench --profile not built ({e})"),
     }
 }
 

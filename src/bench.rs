@@ -14,6 +14,7 @@ use crate::predict::{Deployable, Stream};
 use crate::task::Task;
 use crate::train::optim::Adam;
 use serde::Serialize;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
@@ -35,6 +36,11 @@ pub struct BenchRow {
 #[derive(Debug, Clone)]
 pub struct BenchOptions {
     pub runs: usize,
+    /// Where the model benchmarks run (the config's `device`).
+    pub device: Device,
+    /// A folder for one profiled run of each benchmark after its timing: libtorch's
+    /// operator profiler, as a Chrome trace per benchmark (scripts/profile_summary.py).
+    pub profile: Option<PathBuf>,
     /// Largest N for the neighbour benchmarks.
     pub max_points: i64,
     /// One group only; all of them when `None`.
@@ -64,18 +70,60 @@ fn peak_rss_gb() -> Option<f64> {
     Some(kb / 1024.0 / 1024.0)
 }
 
-fn time(runs: usize, mut f: impl FnMut()) -> (f64, Option<f64>) {
+/// The median time of `runs` calls of `f` after a warm-up, and the peak memory; then,
+/// where `opts.profile` asks, one more call under the profiler into `<profile>/<tag>.json`.
+fn time(opts: &BenchOptions, tag: &str, mut f: impl FnMut()) -> (f64, Option<f64>) {
+    let sync = || {
+        if let Device::Cuda(i) = opts.device {
+            tch::Cuda::synchronize(i as i64);
+        }
+    };
     f(); // warm-up
+    sync();
     reset_peak();
-    let mut times: Vec<f64> = (0..runs.max(1))
+    let mut times: Vec<f64> = (0..opts.runs.max(1))
         .map(|_| {
             let t = Instant::now();
             f();
+            sync();
             t.elapsed().as_secs_f64()
         })
         .collect();
     times.sort_by(f64::total_cmp);
-    (times[times.len() / 2], peak_rss_gb())
+    let timing = (times[times.len() / 2], peak_rss_gb());
+    if let Some(dir) = &opts.profile {
+        let path = dir.join(format!("{tag}.json"));
+        profiled(&path, || {
+            f();
+            sync();
+        });
+        eprintln!("bench: profile of {tag} in {}", path.display());
+    }
+    timing
+}
+
+#[cfg(torch_profiler)]
+extern "C" {
+    fn rmp_profile_begin(path: *const std::ffi::c_char) -> *mut std::ffi::c_void;
+    fn rmp_profile_end(profile: *mut std::ffi::c_void);
+}
+
+/// Runs `f` under libtorch's operator profiler, which writes a Chrome trace to `path`.
+#[cfg(torch_profiler)]
+fn profiled(path: &Path, f: impl FnOnce()) {
+    let c = std::ffi::CString::new(path.to_string_lossy().as_bytes()).expect("a path without NUL");
+    // SAFETY: the path outlives the call; the handle is ended once, after `f`.
+    let handle = unsafe { rmp_profile_begin(c.as_ptr()) };
+    f();
+    if !handle.is_null() {
+        unsafe { rmp_profile_end(handle) };
+    }
+}
+
+#[cfg(not(torch_profiler))]
+fn profiled(_: &Path, f: impl FnOnce()) {
+    eprintln!("bench: this build has no profiler shim; running unprofiled");
+    f();
 }
 
 /// Forward FLOPs (multiply-adds × 2) of the matrix products of one network at batch `b`.
@@ -135,14 +183,15 @@ fn row(name: &str, (median_s, peak): (f64, Option<f64>), runs: usize, gflop: Opt
 
 fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
     let cfg = &opts.cfg;
+    let dev = opts.device;
     tch::manual_seed(cfg.seed);
-    let model = Model::new(task, &cfg.net(), Device::Cpu);
+    let model = Model::new(task, &cfg.net(), dev);
     let mut opt = Adam::new(&model.vs, cfg.weight_decay);
     let b = 4;
-    let (x1, x2) = (uniform_frames(b, cfg.num_point), uniform_frames(b, cfg.num_point));
-    let seg = Tensor::randint(2, [b, cfg.num_point], (Kind::Int64, Device::Cpu));
-    let speed = Tensor::rand([b, 1], (Kind::Float, Device::Cpu)) * 15.0;
-    let timing = time(opts.runs, || {
+    let (x1, x2) = (uniform_frames(b, cfg.num_point).to_device(dev), uniform_frames(b, cfg.num_point).to_device(dev));
+    let seg = Tensor::randint(2, [b, cfg.num_point], (Kind::Int64, dev));
+    let speed = Tensor::rand([b, 1], (Kind::Float, dev)) * 15.0;
+    let timing = time(opts, &format!("{task}_step"), || {
         let out = model.forward(&x1, &x2, true, &mut Trace::off());
         let loss = match task {
             Task::Eve => eve_loss(&out, &speed, &x1, &seg, 1.0).total,
@@ -158,10 +207,11 @@ fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
 
 fn inference(opts: &BenchOptions) -> BenchRow {
     let cfg = &opts.cfg;
-    let eve = Model::new(Task::Eve, &cfg.net(), Device::Cpu);
-    let mos = Model::new(Task::Mos, &cfg.net(), Device::Cpu);
-    let (x1, x2) = (uniform_frames(1, cfg.num_point), uniform_frames(1, cfg.num_point));
-    let timing = time(opts.runs, || {
+    let dev = opts.device;
+    let eve = Model::new(Task::Eve, &cfg.net(), dev);
+    let mos = Model::new(Task::Mos, &cfg.net(), dev);
+    let (x1, x2) = (uniform_frames(1, cfg.num_point).to_device(dev), uniform_frames(1, cfg.num_point).to_device(dev));
+    let timing = time(opts, "inference", || {
         tch::no_grad(|| {
             let s = eve.forward(&x1, &x2, false, &mut Trace::off());
             let c1 = crate::compensation::compensate(&x1, &s);
@@ -177,8 +227,8 @@ fn inference(opts: &BenchOptions) -> BenchRow {
 /// encoder once and its two-frame half once (frames per second = 1 / the time).
 fn stream(opts: &BenchOptions) -> BenchRow {
     let cfg = &opts.cfg;
-    let eve = Model::new(Task::Eve, &cfg.net(), Device::Cpu);
-    let mos = Model::new(Task::Mos, &cfg.net(), Device::Cpu);
+    let eve = Model::new(Task::Eve, &cfg.net(), opts.device);
+    let mos = Model::new(Task::Mos, &cfg.net(), opts.device);
     let net = Deployable::new(eve, mos, cfg.model.mos_velocity);
     let a = cfg.data.frame_interval as usize;
     let frame = |number: u32| Frame {
@@ -187,12 +237,12 @@ fn stream(opts: &BenchOptions) -> BenchRow {
         labels: None,
         ego_speed: None,
     };
-    let mut s = Stream::new(&net, cfg.num_point as usize, a, 1, Device::Cpu);
+    let mut s = Stream::new(&net, cfg.num_point as usize, a, 1, opts.device);
     for number in 0..2 * a as u32 {
         s.push(&frame(number));
     }
     let mut next = 2 * a as u32;
-    let timing = time(opts.runs, || {
+    let timing = time(opts, "stream", || {
         s.push(&frame(next));
         next += 1;
     });
@@ -207,7 +257,7 @@ fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
         let x = uniform_frames(1, n).narrow(-1, 0, 3).contiguous();
         for backend in [NeighbourBackend::Torch, NeighbourBackend::Rust, NeighbourBackend::Native] {
             let nb = NeighbourSearch::new(backend, FpsStart::First);
-            let timing = time(opts.runs, || {
+            let timing = time(opts, &format!("neighbours_{backend:?}_{n}").to_lowercase(), || {
                 let _ = nb.knn(&x, &x, k);
                 let _ = nb.dilated_knn(&x, &x, k);
                 let _ = nb.ball_query(&x, &x, 2.0, k);

@@ -182,6 +182,10 @@ enum Command {
         /// Only this group (scripts/bench_pairs.py runs each in its own process).
         #[arg(long, value_enum)]
         only: Option<crate::bench::Group>,
+        /// Also profile one run of each benchmark with libtorch's operator profiler into
+        /// this new folder (summarised by scripts/profile_summary.py).
+        #[arg(long)]
+        profile: Option<PathBuf>,
         #[command(flatten)]
         cfg: ConfigArgs,
     },
@@ -344,8 +348,8 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
                 .for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Bench { json, runs, max_points, only, cfg } => {
-            bench(json, crate::bench::BenchOptions { runs, max_points, only, cfg: cfg.load()? })
+        Command::Bench { json, runs, max_points, only, profile, cfg } => {
+            bench(json, runs, max_points, only, profile, cfg.load()?)
         }
         Command::Evaluate { run, split, overrides } => {
             let s = Session::existing(&run, &overrides)?;
@@ -406,11 +410,23 @@ fn infer(
     Ok(())
 }
 
-fn bench(json: bool, opts: crate::bench::BenchOptions) -> Result<()> {
+fn bench(
+    json: bool,
+    runs: usize,
+    max_points: i64,
+    only: Option<crate::bench::Group>,
+    profile: Option<PathBuf>,
+    cfg: Config,
+) -> Result<()> {
+    let device = device::init_runtime(&cfg.runtime(), 0)?;
+    if let Some(dir) = &profile {
+        crate::fsutil::ensure_new(dir)?;
+        std::fs::create_dir_all(dir)?;
+    }
+    let opts = crate::bench::BenchOptions { runs, device, profile, max_points, only, cfg };
     let cfg = &opts.cfg;
-    device::init_runtime(&cfg.runtime(), 0)?;
     eprintln!(
-        "bench: {} threads, D = {}, K = {}, N = {}",
+        "bench: {device:?}, {} threads, D = {}, K = {}, N = {}",
         tch::get_num_threads(),
         cfg.model.transformer_dim,
         cfg.model.nneighbor,
