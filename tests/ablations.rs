@@ -90,6 +90,27 @@ fn the_switches_change_what_the_network_computes() {
     assert!(a.equal(&b));
 }
 
+/// `precision: bf16` runs the products (and the attention's softmax) in bf16 with float32
+/// normalisation: the outputs follow float32's to bf16's few significant digits, and do
+/// differ from them, so the bf16 path is the one taken.
+#[test]
+fn bf16_follows_float32_within_bf16_rounding() {
+    let x1 = radarmoseve::data::synth::uniform_frames(2, 64);
+    let x2 = radarmoseve::data::synth::uniform_frames(2, 64);
+    for task in [Task::Eve, Task::Mos] {
+        let out = |precision: &str| {
+            let cfg = tiny(&["model.fps_start=first", "model.dropout=0", precision]);
+            tch::manual_seed(11);
+            let m = Model::new(task, &cfg.net(), tch::Device::Cpu);
+            tch::no_grad(|| m.forward(&x1, &x2, false, &mut radarmoseve::model::Trace::off()))
+        };
+        let (f32_out, bf16_out) = (out("precision=f32"), out("precision=bf16"));
+        assert_eq!(bf16_out.kind(), tch::Kind::Float, "{task}: outputs reach losses in float32");
+        let rel = common::rel_err(&bf16_out, &f32_out);
+        assert!(rel > 1e-6 && rel < 3e-2, "{task}: bf16 is {rel:e} (relative) from float32");
+    }
+}
+
 /// The Point Transformer baseline (kNN attention everywhere, no cross-attention, no
 /// velocity) and the raw-velocity MOS without the Doppler loss both train and evaluate.
 #[test]

@@ -1,10 +1,10 @@
 //! Point-transformer attention: self-attention over a ball or dilated-kNN neighbourhood,
 //! and cross-attention from the current frame to the previous one.
 
-use super::layers::{full_precision, relu_in_place, Linear, Mlp, Mode};
+use super::layers::{relu_in_place, Linear, Mlp, Mode};
 use crate::neighbours::{gather, NeighbourSearch};
 use tch::nn::Path;
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 /// Which neighbours a query attends to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -116,9 +116,11 @@ impl PointAttention {
         let _ = qk.g_add_(&pos);
         let a = mode.dropout(self.fc_gamma[0].forward(&qk));
         let mut a = mode.dropout(self.fc_gamma[1].forward(&relu_in_place(a)));
-        let kind = a.kind();
         let _ = a.g_div_scalar_((self.dim as f64).sqrt());
-        let a = full_precision(&a).softmax(-2, Kind::Float).to_kind(kind);
+        // libtorch's CPU and CUDA softmax kernels accumulate bf16 in float32 and round the
+        // output once: the float32 softmax, rounded, without converting the B×N×K×D map
+        // to float32 and back.
+        let a = a.softmax(-2, a.kind());
         let mut vp = v;
         let _ = vp.g_add_(&pos);
         let r = (&a * vp).sum_dim_intlist(2, false, a.kind());

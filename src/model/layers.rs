@@ -42,7 +42,8 @@ fn cpu_dropout(x: &Tensor, p: f64) -> Tensor {
     // Keep where a 16-bit draw falls below (1 − p)·2^16.
     let threshold = ((1.0 - p) * 65536.0).round() as u32;
     let mut mask = vec![false; n];
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get());
+    // libtorch's intra-op thread count, so that ranks sharing a machine do not oversubscribe it.
+    let threads = tch::get_num_threads().max(1) as usize;
     let chunk = n.div_ceil(threads).next_multiple_of(4).max(4);
     std::thread::scope(|scope| {
         for (i, part) in mask.chunks_mut(chunk).enumerate() {
