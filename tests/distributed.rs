@@ -273,6 +273,7 @@ fn two_ranks_average_gradients_exactly_and_keep_identical_replicas() {
     all_succeed(&results);
     for (r, (_, log)) in results.iter().enumerate() {
         assert!(log.contains("1 passed"), "rank {r} ran no worker:\n{log}");
+        log.lines().filter(|l| l.contains("worker: relative error")).for_each(|l| eprintln!("rank {r} {l}"));
     }
     let a = common::read(&dir.join("rank0.safetensors"));
     let b = common::read(&dir.join("rank1.safetensors"));
@@ -387,7 +388,7 @@ fn is_loopback_hex(addr: &str) -> bool {
 }
 
 #[test]
-fn killing_one_rank_stops_the_other_and_the_run_resumes() {
+fn killing_one_rank_stops_the_other_and_the_resumed_run_replays_the_uninterrupted_one() {
     if skip_without_c10d() {
         return;
     }
@@ -426,6 +427,15 @@ fn killing_one_rank_stops_the_other_and_the_run_resumes() {
     all_succeed(&results);
     let epochs_logged: Vec<i64> = metrics_lines(&run).iter().map(|l| l["epoch"].as_i64().unwrap()).collect();
     assert_eq!(epochs_logged, (0..epochs as i64).collect::<Vec<_>>(), "each epoch once, resumed after {done}");
+    // The resumed run replays the uninterrupted one exactly.
+    let mut whole = vec!["train-eve".to_string()];
+    whole.extend(train_args(&data, &dir.join("whole"), &[&format!("eve.epoch={epochs}"), "distributed.timeout_s=60"]));
+    all_succeed(&launch(&common::bin(), &whole, 2, &dir, "whole", &[]).wait(RUN_LIMIT));
+    let resumed = common::read(&run.join("eve/last.safetensors"));
+    let uninterrupted = common::read(&dir.join("whole/tiny/eve/last.safetensors"));
+    for (name, t) in &uninterrupted {
+        assert!(t.equal(&resumed[name]), "{name}: the resumed run differs from the uninterrupted one");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
