@@ -145,13 +145,20 @@ impl Cluster {
 
     /// Rank 0's parameters and buffers on every rank (at the start and after a resume).
     pub fn broadcast_variables(&self, vs: &VarStore) -> Result<()> {
-        self.broadcast(sorted(vs, |_| true))
+        match self.group {
+            Some(_) => self.broadcast(sorted(vs, |_| true)),
+            None => Ok(()),
+        }
     }
 
     /// Rank 0's buffers (BatchNorm running statistics) on every rank, after a step, so
     /// that the replicas stay identical.
     pub fn broadcast_buffers(&self, vs: &VarStore) -> Result<()> {
-        self.broadcast(sorted(vs, |t| !t.requires_grad()))
+        // Every step: a single process skips even listing the buffers.
+        match self.group {
+            Some(_) => self.broadcast(sorted(vs, |t| !t.requires_grad())),
+            None => Ok(()),
+        }
     }
 
     /// Rank 0's values of `tensors` on every rank, in buckets.
