@@ -53,7 +53,7 @@ impl Session {
 
     fn with_run(cfg: Config, run: RunDir, cluster: Cluster) -> Result<Session> {
         let lock = if cluster.is_writer() { Some(run.lock()?) } else { None };
-        if cluster.world() > 1 {
+        if cluster.world() > 1 && cluster.is_writer() {
             println!(
                 "distributed: {} ranks, each batch {} per rank; rank 0 writes {} and prints the progress",
                 cluster.world(),
