@@ -145,18 +145,20 @@ impl Cluster {
 
     /// Rank 0's parameters and buffers on every rank (at the start and after a resume).
     pub fn broadcast_variables(&self, vs: &VarStore) -> Result<()> {
-        match self.group {
-            Some(_) => self.broadcast(sorted(vs, |_| true)),
-            None => Ok(()),
-        }
+        self.broadcast_selected(vs, |_| true)
     }
 
     /// Rank 0's buffers (BatchNorm running statistics) on every rank, after a step, so
     /// that the replicas stay identical.
     pub fn broadcast_buffers(&self, vs: &VarStore) -> Result<()> {
-        // Every step: a single process skips even listing the buffers.
+        self.broadcast_selected(vs, |t| !t.requires_grad())
+    }
+
+    /// Rank 0's values of the variables `keep` selects; a single process (every step, for
+    /// the buffers) does not even list them.
+    fn broadcast_selected(&self, vs: &VarStore, keep: impl Fn(&Tensor) -> bool) -> Result<()> {
         match self.group {
-            Some(_) => self.broadcast(sorted(vs, |t| !t.requires_grad())),
+            Some(_) => self.broadcast(sorted(vs, keep)),
             None => Ok(()),
         }
     }
