@@ -19,6 +19,7 @@ pub mod loss;
 pub mod metrics;
 pub mod model;
 pub mod neighbours;
+pub mod ops;
 pub mod pipeline;
 pub mod predict;
 pub mod render;

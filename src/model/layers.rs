@@ -3,6 +3,7 @@
 
 use crate::config::Precision;
 use crate::distributed::Group;
+use crate::ops::untracked_view;
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
@@ -156,7 +157,7 @@ impl Linear {
         };
         let mut out_shape = shape;
         *out_shape.last_mut().unwrap() = y.size()[1];
-        y.view(out_shape.as_slice())
+        untracked_view(&y, &out_shape)
     }
 }
 
@@ -258,7 +259,7 @@ impl BatchNorm {
                 let _ = n.g_add_scalar_(1);
             });
         }
-        y.view(shape.as_slice())
+        untracked_view(&y, &shape)
     }
 
     /// Training-mode BatchNorm with the mean and variance of the rows of every rank. Each

@@ -130,7 +130,7 @@ pub fn gather(t: &Tensor, idx: &Tensor) -> Tensor {
     let flat = (rows + batch.unsqueeze(1) * m).flatten(0, -1);
     let mut shape = idx.size();
     shape.push(c);
-    t.reshape([b * m, c]).index_select(0, &flat).view(shape.as_slice())
+    crate::ops::untracked_view(&t.reshape([b * m, c]).index_select(0, &flat), &shape)
 }
 
 /// Squared distances `B×Q×M` in the shared rounding order.
