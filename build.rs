@@ -9,6 +9,7 @@ fn main() {
     build_native_kernels();
     build_distributed();
     build_profiler();
+    build_ops();
 }
 
 fn link_libtorch() {
@@ -111,22 +112,38 @@ fn build_distributed() {
 
 /// The shim over libtorch's operator profiler (`ffi/profile.cpp`), for `bench --profile`.
 fn build_profiler() {
-    println!("cargo:rerun-if-changed=ffi/profile.cpp");
-    println!("cargo::rustc-check-cfg=cfg(torch_profiler)");
-    let Ok(lib) = env::var("DEP_TCH_LIBTORCH_LIB") else { return };
+    build_against_torch("ffi/profile.cpp", "radarmoseve_profile", "torch_profiler", "bench --profile not built");
+}
+
+/// The fused attention kernels and tensor facts of `ffi/ops.cpp`; without them the model
+/// runs libtorch's ops alone.
+fn build_ops() {
+    build_against_torch("ffi/ops.cpp", "radarmoseve_ops", "fused_ops", "fused attention kernels not built");
+}
+
+/// Compiles one C++ file against the headers of the libtorch tch links, setting `cfg` when
+/// it compiled and warning with `what` when it did not.
+fn build_against_torch(file: &str, lib_name: &str, cfg: &str, what: &str) {
+    println!("cargo:rerun-if-changed={file}");
+    println!("cargo::rustc-check-cfg=cfg({cfg})");
+    let Ok(lib) = env::var("DEP_TCH_LIBTORCH_LIB") else {
+        return println!("cargo:warning={what}: DEP_TCH_LIBTORCH_LIB is not set");
+    };
     let include = Path::new(&lib).join("../include");
     let built = cc::Build::new()
         .cpp(true)
-        .file("ffi/profile.cpp")
+        .file(file)
         .flag("-std=c++17")
         .define("_GLIBCXX_USE_CXX11_ABI", cxx11_abi().as_str())
         .include(&include)
         .include(include.join("torch/csrc/api/include"))
+        // libtorch's own headers warn under -Wall; they are not ours to fix.
         .warnings(false)
-        .try_compile("radarmoseve_profile");
+        .opt_level(3)
+        .try_compile(lib_name);
     match built {
-        Ok(()) => println!("cargo:rustc-cfg=torch_profiler"),
-        Err(e) => println!("cargo:warning=bench --profile not built ({e})"),
+        Ok(()) => println!("cargo:rustc-cfg={cfg}"),
+        Err(e) => println!("cargo:warning={what} ({e})"),
     }
 }
 

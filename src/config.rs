@@ -39,6 +39,9 @@ pub struct Config {
     pub precision: Precision,
     /// Keep freed memory in the process (faster CPU training, higher peak memory).
     pub allocator_cache: bool,
+    /// The attention's softmax and weighted sum in one CPU kernel (float32 and bf16);
+    /// `false` runs libtorch's ops, as CUDA and exported graphs always do.
+    pub fused_attention: bool,
     pub model: ModelConfig,
     pub data: DataConfig,
     pub train: TrainConfig,
@@ -132,6 +135,7 @@ pub struct NetConfig {
     pub model: ModelConfig,
     pub num_point: i64,
     pub precision: Precision,
+    pub fused_attention: bool,
 }
 
 impl NetConfig {
@@ -270,6 +274,7 @@ impl Default for Config {
             num_threads: 0,
             precision: Precision::F32,
             allocator_cache: false,
+            fused_attention: true,
             model: ModelConfig::default(),
             data: DataConfig::default(),
             train: TrainConfig::default(),
@@ -372,7 +377,12 @@ impl Config {
 
     /// What the networks are built from.
     pub fn net(&self) -> NetConfig {
-        NetConfig { model: self.model.clone(), num_point: self.num_point, precision: self.precision }
+        NetConfig {
+            model: self.model.clone(),
+            num_point: self.num_point,
+            precision: self.precision,
+            fused_attention: self.fused_attention,
+        }
     }
 
     /// What libtorch is set up with before a command runs.

@@ -3,6 +3,7 @@
 
 use super::layers::{relu_in_place, Linear, Mlp, Mode};
 use crate::neighbours::{gather, NeighbourSearch};
+use crate::ops::softmax_weighted_sum;
 use tch::nn::Path;
 use tch::Tensor;
 
@@ -115,15 +116,10 @@ impl PointAttention {
         let mut qk = q.unsqueeze(2) - k;
         let _ = qk.g_add_(&pos);
         let a = mode.dropout(self.fc_gamma[0].forward(&qk));
-        let mut a = mode.dropout(self.fc_gamma[1].forward(&relu_in_place(a)));
-        let _ = a.g_div_scalar_((self.dim as f64).sqrt());
-        // libtorch's CPU and CUDA softmax kernels accumulate bf16 in float32 and round the
-        // output once: the float32 softmax, rounded, without converting the B×N×K×D map
-        // to float32 and back.
-        let a = a.softmax(-2, a.kind());
+        let logits = mode.dropout(self.fc_gamma[1].forward(&relu_in_place(a)));
         let mut vp = v;
         let _ = vp.g_add_(&pos);
-        let r = (&a * vp).sum_dim_intlist(2, false, a.kind());
+        let (r, a) = softmax_weighted_sum(logits, &vp, (self.dim as f64).sqrt(), mode.fused);
         (mode.dropout(self.fc2.forward(&r)) + residual, a)
     }
 }

@@ -16,11 +16,13 @@ pub struct Mode {
     pub train: bool,
     /// Dropout probability used when training.
     pub dropout: f64,
+    /// Whether fused kernels may stand in for libtorch's ops (`ops`).
+    pub fused: bool,
 }
 
 impl Mode {
     pub fn eval() -> Self {
-        Mode { train: false, dropout: 0.0 }
+        Mode { train: false, dropout: 0.0, fused: true }
     }
 
     pub fn dropout(&self, x: Tensor) -> Tensor {

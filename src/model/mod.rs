@@ -31,6 +31,8 @@ pub struct Model {
     net: Net,
     dropout: f64,
     pub precision: Precision,
+    /// Whether the attention uses the fused CPU kernel where it applies (`ops`).
+    pub fused_attention: bool,
 }
 
 /// The first BatchNorm momentum of the schedule (PyTorch's default).
@@ -49,19 +51,31 @@ impl Model {
             Task::Eve => Net::Eve(Box::new(EveNet::new(&vs.root(), net, bn))),
             Task::Mos => Net::Mos(Box::new(MosNet::new(&vs.root(), net, bn))),
         };
-        Model { vs, task, shared, net: layers, dropout: net.model.dropout, precision: net.precision }
+        Model {
+            vs,
+            task,
+            shared,
+            net: layers,
+            dropout: net.model.dropout,
+            precision: net.precision,
+            fused_attention: net.fused_attention,
+        }
     }
 
     /// EVE: ego speed `B×1`; MOS: logits `B×N×2`. `x1` is the current frame, `x2` the
     /// previous one, both `B×N×4`.
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, train: bool, trace: &mut Trace) -> Tensor {
-        let mode = Mode { train, dropout: self.dropout };
+        let mode = self.mode(train);
         let out = layers::with_precision(self.precision, || match &self.net {
             Net::Eve(n) => n.forward(x1, x2, &self.shared, mode, trace),
             Net::Mos(n) => n.forward(x1, x2, &self.shared, mode, trace),
         });
         // Losses and metrics always see float32.
         layers::full_precision(&out)
+    }
+
+    fn mode(&self, train: bool) -> Mode {
+        Mode { train, dropout: self.dropout, fused: self.fused_attention }
     }
 
     fn staged(&self) -> &dyn Staged {
@@ -73,14 +87,14 @@ impl Model {
 
     /// One frame's levels in eval mode: the per-frame half of `forward`, for streams.
     pub fn encode(&self, x: &Tensor) -> Vec<Level> {
-        let mode = Mode { train: false, dropout: self.dropout };
+        let mode = self.mode(false);
         layers::with_precision(self.precision, || self.staged().encode(x, &self.shared, mode))
     }
 
     /// The output for a frame's levels and the previous frame's, in eval mode: equal to
     /// `forward` on the two frames.
     pub fn decode(&self, current: &[Level], previous: Option<&[Level]>) -> Tensor {
-        let mode = Mode { train: false, dropout: self.dropout };
+        let mode = self.mode(false);
         let out =
             layers::with_precision(self.precision, || self.staged().decode(current, previous, &self.shared, mode));
         layers::full_precision(&out)

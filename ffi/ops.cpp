@@ -1,0 +1,261 @@
+// Fused CPU kernels for the point attention, and the tensor facts tch does not expose.
+//
+// The attention ends in softmax over the K neighbours of each query, channel by channel,
+// then the sum over the neighbours of the weights times the values:
+//   a[k, d] = softmax_k(scale * L[k, d]),   r[d] = sum_k a[k, d] * V[k, d]
+// for every query of a B×N×K×D block. Written as libtorch ops, that is a scaling, the
+// softmax, a product and a sum, each a pass over B×N×K×D tensors in memory, with as many
+// again in the backward pass. Here each query's K×D block (32 KiB at the paper's size) is
+// read once and stays in cache: forward reads L and V and writes a and r; backward reads
+// a, V and the incoming gradients and writes the gradients of L and V.
+//
+// Float32 and bf16 (computed in float32, rounded once on output), CPU only; the Rust side
+// uses libtorch's ops elsewhere, and while tracing, so that exported graphs are plain ops.
+
+#include <ATen/Parallel.h>
+#include <ATen/record_function.h>
+#include <c10/util/BFloat16.h>
+#include <torch/csrc/autograd/custom_function.h>
+#include <torch/csrc/jit/frontend/tracer.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <cstring>
+#include <exception>
+#include <string>
+#include <vector>
+
+// AVX-512, AVX2 and baseline versions of each kernel on x86-64, picked when the library
+// loads, so that one binary runs on any x86-64 machine.
+#if defined(__x86_64__) && defined(__GNUC__)
+#define RMO_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+#else
+#define RMO_CLONES
+#endif
+
+namespace {
+
+thread_local std::string last_error;
+
+inline float load(float x) { return x; }
+// bf16 is float32's upper half. Both conversions are branch-free, unlike c10::BFloat16's,
+// so that the loops vectorise; the rounding is to nearest even, as c10's, for every value
+// but NaNs with the largest payloads (not produced by arithmetic, which makes 0x7FC00000).
+inline float load(c10::BFloat16 x) {
+  const uint32_t bits = static_cast<uint32_t>(x.x) << 16;
+  float f;
+  std::memcpy(&f, &bits, sizeof f);
+  return f;
+}
+template <typename T>
+inline T store(float x);
+template <>
+inline float store<float>(float x) {
+  return x;
+}
+template <>
+inline c10::BFloat16 store<c10::BFloat16>(float x) {
+  uint32_t bits;
+  std::memcpy(&bits, &x, sizeof bits);
+  bits += 0x7FFFu + ((bits >> 16) & 1u);
+  return c10::BFloat16(static_cast<uint16_t>(bits >> 16), c10::BFloat16::from_bits());
+}
+
+// exp(x) for x <= 0 (softmax arguments after the max is subtracted): x = n ln2 + r with
+// |r| <= ln2/2, exp(r) by its Taylor series to r^7 (truncation below 6e-9 relative), and
+// 2^n built in the exponent bits. Branch-free, so that the loops below vectorise.
+inline float exp_nonpositive(float x) {
+  x = std::max(x, -87.0f);  // exp(-87) ~ 1.6e-38: still a normal float, and 0 next to 1
+  const float magic = 12582912.0f;  // 1.5 * 2^23: adding it rounds to an integer
+  const float n = (x * 1.4426950408889634f + magic) - magic;
+  const float r = (x - n * 0.693145751953125f) - n * 1.4286068203094172e-06f;
+  float p = 1.0f / 5040.0f;
+  p = p * r + 1.0f / 720.0f;
+  p = p * r + 1.0f / 120.0f;
+  p = p * r + 1.0f / 24.0f;
+  p = p * r + 1.0f / 6.0f;
+  p = p * r + 0.5f;
+  p = p * r + 1.0f;
+  p = p * r + 1.0f;
+  const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
+  float two_n;
+  std::memcpy(&two_n, &bits, sizeof two_n);
+  return p * two_n;
+}
+
+// One query's K×D block. `e` is a K×D scratch, `m`, `s` D-long ones.
+template <typename T>
+RMO_CLONES void forward_block(const T *__restrict__ L, const T *__restrict__ V, T *__restrict__ A,
+                              T *__restrict__ R, int64_t K, int64_t D, float scale,
+                              float *__restrict__ e, float *__restrict__ m, float *__restrict__ s) {
+  for (int64_t d = 0; d < D; ++d) m[d] = load(L[d]);
+  for (int64_t k = 1; k < K; ++k)
+    for (int64_t d = 0; d < D; ++d) m[d] = std::max(m[d], load(L[k * D + d]));
+  for (int64_t d = 0; d < D; ++d) s[d] = 0.0f;
+  for (int64_t k = 0; k < K; ++k)
+    for (int64_t d = 0; d < D; ++d) {
+      const float x = exp_nonpositive(scale * (load(L[k * D + d]) - m[d]));
+      e[k * D + d] = x;
+      s[d] += x;
+    }
+  for (int64_t d = 0; d < D; ++d) {
+    s[d] = 1.0f / s[d];
+    m[d] = 0.0f;  // now the weighted sum
+  }
+  for (int64_t k = 0; k < K; ++k)
+    for (int64_t d = 0; d < D; ++d) {
+      const float a = e[k * D + d] * s[d];
+      A[k * D + d] = store<T>(a);
+      m[d] += a * load(V[k * D + d]);
+    }
+  for (int64_t d = 0; d < D; ++d) R[d] = store<T>(m[d]);
+}
+
+// The gradients of one block: with t = g V + gA, dL = scale a (t - sum_k a t), dV = a g.
+// `g` is the gradient of r (zeros where r had none); `GA` that of a, read only when
+// `WITH_GA` (the map is rarely part of a loss).
+template <typename T, bool WITH_GA>
+RMO_CLONES void backward_block(const T *__restrict__ A, const T *__restrict__ V,
+                               const float *__restrict__ g, const T *__restrict__ GA,
+                               T *__restrict__ GL, T *__restrict__ GV, int64_t K, int64_t D,
+                               float scale, float *__restrict__ t, float *__restrict__ c) {
+  for (int64_t d = 0; d < D; ++d) c[d] = 0.0f;
+  for (int64_t k = 0; k < K; ++k)
+    for (int64_t d = 0; d < D; ++d) {
+      float x = g[d] * load(V[k * D + d]);
+      if (WITH_GA) x += load(GA[k * D + d]);
+      t[k * D + d] = x;
+      c[d] += load(A[k * D + d]) * x;
+    }
+  for (int64_t k = 0; k < K; ++k)
+    for (int64_t d = 0; d < D; ++d) {
+      const float a = load(A[k * D + d]);
+      GL[k * D + d] = store<T>(scale * a * (t[k * D + d] - c[d]));
+      GV[k * D + d] = store<T>(a * g[d]);
+    }
+}
+
+// Rows of K×D blocks per parallel task: a few hundred KiB of work each.
+int64_t grain(int64_t K, int64_t D) { return std::max<int64_t>(1, 65536 / std::max<int64_t>(1, K * D)); }
+
+template <typename T>
+void forward_typed(const at::Tensor &L, const at::Tensor &V, at::Tensor &A, at::Tensor &R,
+                   float scale) {
+  const int64_t K = L.size(2), D = L.size(3), rows = L.size(0) * L.size(1);
+  const T *l = L.data_ptr<T>(), *v = V.data_ptr<T>();
+  T *a = A.data_ptr<T>(), *r = R.data_ptr<T>();
+  at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
+    std::vector<float> e(K * D), m(D), s(D);
+    for (int64_t i = begin; i < end; ++i)
+      forward_block<T>(l + i * K * D, v + i * K * D, a + i * K * D, r + i * D, K, D, scale,
+                       e.data(), m.data(), s.data());
+  });
+}
+
+template <typename T>
+void backward_typed(const at::Tensor &A, const at::Tensor &V, const at::Tensor &G,
+                    const at::Tensor &GA, at::Tensor &GL, at::Tensor &GV, float scale) {
+  const int64_t K = A.size(2), D = A.size(3), rows = A.size(0) * A.size(1);
+  const T *a = A.data_ptr<T>(), *v = V.data_ptr<T>();
+  const T *g = G.defined() ? G.data_ptr<T>() : nullptr;
+  const T *ga = GA.defined() ? GA.data_ptr<T>() : nullptr;
+  T *gl = GL.data_ptr<T>(), *gv = GV.data_ptr<T>();
+  at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
+    std::vector<float> t(K * D), gr(D, 0.0f), c(D);
+    for (int64_t i = begin; i < end; ++i) {
+      if (g)
+        for (int64_t d = 0; d < D; ++d) gr[d] = load(g[i * D + d]);
+      const int64_t at = i * K * D;
+      if (ga)
+        backward_block<T, true>(a + at, v + at, gr.data(), ga + at, gl + at, gv + at, K, D, scale,
+                                t.data(), c.data());
+      else
+        backward_block<T, false>(a + at, v + at, gr.data(), nullptr, gl + at, gv + at, K, D,
+                                 scale, t.data(), c.data());
+    }
+  });
+}
+
+// (r, a) of contiguous L, V of one dtype.
+std::pair<at::Tensor, at::Tensor> fused_forward(const at::Tensor &L, const at::Tensor &V,
+                                                double scale) {
+  RECORD_FUNCTION("radarmoseve::softmax_weighted_sum", std::vector<c10::IValue>({L, V}));
+  at::Tensor A = at::empty_like(L);
+  at::Tensor R = at::empty({L.size(0), L.size(1), L.size(3)}, L.options());
+  if (L.scalar_type() == at::kFloat)
+    forward_typed<float>(L, V, A, R, static_cast<float>(scale));
+  else
+    forward_typed<c10::BFloat16>(L, V, A, R, static_cast<float>(scale));
+  return {R, A};
+}
+
+struct SoftmaxWeightedSum : public torch::autograd::Function<SoftmaxWeightedSum> {
+  static torch::autograd::variable_list forward(torch::autograd::AutogradContext *ctx,
+                                                const at::Tensor &L, const at::Tensor &V,
+                                                double scale) {
+    auto [R, A] = fused_forward(L, V, scale);
+    ctx->save_for_backward({A, V});
+    ctx->saved_data["scale"] = scale;
+    return {R, A};
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext *ctx,
+                                                 torch::autograd::variable_list grads) {
+    RECORD_FUNCTION("radarmoseve::softmax_weighted_sum_backward", std::vector<c10::IValue>());
+    const auto saved = ctx->get_saved_variables();
+    const at::Tensor &A = saved[0], &V = saved[1];
+    const float scale = static_cast<float>(ctx->saved_data["scale"].toDouble());
+    const at::Tensor G = grads[0].defined() ? grads[0].contiguous() : at::Tensor();
+    const at::Tensor GA = grads[1].defined() ? grads[1].contiguous() : at::Tensor();
+    at::Tensor GL = at::empty_like(A), GV = at::empty_like(A);
+    if (A.scalar_type() == at::kFloat)
+      backward_typed<float>(A, V, G, GA, GL, GV, scale);
+    else
+      backward_typed<c10::BFloat16>(A, V, G, GA, GL, GV, scale);
+    return {GL, GV, at::Tensor()};
+  }
+};
+
+}  // namespace
+
+// Whether the fused kernel takes these inputs: B×N×K×D CPU tensors of one dtype (float32
+// or bf16), and no trace is being recorded.
+extern "C" bool rmo_softmax_weighted_sum_applies(const at::Tensor *L, const at::Tensor *V) {
+  return !torch::jit::tracer::isTracing() && L->dim() == 4 && L->sizes() == V->sizes() &&
+         L->device().is_cpu() && V->device().is_cpu() && L->scalar_type() == V->scalar_type() &&
+         (L->scalar_type() == at::kFloat || L->scalar_type() == at::kBFloat16);
+}
+
+// (r B×N×D, a B×N×K×D) into *r and *a (new tensors), with autograd where grad mode is on
+// and an input requires grad. Returns false with the reason in rmo_last_error.
+extern "C" bool rmo_softmax_weighted_sum(const at::Tensor *L, const at::Tensor *V, double scale,
+                                         at::Tensor **r, at::Tensor **a) {
+  try {
+    const at::Tensor l = L->contiguous(), v = V->contiguous();
+    at::Tensor R, A;
+    if (at::GradMode::is_enabled() && (l.requires_grad() || v.requires_grad())) {
+      auto out = SoftmaxWeightedSum::apply(l, v, scale);
+      R = out[0];
+      A = out[1];
+    } else {
+      std::tie(R, A) = fused_forward(l, v, scale);
+    }
+    *r = new at::Tensor(std::move(R));
+    *a = new at::Tensor(std::move(A));
+    return true;
+  } catch (const c10::Error &e) {
+    last_error = e.what_without_backtrace();
+    return false;
+  } catch (const std::exception &e) {
+    last_error = e.what();
+    return false;
+  }
+}
+
+// The version counter of a tensor's data: it changes with every in-place write.
+extern "C" int64_t rmo_version(const at::Tensor *t) { return static_cast<int64_t>(t->_version()); }
+
+// Whether autograd records operations on this thread.
+extern "C" bool rmo_grad_enabled() { return at::GradMode::is_enabled(); }
+
+extern "C" const char *rmo_last_error() { return last_error.c_str(); }

@@ -1,0 +1,84 @@
+//! The fused attention kernel (`ffi/ops.cpp`) against libtorch's ops and autograd, and the
+//! tensor facts the shim reads.
+
+mod common;
+
+use common::rel_err;
+use radarmoseve::ops::{self, softmax_weighted_sum};
+use tch::{Device, Kind, Tensor};
+
+/// (r, a, ∂loss/∂logits, ∂loss/∂values) for a loss that weights r and, when `through_map`,
+/// the attention map too, so that both incoming gradients of the kernel are exercised.
+fn run(logits: &Tensor, values: &Tensor, weights: (&Tensor, &Tensor), through_map: bool, fused: bool) -> [Tensor; 4] {
+    let l = logits.detach().set_requires_grad(true);
+    let v = values.detach().set_requires_grad(true);
+    // The kernel takes fresh logits (the libtorch path scales them in place).
+    let (r, a) = softmax_weighted_sum(&l * 1.0, &(&v * 1.0), 4.0, fused);
+    let mut loss = (&r * weights.0).sum(Kind::Float);
+    if through_map {
+        loss += (&a * weights.1).sum(Kind::Float);
+    }
+    loss.backward();
+    [r.detach(), a.detach(), l.grad(), v.grad()]
+}
+
+fn check(kind: Kind, (b, n, k, d): (i64, i64, i64, i64), bound: f64) {
+    tch::manual_seed(11);
+    let opts = (Kind::Float, Device::Cpu);
+    // Logits of a few units: the softmax is neither uniform nor one-hot.
+    let logits = (Tensor::randn([b, n, k, d], opts) * 8.0).to_kind(kind);
+    let values = Tensor::randn([b, n, k, d], opts).to_kind(kind);
+    let wr = Tensor::randn([b, n, d], opts).to_kind(kind);
+    let wa = Tensor::randn([b, n, k, d], opts).to_kind(kind);
+    for through_map in [false, true] {
+        let fused = run(&logits, &values, (&wr, &wa), through_map, true);
+        let torch = run(&logits, &values, (&wr, &wa), through_map, false);
+        for (name, f, t) in
+            ["r", "a", "grad logits", "grad values"].iter().zip(&fused).zip(&torch).map(|((n, f), t)| (n, f, t))
+        {
+            assert_eq!(f.kind(), kind, "{name}: dtype");
+            let e = rel_err(f, t);
+            eprintln!("{kind:?} {:?} through_map {through_map}: {name} rel err {e:.2e}", (b, n, k, d));
+            assert!(e <= bound, "{kind:?} {:?} through_map {through_map}: {name} rel err {e} > {bound}", (b, n, k, d));
+        }
+    }
+}
+
+#[test]
+fn fused_softmax_weighted_sum_matches_libtorch_forward_and_backward() {
+    if !ops::FUSED {
+        eprintln!("skipped: the fused kernels were not built (see the build warnings)");
+        return;
+    }
+    // An odd channel count (no whole vector registers) and the paper's K = 16, D = 512.
+    for shape in [(2, 5, 7, 19), (1, 8, 16, 512)] {
+        check(Kind::Float, shape, 1e-6);
+        // bf16 inputs and outputs, float32 inside: within a few bf16 roundings (2^-9 each).
+        check(Kind::BFloat16, shape, 1e-2);
+    }
+}
+
+#[test]
+fn dtypes_the_kernel_lacks_take_libtorchs_ops() {
+    let x = Tensor::randn([1, 2, 3, 4], (Kind::Double, Device::Cpu));
+    let (r, a) = softmax_weighted_sum(&x * 1.0, &x, 2.0, true);
+    let want = (&x / 2.0).softmax(-2, Kind::Double);
+    assert!(a.allclose(&want, 1e-12, 1e-12, false), "float64 takes libtorch's path exactly");
+    assert!(r.allclose(&(&want * &x).sum_dim_intlist(2, false, Kind::Double), 1e-12, 1e-12, false));
+}
+
+#[test]
+fn version_counts_in_place_writes() {
+    if !ops::FUSED {
+        eprintln!("skipped: the shim was not built");
+        return;
+    }
+    let mut t = Tensor::zeros([3], (Kind::Float, Device::Cpu));
+    let v0 = ops::version(&t).unwrap();
+    let _ = t.g_add_scalar_(1.0);
+    assert_eq!(ops::version(&t), Some(v0 + 1));
+    let _ = (&t + 1.0).shallow_clone();
+    assert_eq!(ops::version(&t), Some(v0 + 1), "an out-of-place op leaves it");
+    assert_eq!(ops::grad_enabled(), Some(true));
+    tch::no_grad(|| assert_eq!(ops::grad_enabled(), Some(false)));
+}
