@@ -82,3 +82,32 @@ fn version_counts_in_place_writes() {
     assert_eq!(ops::grad_enabled(), Some(true));
     tch::no_grad(|| assert_eq!(ops::grad_enabled(), Some(false)));
 }
+
+#[test]
+fn bf16_weight_cache_follows_writes_and_never_cuts_gradients() {
+    use radarmoseve::config::Precision;
+    use radarmoseve::model::layers::{with_precision, Linear};
+    let vs = tch::nn::VarStore::new(Device::Cpu);
+    tch::manual_seed(3);
+    let lin = Linear::new(&vs.root(), 8, 4, true);
+    let x = Tensor::randn([5, 8], (Kind::Float, Device::Cpu));
+    let bf16 = |f: &dyn Fn() -> Tensor| with_precision(Precision::Bf16, f);
+    let want = |l: &Linear| {
+        x.to_kind(Kind::BFloat16)
+            .linear(&l.weight.to_kind(Kind::BFloat16), l.bias.as_ref().map(|b| b.to_kind(Kind::BFloat16)))
+    };
+    // Inference: the cast is kept, and follows an in-place write of the weight.
+    let first = tch::no_grad(|| bf16(&|| lin.forward(&x)));
+    assert!(first.equal(&tch::no_grad(|| want(&lin))));
+    tch::no_grad(|| {
+        let _ = lin.weight.shallow_clone().g_mul_scalar_(-2.0);
+    });
+    let after = tch::no_grad(|| bf16(&|| lin.forward(&x)));
+    assert!(after.equal(&tch::no_grad(|| want(&lin))), "the cast follows the write");
+    assert!(!after.equal(&first));
+    // Training right after: the product goes through autograd to the float32 weight.
+    let y = bf16(&|| lin.forward(&x));
+    y.to_kind(Kind::Float).sum(Kind::Float).backward();
+    let g = lin.weight.grad();
+    assert!(g.defined() && g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "the weight gets a gradient");
+}

@@ -126,6 +126,17 @@ fn pytorch_uniform(p: &Path, name: &str, dims: &[i64], fan_in: i64) -> Tensor {
 pub struct Linear {
     pub weight: Tensor,
     pub bias: Option<Tensor>,
+    /// The bf16 weight and bias of the last pass that did not record gradients for them,
+    /// for as long as neither has changed.
+    bf16: Mutex<Option<Bf16Params>>,
+}
+
+/// A Linear's weight (2-D) and bias in bf16, and what they were cast from.
+#[derive(Debug)]
+struct Bf16Params {
+    source: Vec<(usize, i64)>,
+    weight: Tensor,
+    bias: Option<Tensor>,
 }
 
 impl Linear {
@@ -141,25 +152,58 @@ impl Linear {
     fn with_weight_shape(p: &Path, c_in: i64, shape: &[i64], bias: bool) -> Self {
         let weight = pytorch_uniform(p, "weight", shape, c_in);
         let bias = bias.then(|| pytorch_uniform(p, "bias", &shape[..1], c_in));
-        Linear { weight, bias }
+        Linear { weight, bias, bf16: Mutex::new(None) }
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let w = &self.weight;
-        let w = if w.dim() == 2 { w.shallow_clone() } else { w.flatten(1, -1) };
         // As rows of a 2-D matrix, libtorch fuses the bias into the product (addmm); on
         // 4-D inputs it adds it in a separate pass over the largest tensors.
         let shape = x.size();
         let rows = x.reshape([-1, *shape.last().unwrap()]);
         let y = if BF16.with(Cell::get) {
-            let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
-            rows.to_kind(Kind::BFloat16).linear(&bf(&w), self.bias.as_ref().map(bf))
+            let (w, b) = self.bf16_params();
+            rows.to_kind(Kind::BFloat16).linear(&w, b.as_ref())
         } else {
-            rows.linear(&w, self.bias.as_ref())
+            rows.linear(&self.matrix(&self.weight), self.bias.as_ref())
         };
         let mut out_shape = shape;
         *out_shape.last_mut().unwrap() = y.size()[1];
         untracked_view(&y, &out_shape)
+    }
+}
+
+impl Linear {
+    /// The weight as a `c_out × c_in` matrix.
+    fn matrix(&self, w: &Tensor) -> Tensor {
+        if w.dim() == 2 {
+            w.shallow_clone()
+        } else {
+            w.flatten(1, -1)
+        }
+    }
+
+    /// The weight matrix and bias in bf16. Where this pass records no gradient for them
+    /// (inference, validation, frozen deployed models), the cast is kept and reused until a
+    /// write changes either (their version counters, or their storage): every frame of a
+    /// stream would otherwise cast every weight again. Training casts each pass, through
+    /// autograd.
+    fn bf16_params(&self) -> (Tensor, Option<Tensor>) {
+        let cast = || {
+            (self.matrix(&self.weight).to_kind(Kind::BFloat16), self.bias.as_ref().map(|b| b.to_kind(Kind::BFloat16)))
+        };
+        let params = || std::iter::once(&self.weight).chain(&self.bias);
+        let records = crate::ops::grad_enabled().unwrap_or(true) && params().any(Tensor::requires_grad);
+        // What the cast depends on: each parameter's storage and version.
+        let source: Option<Vec<(usize, i64)>> =
+            params().map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect();
+        let Some(source) = source.filter(|_| !records) else { return cast() };
+        let mut cache = self.bf16.lock().expect("bf16 weight cache");
+        if cache.as_ref().is_none_or(|c| c.source != source) {
+            let (weight, bias) = tch::no_grad(cast);
+            *cache = Some(Bf16Params { source, weight, bias });
+        }
+        let c = cache.as_ref().expect("filled above");
+        (c.weight.shallow_clone(), c.bias.as_ref().map(Tensor::shallow_clone))
     }
 }
 
