@@ -9,9 +9,14 @@
 // read once and stays in cache: forward reads L and V and writes a and r; backward reads
 // a, V and the incoming gradients and writes the gradients of L and V.
 //
+// Before it, the inputs of each neighbour: q - K[idx] + pos (to the logits' MLP) and
+// V[idx] + pos (the values), where libtorch's ops would first write the gathered K and V
+// as B×N×K×D tensors of their own; here the rows are read where they lie.
+//
 // Float32 and bf16 (computed in float32, rounded once on output), CPU only; the Rust side
 // uses libtorch's ops elsewhere, and while tracing, so that exported graphs are plain ops.
 
+#include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <ATen/record_function.h>
 #include <c10/util/BFloat16.h>
@@ -135,6 +140,23 @@ RMO_CLONES void backward_block(const T *__restrict__ A, const T *__restrict__ V,
     }
 }
 
+// The relative features of one query: its K neighbours' rows `j` of `Kf` and `Vf` (D
+// wide), in the order of libtorch's ops: (q - k) + pos, and v + pos.
+template <typename T>
+RMO_CLONES void relative_block(const T *__restrict__ q, const T *__restrict__ Kf,
+                               const T *__restrict__ Vf, const int64_t *__restrict__ j,
+                               const T *__restrict__ P, T *__restrict__ QK, T *__restrict__ VP,
+                               int64_t K, int64_t D) {
+  for (int64_t k = 0; k < K; ++k) {
+    const T *kr = Kf + j[k] * D, *vr = Vf + j[k] * D;
+    for (int64_t d = 0; d < D; ++d) {
+      const float p = load(P[k * D + d]);
+      QK[k * D + d] = store<T>((load(q[d]) - load(kr[d])) + p);
+      VP[k * D + d] = store<T>(load(vr[d]) + p);
+    }
+  }
+}
+
 // Rows of K×D blocks per parallel task: a few hundred KiB of work each.
 int64_t grain(int64_t K, int64_t D) { return std::max<int64_t>(1, 65536 / std::max<int64_t>(1, K * D)); }
 
@@ -176,6 +198,78 @@ void backward_typed(const at::Tensor &A, const at::Tensor &V, const at::Tensor &
   });
 }
 
+template <typename T>
+void relative_typed(const at::Tensor &Q, const at::Tensor &Kf, const at::Tensor &Vf,
+                    const at::Tensor &idx, const at::Tensor &P, at::Tensor &QK, at::Tensor &VP) {
+  const int64_t N = P.size(1), K = P.size(2), D = P.size(3), M = Kf.size(1);
+  const int64_t rows = P.size(0) * N;
+  const T *q = Q.data_ptr<T>(), *kf = Kf.data_ptr<T>(), *vf = Vf.data_ptr<T>(),
+          *p = P.data_ptr<T>();
+  const int64_t *j = idx.data_ptr<int64_t>();
+  T *qk = QK.data_ptr<T>(), *vp = VP.data_ptr<T>();
+  at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      const int64_t batch = i / N;
+      relative_block<T>(q + i * D, kf + batch * M * D, vf + batch * M * D, j + i * K,
+                        p + i * K * D, qk + i * K * D, vp + i * K * D, K, D);
+    }
+  });
+}
+
+// (q - K[idx] + pos, V[idx] + pos) of contiguous inputs.
+std::pair<at::Tensor, at::Tensor> relative_forward(const at::Tensor &Q, const at::Tensor &Kf,
+                                                   const at::Tensor &Vf, const at::Tensor &idx,
+                                                   const at::Tensor &P) {
+  RECORD_FUNCTION("radarmoseve::relative_features", std::vector<c10::IValue>({Q, Kf, Vf, P}));
+  at::Tensor QK = at::empty_like(P), VP = at::empty_like(P);
+  if (P.scalar_type() == at::kFloat)
+    relative_typed<float>(Q, Kf, Vf, idx, P, QK, VP);
+  else
+    relative_typed<c10::BFloat16>(Q, Kf, Vf, idx, P, QK, VP);
+  return {QK, VP};
+}
+
+// The gradients of (qk, vp) with respect to q, K, V and pos: sums over the neighbours and
+// index_add over the rows each neighbour was read from, with libtorch's ops.
+struct RelativeFeatures : public torch::autograd::Function<RelativeFeatures> {
+  static torch::autograd::variable_list forward(torch::autograd::AutogradContext *ctx,
+                                                const at::Tensor &Q, const at::Tensor &Kf,
+                                                const at::Tensor &Vf, const at::Tensor &idx,
+                                                const at::Tensor &P) {
+    auto [QK, VP] = relative_forward(Q, Kf, Vf, idx, P);
+    ctx->set_materialize_grads(false);
+    ctx->save_for_backward({idx});
+    ctx->saved_data["rows"] = Kf.size(1);
+    return {QK, VP};
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext *ctx,
+                                                 torch::autograd::variable_list grads) {
+    const at::Tensor idx = ctx->get_saved_variables()[0];
+    const int64_t M = ctx->saved_data["rows"].toInt();
+    const at::Tensor &G1 = grads[0], &G2 = grads[1];
+    if (!G1.defined() && !G2.defined()) return {{}, {}, {}, {}, {}};
+    const at::Tensor &any = G1.defined() ? G1 : G2;
+    const int64_t B = any.size(0), D = any.size(3);
+    // Row b·M + idx of the flattened B·M rows.
+    const at::Tensor flat =
+        (idx + at::arange(B, idx.options()).view({B, 1, 1}) * M).reshape({-1});
+    const auto scatter = [&](const at::Tensor &g, double alpha) {
+      return at::zeros({B * M, D}, g.options())
+          .index_add_(0, flat, g.reshape({-1, D}), alpha)
+          .view({B, M, D});
+    };
+    at::Tensor gq, gk, gv, gp;
+    if (G1.defined()) {
+      gq = G1.sum(2);
+      gk = scatter(G1, -1.0);
+    }
+    if (G2.defined()) gv = scatter(G2, 1.0);
+    gp = G1.defined() && G2.defined() ? G1 + G2 : any;
+    return {gq, gk, gv, at::Tensor(), gp};
+  }
+};
+
 // (r, a) of contiguous L, V of one dtype.
 std::pair<at::Tensor, at::Tensor> fused_forward(const at::Tensor &L, const at::Tensor &V,
                                                 double scale) {
@@ -194,6 +288,9 @@ struct SoftmaxWeightedSum : public torch::autograd::Function<SoftmaxWeightedSum>
                                                 const at::Tensor &L, const at::Tensor &V,
                                                 double scale) {
     auto [R, A] = fused_forward(L, V, scale);
+    // An output without a gradient (usually the map) stays undefined in backward rather
+    // than arriving as a B×N×K×D tensor of zeros.
+    ctx->set_materialize_grads(false);
     ctx->save_for_backward({A, V});
     ctx->saved_data["scale"] = scale;
     return {R, A};
@@ -242,6 +339,59 @@ extern "C" bool rmo_softmax_weighted_sum(const at::Tensor *L, const at::Tensor *
     }
     *r = new at::Tensor(std::move(R));
     *a = new at::Tensor(std::move(A));
+    return true;
+  } catch (const c10::Error &e) {
+    last_error = e.what_without_backtrace();
+    return false;
+  } catch (const std::exception &e) {
+    last_error = e.what();
+    return false;
+  }
+}
+
+// Whether the relative-features kernel takes these inputs: q B×N×D, K and V B×M×D, idx
+// B×N×K int64 within M, pos B×N×K×D, on the CPU in one dtype (float32 or bf16), and no
+// trace is being recorded.
+extern "C" bool rmo_relative_applies(const at::Tensor *Q, const at::Tensor *Kf,
+                                     const at::Tensor *Vf, const at::Tensor *idx,
+                                     const at::Tensor *P) {
+  if (torch::jit::tracer::isTracing() || P->dim() != 4 || Q->dim() != 3 || Kf->dim() != 3 ||
+      idx->dim() != 3 || idx->scalar_type() != at::kLong)
+    return false;
+  const auto t = P->scalar_type();
+  for (const at::Tensor *x : {Q, Kf, Vf, idx, P})
+    if (!x->device().is_cpu()) return false;
+  if (t != at::kFloat && t != at::kBFloat16) return false;
+  if (Q->scalar_type() != t || Kf->scalar_type() != t || Vf->scalar_type() != t) return false;
+  const int64_t B = P->size(0), N = P->size(1), K = P->size(2), D = P->size(3);
+  if (Q->sizes() != at::IntArrayRef({B, N, D}) || Kf->sizes() != Vf->sizes() ||
+      Kf->size(0) != B || Kf->size(2) != D || idx->sizes() != at::IntArrayRef({B, N, K}))
+    return false;
+  // An index outside the rows would read other memory: libtorch's gather raises instead.
+  return idx->numel() == 0 ||
+         (idx->min().item<int64_t>() >= 0 && idx->max().item<int64_t>() < Kf->size(1));
+}
+
+// (q - K[idx] + pos, V[idx] + pos) into *qk and *vp (new tensors), with autograd where
+// grad mode is on and an input requires grad. Returns false with the reason in
+// rmo_last_error.
+extern "C" bool rmo_relative_features(const at::Tensor *Q, const at::Tensor *Kf,
+                                      const at::Tensor *Vf, const at::Tensor *idx,
+                                      const at::Tensor *P, at::Tensor **qk, at::Tensor **vp) {
+  try {
+    const at::Tensor q = Q->contiguous(), kf = Kf->contiguous(), vf = Vf->contiguous(),
+                     j = idx->contiguous(), p = P->contiguous();
+    at::Tensor QK, VP;
+    if (at::GradMode::is_enabled() &&
+        (q.requires_grad() || kf.requires_grad() || vf.requires_grad() || p.requires_grad())) {
+      auto out = RelativeFeatures::apply(q, kf, vf, j, p);
+      QK = out[0];
+      VP = out[1];
+    } else {
+      std::tie(QK, VP) = relative_forward(q, kf, vf, j, p);
+    }
+    *qk = new at::Tensor(std::move(QK));
+    *vp = new at::Tensor(std::move(VP));
     return true;
   } catch (const c10::Error &e) {
     last_error = e.what_without_backtrace();

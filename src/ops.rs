@@ -2,7 +2,7 @@
 //! softmax and weighted sum (`ffi/ops.cpp`, with libtorch's ops wherever it does not apply),
 //! and what tch does not expose of a tensor's autograd state.
 
-use tch::Tensor;
+use tch::{Kind, Tensor};
 
 /// `x` (fresh and contiguous) in `shape`, as a tensor of its own to autograd rather than a
 /// view of `x`: an in-place op on a view makes autograd rebuild the base's gradient
@@ -10,6 +10,20 @@ use tch::Tensor;
 /// per op), a tenth of a training step. As `torch.matmul` reshapes its output.
 pub fn untracked_view(x: &Tensor, shape: &[i64]) -> Tensor {
     x.internal_unsafe_view(shape)
+}
+
+/// Gathers `t` (`B×M×C`) at `idx` (`B×S` or `B×S×K`): `B×S[×K]×C`. Differentiable in `t`.
+/// Rows are picked with `index_select` over the flattened batch (about twice as fast as
+/// `gather` on the CPU); the batch offsets derive from `idx` itself rather than from a
+/// tensor made on a named device, so that traced graphs run on any device.
+pub fn gather(t: &Tensor, idx: &Tensor) -> Tensor {
+    let (b, m, c) = t.size3().expect("gather expects B×M×C");
+    let rows = idx.reshape([b, -1]);
+    let batch = rows.select(1, 0).ones_like().cumsum(0, Kind::Int64) - 1;
+    let flat = (rows + batch.unsqueeze(1) * m).flatten(0, -1);
+    let mut shape = idx.size();
+    shape.push(c);
+    untracked_view(&t.reshape([b * m, c]).index_select(0, &flat), &shape)
 }
 
 /// Whether the fused kernels were built.
@@ -35,6 +49,31 @@ pub fn softmax_weighted_sum(logits: Tensor, values: &Tensor, temperature: f64, f
     (r, a)
 }
 
+/// The attention's inputs over each query's neighbours: `q − keys[idx] + pos` and
+/// `values[idx] + pos` (`B×N×K×D` each), from the query features `q` (`B×N×D`), the
+/// neighbour-side `keys` and `values` (`B×M×D`), `idx` (`B×N×K`) and the position
+/// encoding `pos` (`B×N×K×D`). The fused CPU kernel writes the two sums without
+/// materialising the gathered keys and values; elsewhere, as for `softmax_weighted_sum`,
+/// libtorch's ops.
+pub fn relative_features(
+    q: &Tensor,
+    (keys, values): (&Tensor, &Tensor),
+    idx: &Tensor,
+    pos: &Tensor,
+    fused: bool,
+) -> (Tensor, Tensor) {
+    if fused && FUSED && sys::relative_applies(q, keys, values, idx, pos) {
+        return sys::relative_features(q, keys, values, idx, pos);
+    }
+    // In-place adds only touch fresh temporaries whose producers did not keep them for
+    // backward (a difference, a gather), saving a pass of allocation over B×N×K×D.
+    let mut qk = q.unsqueeze(2) - gather(keys, idx);
+    let _ = qk.g_add_(pos);
+    let mut vp = gather(values, idx);
+    let _ = vp.g_add_(pos);
+    (qk, vp)
+}
+
 /// A tensor's version counter, which every in-place write advances; None without the shim.
 pub fn version(t: &Tensor) -> Option<i64> {
     FUSED.then(|| sys::version(t))
@@ -50,52 +89,64 @@ mod sys {
     use std::ffi::c_void;
     use tch::Tensor;
 
+    type Handle = *const c_void;
+    type Out = *mut *mut c_void;
+
     extern "C" {
-        fn rmo_softmax_weighted_sum_applies(l: *const c_void, v: *const c_void) -> bool;
-        fn rmo_softmax_weighted_sum(
-            l: *const c_void,
-            v: *const c_void,
-            scale: f64,
-            r: *mut *mut c_void,
-            a: *mut *mut c_void,
-        ) -> bool;
-        fn rmo_version(t: *const c_void) -> i64;
+        fn rmo_softmax_weighted_sum_applies(l: Handle, v: Handle) -> bool;
+        fn rmo_softmax_weighted_sum(l: Handle, v: Handle, scale: f64, r: Out, a: Out) -> bool;
+        fn rmo_relative_applies(q: Handle, k: Handle, v: Handle, idx: Handle, p: Handle) -> bool;
+        fn rmo_relative_features(q: Handle, k: Handle, v: Handle, idx: Handle, p: Handle, qk: Out, vp: Out) -> bool;
+        fn rmo_version(t: Handle) -> i64;
         fn rmo_grad_enabled() -> bool;
         fn rmo_last_error() -> *const std::ffi::c_char;
     }
 
+    fn ptr(t: &Tensor) -> Handle {
+        t.as_ptr() as Handle
+    }
+
+    /// The two new tensors a kernel call handed over, which tch then owns and frees.
+    /// Only an allocation failure makes a call fail: shapes and dtypes were checked.
+    fn take_pair(what: &str, call: impl FnOnce(Out, Out) -> bool) -> (Tensor, Tensor) {
+        let (mut x, mut y) = (std::ptr::null_mut(), std::ptr::null_mut());
+        if !call(&mut x, &mut y) {
+            // SAFETY: the shim's error text lives until its next call on this thread.
+            let why = unsafe { std::ffi::CStr::from_ptr(rmo_last_error()) }.to_string_lossy();
+            panic!("{what} failed: {why}");
+        }
+        // SAFETY: on success both point at new at::Tensors that nothing else owns.
+        unsafe { (Tensor::from_ptr(x as *mut _), Tensor::from_ptr(y as *mut _)) }
+    }
+
+    // SAFETY (every call below): tch's handles point at live at::Tensors for the duration
+    // of the call, and the shim only reads them.
+
     pub fn applies(l: &Tensor, v: &Tensor) -> bool {
-        // SAFETY: tch's handles point at live at::Tensors for the duration of the call.
-        unsafe { rmo_softmax_weighted_sum_applies(l.as_ptr() as *const c_void, v.as_ptr() as *const c_void) }
+        unsafe { rmo_softmax_weighted_sum_applies(ptr(l), ptr(v)) }
     }
 
     pub fn softmax_weighted_sum(l: &Tensor, v: &Tensor, scale: f64) -> (Tensor, Tensor) {
-        let (mut r, mut a) = (std::ptr::null_mut(), std::ptr::null_mut());
-        // SAFETY: as above; on success the shim hands over two new at::Tensors, which tch
-        // then owns and frees.
-        unsafe {
-            if !rmo_softmax_weighted_sum(
-                l.as_ptr() as *const c_void,
-                v.as_ptr() as *const c_void,
-                scale,
-                &mut r,
-                &mut a,
-            ) {
-                // Only an allocation failure gets here: the shapes and dtypes were checked.
-                let why = std::ffi::CStr::from_ptr(rmo_last_error()).to_string_lossy();
-                panic!("fused softmax and weighted sum failed: {why}");
-            }
-            (Tensor::from_ptr(r as *mut _), Tensor::from_ptr(a as *mut _))
-        }
+        take_pair("fused softmax and weighted sum", |r, a| unsafe {
+            rmo_softmax_weighted_sum(ptr(l), ptr(v), scale, r, a)
+        })
+    }
+
+    pub fn relative_applies(q: &Tensor, k: &Tensor, v: &Tensor, idx: &Tensor, p: &Tensor) -> bool {
+        unsafe { rmo_relative_applies(ptr(q), ptr(k), ptr(v), ptr(idx), ptr(p)) }
+    }
+
+    pub fn relative_features(q: &Tensor, k: &Tensor, v: &Tensor, idx: &Tensor, p: &Tensor) -> (Tensor, Tensor) {
+        take_pair("fused relative features", |qk, vp| unsafe {
+            rmo_relative_features(ptr(q), ptr(k), ptr(v), ptr(idx), ptr(p), qk, vp)
+        })
     }
 
     pub fn version(t: &Tensor) -> i64 {
-        // SAFETY: as above.
-        unsafe { rmo_version(t.as_ptr() as *const c_void) }
+        unsafe { rmo_version(ptr(t)) }
     }
 
     pub fn grad_enabled() -> bool {
-        // SAFETY: reads a thread-local flag.
         unsafe { rmo_grad_enabled() }
     }
 }
@@ -107,7 +158,13 @@ mod sys {
     pub fn applies(_: &Tensor, _: &Tensor) -> bool {
         false
     }
+    pub fn relative_applies(_: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor) -> bool {
+        false
+    }
     pub fn softmax_weighted_sum(_: &Tensor, _: &Tensor, _: f64) -> (Tensor, Tensor) {
+        unreachable!("the fused kernels are used only where they were built")
+    }
+    pub fn relative_features(_: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor) -> (Tensor, Tensor) {
         unreachable!("the fused kernels are used only where they were built")
     }
     pub fn version(_: &Tensor) -> i64 {

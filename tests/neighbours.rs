@@ -27,7 +27,7 @@ fn duplicated(b: i64, n: i64, distinct: i64, seed: i64) -> Tensor {
     let base = cloud(b, distinct, seed) * 0.05; // small, so that the 2 m balls hold many
     let mut rng = Rng::new(seed as u64 + 1000);
     let idx: Vec<i64> = (0..b * n).map(|_| rng.below(distinct as usize) as i64).collect();
-    radarmoseve::neighbours::gather(&base, &Tensor::from_slice(&idx).view([b, n]))
+    radarmoseve::ops::gather(&base, &Tensor::from_slice(&idx).view([b, n]))
 }
 
 fn rows(t: &Tensor) -> Vec<Vec<Vec<i64>>> {

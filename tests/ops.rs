@@ -111,3 +111,54 @@ fn bf16_weight_cache_follows_writes_and_never_cuts_gradients() {
     let g = lin.weight.grad();
     assert!(g.defined() && g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "the weight gets a gradient");
 }
+
+/// (qk, vp, ∂q, ∂keys, ∂values, ∂pos) of a loss over both outputs, or over qk alone.
+fn run_relative(inputs: &[Tensor; 4], idx: &Tensor, w: (&Tensor, &Tensor), both: bool, fused: bool) -> Vec<Tensor> {
+    let leaves: Vec<Tensor> = inputs.iter().map(|t| t.detach().set_requires_grad(true)).collect();
+    let fresh: Vec<Tensor> = leaves.iter().map(|t| t * 1.0).collect();
+    let (qk, vp) = ops::relative_features(&fresh[0], (&fresh[1], &fresh[2]), idx, &fresh[3], fused);
+    let mut loss = (&qk * w.0).sum(Kind::Float);
+    if both {
+        loss += (&vp * w.1).sum(Kind::Float);
+    }
+    loss.backward();
+    let mut out = vec![qk.detach(), vp.detach()];
+    out.extend(leaves.iter().map(Tensor::grad));
+    out
+}
+
+#[test]
+fn fused_relative_features_match_libtorch_forward_and_backward() {
+    if !ops::FUSED {
+        eprintln!("skipped: the fused kernels were not built (see the build warnings)");
+        return;
+    }
+    let (b, n, m, k, d) = (2, 6, 9, 5, 19);
+    tch::manual_seed(12);
+    let opts = (Kind::Float, Device::Cpu);
+    // Repeated neighbours, as a ball query pads with its first: their gradients add up.
+    let idx = Tensor::randint(m, [b, n, k], (Kind::Int64, Device::Cpu));
+    for kind in [Kind::Float, Kind::BFloat16] {
+        let shapes: [&[i64]; 4] = [&[b, n, d], &[b, m, d], &[b, m, d], &[b, n, k, d]];
+        let inputs = shapes.map(|s| Tensor::randn(s, opts).to_kind(kind));
+        let w = (Tensor::randn([b, n, k, d], opts).to_kind(kind), Tensor::randn([b, n, k, d], opts).to_kind(kind));
+        // f32 sums in libtorch's order: equal; bf16 rounds once where libtorch rounds twice.
+        let bound = if kind == Kind::Float { 1e-6 } else { 1e-2 };
+        for both in [true, false] {
+            let fused = run_relative(&inputs, &idx, (&w.0, &w.1), both, true);
+            let torch = run_relative(&inputs, &idx, (&w.0, &w.1), both, false);
+            let names = ["qk", "vp", "grad q", "grad keys", "grad values", "grad pos"];
+            for ((name, f), t) in names.iter().zip(&fused).zip(&torch) {
+                // Without a loss over vp the values get no gradient on either path.
+                assert_eq!(f.defined(), t.defined(), "{kind:?} both {both}: {name} defined");
+                if !t.defined() {
+                    continue;
+                }
+                let (f, t) = (f.to_kind(Kind::Float), t.to_kind(Kind::Float));
+                let e = rel_err(&f, &t);
+                eprintln!("{kind:?} both {both}: {name} rel err {e:.2e}");
+                assert!(e <= bound, "{kind:?} both {both}: {name} rel err {e} > {bound}");
+            }
+        }
+    }
+}

@@ -2,8 +2,8 @@
 //! and cross-attention from the current frame to the previous one.
 
 use super::layers::{relu_in_place, Linear, Mlp, Mode};
-use crate::neighbours::{gather, NeighbourSearch};
-use crate::ops::softmax_weighted_sum;
+use crate::neighbours::NeighbourSearch;
+use crate::ops::{gather, relative_features, softmax_weighted_sum};
 use tch::nn::Path;
 use tch::Tensor;
 
@@ -107,18 +107,12 @@ impl PointAttention {
         mode: Mode,
     ) -> Attended {
         let q = mode.dropout(self.w_qs.forward(x_q));
-        let k = gather(&mode.dropout(self.w_ks.forward(x_kv)), idx);
-        let v = gather(&mode.dropout(self.w_vs.forward(x_kv)), idx);
+        let keys = mode.dropout(self.w_ks.forward(x_kv));
+        let values = mode.dropout(self.w_vs.forward(x_kv));
         let pos = self.fc_delta.forward(&(xyz_q.unsqueeze(2) - gather(xyz_kv, idx)));
-        // In-place steps only touch fresh temporaries whose producers did not keep them
-        // for backward (a difference, a gather, a product), saving a pass of allocation
-        // over the B×N×K×D tensors.
-        let mut qk = q.unsqueeze(2) - k;
-        let _ = qk.g_add_(&pos);
+        let (qk, vp) = relative_features(&q, (&keys, &values), idx, &pos, mode.fused);
         let a = mode.dropout(self.fc_gamma[0].forward(&qk));
         let logits = mode.dropout(self.fc_gamma[1].forward(&relu_in_place(a)));
-        let mut vp = v;
-        let _ = vp.g_add_(&pos);
         let (r, a) = softmax_weighted_sum(logits, &vp, (self.dim as f64).sqrt(), mode.fused);
         (mode.dropout(self.fc2.forward(&r)) + residual, a)
     }

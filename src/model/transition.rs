@@ -2,7 +2,8 @@
 //! squared-distance interpolation from the 3 nearest coarse points).
 
 use super::layers::{relu_in_place, BatchNorm, BnSettings, Linear, Mode};
-use crate::neighbours::{gather, square_distance, NeighbourSearch};
+use crate::neighbours::{square_distance, NeighbourSearch};
+use crate::ops::gather;
 use tch::nn::Path;
 use tch::Tensor;
 

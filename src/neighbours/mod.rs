@@ -119,20 +119,6 @@ impl NeighbourSearch {
     }
 }
 
-/// Gathers `t` (`B×M×C`) at `idx` (`B×S` or `B×S×K`): `B×S[×K]×C`. Differentiable in `t`.
-/// Rows are picked with `index_select` over the flattened batch (about twice as fast as
-/// `gather` on the CPU); the batch offsets derive from `idx` itself rather than from a
-/// tensor made on a named device, so that traced graphs run on any device.
-pub fn gather(t: &Tensor, idx: &Tensor) -> Tensor {
-    let (b, m, c) = t.size3().expect("gather expects B×M×C");
-    let rows = idx.reshape([b, -1]);
-    let batch = rows.select(1, 0).ones_like().cumsum(0, Kind::Int64) - 1;
-    let flat = (rows + batch.unsqueeze(1) * m).flatten(0, -1);
-    let mut shape = idx.size();
-    shape.push(c);
-    crate::ops::untracked_view(&t.reshape([b * m, c]).index_select(0, &flat), &shape)
-}
-
 /// Squared distances `B×Q×M` in the shared rounding order.
 pub fn square_distance(q: &Tensor, p: &Tensor) -> Tensor {
     torch_ops::square_distance(q, p)
