@@ -51,12 +51,12 @@ demo: build
 	./scripts/demo.sh
 
 # This project and the PyTorch reference computation alternating run by run, each row in
-# its own process (ratios as min / median / max over the pairs): as configured, with the
-# allocator cache and in bf16; then the streaming predictor in f32 and bf16, the neighbour
-# backends and the loader.
+# its own process (ratios as min / median / max over the pairs): as configured (the
+# bounded block cache), with libtorch's own allocator, and in bf16; then the streaming
+# predictor in f32 and bf16, the neighbour backends and the loader.
 bench: build
 	$(PY) scripts/bench_pairs.py --pairs 3 --threads 2 --json bench-f32.json
-	$(PY) scripts/bench_pairs.py --pairs 3 --threads 2 --json bench-allocator-cache.json allocator_cache=true
+	$(PY) scripts/bench_pairs.py --pairs 3 --threads 2 --json bench-no-cache.json allocator_cache=false
 	$(PY) scripts/bench_pairs.py --pairs 3 --threads 2 --json bench-bf16.json precision=bf16
 	$(BIN) bench --only stream --runs 5 --config configs/paper.yaml num_threads=2 model.neighbours=rust
 	$(BIN) bench --only stream --runs 5 --config configs/paper.yaml num_threads=2 model.neighbours=rust precision=bf16

@@ -10,6 +10,7 @@ fn main() {
     build_distributed();
     build_profiler();
     build_ops();
+    build_block_cache();
 }
 
 fn link_libtorch() {
@@ -119,6 +120,11 @@ fn build_profiler() {
 /// runs libtorch's ops alone.
 fn build_ops() {
     build_against_torch("ffi/ops.cpp", "radarmoseve_ops", "fused_ops", "fused attention kernels not built");
+}
+
+/// The bounded cache of large CPU blocks (`ffi/allocator.cpp`) for `allocator_cache: N`.
+fn build_block_cache() {
+    build_against_torch("ffi/allocator.cpp", "radarmoseve_allocator", "block_cache", "the CPU block cache not built");
 }
 
 /// Compiles one C++ file against the headers of the libtorch tch links, setting `cfg` when

@@ -5,7 +5,7 @@
 //! written for the reference reads the same here.
 
 use crate::data::pairs::VelocityFrames;
-use crate::device::Runtime;
+use crate::device::{AllocatorCache, Runtime};
 use crate::distributed::DistributedConfig;
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::task::Task;
@@ -37,8 +37,8 @@ pub struct Config {
     /// `f32`, or `bf16`: mixed precision with bf16 matrix products (AMX or CUDA) and
     /// float32 master weights, normalisation and losses.
     pub precision: Precision,
-    /// Keep freed memory in the process (faster CPU training, higher peak memory).
-    pub allocator_cache: bool,
+    /// Freed CPU blocks: `false` back to the kernel, `true` all kept, or a size in MiB kept.
+    pub allocator_cache: AllocatorCache,
     /// The attention's softmax and weighted sum in one CPU kernel (float32 and bf16);
     /// `false` runs libtorch's ops, as CUDA and exported graphs always do.
     pub fused_attention: bool,
@@ -273,7 +273,7 @@ impl Default for Config {
             device: "auto".into(),
             num_threads: 0,
             precision: Precision::F32,
-            allocator_cache: false,
+            allocator_cache: AllocatorCache::default(),
             fused_attention: true,
             model: ModelConfig::default(),
             data: DataConfig::default(),

@@ -1,6 +1,8 @@
-//! The `device` config key: `auto`, `cpu`, `cuda` or `cuda:N`.
+//! The `device` config key (`auto`, `cpu`, `cuda` or `cuda:N`) and the rest of libtorch's
+//! set-up for a command: threads, the CPU allocator's cache, the seed.
 
 use anyhow::{bail, Result};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use tch::Device;
 
 /// What the user asked for, before looking at the machine.
@@ -46,8 +48,72 @@ pub struct Runtime {
     pub device: String,
     /// libtorch intra-op threads; 0 keeps libtorch's default.
     pub num_threads: i64,
-    pub allocator_cache: bool,
+    pub allocator_cache: AllocatorCache,
     pub seed: i64,
+}
+
+/// The `allocator_cache` key: what happens to freed CPU tensors of a megabyte and more.
+/// libtorch returns each to the kernel, and the next tensor of that size faults its pages
+/// in and zeroes them again (a quarter of a paper-size training step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AllocatorCache {
+    /// `false`: libtorch's default.
+    Off,
+    /// `true`: glibc keeps every freed block in the process. Fastest, and the resident
+    /// memory grows to the most the process has ever used.
+    Unbounded,
+    /// A size in MiB: freed blocks are kept for the next request of their size, up to this
+    /// much in all (`ffi/allocator.cpp`).
+    Bounded { mib: u64 },
+}
+
+/// The default bound, in MiB: at the paper's size a 1 GiB cache serves most of a training
+/// step's large tensors, and the peak resident memory stays below libtorch's default
+/// (BENCHMARKS.md).
+pub const DEFAULT_BLOCK_CACHE_MIB: u64 = 1024;
+
+impl Default for AllocatorCache {
+    fn default() -> Self {
+        AllocatorCache::Bounded { mib: DEFAULT_BLOCK_CACHE_MIB }
+    }
+}
+
+impl Serialize for AllocatorCache {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            AllocatorCache::Off => s.serialize_bool(false),
+            AllocatorCache::Unbounded => s.serialize_bool(true),
+            AllocatorCache::Bounded { mib } => s.serialize_u64(*mib),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for AllocatorCache {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = AllocatorCache;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("false, true or a size in MiB (a positive integer)")
+            }
+            fn visit_bool<E>(self, v: bool) -> std::result::Result<AllocatorCache, E> {
+                Ok(if v { AllocatorCache::Unbounded } else { AllocatorCache::Off })
+            }
+            fn visit_u64<E: serde::de::Error>(self, mib: u64) -> std::result::Result<AllocatorCache, E> {
+                if mib == 0 {
+                    return Err(E::custom("a cache of 0 MiB: write `false` for none"));
+                }
+                Ok(AllocatorCache::Bounded { mib })
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<AllocatorCache, E> {
+                match u64::try_from(v) {
+                    Ok(mib) => self.visit_u64(mib),
+                    Err(_) => Err(E::invalid_value(serde::de::Unexpected::Signed(v), &self)),
+                }
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 /// Applies threads, allocator and seed to libtorch and returns the device to run on.
@@ -55,8 +121,10 @@ pub fn init_runtime(rt: &Runtime, local_rank: usize) -> Result<Device> {
     if rt.num_threads > 0 {
         tch::set_num_threads(rt.num_threads as i32);
     }
-    if rt.allocator_cache {
-        tune_allocator();
+    match rt.allocator_cache {
+        AllocatorCache::Off => {}
+        AllocatorCache::Unbounded => tune_allocator(),
+        AllocatorCache::Bounded { mib } => install_block_cache(mib),
     }
     tch::manual_seed(rt.seed);
     resolve(&rt.device, local_rank)
@@ -66,7 +134,7 @@ pub fn init_runtime(rt: &Runtime, local_rank: usize) -> Result<Device> {
 /// allocates and frees tensors of tens of megabytes per layer, and with glibc's defaults
 /// each one is a fresh mmap whose pages fault in again on first touch. Faster training,
 /// at the price of a higher peak resident memory (numbers in BENCHMARKS.md).
-pub fn tune_allocator() {
+fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         const M_TRIM_THRESHOLD: i32 = -1;
@@ -80,4 +148,40 @@ pub fn tune_allocator() {
             mallopt(M_TRIM_THRESHOLD, i32::MAX);
         }
     }
+}
+
+/// Whether the block cache shim was built.
+pub const BLOCK_CACHE: bool = cfg!(block_cache);
+
+/// Puts the bounded block cache of `ffi/allocator.cpp` in front of libtorch's CPU
+/// allocator (once per process; where the shim was not built, libtorch's default stays,
+/// with a warning).
+fn install_block_cache(mib: u64) {
+    #[cfg(block_cache)]
+    {
+        extern "C" {
+            fn rma_install_block_cache(limit: usize) -> bool;
+        }
+        // SAFETY: installs an allocator object that lives for the rest of the process.
+        let _ = unsafe { rma_install_block_cache((mib as usize).saturating_mul(1 << 20)) };
+    }
+    #[cfg(not(block_cache))]
+    eprintln!("warning: allocator_cache: {mib} (MiB) needs the block cache shim, which was not built; using libtorch's allocator");
+}
+
+/// Requests the block cache served from its blocks and from fresh memory, and the bytes
+/// it holds now (zeros where it is not installed).
+pub fn block_cache_stats() -> (i64, i64, i64) {
+    #[cfg(block_cache)]
+    {
+        extern "C" {
+            fn rma_block_cache_stats(hits: *mut i64, misses: *mut i64, held: *mut i64);
+        }
+        let (mut h, mut m, mut b) = (0, 0, 0);
+        // SAFETY: writes three integers.
+        unsafe { rma_block_cache_stats(&mut h, &mut m, &mut b) };
+        (h, m, b)
+    }
+    #[cfg(not(block_cache))]
+    (0, 0, 0)
 }

@@ -35,6 +35,21 @@ fn shipped_configs_hold_the_paper_values() {
 }
 
 #[test]
+fn allocator_cache_takes_a_switch_or_a_size() {
+    use radarmoseve::device::AllocatorCache;
+    let load = |v: &str| Config::load(None, &[format!("allocator_cache={v}")]);
+    assert_eq!(load("false").unwrap().allocator_cache, AllocatorCache::Off);
+    assert_eq!(load("true").unwrap().allocator_cache, AllocatorCache::Unbounded);
+    assert_eq!(load("256").unwrap().allocator_cache, AllocatorCache::Bounded { mib: 256 });
+    let cfg = load("256").unwrap();
+    assert_eq!(Config::load(Some(&write("cache", &cfg.to_yaml())), &[]).unwrap(), cfg, "round trip");
+    for (bad, said) in [("0", "write `false`"), ("-3", "a size in MiB"), ("lots", "a size in MiB")] {
+        let e = err(None, &[&format!("allocator_cache={bad}")]);
+        assert!(e.contains("allocator_cache") && e.contains(said), "{bad}: {e}");
+    }
+}
+
+#[test]
 fn overrides_set_nested_keys_with_their_types() {
     let o = [
         "model.transformer_dim=128",
