@@ -144,11 +144,17 @@ enum Command {
         /// A new folder for frames/*.txt and summary.csv.
         #[arg(long)]
         out: PathBuf,
-        /// Predictions per point (each a different resampling).
-        #[arg(long, default_value_t = 3)]
-        votes: usize,
-        /// One frame at a time, as a robot sees them: each frame sampled once (num_point
-        /// points) and encoded once per network; predicts the sampled points.
+        /// Every point of every frame through whole-frame chunks, several predictions per
+        /// point (`--votes`), instead of the stream: slower, and labels every point from
+        /// its own neighbourhood.
+        #[arg(long, conflicts_with = "stream")]
+        frames: bool,
+        /// Predictions per point with `--frames` (each a different resampling; default 3).
+        #[arg(long, requires = "frames")]
+        votes: Option<usize>,
+        /// One frame at a time, as a robot sees them (the default): each frame sampled once
+        /// (num_point points) and encoded once per network; every point takes the
+        /// prediction of its nearest sampled point.
         #[arg(long)]
         stream: bool,
     },
@@ -337,8 +343,12 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             crate::export::export(&run, out.as_deref(), force)?.iter().for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Infer { run, data, format, out, votes, stream } => {
-            let mode = if stream { crate::infer::InferMode::Stream } else { crate::infer::InferMode::Frames { votes } };
+        Command::Infer { run, data, format, out, frames, votes, stream: _ } => {
+            let mode = if frames {
+                crate::infer::InferMode::Frames { votes: votes.unwrap_or(3) }
+            } else {
+                crate::infer::InferMode::Stream
+            };
             infer(&run, &data, format, &out, mode)
         }
         Command::Render { run, frames, out, force, overrides } => {

@@ -1,8 +1,8 @@
 //! `radarmoseve infer`: ego speed and a moving probability per point for every frame of a
-//! recorded sequence. `frames` (the default) covers every point of a frame through the
-//! whole-frame `Predictor`; `stream` runs the frames in order through the streaming
-//! `Stream`, as a robot would, predicting the one sample of `num_point` points it draws
-//! per frame.
+//! recorded sequence. `stream` (the default) runs the frames in order through the
+//! streaming `Stream`, as a robot would: one sample of `num_point` points per frame, each
+//! input point labelled by its nearest sampled point. `frames` covers every point of a frame
+//! through the whole-frame `Predictor`, several predictions per point.
 
 use crate::data::source::{self, SourceFormat};
 use crate::data::{vod, Frame};
@@ -19,7 +19,8 @@ use std::time::Instant;
 pub enum InferMode {
     /// Every point of every frame, each predicted `votes` times or more.
     Frames { votes: usize },
-    /// One frame at a time, each frame sampled and encoded once.
+    /// One frame at a time, each frame sampled and encoded once; every point takes the
+    /// prediction of its nearest sampled point.
     Stream,
 }
 
@@ -127,12 +128,17 @@ fn whole_frame(
     Ok((speed, f.points.iter().copied().zip(prob).collect()))
 }
 
-/// The stream's sample of `f`, once it has 2a frames of history.
+/// Every point of `f` from the stream, once it has 2a frames of history: the networks see
+/// the frame's one sample, and each input point takes the moving probability of the
+/// nearest sampled point (its own where it was sampled).
 fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     let out = stream.push(f);
     let (Some(speed), Some(moving)) = (out.speed, out.moving) else {
         return Err(format!("no history (the stream needs the {} consecutive frames before it, with points)", 2 * a));
     };
-    let points = crate::data::tensor_to_points(&out.sample);
-    Ok((speed, points.into_iter().zip(moving).collect()))
+    let xyz = |t: &tch::Tensor| t.narrow(1, 0, 3).unsqueeze(0);
+    let points = crate::data::points_to_tensor(&f.points);
+    let nearest = crate::neighbours::square_distance(&xyz(&points), &xyz(&out.sample)).argmin(-1, false);
+    let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
+    Ok((speed, f.points.iter().zip(nearest).map(|(p, j)| (*p, moving[j as usize])).collect()))
 }

@@ -187,8 +187,9 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     .unwrap();
     assert_eq!((s.predicted, s.without_history), (37, 23), "frames 30, 40 and 50 lack usable history");
 
-    // The stream predicts its one sample of each frame, from 2a consecutive frames on; the
-    // empty frame 30 starts it over, so frames 20–29 and 51–59 are predicted.
+    // The stream predicts from 2a consecutive frames on (the empty frame 30 starts it
+    // over, so frames 20–29 and 51–59 are predicted), and labels every input point from
+    // the frame's one sample: a sampled point keeps its own prediction.
     let streamed = dir.join("stream");
     let s = radarmoseve::infer::infer(
         &dir.join("run"),
@@ -200,7 +201,29 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     .unwrap();
     assert_eq!((s.predicted, s.without_history), (19, 41));
     let text = std::fs::read_to_string(streamed.join("frames/000055.txt")).unwrap();
-    assert_eq!(text.lines().filter(|l| !l.starts_with('#')).count(), 64, "num_point sampled points");
+    let rows: Vec<Vec<f32>> = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split(' ').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let frame = &ds.frames[&55];
+    assert_eq!(rows.len(), frame.points.len(), "every input point, in input order");
+    for (row, p) in rows.iter().zip(&frame.points) {
+        assert!((row[0] - p[0]).abs() < 1e-3 && (row[1] - p[1]).abs() < 1e-3, "{row:?} vs {p:?}");
+    }
+    // The networks' own probabilities for the frame's sample, from a stream of the same
+    // frames: each sampled point's row carries its probability.
+    let (run, cfg) = RunDir::open(&dir.join("run"), &[]).unwrap();
+    let net = Deployable::from_run(&cfg, &run, cfg.model.neighbours, Device::Cpu).unwrap();
+    let a = cfg.data.frame_interval as usize;
+    let mut stream = radarmoseve::predict::Stream::new(&net, cfg.num_point as usize, a, cfg.seed as u64, Device::Cpu);
+    // As infer's stream after the empty frame 30.
+    let out = (31..=55).map(|n| stream.push(&ds.frames[&n])).last().unwrap();
+    let sample = radarmoseve::data::tensor_to_points(&out.sample);
+    for (sp, prob) in sample.iter().zip(out.moving.unwrap()) {
+        let row = rows.iter().zip(&frame.points).find(|(_, p)| *p == sp).map(|(r, _)| r).unwrap();
+        assert!((row[4] - prob).abs() < 1e-3, "sampled point {sp:?}: {} vs {prob}", row[4]);
+    }
     assert!(!streamed.join("frames/000035.txt").exists());
 }
 
