@@ -344,12 +344,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             Ok(())
         }
         Command::Infer { run, data, format, out, frames, votes, stream: _ } => {
-            let mode = if frames {
-                crate::infer::InferMode::Frames { votes: votes.unwrap_or(3) }
-            } else {
-                crate::infer::InferMode::Stream
-            };
-            infer(&run, &data, format, &out, mode)
+            infer(&run, &data, format, &out, crate::infer::InferMode::from_flags(frames, votes))
         }
         Command::Render { run, frames, out, force, overrides } => {
             let s = Session::existing(&run, &overrides)?;

@@ -24,6 +24,17 @@ pub enum InferMode {
     Stream,
 }
 
+impl InferMode {
+    /// The stream, unless `--frames` asks for whole frames (`--votes`, default 3).
+    pub fn from_flags(frames: bool, votes: Option<usize>) -> InferMode {
+        if frames {
+            InferMode::Frames { votes: votes.unwrap_or(3) }
+        } else {
+            InferMode::Stream
+        }
+    }
+}
+
 /// What `infer` did, for the caller and the tests.
 #[derive(Debug, Clone)]
 pub struct InferSummary {
