@@ -16,7 +16,9 @@ seed: 3108
 device: auto
 num_threads: 0
 precision: f32
-allocator_cache: false
+# Freed CPU tensors of 1 MiB and more kept for reuse, up to 1024 MiB (the default; false:
+# libtorch's allocator, true: keep them all).
+allocator_cache: 1024
 model:
   nneighbor: 16
   nblocks: 2

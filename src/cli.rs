@@ -431,13 +431,20 @@ fn bench(
     let opts = crate::bench::BenchOptions { runs, device, profile, max_points, only, cfg };
     let cfg = &opts.cfg;
     eprintln!(
-        "bench: {device:?}, {} threads, D = {}, K = {}, N = {}",
+        "bench: {device:?}, {} threads, D = {}, K = {}, N = {}, {:?}, allocator_cache {:?}, fused_attention {}",
         tch::get_num_threads(),
         cfg.model.transformer_dim,
         cfg.model.nneighbor,
-        cfg.num_point
+        cfg.num_point,
+        cfg.precision,
+        cfg.allocator_cache,
+        cfg.fused_attention && crate::ops::FUSED,
     );
     let rows = crate::bench::run(&opts);
+    let (hits, misses, _) = device::block_cache_stats();
+    if hits + misses > 0 {
+        eprintln!("bench: the block cache served {hits} of {} large allocations", hits + misses);
+    }
     if json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
