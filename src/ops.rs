@@ -1,13 +1,14 @@
-//! Tensor operations shared by the model and the neighbour search: the attention's fused
-//! softmax and weighted sum (`ffi/ops.cpp`, with libtorch's ops wherever it does not apply),
-//! and what tch does not expose of a tensor's autograd state.
+//! Tensor operations of the model: the neighbour gather, the attention's two fused steps
+//! (`ffi/ops.cpp`, with libtorch's ops wherever the kernels do not apply), and what tch
+//! does not expose of a tensor's autograd state.
 
 use tch::{Kind, Tensor};
 
 /// `x` (fresh and contiguous) in `shape`, as a tensor of its own to autograd rather than a
 /// view of `x`: an in-place op on a view makes autograd rebuild the base's gradient
 /// through `CopySlices` (a clone, a zero fill and a strided copy of the largest tensors
-/// per op), a tenth of a training step. As `torch.matmul` reshapes its output.
+/// per op; about 7 % of a profiled paper-size EVE step). As `torch.matmul` reshapes its
+/// output.
 pub fn untracked_view(x: &Tensor, shape: &[i64]) -> Tensor {
     x.internal_unsafe_view(shape)
 }
