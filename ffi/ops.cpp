@@ -315,6 +315,24 @@ struct SoftmaxWeightedSum : public torch::autograd::Function<SoftmaxWeightedSum>
 
 }  // namespace
 
+// Runs `compute` (a pair of new tensors) and hands the pair over to the caller through
+// `x` and `y`; false, with the reason in rmo_last_error, where it threw.
+template <typename F>
+static bool hand_over(F compute, at::Tensor **x, at::Tensor **y) {
+  try {
+    auto [X, Y] = compute();
+    *x = new at::Tensor(std::move(X));
+    *y = new at::Tensor(std::move(Y));
+    return true;
+  } catch (const c10::Error &e) {
+    last_error = e.what_without_backtrace();
+    return false;
+  } catch (const std::exception &e) {
+    last_error = e.what();
+    return false;
+  }
+}
+
 // Whether the fused kernel takes these inputs: B×N×K×D CPU tensors of one dtype (float32
 // or bf16), and no trace is being recorded.
 extern "C" bool rmo_softmax_weighted_sum_applies(const at::Tensor *L, const at::Tensor *V) {
@@ -327,26 +345,16 @@ extern "C" bool rmo_softmax_weighted_sum_applies(const at::Tensor *L, const at::
 // and an input requires grad. Returns false with the reason in rmo_last_error.
 extern "C" bool rmo_softmax_weighted_sum(const at::Tensor *L, const at::Tensor *V, double scale,
                                          at::Tensor **r, at::Tensor **a) {
-  try {
-    const at::Tensor l = L->contiguous(), v = V->contiguous();
-    at::Tensor R, A;
-    if (at::GradMode::is_enabled() && (l.requires_grad() || v.requires_grad())) {
-      auto out = SoftmaxWeightedSum::apply(l, v, scale);
-      R = out[0];
-      A = out[1];
-    } else {
-      std::tie(R, A) = fused_forward(l, v, scale);
-    }
-    *r = new at::Tensor(std::move(R));
-    *a = new at::Tensor(std::move(A));
-    return true;
-  } catch (const c10::Error &e) {
-    last_error = e.what_without_backtrace();
-    return false;
-  } catch (const std::exception &e) {
-    last_error = e.what();
-    return false;
-  }
+  return hand_over(
+      [&]() -> std::pair<at::Tensor, at::Tensor> {
+        const at::Tensor l = L->contiguous(), v = V->contiguous();
+        if (at::GradMode::is_enabled() && (l.requires_grad() || v.requires_grad())) {
+          auto out = SoftmaxWeightedSum::apply(l, v, scale);
+          return {out[0], out[1]};
+        }
+        return fused_forward(l, v, scale);
+      },
+      r, a);
 }
 
 // Whether the relative-features kernel takes these inputs: q B×N×D, K and V B×M×D, idx
@@ -378,28 +386,18 @@ extern "C" bool rmo_relative_applies(const at::Tensor *Q, const at::Tensor *Kf,
 extern "C" bool rmo_relative_features(const at::Tensor *Q, const at::Tensor *Kf,
                                       const at::Tensor *Vf, const at::Tensor *idx,
                                       const at::Tensor *P, at::Tensor **qk, at::Tensor **vp) {
-  try {
-    const at::Tensor q = Q->contiguous(), kf = Kf->contiguous(), vf = Vf->contiguous(),
-                     j = idx->contiguous(), p = P->contiguous();
-    at::Tensor QK, VP;
-    if (at::GradMode::is_enabled() &&
-        (q.requires_grad() || kf.requires_grad() || vf.requires_grad() || p.requires_grad())) {
-      auto out = RelativeFeatures::apply(q, kf, vf, j, p);
-      QK = out[0];
-      VP = out[1];
-    } else {
-      std::tie(QK, VP) = relative_forward(q, kf, vf, j, p);
-    }
-    *qk = new at::Tensor(std::move(QK));
-    *vp = new at::Tensor(std::move(VP));
-    return true;
-  } catch (const c10::Error &e) {
-    last_error = e.what_without_backtrace();
-    return false;
-  } catch (const std::exception &e) {
-    last_error = e.what();
-    return false;
-  }
+  return hand_over(
+      [&]() -> std::pair<at::Tensor, at::Tensor> {
+        const at::Tensor q = Q->contiguous(), kf = Kf->contiguous(), vf = Vf->contiguous(),
+                         j = idx->contiguous(), p = P->contiguous();
+        if (at::GradMode::is_enabled() &&
+            (q.requires_grad() || kf.requires_grad() || vf.requires_grad() || p.requires_grad())) {
+          auto out = RelativeFeatures::apply(q, kf, vf, j, p);
+          return {out[0], out[1]};
+        }
+        return relative_forward(q, kf, vf, j, p);
+      },
+      qk, vp);
 }
 
 // The version counter of a tensor's data: it changes with every in-place write.
