@@ -164,21 +164,19 @@ impl Linear {
             let (w, b) = self.bf16_params();
             rows.to_kind(Kind::BFloat16).linear(&w, b.as_ref())
         } else {
-            rows.linear(&self.matrix(&self.weight), self.bias.as_ref())
+            rows.linear(&self.matrix(), self.bias.as_ref())
         };
         let mut out_shape = shape;
         *out_shape.last_mut().unwrap() = y.size()[1];
         untracked_view(&y, &out_shape)
     }
-}
 
-impl Linear {
     /// The weight as a `c_out × c_in` matrix.
-    fn matrix(&self, w: &Tensor) -> Tensor {
-        if w.dim() == 2 {
-            w.shallow_clone()
+    fn matrix(&self) -> Tensor {
+        if self.weight.dim() == 2 {
+            self.weight.shallow_clone()
         } else {
-            w.flatten(1, -1)
+            self.weight.flatten(1, -1)
         }
     }
 
@@ -188,15 +186,15 @@ impl Linear {
     /// stream would otherwise cast every weight again. Training casts each pass, through
     /// autograd.
     fn bf16_params(&self) -> (Tensor, Option<Tensor>) {
-        let cast = || {
-            (self.matrix(&self.weight).to_kind(Kind::BFloat16), self.bias.as_ref().map(|b| b.to_kind(Kind::BFloat16)))
-        };
+        let cast = || (self.matrix().to_kind(Kind::BFloat16), self.bias.as_ref().map(|b| b.to_kind(Kind::BFloat16)));
         let params = || std::iter::once(&self.weight).chain(&self.bias);
-        let records = crate::ops::grad_enabled().unwrap_or(true) && params().any(Tensor::requires_grad);
+        if crate::ops::grad_enabled().unwrap_or(true) && params().any(Tensor::requires_grad) {
+            return cast();
+        }
         // What the cast depends on: each parameter's storage and version.
         let source: Option<Vec<(usize, i64)>> =
             params().map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect();
-        let Some(source) = source.filter(|_| !records) else { return cast() };
+        let Some(source) = source else { return cast() };
         let mut cache = self.bf16.lock().expect("bf16 weight cache");
         if cache.as_ref().is_none_or(|c| c.source != source) {
             let (weight, bias) = tch::no_grad(cast);
