@@ -43,9 +43,13 @@ $(GLOO_HEADERS):
 build: setup
 	cargo build --release
 
+# Every test binary runs (--no-fail-fast); the last lines count what passed, failed and
+# skipped, with each skip's reason (tests/common writes them to the ledger).
+SKIP_LEDGER := target/skipped-tests.tsv
 test: build
-	@[ -d ../shared ] || echo "note: ../shared is absent, so the golden-parity and real-data tests skip (run with -- --nocapture to see each SKIPPED line)"
-	cargo test --release
+	@mkdir -p target && rm -f $(SKIP_LEDGER)
+	@set -o pipefail; cargo test --release --no-fail-fast 2>&1 | tee target/test.log; rc=$$?; \
+	  scripts/test_summary.sh target/test.log $(SKIP_LEDGER); exit $$rc
 
 demo: build
 	./scripts/demo.sh

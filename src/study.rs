@@ -274,7 +274,8 @@ mod tests {
     fn a_study_file_names_its_mistakes() {
         let ok = study(&format!("{HEAD}variants:\n  - name: a\n  - name: b\n    overrides: [seed=3]\n")).unwrap();
         assert_eq!(ok.variants.len(), 2);
-        assert!(ok.config.ends_with("c.yaml") && ok.config.parent().is_some(), "relative to the study file");
+        let dir = std::env::temp_dir().join(format!("radarmoseve-study-unit-{}", std::process::id()));
+        assert_eq!(ok.config, dir.join("c.yaml"), "relative to the study file");
         let e = |t: String| format!("{:#}", study(&t).unwrap_err());
         assert!(e(format!("{HEAD}variants:\n  - name: a\n  - name: a\n")).contains("listed twice"));
         assert!(e(format!("{HEAD}variants:\n  - name: ../x\n")).contains("one folder name"));

@@ -142,10 +142,33 @@ fn ablated_pipelines_train_and_evaluate() {
             .unwrap();
         let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
         assert!(o.status.success(), "{name}:\n{text}");
+        let run = dir.join("runs").join(name);
         let results: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("runs").join(name).join("results.json")).unwrap())
-                .unwrap();
+            serde_json::from_str(&std::fs::read_to_string(run.join("results.json")).unwrap()).unwrap();
         assert!(results["eve"][0]["mae"].as_f64().is_some_and(f64::is_finite), "{name}: {results}");
         assert!(results["mos"][0]["overall_accuracy"].as_f64().is_some_and(|a| (0.0..=1.0).contains(&a)), "{name}");
+        // The switches reached the run: its config records them, and the weights have
+        // cross-attention exactly where it is on.
+        let cfg: serde_yaml::Value =
+            serde_yaml::from_str(&std::fs::read_to_string(run.join("config.yaml")).unwrap()).unwrap();
+        for switch in switches {
+            let (key, want) = switch.split_once('=').unwrap();
+            let got = key.split('.').fold(&cfg, |v, part| &v[part]);
+            let want: serde_yaml::Value = serde_yaml::from_str(want).unwrap();
+            let same = match (got.as_f64(), want.as_f64()) {
+                (Some(a), Some(b)) => a == b,
+                _ => *got == want,
+            };
+            assert!(same, "{name}: config.yaml has {key} = {got:?}, the run was given {want:?}");
+        }
+        let cross = !switches.contains(&"model.cross_attention=false");
+        for stage in ["eve", "mos"] {
+            let keys = common::read(&run.join(stage).join("best.safetensors"));
+            assert_eq!(
+                keys.keys().any(|k| k.contains("cross_attention")),
+                cross,
+                "{name} {stage}: cross-attention weights"
+            );
+        }
     }
 }

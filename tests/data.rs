@@ -26,11 +26,34 @@ fn vod_frames_give_the_speed_their_own_compensation_implies() {
     let frames = vod::read(&real.join("vod_example"), &vod::VodOptions::default()).unwrap();
     assert_eq!(frames.iter().map(|f| f.frame.number).collect::<Vec<_>>(), vec![549, 1047, 1201]);
     let raw = std::fs::read(real.join("vod_example/radar/training/velodyne/00549.bin")).unwrap();
-    let first: Vec<f32> = raw[..28].chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+    // Records of x, y, z, RCS, v_r, v_r_compensated, time.
+    let records: Vec<Vec<f32>> = raw
+        .chunks_exact(28)
+        .map(|r| r.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect())
+        .collect();
+    let first = &records[0];
+    // The frame's forward speed explains the file's own compensation, point by point
+    // (v_r − v_r_comp = −v_ego · û, VoD's x forward), recomputed here from the bytes.
+    let f = &frames[0];
+    let speed = f64::from(f.frame.ego_speed.unwrap());
+    let mut residuals: Vec<f64> = records
+        .iter()
+        .map(|r| {
+            let u = [r[0], r[1], r[2]].map(f64::from);
+            let norm = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+            let along = speed * u[0] + f.ego_velocity[1] * u[1] + f.ego_velocity[2] * u[2];
+            (f64::from(r[4] - r[5]) + along / norm).abs()
+        })
+        .collect();
+    residuals.sort_by(f64::total_cmp);
+    assert!(
+        residuals[residuals.len() / 2] < 0.01,
+        "median residual {} at speed {speed}",
+        residuals[residuals.len() / 2]
+    );
     for f in &frames {
         // The relation v_r − v_r_comp = −v_ego · û holds to the millimetre per second.
         assert!(f.fit_residual < 0.01, "frame {}: median residual {}", f.frame.number, f.fit_residual);
-        assert_eq!(f.frame.ego_speed, Some(f.ego_velocity[0] as f32));
         assert!(f.ego_velocity[0] > 1.0 && f.ego_velocity[0] < 4.0, "{:?}", f.ego_velocity);
         assert_eq!(f.labels, LabelKind::Pseudo);
         let labels = f.frame.labels.as_ref().unwrap();
@@ -78,6 +101,10 @@ fn nuscenes_sweeps_read_points_records_and_imply_ego_velocity() {
         assert!(s.frame.points.iter().all(|p| p[2] == 0.0 && p.iter().all(|v| v.is_finite())));
         assert!(s.ego_velocity.is_some());
     }
+}
+
+#[test]
+fn an_unreadable_pcd_header_is_named() {
     let bad = common::tmpdir("pcd").join("bad.pcd");
     std::fs::write(&bad, b"# .PCD v0.7\nFIELDS x y\nSIZE 4 4\n").unwrap();
     assert!(err_text(nuscenes::read_sweep(&bad, 0)).contains("unreadable PCD header"));
@@ -215,21 +242,32 @@ fn points_at_the_origin_give_no_nan() {
 }
 
 #[test]
-fn convert_writes_a_new_layout_and_never_into_the_source() {
+fn convert_never_writes_into_the_source() {
+    use radarmoseve::data::source::SourceFormat;
+    let src = common::tmpdir("convert-inside").join("recording");
+    std::fs::create_dir_all(&src).unwrap();
+    for fmt in [SourceFormat::Moseve, SourceFormat::Vod, SourceFormat::Tj4d, SourceFormat::Nuscenes] {
+        for inside in [src.join("converted"), src.clone(), src.join("a/b")] {
+            let e = err_text(radarmoseve::data::convert::convert(
+                fmt,
+                &src,
+                &inside,
+                Split::Test,
+                &vod::VodOptions::default(),
+            ));
+            assert!(e.contains("never writes into the source"), "{fmt:?} into {}: {e}", inside.display());
+        }
+    }
+    assert_eq!(std::fs::read_dir(&src).unwrap().count(), 0, "nothing was written into the source");
+}
+
+#[test]
+fn convert_writes_a_new_layout() {
     let Some(real) = common::shared_dir("data/real") else {
         return;
     };
     let out = common::tmpdir("convert");
     let opts = vod::VodOptions::default();
-    let inside = real.join("vod_example/converted");
-    let e = err_text(radarmoseve::data::convert::convert(
-        radarmoseve::data::source::SourceFormat::Vod,
-        &real.join("vod_example"),
-        &inside,
-        Split::Test,
-        &opts,
-    ));
-    assert!(e.contains("never writes into the source") && !inside.exists(), "{e}");
     for (fmt, src, n) in [
         (radarmoseve::data::source::SourceFormat::Vod, "vod_example", 3),
         (radarmoseve::data::source::SourceFormat::Tj4d, "tj4d_sample", 41),
@@ -302,16 +340,15 @@ fn written_datasets_follow_the_reference_reading_rules() {
     assert!((numbers[0] - f.ego_speed.unwrap()).abs() < 1e-3, "forward speed first");
     // The authors' loader itself, in the .venv's Python.
     let script = "import sys, numpy as np\nv = np.loadtxt(sys.argv[1])\nprint(float(v[[0]][0]))";
-    match std::process::Command::new(radarmoseve::weights::python())
-        .args(["-I", "-c", script])
-        .arg(data.join("speed/000007.txt"))
-        .output()
-    {
-        Ok(o) if o.status.success() => {
-            let read: f32 = String::from_utf8_lossy(&o.stdout).trim().parse().unwrap();
-            assert!((read - numbers[0]).abs() < 1e-6, "np.loadtxt(...)[[0]] reads {read}");
-        }
-        other => eprintln!("SKIPPED: the .venv's Python with numpy is not available ({other:?})"),
+    if common::python_with("numpy") {
+        let o = std::process::Command::new(radarmoseve::weights::python())
+            .args(["-I", "-c", script])
+            .arg(data.join("speed/000007.txt"))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let read: f32 = String::from_utf8_lossy(&o.stdout).trim().parse().unwrap();
+        assert!((read - numbers[0]).abs() < 1e-6, "np.loadtxt(...)[[0]] reads {read}");
     }
     // And this project reads both forms, silently.
     let back = moseve::read(&data).unwrap().frames[&7].ego_speed.unwrap();

@@ -40,6 +40,20 @@ impl Drop for Ranks {
 }
 
 impl Ranks {
+    /// Waits for rank `r` alone; panics with the logs past `limit`.
+    fn wait_rank(&mut self, r: usize, limit: Duration) -> std::process::ExitStatus {
+        let deadline = Instant::now() + limit;
+        loop {
+            if let Some(status) = self.children[r].try_wait().unwrap() {
+                return status;
+            }
+            if Instant::now() > deadline {
+                panic!("rank {r} still running after {limit:?}:\n{}", self.text());
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
     /// Waits for every rank; panics with the logs past `limit`.
     fn wait(mut self, limit: Duration) -> Vec<(bool, String)> {
         let deadline = Instant::now() + limit;
@@ -129,10 +143,7 @@ fn metrics_lines(run: &Path) -> Vec<serde_json::Value> {
 }
 
 fn skip_without_c10d() -> bool {
-    if !radarmoseve::distributed::AVAILABLE {
-        eprintln!("SKIPPED: this build has no c10d shim (libgloo-dev was missing)");
-    }
-    !radarmoseve::distributed::AVAILABLE
+    !common::shim_built(radarmoseve::distributed::AVAILABLE, "the c10d shim (ffi/distributed.cpp, needs libgloo-dev)")
 }
 
 /// Every file under `dir`, relative, with TensorBoard's event files (named by host and
@@ -397,7 +408,7 @@ fn killing_one_rank_stops_the_other_and_the_resumed_run_replays_the_uninterrupte
     let out = dir.join("out");
     let epochs = 5;
     let mut args = vec!["train-eve".to_string()];
-    args.extend(train_args(&data, &out, &[&format!("eve.epoch={epochs}"), "distributed.timeout_s=60"]));
+    args.extend(train_args(&data, &out, &[&format!("eve.epoch={epochs}"), "distributed.timeout_s=900"]));
     let mut ranks = launch(&common::bin(), &args, 2, &dir, "kill", &[]);
     let run = out.join("tiny");
     let deadline = Instant::now() + RUN_LIMIT;
@@ -412,12 +423,11 @@ fn killing_one_rank_stops_the_other_and_the_resumed_run_replays_the_uninterrupte
     assert!(!addresses.is_empty(), "the ranks' sockets were seen");
     assert!(addresses.iter().all(|a| is_loopback_hex(a)), "every socket on the loopback address: {addresses:?}");
     ranks.children[1].kill().unwrap();
-    let t_kill = Instant::now();
-    let survivor = ranks.children[0].wait().unwrap();
-    let stopped_in = t_kill.elapsed();
+    // The collectives' timeout (distributed.timeout_s) is longer than this bound, so rank 0
+    // passes only by noticing the dead peer, not by timing out.
+    let survivor = ranks.wait_rank(0, RUN_LIMIT);
     let log = ranks.logs()[0].clone();
     assert!(!survivor.success(), "rank 0 must fail when rank 1 is gone:\n{log}");
-    assert!(stopped_in < Duration::from_secs(60), "rank 0 took {stopped_in:?} to stop");
     assert!(log.contains("rank 0 of 2") && log.contains("--resume"), "a clear message:\n{log}");
     let done = metrics_lines(&run).len();
     assert!(done >= 1 && done < epochs, "{done} epochs finished before the kill");
@@ -429,7 +439,7 @@ fn killing_one_rank_stops_the_other_and_the_resumed_run_replays_the_uninterrupte
     assert_eq!(epochs_logged, (0..epochs as i64).collect::<Vec<_>>(), "each epoch once, resumed after {done}");
     // The resumed run replays the uninterrupted one exactly.
     let mut whole = vec!["train-eve".to_string()];
-    whole.extend(train_args(&data, &dir.join("whole"), &[&format!("eve.epoch={epochs}"), "distributed.timeout_s=60"]));
+    whole.extend(train_args(&data, &dir.join("whole"), &[&format!("eve.epoch={epochs}"), "distributed.timeout_s=900"]));
     all_succeed(&launch(&common::bin(), &whole, 2, &dir, "whole", &[]).wait(RUN_LIMIT));
     let resumed = common::read(&run.join("eve/last.safetensors"));
     let uninterrupted = common::read(&dir.join("whole/tiny/eve/last.safetensors"));
@@ -449,7 +459,7 @@ fn an_interrupt_on_one_rank_stops_every_rank_after_the_same_batch() {
     let out = dir.join("out");
     let mut args = vec!["train-eve".to_string()];
     args.extend(train_args(&data, &out, &["eve.epoch=20"]));
-    let mut ranks = launch(&common::bin(), &args, 2, &dir, "interrupt", &[]);
+    let ranks = launch(&common::bin(), &args, 2, &dir, "interrupt", &[]);
     let deadline = Instant::now() + RUN_LIMIT;
     while metrics_lines(&out.join("tiny")).is_empty() {
         assert!(Instant::now() < deadline, "no epoch finished:\n{}", ranks.text());
@@ -458,14 +468,19 @@ fn an_interrupt_on_one_rank_stops_every_rank_after_the_same_batch() {
     // As Ctrl-C would, but on one rank only (a terminal sends it to all).
     let pid = ranks.children[1].id().to_string();
     assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
-    let t0 = Instant::now();
-    let statuses: Vec<_> = ranks.children.iter_mut().map(|c| c.wait().unwrap()).collect();
-    assert!(t0.elapsed() < Duration::from_secs(60), "stopping took {:?}", t0.elapsed());
-    let logs = ranks.logs();
-    for (r, (status, log)) in statuses.iter().zip(&logs).enumerate() {
-        assert!(!status.success(), "rank {r} reports the stop as an error");
-        assert!(log.contains("interrupted: the eve stage has"), "rank {r} says it was interrupted:\n{log}");
-    }
-    assert!(logs[0].contains("--resume"), "rank 0 says how to resume:\n{}", logs[0]);
+    let results = ranks.wait(RUN_LIMIT);
+    let stops: Vec<String> = results
+        .iter()
+        .enumerate()
+        .map(|(r, (ok, log))| {
+            assert!(!ok, "rank {r} reports the stop as an error");
+            // "interrupted after batch b of epoch e: the eve stage has …"
+            let from = log.find("interrupted after batch");
+            let said = &log[from.unwrap_or_else(|| panic!("rank {r} says where it was interrupted:\n{log}"))..];
+            said[..said.find(':').unwrap()].to_string()
+        })
+        .collect();
+    assert_eq!(stops[0], stops[1], "both ranks stop after the same batch");
+    assert!(results[0].1.contains("--resume"), "rank 0 says how to resume:\n{}", results[0].1);
     let _ = std::fs::remove_dir_all(&dir);
 }

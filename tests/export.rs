@@ -11,7 +11,9 @@ use radarmoseve::predict::Deployable;
 use radarmoseve::run::RunDir;
 use radarmoseve::task::Task;
 use radarmoseve::weights;
+use std::collections::BTreeMap;
 use std::path::Path;
+use std::process::Command;
 use tch::{CModule, Device, IValue, Kind, Tensor};
 
 const FRAMES2: InferMode = InferMode::Frames { votes: 2 };
@@ -163,17 +165,42 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         .is_err(),
         "never writes into the source"
     );
-    // Each frame's speed depends on the frame and the seed alone: a second run agrees.
+    // Each frame's result depends on its frames and the seed alone, not on which other
+    // frames the recording holds: without frames 1–3 (so 21–23 lose their history) every
+    // other frame is predicted exactly as before.
+    let partial = dir.join("partial");
+    assert!(Command::new("cp").arg("-r").arg(&data).arg(&partial).status().unwrap().success());
+    let gone = ["000001", "000002", "000003"];
+    for split in ["train.txt", "val.txt", "test.txt"] {
+        let list = std::fs::read_to_string(partial.join(split)).unwrap();
+        let kept: String =
+            list.lines().filter(|l| !gone.iter().any(|g| l.contains(g))).map(|l| format!("{l}\n")).collect();
+        std::fs::write(partial.join(split), kept).unwrap();
+    }
+    for g in gone {
+        std::fs::remove_file(partial.join(format!("points/{g}.xyz"))).unwrap();
+    }
     let again = dir.join("pred2");
-    radarmoseve::infer::infer(
+    let s = radarmoseve::infer::infer(
         &dir.join("run"),
-        &data,
+        &partial,
         radarmoseve::data::source::SourceFormat::Moseve,
         &again,
         FRAMES2,
     )
     .unwrap();
-    assert_eq!(std::fs::read_to_string(again.join("summary.csv")).unwrap(), summary);
+    assert_eq!((s.frames, s.predicted), (57, 37));
+    let rows = |text: &str| -> BTreeMap<u32, String> {
+        text.lines().skip(1).map(|l| (l.split(',').next().unwrap().parse().unwrap(), l.to_string())).collect()
+    };
+    let (whole, part) = (rows(&summary), rows(&std::fs::read_to_string(again.join("summary.csv")).unwrap()));
+    for (n, line) in &whole {
+        match n {
+            1..=3 => assert!(!part.contains_key(n), "frame {n} was removed"),
+            21..=23 => assert!(part[n].contains("no history"), "{}", part[n]),
+            _ => assert_eq!(&part[n], line, "frame {n} changed when other frames were removed"),
+        }
+    }
     // A frame without points gives no history to itself and to the frames that need it.
     std::fs::write(data.join("points/000030.xyz"), "").unwrap();
     let empty = dir.join("pred3");

@@ -1,12 +1,12 @@
 //! The three neighbour backends agree with each other and with brute-force definitions,
 //! on random clouds, on clouds full of exact duplicates and on the edge cases.
 
+mod common;
+
 use radarmoseve::neighbours::NeighbourSearch;
 use radarmoseve::neighbours::{FpsStart, NeighbourBackend};
 use radarmoseve::rng::Rng;
 use tch::{Kind, Tensor};
-
-const BACKENDS: [NeighbourBackend; 3] = [NeighbourBackend::Torch, NeighbourBackend::Rust, NeighbourBackend::Native];
 
 fn search(b: NeighbourBackend) -> NeighbourSearch {
     NeighbourSearch::new(b, FpsStart::First)
@@ -108,7 +108,7 @@ fn brute_fps(x: &Tensor, s: usize) -> Vec<Vec<i64>> {
 
 fn check_all(q: &Tensor, p: &Tensor, k: i64, label: &str) {
     let m = p.size()[1] as usize;
-    for backend in BACKENDS {
+    for backend in common::backends() {
         let nb = search(backend);
         let knn = nb.knn(q, p, k);
         assert_eq!(rows(&knn), brute_sorted(q, p, k as usize, 1), "{label}: {backend:?} knn");
@@ -152,7 +152,7 @@ fn fewer_candidates_than_neighbours() {
 fn ball_with_a_single_point_repeats_it() {
     // Points 10 m apart: each ball holds only its own centre.
     let p = Tensor::from_slice(&[0f32, 1.0, 0.0, 10.0, 1.0, 0.0, 20.0, 1.0, 0.0]).view([1, 3, 3]);
-    for backend in BACKENDS {
+    for backend in common::backends() {
         let ball = search(backend).ball_query(&p, &p, 2.0, 4);
         assert_eq!(rows(&ball), vec![vec![vec![0; 4], vec![1; 4], vec![2; 4]]], "{backend:?}");
     }
@@ -162,7 +162,7 @@ fn ball_with_a_single_point_repeats_it() {
 fn fps_backends_agree_and_follow_the_definition() {
     for (x, label) in [(cloud(3, 400, 7), "random"), (duplicated(3, 400, 30, 8), "duplicates")] {
         let want = brute_fps(&x, 100);
-        for backend in BACKENDS {
+        for backend in common::backends() {
             let got = search(backend).fps(&x, 100);
             let got: Vec<Vec<i64>> =
                 rows(&got.unsqueeze(-1)).into_iter().map(|r| r.into_iter().flatten().collect()).collect();

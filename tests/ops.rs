@@ -46,8 +46,7 @@ fn check(kind: Kind, (b, n, k, d): (i64, i64, i64, i64), bound: f64) {
 
 #[test]
 fn fused_softmax_weighted_sum_matches_libtorch_forward_and_backward() {
-    if !ops::FUSED {
-        eprintln!("skipped: the fused kernels were not built (see the build warnings)");
+    if !common::shim_built(ops::FUSED, "the fused attention kernels (ffi/ops.cpp)") {
         return;
     }
     // An odd channel count (no whole vector registers) and the paper's K = 16, D = 512.
@@ -69,8 +68,7 @@ fn dtypes_the_kernel_lacks_take_libtorchs_ops() {
 
 #[test]
 fn version_counts_in_place_writes() {
-    if !ops::FUSED {
-        eprintln!("skipped: the shim was not built");
+    if !common::shim_built(ops::FUSED, "the tensor shim (ffi/ops.cpp)") {
         return;
     }
     let mut t = Tensor::zeros([3], (Kind::Float, Device::Cpu));
@@ -129,8 +127,7 @@ fn run_relative(inputs: &[Tensor; 4], idx: &Tensor, w: (&Tensor, &Tensor), both:
 
 #[test]
 fn fused_relative_features_match_libtorch_forward_and_backward() {
-    if !ops::FUSED {
-        eprintln!("skipped: the fused kernels were not built (see the build warnings)");
+    if !common::shim_built(ops::FUSED, "the fused attention kernels (ffi/ops.cpp)") {
         return;
     }
     let (b, n, m, k, d) = (2, 6, 9, 5, 19);

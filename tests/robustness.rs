@@ -144,9 +144,14 @@ fn a_second_writer_of_a_run_folder_is_refused_with_the_holder_named() {
     assert!(e.contains("is in use by process") && e.contains(&std::process::id().to_string()), "{e}");
     assert_eq!(checksums(&run.root), before, "the refused writer changed the run folder");
     drop(lock);
-    // The lock of a process that has ended never blocks.
+    // The lock file of a process that has ended (killed, say) never blocks: plant one
+    // naming a process that has exited.
+    let mut ended = Command::new("true").spawn().unwrap();
+    let dead = ended.id();
+    ended.wait().unwrap();
+    std::fs::write(run.root.join(".lock"), dead.to_string()).unwrap();
     let o = run_env("train-eve", &tiny(&data, &runs, &["eve.epoch=1"]), &[]);
-    assert!(o.status.success(), "{}", text(&o));
+    assert!(o.status.success(), "the lock of ended process {dead} blocked:\n{}", text(&o));
 }
 
 #[test]

@@ -37,10 +37,29 @@ fn a_tiny_study_runs_every_variant_and_seed_and_aggregates_them() {
         serde_json::from_str(&std::fs::read_to_string(root.join("results.json")).unwrap()).unwrap();
     let variants = results.as_array().unwrap();
     assert_eq!(variants.len(), 2);
+    // Each aggregate is the mean and sample standard deviation of the runs' own numbers
+    // (the learned model's row, the first of each table).
     for v in variants {
-        let miou = v["mos"].as_array().unwrap().iter().find(|e| e[0] == "iou_per_frame.mean").unwrap();
-        assert_eq!(miou[1]["n"], 2);
-        assert!(miou[1]["std"].as_f64().is_some_and(|s| s.is_finite() && s >= 0.0), "{v}");
+        let name = v["name"].as_str().unwrap();
+        for (table, key, pointer) in
+            [("mos", "iou_per_frame.mean", "/mos/0/iou_per_frame/mean"), ("eve", "mae", "/eve/0/mae")]
+        {
+            let per_seed: Vec<f64> = [1, 2]
+                .iter()
+                .map(|seed| {
+                    let p = root.join(name).join(format!("seed-{seed}/results.json"));
+                    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+                    r.pointer(pointer).and_then(serde_json::Value::as_f64).unwrap()
+                })
+                .collect();
+            let spread = &v[table].as_array().unwrap().iter().find(|e| e[0] == key).unwrap()[1];
+            let mean = (per_seed[0] + per_seed[1]) / 2.0;
+            let std = (per_seed[0] - per_seed[1]).abs() / 2f64.sqrt();
+            assert_eq!(spread["n"], 2);
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+            assert!(close(spread["mean"].as_f64().unwrap(), mean), "{name} {key}: {spread} from {per_seed:?}");
+            assert!(close(spread["std"].as_f64().unwrap(), std), "{name} {key}: {spread} from {per_seed:?}");
+        }
     }
     let md = std::fs::read_to_string(root.join("results.md")).unwrap();
     assert!(md.contains("over 2 seeds (1, 2)") && md.contains(" ± ") && md.contains("no-cross-attention"), "{md}");

@@ -192,8 +192,8 @@ fn a_stop_signal_ends_a_stage_after_one_batch_without_a_process_signal() {
     stop.stop();
     let err = train_stage(&s, Task::Eve, StageOptions::default(), &stop).unwrap_err();
     match err.downcast_ref::<Stopped>() {
-        Some(Stopped::Interrupted { task: Task::Eve, epochs_done: 0 }) => {}
-        other => panic!("expected a stop with 0 epochs saved, got {other:?} ({err:#})"),
+        Some(Stopped::Interrupted { task: Task::Eve, epochs_done: 0, batches: 1 }) => {}
+        other => panic!("expected a stop after 1 batch with 0 epochs saved, got {other:?} ({err:#})"),
     }
     assert!(!s.run.last(Task::Eve).exists(), "an unfinished epoch is never saved as `last`");
     let state = train_stage(&s, Task::Eve, StageOptions::default(), &StopSignal::default()).unwrap();

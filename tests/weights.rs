@@ -18,14 +18,16 @@ fn small_config() -> Config {
 }
 
 fn python_available() -> bool {
-    let ok = Command::new(weights::python())
-        .args(["-c", "import torch, safetensors"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !ok {
-        eprintln!("SKIPPED: no Python with torch and safetensors ({}); run `make setup`", weights::python().display());
-    }
-    ok
+    common::python_with("torch, safetensors")
+}
+
+/// A model whose BatchNorm buffers are no longer the fresh ones (every fresh model has the
+/// same), so that a round trip that loses them shows.
+fn with_used_buffers(task: Task) -> Model {
+    let model = Model::new(task, &small_config().net(), Device::Cpu);
+    let x = Tensor::randn([2, 128, 4], (Kind::Float, Device::Cpu)) * 5.0;
+    let _ = model.forward(&x, &x.flip([1]), true, &mut Trace::off());
+    model
 }
 
 fn python(script: &str, args: &[&Path]) -> String {
@@ -80,7 +82,7 @@ fn saved_weights_load_in_python_with_reference_dtypes_and_back_here() {
         return;
     }
     let dir = common::tmpdir("save");
-    let model = Model::new(Task::Mos, &small_config().net(), Device::Cpu);
+    let model = with_used_buffers(Task::Mos);
     let path = dir.join("mos.safetensors");
     weights::save(&model.vs, &path).unwrap();
     let listing = python(
@@ -115,7 +117,7 @@ fn import_converts_reference_checkpoints() {
         return;
     }
     let dir = common::tmpdir("import");
-    let source = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
+    let source = with_used_buffers(Task::Eve);
     let st = dir.join("source.safetensors");
     weights::save(&source.vs, &st).unwrap();
     let (full, bare) = (dir.join("ckpt.pth"), dir.join("bare.pth"));
@@ -234,10 +236,22 @@ fn batchnorm_momentum_is_changeable_and_counts_batches() {
 }
 
 #[test]
-fn train_forward_updates_each_bn_twice() {
-    let model = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
-    let x = Tensor::randn([2, 128, 4], (Kind::Float, Device::Cpu)) * 5.0;
-    let _ = model.forward(&x, &x.flip([1]), true, &mut Trace::off());
-    let n = model.vs.variables()["backbone.transition_downs.1.sa.mlp_bns.1.num_batches_tracked"].int64_value(&[]);
-    assert_eq!(n, 2, "one update per frame");
+fn a_train_forward_counts_one_batch_per_frame_in_every_batchnorm() {
+    // The encoder's BatchNorms see both frames, the MOS decoder's (transition ups) the
+    // current frame only; the reference's golden buffers count the same.
+    for (task, bns) in [(Task::Eve, 4), (Task::Mos, 8)] {
+        let model = with_used_buffers(task);
+        let counts: Vec<(String, i64)> = model
+            .vs
+            .variables()
+            .into_iter()
+            .filter(|(k, _)| k.ends_with(".num_batches_tracked"))
+            .map(|(k, v)| (k, v.int64_value(&[])))
+            .collect();
+        assert_eq!(counts.len(), bns, "{task}: BatchNorms");
+        for (k, n) in counts {
+            let frames = if k.starts_with("transition_ups.") { 1 } else { 2 };
+            assert_eq!(n, frames, "{task}: {k}: one update per frame it sees");
+        }
+    }
 }

@@ -56,16 +56,19 @@ pub struct StageOptions {
 /// Why a stage stopped early.
 #[derive(Debug)]
 pub enum Stopped {
-    /// The stop signal: `last` holds the last finished epoch.
-    Interrupted { task: Task, epochs_done: i64 },
+    /// The stop signal: `last` holds the last finished epoch; `batches` of the next one
+    /// had run (and are discarded).
+    Interrupted { task: Task, epochs_done: i64, batches: usize },
 }
 
 impl std::fmt::Display for Stopped {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Stopped::Interrupted { task, epochs_done } => {
-                write!(f, "interrupted: the {task} stage has {epochs_done} finished epochs saved")
-            }
+            Stopped::Interrupted { task, epochs_done, batches } => write!(
+                f,
+                "interrupted after batch {batches} of epoch {}: the {task} stage has {epochs_done} finished epochs saved",
+                epochs_done + 1
+            ),
         }
     }
 }
@@ -336,7 +339,7 @@ impl EpochStep<'_> {
             bar.tick(b.frames.len(), step.loss);
             if step.stop {
                 bar.finish();
-                return Err(Stopped::Interrupted { task, epochs_done: saved }.into());
+                return Err(Stopped::Interrupted { task, epochs_done: saved, batches: n_batches }.into());
             }
         }
         bar.finish();
@@ -434,11 +437,16 @@ mod tests {
     }
 
     #[test]
-    fn epoch_seeds_differ_by_stage_and_epoch_and_repeat() {
-        assert_eq!(epoch_seed(3108, Task::Eve, 4, 0), epoch_seed(3108, Task::Eve, 4, 0));
-        assert_ne!(epoch_seed(3108, Task::Eve, 4, 0), epoch_seed(3108, Task::Mos, 4, 0));
-        assert_ne!(epoch_seed(3108, Task::Eve, 4, 0), epoch_seed(3108, Task::Eve, 5, 0));
-        assert_ne!(epoch_seed(3108, Task::Eve, 4, 0), epoch_seed(3108, Task::Eve, 4, 1));
-        assert!(epoch_seed(3108, Task::Mos, 0, 1) >= 0);
+    fn epoch_seeds_differ_by_seed_stage_epoch_and_rank() {
+        let mut seen = std::collections::BTreeSet::new();
+        for seed in [3108, 3109] {
+            for task in [Task::Eve, Task::Mos] {
+                for epoch in 0..50 {
+                    for rank in 0..3 {
+                        assert!(seen.insert(epoch_seed(seed, task, epoch, rank)), "{seed} {task} {epoch} {rank}");
+                    }
+                }
+            }
+        }
     }
 }

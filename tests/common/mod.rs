@@ -5,16 +5,77 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use tch::Tensor;
 
-/// `../shared` beside the repository, where the golden tensors and real recordings live.
-/// Users who clone the project do not have it: tests that need it skip, saying so.
+/// The file `make test` counts skipped tests from (one `binary::test<TAB>reason` line each).
+pub const SKIP_LEDGER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/target/skipped-tests.tsv");
+
+/// Records that the running test skips `what` because a prerequisite is missing: said on
+/// stderr and written to [`SKIP_LEDGER`], so that `make test` lists and counts it (cargo
+/// would show the test as `ok`). Under `CI=true`, where every prerequisite is installed, a
+/// missing one fails the test instead.
+pub fn skip(what: &str) {
+    let test = std::thread::current().name().unwrap_or("unnamed").to_string();
+    let binary = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))
+        .map(|s| s.rsplit_once('-').map_or(s.clone(), |(name, _hash)| name.to_string()))
+        .unwrap_or_default();
+    assert!(std::env::var("CI").as_deref() != Ok("true"), "{binary}::{test}: {what}; under CI=true nothing may skip");
+    eprintln!("SKIPPED {binary}::{test}: {what}");
+    use std::io::Write as _;
+    if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(SKIP_LEDGER) {
+        let _ = writeln!(f, "{binary}::{test}\t{}", what.replace(['\t', '\n'], " "));
+    }
+}
+
+/// `../shared/<sub>` beside the repository, where the real recordings and the reference
+/// state_dict listings live. A user's clone does not have it: the test skips, counted.
 pub fn shared_dir(sub: &str) -> Option<PathBuf> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared").join(sub);
     if dir.exists() {
         Some(dir)
     } else {
-        eprintln!("SKIPPED: {} is absent (it ships beside the repository, not in it)", dir.display());
+        skip(&format!("{} is absent (it ships beside the repository, not in it)", dir.display()));
         None
     }
+}
+
+/// The golden tensors of the reference code, carried in the repository.
+pub fn golden_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/golden")
+}
+
+/// True where the `.venv`'s Python imports `modules` (comma-separated); otherwise the
+/// test skips, counted.
+pub fn python_with(modules: &str) -> bool {
+    let python = radarmoseve::weights::python();
+    let ok = std::process::Command::new(&python)
+        .args(["-c", &format!("import {modules}")])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        skip(&format!("no Python with {modules} at {} (run `make setup`)", python.display()));
+    }
+    ok
+}
+
+/// `built`, or the test skips `what`, counted: for the optional C++ shims, which the build
+/// leaves out with a warning where their headers are missing.
+pub fn shim_built(built: bool, what: &str) -> bool {
+    if !built {
+        skip(&format!("{what} was not built (see the build warnings)"));
+    }
+    built
+}
+
+/// The neighbour backends to compare. `native` is listed only where its C++ kernels were
+/// built: elsewhere it runs the Rust code, and comparing that with itself proves nothing.
+pub fn backends() -> Vec<radarmoseve::neighbours::NeighbourBackend> {
+    use radarmoseve::neighbours::{NeighbourBackend, NATIVE_AVAILABLE};
+    let mut all = vec![NeighbourBackend::Torch, NeighbourBackend::Rust];
+    if shim_built(NATIVE_AVAILABLE, "the native neighbour backend (ffi/neighbours.cpp)") {
+        all.push(NeighbourBackend::Native);
+    }
+    all
 }
 
 pub fn read(path: &std::path::Path) -> HashMap<String, Tensor> {
