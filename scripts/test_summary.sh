@@ -15,6 +15,6 @@ if [ -s "$ledger" ]; then
   sort -u "$ledger" | awk -F'\t' '{ printf "  %s: %s\n", $1, $2 }'
 fi
 if [ "$ignored" -gt 0 ]; then
-  echo "ignored by cargo: $ignored (#[ignore])"
+  echo "not run by cargo: $ignored #[ignore] (each with its reason above: helpers that other tests start)"
 fi
-echo "tests: $((passed - skipped)) passed, $failed failed, $((skipped + ignored)) skipped"
+echo "tests: $((passed - skipped)) passed, $failed failed, $skipped skipped"

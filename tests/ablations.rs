@@ -107,7 +107,10 @@ fn bf16_follows_float32_within_bf16_rounding() {
         let (f32_out, bf16_out) = (out("precision=f32"), out("precision=bf16"));
         assert_eq!(bf16_out.kind(), tch::Kind::Float, "{task}: outputs reach losses in float32");
         let rel = common::rel_err(&bf16_out, &f32_out);
-        assert!(rel > 1e-6 && rel < 3e-2, "{task}: bf16 is {rel:e} (relative) from float32");
+        println!("{task}: bf16 output relative error {rel:.3e} from float32");
+        // Measured 5.3e-3 (EVE) and 5.0e-3 (MOS): held under 3x that, and above 1e-3 (one
+        // bf16 rounding is 2^-9, 2e-3 relative), so the bf16 path is the one taken.
+        assert!(rel > 1e-3 && rel < 1.5e-2, "{task}: bf16 is {rel:e} (relative) from float32");
     }
 }
 

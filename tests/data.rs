@@ -436,17 +436,23 @@ fn synth_overrides_name_the_bad_key() {
 #[test]
 fn calibration_measures_the_doppler_noise_it_is_set_to() {
     use radarmoseve::calibrate::measure;
-    for (difficulty, expected) in [(Difficulty::Standard, 0.07f64), (Difficulty::Hard, 0.05)] {
+    // The share of points off the fit, measured (deterministic for the seed): standard 0.485
+    // (clutter and moving points of the standard road), hard 0.0585; held within 20 %.
+    for (difficulty, expected, off_fit) in [(Difficulty::Standard, 0.07f64, 0.485), (Difficulty::Hard, 0.05, 0.0585)] {
         let p = SynthParams::new(Preset::Road, difficulty, 400, 5);
         let want = (expected.powi(2) + p.doppler_resolution.powi(2) / 12.0).sqrt();
         assert_eq!(p.doppler_noise, expected);
         let c = measure(&generate(&p).frames);
+        println!(
+            "{difficulty:?}: σ {} (set {want}), off-fit share {}, points {:?}",
+            c.residual_sigma, c.off_fit, c.points
+        );
         assert!(
             c.residual_sigma > 0.95 * want && c.residual_sigma < 1.25 * want,
             "{difficulty:?}: σ {} for {want}",
             c.residual_sigma
         );
-        assert!(c.off_fit > 0.0 && c.off_fit < 0.6 && c.points[1] > 20.0, "{c:?}");
+        assert!((c.off_fit - off_fit).abs() < 0.2 * off_fit && c.points[1] > 20.0, "{difficulty:?}: {c:?}");
     }
     let Some(real) = common::shared_dir("data/real") else { return };
     let rec = radarmoseve::data::source::read(
@@ -457,5 +463,8 @@ fn calibration_measures_the_doppler_noise_it_is_set_to() {
     .unwrap();
     let c = measure(&rec.frames);
     assert_eq!(c.frames, 41);
-    assert!(c.residual_sigma > 0.01 && c.residual_sigma < 0.2 && c.off_fit < 0.3, "{c:?}");
+    println!("TJ4D: σ {}, off-fit share {}", c.residual_sigma, c.off_fit);
+    // Measured on these 41 frames: σ 0.0542 m/s, off-fit share 0.0451; held within 20 %.
+    assert!((c.residual_sigma - 0.0542).abs() < 0.2 * 0.0542, "{c:?}");
+    assert!((c.off_fit - 0.0451).abs() < 0.2 * 0.0451, "{c:?}");
 }
