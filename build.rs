@@ -1,10 +1,13 @@
-//! Links the binaries so that they run without LD_LIBRARY_PATH, and builds the native
-//! neighbour kernels and the c10d shim in `ffi/`.
+//! Links the binaries so that they run without LD_LIBRARY_PATH, and builds the C++ shims
+//! in `ffi/`: the native neighbour kernels, the c10d shim, the profiler, the fused
+//! attention kernels and the block cache (each with its header, all behind `ffi/guard.h`).
 
 use std::env;
 use std::path::Path;
 
 fn main() {
+    // Every shim, header and the shared guard.
+    println!("cargo:rerun-if-changed=ffi");
     link_libtorch();
     build_native_kernels();
     build_distributed();
@@ -42,8 +45,6 @@ fn link_libtorch() {
 }
 
 fn build_native_kernels() {
-    println!("cargo:rerun-if-changed=ffi/neighbours.cpp");
-    println!("cargo:rerun-if-changed=ffi/neighbours.h");
     // -ffp-contract=off: the kernels must round exactly like the torch and rust backends
     // so that all three return identical indices.
     println!("cargo::rustc-check-cfg=cfg(native_kernels)");
@@ -66,8 +67,6 @@ fn build_native_kernels() {
 /// includes; Debian's libgloo-dev provides them (or GLOO_INCLUDE_DIR). Only declarations
 /// come from them: every Gloo object is made and used inside libtorch.
 fn build_distributed() {
-    println!("cargo:rerun-if-changed=ffi/distributed.cpp");
-    println!("cargo:rerun-if-changed=ffi/distributed.h");
     println!("cargo:rerun-if-env-changed=GLOO_INCLUDE_DIR");
     println!("cargo::rustc-check-cfg=cfg(c10d)");
     let skip = |why: &str| println!("cargo:warning=distributed training not built: {why}");
@@ -130,7 +129,6 @@ fn build_block_cache() {
 /// Compiles one C++ file against the headers of the libtorch tch links, setting `cfg` when
 /// it compiled and warning with `what` when it did not.
 fn build_against_torch(file: &str, lib_name: &str, cfg: &str, what: &str) {
-    println!("cargo:rerun-if-changed={file}");
     println!("cargo::rustc-check-cfg=cfg({cfg})");
     let Ok(lib) = env::var("DEP_TCH_LIBTORCH_LIB") else {
         return println!("cargo:warning={what}: DEP_TCH_LIBTORCH_LIB is not set");

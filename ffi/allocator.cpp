@@ -15,6 +15,9 @@
 #include <c10/core/CPUAllocator.h>
 #include <c10/core/impl/alloc_cpu.h>
 
+#include "allocator.h"
+#include "guard.h"
+
 #include <cstdint>
 #include <map>
 #include <mutex>
@@ -116,19 +119,26 @@ BlockCache *BlockCache::instance = nullptr;
 }  // namespace
 
 // Puts the cache in front of libtorch's CPU allocator, holding at most `limit` bytes of
-// freed blocks. Once per process: later calls change nothing and return false. The cache
+// freed blocks. Once per process: later calls change nothing and return 0. The cache
 // lives as long as the process, as tensors made through it may.
-extern "C" bool rma_install_block_cache(size_t limit) {
-  static std::mutex once;
-  std::lock_guard<std::mutex> lock(once);
-  if (BlockCache::instance) return false;
-  BlockCache::instance = new BlockCache(limit);
-  c10::SetCPUAllocator(BlockCache::instance, /*priority=*/1);
-  return true;
+extern "C" int rma_install_block_cache(size_t limit) {
+  return rm::guarded(-1, [&] {
+    static std::mutex once;
+    std::lock_guard<std::mutex> lock(once);
+    if (BlockCache::instance) return 0;
+    BlockCache::instance = new BlockCache(limit);
+    c10::SetCPUAllocator(BlockCache::instance, /*priority=*/1);
+    return 1;
+  });
 }
 
 // Requests served from the cache and from fresh memory, and the bytes it holds now.
 extern "C" void rma_block_cache_stats(int64_t *hits, int64_t *misses, int64_t *held) {
   *hits = *misses = *held = 0;
-  if (BlockCache::instance) BlockCache::instance->stats(hits, misses, held);
+  rm::guarded(0, [&] {
+    if (BlockCache::instance) BlockCache::instance->stats(hits, misses, held);
+    return 0;
+  });
 }
+
+extern "C" const char *rma_last_error(void) { return rm::last_error().c_str(); }

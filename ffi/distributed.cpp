@@ -3,6 +3,7 @@
 // a protocol of its own; every byte on the wire is c10d's.
 
 #include "distributed.h"
+#include "guard.h"
 
 #include <ATen/core/dispatch/Dispatcher.h>
 #include <torch/csrc/distributed/c10d/GroupRegistry.hpp>
@@ -27,23 +28,13 @@ struct rmd_group {
 
 namespace {
 
-thread_local std::string last_error;
-
-// Runs `f`, turning an exception into -1 and its text into `last_error`.
+// `f()` as a status: 0, or -1 with the reason in rm::last_error().
 template <typename F>
-int guarded(F &&f) {
-  try {
+int status(F &&f) {
+  return rm::guarded(-1, [&] {
     f();
     return 0;
-  } catch (const c10::Error &e) {
-    // The message without libtorch's C++ stack trace.
-    last_error = e.what_without_backtrace();
-  } catch (const std::exception &e) {
-    last_error = e.what();
-  } catch (...) {
-    last_error = "unknown C++ exception";
-  }
-  return -1;
+  });
 }
 
 at::Tensor &tensor(void *t) { return *static_cast<at::Tensor *>(t); }
@@ -71,7 +62,7 @@ void wait(const c10::intrusive_ptr<c10d::Work> &work, std::chrono::milliseconds 
 
 }  // namespace
 
-extern "C" const char *rmd_last_error(void) { return last_error.c_str(); }
+extern "C" const char *rmd_last_error(void) { return rm::last_error().c_str(); }
 
 extern "C" int rmd_has_nccl(void) {
 #ifdef RMD_NCCL
@@ -83,8 +74,7 @@ extern "C" int rmd_has_nccl(void) {
 
 extern "C" rmd_group *rmd_group_new(const char *host, int port, int rank, int world, int agent_store,
                                     const char *prefix, int64_t timeout_ms) {
-  rmd_group *out = nullptr;
-  guarded([&] {
+  return rm::guarded(static_cast<rmd_group *>(nullptr), [&] {
     const std::chrono::milliseconds timeout(timeout_ms);
     c10d::TCPStoreOptions opts;
     opts.port = static_cast<uint16_t>(port);
@@ -118,19 +108,20 @@ extern "C" rmd_group *rmd_group_new(const char *host, int port, int rank, int wo
     const std::string name = std::string("radarmoseve:") + prefix;
     pg->setGroupName(name);
     c10d::register_process_group(name, pg);
-    out = new rmd_group{pg, name, world, timeout};
+    return new rmd_group{pg, name, world, timeout};
   });
-  return out;
 }
 
 extern "C" void rmd_group_free(rmd_group *g) {
   if (g == nullptr) return;
-  guarded([&] { c10d::unregister_process_group(g->name); });
-  delete g;
+  status([&] {
+    c10d::unregister_process_group(g->name);
+    delete g;
+  });
 }
 
 extern "C" int rmd_all_reduce_sum(rmd_group *g, void *t) {
-  return guarded([&] {
+  return status([&] {
     std::vector<at::Tensor> ts{tensor(t)};
     c10d::AllreduceOptions opts;
     opts.reduceOp = c10d::ReduceOp::SUM;
@@ -139,7 +130,7 @@ extern "C" int rmd_all_reduce_sum(rmd_group *g, void *t) {
 }
 
 extern "C" int rmd_broadcast(rmd_group *g, void *t, int root) {
-  return guarded([&] {
+  return status([&] {
     std::vector<at::Tensor> ts{tensor(t)};
     c10d::BroadcastOptions opts;
     opts.rootRank = root;
@@ -148,12 +139,11 @@ extern "C" int rmd_broadcast(rmd_group *g, void *t, int root) {
 }
 
 extern "C" int rmd_barrier(rmd_group *g) {
-  return guarded([&] { wait(g->pg->barrier(), g->timeout); });
+  return status([&] { wait(g->pg->barrier(), g->timeout); });
 }
 
 extern "C" void *rmd_all_gather_autograd(rmd_group *g, void *t) {
-  at::Tensor *out = nullptr;
-  guarded([&] {
+  return rm::guarded(static_cast<void *>(nullptr), [&]() -> void * {
     static auto gather = c10::Dispatcher::singleton()
                              .findSchemaOrThrow("_c10d_functional_autograd::all_gather_into_tensor", "")
                              .typed<at::Tensor(const at::Tensor &, int64_t, const std::string &)>();
@@ -162,8 +152,6 @@ extern "C" void *rmd_all_gather_autograd(rmd_group *g, void *t) {
                                   .typed<at::Tensor(const at::Tensor &)>();
     // A new leading axis, so that the ranks' slots stack rather than concatenate.
     at::Tensor gathered = gather.call(tensor(t).unsqueeze(0).contiguous(), g->world, g->name);
-    out = new at::Tensor(wait_tensor.call(gathered));
+    return new at::Tensor(wait_tensor.call(gathered));
   });
-
-  return out;
 }

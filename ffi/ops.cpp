@@ -23,6 +23,9 @@
 #include <torch/csrc/autograd/custom_function.h>
 #include <torch/csrc/jit/frontend/tracer.h>
 
+#include "guard.h"
+#include "ops.h"
+
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
@@ -40,7 +43,6 @@
 
 namespace {
 
-thread_local std::string last_error;
 
 inline float load(float x) { return x; }
 // bf16 is float32's upper half. Both conversions are branch-free, unlike c10::BFloat16's,
@@ -318,33 +320,29 @@ struct SoftmaxWeightedSum : public torch::autograd::Function<SoftmaxWeightedSum>
 // Runs `compute` (a pair of new tensors) and hands the pair over to the caller through
 // `x` and `y`; false, with the reason in rmo_last_error, where it threw.
 template <typename F>
-static bool hand_over(F compute, at::Tensor **x, at::Tensor **y) {
-  try {
+static bool hand_over(F compute, rmo_tensor **x, rmo_tensor **y) {
+  return rm::guarded(false, [&] {
     auto [X, Y] = compute();
     *x = new at::Tensor(std::move(X));
     *y = new at::Tensor(std::move(Y));
     return true;
-  } catch (const c10::Error &e) {
-    last_error = e.what_without_backtrace();
-    return false;
-  } catch (const std::exception &e) {
-    last_error = e.what();
-    return false;
-  }
+  });
 }
 
 // Whether the fused kernel takes these inputs: B×N×K×D CPU tensors of one dtype (float32
-// or bf16), and no trace is being recorded.
-extern "C" bool rmo_softmax_weighted_sum_applies(const at::Tensor *L, const at::Tensor *V) {
-  return !torch::jit::tracer::isTracing() && L->dim() == 4 && L->sizes() == V->sizes() &&
-         L->device().is_cpu() && V->device().is_cpu() && L->scalar_type() == V->scalar_type() &&
-         (L->scalar_type() == at::kFloat || L->scalar_type() == at::kBFloat16);
+// or bf16), and no trace is being recorded; false also where a check threw.
+extern "C" bool rmo_softmax_weighted_sum_applies(const rmo_tensor *L, const rmo_tensor *V) {
+  return rm::guarded(false, [&] {
+    return !torch::jit::tracer::isTracing() && L->dim() == 4 && L->sizes() == V->sizes() &&
+           L->device().is_cpu() && V->device().is_cpu() && L->scalar_type() == V->scalar_type() &&
+           (L->scalar_type() == at::kFloat || L->scalar_type() == at::kBFloat16);
+  });
 }
 
 // (r B×N×D, a B×N×K×D) into *r and *a (new tensors), with autograd where grad mode is on
 // and an input requires grad. Returns false with the reason in rmo_last_error.
-extern "C" bool rmo_softmax_weighted_sum(const at::Tensor *L, const at::Tensor *V, double scale,
-                                         at::Tensor **r, at::Tensor **a) {
+extern "C" bool rmo_softmax_weighted_sum(const rmo_tensor *L, const rmo_tensor *V, double scale,
+                                         rmo_tensor **r, rmo_tensor **a) {
   return hand_over(
       [&]() -> std::pair<at::Tensor, at::Tensor> {
         const at::Tensor l = L->contiguous(), v = V->contiguous();
@@ -357,17 +355,14 @@ extern "C" bool rmo_softmax_weighted_sum(const at::Tensor *L, const at::Tensor *
       r, a);
 }
 
-// Whether the relative-features kernel takes these inputs: q B×N×D, K and V B×M×D, idx
-// B×N×K int64 within M, pos B×N×K×D, on the CPU in one dtype (float32 or bf16), and no
-// trace is being recorded.
-extern "C" bool rmo_relative_applies(const at::Tensor *Q, const at::Tensor *Kf,
-                                     const at::Tensor *Vf, const at::Tensor *idx,
-                                     const at::Tensor *P) {
+// The checks of rmo_relative_applies, which may throw (an undefined tensor, say).
+static bool relative_applies(const rmo_tensor *Q, const rmo_tensor *Kf, const rmo_tensor *Vf,
+                             const rmo_tensor *idx, const rmo_tensor *P) {
   if (torch::jit::tracer::isTracing() || P->dim() != 4 || Q->dim() != 3 || Kf->dim() != 3 ||
       idx->dim() != 3 || idx->scalar_type() != at::kLong)
     return false;
   const auto t = P->scalar_type();
-  for (const at::Tensor *x : {Q, Kf, Vf, idx, P})
+  for (const rmo_tensor *x : {Q, Kf, Vf, idx, P})
     if (!x->device().is_cpu()) return false;
   if (t != at::kFloat && t != at::kBFloat16) return false;
   if (Q->scalar_type() != t || Kf->scalar_type() != t || Vf->scalar_type() != t) return false;
@@ -380,12 +375,22 @@ extern "C" bool rmo_relative_applies(const at::Tensor *Q, const at::Tensor *Kf,
          (idx->min().item<int64_t>() >= 0 && idx->max().item<int64_t>() < Kf->size(1));
 }
 
+// Whether the relative-features kernel takes these inputs: q B×N×D, K and V B×M×D, idx
+// B×N×K int64 within M, pos B×N×K×D, on the CPU in one dtype (float32 or bf16), and no
+// trace is being recorded; false also where a check threw (libtorch's ops then run and
+// raise their own error).
+extern "C" bool rmo_relative_applies(const rmo_tensor *Q, const rmo_tensor *Kf,
+                                     const rmo_tensor *Vf, const rmo_tensor *idx,
+                                     const rmo_tensor *P) {
+  return rm::guarded(false, [&] { return relative_applies(Q, Kf, Vf, idx, P); });
+}
+
 // (q - K[idx] + pos, V[idx] + pos) into *qk and *vp (new tensors), with autograd where
 // grad mode is on and an input requires grad. Returns false with the reason in
 // rmo_last_error.
-extern "C" bool rmo_relative_features(const at::Tensor *Q, const at::Tensor *Kf,
-                                      const at::Tensor *Vf, const at::Tensor *idx,
-                                      const at::Tensor *P, at::Tensor **qk, at::Tensor **vp) {
+extern "C" bool rmo_relative_features(const rmo_tensor *Q, const rmo_tensor *Kf,
+                                      const rmo_tensor *Vf, const rmo_tensor *idx,
+                                      const rmo_tensor *P, rmo_tensor **qk, rmo_tensor **vp) {
   return hand_over(
       [&]() -> std::pair<at::Tensor, at::Tensor> {
         const at::Tensor q = Q->contiguous(), kf = Kf->contiguous(), vf = Vf->contiguous(),
@@ -401,9 +406,13 @@ extern "C" bool rmo_relative_features(const at::Tensor *Q, const at::Tensor *Kf,
 }
 
 // The version counter of a tensor's data: it changes with every in-place write.
-extern "C" int64_t rmo_version(const at::Tensor *t) { return static_cast<int64_t>(t->_version()); }
+extern "C" int64_t rmo_version(const rmo_tensor *t) {
+  return rm::guarded(int64_t{-1}, [&] { return static_cast<int64_t>(t->_version()); });
+}
 
 // Whether autograd records operations on this thread.
-extern "C" bool rmo_grad_enabled() { return at::GradMode::is_enabled(); }
+extern "C" bool rmo_grad_enabled() {
+  return rm::guarded(false, [] { return at::GradMode::is_enabled(); });
+}
 
-extern "C" const char *rmo_last_error() { return last_error.c_str(); }
+extern "C" const char *rmo_last_error() { return rm::last_error().c_str(); }

@@ -3,18 +3,24 @@
 
 #include <torch/csrc/autograd/profiler_legacy.h>
 
-#include <exception>
 #include <string>
 
+#include "guard.h"
+#include "profile.h"
+
+using torch::autograd::profiler::RecordProfile;
+
 extern "C" void *rmp_profile_begin(const char *path) {
-  try {
-    return new torch::autograd::profiler::RecordProfile(std::string(path));
-  } catch (const std::exception &) {
-    return nullptr;
-  }
+  return rm::guarded(static_cast<void *>(nullptr),
+                     [&]() -> void * { return new RecordProfile(std::string(path)); });
 }
 
 // Stops the profiler and writes the trace.
-extern "C" void rmp_profile_end(void *profile) {
-  delete static_cast<torch::autograd::profiler::RecordProfile *>(profile);
+extern "C" int rmp_profile_end(void *profile) {
+  return rm::guarded(-1, [&] {
+    delete static_cast<RecordProfile *>(profile);
+    return 0;
+  });
 }
+
+extern "C" const char *rmp_last_error(void) { return rm::last_error().c_str(); }

@@ -102,22 +102,38 @@ fn time(opts: &BenchOptions, tag: &str, mut f: impl FnMut()) -> (f64, Option<f64
     timing
 }
 
+/// Whether the profiler shim was built.
+pub const PROFILER: bool = cfg!(torch_profiler);
+
+/// A running libtorch operator profiler, ended (and its trace written) when dropped, so
+/// that a panicking timed closure still ends it.
 #[cfg(torch_profiler)]
-extern "C" {
-    fn rmp_profile_begin(path: *const std::ffi::c_char) -> *mut std::ffi::c_void;
-    fn rmp_profile_end(profile: *mut std::ffi::c_void);
+struct Profiler(*mut std::ffi::c_void);
+
+#[cfg(torch_profiler)]
+impl Drop for Profiler {
+    fn drop(&mut self) {
+        use crate::ffi::profile as ffi;
+        // SAFETY: a handle from rmp_profile_begin, ended once, here.
+        if unsafe { ffi::rmp_profile_end(self.0) } != 0 {
+            eprintln!("bench: the profile was not written: {}", crate::ffi::last_error(ffi::rmp_last_error));
+        }
+    }
 }
 
 /// Runs `f` under libtorch's operator profiler, which writes a Chrome trace to `path`.
 #[cfg(torch_profiler)]
 fn profiled(path: &Path, f: impl FnOnce()) {
+    use crate::ffi::profile as ffi;
     let c = std::ffi::CString::new(path.to_string_lossy().as_bytes()).expect("a path without NUL");
-    // SAFETY: the path outlives the call; the handle is ended once, after `f`.
-    let handle = unsafe { rmp_profile_begin(c.as_ptr()) };
-    f();
-    if !handle.is_null() {
-        unsafe { rmp_profile_end(handle) };
+    // SAFETY: the path outlives the call, which copies it.
+    let handle = unsafe { ffi::rmp_profile_begin(c.as_ptr()) };
+    if handle.is_null() {
+        eprintln!("bench: cannot profile: {}; running unprofiled", crate::ffi::last_error(ffi::rmp_last_error));
+        return f();
     }
+    let _profiler = Profiler(handle);
+    f();
 }
 
 #[cfg(not(torch_profiler))]

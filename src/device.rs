@@ -124,7 +124,7 @@ pub fn init_runtime(rt: &Runtime, local_rank: usize) -> Result<Device> {
     match rt.allocator_cache {
         AllocatorCache::Off => {}
         AllocatorCache::Unbounded => tune_allocator(),
-        AllocatorCache::Bounded { mib } => install_block_cache(mib),
+        AllocatorCache::Bounded { mib } => install_block_cache(mib)?,
     }
     tch::manual_seed(rt.seed);
     resolve(&rt.device, local_rank)
@@ -136,17 +136,10 @@ pub fn init_runtime(rt: &Runtime, local_rank: usize) -> Result<Device> {
 /// at the price of a higher peak resident memory (numbers in BENCHMARKS.md).
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    {
-        const M_TRIM_THRESHOLD: i32 = -1;
-        const M_MMAP_THRESHOLD: i32 = -3;
-        extern "C" {
-            fn mallopt(param: i32, value: i32) -> i32;
-        }
-        // SAFETY: mallopt only adjusts glibc's allocator parameters.
-        unsafe {
-            mallopt(M_MMAP_THRESHOLD, 1 << 30);
-            mallopt(M_TRIM_THRESHOLD, i32::MAX);
-        }
+    // SAFETY: mallopt only adjusts glibc's allocator parameters.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
 }
 
@@ -156,17 +149,21 @@ pub const BLOCK_CACHE: bool = cfg!(block_cache);
 /// Puts the bounded block cache of `ffi/allocator.cpp` in front of libtorch's CPU
 /// allocator (once per process; where the shim was not built, libtorch's default stays,
 /// with a warning).
-fn install_block_cache(mib: u64) {
+fn install_block_cache(mib: u64) -> Result<()> {
     #[cfg(block_cache)]
     {
-        extern "C" {
-            fn rma_install_block_cache(limit: usize) -> bool;
-        }
+        use crate::ffi::allocator as ffi;
         // SAFETY: installs an allocator object that lives for the rest of the process.
-        let _ = unsafe { rma_install_block_cache((mib as usize).saturating_mul(1 << 20)) };
+        if unsafe { ffi::rma_install_block_cache((mib as usize).saturating_mul(1 << 20)) } < 0 {
+            bail!(
+                "allocator_cache: {mib}: cannot install the block cache: {}",
+                crate::ffi::last_error(ffi::rma_last_error)
+            );
+        }
     }
     #[cfg(not(block_cache))]
     eprintln!("warning: allocator_cache: {mib} (MiB) needs the block cache shim, which was not built; using libtorch's allocator");
+    Ok(())
 }
 
 /// Requests the block cache served from its blocks and from fresh memory, and the bytes
@@ -174,12 +171,9 @@ fn install_block_cache(mib: u64) {
 pub fn block_cache_stats() -> (i64, i64, i64) {
     #[cfg(block_cache)]
     {
-        extern "C" {
-            fn rma_block_cache_stats(hits: *mut i64, misses: *mut i64, held: *mut i64);
-        }
         let (mut h, mut m, mut b) = (0, 0, 0);
         // SAFETY: writes three integers.
-        unsafe { rma_block_cache_stats(&mut h, &mut m, &mut b) };
+        unsafe { crate::ffi::allocator::rma_block_cache_stats(&mut h, &mut m, &mut b) };
         (h, m, b)
     }
     #[cfg(not(block_cache))]

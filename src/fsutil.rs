@@ -168,13 +168,10 @@ pub fn content_hash(path: &Path) -> Result<String> {
 pub fn silence_stdout() -> Result<()> {
     use std::io::Write;
     use std::os::fd::AsRawFd;
-    extern "C" {
-        fn dup2(old: i32, new: i32) -> i32;
-    }
     let null = std::fs::OpenOptions::new().write(true).open("/dev/null").context("cannot open /dev/null")?;
     std::io::stdout().flush()?;
     // SAFETY: both descriptors are open; dup2 replaces descriptor 1 atomically.
-    if unsafe { dup2(null.as_raw_fd(), 1) } < 0 {
+    if unsafe { libc::dup2(null.as_raw_fd(), libc::STDOUT_FILENO) } < 0 {
         bail!("cannot redirect standard output: {}", std::io::Error::last_os_error());
     }
     Ok(())

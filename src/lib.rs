@@ -13,6 +13,7 @@ pub mod device;
 pub mod distributed;
 pub mod evaluate;
 pub mod export;
+pub mod ffi;
 pub mod fsutil;
 pub mod infer;
 pub mod loss;

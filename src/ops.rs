@@ -75,9 +75,10 @@ pub fn relative_features(
     (qk, vp)
 }
 
-/// A tensor's version counter, which every in-place write advances; None without the shim.
+/// A tensor's version counter, which every in-place write advances; None without the shim
+/// or where it cannot be read.
 pub fn version(t: &Tensor) -> Option<i64> {
-    FUSED.then(|| sys::version(t))
+    FUSED.then(|| sys::version(t)).flatten()
 }
 
 /// Whether autograd records operations on this thread; None without the shim.
@@ -87,21 +88,8 @@ pub fn grad_enabled() -> Option<bool> {
 
 #[cfg(fused_ops)]
 mod sys {
-    use std::ffi::c_void;
+    use crate::ffi::ops::{self as ffi, Handle, Out};
     use tch::Tensor;
-
-    type Handle = *const c_void;
-    type Out = *mut *mut c_void;
-
-    extern "C" {
-        fn rmo_softmax_weighted_sum_applies(l: Handle, v: Handle) -> bool;
-        fn rmo_softmax_weighted_sum(l: Handle, v: Handle, scale: f64, r: Out, a: Out) -> bool;
-        fn rmo_relative_applies(q: Handle, k: Handle, v: Handle, idx: Handle, p: Handle) -> bool;
-        fn rmo_relative_features(q: Handle, k: Handle, v: Handle, idx: Handle, p: Handle, qk: Out, vp: Out) -> bool;
-        fn rmo_version(t: Handle) -> i64;
-        fn rmo_grad_enabled() -> bool;
-        fn rmo_last_error() -> *const std::ffi::c_char;
-    }
 
     fn ptr(t: &Tensor) -> Handle {
         t.as_ptr() as Handle
@@ -112,43 +100,46 @@ mod sys {
     fn take_pair(what: &str, call: impl FnOnce(Out, Out) -> bool) -> (Tensor, Tensor) {
         let (mut x, mut y) = (std::ptr::null_mut(), std::ptr::null_mut());
         if !call(&mut x, &mut y) {
-            // SAFETY: the shim's error text lives until its next call on this thread.
-            let why = unsafe { std::ffi::CStr::from_ptr(rmo_last_error()) }.to_string_lossy();
-            panic!("{what} failed: {why}");
+            panic!("{what} failed: {}", crate::ffi::last_error(ffi::rmo_last_error));
         }
         // SAFETY: on success both point at new at::Tensors that nothing else owns.
         unsafe { (Tensor::from_ptr(x as *mut _), Tensor::from_ptr(y as *mut _)) }
     }
 
-    // SAFETY (every call below): tch's handles point at live at::Tensors for the duration
-    // of the call, and the shim only reads them.
-
     pub fn applies(l: &Tensor, v: &Tensor) -> bool {
-        unsafe { rmo_softmax_weighted_sum_applies(ptr(l), ptr(v)) }
+        // SAFETY: tch's handles point at live at::Tensors for the call, which only reads them.
+        unsafe { ffi::rmo_softmax_weighted_sum_applies(ptr(l), ptr(v)) }
     }
 
     pub fn softmax_weighted_sum(l: &Tensor, v: &Tensor, scale: f64) -> (Tensor, Tensor) {
-        take_pair("fused softmax and weighted sum", |r, a| unsafe {
-            rmo_softmax_weighted_sum(ptr(l), ptr(v), scale, r, a)
+        take_pair("fused softmax and weighted sum", |r, a| {
+            // SAFETY: live input handles, read only; `r` and `a` are slots for the outputs.
+            unsafe { ffi::rmo_softmax_weighted_sum(ptr(l), ptr(v), scale, r, a) }
         })
     }
 
     pub fn relative_applies(q: &Tensor, k: &Tensor, v: &Tensor, idx: &Tensor, p: &Tensor) -> bool {
-        unsafe { rmo_relative_applies(ptr(q), ptr(k), ptr(v), ptr(idx), ptr(p)) }
+        // SAFETY: live handles for the call, read only.
+        unsafe { ffi::rmo_relative_applies(ptr(q), ptr(k), ptr(v), ptr(idx), ptr(p)) }
     }
 
     pub fn relative_features(q: &Tensor, k: &Tensor, v: &Tensor, idx: &Tensor, p: &Tensor) -> (Tensor, Tensor) {
-        take_pair("fused relative features", |qk, vp| unsafe {
-            rmo_relative_features(ptr(q), ptr(k), ptr(v), ptr(idx), ptr(p), qk, vp)
+        take_pair("fused relative features", |qk, vp| {
+            // SAFETY: live input handles, read only; `qk` and `vp` are slots for the outputs.
+            unsafe { ffi::rmo_relative_features(ptr(q), ptr(k), ptr(v), ptr(idx), ptr(p), qk, vp) }
         })
     }
 
-    pub fn version(t: &Tensor) -> i64 {
-        unsafe { rmo_version(ptr(t)) }
+    /// None where the shim could not read it (an undefined tensor).
+    pub fn version(t: &Tensor) -> Option<i64> {
+        // SAFETY: a live handle, read only.
+        let v = unsafe { ffi::rmo_version(ptr(t)) };
+        (v >= 0).then_some(v)
     }
 
     pub fn grad_enabled() -> bool {
-        unsafe { rmo_grad_enabled() }
+        // SAFETY: reads a thread-local flag.
+        unsafe { ffi::rmo_grad_enabled() }
     }
 }
 
@@ -168,7 +159,7 @@ mod sys {
     pub fn relative_features(_: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor) -> (Tensor, Tensor) {
         unreachable!("the fused kernels are used only where they were built")
     }
-    pub fn version(_: &Tensor) -> i64 {
+    pub fn version(_: &Tensor) -> Option<i64> {
         unreachable!("only asked where the shim was built")
     }
     pub fn grad_enabled() -> bool {

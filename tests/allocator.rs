@@ -37,6 +37,10 @@ fn freed_blocks_serve_the_next_request_and_the_cache_stays_under_its_bound() {
     assert!(block_cache_stats().2 <= 8 << 20, "held {} bytes", block_cache_stats().2);
     drop(mib(20));
     assert!(block_cache_stats().2 <= 8 << 20, "held {} bytes", block_cache_stats().2);
+    // A request the system cannot serve throws inside the cache, in C++ below libtorch,
+    // and reaches Rust as an error rather than an abort.
+    let e = Tensor::f_empty([1i64 << 50], (Kind::Float, Device::Cpu)).unwrap_err().to_string();
+    assert!(e.contains("memory"), "{e}");
     // Small tensors go to libtorch's allocator.
     let (h3, m3, _) = block_cache_stats();
     drop(Tensor::zeros([1000], (Kind::Float, Device::Cpu)));

@@ -2,46 +2,22 @@
 //! where built) behind the C shim in `ffi/distributed.cpp`.
 
 use super::Launch;
+use crate::ffi::RawGroup;
 use anyhow::{bail, Result};
-use std::ffi::{c_char, c_int, c_void, CString};
+use std::ffi::{c_int, c_void, CString};
 use std::time::Duration;
 use tch::Tensor;
 
 /// Whether the build script compiled the c10d shim (it needs Gloo's headers).
 pub const AVAILABLE: bool = cfg!(c10d);
 
-#[repr(C)]
-struct RawGroup {
-    _private: [u8; 0],
-}
-
 #[cfg(c10d)]
 mod sys {
-    use super::*;
-
-    extern "C" {
-        pub fn rmd_group_new(
-            host: *const c_char,
-            port: c_int,
-            rank: c_int,
-            world: c_int,
-            agent_store: c_int,
-            prefix: *const c_char,
-            timeout_ms: i64,
-        ) -> *mut RawGroup;
-        pub fn rmd_group_free(g: *mut RawGroup);
-        pub fn rmd_has_nccl() -> c_int;
-        pub fn rmd_all_reduce_sum(g: *mut RawGroup, t: *mut c_void) -> c_int;
-        pub fn rmd_broadcast(g: *mut RawGroup, t: *mut c_void, root: c_int) -> c_int;
-        pub fn rmd_barrier(g: *mut RawGroup) -> c_int;
-        pub fn rmd_all_gather_autograd(g: *mut RawGroup, t: *mut c_void) -> *mut c_void;
-        fn rmd_last_error() -> *const c_char;
-    }
+    pub use crate::ffi::distributed::*;
 
     /// The text of the last c10d exception on this thread.
     pub fn last_error() -> String {
-        // SAFETY: the shim returns a NUL-terminated string owned by a thread-local.
-        unsafe { std::ffi::CStr::from_ptr(rmd_last_error()) }.to_string_lossy().into_owned()
+        crate::ffi::last_error(rmd_last_error)
     }
 }
 
@@ -50,6 +26,7 @@ mod sys {
 #[allow(clippy::missing_safety_doc)]
 mod sys {
     use super::*;
+    use std::ffi::c_char;
 
     pub unsafe fn rmd_group_new(
         _: *const c_char,
@@ -89,15 +66,18 @@ mod sys {
 /// on every rank; a failed one (a peer gone, a timeout) is an error, after which the group
 /// is unusable.
 pub struct Group {
-    raw: *mut RawGroup,
+    /// Behind a lock, so that Group is Sync by construction: whatever threads share it,
+    /// its collectives run one at a time.
+    raw: std::sync::Mutex<Handle>,
     rank: usize,
     world: usize,
 }
 
-// SAFETY: c10d process groups may be used from any thread; the trainer calls this one from
-// one thread at a time, in the order every rank shares.
-unsafe impl Send for Group {}
-unsafe impl Sync for Group {}
+struct Handle(*mut RawGroup);
+
+// SAFETY: a c10d process group may be used from any thread, one call at a time (which
+// Group's lock ensures).
+unsafe impl Send for Handle {}
 
 impl Group {
     /// Joins the group `launch` describes, waiting up to `timeout` for every rank.
@@ -128,7 +108,7 @@ impl Group {
                 sys::last_error()
             );
         }
-        Ok(Group { raw, rank: launch.rank, world: launch.world })
+        Ok(Group { raw: std::sync::Mutex::new(Handle(raw)), rank: launch.rank, world: launch.world })
     }
 
     pub fn rank(&self) -> usize {
@@ -148,19 +128,20 @@ impl Group {
     /// `t` becomes the element-wise sum over ranks.
     pub fn all_reduce_sum(&self, t: &mut Tensor) -> Result<()> {
         // SAFETY: `t` is a live tensor handle for the duration of the call.
-        self.check("all-reduce", unsafe { sys::rmd_all_reduce_sum(self.raw, t.as_mut_ptr() as *mut c_void) })
+        let rc = unsafe { sys::rmd_all_reduce_sum(self.raw().0, t.as_mut_ptr() as *mut c_void) };
+        self.check("all-reduce", rc)
     }
 
     /// `t` becomes `root`'s values (same shape and kind on every rank).
     pub fn broadcast(&self, t: &mut Tensor, root: usize) -> Result<()> {
-        // SAFETY: as above.
-        let rc = unsafe { sys::rmd_broadcast(self.raw, t.as_mut_ptr() as *mut c_void, root as c_int) };
+        // SAFETY: `t` is a live tensor handle for the duration of the call.
+        let rc = unsafe { sys::rmd_broadcast(self.raw().0, t.as_mut_ptr() as *mut c_void, root as c_int) };
         self.check("broadcast", rc)
     }
 
     pub fn barrier(&self) -> Result<()> {
-        // SAFETY: the group is live.
-        self.check("barrier", unsafe { sys::rmd_barrier(self.raw) })
+        // SAFETY: the handle is live until Drop.
+        self.check("barrier", unsafe { sys::rmd_barrier(self.raw().0) })
     }
 
     /// Every rank's `t`, stacked along a new first axis, with autograd through it: the
@@ -168,11 +149,17 @@ impl Group {
     pub fn all_gather(&self, t: &Tensor) -> Result<Tensor> {
         // SAFETY: `t` is live for the call; a non-null result is a new tensor handle, owned
         // from here on by the returned Tensor.
-        let out = unsafe { sys::rmd_all_gather_autograd(self.raw, t.as_ptr() as *mut c_void) };
+        let out = unsafe { sys::rmd_all_gather_autograd(self.raw().0, t.as_ptr() as *mut c_void) };
         if out.is_null() {
             bail!(self.failure("all-gather"));
         }
+        // SAFETY: a new tensor handle that nothing else owns.
         Ok(unsafe { Tensor::from_ptr(out as *mut _) })
+    }
+
+    /// The group's handle, held for one collective: calls from several threads queue here.
+    fn raw(&self) -> std::sync::MutexGuard<'_, Handle> {
+        self.raw.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     fn check(&self, what: &str, rc: c_int) -> Result<()> {
@@ -197,6 +184,6 @@ impl Group {
 impl Drop for Group {
     fn drop(&mut self) {
         // SAFETY: made by rmd_group_new and freed once.
-        unsafe { sys::rmd_group_free(self.raw) }
+        unsafe { sys::rmd_group_free(self.raw().0) }
     }
 }

@@ -1,0 +1,42 @@
+// The fused attention kernels and the tensor facts tch does not expose, for
+// `src/ops.rs`. Tensors are tch's handles, which point at an `at::Tensor`. No call lets a
+// C++ exception out: where one is thrown, a call returns false (or -1) and
+// `rmo_last_error` says why.
+#pragma once
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+namespace at {
+class Tensor;
+}
+typedef at::Tensor rmo_tensor;
+extern "C" {
+#else
+typedef struct rmo_tensor rmo_tensor;
+#endif
+
+// Whether softmax_weighted_sum's kernel takes these inputs (false also where the check
+// threw).
+bool rmo_softmax_weighted_sum_applies(const rmo_tensor *logits, const rmo_tensor *values);
+// Softmax over K of logits / scale and the weighted sum of values: r B×N×D and the map a
+// B×N×K×D, as new tensors in *r and *a.
+bool rmo_softmax_weighted_sum(const rmo_tensor *logits, const rmo_tensor *values, double scale,
+                              rmo_tensor **r, rmo_tensor **a);
+// Whether relative_features's kernel takes these inputs (false also where a check threw).
+bool rmo_relative_applies(const rmo_tensor *q, const rmo_tensor *k, const rmo_tensor *v,
+                          const rmo_tensor *idx, const rmo_tensor *pos);
+// q − K[idx] + pos and V[idx] + pos, as new tensors in *qk and *vp.
+bool rmo_relative_features(const rmo_tensor *q, const rmo_tensor *k, const rmo_tensor *v,
+                           const rmo_tensor *idx, const rmo_tensor *pos, rmo_tensor **qk,
+                           rmo_tensor **vp);
+// The version counter of a tensor's data (-1 where it cannot be read).
+int64_t rmo_version(const rmo_tensor *t);
+// Whether autograd records operations on this thread.
+bool rmo_grad_enabled(void);
+const char *rmo_last_error(void);
+
+#ifdef __cplusplus
+}
+#endif
