@@ -8,7 +8,7 @@ use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::{points_to_tensor, tensor_to_points, Split};
 use crate::fsutil::write_atomic;
 use crate::metrics::{EveMetrics, MosMetrics};
-use crate::predict::{evaluate_eve, mos_metrics, mos_predictions, ClassRow};
+use crate::predict::{evaluate_eve, mos_predictions, ClassRow};
 use crate::run::Session;
 use crate::task::Task;
 use anyhow::{bail, Result};
@@ -77,7 +77,12 @@ fn eve_rows(methods: &[EveMethod], keep: &dyn Fn(u32) -> bool) -> Vec<EveRow> {
 fn mos_rows(methods: &[MosMethod], keep: &dyn Fn(u32) -> bool) -> Vec<MosRow> {
     methods
         .iter()
-        .map(|m| MosRow { method: m.name.clone(), metrics: mos_metrics(m.rows.iter().filter(|r| keep(r.0))) })
+        .map(|m| MosRow {
+            method: m.name.clone(),
+            metrics: MosMetrics::of_frames(
+                m.rows.iter().filter(|r| keep(r.0)).map(|(_, p, t)| (p.as_slice(), t.as_slice())),
+            ),
+        })
         .collect()
 }
 

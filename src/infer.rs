@@ -5,6 +5,7 @@
 //! through the whole-frame `Predictor`, several predictions per point.
 
 use crate::data::source::{self, SourceFormat};
+use crate::data::Speeds;
 use crate::data::{vod, Frame};
 use crate::predict::{Deployable, Predictor, Stream};
 use crate::run::RunDir;
@@ -126,7 +127,7 @@ fn whole_frame(
     by_number: &BTreeMap<u32, &Frame>,
     a: u32,
     seed: u64,
-    speeds: &mut BTreeMap<u32, f32>,
+    speeds: &mut Speeds,
 ) -> FrameResult {
     let history =
         f.number.checked_sub(a).and_then(|p1| Some((by_number.get(&p1)?, by_number.get(&p1.checked_sub(a)?)?)));

@@ -18,6 +18,10 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+/// The forward ego speed (m/s) of each frame, by frame number: the velocity pass's
+/// predictions, or a baseline's estimates, that compensate the Doppler for MOS.
+pub type Speeds = BTreeMap<u32, f32>;
+
 /// One radar scan in this project's convention: x lateral (right), y forward, z up,
 /// v the measured radial (Doppler) velocity, negative for a static point ahead of a
 /// forward-moving sensor.

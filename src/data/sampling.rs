@@ -2,9 +2,9 @@
 //! replacement, the XY-plane velocity, augmentation and (for MOS) compensation.
 
 use super::Dataset;
+use super::Speeds;
 use crate::compensation::{compensate, to_xy_plane};
 use crate::rng::Rng;
-use std::collections::BTreeMap;
 use std::sync::Arc;
 use tch::{Kind, Tensor};
 
@@ -25,7 +25,7 @@ pub struct SampleSpec {
     pub num_point: usize,
     pub augment: Option<Augment>,
     /// MOS: the EVE-predicted speed of every frame; frames are compensated with it.
-    pub compensation: Option<Arc<BTreeMap<u32, f32>>>,
+    pub compensation: Option<Arc<Speeds>>,
 }
 
 /// One drawn pair, before collation.

@@ -13,6 +13,7 @@ pub use group::{Group, AVAILABLE};
 pub use launch::Launch;
 
 use crate::data::loader::Shard;
+use crate::metrics::Metric;
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -110,7 +111,7 @@ impl Cluster {
     /// One training step's loss, its logged parts and the stop request, agreed over ranks:
     /// the means of the losses (so a NaN anywhere is seen everywhere), and a stop asked on
     /// any rank stops all of them after the same batch.
-    pub fn step_values(&self, loss: f64, parts: &[(&str, f64)], stop: bool) -> Result<StepValues> {
+    pub fn step_values(&self, loss: f64, parts: &[(Metric, f64)], stop: bool) -> Result<StepValues> {
         let mut v = vec![loss];
         v.extend(parts.iter().map(|p| p.1));
         v.push(stop as u8 as f64);

@@ -11,9 +11,9 @@
 use super::Deployable;
 use crate::compensation::to_xy_plane;
 use crate::config::Config;
+use crate::data::Speeds;
 use crate::data::{points_to_tensor, sampling, Frame};
 use crate::rng::Rng;
-use std::collections::BTreeMap;
 use tch::{Device, Kind, Tensor};
 
 /// `n` points of `frame` drawn uniformly with replacement, as training samples them.
@@ -44,7 +44,7 @@ impl<'a> Predictor<'a> {
         &self,
         (cur, prev, older): (&Frame, &Frame, &Frame),
         seed: u64,
-        speeds: &mut BTreeMap<u32, f32>,
+        speeds: &mut Speeds,
     ) -> (f32, Vec<f32>) {
         tch::no_grad(|| {
             let mut speed_of =

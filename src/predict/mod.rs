@@ -13,13 +13,14 @@ pub use frame::Predictor;
 pub use stream::{Stream, StreamOutput};
 
 use crate::data::sampling::Batch;
+use crate::data::Speeds;
 use crate::distributed::Cluster;
-use crate::metrics::{EveMetrics, MosAccumulator, MosMetrics};
+use crate::metrics::{EveMetrics, MosMetrics};
 use crate::model::{Model, Trace};
 use crate::run::Session;
 use crate::task::Task;
 use anyhow::Result;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::sync::Arc;
 use tch::{Device, Kind, Tensor};
 
@@ -64,7 +65,7 @@ pub fn mos_predictions(
     s: &Session,
     model: &Model,
     pairs: Vec<(u32, u32)>,
-    speeds: &Arc<BTreeMap<u32, f32>>,
+    speeds: &Arc<Speeds>,
 ) -> Result<Vec<ClassRow>> {
     let mut local = Vec::new();
     for (b, logits) in predict(model, s.eval_batches(Task::Mos, pairs.clone(), Some(speeds)), s.device, s.cfg.seed) {
@@ -104,21 +105,8 @@ fn assemble(
     Ok(all)
 }
 
-/// The MOS metrics of rows of predictions.
-pub fn mos_metrics<'a>(rows: impl IntoIterator<Item = &'a ClassRow>) -> MosMetrics {
-    let mut acc = MosAccumulator::default();
-    for (_, p, t) in rows {
-        acc.add_frame(p, t);
-    }
-    acc.finish()
-}
-
 /// MOS metrics of `model` over the given pairs, compensated with `speeds`.
-pub fn evaluate_mos(
-    s: &Session,
-    model: &Model,
-    pairs: Vec<(u32, u32)>,
-    speeds: &Arc<BTreeMap<u32, f32>>,
-) -> Result<MosMetrics> {
-    Ok(mos_metrics(&mos_predictions(s, model, pairs, speeds)?))
+pub fn evaluate_mos(s: &Session, model: &Model, pairs: Vec<(u32, u32)>, speeds: &Arc<Speeds>) -> Result<MosMetrics> {
+    let rows = mos_predictions(s, model, pairs, speeds)?;
+    Ok(MosMetrics::of_frames(rows.iter().map(|(_, p, t)| (p.as_slice(), t.as_slice()))))
 }

@@ -6,6 +6,7 @@ pub mod canvas;
 use crate::baselines::ransac_ego_velocity;
 use crate::compensation::xy_plane_points;
 use crate::data::{Frame, Split};
+use crate::metrics::Metric;
 use crate::predict::{Deployable, Predictor};
 use crate::run::{EpochRecord, Session};
 use crate::task::Task;
@@ -99,16 +100,16 @@ pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Canvas {
 pub fn curves(records: &[EpochRecord]) -> Canvas {
     let mut c = Canvas::new(CURVES_SIZE.0, CURVES_SIZE.1);
     let panels = [
-        (Task::Eve, "train_loss", "EVE training loss"),
-        (Task::Eve, "val_mae", "EVE val MAE (m/s)"),
-        (Task::Mos, "train_loss", "MOS training loss"),
-        (Task::Mos, "val_miou", "MOS val mIoU"),
+        (Task::Eve, Metric::TrainLoss, "EVE training loss"),
+        (Task::Eve, Metric::ValMae, "EVE val MAE (m/s)"),
+        (Task::Mos, Metric::TrainLoss, "MOS training loss"),
+        (Task::Mos, Metric::ValMiou, "MOS val mIoU"),
     ];
     for (i, (task, key, title)) in panels.iter().enumerate() {
         let pts: Vec<(f64, f64)> = records
             .iter()
             .filter(|r| r.stage == *task)
-            .filter_map(|r| r.values.get(*key).map(|v| (r.epoch as f64 + 1.0, *v)))
+            .filter_map(|r| r.values.get(key).map(|v| (r.epoch as f64 + 1.0, *v)))
             .collect();
         let (col, row) = ((i % 2) as f64, (i / 2) as f64);
         let ax = Axes {

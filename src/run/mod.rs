@@ -7,7 +7,9 @@ mod session;
 pub use session::Session;
 
 use crate::config::Config;
+use crate::data::Speeds;
 use crate::fsutil::write_atomic;
+use crate::metrics::{Metric, Values};
 use crate::task::Task;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -27,7 +29,7 @@ pub struct EpochRecord {
     pub stage: Task,
     pub epoch: i64,
     #[serde(flatten)]
-    pub values: BTreeMap<String, f64>,
+    pub values: Values,
 }
 
 /// An epoch record as stored, where a value may be `null`.
@@ -36,7 +38,7 @@ struct StoredRecord {
     stage: Task,
     epoch: i64,
     #[serde(flatten)]
-    values: BTreeMap<String, Option<f64>>,
+    values: BTreeMap<Metric, Option<f64>>,
 }
 
 impl From<StoredRecord> for EpochRecord {
@@ -240,7 +242,7 @@ impl RunDir {
     }
 
     /// The EVE speed of every frame that the velocity pass predicted.
-    pub fn predicted_speeds(&self) -> Result<BTreeMap<u32, f32>> {
+    pub fn predicted_speeds(&self) -> Result<Speeds> {
         let dir = self.velocity_pred();
         if !dir.is_dir() {
             bail!("{}: no velocity predictions; run `radarmoseve compensate` (or `pipeline`) first", dir.display());

@@ -6,6 +6,7 @@ use crate::config::{Config, MosVelocity};
 use crate::data::loader::{batches, Batches, EpochPlan};
 use crate::data::pairs::{eve_pairs, mos_pairs, Pairs};
 use crate::data::sampling::{Augment, SampleSpec};
+use crate::data::Speeds;
 use crate::data::{Dataset, Split};
 use crate::distributed::Cluster;
 use crate::model::Model;
@@ -80,7 +81,7 @@ impl Session {
 
     /// The (t, t − a) pairs of a split for `task`: MOS pairs need a predicted speed for
     /// t, t − a and t − 2a.
-    pub fn pairs(&self, task: Task, split: Split, speeds: Option<&BTreeMap<u32, f32>>) -> Pairs {
+    pub fn pairs(&self, task: Task, split: Split, speeds: Option<&Speeds>) -> Pairs {
         let d = &self.cfg.data;
         match (task, speeds) {
             (Task::Mos, Some(s)) => {
@@ -92,7 +93,7 @@ impl Session {
 
     /// How samples of `task` are drawn: augmented in training, and for MOS compensated with
     /// `speeds` unless the model takes the raw velocity (the Table 4 ablation).
-    pub fn spec(&self, task: Task, train: bool, speeds: Option<&Arc<BTreeMap<u32, f32>>>) -> SampleSpec {
+    pub fn spec(&self, task: Task, train: bool, speeds: Option<&Arc<Speeds>>) -> SampleSpec {
         let raw = task == Task::Mos && self.cfg.model.mos_velocity == MosVelocity::Raw;
         let speeds = speeds.filter(|_| !raw);
         let d = &self.cfg.data;
@@ -105,19 +106,14 @@ impl Session {
 
     /// Evaluation samples of `task` (uncompensated for EVE, compensated with `speeds` for
     /// MOS): the same points every time.
-    pub fn eval_batches(
-        &self,
-        task: Task,
-        pairs: Vec<(u32, u32)>,
-        speeds: Option<&Arc<BTreeMap<u32, f32>>>,
-    ) -> Batches {
+    pub fn eval_batches(&self, task: Task, pairs: Vec<(u32, u32)>, speeds: Option<&Arc<Speeds>>) -> Batches {
         let batch_size = self.cfg.stage(task).batch_size as usize;
         let plan = EpochPlan::evaluation(pairs, batch_size, self.cfg.seed as u64, self.cluster.shard());
         batches(self.data.clone(), self.spec(task, false, speeds), plan)
     }
 
     /// The velocity predictions of the compensation pass, as rank 0 reads them.
-    pub fn predicted_speeds(&self) -> Result<Arc<BTreeMap<u32, f32>>> {
+    pub fn predicted_speeds(&self) -> Result<Arc<Speeds>> {
         let local = if self.cluster.is_writer() { self.run.predicted_speeds()? } else { BTreeMap::new() };
         if self.cluster.world() == 1 {
             return Ok(Arc::new(local));

@@ -16,15 +16,15 @@ use crate::config::StageSettings;
 use crate::data::loader::{batches, EpochPlan};
 use crate::data::pairs::Pairs;
 use crate::data::Split;
+use crate::metrics::{Metric, Values};
 use crate::model::{Model, Trace};
 use crate::run::{EpochRecord, RunDir, Session, StageState};
 use crate::task::Task;
 use crate::weights;
 use anyhow::{bail, Context, Result};
-use objective::{objective, Objective, Values};
+use objective::{objective, Objective};
 use optim::{step_decay, Adam};
 use progress::Progress;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -115,31 +115,56 @@ enum Start {
 /// run folder and the other ranks follow its decision.
 fn resume_or_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
     if !s.cluster.is_writer() {
-        let decision = s.cluster.agree(&[0, 0])?;
-        let state = StageState { epochs_done: decision[1], finished: decision[0] == DONE, ..Default::default() };
-        return match decision[0] {
-            FRESH => Ok(Start::Fresh),
-            RESUME => Ok(Start::Resume(state)),
-            DONE => Ok(Start::Done(state)),
-            _ => bail!("rank {}: rank 0 could not start the {task} stage (its output says why)", s.cluster.rank()),
+        let state = |epochs_done, finished| StageState { epochs_done, finished, ..Default::default() };
+        return match Decision::decode(&s.cluster.agree(&Decision::Failed.encode())?) {
+            Decision::Fresh => Ok(Start::Fresh),
+            Decision::Resume { epochs_done } => Ok(Start::Resume(state(epochs_done, false))),
+            Decision::Done { epochs_done } => Ok(Start::Done(state(epochs_done, true))),
+            Decision::Failed => {
+                bail!("rank {}: rank 0 could not start the {task} stage (its output says why)", s.cluster.rank())
+            }
         };
     }
     let start = writer_start(s, task, opts);
     let decision = match &start {
-        Ok(Start::Fresh) => [FRESH, 0],
-        Ok(Start::Resume(st)) => [RESUME, st.epochs_done],
-        Ok(Start::Done(st)) => [DONE, st.epochs_done],
-        Err(_) => [FAILED, 0],
+        Ok(Start::Fresh) => Decision::Fresh,
+        Ok(Start::Resume(st)) => Decision::Resume { epochs_done: st.epochs_done },
+        Ok(Start::Done(st)) => Decision::Done { epochs_done: st.epochs_done },
+        Err(_) => Decision::Failed,
     };
-    s.cluster.agree(&decision)?;
+    s.cluster.agree(&decision.encode())?;
     start
 }
 
-/// `resume_or_start`'s decision as rank 0 sends it.
-const FRESH: i64 = 0;
-const RESUME: i64 = 1;
-const DONE: i64 = 2;
-const FAILED: i64 = 3;
+/// `resume_or_start`'s decision, which rank 0 makes and sends to the other ranks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Decision {
+    Fresh,
+    Resume { epochs_done: i64 },
+    Done { epochs_done: i64 },
+    Failed,
+}
+
+impl Decision {
+    /// As `Cluster::agree` sends it: a code and an epoch count.
+    fn encode(self) -> [i64; 2] {
+        match self {
+            Decision::Fresh => [0, 0],
+            Decision::Resume { epochs_done } => [1, epochs_done],
+            Decision::Done { epochs_done } => [2, epochs_done],
+            Decision::Failed => [3, 0],
+        }
+    }
+
+    fn decode(codes: &[i64]) -> Decision {
+        match *codes {
+            [0, _] => Decision::Fresh,
+            [1, epochs_done] => Decision::Resume { epochs_done },
+            [2, epochs_done] => Decision::Done { epochs_done },
+            _ => Decision::Failed,
+        }
+    }
+}
 
 fn writer_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
     let stage_dir = s.run.stage_dir(task);
@@ -242,11 +267,11 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         let (mut values, samples) = step.train(&mut opt, &train, state.epochs_done, stop)?;
         let train_time = t0.elapsed().as_secs_f64();
         values.extend(obj.validate(s, &model, val.pairs.clone())?);
-        values.insert("lr".into(), lr);
-        values.insert("bn_momentum".into(), bn);
-        values.insert("epoch_time_s".into(), t0.elapsed().as_secs_f64());
-        values.insert("train_samples_per_s".into(), samples as f64 / train_time.max(1e-9));
-        let score = values.get(selection.key).copied().filter(|v| v.is_finite() && !val.pairs.is_empty());
+        values.insert(Metric::Lr, lr);
+        values.insert(Metric::BnMomentum, bn);
+        values.insert(Metric::EpochTimeS, t0.elapsed().as_secs_f64());
+        values.insert(Metric::TrainSamplesPerS, samples as f64 / train_time.max(1e-9));
+        let score = selection.score(&values).filter(|_| !val.pairs.is_empty());
         let better = selection.better(score, state.best_value, !val.pairs.is_empty());
         if better {
             state.best_epoch = Some(epoch);
@@ -268,7 +293,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
     if s.cluster.is_writer() {
         s.run.save_state(task, &state)?;
     }
-    println!("{}", done_line(task, selection.key, &state));
+    println!("{}", done_line(task, selection.metric, &state));
     Ok(state)
 }
 
@@ -299,7 +324,7 @@ impl EpochStep<'_> {
         };
         let loader = batches(s.data.clone(), s.spec(task, true, self.obj.speeds()), plan);
         let mut bar = Progress::new(format!("{task} epoch {}/{}", self.epoch + 1, self.settings.epochs), loader.len());
-        let mut sums: BTreeMap<&str, f64> = BTreeMap::new();
+        let mut sums = Values::new();
         let (mut n_batches, mut samples) = (0usize, 0usize);
         for b in loader {
             let (x1, x2) = (b.x1.to_device(device), b.x2.to_device(device));
@@ -326,11 +351,11 @@ impl EpochStep<'_> {
             let t_reduce = Instant::now();
             s.cluster.average_gradients(&self.model.vs)?;
             if s.cluster.world() > 1 {
-                *sums.entry("allreduce_ms_per_step").or_default() += t_reduce.elapsed().as_secs_f64() * 1e3;
+                *sums.entry(Metric::AllreduceMsPerStep).or_default() += t_reduce.elapsed().as_secs_f64() * 1e3;
             }
             opt.step(self.lr);
             s.cluster.broadcast_buffers(&self.model.vs)?;
-            *sums.entry("train_loss").or_default() += step.loss;
+            *sums.entry(Metric::TrainLoss).or_default() += step.loss;
             for (k, v) in parts.iter().map(|p| p.0).zip(step.parts) {
                 *sums.entry(k).or_default() += v;
             }
@@ -343,7 +368,7 @@ impl EpochStep<'_> {
             }
         }
         bar.finish();
-        let means = sums.iter().map(|(k, v)| (k.to_string(), v / n_batches.max(1) as f64)).collect();
+        let means = sums.iter().map(|(k, v)| (*k, v / n_batches.max(1) as f64)).collect();
         Ok((means, samples))
     }
 }
@@ -365,22 +390,22 @@ fn stage_checkpoints(s: &Session, task: Task, model: &Model, opt: &Adam, best: b
 
 /// The console line of one epoch.
 fn epoch_line(r: &EpochRecord, epochs: i64, summary: &str, best: bool) -> String {
-    let v = |k: &str| r.values.get(k).copied().unwrap_or(f64::NAN);
+    let v = |k: Metric| r.values.get(&k).copied().unwrap_or(f64::NAN);
     format!(
         "{} epoch {}/{epochs}: loss {:.4}, {summary}, lr {:.1e}, bn {:.3}, {:.1}s{}",
         r.stage,
         r.epoch + 1,
-        v("train_loss"),
-        v("lr"),
-        v("bn_momentum"),
-        v("epoch_time_s"),
+        v(Metric::TrainLoss),
+        v(Metric::Lr),
+        v(Metric::BnMomentum),
+        v(Metric::EpochTimeS),
         if best { " *best" } else { "" }
     )
 }
 
 /// What training bought: the selection metric after the first epoch and at the best.
-fn done_line(task: Task, key: &str, state: &StageState) -> String {
-    let first = state.history.first().and_then(|r| r.values.get(key)).copied().unwrap_or(f64::NAN);
+fn done_line(task: Task, key: Metric, state: &StageState) -> String {
+    let first = state.history.first().and_then(|r| r.values.get(&key)).copied().unwrap_or(f64::NAN);
     format!(
         "{task}: done; {key} {first:.4} after epoch 1, {:.4} at the best epoch {}",
         state.best_value.unwrap_or(f64::NAN),
@@ -401,13 +426,18 @@ fn clear(dir: &Path) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn record(values: &[(&str, f64)]) -> EpochRecord {
-        EpochRecord { stage: Task::Eve, epoch: 2, values: values.iter().map(|(k, v)| (k.to_string(), *v)).collect() }
+    fn record(values: &[(Metric, f64)]) -> EpochRecord {
+        EpochRecord { stage: Task::Eve, epoch: 2, values: values.iter().copied().collect() }
     }
 
     #[test]
     fn the_epoch_line_counts_from_one_and_marks_the_best() {
-        let r = record(&[("train_loss", 1.23456), ("lr", 0.001), ("bn_momentum", 0.05), ("epoch_time_s", 12.34)]);
+        let r = record(&[
+            (Metric::TrainLoss, 1.23456),
+            (Metric::Lr, 0.001),
+            (Metric::BnMomentum, 0.05),
+            (Metric::EpochTimeS, 12.34),
+        ]);
         assert_eq!(
             epoch_line(&r, 10, "val MAE 0.500 m/s", true),
             "eve epoch 3/10: loss 1.2346, val MAE 0.500 m/s, lr 1.0e-3, bn 0.050, 12.3s *best"
@@ -426,14 +456,24 @@ mod tests {
             epochs_done: 3,
             best_epoch: Some(1),
             best_value: Some(0.25),
-            history: vec![record(&[("val_mae", 0.9)])],
+            history: vec![record(&[(Metric::ValMae, 0.9)])],
             finished: true,
             files: Default::default(),
         };
         assert_eq!(
-            done_line(Task::Eve, "val_mae", &state),
+            done_line(Task::Eve, Metric::ValMae, &state),
             "eve: done; val_mae 0.9000 after epoch 1, 0.2500 at the best epoch 2"
         );
+    }
+
+    #[test]
+    fn every_start_decision_survives_its_encoding() {
+        for d in
+            [Decision::Fresh, Decision::Resume { epochs_done: 7 }, Decision::Done { epochs_done: 12 }, Decision::Failed]
+        {
+            assert_eq!(Decision::decode(&d.encode()), d);
+        }
+        assert_eq!(Decision::decode(&[9, 0]), Decision::Failed, "an unknown code is a failure");
     }
 
     #[test]

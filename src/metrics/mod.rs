@@ -1,5 +1,8 @@
 //! The paper's metrics (Tables 1–2; docs/reference.md, Metrics): EVE speed errors and MOS IoU, F1 and accuracy.
 
+mod logged;
+
+pub use logged::{Direction, Metric, Selection, Values};
 use serde::Serialize;
 
 /// Speed errors over a split's frames (m/s).
@@ -62,6 +65,17 @@ pub struct MosMetrics {
     pub accuracy: PerClass,
     /// Correct points over all points, the reference's "test Accuracy".
     pub overall_accuracy: f64,
+}
+
+impl MosMetrics {
+    /// The metrics of frames' (predicted, true) classes.
+    pub fn of_frames<'a>(frames: impl IntoIterator<Item = (&'a [i64], &'a [i64])>) -> MosMetrics {
+        let mut acc = MosAccumulator::default();
+        for (pred, truth) in frames {
+            acc.add_frame(pred, truth);
+        }
+        acc.finish()
+    }
 }
 
 /// Accumulates frames' predictions and labels.
