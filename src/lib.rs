@@ -7,7 +7,6 @@ pub mod calibrate;
 pub mod cli;
 pub mod compensation;
 pub mod config;
-mod config_hydra;
 pub mod data;
 pub mod device;
 pub mod distributed;

@@ -1,0 +1,166 @@
+//! Experiment configuration: YAML files with Hydra-style `key.sub=value` overrides,
+//! deserialised into typed structs and checked for impossible values.
+//!
+//! Top-level and `model.*` key names follow the reference's config files, so that a file
+//! written for the reference reads the same here.
+//!
+//! `sections` holds the typed sections, `load` reads a file (with its size and depth
+//! guard), `overrides` applies `key=value` overrides, `hydra` reads the authors' Hydra
+//! files, and `validate` checks every section, each by itself.
+
+mod hydra;
+mod load;
+mod overrides;
+mod sections;
+mod validate;
+
+pub use sections::*;
+
+use crate::device::{AllocatorCache, Runtime};
+use crate::distributed::DistributedConfig;
+use crate::task::Task;
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Name of the run folder under `checkpoints/`.
+    pub experiment: String,
+    /// Points sampled per frame; every level of the encoder divides it by 4.
+    pub num_point: i64,
+    pub batch_size: i64,
+    pub epoch: i64,
+    pub learning_rate: f64,
+    pub weight_decay: f64,
+    /// Factor applied to the learning rate and the BN momentum every `step_size` epochs.
+    pub lr_decay: f64,
+    pub step_size: i64,
+    pub optimizer: Optimizer,
+    pub data_path: String,
+    pub seed: i64,
+    /// `auto`, `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+    /// libtorch intra-op threads; 0 keeps libtorch's default.
+    pub num_threads: i64,
+    /// `f32`, or `bf16`: mixed precision with bf16 matrix products (AMX or CUDA) and
+    /// float32 master weights, normalisation and losses.
+    pub precision: Precision,
+    /// Freed CPU blocks: `false` back to the kernel, `true` all kept, or a size in MiB kept.
+    pub allocator_cache: AllocatorCache,
+    /// The attention's softmax and weighted sum in one CPU kernel (float32 and bf16);
+    /// `false` runs libtorch's ops, as CUDA and exported graphs always do.
+    pub fused_attention: bool,
+    pub model: ModelConfig,
+    pub data: DataConfig,
+    pub train: TrainConfig,
+    /// Stage-specific values that override the top-level ones (the paper trains EVE for 60
+    /// epochs with step 20 and MOS for 50 with step 10).
+    pub eve: StageConfig,
+    pub mos: StageConfig,
+    pub baselines: BaselineConfig,
+    /// Multi-process training (used only under a torchrun-style launch). Left out of saved
+    /// configs while at its defaults, so that run folders made before it still resume.
+    #[serde(skip_serializing_if = "DistributedConfig::is_default")]
+    pub distributed: DistributedConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            experiment: "radarmoseve".into(),
+            num_point: 512,
+            batch_size: 4,
+            epoch: 60,
+            learning_rate: 1e-3,
+            weight_decay: 1e-3,
+            lr_decay: 0.5,
+            step_size: 20,
+            optimizer: Optimizer::Adam,
+            data_path: "data/radarmoseve".into(),
+            seed: 3108,
+            device: "auto".into(),
+            num_threads: 0,
+            precision: Precision::F32,
+            allocator_cache: AllocatorCache::default(),
+            fused_attention: true,
+            model: ModelConfig::default(),
+            data: DataConfig::default(),
+            train: TrainConfig::default(),
+            eve: StageConfig::default(),
+            mos: StageConfig::default(),
+            baselines: BaselineConfig::default(),
+            distributed: DistributedConfig::default(),
+        }
+    }
+}
+
+impl Config {
+    pub fn to_yaml(&self) -> String {
+        serde_yaml::to_string(self).expect("a Config always serialises")
+    }
+
+    /// Writes the resolved config, refusing to replace a different existing file.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = self.to_yaml();
+        if let Ok(existing) = std::fs::read_to_string(path) {
+            if existing == text {
+                return Ok(());
+            }
+            bail!("{} exists with a different config; not overwriting it", path.display());
+        }
+        crate::fsutil::write_atomic(path, text.as_bytes())
+    }
+
+    /// Settings that are allowed but do not do what they seem to, said once when a run
+    /// opens: neighbourhoods larger than a level's points are cut to the points there.
+    pub fn notes(&self) -> Vec<String> {
+        let net = self.net();
+        let k = self.model.nneighbor;
+        (1..=self.model.nblocks)
+            .map(|i| (i, net.level_points(i)))
+            .find(|&(_, n)| n < k)
+            .map(|(i, n)| {
+                format!(
+                    "model.nneighbor = {k} is more than the {n} points of encoder level {i} (num_point / 4^{i}); \
+                     neighbourhoods there hold the {n} points available, as in the reference"
+                )
+            })
+            .into_iter()
+            .collect()
+    }
+
+    /// What the networks are built from.
+    pub fn net(&self) -> NetConfig {
+        NetConfig {
+            model: self.model.clone(),
+            num_point: self.num_point,
+            precision: self.precision,
+            fused_attention: self.fused_attention,
+        }
+    }
+
+    /// What libtorch is set up with before a command runs.
+    pub fn runtime(&self) -> Runtime {
+        Runtime {
+            device: self.device.clone(),
+            num_threads: self.num_threads,
+            allocator_cache: self.allocator_cache,
+            seed: self.seed,
+        }
+    }
+
+    pub fn stage(&self, task: Task) -> StageSettings {
+        let s = match task {
+            Task::Eve => &self.eve,
+            Task::Mos => &self.mos,
+        };
+        StageSettings {
+            epochs: s.epoch.unwrap_or(self.epoch),
+            step_size: s.step_size.unwrap_or(self.step_size),
+            learning_rate: s.learning_rate.unwrap_or(self.learning_rate),
+            batch_size: s.batch_size.unwrap_or(self.batch_size),
+        }
+    }
+}

@@ -1,0 +1,225 @@
+//! The typed sections of an experiment config, with their defaults.
+
+use crate::data::pairs::VelocityFrames;
+use crate::neighbours::{FpsStart, NeighbourBackend};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StageConfig {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub epoch: Option<i64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub step_size: Option<i64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub batch_size: Option<i64>,
+}
+
+/// Schedule floors, loss weights and where runs go.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub lr_floor: f64,
+    /// BatchNorm momentum at epoch 0, decayed by `lr_decay` every `step_size` epochs.
+    pub bn_momentum: f64,
+    pub bn_momentum_floor: f64,
+    /// MOS cross-entropy weights for (static, moving).
+    pub class_weights: [f64; 2],
+    /// Weight of EVE's Doppler loss next to its MSE (1 as the reference; 0 turns it off, the
+    /// paper's supplementary ablation).
+    pub doppler_loss_weight: f64,
+    /// Run folders are `<out_dir>/<experiment>`.
+    pub out_dir: String,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            lr_floor: 1e-5,
+            bn_momentum: 0.1,
+            bn_momentum_floor: 0.01,
+            class_weights: [1.0, 1.0],
+            doppler_loss_weight: 1.0,
+            out_dir: "checkpoints".into(),
+        }
+    }
+}
+
+/// The classical baselines of the paper (Tables 1–2; docs/reference.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BaselineConfig {
+    /// RANSAC inlier threshold on the XY-plane Doppler residual (m/s).
+    pub ransac_threshold: f64,
+    pub ransac_iterations: usize,
+    /// A point moves when its compensated |v'| exceeds this (m/s).
+    pub mos_threshold: f64,
+    pub icp_iterations: usize,
+    /// ICP rejects nearest-neighbour pairs farther apart than this (m).
+    pub icp_max_distance: f64,
+    /// ICP's MOS: a point moves when its residual after alignment exceeds this (m).
+    pub icp_moving_residual: f64,
+}
+
+impl Default for BaselineConfig {
+    fn default() -> Self {
+        BaselineConfig {
+            ransac_threshold: 0.25,
+            ransac_iterations: 200,
+            mos_threshold: 0.6,
+            icp_iterations: 20,
+            icp_max_distance: 3.0,
+            icp_moving_residual: 1.0,
+        }
+    }
+}
+
+/// The part of an experiment that shapes a network: the `model` section, the points per
+/// frame (every encoder level divides it by 4) and the precision of the matrix products.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetConfig {
+    pub model: ModelConfig,
+    pub num_point: i64,
+    pub precision: Precision,
+    pub fused_attention: bool,
+}
+
+impl NetConfig {
+    /// Number of points at encoder level `i` (0 = full resolution), as the reference
+    /// computes it from the configured `num_point`.
+    pub fn level_points(&self, i: i64) -> i64 {
+        self.num_point / 4i64.pow(i as u32)
+    }
+}
+
+/// Training settings of one stage after stage overrides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StageSettings {
+    pub epochs: i64,
+    pub step_size: i64,
+    pub learning_rate: f64,
+    pub batch_size: i64,
+}
+
+/// Pairing, sampling and augmentation (docs/reference.md, Data pipeline).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataConfig {
+    /// a: the previous frame of t is t − a.
+    pub frame_interval: u32,
+    /// A pair needs more than this many static points in each frame.
+    pub min_static_points: usize,
+    /// EVE: xyz scale factor range, one factor for both frames.
+    pub scale_range: [f64; 2],
+    /// MOS: xyz shift U(−s, s)^3, one shift for both frames.
+    pub shift: f64,
+    /// MOS: noise U(−n, n) on each frame's compensation speed in training.
+    pub speed_noise: f64,
+    /// Radar frame rate (Hz): turns ICP's displacement over a frames into a speed.
+    pub frame_rate_hz: f64,
+    /// Which frames the velocity pass predicts: `reference` (those whose pair passes the
+    /// EVE filter, as the authors' code) or `all` (every frame with t − a, as at deployment).
+    pub velocity_frames: VelocityFrames,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        DataConfig {
+            frame_interval: 10,
+            min_static_points: 5,
+            scale_range: [0.8, 1.25],
+            shift: 0.1,
+            speed_noise: 0.2,
+            frame_rate_hz: 10.0,
+            velocity_frames: VelocityFrames::Reference,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Optimizer {
+    Adam,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    Bf16,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    pub nneighbor: i64,
+    pub nblocks: i64,
+    pub transformer_dim: i64,
+    /// Point features fed to the network: x, y, z, v.
+    pub input_dim: i64,
+    /// Radius of the object-attention ball query, in metres.
+    pub ball_radius: f64,
+    /// Dropout probability of every attention block.
+    pub dropout: f64,
+    pub fps_start: FpsStart,
+    pub neighbours: NeighbourBackend,
+    /// Ablations of the paper's Table 3: object attention by ball query (the paper) or the
+    /// original Point Transformer's kNN.
+    pub object_attention: ObjectAttention,
+    /// Scenario attention by dilated kNN (the paper) or plain kNN.
+    pub scenario_attention: ScenarioAttention,
+    /// Cross-attention from the current frame to the previous one (the paper); without it
+    /// the current frame's coarsest features go on alone and the previous frame is unused.
+    pub cross_attention: bool,
+    /// Table 4: EVE sees x, y, z and the radial velocity (the paper), or x, y, z only.
+    pub eve_velocity: bool,
+    /// Table 4: MOS sees the compensated velocity (the paper), the raw one, or none.
+    pub mos_velocity: MosVelocity,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObjectAttention {
+    #[default]
+    Ball,
+    Knn,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScenarioAttention {
+    #[default]
+    Dilated,
+    Knn,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MosVelocity {
+    #[default]
+    Compensated,
+    Raw,
+    None,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            nneighbor: 16,
+            nblocks: 2,
+            transformer_dim: 512,
+            input_dim: 4,
+            ball_radius: 2.0,
+            dropout: 0.2,
+            fps_start: FpsStart::Random,
+            neighbours: NeighbourBackend::Torch,
+            object_attention: ObjectAttention::Ball,
+            scenario_attention: ScenarioAttention::Dilated,
+            cross_attention: true,
+            eve_velocity: true,
+            mos_velocity: MosVelocity::Compensated,
+        }
+    }
+}
