@@ -32,7 +32,7 @@ fn unit_xy(p: &[f32; 4]) -> Option<[f64; 2]> {
 /// Least squares over the given (direction, Doppler) rows.
 fn least_squares(rows: &[([f64; 2], f64)]) -> Option<[f64; 2]> {
     let (dirs, v): (Vec<[f64; 2]>, Vec<f64>) = rows.iter().copied().unzip();
-    crate::data::fit_ego_velocity(&dirs, &v).map(|(x, _)| x)
+    crate::egomotion::fit_ego_velocity(&dirs, &v).map(|(x, _)| x)
 }
 
 /// RANSAC over points whose v is in the XY plane: minimal samples of two points, inliers

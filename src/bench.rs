@@ -230,8 +230,8 @@ fn inference(opts: &BenchOptions) -> BenchRow {
     let timing = time(opts, "inference", || {
         tch::no_grad(|| {
             let s = eve.forward(&x1, &x2, false, &mut Trace::off());
-            let c1 = crate::compensation::compensate(&x1, &s);
-            let c2 = crate::compensation::compensate(&x2, &s);
+            let c1 = crate::egomotion::compensate(&x1, &s);
+            let c2 = crate::egomotion::compensate(&x2, &s);
             let _ = mos.forward(&c1, &c2, false, &mut Trace::off());
         })
     });
@@ -249,7 +249,7 @@ fn stream(opts: &BenchOptions) -> BenchRow {
     let a = cfg.data.frame_interval as usize;
     let frame = |number: u32| Frame {
         number,
-        points: crate::data::tensor_to_points(&uniform_frames(1, cfg.num_point).squeeze_dim(0)),
+        points: crate::points::tensor_to_points(&uniform_frames(1, cfg.num_point).squeeze_dim(0)),
         labels: None,
         ego_speed: None,
     };

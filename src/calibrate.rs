@@ -6,8 +6,8 @@
 //! far off the fit, points per frame and the range distribution.
 
 use crate::baselines::ransac_ego_velocity;
-use crate::compensation::xy_plane_points;
 use crate::data::Frame;
+use crate::egomotion::xy_plane_points;
 use serde::Serialize;
 
 /// |residual| above this (m/s) counts as far off the fit: about 3σ of the noisiest sensor.

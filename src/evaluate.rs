@@ -2,12 +2,13 @@
 //! classical baselines, written to `results.json` and `results.md`.
 
 use crate::baselines::{icp, ransac_ego_velocity, threshold_moving, IcpFit};
-use crate::compensation::compensate;
 use crate::data::categories::Category;
 use crate::data::pairs::{eve_pairs, mos_pairs};
-use crate::data::{points_to_tensor, tensor_to_points, Split};
+use crate::data::Split;
+use crate::egomotion::compensate;
 use crate::fsutil::write_atomic;
 use crate::metrics::{EveMetrics, MosMetrics};
+use crate::points::{points_to_tensor, tensor_to_points};
 use crate::predict::{evaluate_eve, mos_predictions, ClassRow};
 use crate::run::Session;
 use crate::task::Task;

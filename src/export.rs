@@ -7,7 +7,7 @@
 //! they are self-contained and deterministic. Tracing fixes the shapes: every input is
 //! `1×N×4` with N = `num_point` of the run.
 
-use crate::compensation::to_xy_plane;
+use crate::egomotion::to_xy_plane;
 use crate::fsutil::replace_atomic;
 use crate::model::Level;
 use crate::neighbours::NeighbourBackend;

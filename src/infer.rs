@@ -149,7 +149,7 @@ fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
         return Err(format!("no history (the stream needs the {} consecutive frames before it, with points)", 2 * a));
     };
     let xyz = |t: &tch::Tensor| t.narrow(1, 0, 3).unsqueeze(0);
-    let points = crate::data::points_to_tensor(&f.points);
+    let points = crate::points::points_to_tensor(&f.points);
     let nearest = crate::neighbours::square_distance(&xyz(&points), &xyz(&out.sample)).argmin(-1, false);
     let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
     Ok((speed, f.points.iter().zip(nearest).map(|(p, j)| (*p, moving[j as usize])).collect()))

@@ -1,6 +1,6 @@
 //! Training losses of the authors' code (docs/reference.md, Losses).
 
-use crate::compensation::forward_projection;
+use crate::egomotion::forward_projection;
 use tch::{Kind, Reduction, Tensor};
 
 /// The EVE loss and its two terms.

@@ -53,7 +53,7 @@ fn exported_models_agree_with_rust_in_python_and_tch() {
     let run = RunDir { root: dir.join("run") };
     let d = Deployable::from_run(&cfg, &run, radarmoseve::neighbours::NeighbourBackend::Torch, Device::Cpu).unwrap();
     let (speed, logits) = tch::no_grad(|| d.forward(&p[0], &p[1], &p[2]));
-    let xy: Vec<Tensor> = p.iter().map(radarmoseve::compensation::to_xy_plane).collect();
+    let xy: Vec<Tensor> = p.iter().map(radarmoseve::egomotion::to_xy_plane).collect();
     let eve = tch::no_grad(|| d.eve(&xy[0], &xy[1]));
     assert_eq!(logits.size(), vec![1, cfg.num_point, 2]);
 
@@ -246,7 +246,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     let mut stream = radarmoseve::predict::Stream::new(&net, cfg.num_point as usize, a, cfg.seed as u64, Device::Cpu);
     // As infer's stream after the empty frame 30.
     let out = (31..=55).map(|n| stream.push(&ds.frames[&n])).last().unwrap();
-    let sample = radarmoseve::data::tensor_to_points(&out.sample);
+    let sample = radarmoseve::points::tensor_to_points(&out.sample);
     for (sp, prob) in sample.iter().zip(out.moving.unwrap()) {
         let row = rows.iter().zip(&frame.points).find(|(_, p)| *p == sp).map(|(r, _)| r).unwrap();
         assert!((row[4] - prob).abs() < 1e-3, "sampled point {sp:?}: {} vs {prob}", row[4]);

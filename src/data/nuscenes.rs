@@ -2,7 +2,8 @@
 //! in `DATA binary`, then packed little-endian records. x forward, y left, z 0 (2-D radar);
 //! `vx, vy` are the radial velocity as a vector, `vx_comp, vy_comp` ego-compensated.
 
-use super::{fit_ego_velocity, list_files, Frame};
+use super::{list_files, Frame};
+use crate::egomotion::fit_ego_velocity;
 use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::Path;

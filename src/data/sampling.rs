@@ -3,7 +3,7 @@
 
 use super::Dataset;
 use super::Speeds;
-use crate::compensation::{compensate, to_xy_plane};
+use crate::egomotion::{compensate, to_xy_plane};
 use crate::rng::Rng;
 use std::sync::Arc;
 use tch::{Kind, Tensor};

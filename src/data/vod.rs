@@ -1,7 +1,8 @@
 //! View-of-Delft radar (`radar/training/velodyne/*.bin`): float32 records
 //! `[x, y, z, RCS, v_r, v_r_compensated, time]` with x forward, y left, z up.
 
-use super::{fit_ego_velocity, list_files, moseve, read_f32_records, Frame, LabelKind};
+use super::{list_files, moseve, read_f32_records, Frame, LabelKind};
+use crate::egomotion::fit_ego_velocity;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 

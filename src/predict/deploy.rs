@@ -1,7 +1,7 @@
 //! The run's best EVE and MOS models loaded together, as deployment uses them.
 
-use crate::compensation::{compensate, to_xy_plane};
 use crate::config::{Config, MosVelocity};
+use crate::egomotion::{compensate, to_xy_plane};
 use crate::model::{Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;

@@ -9,10 +9,11 @@
 //! `votes` EVE predictions on independent resamples of (t, t − a).
 
 use super::Deployable;
-use crate::compensation::to_xy_plane;
 use crate::config::Config;
 use crate::data::Speeds;
-use crate::data::{points_to_tensor, sampling, Frame};
+use crate::data::{sampling, Frame};
+use crate::egomotion::to_xy_plane;
+use crate::points::points_to_tensor;
 use crate::rng::Rng;
 use tch::{Device, Kind, Tensor};
 

@@ -10,8 +10,8 @@
 //! three-frame `Deployable::forward` encodes five frames.
 
 use super::Deployable;
-use crate::compensation::to_xy_plane;
 use crate::data::{sampling, Frame};
+use crate::egomotion::to_xy_plane;
 use crate::model::Level;
 use crate::rng::Rng;
 use std::collections::VecDeque;

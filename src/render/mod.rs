@@ -4,8 +4,8 @@
 pub mod canvas;
 
 use crate::baselines::ransac_ego_velocity;
-use crate::compensation::xy_plane_points;
 use crate::data::{Frame, Split};
+use crate::egomotion::xy_plane_points;
 use crate::metrics::Metric;
 use crate::predict::{Deployable, Predictor};
 use crate::run::{EpochRecord, Session};
@@ -171,7 +171,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
             bail!("frame {} has no points; frame {n} needs points in frames t, t-{a} and t-{}", empty.number, 2 * a);
         }
         let (speed, prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
-        let v = crate::compensation::compensated_doppler(&cur.points, speed);
+        let v = crate::egomotion::compensated_doppler(&cur.points, speed);
         let title = format!("frame {n:06}");
         written.push(save(bev(cur, &prob, &v, speed, &title), &format!("bev_{n:06}.png"))?);
     }

@@ -1,7 +1,7 @@
 //! Ego-motion and Doppler: a static point straight ahead of a sensor moving forward at
 //! speed s has radial velocity (in the XY plane) v = −s · y / |xy|.
 
-use crate::data::{points_to_tensor, tensor_to_points};
+use crate::points::{points_to_tensor, tensor_to_points};
 use tch::Tensor;
 
 /// Points closer than this to the sensor's vertical axis get no Doppler projection rather
