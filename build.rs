@@ -8,12 +8,25 @@ use std::path::Path;
 fn main() {
     // Every shim, header and the shared guard.
     println!("cargo:rerun-if-changed=ffi");
+    tch_version();
     link_libtorch();
     build_native_kernels();
     build_distributed();
     build_profiler();
     build_ops();
     build_block_cache();
+}
+
+/// The tch version this build resolved (Cargo.lock), for `radarmoseve info`.
+fn tch_version() {
+    println!("cargo:rerun-if-changed=Cargo.lock");
+    let lock = std::fs::read_to_string("Cargo.lock").unwrap_or_default();
+    let version = lock
+        .split("[[package]]")
+        .find(|p| p.lines().any(|l| l.trim() == "name = \"tch\""))
+        .and_then(|p| p.lines().find_map(|l| l.trim().strip_prefix("version = ")))
+        .map_or("unknown".to_string(), |v| v.trim_matches('"').to_string());
+    println!("cargo:rustc-env=RADARMOSEVE_TCH_VERSION={version}");
 }
 
 fn link_libtorch() {

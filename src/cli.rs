@@ -3,11 +3,9 @@
 use crate::config::Config;
 use crate::data::source::SourceFormat;
 use crate::data::Split;
-use crate::model::Model;
 use crate::run::Session;
 use crate::task::Task;
 use crate::train::{predict_velocities, train_stage, StageOptions, StopSignal, Stopped};
-use crate::{device, neighbours, weights};
 use anyhow::{bail, Result};
 use clap::{Args, Parser, Subcommand};
 use std::ffi::OsString;
@@ -187,7 +185,7 @@ enum Command {
         max_points: i64,
         /// Only this group (scripts/bench_pairs.py runs each in its own process).
         #[arg(long, value_enum)]
-        only: Option<crate::bench::Group>,
+        only: Option<crate::commands::bench::Group>,
         /// Also profile one run of each benchmark with libtorch's operator profiler into
         /// this new folder (summarised by scripts/profile_summary.py).
         #[arg(long)]
@@ -332,36 +330,42 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
         }
         Command::Pipeline { cfg, flags } => {
             let s = Session::open(cfg.load()?, flags.force)?;
-            crate::pipeline::pipeline(&s, flags.options(), stop).map(|_| ())
+            crate::commands::pipeline::pipeline(&s, flags.options(), stop).map(|_| ())
         }
         Command::Study { file, seeds, overrides } => {
-            let root = crate::study::run(&file, seeds, &overrides, stop)?;
+            let root = crate::commands::study::run(&file, seeds, &overrides, stop)?;
             println!("study: wrote {} and results.md", root.join("results.json").display());
             Ok(())
         }
         Command::Export { run, out, force } => {
-            crate::export::export(&run, out.as_deref(), force)?.iter().for_each(|p| println!("wrote {}", p.display()));
+            crate::commands::export::export(&run, out.as_deref(), force)?
+                .iter()
+                .for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Infer { run, data, format, out, frames, votes, stream: _ } => {
-            infer(&run, &data, format, &out, crate::infer::InferMode::from_flags(frames, votes))
-        }
+        Command::Infer { run, data, format, out, frames, votes, stream: _ } => crate::commands::infer::command(
+            &run,
+            &data,
+            format,
+            &out,
+            crate::commands::infer::InferMode::from_flags(frames, votes),
+        ),
         Command::Render { run, frames, out, force, overrides } => {
             let s = Session::existing(&run, &overrides)?;
-            crate::render::render_run(&s, frames, out.as_deref(), force)?
+            crate::commands::render::render_run(&s, frames, out.as_deref(), force)?
                 .iter()
                 .for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
         Command::Bench { json, runs, max_points, only, profile, cfg } => {
-            bench(json, runs, max_points, only, profile, cfg.load()?)
+            crate::commands::bench::command(json, runs, max_points, only, profile, cfg.load()?)
         }
         Command::Evaluate { run, split, overrides } => {
             let s = Session::existing(&run, &overrides)?;
-            let results = crate::evaluate::evaluate(&s, split)?;
-            crate::evaluate::write(&s, &results)
+            let results = crate::commands::evaluate::evaluate(&s, split)?;
+            crate::commands::evaluate::write(&s, &results)
         }
-        Command::Info => info(),
+        Command::Info => crate::commands::info::print(),
         Command::Synth { out, preset, frames, seed, difficulty, set } => {
             synth(&out, preset, difficulty, frames, seed, &set)
         }
@@ -381,76 +385,13 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             }
             Ok(())
         }
-        Command::Import { task, from, to, cfg } => {
-            let model = Model::new(task, &cfg.load()?.net(), tch::Device::Cpu);
-            let imported = weights::import_pth(&from, &to, &model.vs)?;
-            let epoch = imported.epoch.map_or("no epoch recorded".to_string(), |e| format!("epoch {e}"));
-            println!("wrote {} ({} tensors, {epoch})", to.display(), model.vs.variables().len());
-            Ok(())
-        }
+        Command::Import { task, from, to, cfg } => crate::commands::import::command(task, &from, &to, &cfg.load()?),
         Command::Forward { task, weights: w, inputs, output, force, cfg } => {
             let size = crate::predict::forward_file(task, &w, &inputs, &output, force, &cfg.load()?)?;
             println!("wrote {} (output {size:?})", output.display());
             Ok(())
         }
     }
-}
-
-fn infer(
-    run: &std::path::Path,
-    data: &std::path::Path,
-    format: SourceFormat,
-    out: &std::path::Path,
-    mode: crate::infer::InferMode,
-) -> Result<()> {
-    let s = crate::infer::infer(run, data, format, out, mode)?;
-    println!(
-        "infer: {} frames, {} predicted, {} without enough history (the first frames), {:.2} frames/s; wrote {}",
-        s.frames,
-        s.predicted,
-        s.without_history,
-        s.frames_per_s,
-        out.display()
-    );
-    Ok(())
-}
-
-fn bench(
-    json: bool,
-    runs: usize,
-    max_points: i64,
-    only: Option<crate::bench::Group>,
-    profile: Option<PathBuf>,
-    cfg: Config,
-) -> Result<()> {
-    let device = device::init_runtime(&cfg.runtime(), 0)?;
-    if let Some(dir) = &profile {
-        crate::fsutil::ensure_new(dir)?;
-        std::fs::create_dir_all(dir)?;
-    }
-    let opts = crate::bench::BenchOptions { runs, device, profile, max_points, only, cfg };
-    let cfg = &opts.cfg;
-    eprintln!(
-        "bench: {device:?}, {} threads, D = {}, K = {}, N = {}, {:?}, allocator_cache {:?}, fused_attention {}",
-        tch::get_num_threads(),
-        cfg.model.transformer_dim,
-        cfg.model.nneighbor,
-        cfg.num_point,
-        cfg.precision,
-        cfg.allocator_cache,
-        cfg.fused_attention && crate::ops::FUSED,
-    );
-    let rows = crate::bench::run(&opts);
-    let (hits, misses, _) = device::block_cache_stats();
-    if hits + misses > 0 {
-        eprintln!("bench: the block cache served {hits} of {} large allocations", hits + misses);
-    }
-    if json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
-    } else {
-        print!("{}", crate::bench::table(&rows));
-    }
-    Ok(())
 }
 
 fn synth(
@@ -487,27 +428,8 @@ fn calibrate(format: SourceFormat, src: &std::path::Path, name: Option<String>, 
     let rec = crate::data::source::read(format, src, &Default::default())?;
     let name = name.unwrap_or_else(|| src.file_name().map_or("?".into(), |n| n.to_string_lossy().into_owned()));
     if header {
-        println!("{}", crate::calibrate::HEADER);
+        println!("{}", crate::commands::calibrate::HEADER);
     }
-    println!("{}", crate::calibrate::row(&name, &crate::calibrate::measure(&rec.frames)));
-    Ok(())
-}
-
-fn info() -> Result<()> {
-    println!("radarmoseve {}", env!("CARGO_PKG_VERSION"));
-    println!("tch 0.24.0, libtorch {}", env!("RADARMOSEVE_LIBTORCH_VERSION"));
-    println!("libtorch lib: {}", env!("RADARMOSEVE_LIBTORCH_LIB"));
-    println!("threads: {} (libtorch intra-op)", tch::get_num_threads());
-    let n = tch::Cuda::device_count();
-    println!("cuda: {} ({n} devices, cudnn {})", tch::Cuda::is_available(), tch::Cuda::cudnn_is_available());
-    println!(
-        "native neighbour kernels (ffi/): {}",
-        if neighbours::NATIVE_AVAILABLE { "built" } else { "not built, `native` uses `rust`" }
-    );
-    let backends = if crate::distributed::Group::has_nccl() { "Gloo (CPU) and NCCL (CUDA)" } else { "Gloo (CPU)" };
-    println!(
-        "distributed training (c10d): {}",
-        if crate::distributed::AVAILABLE { backends } else { "not built (Gloo's headers were missing)" }
-    );
+    println!("{}", crate::commands::calibrate::row(&name, &crate::commands::calibrate::measure(&rec.frames)));
     Ok(())
 }

@@ -2,31 +2,24 @@
 //! object segmentation from a single 4D mmWave radar.
 
 pub mod baselines;
-pub mod bench;
-pub mod calibrate;
 pub mod cli;
+pub mod commands;
 pub mod config;
 pub mod data;
 pub mod device;
 pub mod distributed;
 pub mod egomotion;
-pub mod evaluate;
-pub mod export;
 pub mod ffi;
 pub mod fsutil;
-pub mod infer;
 pub mod loss;
 pub mod metrics;
 pub mod model;
 pub mod neighbours;
 pub mod ops;
-pub mod pipeline;
 pub mod points;
 pub mod predict;
-pub mod render;
 pub mod rng;
 pub mod run;
-pub mod study;
 pub mod task;
 pub mod train;
 pub mod weights;

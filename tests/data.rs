@@ -435,7 +435,7 @@ fn synth_overrides_name_the_bad_key() {
 /// read the real samples where they are present.
 #[test]
 fn calibration_measures_the_doppler_noise_it_is_set_to() {
-    use radarmoseve::calibrate::measure;
+    use radarmoseve::commands::calibrate::measure;
     // The share of points off the fit, measured (deterministic for the seed): standard 0.485
     // (clutter and moving points of the standard road), hard 0.0585; held within 20 %.
     for (difficulty, expected, off_fit) in [(Difficulty::Standard, 0.07f64, 0.485), (Difficulty::Hard, 0.05, 0.0585)] {

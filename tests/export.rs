@@ -3,9 +3,9 @@
 
 mod common;
 
+use radarmoseve::commands::export::export;
+use radarmoseve::commands::infer::InferMode;
 use radarmoseve::config::Config;
-use radarmoseve::export::export;
-use radarmoseve::infer::InferMode;
 use radarmoseve::model::Model;
 use radarmoseve::predict::Deployable;
 use radarmoseve::run::RunDir;
@@ -111,7 +111,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         .unwrap();
     assert!(out.status.success());
     let dst = dir.join("pred");
-    let s = radarmoseve::infer::infer(
+    let s = radarmoseve::commands::infer::infer(
         &dir.join("run"),
         &data,
         radarmoseve::data::source::SourceFormat::Moseve,
@@ -144,7 +144,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         }
     }
     assert!(
-        radarmoseve::infer::infer(
+        radarmoseve::commands::infer::infer(
             &dir.join("run"),
             &data,
             radarmoseve::data::source::SourceFormat::Moseve,
@@ -155,7 +155,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         "never overwrites"
     );
     assert!(
-        radarmoseve::infer::infer(
+        radarmoseve::commands::infer::infer(
             &dir.join("run"),
             &data,
             radarmoseve::data::source::SourceFormat::Moseve,
@@ -181,7 +181,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         std::fs::remove_file(partial.join(format!("points/{g}.xyz"))).unwrap();
     }
     let again = dir.join("pred2");
-    let s = radarmoseve::infer::infer(
+    let s = radarmoseve::commands::infer::infer(
         &dir.join("run"),
         &partial,
         radarmoseve::data::source::SourceFormat::Moseve,
@@ -204,7 +204,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     // A frame without points gives no history to itself and to the frames that need it.
     std::fs::write(data.join("points/000030.xyz"), "").unwrap();
     let empty = dir.join("pred3");
-    let s = radarmoseve::infer::infer(
+    let s = radarmoseve::commands::infer::infer(
         &dir.join("run"),
         &data,
         radarmoseve::data::source::SourceFormat::Moseve,
@@ -218,7 +218,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     // over, so frames 20–29 and 51–59 are predicted), and labels every input point from
     // the frame's one sample: a sampled point keeps its own prediction.
     let streamed = dir.join("stream");
-    let s = radarmoseve::infer::infer(
+    let s = radarmoseve::commands::infer::infer(
         &dir.join("run"),
         &data,
         radarmoseve::data::source::SourceFormat::Moseve,
@@ -256,7 +256,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
 
 #[test]
 fn render_writes_valid_pngs_of_the_expected_size() {
-    use radarmoseve::render::{bev, curves, speed_plot, BEV_SIZE, CURVES_SIZE, MOVING, PLOT_SIZE};
+    use radarmoseve::commands::render::{bev, curves, speed_plot, BEV_SIZE, CURVES_SIZE, MOVING, PLOT_SIZE};
     let dir = common::tmpdir("render");
     let frame = radarmoseve::data::Frame {
         number: 7,
@@ -277,7 +277,7 @@ fn render_writes_valid_pngs_of_the_expected_size() {
         if name == "bev.png" {
             // The true moving point is drawn in the paper's red; the missed one in blue.
             assert!(img.pixels().any(|p| p.0 == MOVING), "no moving-true pixels");
-            assert!(img.pixels().any(|p| p.0 == radarmoseve::render::FALSE_STATIC), "no false-static pixels");
+            assert!(img.pixels().any(|p| p.0 == radarmoseve::commands::render::FALSE_STATIC), "no false-static pixels");
         }
     }
 }

@@ -61,7 +61,7 @@ fn the_tensor_shim_returns_libtorchs_error_for_an_undefined_tensor() {
 
 #[test]
 fn a_second_profiler_on_a_thread_is_refused_with_the_reason() {
-    if !common::shim_built(radarmoseve::bench::PROFILER, "the profiler shim (ffi/profile.cpp)") {
+    if !common::shim_built(radarmoseve::commands::bench::PROFILER, "the profiler shim (ffi/profile.cpp)") {
         return;
     }
     #[cfg(torch_profiler)]

@@ -1,8 +1,8 @@
 //! The whole job on one run: EVE training, the velocity pass, MOS training, then the
 //! paper's tables on the test split.
 
+use crate::commands::evaluate::{evaluate, write, Results};
 use crate::data::Split;
-use crate::evaluate::{evaluate, write, Results};
 use crate::run::Session;
 use crate::task::Task;
 use crate::train::{predict_velocities, train_stage, StageOptions, StopSignal};

@@ -154,3 +154,23 @@ fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
     Ok((speed, f.points.iter().zip(nearest).map(|(p, j)| (*p, moving[j as usize])).collect()))
 }
+
+/// `radarmoseve infer`: runs `infer` and says what it did.
+pub fn command(
+    run: &std::path::Path,
+    data: &std::path::Path,
+    format: crate::data::source::SourceFormat,
+    out: &std::path::Path,
+    mode: InferMode,
+) -> Result<()> {
+    let s = infer(run, data, format, out, mode)?;
+    println!(
+        "infer: {} frames, {} predicted, {} without enough history (the first frames), {:.2} frames/s; wrote {}",
+        s.frames,
+        s.predicted,
+        s.without_history,
+        s.frames_per_s,
+        out.display()
+    );
+    Ok(())
+}

@@ -362,3 +362,42 @@ pub fn table(rows: &[BenchRow]) -> String {
     }
     out
 }
+
+/// `radarmoseve bench`: sets up the runtime, runs the rows and prints them.
+pub fn command(
+    json: bool,
+    runs: usize,
+    max_points: i64,
+    only: Option<Group>,
+    profile: Option<std::path::PathBuf>,
+    cfg: Config,
+) -> anyhow::Result<()> {
+    let device = crate::device::init_runtime(&cfg.runtime(), 0)?;
+    if let Some(dir) = &profile {
+        crate::fsutil::ensure_new(dir)?;
+        std::fs::create_dir_all(dir)?;
+    }
+    let opts = BenchOptions { runs, device, profile, max_points, only, cfg };
+    let cfg = &opts.cfg;
+    eprintln!(
+        "bench: {device:?}, {} threads, D = {}, K = {}, N = {}, {:?}, allocator_cache {:?}, fused_attention {}",
+        tch::get_num_threads(),
+        cfg.model.transformer_dim,
+        cfg.model.nneighbor,
+        cfg.num_point,
+        cfg.precision,
+        cfg.allocator_cache,
+        cfg.fused_attention && crate::ops::FUSED,
+    );
+    let rows = run(&opts);
+    let (hits, misses, _) = crate::device::block_cache_stats();
+    if hits + misses > 0 {
+        eprintln!("bench: the block cache served {hits} of {} large allocations", hits + misses);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        print!("{}", table(&rows));
+    }
+    Ok(())
+}

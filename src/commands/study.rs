@@ -5,10 +5,10 @@
 //! A seed fixes a run completely here (the paper averages "three models trained with the
 //! same seed", which on its GPUs differ by nondeterminism), so a study uses distinct seeds.
 
+use crate::commands::pipeline::pipeline;
+use crate::commands::render::canvas::{Axes, Canvas, BLACK};
 use crate::config::Config;
 use crate::fsutil::write_atomic;
-use crate::pipeline::pipeline;
-use crate::render::canvas::{Axes, Canvas, BLACK};
 use crate::run::Session;
 use crate::train::{StageOptions, StopSignal};
 use anyhow::{bail, Context, Result};
@@ -243,7 +243,13 @@ fn chart(results: &[VariantResult]) -> Canvas {
         c.rect(ax.left as i64, bottom + 2, (ax.left + ax.width) as i64, bottom + 18, [255, 255, 255]);
         for (i, (r, s)) in results.iter().zip(&spreads).enumerate() {
             let (x0, x1) = (ax.px(i as f64 + 0.2), ax.px(i as f64 + 0.8));
-            c.rect(x0 as i64, ax.py(s.mean) as i64, x1 as i64, ax.py(0.0) as i64, crate::render::FALSE_STATIC);
+            c.rect(
+                x0 as i64,
+                ax.py(s.mean) as i64,
+                x1 as i64,
+                ax.py(0.0) as i64,
+                crate::commands::render::FALSE_STATIC,
+            );
             if !s.std.is_nan() {
                 let xm = (x0 + x1) / 2.0;
                 c.line(xm, ax.py(s.mean - s.std), xm, ax.py(s.mean + s.std), 2.0, BLACK);

@@ -1,0 +1,14 @@
+//! The commands built on the library, one module each: what `cli` dispatches to. Each
+//! reads its inputs, runs the library and prints or writes its results; none holds maths
+//! of its own that another command needs.
+
+pub mod bench;
+pub mod calibrate;
+pub mod evaluate;
+pub mod export;
+pub mod import;
+pub mod infer;
+pub mod info;
+pub mod pipeline;
+pub mod render;
+pub mod study;
