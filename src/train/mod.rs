@@ -1,10 +1,12 @@
 //! The staged trainer: EVE training → velocity pass → MOS training, with per-epoch
 //! metrics, model selection, atomic checkpoints and exact resume.
 //!
-//! One stage reads as the loop of `train_stage`: start or resume, then per epoch
-//! `train_epoch` (the batch loop), validation through the stage's `Objective`, the
-//! best-epoch choice and `save_epoch`.
+//! One stage reads as the loop of `train_stage`: start or resume (rank 0 decides, the
+//! other ranks follow its `Decision`), then per epoch `EpochStep::train` (the batch
+//! loop), validation through the stage's `Objective`, the best-epoch choice by its
+//! `Selection`, and the checkpoints staged and committed with the stage state.
 
+pub mod checkpoint;
 pub mod objective;
 pub mod optim;
 pub mod progress;
@@ -18,14 +20,14 @@ use crate::data::pairs::Pairs;
 use crate::data::Split;
 use crate::metrics::{Metric, Values};
 use crate::model::{Model, Trace};
-use crate::run::{EpochRecord, RunDir, Session, StageState};
+use crate::run::{EpochRecord, Session, StageState};
 use crate::task::Task;
 use crate::weights;
 use anyhow::{bail, Context, Result};
 use objective::{objective, Objective};
 use optim::{step_decay, Adam};
 use progress::Progress;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -255,7 +257,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
     s.cluster.broadcast(opt.moments())?;
     let mut board =
         s.cluster.is_writer().then(|| Board(tensorboard_rs::summary_writer::SummaryWriter::new(s.run.tb())));
-    let selection = obj.selection();
+    let policy = checkpoint::Policy { selection: obj.selection(), has_val: !val.pairs.is_empty() };
     for epoch in state.epochs_done..st.epochs {
         let t0 = Instant::now();
         tch::manual_seed(epoch_seed(s.cfg.seed, task, epoch, s.cluster.rank()));
@@ -271,18 +273,14 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         values.insert(Metric::BnMomentum, bn);
         values.insert(Metric::EpochTimeS, t0.elapsed().as_secs_f64());
         values.insert(Metric::TrainSamplesPerS, samples as f64 / train_time.max(1e-9));
-        let score = selection.score(&values).filter(|_| !val.pairs.is_empty());
-        let better = selection.better(score, state.best_value, !val.pairs.is_empty());
-        if better {
-            state.best_epoch = Some(epoch);
-            state.best_value = score;
-        }
+        let saves = policy.after_epoch(epoch, &values, &mut state);
         let record = EpochRecord { stage: task, epoch, values };
-        println!("{}", epoch_line(&record, st.epochs, &obj.summary(&record.values), better));
+        let best = saves.contains(&checkpoint::Save::Best);
+        println!("{}", epoch_line(&record, st.epochs, &obj.summary(&record.values), best));
         state.epochs_done = epoch + 1;
         state.history.push(record.clone());
         if s.cluster.is_writer() {
-            let staged = stage_checkpoints(s, task, &model, &opt, better)?;
+            let staged = checkpoint::stage(s, task, &model, &opt, &saves)?;
             s.run.commit(task, &mut state, &staged)?;
         }
         if let Some(board) = &mut board {
@@ -293,7 +291,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
     if s.cluster.is_writer() {
         s.run.save_state(task, &state)?;
     }
-    println!("{}", done_line(task, selection.metric, &state));
+    println!("{}", done_line(task, policy.selection.metric, &state));
     Ok(state)
 }
 
@@ -371,21 +369,6 @@ impl EpochStep<'_> {
         let means = sums.iter().map(|(k, v)| (*k, v / n_batches.max(1) as f64)).collect();
         Ok((means, samples))
     }
-}
-
-/// Writes `last` and the optimizer after an epoch, and `best` when it is the best so far,
-/// as staged files for `RunDir::commit`; returns their final paths.
-fn stage_checkpoints(s: &Session, task: Task, model: &Model, opt: &Adam, best: bool) -> Result<Vec<PathBuf>> {
-    let (last, optimizer) = (s.run.last(task), s.run.optimizer(task));
-    weights::save(&model.vs, &RunDir::staged(&last))?;
-    opt.save(&RunDir::staged(&optimizer))?;
-    let mut paths = vec![last, optimizer];
-    if best {
-        let best = s.run.best(task);
-        weights::save(&model.vs, &RunDir::staged(&best))?;
-        paths.push(best);
-    }
-    Ok(paths)
 }
 
 /// The console line of one epoch.
