@@ -367,7 +367,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
         }
         Command::Info => crate::commands::info::print(),
         Command::Synth { out, preset, frames, seed, difficulty, set } => {
-            synth(&out, preset, difficulty, frames, seed, &set)
+            crate::commands::data::synth(&out, preset, difficulty, frames, seed, &set)
         }
         Command::Data { command } => data(command),
         Command::Convert { format, src, to, split, labels, pseudo_threshold } => {
@@ -394,42 +394,11 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
     }
 }
 
-fn synth(
-    out: &std::path::Path,
-    preset: crate::data::synth::Preset,
-    difficulty: crate::data::synth::Difficulty,
-    frames: u32,
-    seed: u64,
-    set: &[String],
-) -> Result<()> {
-    use crate::data::categories::Category;
-    let params = crate::data::synth::SynthParams::new(preset, difficulty, frames, seed).with_overrides(set)?;
-    let data = crate::data::synth::generate(&params);
-    data.write(out)?;
-    let points: usize = data.frames.iter().map(|f| f.points.len()).sum();
-    let counts: Vec<String> = Category::ALL.iter().map(|&c| format!("{} {c}", data.count(c))).collect();
-    println!("wrote {} frames ({points} points; {}) to {}", data.frames.len(), counts.join(", "), out.display());
-    Ok(())
-}
-
 fn data(command: DataCommand) -> Result<()> {
     match command {
-        DataCommand::Calibrate { format, src, name, header } => calibrate(format, &src, name, header),
-        DataCommand::Stats { dir, cfg } => {
-            let cfg = cfg.load()?;
-            let ds = crate::data::moseve::read(&dir)?;
-            print!("{}", crate::data::stats::report(&ds, cfg.data.frame_interval, cfg.data.min_static_points));
-            Ok(())
+        DataCommand::Calibrate { format, src, name, header } => {
+            crate::commands::calibrate::command(format, &src, name, header)
         }
+        DataCommand::Stats { dir, cfg } => crate::commands::data::stats(&dir, &cfg.load()?),
     }
-}
-
-fn calibrate(format: SourceFormat, src: &std::path::Path, name: Option<String>, header: bool) -> Result<()> {
-    let rec = crate::data::source::read(format, src, &Default::default())?;
-    let name = name.unwrap_or_else(|| src.file_name().map_or("?".into(), |n| n.to_string_lossy().into_owned()));
-    if header {
-        println!("{}", crate::commands::calibrate::HEADER);
-    }
-    println!("{}", crate::commands::calibrate::row(&name, &crate::commands::calibrate::measure(&rec.frames)));
-    Ok(())
 }

@@ -92,3 +92,19 @@ pub fn row(name: &str, c: &Calibration) -> String {
         100.0 * c.off_fit
     )
 }
+
+/// `radarmoseve data calibrate`: one table row of a recording's statistics.
+pub fn command(
+    format: crate::data::source::SourceFormat,
+    src: &std::path::Path,
+    name: Option<String>,
+    header: bool,
+) -> anyhow::Result<()> {
+    let rec = crate::data::source::read(format, src, &Default::default())?;
+    let name = name.unwrap_or_else(|| src.file_name().map_or("?".into(), |n| n.to_string_lossy().into_owned()));
+    if header {
+        println!("{}", HEADER);
+    }
+    println!("{}", row(&name, &measure(&rec.frames)));
+    Ok(())
+}
