@@ -355,3 +355,42 @@ fn deeply_nested_or_huge_configs_are_refused() {
     let e = format!("{:#}", radarmoseve::config::Config::load(None, &["seed=abc".into()]).unwrap_err());
     assert!(e.contains("with overrides `seed=abc`"), "an override's error names the override: {e}");
 }
+
+#[test]
+fn a_lock_that_is_a_link_is_refused_and_its_target_untouched() {
+    let dir = common::tmpdir("robust-lock-link");
+    let data = synth(&dir, 120);
+    let runs = dir.join("runs");
+    let victim = dir.join("victim.txt");
+    std::fs::write(&victim, "precious").unwrap();
+    std::fs::create_dir_all(runs.join("tiny")).unwrap();
+    std::os::unix::fs::symlink(&victim, runs.join("tiny/.lock")).unwrap();
+    let e = refused(&run_env("train-eve", &tiny(&data, &runs, &["eve.epoch=1"]), &[]));
+    assert!(e.contains(".lock") && e.contains("not a plain file"), "{e}");
+    assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious", "the link's target was written");
+}
+
+#[test]
+fn hydra_defaults_resolve_only_inside_the_config_folder() {
+    use radarmoseve::config::Config;
+    let dir = common::tmpdir("robust-hydra");
+    let conf = dir.join("config");
+    std::fs::create_dir_all(conf.join("model")).unwrap();
+    // A file outside the config folder, reachable by a path or through a link.
+    std::fs::write(dir.join("evil.yaml"), "nneighbor: 3\n").unwrap();
+    std::os::unix::fs::symlink(dir.join("evil.yaml"), conf.join("model/linked.yaml")).unwrap();
+    std::fs::write(conf.join("model/EVE.yaml"), "nneighbor: 8\n").unwrap();
+    let load = |entry: &str| {
+        let file = conf.join("eve.yaml");
+        std::fs::write(&file, format!("defaults:\n  - model: {entry}\nnum_point: 128\n")).unwrap();
+        Config::load(Some(&file), &[]).map_err(|e| format!("{e:#}"))
+    };
+    assert_eq!(load("EVE").unwrap().model.nneighbor, 8, "an option of the group folder is read");
+    let outside = dir.join("evil").display().to_string();
+    for entry in ["../../evil", "../evil", outside.as_str()] {
+        let e = load(entry).unwrap_err();
+        assert!(e.contains("defaults") && e.contains("a path is not allowed"), "{entry}: {e}");
+    }
+    let e = load("linked").unwrap_err();
+    assert!(e.contains("leads outside") && e.contains("refused"), "{e}");
+}

@@ -39,6 +39,9 @@ pub struct Variant {
     pub overrides: Vec<String>,
 }
 
+/// What a study writes beside its variants' folders.
+const STUDY_FILES: [&str; 3] = ["results.json", "results.md", "results.png"];
+
 /// The learned models' numbers that a study aggregates, as results.json names them.
 const EVE_KEYS: [&str; 5] = ["mae", "mse", "precision_0_1", "precision_0_3", "precision_0_5"];
 const MOS_KEYS: [(&str, &str); 10] = [
@@ -106,7 +109,11 @@ pub fn read(path: &Path) -> Result<StudyFile> {
         if !names.insert(v.name.as_str()) {
             bail!("{}: variant `{}` is listed twice", path.display(), v.name);
         }
+        if STUDY_FILES.contains(&v.name.as_str()) {
+            bail!("{}: variant `{}` would be a folder in place of the study's own {}", path.display(), v.name, v.name);
+        }
     }
+    distinct_seeds(&study.seeds).with_context(|| path.display().to_string())?;
     study.config = path.parent().unwrap_or(Path::new(".")).join(&study.config);
     Ok(study)
 }
@@ -121,16 +128,25 @@ fn run_config(study: &StudyFile, variant: &Variant, seed: i64, extra: &[String],
         .with_context(|| format!("study {} variant {} seed {seed}", study.name, variant.name))
 }
 
-/// Runs every (variant, seed) not finished yet, resuming interrupted ones, then writes the
-/// aggregate into `<train.out_dir>/<study>/`; returns that folder.
-/// Runs the study at `path`; `seeds`, where given, replace the file's seeds (a quicker look
-/// with fewer of them, or more of them).
+/// Each seed is one run: a seed listed twice would count one run twice in the spread.
+fn distinct_seeds(seeds: &[i64]) -> Result<()> {
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(s) = seeds.iter().find(|s| !seen.insert(**s)) {
+        bail!("seed {s} is listed twice (each seed is one run)");
+    }
+    Ok(())
+}
+
+/// Runs the study at `path`: every (variant, seed) not finished yet, resuming interrupted
+/// ones, then the aggregate into `<train.out_dir>/<study>/`; returns that folder. `seeds`,
+/// where given, replace the file's seeds (a quicker look with fewer of them, or more).
 pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], stop: &StopSignal) -> Result<PathBuf> {
     let mut study = read(path)?;
     if let Some(seeds) = seeds {
         if seeds.is_empty() {
             bail!("--seeds: give at least one seed");
         }
+        distinct_seeds(&seeds).context("--seeds")?;
         study.seeds = seeds;
     }
     let base = Config::load(Some(&study.config), &[study.overrides.clone(), extra.to_vec()].concat())?;
@@ -149,11 +165,12 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], stop: &StopSi
         pipeline(&s, StageOptions { resume: true, force: false }, stop)?;
     }
     let results = study.variants.iter().map(|v| aggregate(&root, v, &study.seeds)).collect::<Result<Vec<_>>>()?;
-    write_atomic(&root.join("results.json"), serde_json::to_string_pretty(&results)?.as_bytes())?;
+    let [json, md_file, png] = STUDY_FILES.map(|f| root.join(f));
+    write_atomic(&json, serde_json::to_string_pretty(&results)?.as_bytes())?;
     let md = markdown(&study, &results);
     print!("{md}");
-    write_atomic(&root.join("results.md"), md.as_bytes())?;
-    chart(&results).save(&root.join("results.png"))?;
+    write_atomic(&md_file, md.as_bytes())?;
+    chart(&results).save(&png)?;
     Ok(root)
 }
 
@@ -287,6 +304,9 @@ mod tests {
         assert!(e(format!("{HEAD}variants:\n  - name: ../x\n")).contains("one folder name"));
         assert!(e(format!("{HEAD}variants: []\n")).contains("at least one"));
         assert!(e(format!("{HEAD}variants:\n  - nam: a\n")).contains("unknown field"));
+        assert!(e(format!("{HEAD}variants:\n  - name: results.md\n")).contains("the study's own results.md"));
+        let twice = "name: s\nconfig: c.yaml\nseeds: [1, 1]\nvariants:\n  - name: a\n";
+        assert!(e(twice.to_string()).contains("seed 1 is listed twice"));
     }
 
     #[test]

@@ -72,7 +72,8 @@ fn resolve_defaults(
         if group != "model" {
             bail!("{origin}: key `defaults`: group `{group}` is not supported (only `model`)");
         }
-        let file = dir.unwrap_or(Path::new(".")).join(group).join(format!("{name}.yaml"));
+        let file = option_file(dir.unwrap_or(Path::new(".")), group, name)
+            .with_context(|| format!("{origin}: key `defaults`: entry `{group}: {name}`"))?;
         let text = std::fs::read_to_string(&file).with_context(|| {
             format!("{origin}: defaults names {group}: {name}, but {} cannot be read", file.display())
         })?;
@@ -96,6 +97,25 @@ fn resolve_defaults(
         lines.push(format!("defaults: {group}: {name} read from {}", file.display()));
     }
     Ok(())
+}
+
+/// `<dir>/<group>/<name>.yaml`, which must lie inside that group folder once links are
+/// resolved, as Hydra's config search path keeps it: a name is an option of the group,
+/// never a path (`../x`, `/abs/x`, or a link out of the folder are refused).
+fn option_file(dir: &Path, group: &str, name: &str) -> Result<std::path::PathBuf> {
+    let plain = !name.is_empty() && !name.contains(['/', '\\']) && name != "." && name != "..";
+    if !plain {
+        bail!("`{name}` is not an option name of {}/{group}/ (a path is not allowed)", dir.display());
+    }
+    let folder = dir.join(group);
+    let file = folder.join(format!("{name}.yaml"));
+    let (Ok(real_folder), Ok(real_file)) = (folder.canonicalize(), file.canonicalize()) else {
+        return Ok(file); // missing: the read says so, naming the file
+    };
+    if !real_file.starts_with(&real_folder) {
+        bail!("{} leads outside {} (to {}); refused", file.display(), folder.display(), real_file.display());
+    }
+    Ok(file)
 }
 
 /// A YAML value as it would be written in the file.

@@ -81,11 +81,19 @@ impl RunDir {
         use std::io::{Read, Seek, Write};
         std::fs::create_dir_all(&self.root).with_context(|| format!("cannot create {}", self.root.display()))?;
         let path = self.root.join(".lock");
+        // The lock is rewritten with this process's id: a link there would have that
+        // write land in whatever file it points at.
+        if std::fs::symlink_metadata(&path).is_ok_and(|m| !m.file_type().is_file()) {
+            bail!("{}: not a plain file (a link?); a run's lock must be one; remove it", path.display());
+        }
+        use std::os::unix::fs::OpenOptionsExt;
         let mut file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
             .create(true)
             .truncate(false)
+            // A link planted between the check and the open is not followed either.
+            .custom_flags(libc::O_NOFOLLOW)
             .open(&path)
             .with_context(|| format!("cannot open {}", path.display()))?;
         match file.try_lock() {
