@@ -148,7 +148,7 @@ enum Command {
         #[arg(long, conflicts_with = "stream")]
         frames: bool,
         /// Predictions per point with `--frames` (each a different resampling; default 3).
-        #[arg(long, requires = "frames")]
+        #[arg(long, requires = "frames", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
         votes: Option<usize>,
         /// One frame at a time, as a robot sees them (the default): each frame sampled once
         /// (num_point points) and encoded once per network; every point takes the

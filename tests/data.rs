@@ -468,3 +468,34 @@ fn calibration_measures_the_doppler_noise_it_is_set_to() {
     assert!((c.residual_sigma - 0.0542).abs() < 0.2 * 0.0542, "{c:?}");
     assert!((c.off_fit - 0.0451).abs() < 0.2 * 0.0451, "{c:?}");
 }
+
+/// The generator's parameters have ranges and a sequence has a size bound: parameters
+/// that once took 13–20 GB, hung, panicked or wrote NaN velocities are refused by name.
+#[test]
+fn generator_parameters_out_of_range_are_refused_by_name() {
+    for preset in [Preset::Road, Preset::Water] {
+        for difficulty in [Difficulty::Standard, Difficulty::Hard] {
+            SynthParams::new(preset, difficulty, 800, 1).validate().unwrap();
+        }
+    }
+    let p = SynthParams::new(Preset::Road, Difficulty::Hard, 50, 1);
+    for (set, key) in [
+        ("max_sensor_speed=1e308", "max_sensor_speed"),
+        ("max_range=.inf", "max_range"),
+        ("spurious_per_frame=1e12", "spurious_per_frame"),
+        ("max_sensor_speed=-5", "max_sensor_speed"),
+        ("doppler_noise=.nan", "doppler_noise"),
+        ("doppler_noise=-1", "doppler_noise"),
+        ("ghost_rate=-1", "ghost_rate"),
+        ("detection_probability=2", "detection_probability"),
+        ("block_frames=0", "block_frames"),
+        ("min_points=600", "min_points"),
+    ] {
+        let e = format!("{:#}", p.clone().with_overrides(&[set.into()]).unwrap_err());
+        assert!(e.contains(key), "{set}: {e}");
+    }
+    let e = format!("{:#}", SynthParams::new(Preset::Road, Difficulty::Hard, 100_000_000, 1).validate().unwrap_err());
+    assert!(e.contains("more than the 50000000"), "{e}");
+    let e = format!("{:#}", SynthParams::new(Preset::Road, Difficulty::Hard, 0, 1).validate().unwrap_err());
+    assert!(e.contains("--frames 0"), "{e}");
+}

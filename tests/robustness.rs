@@ -394,3 +394,33 @@ fn hydra_defaults_resolve_only_inside_the_config_folder() {
     let e = load("linked").unwrap_err();
     assert!(e.contains("leads outside") && e.contains("refused"), "{e}");
 }
+
+#[test]
+fn sizes_and_baseline_values_out_of_range_are_refused_before_anything_runs() {
+    use radarmoseve::config::Config;
+    for (set, want) in [
+        ("num_threads=2147483648", "num_threads = 2147483648: at most 1024"),
+        ("num_point=1099511627776", "num_point = 1099511627776: at most"),
+        ("batch_size=100000", "batch_size = 100000: at most"),
+        ("model.transformer_dim=1000000", "model.transformer_dim = 1000000: at most"),
+        ("data.frame_rate_hz=0", "data.frame_rate_hz = 0"),
+        ("baselines.mos_threshold=.nan", "baselines.mos_threshold = NaN"),
+        ("baselines.icp_max_distance=.nan", "baselines.icp_max_distance = NaN"),
+        ("baselines.icp_iterations=0", "baselines.icp_iterations = 0"),
+    ] {
+        let e = format!("{:#}", Config::load(None, &[set.into()]).unwrap_err());
+        assert!(e.contains(want), "{set}: {e}");
+    }
+}
+
+#[test]
+fn zero_votes_are_refused_rather_than_taken_as_one() {
+    let o = Command::new(common::bin())
+        .args(["infer", "--run", "r", "--data", "d", "--out", "o", "--frames", "--votes", "0"])
+        .output()
+        .unwrap();
+    // clap's usage error: exit 2 with the value named.
+    let e = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("--votes") && e.contains("'0'"), "{e}");
+}

@@ -9,8 +9,10 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         crate::fsutil::ensure_folder_name(&self.experiment).context("key `experiment`")?;
         positive("num_point", self.num_point)?;
+        at_most("num_point", self.num_point, MAX_NUM_POINT)?;
         self.model.validate(self.num_point)?;
         positive("batch_size", self.batch_size)?;
+        at_most("batch_size", self.batch_size, MAX_BATCH_SIZE)?;
         self.distributed.validate()?;
         positive("epoch", self.epoch)?;
         positive("step_size", self.step_size)?;
@@ -26,6 +28,7 @@ impl Config {
         if self.num_threads < 0 {
             bail!("num_threads = {}: must be 0 (libtorch default) or positive", self.num_threads);
         }
+        at_most("num_threads", self.num_threads, MAX_THREADS)?;
         crate::device::parse(&self.device).context("key `device`")?;
         self.data.validate()?;
         self.eve.validate("eve")?;
@@ -40,7 +43,9 @@ impl ModelConfig {
     /// channel settings.
     pub fn validate(&self, num_point: i64) -> Result<()> {
         positive("model.nneighbor", self.nneighbor)?;
+        at_most("model.nneighbor", self.nneighbor, MAX_NEIGHBOURS)?;
         positive("model.transformer_dim", self.transformer_dim)?;
+        at_most("model.transformer_dim", self.transformer_dim, MAX_DIM)?;
         if !(1..=6).contains(&self.nblocks) {
             bail!("model.nblocks = {}: allowed values are 1 to 6", self.nblocks);
         }
@@ -94,6 +99,9 @@ impl DataConfig {
         if !(self.shift >= 0.0 && self.speed_noise >= 0.0) {
             bail!("data.shift and data.speed_noise must be zero or positive");
         }
+        if !(self.frame_rate_hz > 0.0 && self.frame_rate_hz.is_finite()) {
+            bail!("data.frame_rate_hz = {}: must be a positive number (Hz)", self.frame_rate_hz);
+        }
         Ok(())
     }
 }
@@ -134,8 +142,41 @@ impl BaselineConfig {
         if self.ransac_iterations == 0 || self.ransac_threshold <= 0.0 {
             bail!("baselines.ransac_iterations and baselines.ransac_threshold must be positive");
         }
+        for (key, v) in [
+            ("baselines.ransac_threshold", self.ransac_threshold),
+            ("baselines.mos_threshold", self.mos_threshold),
+            ("baselines.icp_max_distance", self.icp_max_distance),
+            ("baselines.icp_moving_residual", self.icp_moving_residual),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                bail!("{key} = {v}: must be a positive number");
+            }
+        }
+        for (key, v) in
+            [("baselines.ransac_iterations", self.ransac_iterations), ("baselines.icp_iterations", self.icp_iterations)]
+        {
+            if !(1..=MAX_ITERATIONS).contains(&v) {
+                bail!("{key} = {v}: must be 1 to {MAX_ITERATIONS}");
+            }
+        }
         Ok(())
     }
+}
+
+/// Sizes no experiment reaches and nothing past which fits the machine: refused before
+/// anything is allocated.
+const MAX_NUM_POINT: i64 = 1 << 20;
+const MAX_BATCH_SIZE: i64 = 4096;
+const MAX_THREADS: i64 = 1024;
+const MAX_NEIGHBOURS: i64 = 1024;
+const MAX_DIM: i64 = 8192;
+const MAX_ITERATIONS: usize = 1_000_000;
+
+fn at_most(key: &str, v: i64, max: i64) -> Result<()> {
+    if v > max {
+        bail!("{key} = {v}: at most {max}");
+    }
+    Ok(())
 }
 
 fn positive(key: &str, v: i64) -> Result<()> {

@@ -205,12 +205,87 @@ impl SynthParams {
             map.insert(key.into(), parsed);
         }
         let out: SynthParams = serde_yaml::from_value(value).context("--set: a value of the wrong type")?;
-        if out.frames == 0 || out.rate_hz <= 0.0 || out.min_points > out.max_points {
-            bail!("--set: frames and rate_hz must be positive and min_points at most max_points");
-        }
+        out.validate()?;
         Ok(out)
     }
+
+    /// Every parameter within its range, and the sequence within [`MAX_SYNTH_POINTS`]:
+    /// the generator holds a sequence in memory, and a parameter far outside what a radar
+    /// does (an infinite range, a trillion spurious points) would take the machine's
+    /// memory or time.
+    pub fn validate(&self) -> Result<()> {
+        if self.frames == 0 {
+            bail!("--frames 0: a sequence needs at least one frame");
+        }
+        let ranges: [(&str, f64, f64, f64); 28] = [
+            ("rate_hz", self.rate_hz, 0.1, 1000.0),
+            ("max_sensor_speed", self.max_sensor_speed, 0.0, 100.0),
+            ("max_yaw_rate", self.max_yaw_rate, 0.0, 3.0),
+            ("mount_offset", self.mount_offset, -20.0, 20.0),
+            ("fov_azimuth_deg", self.fov_azimuth_deg, 1.0, 360.0),
+            ("fov_elevation_deg", self.fov_elevation_deg, 1.0, 180.0),
+            ("max_range", self.max_range, 1.0, 1000.0),
+            ("doppler_noise", self.doppler_noise, 0.0, 10.0),
+            ("range_noise", self.range_noise, 0.0, 10.0),
+            ("azimuth_noise_deg", self.azimuth_noise_deg, 0.0, 30.0),
+            ("elevation_noise_deg", self.elevation_noise_deg, 0.0, 30.0),
+            ("range_resolution", self.range_resolution, 0.0, 10.0),
+            ("azimuth_resolution_deg", self.azimuth_resolution_deg, 0.0, 30.0),
+            ("elevation_resolution_deg", self.elevation_resolution_deg, 0.0, 30.0),
+            ("doppler_resolution", self.doppler_resolution, 0.0, 10.0),
+            ("doppler_unambiguous", self.doppler_unambiguous, 0.0, 1000.0),
+            ("detection_probability", self.detection_probability, 0.0, 1.0),
+            ("detection_range", self.detection_range, 0.1, 10_000.0),
+            ("ghost_rate", self.ghost_rate, 0.0, 1.0),
+            ("wave_speed", self.wave_speed, 0.0, 50.0),
+            ("spurious_per_frame", self.spurious_per_frame, 0.0, 10_000.0),
+            ("moving_threshold", self.moving_threshold, 0.0, 50.0),
+            ("traffic_per_frame", self.traffic_per_frame, 0.0, 1.0),
+            ("convoy_rate", self.convoy_rate, 0.0, 60.0),
+            ("sparse_share", self.sparse_share, 0.0, 1.0),
+            ("speed_noise", self.speed_noise, 0.0, 10.0),
+            ("speed_latency", self.speed_latency, 0.0, 10.0),
+            ("category_tolerance", self.category_tolerance, 0.001, 10.0),
+        ];
+        for (key, v, lo, hi) in ranges {
+            // NaN fails both comparisons.
+            if !(v >= lo && v <= hi) {
+                bail!("--set {key}={v:?}: must be in [{lo}, {hi}]");
+            }
+        }
+        if self.block_frames == 0 {
+            bail!("--set block_frames=0: a split block holds at least one frame");
+        }
+        let counts = [
+            ("max_points", self.max_points, 1, MAX_POINTS_PER_FRAME),
+            ("min_points", self.min_points, 0, self.max_points),
+            ("convoy_size (fewest)", self.convoy_size.0, 1, self.convoy_size.1),
+            ("convoy_size (most)", self.convoy_size.1, 1, 100),
+            ("sparse_static_points", self.sparse_static_points, 0, MAX_POINTS_PER_FRAME),
+        ];
+        for (key, v, lo, hi) in counts {
+            if !(lo..=hi).contains(&v) {
+                bail!("--set {key}={v}: must be in [{lo}, {hi}]");
+            }
+        }
+        let points = self.frames as u64 * self.max_points as u64;
+        if points > MAX_SYNTH_POINTS {
+            bail!(
+                "{} frames of up to {} points: {points} points, more than the {MAX_SYNTH_POINTS} a generated \
+                 sequence may hold (it is built in memory); generate fewer frames or points per frame",
+                self.frames,
+                self.max_points
+            );
+        }
+        Ok(())
+    }
 }
+
+/// The most detections of one generated frame.
+pub const MAX_POINTS_PER_FRAME: usize = 100_000;
+/// The most detections (frames × max_points) of one generated sequence: about 1 GB in
+/// memory and 2 GB of text.
+pub const MAX_SYNTH_POINTS: u64 = 50_000_000;
 
 // The hard setting's sensor and traffic, calibrated on real recordings (docs/calibration.md):
 // the static Doppler residual, points per frame and the share of points off the ego fit.
