@@ -92,25 +92,31 @@ fn the_switches_change_what_the_network_computes() {
 
 /// `precision: bf16` runs the products (and the attention's softmax) in bf16 with float32
 /// normalisation: the outputs follow float32's to bf16's few significant digits, and do
-/// differ from them, so the bf16 path is the one taken.
+/// differ from them, so the bf16 path is the one taken. The reference's golden weights
+/// and inputs make the comparison the same on every run: the error of a freshly seeded
+/// model ranges from 6e-4 to 0.2 over seeds (EVE's one output can be near zero), and
+/// torch's generator is shared with the tests running beside this one.
 #[test]
 fn bf16_follows_float32_within_bf16_rounding() {
-    let x1 = radarmoseve::data::synth::uniform_frames(2, 64);
-    let x2 = radarmoseve::data::synth::uniform_frames(2, 64);
+    let dir = common::golden_dir();
     for task in [Task::Eve, Task::Mos] {
+        let g = common::read(&dir.join(format!("small.{task}.eval.safetensors")));
         let out = |precision: &str| {
-            let cfg = tiny(&["model.fps_start=first", "model.dropout=0", precision]);
-            tch::manual_seed(11);
+            let o =
+                ["num_point=128", "model.transformer_dim=64", "model.fps_start=first", "model.dropout=0", precision];
+            let cfg = Config::load(None, &o.map(String::from)).unwrap();
             let m = Model::new(task, &cfg.net(), tch::Device::Cpu);
-            tch::no_grad(|| m.forward(&x1, &x2, false, &mut radarmoseve::model::Trace::off()))
+            radarmoseve::weights::load(&m.vs, &dir.join(format!("small.{task}.weights.safetensors"))).unwrap();
+            tch::no_grad(|| m.forward(&g["x1"], &g["x2"], false, &mut radarmoseve::model::Trace::off()))
         };
         let (f32_out, bf16_out) = (out("precision=f32"), out("precision=bf16"));
         assert_eq!(bf16_out.kind(), tch::Kind::Float, "{task}: outputs reach losses in float32");
         let rel = common::rel_err(&bf16_out, &f32_out);
         println!("{task}: bf16 output relative error {rel:.3e} from float32");
-        // Measured 5.3e-3 (EVE) and 5.0e-3 (MOS): held under 3x that, and above 1e-3 (one
-        // bf16 rounding is 2^-9, 2e-3 relative), so the bf16 path is the one taken.
-        assert!(rel > 1e-3 && rel < 1.5e-2, "{task}: bf16 is {rel:e} (relative) from float32");
+        // Measured 5.566e-3 (EVE) and 5.080e-3 (MOS), the same on every run: held within
+        // 3x either way (the float32 path gives 0 exactly, so the lower bound shows the
+        // bf16 path is taken).
+        assert!(rel > 1.7e-3 && rel < 1.7e-2, "{task}: bf16 is {rel:e} (relative) from float32");
     }
 }
 
