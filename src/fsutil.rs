@@ -128,6 +128,20 @@ pub fn ensure_outside(out: &Path, src: &Path, command: &str) -> Result<()> {
     Ok(())
 }
 
+/// Refuses an output folder that is inside, equal to, or holds the dataset `data` (after
+/// following links): a run or an export writes and clears folders of its own.
+pub fn ensure_apart_from_data(out: &Path, data: &Path, what: &str) -> Result<()> {
+    let (o, d) = (resolved(out)?, resolved(data)?);
+    if o.starts_with(&d) || d.starts_with(&o) {
+        anyhow::bail!(
+            "{} and the dataset {} overlap (after following links): {what} never writes into a dataset or a folder holding one",
+            out.display(),
+            data.display()
+        );
+    }
+    Ok(())
+}
+
 /// Removes `NAME.tmpPID` and `NAME.oldPID` entries in `dir` left by processes that no
 /// longer run (a kill between writing and renaming). Best effort: errors are ignored.
 pub fn sweep_stale(dir: &Path) {

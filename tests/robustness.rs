@@ -424,3 +424,41 @@ fn zero_votes_are_refused_rather_than_taken_as_one() {
     assert_eq!(o.status.code(), Some(2), "{e}");
     assert!(e.contains("--votes") && e.contains("'0'"), "{e}");
 }
+
+#[test]
+fn runs_and_exports_never_write_into_or_around_a_dataset() {
+    let dir = common::tmpdir("robust-run-in-data");
+    let data = synth(&dir, 120);
+    let before = checksums(&data);
+    // A run folder inside the dataset, equal to it, and one holding it.
+    for (out_dir, experiment) in [
+        (data.clone(), "dc".to_string()),
+        (dir.clone(), "data".to_string()),
+        (dir.parent().unwrap().to_path_buf(), dir.file_name().unwrap().to_string_lossy().into_owned()),
+    ] {
+        let e = refused(&run_env(
+            "train-eve",
+            &tiny(&data, &out_dir, &["eve.epoch=1", &format!("experiment={experiment}")]),
+            &[],
+        ));
+        assert!(e.contains("overlap") && e.contains("never writes into a dataset"), "{experiment}: {e}");
+    }
+    assert_eq!(checksums(&data), before, "the dataset changed");
+    // export reads a run's config before writing anything: one beside the dataset, asked
+    // to write into it.
+    let run = dir.join("runs/r");
+    std::fs::create_dir_all(&run).unwrap();
+    let cfg = radarmoseve::config::Config::load(None, &[format!("data_path={}", data.display())]).unwrap();
+    cfg.save(&run.join("config.yaml")).unwrap();
+    let o = Command::new(common::bin())
+        .arg("export")
+        .arg("--run")
+        .arg(&run)
+        .arg("--out")
+        .arg(data.join("exp"))
+        .output()
+        .unwrap();
+    let e = refused(&o);
+    assert!(e.contains("overlap") && e.contains("export"), "{e}");
+    assert_eq!(checksums(&data), before, "export wrote into the dataset");
+}

@@ -35,6 +35,7 @@ fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tens
 pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
     let (run, cfg) = RunDir::open(run_dir, &[])?;
     let out = out.map_or_else(|| run.root.join("export"), Path::to_path_buf);
+    crate::fsutil::ensure_apart_from_data(&out, Path::new(&cfg.data_path), "export")?;
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let d = Deployable::from_run(&cfg, &run, NeighbourBackend::Torch, Device::Cpu)?;
     let n = cfg.num_point;
