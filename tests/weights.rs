@@ -17,10 +17,6 @@ fn small_config() -> Config {
     Config::load(None, &["num_point=128".into(), "model.transformer_dim=64".into()]).unwrap()
 }
 
-fn python_available() -> bool {
-    common::python_with("torch, safetensors")
-}
-
 /// A model whose BatchNorm buffers are no longer the fresh ones (every fresh model has the
 /// same), so that a round trip that loses them shows.
 fn with_used_buffers(task: Task) -> Model {
@@ -78,7 +74,7 @@ fn state_dict_names_shapes_and_dtypes_match_the_spec() {
 
 #[test]
 fn saved_weights_load_in_python_with_reference_dtypes_and_back_here() {
-    if !python_available() {
+    if !common::python_with("torch, safetensors") {
         return;
     }
     let dir = common::tmpdir("save");
@@ -113,7 +109,7 @@ torch.save({"module." + k: v for k, v in sd.items()}, sys.argv[3])
 
 #[test]
 fn import_converts_reference_checkpoints() {
-    if !python_available() {
+    if !common::python_with("torch, safetensors") {
         return;
     }
     let dir = common::tmpdir("import");

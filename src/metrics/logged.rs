@@ -97,6 +97,11 @@ impl<'de> Deserialize<'de> for Metric {
 /// The scalars of one epoch.
 pub type Values = BTreeMap<Metric, f64>;
 
+/// `metric`'s value, NaN where the epoch did not log it (printed as such, never as 0).
+pub fn value(values: &Values, metric: Metric) -> f64 {
+    values.get(&metric).copied().unwrap_or(f64::NAN)
+}
+
 impl EveMetrics {
     /// The validation scalars of an epoch.
     pub fn logged(&self) -> Values {

@@ -2,7 +2,7 @@
 
 mod logged;
 
-pub use logged::{Direction, Metric, Selection, Values};
+pub use logged::{value, Direction, Metric, Selection, Values};
 use serde::Serialize;
 
 /// Speed errors over a split's frames (m/s).

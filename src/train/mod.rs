@@ -18,7 +18,7 @@ use crate::config::StageSettings;
 use crate::data::loader::{batches, EpochPlan};
 use crate::data::pairs::Pairs;
 use crate::data::Split;
-use crate::metrics::{Metric, Values};
+use crate::metrics::{value, Metric, Values};
 use crate::model::{Model, Trace};
 use crate::run::{EpochRecord, Session, StageState};
 use crate::task::Task;
@@ -373,7 +373,7 @@ impl EpochStep<'_> {
 
 /// The console line of one epoch.
 fn epoch_line(r: &EpochRecord, epochs: i64, summary: &str, best: bool) -> String {
-    let v = |k: Metric| r.values.get(&k).copied().unwrap_or(f64::NAN);
+    let v = |k: Metric| value(&r.values, k);
     format!(
         "{} epoch {}/{epochs}: loss {:.4}, {summary}, lr {:.1e}, bn {:.3}, {:.1}s{}",
         r.stage,
@@ -388,7 +388,7 @@ fn epoch_line(r: &EpochRecord, epochs: i64, summary: &str, best: bool) -> String
 
 /// What training bought: the selection metric after the first epoch and at the best.
 fn done_line(task: Task, key: Metric, state: &StageState) -> String {
-    let first = state.history.first().and_then(|r| r.values.get(&key)).copied().unwrap_or(f64::NAN);
+    let first = state.history.first().map_or(f64::NAN, |r| value(&r.values, key));
     format!(
         "{task}: done; {key} {first:.4} after epoch 1, {:.4} at the best epoch {}",
         state.best_value.unwrap_or(f64::NAN),

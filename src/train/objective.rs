@@ -4,7 +4,7 @@
 use crate::data::sampling::Batch;
 use crate::data::Speeds;
 use crate::loss::{eve_loss, mos_loss};
-use crate::metrics::{Direction, Metric, Selection, Values};
+use crate::metrics::{value, Direction, Metric, Selection, Values};
 use crate::model::Model;
 use crate::predict::{evaluate_eve, evaluate_mos};
 use crate::run::Session;
@@ -36,10 +36,6 @@ pub fn objective(s: &Session, task: Task) -> Result<Box<dyn Objective>> {
             class_weights: Tensor::from_slice(&s.cfg.train.class_weights.map(|w| w as f32)).to_device(s.device),
         }),
     })
-}
-
-fn value(values: &Values, metric: Metric) -> f64 {
-    values.get(&metric).copied().unwrap_or(f64::NAN)
 }
 
 struct EveObjective {
