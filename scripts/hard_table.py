@@ -35,7 +35,11 @@ def main():
         for i, row in enumerate(first["eve"]):
             eve = [p["eve"][i] for p in per_run]
             line = f"| {name} | {row['method']} | {first['eve_pairs']} | {cell([e['mae'] for e in eve])} | {cell([e['precision_0_3'] for e in eve])} |"
-            mos_name = {"RadarMOSEVE (learned)": "RadarMOSEVE (learned)", "RANSAC (Kellner 2013)": "RANSAC speed"}
+            mos_name = {
+                "RadarMOSEVE (learned)": "RadarMOSEVE (learned)",
+                "RANSAC, paper protocol (Kellner 2013)": "RANSAC speed (paper protocol)",
+                "RANSAC, full frame": "RANSAC speed (full frame)",
+            }
             match = [j for j, m in enumerate(first["mos"]) if mos_name.get(row["method"], "ICP") in m["method"]]
             if match:
                 mos = [p["mos"][match[0]] for p in per_run]

@@ -3,7 +3,7 @@
 
 mod common;
 
-use radarmoseve::baselines::ransac_ego_velocity;
+use radarmoseve::egomotion::ransac_ego_velocity;
 use radarmoseve::data::categories::Category;
 use radarmoseve::data::loader::{batches, EpochPlan, Shard};
 use radarmoseve::data::sampling::SampleSpec;

@@ -93,7 +93,7 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
         assert!(run_dir.join(f).exists(), "missing {f}\n{log}");
     }
     assert!(std::fs::read_dir(run_dir.join("velocity_pred")).unwrap().count() > 50);
-    assert!(log.contains("| RANSAC (Kellner 2013) |") && log.contains("| RadarMOSEVE (learned) |"), "{log}");
+    assert!(log.contains("| RANSAC, paper protocol (Kellner 2013) |") && log.contains("| RANSAC, full frame |") && log.contains("| RadarMOSEVE (learned) |"), "{log}");
 
     // The tables per category cover the evaluated frames, each with every method.
     let results: serde_json::Value =

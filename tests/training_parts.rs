@@ -1,7 +1,8 @@
 //! The trainer's parts checked against libtorch and against definitions: Adam, the
 //! schedules, metrics and the RANSAC baseline.
 
-use radarmoseve::baselines::{ransac_ego_velocity, threshold_moving};
+use radarmoseve::baselines::threshold_moving;
+use radarmoseve::egomotion::ransac_ego_velocity;
 use radarmoseve::metrics::{EveMetrics, MosAccumulator};
 use radarmoseve::train::optim::{step_decay, Adam};
 use tch::nn::{Init, OptimizerConfig, VarStore};

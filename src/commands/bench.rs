@@ -7,7 +7,7 @@ use crate::data::pairs::eve_pairs;
 use crate::data::sampling::SampleSpec;
 use crate::data::synth::{generate, uniform_frames, Difficulty, Preset, SynthParams};
 use crate::data::{Frame, Split};
-use crate::loss::{eve_loss, mos_loss};
+use crate::loss::{eve_objective_loss, mos_loss};
 use crate::model::{level_channels, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend, NeighbourSearch};
 use crate::predict::{Deployable, Stream};
@@ -210,7 +210,7 @@ fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
     let timing = time(opts, &format!("{task}_step"), || {
         let out = model.forward(&x1, &x2, true, &mut Trace::off());
         let loss = match task {
-            Task::Eve => eve_loss(&out, &speed, &x1, &seg, 1.0).total,
+            Task::Eve => eve_objective_loss(&out, &speed, &x1, &seg, 1.0).total,
             Task::Mos => mos_loss(&out, &seg, None),
         };
         opt.zero_grad();

@@ -1,19 +1,23 @@
 //! `radarmoseve evaluate`: the paper's tables for a run, the learned models next to the
 //! classical baselines, written to `results.json` and `results.md`.
 
-use crate::baselines::{icp, ransac_ego_velocity, threshold_moving, IcpFit};
+use crate::baselines::{icp, threshold_moving, IcpFit};
+use crate::config::EveHead;
 use crate::data::categories::Category;
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::Split;
-use crate::egomotion::compensate;
+use crate::egomotion::{
+    compensate, consensus_near, ransac_adaptive, ransac_ego_velocity, xy_plane_points, Adaptive, EgoFit,
+};
 use crate::fsutil::write_atomic;
-use crate::metrics::{EveMetrics, MosMetrics};
+use crate::metrics::{Calibration, EveMetrics, MosMetrics};
 use crate::points::{points_to_tensor, tensor_to_points};
-use crate::predict::{evaluate_eve, mos_predictions, ClassRow};
+use crate::predict::{evaluate_eve, mos_predictions, ClassRow, SpeedRow};
 use crate::run::Session;
 use crate::task::Task;
 use anyhow::{bail, Result};
 use serde::Serialize;
+use std::collections::HashMap;
 use std::fmt::Write as _;
 use tch::Tensor;
 
@@ -22,6 +26,9 @@ pub struct EveRow {
     pub method: String,
     #[serde(flatten)]
     pub metrics: EveMetrics,
+    /// Where the method gives a σ per frame.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Calibration>,
 }
 
 #[derive(Debug, Serialize)]
@@ -53,11 +60,14 @@ pub struct CategoryResults {
     pub mos: Vec<MosRow>,
 }
 
+/// One frame's estimate: (frame, speed, true speed, σ or NaN).
+type EveEstimate = (u32, f32, f32, f32);
+
 /// A method's prediction for every evaluated frame, from which the tables of any subset
 /// of frames (all, or one category) are computed.
 struct EveMethod {
     name: String,
-    rows: Vec<(u32, f32, f32)>,
+    rows: Vec<EveEstimate>,
 }
 
 struct MosMethod {
@@ -69,8 +79,14 @@ fn eve_rows(methods: &[EveMethod], keep: &dyn Fn(u32) -> bool) -> Vec<EveRow> {
     methods
         .iter()
         .map(|m| {
-            let (p, t): (Vec<f32>, Vec<f32>) = m.rows.iter().filter(|r| keep(r.0)).map(|r| (r.1, r.2)).unzip();
-            EveRow { method: m.name.clone(), metrics: EveMetrics::compute(&p, &t) }
+            let kept: Vec<&EveEstimate> = m.rows.iter().filter(|r| keep(r.0)).collect();
+            let column = |f: fn(&EveEstimate) -> f32| kept.iter().map(|r| f(r)).collect::<Vec<f32>>();
+            let (p, t, sigma) = (column(|r| r.1), column(|r| r.2), column(|r| r.3));
+            EveRow {
+                method: m.name.clone(),
+                metrics: EveMetrics::compute(&p, &t),
+                calibration: Calibration::compute(&p, &t, &sigma),
+            }
         })
         .collect()
 }
@@ -91,6 +107,8 @@ fn mos_rows(methods: &[MosMethod], keep: &dyn Fn(u32) -> bool) -> Vec<MosRow> {
 /// plane, uncompensated), the true speed and the current frame's labels.
 struct RawSample {
     frame: u32,
+    /// Every point of the current frame, v in the XY plane.
+    full: Vec<[f32; 4]>,
     cur: Vec<[f32; 4]>,
     prev: Vec<[f32; 4]>,
     speed: f32,
@@ -106,6 +124,7 @@ fn raw_samples(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<RawSample> {
             let row = i as i64;
             out.push(RawSample {
                 frame,
+                full: xy_plane_points(&s.data.frames[&frame].points),
                 cur: tensor_to_points(&b.x1.get(row)),
                 prev: tensor_to_points(&b.x2.get(row)),
                 speed: speeds[i],
@@ -116,10 +135,93 @@ fn raw_samples(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<RawSample> {
     out
 }
 
-fn ransac_speed(s: &Session, x: &RawSample) -> f32 {
+fn frame_seed(s: &Session, x: &RawSample) -> u64 {
+    x.frame as u64 ^ s.cfg.seed as u64
+}
+
+/// The paper's protocol: the N resampled points, a fixed number of hypotheses.
+fn ransac_paper(s: &Session, x: &RawSample) -> Option<EgoFit> {
     let b = &s.cfg.baselines;
-    let seed = x.frame as u64 ^ s.cfg.seed as u64;
-    ransac_ego_velocity(&x.cur, b.ransac_threshold, b.ransac_iterations, seed).map_or(0.0, |f| f.forward_speed() as f32)
+    ransac_ego_velocity(&x.cur, b.ransac_threshold, b.ransac_iterations, frame_seed(s, x))
+}
+
+fn adaptive(s: &Session) -> Adaptive {
+    let b = &s.cfg.baselines;
+    Adaptive { threshold: b.ransac_full_threshold, confidence: b.ransac_confidence, max_iterations: b.ransac_max_iterations }
+}
+
+/// Every point of the frame, adaptive hypotheses.
+fn ransac_full(s: &Session, x: &RawSample) -> Option<EgoFit> {
+    ransac_adaptive(&x.full, &adaptive(s), frame_seed(s, x))
+}
+
+/// A fit as an estimate row: speed 0 and σ infinite where there was no fit.
+fn fit_estimate(x: &RawSample, fit: Option<EgoFit>) -> EveEstimate {
+    fit.map_or((x.frame, 0.0, x.speed, f32::INFINITY), |f| (x.frame, f.forward_speed() as f32, x.speed, f.sigma as f32))
+}
+
+/// A Gaussian error's σ from its mean absolute value: MAE · sqrt(π/2).
+fn sigma_of_mae(mae: f64) -> f32 {
+    (mae * std::f64::consts::FRAC_PI_2.sqrt()) as f32
+}
+
+/// The learned-prior consensus of each frame: the best-supported hypothesis within
+/// `k` σ of the learned speed, refitted; the learned speed (and σ) where none has
+/// enough inliers. `learned` holds the learned estimate of every sample's frame.
+fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f32)>, k: f64) -> Vec<EveEstimate> {
+    let a = adaptive(s);
+    samples
+        .iter()
+        .map(|x| {
+            let (prior, sigma) = learned[&x.frame];
+            let window = k * sigma as f64;
+            let fit = consensus_near(&x.full, prior as f64, window, s.cfg.baselines.consensus_min_inliers, &a, frame_seed(s, x));
+            fit.map_or((x.frame, prior, x.speed, sigma), |f| fit_estimate(x, Some(f)))
+        })
+        .collect()
+}
+
+/// The learned estimates of `pairs` by frame, with a σ for each: the head's own, or
+/// (for the paper's head) `sigma_of_mae` of its validation MAE.
+fn learned_estimates(rows: &[SpeedRow], fallback_sigma: f32) -> HashMap<u32, (f32, f32)> {
+    rows.iter().map(|r| (r.frames.0, (r.speed, if r.sigma.is_nan() { fallback_sigma } else { r.sigma }))).collect()
+}
+
+/// The consensus window's k, chosen on the validation split: the one of
+/// `baselines.consensus_windows` with the lowest MAE there (the smallest on a tie).
+fn choose_window(s: &Session, model: &crate::model::Model) -> Result<(f64, f32, String)> {
+    let d = &s.cfg.data;
+    let val = eve_pairs(&s.data, Split::Val, d.frame_interval, d.min_static_points, true);
+    let windows = &s.cfg.baselines.consensus_windows;
+    if val.pairs.is_empty() {
+        return Ok((windows[0], f32::NAN, format!("the validation split has no pairs: consensus window k = {}", windows[0])));
+    }
+    let (metrics, rows) = evaluate_eve(s, model, val.pairs.clone())?;
+    let fallback_sigma = sigma_of_mae(metrics.mae);
+    let learned = learned_estimates(&rows, fallback_sigma);
+    let samples = raw_samples(s, val.pairs);
+    let mut best = (f64::INFINITY, windows[0]);
+    let mut tried = Vec::new();
+    for &k in windows {
+        let rows = consensus(s, &samples, &learned, k);
+        let mae = rows.iter().map(|r| (r.1 - r.2).abs() as f64).sum::<f64>() / rows.len() as f64;
+        tried.push(format!("{k}: {mae:.3}"));
+        if mae < best.0 {
+            best = (mae, k);
+        }
+    }
+    let note = format!(
+        "learned-prior consensus: window k·σ, k = {} chosen on the validation split ({} pairs; val MAE by k {}); σ is the head's own{}",
+        best.1,
+        rows.len(),
+        tried.join(", "),
+        if rows.iter().all(|r| r.sigma.is_nan()) {
+            format!(", here the paper head's validation MAE × sqrt(π/2) = {fallback_sigma:.3} m/s")
+        } else {
+            String::new()
+        }
+    );
+    Ok((best.1, fallback_sigma, note))
 }
 
 fn icp_fit(s: &Session, x: &RawSample) -> Option<IcpFit> {
@@ -131,8 +233,8 @@ fn pair_dt(s: &Session) -> f64 {
     s.cfg.data.frame_interval as f64 / s.cfg.data.frame_rate_hz
 }
 
-fn eve_method(name: &str, samples: &[RawSample], speed: impl Fn(&RawSample) -> f32) -> EveMethod {
-    EveMethod { name: name.into(), rows: samples.iter().map(|x| (x.frame, speed(x), x.speed)).collect() }
+fn eve_method(name: &str, samples: &[RawSample], estimate: impl Fn(&RawSample) -> EveEstimate) -> EveMethod {
+    EveMethod { name: name.into(), rows: samples.iter().map(estimate).collect() }
 }
 
 fn mos_method(name: String, samples: &[RawSample], moving: impl Fn(&RawSample) -> Vec<i64>) -> MosMethod {
@@ -165,16 +267,32 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
     let eve_model = s.model(Task::Eve);
     s.load_best(Task::Eve, &eve_model)?;
     let (_, learned) = evaluate_eve(s, &eve_model, eve_p.pairs.clone())?;
+    let head = match s.cfg.model.eve_head {
+        EveHead::Regress => "RadarMOSEVE (learned)",
+        EveHead::DopplerFit => "RadarMOSEVE, Doppler-fit head (learned)",
+    };
     let mut eve = vec![EveMethod {
-        name: "RadarMOSEVE (learned)".into(),
-        rows: learned.into_iter().map(|((t, _), p, truth)| (t, p, truth)).collect(),
+        name: head.into(),
+        rows: learned.iter().map(|r| (r.frames.0, r.speed, r.truth, r.sigma)).collect(),
     }];
     let samples = raw_samples(s, eve_p.pairs.clone());
-    eve.push(eve_method("RANSAC (Kellner 2013)", &samples, |x| ransac_speed(s, x)));
+    eve.push(eve_method("RANSAC, paper protocol (Kellner 2013)", &samples, |x| fit_estimate(x, ransac_paper(s, x))));
+    eve.push(eve_method("RANSAC, full frame", &samples, |x| fit_estimate(x, ransac_full(s, x))));
+    let (k, fallback_sigma, note) = choose_window(s, &eve_model)?;
+    notes.push(note);
+    let consensus_rows = consensus(s, &samples, &learned_estimates(&learned, fallback_sigma), k);
+    eve.push(EveMethod { name: format!("learned-prior consensus (k = {k})"), rows: consensus_rows });
     let dt = pair_dt(s);
     eve.push(eve_method("ICP (point-to-point)", &samples, |x| {
-        icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32)
+        (x.frame, icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32), x.speed, f32::NAN)
     }));
+    let b = &s.cfg.baselines;
+    notes.push(format!(
+        "RANSAC, paper protocol: the {} resampled points the network sees, {} hypotheses, inliers within {} m/s; \
+         full frame: every point, inliers within {} m/s, hypotheses until a clean sample is found with probability {} \
+         (at most {}), both refitted by least squares on their inliers; σ from the refit",
+        s.cfg.num_point, b.ransac_iterations, b.ransac_threshold, b.ransac_full_threshold, b.ransac_confidence, b.ransac_max_iterations
+    ));
     notes.push(format!("ICP aligns frame t onto t-{} over {dt} s (data.frame_rate_hz)", s.cfg.data.frame_interval));
 
     let mut mos = Vec::new();
@@ -187,8 +305,11 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         mos.push(MosMethod { name: "RadarMOSEVE (learned)".into(), rows });
         let th = s.cfg.baselines.mos_threshold;
         let samples = raw_samples(s, mos_p.pairs.clone());
-        let method = format!("abs(v') > {th} m/s, RANSAC speed");
-        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, ransac_speed(s, x), th)));
+        let speed = |fit: Option<EgoFit>| fit.map_or(0.0, |f| f.forward_speed() as f32);
+        let method = format!("abs(v') > {th} m/s, RANSAC speed (paper protocol)");
+        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speed(ransac_paper(s, x)), th)));
+        let method = format!("abs(v') > {th} m/s, RANSAC speed (full frame)");
+        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speed(ransac_full(s, x)), th)));
         let r = s.cfg.baselines.icp_moving_residual;
         mos.push(mos_method(format!("ICP residual > {r} m"), &samples, |x| match icp_fit(s, x) {
             Some(f) => f.residuals.iter().map(|d| (*d > r) as i64).collect(),
@@ -263,13 +384,16 @@ pub fn markdown(r: &Results) -> String {
 }
 
 fn eve_table(out: &mut String, rows: &[EveRow]) {
-    let _ = writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 |");
-    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    let _ = writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 | within 1σ | within 2σ |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
     for row in rows {
         let m = &row.metrics;
+        let (c1, c2) = row.calibration.map_or(("-".into(), "-".into()), |c| {
+            (format!("{:.2}", c.within_1_sigma), format!("{:.2}", c.within_2_sigma))
+        });
         let _ = writeln!(
             out,
-            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {c1} | {c2} |",
             row.method, m.mae, m.mse, m.precision_0_1, m.precision_0_3, m.precision_0_5
         );
     }

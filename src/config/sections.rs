@@ -61,6 +61,17 @@ pub struct BaselineConfig {
     pub icp_max_distance: f64,
     /// ICP's MOS: a point moves when its residual after alignment exceeds this (m).
     pub icp_moving_residual: f64,
+    /// "RANSAC, full frame": every point of the frame, inliers within this (m/s; REVE's
+    /// 0.15), as many hypotheses as the inlier ratio needs at `ransac_confidence`, at most
+    /// `ransac_max_iterations`.
+    pub ransac_full_threshold: f64,
+    pub ransac_confidence: f64,
+    pub ransac_max_iterations: usize,
+    /// The learned-prior consensus: hypotheses within k σ of the learned speed, k chosen
+    /// on the validation split from these (σ is the head's own, or its validation MAE).
+    pub consensus_windows: Vec<f64>,
+    /// Fewer inliers than this near the prior: the learned speed stands.
+    pub consensus_min_inliers: usize,
 }
 
 impl Default for BaselineConfig {
@@ -72,6 +83,11 @@ impl Default for BaselineConfig {
             icp_iterations: 20,
             icp_max_distance: 3.0,
             icp_moving_residual: 1.0,
+            ransac_full_threshold: 0.15,
+            ransac_confidence: 0.9999,
+            ransac_max_iterations: 5000,
+            consensus_windows: vec![0.5, 1.0, 2.0, 3.0, 4.0, 6.0],
+            consensus_min_inliers: 5,
         }
     }
 }
@@ -177,6 +193,17 @@ pub struct ModelConfig {
     pub eve_velocity: bool,
     /// Table 4: MOS sees the compensated velocity (the paper), the raw one, or none.
     pub mos_velocity: MosVelocity,
+    /// The EVE head: the paper's regression from the pooled coarsest features, or a
+    /// per-point static weight and the weighted least squares of the Doppler equation.
+    pub eve_head: EveHead,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EveHead {
+    #[default]
+    Regress,
+    DopplerFit,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -220,6 +247,7 @@ impl Default for ModelConfig {
             cross_attention: true,
             eve_velocity: true,
             mos_velocity: MosVelocity::Compensated,
+            eve_head: EveHead::Regress,
         }
     }
 }

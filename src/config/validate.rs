@@ -147,14 +147,24 @@ impl BaselineConfig {
             ("baselines.mos_threshold", self.mos_threshold),
             ("baselines.icp_max_distance", self.icp_max_distance),
             ("baselines.icp_moving_residual", self.icp_moving_residual),
+            ("baselines.ransac_full_threshold", self.ransac_full_threshold),
         ] {
             if !(v > 0.0 && v.is_finite()) {
                 bail!("{key} = {v}: must be a positive number");
             }
         }
-        for (key, v) in
-            [("baselines.ransac_iterations", self.ransac_iterations), ("baselines.icp_iterations", self.icp_iterations)]
-        {
+        if !(self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0) {
+            bail!("baselines.ransac_confidence = {}: must be in (0, 1)", self.ransac_confidence);
+        }
+        if self.consensus_windows.is_empty() || self.consensus_windows.iter().any(|k| !(*k > 0.0 && k.is_finite())) {
+            bail!("baselines.consensus_windows = {:?}: must be one or more positive numbers", self.consensus_windows);
+        }
+        for (key, v) in [
+            ("baselines.ransac_iterations", self.ransac_iterations),
+            ("baselines.icp_iterations", self.icp_iterations),
+            ("baselines.ransac_max_iterations", self.ransac_max_iterations),
+            ("baselines.consensus_min_inliers", self.consensus_min_inliers.max(1)),
+        ] {
             if !(1..=MAX_ITERATIONS).contains(&v) {
                 bail!("{key} = {v}: must be 1 to {MAX_ITERATIONS}");
             }

@@ -6,7 +6,7 @@ use tch::Tensor;
 
 /// Points closer than this to the sensor's vertical axis get no Doppler projection rather
 /// than a NaN.
-const MIN_XY_NORM: f64 = 1e-6;
+pub(super) const MIN_XY_NORM: f64 = 1e-6;
 
 /// y / |xy| for `…×3` positions: how much of a forward ego speed a point's radial velocity sees.
 pub fn forward_projection(xyz: &Tensor) -> Tensor {

@@ -1,10 +1,16 @@
 //! Ego-motion and Doppler, in one place: a static point's radial velocity is the negative
 //! of the sensor's velocity along the point's direction. `doppler` holds the projections
-//! and the velocity compensation, `fit` the least-squares ego velocity; the readers, the
-//! baselines, calibration, the losses and the networks' inputs all use them.
+//! and the velocity compensation, `fit` the least-squares ego velocity, `ransac` the
+//! consensus fits of the classical baselines, and `weighted` the batched, differentiable
+//! weighted fit of the Doppler-fit EVE head; the readers, the baselines, calibration, the
+//! losses and the networks all use them.
 
 mod doppler;
 mod fit;
+mod ransac;
+mod weighted;
 
 pub use doppler::{compensate, compensated_doppler, forward_projection, to_xy_plane, xy_plane_points};
 pub use fit::fit_ego_velocity;
+pub use ransac::{consensus_near, iterations_needed, ransac_adaptive, ransac_ego_velocity, Adaptive, EgoFit};
+pub use weighted::{unit_xy, weighted_fit, WeightedFit, FALLBACK_SIGMA, MIN_SUPPORT, RIDGE};

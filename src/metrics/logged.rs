@@ -34,6 +34,9 @@ metrics! {
     /// EVE's loss parts: the MSE on the speed and the Doppler term.
     TrainMse => "train_mse",
     TrainDoppler => "train_doppler",
+    /// The Doppler-fit head's terms: smooth L1 on its speed and the NLL of its σ.
+    TrainFit => "train_fit",
+    TrainNll => "train_nll",
     TrainSamplesPerS => "train_samples_per_s",
     /// Time spent averaging gradients over ranks, per step (distributed runs).
     AllreduceMsPerStep => "allreduce_ms_per_step",

@@ -35,6 +35,27 @@ impl EveMetrics {
     }
 }
 
+/// How well a σ describes the errors: the share of frames with |error| below 1σ and 2σ
+/// (about 68 % and 95 % for a calibrated Gaussian σ).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Calibration {
+    pub within_1_sigma: f64,
+    pub within_2_sigma: f64,
+}
+
+impl Calibration {
+    /// None when a frame has no σ (NaN) or there are no frames.
+    pub fn compute(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<Calibration> {
+        assert!(pred.len() == truth.len() && pred.len() == sigma.len());
+        if pred.is_empty() || sigma.iter().any(|s| s.is_nan()) {
+            return None;
+        }
+        let n = pred.len() as f64;
+        let within = |k: f32| pred.iter().zip(truth).zip(sigma).filter(|((p, t), s)| (*p - *t).abs() < k * **s).count() as f64 / n;
+        Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0) })
+    }
+}
+
 /// Per-class numbers for static (0) and moving (1).
 #[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
 pub struct PerClass {

@@ -1,6 +1,7 @@
 //! The RadarMOSEVE networks as libtorch tensors, with the reference's state_dict names.
 
 mod attention;
+pub mod fit_head;
 pub mod layers;
 mod networks;
 mod trace;

@@ -1,10 +1,11 @@
 //! The encoder shared by both tasks, the EVE regressor and the MOS U-Net.
 
 use super::attention::{Neighbourhood, PointAttention};
+use super::fit_head::DopplerFitHead;
 use super::layers::{BnSettings, Mlp, Mode};
 use super::trace::Trace;
 use super::transition::{TransitionDown, TransitionUp};
-use crate::config::{ModelConfig, MosVelocity, NetConfig, ObjectAttention, ScenarioAttention};
+use crate::config::{EveHead, ModelConfig, MosVelocity, NetConfig, ObjectAttention, ScenarioAttention};
 use crate::neighbours::NeighbourSearch;
 use tch::nn::Path;
 use tch::{Kind, Tensor};
@@ -140,12 +141,16 @@ impl Encoder {
     }
 }
 
-/// Ego-velocity estimation: (current, previous frame) → forward ego speed `B×1`.
+/// Ego-velocity estimation: (current, previous frame) → forward ego speed `B×1` (the
+/// paper's head), or (forward, lateral, σ, prior) `B×4` (the Doppler-fit head, whose
+/// `fit_head` columns name them).
 #[derive(Debug)]
 pub struct EveNet {
     backbone: Encoder,
     fc_speed2: Mlp,
     fc_speed3: Mlp,
+    /// The Doppler-fit head, on top of the paper's, whose speed is its prior.
+    fit: Option<DopplerFitHead>,
 }
 
 impl EveNet {
@@ -155,17 +160,24 @@ impl EveNet {
             backbone: Encoder::new(&(p / "backbone"), cfg, false, cfg.model.eve_velocity, bn),
             fc_speed2: Mlp::new(&(p / "fc_speed2"), &[top, 256], true),
             fc_speed3: Mlp::new(&(p / "fc_speed3"), &[256, 64, 1], false),
+            fit: (cfg.model.eve_head == EveHead::DopplerFit).then(|| DopplerFitHead::new(&(p / "fit"), top)),
         }
     }
 
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
-        let (f, _) = self.backbone.forward(x1, x2, s, mode, trace);
-        self.head(&f)
+        let (f, levels) = self.backbone.forward(x1, x2, s, mode, trace);
+        self.head(&f, x1, &levels[0].feats)
     }
 
-    fn head(&self, f: &Tensor) -> Tensor {
+    /// `frame` is the current frame as the network took it and `feats` its
+    /// full-resolution features; only the Doppler-fit head reads them.
+    fn head(&self, f: &Tensor, frame: &Tensor, feats: &Tensor) -> Tensor {
         let pooled = f.mean_dim(1, false, Kind::Float);
-        self.fc_speed3.forward(&self.fc_speed2.forward(&pooled))
+        let speed = self.fc_speed3.forward(&self.fc_speed2.forward(&pooled));
+        match &self.fit {
+            None => speed,
+            Some(fit) => fit.forward(frame, feats, &pooled, &speed),
+        }
     }
 }
 
@@ -237,13 +249,25 @@ pub trait Staged {
     fn uses_previous(&self) -> bool;
 }
 
+/// With the Doppler-fit head, an EVE frame's levels start with the frame itself (as a
+/// level whose features are its x, y, z, v), which the head's fit needs at decode time.
 impl Staged for EveNet {
     fn encode(&self, x: &Tensor, s: &Shared, mode: Mode) -> Vec<Level> {
-        self.backbone.frame(x, s, mode, &mut Trace::off())
+        let levels = self.backbone.frame(x, s, mode, &mut Trace::off());
+        match self.fit {
+            None => levels,
+            Some(_) => {
+                let input = Level { xyz: x.narrow(-1, 0, 3), feats: x.shallow_clone() };
+                std::iter::once(input).chain(levels).collect()
+            }
+        }
     }
 
     fn decode(&self, current: &[Level], previous: Option<&[Level]>, s: &Shared, mode: Mode) -> Tensor {
-        self.head(&self.backbone.combine(current, previous, s, mode, &mut Trace::off()))
+        let skip = self.fit.is_some() as usize;
+        let (cur, prev) = (&current[skip..], previous.map(|p| &p[skip..]));
+        let f = self.backbone.combine(cur, prev, s, mode, &mut Trace::off());
+        self.head(&f, &current[0].feats, &cur[0].feats)
     }
 
     fn uses_previous(&self) -> bool {

@@ -2,7 +2,7 @@
 
 use crate::config::{Config, MosVelocity};
 use crate::egomotion::{compensate, to_xy_plane};
-use crate::model::{Model, Trace};
+use crate::model::{fit_head, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
 use crate::task::Task;
@@ -44,7 +44,8 @@ impl Deployable {
         Deployable { eve, mos, compensated: mos_velocity != MosVelocity::Raw }
     }
 
-    /// Ego speed (`B×1`) of the current frame from the network inputs (v in the XY plane).
+    /// The EVE output for the current frame from the network inputs (v in the XY plane):
+    /// the ego speed `B×1`, or the Doppler-fit head's (forward, lateral, σ, prior) `B×4`.
     pub fn eve(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
         self.eve.forward(x1, x2, false, &mut Trace::off())
     }
@@ -60,14 +61,14 @@ impl Deployable {
         let s0 = self.eve(&x0, &x1);
         let s1 = self.eve(&x1, &x2);
         let logits = self.mos(&self.mos_input(&x0, &s0), &self.mos_input(&x1, &s1));
-        (s0, logits)
+        (fit_head::speed(&s0), logits)
     }
 
-    /// A frame (v in the XY plane) as MOS takes it: compensated with its speed `B×1`,
-    /// unless the model was trained on the raw velocity.
-    pub fn mos_input(&self, x: &Tensor, speed: &Tensor) -> Tensor {
+    /// A frame (v in the XY plane) as MOS takes it: compensated with its speed (the first
+    /// column of `eve`'s output), unless the model was trained on the raw velocity.
+    pub fn mos_input(&self, x: &Tensor, eve: &Tensor) -> Tensor {
         if self.compensated {
-            compensate(x, speed)
+            compensate(x, &fit_head::speed(eve))
         } else {
             x.shallow_clone()
         }

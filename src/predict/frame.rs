@@ -13,6 +13,7 @@ use crate::config::Config;
 use crate::data::Speeds;
 use crate::data::{sampling, Frame};
 use crate::egomotion::to_xy_plane;
+use crate::model::fit_head;
 use crate::points::points_to_tensor;
 use crate::rng::Rng;
 use tch::{Device, Kind, Tensor};
@@ -63,7 +64,7 @@ impl<'a> Predictor<'a> {
         let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
-        s.mean(Kind::Float).double_value(&[]) as f32
+        fit_head::speed(&s).mean(Kind::Float).double_value(&[]) as f32
     }
 
     /// Moving probability of every point of `cur`.

@@ -16,7 +16,7 @@ use crate::data::sampling::Batch;
 use crate::data::Speeds;
 use crate::distributed::Cluster;
 use crate::metrics::{EveMetrics, MosMetrics};
-use crate::model::{Model, Trace};
+use crate::model::{fit_head, Model, Trace};
 use crate::run::Session;
 use crate::task::Task;
 use anyhow::Result;
@@ -38,21 +38,35 @@ pub fn predict(model: &Model, batches: impl Iterator<Item = Batch>, device: Devi
     })
 }
 
-/// One EVE prediction: (current, previous frame), predicted and true speed.
-pub type SpeedRow = ((u32, u32), f32, f32);
+/// One EVE prediction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpeedRow {
+    /// (current, previous frame).
+    pub frames: (u32, u32),
+    pub speed: f32,
+    pub truth: f32,
+    /// The head's σ (m/s); NaN for the paper's head, which has none.
+    pub sigma: f32,
+}
 
 /// EVE metrics of `model` over the given pairs, with every prediction. In a distributed
 /// run each rank predicts its share and every rank gets all rows.
 pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<(EveMetrics, Vec<SpeedRow>)> {
     let mut local = Vec::new();
     for (b, out) in predict(model, s.eval_batches(Task::Eve, pairs.clone(), None), s.device, s.cfg.seed) {
-        let rows = Tensor::stack(&[out.reshape([-1]), b.speed.reshape([-1])], 1);
+        let speed = fit_head::speed(&out).reshape([-1]);
+        let sigma = fit_head::sigma(&out).map_or_else(|| speed.full_like(f64::NAN), |x| x.reshape([-1]));
+        let rows = Tensor::stack(&[speed, b.speed.reshape([-1]), sigma], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }
-    let all = assemble(&s.cluster, &pairs, local, &[2], Kind::Float)?;
+    let all = assemble(&s.cluster, &pairs, local, &[3], Kind::Float)?;
     let all = Vec::<f32>::try_from(all.reshape([-1])).expect("float32 speeds");
-    let rows: Vec<SpeedRow> = pairs.iter().zip(all.chunks(2)).map(|(&f, v)| (f, v[0], v[1])).collect();
-    let (p, t): (Vec<f32>, Vec<f32>) = rows.iter().map(|r| (r.1, r.2)).unzip();
+    let rows: Vec<SpeedRow> = pairs
+        .iter()
+        .zip(all.chunks(3))
+        .map(|(&frames, v)| SpeedRow { frames, speed: v[0], truth: v[1], sigma: v[2] })
+        .collect();
+    let (p, t): (Vec<f32>, Vec<f32>) = rows.iter().map(|r| (r.speed, r.truth)).unzip();
     Ok((EveMetrics::compute(&p, &t), rows))
 }
 

@@ -3,7 +3,7 @@
 
 use crate::data::sampling::Batch;
 use crate::data::Speeds;
-use crate::loss::{eve_loss, mos_loss};
+use crate::loss::{eve_objective_loss, mos_loss};
 use crate::metrics::{value, Direction, Metric, Selection, Values};
 use crate::model::Model;
 use crate::predict::{evaluate_eve, evaluate_mos};
@@ -57,9 +57,12 @@ impl Objective for EveObjective {
     }
 
     fn loss(&self, out: &Tensor, batch: &Batch, x1: &Tensor, seg: &Tensor) -> (Tensor, Vec<(Metric, f64)>) {
-        let l = eve_loss(out, &batch.speed.to_device(self.device), x1, seg, self.doppler_weight);
-        let parts =
+        let l = eve_objective_loss(out, &batch.speed.to_device(self.device), x1, seg, self.doppler_weight);
+        let mut parts =
             vec![(Metric::TrainMse, l.mse.double_value(&[])), (Metric::TrainDoppler, l.doppler.double_value(&[]))];
+        if let Some((fit, nll)) = &l.fit {
+            parts.extend([(Metric::TrainFit, fit.double_value(&[])), (Metric::TrainNll, nll.double_value(&[]))]);
+        }
         (l.total, parts)
     }
 

@@ -3,7 +3,7 @@
 
 pub mod canvas;
 
-use crate::baselines::ransac_ego_velocity;
+use crate::egomotion::ransac_ego_velocity;
 use crate::data::{Frame, Split};
 use crate::egomotion::xy_plane_points;
 use crate::metrics::Metric;

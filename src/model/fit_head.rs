@@ -1,0 +1,120 @@
+//! The Doppler-fit EVE head (`model.eve_head: doppler_fit`): a static weight for every
+//! point of the current frame, and the ego velocity as the weighted least squares of the
+//! Doppler equation over them (`egomotion::weighted_fit`).
+//!
+//! Per-point features join the full-resolution features of the current frame (after its
+//! first attention block) with the pooled, cross-attended scene context: the context says
+//! what kind of scene it is and what the previous frame showed; the full-resolution
+//! features say what each point is. Interpolating the coarsest features back up would
+//! smear the very boundary between a convoy and the world that the weights must draw.
+//! Two passes: the first sees each point's residual under the paper head's speed (the
+//! prior), the second its residual under the first fit. A small σ head adds a learned
+//! variance to the fit's own, for what the fit cannot see (a wrong consensus set).
+
+use super::layers::{Linear, Mlp};
+use crate::egomotion::{unit_xy, weighted_fit, WeightedFit};
+use tch::nn::Path;
+use tch::{Kind, Tensor};
+
+/// Channels of the full-resolution features and of the projected context.
+const POINT_CHANNELS: i64 = 32;
+/// Geometry per point: unit direction (2), radial velocity, the speed it implies if static.
+const GEOMETRY: i64 = 4;
+/// Residual encodings: a signed squash and three kernels at the noise, clutter and
+/// object scales (m/s).
+const RESIDUAL_SCALES: [f64; 3] = [0.1, 0.3, 1.0];
+const RESIDUAL: i64 = 1 + RESIDUAL_SCALES.len() as i64;
+/// Radial velocities and speeds are divided by this (m/s) before the layers see them.
+const SPEED_SCALE: f64 = 10.0;
+
+/// The columns of the head's output `B×4`.
+pub const FORWARD: i64 = 0;
+pub const LATERAL: i64 = 1;
+pub const SIGMA: i64 = 2;
+/// The paper head's speed, the fit's prior and fallback (trained with the paper's loss).
+pub const PRIOR: i64 = 3;
+
+#[derive(Debug)]
+pub struct DopplerFitHead {
+    context: Linear,
+    passes: [Mlp; 2],
+    sigma: Mlp,
+}
+
+impl DopplerFitHead {
+    pub fn new(p: &Path, top: i64) -> Self {
+        let input = 2 * POINT_CHANNELS + GEOMETRY + RESIDUAL;
+        let pass = |i: i64| Mlp::new(&(p / "passes" / i), &[input, 64, 64, 1], false);
+        DopplerFitHead {
+            context: Linear::new(&(p / "context"), top, POINT_CHANNELS, true),
+            passes: [pass(0), pass(1)],
+            sigma: Mlp::new(&(p / "sigma"), &[POINT_CHANNELS + 4, 32, 1], false),
+        }
+    }
+
+    /// `frame` `B×N×4` (v in the XY plane), `feats` its full-resolution features
+    /// `B×N×32`, `pooled` the cross-attended context `B×C`, `prior` the paper head's speed
+    /// `B×1` → (forward, lateral, σ, prior) `B×4`.
+    pub fn forward(&self, frame: &Tensor, feats: &Tensor, pooled: &Tensor, prior: &Tensor) -> Tensor {
+        let frame = frame.to_kind(Kind::Float);
+        let prior = prior.to_kind(Kind::Float);
+        let u = unit_xy(&frame.narrow(-1, 0, 3));
+        let v = frame.select(-1, 3);
+        let n = v.size()[1];
+        let context = self.context.forward(pooled).relu();
+        let per_point = Tensor::cat(
+            &[feats.to_kind(Kind::Float), context.to_kind(Kind::Float).unsqueeze(1).expand([-1, n, -1], false)],
+            -1,
+        );
+        let uy = u.select(-1, 1);
+        // The forward speed a point implies if it is static, bounded where it sees little of it.
+        let implied = -&v * &uy / (uy.square() + 0.1);
+        let geometry = Tensor::stack(&[u.select(-1, 0), uy.shallow_clone(), &v / SPEED_SCALE, implied / SPEED_SCALE], -1);
+        let prior_velocity = Tensor::cat(&[prior.zeros_like(), prior.shallow_clone()], -1);
+        let mut velocity = prior_velocity.shallow_clone();
+        let mut fit: Option<WeightedFit> = None;
+        for pass in &self.passes {
+            let r = &v + velocity.select(-1, 0).unsqueeze(-1) * u.select(-1, 0) + velocity.select(-1, 1).unsqueeze(-1) * &uy;
+            let x = Tensor::cat(&[&per_point, &geometry, &residual_features(&r)], -1);
+            let w = pass.forward(&x).to_kind(Kind::Float).squeeze_dim(-1).sigmoid();
+            let f = weighted_fit(&u, &v, &w, &prior_velocity);
+            velocity = f.velocity.shallow_clone();
+            fit = Some(f);
+        }
+        let fit = fit.expect("two passes");
+        let sigma = self.sigma(&context, &fit, &prior);
+        Tensor::stack(&[fit.velocity.select(-1, 1), fit.velocity.select(-1, 0), sigma, prior.squeeze_dim(-1)], -1)
+    }
+
+    /// σ² = σ_fit² + σ_learned², σ_learned from the context and the fit's summary: its own
+    /// σ, its support and how far it moved from the prior. Fallback frames keep theirs.
+    /// The fit's summary is detached: σ's loss trains the learned variance and the
+    /// context, never the weights (the fit is not paid for looking uncertain).
+    fn sigma(&self, context: &Tensor, fit: &WeightedFit, prior: &Tensor) -> Tensor {
+        let fit_sigma = fit.sigma.detach();
+        let moved = (fit.velocity.select(-1, 1) - prior.squeeze_dim(-1)).abs().detach() / SPEED_SCALE;
+        let support = (fit.support.detach() + 1.0).log();
+        let summary =
+            Tensor::stack(&[fit_sigma.clamp_min(1e-4).log(), support, moved, fit.fallback.to_kind(Kind::Float)], -1);
+        let learned = self.sigma.forward(&Tensor::cat(&[context.to_kind(Kind::Float), summary], -1)).to_kind(Kind::Float);
+        let learned = learned.squeeze_dim(-1).softplus() + 1e-3;
+        (fit_sigma.square() + learned.square()).sqrt()
+    }
+}
+
+/// Each point's residual as the layers see it: a squash at a few m/s and three kernels.
+fn residual_features(r: &Tensor) -> Tensor {
+    let mut parts = vec![(r / 3.0).tanh()];
+    parts.extend(RESIDUAL_SCALES.iter().map(|s| (-(r / *s).square()).exp()));
+    Tensor::stack(&parts, -1)
+}
+
+/// The forward speed `B×1` of either head's output.
+pub fn speed(out: &Tensor) -> Tensor {
+    out.narrow(-1, FORWARD, 1)
+}
+
+/// The σ `B×1` of the Doppler-fit head's output; none for the paper's head.
+pub fn sigma(out: &Tensor) -> Option<Tensor> {
+    (out.size()[1] > SIGMA).then(|| out.narrow(-1, SIGMA, 1))
+}
