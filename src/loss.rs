@@ -1,7 +1,7 @@
 //! Training losses of the authors' code (docs/reference.md, Losses).
 
 use crate::egomotion::forward_projection;
-use crate::model::fit_head::{sigma, speed, PRIOR};
+use crate::model::fit_head::{sigma, speed, FIRST_PASS, PRIOR};
 use tch::{Kind, Reduction, Tensor};
 
 /// The EVE loss and its terms.
@@ -14,7 +14,7 @@ pub struct EveLoss {
     pub fit: Option<(Tensor, Tensor)>,
 }
 
-/// The loss of either head's output (`B×1` or the Doppler-fit head's `B×4`).
+/// The loss of either head's output (`B×1` or the Doppler-fit head's `B×5`).
 pub fn eve_objective_loss(out: &Tensor, target: &Tensor, x1: &Tensor, seg: &Tensor, doppler_weight: f64) -> EveLoss {
     if sigma(out).is_none() {
         return eve_loss(out, target, x1, seg, doppler_weight);
@@ -23,14 +23,15 @@ pub fn eve_objective_loss(out: &Tensor, target: &Tensor, x1: &Tensor, seg: &Tens
 }
 
 /// The Doppler-fit head's loss: the paper's loss on its prior (the paper head's speed),
-/// smooth L1 on the fitted speed (β = 1 m/s: quadratic near the truth, robust to the
-/// convoy frames' large errors), and the Gaussian NLL of σ on the fitted speed's error.
+/// smooth L1 on the fitted speed of each pass, averaged (β = 1 m/s: quadratic near the
+/// truth, robust to the convoy frames' large errors), and the Gaussian NLL of σ on the fitted speed's error.
 /// The NLL sees the error detached (and the head detaches the fit's part of σ), so that it
 /// trains the learned variance and never the fitted speed.
 fn fit_loss(out: &Tensor, target: &Tensor, x1: &Tensor, seg: &Tensor, doppler_weight: f64) -> EveLoss {
     let prior = eve_loss(&out.narrow(-1, PRIOR, 1), target, x1, seg, doppler_weight);
     let s = speed(out);
-    let fit = s.smooth_l1_loss(target, Reduction::Mean, 1.0);
+    let first = out.narrow(-1, FIRST_PASS, 1).smooth_l1_loss(target, Reduction::Mean, 1.0);
+    let fit = (s.smooth_l1_loss(target, Reduction::Mean, 1.0) + first) * 0.5;
     let variance = sigma(out).expect("a σ column").square().clamp_min(1e-6);
     let error = (s - target).detach().square();
     let nll = ((variance.log() + error / &variance) * 0.5).mean(Kind::Float);

@@ -296,9 +296,10 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
     notes.push(format!("ICP aligns frame t onto t-{} over {dt} s (data.frame_rate_hz)", s.cfg.data.frame_interval));
 
     let mut mos = Vec::new();
-    let speeds = s.predicted_speeds()?;
+    // A run of the EVE stage alone has no velocity predictions and no MOS rows.
+    let speeds = if s.has_best(Task::Mos)? { s.predicted_speeds()? } else { Default::default() };
     let mos_p = mos_pairs(&s.data, split, d.frame_interval, d.min_static_points, &|f| speeds.contains_key(&f));
-    if s.has_best(Task::Mos)? && !mos_p.pairs.is_empty() {
+    if !mos_p.pairs.is_empty() {
         let mos_model = s.model(Task::Mos);
         s.load_best(Task::Mos, &mos_model)?;
         let rows = mos_predictions(s, &mos_model, mos_p.pairs.clone(), &speeds)?;

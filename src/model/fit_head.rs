@@ -26,13 +26,21 @@ const RESIDUAL_SCALES: [f64; 3] = [0.1, 0.3, 1.0];
 const RESIDUAL: i64 = 1 + RESIDUAL_SCALES.len() as i64;
 /// Radial velocities and speeds are divided by this (m/s) before the layers see them.
 const SPEED_SCALE: f64 = 10.0;
+/// The soft Hough transform of the first pass: candidate forward speeds from −5 to 35 m/s
+/// every 0.5 m/s, and the kernel width (m/s) with which a point supports each.
+const HOUGH_LOW: f64 = -5.0;
+const HOUGH_STEP: f64 = 0.5;
+const HOUGH_BINS: i64 = 81;
+const HOUGH_WIDTH: f64 = 0.3;
 
-/// The columns of the head's output `B×4`.
+/// The columns of the head's output `B×5`.
 pub const FORWARD: i64 = 0;
 pub const LATERAL: i64 = 1;
 pub const SIGMA: i64 = 2;
 /// The paper head's speed, the fit's prior and fallback (trained with the paper's loss).
 pub const PRIOR: i64 = 3;
+/// The first pass's forward speed (its own loss term trains the first pass directly).
+pub const FIRST_PASS: i64 = 4;
 
 #[derive(Debug)]
 pub struct DopplerFitHead {
@@ -43,7 +51,7 @@ pub struct DopplerFitHead {
 
 impl DopplerFitHead {
     pub fn new(p: &Path, top: i64) -> Self {
-        let input = 2 * POINT_CHANNELS + GEOMETRY + RESIDUAL;
+        let input = 2 * POINT_CHANNELS + GEOMETRY + RESIDUAL + 2 * HOUGH_BINS;
         let pass = |i: i64| Mlp::new(&(p / "passes" / i), &[input, 64, 64, 1], false);
         DopplerFitHead {
             context: Linear::new(&(p / "context"), top, POINT_CHANNELS, true),
@@ -54,7 +62,7 @@ impl DopplerFitHead {
 
     /// `frame` `B×N×4` (v in the XY plane), `feats` its full-resolution features
     /// `B×N×32`, `pooled` the cross-attended context `B×C`, `prior` the paper head's speed
-    /// `B×1` → (forward, lateral, σ, prior) `B×4`.
+    /// `B×1` → (forward, lateral, σ, prior, first pass) `B×5`.
     pub fn forward(&self, frame: &Tensor, feats: &Tensor, pooled: &Tensor, prior: &Tensor) -> Tensor {
         let frame = frame.to_kind(Kind::Float);
         let prior = prior.to_kind(Kind::Float);
@@ -62,44 +70,56 @@ impl DopplerFitHead {
         let v = frame.select(-1, 3);
         let n = v.size()[1];
         let context = self.context.forward(pooled).relu();
-        let per_point = Tensor::cat(
-            &[feats.to_kind(Kind::Float), context.to_kind(Kind::Float).unsqueeze(1).expand([-1, n, -1], false)],
-            -1,
-        );
+        let features = feats.to_kind(Kind::Float);
+        let per_point = Tensor::cat(&[features, context.to_kind(Kind::Float).unsqueeze(1).expand([-1, n, -1], false)], -1);
         let uy = u.select(-1, 1);
         // The forward speed a point implies if it is static, bounded where it sees little of it.
         let implied = -&v * &uy / (uy.square() + 0.1);
         let geometry = Tensor::stack(&[u.select(-1, 0), uy.shallow_clone(), &v / SPEED_SCALE, implied / SPEED_SCALE], -1);
+        let votes = hough(&v, &uy);
+        let per_point = Tensor::cat(&[per_point, geometry, votes.mean_dim(1, true, Kind::Float).expand_as(&votes), votes], -1);
         let prior_velocity = Tensor::cat(&[prior.zeros_like(), prior.shallow_clone()], -1);
         let mut velocity = prior_velocity.shallow_clone();
-        let mut fit: Option<WeightedFit> = None;
+        let mut fits: Vec<WeightedFit> = Vec::new();
         for pass in &self.passes {
             let r = &v + velocity.select(-1, 0).unsqueeze(-1) * u.select(-1, 0) + velocity.select(-1, 1).unsqueeze(-1) * &uy;
-            let x = Tensor::cat(&[&per_point, &geometry, &residual_features(&r)], -1);
-            let w = pass.forward(&x).to_kind(Kind::Float).squeeze_dim(-1).sigmoid();
+            let x = Tensor::cat(&[&per_point, &residual_features(&r)], -1);
+            let w = pass.forward(&x).to_kind(Kind::Float).squeeze_dim(-1).softmax(-1, Kind::Float) * n as f64;
             let f = weighted_fit(&u, &v, &w, &prior_velocity);
             velocity = f.velocity.shallow_clone();
-            fit = Some(f);
+            fits.push(f);
         }
-        let fit = fit.expect("two passes");
-        let sigma = self.sigma(&context, &fit, &prior);
-        Tensor::stack(&[fit.velocity.select(-1, 1), fit.velocity.select(-1, 0), sigma, prior.squeeze_dim(-1)], -1)
+        let fit = fits.last().expect("two passes");
+        let sigma = self.sigma(&context, fit, &prior);
+        let first = fits[0].velocity.select(-1, 1);
+        Tensor::stack(&[fit.velocity.select(-1, 1), fit.velocity.select(-1, 0), sigma, prior.squeeze_dim(-1), first], -1)
     }
 
     /// σ² = σ_fit² + σ_learned², σ_learned from the context and the fit's summary: its own
     /// σ, its support and how far it moved from the prior. Fallback frames keep theirs.
-    /// The fit's summary is detached: σ's loss trains the learned variance and the
-    /// context, never the weights (the fit is not paid for looking uncertain).
+    /// Its inputs are detached: σ's loss trains the σ layers alone, never the weights (the
+    /// fit is not paid for looking uncertain) nor the shared features.
     fn sigma(&self, context: &Tensor, fit: &WeightedFit, prior: &Tensor) -> Tensor {
         let fit_sigma = fit.sigma.detach();
         let moved = (fit.velocity.select(-1, 1) - prior.squeeze_dim(-1)).abs().detach() / SPEED_SCALE;
         let support = (fit.support.detach() + 1.0).log();
         let summary =
             Tensor::stack(&[fit_sigma.clamp_min(1e-4).log(), support, moved, fit.fallback.to_kind(Kind::Float)], -1);
-        let learned = self.sigma.forward(&Tensor::cat(&[context.to_kind(Kind::Float), summary], -1)).to_kind(Kind::Float);
+        let context = context.detach().to_kind(Kind::Float);
+        let learned = self.sigma.forward(&Tensor::cat(&[context, summary], -1)).to_kind(Kind::Float);
         let learned = learned.squeeze_dim(-1).softplus() + 1e-3;
         (fit_sigma.square() + learned.square()).sqrt()
     }
+}
+
+/// A soft Hough transform over forward speed: how much each point `B×N` supports each
+/// candidate speed s_k (a kernel on its residual v + s_k c_y) `B×N×K`. Its mean over the
+/// frame is a histogram of the consistent sets: the largest is RANSAC's choice, and the
+/// layers see all of them to pick the world's.
+fn hough(v: &Tensor, uy: &Tensor) -> Tensor {
+    let candidates = Tensor::arange(HOUGH_BINS, (Kind::Float, v.device())) * HOUGH_STEP + HOUGH_LOW;
+    let r = v.unsqueeze(-1) + uy.unsqueeze(-1) * candidates;
+    (-(r / HOUGH_WIDTH).square()).exp()
 }
 
 /// Each point's residual as the layers see it: a squash at a few m/s and three kernels.

@@ -142,7 +142,7 @@ impl Encoder {
 }
 
 /// Ego-velocity estimation: (current, previous frame) → forward ego speed `B×1` (the
-/// paper's head), or (forward, lateral, σ, prior) `B×4` (the Doppler-fit head, whose
+/// paper's head), or (forward, lateral, σ, prior, first pass) `B×5` (the Doppler-fit head, whose
 /// `fit_head` columns name them).
 #[derive(Debug)]
 pub struct EveNet {

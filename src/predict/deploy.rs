@@ -45,7 +45,7 @@ impl Deployable {
     }
 
     /// The EVE output for the current frame from the network inputs (v in the XY plane):
-    /// the ego speed `B×1`, or the Doppler-fit head's (forward, lateral, σ, prior) `B×4`.
+    /// the ego speed `B×1`, or the Doppler-fit head's (forward, lateral, σ, prior, first pass) `B×5`.
     pub fn eve(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
         self.eve.forward(x1, x2, false, &mut Trace::off())
     }
