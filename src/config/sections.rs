@@ -196,6 +196,11 @@ pub struct ModelConfig {
     /// The EVE head: the paper's regression from the pooled coarsest features, or a
     /// per-point static weight and the weighted least squares of the Doppler equation.
     pub eve_head: EveHead,
+    /// Doppler-fit head: reweighting steps after its two learned passes, each multiplying
+    /// the weights by a Cauchy kernel of the residual (width `eve_irls_width` m/s; REVE's
+    /// inlier threshold). 3 had the lowest validation MAE of 0–3 on the demo's run.
+    pub eve_irls_steps: i64,
+    pub eve_irls_width: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -248,6 +253,8 @@ impl Default for ModelConfig {
             eve_velocity: true,
             mos_velocity: MosVelocity::Compensated,
             eve_head: EveHead::Regress,
+            eve_irls_steps: 3,
+            eve_irls_width: 0.15,
         }
     }
 }

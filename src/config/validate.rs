@@ -70,6 +70,12 @@ impl ModelConfig {
         if !(self.ball_radius > 0.0 && self.ball_radius.is_finite()) {
             bail!("model.ball_radius = {}: must be a positive distance in metres", self.ball_radius);
         }
+        if !(0..=10).contains(&self.eve_irls_steps) {
+            bail!("model.eve_irls_steps = {}: allowed values are 0 to 10", self.eve_irls_steps);
+        }
+        if !(self.eve_irls_width > 0.0 && self.eve_irls_width.is_finite()) {
+            bail!("model.eve_irls_width = {}: must be a positive speed in m/s", self.eve_irls_width);
+        }
         if !(0.0..1.0).contains(&self.dropout) {
             bail!("model.dropout = {}: must be in [0, 1)", self.dropout);
         }

@@ -47,16 +47,25 @@ pub struct DopplerFitHead {
     context: Linear,
     passes: [Mlp; 2],
     sigma: Mlp,
+    irls: Irls,
+}
+
+/// Reweighting after the learned passes: w ← w · 1 / (1 + (r / width)²), then a new fit.
+#[derive(Debug, Clone, Copy)]
+pub struct Irls {
+    pub steps: i64,
+    pub width: f64,
 }
 
 impl DopplerFitHead {
-    pub fn new(p: &Path, top: i64) -> Self {
+    pub fn new(p: &Path, top: i64, irls: Irls) -> Self {
         let input = 2 * POINT_CHANNELS + GEOMETRY + RESIDUAL + 2 * HOUGH_BINS;
         let pass = |i: i64| Mlp::new(&(p / "passes" / i), &[input, 64, 64, 1], false);
         DopplerFitHead {
             context: Linear::new(&(p / "context"), top, POINT_CHANNELS, true),
             passes: [pass(0), pass(1)],
             sigma: Mlp::new(&(p / "sigma"), &[POINT_CHANNELS + 4, 32, 1], false),
+            irls,
         }
     }
 
@@ -81,6 +90,7 @@ impl DopplerFitHead {
         let prior_velocity = Tensor::cat(&[prior.zeros_like(), prior.shallow_clone()], -1);
         let mut velocity = prior_velocity.shallow_clone();
         let mut fits: Vec<WeightedFit> = Vec::new();
+        let mut weights = v.ones_like();
         for pass in &self.passes {
             let r = &v + velocity.select(-1, 0).unsqueeze(-1) * u.select(-1, 0) + velocity.select(-1, 1).unsqueeze(-1) * &uy;
             let x = Tensor::cat(&[&per_point, &residual_features(&r)], -1);
@@ -88,6 +98,12 @@ impl DopplerFitHead {
             let f = weighted_fit(&u, &v, &w, &prior_velocity);
             velocity = f.velocity.shallow_clone();
             fits.push(f);
+            weights = w;
+        }
+        for _ in 0..self.irls.steps {
+            let last = fits.last().expect("two passes");
+            weights = &weights / ((&last.residual / self.irls.width).square() + 1.0);
+            fits.push(weighted_fit(&u, &v, &weights, &prior_velocity));
         }
         let fit = fits.last().expect("two passes");
         let sigma = self.sigma(&context, fit, &prior);

@@ -1,7 +1,7 @@
 //! The encoder shared by both tasks, the EVE regressor and the MOS U-Net.
 
 use super::attention::{Neighbourhood, PointAttention};
-use super::fit_head::DopplerFitHead;
+use super::fit_head::{DopplerFitHead, Irls};
 use super::layers::{BnSettings, Mlp, Mode};
 use super::trace::Trace;
 use super::transition::{TransitionDown, TransitionUp};
@@ -160,7 +160,10 @@ impl EveNet {
             backbone: Encoder::new(&(p / "backbone"), cfg, false, cfg.model.eve_velocity, bn),
             fc_speed2: Mlp::new(&(p / "fc_speed2"), &[top, 256], true),
             fc_speed3: Mlp::new(&(p / "fc_speed3"), &[256, 64, 1], false),
-            fit: (cfg.model.eve_head == EveHead::DopplerFit).then(|| DopplerFitHead::new(&(p / "fit"), top)),
+            fit: (cfg.model.eve_head == EveHead::DopplerFit).then(|| {
+                let irls = Irls { steps: cfg.model.eve_irls_steps, width: cfg.model.eve_irls_width };
+                DopplerFitHead::new(&(p / "fit"), top, irls)
+            }),
         }
     }
 
