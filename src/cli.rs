@@ -155,6 +155,10 @@ enum Command {
         /// prediction of its nearest sampled point.
         #[arg(long)]
         stream: bool,
+        /// Flag frames whose ego speed's σ exceeds this (m/s; the Doppler-fit head gives
+        /// a σ, the paper's head none).
+        #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
+        max_sigma: f32,
     },
     /// Pictures of a run: bird's-eye views, ego speed over the test split, training curves.
     Render {
@@ -343,13 +347,10 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
                 .for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Infer { run, data, format, out, frames, votes, stream: _ } => crate::commands::infer::command(
-            &run,
-            &data,
-            format,
-            &out,
-            crate::commands::infer::InferMode::from_flags(frames, votes),
-        ),
+        Command::Infer { run, data, format, out, frames, votes, stream: _, max_sigma } => {
+            let mode = crate::commands::infer::InferMode::from_flags(frames, votes);
+            crate::commands::infer::command(&run, &data, format, &out, mode, max_sigma)
+        }
         Command::Render { run, frames, out, force, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             crate::commands::render::render_run(&s, frames, out.as_deref(), force)?
@@ -400,5 +401,15 @@ fn data(command: DataCommand) -> Result<()> {
             crate::commands::calibrate::command(format, &src, name, header)
         }
         DataCommand::Stats { dir, cfg } => crate::commands::data::stats(&dir, &cfg.load()?),
+    }
+}
+
+/// A positive, finite speed in m/s.
+fn positive_speed(text: &str) -> std::result::Result<f32, String> {
+    let v: f32 = text.parse().map_err(|e| format!("{text:?}: {e}"))?;
+    if v > 0.0 && v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("{text}: must be a positive speed in m/s"))
     }
 }

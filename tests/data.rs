@@ -3,12 +3,12 @@
 
 mod common;
 
-use radarmoseve::egomotion::ransac_ego_velocity;
 use radarmoseve::data::categories::Category;
 use radarmoseve::data::loader::{batches, EpochPlan, Shard};
 use radarmoseve::data::sampling::SampleSpec;
 use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
 use radarmoseve::data::{moseve, nuscenes, pairs, tj4d, vod, LabelKind, Split};
+use radarmoseve::egomotion::ransac_ego_velocity;
 use radarmoseve::egomotion::{compensate, compensated_doppler, to_xy_plane, xy_plane_points};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

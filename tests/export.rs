@@ -20,7 +20,13 @@ const FRAMES2: InferMode = InferMode::Frames { votes: 2 };
 
 /// A run folder with untrained (randomly initialised) best models of the tiny config.
 fn make_run(dir: &Path) -> Config {
-    let cfg = Config::load(Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"))), &[]).unwrap();
+    make_run_with(dir, &[])
+}
+
+/// The same, with config overrides.
+fn make_run_with(dir: &Path, overrides: &[String]) -> Config {
+    let tiny = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"));
+    let cfg = Config::load(Some(tiny), overrides).unwrap();
     let run = RunDir { root: dir.to_path_buf() };
     run.bind_config(&cfg, false).unwrap();
     for (task, seed) in [(Task::Eve, 1), (Task::Mos, 2)] {
@@ -117,6 +123,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         radarmoseve::data::source::SourceFormat::Moseve,
         &dst,
         FRAMES2,
+        1.0,
     )
     .unwrap();
     // Frames 0–19 lack t − 10 or t − 20.
@@ -149,7 +156,8 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
             &data,
             radarmoseve::data::source::SourceFormat::Moseve,
             &dst,
-            FRAMES2
+            FRAMES2,
+            1.0
         )
         .is_err(),
         "never overwrites"
@@ -160,7 +168,8 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
             &data,
             radarmoseve::data::source::SourceFormat::Moseve,
             &data.join("x"),
-            FRAMES2
+            FRAMES2,
+            1.0
         )
         .is_err(),
         "never writes into the source"
@@ -187,6 +196,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         radarmoseve::data::source::SourceFormat::Moseve,
         &again,
         FRAMES2,
+        1.0,
     )
     .unwrap();
     assert_eq!((s.frames, s.predicted), (57, 37));
@@ -210,6 +220,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         radarmoseve::data::source::SourceFormat::Moseve,
         &empty,
         FRAMES2,
+        1.0,
     )
     .unwrap();
     assert_eq!((s.predicted, s.without_history), (37, 23), "frames 30, 40 and 50 lack usable history");
@@ -224,6 +235,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         radarmoseve::data::source::SourceFormat::Moseve,
         &streamed,
         InferMode::Stream,
+        1.0,
     )
     .unwrap();
     assert_eq!((s.predicted, s.without_history), (19, 41));
@@ -355,10 +367,23 @@ fn render_keeps_existing_pictures_without_force() {
 /// with the glue the README gives.
 #[test]
 fn the_stream_equals_the_three_frame_path() {
+    stream_equals_the_three_frame_path("stream", &[]);
+}
+
+/// The same with the Doppler-fit head, whose frame levels carry the frame itself to the
+/// fit; its σ comes through the stream and the exported decoder as well.
+#[test]
+fn the_doppler_fit_head_streams_and_exports_as_the_three_frame_path() {
+    stream_equals_the_three_frame_path("stream-fit", &["model.eve_head=doppler_fit".into()]);
+}
+
+fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
     use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
+    use radarmoseve::model::fit_head;
     use radarmoseve::predict::Stream;
-    let dir = common::tmpdir("stream");
-    let cfg = make_run(&dir.join("run"));
+    let dir = common::tmpdir(name);
+    let cfg = make_run_with(&dir.join("run"), overrides);
+    let fit = !overrides.is_empty();
     let run = RunDir { root: dir.join("run") };
     let d = Deployable::from_run(&cfg, &run, radarmoseve::neighbours::NeighbourBackend::Torch, Device::Cpu).unwrap();
     let frames = generate(&SynthParams::new(Preset::Road, Difficulty::Hard, 9, 3)).frames;
@@ -382,6 +407,7 @@ fn the_stream_equals_the_three_frame_path() {
         let (speed, logits) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
         let got_speed = Tensor::from_slice(&[out.speed.unwrap()]).view([1, 1]);
         assert!(rel(&got_speed, &speed) < 1e-5, "frame {t}: speed {got_speed} vs {speed}");
+        assert_eq!(out.sigma.is_some_and(|s| s > 0.0), fit, "frame {t}: a σ exactly with the Doppler-fit head");
         assert!(rel(out.logits.as_ref().unwrap(), &logits) < 1e-5, "frame {t}: logits");
         assert_eq!(out.moving.as_ref().unwrap().len(), cfg.num_point as usize);
     }
@@ -396,7 +422,8 @@ fn the_stream_equals_the_three_frame_path() {
         let cur = mos_levels[t].as_ref().unwrap();
         let logits = mos_dec.forward_ts(&[cur, mos_levels[t - a].as_ref().unwrap()]).unwrap();
         let (s, l) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
-        assert!(rel(speed.as_ref().unwrap(), &s) < 1e-5 && rel(&logits, &l) < 1e-5, "exported pieces, frame {t}");
+        let exported = fit_head::speed(speed.as_ref().unwrap());
+        assert!(rel(&exported, &s) < 1e-5 && rel(&logits, &l) < 1e-5, "exported pieces, frame {t}");
     }
     // A frame without points starts the stream over.
     let empty = radarmoseve::data::Frame { number: 99, points: vec![], labels: None, ego_speed: None };

@@ -93,7 +93,12 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
         assert!(run_dir.join(f).exists(), "missing {f}\n{log}");
     }
     assert!(std::fs::read_dir(run_dir.join("velocity_pred")).unwrap().count() > 50);
-    assert!(log.contains("| RANSAC, paper protocol (Kellner 2013) |") && log.contains("| RANSAC, full frame |") && log.contains("| RadarMOSEVE (learned) |"), "{log}");
+    assert!(
+        log.contains("| RANSAC, paper protocol (Kellner 2013) |")
+            && log.contains("| RANSAC, full frame |")
+            && log.contains("| RadarMOSEVE (learned) |"),
+        "{log}"
+    );
 
     // The tables per category cover the evaluated frames, each with every method.
     let results: serde_json::Value =
@@ -207,4 +212,63 @@ fn interrupted_and_resumed_training_equals_an_uninterrupted_run() {
             .collect()
     };
     assert_eq!(strip(metrics(&dir.join("whole/tiny"))), strip(metrics(&dir.join("cut/tiny"))));
+}
+
+/// The Doppler-fit head through the EVE stage, the velocity pass, evaluate and infer: its
+/// row carries a σ calibration next to the new classical rows, the velocity pass writes
+/// σ, and infer writes σ per frame and flags exactly the frames above the bound.
+#[test]
+fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
+    let dir = common::tmpdir("fit-head");
+    let data = hard_dataset(&dir);
+    let mut a = args(&data, &dir.join("runs"));
+    a.extend(["model.eve_head=doppler_fit".to_string(), "eve.epoch=2".to_string()]);
+    let log = run("train-eve", &a);
+    assert!(log.contains("eve epoch 2/2"), "{log}");
+    let run_dir = dir.join("runs/tiny");
+    let epochs = metrics(&run_dir);
+    assert!(epochs.iter().all(|e| e["train_fit"].is_number() && e["train_nll"].is_number()));
+    let rd = run_dir.display().to_string();
+    let log = run("evaluate", &["--run".into(), rd.clone()]);
+    for row in
+        ["| RadarMOSEVE, Doppler-fit head (learned) |", "| RANSAC, full frame |", "| learned-prior consensus (k = "]
+    {
+        assert!(log.contains(row), "{row} missing:\n{log}");
+    }
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
+    let c = &results["eve"][0]["calibration"];
+    let (one, two) = (c["within_1_sigma"].as_f64().unwrap(), c["within_2_sigma"].as_f64().unwrap());
+    assert!((0.0..=1.0).contains(&one) && one <= two && two <= 1.0, "{c}");
+    assert!(results["eve"][4]["calibration"].is_null(), "ICP gives no σ");
+
+    run("compensate", &a);
+    let csv = std::fs::read_to_string(run_dir.join("velocity_pred/predictions.csv")).unwrap();
+    assert!(csv.starts_with("frame,split,previous,predicted_speed,true_speed,sigma\n"));
+    assert!(csv.lines().skip(1).all(|l| l.rsplit(',').next().unwrap().parse::<f32>().is_ok_and(|s| s > 0.0)), "{csv}");
+
+    // Infer needs a MOS model too.
+    run("train-mos", &a);
+    let flagged = |bound: &str, name: &str| {
+        let out = dir.join(name);
+        let log = run(
+            "infer",
+            &[
+                "--run".into(),
+                rd.clone(),
+                "--data".into(),
+                data.display().to_string(),
+                "--out".into(),
+                out.display().to_string(),
+                "--max-sigma".into(),
+                bound.into(),
+            ],
+        );
+        let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+        let ok: Vec<&str> = summary.lines().filter(|l| l.contains(",ok,")).collect();
+        assert!(!ok.is_empty(), "{log}");
+        ok.iter().filter(|l| l.split(',').nth(5) == Some("1")).count() as f64 / ok.len() as f64
+    };
+    assert_eq!(flagged("0.000001", "tight"), 1.0, "every σ is above 1e-6 m/s");
+    assert_eq!(flagged("1000000", "loose"), 0.0, "no σ is above 1e6 m/s");
 }

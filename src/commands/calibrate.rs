@@ -5,8 +5,8 @@
 //! absolute deviation, so that moving points and clutter do not inflate it), the share of points
 //! far off the fit, points per frame and the range distribution.
 
-use crate::egomotion::ransac_ego_velocity;
 use crate::data::Frame;
+use crate::egomotion::ransac_ego_velocity;
 use crate::egomotion::xy_plane_points;
 use serde::Serialize;
 

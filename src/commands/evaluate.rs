@@ -147,7 +147,11 @@ fn ransac_paper(s: &Session, x: &RawSample) -> Option<EgoFit> {
 
 fn adaptive(s: &Session) -> Adaptive {
     let b = &s.cfg.baselines;
-    Adaptive { threshold: b.ransac_full_threshold, confidence: b.ransac_confidence, max_iterations: b.ransac_max_iterations }
+    Adaptive {
+        threshold: b.ransac_full_threshold,
+        confidence: b.ransac_confidence,
+        max_iterations: b.ransac_max_iterations,
+    }
 }
 
 /// Every point of the frame, adaptive hypotheses.
@@ -175,7 +179,14 @@ fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f3
         .map(|x| {
             let (prior, sigma) = learned[&x.frame];
             let window = k * sigma as f64;
-            let fit = consensus_near(&x.full, prior as f64, window, s.cfg.baselines.consensus_min_inliers, &a, frame_seed(s, x));
+            let fit = consensus_near(
+                &x.full,
+                prior as f64,
+                window,
+                s.cfg.baselines.consensus_min_inliers,
+                &a,
+                frame_seed(s, x),
+            );
             fit.map_or((x.frame, prior, x.speed, sigma), |f| fit_estimate(x, Some(f)))
         })
         .collect()
@@ -194,7 +205,11 @@ fn choose_window(s: &Session, model: &crate::model::Model) -> Result<(f64, f32, 
     let val = eve_pairs(&s.data, Split::Val, d.frame_interval, d.min_static_points, true);
     let windows = &s.cfg.baselines.consensus_windows;
     if val.pairs.is_empty() {
-        return Ok((windows[0], f32::NAN, format!("the validation split has no pairs: consensus window k = {}", windows[0])));
+        return Ok((
+            windows[0],
+            f32::NAN,
+            format!("the validation split has no pairs: consensus window k = {}", windows[0]),
+        ));
     }
     let (metrics, rows) = evaluate_eve(s, model, val.pairs.clone())?;
     let fallback_sigma = sigma_of_mae(metrics.mae);
@@ -291,7 +306,12 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         "RANSAC, paper protocol: the {} resampled points the network sees, {} hypotheses, inliers within {} m/s; \
          full frame: every point, inliers within {} m/s, hypotheses until a clean sample is found with probability {} \
          (at most {}), both refitted by least squares on their inliers; σ from the refit",
-        s.cfg.num_point, b.ransac_iterations, b.ransac_threshold, b.ransac_full_threshold, b.ransac_confidence, b.ransac_max_iterations
+        s.cfg.num_point,
+        b.ransac_iterations,
+        b.ransac_threshold,
+        b.ransac_full_threshold,
+        b.ransac_confidence,
+        b.ransac_max_iterations
     ));
     notes.push(format!("ICP aligns frame t onto t-{} over {dt} s (data.frame_rate_hz)", s.cfg.data.frame_interval));
 

@@ -5,9 +5,8 @@
 //! through the whole-frame `Predictor`, several predictions per point.
 
 use crate::data::source::{self, SourceFormat};
-use crate::data::Speeds;
 use crate::data::{vod, Frame};
-use crate::predict::{Deployable, Predictor, Stream};
+use crate::predict::{Deployable, EgoEstimate, Estimates, Predictor, Stream};
 use crate::run::RunDir;
 use anyhow::Result;
 use std::collections::BTreeMap;
@@ -42,14 +41,25 @@ pub struct InferSummary {
     pub frames: usize,
     pub predicted: usize,
     pub without_history: usize,
+    /// Predicted frames whose ego speed's σ exceeds the bound.
+    pub flagged: usize,
     pub frames_per_s: f64,
 }
 
-/// One frame's result: its speed and (point, moving probability) rows, or why there is none.
-type FrameResult = std::result::Result<(f32, Vec<([f32; 4], f32)>), String>;
+/// One frame's result: its ego estimate and (point, moving probability) rows, or why there
+/// is none.
+type FrameResult = std::result::Result<(EgoEstimate, Vec<([f32; 4], f32)>), String>;
 
 /// Runs over `src` and writes `frames/%06d.txt` and `summary.csv` into the new folder `out`.
-pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, mode: InferMode) -> Result<InferSummary> {
+/// A frame whose speed has a σ above `max_sigma` (m/s) is flagged in both.
+pub fn infer(
+    run_dir: &Path,
+    src: &Path,
+    format: SourceFormat,
+    out: &Path,
+    mode: InferMode,
+    max_sigma: f32,
+) -> Result<InferSummary> {
     crate::fsutil::ensure_outside(out, src, "infer")?;
     // Said before the models and frames load; write_dir_atomic checks again at the end.
     crate::fsutil::ensure_new(out)?;
@@ -60,12 +70,12 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, mode:
     let by_number: BTreeMap<u32, &Frame> = frames.iter().map(|f| (f.number, f)).collect();
     let a = cfg.data.frame_interval;
     let seed = cfg.seed as u64;
-    let (mut predicted, mut without_history) = (0, 0);
+    let (mut predicted, mut without_history, mut flagged) = (0, 0, 0);
     let mut secs = 0.0;
     crate::fsutil::write_dir_atomic(out, false, |tmp| {
         std::fs::create_dir_all(tmp.join("frames"))?;
-        let mut csv = String::from("frame,points,status,predicted_speed,moving_points,true_speed\n");
-        let mut speeds = BTreeMap::new();
+        let mut csv = String::from("frame,points,status,predicted_speed,sigma,flagged,moving_points,true_speed\n");
+        let mut known = Estimates::new();
         let mut stream = Stream::new(&net, cfg.num_point as usize, a as usize, seed, device);
         let mut last: Option<u32> = None;
         let t0 = Instant::now();
@@ -73,7 +83,7 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, mode:
             let result = match mode {
                 InferMode::Frames { votes } => {
                     let p = Predictor::new(&net, &cfg, device, votes);
-                    whole_frame(&p, f, &by_number, a, seed, &mut speeds)
+                    whole_frame(&p, f, &by_number, a, seed, &mut known)
                 }
                 InferMode::Stream => {
                     // The stream pairs a frame with the one pushed a frames before it: a gap
@@ -86,16 +96,25 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, mode:
                 }
             };
             let truth = f.ego_speed.map_or(String::new(), |s| format!("{s:.4}"));
-            let (speed, rows) = match result {
+            let (estimate, rows) = match result {
                 Ok(r) => r,
                 Err(why) => {
                     without_history += 1;
-                    let _ = writeln!(csv, "{},{},{why},,,{truth}", f.number, f.points.len());
+                    let _ = writeln!(csv, "{},{},{why},,,,,{truth}", f.number, f.points.len());
                     continue;
                 }
             };
+            let speed = estimate.speed;
+            let sigma = estimate.sigma.map_or(String::new(), |s| format!("{s:.4}"));
+            let flag = estimate.flagged(max_sigma);
+            flagged += flag as usize;
+            let uncertainty = match estimate.sigma {
+                Some(s) if flag => format!(" ± {s:.4} (σ above {max_sigma} m/s: flagged)"),
+                Some(s) => format!(" ± {s:.4}"),
+                None => String::new(),
+            };
             let mut text = format!(
-                "# frame {:06}: predicted ego speed {speed:.4} m/s; columns x y z v p_moving label\n",
+                "# frame {:06}: predicted ego speed {speed:.4}{uncertainty} m/s; columns x y z v p_moving label\n",
                 f.number
             );
             let mut moving = 0;
@@ -105,7 +124,7 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, mode:
                 let _ = writeln!(text, "{:.4} {:.4} {:.4} {:.4} {pr:.4} {label}", pt[0], pt[1], pt[2], pt[3]);
             }
             std::fs::write(tmp.join("frames").join(format!("{:06}.txt", f.number)), text)?;
-            let _ = writeln!(csv, "{},{},ok,{speed:.4},{moving},{truth}", f.number, rows.len());
+            let _ = writeln!(csv, "{},{},ok,{speed:.4},{sigma},{},{moving},{truth}", f.number, rows.len(), flag as u8);
             predicted += 1;
         }
         secs = t0.elapsed().as_secs_f64();
@@ -116,6 +135,7 @@ pub fn infer(run_dir: &Path, src: &Path, format: SourceFormat, out: &Path, mode:
         frames: frames.len(),
         predicted,
         without_history,
+        flagged,
         frames_per_s: predicted as f64 / secs.max(1e-9),
     })
 }
@@ -127,7 +147,7 @@ fn whole_frame(
     by_number: &BTreeMap<u32, &Frame>,
     a: u32,
     seed: u64,
-    speeds: &mut Speeds,
+    known: &mut Estimates,
 ) -> FrameResult {
     let history =
         f.number.checked_sub(a).and_then(|p1| Some((by_number.get(&p1)?, by_number.get(&p1.checked_sub(a)?)?)));
@@ -136,8 +156,8 @@ fn whole_frame(
     let Some((prev, older)) = history.filter(usable) else {
         return Err(format!("no history (needs frames t-{a} and t-{} with points)", 2 * a));
     };
-    let (speed, prob) = p.frame((f, prev, older), seed, speeds);
-    Ok((speed, f.points.iter().copied().zip(prob).collect()))
+    let (estimate, prob) = p.frame((f, prev, older), seed, known);
+    Ok((estimate, f.points.iter().copied().zip(prob).collect()))
 }
 
 /// Every point of `f` from the stream, once it has 2a frames of history: the networks see
@@ -152,7 +172,8 @@ fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     let points = crate::points::points_to_tensor(&f.points);
     let nearest = crate::neighbours::square_distance(&xyz(&points), &xyz(&out.sample)).argmin(-1, false);
     let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
-    Ok((speed, f.points.iter().zip(nearest).map(|(p, j)| (*p, moving[j as usize])).collect()))
+    let estimate = EgoEstimate { speed, sigma: out.sigma };
+    Ok((estimate, f.points.iter().zip(nearest).map(|(p, j)| (*p, moving[j as usize])).collect()))
 }
 
 /// `radarmoseve infer`: runs `infer` and says what it did.
@@ -162,13 +183,15 @@ pub fn command(
     format: crate::data::source::SourceFormat,
     out: &std::path::Path,
     mode: InferMode,
+    max_sigma: f32,
 ) -> Result<()> {
-    let s = infer(run, data, format, out, mode)?;
+    let s = infer(run, data, format, out, mode, max_sigma)?;
     println!(
-        "infer: {} frames, {} predicted, {} without enough history (the first frames), {:.2} frames/s; wrote {}",
+        "infer: {} frames, {} predicted, {} without enough history (the first frames), {} flagged (σ above {max_sigma} m/s), {:.2} frames/s; wrote {}",
         s.frames,
         s.predicted,
         s.without_history,
+        s.flagged,
         s.frames_per_s,
         out.display()
     );

@@ -194,7 +194,10 @@ mod tests {
             let (x, y) = (20.0 * a.sin(), 20.0 * a.cos());
             [x as f32, y as f32, 0.0, v(a.cos()) as f32]
         };
-        (0..world).map(|i| point(i, world, &|c| -speed * c)).chain((0..convoy).map(|i| point(i, convoy, &|_| convoy_v))).collect()
+        (0..world)
+            .map(|i| point(i, world, &|c| -speed * c))
+            .chain((0..convoy).map(|i| point(i, convoy, &|_| convoy_v)))
+            .collect()
     }
 
     #[test]

@@ -130,7 +130,8 @@ mod tests {
         assert!((exact.velocity.double_value(&[0, 1]) - speed).abs() < 0.01);
         assert!(exact.sigma.double_value(&[0]) < 1e-3);
         let noisy = weighted_fit(&u, &frame(0.2), &w, &prior);
-        let (s1, s2) = (noisy.sigma.double_value(&[0]), weighted_fit(&u, &frame(0.4), &w, &prior).sigma.double_value(&[0]));
+        let (s1, s2) =
+            (noisy.sigma.double_value(&[0]), weighted_fit(&u, &frame(0.4), &w, &prior).sigma.double_value(&[0]));
         assert!(s1 > 0.01 && (s2 / s1 - 2.0).abs() < 0.05, "σ {s1} then {s2} at twice the noise");
     }
 
@@ -156,7 +157,8 @@ mod tests {
     fn the_fit_gradients_match_finite_differences() {
         let opts = (Kind::Double, Device::Cpu);
         let n = 12;
-        let u: Vec<f64> = (0..n).flat_map(|i| [(-0.9 + 0.15 * i as f64).sin(), (-0.9 + 0.15 * i as f64).cos()]).collect();
+        let u: Vec<f64> =
+            (0..n).flat_map(|i| [(-0.9 + 0.15 * i as f64).sin(), (-0.9 + 0.15 * i as f64).cos()]).collect();
         let u = Tensor::from_slice(&u).view([1, n, 2]);
         let v = Tensor::from_slice(&(0..n).map(|i| -6.0 + 0.37 * (i % 5) as f64).collect::<Vec<_>>()).view([1, n]);
         let prior = Tensor::zeros([1, 2], opts);

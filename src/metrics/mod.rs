@@ -51,7 +51,9 @@ impl Calibration {
             return None;
         }
         let n = pred.len() as f64;
-        let within = |k: f32| pred.iter().zip(truth).zip(sigma).filter(|((p, t), s)| (*p - *t).abs() < k * **s).count() as f64 / n;
+        let within = |k: f32| {
+            pred.iter().zip(truth).zip(sigma).filter(|((p, t), s)| (*p - *t).abs() < k * **s).count() as f64 / n
+        };
         Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0) })
     }
 }

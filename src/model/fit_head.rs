@@ -80,19 +80,24 @@ impl DopplerFitHead {
         let n = v.size()[1];
         let context = self.context.forward(pooled).relu();
         let features = feats.to_kind(Kind::Float);
-        let per_point = Tensor::cat(&[features, context.to_kind(Kind::Float).unsqueeze(1).expand([-1, n, -1], false)], -1);
+        let per_point =
+            Tensor::cat(&[features, context.to_kind(Kind::Float).unsqueeze(1).expand([-1, n, -1], false)], -1);
         let uy = u.select(-1, 1);
         // The forward speed a point implies if it is static, bounded where it sees little of it.
         let implied = -&v * &uy / (uy.square() + 0.1);
-        let geometry = Tensor::stack(&[u.select(-1, 0), uy.shallow_clone(), &v / SPEED_SCALE, implied / SPEED_SCALE], -1);
+        let geometry =
+            Tensor::stack(&[u.select(-1, 0), uy.shallow_clone(), &v / SPEED_SCALE, implied / SPEED_SCALE], -1);
         let votes = hough(&v, &uy);
-        let per_point = Tensor::cat(&[per_point, geometry, votes.mean_dim(1, true, Kind::Float).expand_as(&votes), votes], -1);
+        let per_point =
+            Tensor::cat(&[per_point, geometry, votes.mean_dim(1, true, Kind::Float).expand_as(&votes), votes], -1);
         let prior_velocity = Tensor::cat(&[prior.zeros_like(), prior.shallow_clone()], -1);
         let mut velocity = prior_velocity.shallow_clone();
         let mut fits: Vec<WeightedFit> = Vec::new();
         let mut weights = v.ones_like();
         for pass in &self.passes {
-            let r = &v + velocity.select(-1, 0).unsqueeze(-1) * u.select(-1, 0) + velocity.select(-1, 1).unsqueeze(-1) * &uy;
+            let r = &v
+                + velocity.select(-1, 0).unsqueeze(-1) * u.select(-1, 0)
+                + velocity.select(-1, 1).unsqueeze(-1) * &uy;
             let x = Tensor::cat(&[&per_point, &residual_features(&r)], -1);
             let w = pass.forward(&x).to_kind(Kind::Float).squeeze_dim(-1).softmax(-1, Kind::Float) * n as f64;
             let f = weighted_fit(&u, &v, &w, &prior_velocity);
@@ -108,7 +113,10 @@ impl DopplerFitHead {
         let fit = fits.last().expect("two passes");
         let sigma = self.sigma(&context, fit, &prior);
         let first = fits[0].velocity.select(-1, 1);
-        Tensor::stack(&[fit.velocity.select(-1, 1), fit.velocity.select(-1, 0), sigma, prior.squeeze_dim(-1), first], -1)
+        Tensor::stack(
+            &[fit.velocity.select(-1, 1), fit.velocity.select(-1, 0), sigma, prior.squeeze_dim(-1), first],
+            -1,
+        )
     }
 
     /// σ² = σ_fit² + σ_learned², σ_learned from the context and the fit's summary: its own

@@ -10,13 +10,30 @@
 
 use super::Deployable;
 use crate::config::Config;
-use crate::data::Speeds;
 use crate::data::{sampling, Frame};
 use crate::egomotion::to_xy_plane;
 use crate::model::fit_head;
 use crate::points::points_to_tensor;
 use crate::rng::Rng;
 use tch::{Device, Kind, Tensor};
+
+/// A frame's ego estimate: the forward speed (m/s) and, where the head gives one, its σ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EgoEstimate {
+    pub speed: f32,
+    pub sigma: Option<f32>,
+}
+
+impl EgoEstimate {
+    /// Whether the estimate is too uncertain to use: σ above `max_sigma`. The paper's
+    /// head has no σ and is never flagged.
+    pub fn flagged(&self, max_sigma: f32) -> bool {
+        self.sigma.is_some_and(|s| !(s <= max_sigma))
+    }
+}
+
+/// The estimates made so far, by frame number.
+pub type Estimates = std::collections::BTreeMap<u32, EgoEstimate>;
 
 /// `n` points of `frame` drawn uniformly with replacement, as training samples them.
 fn resample(frame: &Frame, n: usize, rng: &mut Rng) -> Tensor {
@@ -38,33 +55,37 @@ impl<'a> Predictor<'a> {
         Predictor { net, n: cfg.num_point as usize, votes: votes.max(1), batch: cfg.batch_size.max(1) as usize, device }
     }
 
-    /// The ego speed of `cur` and the moving probability of each of its points, from the
-    /// frames t − a (`prev`) and t − 2a (`older`). Repeatable for a given `seed`. Speeds
-    /// already predicted go in `speeds` and come out of it, so that each frame's speed is
+    /// The ego estimate of `cur` and the moving probability of each of its points, from the
+    /// frames t − a (`prev`) and t − 2a (`older`). Repeatable for a given `seed`. Estimates
+    /// already made go in `known` and come out of it, so that each frame's speed is
     /// computed once and compensates it identically as current and as previous frame.
     pub fn frame(
         &self,
         (cur, prev, older): (&Frame, &Frame, &Frame),
         seed: u64,
-        speeds: &mut Speeds,
-    ) -> (f32, Vec<f32>) {
+        known: &mut Estimates,
+    ) -> (EgoEstimate, Vec<f32>) {
         tch::no_grad(|| {
-            let mut speed_of =
-                |f: &Frame, before: &Frame| *speeds.entry(f.number).or_insert_with(|| self.speed(f, before, seed));
-            let (s0, s1) = (speed_of(cur, prev), speed_of(prev, older));
+            let mut estimate_of =
+                |f: &Frame, before: &Frame| *known.entry(f.number).or_insert_with(|| self.estimate(f, before, seed));
+            let (e0, e1) = (estimate_of(cur, prev), estimate_of(prev, older));
             let mut rng = Rng::derive(seed, &[cur.number as u64, 2]);
-            (s0, self.moving(cur, prev, (s0, s1), &mut rng))
+            (e0, self.moving(cur, prev, (e0.speed, e1.speed), &mut rng))
         })
     }
 
-    /// Mean EVE speed of `votes` resamples of (current, previous): a function of the frame
-    /// and the seed alone.
-    fn speed(&self, cur: &Frame, prev: &Frame, seed: u64) -> f32 {
+    /// The mean EVE speed of `votes` resamples of (current, previous), and (for the
+    /// Doppler-fit head) the root mean square of their σ: a function of the frame and the
+    /// seed alone.
+    fn estimate(&self, cur: &Frame, prev: &Frame, seed: u64) -> EgoEstimate {
         let mut rng = Rng::derive(seed, &[cur.number as u64, 1]);
         let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
-        fit_head::speed(&s).mean(Kind::Float).double_value(&[]) as f32
+        EgoEstimate {
+            speed: fit_head::speed(&s).mean(Kind::Float).double_value(&[]) as f32,
+            sigma: fit_head::sigma(&s).map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
+        }
     }
 
     /// Moving probability of every point of `cur`.

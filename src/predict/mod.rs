@@ -9,7 +9,7 @@ mod stream;
 
 pub use deploy::Deployable;
 pub use forward::forward_file;
-pub use frame::Predictor;
+pub use frame::{EgoEstimate, Estimates, Predictor};
 pub use stream::{Stream, StreamOutput};
 
 use crate::data::sampling::Batch;

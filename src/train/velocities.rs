@@ -55,7 +55,12 @@ fn write_predictions(s: &Session, predicted: &[(Split, Vec<SpeedRow>, usize)]) -
             for r in rows {
                 let (t, prev) = r.frames;
                 RunDir::write_speed(tmp, t, r.speed)?;
-                csv.push_str(&format!("{t},{split},{prev},{:.6},{},{}\n", r.speed, blank_nan(r.truth), blank_nan(r.sigma)));
+                csv.push_str(&format!(
+                    "{t},{split},{prev},{:.6},{},{}\n",
+                    r.speed,
+                    blank_nan(r.truth),
+                    blank_nan(r.sigma)
+                ));
             }
             let why = match s.cfg.data.velocity_frames {
                 VelocityFrames::Reference => "whose pair (t, t-a) fails the EVE filter",

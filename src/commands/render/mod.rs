@@ -3,8 +3,8 @@
 
 pub mod canvas;
 
-use crate::egomotion::ransac_ego_velocity;
 use crate::data::{Frame, Split};
+use crate::egomotion::ransac_ego_velocity;
 use crate::egomotion::xy_plane_points;
 use crate::metrics::Metric;
 use crate::predict::{Deployable, Predictor};
@@ -170,7 +170,8 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
         if let Some(empty) = [cur, prev, older].iter().find(|f| f.points.is_empty()) {
             bail!("frame {} has no points; frame {n} needs points in frames t, t-{a} and t-{}", empty.number, 2 * a);
         }
-        let (speed, prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
+        let (estimate, prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
+        let speed = estimate.speed;
         let v = crate::egomotion::compensated_doppler(&cur.points, speed);
         let title = format!("frame {n:06}");
         written.push(save(bev(cur, &prob, &v, speed, &title), &format!("bev_{n:06}.png"))?);
