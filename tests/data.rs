@@ -499,3 +499,70 @@ fn generator_parameters_out_of_range_are_refused_by_name() {
     let e = format!("{:#}", SynthParams::new(Preset::Road, Difficulty::Hard, 0, 1).validate().unwrap_err());
     assert!(e.contains("--frames 0"), "{e}");
 }
+
+/// The recorded motion is the motion the Doppler shows: in turning frames of the hard
+/// road (|ω| > 0.1 rad/s), the planar RANSAC fit on every point gives the lateral speed
+/// `motion.csv` records (ω × mount offset, not 0), and its forward speed.
+#[test]
+fn the_recorded_lateral_speed_is_the_one_the_doppler_shows() {
+    use radarmoseve::egomotion::{ransac_adaptive, Adaptive};
+    let synthetic = generate(&SynthParams::new(Preset::Road, Difficulty::Hard, 400, 3108));
+    let a = Adaptive { threshold: 0.15, confidence: 0.9999, max_iterations: 5000 };
+    let mut errors = Vec::new();
+    for (f, m) in synthetic.frames.iter().zip(&synthetic.motion) {
+        if m.yaw_rate.abs() <= 0.1 || f.points.len() < 20 {
+            continue;
+        }
+        let fit = ransac_adaptive(&xy_plane_points(&f.points), &a, f.number as u64).unwrap();
+        assert!(m.lateral.abs() > 0.05, "frame {}: a turn moves the sensor sideways", f.number);
+        errors.push(((fit.velocity[0] - m.lateral).abs(), (fit.velocity[1] - m.forward).abs()));
+    }
+    assert!(errors.len() > 20, "{} turning frames", errors.len());
+    let median = |k: usize| {
+        let mut e: Vec<f64> = errors.iter().map(|e| if k == 0 { e.0 } else { e.1 }).collect();
+        e.sort_by(f64::total_cmp);
+        e[e.len() / 2]
+    };
+    assert!(median(0) < 0.1 && median(1) < 0.1, "median errors: lateral {} forward {}", median(0), median(1));
+    // Zero instead of the recorded lateral speed is far off in the same frames.
+    let zero: f64 = synthetic
+        .frames
+        .iter()
+        .zip(&synthetic.motion)
+        .filter(|(_, m)| m.yaw_rate.abs() > 0.1)
+        .map(|(_, m)| m.lateral.abs())
+        .sum::<f64>()
+        / errors.len() as f64;
+    assert!(zero > 3.0 * median(0), "mean |lateral| {zero} vs the fit's median error {}", median(0));
+}
+
+/// Stratified split blocks give every split each category near its share of the
+/// sequence; the default pattern keeps the splits the earlier datasets had.
+#[test]
+fn stratified_splits_hold_every_category_in_its_share() {
+    use radarmoseve::data::synth::SplitAssignment;
+    let mut p = SynthParams::new(Preset::Road, Difficulty::Hard, 800, 3108);
+    p.block_frames = 50;
+    let pattern = generate(&p);
+    // The pattern: blocks 2, 9 (val) and 5, 12 (test) of 16.
+    assert_eq!(pattern.splits[&Split::Test][0], 250);
+    assert_eq!(pattern.splits[&Split::Val][..2], [100, 101]);
+    p.split_assignment = SplitAssignment::Stratified;
+    let s = generate(&p);
+    assert_eq!(s.frames, pattern.frames, "only the split lists differ");
+    let share = |frames: &[u32], c: Category| {
+        frames.iter().filter(|f| s.notes[**f as usize].category == c).count() as f64 / frames.len() as f64
+    };
+    let all: Vec<u32> = (0..800).collect();
+    for c in [Category::MovingDominated, Category::Sparse] {
+        let overall = share(&all, c);
+        for split in Split::ALL {
+            let got = share(&s.splits[&split], c);
+            assert!((got - overall).abs() < 0.1 && got > 0.0, "{split}: {got:.3} {c} against {overall:.3} overall");
+        }
+        let pattern_test = share(&pattern.splits[&Split::Test], c);
+        assert!((pattern_test - overall).abs() > 0.05, "the pattern's test split is off: {pattern_test} vs {overall}");
+    }
+    let sizes: Vec<usize> = Split::ALL.iter().map(|sp| s.splits[sp].len()).collect();
+    assert_eq!(sizes, vec![500, 150, 150]);
+}

@@ -48,6 +48,17 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
             .map(|&c| format!("{} {c}", ds.categories.values().filter(|&&k| k == c).count()))
             .collect();
         let _ = writeln!(out, "frame categories (frames.csv): {}", counts.join(", "));
+        for split in Split::ALL {
+            let frames = ds.split(split);
+            let shares: Vec<String> = super::categories::Category::ALL
+                .iter()
+                .map(|&c| {
+                    let n = frames.iter().filter(|f| ds.categories.get(f) == Some(&c)).count();
+                    format!("{:.1} % {c}", 100.0 * n as f64 / frames.len().max(1) as f64)
+                })
+                .collect();
+            let _ = writeln!(out, "  {:5}: {}", split.name(), shares.join(", "));
+        }
     }
     let speeds: Vec<f32> = frames.iter().filter_map(|f| f.ego_speed).collect();
     if !speeds.is_empty() {

@@ -112,6 +112,19 @@ pub struct SynthParams {
     pub sparse_static_points: usize,
     /// Frames per contiguous split block.
     pub block_frames: u32,
+    /// Assign the blocks so that every split holds each frame category in about its share
+    /// of the sequence (`stratified`), or in the fixed repeating pattern (`pattern`, the
+    /// default, with which the earlier datasets were made).
+    #[serde(default)]
+    pub split_assignment: SplitAssignment,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SplitAssignment {
+    #[default]
+    Pattern,
+    Stratified,
 }
 
 impl SynthParams {
@@ -185,6 +198,7 @@ impl SynthParams {
             // About eight blocks, so that short sequences give every split some frames, and
             // at least 50 frames each, so that MOS pairs (t, t-a, t-2a at a = 10) fit.
             block_frames: (frames / 8).clamp(50, 100),
+            split_assignment: SplitAssignment::Pattern,
         }
     }
 
@@ -294,32 +308,114 @@ const HARD_DETECTION_RANGE: f64 = 60.0;
 /// (road, water)
 const HARD_TRAFFIC: (f64, f64) = (0.01, 0.01);
 
-/// Contiguous blocks of frames per split, in a repeating pattern (about 70/15/15), so that
-/// neighbouring frames never straddle train and test.
-fn split_blocks(params: &SynthParams) -> BTreeMap<Split, Vec<u32>> {
-    const PATTERN: [Split; 7] =
-        [Split::Train, Split::Train, Split::Val, Split::Train, Split::Train, Split::Test, Split::Train];
+/// The repeating pattern of split blocks: 5 of 7 train, 1 val, 1 test.
+const PATTERN: [Split; 7] =
+    [Split::Train, Split::Train, Split::Val, Split::Train, Split::Train, Split::Test, Split::Train];
+
+/// Contiguous blocks of frames per split (about 70/15/15), so that neighbouring frames
+/// never straddle train and test, assigned by `params.split_assignment`.
+fn split_blocks(params: &SynthParams, notes: &[FrameNote]) -> BTreeMap<Split, Vec<u32>> {
+    let size = params.block_frames.max(1);
+    let blocks = params.frames.div_ceil(size) as usize;
+    let assignment = match params.split_assignment {
+        SplitAssignment::Pattern => (0..blocks).map(|b| PATTERN[b % PATTERN.len()]).collect(),
+        SplitAssignment::Stratified => stratified(&block_categories(notes, size, blocks)),
+    };
     let mut splits: BTreeMap<Split, Vec<u32>> = Split::ALL.iter().map(|s| (*s, Vec::new())).collect();
     for f in 0..params.frames {
-        let block = (f / params.block_frames.max(1)) as usize;
-        splits.get_mut(&PATTERN[block % PATTERN.len()]).unwrap().push(f);
+        splits.get_mut(&assignment[(f / size) as usize]).unwrap().push(f);
     }
     splits
 }
 
-/// A generated sequence: frames, split lists, metadata and the per-frame categories.
+/// Frames of each category in each block.
+fn block_categories(notes: &[FrameNote], size: u32, blocks: usize) -> Vec<[f64; 3]> {
+    let mut counts = vec![[0.0; 3]; blocks];
+    for n in notes {
+        let c = Category::ALL.iter().position(|&c| c == n.category).expect("a known category");
+        counts[(n.frame / size) as usize][c] += 1.0;
+    }
+    counts
+}
+
+/// Blocks to splits so that each split's frames of every category come near the
+/// pattern's share (5/7, 1/7, 1/7) of that category. Blocks go richest in a rare category
+/// first (relative to that category's total), each to the split least filled in that
+/// category relative to its target, among the splits it does not push more than a block
+/// past their share of all frames.
+fn stratified(blocks: &[[f64; 3]]) -> Vec<Split> {
+    let share = |s: Split| PATTERN.iter().filter(|&&p| p == s).count() as f64 / PATTERN.len() as f64;
+    let totals: [f64; 3] = std::array::from_fn(|c| blocks.iter().map(|b| b[c]).sum::<f64>().max(1.0));
+    let frames: f64 = blocks.iter().flatten().sum();
+    let largest = blocks.iter().map(|b| b.iter().sum::<f64>()).fold(0.0, f64::max);
+    let dominant = |b: &[f64; 3]| (0..3).max_by(|&x, &y| (b[x] / totals[x]).total_cmp(&(b[y] / totals[y]))).unwrap();
+    let mut order: Vec<usize> = (0..blocks.len()).collect();
+    order.sort_by(|&i, &j| {
+        let (ci, cj) = (dominant(&blocks[i]), dominant(&blocks[j]));
+        (blocks[j][cj] / totals[cj]).total_cmp(&(blocks[i][ci] / totals[ci])).then(i.cmp(&j))
+    });
+    let mut held: BTreeMap<Split, [f64; 3]> = Split::ALL.iter().map(|&s| (s, [0.0; 3])).collect();
+    let mut out = vec![Split::Train; blocks.len()];
+    for i in order {
+        let c = dominant(&blocks[i]);
+        let size: f64 = blocks[i].iter().sum();
+        let fits = |s: Split| held[&s].iter().sum::<f64>() + size <= share(s) * frames + largest;
+        let fill =
+            |s: Split| (held[&s][c] / (share(s) * totals[c]), held[&s].iter().sum::<f64>() / (share(s) * frames));
+        let open: Vec<Split> = Split::ALL.into_iter().filter(|&s| fits(s)).collect();
+        let candidates = if open.is_empty() { Split::ALL.to_vec() } else { open };
+        let best = candidates
+            .into_iter()
+            .min_by(|&a, &b| {
+                let (fa, fb) = (fill(a), fill(b));
+                fa.0.total_cmp(&fb.0).then(fa.1.total_cmp(&fb.1))
+            })
+            .expect("a split");
+        for (k, n) in blocks[i].iter().enumerate() {
+            held.get_mut(&best).unwrap()[k] += n;
+        }
+        out[i] = best;
+    }
+    out
+}
+
+/// A generated sequence: frames, split lists, metadata, the per-frame categories and the
+/// sensor's true motion.
 pub struct Synthetic {
     pub frames: Vec<Frame>,
     pub splits: BTreeMap<Split, Vec<u32>>,
     pub meta: LayoutMeta,
     pub notes: Vec<FrameNote>,
+    pub motion: Vec<Motion>,
+}
+
+/// The sensor's true motion at a frame: velocity in its own axes and yaw rate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Motion {
+    pub forward: f64,
+    pub lateral: f64,
+    pub vertical: f64,
+    pub yaw_rate: f64,
+}
+
+/// The file of the sensor's true motion, one row per frame.
+pub const MOTION_FILE: &str = "motion.csv";
+
+fn motion_csv(motion: &[Motion]) -> String {
+    let mut out = String::from("frame,forward,lateral,vertical,yaw_rate\n");
+    for (i, m) in motion.iter().enumerate() {
+        out.push_str(&format!("{i},{:.6},{:.6},{:.6},{:.6}\n", m.forward, m.lateral, m.vertical, m.yaw_rate));
+    }
+    out
 }
 
 impl Synthetic {
-    /// Writes the dataset folder (never replacing one), `frames.csv` included.
+    /// Writes the dataset folder (never replacing one), `frames.csv` and `motion.csv` included.
     pub fn write(&self, dst: &Path) -> Result<()> {
         let csv = categories::to_csv(&self.notes);
-        super::moseve::write_with(dst, &self.frames, &self.splits, &self.meta, &[(categories::FILE, csv.as_str())])
+        let motion = motion_csv(&self.motion);
+        let extra = [(categories::FILE, csv.as_str()), (MOTION_FILE, motion.as_str())];
+        super::moseve::write_with(dst, &self.frames, &self.splits, &self.meta, &extra)
     }
 
     pub fn count(&self, category: Category) -> usize {
@@ -349,6 +445,13 @@ pub fn generate(params: &SynthParams) -> Synthetic {
     let speeds = odometry(params, &poses);
     let mut frames = Vec::with_capacity(poses.len());
     let mut notes = Vec::with_capacity(poses.len());
+    let motion = poses
+        .iter()
+        .map(|p| {
+            let [lateral, forward, vertical] = sensor::sensor_velocity(params, p);
+            Motion { forward, lateral, vertical, yaw_rate: p.yaw_rate }
+        })
+        .collect();
     for (i, pose) in poses.iter().enumerate() {
         let scan = sensor::detect_frame(params, i, pose, &path, &objects, &walls, &mut rng);
         let points: Vec<[f32; 4]> = scan.detections.iter().map(|d| d.point).collect();
@@ -363,7 +466,8 @@ pub fn generate(params: &SynthParams) -> Synthetic {
         Category::ALL.iter().map(|&c| (c.name().to_string(), (share(c) * 1000.0).round() / 1000.0)).collect();
     extra.insert("category_shares".to_string(), serde_yaml::to_value(shares).expect("shares serialise"));
     let meta = LayoutMeta { source: "synth".into(), labels: LabelKind::Truth, speed: true, extra };
-    Synthetic { frames, splits: split_blocks(params), meta, notes }
+    let splits = split_blocks(params, &notes);
+    Synthetic { frames, splits, meta, notes, motion }
 }
 
 const ODOMETRY_STREAM: u64 = 0x0d0;

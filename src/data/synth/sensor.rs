@@ -42,11 +42,13 @@ struct Sensor {
 fn sensor(params: &SynthParams, p: &Pose) -> Sensor {
     let f = forward(p.heading);
     let l = params.mount_offset;
-    Sensor {
-        xy: [p.xy[0] + l * f[0], p.xy[1] + l * f[1]],
-        heading: p.heading,
-        velocity: [-p.yaw_rate * l, p.speed, 0.0],
-    }
+    Sensor { xy: [p.xy[0] + l * f[0], p.xy[1] + l * f[1]], heading: p.heading, velocity: sensor_velocity(params, p) }
+}
+
+/// The sensor's true velocity in its own axes (right, forward, up): the path's speed, and
+/// the lateral ω × mount offset of a turn.
+pub(super) fn sensor_velocity(params: &SynthParams, p: &Pose) -> [f64; 3] {
+    [-p.yaw_rate * params.mount_offset, p.speed, 0.0]
 }
 
 /// Sensor-frame position of a world point at height `z`.
