@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on a fresh machine: a synthetic radar dataset, the three-stage pipeline
-# sized for 2 CPU cores, and the evaluation table. Re-running skips finished stages.
+# sized for 2 CPU cores, the evaluation table, and the Doppler-fit EVE head's table.
+# Re-running skips finished stages.
 # The data is the hard road setting: mostly normal frames, with the convoys, jams and
 # sparse stretches that make radar hard (about 12 % moving-dominated and 7 % sparse frames
 # at this seed); 50-frame split blocks put every kind of stretch into the test split.
@@ -12,5 +13,14 @@ DATA=$(scripts/demo_data.sh)
 start=$(date +%s)
 "$BIN" pipeline --config configs/demo.yaml "data_path=$DATA" "$@"
 echo "demo pipeline wall time: $(( $(date +%s) - start )) s"
+# The Doppler-fit EVE head (model.eve_head: doppler_fit) on the same data: its EVE stage
+# and velocity pass, evaluated next to RANSAC (both protocols), the learned-prior
+# consensus and the threshold MOS with each speed.
+start=$(date +%s)
+FIT=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit experiment=demo-fit)
+"$BIN" train-eve "${FIT[@]}" "$@"
+"$BIN" compensate "${FIT[@]}" "$@"
+"$BIN" evaluate --run checkpoints/demo-fit "data_path=$DATA"
+echo "demo Doppler-fit EVE wall time: $(( $(date +%s) - start )) s"
 "$BIN" render --run checkpoints/demo-mixed --force "data_path=$DATA"
 "$BIN" export --run checkpoints/demo-mixed --force

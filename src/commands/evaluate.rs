@@ -279,9 +279,26 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         "accuracy per class is the class recall over all points, as the reference computes it; acc (all points) is correct points over all points, the reference's \"test Accuracy\"".into(),
         "F1 is computed from the confusion matrix of the whole split, not per frame".into(),
     ];
+    let eve = eve_methods(s, &eve_p.pairs, &mut notes)?;
+    let (mos, mos_pairs_used) = mos_methods(s, split, &mut notes)?;
+    let categories = per_category(s, &eve, &mos, &mut notes);
+    Ok(Results {
+        split,
+        eve_pairs: eve_p.pairs.len(),
+        mos_pairs: mos_pairs_used,
+        eve: eve_rows(&eve, &|_| true),
+        mos: mos_rows(&mos, &|_| true),
+        categories,
+        notes,
+    })
+}
+
+/// The EVE rows: the learned head, RANSAC (paper protocol and full frame), the
+/// learned-prior consensus and ICP, each over `pairs`.
+fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Result<Vec<EveMethod>> {
     let eve_model = s.model(Task::Eve);
     s.load_best(Task::Eve, &eve_model)?;
-    let (_, learned) = evaluate_eve(s, &eve_model, eve_p.pairs.clone())?;
+    let (_, learned) = evaluate_eve(s, &eve_model, pairs.to_vec())?;
     let head = match s.cfg.model.eve_head {
         EveHead::Regress => "RadarMOSEVE (learned)",
         EveHead::DopplerFit => "RadarMOSEVE, Doppler-fit head (learned)",
@@ -290,7 +307,7 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         name: head.into(),
         rows: learned.iter().map(|r| (r.frames.0, r.speed, r.truth, r.sigma)).collect(),
     }];
-    let samples = raw_samples(s, eve_p.pairs.clone());
+    let samples = raw_samples(s, pairs.to_vec());
     eve.push(eve_method("RANSAC, paper protocol (Kellner 2013)", &samples, |x| fit_estimate(x, ransac_paper(s, x))));
     eve.push(eve_method("RANSAC, full frame", &samples, |x| fit_estimate(x, ransac_full(s, x))));
     let (k, fallback_sigma, note) = choose_window(s, &eve_model)?;
@@ -315,15 +332,29 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
     ));
     notes.push(format!("ICP aligns frame t onto t-{} over {dt} s (data.frame_rate_hz)", s.cfg.data.frame_interval));
 
+    Ok(eve)
+}
+
+/// The MOS rows where the run has velocity predictions: the learned model (where there is
+/// one), the compensated-velocity threshold with each speed, and ICP's residual; with the
+/// number of pairs they cover.
+fn mos_methods(s: &Session, split: Split, notes: &mut Vec<String>) -> Result<(Vec<MosMethod>, usize)> {
+    let d = &s.cfg.data;
     let mut mos = Vec::new();
-    // A run of the EVE stage alone has no velocity predictions and no MOS rows.
-    let speeds = if s.has_best(Task::Mos)? { s.predicted_speeds()? } else { Default::default() };
+    // A run of the EVE stage alone has no velocity predictions and no MOS rows; with
+    // predictions and no MOS model, the threshold rows compare the speed sources.
+    let has_speeds = s.cluster.agree(&[s.run.velocity_pred().exists() as i64])?[0] == 1;
+    let speeds = if has_speeds { s.predicted_speeds()? } else { Default::default() };
     let mos_p = mos_pairs(&s.data, split, d.frame_interval, d.min_static_points, &|f| speeds.contains_key(&f));
     if !mos_p.pairs.is_empty() {
-        let mos_model = s.model(Task::Mos);
-        s.load_best(Task::Mos, &mos_model)?;
-        let rows = mos_predictions(s, &mos_model, mos_p.pairs.clone(), &speeds)?;
-        mos.push(MosMethod { name: "RadarMOSEVE (learned)".into(), rows });
+        if s.has_best(Task::Mos)? {
+            let mos_model = s.model(Task::Mos);
+            s.load_best(Task::Mos, &mos_model)?;
+            let rows = mos_predictions(s, &mos_model, mos_p.pairs.clone(), &speeds)?;
+            mos.push(MosMethod { name: "RadarMOSEVE (learned)".into(), rows });
+        } else {
+            notes.push("no learned MOS row: the run has no MOS model".into());
+        }
         let th = s.cfg.baselines.mos_threshold;
         let samples = raw_samples(s, mos_p.pairs.clone());
         let speed = |fit: Option<EgoFit>| fit.map_or(0.0, |f| f.forward_speed() as f32);
@@ -339,18 +370,9 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
         let method = format!("abs(v') > {th} m/s, EVE speed");
         mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speeds[&x.frame], th)));
     } else {
-        notes.push("no MOS rows: the run has no MOS model or the split no MOS pairs".into());
+        notes.push("no MOS rows: the run has no velocity predictions or the split no MOS pairs".into());
     }
-    let categories = per_category(s, &eve, &mos, &mut notes);
-    Ok(Results {
-        split,
-        eve_pairs: eve_p.pairs.len(),
-        mos_pairs: mos_p.pairs.len(),
-        eve: eve_rows(&eve, &|_| true),
-        mos: mos_rows(&mos, &|_| true),
-        categories,
-        notes,
-    })
+    Ok((mos, mos_p.pairs.len()))
 }
 
 /// The tables per difficulty category of the current frame (categories with no

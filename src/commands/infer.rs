@@ -104,27 +104,18 @@ pub fn infer(
                     continue;
                 }
             };
-            let speed = estimate.speed;
-            let sigma = estimate.sigma.map_or(String::new(), |s| format!("{s:.4}"));
             let flag = estimate.flagged(max_sigma);
-            flagged += flag as usize;
-            let uncertainty = match estimate.sigma {
-                Some(s) if flag => format!(" ± {s:.4} (σ above {max_sigma} m/s: flagged)"),
-                Some(s) => format!(" ± {s:.4}"),
-                None => String::new(),
-            };
-            let mut text = format!(
-                "# frame {:06}: predicted ego speed {speed:.4}{uncertainty} m/s; columns x y z v p_moving label\n",
-                f.number
+            let moving = write_frame(&tmp.join("frames"), f.number, &estimate, flag, max_sigma, &rows)?;
+            let sigma = estimate.sigma.map_or(String::new(), |s| format!("{s:.4}"));
+            let _ = writeln!(
+                csv,
+                "{},{},ok,{:.4},{sigma},{},{moving},{truth}",
+                f.number,
+                rows.len(),
+                estimate.speed,
+                flag as u8
             );
-            let mut moving = 0;
-            for (pt, pr) in &rows {
-                let label = (*pr > 0.5) as u8;
-                moving += label as usize;
-                let _ = writeln!(text, "{:.4} {:.4} {:.4} {:.4} {pr:.4} {label}", pt[0], pt[1], pt[2], pt[3]);
-            }
-            std::fs::write(tmp.join("frames").join(format!("{:06}.txt", f.number)), text)?;
-            let _ = writeln!(csv, "{},{},ok,{speed:.4},{sigma},{},{moving},{truth}", f.number, rows.len(), flag as u8);
+            flagged += flag as usize;
             predicted += 1;
         }
         secs = t0.elapsed().as_secs_f64();
@@ -138,6 +129,35 @@ pub fn infer(
         flagged,
         frames_per_s: predicted as f64 / secs.max(1e-9),
     })
+}
+
+/// `frames/%06d.txt` of one frame: its estimate in the header, then every point with its
+/// moving probability and label; returns the number of moving points.
+fn write_frame(
+    dir: &Path,
+    number: u32,
+    estimate: &EgoEstimate,
+    flagged: bool,
+    max_sigma: f32,
+    rows: &[([f32; 4], f32)],
+) -> Result<usize> {
+    let uncertainty = match estimate.sigma {
+        Some(s) if flagged => format!(" ± {s:.4} (σ above {max_sigma} m/s: flagged)"),
+        Some(s) => format!(" ± {s:.4}"),
+        None => String::new(),
+    };
+    let mut text = format!(
+        "# frame {number:06}: predicted ego speed {:.4}{uncertainty} m/s; columns x y z v p_moving label\n",
+        estimate.speed
+    );
+    let mut moving = 0;
+    for (pt, pr) in rows {
+        let label = (*pr > 0.5) as u8;
+        moving += label as usize;
+        let _ = writeln!(text, "{:.4} {:.4} {:.4} {:.4} {pr:.4} {label}", pt[0], pt[1], pt[2], pt[3]);
+    }
+    std::fs::write(dir.join(format!("{number:06}.txt")), text)?;
+    Ok(moving)
 }
 
 /// Every point of `f`, from frames t − a and t − 2a of the recording.

@@ -25,10 +25,10 @@ pub struct EgoEstimate {
 }
 
 impl EgoEstimate {
-    /// Whether the estimate is too uncertain to use: σ above `max_sigma`. The paper's
-    /// head has no σ and is never flagged.
+    /// Whether the estimate is too uncertain to use: σ above `max_sigma`, or not a number.
+    /// The paper's head has no σ and is never flagged.
     pub fn flagged(&self, max_sigma: f32) -> bool {
-        self.sigma.is_some_and(|s| !(s <= max_sigma))
+        self.sigma.is_some_and(|s| s > max_sigma || s.is_nan())
     }
 }
 
