@@ -159,6 +159,11 @@ enum Command {
         /// a σ, the paper's head none).
         #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
         max_sigma: f32,
+        /// Flag frames whose speed differs from the last trusted frame's by more than this
+        /// per frame (m/s; beyond 2σ): 1 is 10 m/s² at 10 Hz. It is what flags a frame
+        /// whose points all move with the sensor, which looks like standing still.
+        #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
+        max_speed_step: f32,
     },
     /// Pictures of a run: bird's-eye views, ego speed over the test split, training curves.
     Render {
@@ -347,9 +352,10 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
                 .for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Infer { run, data, format, out, frames, votes, stream: _, max_sigma } => {
+        Command::Infer { run, data, format, out, frames, votes, stream: _, max_sigma, max_speed_step } => {
             let mode = crate::commands::infer::InferMode::from_flags(frames, votes);
-            crate::commands::infer::command(&run, &data, format, &out, mode, max_sigma)
+            let limits = crate::predict::Limits { max_sigma, max_step: max_speed_step };
+            crate::commands::infer::command(&run, &data, format, &out, mode, limits)
         }
         Command::Render { run, frames, out, force, overrides } => {
             let s = Session::existing(&run, &overrides)?;

@@ -7,7 +7,7 @@ use radarmoseve::commands::export::export;
 use radarmoseve::commands::infer::InferMode;
 use radarmoseve::config::Config;
 use radarmoseve::model::Model;
-use radarmoseve::predict::Deployable;
+use radarmoseve::predict::{Deployable, Limits};
 use radarmoseve::run::RunDir;
 use radarmoseve::task::Task;
 use radarmoseve::weights;
@@ -17,6 +17,8 @@ use std::process::Command;
 use tch::{CModule, Device, IValue, Kind, Tensor};
 
 const FRAMES2: InferMode = InferMode::Frames { votes: 2 };
+/// `infer`'s defaults.
+const LIMITS: Limits = Limits { max_sigma: 1.0, max_step: 1.0 };
 
 /// A run folder with untrained (randomly initialised) best models of the tiny config.
 fn make_run(dir: &Path) -> Config {
@@ -123,7 +125,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         radarmoseve::data::source::SourceFormat::Moseve,
         &dst,
         FRAMES2,
-        1.0,
+        LIMITS,
     )
     .unwrap();
     // Frames 0–19 lack t − 10 or t − 20.
@@ -157,7 +159,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
             radarmoseve::data::source::SourceFormat::Moseve,
             &dst,
             FRAMES2,
-            1.0
+            LIMITS
         )
         .is_err(),
         "never overwrites"
@@ -169,7 +171,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
             radarmoseve::data::source::SourceFormat::Moseve,
             &data.join("x"),
             FRAMES2,
-            1.0
+            LIMITS
         )
         .is_err(),
         "never writes into the source"
@@ -196,7 +198,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         radarmoseve::data::source::SourceFormat::Moseve,
         &again,
         FRAMES2,
-        1.0,
+        LIMITS,
     )
     .unwrap();
     assert_eq!((s.frames, s.predicted), (57, 37));
@@ -220,7 +222,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         radarmoseve::data::source::SourceFormat::Moseve,
         &empty,
         FRAMES2,
-        1.0,
+        LIMITS,
     )
     .unwrap();
     assert_eq!((s.predicted, s.without_history), (37, 23), "frames 30, 40 and 50 lack usable history");
@@ -235,7 +237,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         radarmoseve::data::source::SourceFormat::Moseve,
         &streamed,
         InferMode::Stream,
-        1.0,
+        LIMITS,
     )
     .unwrap();
     assert_eq!((s.predicted, s.without_history), (19, 41));

@@ -249,7 +249,7 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
 
     // Infer needs a MOS model too.
     run("train-mos", &a);
-    let flagged = |bound: &str, name: &str| {
+    let infer = |data: &Path, name: &str, max_sigma: &str, max_step: &str| {
         let out = dir.join(name);
         let log = run(
             "infer",
@@ -261,14 +261,66 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
                 "--out".into(),
                 out.display().to_string(),
                 "--max-sigma".into(),
-                bound.into(),
+                max_sigma.into(),
+                "--max-speed-step".into(),
+                max_step.into(),
             ],
         );
         let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
-        let ok: Vec<&str> = summary.lines().filter(|l| l.contains(",ok,")).collect();
+        assert!(
+            summary.starts_with("frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,true_speed\n")
+        );
+        let ok: Vec<Vec<String>> = summary
+            .lines()
+            .filter(|l| l.contains(",ok,"))
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect();
         assert!(!ok.is_empty(), "{log}");
-        ok.iter().filter(|l| l.split(',').nth(5) == Some("1")).count() as f64 / ok.len() as f64
+        ok
     };
-    assert_eq!(flagged("0.000001", "tight"), 1.0, "every σ is above 1e-6 m/s");
-    assert_eq!(flagged("1000000", "loose"), 0.0, "no σ is above 1e6 m/s");
+    let share = |rows: &[Vec<String>], flag: &str| {
+        rows.iter().filter(|r| r[5] == (!flag.is_empty() as u8).to_string() && r[6] == flag).count() as f64
+            / rows.len() as f64
+    };
+    assert_eq!(share(&infer(&data, "tight", "0.000001", "1000000"), "sigma"), 1.0, "every σ is above 1e-6 m/s");
+    assert_eq!(share(&infer(&data, "loose", "1000000", "1000000"), ""), 1.0, "nothing is flagged");
+
+    // The paper's ill-posed case: in frames 250–254 every point moves with the sensor, so
+    // its Doppler is zero, as if the sensor stood still, and the fit says so. With infer's
+    // default bounds such a frame is flagged whatever its σ: above 1 m/s by σ, below by the
+    // jump of over 2 + 1 m/s per frame from the last trusted speed (the true speed is about
+    // 7 m/s here). Frames 180–259, so that the stream has its history.
+    let ill = dir.join("ill-posed");
+    std::fs::create_dir_all(ill.join("points")).unwrap();
+    std::fs::create_dir_all(ill.join("speed")).unwrap();
+    let mut list = String::new();
+    for n in 180u32..260 {
+        let name = format!("{n:06}");
+        let text = std::fs::read_to_string(data.join(format!("points/{name}.xyz"))).unwrap();
+        let text: String = if !(250..255).contains(&n) {
+            text
+        } else {
+            text.lines()
+                .map(|l| {
+                    let c: Vec<&str> = l.split_whitespace().collect();
+                    format!("{} {} {} 0 252\n", c[0], c[1], c[2])
+                })
+                .collect()
+        };
+        std::fs::write(ill.join(format!("points/{name}.xyz")), text).unwrap();
+        std::fs::copy(data.join(format!("speed/{name}.txt")), ill.join(format!("speed/{name}.txt"))).unwrap();
+        list.push_str(&format!("{name}.xyz\n"));
+    }
+    std::fs::write(ill.join("test.txt"), list).unwrap();
+    std::fs::write(ill.join("train.txt"), "").unwrap();
+    std::fs::write(ill.join("val.txt"), "").unwrap();
+    let rows = infer(&ill, "ill-posed-out", "1", "1");
+    let frame = |r: &Vec<String>| r[0].parse::<u32>().unwrap();
+    let ill_rows: Vec<&Vec<String>> = rows.iter().filter(|r| (250..255).contains(&frame(r))).collect();
+    assert_eq!(ill_rows.len(), 5);
+    for r in &ill_rows {
+        let (speed, truth): (f32, f32) = (r[3].parse().unwrap(), r[8].parse().unwrap());
+        assert!(speed.abs() < 0.5 && truth > 5.0, "the fit sees a standing sensor: {r:?}");
+        assert_eq!(r[5], "1", "{r:?}\n{rows:?}");
+    }
 }

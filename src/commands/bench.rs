@@ -1,7 +1,7 @@
 //! `radarmoseve bench`: training steps, inference, neighbour backends and the data loader,
 //! timed as medians after a warm-up, with peak memory and achieved GFLOP/s.
 
-use crate::config::Config;
+use crate::config::{Config, EveHead};
 use crate::data::loader::{batches, EpochPlan, Shard};
 use crate::data::pairs::eve_pairs;
 use crate::data::sampling::SampleSpec;
@@ -262,7 +262,11 @@ fn stream(opts: &BenchOptions) -> BenchRow {
         s.push(&frame(next));
         next += 1;
     });
-    row("stream: one frame (EVE + MOS, each frame encoded once)", timing, opts.runs, None)
+    let head = match cfg.model.eve_head {
+        EveHead::Regress => "the paper's EVE head",
+        EveHead::DopplerFit => "the Doppler-fit EVE head",
+    };
+    row(&format!("stream: one frame (EVE + MOS, each frame encoded once; {head})"), timing, opts.runs, None)
 }
 
 fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {

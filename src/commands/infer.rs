@@ -6,7 +6,7 @@
 
 use crate::data::source::{self, SourceFormat};
 use crate::data::{vod, Frame};
-use crate::predict::{Deployable, EgoEstimate, Estimates, Predictor, Stream};
+use crate::predict::{Deployable, EgoEstimate, Estimates, Flag, Limits, Predictor, Stream, Trust};
 use crate::run::RunDir;
 use anyhow::Result;
 use std::collections::BTreeMap;
@@ -51,14 +51,15 @@ pub struct InferSummary {
 type FrameResult = std::result::Result<(EgoEstimate, Vec<([f32; 4], f32)>), String>;
 
 /// Runs over `src` and writes `frames/%06d.txt` and `summary.csv` into the new folder `out`.
-/// A frame whose speed has a σ above `max_sigma` (m/s) is flagged in both.
+/// A frame whose estimate breaks the `limits` (σ, or a jump from the last trusted speed)
+/// is flagged in both, with the reason.
 pub fn infer(
     run_dir: &Path,
     src: &Path,
     format: SourceFormat,
     out: &Path,
     mode: InferMode,
-    max_sigma: f32,
+    limits: Limits,
 ) -> Result<InferSummary> {
     crate::fsutil::ensure_outside(out, src, "infer")?;
     // Said before the models and frames load; write_dir_atomic checks again at the end.
@@ -74,7 +75,8 @@ pub fn infer(
     let mut secs = 0.0;
     crate::fsutil::write_dir_atomic(out, false, |tmp| {
         std::fs::create_dir_all(tmp.join("frames"))?;
-        let mut csv = String::from("frame,points,status,predicted_speed,sigma,flagged,moving_points,true_speed\n");
+        let mut csv = String::from("frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,true_speed\n");
+        let mut trust = Trust::new(limits);
         let mut known = Estimates::new();
         let mut stream = Stream::new(&net, cfg.num_point as usize, a as usize, seed, device);
         let mut last: Option<u32> = None;
@@ -100,22 +102,23 @@ pub fn infer(
                 Ok(r) => r,
                 Err(why) => {
                     without_history += 1;
-                    let _ = writeln!(csv, "{},{},{why},,,,,{truth}", f.number, f.points.len());
+                    let _ = writeln!(csv, "{},{},{why},,,,,,{truth}", f.number, f.points.len());
                     continue;
                 }
             };
-            let flag = estimate.flagged(max_sigma);
-            let moving = write_frame(&tmp.join("frames"), f.number, &estimate, flag, max_sigma, &rows)?;
+            let flag = trust.check(f.number, &estimate);
+            let moving = write_frame(&tmp.join("frames"), f.number, &estimate, flag, &limits, &rows)?;
             let sigma = estimate.sigma.map_or(String::new(), |s| format!("{s:.4}"));
             let _ = writeln!(
                 csv,
-                "{},{},ok,{:.4},{sigma},{},{moving},{truth}",
+                "{},{},ok,{:.4},{sigma},{},{},{moving},{truth}",
                 f.number,
                 rows.len(),
                 estimate.speed,
-                flag as u8
+                flag.is_some() as u8,
+                flag.map_or("", Flag::name)
             );
-            flagged += flag as usize;
+            flagged += flag.is_some() as usize;
             predicted += 1;
         }
         secs = t0.elapsed().as_secs_f64();
@@ -137,14 +140,17 @@ fn write_frame(
     dir: &Path,
     number: u32,
     estimate: &EgoEstimate,
-    flagged: bool,
-    max_sigma: f32,
+    flag: Option<Flag>,
+    limits: &Limits,
     rows: &[([f32; 4], f32)],
 ) -> Result<usize> {
-    let uncertainty = match estimate.sigma {
-        Some(s) if flagged => format!(" ± {s:.4} (σ above {max_sigma} m/s: flagged)"),
-        Some(s) => format!(" ± {s:.4}"),
-        None => String::new(),
+    let sigma = estimate.sigma.map_or(String::new(), |s| format!(" ± {s:.4}"));
+    let uncertainty = match flag {
+        Some(Flag::Sigma) => format!("{sigma} (σ above {} m/s: flagged)", limits.max_sigma),
+        Some(Flag::Jump) => {
+            format!("{sigma} (more than {} m/s per frame from the last trusted speed: flagged)", limits.max_step)
+        }
+        None => sigma,
     };
     let mut text = format!(
         "# frame {number:06}: predicted ego speed {:.4}{uncertainty} m/s; columns x y z v p_moving label\n",
@@ -203,15 +209,17 @@ pub fn command(
     format: crate::data::source::SourceFormat,
     out: &std::path::Path,
     mode: InferMode,
-    max_sigma: f32,
+    limits: Limits,
 ) -> Result<()> {
-    let s = infer(run, data, format, out, mode, max_sigma)?;
+    let s = infer(run, data, format, out, mode, limits)?;
     println!(
-        "infer: {} frames, {} predicted, {} without enough history (the first frames), {} flagged (σ above {max_sigma} m/s), {:.2} frames/s; wrote {}",
+        "infer: {} frames, {} predicted, {} without enough history (the first frames), {} flagged (σ above {} m/s, or a speed change above {} m/s per frame), {:.2} frames/s; wrote {}",
         s.frames,
         s.predicted,
         s.without_history,
         s.flagged,
+        limits.max_sigma,
+        limits.max_step,
         s.frames_per_s,
         out.display()
     );

@@ -2,24 +2,40 @@
 //! point of the current frame, and the ego velocity as the weighted least squares of the
 //! Doppler equation over them (`egomotion::weighted_fit`).
 //!
-//! Per-point features join the full-resolution features of the current frame (after its
-//! first attention block) with the pooled, cross-attended scene context: the context says
-//! what kind of scene it is and what the previous frame showed; the full-resolution
-//! features say what each point is. Interpolating the coarsest features back up would
-//! smear the very boundary between a convoy and the world that the weights must draw.
-//! Two passes: the first sees each point's residual under the paper head's speed (the
-//! prior), the second its residual under the first fit. A small σ head adds a learned
-//! variance to the fit's own, for what the fit cannot see (a wrong consensus set).
+//! Per-point features come from the point itself: a small point-wise MLP on its position,
+//! direction and Doppler (no normalisation layers), joined with the frame's context: the
+//! max over those point features and the pooled, cross-attended transformer features,
+//! which say what kind of scene it is and what the previous frame showed. The encoder's
+//! own full-resolution features were tried first: through their batch normalisation,
+//! whose batch statistics in training and running statistics in evaluation differ, the
+//! weights they gave swung between epochs (validation MAE 0.19 to 2.3 m/s on the demo's
+//! data) and stayed unstable with the features detached; the point MLP gave 0.31 to 0.38.
+//! Interpolating the coarsest features back up would smear the very boundary between a
+//! convoy and the world that the weights must draw.
+//! Two passes: the first sees the point and the frame's soft Hough histogram of consistent
+//! sets, the second also its residual under the first fit. The paper head's speed is only
+//! the fallback: its errors (above 1 m/s) would make residuals under it meaningless, and
+//! a first pass fed them learned to trust it. IRLS steps then reweight by the residual,
+//! keeping the frame's total weight, so that they sharpen the consensus without ever
+//! starving the fit. A small σ head adds a learned variance to the fit's own, for what the
+//! fit cannot see (a wrong consensus set).
 
 use super::layers::{Linear, Mlp};
 use crate::egomotion::{unit_xy, weighted_fit, WeightedFit};
 use tch::nn::Path;
 use tch::{Kind, Tensor};
 
-/// Channels of the full-resolution features and of the projected context.
+/// Channels of the point features and of the context.
 const POINT_CHANNELS: i64 = 32;
-/// Geometry per point: unit direction (2), radial velocity, the speed it implies if static.
+/// What the point MLP sees: x, y, z, range, unit direction (2), radial velocity, and the
+/// forward speed the point implies if it is static.
+const POINT_INPUTS: i64 = 8;
+/// Geometry the passes see again beside the features: the direction, v and implied speed.
 const GEOMETRY: i64 = 4;
+/// Positions are divided by these (m) before the point MLP sees them: the detection range
+/// horizontally, a few metres vertically.
+const RANGE_SCALE: f64 = 50.0;
+const HEIGHT_SCALE: f64 = 5.0;
 /// Residual encodings: a signed squash and three kernels at the noise, clutter and
 /// object scales (m/s).
 const RESIDUAL_SCALES: [f64; 3] = [0.1, 0.3, 1.0];
@@ -44,13 +60,15 @@ pub const FIRST_PASS: i64 = 4;
 
 #[derive(Debug)]
 pub struct DopplerFitHead {
+    points: Mlp,
     context: Linear,
     passes: [Mlp; 2],
     sigma: Mlp,
     irls: Irls,
 }
 
-/// Reweighting after the learned passes: w ← w · 1 / (1 + (r / width)²), then a new fit.
+/// Reweighting after the learned passes: w ← w · 1 / (1 + (r / width)²), rescaled to the
+/// frame's total weight before it, then a new fit.
 #[derive(Debug, Clone, Copy)]
 pub struct Irls {
     pub steps: i64,
@@ -59,55 +77,61 @@ pub struct Irls {
 
 impl DopplerFitHead {
     pub fn new(p: &Path, top: i64, irls: Irls) -> Self {
-        let input = 2 * POINT_CHANNELS + GEOMETRY + RESIDUAL + 2 * HOUGH_BINS;
-        let pass = |i: i64| Mlp::new(&(p / "passes" / i), &[input, 64, 64, 1], false);
+        let input = 2 * POINT_CHANNELS + GEOMETRY + 2 * HOUGH_BINS;
+        let pass = |i: i64, extra: i64| Mlp::new(&(p / "passes" / i), &[input + extra, 64, 64, 1], false);
         DopplerFitHead {
+            points: Mlp::new(&(p / "points"), &[POINT_INPUTS, 32, POINT_CHANNELS], true),
             context: Linear::new(&(p / "context"), top, POINT_CHANNELS, true),
-            passes: [pass(0), pass(1)],
+            passes: [pass(0, 0), pass(1, RESIDUAL)],
             sigma: Mlp::new(&(p / "sigma"), &[POINT_CHANNELS + 4, 32, 1], false),
             irls,
         }
     }
 
-    /// `frame` `B×N×4` (v in the XY plane), `feats` its full-resolution features
-    /// `B×N×32`, `pooled` the cross-attended context `B×C`, `prior` the paper head's speed
-    /// `B×1` → (forward, lateral, σ, prior, first pass) `B×5`.
-    pub fn forward(&self, frame: &Tensor, feats: &Tensor, pooled: &Tensor, prior: &Tensor) -> Tensor {
+    /// `frame` `B×N×4` (v in the XY plane), `pooled` the cross-attended context `B×C`,
+    /// `prior` the paper head's speed `B×1` → (forward, lateral, σ, prior, first pass) `B×5`.
+    pub fn forward(&self, frame: &Tensor, pooled: &Tensor, prior: &Tensor) -> Tensor {
         let frame = frame.to_kind(Kind::Float);
         let prior = prior.to_kind(Kind::Float);
-        let u = unit_xy(&frame.narrow(-1, 0, 3));
+        let xyz = frame.narrow(-1, 0, 3);
+        let u = unit_xy(&xyz);
         let v = frame.select(-1, 3);
         let n = v.size()[1];
-        let context = self.context.forward(pooled).relu();
-        let features = feats.to_kind(Kind::Float);
-        let per_point =
-            Tensor::cat(&[features, context.to_kind(Kind::Float).unsqueeze(1).expand([-1, n, -1], false)], -1);
         let uy = u.select(-1, 1);
         // The forward speed a point implies if it is static, bounded where it sees little of it.
-        let implied = -&v * &uy / (uy.square() + 0.1);
-        let geometry =
-            Tensor::stack(&[u.select(-1, 0), uy.shallow_clone(), &v / SPEED_SCALE, implied / SPEED_SCALE], -1);
+        let implied = (-&v * &uy / (uy.square() + 0.1)) / SPEED_SCALE;
+        let (ux, v_scaled) = (u.select(-1, 0), &v / SPEED_SCALE);
+        let range = xyz.square().sum_dim_intlist(-1, false, Kind::Float).sqrt() / RANGE_SCALE;
+        let inputs = [
+            xyz.select(-1, 0) / RANGE_SCALE,
+            xyz.select(-1, 1) / RANGE_SCALE,
+            xyz.select(-1, 2) / HEIGHT_SCALE,
+            range,
+            ux.shallow_clone(),
+            uy.shallow_clone(),
+            v_scaled.shallow_clone(),
+            implied.shallow_clone(),
+        ];
+        let features = self.points.forward(&Tensor::stack(&inputs, -1));
+        let context = self.context.forward(pooled).relu().to_kind(Kind::Float) + features.amax([1i64], false);
+        let per_point = Tensor::cat(&[features, context.unsqueeze(1).expand([-1, n, -1], false)], -1);
+        let geometry = Tensor::stack(&[ux, uy.shallow_clone(), v_scaled, implied], -1);
         let votes = hough(&v, &uy);
         let per_point =
             Tensor::cat(&[per_point, geometry, votes.mean_dim(1, true, Kind::Float).expand_as(&votes), votes], -1);
         let prior_velocity = Tensor::cat(&[prior.zeros_like(), prior.shallow_clone()], -1);
-        let mut velocity = prior_velocity.shallow_clone();
-        let mut fits: Vec<WeightedFit> = Vec::new();
-        let mut weights = v.ones_like();
-        for pass in &self.passes {
-            let r = &v
-                + velocity.select(-1, 0).unsqueeze(-1) * u.select(-1, 0)
-                + velocity.select(-1, 1).unsqueeze(-1) * &uy;
-            let x = Tensor::cat(&[&per_point, &residual_features(&r)], -1);
-            let w = pass.forward(&x).to_kind(Kind::Float).squeeze_dim(-1).softmax(-1, Kind::Float) * n as f64;
-            let f = weighted_fit(&u, &v, &w, &prior_velocity);
-            velocity = f.velocity.shallow_clone();
-            fits.push(f);
-            weights = w;
-        }
+        let weigh = |pass: &Mlp, x: &Tensor| {
+            pass.forward(x).to_kind(Kind::Float).squeeze_dim(-1).softmax(-1, Kind::Float) * n as f64
+        };
+        let mut weights = weigh(&self.passes[0], &per_point);
+        let mut fits = vec![weighted_fit(&u, &v, &weights, &prior_velocity)];
+        let x = Tensor::cat(&[&per_point, &residual_features(&fits[0].residual)], -1);
+        weights = weigh(&self.passes[1], &x);
+        fits.push(weighted_fit(&u, &v, &weights, &prior_velocity));
         for _ in 0..self.irls.steps {
             let last = fits.last().expect("two passes");
-            weights = &weights / ((&last.residual / self.irls.width).square() + 1.0);
+            let kept = &weights / ((&last.residual / self.irls.width).square() + 1.0);
+            weights = &kept * (n as f64 / kept.sum_dim_intlist(-1, true, Kind::Float).clamp_min(1e-12));
             fits.push(weighted_fit(&u, &v, &weights, &prior_velocity));
         }
         let fit = fits.last().expect("two passes");

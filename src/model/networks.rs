@@ -168,18 +168,18 @@ impl EveNet {
     }
 
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
-        let (f, levels) = self.backbone.forward(x1, x2, s, mode, trace);
-        self.head(&f, x1, &levels[0].feats)
+        let (f, _) = self.backbone.forward(x1, x2, s, mode, trace);
+        self.head(&f, x1)
     }
 
-    /// `frame` is the current frame as the network took it and `feats` its
-    /// full-resolution features; only the Doppler-fit head reads them.
-    fn head(&self, f: &Tensor, frame: &Tensor, feats: &Tensor) -> Tensor {
+    /// `frame` is the current frame as the network took it: only the Doppler-fit head,
+    /// whose fit and point features read it, needs it.
+    fn head(&self, f: &Tensor, frame: &Tensor) -> Tensor {
         let pooled = f.mean_dim(1, false, Kind::Float);
         let speed = self.fc_speed3.forward(&self.fc_speed2.forward(&pooled));
         match &self.fit {
             None => speed,
-            Some(fit) => fit.forward(frame, feats, &pooled, &speed),
+            Some(fit) => fit.forward(frame, &pooled, &speed),
         }
     }
 }
@@ -270,7 +270,7 @@ impl Staged for EveNet {
         let skip = self.fit.is_some() as usize;
         let (cur, prev) = (&current[skip..], previous.map(|p| &p[skip..]));
         let f = self.backbone.combine(cur, prev, s, mode, &mut Trace::off());
-        self.head(&f, &current[0].feats, &cur[0].feats)
+        self.head(&f, &current[0].feats)
     }
 
     fn uses_previous(&self) -> bool {

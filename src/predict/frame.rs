@@ -24,14 +24,6 @@ pub struct EgoEstimate {
     pub sigma: Option<f32>,
 }
 
-impl EgoEstimate {
-    /// Whether the estimate is too uncertain to use: σ above `max_sigma`, or not a number.
-    /// The paper's head has no σ and is never flagged.
-    pub fn flagged(&self, max_sigma: f32) -> bool {
-        self.sigma.is_some_and(|s| s > max_sigma || s.is_nan())
-    }
-}
-
 /// The estimates made so far, by frame number.
 pub type Estimates = std::collections::BTreeMap<u32, EgoEstimate>;
 

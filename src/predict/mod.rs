@@ -6,11 +6,13 @@ mod deploy;
 mod forward;
 mod frame;
 mod stream;
+mod trust;
 
 pub use deploy::Deployable;
 pub use forward::forward_file;
 pub use frame::{EgoEstimate, Estimates, Predictor};
 pub use stream::{Stream, StreamOutput};
+pub use trust::{Flag, Limits, Trust};
 
 use crate::data::sampling::Batch;
 use crate::data::Speeds;
