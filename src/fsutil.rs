@@ -54,7 +54,8 @@ pub fn write_dir_atomic(dst: &Path, replace: bool, fill: impl FnOnce(&Path) -> R
     let _ = std::fs::remove_dir_all(&tmp);
     let result = std::fs::create_dir_all(&tmp)
         .with_context(|| format!("cannot create {}", tmp.display()))
-        .and_then(|()| fill(&tmp))
+        // The folder is named whatever the cause (a full disk's error names no path).
+        .and_then(|()| fill(&tmp).with_context(|| format!("cannot write {}", dst.display())))
         .and_then(|()| swap_in(&tmp, dst));
     if result.is_err() {
         let _ = std::fs::remove_dir_all(&tmp);

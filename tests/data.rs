@@ -199,6 +199,14 @@ fn bad_input_names_the_file_line_and_problem() {
     assert!(e.contains("label `7`"), "{e}");
     let e = case("speed", good, false, both);
     assert!(e.contains("missing speed file") && e.contains("000002.txt"), "{e}");
+    let huge = write_layout(
+        &base.join("huge-speed"),
+        &[("000001.xyz", good)],
+        &[("000001.txt", "-1e30\n")],
+        &[("train", "000001.xyz\n")],
+    );
+    let e = err_text(moseve::read(&huge));
+    assert!(e.contains("000001.txt:1") && e.contains("at most 343 m/s"), "{e}");
     let e = case("split", good, true, "000001.xyz\n000009.xyz\n");
     assert!(e.contains("train.txt:2") && e.contains("000009.xyz"), "{e}");
     let e = err_text(moseve::read(&base.join("nowhere")));

@@ -362,6 +362,17 @@ fn render_keeps_existing_pictures_without_force() {
         .output()
         .unwrap();
     assert!(!o.status.success() && !dir.join("pics").exists(), "a failed render leaves no folder");
+    // Frame 10 exists but has no frames t-10 and t-20 before it.
+    let o = std::process::Command::new(common::bin())
+        .args(["render", "--run"])
+        .arg(dir.join("run"))
+        .args(["--frames", "10", "--out"])
+        .arg(dir.join("pics"))
+        .arg(format!("data_path={}", data.display()))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("frame 10 has no history") && !e.contains("4294967295"), "{e}");
 }
 
 /// The stream's per-frame halves give what the three-frame path gives on the same samples,

@@ -151,7 +151,10 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     let mut changed = a.clone();
     changed.push("learning_rate=0.01".into());
     let out = Command::new(common::bin()).arg("train-eve").args(&changed).output().unwrap();
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("different config"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("different config"), "{err}");
+    let tiny = radarmoseve::config::Config::load(Some(Path::new(&a[1])), &[]).unwrap().learning_rate;
+    assert!(err.contains(&format!("(learning_rate: {tiny} → 0.01)")), "the one differing key is named: {err}");
 }
 
 #[test]

@@ -462,3 +462,43 @@ fn runs_and_exports_never_write_into_or_around_a_dataset() {
     assert!(e.contains("overlap") && e.contains("export"), "{e}");
     assert_eq!(checksums(&data), before, "export wrote into the dataset");
 }
+
+/// A velocity folder changed after the velocity pass (a prediction deleted, added or
+/// edited) is refused with the file named before MOS trains on it, rather than training
+/// on one pair fewer.
+#[test]
+fn a_velocity_folder_that_differs_from_its_manifest_is_refused() {
+    let dir = common::tmpdir("robust-velocities");
+    let data = synth(&dir, 120);
+    let runs = dir.join("runs");
+    let args = tiny(&data, &runs, &["eve.epoch=1", "mos.epoch=1"]);
+    for stage in ["train-eve", "compensate"] {
+        let o = run_env(stage, &args, &[]);
+        assert!(o.status.success(), "{stage}: {}", text(&o));
+    }
+    let pred = runs.join("tiny/velocity_pred");
+    let first = std::fs::read_dir(&pred)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_stem().is_some_and(|s| s.to_string_lossy().parse::<u32>().is_ok()))
+        .min()
+        .unwrap();
+    let original = std::fs::read(&first).unwrap();
+    let name = first.file_name().unwrap().to_string_lossy().into_owned();
+    let cases: [(&str, &dyn Fn(), &str); 3] = [
+        ("deleted", &|| std::fs::remove_file(&first).unwrap(), "missing (listed in manifest.txt)"),
+        ("edited", &|| std::fs::write(&first, "99.0\n").unwrap(), "changed since the velocity pass wrote it"),
+        ("added", &|| std::fs::write(pred.join("999999.txt"), "1.0\n").unwrap(), "not written by the velocity pass"),
+    ];
+    for (what, change, message) in cases {
+        change();
+        let e = refused(&run_env("train-mos", &args, &[]));
+        let file = if what == "added" { "999999.txt" } else { name.as_str() };
+        assert!(e.contains(message) && e.contains(file) && e.contains("compensate --force"), "{what}: {e}");
+        assert!(!runs.join("tiny/mos/best.safetensors").exists(), "{what}: MOS did not train");
+        let _ = std::fs::remove_file(pred.join("999999.txt"));
+        std::fs::write(&first, &original).unwrap();
+    }
+    let o = run_env("train-mos", &args, &[]);
+    assert!(o.status.success(), "the restored folder passes: {}", text(&o));
+}

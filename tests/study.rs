@@ -68,4 +68,27 @@ fn a_tiny_study_runs_every_variant_and_seed_and_aggregates_them() {
     let text = String::from_utf8_lossy(&again.stdout);
     assert!(again.status.success());
     assert_eq!(text.matches("has its results; skipping").count(), 4, "{text}");
+
+    // One run evaluated on the train split afterwards: the study evaluates its test split
+    // again rather than averaging train numbers under "test split".
+    let run = root.join("full/seed-1");
+    let test_results = std::fs::read_to_string(run.join("results.json")).unwrap();
+    let o = Command::new(common::bin())
+        .args(["evaluate", "--split", "train", "--run"])
+        .arg(&run)
+        .arg(format!("data_path={}", data.display()))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(std::fs::read_to_string(run.join("results.json")).unwrap().contains("\"split\": \"train\""));
+    let third = study();
+    let text = String::from_utf8_lossy(&third.stdout);
+    assert!(third.status.success(), "{text}");
+    assert_eq!(text.matches("has its results; skipping").count(), 3, "{text}");
+    assert!(text.contains("holds results of the train split"), "{text}");
+    let eve_mae = |t: &str| serde_json::from_str::<serde_json::Value>(t).unwrap()["eve"][0]["mae"].as_f64().unwrap();
+    assert_eq!(eve_mae(&std::fs::read_to_string(run.join("results.json")).unwrap()), eve_mae(&test_results));
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("results.json")).unwrap()).unwrap();
+    assert_eq!(again, results, "the aggregate is the test split's again");
 }

@@ -157,9 +157,17 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], stop: &StopSi
     for (i, ((variant, seed), cfg)) in runs.iter().zip(configs).enumerate() {
         let dir = root.join(&variant.name).join(format!("seed-{seed}"));
         println!("study {}: run {}/{}: {} seed {seed}", study.name, i + 1, runs.len(), variant.name);
-        if dir.join("results.json").exists() {
-            println!("study {}: {} has its results; skipping", study.name, dir.display());
-            continue;
+        match results_split(&dir.join("results.json"))? {
+            Some(split) if split == TEST => {
+                println!("study {}: {} has its results; skipping", study.name, dir.display());
+                continue;
+            }
+            Some(split) => println!(
+                "study {}: {} holds results of the {split} split (an evaluate --split {split}): evaluating the test split again",
+                study.name,
+                dir.display()
+            ),
+            None => {}
         }
         let s = Session::open(cfg, false)?;
         pipeline(&s, StageOptions { resume: true, force: false }, stop)?;
@@ -179,14 +187,34 @@ fn value(row: &serde_json::Value, key: &str) -> f64 {
     key.split('.').fold(row, |v, k| &v[k]).as_f64().unwrap_or(f64::NAN)
 }
 
+/// The split a study aggregates: the paper's tables are on the test split.
+const TEST: &str = "test";
+
+fn read_results(p: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: damaged", p.display()))
+}
+
+/// The split of a run's results.json, `None` where the run has none yet.
+fn results_split(p: &Path) -> Result<Option<String>> {
+    if !p.exists() {
+        return Ok(None);
+    }
+    let r = read_results(p)?;
+    let split = r["split"].as_str().with_context(|| format!("{}: no `split` recorded", p.display()))?;
+    Ok(Some(split.to_string()))
+}
+
 fn aggregate(root: &Path, variant: &Variant, seeds: &[i64]) -> Result<VariantResult> {
     let mut rows = Vec::new();
     for seed in seeds {
         let p = root.join(&variant.name).join(format!("seed-{seed}")).join("results.json");
-        let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-        rows.push(
-            serde_json::from_str::<serde_json::Value>(&text).with_context(|| format!("{}: damaged", p.display()))?,
-        );
+        let r = read_results(&p)?;
+        // Never averaged under "test split" unless they are (the loop above re-evaluates).
+        if r["split"].as_str() != Some(TEST) {
+            bail!("{}: results of the {} split, not the {TEST} split", p.display(), r["split"]);
+        }
+        rows.push(r);
     }
     // The first row of each table is the learned model.
     let spread =

@@ -101,6 +101,22 @@ impl Config {
         serde_yaml::to_string(self).expect("a Config always serialises")
     }
 
+    /// The keys whose values differ from `other`'s, as `key: this → other`, in key order.
+    pub fn differences(&self, other: &Config) -> Vec<String> {
+        let flat = |c: &Config| {
+            let mut out = std::collections::BTreeMap::new();
+            flatten("", &serde_yaml::to_value(c).expect("a Config always serialises"), &mut out);
+            out
+        };
+        let (a, b) = (flat(self), flat(other));
+        let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+        let show = |v: Option<&String>| v.map_or("(none)".to_string(), String::clone);
+        keys.into_iter()
+            .filter(|k| a.get(*k) != b.get(*k))
+            .map(|k| format!("{k}: {} → {}", show(a.get(k)), show(b.get(k))))
+            .collect()
+    }
+
     /// Writes the resolved config, refusing to replace a different existing file.
     pub fn save(&self, path: &Path) -> Result<()> {
         let text = self.to_yaml();
@@ -161,6 +177,23 @@ impl Config {
             step_size: s.step_size.unwrap_or(self.step_size),
             learning_rate: s.learning_rate.unwrap_or(self.learning_rate),
             batch_size: s.batch_size.unwrap_or(self.batch_size),
+        }
+    }
+}
+
+/// Every leaf of a YAML value under its dotted key.
+fn flatten(prefix: &str, v: &serde_yaml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+    match v {
+        serde_yaml::Value::Mapping(m) => {
+            for (k, v) in m {
+                let k = k.as_str().map_or_else(|| format!("{k:?}"), str::to_string);
+                let key = if prefix.is_empty() { k } else { format!("{prefix}.{k}") };
+                flatten(&key, v, out);
+            }
+        }
+        leaf => {
+            let text = serde_yaml::to_string(leaf).unwrap_or_default();
+            out.insert(prefix.to_string(), text.trim().to_string());
         }
     }
 }

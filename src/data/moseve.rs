@@ -8,6 +8,10 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+/// The largest ego speed (m/s) a speed file may hold: the speed of sound, beyond any ground
+/// or sea vehicle's, so that a corrupt or mis-scaled number is refused rather than trained on.
+pub const MAX_SPEED: f32 = 343.0;
+
 /// The label value the reference's files use for moving points.
 pub const MOVING_LABEL: u32 = 252;
 
@@ -162,8 +166,8 @@ fn read_speed(root: &Path, number: u32) -> Result<(f32, bool)> {
     let mut numbers = text.split_whitespace();
     let first = numbers.next().with_context(|| format!("{}: empty speed file", path.display()))?;
     let s: f32 = first.parse().with_context(|| format!("{}:1: `{first}` is not a speed", path.display()))?;
-    if !s.is_finite() {
-        bail!("{}:1: speed is {s}", path.display());
+    if !(s.is_finite() && s.abs() <= MAX_SPEED) {
+        bail!("{}:1: speed is {s} m/s; a vehicle's is finite and at most {MAX_SPEED} m/s", path.display());
     }
     let rest = numbers.count();
     Ok((s, rest != 0 && rest != 2))

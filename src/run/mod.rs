@@ -249,14 +249,31 @@ impl RunDir {
         std::fs::write(&path, format!("{speed:.6}\n")).with_context(|| format!("cannot write {}", path.display()))
     }
 
-    /// The EVE speed of every frame that the velocity pass predicted.
+    /// Seals a velocity folder being assembled: `manifest.txt` lists every file in it with
+    /// its content hash, so that a file deleted, added or changed afterwards is noticed
+    /// before MOS trains on the folder.
+    pub fn seal_velocities(dir: &Path) -> Result<()> {
+        let mut text = String::new();
+        for name in folder_files(dir)? {
+            text.push_str(&format!("{name} {}\n", crate::fsutil::content_hash(&dir.join(&name))?));
+        }
+        let path = dir.join(MANIFEST);
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// The EVE speed of every frame that the velocity pass predicted, after checking the
+    /// folder against its manifest.
     pub fn predicted_speeds(&self) -> Result<Speeds> {
         let dir = self.velocity_pred();
         if !dir.is_dir() {
             bail!("{}: no velocity predictions; run `radarmoseve compensate` (or `pipeline`) first", dir.display());
         }
+        check_manifest(&dir)?;
         let mut out = BTreeMap::new();
         for p in crate::data::list_files(&dir, "txt")? {
+            if p.file_name().is_some_and(|n| n == MANIFEST) {
+                continue;
+            }
             let n: u32 = p
                 .file_stem()
                 .and_then(|s| s.to_str())
@@ -276,8 +293,9 @@ impl RunDir {
             let saved = Config::load(Some(&path), &[])?;
             if saved != *cfg {
                 bail!(
-                    "{} was made with a different config; use another `experiment` name, or --force to start it over",
-                    self.root.display()
+                    "{} was made with a different config ({}); use another `experiment` name, or --force to start it over",
+                    self.root.display(),
+                    saved.differences(cfg).join("; ")
                 );
             }
             return Ok(());
@@ -285,4 +303,48 @@ impl RunDir {
         std::fs::create_dir_all(&self.root).with_context(|| format!("cannot create {}", self.root.display()))?;
         write_atomic(&path, cfg.to_yaml().as_bytes())
     }
+}
+
+/// The velocity folder's list of its files and their hashes.
+const MANIFEST: &str = "manifest.txt";
+
+/// The names of the plain files of `dir` other than the manifest, sorted.
+fn folder_files(dir: &Path) -> Result<Vec<String>> {
+    let mut names = Vec::new();
+    for e in std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))? {
+        let name = e?.file_name().to_string_lossy().into_owned();
+        if name != MANIFEST {
+            names.push(name);
+        }
+    }
+    names.sort();
+    Ok(names)
+}
+
+/// Refuses a velocity folder that is not exactly what its manifest lists, naming the file.
+fn check_manifest(dir: &Path) -> Result<()> {
+    let path = dir.join(MANIFEST);
+    let redo = "run `radarmoseve compensate --force` to predict it again";
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("{}: missing, so the folder cannot be checked; {redo}", path.display()))?;
+    let mut listed = BTreeMap::new();
+    for (i, line) in text.lines().enumerate() {
+        let (name, hash) =
+            line.split_once(' ').with_context(|| format!("{}:{}: not `file hash`; {redo}", path.display(), i + 1))?;
+        listed.insert(name.to_string(), hash.to_string());
+    }
+    let present = folder_files(dir)?;
+    if let Some(extra) = present.iter().find(|n| !listed.contains_key(*n)) {
+        bail!("{}: not written by the velocity pass (not in {MANIFEST}); {redo}", dir.join(extra).display());
+    }
+    for (name, hash) in &listed {
+        let file = dir.join(name);
+        if !file.exists() {
+            bail!("{}: missing (listed in {MANIFEST}); {redo}", file.display());
+        }
+        if &crate::fsutil::content_hash(&file)? != hash {
+            bail!("{}: changed since the velocity pass wrote it; {redo}", file.display());
+        }
+    }
+    Ok(())
 }

@@ -70,7 +70,7 @@ fn write_predictions(s: &Session, predicted: &[(Split, Vec<SpeedRow>, usize)]) -
             n += rows.len();
         }
         std::fs::write(tmp.join("predictions.csv"), csv)?;
-        Ok(())
+        RunDir::seal_velocities(tmp)
     })?;
     if replaced {
         println!("replaced {} (outdated by the new EVE predictions)", dir.display());

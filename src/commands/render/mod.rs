@@ -165,8 +165,13 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
     let a = s.cfg.data.frame_interval;
     for n in frames {
         let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
-        let (cur, prev, older) =
-            (get(n)?, get(n.checked_sub(a).unwrap_or(u32::MAX))?, get(n.checked_sub(2 * a).unwrap_or(u32::MAX))?);
+        let history = |back: u32| {
+            let k = n.checked_sub(back).with_context(|| {
+                format!("frame {n} has no history: the networks need frames t-{a} and t-{}, before frame 0", 2 * a)
+            })?;
+            get(k).with_context(|| format!("frame {n} needs frame {k} (t-{back}) as its history"))
+        };
+        let (cur, prev, older) = (get(n)?, history(a)?, history(2 * a)?);
         if let Some(empty) = [cur, prev, older].iter().find(|f| f.points.is_empty()) {
             bail!("frame {} has no points; frame {n} needs points in frames t, t-{a} and t-{}", empty.number, 2 * a);
         }
