@@ -152,6 +152,12 @@ fn a_second_writer_of_a_run_folder_is_refused_with_the_holder_named() {
     std::fs::write(run.root.join(".lock"), dead.to_string()).unwrap();
     let o = run_env("train-eve", &tiny(&data, &runs, &["eve.epoch=1"]), &[]);
     assert!(o.status.success(), "the lock of ended process {dead} blocked:\n{}", text(&o));
+    // Export reads checkpoints a training process may be rewriting: it takes the lock too.
+    let lock = run.lock().unwrap();
+    let e = refused(&run_env("export", &["--run".into(), run.root.display().to_string()], &[]));
+    assert!(e.contains("is in use by process"), "{e}");
+    assert!(!run.root.join("export").exists());
+    drop(lock);
 }
 
 #[test]

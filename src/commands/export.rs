@@ -34,6 +34,9 @@ fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tens
 /// Existing files are replaced only with `force`.
 pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
     let (run, cfg) = RunDir::open(run_dir, &[])?;
+    // A stage still training rewrites the checkpoints being exported (and, by default,
+    // the run folder is where the export goes): the run's own lock says so.
+    let _lock = run.lock()?;
     let out = out.map_or_else(|| run.root.join("export"), Path::to_path_buf);
     crate::fsutil::ensure_apart_from_data(&out, Path::new(&cfg.data_path), "export")?;
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
