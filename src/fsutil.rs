@@ -143,6 +143,20 @@ pub fn ensure_apart_from_data(out: &Path, data: &Path, what: &str) -> Result<()>
     Ok(())
 }
 
+/// Refuses an output folder inside a dataset (a folder above it, after following links, that
+/// holds `train.txt` and `points/`): a new dataset is never written into another.
+pub fn ensure_outside_datasets(out: &Path, what: &str) -> Result<()> {
+    let o = resolved(out)?;
+    if let Some(d) = o.ancestors().skip(1).find(|d| d.join("train.txt").is_file() && d.join("points").is_dir()) {
+        anyhow::bail!(
+            "{} is inside the dataset {} (after following links): {what} never writes into a dataset",
+            out.display(),
+            d.display()
+        );
+    }
+    Ok(())
+}
+
 /// Removes `NAME.tmpPID` and `NAME.oldPID` entries in `dir` left by processes that no
 /// longer run (a kill between writing and renaming). Best effort: errors are ignored.
 pub fn sweep_stale(dir: &Path) {

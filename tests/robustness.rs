@@ -274,6 +274,13 @@ fn outputs_through_a_link_into_the_source_are_refused() {
     ));
     assert!(e.contains("never writes into the source"), "{e}");
     assert_eq!(checksums(&data), before);
+    // synth into a dataset, directly and through the link.
+    for inside in [data.join("points/sub"), to] {
+        let args = ["--frames", "5", "--out", &inside.display().to_string()].map(String::from);
+        let e = refused(&run_env("synth", &args, &[]));
+        assert!(e.contains("never writes into a dataset"), "{e}");
+        assert_eq!(checksums(&data), before);
+    }
 }
 
 #[test]

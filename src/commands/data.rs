@@ -14,6 +14,7 @@ pub fn synth(
     set: &[String],
 ) -> Result<()> {
     use crate::data::categories::Category;
+    crate::fsutil::ensure_outside_datasets(out, "synth")?;
     let params = crate::data::synth::SynthParams::new(preset, difficulty, frames, seed).with_overrides(set)?;
     let data = crate::data::synth::generate(&params);
     data.write(out)?;
