@@ -7,7 +7,7 @@ use crate::data::categories::Category;
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::Split;
 use crate::egomotion::{
-    compensate, consensus_near, ransac_adaptive, ransac_ego_velocity, xy_plane_points, Adaptive, EgoFit,
+    compensate, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points, Adaptive, EgoFit,
 };
 use crate::fsutil::write_atomic;
 use crate::metrics::{Calibration, EveMetrics, MosMetrics};
@@ -192,6 +192,32 @@ fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f3
         .collect()
 }
 
+/// The row of the Doppler-fit head refitted on the whole frame.
+const REFINED: &str = "Doppler-fit head, refitted on the full frame";
+const REFINE_ROUNDS: usize = 3;
+
+/// The Doppler-fit head's estimate of each frame refitted on all of the frame's points
+/// (`refine_near`); its own estimate where too few points are near it.
+fn refined(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f32)>) -> Vec<EveEstimate> {
+    let b = &s.cfg.baselines;
+    samples
+        .iter()
+        .map(|x| {
+            let (speed, sigma) = learned[&x.frame];
+            let window = (2.0 * sigma as f64).max(b.ransac_full_threshold);
+            let fit = refine_near(
+                &x.full,
+                speed as f64,
+                window,
+                b.consensus_min_inliers,
+                b.ransac_full_threshold,
+                REFINE_ROUNDS,
+            );
+            fit.map_or((x.frame, speed, x.speed, sigma), |f| fit_estimate(x, Some(f)))
+        })
+        .collect()
+}
+
 /// The learned estimates of `pairs` by frame, with a σ for each: the head's own, or
 /// (for the paper's head) `sigma_of_mae` of its validation MAE.
 fn learned_estimates(rows: &[SpeedRow], fallback_sigma: f32) -> HashMap<u32, (f32, f32)> {
@@ -318,6 +344,16 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
     eve.push(eve_method("ICP (point-to-point)", &samples, |x| {
         (x.frame, icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32), x.speed, f32::NAN)
     }));
+    if s.cfg.model.eve_head == EveHead::DopplerFit {
+        eve.push(EveMethod {
+            name: REFINED.into(),
+            rows: refined(s, &samples, &learned_estimates(&learned, f32::NAN)),
+        });
+        notes.push(format!(
+            "{REFINED}: the points within 2σ (at least {} m/s) of the head's speed, their least squares, then {REFINE_ROUNDS} refits on the inliers within {} m/s; the head's estimate where fewer than {} points are near it",
+            s.cfg.baselines.ransac_full_threshold, s.cfg.baselines.ransac_full_threshold, s.cfg.baselines.consensus_min_inliers
+        ));
+    }
     let b = &s.cfg.baselines;
     notes.push(format!(
         "RANSAC, paper protocol: the {} resampled points the network sees, {} hypotheses, inliers within {} m/s; \

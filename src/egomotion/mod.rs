@@ -12,5 +12,7 @@ mod weighted;
 
 pub use doppler::{compensate, compensated_doppler, forward_projection, to_xy_plane, xy_plane_points};
 pub use fit::fit_ego_velocity;
-pub use ransac::{consensus_near, iterations_needed, ransac_adaptive, ransac_ego_velocity, Adaptive, EgoFit};
+pub use ransac::{
+    consensus_near, iterations_needed, ransac_adaptive, ransac_ego_velocity, refine_near, Adaptive, EgoFit,
+};
 pub use weighted::{unit_xy, weighted_fit, WeightedFit, FALLBACK_SIGMA, MIN_SUPPORT, RIDGE};

@@ -182,6 +182,34 @@ pub fn consensus_near(
     (n >= min_inliers).then(|| refit(&rows, v, a.threshold))
 }
 
+/// A learned estimate refitted on the whole frame, with no hypotheses: the points within
+/// `window` of the learned forward speed (no lateral motion assumed), their least squares,
+/// then `rounds` refits on the inliers within `threshold` of the last. Where the estimate
+/// is on the world's set, the refit reads the speed from every point of it (the network
+/// sees a resample of the frame); it cannot jump to a convoy's set the estimate is not
+/// near, as the best-supported hypothesis may. `None` below `min_inliers` inliers.
+pub fn refine_near(
+    points: &[[f32; 4]],
+    prior: f64,
+    window: f64,
+    min_inliers: usize,
+    threshold: f64,
+    rounds: usize,
+) -> Option<EgoFit> {
+    let rows = rows(points);
+    let near: Vec<Row> = rows.iter().copied().filter(|r| residual([0.0, prior], r) < window).collect();
+    if near.len() < min_inliers.max(3) {
+        return None;
+    }
+    let (mut v, _) = least_squares(&near)?;
+    let mut fit = refit(&rows, v, threshold);
+    for _ in 1..rounds.max(1) {
+        v = fit.velocity;
+        fit = refit(&rows, v, threshold);
+    }
+    (fit.inliers >= min_inliers).then_some(fit)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -222,5 +250,10 @@ mod tests {
         let near = consensus_near(&convoy, 8.0, 2.0, 10, &a, 1).unwrap();
         assert!((near.forward_speed() - 9.0).abs() < 1e-6, "{near:?}");
         assert!(consensus_near(&convoy, 8.0, 2.0, 21, &a, 1).is_none(), "too few inliers near the prior");
+        // The refit of an estimate 0.3 m/s off the world's speed finds it exactly; one far
+        // from every set finds nothing.
+        let refined = refine_near(&convoy, 8.7, 0.6, 10, 0.15, 3).unwrap();
+        assert!((refined.forward_speed() - 9.0).abs() < 1e-6 && refined.inliers == 20, "{refined:?}");
+        assert!(refine_near(&convoy, 4.0, 0.6, 10, 0.15, 3).is_none());
     }
 }
