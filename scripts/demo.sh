@@ -15,9 +15,10 @@ start=$(date +%s)
 echo "demo pipeline wall time: $(( $(date +%s) - start )) s"
 # The Doppler-fit EVE head (model.eve_head: doppler_fit) on the same data: its EVE stage
 # and velocity pass, evaluated next to RANSAC (both protocols), the learned-prior
-# consensus and the threshold MOS with each speed.
+# consensus and the threshold MOS with each speed. Four epochs keep the demo near 10
+# minutes; the README's tables train it for the config's ten.
 start=$(date +%s)
-FIT=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit experiment=demo-fit)
+FIT=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit eve.epoch=4 experiment=demo-fit)
 "$BIN" train-eve "${FIT[@]}" "$@"
 "$BIN" compensate "${FIT[@]}" "$@"
 "$BIN" evaluate --run checkpoints/demo-fit "data_path=$DATA"
