@@ -353,24 +353,20 @@ fn render_keeps_existing_pictures_without_force() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_ne!(std::fs::read(&mine).unwrap(), b"the user's own file");
     std::fs::remove_dir_all(dir.join("pics")).unwrap();
-    let o = std::process::Command::new(common::bin())
-        .args(["render", "--run"])
-        .arg(dir.join("run"))
-        .args(["--frames", "99999", "--out"])
-        .arg(dir.join("pics"))
-        .arg(format!("data_path={}", data.display()))
-        .output()
-        .unwrap();
+    let render_frame = |frame: &str| {
+        std::process::Command::new(common::bin())
+            .args(["render", "--run"])
+            .arg(dir.join("run"))
+            .args(["--frames", frame, "--out"])
+            .arg(dir.join("pics"))
+            .arg(format!("data_path={}", data.display()))
+            .output()
+            .unwrap()
+    };
+    let o = render_frame("99999");
     assert!(!o.status.success() && !dir.join("pics").exists(), "a failed render leaves no folder");
     // Frame 10 exists but has no frames t-10 and t-20 before it.
-    let o = std::process::Command::new(common::bin())
-        .args(["render", "--run"])
-        .arg(dir.join("run"))
-        .args(["--frames", "10", "--out"])
-        .arg(dir.join("pics"))
-        .arg(format!("data_path={}", data.display()))
-        .output()
-        .unwrap();
+    let o = render_frame("10");
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("frame 10 has no history") && !e.contains("4294967295"), "{e}");
 }
