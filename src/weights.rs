@@ -41,6 +41,23 @@ fn load_as(vs: &VarStore, path: &Path, label: &str) -> Result<()> {
             problems.join("\n  ")
         );
     }
+    // A model with a NaN or infinite weight predicts NaN: refused like a mismatch.
+    let mut bad: Vec<&String> = expected
+        .keys()
+        .filter(|name| {
+            let t = &found[*name];
+            t.is_floating_point() && t.isfinite().logical_not().any().int64_value(&[]) == 1
+        })
+        .collect();
+    bad.sort();
+    if !bad.is_empty() {
+        let shown: Vec<&str> = bad.iter().take(5).map(|n| n.as_str()).collect();
+        bail!(
+            "{label}: {} tensors hold NaN or infinite values, such as {}; nothing was loaded",
+            bad.len(),
+            shown.join(", ")
+        );
+    }
     tch::no_grad(|| {
         for (name, var) in &expected {
             let mut var = var.shallow_clone();

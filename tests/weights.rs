@@ -177,6 +177,17 @@ fn loading_is_all_or_nothing_and_lists_the_mismatches() {
         e.contains("backbone.cross_attention.fc1.0.weight: model has Float [32, 128], file has Float [64, 128]"),
         "{e}"
     );
+    // A NaN weight is refused by name, and nothing is loaded.
+    let poisoned = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
+    tch::no_grad(|| {
+        let _ = poisoned.vs.variables()["backbone.fc1.0.weight"].get(0).get(0).fill_(f64::NAN);
+    });
+    let nan_path = dir.join("nan.safetensors");
+    weights::save(&poisoned.vs, &nan_path).unwrap();
+    let before = eve.vs.variables()["backbone.fc1.0.weight"].copy();
+    let e = format!("{:#}", weights::load(&eve.vs, &nan_path).unwrap_err());
+    assert!(e.contains("1 tensors hold NaN or infinite values, such as backbone.fc1.0.weight"), "{e}");
+    assert!(before.equal(&eve.vs.variables()["backbone.fc1.0.weight"]), "nothing was loaded");
 }
 
 #[test]
