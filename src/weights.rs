@@ -124,9 +124,16 @@ pub fn python() -> PathBuf {
 }
 
 const PTH_TO_SAFETENSORS: &str = r#"
-import sys, torch
+import sys, zipfile
+src, dst, bound = sys.argv[1], sys.argv[2], int(sys.argv[3])
+# A torch.save file is a zip: what it unpacks to is bounded from its directory before
+# anything is read (a small file can deflate to gigabytes).
+if zipfile.is_zipfile(src):
+    unpacked = sum(i.file_size for i in zipfile.ZipFile(src).infolist())
+    if unpacked > bound:
+        sys.exit(f"{src}: unpacks to {unpacked} bytes, above the {bound} bytes a checkpoint of this model can hold")
+import torch
 from safetensors.torch import save_file
-src, dst = sys.argv[1], sys.argv[2]
 obj = torch.load(src, map_location="cpu", weights_only=True)
 epoch = None
 if isinstance(obj, dict) and "model_state_dict" in obj:
@@ -143,6 +150,12 @@ sd = {(k[7:] if k.startswith("module.") else k): v.detach().contiguous().clone()
 save_file(sd, dst)
 print("" if epoch is None else epoch)
 "#;
+
+/// The most a reference checkpoint of a model with `bytes` of variables may unpack to: the
+/// model, Adam's two moments and room for what else a training script saves, at least 64 MiB.
+fn checkpoint_bound(bytes: usize) -> usize {
+    (8 * bytes).max(64 << 20)
+}
 
 /// What `import_pth` found in the checkpoint.
 #[derive(Debug)]
@@ -166,6 +179,7 @@ pub fn import_pth(from: &Path, to: &Path, vs: &VarStore) -> Result<Imported> {
             .arg(PTH_TO_SAFETENSORS)
             .arg(from)
             .arg(tmp)
+            .arg(checkpoint_bound(variable_bytes(vs)).to_string())
             .output()
             .with_context(|| format!("cannot run {} to read {}", python().display(), from.display()))?;
         if !out.status.success() {
@@ -175,4 +189,9 @@ pub fn import_pth(from: &Path, to: &Path, vs: &VarStore) -> Result<Imported> {
         load(vs, tmp).with_context(|| format!("{} (converted from {})", to.display(), from.display()))
     })?;
     Ok(Imported { epoch })
+}
+
+/// The bytes of all the variables of `vs`.
+fn variable_bytes(vs: &VarStore) -> usize {
+    vs.variables().values().map(|t| t.numel() * t.kind().elt_size_in_bytes()).sum()
 }

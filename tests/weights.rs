@@ -151,6 +151,19 @@ fn import_converts_reference_checkpoints() {
         "{stderr}"
     );
     assert!(!dir.join("wrong.safetensors").exists(), "a rejected import leaves no file");
+
+    // A small file that would deflate to 100 MB, far above what this model's checkpoint
+    // holds, is refused from its zip directory before torch reads it.
+    let bomb = dir.join("bomb.pth");
+    python(
+        "import sys, zipfile\nwith zipfile.ZipFile(sys.argv[1], 'w', zipfile.ZIP_DEFLATED) as z:\n    z.writestr('archive/data/0', bytes(100_000_000))",
+        &[&bomb],
+    );
+    assert!(std::fs::metadata(&bomb).unwrap().len() < 1_000_000);
+    let target = Model::new(Task::Eve, &small_config().net(), Device::Cpu);
+    let e = format!("{:#}", weights::import_pth(&bomb, &dir.join("bomb.safetensors"), &target.vs).unwrap_err());
+    assert!(e.contains("unpacks to 100000000 bytes, above the"), "{e}");
+    assert!(!dir.join("bomb.safetensors").exists());
 }
 
 #[test]
