@@ -515,3 +515,27 @@ fn a_velocity_folder_that_differs_from_its_manifest_is_refused() {
     let o = run_env("train-mos", &args, &[]);
     assert!(o.status.success(), "the restored folder passes: {}", text(&o));
 }
+
+/// A run folder copied to another `train.out_dir` (and experiment name) goes on there:
+/// its finished stage is found, the next stage runs in the copy, the original is untouched.
+#[test]
+fn a_run_copied_elsewhere_resumes_there() {
+    let dir = common::tmpdir("robust-moved");
+    let data = synth(&dir, 120);
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    let o = run_env("train-eve", &tiny(&data, &a, &["eve.epoch=1"]), &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    std::fs::create_dir_all(&b).unwrap();
+    let o = Command::new("cp").arg("-r").arg(a.join("tiny")).arg(b.join("copy")).output().unwrap();
+    assert!(o.status.success());
+    let before = checksums(&a);
+    let args = tiny(&data, &b, &["eve.epoch=1", "experiment=copy"]);
+    let o = run_env("train-eve", &args, &[]);
+    assert!(o.status.success() && text(&o).contains("finished earlier"), "{}", text(&o));
+    let o = run_env("compensate", &args, &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(b.join("copy/velocity_pred/manifest.txt").exists());
+    let saved = std::fs::read_to_string(b.join("copy/config.yaml")).unwrap();
+    assert!(saved.contains(&b.display().to_string()) && saved.contains("experiment: copy"), "{saved}");
+    assert_eq!(checksums(&a), before, "the original run is untouched");
+}

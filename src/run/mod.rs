@@ -286,11 +286,20 @@ impl RunDir {
         Ok(out)
     }
 
-    /// Records the resolved config; a run keeps one config for all its stages.
+    /// Records the resolved config; a run keeps one config for all its stages. Where the
+    /// run lives (`train.out_dir`, `experiment`) is not what it is: a run folder copied or
+    /// moved elsewhere goes on there (its files name each other relatively), and its
+    /// config records the new place.
     pub fn bind_config(&self, cfg: &Config, force: bool) -> Result<()> {
         let path = self.config_path();
         if path.exists() && !force {
-            let saved = Config::load(Some(&path), &[])?;
+            let mut saved = Config::load(Some(&path), &[])?;
+            let moved = saved.train.out_dir != cfg.train.out_dir || saved.experiment != cfg.experiment;
+            saved.train.out_dir.clone_from(&cfg.train.out_dir);
+            saved.experiment.clone_from(&cfg.experiment);
+            if moved && saved == *cfg {
+                return write_atomic(&path, cfg.to_yaml().as_bytes());
+            }
             if saved != *cfg {
                 bail!(
                     "{} was made with a different config ({}); use another `experiment` name, or --force to start it over",
