@@ -363,6 +363,24 @@ fn render_keeps_existing_pictures_without_force() {
             .output()
             .unwrap()
     };
+    // A full disk at the second picture: the first one this render added is removed, so
+    // that a rerun needs no --force.
+    let o = std::process::Command::new(common::bin())
+        .args(["render", "--run"])
+        .arg(dir.join("run"))
+        .args(["--frames", "40,45", "--out"])
+        .arg(dir.join("pics"))
+        .arg(format!("data_path={}", data.display()))
+        .env("RADARMOSEVE_FAIL_WRITE", "2")
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("injected failure"), "{e}");
+    let left: Vec<_> = std::fs::read_dir(dir.join("pics")).map_or(vec![], |d| d.flatten().map(|e| e.path()).collect());
+    assert!(left.is_empty(), "pictures left after a failed render: {left:?}");
+    let o = render(&[]);
+    assert!(o.status.success(), "the rerun needs no --force: {}", String::from_utf8_lossy(&o.stderr));
+    std::fs::remove_dir_all(dir.join("pics")).unwrap();
     let o = render_frame("99999");
     assert!(!o.status.success() && !dir.join("pics").exists(), "a failed render leaves no folder");
     // Frame 10 exists but has no frames t-10 and t-20 before it.

@@ -153,17 +153,38 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
     if let Some(p) = names.map(|n| out.join(n)).find(|p| p.exists() && !force) {
         bail!("{} exists; pass --force to replace the pictures in {}", p.display(), out.display());
     }
-    let save = |c: Canvas, name: &str| -> Result<PathBuf> {
-        std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-        let path = out.join(name);
-        c.save(&path)?;
-        Ok(path)
-    };
+    // A failure part of the way (a full disk) removes the pictures this call added, so
+    // that a rerun needs no --force; pictures it replaced under --force are gone already.
     let mut written = Vec::new();
+    let result = render_into(s, &frames, &out, &mut written);
+    if result.is_err() {
+        for (path, added) in &written {
+            if *added {
+                let _ = std::fs::remove_file(path);
+            }
+        }
+    }
+    result?;
+    if written.is_empty() {
+        bail!("nothing to render in {}", s.run.root.display());
+    }
+    Ok(written.into_iter().map(|(p, _)| p).collect())
+}
+
+/// Renders every picture into `out`, recording each path written and whether it is new.
+fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathBuf, bool)>) -> Result<()> {
+    let mut save = |c: Canvas, name: &str| -> Result<()> {
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        let path = out.join(name);
+        let added = !path.exists();
+        c.save(&path)?;
+        written.push((path, added));
+        Ok(())
+    };
     let net = Deployable::from_run(&s.cfg, &s.run, s.cfg.model.neighbours, s.device)?;
     let predictor = Predictor::new(&net, &s.cfg, s.device, 2);
     let a = s.cfg.data.frame_interval;
-    for n in frames {
+    for &n in frames {
         let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
         let history = |back: u32| {
             let k = n.checked_sub(back).with_context(|| {
@@ -179,7 +200,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
         let speed = estimate.speed;
         let v = crate::egomotion::compensated_doppler(&cur.points, speed);
         let title = format!("frame {n:06}");
-        written.push(save(bev(cur, &prob, &v, speed, &title), &format!("bev_{n:06}.png"))?);
+        save(bev(cur, &prob, &v, speed, &title), &format!("bev_{n:06}.png"))?;
     }
 
     let pred = s.run.velocity_pred().join("predictions.csv");
@@ -199,7 +220,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
             rows.push((n, f[3].parse()?, f[4].parse().unwrap_or(f64::NAN), ransac));
         }
         if !rows.is_empty() {
-            written.push(save(speed_plot(&rows, "ego speed, test split"), "speed.png")?);
+            save(speed_plot(&rows, "ego speed, test split"), "speed.png")?;
         }
     }
 
@@ -210,10 +231,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
             .map(serde_json::from_str)
             .collect::<std::result::Result<_, _>>()
             .with_context(|| format!("{}: damaged", metrics.display()))?;
-        written.push(save(curves(&records), "curves.png")?);
+        save(curves(&records), "curves.png")?;
     }
-    if written.is_empty() {
-        bail!("nothing to render in {}", s.run.root.display());
-    }
-    Ok(written)
+    Ok(())
 }
