@@ -318,6 +318,49 @@ fn export_runs_no_python_module_from_the_output_or_working_folder() {
     assert!(out.join("moseve.pt").exists());
 }
 
+/// An export that fails part of the way (a full disk at its third file, or at its fifth
+/// when it replaces an earlier export) leaves the output folder as it was, and no
+/// temporary beside it.
+#[test]
+fn export_is_all_or_nothing() {
+    let dir = common::tmpdir("export-atomic");
+    make_run(&dir.join("run"));
+    let out = dir.join("out");
+    let export = |extra: &[&str], fail: Option<&str>| {
+        let mut c = std::process::Command::new(common::bin());
+        c.args(["export", "--run"]).arg(dir.join("run")).arg("--out").arg(&out).args(extra);
+        if let Some(n) = fail {
+            c.env("RADARMOSEVE_FAIL_WRITE", n);
+        }
+        c.output().unwrap()
+    };
+    let siblings = || -> Vec<String> {
+        std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect()
+    };
+    let o = export(&[], Some("3"));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("injected failure") && e.contains("nothing there was changed"), "{e}");
+    assert!(!out.exists(), "a failed export left {:?}", siblings());
+    assert!(siblings().iter().all(|n| !n.starts_with("out.")), "{:?}", siblings());
+    let o = export(&[], None);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let files = |d: &Path| -> BTreeMap<String, Vec<u8>> {
+        std::fs::read_dir(d)
+            .unwrap()
+            .flatten()
+            .map(|e| (e.file_name().to_string_lossy().into_owned(), std::fs::read(e.path()).unwrap()))
+            .collect()
+    };
+    let before = files(&out);
+    assert_eq!(before.len(), 8, "{:?}", before.keys());
+    let o = export(&["--force"], Some("5"));
+    assert!(!o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(files(&out) == before, "a failed --force export changed the folder");
+    let o = export(&["--force"], None);
+    assert!(o.status.success() && std::fs::read(out.join("notes.txt")).unwrap() == b"mine");
+}
+
 /// `render` never replaces pictures without --force, and fails before creating a folder.
 #[test]
 fn render_keeps_existing_pictures_without_force() {

@@ -30,8 +30,14 @@ fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tens
     replace_atomic(path, |tmp| module.save(tmp).with_context(|| format!("cannot write {}", tmp.display())))
 }
 
-/// Writes `eve.pt`, `mos.pt` and `moseve.pt` into `out` (default: `<run>/export`).
-/// Existing files are replaced only with `force`.
+/// The files an export writes, the whole models and the streaming pieces.
+const MODELS: [&str; 3] = ["eve.pt", "mos.pt", "moseve.pt"];
+const STREAM: [&str; 4] = ["stream_eve_encode", "stream_eve_decode", "stream_mos_encode", "stream_mos_decode"];
+
+/// Writes `eve.pt`, `mos.pt`, `moseve.pt` and the streaming pieces into `out` (default:
+/// `<run>/export`). Existing files are replaced only with `force`. All or nothing: every
+/// file is made in a temporary folder beside `out` and moved in only when all of them
+/// are, so a failure (a full disk) leaves `out` as it was.
 pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
     let (run, cfg) = RunDir::open(run_dir, &[])?;
     // A stage still training rewrites the checkpoints being exported (and, by default,
@@ -39,30 +45,52 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let _lock = run.lock()?;
     let out = out.map_or_else(|| run.root.join("export"), Path::to_path_buf);
     crate::fsutil::ensure_apart_from_data(&out, Path::new(&cfg.data_path), "export")?;
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let d = Deployable::from_run(&cfg, &run, NeighbourBackend::Torch, Device::Cpu)?;
-    let n = cfg.num_point;
-    let ex: Vec<Tensor> = (0..3).map(|i| example(n, 100 + i)).collect();
-    let xy: Vec<Tensor> = ex.iter().map(to_xy_plane).collect();
-    let paths = [out.join("eve.pt"), out.join("mos.pt"), out.join("moseve.pt")];
-    if let Some(p) = paths.iter().find(|p| p.exists() && !force) {
+    let names: Vec<String> =
+        MODELS.iter().map(|m| m.to_string()).chain(STREAM.iter().map(|n| format!("{n}.pt"))).collect();
+    if let Some(p) = names.iter().map(|n| out.join(n)).find(|p| p.exists() && !force) {
         bail!("{} exists; pass --force to replace it", p.display());
     }
-    let stream_paths = export_stream(&d, &ex, &out, force)?;
-    trace_to(&paths[0], "eve", &xy[..2], &mut |x| vec![d.eve(&x[0], &x[1])])?;
-    trace_to(&paths[1], "mos", &xy[..2], &mut |x| vec![d.mos(&x[0], &x[1])])?;
+    let d = Deployable::from_run(&cfg, &run, NeighbourBackend::Torch, Device::Cpu)?;
+    let stage = crate::fsutil::temp_path(&out);
+    let _ = std::fs::remove_dir_all(&stage);
+    std::fs::create_dir_all(&stage).with_context(|| format!("cannot create {}", stage.display()))?;
+    let made = write_models(&d, cfg.num_point, &stage).and_then(|()| move_in(&stage, &out, &names));
+    let _ = std::fs::remove_dir_all(&stage);
+    made.with_context(|| format!("cannot export into {} (nothing there was changed)", out.display()))?;
+    Ok(names.iter().map(|n| out.join(n)).collect())
+}
+
+/// Traces every model into `dir`.
+fn write_models(d: &Deployable, n: i64, dir: &Path) -> Result<()> {
+    let ex: Vec<Tensor> = (0..3).map(|i| example(n, 100 + i)).collect();
+    let xy: Vec<Tensor> = ex.iter().map(to_xy_plane).collect();
+    export_stream(d, &ex, dir)?;
+    trace_to(&dir.join(MODELS[0]), "eve", &xy[..2], &mut |x| vec![d.eve(&x[0], &x[1])])?;
+    trace_to(&dir.join(MODELS[1]), "mos", &xy[..2], &mut |x| vec![d.mos(&x[0], &x[1])])?;
     // A traced method returns one tensor, so the whole is traced with speed and logits
     // packed side by side and wrapped by TorchScript into the (speed, logits) pair.
-    let packed = crate::fsutil::temp_path(&out.join("moseve-packed.pt"));
+    let packed = dir.join("moseve-packed.pt");
     trace_to(&packed, "moseve", &ex, &mut |x| {
         let (speed, logits) = d.forward(&x[0], &x[1], &x[2]);
         let (b, n, _) = logits.size3().unwrap();
         vec![Tensor::cat(&[logits, speed.unsqueeze(1).expand([b, n, 1], false)], -1)]
     })?;
-    let wrapped = replace_atomic(&paths[2], |tmp| wrap_pair(&packed, tmp));
-    let _ = std::fs::remove_file(&packed);
-    wrapped?;
-    Ok([paths.to_vec(), stream_paths].concat())
+    wrap_pair(&packed, &dir.join(MODELS[2]))
+}
+
+/// Moves the finished files from `stage` into `out`: the whole folder where `out` is new,
+/// else file by file (each rename atomic), so that other files in `out` stay.
+fn move_in(stage: &Path, out: &Path, names: &[String]) -> Result<()> {
+    let _ = std::fs::remove_file(stage.join("moseve-packed.pt"));
+    if !out.exists() {
+        return std::fs::rename(stage, out)
+            .with_context(|| format!("cannot move {} to {}", stage.display(), out.display()));
+    }
+    for n in names {
+        let (from, to) = (stage.join(n), out.join(n));
+        std::fs::rename(&from, &to).with_context(|| format!("cannot move {} to {}", from.display(), to.display()))?;
+    }
+    Ok(())
 }
 
 /// A frame's levels as one tensor `1×R×W`: every level's rows `[xyz | feats]`, one after
@@ -100,12 +128,9 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// and t − a → speed of t), `stream_mos_encode.pt` (raw frame and its speed → packed
 /// levels of the compensated frame), `stream_mos_decode.pt` (levels of t and t − a →
 /// logits of t).
-fn export_stream(d: &Deployable, ex: &[Tensor], out: &Path, force: bool) -> Result<Vec<PathBuf>> {
-    let names = ["stream_eve_encode", "stream_eve_decode", "stream_mos_encode", "stream_mos_decode"];
-    let paths: Vec<PathBuf> = names.iter().map(|n| out.join(format!("{n}.pt"))).collect();
-    if let Some(p) = paths.iter().find(|p| p.exists() && !force) {
-        bail!("{} exists; pass --force to replace it", p.display());
-    }
+fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path) -> Result<()> {
+    let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
+    let names = STREAM;
     let speed = Tensor::from_slice(&[5f32]).view([1, 1]);
     let (eve_shapes, mos_shapes) = tch::no_grad(|| {
         let x = to_xy_plane(&ex[0]);
@@ -125,7 +150,7 @@ fn export_stream(d: &Deployable, ex: &[Tensor], out: &Path, force: bool) -> Resu
     trace_to(&paths[3], names[3], &mos_packed, &mut |x| {
         vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]
     })?;
-    Ok(paths)
+    Ok(())
 }
 
 const WRAP_PAIR: &str = r#"
