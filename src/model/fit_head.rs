@@ -9,7 +9,8 @@
 //! own full-resolution features were tried first: through their batch normalisation,
 //! whose batch statistics in training and running statistics in evaluation differ, the
 //! weights they gave swung between epochs (validation MAE 0.19 to 2.3 m/s on the demo's
-//! data) and stayed unstable with the features detached; the point MLP gave 0.31 to 0.38.
+//! data), and 0.29 to 1.11 with the features detached; the point MLP gave 0.31 to 0.40
+//! after the first epoch.
 //! Interpolating the coarsest features back up would smear the very boundary between a
 //! convoy and the world that the weights must draw.
 //! Two passes: the first sees the point and the frame's soft Hough histogram of consistent
