@@ -86,6 +86,15 @@ impl Group {
         // torchrun restarts workers with a new attempt number; their keys must not meet the
         // failed attempt's in a store that outlives it.
         let prefix = CString::new(format!("radarmoseve/attempt_{}/", launch.restart))?;
+        // Said once: the rendezvous itself prints nothing while it waits.
+        eprintln!(
+            "rank {} of {}: joining the process group at {}:{} (rank 0 hosts it); waiting up to {:.0} s for every rank (distributed.timeout_s)",
+            launch.rank,
+            launch.world,
+            launch.master_addr,
+            launch.master_port,
+            timeout.as_secs_f64()
+        );
         // SAFETY: the strings outlive the call; the shim copies what it keeps.
         let raw = unsafe {
             sys::rmd_group_new(
@@ -105,7 +114,7 @@ impl Group {
                 launch.world,
                 launch.master_addr,
                 launch.master_port,
-                sys::last_error()
+                without_frames(&sys::last_error())
             );
         }
         Ok(Group { raw: std::sync::Mutex::new(Handle(raw)), rank: launch.rank, world: launch.world })
@@ -185,5 +194,27 @@ impl Drop for Group {
     fn drop(&mut self) {
         // SAFETY: made by rmd_group_new and freed once.
         unsafe { sys::rmd_group_free(self.raw().0) }
+    }
+}
+
+/// A c10d error's own words, without the C++ stack frames libtorch appends to it.
+fn without_frames(message: &str) -> String {
+    let ends = |l: &str| l.trim_start().starts_with("Exception raised from") || l.trim_start().starts_with("frame #");
+    let kept: Vec<&str> = message.lines().take_while(|l| !ends(l)).collect();
+    kept.join("\n").trim().to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn c10d_errors_lose_their_cpp_frames() {
+        let raw = "The client socket has timed out after 15000ms while trying to connect to (h, 1).\n\
+                   Exception raised from throwTimeoutError at /pytorch/torch/csrc/distributed/c10d/socket.cpp:1021 (most recent call first):\n\
+                   frame #0: c10::Error::Error(...) + 0x98 (0x7f in libc10.so)\n";
+        assert_eq!(
+            super::without_frames(raw),
+            "The client socket has timed out after 15000ms while trying to connect to (h, 1)."
+        );
+        assert_eq!(super::without_frames("plain"), "plain");
     }
 }
