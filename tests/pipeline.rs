@@ -324,6 +324,9 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     for r in &ill_rows {
         let (speed, truth): (f32, f32) = (r[3].parse().unwrap(), r[8].parse().unwrap());
         assert!(speed.abs() < 0.5 && truth > 5.0, "the fit sees a standing sensor: {r:?}");
-        assert_eq!(r[5], "1", "{r:?}\n{rows:?}");
+        // Flagged by σ where it is above the bound, and by the jump where it is not.
+        let sigma: f32 = r[4].parse().unwrap();
+        let why = if sigma > 1.0 { "sigma" } else { "jump" };
+        assert_eq!((r[5].as_str(), r[6].as_str()), ("1", why), "{r:?}\n{rows:?}");
     }
 }

@@ -499,7 +499,7 @@ fn a_velocity_folder_that_differs_from_its_manifest_is_refused() {
     let original = std::fs::read(&first).unwrap();
     let name = first.file_name().unwrap().to_string_lossy().into_owned();
     let cases: [(&str, &dyn Fn(), &str); 3] = [
-        ("deleted", &|| std::fs::remove_file(&first).unwrap(), "missing (listed in manifest.txt)"),
+        ("deleted", &|| std::fs::remove_file(&first).unwrap(), "missing (listed in MANIFEST)"),
         ("edited", &|| std::fs::write(&first, "99.0\n").unwrap(), "changed since the velocity pass wrote it"),
         ("added", &|| std::fs::write(pred.join("999999.txt"), "1.0\n").unwrap(), "not written by the velocity pass"),
     ];
@@ -534,7 +534,7 @@ fn a_run_copied_elsewhere_resumes_there() {
     assert!(o.status.success() && text(&o).contains("finished earlier"), "{}", text(&o));
     let o = run_env("compensate", &args, &[]);
     assert!(o.status.success(), "{}", text(&o));
-    assert!(b.join("copy/velocity_pred/manifest.txt").exists());
+    assert!(b.join("copy/velocity_pred/MANIFEST").exists());
     let saved = std::fs::read_to_string(b.join("copy/config.yaml")).unwrap();
     assert!(saved.contains(&b.display().to_string()) && saved.contains("experiment: copy"), "{saved}");
     assert_eq!(checksums(&a), before, "the original run is untouched");

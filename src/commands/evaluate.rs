@@ -159,6 +159,11 @@ fn ransac_full(s: &Session, x: &RawSample) -> Option<EgoFit> {
     ransac_adaptive(&x.full, &adaptive(s), frame_seed(s, x))
 }
 
+/// A fit as an estimate row, and the learned estimate (speed, σ) where there was none.
+fn fit_or_learned(x: &RawSample, fit: Option<EgoFit>, (speed, sigma): (f32, f32)) -> EveEstimate {
+    fit.map_or((x.frame, speed, x.speed, sigma), |f| fit_estimate(x, Some(f)))
+}
+
 /// A fit as an estimate row: speed 0 and σ infinite where there was no fit.
 fn fit_estimate(x: &RawSample, fit: Option<EgoFit>) -> EveEstimate {
     fit.map_or((x.frame, 0.0, x.speed, f32::INFINITY), |f| (x.frame, f.forward_speed() as f32, x.speed, f.sigma as f32))
@@ -187,7 +192,7 @@ fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f3
                 &a,
                 frame_seed(s, x),
             );
-            fit.map_or((x.frame, prior, x.speed, sigma), |f| fit_estimate(x, Some(f)))
+            fit_or_learned(x, fit, (prior, sigma))
         })
         .collect()
 }
@@ -213,7 +218,7 @@ fn refined(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f32)
                 b.ransac_full_threshold,
                 REFINE_ROUNDS,
             );
-            fit.map_or((x.frame, speed, x.speed, sigma), |f| fit_estimate(x, Some(f)))
+            fit_or_learned(x, fit, (speed, sigma))
         })
         .collect()
 }
@@ -338,17 +343,15 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
     eve.push(eve_method("RANSAC, full frame", &samples, |x| fit_estimate(x, ransac_full(s, x))));
     let (k, fallback_sigma, note) = choose_window(s, &eve_model)?;
     notes.push(note);
-    let consensus_rows = consensus(s, &samples, &learned_estimates(&learned, fallback_sigma), k);
+    let learned_by_frame = learned_estimates(&learned, fallback_sigma);
+    let consensus_rows = consensus(s, &samples, &learned_by_frame, k);
     eve.push(EveMethod { name: format!("learned-prior consensus (k = {k})"), rows: consensus_rows });
     let dt = pair_dt(s);
     eve.push(eve_method("ICP (point-to-point)", &samples, |x| {
         (x.frame, icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32), x.speed, f32::NAN)
     }));
     if s.cfg.model.eve_head == EveHead::DopplerFit {
-        eve.push(EveMethod {
-            name: REFINED.into(),
-            rows: refined(s, &samples, &learned_estimates(&learned, f32::NAN)),
-        });
+        eve.push(EveMethod { name: REFINED.into(), rows: refined(s, &samples, &learned_by_frame) });
         notes.push(format!(
             "{REFINED}: the points within 2σ (at least {} m/s) of the head's speed, their least squares, then {REFINE_ROUNDS} refits on the inliers within {} m/s; the head's estimate where fewer than {} points are near it",
             s.cfg.baselines.ransac_full_threshold, s.cfg.baselines.ransac_full_threshold, s.cfg.baselines.consensus_min_inliers

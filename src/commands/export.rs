@@ -130,7 +130,6 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// logits of t).
 fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path) -> Result<()> {
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
-    let names = STREAM;
     let speed = Tensor::from_slice(&[5f32]).view([1, 1]);
     let (eve_shapes, mos_shapes) = tch::no_grad(|| {
         let x = to_xy_plane(&ex[0]);
@@ -140,14 +139,14 @@ fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path) -> Result<()> {
         tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&to_xy_plane(p)))).collect());
     let mos_packed: Vec<Tensor> =
         tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.mos.encode(&d.mos_input(&to_xy_plane(p), &speed)))).collect());
-    trace_to(&paths[0], names[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
-    trace_to(&paths[1], names[1], &eve_packed, &mut |x| {
+    trace_to(&paths[0], STREAM[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
+    trace_to(&paths[1], STREAM[1], &eve_packed, &mut |x| {
         vec![d.eve.decode(&unpack(&x[0], &eve_shapes), Some(&unpack(&x[1], &eve_shapes)))]
     })?;
-    trace_to(&paths[2], names[2], &[ex[0].shallow_clone(), speed.shallow_clone()], &mut |x| {
+    trace_to(&paths[2], STREAM[2], &[ex[0].shallow_clone(), speed.shallow_clone()], &mut |x| {
         vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &x[1])))]
     })?;
-    trace_to(&paths[3], names[3], &mos_packed, &mut |x| {
+    trace_to(&paths[3], STREAM[3], &mos_packed, &mut |x| {
         vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]
     })?;
     Ok(())

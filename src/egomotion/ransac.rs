@@ -201,11 +201,9 @@ pub fn refine_near(
     if near.len() < min_inliers.max(3) {
         return None;
     }
-    let (mut v, _) = least_squares(&near)?;
-    let mut fit = refit(&rows, v, threshold);
-    for _ in 1..rounds.max(1) {
-        v = fit.velocity;
-        fit = refit(&rows, v, threshold);
+    let mut fit = refit(&rows, least_squares(&near)?.0, threshold);
+    for _ in 1..rounds {
+        fit = refit(&rows, fit.velocity, threshold);
     }
     (fit.inliers >= min_inliers).then_some(fit)
 }

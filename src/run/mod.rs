@@ -271,9 +271,6 @@ impl RunDir {
         check_manifest(&dir)?;
         let mut out = BTreeMap::new();
         for p in crate::data::list_files(&dir, "txt")? {
-            if p.file_name().is_some_and(|n| n == MANIFEST) {
-                continue;
-            }
             let n: u32 = p
                 .file_stem()
                 .and_then(|s| s.to_str())
@@ -314,8 +311,9 @@ impl RunDir {
     }
 }
 
-/// The velocity folder's list of its files and their hashes.
-const MANIFEST: &str = "manifest.txt";
+/// The velocity folder's list of its files and their hashes (no `.txt`: it is not a
+/// frame's speed).
+const MANIFEST: &str = "MANIFEST";
 
 /// The names of the plain files of `dir` other than the manifest, sorted.
 fn folder_files(dir: &Path) -> Result<Vec<String>> {
