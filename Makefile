@@ -4,6 +4,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 TORCH_VERSION := 2.11.0
 STAMP := $(VENV)/.torch-$(TORCH_VERSION)
+# Independent writers and readers of ROS 2 bags for the MCAP tests (Foxglove's Python
+# packages, with the chunk codecs), never used by the product itself.
+TEST_PY := $(VENV)/.test-py-mcap-1.6.0
 # The CUDA headers that the wheel's own CUDA headers include but it does not ship, for
 # building the NCCL backend (header-only, the wheel's CUDA 13.0).
 CUDA_HEADERS := 13.0.*
@@ -19,11 +22,15 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 
 .PHONY: setup build test demo bench fmt lint clean
 
-setup: $(STAMP) $(CUDA_STAMP) $(GLOO_HEADERS)
+setup: $(STAMP) $(CUDA_STAMP) $(GLOO_HEADERS) $(TEST_PY)
 
 $(STAMP):
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION) safetensors numpy
+	touch $@
+
+$(TEST_PY): $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check mcap==1.6.0 mcap-ros2-support==0.6.0 zstandard==0.26.0 lz4==4.4.5
 	touch $@
 
 $(CUDA_STAMP): $(STAMP)

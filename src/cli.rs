@@ -9,7 +9,7 @@ use crate::train::{predict_velocities, train_stage, StageOptions, StopSignal, St
 use anyhow::{bail, Result};
 use clap::{Args, Parser, Subcommand};
 use std::ffi::OsString;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
 #[command(
@@ -54,6 +54,8 @@ enum DataCommand {
         #[arg(long = "from", value_enum, default_value = "moseve")]
         format: SourceFormat,
         src: PathBuf,
+        #[command(flatten)]
+        read: crate::data::source::ReadOptions,
         /// The row's name (default: the folder name).
         #[arg(long)]
         name: Option<String>,
@@ -61,6 +63,51 @@ enum DataCommand {
         #[arg(long)]
         header: bool,
     },
+    /// A ROS 2 bag's (MCAP) topics, message types and counts, and each PointCloud2
+    /// topic's fields, for choosing `--topic`, `--doppler-field` and `--speed-topic`.
+    Inspect { bag: PathBuf },
+}
+
+/// `radarmoseve infer`'s arguments.
+#[derive(Args, Debug)]
+struct InferArgs {
+    #[arg(long)]
+    run: PathBuf,
+    #[arg(long)]
+    data: PathBuf,
+    #[arg(long, value_enum, default_value = "moseve")]
+    format: SourceFormat,
+    /// A new folder for frames/*.txt and summary.csv, or a new `.mcap` bag with the
+    /// clouds, moving probabilities and ego velocity (the table attached).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    read: crate::data::source::ReadOptions,
+    /// Every point of every frame through whole-frame chunks, several predictions per
+    /// point (`--votes`), instead of the stream: slower, and labels every point from
+    /// its own neighbourhood.
+    #[arg(long, conflicts_with = "stream")]
+    frames: bool,
+    /// Predictions per point with `--frames` (each a different resampling; default 3).
+    #[arg(long, requires = "frames", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    votes: Option<usize>,
+    /// One frame at a time, as a robot sees them (the default): each frame sampled once
+    /// (num_point points) and encoded once per network; every point takes the
+    /// prediction of its nearest sampled point.
+    #[arg(long)]
+    stream: bool,
+    /// Flag frames whose ego speed's σ exceeds this (m/s; the Doppler-fit head gives
+    /// a σ, the paper's head none).
+    #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
+    max_sigma: f32,
+    /// Flag frames whose speed differs from the last trusted frame's by more than this
+    /// per frame (m/s; beyond 2σ): 1 is 10 m/s² at 10 Hz. It is what flags a frame
+    /// whose points all move with the sensor, which looks like standing still.
+    #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
+    max_speed_step: f32,
+    /// Overrides of the run's config for this data, such as `data.frame_interval=13`
+    /// (default for a bag: a frame interval of about 1 s at its rate) or `num_point=256`.
+    overrides: Vec<String>,
 }
 
 /// `--resume` and `--force` of the stage commands.
@@ -132,39 +179,7 @@ enum Command {
         force: bool,
     },
     /// Ego speed and a moving probability for every point of every frame of a sequence.
-    Infer {
-        #[arg(long)]
-        run: PathBuf,
-        #[arg(long)]
-        data: PathBuf,
-        #[arg(long, value_enum, default_value = "moseve")]
-        format: SourceFormat,
-        /// A new folder for frames/*.txt and summary.csv.
-        #[arg(long)]
-        out: PathBuf,
-        /// Every point of every frame through whole-frame chunks, several predictions per
-        /// point (`--votes`), instead of the stream: slower, and labels every point from
-        /// its own neighbourhood.
-        #[arg(long, conflicts_with = "stream")]
-        frames: bool,
-        /// Predictions per point with `--frames` (each a different resampling; default 3).
-        #[arg(long, requires = "frames", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
-        votes: Option<usize>,
-        /// One frame at a time, as a robot sees them (the default): each frame sampled once
-        /// (num_point points) and encoded once per network; every point takes the
-        /// prediction of its nearest sampled point.
-        #[arg(long)]
-        stream: bool,
-        /// Flag frames whose ego speed's σ exceeds this (m/s; the Doppler-fit head gives
-        /// a σ, the paper's head none).
-        #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
-        max_sigma: f32,
-        /// Flag frames whose speed differs from the last trusted frame's by more than this
-        /// per frame (m/s; beyond 2σ): 1 is 10 m/s² at 10 Hz. It is what flags a frame
-        /// whose points all move with the sensor, which looks like standing still.
-        #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
-        max_speed_step: f32,
-    },
+    Infer(InferArgs),
     /// Pictures of a run: bird's-eye views, ego speed over the test split, training curves.
     Render {
         #[arg(long)]
@@ -244,12 +259,8 @@ enum Command {
         /// The split that the converted frames are listed in.
         #[arg(long, value_enum, default_value = "test")]
         split: Split,
-        /// VoD: a folder of RadarMOSEVE point files whose label column labels the frames.
-        #[arg(long)]
-        labels: Option<PathBuf>,
-        /// VoD: |v_r_compensated| (m/s) above which a point is pseudo-labelled moving.
-        #[arg(long, default_value_t = 0.5)]
-        pseudo_threshold: f32,
+        #[command(flatten)]
+        read: crate::data::source::ReadOptions,
     },
     /// Print versions, threads, and CUDA and native-kernel availability.
     Info,
@@ -352,11 +363,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
                 .for_each(|p| println!("wrote {}", p.display()));
             Ok(())
         }
-        Command::Infer { run, data, format, out, frames, votes, stream: _, max_sigma, max_speed_step } => {
-            let mode = crate::commands::infer::InferMode::from_flags(frames, votes);
-            let limits = crate::predict::Limits { max_sigma, max_step: max_speed_step };
-            crate::commands::infer::command(&run, &data, format, &out, mode, limits)
-        }
+        Command::Infer(args) => infer(args),
         Command::Render { run, frames, out, force, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             crate::commands::render::render_run(&s, frames, out.as_deref(), force)?
@@ -377,12 +384,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             crate::commands::data::synth(&out, preset, difficulty, frames, seed, &set)
         }
         Command::Data { command } => data(command),
-        Command::Convert { format, src, to, split, labels, pseudo_threshold } => {
-            let opts = crate::data::vod::VodOptions { labels, pseudo_threshold };
-            let n = crate::data::convert::convert(format, &src, &to, split, &opts)?;
-            println!("wrote {n} frames from {} to {} (split {split})", src.display(), to.display());
-            Ok(())
-        }
+        Command::Convert { format, src, to, split, read } => convert(format, &src, &to, split, &read),
         Command::Config { cfg, save } => {
             let cfg = cfg.load()?;
             print!("{}", cfg.to_yaml());
@@ -401,11 +403,34 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
     }
 }
 
+fn infer(a: InferArgs) -> Result<()> {
+    let input = crate::commands::infer::Input { path: &a.data, format: a.format, read: &a.read };
+    let limits = crate::predict::Limits { max_sigma: a.max_sigma, max_step: a.max_speed_step };
+    crate::commands::infer::command(&a.run, &input, &a.out, (a.frames, a.votes), limits, &a.overrides)
+}
+
+fn convert(
+    format: SourceFormat,
+    src: &Path,
+    to: &Path,
+    split: Split,
+    read: &crate::data::source::ReadOptions,
+) -> Result<()> {
+    let c = crate::data::convert::convert(format, src, to, split, read)?;
+    let left_out = match c.without_speed {
+        0 => String::new(),
+        n => format!("; left out {n} frames with no ego speed within the tolerance"),
+    };
+    println!("wrote {} frames from {} to {} (split {split}){left_out}", c.frames, src.display(), to.display());
+    Ok(())
+}
+
 fn data(command: DataCommand) -> Result<()> {
     match command {
-        DataCommand::Calibrate { format, src, name, header } => {
-            crate::commands::calibrate::command(format, &src, name, header)
+        DataCommand::Calibrate { format, src, read, name, header } => {
+            crate::commands::calibrate::command(format, &src, &read, name, header)
         }
+        DataCommand::Inspect { bag } => crate::commands::data::inspect(&bag),
         DataCommand::Stats { dir, cfg } => crate::commands::data::stats(&dir, &cfg.load()?),
     }
 }

@@ -94,13 +94,71 @@ fn nuscenes_sweeps_read_points_records_and_imply_ego_velocity() {
     let Some(real) = common::shared_dir("data/real") else {
         return;
     };
-    let sweeps = nuscenes::read(&real.join("nuscenes_radar")).unwrap();
+    let sweeps = nuscenes::read(&real.join("nuscenes_radar"), None, None).unwrap();
     assert_eq!(sweeps.len(), 2);
     for s in &sweeps {
         assert_eq!(s.frame.points.len(), 125, "{}: POINTS records only, no padding", s.file);
         assert!(s.frame.points.iter().all(|p| p[2] == 0.0 && p.iter().all(|v| v.is_finite())));
         assert!(s.ego_velocity.is_some());
     }
+}
+
+/// Both shared sweeps come from rear radars (RADAR_BACK_LEFT, RADAR_BACK_RIGHT), which see
+/// the ego motion backwards: in the sensor's axes the forward speed is negative. Turned by
+/// the mounting, given as a yaw or through nuScenes' own tables, it is the vehicle's
+/// forward speed, positive, and the points turn with it: a RANSAC fit to the turned points
+/// agrees with the turned speed.
+#[test]
+fn a_rear_radar_turned_by_its_mounting_gives_a_positive_forward_speed() {
+    let Some(real) = common::shared_dir("data/real") else {
+        return;
+    };
+    let src = real.join("nuscenes_radar");
+    let raw = nuscenes::read(&src, None, None).unwrap();
+    assert!(raw.iter().all(|s| s.frame.ego_speed.unwrap() < -5.0), "a rear radar's own forward axis points backwards");
+    let tables = common::tmpdir("nuscenes-tables");
+    // nuScenes' layout: sample_data names each file's calibrated_sensor; rotation is w, x, y, z.
+    let records: Vec<serde_json::Value> = raw
+        .iter()
+        .enumerate()
+        .map(|(i, s)| serde_json::json!({"token": format!("sd{i}"), "calibrated_sensor_token": format!("cs{i}"), "filename": format!("sweeps/RADAR/{}", s.file)}))
+        .collect();
+    std::fs::write(tables.join("sample_data.json"), serde_json::to_string(&records).unwrap()).unwrap();
+    let sensors: Vec<serde_json::Value> = (0..raw.len())
+        .map(|i| serde_json::json!({"token": format!("cs{i}"), "translation": [-0.5, 0.6, 0.5], "rotation": [0.0, 0.0, 0.0, 1.0]}))
+        .collect();
+    std::fs::write(tables.join("calibrated_sensor.json"), serde_json::to_string(&sensors).unwrap()).unwrap();
+    let by_yaw = nuscenes::read(&src, None, Some(180.0)).unwrap();
+    let by_tables = nuscenes::read(&src, Some(&tables), None).unwrap();
+    let ransac = radarmoseve::config::Config::default().baselines.full_frame_ransac();
+    for ((r, y), t) in raw.iter().zip(&by_yaw).zip(&by_tables) {
+        let (before, after) = (r.frame.ego_speed.unwrap(), y.frame.ego_speed.unwrap());
+        assert!((after + before).abs() < 1e-4 && after > 5.0, "{}: {before} turned to {after}", r.file);
+        assert_eq!(t.frame.ego_speed, y.frame.ego_speed, "{}: the tables' yaw is 180°", r.file);
+        assert!(t
+            .frame
+            .points
+            .iter()
+            .zip(&y.frame.points)
+            .all(|(a, b)| a.iter().zip(b).all(|(p, q)| (p - q).abs() < 1e-4)));
+        let fit = radarmoseve::egomotion::ransac_adaptive(
+            &radarmoseve::egomotion::xy_plane_points(&y.frame.points),
+            &ransac,
+            1,
+        )
+        .unwrap()
+        .forward_speed();
+        assert!((fit as f32 - after).abs() < 0.3, "{}: RANSAC on the turned points {fit} vs {after}", r.file);
+    }
+    let err = nuscenes::read(&src, Some(&common::tmpdir("no-tables")), None).unwrap_err();
+    assert!(format!("{err:#}").contains("calibrated_sensor.json: No such file"), "{err:#}");
+    std::fs::write(tables.join("sample_data.json"), serde_json::to_string(&records[..1]).unwrap()).unwrap();
+    let err = format!("{:#}", nuscenes::read(&src, Some(&tables), None).unwrap_err());
+    assert!(
+        err.contains(&format!("no sample_data record with a calibrated sensor for {}", raw[1].file))
+            && err.contains("--mount-yaw"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -261,7 +319,7 @@ fn convert_never_writes_into_the_source() {
                 &src,
                 &inside,
                 Split::Test,
-                &vod::VodOptions::default(),
+                &radarmoseve::data::source::ReadOptions::default(),
             ));
             assert!(e.contains("never writes into the source"), "{fmt:?} into {}: {e}", inside.display());
         }
@@ -275,14 +333,17 @@ fn convert_writes_a_new_layout() {
         return;
     };
     let out = common::tmpdir("convert");
-    let opts = vod::VodOptions::default();
+    let opts = radarmoseve::data::source::ReadOptions::default();
     for (fmt, src, n) in [
         (radarmoseve::data::source::SourceFormat::Vod, "vod_example", 3),
         (radarmoseve::data::source::SourceFormat::Tj4d, "tj4d_sample", 41),
         (radarmoseve::data::source::SourceFormat::Nuscenes, "nuscenes_radar", 2),
     ] {
         let dst = out.join(src);
-        assert_eq!(radarmoseve::data::convert::convert(fmt, &real.join(src), &dst, Split::Test, &opts).unwrap(), n);
+        assert_eq!(
+            radarmoseve::data::convert::convert(fmt, &real.join(src), &dst, Split::Test, &opts).unwrap().frames,
+            n
+        );
         let ds = moseve::read(&dst).unwrap();
         assert_eq!(ds.split(Split::Test).len(), n);
         let stats = radarmoseve::data::stats::report(&ds, 10, 5);

@@ -4,12 +4,9 @@
 mod common;
 
 use radarmoseve::commands::export::export;
-use radarmoseve::commands::infer::InferMode;
-use radarmoseve::config::Config;
-use radarmoseve::model::Model;
+use radarmoseve::commands::infer::{InferMode, InferSummary, Input};
 use radarmoseve::predict::{Deployable, Limits};
 use radarmoseve::run::RunDir;
-use radarmoseve::task::Task;
 use radarmoseve::weights;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -20,23 +17,11 @@ const FRAMES2: InferMode = InferMode::Frames { votes: 2 };
 /// `infer`'s defaults.
 const LIMITS: Limits = Limits { max_sigma: 1.0, max_step: 1.0 };
 
-/// A run folder with untrained (randomly initialised) best models of the tiny config.
-fn make_run(dir: &Path) -> Config {
-    make_run_with(dir, &[])
-}
-
-/// The same, with config overrides.
-fn make_run_with(dir: &Path, overrides: &[String]) -> Config {
-    let tiny = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"));
-    let cfg = Config::load(Some(tiny), overrides).unwrap();
-    let run = RunDir { root: dir.to_path_buf() };
-    run.bind_config(&cfg, false).unwrap();
-    for (task, seed) in [(Task::Eve, 1), (Task::Mos, 2)] {
-        tch::manual_seed(seed);
-        let m = Model::new(task, &cfg.net(), Device::Cpu);
-        weights::save(&m.vs, &run.best(task)).unwrap();
-    }
-    cfg
+/// `infer` over a RadarMOSEVE folder with the default limits and no overrides.
+fn infer_moseve(run: &Path, data: &Path, out: &Path, mode: InferMode) -> anyhow::Result<InferSummary> {
+    let read = radarmoseve::data::source::ReadOptions::default();
+    let input = Input { path: data, format: radarmoseve::data::source::SourceFormat::Moseve, read: &read };
+    radarmoseve::commands::infer::infer(run, &input, out, mode, LIMITS, &[])
 }
 
 fn frame(n: i64, seed: i64) -> Tensor {
@@ -52,7 +37,7 @@ fn rel(a: &Tensor, b: &Tensor) -> f64 {
 #[test]
 fn exported_models_agree_with_rust_in_python_and_tch() {
     let dir = common::tmpdir("export");
-    let cfg = make_run(&dir.join("run"));
+    let cfg = common::make_run(&dir.join("run"));
     let paths = export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
     assert!(export(&dir.join("run"), Some(&dir.join("out")), false).is_err(), "never overwrites without --force");
 
@@ -110,7 +95,7 @@ save_file({"speed": s.contiguous(), "logits": l.contiguous()}, sys.argv[3])
 #[test]
 fn infer_covers_every_point_and_reports_frames_without_history() {
     let dir = common::tmpdir("infer");
-    make_run(&dir.join("run"));
+    common::make_run(&dir.join("run"));
     let data = dir.join("data");
     let out = std::process::Command::new(common::bin())
         .args(["synth", "--frames", "60", "--seed", "2", "--out"])
@@ -119,15 +104,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         .unwrap();
     assert!(out.status.success());
     let dst = dir.join("pred");
-    let s = radarmoseve::commands::infer::infer(
-        &dir.join("run"),
-        &data,
-        radarmoseve::data::source::SourceFormat::Moseve,
-        &dst,
-        FRAMES2,
-        LIMITS,
-    )
-    .unwrap();
+    let s = infer_moseve(&dir.join("run"), &data, &dst, FRAMES2).unwrap();
     // Frames 0–19 lack t − 10 or t − 20.
     assert_eq!((s.frames, s.predicted, s.without_history), (60, 40, 20));
     let summary = std::fs::read_to_string(dst.join("summary.csv")).unwrap();
@@ -152,30 +129,8 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
             assert!((r[4] - 0.5).abs() < 1e-3 || (r[5] == 1.0) == (r[4] > 0.5), "{r:?}");
         }
     }
-    assert!(
-        radarmoseve::commands::infer::infer(
-            &dir.join("run"),
-            &data,
-            radarmoseve::data::source::SourceFormat::Moseve,
-            &dst,
-            FRAMES2,
-            LIMITS
-        )
-        .is_err(),
-        "never overwrites"
-    );
-    assert!(
-        radarmoseve::commands::infer::infer(
-            &dir.join("run"),
-            &data,
-            radarmoseve::data::source::SourceFormat::Moseve,
-            &data.join("x"),
-            FRAMES2,
-            LIMITS
-        )
-        .is_err(),
-        "never writes into the source"
-    );
+    assert!(infer_moseve(&dir.join("run"), &data, &dst, FRAMES2).is_err(), "never overwrites");
+    assert!(infer_moseve(&dir.join("run"), &data, &data.join("x"), FRAMES2).is_err(), "never writes into the source");
     // Each frame's result depends on its frames and the seed alone, not on which other
     // frames the recording holds: without frames 1–3 (so 21–23 lose their history) every
     // other frame is predicted exactly as before.
@@ -192,15 +147,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
         std::fs::remove_file(partial.join(format!("points/{g}.xyz"))).unwrap();
     }
     let again = dir.join("pred2");
-    let s = radarmoseve::commands::infer::infer(
-        &dir.join("run"),
-        &partial,
-        radarmoseve::data::source::SourceFormat::Moseve,
-        &again,
-        FRAMES2,
-        LIMITS,
-    )
-    .unwrap();
+    let s = infer_moseve(&dir.join("run"), &partial, &again, FRAMES2).unwrap();
     assert_eq!((s.frames, s.predicted), (57, 37));
     let rows = |text: &str| -> BTreeMap<u32, String> {
         text.lines().skip(1).map(|l| (l.split(',').next().unwrap().parse().unwrap(), l.to_string())).collect()
@@ -216,30 +163,14 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     // A frame without points gives no history to itself and to the frames that need it.
     std::fs::write(data.join("points/000030.xyz"), "").unwrap();
     let empty = dir.join("pred3");
-    let s = radarmoseve::commands::infer::infer(
-        &dir.join("run"),
-        &data,
-        radarmoseve::data::source::SourceFormat::Moseve,
-        &empty,
-        FRAMES2,
-        LIMITS,
-    )
-    .unwrap();
+    let s = infer_moseve(&dir.join("run"), &data, &empty, FRAMES2).unwrap();
     assert_eq!((s.predicted, s.without_history), (37, 23), "frames 30, 40 and 50 lack usable history");
 
     // The stream predicts from 2a consecutive frames on (the empty frame 30 starts it
     // over, so frames 20–29 and 51–59 are predicted), and labels every input point from
     // the frame's one sample: a sampled point keeps its own prediction.
     let streamed = dir.join("stream");
-    let s = radarmoseve::commands::infer::infer(
-        &dir.join("run"),
-        &data,
-        radarmoseve::data::source::SourceFormat::Moseve,
-        &streamed,
-        InferMode::Stream,
-        LIMITS,
-    )
-    .unwrap();
+    let s = infer_moseve(&dir.join("run"), &data, &streamed, InferMode::Stream).unwrap();
     assert_eq!((s.predicted, s.without_history), (19, 41));
     let text = std::fs::read_to_string(streamed.join("frames/000055.txt")).unwrap();
     let rows: Vec<Vec<f32>> = text
@@ -301,7 +232,7 @@ fn render_writes_valid_pngs_of_the_expected_size() {
 #[test]
 fn export_runs_no_python_module_from_the_output_or_working_folder() {
     let dir = common::tmpdir("export-planted");
-    make_run(&dir.join("run"));
+    common::make_run(&dir.join("run"));
     let out = dir.join("out");
     std::fs::create_dir_all(&out).unwrap();
     let marker = dir.join("planted-ran");
@@ -324,7 +255,7 @@ fn export_runs_no_python_module_from_the_output_or_working_folder() {
 #[test]
 fn export_is_all_or_nothing() {
     let dir = common::tmpdir("export-atomic");
-    make_run(&dir.join("run"));
+    common::make_run(&dir.join("run"));
     let out = dir.join("out");
     let export = |extra: &[&str], fail: Option<&str>| {
         let mut c = std::process::Command::new(common::bin());
@@ -372,7 +303,7 @@ fn render_keeps_existing_pictures_without_force() {
         .output()
         .unwrap();
     assert!(o.status.success());
-    make_run(&dir.join("run"));
+    common::make_run(&dir.join("run"));
     let render = |extra: &[&str]| {
         std::process::Command::new(common::bin())
             .args(["render", "--run"])
@@ -452,7 +383,7 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
     use radarmoseve::model::fit_head;
     use radarmoseve::predict::Stream;
     let dir = common::tmpdir(name);
-    let cfg = make_run_with(&dir.join("run"), overrides);
+    let cfg = common::make_run_with(&dir.join("run"), overrides);
     let fit = !overrides.is_empty();
     let run = RunDir { root: dir.join("run") };
     let d = Deployable::from_run(&cfg, &run, radarmoseve::neighbours::NeighbourBackend::Torch, Device::Cpu).unwrap();

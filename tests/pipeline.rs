@@ -270,9 +270,9 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
             ],
         );
         let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
-        assert!(
-            summary.starts_with("frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,true_speed\n")
-        );
+        assert!(summary.starts_with(
+            "frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,ransac_speed,true_speed\n"
+        ));
         let ok: Vec<Vec<String>> = summary
             .lines()
             .filter(|l| l.contains(",ok,"))

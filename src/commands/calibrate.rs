@@ -97,10 +97,11 @@ pub fn row(name: &str, c: &Calibration) -> String {
 pub fn command(
     format: crate::data::source::SourceFormat,
     src: &std::path::Path,
+    read: &crate::data::source::ReadOptions,
     name: Option<String>,
     header: bool,
 ) -> anyhow::Result<()> {
-    let rec = crate::data::source::read(format, src, &Default::default())?;
+    let rec = crate::data::source::read(format, src, read)?;
     let name = name.unwrap_or_else(|| src.file_name().map_or("?".into(), |n| n.to_string_lossy().into_owned()));
     if header {
         println!("{}", HEADER);

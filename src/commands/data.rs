@@ -30,3 +30,18 @@ pub fn stats(dir: &Path, cfg: &Config) -> Result<()> {
     print!("{}", crate::data::stats::report(&ds, cfg.data.frame_interval, cfg.data.min_static_points));
     Ok(())
 }
+
+/// `radarmoseve data inspect BAG`: one line per topic, then each PointCloud2 topic's
+/// fields with their types and offsets.
+pub fn inspect(bag: &Path) -> Result<()> {
+    let topics = crate::data::bag::inspect(bag)?;
+    println!("{}: {} topics", bag.display(), topics.len());
+    for t in &topics {
+        println!("  {}  {}  ({}, {} messages)", t.topic, t.schema, t.encoding, t.messages);
+        for (name, ty, offset, count) in &t.fields {
+            let count = if *count == 1 { String::new() } else { format!(" × {count}") };
+            println!("      field {name}: {ty}{count} at byte {offset}");
+        }
+    }
+    Ok(())
+}

@@ -7,7 +7,7 @@ use crate::data::categories::Category;
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::Split;
 use crate::egomotion::{
-    compensate, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points, Adaptive, EgoFit,
+    compensate, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points, EgoFit,
 };
 use crate::fsutil::write_atomic;
 use crate::metrics::{Calibration, EveMetrics, MosMetrics};
@@ -145,18 +145,9 @@ fn ransac_paper(s: &Session, x: &RawSample) -> Option<EgoFit> {
     ransac_ego_velocity(&x.cur, b.ransac_threshold, b.ransac_iterations, frame_seed(s, x))
 }
 
-fn adaptive(s: &Session) -> Adaptive {
-    let b = &s.cfg.baselines;
-    Adaptive {
-        threshold: b.ransac_full_threshold,
-        confidence: b.ransac_confidence,
-        max_iterations: b.ransac_max_iterations,
-    }
-}
-
 /// Every point of the frame, adaptive hypotheses.
 fn ransac_full(s: &Session, x: &RawSample) -> Option<EgoFit> {
-    ransac_adaptive(&x.full, &adaptive(s), frame_seed(s, x))
+    ransac_adaptive(&x.full, &s.cfg.baselines.full_frame_ransac(), frame_seed(s, x))
 }
 
 /// A fit as an estimate row, and the learned estimate (speed, σ) where there was none.
@@ -178,7 +169,7 @@ fn sigma_of_mae(mae: f64) -> f32 {
 /// `k` σ of the learned speed, refitted; the learned speed (and σ) where none has
 /// enough inliers. `learned` holds the learned estimate of every sample's frame.
 fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f32)>, k: f64) -> Vec<EveEstimate> {
-    let a = adaptive(s);
+    let a = s.cfg.baselines.full_frame_ransac();
     samples
         .iter()
         .map(|x| {

@@ -4,8 +4,10 @@
 //! input point labelled by its nearest sampled point. `frames` covers every point of a frame
 //! through the whole-frame `Predictor`, several predictions per point.
 
-use crate::data::source::{self, SourceFormat};
-use crate::data::{vod, Frame};
+use crate::data::bag::{self, msgs::Header, output::OutBag};
+use crate::data::source::{self, ReadOptions, SourceFormat};
+use crate::data::Frame;
+use crate::egomotion::{ransac_adaptive, xy_plane_points};
 use crate::predict::{Deployable, EgoEstimate, Estimates, Flag, Limits, Predictor, Stream, Trust};
 use crate::run::RunDir;
 use anyhow::Result;
@@ -44,47 +46,187 @@ pub struct InferSummary {
     /// Predicted frames whose ego speed's σ exceeds the bound.
     pub flagged: usize,
     pub frames_per_s: f64,
+    /// The frame interval a used, and where it came from.
+    pub frame_interval: u32,
+    pub interval_from: String,
+}
+
+/// The recording `infer` reads.
+pub struct Input<'a> {
+    pub path: &'a Path,
+    pub format: SourceFormat,
+    pub read: &'a ReadOptions,
 }
 
 /// One frame's result: its ego estimate and (point, moving probability) rows, or why there
 /// is none.
 type FrameResult = std::result::Result<(EgoEstimate, Vec<([f32; 4], f32)>), String>;
 
-/// Runs over `src` and writes `frames/%06d.txt` and `summary.csv` into the new folder `out`.
-/// A frame whose estimate breaks the `limits` (σ, or a jump from the last trusted speed)
-/// is flagged in both, with the reason.
+/// The columns of `summary.csv`.
+const COLUMNS: [&str; 10] = [
+    "frame",
+    "points",
+    "status",
+    "predicted_speed",
+    "sigma",
+    "flagged",
+    "flag",
+    "moving_points",
+    "ransac_speed",
+    "true_speed",
+];
+
+/// Whether `out` names a bag rather than a folder.
+pub fn writes_bag(out: &Path) -> bool {
+    out.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// The frame interval: an override of `data.frame_interval` wins; a bag's rate gives the
+/// frames in about 1 s (a = 10 at 10 Hz, as the paper's data); else the run's config.
+fn frame_interval(cfg_value: u32, overrides: &[String], rate_hz: Option<f64>) -> (u32, String) {
+    let set = overrides.iter().any(|o| o.trim_start().starts_with("data.frame_interval="));
+    match rate_hz {
+        Some(r) if !set => {
+            ((r.round() as u32).max(1), format!("the recording rate of {r:.2} Hz (about 1 s of frames)"))
+        }
+        _ if set => (cfg_value, "the override data.frame_interval".into()),
+        _ => (cfg_value, "the run's config".into()),
+    }
+}
+
+/// Runs over the input and writes, into the new `out`, `frames/%06d.txt`, `summary.csv`
+/// and `infer.yaml` (a folder), or the same results as a ROS 2 bag (`out` ending in
+/// `.mcap`). A frame whose estimate breaks the `limits` (σ, or a jump from the last
+/// trusted speed) is flagged in both, with the reason.
 pub fn infer(
     run_dir: &Path,
-    src: &Path,
-    format: SourceFormat,
+    input: &Input,
     out: &Path,
     mode: InferMode,
     limits: Limits,
+    overrides: &[String],
 ) -> Result<InferSummary> {
-    crate::fsutil::ensure_outside(out, src, "infer")?;
-    // Said before the models and frames load; write_dir_atomic checks again at the end.
+    crate::fsutil::ensure_outside(out, input.path, "infer")?;
+    // Said before the models and frames load; the atomic write checks again at the end.
     crate::fsutil::ensure_new(out)?;
-    let (run, cfg) = RunDir::open(run_dir, &[])?;
+    let (run, mut cfg) = RunDir::open(run_dir, overrides)?;
     let device = crate::device::init_runtime(&cfg.runtime(), 0)?;
     let net = Deployable::from_run(&cfg, &run, cfg.model.neighbours, device)?;
-    let frames = source::read(format, src, &vod::VodOptions::default())?.frames;
-    let by_number: BTreeMap<u32, &Frame> = frames.iter().map(|f| (f.number, f)).collect();
-    let a = cfg.data.frame_interval;
-    let seed = cfg.seed as u64;
-    let (mut predicted, mut without_history, mut flagged) = (0, 0, 0);
-    let mut secs = 0.0;
-    crate::fsutil::write_dir_atomic(out, false, |tmp| {
-        std::fs::create_dir_all(tmp.join("frames"))?;
-        let mut csv = String::from("frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,true_speed\n");
-        let mut trust = Trust::new(limits);
+    let rec = source::read(input.format, input.path, input.read)?;
+    let (a, interval_from) = frame_interval(cfg.data.frame_interval, overrides, rec.rate_hz);
+    cfg.data.frame_interval = a;
+    let choices = Choices { input, rec: &rec, a, interval_from: &interval_from, overrides };
+    let mut job = Job::new(&net, &cfg, device, mode, limits, &rec.frames);
+    if writes_bag(out) {
+        let doppler = rec.meta.extra.get("doppler_field").and_then(|v| v.as_str()).unwrap_or(bag::DOPPLER_NAMES[0]);
+        crate::fsutil::ensure_new(out)?;
+        crate::fsutil::replace_atomic(out, |tmp| {
+            let mut b = OutBag::create(tmp)?;
+            let table = job.run(|f, estimate, _flag, rows| {
+                let header = rec.headers.get(&f.number).cloned().unwrap_or_else(|| Header {
+                    stamp_ns: (f.number as f64 / cfg.data.frame_rate_hz * 1e9).round() as i64,
+                    frame_id: "radar".into(),
+                });
+                b.frame(&header, doppler, rows, rec.mount.as_ref(), estimate.speed, estimate.sigma)
+            })?;
+            b.finish(&[("summary.csv", "text/csv", table), ("infer.yaml", "application/yaml", choices.yaml(&job)?)])
+        })?;
+    } else {
+        crate::fsutil::write_dir_atomic(out, false, |tmp| {
+            let frames = tmp.join("frames");
+            std::fs::create_dir_all(&frames)?;
+            let table =
+                job.run(|f, estimate, flag, rows| write_frame(&frames, f.number, estimate, flag, limits, rows))?;
+            std::fs::write(tmp.join("summary.csv"), table)?;
+            std::fs::write(tmp.join("infer.yaml"), choices.yaml(&job)?)?;
+            Ok(())
+        })?;
+    }
+    Ok(InferSummary {
+        frames: rec.frames.len(),
+        predicted: job.predicted,
+        without_history: job.without_history,
+        flagged: job.flagged,
+        frames_per_s: job.predicted as f64 / job.secs.max(1e-9),
+        frame_interval: a,
+        interval_from,
+    })
+}
+
+/// What `infer.yaml` records: the input, every choice made for it, and what was counted.
+struct Choices<'a> {
+    input: &'a Input<'a>,
+    rec: &'a source::Recording,
+    a: u32,
+    interval_from: &'a str,
+    overrides: &'a [String],
+}
+
+impl Choices<'_> {
+    fn yaml(&self, job: &Job) -> Result<Vec<u8>> {
+        let doc = serde_yaml::to_value(BTreeMap::from([
+            ("data", serde_yaml::to_value(self.input.path.display().to_string())?),
+            ("format", serde_yaml::to_value(self.input.format.name())?),
+            ("frame_interval", serde_yaml::to_value(self.a)?),
+            ("frame_interval_from", serde_yaml::to_value(self.interval_from)?),
+            ("overrides", serde_yaml::to_value(self.overrides)?),
+            ("source", serde_yaml::to_value(&self.rec.meta)?),
+            ("frames", serde_yaml::to_value(self.rec.frames.len())?),
+            ("predicted", serde_yaml::to_value(job.predicted)?),
+            ("without_history", serde_yaml::to_value(job.without_history)?),
+            ("flagged", serde_yaml::to_value(job.flagged)?),
+        ]))?;
+        Ok(serde_yaml::to_string(&doc)?.into_bytes())
+    }
+}
+
+/// The frames, predicted one by one, with the counts and the per-frame table.
+struct Job<'a> {
+    net: &'a Deployable,
+    cfg: &'a crate::config::Config,
+    device: tch::Device,
+    mode: InferMode,
+    limits: Limits,
+    frames: &'a [Frame],
+    predicted: usize,
+    without_history: usize,
+    flagged: usize,
+    secs: f64,
+}
+
+impl<'a> Job<'a> {
+    fn new(
+        net: &'a Deployable,
+        cfg: &'a crate::config::Config,
+        device: tch::Device,
+        mode: InferMode,
+        limits: Limits,
+        frames: &'a [Frame],
+    ) -> Self {
+        Job { net, cfg, device, mode, limits, frames, predicted: 0, without_history: 0, flagged: 0, secs: 0.0 }
+    }
+
+    /// Predicts every frame, hands each predicted one to `emit`, and returns
+    /// `summary.csv`. Progress with an ETA goes to stderr every 10 s.
+    fn run(
+        &mut self,
+        mut emit: impl FnMut(&Frame, &EgoEstimate, Option<Flag>, &[([f32; 4], f32)]) -> Result<()>,
+    ) -> Result<Vec<u8>> {
+        let (a, seed) = (self.cfg.data.frame_interval, self.cfg.seed as u64);
+        let by_number: BTreeMap<u32, &Frame> = self.frames.iter().map(|f| (f.number, f)).collect();
+        let ransac = self.cfg.baselines.full_frame_ransac();
+        let mut csv = csv::Writer::from_writer(Vec::new());
+        csv.write_record(COLUMNS)?;
+        let mut trust = Trust::new(self.limits);
         let mut known = Estimates::new();
-        let mut stream = Stream::new(&net, cfg.num_point as usize, a as usize, seed, device);
+        let mut stream = Stream::new(self.net, self.cfg.num_point as usize, a as usize, seed, self.device);
         let mut last: Option<u32> = None;
         let t0 = Instant::now();
-        for f in &frames {
-            let result = match mode {
+        let mut said = Instant::now();
+        for (i, f) in self.frames.iter().enumerate() {
+            let result = match self.mode {
                 InferMode::Frames { votes } => {
-                    let p = Predictor::new(&net, &cfg, device, votes);
+                    let p = Predictor::new(self.net, self.cfg, self.device, votes);
                     whole_frame(&p, f, &by_number, a, seed, &mut known)
                 }
                 InferMode::Stream => {
@@ -97,53 +239,61 @@ pub fn infer(
                     streamed(&mut stream, f, a)
                 }
             };
+            let ransac_speed = ransac_adaptive(&xy_plane_points(&f.points), &ransac, seed ^ f.number as u64)
+                .map_or(String::new(), |fit| format!("{:.4}", fit.forward_speed()));
             let truth = f.ego_speed.map_or(String::new(), |s| format!("{s:.4}"));
-            let (estimate, rows) = match result {
-                Ok(r) => r,
+            let (count, number) = (f.points.len().to_string(), f.number.to_string());
+            match result {
                 Err(why) => {
-                    without_history += 1;
-                    let _ = writeln!(csv, "{},{},{why},,,,,,{truth}", f.number, f.points.len());
-                    continue;
+                    self.without_history += 1;
+                    csv.write_record([&number, &count, &why, "", "", "", "", "", &ransac_speed, &truth])?;
                 }
-            };
-            let flag = trust.check(f.number, &estimate);
-            let moving = write_frame(&tmp.join("frames"), f.number, &estimate, flag, &limits, &rows)?;
-            let sigma = estimate.sigma.map_or(String::new(), |s| format!("{s:.4}"));
-            let _ = writeln!(
-                csv,
-                "{},{},ok,{:.4},{sigma},{},{},{moving},{truth}",
-                f.number,
-                rows.len(),
-                estimate.speed,
-                flag.is_some() as u8,
-                flag.map_or("", Flag::name)
-            );
-            flagged += flag.is_some() as usize;
-            predicted += 1;
+                Ok((estimate, rows)) => {
+                    let flag = trust.check(f.number, &estimate);
+                    emit(f, &estimate, flag, &rows)?;
+                    let moving = rows.iter().filter(|(_, p)| *p > 0.5).count();
+                    let sigma = estimate.sigma.map_or(String::new(), |s| format!("{s:.4}"));
+                    let flagged = (flag.is_some() as u8).to_string();
+                    let speed = format!("{:.4}", estimate.speed);
+                    let flag = flag.map_or("", Flag::name);
+                    csv.write_record([
+                        &number,
+                        &count,
+                        "ok",
+                        &speed,
+                        &sigma,
+                        &flagged,
+                        flag,
+                        &moving.to_string(),
+                        &ransac_speed,
+                        &truth,
+                    ])?;
+                    self.flagged += !flag.is_empty() as usize;
+                    self.predicted += 1;
+                }
+            }
+            if said.elapsed().as_secs() >= 10 && i + 1 < self.frames.len() {
+                said = Instant::now();
+                let rate = (i + 1) as f64 / t0.elapsed().as_secs_f64();
+                let eta = (self.frames.len() - i - 1) as f64 / rate;
+                eprintln!("infer: {}/{} frames, {rate:.1} frames/s, about {eta:.0} s left", i + 1, self.frames.len());
+            }
         }
-        secs = t0.elapsed().as_secs_f64();
-        std::fs::write(tmp.join("summary.csv"), csv)?;
-        Ok(())
-    })?;
-    Ok(InferSummary {
-        frames: frames.len(),
-        predicted,
-        without_history,
-        flagged,
-        frames_per_s: predicted as f64 / secs.max(1e-9),
-    })
+        self.secs = t0.elapsed().as_secs_f64();
+        csv.into_inner().map_err(|e| anyhow::anyhow!("summary.csv: {}", e.error()))
+    }
 }
 
 /// `frames/%06d.txt` of one frame: its estimate in the header, then every point with its
-/// moving probability and label; returns the number of moving points.
+/// moving probability and label.
 fn write_frame(
     dir: &Path,
     number: u32,
     estimate: &EgoEstimate,
     flag: Option<Flag>,
-    limits: &Limits,
+    limits: Limits,
     rows: &[([f32; 4], f32)],
-) -> Result<usize> {
+) -> Result<()> {
     let sigma = estimate.sigma.map_or(String::new(), |s| format!(" ± {s:.4}"));
     let uncertainty = match flag {
         Some(Flag::Sigma) => format!("{sigma} (σ above {} m/s: flagged)", limits.max_sigma),
@@ -156,14 +306,12 @@ fn write_frame(
         "# frame {number:06}: predicted ego speed {:.4}{uncertainty} m/s; columns x y z v p_moving label\n",
         estimate.speed
     );
-    let mut moving = 0;
     for (pt, pr) in rows {
         let label = (*pr > 0.5) as u8;
-        moving += label as usize;
         let _ = writeln!(text, "{:.4} {:.4} {:.4} {:.4} {pr:.4} {label}", pt[0], pt[1], pt[2], pt[3]);
     }
     std::fs::write(dir.join(format!("{number:06}.txt")), text)?;
-    Ok(moving)
+    Ok(())
 }
 
 /// Every point of `f`, from frames t − a and t − 2a of the recording.
@@ -204,19 +352,21 @@ fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
 
 /// `radarmoseve infer`: runs `infer` and says what it did.
 pub fn command(
-    run: &std::path::Path,
-    data: &std::path::Path,
-    format: crate::data::source::SourceFormat,
-    out: &std::path::Path,
-    mode: InferMode,
+    run: &Path,
+    input: &Input,
+    out: &Path,
+    (frames, votes): (bool, Option<usize>),
     limits: Limits,
+    overrides: &[String],
 ) -> Result<()> {
-    let s = infer(run, data, format, out, mode, limits)?;
+    let s = infer(run, input, out, InferMode::from_flags(frames, votes), limits, overrides)?;
     println!(
-        "infer: {} frames, {} predicted, {} without enough history (the first frames), {} flagged (σ above {} m/s, or a speed change above {} m/s per frame), {:.2} frames/s; wrote {}",
+        "infer: {} frames, {} predicted, {} without enough history (frames t-a and t-2a, a = {} from {}), {} flagged (σ above {} m/s, or a speed change above {} m/s per frame), {:.2} frames/s; wrote {}",
         s.frames,
         s.predicted,
         s.without_history,
+        s.frame_interval,
+        s.interval_from,
         s.flagged,
         limits.max_sigma,
         limits.max_step,

@@ -92,6 +92,17 @@ impl Default for BaselineConfig {
     }
 }
 
+impl BaselineConfig {
+    /// The settings of "RANSAC, full frame".
+    pub fn full_frame_ransac(&self) -> crate::egomotion::Adaptive {
+        crate::egomotion::Adaptive {
+            threshold: self.ransac_full_threshold,
+            confidence: self.ransac_confidence,
+            max_iterations: self.ransac_max_iterations,
+        }
+    }
+}
+
 /// The part of an experiment that shapes a network: the `model` section, the points per
 /// frame (every encoder level divides it by 4) and the precision of the matrix products.
 #[derive(Debug, Clone, PartialEq)]

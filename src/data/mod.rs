@@ -1,6 +1,7 @@
 //! Radar frames, datasets in the RadarMOSEVE layout, readers for public datasets, the
 //! synthetic generator, and the sampling pipeline that feeds the trainer.
 
+pub mod bag;
 pub mod categories;
 pub mod convert;
 pub mod loader;

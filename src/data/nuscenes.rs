@@ -87,9 +87,89 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
     })
 }
 
-pub fn read(src: &Path) -> Result<Vec<NuscenesSweep>> {
+/// Every sweep of `src` (a file or a folder of them). Each sweep is turned by its radar's
+/// mounting yaw into the vehicle's axes about the sensor, so that a rear radar's forward
+/// speed is the vehicle's: `mount_yaw` (degrees) for all, or else each sweep's
+/// `calibrated_sensor` record found through `sample_data.json` in `tables`.
+pub fn read(src: &Path, tables: Option<&Path>, mount_yaw: Option<f64>) -> Result<Vec<NuscenesSweep>> {
     let files = if src.is_file() { vec![src.to_path_buf()] } else { list_files(src, "pcd")? };
-    files.iter().enumerate().map(|(i, p)| read_sweep(p, i as u32)).collect()
+    let yaws = tables.map(Tables::read).transpose()?;
+    let mut sweeps = Vec::with_capacity(files.len());
+    for (i, p) in files.iter().enumerate() {
+        let mut sweep = read_sweep(p, i as u32)?;
+        let yaw = match (mount_yaw, &yaws) {
+            (Some(y), _) => Some(y.to_radians()),
+            (None, Some(t)) => Some(t.yaw_of(&sweep.file)?),
+            (None, None) => None,
+        };
+        if let Some(yaw) = yaw {
+            sweep.turn(yaw);
+        }
+        sweeps.push(sweep);
+    }
+    Ok(sweeps)
+}
+
+impl NuscenesSweep {
+    /// Turns the points and the ego velocity by `yaw` (radians, counter-clockwise seen
+    /// from above) about the sensor.
+    fn turn(&mut self, yaw: f64) {
+        let (s, c) = yaw.sin_cos();
+        // In this project's axes (x right, y forward) a counter-clockwise turn is x' = c·x − s·y.
+        for p in &mut self.frame.points {
+            let (x, y) = (p[0] as f64, p[1] as f64);
+            p[0] = (c * x - s * y) as f32;
+            p[1] = (s * x + c * y) as f32;
+        }
+        if let Some([f, l]) = self.ego_velocity {
+            let v = [c * f - s * l, s * f + c * l];
+            self.ego_velocity = Some(v);
+            self.frame.ego_speed = Some(v[0] as f32);
+        }
+    }
+}
+
+/// Each sweep file's mounting yaw, from nuScenes' `sample_data.json` (file name →
+/// calibrated sensor) and `calibrated_sensor.json` (rotation as w, x, y, z).
+struct Tables {
+    by_file: HashMap<String, f64>,
+    dir: std::path::PathBuf,
+}
+
+impl Tables {
+    fn read(dir: &Path) -> Result<Tables> {
+        let load = |name: &str| -> Result<Vec<serde_json::Value>> {
+            let path = dir.join(name);
+            let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("{}: not a JSON list of records", path.display()))
+        };
+        let mut yaw_of_token = HashMap::new();
+        for r in load("calibrated_sensor.json")? {
+            let q: Option<Vec<f64>> = r["rotation"].as_array().map(|a| a.iter().filter_map(|v| v.as_f64()).collect());
+            if let (Some(token), Some([w, x, y, z])) = (r["token"].as_str(), q.as_deref()) {
+                yaw_of_token.insert(token.to_string(), (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)));
+            }
+        }
+        let mut by_file = HashMap::new();
+        for r in load("sample_data.json")? {
+            let (Some(file), Some(token)) = (r["filename"].as_str(), r["calibrated_sensor_token"].as_str()) else {
+                continue;
+            };
+            if let (Some(name), Some(&yaw)) = (file.rsplit('/').next(), yaw_of_token.get(token)) {
+                by_file.insert(name.to_string(), yaw);
+            }
+        }
+        Ok(Tables { by_file, dir: dir.to_path_buf() })
+    }
+
+    fn yaw_of(&self, file: &str) -> Result<f64> {
+        self.by_file.get(file).copied().with_context(|| {
+            format!(
+                "{}: no sample_data record with a calibrated sensor for {file}; give --mount-yaw instead",
+                self.dir.display()
+            )
+        })
+    }
 }
 
 pub fn read_sweep(path: &Path, number: u32) -> Result<NuscenesSweep> {

@@ -6,12 +6,14 @@ use crate::egomotion::fit_ego_velocity;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct VodOptions {
-    /// A folder of RadarMOSEVE point files (`%06d.xyz`) whose label column labels the
-    /// frames; without it, pseudo-labels from |v_r_compensated|.
+    /// VoD: a folder of RadarMOSEVE point files (`%06d.xyz`) whose label column labels
+    /// the frames; without it, pseudo-labels from |v_r_compensated|.
+    #[arg(long)]
     pub labels: Option<PathBuf>,
-    /// |v_r_compensated| above this (m/s) is a moving pseudo-label.
+    /// VoD: |v_r_compensated| above this (m/s) is a moving pseudo-label.
+    #[arg(long, default_value_t = 0.5)]
     pub pseudo_threshold: f32,
 }
 

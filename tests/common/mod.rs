@@ -126,3 +126,22 @@ pub fn synth_with(dir: &std::path::Path, frames: u32, seed: u64, extra: &[&str])
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     data
 }
+
+/// A run folder with untrained (randomly initialised) best models of the tiny config.
+pub fn make_run(dir: &std::path::Path) -> radarmoseve::config::Config {
+    make_run_with(dir, &[])
+}
+
+/// The same, with config overrides.
+pub fn make_run_with(dir: &std::path::Path, overrides: &[String]) -> radarmoseve::config::Config {
+    let tiny = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"));
+    let cfg = radarmoseve::config::Config::load(Some(tiny), overrides).unwrap();
+    let run = radarmoseve::run::RunDir { root: dir.to_path_buf() };
+    run.bind_config(&cfg, false).unwrap();
+    for (task, seed) in [(radarmoseve::task::Task::Eve, 1), (radarmoseve::task::Task::Mos, 2)] {
+        tch::manual_seed(seed);
+        let m = radarmoseve::model::Model::new(task, &cfg.net(), tch::Device::Cpu);
+        radarmoseve::weights::save(&m.vs, &run.best(task)).unwrap();
+    }
+    cfg
+}
