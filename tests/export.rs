@@ -188,7 +188,7 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     let (run, cfg) = RunDir::open(&dir.join("run"), &[]).unwrap();
     let net = Deployable::from_run(&cfg, &run, cfg.model.neighbours, Device::Cpu).unwrap();
     let a = cfg.data.frame_interval as usize;
-    let mut stream = radarmoseve::predict::Stream::new(&net, cfg.num_point as usize, a, cfg.seed as u64, Device::Cpu);
+    let mut stream = radarmoseve::predict::Stream::new(&net, cfg.num_point as usize, a, Device::Cpu);
     // As infer's stream after the empty frame 30.
     let out = (31..=55).map(|n| stream.push(&ds.frames[&n])).last().unwrap();
     let sample = radarmoseve::points::tensor_to_points(&out.sample);
@@ -284,7 +284,7 @@ fn export_is_all_or_nothing() {
             .collect()
     };
     let before = files(&out);
-    assert_eq!(before.len(), 8, "{:?}", before.keys());
+    assert_eq!(before.len(), 9, "{:?}", before.keys());
     let o = export(&["--force"], Some("5"));
     assert!(!o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(files(&out) == before, "a failed --force export changed the folder");
@@ -389,7 +389,7 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
     let d = Deployable::from_run(&cfg, &run, radarmoseve::neighbours::NeighbourBackend::Torch, Device::Cpu).unwrap();
     let frames = generate(&SynthParams::new(Preset::Road, Difficulty::Hard, 9, 3)).frames;
     let a = 2;
-    let mut stream = Stream::new(&d, cfg.num_point as usize, a, 11, Device::Cpu);
+    let mut stream = Stream::new(&d, cfg.num_point as usize, a, Device::Cpu);
     let samples: Vec<Tensor> = frames.iter().map(|f| stream.sample(f)).collect();
     export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
     let piece = |name: &str| CModule::load(dir.join("out").join(format!("stream_{name}.pt"))).unwrap();
@@ -430,4 +430,93 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
     let empty = radarmoseve::data::Frame { number: 99, points: vec![], labels: None, ego_speed: None };
     assert!(stream.push(&empty).speed.is_none() && stream.held().is_empty());
     assert!(stream.push(&frames[0]).speed.is_none());
+}
+
+/// Runs `stream.pt` from plain Python over the frames `numbers` of the RadarMOSEVE folder
+/// `data`, in order: per frame (speed, σ, probabilities), with the file's metadata first.
+const STREAM_PY: &str = r#"
+import json, sys, time, torch
+extra = {"radarmoseve.json": ""}
+m = torch.jit.load(sys.argv[1], _extra_files=extra)
+out, t0 = [], time.perf_counter()
+for n in json.loads(sys.argv[3]):
+    rows = [list(map(float, l.split()[:4])) for l in open(f"{sys.argv[2]}/points/{n:06d}.xyz")]
+    speed, sigma, prob = m(torch.tensor(rows, dtype=torch.float32))
+    finite = lambda v: None if v != v else v  # JSON has no NaN
+    out.append([n, finite(speed.item()), finite(sigma.item()), [finite(p) for p in prob.tolist()]])
+fps = len(out) / (time.perf_counter() - t0)
+print(json.dumps({"meta": json.loads(extra["radarmoseve.json"]), "frames": out, "fps": fps}))
+"#;
+
+/// `stream.pt` is the module a robot loads: raw frames of any size in, the same speeds and
+/// per-point probabilities out as `infer`'s stream on the same frames, with nothing but
+/// torch. Frames 24 and 33 are cut below num_point (64), so that it repeats points.
+#[test]
+fn stream_pt_runs_from_plain_python_on_frames_of_any_size_and_equals_infer() {
+    if !common::python_with("torch") {
+        return;
+    }
+    let dir = common::tmpdir("stream-pt");
+    let cfg = common::make_run(&dir.join("run"));
+    let data = common::synth(&dir, 40, 9);
+    for n in [24, 33] {
+        let path = data.join(format!("points/{n:06}.xyz"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, text.lines().take(20).map(|l| format!("{l}\n")).collect::<String>()).unwrap();
+    }
+    let paths = export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
+    let stream_pt = paths.iter().find(|p| p.ends_with("stream.pt")).unwrap();
+    // The exported graphs search neighbours with libtorch ops: infer does too here.
+    let read = radarmoseve::data::source::ReadOptions::default();
+    let input = Input { path: &data, format: radarmoseve::data::source::SourceFormat::Moseve, read: &read };
+    let inferred = dir.join("inferred");
+    let overrides = ["model.neighbours=torch".to_string()];
+    radarmoseve::commands::infer::infer(&dir.join("run"), &input, &inferred, InferMode::Stream, LIMITS, &overrides)
+        .unwrap();
+
+    let numbers: Vec<u32> = (0..40).collect();
+    let out = Command::new(weights::python())
+        .args(["-c", STREAM_PY])
+        .arg(stream_pt)
+        .arg(&data)
+        .arg(serde_json::to_string(&numbers).unwrap())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let meta = &got["meta"];
+    assert_eq!((meta["num_point"].as_i64(), meta["frame_interval"].as_u64()), (Some(cfg.num_point), Some(10)));
+    assert_eq!(meta["version"], env!("CARGO_PKG_VERSION"));
+    let config = RunDir { root: dir.join("run") }.config_path();
+    assert_eq!(meta["config_hash"].as_str(), Some(radarmoseve::fsutil::content_hash(&config).unwrap().as_str()));
+    println!("stream.pt from Python: {:.1} frames/s", got["fps"].as_f64().unwrap());
+
+    let summary = std::fs::read_to_string(inferred.join("summary.csv")).unwrap();
+    let mut compared = 0;
+    for (row, frame) in summary.lines().skip(1).zip(got["frames"].as_array().unwrap()) {
+        let cols: Vec<&str> = row.split(',').collect();
+        let n: u32 = cols[0].parse().unwrap();
+        assert_eq!(frame[0].as_u64(), Some(n as u64));
+        let probs: Vec<f64> = frame[3].as_array().unwrap().iter().map(|p| p.as_f64().unwrap_or(f64::NAN)).collect();
+        if cols[2] != "ok" {
+            assert!(probs.iter().all(|p| p.is_nan()), "frame {n}: no history, no probabilities");
+            continue;
+        }
+        let speed = frame[1].as_f64().unwrap();
+        assert!((speed - cols[3].parse::<f64>().unwrap()).abs() < 1e-4, "frame {n}: {speed} vs {}", cols[3]);
+        let text = std::fs::read_to_string(inferred.join(format!("frames/{n:06}.txt"))).unwrap();
+        let rows: Vec<f64> = text
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(|l| l.split(' ').nth(4).unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(rows.len(), probs.len(), "frame {n}: a probability for every input point");
+        for (a, b) in rows.iter().zip(&probs) {
+            assert!((a - b).abs() < 1.5e-4, "frame {n}: infer {a} vs stream.pt {b}");
+        }
+        compared += 1;
+    }
+    // Frames 20–39 have two frames of history, but the cut frames 24 and 33 have fewer
+    // points than num_point; they are predicted too (resampled with repeats).
+    assert_eq!(compared, 20, "{summary}");
 }

@@ -253,7 +253,7 @@ fn stream(opts: &BenchOptions) -> BenchRow {
         labels: None,
         ego_speed: None,
     };
-    let mut s = Stream::new(&net, cfg.num_point as usize, a, 1, opts.device);
+    let mut s = Stream::new(&net, cfg.num_point as usize, a, opts.device);
     for number in 0..2 * a as u32 {
         s.push(&frame(number));
     }

@@ -1,11 +1,15 @@
 //! TorchScript export of a run's best models, traced through libtorch: `eve.pt`, `mos.pt`
-//! and the deployable `moseve.pt` (three raw frames → ego speed and per-point logits), and
-//! the streaming pieces `stream_*.pt`, each network's per-frame and two-frame halves
-//! (README, Deployment, for the glue that runs them one frame at a time).
+//! and the deployable `moseve.pt` (three raw frames → ego speed and per-point logits), the
+//! streaming pieces `stream_*.pt` (each network's per-frame and two-frame halves), and
+//! `stream.pt`, the module a robot loads: one raw frame of any size at a time → ego
+//! speed, σ and every input point's moving probability, with the resampling, the ring of
+//! past frames and the compensation inside.
 //!
 //! The traced graphs use the `torch` neighbour backend and FPS from the first point, so
-//! they are self-contained and deterministic. Tracing fixes the shapes: every input is
-//! `1×N×4` with N = `num_point` of the run.
+//! they are self-contained and deterministic. Tracing fixes the shapes: every input of
+//! the traced files is `1×N×4` with N = `num_point` of the run; `stream.pt` resamples to
+//! it. Every file carries `radarmoseve.json` (N, a, the model's sizes, the config's hash,
+//! the project's version) as a TorchScript extra file.
 
 use crate::egomotion::to_xy_plane;
 use crate::fsutil::replace_atomic;
@@ -31,7 +35,7 @@ fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tens
 }
 
 /// The files an export writes, the whole models and the streaming pieces.
-const MODELS: [&str; 3] = ["eve.pt", "mos.pt", "moseve.pt"];
+const MODELS: [&str; 4] = ["eve.pt", "mos.pt", "moseve.pt", "stream.pt"];
 const STREAM: [&str; 4] = ["stream_eve_encode", "stream_eve_decode", "stream_mos_encode", "stream_mos_decode"];
 
 /// Writes `eve.pt`, `mos.pt`, `moseve.pt` and the streaming pieces into `out` (default:
@@ -54,7 +58,10 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let stage = crate::fsutil::temp_path(&out);
     let _ = std::fs::remove_dir_all(&stage);
     std::fs::create_dir_all(&stage).with_context(|| format!("cannot create {}", stage.display()))?;
-    let made = write_models(&d, cfg.num_point, &stage).and_then(|()| move_in(&stage, &out, &names));
+    let meta = metadata(&cfg, &run)?;
+    let made = write_models(&d, cfg.num_point, &stage)
+        .and_then(|()| assemble(&stage, &meta))
+        .and_then(|()| move_in(&stage, &out, &names));
     let _ = std::fs::remove_dir_all(&stage);
     made.with_context(|| format!("cannot export into {} (nothing there was changed)", out.display()))?;
     Ok(names.iter().map(|n| out.join(n)).collect())
@@ -69,19 +76,43 @@ fn write_models(d: &Deployable, n: i64, dir: &Path) -> Result<()> {
     trace_to(&dir.join(MODELS[1]), "mos", &xy[..2], &mut |x| vec![d.mos(&x[0], &x[1])])?;
     // A traced method returns one tensor, so the whole is traced with speed and logits
     // packed side by side and wrapped by TorchScript into the (speed, logits) pair.
-    let packed = dir.join("moseve-packed.pt");
-    trace_to(&packed, "moseve", &ex, &mut |x| {
+    trace_to(&dir.join(PACKED), "moseve", &ex, &mut |x| {
         let (speed, logits) = d.forward(&x[0], &x[1], &x[2]);
         let (b, n, _) = logits.size3().unwrap();
         vec![Tensor::cat(&[logits, speed.unsqueeze(1).expand([b, n, 1], false)], -1)]
-    })?;
-    wrap_pair(&packed, &dir.join(MODELS[2]))
+    })
+}
+
+/// The traced whole with speed and logits side by side, which `assemble` unpacks.
+const PACKED: &str = "moseve-packed.pt";
+
+/// What every exported file says of itself: enough to feed it and to know which run and
+/// code made it.
+fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
+    let m = &cfg.model;
+    Ok(serde_json::json!({
+        "project": "radarmoseve",
+        "version": env!("CARGO_PKG_VERSION"),
+        "config_hash": crate::fsutil::content_hash(&run.config_path())?,
+        "num_point": cfg.num_point,
+        "frame_interval": cfg.data.frame_interval,
+        "transformer_dim": m.transformer_dim,
+        "nneighbor": m.nneighbor,
+        "nblocks": m.nblocks,
+        "input_channels": ["x", "y", "z", "v"],
+        "axes": "x right, y forward, z up (m); v the radial velocity (m/s), negative for a static point ahead of a forward-moving sensor",
+        "eve_velocity": m.eve_velocity,
+        "mos_velocity": format!("{:?}", m.mos_velocity).to_lowercase(),
+        "eve_head": format!("{:?}", m.eve_head).to_lowercase(),
+        "sampling": "stream.pt: point floor(i*N/num_point) for slot i",
+    })
+    .to_string())
 }
 
 /// Moves the finished files from `stage` into `out`: the whole folder where `out` is new,
 /// else file by file (each rename atomic), so that other files in `out` stay.
 fn move_in(stage: &Path, out: &Path, names: &[String]) -> Result<()> {
-    let _ = std::fs::remove_file(stage.join("moseve-packed.pt"));
+    let _ = std::fs::remove_file(stage.join(PACKED));
     if !out.exists() {
         return std::fs::rename(stage, out)
             .with_context(|| format!("cannot move {} to {}", stage.display(), out.display()));
@@ -152,9 +183,14 @@ fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path) -> Result<()> {
     Ok(())
 }
 
-const WRAP_PAIR: &str = r#"
-import sys, torch
-from typing import Tuple
+/// Builds `moseve.pt` and `stream.pt` from the traced pieces in a stage folder (argv 1)
+/// and stamps every file with the metadata (argv 2).
+const ASSEMBLE: &str = r#"
+import json, os, sys, torch
+from typing import List, Tuple
+
+stage, meta = sys.argv[1], sys.argv[2]
+cfg = json.loads(meta)
 
 class MosEve(torch.nn.Module):
     """(P_t, P_t-a, P_t-2a) raw frames 1xNx4 -> (ego speed of t 1x1, logits of t 1xNx2)."""
@@ -166,10 +202,74 @@ class MosEve(torch.nn.Module):
         out = self.packed(p0, p1, p2)
         return out[:, 0, 2:3], out[:, :, 0:2]
 
-torch.jit.script(MosEve(torch.jit.load(sys.argv[1]))).save(sys.argv[2])
+class Stream(torch.nn.Module):
+    """One raw frame at a time, Nx4 or 1xNx4 (x, y, z, v), any N -> (ego speed [1], its
+    sigma [1], each input point's moving probability [N]); NaN while the history is short.
+    An empty frame, or reset(), starts the stream over."""
+    eve_ring: List[torch.Tensor]
+    mos_ring: List[torch.Tensor]
+    has_mos: List[bool]
+
+    def __init__(self, eve_enc, eve_dec, mos_enc, mos_dec, num_point: int, interval: int):
+        super().__init__()
+        self.eve_enc, self.eve_dec, self.mos_enc, self.mos_dec = eve_enc, eve_dec, mos_enc, mos_dec
+        self.num_point = num_point
+        self.interval = interval
+        self.eve_ring, self.mos_ring, self.has_mos = [], [], []
+
+    @torch.jit.export
+    def reset(self):
+        self.eve_ring.clear()
+        self.mos_ring.clear()
+        self.has_mos.clear()
+
+    def forward(self, frame: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        p = frame.reshape(-1, 4).to(torch.float32)
+        n = p.size(0)
+        nan = torch.full([1], float("nan"))
+        if n == 0:
+            self.reset()
+            return nan, nan, torch.zeros([0])
+        slots = torch.div(torch.arange(self.num_point) * n, self.num_point, rounding_mode="floor")
+        sample = p.index_select(0, slots).unsqueeze(0)
+        e = self.eve_enc(sample)
+        speed, sigma, prob = nan, nan, torch.full([n], float("nan"))
+        m = torch.zeros([0])
+        have_m = len(self.eve_ring) == self.interval
+        if have_m:
+            out = self.eve_dec(e, self.eve_ring[0])
+            speed = out[0, 0:1]
+            if out.size(1) > 2:
+                sigma = out[0, 2:3]
+            m = self.mos_enc(sample, out)
+            if self.has_mos[0]:
+                moving = torch.softmax(self.mos_dec(m, self.mos_ring[0]), -1)[0, :, 1]
+                s = sample[0]
+                dx = p[:, 0].unsqueeze(1) - s[:, 0].unsqueeze(0)
+                dy = p[:, 1].unsqueeze(1) - s[:, 1].unsqueeze(0)
+                dz = p[:, 2].unsqueeze(1) - s[:, 2].unsqueeze(0)
+                prob = moving[(dx * dx + dy * dy + dz * dz).argmin(1)]
+            self.eve_ring.pop(0)
+            self.mos_ring.pop(0)
+            self.has_mos.pop(0)
+        self.eve_ring.append(e)
+        self.mos_ring.append(m)
+        self.has_mos.append(have_m)
+        return speed, sigma, prob
+
+def piece(name):
+    return torch.jit.load(os.path.join(stage, name))
+
+torch.jit.script(MosEve(piece("moseve-packed.pt"))).save(os.path.join(stage, "moseve.pt"))
+pieces = [piece(f"stream_{n}.pt") for n in ("eve_encode", "eve_decode", "mos_encode", "mos_decode")]
+torch.jit.script(Stream(*pieces, cfg["num_point"], cfg["frame_interval"])).save(os.path.join(stage, "stream.pt"))
+for name in os.listdir(stage):
+    if name.endswith(".pt") and name != "moseve-packed.pt":
+        path = os.path.join(stage, name)
+        torch.jit.save(torch.jit.load(path), path, _extra_files={"radarmoseve.json": meta})
 "#;
 
-fn wrap_pair(packed: &Path, dst: &Path) -> Result<()> {
+fn assemble(stage: &Path, meta: &str) -> Result<()> {
     let python = weights::python();
     // TorchScript compiles from source files, not from `python -c`. The script goes into a
     // private folder, never the output folder, and -I keeps every folder the user or an
@@ -177,13 +277,13 @@ fn wrap_pair(packed: &Path, dst: &Path) -> Result<()> {
     let private = crate::fsutil::temp_path(&std::env::temp_dir().join("radarmoseve-export"));
     let _ = std::fs::remove_dir_all(&private);
     std::fs::create_dir(&private).with_context(|| format!("cannot create {}", private.display()))?;
-    let script = private.join("wrap_pair.py");
-    std::fs::write(&script, WRAP_PAIR)?;
-    let out = std::process::Command::new(&python).arg("-I").arg(&script).arg(packed).arg(dst).output();
+    let script = private.join("assemble.py");
+    std::fs::write(&script, ASSEMBLE)?;
+    let out = std::process::Command::new(&python).arg("-I").arg(&script).arg(stage).arg(meta).output();
     let _ = std::fs::remove_dir_all(&private);
-    let out = out.with_context(|| format!("cannot run {} to assemble moseve.pt", python.display()))?;
+    let out = out.with_context(|| format!("cannot run {} to assemble moseve.pt and stream.pt", python.display()))?;
     if !out.status.success() {
-        bail!("assembling moseve.pt failed: {}", String::from_utf8_lossy(&out.stderr).trim());
+        bail!("assembling moseve.pt and stream.pt failed: {}", String::from_utf8_lossy(&out.stderr).trim());
     }
     Ok(())
 }

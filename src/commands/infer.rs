@@ -219,7 +219,7 @@ impl<'a> Job<'a> {
         csv.write_record(COLUMNS)?;
         let mut trust = Trust::new(self.limits);
         let mut known = Estimates::new();
-        let mut stream = Stream::new(self.net, self.cfg.num_point as usize, a as usize, seed, self.device);
+        let mut stream = Stream::new(self.net, self.cfg.num_point as usize, a as usize, self.device);
         let mut last: Option<u32> = None;
         let t0 = Instant::now();
         let mut said = Instant::now();

@@ -52,6 +52,14 @@ pub(crate) fn resample(points: &[[f32; 4]], labels: Option<&Vec<u8>>, n: usize, 
     (xs, seg)
 }
 
+/// The deployment's resampling to `n` points, flat `x y z v`: point ⌊i·N/n⌋ for slot i.
+/// Evenly spread over the frame, without repeats where N ≥ n and each point ⌊n/N⌋ or
+/// ⌈n/N⌉ times where N < n. It needs no random numbers, so the exported `stream.pt`
+/// does exactly the same in a few tensor ops on a robot that numbers no frames.
+pub fn strided(points: &[[f32; 4]], n: usize) -> Vec<f32> {
+    (0..n).flat_map(|i| points[i * points.len() / n]).collect()
+}
+
 pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rng) -> Sample {
     let (cur, old) = (&ds.frames[&t], &ds.frames[&prev]);
     let (raw1, seg1) = resample(&cur.points, cur.labels.as_ref(), spec.num_point, rng);

@@ -1,7 +1,7 @@
 //! Streaming prediction for a robot that sees one frame at a time.
 //!
-//! Each frame is sampled once (`num_point` points with replacement, from a stream seeded
-//! by the frame number) and goes through each network's per-frame half once: the EVE
+//! Each frame is sampled once (`num_point` points evenly spread over the frame, the
+//! deterministic `sampling::strided` that `stream.pt` repeats) and goes through each network's per-frame half once: the EVE
 //! encoder when it arrives, and, as soon as its speed is known, the MOS encoder on its
 //! compensated points. When frame t arrives, frame t − a's results are in the ring and are
 //! joined with t's: EVE decodes (t, t − a) into the speed of t; MOS decodes (t, t − a),
@@ -13,7 +13,6 @@ use super::Deployable;
 use crate::data::{sampling, Frame};
 use crate::egomotion::to_xy_plane;
 use crate::model::{fit_head, Level};
-use crate::rng::Rng;
 use std::collections::VecDeque;
 use tch::{Device, Kind, Tensor};
 
@@ -46,7 +45,6 @@ pub struct Stream<'a> {
     net: &'a Deployable,
     n: usize,
     interval: usize,
-    seed: u64,
     device: Device,
     ring: VecDeque<Entry>,
 }
@@ -54,15 +52,13 @@ pub struct Stream<'a> {
 impl<'a> Stream<'a> {
     /// A stream over frames `interval` (a) apart: frame t is paired with the one pushed
     /// `interval` frames before it.
-    pub fn new(net: &'a Deployable, num_point: usize, interval: usize, seed: u64, device: Device) -> Self {
-        Stream { net, n: num_point, interval: interval.max(1), seed, device, ring: VecDeque::new() }
+    pub fn new(net: &'a Deployable, num_point: usize, interval: usize, device: Device) -> Self {
+        Stream { net, n: num_point, interval: interval.max(1), device, ring: VecDeque::new() }
     }
 
-    /// The frame's one sample, raw `1×N×4`: a function of the frame and the seed alone.
+    /// The frame's one sample, raw `1×N×4`: a function of the frame alone.
     pub fn sample(&self, frame: &Frame) -> Tensor {
-        let mut rng = Rng::derive(self.seed, &[frame.number as u64, 3]);
-        let (xs, _) = sampling::resample(&frame.points, None, self.n, &mut rng);
-        Tensor::from_slice(&xs).view([1, -1, 4])
+        Tensor::from_slice(&sampling::strided(&frame.points, self.n)).view([1, -1, 4])
     }
 
     /// Takes the next frame and returns what is known of it. A frame without points
