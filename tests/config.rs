@@ -198,3 +198,20 @@ fn the_authors_hydra_files_load_as_they_are_and_say_what_each_key_became() {
     let e = format!("{:#}", Config::load(Some(&eve), &[]).unwrap_err());
     assert!(e.contains("model: EVE") && e.contains("EVE.yaml"), "{e}");
 }
+
+/// `epoch=2` on a file whose stage sections set their own epochs means two epochs for
+/// both stages, not a top-level value that nothing reads; a stage's own override wins.
+#[test]
+fn an_override_of_a_key_the_stages_shadow_reaches_the_stages() {
+    let demo = configs().join("demo.yaml");
+    let load = |o: &[&str]| Config::load(Some(&demo), &o.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap();
+    let plain = load(&[]);
+    assert_eq!((plain.stage(Task::Eve).epochs, plain.stage(Task::Mos).epochs), (10, 6), "the file's own");
+    let two = load(&["epoch=2"]);
+    assert_eq!((two.stage(Task::Eve).epochs, two.stage(Task::Mos).epochs), (2, 2));
+    let mixed = load(&["eve.epoch=5", "epoch=2"]);
+    assert_eq!((mixed.stage(Task::Eve).epochs, mixed.stage(Task::Mos).epochs), (5, 2));
+    // The demo sets no stage batch size: the top-level one is the stages' already.
+    let batch = load(&["batch_size=2"]);
+    assert_eq!((batch.stage(Task::Eve).batch_size, batch.eve.batch_size), (2, None));
+}

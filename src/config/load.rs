@@ -2,7 +2,7 @@
 //! authors' Hydra files, the overrides, and errors that name the file and the key.
 
 use super::hydra;
-use super::overrides::apply_override;
+use super::overrides::apply_overrides;
 use super::Config;
 use anyhow::{bail, Context, Result};
 use std::path::Path;
@@ -33,9 +33,7 @@ impl Config {
             let de = serde_yaml::Deserializer::from_str(text);
             serde_path_to_error::deserialize(de).map_err(|e| describe(&origin, e))?
         } else {
-            for o in overrides {
-                apply_override(&mut doc, o)?;
-            }
+            apply_overrides(&mut doc, overrides)?;
             serde_path_to_error::deserialize(doc).map_err(|e| describe(&origin, e))?
         };
         cfg.validate().with_context(|| format!("{origin}: invalid config"))?;

@@ -2,9 +2,36 @@
 
 use anyhow::{bail, Context, Result};
 
+/// The top-level keys that the `eve` and `mos` sections may set for their stage alone.
+const STAGE_KEYS: [&str; 4] = ["epoch", "step_size", "learning_rate", "batch_size"];
+
+/// Applies the overrides in order. An override of a top-level key that a stage section of
+/// the file shadows (`epoch=2` where the file sets `eve.epoch: 10`) is applied to that
+/// stage too, unless the stage's own key is overridden as well: a user who types
+/// `epoch=2` means two epochs, and would otherwise see the stages keep theirs silently.
+pub(super) fn apply_overrides(doc: &mut serde_yaml::Value, overrides: &[String]) -> Result<()> {
+    let keys: Vec<&str> = overrides.iter().filter_map(|o| o.split_once('=').map(|(k, _)| k.trim())).collect();
+    for spec in overrides {
+        apply_override(doc, spec)?;
+        let Some((key, value)) = spec.split_once('=') else { continue };
+        let key = key.trim();
+        if !STAGE_KEYS.contains(&key) {
+            continue;
+        }
+        for stage in ["eve", "mos"] {
+            let shadowed = doc.get(stage).and_then(|s| s.get(key)).is_some();
+            let own = format!("{stage}.{key}");
+            if shadowed && !keys.contains(&own.as_str()) {
+                apply_override(doc, &format!("{own}={value}"))?;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Sets `a.b.c=value` in the YAML tree, creating mappings on the way. The value is parsed
 /// as YAML, so `8`, `1e-3`, `true` and `[1, 2]` get their natural types.
-pub(super) fn apply_override(doc: &mut serde_yaml::Value, spec: &str) -> Result<()> {
+fn apply_override(doc: &mut serde_yaml::Value, spec: &str) -> Result<()> {
     let (key, raw) =
         spec.split_once('=').with_context(|| format!("override `{spec}`: expected key=value, e.g. batch_size=8"))?;
     let key = key.trim();
