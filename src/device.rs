@@ -67,6 +67,25 @@ pub enum AllocatorCache {
     Bounded { mib: u64 },
 }
 
+impl std::fmt::Display for AllocatorCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            AllocatorCache::Off => f.write_str("off"),
+            AllocatorCache::Unbounded => f.write_str("every freed block kept"),
+            AllocatorCache::Bounded { mib } => write!(f, "up to {mib} MiB kept"),
+        }
+    }
+}
+
+/// `cpu`, `cuda:0`: a device as the `device` key writes it.
+pub fn device_name(d: tch::Device) -> String {
+    match d {
+        tch::Device::Cpu => "cpu".into(),
+        tch::Device::Cuda(i) => format!("cuda:{i}"),
+        other => format!("{other:?}").to_lowercase(),
+    }
+}
+
 /// The default bound, in MiB: at the paper's size a 1 GiB cache serves most of a training
 /// step's large tensors, and the peak resident memory stays below libtorch's default
 /// (BENCHMARKS.md).

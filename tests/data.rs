@@ -635,3 +635,21 @@ fn stratified_splits_hold_every_category_in_its_share() {
     let sizes: Vec<usize> = Split::ALL.iter().map(|sp| s.splits[sp].len()).collect();
     assert_eq!(sizes, vec![500, 150, 150]);
 }
+
+/// A raw recording read as the RadarMOSEVE layout (the default `--from`) fails with the
+/// format it surely is in and the flag that reads it.
+#[test]
+fn a_raw_recording_read_as_the_layout_names_the_format_to_use() {
+    let dir = common::tmpdir("guess");
+    std::fs::create_dir_all(dir.join("training/velodyne")).unwrap();
+    let out = std::process::Command::new(common::bin()).args(["data", "calibrate"]).arg(&dir).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("looks like a tj4d recording") && err.contains("--from tj4d"),
+        "{err}"
+    );
+    let plain = common::tmpdir("guess-none");
+    let out = std::process::Command::new(common::bin()).args(["data", "calibrate"]).arg(&plain).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && !err.contains("looks like") && err.contains("train.txt"), "{err}");
+}

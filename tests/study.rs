@@ -69,8 +69,9 @@ fn a_tiny_study_runs_every_variant_and_seed_and_aggregates_them() {
     assert!(again.status.success());
     assert_eq!(text.matches("has its results; skipping").count(), 4, "{text}");
 
-    // One run evaluated on the train split afterwards: the study evaluates its test split
-    // again rather than averaging train numbers under "test split".
+    // One run evaluated on the train split afterwards: its own tables, the test split's
+    // untouched. A results.json of another split (as older versions wrote) makes the study
+    // evaluate the test split again rather than average train numbers under "test split".
     let run = root.join("full/seed-1");
     let test_results = std::fs::read_to_string(run.join("results.json")).unwrap();
     let o = Command::new(common::bin())
@@ -80,7 +81,10 @@ fn a_tiny_study_runs_every_variant_and_seed_and_aggregates_them() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(std::fs::read_to_string(run.join("results.json")).unwrap().contains("\"split\": \"train\""));
+    assert_eq!(std::fs::read_to_string(run.join("results.json")).unwrap(), test_results);
+    let train = std::fs::read_to_string(run.join("results-train.json")).unwrap();
+    assert!(train.contains("\"split\": \"train\"") && run.join("results-train.md").exists());
+    std::fs::write(run.join("results.json"), &train).unwrap();
     let third = study();
     let text = String::from_utf8_lossy(&third.stdout);
     assert!(third.status.success(), "{text}");

@@ -384,14 +384,15 @@ pub fn command(
     let opts = BenchOptions { runs, device, profile, max_points, only, cfg };
     let cfg = &opts.cfg;
     eprintln!(
-        "bench: {device:?}, {} threads, D = {}, K = {}, N = {}, {:?}, allocator_cache {:?}, fused_attention {}",
+        "bench: {}, {} threads, D = {}, K = {}, N = {}, {}, allocator cache {}, fused attention {}",
+        crate::device::device_name(device),
         tch::get_num_threads(),
         cfg.model.transformer_dim,
         cfg.model.nneighbor,
         cfg.num_point,
         cfg.precision,
         cfg.allocator_cache,
-        cfg.fused_attention && crate::ops::FUSED,
+        if cfg.fused_attention && crate::ops::FUSED { "on" } else { "off" },
     );
     let rows = run(&opts);
     let (hits, misses, _) = crate::device::block_cache_stats();

@@ -495,11 +495,19 @@ fn mos_table(out: &mut String, rows: &[MosRow]) {
 }
 
 /// Prints the tables and writes `results.json` and `results.md` into the run.
+/// Writes `results.json` and `results.md` for the test split, which the pipeline, studies
+/// and reports read, and `results-<split>.json` / `.md` for another split, so that an
+/// evaluation of the validation split never replaces the test split's tables.
 pub fn write(s: &Session, r: &Results) -> Result<()> {
     let md = markdown(r);
     print!("{md}");
-    write_atomic(&s.run.root.join("results.json"), serde_json::to_string_pretty(r)?.as_bytes())?;
-    write_atomic(&s.run.root.join("results.md"), md.as_bytes())?;
-    println!("wrote {} and results.md", s.run.root.join("results.json").display());
+    let stem = match r.split {
+        Split::Test => "results".to_string(),
+        other => format!("results-{other}"),
+    };
+    let (json, md_file) = (s.run.root.join(format!("{stem}.json")), s.run.root.join(format!("{stem}.md")));
+    write_atomic(&json, serde_json::to_string_pretty(r)?.as_bytes())?;
+    write_atomic(&md_file, md.as_bytes())?;
+    println!("wrote {} and {}", json.display(), md_file.display());
     Ok(())
 }

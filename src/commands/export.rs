@@ -102,8 +102,8 @@ fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
         "input_channels": ["x", "y", "z", "v"],
         "axes": "x right, y forward, z up (m); v the radial velocity (m/s), negative for a static point ahead of a forward-moving sensor",
         "eve_velocity": m.eve_velocity,
-        "mos_velocity": format!("{:?}", m.mos_velocity).to_lowercase(),
-        "eve_head": format!("{:?}", m.eve_head).to_lowercase(),
+        "mos_velocity": m.mos_velocity,
+        "eve_head": m.eve_head,
         "sampling": "stream.pt: point floor(i*N/num_point) for slot i",
     })
     .to_string())

@@ -67,6 +67,17 @@ impl Split {
     }
 }
 
+impl std::fmt::Display for LabelKind {
+    /// As a person reads it: where the labels came from.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            LabelKind::Truth => "annotated",
+            LabelKind::Pseudo => "pseudo (from the compensated Doppler)",
+            LabelKind::None => "none",
+        })
+    }
+}
+
 impl std::fmt::Display for Split {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())

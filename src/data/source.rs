@@ -67,6 +67,25 @@ impl Recording {
     }
 }
 
+/// The format `src` is surely in, where it is not the RadarMOSEVE layout: for the hint
+/// after a read that assumed the layout failed.
+fn guess(src: &Path) -> Option<SourceFormat> {
+    let has_ext = |ext: &str| {
+        std::fs::read_dir(src).is_ok_and(|d| d.flatten().any(|e| e.path().extension().is_some_and(|x| x == ext)))
+    };
+    if src.extension().is_some_and(|x| x.eq_ignore_ascii_case("mcap")) {
+        Some(SourceFormat::Mcap)
+    } else if src.join("radar/training/velodyne").is_dir() {
+        Some(SourceFormat::Vod)
+    } else if src.join("training/velodyne").is_dir() {
+        Some(SourceFormat::Tj4d)
+    } else if has_ext("pcd") || src.extension().is_some_and(|x| x == "pcd") {
+        Some(SourceFormat::Nuscenes)
+    } else {
+        None
+    }
+}
+
 /// The mounting of a yaw (degrees) about the vertical, at the base frame's origin.
 pub fn yaw_mount(degrees: f64) -> Transform {
     let h = degrees.to_radians() / 2.0;
@@ -86,7 +105,16 @@ pub fn read(format: SourceFormat, src: &Path, opts: &ReadOptions) -> Result<Reco
     let mut extra = BTreeMap::new();
     let (mut frames, labels, speed): (Vec<Frame>, LabelKind, bool) = match format {
         SourceFormat::Moseve => {
-            let ds = moseve::read(src)?;
+            let ds = moseve::read(src).map_err(|e| match guess(src) {
+                Some(f) => e.context(format!(
+                    "{} looks like a {} recording, not the RadarMOSEVE layout: read it with --from {} (convert, data calibrate) or --format {} (infer)",
+                    src.display(),
+                    f.name(),
+                    f.name(),
+                    f.name()
+                )),
+                None => e,
+            })?;
             let frames = ds.frames.into_values().collect();
             return Ok(Recording::plain(frames, ds.meta, Some(ds.splits)));
         }

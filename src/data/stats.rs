@@ -9,7 +9,7 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
     let frames: Vec<_> = ds.frames.values().collect();
     let _ = writeln!(
         out,
-        "dataset {} (source {}, labels {:?}, speed {})",
+        "dataset {} (source {}, labels {}, speed {})",
         ds.root.display(),
         ds.meta.source,
         ds.meta.labels,
@@ -35,7 +35,7 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
     if total > 0 && ds.meta.labels != super::LabelKind::None {
         let _ = writeln!(
             out,
-            "moving share: {:.1} % of points ({:?} labels)",
+            "moving share: {:.1} % of points (labels {})",
             100.0 * moving as f64 / total as f64,
             ds.meta.labels
         );

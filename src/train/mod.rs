@@ -68,8 +68,9 @@ impl std::fmt::Display for Stopped {
         match self {
             Stopped::Interrupted { task, epochs_done, batches } => write!(
                 f,
-                "interrupted after batch {batches} of epoch {}: the {task} stage has {epochs_done} finished epochs saved",
-                epochs_done + 1
+                "interrupted after batch {batches} of epoch {}: the {task} stage has {epochs_done} finished epoch{} saved",
+                epochs_done + 1,
+                if *epochs_done == 1 { "" } else { "s" }
             ),
         }
     }
@@ -389,8 +390,10 @@ fn epoch_line(r: &EpochRecord, epochs: i64, summary: &str, best: bool) -> String
 /// What training bought: the selection metric after the first epoch and at the best.
 fn done_line(task: Task, key: Metric, state: &StageState) -> String {
     let first = state.history.first().map_or(f64::NAN, |r| value(&r.values, key));
+    let epochs = state.epochs_done;
     format!(
-        "{task}: done; {key} {first:.4} after epoch 1, {:.4} at the best epoch {}",
+        "{task}: done after {epochs} epoch{}; {key} {first:.4} after epoch 1, best {:.4} (epoch {} of {epochs})",
+        if epochs == 1 { "" } else { "s" },
         state.best_value.unwrap_or(f64::NAN),
         state.best_epoch.map_or(0, |e| e + 1)
     )
@@ -445,7 +448,7 @@ mod tests {
         };
         assert_eq!(
             done_line(Task::Eve, Metric::ValMae, &state),
-            "eve: done; val_mae 0.9000 after epoch 1, 0.2500 at the best epoch 2"
+            "eve: done after 3 epochs; val_mae 0.9000 after epoch 1, best 0.2500 (epoch 2 of 3)"
         );
     }
 
