@@ -201,7 +201,10 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
 
 #[test]
 fn render_writes_valid_pngs_of_the_expected_size() {
-    use radarmoseve::commands::render::{bev, curves, speed_plot, BEV_SIZE, CURVES_SIZE, MOVING, PLOT_SIZE};
+    use radarmoseve::commands::render::plot::{FALSE_STATIC, MOVING};
+    use radarmoseve::commands::render::{
+        bev, curves, speed_plot, BevFrame, SpeedRow, BEV_SIZE, CURVES_SIZE, PLOT_SIZE,
+    };
     let dir = common::tmpdir("render");
     let frame = radarmoseve::data::Frame {
         number: 7,
@@ -209,20 +212,37 @@ fn render_writes_valid_pngs_of_the_expected_size() {
         labels: Some(vec![1, 0, 1]),
         ego_speed: Some(5.0),
     };
+    let b = BevFrame {
+        frame: &frame,
+        moving_prob: &[0.9, 0.2, 0.1],
+        compensated_v: &[0.0, 2.0, -1.0],
+        predicted: 5.2,
+        truth: Some(5.0),
+    };
+    let row = |frame, predicted, truth| SpeedRow { frame, predicted, sigma: 0.2, truth, ransac: 1.0, category: None };
+    let records: Vec<radarmoseve::run::EpochRecord> = [0.9, 0.5, 0.7]
+        .iter()
+        .enumerate()
+        .map(|(e, mae)| {
+            let r = serde_json::json!({"stage": "eve", "epoch": e, "train_loss": 3.0 - e as f64, "val_mae": mae});
+            serde_json::from_value(r).unwrap()
+        })
+        .collect();
     let pictures = [
-        ("bev.png", bev(&frame, &[0.9, 0.2, 0.1], &[0.0, 2.0, -1.0], 5.0, "frame 7"), (BEV_SIZE, BEV_SIZE)),
-        ("speed.png", speed_plot(&[(1, 1.0, 1.1, 0.9), (2, 2.0, 2.1, 2.2)], "speed"), PLOT_SIZE),
-        ("curves.png", curves(&[]), CURVES_SIZE),
+        ("bev.png", bev(&b, 40.0).unwrap(), BEV_SIZE),
+        ("speed.png", speed_plot(&[row(1, 1.0, 1.1), row(2, 2.0, 2.1)], "speed").unwrap(), PLOT_SIZE),
+        ("curves.png", curves(&records).unwrap(), CURVES_SIZE),
     ];
-    for (name, canvas, (w, h)) in pictures {
+    for (name, picture, (w, h)) in pictures {
         let path = dir.join(name);
-        canvas.save(&path).unwrap();
+        picture.save(&path).unwrap();
         let img = image::open(&path).unwrap_or_else(|e| panic!("{name} is not a valid PNG: {e}")).to_rgb8();
         assert_eq!((img.width(), img.height()), (w, h), "{name}");
         if name == "bev.png" {
-            // The true moving point is drawn in the paper's red; the missed one in blue.
-            assert!(img.pixels().any(|p| p.0 == MOVING), "no moving-true pixels");
-            assert!(img.pixels().any(|p| p.0 == radarmoseve::commands::render::FALSE_STATIC), "no false-static pixels");
+            // The found moving point is drawn in the paper's red; the missed one in blue.
+            let (moving, missed) = ([MOVING.0, MOVING.1, MOVING.2], [FALSE_STATIC.0, FALSE_STATIC.1, FALSE_STATIC.2]);
+            assert!(img.pixels().any(|p| p.0 == moving), "no moving-found pixels");
+            assert!(img.pixels().any(|p| p.0 == missed), "no moving-missed pixels");
         }
     }
 }

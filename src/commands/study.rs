@@ -6,12 +6,14 @@
 //! same seed", which on its GPUs differ by nondeterminism), so a study uses distinct seeds.
 
 use crate::commands::pipeline::pipeline;
-use crate::commands::render::canvas::{Axes, Canvas, BLACK};
+use crate::commands::render::plot::{drawn, font, tick, Picture, FAINT, FALSE_STATIC};
 use crate::config::Config;
 use crate::fsutil::write_atomic;
 use crate::run::Session;
 use crate::train::{StageOptions, StopSignal};
 use anyhow::{bail, Context, Result};
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -178,7 +180,7 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], stop: &StopSi
     let md = markdown(&study, &results);
     print!("{md}");
     write_atomic(&md_file, md.as_bytes())?;
-    chart(&results).save(&png)?;
+    chart(&study, &results)?.save(&png)?;
     Ok(root)
 }
 
@@ -261,50 +263,76 @@ pub fn markdown(study: &StudyFile, results: &[VariantResult]) -> String {
     out
 }
 
-/// Bars of mIoU and EVE MAE per variant with ±1 std error bars.
-fn chart(results: &[VariantResult]) -> Canvas {
-    let (w, h) = (1200u32, 520u32);
-    let mut c = Canvas::new(w, h);
+/// Bars of mIoU and EVE MAE per variant: the mean over seeds with ±1 std error bars, each
+/// bar labelled with its value, and the seeds in the title.
+fn chart(study: &StudyFile, results: &[VariantResult]) -> Result<Picture> {
     let pick = |r: &VariantResult, table: &str, key: &str| {
         let list = if table == "mos" { &r.mos } else { &r.eve };
         list.iter().find(|(k, _)| k == key).map(|(_, s)| *s)
     };
-    for (panel, (table, key, title)) in
-        [("mos", "iou_per_frame.mean", "MOS mIoU"), ("eve", "mae", "EVE MAE (m/s)")].iter().enumerate()
-    {
-        let spreads: Vec<Spread> = results.iter().filter_map(|r| pick(r, table, key)).collect();
-        let top = spreads.iter().map(|s| s.mean + if s.std.is_nan() { 0.0 } else { s.std }).fold(0.0, f64::max);
-        let ax = Axes {
-            left: 70.0 + panel as f64 * 600.0,
-            top: 50.0,
-            width: 480.0,
-            height: 360.0,
-            x: (0.0, results.len() as f64),
-            y: (0.0, (top * 1.15).max(1e-3)),
-        };
-        ax.draw(&mut c, title, "", "");
-        // Bars have names, not x values: blank the numeric x tick labels.
-        let bottom = (ax.top + ax.height) as i64;
-        c.rect(ax.left as i64, bottom + 2, (ax.left + ax.width) as i64, bottom + 18, [255, 255, 255]);
-        for (i, (r, s)) in results.iter().zip(&spreads).enumerate() {
-            let (x0, x1) = (ax.px(i as f64 + 0.2), ax.px(i as f64 + 0.8));
-            c.rect(
-                x0 as i64,
-                ax.py(s.mean) as i64,
-                x1 as i64,
-                ax.py(0.0) as i64,
-                crate::commands::render::FALSE_STATIC,
-            );
-            if !s.std.is_nan() {
-                let xm = (x0 + x1) / 2.0;
-                c.line(xm, ax.py(s.mean - s.std), xm, ax.py(s.mean + s.std), 2.0, BLACK);
-                c.line(xm - 8.0, ax.py(s.mean + s.std), xm + 8.0, ax.py(s.mean + s.std), 2.0, BLACK);
-                c.line(xm - 8.0, ax.py(s.mean - s.std), xm + 8.0, ax.py(s.mean - s.std), 2.0, BLACK);
+    let seeds = study.seeds.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ");
+    let title = format!("study {}: mean ± std over {} seeds ({seeds}), test split", study.name, study.seeds.len());
+    Picture::draw(1300, 600, |root| {
+        let root = drawn(root.titled(&title, font(18)))?;
+        let n = results.len() as i32;
+        for (area, (table, key, name)) in root
+            .split_evenly((1, 2))
+            .iter()
+            .zip([("mos", "iou_per_frame.mean", "MOS mIoU"), ("eve", "mae", "EVE MAE (m/s)")])
+        {
+            let spreads: Vec<Option<Spread>> = results.iter().map(|r| pick(r, table, key)).collect();
+            let top =
+                spreads.iter().flatten().map(|s| s.mean + if s.std.is_nan() { 0.0 } else { s.std }).fold(0.0, f64::max);
+            let mut chart = drawn(
+                ChartBuilder::on(area)
+                    .caption(name, font(16))
+                    .margin(16)
+                    .x_label_area_size(50)
+                    .y_label_area_size(60)
+                    .build_cartesian_2d((0..n).into_segmented(), 0.0..(top * 1.2).max(1e-3)),
+            )?;
+            drawn(
+                chart
+                    .configure_mesh()
+                    .disable_x_mesh()
+                    .light_line_style(FAINT)
+                    .label_style(font(13))
+                    .y_label_formatter(&tick)
+                    .x_label_formatter(&|v| match v {
+                        SegmentValue::CenterOf(i) => results.get(*i as usize).map_or(String::new(), |r| r.name.clone()),
+                        _ => String::new(),
+                    })
+                    .draw(),
+            )?;
+            for (i, s) in spreads.iter().enumerate() {
+                let Some(s) = s else { continue };
+                let i = i as i32;
+                let bar = Rectangle::new(
+                    [(SegmentValue::Exact(i), 0.0), (SegmentValue::Exact(i + 1), s.mean)],
+                    FALSE_STATIC.mix(0.8).filled(),
+                );
+                drawn(chart.draw_series([bar]))?;
+                let centre = SegmentValue::CenterOf(i);
+                let label =
+                    if s.std.is_nan() { format!("{:.3}", s.mean) } else { format!("{:.3} ± {:.3}", s.mean, s.std) };
+                if !s.std.is_nan() {
+                    drawn(chart.draw_series([ErrorBar::new_vertical(
+                        centre.clone(),
+                        s.mean - s.std,
+                        s.mean,
+                        s.mean + s.std,
+                        BLACK.stroke_width(2),
+                        12,
+                    )]))?;
+                }
+                let above = s.mean + if s.std.is_nan() { 0.0 } else { s.std };
+                let text =
+                    Text::new(label, (centre, above + 0.04 * top), font(13).pos(Pos::new(HPos::Center, VPos::Bottom)));
+                drawn(chart.draw_series([text]))?;
             }
-            c.text(x0 as i64, (ax.top + ax.height) as i64 + 24, &r.name, 1, BLACK);
         }
-    }
-    c
+        Ok(())
+    })
 }
 
 #[cfg(test)]

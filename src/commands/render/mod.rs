@@ -1,8 +1,9 @@
 //! `radarmoseve render`: bird's-eye views of frames in the paper's colours, the ego speed
 //! over a sequence (prediction, ground truth, RANSAC), and training curves.
 
-pub mod canvas;
+pub mod plot;
 
+use crate::data::categories::Category;
 use crate::data::{Frame, Split};
 use crate::egomotion::ransac_ego_velocity;
 use crate::egomotion::xy_plane_points;
@@ -11,119 +12,294 @@ use crate::predict::{Deployable, Predictor};
 use crate::run::{EpochRecord, Session};
 use crate::task::Task;
 use anyhow::{bail, Context, Result};
-use canvas::{range, Axes, Canvas, Colour, BLACK};
+use plot::{
+    drawn, font, legend, range, tick, whole, Key, Picture, FAINT, FALSE_MOVING, FALSE_STATIC, LEGEND_WIDTH, MOVING,
+    ORANGE, STATIC,
+};
+use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
-/// The paper's colours: moving true, static true, false moving, false static.
-pub const MOVING: Colour = [220, 30, 30];
-pub const STATIC: Colour = [150, 150, 150];
-pub const FALSE_MOVING: Colour = [30, 170, 50];
-pub const FALSE_STATIC: Colour = [40, 80, 230];
-const ORANGE: Colour = [240, 140, 20];
+pub const BEV_SIZE: (u32, u32) = (1050, 800);
+pub const PLOT_SIZE: (u32, u32) = (1250, 520);
+pub const CURVES_SIZE: (u32, u32) = (1200, 820);
 
-pub const BEV_SIZE: u32 = 800;
-pub const PLOT_SIZE: (u32, u32) = (1000, 500);
-pub const CURVES_SIZE: (u32, u32) = (1200, 800);
+/// One frame for a bird's-eye view: its points, each point's moving probability and
+/// compensated Doppler, and the predicted and (where known) true ego speed.
+pub struct BevFrame<'a> {
+    pub frame: &'a Frame,
+    pub moving_prob: &'a [f32],
+    pub compensated_v: &'a [f32],
+    pub predicted: f32,
+    pub truth: Option<f32>,
+}
 
-/// Bird's-eye view of one frame: x right, y forward, the sensor at the bottom centre.
-/// With labels, points are coloured by outcome; without, by prediction, with an arrow for
-/// each point's compensated radial velocity.
-pub fn bev(frame: &Frame, moving_prob: &[f32], compensated_v: &[f32], speed: f32, title: &str) -> Canvas {
-    let mut c = Canvas::new(BEV_SIZE, BEV_SIZE);
-    let reach = frame.points.iter().map(|p| p[0].abs().max(p[1] / 2.0)).fold(10f32, f32::max).min(80.0) as f64;
-    let ax = Axes {
-        left: 60.0,
-        top: 50.0,
-        width: 700.0,
-        height: 700.0,
-        x: (-reach, reach),
-        y: (-0.05 * reach, 1.95 * reach),
-    };
-    ax.draw(&mut c, title, "x (m, right)", "y (m)");
-    c.dot(ax.px(0.0), ax.py(0.0), 5.0, BLACK);
-    let labelled = frame.labels.as_ref();
-    for (i, p) in frame.points.iter().enumerate() {
-        let pred = moving_prob[i] > 0.5;
-        let colour = match labelled.map(|l| l[i] == 1) {
-            Some(true) if pred => MOVING,
-            Some(true) => FALSE_STATIC,
-            Some(false) if pred => FALSE_MOVING,
-            Some(false) => STATIC,
-            None if pred => MOVING,
-            None => STATIC,
-        };
-        let (x, y) = (ax.px(p[0] as f64), ax.py(p[1] as f64));
-        if labelled.is_none() {
-            // Radial arrow: 1 m/s of compensated Doppler draws 1 m.
-            let n = (p[0] as f64).hypot(p[1] as f64).max(1e-6);
-            let v = compensated_v[i] as f64;
-            let (ex, ey) = (ax.px(p[0] as f64 + v * p[0] as f64 / n), ax.py(p[1] as f64 + v * p[1] as f64 / n));
-            c.line(x, y, ex, ey, 1.0, ORANGE);
+/// How far a frame reaches: the half-width of a view that holds it (at most 80 m).
+pub fn reach(frame: &Frame) -> f64 {
+    frame.points.iter().map(|p| p[0].abs().max(p[1] / 2.0)).fold(10f32, f32::max).min(80.0) as f64
+}
+
+/// The outcome of each point: true and false moving and static (by labels), or the
+/// prediction alone for an unlabelled frame.
+fn outcome(b: &BevFrame, i: usize) -> RGBColor {
+    let pred = b.moving_prob[i] > 0.5;
+    match b.frame.labels.as_ref().map(|l| l[i] == 1) {
+        Some(true) if pred => MOVING,
+        Some(true) => FALSE_STATIC,
+        Some(false) if pred => FALSE_MOVING,
+        Some(false) | None if !pred => STATIC,
+        _ => MOVING,
+    }
+}
+
+/// The moving class's IoU in the frame, where it has labels and moving points or calls.
+fn frame_iou(b: &BevFrame) -> Option<f64> {
+    let labels = b.frame.labels.as_ref()?;
+    let (mut tp, mut wrong) = (0usize, 0usize);
+    for (l, p) in labels.iter().zip(b.moving_prob) {
+        match (*l == 1, *p > 0.5) {
+            (true, true) => tp += 1,
+            (true, false) | (false, true) => wrong += 1,
+            _ => {}
         }
-        c.dot(x, y, 3.0, colour);
     }
-    let legend: Vec<(&str, Colour)> = if labelled.is_some() {
-        vec![
-            ("moving (true)", MOVING),
-            ("static (true)", STATIC),
-            ("false moving", FALSE_MOVING),
-            ("false static", FALSE_STATIC),
-        ]
-    } else {
-        vec![("moving (predicted)", MOVING), ("static (predicted)", STATIC), ("compensated Doppler", ORANGE)]
-    };
-    ax.legend(&mut c, &legend);
-    let s = format!("ego speed {speed:.2} m/s, {} points", frame.points.len());
-    c.text(60, BEV_SIZE as i64 - 22, &s, 1, BLACK);
-    c
+    (tp + wrong > 0).then(|| tp as f64 / (tp + wrong) as f64)
 }
 
-/// A row of the speed plot: frame, predicted, true (NaN where unknown), RANSAC.
-pub type SpeedRow = (u32, f64, f64, f64);
-
-pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Canvas {
-    let mut c = Canvas::new(PLOT_SIZE.0, PLOT_SIZE.1);
-    let x = range(rows.iter().map(|r| r.0 as f64), 0.02);
-    let y = range(rows.iter().flat_map(|r| [r.1, r.2, r.3]), 0.1);
-    let ax =
-        Axes { left: 70.0, top: 50.0, width: PLOT_SIZE.0 as f64 - 110.0, height: PLOT_SIZE.1 as f64 - 110.0, x, y };
-    ax.draw(&mut c, title, "frame", "m/s");
-    let series = |f: &dyn Fn(&SpeedRow) -> f64| rows.iter().map(|r| (r.0 as f64, f(r))).collect::<Vec<_>>();
-    ax.series(&mut c, &series(&|r| r.2), 3.0, STATIC);
-    ax.series(&mut c, &series(&|r| r.3), 2.0, FALSE_STATIC);
-    ax.series(&mut c, &series(&|r| r.1), 2.0, MOVING);
-    ax.legend(&mut c, &[("predicted (EVE)", MOVING), ("ground truth", STATIC), ("RANSAC", FALSE_STATIC)]);
-    c
+/// Bird's-eye view of one frame: x right, y forward, the sensor at the bottom centre, in a
+/// view of half-width `reach` (the same for every frame of one render, so that frames
+/// compare). Points coloured by outcome against the labels; unlabelled frames by
+/// prediction, with an arrow for each point's compensated radial velocity.
+pub fn bev(b: &BevFrame, reach: f64) -> Result<Picture> {
+    let f = b.frame;
+    let truth = b.truth.map_or(String::new(), |t| format!(", true {t:.2} m/s"));
+    let iou = frame_iou(b).map_or(String::new(), |v| format!(" · moving IoU {v:.2}"));
+    let title = format!("frame {:06} · ego speed predicted {:.2} m/s{truth}{iou}", f.number, b.predicted);
+    Picture::draw(BEV_SIZE.0, BEV_SIZE.1, |root| {
+        let (plot, side) = root.split_horizontally(BEV_SIZE.0 - LEGEND_WIDTH);
+        let mut chart = drawn(
+            ChartBuilder::on(&plot)
+                .caption(&title, font(17))
+                .margin(12)
+                .x_label_area_size(45)
+                .y_label_area_size(55)
+                .build_cartesian_2d(-reach..reach, -0.05 * reach..1.95 * reach),
+        )?;
+        drawn(
+            chart
+                .configure_mesh()
+                .x_desc("x (m, right)")
+                .y_desc("y (m, forward)")
+                .axis_desc_style(font(15))
+                .label_style(font(13))
+                .x_label_formatter(&tick)
+                .y_label_formatter(&tick)
+                .light_line_style(FAINT)
+                .draw(),
+        )?;
+        if f.labels.is_none() {
+            drawn(chart.draw_series(f.points.iter().zip(b.compensated_v).map(|(p, v)| arrow(p, *v as f64))))?;
+        }
+        drawn(
+            chart.draw_series(
+                f.points
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| Circle::new((p[0] as f64, p[1] as f64), 3, outcome(b, i).filled())),
+            ),
+        )?;
+        drawn(chart.draw_series([TriangleMarker::new((0.0, 0.0), 8, BLACK.filled())]))?;
+        let notes = vec![format!("{} points", f.points.len()), "▲ the sensor".to_string()];
+        if f.labels.is_some() {
+            let entries = [
+                ("moving, found (TP)", Key::Dot(MOVING)),
+                ("static, found (TN)", Key::Dot(STATIC)),
+                ("static, called moving (FP)", Key::Dot(FALSE_MOVING)),
+                ("moving, missed (FN)", Key::Dot(FALSE_STATIC)),
+            ];
+            legend(&side, "points against the labels", &entries, &notes)
+        } else {
+            let entries = [
+                ("predicted moving", Key::Dot(MOVING)),
+                ("predicted static", Key::Dot(STATIC)),
+                ("compensated Doppler", Key::Line(ORANGE)),
+            ];
+            let mut notes = notes;
+            notes.insert(0, "arrow scale: 1 m/s draws 1 m".into());
+            legend(&side, "no labels: predictions", &entries, &notes)
+        }
+    })
 }
 
-/// Four panels from metrics.jsonl: EVE loss and validation MAE, MOS loss and validation mIoU.
-pub fn curves(records: &[EpochRecord]) -> Canvas {
-    let mut c = Canvas::new(CURVES_SIZE.0, CURVES_SIZE.1);
-    let panels = [
-        (Task::Eve, Metric::TrainLoss, "EVE training loss"),
-        (Task::Eve, Metric::ValMae, "EVE val MAE (m/s)"),
-        (Task::Mos, Metric::TrainLoss, "MOS training loss"),
-        (Task::Mos, Metric::ValMiou, "MOS val mIoU"),
-    ];
-    for (i, (task, key, title)) in panels.iter().enumerate() {
-        let pts: Vec<(f64, f64)> = records
-            .iter()
-            .filter(|r| r.stage == *task)
-            .filter_map(|r| r.values.get(key).map(|v| (r.epoch as f64 + 1.0, *v)))
-            .collect();
-        let (col, row) = ((i % 2) as f64, (i / 2) as f64);
-        let ax = Axes {
-            left: 80.0 + col * 600.0,
-            top: 50.0 + row * 400.0,
-            width: 480.0,
-            height: 300.0,
-            x: range(pts.iter().map(|p| p.0), 0.05),
-            y: range(pts.iter().map(|p| p.1), 0.1),
+/// A point's compensated radial velocity as an arrow along its line of sight (1 m/s draws
+/// 1 m), with a head at its tip.
+fn arrow(p: &[f32; 4], v: f64) -> PathElement<(f64, f64)> {
+    let (x, y) = (p[0] as f64, p[1] as f64);
+    let n = x.hypot(y).max(1e-6);
+    let (ux, uy) = (x / n * v, y / n * v);
+    let tip = (x + ux, y + uy);
+    let len = v.abs().max(1e-6);
+    let head = 0.3f64.min(0.4 * len);
+    let (bx, by) = (-ux / len * head, -uy / len * head);
+    // The two barbs: the shaft's reverse turned by ±0.5 rad.
+    let (c, s) = (0.5f64.cos(), 0.5f64.sin());
+    let left = (tip.0 + c * bx - s * by, tip.1 + s * bx + c * by);
+    let right = (tip.0 + c * bx + s * by, tip.1 - s * bx + c * by);
+    PathElement::new(vec![(x, y), tip, left, tip, right], ORANGE.stroke_width(1))
+}
+
+/// A frame of the speed plot: its number, the predicted speed and its σ (NaN where the
+/// head gives none), the true speed (NaN where unknown), RANSAC's, and its category.
+#[derive(Debug, Clone, Copy)]
+pub struct SpeedRow {
+    pub frame: u32,
+    pub predicted: f64,
+    pub sigma: f64,
+    pub truth: f64,
+    pub ransac: f64,
+    pub category: Option<Category>,
+}
+
+/// The ego speed over a split: prediction with its ±σ band, ground truth and RANSAC, over
+/// the frames shaded by category.
+pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Result<Picture> {
+    let x = range(rows.iter().map(|r| r.frame as f64), 0.01);
+    let y = range(rows.iter().flat_map(|r| [r.predicted, r.truth, r.ransac]), 0.08);
+    Picture::draw(PLOT_SIZE.0, PLOT_SIZE.1, |root| {
+        let (plot, side) = root.split_horizontally(PLOT_SIZE.0 - LEGEND_WIDTH);
+        let mut chart = drawn(
+            ChartBuilder::on(&plot)
+                .caption(title, font(18))
+                .margin(12)
+                .x_label_area_size(45)
+                .y_label_area_size(55)
+                .build_cartesian_2d(x.0..x.1, y.0..y.1),
+        )?;
+        drawn(
+            chart
+                .configure_mesh()
+                .x_desc("frame")
+                .y_desc("forward speed (m/s)")
+                .axis_desc_style(font(15))
+                .label_style(font(13))
+                .x_label_formatter(&whole)
+                .y_label_formatter(&tick)
+                .light_line_style(FAINT)
+                .draw(),
+        )?;
+        let shade = |c: Category| match c {
+            Category::MovingDominated => Some(MOVING.mix(0.12)),
+            Category::Sparse => Some(FALSE_STATIC.mix(0.12)),
+            Category::Normal => None,
         };
-        ax.draw(&mut c, title, "epoch", "");
-        ax.series(&mut c, &pts, 2.0, if *task == Task::Eve { FALSE_STATIC } else { MOVING });
-    }
-    c
+        drawn(chart.draw_series(rows.iter().filter_map(|r| {
+            let c = shade(r.category?)?;
+            let f = r.frame as f64;
+            Some(Rectangle::new([(f - 0.5, y.0), (f + 0.5, y.1)], c.filled()))
+        })))?;
+        drawn(chart.draw_series(rows.iter().filter(|r| r.sigma.is_finite()).map(|r| {
+            let f = r.frame as f64;
+            Rectangle::new(
+                [(f - 0.5, r.predicted - r.sigma), (f + 0.5, r.predicted + r.sigma)],
+                MOVING.mix(0.25).filled(),
+            )
+        })))?;
+        let line = |f: &dyn Fn(&SpeedRow) -> f64| {
+            rows.iter().map(|r| (r.frame as f64, f(r))).filter(|p| p.1.is_finite()).collect::<Vec<_>>()
+        };
+        drawn(chart.draw_series(LineSeries::new(line(&|r| r.truth), STATIC.stroke_width(3))))?;
+        drawn(chart.draw_series(LineSeries::new(line(&|r| r.ransac), FALSE_STATIC.stroke_width(1))))?;
+        drawn(chart.draw_series(LineSeries::new(line(&|r| r.predicted), MOVING.stroke_width(2))))?;
+        let mut entries = vec![
+            ("predicted", Key::Line(MOVING)),
+            ("ground truth", Key::Line(STATIC)),
+            ("RANSAC (paper protocol)", Key::Line(FALSE_STATIC)),
+        ];
+        if rows.iter().any(|r| r.sigma.is_finite()) {
+            entries.push(("predicted ± σ", Key::Band(MOVING.mix(0.25))));
+        }
+        if rows.iter().any(|r| r.category.is_some()) {
+            entries.push(("moving-dominated frames", Key::Band(MOVING.mix(0.12))));
+            entries.push(("sparse frames", Key::Band(FALSE_STATIC.mix(0.12))));
+        }
+        legend(&side, "", &entries, &[format!("{} frames", rows.len())])
+    })
+}
+
+/// One panel of the curves: a metric of a stage over its epochs, and which epoch was best.
+struct Panel {
+    task: Task,
+    key: Metric,
+    title: &'static str,
+}
+
+const PANELS: [Panel; 4] = [
+    Panel { task: Task::Eve, key: Metric::TrainLoss, title: "EVE training loss" },
+    Panel { task: Task::Eve, key: Metric::ValMae, title: "EVE validation MAE (m/s)" },
+    Panel { task: Task::Mos, key: Metric::TrainLoss, title: "MOS training loss" },
+    Panel { task: Task::Mos, key: Metric::ValMiou, title: "MOS validation mIoU" },
+];
+
+/// The epoch (from 1) a stage kept as best: lowest validation MAE for EVE, highest mIoU
+/// for MOS, the first of equals, as the trainer chooses.
+fn best_epoch(records: &[EpochRecord], task: Task) -> Option<i64> {
+    let key = if task == Task::Eve { Metric::ValMae } else { Metric::ValMiou };
+    let sign = if task == Task::Eve { 1.0 } else { -1.0 };
+    records
+        .iter()
+        .filter(|r| r.stage == task)
+        .filter_map(|r| r.values.get(&key).filter(|v| v.is_finite()).map(|v| (r.epoch + 1, sign * v)))
+        .fold(
+            None,
+            |best: Option<(i64, f64)>, (e, v)| if best.is_none_or(|(_, b)| v < b) { Some((e, v)) } else { best },
+        )
+        .map(|(e, _)| e)
+}
+
+/// Four panels from metrics.jsonl (EVE loss and validation MAE, MOS loss and validation
+/// mIoU), epochs counted from 1 on integer ticks, each point marked and the best epoch
+/// ringed.
+pub fn curves(records: &[EpochRecord]) -> Result<Picture> {
+    Picture::draw(CURVES_SIZE.0, CURVES_SIZE.1, |root| {
+        let (plots, side) = root.split_horizontally(CURVES_SIZE.0 - LEGEND_WIDTH);
+        for (panel, area) in PANELS.iter().zip(plots.split_evenly((2, 2))) {
+            let pts: Vec<(i64, f64)> = records
+                .iter()
+                .filter(|r| r.stage == panel.task)
+                .filter_map(|r| r.values.get(&panel.key).filter(|v| v.is_finite()).map(|v| (r.epoch + 1, *v)))
+                .collect();
+            let last = pts.iter().map(|p| p.0).max().unwrap_or(1);
+            let y = range(pts.iter().map(|p| p.1), 0.12);
+            let mut chart = drawn(
+                ChartBuilder::on(&area)
+                    .caption(panel.title, font(16))
+                    .margin(12)
+                    .x_label_area_size(40)
+                    .y_label_area_size(60)
+                    .build_cartesian_2d(0..last + 1, y.0..y.1),
+            )?;
+            drawn(
+                chart
+                    .configure_mesh()
+                    .x_desc("epoch")
+                    .axis_desc_style(font(14))
+                    .label_style(font(12))
+                    .x_labels((last as usize + 2).min(12))
+                    .x_label_formatter(&|e| if (1..=last).contains(e) { e.to_string() } else { String::new() })
+                    .y_label_formatter(&tick)
+                    .light_line_style(FAINT)
+                    .draw(),
+            )?;
+            let colour = if panel.task == Task::Eve { FALSE_STATIC } else { MOVING };
+            drawn(chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2))))?;
+            drawn(chart.draw_series(pts.iter().map(|p| Circle::new(*p, 4, colour.filled()))))?;
+            if let Some(best) = best_epoch(records, panel.task).and_then(|e| pts.iter().find(|p| p.0 == e)) {
+                drawn(chart.draw_series([Circle::new(*best, 9, BLACK.stroke_width(2))]))?;
+            }
+        }
+        let entries =
+            [("EVE", Key::Line(FALSE_STATIC)), ("MOS", Key::Line(MOVING)), ("best epoch (kept)", Key::Ring(BLACK))];
+        legend(&side, "training curves", &entries, &["epochs count from 1".into()])
+    })
 }
 
 /// Frames of the test split that have the history MOS needs, a few spread over it.
@@ -173,7 +349,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
 
 /// Renders every picture into `out`, recording each path written and whether it is new.
 fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathBuf, bool)>) -> Result<()> {
-    let mut save = |c: Canvas, name: &str| -> Result<()> {
+    let mut save = |c: Picture, name: &str| -> Result<()> {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let path = out.join(name);
         let added = !path.exists();
@@ -184,8 +360,9 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
     let net = Deployable::from_run(&s.cfg, &s.run, s.cfg.model.neighbours, s.device)?;
     let predictor = Predictor::new(&net, &s.cfg, s.device, 2);
     let a = s.cfg.data.frame_interval;
+    let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
+    let mut views = Vec::new();
     for &n in frames {
-        let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
         let history = |back: u32| {
             let k = n.checked_sub(back).with_context(|| {
                 format!("frame {n} has no history: the networks need frames t-{a} and t-{}, before frame 0", 2 * a)
@@ -197,10 +374,14 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
             bail!("frame {} has no points; frame {n} needs points in frames t, t-{a} and t-{}", empty.number, 2 * a);
         }
         let (estimate, prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
-        let speed = estimate.speed;
-        let v = crate::egomotion::compensated_doppler(&cur.points, speed);
-        let title = format!("frame {n:06}");
-        save(bev(cur, &prob, &v, speed, &title), &format!("bev_{n:06}.png"))?;
+        let v = crate::egomotion::compensated_doppler(&cur.points, estimate.speed);
+        views.push((cur, prob, v, estimate.speed));
+    }
+    // One view size for all the frames, so that they compare.
+    let view = views.iter().map(|(f, ..)| reach(f)).fold(10.0, f64::max);
+    for (cur, prob, v, speed) in &views {
+        let b = BevFrame { frame: cur, moving_prob: prob, compensated_v: v, predicted: *speed, truth: cur.ego_speed };
+        save(bev(&b, view)?, &format!("bev_{:06}.png", cur.number))?;
     }
 
     let pred = s.run.velocity_pred().join("predictions.csv");
@@ -214,13 +395,21 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
                 continue;
             }
             let n: u32 = f[0].parse()?;
-            let pts = xy_plane_points(&s.data.frames[&n].points);
+            let frame = get(n)?;
+            let pts = xy_plane_points(&frame.points);
             let ransac = ransac_ego_velocity(&pts, b.ransac_threshold, b.ransac_iterations, n as u64)
                 .map_or(f64::NAN, |r| r.forward_speed());
-            rows.push((n, f[3].parse()?, f[4].parse().unwrap_or(f64::NAN), ransac));
+            rows.push(SpeedRow {
+                frame: n,
+                predicted: f[3].parse()?,
+                sigma: f.get(5).and_then(|v| v.parse().ok()).unwrap_or(f64::NAN),
+                truth: f[4].parse().unwrap_or(f64::NAN),
+                ransac,
+                category: s.data.categories.get(&n).copied(),
+            });
         }
         if !rows.is_empty() {
-            save(speed_plot(&rows, "ego speed, test split"), "speed.png")?;
+            save(speed_plot(&rows, "ego speed over the test split")?, "speed.png")?;
         }
     }
 
@@ -231,7 +420,7 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
             .map(serde_json::from_str)
             .collect::<std::result::Result<_, _>>()
             .with_context(|| format!("{}: damaged", metrics.display()))?;
-        save(curves(&records), "curves.png")?;
+        save(curves(&records)?, "curves.png")?;
     }
     Ok(())
 }
