@@ -13,6 +13,8 @@ CUDA_HEADERS := 13.0.*
 CUDA_STAMP := $(VENV)/.cuda-headers-13.0
 # Gloo's headers, which c10d's ProcessGroupGloo.hpp includes and the wheel does not ship.
 GLOO_HEADERS := /usr/include/gloo/context.h
+# A real browser for the report's test (headless); the product never runs it.
+CHROMIUM := /usr/bin/chromium
 BIN := target/release/radarmoseve
 
 # tch builds against the PyTorch wheel in .venv (there is no separate libtorch download).
@@ -22,7 +24,7 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 
 .PHONY: setup build test demo bench fmt lint clean
 
-setup: $(STAMP) $(CUDA_STAMP) $(GLOO_HEADERS) $(TEST_PY)
+setup: $(STAMP) $(CUDA_STAMP) $(GLOO_HEADERS) $(TEST_PY) $(CHROMIUM)
 
 $(STAMP):
 	python3 -m venv $(VENV)
@@ -46,6 +48,14 @@ $(GLOO_HEADERS):
 	  { apt-get update -qq && apt-get install -y -qq --no-install-recommends libgloo-dev >/dev/null; } || \
 	  echo "note: could not install libgloo-dev; distributed training will not be built"; \
 	else echo "note: libgloo-dev is not installed (needs root and apt-get); distributed training will not be built"; fi
+
+$(CHROMIUM):
+	@if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	  export DEBIAN_FRONTEND=noninteractive; \
+	  apt-get install -y -qq --no-install-recommends chromium >/dev/null 2>&1 || \
+	  { apt-get update -qq && apt-get install -y -qq --no-install-recommends chromium >/dev/null; } || \
+	  echo "note: could not install chromium; the report's browser test will skip"; \
+	else echo "note: chromium is not installed (needs root and apt-get); the report's browser test will skip"; fi
 
 build: setup
 	cargo build --release

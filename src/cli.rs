@@ -180,6 +180,14 @@ enum Command {
     },
     /// Ego speed and a moving probability for every point of every frame of a sequence.
     Infer(InferArgs),
+    /// One self-contained HTML page of a run (config, tables, pictures) or of a study root.
+    Report {
+        /// A run folder, or a study's root folder.
+        dir: PathBuf,
+        /// Where to write the page (default: <dir>/report.html).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Pictures of a run: bird's-eye views, ego speed over the test split, training curves.
     Render {
         #[arg(long)]
@@ -364,6 +372,10 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             Ok(())
         }
         Command::Infer(args) => infer(args),
+        Command::Report { dir, out } => {
+            println!("wrote {}", crate::commands::report::report(&dir, out.as_deref())?.display());
+            Ok(())
+        }
         Command::Render { run, frames, out, force, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             crate::commands::render::render_run(&s, frames, out.as_deref(), force)?

@@ -155,6 +155,53 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     assert!(!out.status.success() && err.contains("different config"), "{err}");
     let tiny = radarmoseve::config::Config::load(Some(Path::new(&a[1])), &[]).unwrap().learning_rate;
     assert!(err.contains(&format!("(learning_rate: {tiny} → 0.01)")), "the one differing key is named: {err}");
+
+    run("render", &["--run".into(), run_dir.display().to_string(), format!("data_path={}", data.display())]);
+    check_report(&run_dir, &results);
+}
+
+/// `report` writes one self-contained page of the run, and a real browser (Debian's
+/// chromium, headless) renders it: every table and picture is in the page it loaded, the
+/// pictures decoded (their colours are on the screenshot), and nothing else was fetched.
+fn check_report(run_dir: &Path, results: &serde_json::Value) {
+    run("report", &[run_dir.display().to_string()]);
+    let page = std::fs::read_to_string(run_dir.join("report.html")).unwrap();
+    assert!(!page.contains("src=\"http") && !page.contains("href="), "the page is self-contained");
+    let pictures = std::fs::read_dir(run_dir.join("pictures")).unwrap().count();
+    assert_eq!(page.matches("<img ").count(), pictures);
+    let tables = 2 * (1 + results["categories"].as_array().unwrap().len());
+    assert_eq!(page.matches("<table>").count(), tables);
+    assert!(page.contains("<td class=\"paper\">mae 0.182</td>"), "the paper's number beside the learned EVE");
+    let Some(chromium) = ["/usr/bin/chromium", "/usr/bin/chromium-browser"].into_iter().find(|p| Path::new(p).exists())
+    else {
+        common::skip("no chromium (make test installs Debian's chromium where it runs as root)");
+        return;
+    };
+    let profile = run_dir.join("chromium-profile");
+    let shot = run_dir.join("report.png");
+    let browser = |extra: &[String]| {
+        Command::new(chromium)
+            .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run"])
+            .args(["--disable-background-networking", "--disable-component-update", "--disable-sync"])
+            .arg(format!("--user-data-dir={}", profile.display()))
+            .arg("--window-size=1400,4000")
+            .args(extra)
+            .arg(format!("file://{}", run_dir.join("report.html").display()))
+            .output()
+            .unwrap()
+    };
+    let dom = browser(&["--dump-dom".into()]);
+    let dom = String::from_utf8_lossy(&dom.stdout);
+    assert_eq!(dom.matches("<table>").count(), tables, "the browser's DOM holds every table");
+    assert_eq!(dom.matches("<img ").count(), pictures, "and every picture");
+    let out = browser(&[format!("--screenshot={}", shot.display())]);
+    assert!(shot.exists(), "no screenshot: {}", String::from_utf8_lossy(&out.stderr));
+    let img = image::open(&shot).unwrap().to_rgb8();
+    // The curves and bird's-eye views draw in the paper's red and blue: only a decoded
+    // picture puts them on the page, whose own text is black on white.
+    let red = img.pixels().filter(|p| p.0 == [220, 30, 30]).count();
+    let blue = img.pixels().filter(|p| p.0 == [40, 80, 230]).count();
+    assert!(red > 50 && blue > 50, "pictures rendered: {red} red and {blue} blue pixels");
 }
 
 #[test]

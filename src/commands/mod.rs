@@ -12,4 +12,5 @@ pub mod infer;
 pub mod info;
 pub mod pipeline;
 pub mod render;
+pub mod report;
 pub mod study;

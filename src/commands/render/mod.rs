@@ -203,12 +203,26 @@ pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Result<Picture> {
                 MOVING.mix(0.25).filled(),
             )
         })))?;
-        let line = |f: &dyn Fn(&SpeedRow) -> f64| {
-            rows.iter().map(|r| (r.frame as f64, f(r))).filter(|p| p.1.is_finite()).collect::<Vec<_>>()
-        };
-        drawn(chart.draw_series(LineSeries::new(line(&|r| r.truth), STATIC.stroke_width(3))))?;
-        drawn(chart.draw_series(LineSeries::new(line(&|r| r.ransac), FALSE_STATIC.stroke_width(1))))?;
-        drawn(chart.draw_series(LineSeries::new(line(&|r| r.predicted), MOVING.stroke_width(2))))?;
+        // One line per run of consecutive frames: no line across the frames of other splits.
+        let mut runs: Vec<&[SpeedRow]> = Vec::new();
+        let mut start = 0;
+        for i in 1..=rows.len() {
+            if i == rows.len() || rows[i].frame != rows[i - 1].frame + 1 {
+                runs.push(&rows[start..i]);
+                start = i;
+            }
+        }
+        for (get, style) in [
+            (&(|r: &SpeedRow| r.truth) as &dyn Fn(&SpeedRow) -> f64, STATIC.stroke_width(3)),
+            (&|r: &SpeedRow| r.ransac, FALSE_STATIC.stroke_width(1)),
+            (&|r: &SpeedRow| r.predicted, MOVING.stroke_width(2)),
+        ] {
+            for run in &runs {
+                let pts: Vec<(f64, f64)> =
+                    run.iter().map(|r| (r.frame as f64, get(r))).filter(|p| p.1.is_finite()).collect();
+                drawn(chart.draw_series(LineSeries::new(pts, style)))?;
+            }
+        }
         let mut entries = vec![
             ("predicted", Key::Line(MOVING)),
             ("ground truth", Key::Line(STATIC)),
