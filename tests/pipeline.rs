@@ -50,8 +50,9 @@ fn metrics(run: &Path) -> Vec<serde_json::Value> {
 }
 
 /// Scalars of every TensorBoard event file under `dir`: tag → values by step.
-fn tensorboard_scalars(dir: &Path) -> BTreeMap<String, Vec<(i64, f32)>> {
-    let mut out: BTreeMap<String, Vec<(i64, f32)>> = BTreeMap::new();
+/// Every summary value of the event files in `dir`, by tag, with its step.
+fn tensorboard_values(dir: &Path) -> BTreeMap<String, Vec<(i64, tensorboard_proto::summary::Summary_Value)>> {
+    let mut out: BTreeMap<String, Vec<_>> = BTreeMap::new();
     for entry in std::fs::read_dir(dir).unwrap() {
         let bytes = std::fs::read(entry.unwrap().path()).unwrap();
         let mut pos = 0;
@@ -63,12 +64,19 @@ fn tensorboard_scalars(dir: &Path) -> BTreeMap<String, Vec<(i64, f32)>> {
             let event = tensorboard_proto::event::Event::parse_from_bytes(payload).unwrap();
             if event.has_summary() {
                 for v in event.get_summary().get_value() {
-                    out.entry(v.get_tag().to_string()).or_default().push((event.get_step(), v.get_simple_value()));
+                    out.entry(v.get_tag().to_string()).or_default().push((event.get_step(), v.clone()));
                 }
             }
         }
     }
     out
+}
+
+fn tensorboard_scalars(dir: &Path) -> BTreeMap<String, Vec<(i64, f32)>> {
+    tensorboard_values(dir)
+        .into_iter()
+        .map(|(tag, vs)| (tag, vs.into_iter().map(|(step, v)| (step, v.get_simple_value())).collect()))
+        .collect()
 }
 
 #[test]
@@ -140,6 +148,31 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     }
     let first_loss = eve[0]["train_loss"].as_f64().unwrap() as f32;
     assert!((tb["eve/train_loss"][0].1 - first_loss).abs() < 1e-4);
+    // Per step, as Lightning logs: one loss and learning rate per batch, steps counted
+    // over the stage, the epoch's loss the mean of its steps.
+    let steps = &tb["eve/step/train_loss"];
+    assert_eq!(steps.len() % EVE_EPOCHS, 0);
+    let per_epoch = steps.len() / EVE_EPOCHS;
+    assert_eq!(steps.iter().map(|s| s.0).collect::<Vec<_>>(), (0..steps.len() as i64).collect::<Vec<_>>());
+    let mean = steps[..per_epoch].iter().map(|s| s.1 as f64).sum::<f64>() / per_epoch as f64;
+    assert!((mean as f32 - first_loss).abs() < 1e-3, "{mean} vs {first_loss}");
+    assert_eq!(tb["mos/step/lr"].len(), tb["mos/step/train_loss"].len());
+    // The test tables as scalars, equal to results.json.
+    let learned = results["eve"][0]["method"].as_str().unwrap();
+    let mae = tb[&format!("test/eve/{learned}/mae")][0].1;
+    assert!((mae as f64 - results["eve"][0]["mae"].as_f64().unwrap()).abs() < 1e-5);
+    // The config as hyperparameters and as text.
+    let all = tensorboard_values(&run_dir.join("tb"));
+    let plugin = |tag: &str| all[tag][0].1.get_metadata().get_plugin_data().get_plugin_name().to_string();
+    assert_eq!(plugin("_hparams_/session_start_info"), "hparams");
+    assert_eq!(plugin("_hparams_/experiment"), "hparams");
+    let text = String::from_utf8(all["config"][0].1.get_tensor().get_string_val()[0].clone()).unwrap();
+    assert!(plugin("config") == "text" && text.contains("transformer_dim: 32"), "{text}");
+    let start = tensorboard_proto::plugin_hparams::HParamsPluginData::parse_from_bytes(
+        all["_hparams_/session_start_info"][0].1.get_metadata().get_plugin_data().get_content(),
+    )
+    .unwrap();
+    assert_eq!(start.get_session_start_info().get_hparams()["model.transformer_dim"].get_number_value(), 32.0);
 
     // A second run finds every stage done and skips it.
     let again = run("pipeline", &a);
@@ -157,6 +190,9 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     assert!(err.contains(&format!("(learning_rate: {tiny} → 0.01)")), "the one differing key is named: {err}");
 
     run("render", &["--run".into(), run_dir.display().to_string(), format!("data_path={}", data.display())]);
+    let images = tensorboard_values(&run_dir.join("tb"));
+    let curves = images["pictures/curves"][0].1.get_image();
+    assert!(curves.get_encoded_image_string().starts_with(b"\x89PNG") && curves.get_width() == 1200, "the curves in TensorBoard");
     check_report(&run_dir, &results);
 }
 

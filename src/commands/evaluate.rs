@@ -509,5 +509,33 @@ pub fn write(s: &Session, r: &Results) -> Result<()> {
     write_atomic(&json, serde_json::to_string_pretty(r)?.as_bytes())?;
     write_atomic(&md_file, md.as_bytes())?;
     println!("wrote {} and {}", json.display(), md_file.display());
+    if r.split == Split::Test {
+        board_tables(s, r)?;
+    }
+    Ok(())
+}
+
+/// The test tables as TensorBoard scalars, `test/<table>/<method>/<metric>`, overall and
+/// (`test/<category>/…`) per category.
+fn board_tables(s: &Session, r: &Results) -> Result<()> {
+    let mut board = crate::run::board::Board::open(&s.run)?;
+    let mut put = |prefix: &str, table: &str, rows: serde_json::Value| {
+        for row in rows.as_array().into_iter().flatten() {
+            let method = row["method"].as_str().unwrap_or("?");
+            for (k, v) in row.as_object().into_iter().flatten() {
+                if let Some(v) = v.as_f64().filter(|_| k != "frames") {
+                    board.scalar(&format!("{prefix}/{table}/{method}/{k}"), v, 0);
+                }
+            }
+        }
+    };
+    put("test", "eve", serde_json::to_value(&r.eve)?);
+    put("test", "mos", serde_json::to_value(&r.mos)?);
+    for c in &r.categories {
+        let prefix = format!("test/{}", c.category);
+        put(&prefix, "eve", serde_json::to_value(&c.eve)?);
+        put(&prefix, "mos", serde_json::to_value(&c.mos)?);
+    }
+    board.flush();
     Ok(())
 }

@@ -101,14 +101,22 @@ impl Config {
         serde_yaml::to_string(self).expect("a Config always serialises")
     }
 
+    /// Every setting under its dotted key (`model.nneighbor`), in key order.
+    pub fn leaves(&self) -> std::collections::BTreeMap<String, serde_yaml::Value> {
+        let mut out = std::collections::BTreeMap::new();
+        flatten("", &serde_yaml::to_value(self).expect("a Config always serialises"), &mut out);
+        out
+    }
+
     /// The keys whose values differ from `other`'s, as `key: this → other`, in key order.
     pub fn differences(&self, other: &Config) -> Vec<String> {
-        let flat = |c: &Config| {
-            let mut out = std::collections::BTreeMap::new();
-            flatten("", &serde_yaml::to_value(c).expect("a Config always serialises"), &mut out);
-            out
+        let text = |c: &Config| -> std::collections::BTreeMap<String, String> {
+            c.leaves()
+                .into_iter()
+                .map(|(k, v)| (k, serde_yaml::to_string(&v).unwrap_or_default().trim().to_string()))
+                .collect()
         };
-        let (a, b) = (flat(self), flat(other));
+        let (a, b) = (text(self), text(other));
         let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
         let show = |v: Option<&String>| v.map_or("(none)".to_string(), String::clone);
         keys.into_iter()
@@ -182,7 +190,7 @@ impl Config {
 }
 
 /// Every leaf of a YAML value under its dotted key.
-fn flatten(prefix: &str, v: &serde_yaml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+fn flatten(prefix: &str, v: &serde_yaml::Value, out: &mut std::collections::BTreeMap<String, serde_yaml::Value>) {
     match v {
         serde_yaml::Value::Mapping(m) => {
             for (k, v) in m {
@@ -192,8 +200,7 @@ fn flatten(prefix: &str, v: &serde_yaml::Value, out: &mut std::collections::BTre
             }
         }
         leaf => {
-            let text = serde_yaml::to_string(leaf).unwrap_or_default();
-            out.insert(prefix.to_string(), text.trim().to_string());
+            out.insert(prefix.to_string(), leaf.clone());
         }
     }
 }

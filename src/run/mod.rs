@@ -2,6 +2,7 @@
 //! `results.*`, and the per-stage state that makes a stage resumable. Every command that
 //! reads or writes a run goes through here; `Session` adds the run's dataset and device.
 
+pub mod board;
 mod session;
 
 pub use session::Session;

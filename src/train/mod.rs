@@ -93,18 +93,6 @@ fn epoch_seed(seed: i64, task: Task, epoch: i64, rank: usize) -> i64 {
     crate::rng::Rng::derive(seed as u64, &path).next_u64() as i64 & i64::MAX
 }
 
-/// TensorBoard scalars under `tb/`, flushed every epoch so that a live TensorBoard follows.
-struct Board(tensorboard_rs::summary_writer::SummaryWriter);
-
-impl Board {
-    fn log(&mut self, r: &EpochRecord) {
-        for (k, v) in &r.values {
-            self.0.add_scalar(&format!("{}/{k}", r.stage), *v as f32, r.epoch as usize);
-        }
-        self.0.flush();
-    }
-}
-
 /// Where a stage begins.
 enum Start {
     /// Finished earlier and not forced: nothing to do.
@@ -256,8 +244,11 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
     s.cluster.broadcast_variables(&model.vs)?;
     opt.set_steps(s.cluster.agree(&[opt.steps()])?[0]);
     s.cluster.broadcast(opt.moments())?;
-    let mut board =
-        s.cluster.is_writer().then(|| Board(tensorboard_rs::summary_writer::SummaryWriter::new(s.run.tb())));
+    let mut board = s.cluster.is_writer().then(|| crate::run::board::Board::open(&s.run)).transpose()?;
+    if let Some(b) = &mut board {
+        let selection = format!("{task}/{}", obj.selection().metric);
+        b.config(&s.cfg, &[selection.as_str()]);
+    }
     let policy = checkpoint::Policy { selection: obj.selection(), has_val: !val.pairs.is_empty() };
     for epoch in state.epochs_done..st.epochs {
         let t0 = Instant::now();
@@ -267,7 +258,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         let bn = step_decay(t.bn_momentum, s.cfg.lr_decay, st.step_size, t.bn_momentum_floor, epoch);
         model.set_bn_momentum(bn);
         let step = EpochStep { s, obj: obj.as_ref(), model: &model, settings: &st, epoch, lr };
-        let (mut values, samples) = step.train(&mut opt, &train, state.epochs_done, stop)?;
+        let (mut values, samples) = step.train(&mut opt, &train, state.epochs_done, stop, board.as_mut())?;
         let train_time = t0.elapsed().as_secs_f64();
         values.extend(obj.validate(s, &model, val.pairs.clone())?);
         values.insert(Metric::Lr, lr);
@@ -285,7 +276,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
             s.run.commit(task, &mut state, &staged)?;
         }
         if let Some(board) = &mut board {
-            board.log(&record);
+            board.epoch(&record);
         }
     }
     state.finished = true;
@@ -310,7 +301,16 @@ impl EpochStep<'_> {
     /// Trains on every batch of the epoch's plan (this rank's slice of each); returns the
     /// mean of each logged loss over all ranks and the number of samples all ranks saw.
     /// `saved` is the epoch count `last` holds, for messages.
-    fn train(&self, opt: &mut Adam, train: &Pairs, saved: i64, stop: &StopSignal) -> Result<(Values, usize)> {
+    /// Each step's loss and learning rate go to `board` under `<task>/step/…`, the step
+    /// counted over the stage's epochs.
+    fn train(
+        &self,
+        opt: &mut Adam,
+        train: &Pairs,
+        saved: i64,
+        stop: &StopSignal,
+        mut board: Option<&mut crate::run::board::Board>,
+    ) -> Result<(Values, usize)> {
         let (s, task, device) = (self.s, self.obj.task(), self.s.device);
         let plan = EpochPlan {
             pairs: train.pairs.clone(),
@@ -322,6 +322,7 @@ impl EpochStep<'_> {
             shard: s.cluster.shard(),
         };
         let loader = batches(s.data.clone(), s.spec(task, true, self.obj.speeds()), plan);
+        let first_step = self.epoch as usize * loader.len();
         let mut bar = Progress::new(format!("{task} epoch {}/{}", self.epoch + 1, self.settings.epochs), loader.len());
         let mut sums = Values::new();
         let (mut n_batches, mut samples) = (0usize, 0usize);
@@ -357,6 +358,10 @@ impl EpochStep<'_> {
             *sums.entry(Metric::TrainLoss).or_default() += step.loss;
             for (k, v) in parts.iter().map(|p| p.0).zip(step.parts) {
                 *sums.entry(k).or_default() += v;
+            }
+            if let Some(board) = board.as_mut() {
+                board.scalar(&format!("{task}/step/train_loss"), step.loss, first_step + n_batches);
+                board.scalar(&format!("{task}/step/lr"), self.lr, first_step + n_batches);
             }
             n_batches += 1;
             samples += b.frames.len() * s.cluster.world();

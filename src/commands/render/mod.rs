@@ -363,12 +363,19 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
 
 /// Renders every picture into `out`, recording each path written and whether it is new.
 fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathBuf, bool)>) -> Result<()> {
+    // Each picture also goes to the run's TensorBoard, under `pictures/<name>`, where the
+    // run folder can be written (pictures may go elsewhere with --out).
+    let mut board = crate::run::board::Board::open(&s.run).ok();
     let mut save = |c: Picture, name: &str| -> Result<()> {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let path = out.join(name);
         let added = !path.exists();
         c.save(&path)?;
-        written.push((path, added));
+        written.push((path.clone(), added));
+        let png = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        if let Some(b) = board.as_mut() {
+            b.image(&format!("pictures/{}", name.trim_end_matches(".png")), png, (c.width, c.height), 0);
+        }
         Ok(())
     };
     let net = Deployable::from_run(&s.cfg, &s.run, s.cfg.model.neighbours, s.device)?;
