@@ -201,6 +201,10 @@ enum Command {
         /// Replace existing pictures.
         #[arg(long)]
         force: bool,
+        /// Also write `sequence.gif`: the bird's-eye view of every frame of `--frames`, or
+        /// of every test frame with its history, at 10 frames a second.
+        #[arg(long)]
+        video: bool,
         /// Overrides of the run's config, such as `data_path=...`.
         overrides: Vec<String>,
     },
@@ -376,8 +380,14 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             println!("wrote {}", crate::commands::report::report(&dir, out.as_deref())?.display());
             Ok(())
         }
-        Command::Render { run, frames, out, force, overrides } => {
+        Command::Render { run, frames, out, force, video, overrides } => {
             let s = Session::existing(&run, &overrides)?;
+            if video {
+                let path = out.clone().unwrap_or_else(|| s.run.root.join("pictures")).join("sequence.gif");
+                let range = frames.clone().unwrap_or_else(|| crate::commands::render::test_frames(&s));
+                let n = crate::commands::render::video::video(&s, &range, &path, force)?;
+                println!("wrote {} ({n} frames)", path.display());
+            }
             crate::commands::render::render_run(&s, frames, out.as_deref(), force)?
                 .iter()
                 .for_each(|p| println!("wrote {}", p.display()));

@@ -189,10 +189,31 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     let tiny = radarmoseve::config::Config::load(Some(Path::new(&a[1])), &[]).unwrap().learning_rate;
     assert!(err.contains(&format!("(learning_rate: {tiny} → 0.01)")), "the one differing key is named: {err}");
 
-    run("render", &["--run".into(), run_dir.display().to_string(), format!("data_path={}", data.display())]);
+    let render = ["--run".into(), run_dir.display().to_string(), format!("data_path={}", data.display())];
+    run("render", &render);
+    // The sequence video of three test frames: a looping GIF of three BEV pictures.
+    let frames: Vec<u32> =
+        radarmoseve::data::moseve::read(&data).unwrap().split(radarmoseve::data::Split::Test).to_vec();
+    let pick: Vec<String> = frames[frames.len() - 3..].iter().map(|n| n.to_string()).collect();
+    let said = run(
+        "render",
+        &[&render[..], &["--video".into(), "--force".into(), "--frames".into(), pick.join(",")]].concat(),
+    );
+    assert!(said.contains("sequence.gif (3 frames)"), "{said}");
+    let mut gif = gif::DecodeOptions::new()
+        .read_info(std::fs::File::open(run_dir.join("pictures/sequence.gif")).unwrap())
+        .unwrap();
+    let mut count = 0;
+    while gif.read_next_frame().unwrap().is_some() {
+        count += 1;
+    }
+    assert_eq!((count, gif.width(), gif.height()), (3, 1050, 800));
     let images = tensorboard_values(&run_dir.join("tb"));
     let curves = images["pictures/curves"][0].1.get_image();
-    assert!(curves.get_encoded_image_string().starts_with(b"\x89PNG") && curves.get_width() == 1200, "the curves in TensorBoard");
+    assert!(
+        curves.get_encoded_image_string().starts_with(b"\x89PNG") && curves.get_width() == 1200,
+        "the curves in TensorBoard"
+    );
     check_report(&run_dir, &results);
 }
 

@@ -136,11 +136,14 @@ fn flat(row: &Value) -> Vec<(String, String)> {
     out
 }
 
-/// Every PNG of `dir`, embedded, in name order.
+/// Every PNG and GIF (the sequence video) of `dir`, embedded, in name order.
 fn pictures(page: &mut String, dir: &Path) -> Result<()> {
     let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
-    let mut files: Vec<PathBuf> =
-        entries.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "png")).collect();
+    let mut files: Vec<PathBuf> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "png" || x == "gif"))
+        .collect();
     files.sort();
     if !files.is_empty() {
         let _ = writeln!(page, "<h2>Pictures</h2>");

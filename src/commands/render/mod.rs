@@ -2,6 +2,7 @@
 //! over a sequence (prediction, ground truth, RANSAC), and training curves.
 
 pub mod plot;
+pub mod video;
 
 use crate::data::categories::Category;
 use crate::data::{Frame, Split};
@@ -316,15 +317,16 @@ pub fn curves(records: &[EpochRecord]) -> Result<Picture> {
     })
 }
 
-/// Frames of the test split that have the history MOS needs, a few spread over it.
-fn default_frames(s: &Session) -> Vec<u32> {
+/// Every frame of the test split that has the history MOS needs, in order.
+pub fn test_frames(s: &Session) -> Vec<u32> {
     let a = s.cfg.data.frame_interval;
     let test = s.data.split(Split::Test);
-    let ok: Vec<u32> = test
-        .iter()
-        .copied()
-        .filter(|&t| t >= 2 * a && test.contains(&(t - a)) && test.contains(&(t - 2 * a)))
-        .collect();
+    test.iter().copied().filter(|&t| t >= 2 * a && test.contains(&(t - a)) && test.contains(&(t - 2 * a))).collect()
+}
+
+/// Frames of the test split that have the history MOS needs, a few spread over it.
+fn default_frames(s: &Session) -> Vec<u32> {
+    let ok = test_frames(s);
     [ok.len() / 4, ok.len() / 2, 3 * ok.len() / 4]
         .iter()
         .filter_map(|&i| ok.get(i).copied())
@@ -361,6 +363,45 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
     Ok(written.into_iter().map(|(p, _)| p).collect())
 }
 
+/// A frame with what the networks say of it, for a bird's-eye view.
+pub struct View<'a> {
+    pub frame: &'a Frame,
+    pub moving_prob: Vec<f32>,
+    pub compensated_v: Vec<f32>,
+    pub speed: f32,
+}
+
+impl View<'_> {
+    pub fn as_bev(&self) -> BevFrame<'_> {
+        BevFrame {
+            frame: self.frame,
+            moving_prob: &self.moving_prob,
+            compensated_v: &self.compensated_v,
+            predicted: self.speed,
+            truth: self.frame.ego_speed,
+        }
+    }
+}
+
+/// Frame `n` through the networks, from frames t − a and t − 2a of the dataset.
+pub fn predict_view<'a>(s: &'a Session, predictor: &Predictor, n: u32) -> Result<View<'a>> {
+    let a = s.cfg.data.frame_interval;
+    let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
+    let history = |back: u32| {
+        let k = n.checked_sub(back).with_context(|| {
+            format!("frame {n} has no history: the networks need frames t-{a} and t-{}, before frame 0", 2 * a)
+        })?;
+        get(k).with_context(|| format!("frame {n} needs frame {k} (t-{back}) as its history"))
+    };
+    let (cur, prev, older) = (get(n)?, history(a)?, history(2 * a)?);
+    if let Some(empty) = [cur, prev, older].iter().find(|f| f.points.is_empty()) {
+        bail!("frame {} has no points; frame {n} needs points in frames t, t-{a} and t-{}", empty.number, 2 * a);
+    }
+    let (estimate, moving_prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
+    let compensated_v = crate::egomotion::compensated_doppler(&cur.points, estimate.speed);
+    Ok(View { frame: cur, moving_prob, compensated_v, speed: estimate.speed })
+}
+
 /// Renders every picture into `out`, recording each path written and whether it is new.
 fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathBuf, bool)>) -> Result<()> {
     // Each picture also goes to the run's TensorBoard, under `pictures/<name>`, where the
@@ -380,29 +421,12 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
     };
     let net = Deployable::from_run(&s.cfg, &s.run, s.cfg.model.neighbours, s.device)?;
     let predictor = Predictor::new(&net, &s.cfg, s.device, 2);
-    let a = s.cfg.data.frame_interval;
     let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
-    let mut views = Vec::new();
-    for &n in frames {
-        let history = |back: u32| {
-            let k = n.checked_sub(back).with_context(|| {
-                format!("frame {n} has no history: the networks need frames t-{a} and t-{}, before frame 0", 2 * a)
-            })?;
-            get(k).with_context(|| format!("frame {n} needs frame {k} (t-{back}) as its history"))
-        };
-        let (cur, prev, older) = (get(n)?, history(a)?, history(2 * a)?);
-        if let Some(empty) = [cur, prev, older].iter().find(|f| f.points.is_empty()) {
-            bail!("frame {} has no points; frame {n} needs points in frames t, t-{a} and t-{}", empty.number, 2 * a);
-        }
-        let (estimate, prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
-        let v = crate::egomotion::compensated_doppler(&cur.points, estimate.speed);
-        views.push((cur, prob, v, estimate.speed));
-    }
+    let views = frames.iter().map(|&n| predict_view(s, &predictor, n)).collect::<Result<Vec<_>>>()?;
     // One view size for all the frames, so that they compare.
-    let view = views.iter().map(|(f, ..)| reach(f)).fold(10.0, f64::max);
-    for (cur, prob, v, speed) in &views {
-        let b = BevFrame { frame: cur, moving_prob: prob, compensated_v: v, predicted: *speed, truth: cur.ego_speed };
-        save(bev(&b, view)?, &format!("bev_{:06}.png", cur.number))?;
+    let view = views.iter().map(|v| reach(v.frame)).fold(10.0, f64::max);
+    for v in &views {
+        save(bev(&v.as_bev(), view)?, &format!("bev_{:06}.png", v.frame.number))?;
     }
 
     let pred = s.run.velocity_pred().join("predictions.csv");

@@ -83,6 +83,11 @@ impl Picture {
         })
     }
 
+    /// The pixels, row by row, RGB.
+    pub fn rgb(&self) -> &[u8] {
+        &self.rgb
+    }
+
     /// The colour at (x, y), for the tests.
     pub fn pixel(&self, x: u32, y: u32) -> [u8; 3] {
         let i = ((y * self.width + x) * 3) as usize;
