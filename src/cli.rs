@@ -164,6 +164,10 @@ enum Command {
         /// Seeds to run instead of the file's, comma-separated (`--seeds 1,2`).
         #[arg(long, value_delimiter = ',')]
         seeds: Option<Vec<i64>>,
+        /// Run again the finished runs whose config differs from the study's (another
+        /// `data_path`, say), instead of refusing.
+        #[arg(long)]
+        force: bool,
         /// Overrides applied to every run, such as `data_path=...` or `eve.epoch=2`.
         overrides: Vec<String>,
     },
@@ -364,8 +368,8 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             let s = Session::open(cfg.load()?, flags.force)?;
             crate::commands::pipeline::pipeline(&s, flags.options(), stop).map(|_| ())
         }
-        Command::Study { file, seeds, overrides } => {
-            let root = crate::commands::study::run(&file, seeds, &overrides, stop)?;
+        Command::Study { file, seeds, force, overrides } => {
+            let root = crate::commands::study::run(&file, seeds, &overrides, force, stop)?;
             println!("study: wrote {} and results.md", root.join("results.json").display());
             Ok(())
         }

@@ -215,6 +215,25 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
         "the curves in TensorBoard"
     );
     check_report(&run_dir, &results);
+
+    // Other data under the run: its velocity predictions name other frames by the same
+    // numbers, so evaluate gives no MOS rows and says why, rather than mix them up.
+    let other = common::synth(&dir.join("other"), 400, 77);
+    let own = std::fs::read_to_string(run_dir.join("results.json")).unwrap();
+    let out =
+        run("evaluate", &["--run".into(), run_dir.display().to_string(), format!("data_path={}", other.display())]);
+    assert!(out.contains("no MOS rows: the run's velocity predictions were made on"), "{out}");
+    assert!(out.contains("results-data.json"), "other data's tables go beside the run's own: {out}");
+    assert_eq!(std::fs::read_to_string(run_dir.join("results.json")).unwrap(), own);
+    // The same data under another path is the same data.
+    let copy = dir.join("data-copy");
+    assert!(Command::new("cp").arg("-r").arg(&data).arg(&copy).status().unwrap().success());
+    let out =
+        run("evaluate", &["--run".into(), run_dir.display().to_string(), format!("data_path={}", copy.display())]);
+    assert!(!out.contains("no MOS rows") && out.contains("wrote") && out.contains("results.json"), "{out}");
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
+    assert_eq!(again["mos"], results["mos"], "the same data gives the same MOS tables");
 }
 
 /// `report` writes one self-contained page of the run, and a real browser (Debian's
@@ -426,7 +445,7 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     let ill_rows: Vec<&Vec<String>> = rows.iter().filter(|r| (250..255).contains(&frame(r))).collect();
     assert_eq!(ill_rows.len(), 5);
     for r in &ill_rows {
-        let (speed, truth): (f32, f32) = (r[3].parse().unwrap(), r[8].parse().unwrap());
+        let (speed, truth): (f32, f32) = (r[3].parse().unwrap(), r[9].parse().unwrap());
         assert!(speed.abs() < 0.5 && truth > 5.0, "the fit sees a standing sensor: {r:?}");
         // Flagged by σ where it is above the bound, and by the jump where it is not.
         let sigma: f32 = r[4].parse().unwrap();

@@ -95,4 +95,20 @@ fn a_tiny_study_runs_every_variant_and_seed_and_aggregates_them() {
     let again: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join("results.json")).unwrap()).unwrap();
     assert_eq!(again, results, "the aggregate is the test split's again");
+
+    // Another data set under the same study: the finished runs were made from the first,
+    // so the study refuses, naming the key, rather than aggregate old numbers as new.
+    let other = common::synth(&dir.join("other"), 300, 9);
+    let o = Command::new(common::bin())
+        .args(["study", concat!(env!("CARGO_MANIFEST_DIR"), "/studies/tiny.yaml")])
+        .arg(format!("data_path={}", other.display()))
+        .arg(format!("train.out_dir={}", dir.join("runs").display()))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("was made with a different config (data_path: "), "{err}");
+    assert!(err.contains("pass --force to run it again"), "{err}");
+    let unchanged: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("results.json")).unwrap()).unwrap();
+    assert_eq!(unchanged, results, "the aggregate is left as it was");
 }

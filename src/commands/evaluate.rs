@@ -19,6 +19,7 @@ use anyhow::{bail, Result};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::fmt::Write as _;
+use std::path::Path;
 use tch::Tensor;
 
 #[derive(Debug, Serialize)]
@@ -373,7 +374,12 @@ fn mos_methods(s: &Session, split: Split, notes: &mut Vec<String>) -> Result<(Ve
     let mut mos = Vec::new();
     // A run of the EVE stage alone has no velocity predictions and no MOS rows; with
     // predictions and no MOS model, the threshold rows compare the speed sources.
-    let has_speeds = s.cluster.agree(&[s.run.velocity_pred().exists() as i64])?[0] == 1;
+    let foreign = s.foreign_predictions()?;
+    if let Some(why) = &foreign {
+        notes.push(format!("no MOS rows: {why}"));
+    }
+    let exists = s.run.velocity_pred().exists() && foreign.is_none();
+    let has_speeds = s.cluster.agree(&[exists as i64])?[0] == 1;
     let speeds = if has_speeds { s.predicted_speeds()? } else { Default::default() };
     let mos_p = mos_pairs(&s.data, split, d.frame_interval, d.min_static_points, &|f| speeds.contains_key(&f));
     if !mos_p.pairs.is_empty() {
@@ -495,21 +501,27 @@ fn mos_table(out: &mut String, rows: &[MosRow]) {
 }
 
 /// Prints the tables and writes `results.json` and `results.md` into the run.
-/// Writes `results.json` and `results.md` for the test split, which the pipeline, studies
-/// and reports read, and `results-<split>.json` / `.md` for another split, so that an
-/// evaluation of the validation split never replaces the test split's tables.
+/// Writes `results.json` and `results.md` for the test split of the run's own data, which
+/// the pipeline, studies and reports read; `results-<split>` for another split and
+/// `results-<data folder>[-<split>]` for other data (a `data_path` override), so that
+/// neither ever replaces the run's own tables.
 pub fn write(s: &Session, r: &Results) -> Result<()> {
     let md = markdown(r);
     print!("{md}");
-    let stem = match r.split {
-        Split::Test => "results".to_string(),
-        other => format!("results-{other}"),
-    };
+    let mut stem = "results".to_string();
+    if s.foreign_predictions()?.is_some() {
+        let name = Path::new(&s.cfg.data_path).file_name().map_or("data".into(), |n| n.to_string_lossy().into_owned());
+        stem.push('-');
+        stem.extend(name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '_' { c } else { '-' }));
+    }
+    if r.split != Split::Test {
+        stem = format!("{stem}-{}", r.split);
+    }
     let (json, md_file) = (s.run.root.join(format!("{stem}.json")), s.run.root.join(format!("{stem}.md")));
     write_atomic(&json, serde_json::to_string_pretty(r)?.as_bytes())?;
     write_atomic(&md_file, md.as_bytes())?;
     println!("wrote {} and {}", json.display(), md_file.display());
-    if r.split == Split::Test {
+    if stem == "results" {
         board_tables(s, r)?;
     }
     Ok(())

@@ -9,7 +9,7 @@ use crate::commands::pipeline::pipeline;
 use crate::commands::render::plot::{drawn, font, tick, Picture, FAINT, FALSE_STATIC};
 use crate::config::Config;
 use crate::fsutil::write_atomic;
-use crate::run::Session;
+use crate::run::{RunDir, Session};
 use crate::train::{StageOptions, StopSignal};
 use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
@@ -142,7 +142,9 @@ fn distinct_seeds(seeds: &[i64]) -> Result<()> {
 /// Runs the study at `path`: every (variant, seed) not finished yet, resuming interrupted
 /// ones, then the aggregate into `<train.out_dir>/<study>/`; returns that folder. `seeds`,
 /// where given, replace the file's seeds (a quicker look with fewer of them, or more).
-pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], stop: &StopSignal) -> Result<PathBuf> {
+/// A finished run made with another config (another `data_path`, say) is an error that
+/// names the differing keys, as `pipeline` does, or with `force` is run again.
+pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], force: bool, stop: &StopSignal) -> Result<PathBuf> {
     let mut study = read(path)?;
     if let Some(seeds) = seeds {
         if seeds.is_empty() {
@@ -159,11 +161,24 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], stop: &StopSi
     for (i, ((variant, seed), cfg)) in runs.iter().zip(configs).enumerate() {
         let dir = root.join(&variant.name).join(format!("seed-{seed}"));
         println!("study {}: run {}/{}: {} seed {seed}", study.name, i + 1, runs.len(), variant.name);
+        let mut redo = false;
         match results_split(&dir.join("results.json"))? {
-            Some(split) if split == TEST => {
-                println!("study {}: {} has its results; skipping", study.name, dir.display());
-                continue;
-            }
+            Some(split) if split == TEST => match (RunDir { root: dir.clone() }.bind_config(&cfg, false), force) {
+                (Ok(()), _) => {
+                    println!("study {}: {} has its results; skipping", study.name, dir.display());
+                    continue;
+                }
+                (Err(e), false) => {
+                    return Err(e.context(format!(
+                        "study {}: a finished run does not match the study's config; pass --force to run it again",
+                        study.name
+                    )))
+                }
+                (Err(e), true) => {
+                    println!("study {}: {e}: running it again (--force)", study.name);
+                    redo = true;
+                }
+            },
             Some(split) => println!(
                 "study {}: {} holds results of the {split} split (an evaluate --split {split}): evaluating the test split again",
                 study.name,
@@ -171,8 +186,8 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], stop: &StopSi
             ),
             None => {}
         }
-        let s = Session::open(cfg, false)?;
-        pipeline(&s, StageOptions { resume: true, force: false }, stop)?;
+        let s = Session::open(cfg, redo)?;
+        pipeline(&s, StageOptions { resume: !redo, force: redo }, stop)?;
     }
     let results = study.variants.iter().map(|v| aggregate(&root, v, &study.seeds)).collect::<Result<Vec<_>>>()?;
     let [json, md_file, png] = STUDY_FILES.map(|f| root.join(f));

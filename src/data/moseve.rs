@@ -19,6 +19,18 @@ pub fn frame_file(number: u32) -> String {
     format!("{number:06}.xyz")
 }
 
+/// What identifies a dataset's content cheaply: the hashes of its split lists, `meta.yaml`
+/// (the generator's or converter's every setting) and `frames.csv`, where present. Two
+/// folders with one fingerprint hold the same frames under the same names.
+pub fn fingerprint(root: &Path) -> Result<String> {
+    let mut parts = Vec::new();
+    for name in ["train.txt", "val.txt", "test.txt", "meta.yaml", "frames.csv"] {
+        let p = root.join(name);
+        parts.push(if p.exists() { crate::fsutil::content_hash(&p)? } else { "-".into() });
+    }
+    Ok(parts.join(" "))
+}
+
 /// Reads the dataset at `root`: the split lists, then every frame they name.
 pub fn read(root: &Path) -> Result<Dataset> {
     // The system's reason (a loop of links, no permission) rather than "does not exist".

@@ -39,15 +39,22 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
             100.0 * moving as f64 / total as f64,
             ds.meta.labels
         );
-        let dominated = frames.iter().filter(|f| f.moving_points() * 2 > f.points.len()).count();
-        let _ = writeln!(out, "frames dominated by moving points: {dominated}");
+        // A count of labels, not the moving-dominated category of frames.csv below (a
+        // moving Doppler consensus larger than the static world's), which is what fools
+        // RANSAC and what `evaluate` reports by.
+        let most = frames.iter().filter(|f| f.moving_points() * 2 > f.points.len()).count();
+        let _ = writeln!(out, "frames where most points are labelled moving: {most}");
     }
     if !ds.categories.is_empty() {
         let counts: Vec<String> = super::categories::Category::ALL
             .iter()
             .map(|&c| format!("{} {c}", ds.categories.values().filter(|&&k| k == c).count()))
             .collect();
-        let _ = writeln!(out, "frame categories (frames.csv): {}", counts.join(", "));
+        let _ = writeln!(
+            out,
+            "frame categories (frames.csv; moving-dominated: the largest consistent moving Doppler set outnumbers the static world's): {}",
+            counts.join(", ")
+        );
         for split in Split::ALL {
             let frames = ds.split(split);
             let shares: Vec<String> = super::categories::Category::ALL

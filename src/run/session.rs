@@ -113,6 +113,24 @@ impl Session {
         batches(self.data.clone(), self.spec(task, false, speeds), plan)
     }
 
+    /// Why the run's velocity predictions do not belong to this session's data, where they
+    /// do not: they were made on the run's own `data_path`, and a `data_path` override
+    /// names other frames under the same numbers unless it holds the same dataset.
+    pub fn foreign_predictions(&self) -> Result<Option<String>> {
+        let made_on = Config::load(Some(&self.run.config_path()), &[])?.data_path;
+        if made_on == self.cfg.data_path {
+            return Ok(None);
+        }
+        let fp = |p: &str| crate::data::moseve::fingerprint(Path::new(p)).ok();
+        if Path::new(&made_on).exists() && fp(&made_on) == fp(&self.cfg.data_path) {
+            return Ok(None);
+        }
+        Ok(Some(format!(
+            "the run's velocity predictions were made on {made_on}, not on {}; run `compensate` on this data for them",
+            self.cfg.data_path
+        )))
+    }
+
     /// The velocity predictions of the compensation pass, as rank 0 reads them.
     pub fn predicted_speeds(&self) -> Result<Arc<Speeds>> {
         let local = if self.cluster.is_writer() { self.run.predicted_speeds()? } else { BTreeMap::new() };

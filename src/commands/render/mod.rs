@@ -429,8 +429,10 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
         save(bev(&v.as_bev(), view)?, &format!("bev_{:06}.png", v.frame.number))?;
     }
 
+    // The velocity pass predicted the run's own data: over other data (a `data_path`
+    // override) its frame numbers name other frames, so there is no speed plot.
     let pred = s.run.velocity_pred().join("predictions.csv");
-    if pred.exists() {
+    if pred.exists() && s.foreign_predictions()?.is_none() {
         let text = std::fs::read_to_string(&pred)?;
         let b = &s.cfg.baselines;
         let mut rows = Vec::new();
