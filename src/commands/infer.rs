@@ -116,7 +116,7 @@ pub fn infer(
     let (a, interval_from) = frame_interval(cfg.data.frame_interval, overrides, rec.rate_hz);
     cfg.data.frame_interval = a;
     let choices = Choices { input, rec: &rec, a, interval_from: &interval_from, overrides };
-    let mut job = Job::new(&net, &cfg, device, mode, limits, &rec.frames);
+    let mut job = Job { net: &net, cfg: &cfg, device, mode, limits, frames: &rec.frames, done: Counts::default() };
     if writes_bag(out) {
         let doppler = rec.meta.extra.get("doppler_field").and_then(|v| v.as_str()).unwrap_or(bag::DOPPLER_NAMES[0]);
         crate::fsutil::ensure_new(out)?;
@@ -144,10 +144,10 @@ pub fn infer(
     }
     Ok(InferSummary {
         frames: rec.frames.len(),
-        predicted: job.predicted,
-        without_history: job.without_history,
-        flagged: job.flagged,
-        frames_per_s: job.predicted as f64 / job.secs.max(1e-9),
+        predicted: job.done.predicted,
+        without_history: job.done.without_history,
+        flagged: job.done.flagged,
+        frames_per_s: job.done.predicted as f64 / job.done.secs.max(1e-9),
         frame_interval: a,
         interval_from,
     })
@@ -172,9 +172,9 @@ impl Choices<'_> {
             ("overrides", serde_yaml::to_value(self.overrides)?),
             ("source", serde_yaml::to_value(&self.rec.meta)?),
             ("frames", serde_yaml::to_value(self.rec.frames.len())?),
-            ("predicted", serde_yaml::to_value(job.predicted)?),
-            ("without_history", serde_yaml::to_value(job.without_history)?),
-            ("flagged", serde_yaml::to_value(job.flagged)?),
+            ("predicted", serde_yaml::to_value(job.done.predicted)?),
+            ("without_history", serde_yaml::to_value(job.done.without_history)?),
+            ("flagged", serde_yaml::to_value(job.done.flagged)?),
         ]))?;
         Ok(serde_yaml::to_string(&doc)?.into_bytes())
     }
@@ -188,24 +188,19 @@ struct Job<'a> {
     mode: InferMode,
     limits: Limits,
     frames: &'a [Frame],
+    done: Counts,
+}
+
+/// What a job has done.
+#[derive(Debug, Default)]
+struct Counts {
     predicted: usize,
     without_history: usize,
     flagged: usize,
     secs: f64,
 }
 
-impl<'a> Job<'a> {
-    fn new(
-        net: &'a Deployable,
-        cfg: &'a crate::config::Config,
-        device: tch::Device,
-        mode: InferMode,
-        limits: Limits,
-        frames: &'a [Frame],
-    ) -> Self {
-        Job { net, cfg, device, mode, limits, frames, predicted: 0, without_history: 0, flagged: 0, secs: 0.0 }
-    }
-
+impl Job<'_> {
     /// Predicts every frame, hands each predicted one to `emit`, and returns
     /// `summary.csv`. Progress with an ETA goes to stderr every 10 s.
     fn run(
@@ -245,7 +240,7 @@ impl<'a> Job<'a> {
             let (count, number) = (f.points.len().to_string(), f.number.to_string());
             match result {
                 Err(why) => {
-                    self.without_history += 1;
+                    self.done.without_history += 1;
                     csv.write_record([&number, &count, &why, "", "", "", "", "", &ransac_speed, &truth])?;
                 }
                 Ok((estimate, rows)) => {
@@ -268,8 +263,8 @@ impl<'a> Job<'a> {
                         &ransac_speed,
                         &truth,
                     ])?;
-                    self.flagged += !flag.is_empty() as usize;
-                    self.predicted += 1;
+                    self.done.flagged += !flag.is_empty() as usize;
+                    self.done.predicted += 1;
                 }
             }
             if said.elapsed().as_secs() >= 10 && i + 1 < self.frames.len() {
@@ -279,7 +274,7 @@ impl<'a> Job<'a> {
                 eprintln!("infer: {}/{} frames, {rate:.1} frames/s, about {eta:.0} s left", i + 1, self.frames.len());
             }
         }
-        self.secs = t0.elapsed().as_secs_f64();
+        self.done.secs = t0.elapsed().as_secs_f64();
         csv.into_inner().map_err(|e| anyhow::anyhow!("summary.csv: {}", e.error()))
     }
 }

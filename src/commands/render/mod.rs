@@ -14,8 +14,8 @@ use crate::run::{EpochRecord, Session};
 use crate::task::Task;
 use anyhow::{bail, Context, Result};
 use plot::{
-    drawn, font, legend, range, tick, whole, Key, Picture, FAINT, FALSE_MOVING, FALSE_STATIC, LEGEND_WIDTH, MOVING,
-    ORANGE, STATIC,
+    drawn, font, legend, range, tick, whole, xy_chart, Key, Picture, FAINT, FALSE_MOVING, FALSE_STATIC, LEGEND_WIDTH,
+    MOVING, ORANGE, STATIC,
 };
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -77,26 +77,8 @@ pub fn bev(b: &BevFrame, reach: f64) -> Result<Picture> {
     let title = format!("frame {:06} · ego speed predicted {:.2} m/s{truth}{iou}", f.number, b.predicted);
     Picture::draw(BEV_SIZE.0, BEV_SIZE.1, |root| {
         let (plot, side) = root.split_horizontally(BEV_SIZE.0 - LEGEND_WIDTH);
-        let mut chart = drawn(
-            ChartBuilder::on(&plot)
-                .caption(&title, font(17))
-                .margin(12)
-                .x_label_area_size(45)
-                .y_label_area_size(55)
-                .build_cartesian_2d(-reach..reach, -0.05 * reach..1.95 * reach),
-        )?;
-        drawn(
-            chart
-                .configure_mesh()
-                .x_desc("x (m, right)")
-                .y_desc("y (m, forward)")
-                .axis_desc_style(font(15))
-                .label_style(font(13))
-                .x_label_formatter(&tick)
-                .y_label_formatter(&tick)
-                .light_line_style(FAINT)
-                .draw(),
-        )?;
+        let view = ((-reach, reach), (-0.05 * reach, 1.95 * reach));
+        let mut chart = xy_chart(&plot, &title, view, ("x (m, right)", "y (m, forward)"), &tick)?;
         if f.labels.is_none() {
             drawn(chart.draw_series(f.points.iter().zip(b.compensated_v).map(|(p, v)| arrow(p, *v as f64))))?;
         }
@@ -167,26 +149,7 @@ pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Result<Picture> {
     let y = range(rows.iter().flat_map(|r| [r.predicted, r.truth, r.ransac]), 0.08);
     Picture::draw(PLOT_SIZE.0, PLOT_SIZE.1, |root| {
         let (plot, side) = root.split_horizontally(PLOT_SIZE.0 - LEGEND_WIDTH);
-        let mut chart = drawn(
-            ChartBuilder::on(&plot)
-                .caption(title, font(18))
-                .margin(12)
-                .x_label_area_size(45)
-                .y_label_area_size(55)
-                .build_cartesian_2d(x.0..x.1, y.0..y.1),
-        )?;
-        drawn(
-            chart
-                .configure_mesh()
-                .x_desc("frame")
-                .y_desc("forward speed (m/s)")
-                .axis_desc_style(font(15))
-                .label_style(font(13))
-                .x_label_formatter(&whole)
-                .y_label_formatter(&tick)
-                .light_line_style(FAINT)
-                .draw(),
-        )?;
+        let mut chart = xy_chart(&plot, title, (x, y), ("frame", "forward speed (m/s)"), &whole)?;
         let shade = |c: Category| match c {
             Category::MovingDominated => Some(MOVING.mix(0.12)),
             Category::Sparse => Some(FALSE_STATIC.mix(0.12)),

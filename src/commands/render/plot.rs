@@ -3,6 +3,7 @@
 //! data, the colours) and the picture type that `render` and `study` save.
 
 use anyhow::{anyhow, Context, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
@@ -93,6 +94,41 @@ impl Picture {
         let i = ((y * self.width + x) * 3) as usize;
         [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]
     }
+}
+
+/// A chart with two float axes.
+pub type XyChart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A chart on `area` over `x` × `y`, with its title, its axis names and the grid drawn;
+/// `x_ticks` writes the x tick labels.
+pub fn xy_chart<'a, 'b>(
+    area: &'a Area<'b>,
+    title: &str,
+    (x, y): ((f64, f64), (f64, f64)),
+    (x_name, y_name): (&str, &str),
+    x_ticks: &dyn Fn(&f64) -> String,
+) -> Result<XyChart<'a, 'b>> {
+    let mut chart = drawn(
+        ChartBuilder::on(area)
+            .caption(title, font(17))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(55)
+            .build_cartesian_2d(x.0..x.1, y.0..y.1),
+    )?;
+    drawn(
+        chart
+            .configure_mesh()
+            .x_desc(x_name)
+            .y_desc(y_name)
+            .axis_desc_style(font(15))
+            .label_style(font(13))
+            .x_label_formatter(x_ticks)
+            .y_label_formatter(&tick)
+            .light_line_style(FAINT)
+            .draw(),
+    )?;
+    Ok(chart)
 }
 
 /// How a legend entry is drawn.
