@@ -45,28 +45,7 @@ pub fn report(ds: &Dataset, interval: u32, min_static: usize) -> String {
         let most = frames.iter().filter(|f| f.moving_points() * 2 > f.points.len()).count();
         let _ = writeln!(out, "frames where most points are labelled moving: {most}");
     }
-    if !ds.categories.is_empty() {
-        let counts: Vec<String> = super::categories::Category::ALL
-            .iter()
-            .map(|&c| format!("{} {c}", ds.categories.values().filter(|&&k| k == c).count()))
-            .collect();
-        let _ = writeln!(
-            out,
-            "frame categories (frames.csv; moving-dominated: the largest consistent moving Doppler set outnumbers the static world's): {}",
-            counts.join(", ")
-        );
-        for split in Split::ALL {
-            let frames = ds.split(split);
-            let shares: Vec<String> = super::categories::Category::ALL
-                .iter()
-                .map(|&c| {
-                    let n = frames.iter().filter(|f| ds.categories.get(f) == Some(&c)).count();
-                    format!("{:.1} % {c}", 100.0 * n as f64 / frames.len().max(1) as f64)
-                })
-                .collect();
-            let _ = writeln!(out, "  {:5}: {}", split.name(), shares.join(", "));
-        }
-    }
+    categories(ds, &mut out);
     let speeds: Vec<f32> = frames.iter().filter_map(|f| f.ego_speed).collect();
     if !speeds.is_empty() {
         let (lo, hi) = speeds.iter().fold((f32::MAX, f32::MIN), |(a, b), &s| (a.min(s), b.max(s)));
@@ -109,5 +88,32 @@ fn mos_pair_counts(out: &mut String, ds: &Dataset, interval: u32, min_static: us
             })
             .collect();
         let _ = writeln!(out, "  {name:9}: {}", counts.join(", "));
+    }
+}
+
+/// The frames of each category (frames.csv), overall and as shares of each split.
+fn categories(ds: &Dataset, out: &mut String) {
+    if ds.categories.is_empty() {
+        return;
+    }
+    let counts: Vec<String> = super::categories::Category::ALL
+        .iter()
+        .map(|&c| format!("{} {c}", ds.categories.values().filter(|&&k| k == c).count()))
+        .collect();
+    let _ = writeln!(
+        out,
+        "frame categories (frames.csv; moving-dominated: the largest consistent moving Doppler set outnumbers the static world's): {}",
+        counts.join(", ")
+    );
+    for split in Split::ALL {
+        let frames = ds.split(split);
+        let shares: Vec<String> = super::categories::Category::ALL
+            .iter()
+            .map(|&c| {
+                let n = frames.iter().filter(|f| ds.categories.get(f) == Some(&c)).count();
+                format!("{:.1} % {c}", 100.0 * n as f64 / frames.len().max(1) as f64)
+            })
+            .collect();
+        let _ = writeln!(out, "  {:5}: {}", split.name(), shares.join(", "));
     }
 }
