@@ -183,6 +183,20 @@ fn the_authors_hydra_files_load_as_they_are_and_say_what_each_key_became() {
         }
         let head = if task == "eve" { "output_dim = 1" } else { "num_class = 2" };
         assert!(stderr.contains(head), "{stderr}");
+        // The file is named once, not on every line with its overrides; an explicit
+        // device wins over the file's gpu, and the line says so.
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_radarmoseve"))
+            .args(["config", "--config"])
+            .arg(config.join(format!("{task}.yaml")))
+            .args(["device=cpu", "batch_size=2"])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(stderr.matches(&format!("{task}.yaml")).count(), 1, "{stderr}");
+        assert!(
+            stderr.contains("gpu = 0 left aside: the device override wins") && !stderr.contains("batch_size=2"),
+            "{stderr}"
+        );
     }
     // What does not fit is refused, naming the key.
     let eve = config.join("eve.yaml");

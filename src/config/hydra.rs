@@ -8,8 +8,9 @@ use serde_yaml::{Mapping, Value};
 use std::path::Path;
 
 /// Rewrites the authors' keys in `doc` into this project's; returns one line per key
-/// handled (nothing for a file of this project's own).
-pub(crate) fn translate(doc: &mut Value, dir: Option<&Path>, origin: &str) -> Result<Vec<String>> {
+/// handled (nothing for a file of this project's own). `device_given`: an override sets
+/// `device`, which then wins over the file's `gpu`.
+pub(crate) fn translate(doc: &mut Value, dir: Option<&Path>, origin: &str, device_given: bool) -> Result<Vec<String>> {
     let Some(map) = doc.as_mapping_mut() else { return Ok(Vec::new()) };
     let mut lines = Vec::new();
     if let Some(defaults) = map.remove("defaults") {
@@ -21,7 +22,11 @@ pub(crate) fn translate(doc: &mut Value, dir: Option<&Path>, origin: &str) -> Re
         if !map.contains_key("device") {
             map.insert("device".into(), format!("cuda:{n}").into());
         }
-        lines.push(format!("gpu = {n} read as device = cuda:{n} (pass device=cpu or device=auto to change it)"));
+        lines.push(if device_given {
+            format!("gpu = {n} left aside: the device override wins")
+        } else {
+            format!("gpu = {n} read as device = cuda:{n} (pass device=cpu or device=auto to change it)")
+        });
     }
     if let Some(normal) = map.remove("normal") {
         match normal.as_bool() {

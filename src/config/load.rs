@@ -24,9 +24,17 @@ impl Config {
         // key is looked at.
         let mut doc: serde_yaml::Value =
             serde_yaml::from_str(text).with_context(|| format!("{origin}: not valid YAML"))?;
-        let authors = hydra::translate(&mut doc, path.and_then(Path::parent), &origin)?;
+        let device_given = overrides.iter().any(|o| o.trim_start().starts_with("device="));
+        let authors = hydra::translate(&mut doc, path.and_then(Path::parent), &origin, device_given)?;
+        if !authors.is_empty() {
+            // The file once, then one short line per key: the overrides are not repeated.
+            eprintln!(
+                "{}: the authors' Hydra config, read as:",
+                path.map_or("<defaults>".into(), |p| p.display().to_string())
+            );
+        }
         for line in &authors {
-            eprintln!("{origin}: {line}");
+            eprintln!("  {line}");
         }
         let cfg: Config = if overrides.is_empty() && authors.is_empty() {
             // Straight from the text, so that errors carry the file's line numbers.
