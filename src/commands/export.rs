@@ -274,7 +274,10 @@ fn assemble(stage: &Path, meta: &str) -> Result<()> {
     // TorchScript compiles from source files, not from `python -c`. The script goes into a
     // private folder, never the output folder, and -I keeps every folder the user or an
     // attacker controls (the script's, the working one, PYTHONPATH) off the module path.
-    let private = crate::fsutil::temp_path(&std::env::temp_dir().join("radarmoseve-export"));
+    // One folder per call: two exports in one process (threads) must not share it.
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let private = crate::fsutil::temp_path(&std::env::temp_dir().join(format!("radarmoseve-export-{call}")));
     let _ = std::fs::remove_dir_all(&private);
     std::fs::create_dir(&private).with_context(|| format!("cannot create {}", private.display()))?;
     let script = private.join("assemble.py");
