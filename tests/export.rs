@@ -539,4 +539,19 @@ fn stream_pt_runs_from_plain_python_on_frames_of_any_size_and_equals_infer() {
     // Frames 20–39 have two frames of history, but the cut frames 24 and 33 have fewer
     // points than num_point; they are predicted too (resampled with repeats).
     assert_eq!(compared, 20, "{summary}");
+
+    // The same module from Rust through tch: the same speeds, frame by frame.
+    let module = CModule::load(stream_pt).unwrap();
+    let ds = radarmoseve::data::moseve::read(&data).unwrap();
+    for frame in got["frames"].as_array().unwrap() {
+        let n = frame[0].as_u64().unwrap() as u32;
+        let points = radarmoseve::points::points_to_tensor(&ds.frames[&n].points);
+        let out = module.forward_is(&[IValue::Tensor(points)]).unwrap();
+        let IValue::Tuple(parts) = out else { panic!("stream.pt returns a tuple") };
+        let IValue::Tensor(speed) = &parts[0] else { panic!("the speed is a tensor") };
+        match frame[1].as_f64() {
+            Some(want) => assert!((speed.double_value(&[0]) - want).abs() < 1e-5, "frame {n}"),
+            None => assert!(speed.double_value(&[0]).is_nan(), "frame {n}: no history yet"),
+        }
+    }
 }
