@@ -101,6 +101,10 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
         assert!(run_dir.join(f).exists(), "missing {f}\n{log}");
     }
     assert!(std::fs::read_dir(run_dir.join("velocity_pred")).unwrap().count() > 50);
+    let done = log.lines().find(|l| l.starts_with("pipeline finished in")).unwrap_or_else(|| panic!("{log}"));
+    for part in ["(EVE training ", ", velocity pass ", ", MOS training ", ", evaluation "] {
+        assert!(done.contains(part), "the time of each stage: {done}");
+    }
     assert!(
         log.contains("| RANSAC, paper protocol (Kellner 2013) |")
             && log.contains("| RANSAC, full frame |")

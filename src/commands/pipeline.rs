@@ -8,16 +8,34 @@ use crate::task::Task;
 use crate::train::{predict_velocities, train_stage, StageOptions, StopSignal};
 use anyhow::Result;
 
+/// Runs the stages in order and says what each took, so that the time outside training
+/// (the velocity pass, the evaluation) is visible.
 pub fn pipeline(s: &Session, opts: StageOptions, stop: &StopSignal) -> Result<Results> {
     let t0 = std::time::Instant::now();
+    let mut took: Vec<(&str, f64)> = Vec::new();
+    let mut timed = |name: &'static str, t: std::time::Instant| took.push((name, t.elapsed().as_secs_f64()));
+    let t = std::time::Instant::now();
     train_stage(s, Task::Eve, opts, stop)?;
+    timed("EVE training", t);
+    let t = std::time::Instant::now();
     predict_velocities(s, opts.force)?;
+    timed("velocity pass", t);
+    let t = std::time::Instant::now();
     train_stage(s, Task::Mos, opts, stop)?;
+    timed("MOS training", t);
     // Every rank evaluates its share of the learned models' predictions; rank 0 writes.
+    let t = std::time::Instant::now();
     let results = evaluate(s, Split::Test)?;
     if s.cluster.is_writer() {
         write(s, &results)?;
     }
-    println!("pipeline finished in {:.1}s; run folder {}", t0.elapsed().as_secs_f64(), s.run.root.display());
+    timed("evaluation", t);
+    let parts: Vec<String> = took.iter().map(|(name, secs)| format!("{name} {secs:.1}s")).collect();
+    println!(
+        "pipeline finished in {:.1}s ({}); run folder {}",
+        t0.elapsed().as_secs_f64(),
+        parts.join(", "),
+        s.run.root.display()
+    );
     Ok(results)
 }
