@@ -231,7 +231,7 @@ fn render_writes_valid_pngs_of_the_expected_size() {
     let pictures = [
         ("bev.png", bev(&b, 40.0).unwrap(), BEV_SIZE),
         ("speed.png", speed_plot(&[row(1, 1.0, 1.1), row(2, 2.0, 2.1)], "speed").unwrap(), PLOT_SIZE),
-        ("curves.png", curves(&records).unwrap(), CURVES_SIZE),
+        ("curves.png", curves(&records, [Some(2), None]).unwrap(), CURVES_SIZE),
     ];
     for (name, picture, (w, h)) in pictures {
         let path = dir.join(name);

@@ -323,6 +323,7 @@ impl EpochStep<'_> {
         };
         let loader = batches(s.data.clone(), s.spec(task, true, self.obj.speeds()), plan);
         let first_step = self.epoch as usize * loader.len();
+        let step_tags = [format!("{task}/step/train_loss"), format!("{task}/step/lr")];
         let mut bar = Progress::new(format!("{task} epoch {}/{}", self.epoch + 1, self.settings.epochs), loader.len());
         let mut sums = Values::new();
         let (mut n_batches, mut samples) = (0usize, 0usize);
@@ -360,8 +361,8 @@ impl EpochStep<'_> {
                 *sums.entry(k).or_default() += v;
             }
             if let Some(board) = board.as_mut() {
-                board.scalar(&format!("{task}/step/train_loss"), step.loss, first_step + n_batches);
-                board.scalar(&format!("{task}/step/lr"), self.lr, first_step + n_batches);
+                board.scalar(&step_tags[0], step.loss, first_step + n_batches);
+                board.scalar(&step_tags[1], self.lr, first_step + n_batches);
             }
             n_batches += 1;
             samples += b.frames.len() * s.cluster.world();

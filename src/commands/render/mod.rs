@@ -217,26 +217,10 @@ const PANELS: [Panel; 4] = [
     Panel { task: Task::Mos, key: Metric::ValMiou, title: "MOS validation mIoU" },
 ];
 
-/// The epoch (from 1) a stage kept as best: lowest validation MAE for EVE, highest mIoU
-/// for MOS, the first of equals, as the trainer chooses.
-fn best_epoch(records: &[EpochRecord], task: Task) -> Option<i64> {
-    let key = if task == Task::Eve { Metric::ValMae } else { Metric::ValMiou };
-    let sign = if task == Task::Eve { 1.0 } else { -1.0 };
-    records
-        .iter()
-        .filter(|r| r.stage == task)
-        .filter_map(|r| r.values.get(&key).filter(|v| v.is_finite()).map(|v| (r.epoch + 1, sign * v)))
-        .fold(
-            None,
-            |best: Option<(i64, f64)>, (e, v)| if best.is_none_or(|(_, b)| v < b) { Some((e, v)) } else { best },
-        )
-        .map(|(e, _)| e)
-}
-
 /// Four panels from metrics.jsonl (EVE loss and validation MAE, MOS loss and validation
-/// mIoU), epochs counted from 1 on integer ticks, each point marked and the best epoch
-/// ringed.
-pub fn curves(records: &[EpochRecord]) -> Result<Picture> {
+/// mIoU), epochs counted from 1 on integer ticks, each point marked, and ringed the epoch
+/// each stage kept (`kept`: EVE's and MOS's, from 1, as their state.json records).
+pub fn curves(records: &[EpochRecord], kept: [Option<i64>; 2]) -> Result<Picture> {
     Picture::draw(CURVES_SIZE.0, CURVES_SIZE.1, |root| {
         let (plots, side) = root.split_horizontally(CURVES_SIZE.0 - LEGEND_WIDTH);
         for (panel, area) in PANELS.iter().zip(plots.split_evenly((2, 2))) {
@@ -270,7 +254,8 @@ pub fn curves(records: &[EpochRecord]) -> Result<Picture> {
             let colour = if panel.task == Task::Eve { FALSE_STATIC } else { MOVING };
             drawn(chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2))))?;
             drawn(chart.draw_series(pts.iter().map(|p| Circle::new(*p, 4, colour.filled()))))?;
-            if let Some(best) = best_epoch(records, panel.task).and_then(|e| pts.iter().find(|p| p.0 == e)) {
+            let kept = kept[(panel.task == Task::Mos) as usize];
+            if let Some(best) = kept.and_then(|e| pts.iter().find(|p| p.0 == e)) {
                 drawn(chart.draw_series([Circle::new(*best, 9, BLACK.stroke_width(2))]))?;
             }
         }
@@ -430,7 +415,10 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
             .map(serde_json::from_str)
             .collect::<std::result::Result<_, _>>()
             .with_context(|| format!("{}: damaged", metrics.display()))?;
-        save(curves(&records)?, "curves.png")?;
+        // The trainer's own choice, not a second rule that could disagree with it on ties.
+        let kept =
+            [Task::Eve, Task::Mos].map(|t| s.run.state(t).ok().flatten().and_then(|st| st.best_epoch).map(|e| e + 1));
+        save(curves(&records, kept)?, "curves.png")?;
     }
     Ok(())
 }
