@@ -358,6 +358,7 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     let run_dir = dir.join("runs/tiny");
     let epochs = metrics(&run_dir);
     assert!(epochs.iter().all(|e| e["train_fit"].is_number() && e["train_nll"].is_number()));
+    assert!(epochs.iter().all(|e| e["val_sigma_scale"].as_f64().is_some_and(|s| s > 0.0)), "σ calibrated each epoch");
     let rd = run_dir.display().to_string();
     let log = run("evaluate", &["--run".into(), rd.clone()]);
     for row in
@@ -371,11 +372,16 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     let (one, two) = (c["within_1_sigma"].as_f64().unwrap(), c["within_2_sigma"].as_f64().unwrap());
     assert!((0.0..=1.0).contains(&one) && one <= two && two <= 1.0, "{c}");
     assert!(results["eve"][4]["calibration"].is_null(), "ICP gives no σ");
+    // The generator records the true motion: the planar fits have a lateral error, ICP none.
+    for (row, lateral) in [(0, true), (2, true), (4, false)] {
+        assert_eq!(results["eve"][row]["lateral_mae"].is_number(), lateral, "{}", results["eve"][row]);
+    }
 
     run("compensate", &a);
     let csv = std::fs::read_to_string(run_dir.join("velocity_pred/predictions.csv")).unwrap();
-    assert!(csv.starts_with("frame,split,previous,predicted_speed,true_speed,sigma\n"));
-    assert!(csv.lines().skip(1).all(|l| l.rsplit(',').next().unwrap().parse::<f32>().is_ok_and(|s| s > 0.0)), "{csv}");
+    assert!(csv.starts_with("frame,split,previous,predicted_speed,true_speed,sigma,predicted_lateral\n"));
+    let column = |l: &str, i: usize| l.split(',').nth(i).unwrap().parse::<f32>();
+    assert!(csv.lines().skip(1).all(|l| column(l, 5).is_ok_and(|s| s > 0.0) && column(l, 6).is_ok()), "{csv}");
 
     // Infer needs a MOS model too.
     run("train-mos", &a);

@@ -4,10 +4,11 @@
 use crate::baselines::{icp, threshold_moving, IcpFit};
 use crate::config::EveHead;
 use crate::data::categories::Category;
+use crate::data::motion::{Motion, TURNING_YAW_RATE};
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::Split;
 use crate::egomotion::{
-    compensate, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points, EgoFit,
+    compensate, compensate_planar, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points, EgoFit,
 };
 use crate::fsutil::write_atomic;
 use crate::metrics::{Calibration, EveMetrics, MosMetrics};
@@ -17,7 +18,7 @@ use crate::run::Session;
 use crate::task::Task;
 use anyhow::{bail, Result};
 use serde::Serialize;
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 use std::path::Path;
 use tch::Tensor;
@@ -30,6 +31,10 @@ pub struct EveRow {
     /// Where the method gives a σ per frame.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calibration: Option<Calibration>,
+    /// The lateral speed's MAE (m/s), where the method solves for it and the dataset
+    /// records the true motion (`motion.csv`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lateral_mae: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -49,20 +54,48 @@ pub struct Results {
     /// The same tables over the frames of each difficulty category, where the dataset
     /// has categories (`frames.csv`).
     pub categories: Vec<CategoryResults>,
+    /// The same tables over the turning frames, where the dataset records the true
+    /// motion (`motion.csv`) and some evaluated frames turn.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub turning: Option<TurningResults>,
     pub notes: Vec<String>,
 }
 
+/// The tables over some of the evaluated frames.
 #[derive(Debug, Serialize)]
-pub struct CategoryResults {
-    pub category: Category,
+pub struct Subset {
     pub eve_pairs: usize,
     pub mos_pairs: usize,
     pub eve: Vec<EveRow>,
     pub mos: Vec<MosRow>,
 }
 
-/// One frame's estimate: (frame, speed, true speed, σ or NaN).
-type EveEstimate = (u32, f32, f32, f32);
+#[derive(Debug, Serialize)]
+pub struct CategoryResults {
+    pub category: Category,
+    #[serde(flatten)]
+    pub tables: Subset,
+}
+
+/// The frames whose |yaw rate| is above `yaw_rate_above` (rad/s).
+#[derive(Debug, Serialize)]
+pub struct TurningResults {
+    pub yaw_rate_above: f64,
+    #[serde(flatten)]
+    pub tables: Subset,
+}
+
+/// One frame's estimate.
+#[derive(Debug, Clone, Copy)]
+struct EveEstimate {
+    frame: u32,
+    speed: f32,
+    truth: f32,
+    /// NaN where the method gives no σ.
+    sigma: f32,
+    /// The lateral speed (m/s, to the right); NaN where the method solves for none.
+    lateral: f32,
+}
 
 /// A method's prediction for every evaluated frame, from which the tables of any subset
 /// of frames (all, or one category) are computed.
@@ -76,20 +109,32 @@ struct MosMethod {
     rows: Vec<ClassRow>,
 }
 
-fn eve_rows(methods: &[EveMethod], keep: &dyn Fn(u32) -> bool) -> Vec<EveRow> {
+fn eve_rows(methods: &[EveMethod], motion: &BTreeMap<u32, Motion>, keep: &dyn Fn(u32) -> bool) -> Vec<EveRow> {
     methods
         .iter()
         .map(|m| {
-            let kept: Vec<&EveEstimate> = m.rows.iter().filter(|r| keep(r.0)).collect();
+            let kept: Vec<&EveEstimate> = m.rows.iter().filter(|r| keep(r.frame)).collect();
             let column = |f: fn(&EveEstimate) -> f32| kept.iter().map(|r| f(r)).collect::<Vec<f32>>();
-            let (p, t, sigma) = (column(|r| r.1), column(|r| r.2), column(|r| r.3));
+            let (p, t, sigma) = (column(|r| r.speed), column(|r| r.truth), column(|r| r.sigma));
             EveRow {
                 method: m.name.clone(),
                 metrics: EveMetrics::compute(&p, &t),
                 calibration: Calibration::compute(&p, &t, &sigma),
+                lateral_mae: lateral_mae(&kept, motion),
             }
         })
         .collect()
+}
+
+/// The mean lateral error over the frames with a lateral estimate and a true motion; none
+/// where the method gives no lateral speed or no frame has a true motion.
+fn lateral_mae(rows: &[&EveEstimate], motion: &BTreeMap<u32, Motion>) -> Option<f64> {
+    let errors: Vec<f64> = rows
+        .iter()
+        .filter(|r| !r.lateral.is_nan())
+        .filter_map(|r| Some((r.lateral as f64 - motion.get(&r.frame)?.lateral).abs()))
+        .collect();
+    (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
 }
 
 fn mos_rows(methods: &[MosMethod], keep: &dyn Fn(u32) -> bool) -> Vec<MosRow> {
@@ -151,14 +196,20 @@ fn ransac_full(s: &Session, x: &RawSample) -> Option<EgoFit> {
     ransac_adaptive(&x.full, &s.cfg.baselines.full_frame_ransac(), frame_seed(s, x))
 }
 
-/// A fit as an estimate row, and the learned estimate (speed, σ) where there was none.
-fn fit_or_learned(x: &RawSample, fit: Option<EgoFit>, (speed, sigma): (f32, f32)) -> EveEstimate {
-    fit.map_or((x.frame, speed, x.speed, sigma), |f| fit_estimate(x, Some(f)))
+/// A fit as an estimate row, and the learned estimate where there was none.
+fn fit_or_learned(x: &RawSample, fit: Option<EgoFit>, learned: Learned) -> EveEstimate {
+    match fit {
+        Some(f) => fit_estimate(x, Some(f)),
+        None => EveEstimate { frame: x.frame, speed: learned.speed, truth: x.speed, sigma: learned.sigma, lateral: learned.lateral },
+    }
 }
 
 /// A fit as an estimate row: speed 0 and σ infinite where there was no fit.
 fn fit_estimate(x: &RawSample, fit: Option<EgoFit>) -> EveEstimate {
-    fit.map_or((x.frame, 0.0, x.speed, f32::INFINITY), |f| (x.frame, f.forward_speed() as f32, x.speed, f.sigma as f32))
+    let (speed, sigma, lateral) = fit.map_or((0.0, f32::INFINITY, 0.0), |f| {
+        (f.forward_speed() as f32, f.sigma as f32, f.velocity[0] as f32)
+    });
+    EveEstimate { frame: x.frame, speed, truth: x.speed, sigma, lateral }
 }
 
 /// A Gaussian error's σ from its mean absolute value: MAE · sqrt(π/2).
@@ -169,22 +220,22 @@ fn sigma_of_mae(mae: f64) -> f32 {
 /// The learned-prior consensus of each frame: the best-supported hypothesis within
 /// `k` σ of the learned speed, refitted; the learned speed (and σ) where none has
 /// enough inliers. `learned` holds the learned estimate of every sample's frame.
-fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f32)>, k: f64) -> Vec<EveEstimate> {
+fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, Learned>, k: f64) -> Vec<EveEstimate> {
     let a = s.cfg.baselines.full_frame_ransac();
     samples
         .iter()
         .map(|x| {
-            let (prior, sigma) = learned[&x.frame];
-            let window = k * sigma as f64;
+            let prior = learned[&x.frame];
+            let window = k * prior.sigma as f64;
             let fit = consensus_near(
                 &x.full,
-                prior as f64,
+                prior.speed as f64,
                 window,
                 s.cfg.baselines.consensus_min_inliers,
                 &a,
                 frame_seed(s, x),
             );
-            fit_or_learned(x, fit, (prior, sigma))
+            fit_or_learned(x, fit, prior)
         })
         .collect()
 }
@@ -195,30 +246,43 @@ const REFINE_ROUNDS: usize = 3;
 
 /// The Doppler-fit head's estimate of each frame refitted on all of the frame's points
 /// (`refine_near`); its own estimate where too few points are near it.
-fn refined(s: &Session, samples: &[RawSample], learned: &HashMap<u32, (f32, f32)>) -> Vec<EveEstimate> {
+fn refined(s: &Session, samples: &[RawSample], learned: &HashMap<u32, Learned>) -> Vec<EveEstimate> {
     let b = &s.cfg.baselines;
     samples
         .iter()
         .map(|x| {
-            let (speed, sigma) = learned[&x.frame];
-            let window = (2.0 * sigma as f64).max(b.ransac_full_threshold);
+            let estimate = learned[&x.frame];
+            let window = (2.0 * estimate.sigma as f64).max(b.ransac_full_threshold);
             let fit = refine_near(
                 &x.full,
-                speed as f64,
+                estimate.speed as f64,
                 window,
                 b.consensus_min_inliers,
                 b.ransac_full_threshold,
                 REFINE_ROUNDS,
             );
-            fit_or_learned(x, fit, (speed, sigma))
+            fit_or_learned(x, fit, estimate)
         })
         .collect()
 }
 
+/// A learned estimate as the consensus and the refit take it.
+#[derive(Debug, Clone, Copy)]
+struct Learned {
+    speed: f32,
+    sigma: f32,
+    lateral: f32,
+}
+
 /// The learned estimates of `pairs` by frame, with a σ for each: the head's own, or
 /// (for the paper's head) `sigma_of_mae` of its validation MAE.
-fn learned_estimates(rows: &[SpeedRow], fallback_sigma: f32) -> HashMap<u32, (f32, f32)> {
-    rows.iter().map(|r| (r.frames.0, (r.speed, if r.sigma.is_nan() { fallback_sigma } else { r.sigma }))).collect()
+fn learned_estimates(rows: &[SpeedRow], fallback_sigma: f32) -> HashMap<u32, Learned> {
+    rows.iter()
+        .map(|r| {
+            let sigma = if r.sigma.is_nan() { fallback_sigma } else { r.sigma };
+            (r.frames.0, Learned { speed: r.speed, sigma, lateral: r.lateral })
+        })
+        .collect()
 }
 
 /// The consensus window's k, chosen on the validation split: the one of
@@ -242,7 +306,7 @@ fn choose_window(s: &Session, model: &crate::model::Model) -> Result<(f64, f32, 
     let mut tried = Vec::new();
     for &k in windows {
         let rows = consensus(s, &samples, &learned, k);
-        let mae = rows.iter().map(|r| (r.1 - r.2).abs() as f64).sum::<f64>() / rows.len() as f64;
+        let mae = rows.iter().map(|r| (r.speed - r.truth).abs() as f64).sum::<f64>() / rows.len() as f64;
         tried.push(format!("{k}: {mae:.3}"));
         if mae < best.0 {
             best = (mae, k);
@@ -282,8 +346,19 @@ fn mos_method(name: String, samples: &[RawSample], moving: impl Fn(&RawSample) -
 /// |v'| > threshold after compensating the current frame with `speed`.
 fn compensated_threshold(x: &RawSample, speed: f32, threshold: f64) -> Vec<i64> {
     let t = points_to_tensor(&x.cur).unsqueeze(0);
-    let v = Vec::<f32>::try_from(compensate(&t, &Tensor::from_slice(&[speed])).select(-1, 3).flatten(0, -1)).unwrap();
-    threshold_moving(&v, threshold)
+    moving_above(&compensate(&t, &Tensor::from_slice(&[speed])), threshold)
+}
+
+/// |v'| > threshold after compensating the current frame with the planar `velocity`
+/// (lateral, forward).
+fn planar_threshold(x: &RawSample, velocity: [f64; 2], threshold: f64) -> Vec<i64> {
+    let t = points_to_tensor(&x.cur).unsqueeze(0);
+    let v = Tensor::from_slice(&velocity.map(|c| c as f32));
+    moving_above(&compensate_planar(&t, &v), threshold)
+}
+
+fn moving_above(compensated: &Tensor, threshold: f64) -> Vec<i64> {
+    threshold_moving(&Vec::<f32>::try_from(compensated.select(-1, 3).flatten(0, -1)).unwrap(), threshold)
 }
 
 pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
@@ -305,13 +380,23 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
     let eve = eve_methods(s, &eve_p.pairs, &mut notes)?;
     let (mos, mos_pairs_used) = mos_methods(s, split, &mut notes)?;
     let categories = per_category(s, &eve, &mos, &mut notes);
+    let motion = &s.data.motion;
+    let turning = subset(motion, &eve, &mos, &|f| motion.get(&f).is_some_and(Motion::turning))
+        .map(|tables| TurningResults { yaw_rate_above: TURNING_YAW_RATE, tables });
+    if !motion.is_empty() {
+        notes.push(format!(
+            "lateral MAE: against the sensor's true lateral speed (motion.csv); turning frames: |yaw rate| > {TURNING_YAW_RATE} rad/s, {} of the evaluated ones",
+            turning.as_ref().map_or(0, |t| t.tables.eve_pairs)
+        ));
+    }
     Ok(Results {
         split,
         eve_pairs: eve_p.pairs.len(),
         mos_pairs: mos_pairs_used,
-        eve: eve_rows(&eve, &|_| true),
+        eve: eve_rows(&eve, motion, &|_| true),
         mos: mos_rows(&mos, &|_| true),
         categories,
+        turning,
         notes,
     })
 }
@@ -326,10 +411,11 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
         EveHead::Regress => "RadarMOSEVE (learned)",
         EveHead::DopplerFit => "RadarMOSEVE, Doppler-fit head (learned)",
     };
-    let mut eve = vec![EveMethod {
-        name: head.into(),
-        rows: learned.iter().map(|r| (r.frames.0, r.speed, r.truth, r.sigma)).collect(),
-    }];
+    let rows = learned
+        .iter()
+        .map(|r| EveEstimate { frame: r.frames.0, speed: r.speed, truth: r.truth, sigma: r.sigma, lateral: r.lateral })
+        .collect();
+    let mut eve = vec![EveMethod { name: head.into(), rows }];
     let samples = raw_samples(s, pairs.to_vec());
     eve.push(eve_method("RANSAC, paper protocol (Kellner 2013)", &samples, |x| fit_estimate(x, ransac_paper(s, x))));
     eve.push(eve_method("RANSAC, full frame", &samples, |x| fit_estimate(x, ransac_full(s, x))));
@@ -340,7 +426,8 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
     eve.push(EveMethod { name: format!("learned-prior consensus (k = {k})"), rows: consensus_rows });
     let dt = pair_dt(s);
     eve.push(eve_method("ICP (point-to-point)", &samples, |x| {
-        (x.frame, icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32), x.speed, f32::NAN)
+        let speed = icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32);
+        EveEstimate { frame: x.frame, speed, truth: x.speed, sigma: f32::NAN, lateral: f32::NAN }
     }));
     if s.cfg.model.eve_head == EveHead::DopplerFit {
         eve.push(EveMethod { name: REFINED.into(), rows: refined(s, &samples, &learned_by_frame) });
@@ -398,6 +485,11 @@ fn mos_methods(s: &Session, split: Split, notes: &mut Vec<String>) -> Result<(Ve
         mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speed(ransac_paper(s, x)), th)));
         let method = format!("abs(v') > {th} m/s, RANSAC speed (full frame)");
         mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speed(ransac_full(s, x)), th)));
+        // The same fit's lateral speed as well: what compensating forward motion only costs.
+        let method = format!("abs(v') > {th} m/s, RANSAC velocity (full frame, planar)");
+        mos.push(mos_method(method, &samples, |x| {
+            planar_threshold(x, ransac_full(s, x).map_or([0.0; 2], |f| f.velocity), th)
+        }));
         let r = s.cfg.baselines.icp_moving_residual;
         mos.push(mos_method(format!("ICP residual > {r} m"), &samples, |x| match icp_fit(s, x) {
             Some(f) => f.residuals.iter().map(|d| (*d > r) as i64).collect(),
@@ -420,22 +512,30 @@ fn per_category(s: &Session, eve: &[EveMethod], mos: &[MosMethod], notes: &mut V
     }
     let mut out = Vec::new();
     for c in Category::ALL {
-        let keep = |f: u32| cats.get(&f) == Some(&c);
-        let eve_pairs = eve.first().map_or(0, |m| m.rows.iter().filter(|r| keep(r.0)).count());
-        let mos_pairs = mos.first().map_or(0, |m| m.rows.iter().filter(|r| keep(r.0)).count());
-        if eve_pairs == 0 {
-            notes.push(format!("no {c} frames among the evaluated ones"));
-            continue;
+        match subset(&s.data.motion, eve, mos, &|f| cats.get(&f) == Some(&c)) {
+            Some(tables) => out.push(CategoryResults { category: c, tables }),
+            None => notes.push(format!("no {c} frames among the evaluated ones")),
         }
-        let mos = if mos_pairs > 0 { mos_rows(mos, &keep) } else { Vec::new() };
-        out.push(CategoryResults { category: c, eve_pairs, mos_pairs, eve: eve_rows(eve, &keep), mos });
     }
-    let uncategorised = eve.first().map_or(0, |m| m.rows.iter().filter(|r| !cats.contains_key(&r.0)).count());
+    let uncategorised = eve.first().map_or(0, |m| m.rows.iter().filter(|r| !cats.contains_key(&r.frame)).count());
     if uncategorised > 0 {
         notes.push(format!("{uncategorised} evaluated frames have no category in frames.csv"));
     }
     notes.push("categories (frames.csv): moving-dominated, moving points form a larger consistent Doppler set than the static world; sparse, few static points; normal, the rest".into());
     out
+}
+
+/// The tables over the evaluated frames `keep` selects; none when it selects none.
+fn subset(
+    motion: &BTreeMap<u32, Motion>,
+    eve: &[EveMethod],
+    mos: &[MosMethod],
+    keep: &dyn Fn(u32) -> bool,
+) -> Option<Subset> {
+    let eve_pairs = eve.first().map_or(0, |m| m.rows.iter().filter(|r| keep(r.frame)).count());
+    let mos_pairs = mos.first().map_or(0, |m| m.rows.iter().filter(|r| keep(r.0)).count());
+    let mos = if mos_pairs > 0 { mos_rows(mos, keep) } else { Vec::new() };
+    (eve_pairs > 0).then(|| Subset { eve_pairs, mos_pairs, eve: eve_rows(eve, motion, keep), mos })
 }
 
 pub fn markdown(r: &Results) -> String {
@@ -446,13 +546,15 @@ pub fn markdown(r: &Results) -> String {
         let _ = writeln!(out, "\n## Moving object segmentation ({} split, {} frame pairs)\n", r.split, r.mos_pairs);
         mos_table(&mut out, &r.mos);
     }
-    for c in &r.categories {
-        let _ = writeln!(out, "\n## {} frames\n", c.category);
-        let _ = writeln!(out, "Ego-velocity estimation, {} frame pairs:\n", c.eve_pairs);
-        eve_table(&mut out, &c.eve);
-        if !c.mos.is_empty() {
-            let _ = writeln!(out, "\nMoving object segmentation, {} frame pairs:\n", c.mos_pairs);
-            mos_table(&mut out, &c.mos);
+    let subsets = r.categories.iter().map(|c| (format!("{} frames", c.category), &c.tables));
+    let turning = r.turning.iter().map(|t| (format!("Turning frames (|yaw rate| > {} rad/s)", t.yaw_rate_above), &t.tables));
+    for (heading, t) in subsets.chain(turning) {
+        let _ = writeln!(out, "\n## {heading}\n");
+        let _ = writeln!(out, "Ego-velocity estimation, {} frame pairs:\n", t.eve_pairs);
+        eve_table(&mut out, &t.eve);
+        if !t.mos.is_empty() {
+            let _ = writeln!(out, "\nMoving object segmentation, {} frame pairs:\n", t.mos_pairs);
+            mos_table(&mut out, &t.mos);
         }
     }
     let _ = writeln!(out);
@@ -462,17 +564,25 @@ pub fn markdown(r: &Results) -> String {
     out
 }
 
+/// The EVE table; the lateral MAE's column only where some row has one.
 fn eve_table(out: &mut String, rows: &[EveRow]) {
-    let _ = writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 | within 1σ | within 2σ |");
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
+    let lateral = rows.iter().any(|r| r.lateral_mae.is_some());
+    let (head, rule) = if lateral { (" lateral MAE |", "---|") } else { ("", "") };
+    let _ = writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 | within 1σ | within 2σ |{head}");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|{rule}");
     for row in rows {
         let m = &row.metrics;
         let (c1, c2) = row.calibration.map_or(("-".into(), "-".into()), |c| {
             (format!("{:.2}", c.within_1_sigma), format!("{:.2}", c.within_2_sigma))
         });
+        let l = match (lateral, row.lateral_mae) {
+            (false, _) => String::new(),
+            (true, Some(x)) => format!(" {x:.3} |"),
+            (true, None) => " - |".into(),
+        };
         let _ = writeln!(
             out,
-            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {c1} | {c2} |",
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {c1} | {c2} |{l}",
             row.method, m.mae, m.mse, m.precision_0_1, m.precision_0_3, m.precision_0_5
         );
     }
@@ -543,10 +653,11 @@ fn board_tables(s: &Session, r: &Results) -> Result<()> {
     };
     put("test", "eve", serde_json::to_value(&r.eve)?);
     put("test", "mos", serde_json::to_value(&r.mos)?);
-    for c in &r.categories {
-        let prefix = format!("test/{}", c.category);
-        put(&prefix, "eve", serde_json::to_value(&c.eve)?);
-        put(&prefix, "mos", serde_json::to_value(&c.mos)?);
+    let subsets = r.categories.iter().map(|c| (c.category.name(), &c.tables));
+    for (name, t) in subsets.chain(r.turning.iter().map(|t| ("turning", &t.tables))) {
+        let prefix = format!("test/{name}");
+        put(&prefix, "eve", serde_json::to_value(&t.eve)?);
+        put(&prefix, "mos", serde_json::to_value(&t.mos)?);
     }
     board.flush();
     Ok(())

@@ -70,6 +70,9 @@ fn run_page(page: &mut String, dir: &Path, r: &Value) -> Result<()> {
     for c in r["categories"].as_array().into_iter().flatten() {
         tables(page, c, &format!("{} frames", c["category"].as_str().unwrap_or("?")), false);
     }
+    if let Some(t) = r.get("turning") {
+        tables(page, t, &format!("turning frames (|yaw rate| > {} rad/s)", t["yaw_rate_above"]), false);
+    }
     pictures(page, &dir.join("pictures"))?;
     let config = dir.join("config.yaml");
     if let Ok(text) = std::fs::read_to_string(&config) {
@@ -83,7 +86,14 @@ fn tables(page: &mut String, r: &Value, heading: &str, paper: bool) {
     for (key, title) in [("eve", "Ego-velocity estimation"), ("mos", "Moving object segmentation")] {
         let Some(rows) = r[key].as_array().filter(|rows| !rows.is_empty()) else { continue };
         let _ = writeln!(page, "<h2>{title}: {}</h2>", escape(heading));
-        let columns: Vec<String> = flat(&rows[0]).into_iter().map(|(k, _)| k).collect();
+        // Every row's columns, in the order they first appear: only some rows have a σ or
+        // a lateral speed.
+        let mut columns: Vec<String> = Vec::new();
+        for (k, _) in rows.iter().flat_map(flat) {
+            if !columns.contains(&k) {
+                columns.push(k);
+            }
+        }
         let _ = write!(page, "<table><tr><th>method</th>");
         for c in &columns {
             let _ = write!(page, "<th>{}</th>", escape(c));

@@ -2,7 +2,7 @@
 //! (the synthetic generator writes one), so that evaluation can report every metric per
 //! category as well as overall.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -67,38 +67,18 @@ pub fn to_csv(notes: &[FrameNote]) -> String {
     out
 }
 
-/// The `frame` and `category` columns of `root/frames.csv`; empty where there is none.
+/// The `category` column of `root/frames.csv` by frame; empty where there is none.
 pub fn read(root: &Path) -> Result<BTreeMap<u32, Category>> {
-    let path = root.join(FILE);
-    if !path.exists() {
+    let Some(rows) = super::frame_table::read(&root.join(FILE), &["category"], HEADER)? else {
         return Ok(BTreeMap::new());
-    }
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut lines = text.lines().enumerate();
-    let header: Vec<&str> = lines.next().map_or(vec![], |(_, h)| h.split(',').map(str::trim).collect());
-    let column = |name: &str| {
-        header.iter().position(|h| *h == name).with_context(|| {
-            format!("{}:1: no `{name}` column (the header names the columns, e.g. `{HEADER}`)", path.display())
-        })
     };
-    let (fc, cc) = (column("frame")?, column("category")?);
-    let mut out = BTreeMap::new();
-    for (i, line) in lines {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let at = format!("{}:{}", path.display(), i + 1);
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        let (Some(f), Some(c)) = (fields.get(fc), fields.get(cc)) else {
-            bail!("{at}: {} fields, the header has {}", fields.len(), header.len());
-        };
-        let frame: u32 = f.parse().with_context(|| format!("{at}: frame `{f}` is not a frame number"))?;
-        let Some(category) = Category::ALL.into_iter().find(|k| k.name() == *c) else {
-            bail!("{at}: category `{c}`: expected normal, moving-dominated or sparse");
-        };
-        if out.insert(frame, category).is_some() {
-            bail!("{at}: frame {frame} is listed again");
-        }
-    }
-    Ok(out)
+    rows.into_iter()
+        .map(|(frame, r)| {
+            let c = &r.values[0];
+            match Category::ALL.into_iter().find(|k| k.name() == c) {
+                Some(category) => Ok((frame, category)),
+                None => bail!("{}: category `{c}`: expected normal, moving-dominated or sparse", r.at),
+            }
+        })
+        .collect()
 }

@@ -4,8 +4,10 @@
 pub mod bag;
 pub mod categories;
 pub mod convert;
+mod frame_table;
 pub mod loader;
 pub mod moseve;
+pub mod motion;
 pub mod nuscenes;
 pub mod pairs;
 pub mod sampling;
@@ -127,6 +129,8 @@ pub struct Dataset {
     pub splits: BTreeMap<Split, Vec<u32>>,
     /// Per-frame difficulty from `frames.csv`, where the dataset has one.
     pub categories: BTreeMap<u32, categories::Category>,
+    /// The sensor's true motion per frame from `motion.csv`, where the dataset has one.
+    pub motion: BTreeMap<u32, motion::Motion>,
 }
 
 impl Dataset {

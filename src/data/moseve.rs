@@ -86,7 +86,9 @@ pub fn read(root: &Path) -> Result<Dataset> {
             listed_before - categories.len()
         );
     }
-    Ok(Dataset { root: root.to_path_buf(), meta, frames, splits, categories })
+    let mut motion = super::motion::read(root)?;
+    motion.retain(|n, _| frames.contains_key(n));
+    Ok(Dataset { root: root.to_path_buf(), meta, frames, splits, categories, motion })
 }
 
 /// A split file's frame numbers, each with "file:line" for errors.

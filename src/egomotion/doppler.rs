@@ -10,8 +10,17 @@ pub(super) const MIN_XY_NORM: f64 = 1e-6;
 
 /// y / |xy| for `…×3` positions: how much of a forward ego speed a point's radial velocity sees.
 pub fn forward_projection(xyz: &Tensor) -> Tensor {
+    projection(xyz, 1)
+}
+
+/// x / |xy|: how much of a lateral ego speed (to the right) it sees.
+fn lateral_projection(xyz: &Tensor) -> Tensor {
+    projection(xyz, 0)
+}
+
+fn projection(xyz: &Tensor, axis: i64) -> Tensor {
     let xy_norm = xyz.narrow(-1, 0, 2).square().sum_dim_intlist(-1, false, xyz.kind()).sqrt();
-    xyz.select(-1, 1) / xy_norm.clamp_min(MIN_XY_NORM)
+    xyz.select(-1, axis) / xy_norm.clamp_min(MIN_XY_NORM)
 }
 
 fn xy_norm(x: &Tensor) -> Tensor {
@@ -36,6 +45,17 @@ pub fn compensate(x: &Tensor, speed: &Tensor) -> Tensor {
     Tensor::cat(&[x.narrow(-1, 0, 3), v.unsqueeze(-1)], -1)
 }
 
+/// Planar velocity compensation: `compensate` with each frame's (lateral, forward)
+/// velocity `B×2`, v' = v + v_f · y / |xy| + v_l · x / |xy|. With v_l = 0 it equals
+/// `compensate`.
+pub fn compensate_planar(x: &Tensor, velocity: &Tensor) -> Tensor {
+    let b = x.size()[0];
+    let velocity = velocity.reshape([b, 2]).to_kind(x.kind());
+    let forward = compensate(x, &velocity.select(-1, 1));
+    let lateral = velocity.narrow(-1, 0, 1) * lateral_projection(&x.narrow(-1, 0, 3));
+    Tensor::cat(&[x.narrow(-1, 0, 3), (forward.select(-1, 3) + lateral).unsqueeze(-1)], -1)
+}
+
 /// A frame's raw points with v moved into the XY plane (the baselines' input).
 pub fn xy_plane_points(raw: &[[f32; 4]]) -> Vec<[f32; 4]> {
     tensor_to_points(&to_xy_plane(&points_to_tensor(raw)))
@@ -46,4 +66,33 @@ pub fn compensated_doppler(raw: &[[f32; 4]], speed: f32) -> Vec<f32> {
     let x = to_xy_plane(&points_to_tensor(raw).unsqueeze(0));
     Vec::<f32>::try_from(compensate(&x, &Tensor::from_slice(&[speed])).select(-1, 3).flatten(0, -1))
         .expect("float32 velocities")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn planar_compensation_zeroes_static_points_of_a_sideways_motion() {
+        // A sensor moving at (lateral 0.7, forward 10) m/s: a static point at direction u
+        // has v = −(0.7 u_x + 10 u_y).
+        let dirs = [[3.0f32, 4.0], [-4.0, 3.0], [1.0, 0.0], [0.0, -2.0]];
+        let points: Vec<[f32; 4]> = dirs
+            .iter()
+            .map(|[x, y]| {
+                let r = (x * x + y * y).sqrt();
+                [*x, *y, 0.5, -(0.7 * x + 10.0 * y) / r]
+            })
+            .collect();
+        let x = points_to_tensor(&points).unsqueeze(0);
+        let planar = compensate_planar(&x, &Tensor::from_slice(&[0.7f32, 10.0]));
+        let v = Vec::<f32>::try_from(planar.select(-1, 3).flatten(0, -1)).unwrap();
+        assert!(v.iter().all(|v| v.abs() < 1e-5), "{v:?}");
+        // Forward-only compensation leaves each point the lateral part, −0.7 u_x.
+        let forward = compensate(&x, &Tensor::from_slice(&[10.0f32]));
+        let left = Vec::<f32>::try_from(forward.select(-1, 3).flatten(0, -1)).unwrap();
+        assert!((left[0] + 0.7 * 0.6).abs() < 1e-5 && (left[1] - 0.7 * 0.8).abs() < 1e-5, "{left:?}");
+        let no_lateral = compensate_planar(&x, &Tensor::from_slice(&[0.0f32, 10.0]));
+        assert!(no_lateral.equal(&forward), "no lateral speed: the forward compensation exactly");
+    }
 }

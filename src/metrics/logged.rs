@@ -45,6 +45,8 @@ metrics! {
     ValPrec01 => "val_prec_0.1",
     ValPrec03 => "val_prec_0.3",
     ValPrec05 => "val_prec_0.5",
+    /// The Doppler-fit head's σ scale chosen on the validation split (`Calibration::scale`).
+    ValSigmaScale => "val_sigma_scale",
     ValMiou => "val_miou",
     ValIouMoving => "val_iou_moving",
     ValIouStatic => "val_iou_static",

@@ -56,7 +56,37 @@ impl Calibration {
         };
         Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0) })
     }
+
+    /// The smallest factor s for σ under which these frames are at least as well covered as
+    /// a Gaussian's: |error| < sσ for 68.27 % of them and < 2sσ for 95.45 %. Both levels
+    /// count because the errors are heavy-tailed (a frame that takes a convoy is off by
+    /// metres): a scale for 1σ alone would leave 2σ short. None without frames with a σ.
+    pub fn scale(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<f64> {
+        assert!(pred.len() == truth.len() && pred.len() == sigma.len());
+        let mut ratios: Vec<f64> = (pred.iter().zip(truth).zip(sigma))
+            .filter(|(_, s)| s.is_finite() && **s > 0.0)
+            .map(|((p, t), s)| ((p - t).abs() / s) as f64)
+            .filter(|r| r.is_finite())
+            .collect();
+        if ratios.is_empty() {
+            return None;
+        }
+        ratios.sort_by(f64::total_cmp);
+        // The k-th smallest ratio must lie strictly inside k·s·σ: s just above r_(k) / level.
+        let needed = |share: f64, multiple: f64| {
+            let k = ((share * ratios.len() as f64).ceil() as usize).clamp(1, ratios.len());
+            ratios[k - 1] / multiple
+        };
+        let s = needed(GAUSSIAN_1_SIGMA, 1.0).max(needed(GAUSSIAN_2_SIGMA, 2.0));
+        Some((s * (1.0 + 1e-6)).clamp(SCALE_RANGE.0, SCALE_RANGE.1))
+    }
 }
+
+/// A Gaussian's shares within 1σ and 2σ.
+const GAUSSIAN_1_SIGMA: f64 = 0.6827;
+const GAUSSIAN_2_SIGMA: f64 = 0.9545;
+/// The scales `Calibration::scale` gives: exact frames (error 0) must not make σ vanish.
+const SCALE_RANGE: (f64, f64) = (1e-2, 1e2);
 
 /// Per-class numbers for static (0) and moving (1).
 #[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
@@ -155,5 +185,35 @@ impl MosAccumulator {
             accuracy: per(&|k| ratio(c[k][k], c[k][k] + c[k][1 - k])),
             overall_accuracy: ratio(c[0][0] + c[1][1], c.iter().flatten().sum()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_scale_covers_both_gaussian_levels() {
+        // 10 frames of σ 1 with errors 0.1 … 1.0: 1σ needs the 7th smallest (0.7) inside,
+        // 2σ the 10th (1.0) inside 2s, so s = max(0.7, 0.5) = 0.7.
+        let truth = vec![0.0f32; 10];
+        let pred: Vec<f32> = (1..=10).map(|i| i as f32 / 10.0).collect();
+        let s = Calibration::scale(&pred, &truth, &[1.0; 10]).unwrap();
+        assert!((s - 0.7).abs() < 1e-5, "{s}");
+        let scaled: Vec<f32> = vec![s as f32; 10];
+        let c = Calibration::compute(&pred, &truth, &scaled).unwrap();
+        assert_eq!((c.within_1_sigma, c.within_2_sigma), (0.7, 1.0));
+        // One frame far off: 2σ then decides, and 1σ is over-covered.
+        let mut heavy = pred.clone();
+        heavy[9] = 30.0;
+        let s = Calibration::scale(&heavy, &truth, &[1.0; 10]).unwrap();
+        assert!((s - 15.0).abs() < 1e-3, "{s}");
+    }
+
+    #[test]
+    fn the_scale_leaves_out_frames_without_a_sigma_and_never_vanishes() {
+        let s = Calibration::scale(&[0.0, 5.0], &[0.0, 0.0], &[1.0, f32::NAN]).unwrap();
+        assert_eq!(s, SCALE_RANGE.0, "an exact frame alone gives the smallest scale");
+        assert_eq!(Calibration::scale(&[1.0], &[0.0], &[f32::NAN]), None);
     }
 }

@@ -65,6 +65,11 @@ pub struct DopplerFitHead {
     context: Linear,
     passes: [Mlp; 2],
     sigma: Mlp,
+    /// σ's scale, chosen on the validation split after every epoch (`set_sigma_scale`):
+    /// the NLL fits σ to the training errors, which are smaller than unseen frames' where
+    /// the network has learned the training set, and larger where it has not yet. A buffer
+    /// (not trained), so that checkpoints and exported models carry it.
+    sigma_scale: Tensor,
     irls: Irls,
 }
 
@@ -85,13 +90,16 @@ impl DopplerFitHead {
             context: Linear::new(&(p / "context"), top, POINT_CHANNELS, true),
             passes: [pass(0, 0), pass(1, RESIDUAL)],
             sigma: Mlp::new(&(p / "sigma"), &[POINT_CHANNELS + 4, 32, 1], false),
+            sigma_scale: p.ones_no_train("sigma_scale", &[1]),
             irls,
         }
     }
 
     /// `frame` `B×N×4` (v in the XY plane), `pooled` the cross-attended context `B×C`,
     /// `prior` the paper head's speed `B×1` → (forward, lateral, σ, prior, first pass) `B×5`.
-    pub fn forward(&self, frame: &Tensor, pooled: &Tensor, prior: &Tensor) -> Tensor {
+    /// σ is scaled by the validation split's calibration outside training only: its loss
+    /// always sees the σ layers' own.
+    pub fn forward(&self, frame: &Tensor, pooled: &Tensor, prior: &Tensor, train: bool) -> Tensor {
         let frame = frame.to_kind(Kind::Float);
         let prior = prior.to_kind(Kind::Float);
         let xyz = frame.narrow(-1, 0, 3);
@@ -136,12 +144,22 @@ impl DopplerFitHead {
             fits.push(weighted_fit(&u, &v, &weights, &prior_velocity));
         }
         let fit = fits.last().expect("two passes");
-        let sigma = self.sigma(&context, fit, &prior);
+        let mut sigma = self.sigma(&context, fit, &prior);
+        if !train {
+            sigma = sigma.where_self(&fit.fallback, &(&sigma * &self.sigma_scale));
+        }
         let first = fits[0].velocity.select(-1, 1);
         Tensor::stack(
             &[fit.velocity.select(-1, 1), fit.velocity.select(-1, 0), sigma, prior.squeeze_dim(-1), first],
             -1,
         )
+    }
+
+    /// Sets σ's calibration scale (1 leaves σ as the layers give it).
+    pub fn set_sigma_scale(&self, scale: f64) {
+        tch::no_grad(|| {
+            let _ = self.sigma_scale.shallow_clone().fill_(scale);
+        });
     }
 
     /// σ² = σ_fit² + σ_learned², σ_learned from the context and the fit's summary: its own
@@ -186,4 +204,9 @@ pub fn speed(out: &Tensor) -> Tensor {
 /// The σ `B×1` of the Doppler-fit head's output; none for the paper's head.
 pub fn sigma(out: &Tensor) -> Option<Tensor> {
     (out.size()[1] > SIGMA).then(|| out.narrow(-1, SIGMA, 1))
+}
+
+/// The lateral speed `B×1` of the Doppler-fit head's output; none for the paper's head.
+pub fn lateral(out: &Tensor) -> Option<Tensor> {
+    (out.size()[1] > LATERAL).then(|| out.narrow(-1, LATERAL, 1))
 }

@@ -120,6 +120,15 @@ impl Model {
         self.shared.bn.take_failure()
     }
 
+    /// Sets the Doppler-fit head's σ calibration scale; false where the model has no σ
+    /// (MOS, the paper's EVE head).
+    pub fn set_sigma_scale(&self, scale: f64) -> bool {
+        match &self.net {
+            Net::Eve(n) => n.set_sigma_scale(scale),
+            Net::Mos(_) => false,
+        }
+    }
+
     pub fn num_parameters(&self) -> i64 {
         self.vs.trainable_variables().iter().map(Tensor::numel).sum::<usize>() as i64
     }

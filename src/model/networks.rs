@@ -169,17 +169,22 @@ impl EveNet {
 
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
         let (f, _) = self.backbone.forward(x1, x2, s, mode, trace);
-        self.head(&f, x1)
+        self.head(&f, x1, mode.train)
+    }
+
+    /// Sets the Doppler-fit head's σ calibration; false for the paper's head, which has no σ.
+    pub fn set_sigma_scale(&self, scale: f64) -> bool {
+        self.fit.as_ref().map(|fit| fit.set_sigma_scale(scale)).is_some()
     }
 
     /// `frame` is the current frame as the network took it: only the Doppler-fit head,
     /// whose fit and point features read it, needs it.
-    fn head(&self, f: &Tensor, frame: &Tensor) -> Tensor {
+    fn head(&self, f: &Tensor, frame: &Tensor, train: bool) -> Tensor {
         let pooled = f.mean_dim(1, false, Kind::Float);
         let speed = self.fc_speed3.forward(&self.fc_speed2.forward(&pooled));
         match &self.fit {
             None => speed,
-            Some(fit) => fit.forward(frame, &pooled, &speed),
+            Some(fit) => fit.forward(frame, &pooled, &speed, train),
         }
     }
 }
@@ -270,7 +275,7 @@ impl Staged for EveNet {
         let skip = self.fit.is_some() as usize;
         let (cur, prev) = (&current[skip..], previous.map(|p| &p[skip..]));
         let f = self.backbone.combine(cur, prev, s, mode, &mut Trace::off());
-        self.head(&f, &current[0].feats)
+        self.head(&f, &current[0].feats, mode.train)
     }
 
     fn uses_previous(&self) -> bool {

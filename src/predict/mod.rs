@@ -49,6 +49,9 @@ pub struct SpeedRow {
     pub truth: f32,
     /// The head's σ (m/s); NaN for the paper's head, which has none.
     pub sigma: f32,
+    /// The lateral speed (m/s, to the right) the Doppler-fit head solves for; NaN for the
+    /// paper's head.
+    pub lateral: f32,
 }
 
 /// EVE metrics of `model` over the given pairs, with every prediction. In a distributed
@@ -57,16 +60,18 @@ pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Resul
     let mut local = Vec::new();
     for (b, out) in predict(model, s.eval_batches(Task::Eve, pairs.clone(), None), s.device, s.cfg.seed) {
         let speed = fit_head::speed(&out).reshape([-1]);
-        let sigma = fit_head::sigma(&out).map_or_else(|| speed.full_like(f64::NAN), |x| x.reshape([-1]));
-        let rows = Tensor::stack(&[speed, b.speed.reshape([-1]), sigma], 1);
+        let nan = || speed.full_like(f64::NAN);
+        let sigma = fit_head::sigma(&out).map_or_else(nan, |x| x.reshape([-1]));
+        let lateral = fit_head::lateral(&out).map_or_else(nan, |x| x.reshape([-1]));
+        let rows = Tensor::stack(&[&speed, &b.speed.reshape([-1]), &sigma, &lateral], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }
-    let all = assemble(&s.cluster, &pairs, local, &[3], Kind::Float)?;
+    let all = assemble(&s.cluster, &pairs, local, &[4], Kind::Float)?;
     let all = Vec::<f32>::try_from(all.reshape([-1])).expect("float32 speeds");
     let rows: Vec<SpeedRow> = pairs
         .iter()
-        .zip(all.chunks(3))
-        .map(|(&frames, v)| SpeedRow { frames, speed: v[0], truth: v[1], sigma: v[2] })
+        .zip(all.chunks(4))
+        .map(|(&frames, v)| SpeedRow { frames, speed: v[0], truth: v[1], sigma: v[2], lateral: v[3] })
         .collect();
     let (p, t): (Vec<f32>, Vec<f32>) = rows.iter().map(|r| (r.speed, r.truth)).unzip();
     Ok((EveMetrics::compute(&p, &t), rows))

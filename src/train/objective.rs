@@ -4,9 +4,10 @@
 use crate::data::sampling::Batch;
 use crate::data::Speeds;
 use crate::loss::{eve_objective_loss, mos_loss};
-use crate::metrics::{value, Direction, Metric, Selection, Values};
+use crate::egomotion::FALLBACK_SIGMA;
+use crate::metrics::{value, Calibration, Direction, Metric, Selection, Values};
 use crate::model::Model;
-use crate::predict::{evaluate_eve, evaluate_mos};
+use crate::predict::{evaluate_eve, evaluate_mos, SpeedRow};
 use crate::run::Session;
 use crate::task::Task;
 use anyhow::Result;
@@ -66,13 +67,28 @@ impl Objective for EveObjective {
         (l.total, parts)
     }
 
+    /// With a σ, also calibrates it: the scale is chosen on the validation split's errors
+    /// under the layers' own σ, then set in the model, so that the checkpoint of this epoch
+    /// carries it (`Calibration::scale`).
     fn validate(&self, s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<Values> {
-        Ok(evaluate_eve(s, model, pairs)?.0.logged())
+        let has_sigma = model.set_sigma_scale(1.0);
+        let (metrics, rows) = evaluate_eve(s, model, pairs)?;
+        let mut values = metrics.logged();
+        // Fallback frames keep their σ, which says "no estimate": they do not calibrate it.
+        let calibrating: Vec<&SpeedRow> = rows.iter().filter(|r| r.sigma < FALLBACK_SIGMA as f32).collect();
+        let column = |f: fn(&SpeedRow) -> f32| calibrating.iter().map(|r| f(r)).collect::<Vec<f32>>();
+        let (p, t, sigma) = (column(|r| r.speed), column(|r| r.truth), column(|r| r.sigma));
+        if let Some(scale) = has_sigma.then(|| Calibration::scale(&p, &t, &sigma)).flatten() {
+            model.set_sigma_scale(scale);
+            values.insert(Metric::ValSigmaScale, scale);
+        }
+        Ok(values)
     }
 
     fn summary(&self, v: &Values) -> String {
+        let sigma = v.get(&Metric::ValSigmaScale).map_or_else(String::new, |x| format!(", σ scale {x:.2}"));
         format!(
-            "val MAE {:.3} m/s, MSE {:.3}, prec@0.3 {:.2}",
+            "val MAE {:.3} m/s, MSE {:.3}, prec@0.3 {:.2}{sigma}",
             value(v, Metric::ValMae),
             value(v, Metric::ValMse),
             value(v, Metric::ValPrec03)

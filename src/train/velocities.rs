@@ -49,17 +49,18 @@ fn write_predictions(s: &Session, predicted: &[(Split, Vec<SpeedRow>, usize)]) -
     let replaced = dir.exists();
     let mut n = 0;
     crate::fsutil::write_dir_atomic(&dir, true, |tmp| {
-        let mut csv = String::from("frame,split,previous,predicted_speed,true_speed,sigma\n");
+        let mut csv = String::from("frame,split,previous,predicted_speed,true_speed,sigma,predicted_lateral\n");
         let blank_nan = |x: f32| if x.is_nan() { String::new() } else { format!("{x:.6}") };
         for (split, rows, skipped) in predicted {
             for r in rows {
                 let (t, prev) = r.frames;
                 RunDir::write_speed(tmp, t, r.speed)?;
                 csv.push_str(&format!(
-                    "{t},{split},{prev},{:.6},{},{}\n",
+                    "{t},{split},{prev},{:.6},{},{},{}\n",
                     r.speed,
                     blank_nan(r.truth),
-                    blank_nan(r.sigma)
+                    blank_nan(r.sigma),
+                    blank_nan(r.lateral)
                 ));
             }
             let why = match s.cfg.data.velocity_frames {

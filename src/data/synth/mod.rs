@@ -19,6 +19,7 @@ mod sensor;
 mod world;
 
 use super::categories::{self, Category, FrameNote};
+use super::motion::{self, Motion};
 use super::{Frame, LabelKind, LayoutMeta, Split};
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
@@ -389,32 +390,12 @@ pub struct Synthetic {
     pub motion: Vec<Motion>,
 }
 
-/// The sensor's true motion at a frame: velocity in its own axes and yaw rate.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Motion {
-    pub forward: f64,
-    pub lateral: f64,
-    pub vertical: f64,
-    pub yaw_rate: f64,
-}
-
-/// The file of the sensor's true motion, one row per frame.
-pub const MOTION_FILE: &str = "motion.csv";
-
-fn motion_csv(motion: &[Motion]) -> String {
-    let mut out = String::from("frame,forward,lateral,vertical,yaw_rate\n");
-    for (i, m) in motion.iter().enumerate() {
-        out.push_str(&format!("{i},{:.6},{:.6},{:.6},{:.6}\n", m.forward, m.lateral, m.vertical, m.yaw_rate));
-    }
-    out
-}
-
 impl Synthetic {
     /// Writes the dataset folder (never replacing one), `frames.csv` and `motion.csv` included.
     pub fn write(&self, dst: &Path) -> Result<()> {
         let csv = categories::to_csv(&self.notes);
-        let motion = motion_csv(&self.motion);
-        let extra = [(categories::FILE, csv.as_str()), (MOTION_FILE, motion.as_str())];
+        let motion = motion::to_csv(&self.motion);
+        let extra = [(categories::FILE, csv.as_str()), (motion::FILE, motion.as_str())];
         super::moseve::write_with(dst, &self.frames, &self.splits, &self.meta, &extra)
     }
 
@@ -430,6 +411,7 @@ impl Synthetic {
             frames: self.frames.into_iter().map(|f| (f.number, f)).collect(),
             splits: self.splits,
             categories: self.notes.iter().map(|n| (n.frame, n.category)).collect(),
+            motion: (0..).zip(self.motion).collect(),
         }
     }
 }
