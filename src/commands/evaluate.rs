@@ -8,7 +8,8 @@ use crate::data::motion::{Motion, TURNING_YAW_RATE};
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::Split;
 use crate::egomotion::{
-    compensate, compensate_planar, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points, EgoFit,
+    compensate, compensate_planar, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points,
+    EgoFit,
 };
 use crate::fsutil::write_atomic;
 use crate::metrics::{Calibration, EveMetrics, MosMetrics};
@@ -200,15 +201,20 @@ fn ransac_full(s: &Session, x: &RawSample) -> Option<EgoFit> {
 fn fit_or_learned(x: &RawSample, fit: Option<EgoFit>, learned: Learned) -> EveEstimate {
     match fit {
         Some(f) => fit_estimate(x, Some(f)),
-        None => EveEstimate { frame: x.frame, speed: learned.speed, truth: x.speed, sigma: learned.sigma, lateral: learned.lateral },
+        None => EveEstimate {
+            frame: x.frame,
+            speed: learned.speed,
+            truth: x.speed,
+            sigma: learned.sigma,
+            lateral: learned.lateral,
+        },
     }
 }
 
 /// A fit as an estimate row: speed 0 and σ infinite where there was no fit.
 fn fit_estimate(x: &RawSample, fit: Option<EgoFit>) -> EveEstimate {
-    let (speed, sigma, lateral) = fit.map_or((0.0, f32::INFINITY, 0.0), |f| {
-        (f.forward_speed() as f32, f.sigma as f32, f.velocity[0] as f32)
-    });
+    let (speed, sigma, lateral) =
+        fit.map_or((0.0, f32::INFINITY, 0.0), |f| (f.forward_speed() as f32, f.sigma as f32, f.velocity[0] as f32));
     EveEstimate { frame: x.frame, speed, truth: x.speed, sigma, lateral }
 }
 
@@ -547,7 +553,8 @@ pub fn markdown(r: &Results) -> String {
         mos_table(&mut out, &r.mos);
     }
     let subsets = r.categories.iter().map(|c| (format!("{} frames", c.category), &c.tables));
-    let turning = r.turning.iter().map(|t| (format!("Turning frames (|yaw rate| > {} rad/s)", t.yaw_rate_above), &t.tables));
+    let turning =
+        r.turning.iter().map(|t| (format!("Turning frames (|yaw rate| > {} rad/s)", t.yaw_rate_above), &t.tables));
     for (heading, t) in subsets.chain(turning) {
         let _ = writeln!(out, "\n## {heading}\n");
         let _ = writeln!(out, "Ego-velocity estimation, {} frame pairs:\n", t.eve_pairs);
@@ -568,7 +575,8 @@ pub fn markdown(r: &Results) -> String {
 fn eve_table(out: &mut String, rows: &[EveRow]) {
     let lateral = rows.iter().any(|r| r.lateral_mae.is_some());
     let (head, rule) = if lateral { (" lateral MAE |", "---|") } else { ("", "") };
-    let _ = writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 | within 1σ | within 2σ |{head}");
+    let _ =
+        writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 | within 1σ | within 2σ |{head}");
     let _ = writeln!(out, "|---|---|---|---|---|---|---|---|{rule}");
     for row in rows {
         let m = &row.metrics;

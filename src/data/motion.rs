@@ -55,3 +55,29 @@ pub fn read(root: &Path) -> Result<BTreeMap<u32, Motion>> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_file_reads_back_and_a_bad_value_names_its_line() {
+        let dir = std::env::temp_dir().join(format!("radarmoseve-motion-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let m = [
+            Motion { forward: 10.0, lateral: -0.25, vertical: 0.0, yaw_rate: 0.2 },
+            Motion { forward: 9.5, lateral: 0.0, vertical: 0.0, yaw_rate: 0.0 },
+        ];
+        std::fs::write(dir.join(FILE), to_csv(&m)).unwrap();
+        let read = read(&dir).unwrap();
+        assert_eq!(read.values().copied().collect::<Vec<_>>(), m);
+        assert!(read[&0].turning() && !read[&1].turning());
+        std::fs::write(dir.join(FILE), format!("{HEADER}\n0,10,0,0,0\n1,10,nan,0,0\n")).unwrap();
+        let e = super::read(&dir).unwrap_err().to_string();
+        assert!(e.contains("motion.csv:3") && e.contains("lateral `nan`"), "{e}");
+        std::fs::write(dir.join(FILE), "frame,forward\n0,1\n").unwrap();
+        let e = super::read(&dir).unwrap_err().to_string();
+        assert!(e.contains("motion.csv:1") && e.contains("no `lateral` column"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

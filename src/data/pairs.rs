@@ -127,7 +127,14 @@ mod tests {
         splits.insert(Split::Train, (0..30).collect());
         splits.insert(Split::Val, (30..40).collect());
         splits.insert(Split::Test, vec![]);
-        Dataset { root: "<memory>".into(), meta: LayoutMeta::default(), frames, splits, categories: Default::default(), motion: Default::default() }
+        Dataset {
+            root: "<memory>".into(),
+            meta: LayoutMeta::default(),
+            frames,
+            splits,
+            categories: Default::default(),
+            motion: Default::default(),
+        }
     }
 
     fn predicted(ds: &Dataset, rule: VelocityFrames) -> HashSet<u32> {

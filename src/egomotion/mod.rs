@@ -10,7 +10,9 @@ mod fit;
 mod ransac;
 mod weighted;
 
-pub use doppler::{compensate, compensate_planar, compensated_doppler, forward_projection, to_xy_plane, xy_plane_points};
+pub use doppler::{
+    compensate, compensate_planar, compensated_doppler, forward_projection, to_xy_plane, xy_plane_points,
+};
 pub use fit::fit_ego_velocity;
 pub use ransac::{
     consensus_near, iterations_needed, ransac_adaptive, ransac_ego_velocity, refine_near, Adaptive, EgoFit,

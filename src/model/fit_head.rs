@@ -49,6 +49,9 @@ const HOUGH_LOW: f64 = -5.0;
 const HOUGH_STEP: f64 = 0.5;
 const HOUGH_BINS: i64 = 81;
 const HOUGH_WIDTH: f64 = 0.3;
+/// The speeds around the fit that σ sees: every 0.5 m/s within ±10 m/s.
+const RIVAL_BINS: i64 = 41;
+const RIVAL_REACH: f64 = 10.0;
 
 /// The columns of the head's output `B×5`.
 pub const FORWARD: i64 = 0;
@@ -89,7 +92,7 @@ impl DopplerFitHead {
             points: Mlp::new(&(p / "points"), &[POINT_INPUTS, 32, POINT_CHANNELS], true),
             context: Linear::new(&(p / "context"), top, POINT_CHANNELS, true),
             passes: [pass(0, 0), pass(1, RESIDUAL)],
-            sigma: Mlp::new(&(p / "sigma"), &[POINT_CHANNELS + 4, 32, 1], false),
+            sigma: Mlp::new(&(p / "sigma"), &[POINT_CHANNELS + 4 + RIVAL_BINS, 32, 1], false),
             sigma_scale: p.ones_no_train("sigma_scale", &[1]),
             irls,
         }
@@ -144,7 +147,8 @@ impl DopplerFitHead {
             fits.push(weighted_fit(&u, &v, &weights, &prior_velocity));
         }
         let fit = fits.last().expect("two passes");
-        let mut sigma = self.sigma(&context, fit, &prior);
+        let rivals = rival_support(&v, &uy, &fit.velocity.select(-1, 1));
+        let mut sigma = self.sigma(&context, fit, &prior, &rivals);
         if !train {
             sigma = sigma.where_self(&fit.fallback, &(&sigma * &self.sigma_scale));
         }
@@ -163,17 +167,18 @@ impl DopplerFitHead {
     }
 
     /// σ² = σ_fit² + σ_learned², σ_learned from the context and the fit's summary: its own
-    /// σ, its support and how far it moved from the prior. Fallback frames keep theirs.
+    /// σ, its support, how far it moved from the prior, and the support of the speeds
+    /// around it (`rival_support`). Fallback frames keep theirs.
     /// Its inputs are detached: σ's loss trains the σ layers alone, never the weights (the
     /// fit is not paid for looking uncertain) nor the shared features.
-    fn sigma(&self, context: &Tensor, fit: &WeightedFit, prior: &Tensor) -> Tensor {
+    fn sigma(&self, context: &Tensor, fit: &WeightedFit, prior: &Tensor, rivals: &Tensor) -> Tensor {
         let fit_sigma = fit.sigma.detach();
         let moved = (fit.velocity.select(-1, 1) - prior.squeeze_dim(-1)).abs().detach() / SPEED_SCALE;
         let support = (fit.support.detach() + 1.0).log();
         let summary =
             Tensor::stack(&[fit_sigma.clamp_min(1e-4).log(), support, moved, fit.fallback.to_kind(Kind::Float)], -1);
         let context = context.detach().to_kind(Kind::Float);
-        let learned = self.sigma.forward(&Tensor::cat(&[context, summary], -1)).to_kind(Kind::Float);
+        let learned = self.sigma.forward(&Tensor::cat(&[context, summary, rivals.detach()], -1)).to_kind(Kind::Float);
         let learned = learned.squeeze_dim(-1).softplus() + 1e-3;
         (fit_sigma.square() + learned.square()).sqrt()
     }
@@ -187,6 +192,18 @@ fn hough(v: &Tensor, uy: &Tensor) -> Tensor {
     let candidates = Tensor::arange(HOUGH_BINS, (Kind::Float, v.device())) * HOUGH_STEP + HOUGH_LOW;
     let r = v.unsqueeze(-1) + uy.unsqueeze(-1) * candidates;
     (-(r / HOUGH_WIDTH).square()).exp()
+}
+
+/// How much of the frame supports each forward speed around the fitted one, `B×RIVAL_BINS`
+/// (the soft Hough kernel at offsets of ±RIVAL_REACH m/s): a frame whose fit sits on a
+/// consistent set while another, as large, lies metres per second away is one where the
+/// fit may have taken a convoy for the world, however small its own residuals. σ needs
+/// that to say so; the fit's own σ cannot see it.
+fn rival_support(v: &Tensor, uy: &Tensor, forward: &Tensor) -> Tensor {
+    let offsets = Tensor::linspace(-RIVAL_REACH, RIVAL_REACH, RIVAL_BINS, (Kind::Float, v.device()));
+    let candidates = forward.detach().unsqueeze(-1) + offsets;
+    let r = v.unsqueeze(-1) + uy.unsqueeze(-1) * candidates.unsqueeze(1);
+    (-(r / HOUGH_WIDTH).square()).exp().mean_dim(1, false, Kind::Float)
 }
 
 /// Each point's residual as the layers see it: a squash at a few m/s and three kernels.

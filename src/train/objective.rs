@@ -3,8 +3,8 @@
 
 use crate::data::sampling::Batch;
 use crate::data::Speeds;
-use crate::loss::{eve_objective_loss, mos_loss};
 use crate::egomotion::FALLBACK_SIGMA;
+use crate::loss::{eve_objective_loss, mos_loss};
 use crate::metrics::{value, Calibration, Direction, Metric, Selection, Values};
 use crate::model::Model;
 use crate::predict::{evaluate_eve, evaluate_mos, SpeedRow};
