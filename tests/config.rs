@@ -102,6 +102,9 @@ fn impossible_values_say_what_is_allowed() {
     assert!(err(None, &["nonsense"]).contains("key=value"));
     assert!(err(None, &["distributed.timeout_s=0"]).contains("distributed.timeout_s = 0"));
     assert!(err(None, &["distributed.bucket_mb=-2"]).contains("distributed.bucket_mb"));
+    let e = err(None, &["model.ego_motion=planar"]);
+    assert!(e.contains("model.ego_motion = planar") && e.contains("model.eve_head = doppler_fit"), "{e}");
+    assert!(err(None, &["model.ego_motion=sideways"]).contains("model.ego_motion"));
 }
 
 #[test]

@@ -392,10 +392,12 @@ fn the_stream_equals_the_three_frame_path() {
 }
 
 /// The same with the Doppler-fit head, whose frame levels carry the frame itself to the
-/// fit; its σ comes through the stream and the exported decoder as well.
+/// fit; its σ comes through the stream and the exported decoder as well, and MOS takes
+/// frames compensated with its planar velocity (`model.ego_motion=planar`).
 #[test]
 fn the_doppler_fit_head_streams_and_exports_as_the_three_frame_path() {
-    stream_equals_the_three_frame_path("stream-fit", &["model.eve_head=doppler_fit".into()]);
+    let planar = ["model.eve_head=doppler_fit".into(), "model.ego_motion=planar".into()];
+    stream_equals_the_three_frame_path("stream-fit", &planar);
 }
 
 fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
@@ -426,6 +428,15 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
             continue;
         }
         let (speed, logits) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
+        if fit {
+            // MOS's input carries the head's lateral speed too: not the forward compensation.
+            let x = radarmoseve::egomotion::to_xy_plane(&samples[t]);
+            let eve = tch::no_grad(|| d.eve(&x, &radarmoseve::egomotion::to_xy_plane(&samples[t - a])));
+            let planar = radarmoseve::egomotion::compensate_planar(&x, &fit_head::velocity(&eve));
+            assert!(d.mos_input(&x, &eve).equal(&planar), "frame {t}: planar compensation");
+            let forward = radarmoseve::egomotion::compensate(&x, &fit_head::speed(&eve));
+            assert!(!planar.equal(&forward), "frame {t}: the lateral speed is used");
+        }
         let got_speed = Tensor::from_slice(&[out.speed.unwrap()]).view([1, 1]);
         assert!(rel(&got_speed, &speed) < 1e-5, "frame {t}: speed {got_speed} vs {speed}");
         assert_eq!(out.sigma.is_some_and(|s| s > 0.0), fit, "frame {t}: a σ exactly with the Doppler-fit head");

@@ -245,7 +245,7 @@ fn stream(opts: &BenchOptions) -> BenchRow {
     let cfg = &opts.cfg;
     let eve = Model::new(Task::Eve, &cfg.net(), opts.device);
     let mos = Model::new(Task::Mos, &cfg.net(), opts.device);
-    let net = Deployable::new(eve, mos, cfg.model.mos_velocity);
+    let net = Deployable::new(eve, mos, &cfg.model);
     let a = cfg.data.frame_interval as usize;
     let frame = |number: u32| Frame {
         number,

@@ -502,7 +502,14 @@ fn mos_methods(s: &Session, split: Split, notes: &mut Vec<String>) -> Result<(Ve
             None => vec![0; x.seg.len()],
         }));
         let method = format!("abs(v') > {th} m/s, EVE speed");
-        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speeds[&x.frame], th)));
+        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speeds[&x.frame].forward, th)));
+        let laterals = s.run.predicted_laterals()?;
+        if samples.iter().all(|x| laterals.contains_key(&x.frame)) {
+            let method = format!("abs(v') > {th} m/s, EVE velocity (planar)");
+            mos.push(mos_method(method, &samples, |x| {
+                planar_threshold(x, [laterals[&x.frame] as f64, speeds[&x.frame].forward as f64], th)
+            }));
+        }
     } else {
         notes.push("no MOS rows: the run has no velocity predictions or the split no MOS pairs".into());
     }

@@ -104,6 +104,7 @@ fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
         "eve_velocity": m.eve_velocity,
         "mos_velocity": m.mos_velocity,
         "eve_head": m.eve_head,
+        "ego_motion": m.ego_motion,
         "sampling": "stream.pt: point floor(i*N/num_point) for slot i",
     })
     .to_string())
@@ -161,7 +162,8 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// logits of t).
 fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path) -> Result<()> {
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
-    let speed = Tensor::from_slice(&[5f32]).view([1, 1]);
+    // An EVE output as MOS's encoder takes it: either head's width.
+    let speed = tch::no_grad(|| d.eve(&to_xy_plane(&ex[0]), &to_xy_plane(&ex[1])));
     let (eve_shapes, mos_shapes) = tch::no_grad(|| {
         let x = to_xy_plane(&ex[0]);
         (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &speed))))

@@ -221,6 +221,18 @@ pub struct ModelConfig {
     /// inlier threshold). 3 had the lowest validation MAE of 0–3 on the demo's run.
     pub eve_irls_steps: i64,
     pub eve_irls_width: f64,
+    /// What the velocity pass compensates: the forward speed (the paper), or the
+    /// Doppler-fit head's planar velocity (forward and lateral), for sensors that also move
+    /// sideways (a turn, with the radar ahead of the rear axle; a drifting boat).
+    pub ego_motion: EgoMotion,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EgoMotion {
+    #[default]
+    Forward,
+    Planar,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -275,6 +287,7 @@ impl Default for ModelConfig {
             eve_head: EveHead::Regress,
             eve_irls_steps: 3,
             eve_irls_width: 0.15,
+            ego_motion: EgoMotion::Forward,
         }
     }
 }

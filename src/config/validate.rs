@@ -1,7 +1,7 @@
 //! Impossible values, refused with the key that holds them. Each section checks itself;
 //! `Config::validate` checks the top-level keys and asks every section in turn.
 
-use super::{BaselineConfig, Config, DataConfig, ModelConfig, StageConfig, TrainConfig};
+use super::{BaselineConfig, Config, DataConfig, EgoMotion, EveHead, ModelConfig, StageConfig, TrainConfig};
 use crate::distributed::DistributedConfig;
 use anyhow::{bail, Context, Result};
 
@@ -75,6 +75,9 @@ impl ModelConfig {
         }
         if !(self.eve_irls_width > 0.0 && self.eve_irls_width.is_finite()) {
             bail!("model.eve_irls_width = {}: must be a positive speed in m/s", self.eve_irls_width);
+        }
+        if self.ego_motion == EgoMotion::Planar && self.eve_head != EveHead::DopplerFit {
+            bail!("model.ego_motion = planar: needs model.eve_head = doppler_fit (the paper's head gives the forward speed only)");
         }
         if !(0.0..1.0).contains(&self.dropout) {
             bail!("model.dropout = {}: must be in [0, 1)", self.dropout);

@@ -4,7 +4,7 @@
 pub mod bag;
 pub mod categories;
 pub mod convert;
-mod frame_table;
+pub(crate) mod frame_table;
 pub mod loader;
 pub mod moseve;
 pub mod motion;
@@ -21,9 +21,10 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-/// The forward ego speed (m/s) of each frame, by frame number: the velocity pass's
-/// predictions, or a baseline's estimates, that compensate the Doppler for MOS.
-pub type Speeds = BTreeMap<u32, f32>;
+/// The ego velocity of each frame, by frame number: the velocity pass's predictions, or a
+/// baseline's estimates, that compensate the Doppler for MOS (lateral 0 unless
+/// `model.ego_motion` is planar).
+pub type Speeds = BTreeMap<u32, crate::egomotion::Velocity>;
 
 /// One radar scan in this project's convention: x lateral (right), y forward, z up,
 /// v the measured radial (Doppler) velocity, negative for a static point ahead of a

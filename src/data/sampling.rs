@@ -3,7 +3,7 @@
 
 use super::Dataset;
 use super::Speeds;
-use crate::egomotion::{compensate, to_xy_plane};
+use crate::egomotion::{compensate_planar, to_xy_plane, Velocity};
 use crate::rng::Rng;
 use std::sync::Arc;
 use tch::{Kind, Tensor};
@@ -37,7 +37,7 @@ pub struct Sample {
     speed: f32,
     scale: f32,
     shift: [f32; 3],
-    comp_speed: Option<[f32; 2]>,
+    comp_speed: Option<[Velocity; 2]>,
 }
 
 /// Uniform resampling with replacement to `n` points, as flat `x y z v` and labels.
@@ -72,7 +72,11 @@ pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rn
     };
     let comp_speed = spec.compensation.as_ref().map(|speeds| {
         let noise = aug.map_or(0.0, |a| a.speed_noise);
-        let mut noisy = |f: u32| speeds[&f] + if noise > 0.0 { rng.uniform(-noise, noise) as f32 } else { 0.0 };
+        // The reference's noise is on the forward speed.
+        let mut noisy = |f: u32| {
+            let v = speeds[&f];
+            Velocity { forward: v.forward + if noise > 0.0 { rng.uniform(-noise, noise) as f32 } else { 0.0 }, ..v }
+        };
         [noisy(t), noisy(prev)]
     });
     Sample {
@@ -112,8 +116,9 @@ pub fn collate(samples: &[Sample], num_point: usize) -> Batch {
     let frame = |i: usize| {
         let mut x = to_xy_plane(&stack(&|s| &s.raw[i], 4));
         if samples[0].comp_speed.is_some() {
-            let speeds: Vec<f32> = samples.iter().map(|s| s.comp_speed.unwrap()[i]).collect();
-            x = compensate(&x, &Tensor::from_slice(&speeds));
+            // Exactly the forward compensation where the lateral speeds are 0.
+            let v: Vec<f32> = samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].planar()).collect();
+            x = compensate_planar(&x, &Tensor::from_slice(&v));
         }
         let xyz = x.narrow(-1, 0, 3) * &scale + &shift;
         Tensor::cat(&[xyz, x.narrow(-1, 3, 1)], -1)

@@ -4,6 +4,25 @@
 use crate::points::{points_to_tensor, tensor_to_points};
 use tch::Tensor;
 
+/// A frame's ego velocity in the XY plane (m/s): forward (along y) and lateral (along x,
+/// to the right). The paper compensates the forward speed alone: lateral 0.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Velocity {
+    pub forward: f32,
+    pub lateral: f32,
+}
+
+impl Velocity {
+    pub fn forward_only(forward: f32) -> Velocity {
+        Velocity { forward, lateral: 0.0 }
+    }
+
+    /// (lateral, forward), the order of the planar fits and `compensate_planar`.
+    pub fn planar(self) -> [f32; 2] {
+        [self.lateral, self.forward]
+    }
+}
+
 /// Points closer than this to the sensor's vertical axis get no Doppler projection rather
 /// than a NaN.
 pub(super) const MIN_XY_NORM: f64 = 1e-6;

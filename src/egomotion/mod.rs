@@ -11,7 +11,7 @@ mod ransac;
 mod weighted;
 
 pub use doppler::{
-    compensate, compensate_planar, compensated_doppler, forward_projection, to_xy_plane, xy_plane_points,
+    compensate, compensate_planar, compensated_doppler, forward_projection, to_xy_plane, xy_plane_points, Velocity,
 };
 pub use fit::fit_ego_velocity;
 pub use ransac::{

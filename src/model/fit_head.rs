@@ -223,6 +223,12 @@ pub fn sigma(out: &Tensor) -> Option<Tensor> {
     (out.size()[1] > SIGMA).then(|| out.narrow(-1, SIGMA, 1))
 }
 
+/// The (lateral, forward) velocity `B×2` of the Doppler-fit head's output, as
+/// `compensate_planar` takes it.
+pub fn velocity(out: &Tensor) -> Tensor {
+    Tensor::cat(&[out.narrow(-1, LATERAL, 1), out.narrow(-1, FORWARD, 1)], -1)
+}
+
 /// The lateral speed `B×1` of the Doppler-fit head's output; none for the paper's head.
 pub fn lateral(out: &Tensor) -> Option<Tensor> {
     (out.size()[1] > LATERAL).then(|| out.narrow(-1, LATERAL, 1))

@@ -1,7 +1,7 @@
 //! The run's best EVE and MOS models loaded together, as deployment uses them.
 
-use crate::config::{Config, MosVelocity};
-use crate::egomotion::{compensate, to_xy_plane};
+use crate::config::{Config, EgoMotion, ModelConfig, MosVelocity};
+use crate::egomotion::{compensate, compensate_planar, to_xy_plane};
 use crate::model::{fit_head, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
@@ -17,6 +17,8 @@ pub struct Deployable {
     pub mos: Model,
     /// Whether MOS takes compensated frames (the paper) or raw ones (an ablation).
     compensated: bool,
+    /// Whether the compensation uses the lateral speed as well (`model.ego_motion`).
+    planar: bool,
 }
 
 impl Deployable {
@@ -36,12 +38,18 @@ impl Deployable {
             m.vs.freeze();
             Ok(m)
         };
-        Ok(Deployable::new(load(Task::Eve)?, load(Task::Mos)?, cfg.model.mos_velocity))
+        Ok(Deployable::new(load(Task::Eve)?, load(Task::Mos)?, &cfg.model))
     }
 
-    /// The pair from models in memory (MOS on the velocity input it was built for).
-    pub fn new(eve: Model, mos: Model, mos_velocity: MosVelocity) -> Deployable {
-        Deployable { eve, mos, compensated: mos_velocity != MosVelocity::Raw }
+    /// The pair from models in memory (MOS on the velocity input it was built for,
+    /// compensated with the ego motion it was trained on).
+    pub fn new(eve: Model, mos: Model, m: &ModelConfig) -> Deployable {
+        Deployable {
+            eve,
+            mos,
+            compensated: m.mos_velocity != MosVelocity::Raw,
+            planar: m.ego_motion == EgoMotion::Planar,
+        }
     }
 
     /// The EVE output for the current frame from the network inputs (v in the XY plane):
@@ -65,12 +73,13 @@ impl Deployable {
     }
 
     /// A frame (v in the XY plane) as MOS takes it: compensated with its speed (the first
-    /// column of `eve`'s output), unless the model was trained on the raw velocity.
+    /// column of `eve`'s output) or, for planar ego-motion, with the Doppler-fit head's
+    /// forward and lateral speed; unless the model was trained on the raw velocity.
     pub fn mos_input(&self, x: &Tensor, eve: &Tensor) -> Tensor {
-        if self.compensated {
-            compensate(x, &fit_head::speed(eve))
-        } else {
-            x.shallow_clone()
+        match (self.compensated, self.planar) {
+            (false, _) => x.shallow_clone(),
+            (true, false) => compensate(x, &fit_head::speed(eve)),
+            (true, true) => compensate_planar(x, &fit_head::velocity(eve)),
         }
     }
 }

@@ -9,6 +9,7 @@ pub use session::Session;
 
 use crate::config::Config;
 use crate::data::Speeds;
+use crate::egomotion::Velocity;
 use crate::fsutil::write_atomic;
 use crate::metrics::{Metric, Values};
 use crate::task::Task;
@@ -245,9 +246,16 @@ impl RunDir {
     }
 
     /// Writes one frame's predicted speed into a velocity folder being assembled.
-    pub fn write_speed(dir: &Path, frame: u32, speed: f32) -> Result<()> {
+    /// A frame's file: its forward speed, as the reference writes it, then the lateral
+    /// speed where there is one (planar ego-motion).
+    pub fn write_speed(dir: &Path, frame: u32, v: Velocity) -> Result<()> {
         let path = dir.join(format!("{frame:06}.txt"));
-        std::fs::write(&path, format!("{speed:.6}\n")).with_context(|| format!("cannot write {}", path.display()))
+        let text = if v.lateral == 0.0 {
+            format!("{:.6}\n", v.forward)
+        } else {
+            format!("{:.6} {:.6}\n", v.forward, v.lateral)
+        };
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
     }
 
     /// Seals a velocity folder being assembled: `manifest.txt` lists every file in it with
@@ -278,8 +286,39 @@ impl RunDir {
                 .and_then(|s| s.parse().ok())
                 .with_context(|| format!("{}: not a frame file", p.display()))?;
             let text = std::fs::read_to_string(&p)?;
-            let v: f32 = text.trim().parse().with_context(|| format!("{}: not a speed", p.display()))?;
+            let numbers: Vec<f32> = text
+                .split_whitespace()
+                .map(str::parse)
+                .collect::<std::result::Result<_, _>>()
+                .with_context(|| format!("{}: not a speed", p.display()))?;
+            let v = match numbers[..] {
+                [forward] => Velocity::forward_only(forward),
+                [forward, lateral] => Velocity { forward, lateral },
+                _ => bail!(
+                    "{}: {} numbers; expected the forward speed, then optionally the lateral",
+                    p.display(),
+                    numbers.len()
+                ),
+            };
             out.insert(n, v);
+        }
+        Ok(out)
+    }
+
+    /// The Doppler-fit head's lateral speed of every frame the velocity pass predicted
+    /// (`predictions.csv`); empty for the paper's head, which solves for none, and for
+    /// folders written before the column.
+    pub fn predicted_laterals(&self) -> Result<BTreeMap<u32, f32>> {
+        let path = self.velocity_pred().join("predictions.csv");
+        let example = "frame,split,previous,predicted_speed,true_speed,sigma,predicted_lateral";
+        let header = std::fs::read_to_string(&path).map(|t| t.lines().next().unwrap_or("").to_string());
+        if !header.is_ok_and(|h| h.split(',').any(|c| c == "predicted_lateral")) {
+            return Ok(BTreeMap::new());
+        }
+        let rows = crate::data::frame_table::read(&path, &["predicted_lateral"], example)?.unwrap_or_default();
+        let mut out = BTreeMap::new();
+        for (frame, r) in rows.into_iter().filter(|(_, r)| !r.values[0].is_empty()) {
+            out.insert(frame, r.number(0, "predicted_lateral")? as f32);
         }
         Ok(out)
     }
@@ -355,4 +394,29 @@ fn check_manifest(dir: &Path) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn velocity_files_hold_the_forward_speed_then_the_lateral_one() {
+        let root = std::env::temp_dir().join(format!("radarmoseve-velocities-{}", std::process::id()));
+        let run = RunDir { root: root.clone() };
+        let dir = run.velocity_pred();
+        std::fs::create_dir_all(&dir).unwrap();
+        let planar = Velocity { forward: 12.5, lateral: -0.375 };
+        RunDir::write_speed(&dir, 3, Velocity::forward_only(9.25)).unwrap();
+        RunDir::write_speed(&dir, 4, planar).unwrap();
+        assert_eq!(std::fs::read_to_string(dir.join("000003.txt")).unwrap(), "9.250000\n", "the reference's file");
+        RunDir::seal_velocities(&dir).unwrap();
+        let read = run.predicted_speeds().unwrap();
+        assert_eq!((read[&3], read[&4]), (Velocity::forward_only(9.25), planar));
+        std::fs::write(dir.join("000004.txt"), "1 2 3\n").unwrap();
+        RunDir::seal_velocities(&dir).unwrap();
+        let e = run.predicted_speeds().unwrap_err().to_string();
+        assert!(e.contains("000004.txt: 3 numbers"), "{e}");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 }

@@ -9,6 +9,7 @@ use crate::data::sampling::{Augment, SampleSpec};
 use crate::data::Speeds;
 use crate::data::{Dataset, Split};
 use crate::distributed::Cluster;
+use crate::egomotion::Velocity;
 use crate::model::Model;
 use crate::task::Task;
 use anyhow::{Context, Result};
@@ -138,10 +139,11 @@ impl Session {
             return Ok(Arc::new(local));
         }
         // Frame numbers and speeds are exact in float64.
-        let flat: Vec<f64> = local.iter().flat_map(|(&f, &v)| [f as f64, v as f64]).collect();
-        let rows = self.cluster.share_rows(Tensor::from_slice(&flat).view([-1, 2]))?;
+        let flat: Vec<f64> = local.iter().flat_map(|(&f, v)| [f as f64, v.forward as f64, v.lateral as f64]).collect();
+        let rows = self.cluster.share_rows(Tensor::from_slice(&flat).view([-1, 3]))?;
         let rows = Vec::<f64>::try_from(rows.reshape([-1]))?;
-        Ok(Arc::new(rows.chunks(2).map(|r| (r[0] as u32, r[1] as f32)).collect()))
+        let velocity = |r: &[f64]| Velocity { forward: r[1] as f32, lateral: r[2] as f32 };
+        Ok(Arc::new(rows.chunks(3).map(|r| (r[0] as u32, velocity(r))).collect()))
     }
 
     /// Whether the run has a best model of `task` (as rank 0 sees the run folder).

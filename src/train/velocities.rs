@@ -4,8 +4,10 @@
 //! MOS compensates its frames with these speeds. In a distributed run each rank predicts
 //! its share and rank 0 writes the folder.
 
+use crate::config::EgoMotion;
 use crate::data::pairs::{velocity_frames, VelocityFrames};
 use crate::data::Split;
+use crate::egomotion::Velocity;
 use crate::predict::{evaluate_eve, SpeedRow};
 use crate::run::{RunDir, Session};
 use crate::task::Task;
@@ -54,7 +56,11 @@ fn write_predictions(s: &Session, predicted: &[(Split, Vec<SpeedRow>, usize)]) -
         for (split, rows, skipped) in predicted {
             for r in rows {
                 let (t, prev) = r.frames;
-                RunDir::write_speed(tmp, t, r.speed)?;
+                let velocity = match s.cfg.model.ego_motion {
+                    EgoMotion::Forward => Velocity::forward_only(r.speed),
+                    EgoMotion::Planar => Velocity { forward: r.speed, lateral: r.lateral },
+                };
+                RunDir::write_speed(tmp, t, velocity)?;
                 csv.push_str(&format!(
                     "{t},{split},{prev},{:.6},{},{},{}\n",
                     r.speed,
