@@ -271,7 +271,7 @@ fn infer_writes_a_bag_that_python_reads_back_frame_by_frame() {
     ok(&["infer", "--run", s(&dir.join("run")), "--data", s(&bag), "--format", "mcap", "--out", s(&folder)]);
     let rows = python_csv(&std::fs::read_to_string(folder.join("summary.csv")).unwrap());
     assert_eq!(rows.len(), 31);
-    assert!(rows.iter().all(|r| r.len() == 10), "{rows:?}");
+    assert!(rows.iter().all(|r| r.len() == 11), "{rows:?}");
     assert!(rows[1][2].contains("no history (the stream needs the 20 consecutive frames"), "{:?}", rows[1]);
     let yaml = std::fs::read_to_string(folder.join("infer.yaml")).unwrap();
     assert!(

@@ -404,7 +404,7 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
         );
         let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
         assert!(summary.starts_with(
-            "frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,ransac_speed,true_speed\n"
+            "frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,ransac_speed,true_speed,predicted_lateral\n"
         ));
         let ok: Vec<Vec<String>> = summary
             .lines()
@@ -412,6 +412,7 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
             .map(|l| l.split(',').map(str::to_string).collect())
             .collect();
         assert!(!ok.is_empty(), "{log}");
+        assert!(ok.iter().all(|r| r[10].parse::<f32>().is_ok_and(f32::is_finite)), "the head's lateral speed");
         ok
     };
     let share = |rows: &[Vec<String>], flag: &str| {

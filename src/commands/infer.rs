@@ -63,7 +63,7 @@ pub struct Input<'a> {
 type FrameResult = std::result::Result<(EgoEstimate, Vec<([f32; 4], f32)>), String>;
 
 /// The columns of `summary.csv`.
-const COLUMNS: [&str; 10] = [
+const COLUMNS: [&str; 11] = [
     "frame",
     "points",
     "status",
@@ -74,6 +74,7 @@ const COLUMNS: [&str; 10] = [
     "moving_points",
     "ransac_speed",
     "true_speed",
+    "predicted_lateral",
 ];
 
 /// Whether `out` names a bag rather than a folder.
@@ -127,7 +128,7 @@ pub fn infer(
                     stamp_ns: (f.number as f64 / cfg.data.frame_rate_hz * 1e9).round() as i64,
                     frame_id: "radar".into(),
                 });
-                b.frame(&header, doppler, rows, rec.mount.as_ref(), estimate.speed, estimate.sigma)
+                b.frame(&header, doppler, rows, rec.mount.as_ref(), estimate.velocity(), estimate.sigma)
             })?;
             b.finish(&[("summary.csv", "text/csv", table), ("infer.yaml", "application/yaml", choices.yaml(&job)?)])
         })?;
@@ -241,7 +242,7 @@ impl Job<'_> {
             match result {
                 Err(why) => {
                     self.done.without_history += 1;
-                    csv.write_record([&number, &count, &why, "", "", "", "", "", &ransac_speed, &truth])?;
+                    csv.write_record([&number, &count, &why, "", "", "", "", "", &ransac_speed, &truth, ""])?;
                 }
                 Ok((estimate, rows)) => {
                     let flag = trust.check(f.number, &estimate);
@@ -250,6 +251,7 @@ impl Job<'_> {
                     let sigma = estimate.sigma.map_or(String::new(), |s| format!("{s:.4}"));
                     let flagged = (flag.is_some() as u8).to_string();
                     let speed = format!("{:.4}", estimate.speed);
+                    let lateral = estimate.lateral.map_or(String::new(), |l| format!("{l:.4}"));
                     let flag = flag.map_or("", Flag::name);
                     csv.write_record([
                         &number,
@@ -262,6 +264,7 @@ impl Job<'_> {
                         &moving.to_string(),
                         &ransac_speed,
                         &truth,
+                        &lateral,
                     ])?;
                     self.done.flagged += !flag.is_empty() as usize;
                     self.done.predicted += 1;
@@ -341,7 +344,7 @@ fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     let points = crate::points::points_to_tensor(&f.points);
     let nearest = crate::neighbours::square_distance(&xyz(&points), &xyz(&out.sample)).argmin(-1, false);
     let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
-    let estimate = EgoEstimate { speed, sigma: out.sigma };
+    let estimate = EgoEstimate { speed, sigma: out.sigma, lateral: out.lateral };
     Ok((estimate, f.points.iter().zip(nearest).map(|(p, j)| (*p, moving[j as usize])).collect()))
 }
 

@@ -22,6 +22,16 @@ use tch::{Device, Kind, Tensor};
 pub struct EgoEstimate {
     pub speed: f32,
     pub sigma: Option<f32>,
+    /// The lateral speed (m/s, to the right), where the EVE head solves for one (the
+    /// Doppler-fit head).
+    pub lateral: Option<f32>,
+}
+
+impl EgoEstimate {
+    /// The planar velocity, lateral 0 where there is none.
+    pub fn velocity(&self) -> crate::egomotion::Velocity {
+        crate::egomotion::Velocity { forward: self.speed, lateral: self.lateral.unwrap_or(0.0) }
+    }
 }
 
 /// The estimates made so far, by frame number.
@@ -77,6 +87,7 @@ impl<'a> Predictor<'a> {
         EgoEstimate {
             speed: fit_head::speed(&s).mean(Kind::Float).double_value(&[]) as f32,
             sigma: fit_head::sigma(&s).map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
+            lateral: fit_head::lateral(&s).map(|x| x.mean(Kind::Float).double_value(&[]) as f32),
         }
     }
 

@@ -35,6 +35,8 @@ pub struct StreamOutput {
     pub speed: Option<f32>,
     /// Its σ (m/s), where the EVE head gives one (the Doppler-fit head).
     pub sigma: Option<f32>,
+    /// The lateral speed (m/s, to the right), where the EVE head solves for one.
+    pub lateral: Option<f32>,
     /// Per sampled point, the moving probability: known from the 2a-th frame on.
     pub moving: Option<Vec<f32>>,
     /// The MOS logits `1×N×2`, as the networks return them.
@@ -67,7 +69,15 @@ impl<'a> Stream<'a> {
         if frame.points.is_empty() {
             self.reset();
             let sample = Tensor::zeros([0, 4], (Kind::Float, Device::Cpu));
-            return StreamOutput { frame: frame.number, sample, speed: None, sigma: None, moving: None, logits: None };
+            return StreamOutput {
+                frame: frame.number,
+                sample,
+                speed: None,
+                sigma: None,
+                lateral: None,
+                moving: None,
+                logits: None,
+            };
         }
         tch::no_grad(|| {
             let raw = self.sample(frame);
@@ -87,6 +97,7 @@ impl<'a> Stream<'a> {
                 sample: raw.squeeze_dim(0),
                 speed: speed.as_ref().map(|s| s.double_value(&[0, 0]) as f32),
                 sigma: speed.as_ref().and_then(fit_head::sigma).map(|s| s.double_value(&[0, 0]) as f32),
+                lateral: speed.as_ref().and_then(fit_head::lateral).map(|s| s.double_value(&[0, 0]) as f32),
                 moving: logits.as_ref().map(|l| {
                     let p = l.softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
                     Vec::<f32>::try_from(p.flatten(0, -1)).expect("float32 probabilities")

@@ -5,6 +5,7 @@
 //! per-frame table and the run's choices as attachments.
 
 use super::msgs::{self, Datatype, Header, PointCloud2, PointField, Transform, Twist};
+use crate::egomotion::Velocity;
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
@@ -64,14 +65,15 @@ impl OutBag {
     /// One frame: `rows` are the points in this project's axes with their moving
     /// probability; `mount` (the sensor in the base frame) undoes the reader's rotation,
     /// so that the points are in the header's frame again. The velocity is the sensor's
-    /// forward speed, in the base frame's axes where a mounting is known.
+    /// forward (and, from the Doppler-fit head, lateral) speed, in the base frame's axes
+    /// where a mounting is known.
     pub fn frame(
         &mut self,
         header: &Header,
         doppler: &str,
         rows: &[([f32; 4], f32)],
         mount: Option<&Transform>,
-        speed: f32,
+        velocity: Velocity,
         sigma: Option<f32>,
     ) -> Result<()> {
         let back = mount.map(|m| super::rotation(m.rotation));
@@ -101,7 +103,8 @@ impl OutBag {
         let frame_id = mount.map_or(header.frame_id.clone(), |m| m.parent.clone());
         let twist = Twist {
             header: Header { stamp_ns: header.stamp_ns, frame_id },
-            linear: [speed as f64, 0.0, 0.0],
+            // ROS axes: x forward, y left; the project's lateral points right.
+            linear: [velocity.forward as f64, -velocity.lateral as f64, 0.0],
             angular: [0.0; 3],
         };
         // REP 145: a variance of -1 says "not estimated".
