@@ -249,7 +249,8 @@ fn check_report(run_dir: &Path, results: &serde_json::Value) {
     assert!(!page.contains("src=\"http") && !page.contains("href="), "the page is self-contained");
     let pictures = std::fs::read_dir(run_dir.join("pictures")).unwrap().count();
     assert_eq!(page.matches("<img ").count(), pictures);
-    let tables = 2 * (1 + results["categories"].as_array().unwrap().len());
+    let turning = results.get("turning").is_some() as usize;
+    let tables = 2 * (1 + results["categories"].as_array().unwrap().len() + turning);
     assert_eq!(page.matches("<table>").count(), tables);
     assert!(page.contains("<td class=\"paper\">mae 0.182</td>"), "the paper's number beside the learned EVE");
     let Some(chromium) = ["/usr/bin/chromium", "/usr/bin/chromium-browser"].into_iter().find(|p| Path::new(p).exists())
@@ -264,7 +265,7 @@ fn check_report(run_dir: &Path, results: &serde_json::Value) {
             .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run"])
             .args(["--disable-background-networking", "--disable-component-update", "--disable-sync"])
             .arg(format!("--user-data-dir={}", profile.display()))
-            .arg("--window-size=1400,4000")
+            .arg("--window-size=1400,8000")
             .args(extra)
             .arg(format!("file://{}", run_dir.join("report.html").display()))
             .output()
