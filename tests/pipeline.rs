@@ -356,12 +356,14 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     a.extend(["model.eve_head=doppler_fit".to_string(), "eve.epoch=2".to_string()]);
     let log = run("train-eve", &a);
     assert!(log.contains("eve epoch 2/2"), "{log}");
+    assert!(log.contains("note: model.nneighbor = 8"), "the config's note, when the run opens: {log}");
     let run_dir = dir.join("runs/tiny");
     let epochs = metrics(&run_dir);
     assert!(epochs.iter().all(|e| e["train_fit"].is_number() && e["train_nll"].is_number()));
     assert!(epochs.iter().all(|e| e["val_sigma_scale"].as_f64().is_some_and(|s| s > 0.0)), "σ calibrated each epoch");
     let rd = run_dir.display().to_string();
     let log = run("evaluate", &["--run".into(), rd.clone()]);
+    assert!(!log.contains("note: model.nneighbor"), "said once, not by every command on the run: {log}");
     for row in
         ["| RadarMOSEVE, Doppler-fit head (learned) |", "| RANSAC, full frame |", "| learned-prior consensus (k = "]
     {

@@ -22,6 +22,7 @@ use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 use std::path::Path;
+use std::time::Instant;
 use tch::Tensor;
 
 #[derive(Debug, Serialize)]
@@ -342,11 +343,22 @@ fn pair_dt(s: &Session) -> f64 {
 }
 
 fn eve_method(name: &str, samples: &[RawSample], estimate: impl Fn(&RawSample) -> EveEstimate) -> EveMethod {
-    EveMethod { name: name.into(), rows: samples.iter().map(estimate).collect() }
+    let t0 = Instant::now();
+    let rows = samples.iter().map(estimate).collect();
+    progress(name, samples.len(), t0);
+    EveMethod { name: name.into(), rows }
 }
 
 fn mos_method(name: String, samples: &[RawSample], moving: impl Fn(&RawSample) -> Vec<i64>) -> MosMethod {
-    MosMethod { name, rows: samples.iter().map(|x| (x.frame, moving(x), x.seg.clone())).collect() }
+    let t0 = Instant::now();
+    let rows = samples.iter().map(|x| (x.frame, moving(x), x.seg.clone())).collect();
+    progress(&name, samples.len(), t0);
+    MosMethod { name, rows }
+}
+
+/// One row done, on stderr: an evaluation of a long split takes minutes, row by row.
+fn progress(name: &str, pairs: usize, since: Instant) {
+    eprintln!("evaluate: {name}: {pairs} pairs in {:.1} s", since.elapsed().as_secs_f64());
 }
 
 /// |v'| > threshold after compensating the current frame with `speed`.
@@ -412,7 +424,9 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Results> {
 fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Result<Vec<EveMethod>> {
     let eve_model = s.model(Task::Eve);
     s.load_best(Task::Eve, &eve_model)?;
+    let t0 = Instant::now();
     let (_, learned) = evaluate_eve(s, &eve_model, pairs.to_vec())?;
+    progress("the learned EVE model", pairs.len(), t0);
     let head = match s.cfg.model.eve_head {
         EveHead::Regress => "RadarMOSEVE (learned)",
         EveHead::DopplerFit => "RadarMOSEVE, Doppler-fit head (learned)",
@@ -425,10 +439,14 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
     let samples = raw_samples(s, pairs.to_vec());
     eve.push(eve_method("RANSAC, paper protocol (Kellner 2013)", &samples, |x| fit_estimate(x, ransac_paper(s, x))));
     eve.push(eve_method("RANSAC, full frame", &samples, |x| fit_estimate(x, ransac_full(s, x))));
+    let t0 = Instant::now();
     let (k, fallback_sigma, note) = choose_window(s, &eve_model)?;
+    eprintln!("evaluate: the consensus window, chosen on the validation split, in {:.1} s", t0.elapsed().as_secs_f64());
     notes.push(note);
     let learned_by_frame = learned_estimates(&learned, fallback_sigma);
+    let t0 = Instant::now();
     let consensus_rows = consensus(s, &samples, &learned_by_frame, k);
+    progress("learned-prior consensus", samples.len(), t0);
     eve.push(EveMethod { name: format!("learned-prior consensus (k = {k})"), rows: consensus_rows });
     let dt = pair_dt(s);
     eve.push(eve_method("ICP (point-to-point)", &samples, |x| {
@@ -479,7 +497,9 @@ fn mos_methods(s: &Session, split: Split, notes: &mut Vec<String>) -> Result<(Ve
         if s.has_best(Task::Mos)? {
             let mos_model = s.model(Task::Mos);
             s.load_best(Task::Mos, &mos_model)?;
+            let t0 = Instant::now();
             let rows = mos_predictions(s, &mos_model, mos_p.pairs.clone(), &speeds)?;
+            progress("the learned MOS model", mos_p.pairs.len(), t0);
             mos.push(MosMethod { name: "RadarMOSEVE (learned)".into(), rows });
         } else {
             notes.push("no learned MOS row: the run has no MOS model".into());

@@ -68,8 +68,11 @@ impl Session {
             // One console: the ranks would print the same lines. Errors still reach stderr.
             crate::fsutil::silence_stdout()?;
         }
-        for note in cfg.notes() {
-            println!("note: {note}");
+        // Said when the run opens for the first time, not again by each later command on it.
+        if !run.config_path().exists() {
+            for note in cfg.notes() {
+                println!("note: {note}");
+            }
         }
         let device = crate::device::init_runtime(&cfg.runtime(), cluster.local_rank())?;
         let data = Arc::new(crate::data::moseve::read(Path::new(&cfg.data_path)).with_context(|| {
