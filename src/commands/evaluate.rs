@@ -509,12 +509,14 @@ fn mos_methods(s: &Session, split: Split, notes: &mut Vec<String>) -> Result<(Ve
         let speed = |fit: Option<EgoFit>| fit.map_or(0.0, |f| f.forward_speed() as f32);
         let method = format!("abs(v') > {th} m/s, RANSAC speed (paper protocol)");
         mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speed(ransac_paper(s, x)), th)));
+        // One full-frame fit a frame for both of its rows: its forward speed, then its planar
+        // velocity (what compensating forward motion only costs).
+        let full: HashMap<u32, Option<EgoFit>> = samples.iter().map(|x| (x.frame, ransac_full(s, x))).collect();
         let method = format!("abs(v') > {th} m/s, RANSAC speed (full frame)");
-        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speed(ransac_full(s, x)), th)));
-        // The same fit's lateral speed as well: what compensating forward motion only costs.
+        mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speed(full[&x.frame]), th)));
         let method = format!("abs(v') > {th} m/s, RANSAC velocity (full frame, planar)");
         mos.push(mos_method(method, &samples, |x| {
-            planar_threshold(x, ransac_full(s, x).map_or([0.0; 2], |f| f.velocity), th)
+            planar_threshold(x, full[&x.frame].map_or([0.0; 2], |f| f.velocity), th)
         }));
         let r = s.cfg.baselines.icp_moving_residual;
         mos.push(mos_method(format!("ICP residual > {r} m"), &samples, |x| match icp_fit(s, x) {

@@ -29,17 +29,7 @@ pub(super) const MIN_XY_NORM: f64 = 1e-6;
 
 /// y / |xy| for `…×3` positions: how much of a forward ego speed a point's radial velocity sees.
 pub fn forward_projection(xyz: &Tensor) -> Tensor {
-    projection(xyz, 1)
-}
-
-/// x / |xy|: how much of a lateral ego speed (to the right) it sees.
-fn lateral_projection(xyz: &Tensor) -> Tensor {
-    projection(xyz, 0)
-}
-
-fn projection(xyz: &Tensor, axis: i64) -> Tensor {
-    let xy_norm = xyz.narrow(-1, 0, 2).square().sum_dim_intlist(-1, false, xyz.kind()).sqrt();
-    xyz.select(-1, axis) / xy_norm.clamp_min(MIN_XY_NORM)
+    xyz.select(-1, 1) / xy_norm(xyz).squeeze_dim(-1).clamp_min(MIN_XY_NORM)
 }
 
 fn xy_norm(x: &Tensor) -> Tensor {
@@ -70,9 +60,13 @@ pub fn compensate(x: &Tensor, speed: &Tensor) -> Tensor {
 pub fn compensate_planar(x: &Tensor, velocity: &Tensor) -> Tensor {
     let b = x.size()[0];
     let velocity = velocity.reshape([b, 2]).to_kind(x.kind());
-    let forward = compensate(x, &velocity.select(-1, 1));
-    let lateral = velocity.narrow(-1, 0, 1) * lateral_projection(&x.narrow(-1, 0, 3));
-    Tensor::cat(&[x.narrow(-1, 0, 3), (forward.select(-1, 3) + lateral).unsqueeze(-1)], -1)
+    let xyz = x.narrow(-1, 0, 3);
+    let xy = xy_norm(&xyz).squeeze_dim(-1).clamp_min(MIN_XY_NORM);
+    // The forward term first, in `compensate`'s order, so that a zero lateral speed
+    // changes no bit.
+    let forward = x.select(-1, 3) + velocity.narrow(-1, 1, 1) * (xyz.select(-1, 1) / &xy);
+    let v = forward + velocity.narrow(-1, 0, 1) * (xyz.select(-1, 0) / &xy);
+    Tensor::cat(&[xyz, v.unsqueeze(-1)], -1)
 }
 
 /// A frame's raw points with v moved into the XY plane (the baselines' input).

@@ -72,6 +72,9 @@ pub struct StageState {
     pub files: BTreeMap<String, String>,
 }
 
+/// The columns of `velocity_pred/predictions.csv`.
+pub const PREDICTIONS_HEADER: &str = "frame,split,previous,predicted_speed,true_speed,sigma,predicted_lateral";
+
 impl RunDir {
     pub fn for_config(cfg: &Config) -> RunDir {
         RunDir { root: Path::new(&cfg.train.out_dir).join(&cfg.experiment) }
@@ -310,12 +313,12 @@ impl RunDir {
     /// folders written before the column.
     pub fn predicted_laterals(&self) -> Result<BTreeMap<u32, f32>> {
         let path = self.velocity_pred().join("predictions.csv");
-        let example = "frame,split,previous,predicted_speed,true_speed,sigma,predicted_lateral";
         let header = std::fs::read_to_string(&path).map(|t| t.lines().next().unwrap_or("").to_string());
         if !header.is_ok_and(|h| h.split(',').any(|c| c == "predicted_lateral")) {
             return Ok(BTreeMap::new());
         }
-        let rows = crate::data::frame_table::read(&path, &["predicted_lateral"], example)?.unwrap_or_default();
+        let rows =
+            crate::data::frame_table::read(&path, &["predicted_lateral"], PREDICTIONS_HEADER)?.unwrap_or_default();
         let mut out = BTreeMap::new();
         for (frame, r) in rows.into_iter().filter(|(_, r)| !r.values[0].is_empty()) {
             out.insert(frame, r.number(0, "predicted_lateral")? as f32);

@@ -51,7 +51,7 @@ fn write_predictions(s: &Session, predicted: &[(Split, Vec<SpeedRow>, usize)]) -
     let replaced = dir.exists();
     let mut n = 0;
     crate::fsutil::write_dir_atomic(&dir, true, |tmp| {
-        let mut csv = String::from("frame,split,previous,predicted_speed,true_speed,sigma,predicted_lateral\n");
+        let mut csv = format!("{}\n", crate::run::PREDICTIONS_HEADER);
         let blank_nan = |x: f32| if x.is_nan() { String::new() } else { format!("{x:.6}") };
         for (split, rows, skipped) in predicted {
             for r in rows {
