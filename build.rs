@@ -1,6 +1,6 @@
 //! Links the binaries so that they run without LD_LIBRARY_PATH, and builds the C++ shims
 //! in `ffi/`: the native neighbour kernels, the c10d shim, the profiler, the fused
-//! attention kernels and the block cache (each with its header, all behind `ffi/guard.h`).
+//! attention kernels, the block cache and in-memory TorchScript saving (each with its header, all behind `ffi/guard.h`).
 
 use std::env;
 use std::path::Path;
@@ -15,6 +15,7 @@ fn main() {
     build_profiler();
     build_ops();
     build_block_cache();
+    build_module_bytes();
 }
 
 /// The tch version this build resolved (Cargo.lock), for `radarmoseve info`.
@@ -137,6 +138,17 @@ fn build_ops() {
 /// The bounded cache of large CPU blocks (`ffi/allocator.cpp`) for `allocator_cache: N`.
 fn build_block_cache() {
     build_against_torch("ffi/allocator.cpp", "radarmoseve_allocator", "block_cache", "the CPU block cache not built");
+}
+
+/// TorchScript modules serialized into memory (`ffi/module.cpp`), so that export reports
+/// a full disk instead of aborting inside libtorch's file writer.
+fn build_module_bytes() {
+    build_against_torch(
+        "ffi/module.cpp",
+        "radarmoseve_module",
+        "module_bytes",
+        "in-memory TorchScript saving not built",
+    );
 }
 
 /// Compiles one C++ file against the headers of the libtorch tch links, setting `cfg` when

@@ -1,7 +1,7 @@
 //! Every C function of the C++ shims in `ffi/`, declared once as their headers declare
 //! them, each module only where `build.rs` built its shim. The safe wrappers live with
 //! their users: `ops` (fused kernels), `neighbours::native`, `device` (block cache),
-//! `bench` (profiler) and `distributed::group` (c10d). libc's own functions come from the
+//! `bench` (profiler), `commands::export` (module bytes) and `distributed::group` (c10d). libc's own functions come from the
 //! `libc` crate.
 //!
 //! No shim lets a C++ exception unwind into Rust: every entry point runs behind
@@ -88,6 +88,18 @@ pub mod profile {
         pub fn rmp_profile_begin(path: *const c_char) -> *mut c_void;
         pub fn rmp_profile_end(profile: *mut c_void) -> c_int;
         pub fn rmp_last_error() -> *const c_char;
+    }
+}
+
+/// `ffi/module.h`: 0, or -1 with the reason in `rmm_last_error`.
+#[cfg(module_bytes)]
+pub mod module {
+    use std::ffi::{c_char, c_int, c_void};
+
+    extern "C" {
+        pub fn rmm_module_bytes(module: *const c_void, bytes: *mut *mut u8, len: *mut usize) -> c_int;
+        pub fn rmm_free(bytes: *mut u8);
+        pub fn rmm_last_error() -> *const c_char;
     }
 }
 

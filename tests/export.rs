@@ -269,17 +269,22 @@ fn export_runs_no_python_module_from_the_output_or_working_folder() {
     assert!(out.join("moseve.pt").exists());
 }
 
-/// An export that fails part of the way (a full disk at its third file, or at its fifth
-/// when it replaces an earlier export) leaves the output folder as it was, and no
-/// temporary beside it.
+/// An export that fails part of the way (a full disk at its third file, a file size limit
+/// inside libtorch's serialisation, or a full disk at its fifth file when it replaces an
+/// earlier export) is an error, not an abort, and leaves the output folder as it was, and
+/// no temporary beside it.
 #[test]
 fn export_is_all_or_nothing() {
     let dir = common::tmpdir("export-atomic");
     common::make_run(&dir.join("run"));
     let out = dir.join("out");
-    let export = |extra: &[&str], fail: Option<&str>| {
+    let command = |extra: &[&str]| {
         let mut c = std::process::Command::new(common::bin());
         c.args(["export", "--run"]).arg(dir.join("run")).arg("--out").arg(&out).args(extra);
+        c
+    };
+    let export = |extra: &[&str], fail: Option<&str>| {
+        let mut c = command(extra);
         if let Some(n) = fail {
             c.env("RADARMOSEVE_FAIL_WRITE", n);
         }
@@ -293,6 +298,31 @@ fn export_is_all_or_nothing() {
     assert!(!o.status.success() && e.contains("injected failure") && e.contains("nothing there was changed"), "{e}");
     assert!(!out.exists(), "a failed export left {:?}", siblings());
     assert!(siblings().iter().all(|n| !n.starts_with("out.")), "{:?}", siblings());
+    // A real failed write inside libtorch's serialisation: files limited to 1 MiB, as a
+    // full disk would stop them (libtorch's own file writer aborted the process here).
+    if common::shim_built(
+        radarmoseve::commands::export::SAVES_IN_MEMORY,
+        "in-memory TorchScript saving (ffi/module.cpp)",
+    ) {
+        let mut c = command(&[]);
+        // SAFETY: only async-signal-safe calls between fork and exec.
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut c, || {
+                // Ignored, so that a write past the limit fails with EFBIG instead of killing.
+                libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+                let limit = libc::rlimit { rlim_cur: 1 << 20, rlim_max: 1 << 20 };
+                if libc::setrlimit(libc::RLIMIT_FSIZE, &limit) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            })
+        };
+        let o = c.output().unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(e.contains("File too large") && e.contains("nothing there was changed"), "{e}");
+        assert!(!out.exists() && siblings().iter().all(|n| !n.starts_with("out.")), "{:?}", siblings());
+    }
     let o = export(&[], None);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     std::fs::write(out.join("notes.txt"), "mine").unwrap();

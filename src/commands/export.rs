@@ -12,7 +12,6 @@
 //! the project's version) as a TorchScript extra file.
 
 use crate::egomotion::to_xy_plane;
-use crate::fsutil::replace_atomic;
 use crate::model::Level;
 use crate::neighbours::NeighbourBackend;
 use crate::predict::Deployable;
@@ -31,7 +30,46 @@ fn example(n: i64, seed: i64) -> Tensor {
 fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tensor]) -> Vec<Tensor>) -> Result<()> {
     let module = tch::no_grad(|| CModule::create_by_tracing(name, "forward", inputs, &mut |x: &[Tensor]| f(x)))
         .with_context(|| format!("tracing {name}"))?;
-    replace_atomic(path, |tmp| module.save(tmp).with_context(|| format!("cannot write {}", tmp.display())))
+    save(&module, path)
+}
+
+/// Whether modules are serialized in memory (`ffi/module.cpp`), so that a failed write is
+/// an error; without the shim libtorch writes the file itself, and a full disk then ends
+/// the process inside libtorch.
+pub const SAVES_IN_MEMORY: bool = cfg!(module_bytes);
+
+#[cfg(module_bytes)]
+fn save(module: &CModule, path: &Path) -> Result<()> {
+    crate::fsutil::write_atomic(path, &module_bytes(module)?)
+}
+
+#[cfg(not(module_bytes))]
+fn save(module: &CModule, path: &Path) -> Result<()> {
+    crate::fsutil::replace_atomic(path, |tmp| {
+        module.save(tmp).with_context(|| format!("cannot write {}", tmp.display()))
+    })
+}
+
+/// What `module` saves to, serialized in memory.
+#[cfg(module_bytes)]
+fn module_bytes(module: &CModule) -> Result<Vec<u8>> {
+    use crate::ffi::module as ffi;
+    // tch keeps the torch::jit::Module pointer as CModule's one field and has no accessor.
+    const _: () = assert!(std::mem::size_of::<CModule>() == std::mem::size_of::<*const std::ffi::c_void>());
+    // SAFETY: CModule is a struct of exactly that one pointer (asserted above), so its first
+    // word is the handle; the module lives for the call, which only reads it.
+    let handle = unsafe { *(module as *const CModule as *const *const std::ffi::c_void) };
+    let (mut bytes, mut len) = (std::ptr::null_mut(), 0usize);
+    // SAFETY: `handle` is a live module and both out-pointers are valid for writes.
+    if unsafe { ffi::rmm_module_bytes(handle, &mut bytes, &mut len) } != 0 {
+        bail!("cannot serialize the traced module: {}", crate::ffi::last_error(ffi::rmm_last_error));
+    }
+    // SAFETY: on success `bytes` holds `len` bytes that nothing else owns; they are copied
+    // out, then freed once.
+    let out = unsafe { std::slice::from_raw_parts(bytes, len) }.to_vec();
+    // SAFETY: allocated by the shim's malloc, freed once.
+    unsafe { ffi::rmm_free(bytes) };
+    Ok(out)
 }
 
 /// The files an export writes, the whole models and the streaming pieces.
@@ -188,7 +226,7 @@ fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path) -> Result<()> {
 /// Builds `moseve.pt` and `stream.pt` from the traced pieces in a stage folder (argv 1)
 /// and stamps every file with the metadata (argv 2).
 const ASSEMBLE: &str = r#"
-import json, os, sys, torch
+import io, json, os, sys, torch
 from typing import List, Tuple
 
 stage, meta = sys.argv[1], sys.argv[2]
@@ -262,13 +300,24 @@ class Stream(torch.nn.Module):
 def piece(name):
     return torch.jit.load(os.path.join(stage, name))
 
-torch.jit.script(MosEve(piece("moseve-packed.pt"))).save(os.path.join(stage, "moseve.pt"))
+def save(module, name):
+    # Serialized in memory, then written: torch's file writer ends the process in
+    # std::terminate when a write fails (a full disk), where Python's write raises.
+    buffer = io.BytesIO()
+    torch.jit.save(module, buffer, _extra_files={"radarmoseve.json": meta})
+    path = os.path.join(stage, name)
+    try:
+        with open(path, "wb") as f:
+            f.write(buffer.getvalue())
+    except OSError as e:
+        sys.exit(f"cannot write {path}: {e.strerror}")
+
+save(torch.jit.script(MosEve(piece("moseve-packed.pt"))), "moseve.pt")
 pieces = [piece(f"stream_{n}.pt") for n in ("eve_encode", "eve_decode", "mos_encode", "mos_decode")]
-torch.jit.script(Stream(*pieces, cfg["num_point"], cfg["frame_interval"])).save(os.path.join(stage, "stream.pt"))
-for name in os.listdir(stage):
-    if name.endswith(".pt") and name != "moseve-packed.pt":
-        path = os.path.join(stage, name)
-        torch.jit.save(torch.jit.load(path), path, _extra_files={"radarmoseve.json": meta})
+save(torch.jit.script(Stream(*pieces, cfg["num_point"], cfg["frame_interval"])), "stream.pt")
+for name in sorted(os.listdir(stage)):
+    if name.endswith(".pt") and name not in ("moseve-packed.pt", "moseve.pt", "stream.pt"):
+        save(torch.jit.load(os.path.join(stage, name)), name)
 "#;
 
 fn assemble(stage: &Path, meta: &str) -> Result<()> {
