@@ -15,6 +15,8 @@
 #include <torch/csrc/distributed/c10d/ProcessGroupNCCL.hpp>
 #endif
 
+#include <c10/util/Logging.h>
+
 #include <chrono>
 #include <cstdlib>
 #include <string>
@@ -56,6 +58,24 @@ std::shared_ptr<gloo::transport::Device> gloo_device(const std::string &host) {
   return c10d::ProcessGroupGloo::createDefaultDevice();
 }
 
+// c10d logs each retry and failure of the rendezvous with its C++ stack, which Rust reports
+// once, in words. Quiet for the guard's life, unless TORCH_CPP_LOG_LEVEL asks for
+// libtorch's own logging.
+class QuietLog {
+ public:
+  QuietLog() : saved_(FLAGS_caffe2_log_level) {
+    if (std::getenv("TORCH_CPP_LOG_LEVEL") == nullptr) {
+      FLAGS_caffe2_log_level = 3;  // FATAL only
+    }
+  }
+  ~QuietLog() { FLAGS_caffe2_log_level = saved_; }
+  QuietLog(const QuietLog &) = delete;
+  QuietLog &operator=(const QuietLog &) = delete;
+
+ private:
+  int saved_;
+};
+
 void wait(const c10::intrusive_ptr<c10d::Work> &work, std::chrono::milliseconds timeout) {
   work->wait(timeout);
 }
@@ -75,6 +95,7 @@ extern "C" int rmd_has_nccl(void) {
 extern "C" rmd_group *rmd_group_new(const char *host, int port, int rank, int world, int agent_store,
                                     const char *prefix, int64_t timeout_ms) {
   return rm::guarded(static_cast<rmd_group *>(nullptr), [&] {
+    const QuietLog quiet;
     const std::chrono::milliseconds timeout(timeout_ms);
     c10d::TCPStoreOptions opts;
     opts.port = static_cast<uint16_t>(port);

@@ -484,3 +484,37 @@ fn an_interrupt_on_one_rank_stops_every_rank_after_the_same_batch() {
     assert!(results[0].1.contains("--resume"), "rank 0 says how to resume:\n{}", results[0].1);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A rank whose rendezvous never comes says once what it waits for and fails at
+/// `distributed.timeout_s`, in words, with no C++ frames or c10d retry logs; a
+/// `MASTER_ADDR` that does not exist fails at once.
+#[test]
+fn a_rank_without_rank_0_or_with_an_unknown_host_fails_cleanly_at_the_limit() {
+    if skip_without_c10d() {
+        return;
+    }
+    let dir = common::tmpdir("dist-alone");
+    let data = common::synth(&dir, 24, 1);
+    let join = |addr: &str, port: &str| {
+        let start = Instant::now();
+        let out = Command::new(common::bin())
+            .arg("train-eve")
+            .args(train_args(&data, &dir.join("runs"), &["experiment=alone", "distributed.timeout_s=3"]))
+            .env("RANK", "1")
+            .env("WORLD_SIZE", "2")
+            .env("MASTER_ADDR", addr)
+            .env("MASTER_PORT", port)
+            .env_remove("TORCH_CPP_LOG_LEVEL")
+            .output()
+            .unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned(), start.elapsed())
+    };
+    let (code, err, took) = join("127.0.0.1", &free_port().to_string());
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("waiting up to 3 s") && err.contains("nothing answered at 127.0.0.1"), "{err}");
+    assert!(!err.contains("frame #") && !err.contains("[c10d]"), "{err}");
+    assert!(took >= Duration::from_secs(3) && took < Duration::from_secs(30), "failed after {took:?}:\n{err}");
+    let (code, err, _) = join("no.such.host.invalid", "29500");
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("MASTER_ADDR=no.such.host.invalid does not resolve") && !err.contains("[c10d]"), "{err}");
+}

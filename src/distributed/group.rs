@@ -1,7 +1,7 @@
 //! A c10d process group (TCPStore rendezvous, Gloo for CPU tensors, NCCL for CUDA tensors
 //! where built) behind the C shim in `ffi/distributed.cpp`.
 
-use super::Launch;
+use super::{rendezvous, Launch};
 use crate::ffi::RawGroup;
 use anyhow::{bail, Result};
 use std::ffi::{c_int, c_void, CString};
@@ -86,15 +86,26 @@ impl Group {
         // torchrun restarts workers with a new attempt number; their keys must not meet the
         // failed attempt's in a store that outlives it.
         let prefix = CString::new(format!("radarmoseve/attempt_{}/", launch.restart))?;
+        let deadline = std::time::Instant::now() + timeout;
+        let addrs = rendezvous::resolve(launch, deadline)?;
         // Said once: the rendezvous itself prints nothing while it waits.
         eprintln!(
-            "rank {} of {}: joining the process group at {}:{} (rank 0 hosts it); waiting up to {:.0} s for every rank (distributed.timeout_s)",
+            "rank {} of {}: joining the process group at {}:{} ({}{}); waiting up to {:.0} s for every rank (distributed.timeout_s)",
             launch.rank,
             launch.world,
             launch.master_addr,
             launch.master_port,
+            rendezvous::resolved(launch, &addrs),
+            match (rendezvous::hosts_store(launch), launch.agent_store) {
+                (true, _) => "this rank hosts it",
+                (false, true) => "torchrun's agent hosts it",
+                (false, false) => "rank 0 hosts it",
+            },
             timeout.as_secs_f64()
         );
+        if !rendezvous::hosts_store(launch) {
+            rendezvous::wait_for_store(launch, &addrs, deadline, timeout)?;
+        }
         // SAFETY: the strings outlive the call; the shim copies what it keeps.
         let raw = unsafe {
             sys::rmd_group_new(

@@ -8,6 +8,7 @@
 
 mod group;
 mod launch;
+mod rendezvous;
 
 pub use group::{Group, AVAILABLE};
 pub use launch::Launch;
