@@ -143,11 +143,12 @@ pub fn ensure_apart_from_data(out: &Path, data: &Path, what: &str) -> Result<()>
     Ok(())
 }
 
-/// Refuses an output folder inside a dataset (a folder above it, after following links, that
-/// holds `train.txt` and `points/`): a new dataset is never written into another.
+/// Refuses an output folder that is, or is inside, any dataset (a folder that holds
+/// `train.txt` and `points/`), after following links: neither a new dataset nor a run's
+/// files are ever written into one.
 pub fn ensure_outside_datasets(out: &Path, what: &str) -> Result<()> {
     let o = resolved(out)?;
-    if let Some(d) = o.ancestors().skip(1).find(|d| d.join("train.txt").is_file() && d.join("points").is_dir()) {
+    if let Some(d) = o.ancestors().find(|d| d.join("train.txt").is_file() && d.join("points").is_dir()) {
         anyhow::bail!(
             "{} is inside the dataset {} (after following links): {what} never writes into a dataset",
             out.display(),

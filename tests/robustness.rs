@@ -474,6 +474,20 @@ fn runs_and_exports_never_write_into_or_around_a_dataset() {
     let e = refused(&o);
     assert!(e.contains("overlap") && e.contains("export"), "{e}");
     assert_eq!(checksums(&data), before, "export wrote into the dataset");
+    // Nor into any other dataset: a run folder that is a link to one, or an export into one.
+    let other = dir.join("other");
+    copy_dataset(&data, &other);
+    let other_before = checksums(&other);
+    let runs = dir.join("runs2");
+    std::fs::create_dir_all(&runs).unwrap();
+    std::os::unix::fs::symlink(&other, runs.join("lnk")).unwrap();
+    let e = refused(&run_env("train-eve", &tiny(&data, &runs, &["eve.epoch=1", "experiment=lnk"]), &[]));
+    assert!(e.contains("inside the dataset") && e.contains("a run never writes into a dataset"), "{e}");
+    let o =
+        Command::new(common::bin()).arg("export").arg("--run").arg(&run).arg("--out").arg(other.join("exp")).output();
+    let e = refused(&o.unwrap());
+    assert!(e.contains("inside the dataset") && e.contains("export never writes"), "{e}");
+    assert_eq!(checksums(&other), other_before, "a run or an export wrote into another dataset");
 }
 
 /// A velocity folder changed after the velocity pass (a prediction deleted, added or

@@ -87,6 +87,7 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let _lock = run.lock()?;
     let out = out.map_or_else(|| run.root.join("export"), Path::to_path_buf);
     crate::fsutil::ensure_apart_from_data(&out, Path::new(&cfg.data_path), "export")?;
+    crate::fsutil::ensure_outside_datasets(&out, "export")?;
     let names: Vec<String> =
         MODELS.iter().map(|m| m.to_string()).chain(STREAM.iter().map(|n| format!("{n}.pt"))).collect();
     if let Some(p) = names.iter().map(|n| out.join(n)).find(|p| p.exists() && !force) {

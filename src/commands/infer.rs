@@ -10,7 +10,7 @@ use crate::data::Frame;
 use crate::egomotion::{ransac_adaptive, xy_plane_points};
 use crate::predict::{Deployable, EgoEstimate, Estimates, Flag, Limits, Predictor, Stream, Trust};
 use crate::run::RunDir;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -138,9 +138,12 @@ pub fn infer(
             std::fs::create_dir_all(&frames)?;
             let table =
                 job.run(|f, estimate, flag, rows| write_frame(&frames, f.number, estimate, flag, limits, rows))?;
-            std::fs::write(tmp.join("summary.csv"), table)?;
-            std::fs::write(tmp.join("infer.yaml"), choices.yaml(&job)?)?;
-            Ok(())
+            let write = |name: &str, bytes: &[u8]| {
+                let path = tmp.join(name);
+                std::fs::write(&path, bytes).with_context(|| format!("cannot write {}", path.display()))
+            };
+            write("summary.csv", &table)?;
+            write("infer.yaml", &choices.yaml(&job)?)
         })?;
     }
     Ok(InferSummary {
@@ -308,8 +311,8 @@ fn write_frame(
         let label = (*pr > 0.5) as u8;
         let _ = writeln!(text, "{:.4} {:.4} {:.4} {:.4} {pr:.4} {label}", pt[0], pt[1], pt[2], pt[3]);
     }
-    std::fs::write(dir.join(format!("{number:06}.txt")), text)?;
-    Ok(())
+    let path = dir.join(format!("{number:06}.txt"));
+    std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Every point of `f`, from frames t − a and t − 2a of the recording.

@@ -124,8 +124,11 @@ impl RunDir {
     /// An existing run folder and the config it was made with, plus `overrides`.
     pub fn open(dir: &Path, overrides: &[String]) -> Result<(RunDir, Config)> {
         let run = RunDir { root: dir.to_path_buf() };
-        let cfg = Config::load(Some(&run.config_path()), overrides)
-            .with_context(|| format!("{}: not a run folder", dir.display()))?;
+        if !run.config_path().is_file() {
+            bail!("{}: not a run folder (no config.yaml)", dir.display());
+        }
+        // The config's own error names the file, the override and the key.
+        let cfg = Config::load(Some(&run.config_path()), overrides)?;
         Ok((run, cfg))
     }
 

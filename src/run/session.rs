@@ -55,6 +55,7 @@ impl Session {
 
     fn with_run(cfg: Config, run: RunDir, cluster: Cluster) -> Result<Session> {
         crate::fsutil::ensure_apart_from_data(&run.root, Path::new(&cfg.data_path), "a run")?;
+        crate::fsutil::ensure_outside_datasets(&run.root, "a run")?;
         let lock = if cluster.is_writer() { Some(run.lock()?) } else { None };
         if cluster.world() > 1 && cluster.is_writer() {
             println!(

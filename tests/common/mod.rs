@@ -145,3 +145,87 @@ pub fn make_run_with(dir: &std::path::Path, overrides: &[String]) -> radarmoseve
     }
     cfg
 }
+
+/// The memory limit the fuzzing suites run under: every private writable mapping of the
+/// process together (heap, anonymous maps, thread stacks), as RLIMIT_DATA counts them.
+pub const FUZZ_MEMORY_LIMIT: u64 = 2 << 30;
+
+/// Runs the `#[ignore]`d test `worker` of this test binary in a child process whose data
+/// memory is limited to [`FUZZ_MEMORY_LIMIT`], failing past `limit` seconds; returns the
+/// child's output and its peak resident memory (bytes). An allocation past the limit
+/// fails in the child (Rust aborts on it), so a suite that passes stayed within it.
+pub fn run_memory_limited(worker: &str, limit: std::time::Duration) -> (String, u64) {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = std::process::Command::new(std::env::current_exe().unwrap());
+    cmd.args([worker, "--exact", "--ignored", "--nocapture", "--test-threads", "1"])
+        .env("RADARMOSEVE_FUZZ_WORKER", "1")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    // SAFETY: only setrlimit, async-signal-safe, runs between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            let l = libc::rlimit { rlim_cur: FUZZ_MEMORY_LIMIT, rlim_max: FUZZ_MEMORY_LIMIT };
+            if libc::setrlimit(libc::RLIMIT_DATA, &l) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        })
+    };
+    // Reaped by wait4 below, which clippy does not see.
+    #[allow(clippy::zombie_processes)]
+    let mut child = cmd.spawn().unwrap();
+    let (out, err) = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+    fn drain(mut r: impl std::io::Read + Send + 'static) -> std::thread::JoinHandle<String> {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = r.read_to_string(&mut s);
+            s
+        })
+    }
+    let (out, err) = (drain(out), drain(err));
+    let text = move || out.join().unwrap() + &err.join().unwrap();
+    let deadline = std::time::Instant::now() + limit;
+    let pid = child.id() as libc::pid_t;
+    // wait4 rather than Child::wait: it gives this child's own peak memory, not the largest
+    // of every child of the test process.
+    // SAFETY: a zeroed rusage is a valid value for wait4 to fill.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let mut raw = 0;
+    loop {
+        // SAFETY: `pid` is this unreaped child; both out-pointers are valid.
+        let done = unsafe { libc::wait4(pid, &mut raw, libc::WNOHANG, &mut usage) };
+        if done == pid {
+            break;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{worker} ran past {limit:?}:\n{}", text());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let status = <std::process::ExitStatus as std::os::unix::process::ExitStatusExt>::from_raw(raw);
+    let text = text();
+    assert!(
+        status.success(),
+        "{worker} failed under a {} MiB memory limit ({status}):\n{text}",
+        FUZZ_MEMORY_LIMIT >> 20
+    );
+    let peak = usage.ru_maxrss as u64 * 1024;
+    (text, peak)
+}
+
+/// Inside a memory-limited worker: the limit is in force (an allocation past it is
+/// refused), so that passing proves the bound. Outside one (the worker run by hand) it
+/// says so and checks nothing.
+pub fn assert_memory_limited() {
+    if std::env::var("RADARMOSEVE_FUZZ_WORKER").is_err() {
+        eprintln!("not under the fuzzing memory limit (run through its parent test for that)");
+        return;
+    }
+    let mut probe: Vec<u8> = Vec::new();
+    assert!(
+        probe.try_reserve_exact(FUZZ_MEMORY_LIMIT as usize + (256 << 20)).is_err(),
+        "the memory limit is not in force"
+    );
+}
