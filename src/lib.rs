@@ -18,6 +18,7 @@ pub mod neighbours;
 pub mod ops;
 pub mod points;
 pub mod predict;
+pub mod progress;
 pub mod rng;
 pub mod run;
 pub mod task;

@@ -358,7 +358,7 @@ fn a_two_rank_pipeline_writes_the_single_process_run_folder() {
     let stages: Vec<(String, i64)> =
         lines.iter().map(|l| (l["stage"].as_str().unwrap().to_string(), l["epoch"].as_i64().unwrap())).collect();
     let want: Vec<(String, i64)> =
-        [("eve", 0), ("eve", 1), ("mos", 0), ("mos", 1)].map(|(s, e)| (s.to_string(), e)).to_vec();
+        [("eve", 1), ("eve", 2), ("mos", 1), ("mos", 2)].map(|(s, e)| (s.to_string(), e)).to_vec();
     assert_eq!(stages, want, "one metrics line per epoch, written once");
     assert!(lines.iter().all(|l| l["allreduce_ms_per_step"].as_f64().unwrap() > 0.0));
     // Every rank predicted its share, and the folder holds every frame's speed.
@@ -436,7 +436,7 @@ fn killing_one_rank_stops_the_other_and_the_resumed_run_replays_the_uninterrupte
     let results = launch(&common::bin(), &args, 2, &dir, "resume", &[]).wait(RUN_LIMIT);
     all_succeed(&results);
     let epochs_logged: Vec<i64> = metrics_lines(&run).iter().map(|l| l["epoch"].as_i64().unwrap()).collect();
-    assert_eq!(epochs_logged, (0..epochs as i64).collect::<Vec<_>>(), "each epoch once, resumed after {done}");
+    assert_eq!(epochs_logged, (1..=epochs as i64).collect::<Vec<_>>(), "each epoch once, resumed after {done}");
     // The resumed run replays the uninterrupted one exactly.
     let mut whole = vec!["train-eve".to_string()];
     whole.extend(train_args(&data, &dir.join("whole"), &[&format!("eve.epoch={epochs}"), "distributed.timeout_s=900"]));

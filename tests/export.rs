@@ -596,3 +596,29 @@ fn stream_pt_runs_from_plain_python_on_frames_of_any_size_and_equals_infer() {
         }
     }
 }
+
+/// Progress bars draw on a terminal only: export under a pseudo-terminal shows its bar; on a
+/// pipe (a CI log) nothing of it, just the files written.
+#[test]
+fn progress_bars_draw_on_a_terminal_and_stay_off_logs() {
+    let Some(script) = ["/usr/bin/script", "/bin/script"].into_iter().find(|p| Path::new(p).exists()) else {
+        return common::skip("no `script` (util-linux) to run a command under a pseudo-terminal");
+    };
+    let dir = common::tmpdir("export-progress");
+    common::make_run(&dir.join("run"));
+    let export = |out: &str| {
+        format!(
+            "{} export --run {} --out {}",
+            common::bin().display(),
+            dir.join("run").display(),
+            dir.join(out).display()
+        )
+    };
+    let on_pipe = std::process::Command::new("sh").arg("-c").arg(export("piped")).output().unwrap();
+    assert!(on_pipe.status.success(), "{}", String::from_utf8_lossy(&on_pipe.stderr));
+    let text = format!("{}{}", String::from_utf8_lossy(&on_pipe.stdout), String::from_utf8_lossy(&on_pipe.stderr));
+    assert!(text.contains("wrote") && !text.contains("export [") && !text.contains("steps"), "{text}");
+    let on_tty = std::process::Command::new(script).args(["-qec", &export("tty"), "/dev/null"]).output().unwrap();
+    let text = String::from_utf8_lossy(&on_tty.stdout);
+    assert!(on_tty.status.success() && text.contains("export [") && text.contains("/8 steps"), "{text}");
+}

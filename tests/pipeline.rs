@@ -135,7 +135,8 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
         assert!(losses.iter().all(|l| l.is_finite()), "{name}: {losses:?}");
         assert!(losses.last().unwrap() < losses.first().unwrap(), "{name}: loss does not fall: {losses:?}");
         for (i, r) in rows.iter().enumerate() {
-            assert_eq!(r["epoch"].as_i64(), Some(i as i64));
+            // Counted from 1, as the console counts them.
+            assert_eq!(r["epoch"].as_i64(), Some(i as i64 + 1));
             for key in ["lr", "bn_momentum", "epoch_time_s"] {
                 assert!(r[key].is_number(), "{name} epoch {i} lacks {key}");
             }
@@ -148,7 +149,7 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     for tag in ["eve/train_loss", "eve/val_mae", "eve/lr", "mos/train_loss", "mos/val_miou", "mos/bn_momentum"] {
         let values = tb.get(tag).unwrap_or_else(|| panic!("no {tag} in {:?}", tb.keys()));
         let want = if tag.starts_with("eve") { EVE_EPOCHS } else { MOS_EPOCHS };
-        assert_eq!(values.len(), want, "{tag}");
+        assert_eq!(values.iter().map(|v| v.0).collect::<Vec<_>>(), (1..=want as i64).collect::<Vec<_>>(), "{tag}");
     }
     let first_loss = eve[0]["train_loss"].as_f64().unwrap() as f32;
     assert!((tb["eve/train_loss"][0].1 - first_loss).abs() < 1e-4);

@@ -15,6 +15,7 @@ use crate::egomotion::to_xy_plane;
 use crate::model::Level;
 use crate::neighbours::NeighbourBackend;
 use crate::predict::Deployable;
+use crate::progress::Progress;
 use crate::run::RunDir;
 use crate::weights;
 use anyhow::{bail, Context, Result};
@@ -27,10 +28,19 @@ fn example(n: i64, seed: i64) -> Tensor {
     crate::data::synth::uniform_frames(1, n)
 }
 
-fn trace_to(path: &Path, name: &str, inputs: &[Tensor], f: &mut dyn FnMut(&[Tensor]) -> Vec<Tensor>) -> Result<()> {
+/// Traces `f` on `inputs` into `path`, one step of `bar`.
+fn trace_to(
+    bar: &Progress,
+    path: &Path,
+    name: &str,
+    inputs: &[Tensor],
+    f: &mut dyn FnMut(&[Tensor]) -> Vec<Tensor>,
+) -> Result<()> {
     let module = tch::no_grad(|| CModule::create_by_tracing(name, "forward", inputs, &mut |x: &[Tensor]| f(x)))
         .with_context(|| format!("tracing {name}"))?;
-    save(&module, path)
+    save(&module, path)?;
+    bar.advance(1);
+    Ok(())
 }
 
 /// Whether modules are serialized in memory (`ffi/module.cpp`), so that a failed write is
@@ -98,8 +108,11 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let _ = std::fs::remove_dir_all(&stage);
     std::fs::create_dir_all(&stage).with_context(|| format!("cannot create {}", stage.display()))?;
     let meta = metadata(&cfg, &run)?;
-    let made = write_models(&d, cfg.num_point, &stage)
+    // Seven traced modules, then the assembly of moseve.pt and stream.pt.
+    let bar = Progress::new("export", 8, "steps", true);
+    let made = write_models(&d, cfg.num_point, &stage, &bar)
         .and_then(|()| assemble(&stage, &meta))
+        .inspect(|()| bar.advance(1))
         .and_then(|()| move_in(&stage, &out, &names));
     let _ = std::fs::remove_dir_all(&stage);
     made.with_context(|| format!("cannot export into {} (nothing there was changed)", out.display()))?;
@@ -107,15 +120,15 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
 }
 
 /// Traces every model into `dir`.
-fn write_models(d: &Deployable, n: i64, dir: &Path) -> Result<()> {
+fn write_models(d: &Deployable, n: i64, dir: &Path, bar: &Progress) -> Result<()> {
     let ex: Vec<Tensor> = (0..3).map(|i| example(n, 100 + i)).collect();
     let xy: Vec<Tensor> = ex.iter().map(to_xy_plane).collect();
-    export_stream(d, &ex, dir)?;
-    trace_to(&dir.join(MODELS[0]), "eve", &xy[..2], &mut |x| vec![d.eve(&x[0], &x[1])])?;
-    trace_to(&dir.join(MODELS[1]), "mos", &xy[..2], &mut |x| vec![d.mos(&x[0], &x[1])])?;
+    export_stream(d, &ex, dir, bar)?;
+    trace_to(bar, &dir.join(MODELS[0]), "eve", &xy[..2], &mut |x| vec![d.eve(&x[0], &x[1])])?;
+    trace_to(bar, &dir.join(MODELS[1]), "mos", &xy[..2], &mut |x| vec![d.mos(&x[0], &x[1])])?;
     // A traced method returns one tensor, so the whole is traced with speed and logits
     // packed side by side and wrapped by TorchScript into the (speed, logits) pair.
-    trace_to(&dir.join(PACKED), "moseve", &ex, &mut |x| {
+    trace_to(bar, &dir.join(PACKED), "moseve", &ex, &mut |x| {
         let (speed, logits) = d.forward(&x[0], &x[1], &x[2]);
         let (b, n, _) = logits.size3().unwrap();
         vec![Tensor::cat(&[logits, speed.unsqueeze(1).expand([b, n, 1], false)], -1)]
@@ -199,7 +212,7 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// and t − a → speed of t), `stream_mos_encode.pt` (raw frame and its speed → packed
 /// levels of the compensated frame), `stream_mos_decode.pt` (levels of t and t − a →
 /// logits of t).
-fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path) -> Result<()> {
+fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path, bar: &Progress) -> Result<()> {
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
     // An EVE output as MOS's encoder takes it: either head's width.
     let speed = tch::no_grad(|| d.eve(&to_xy_plane(&ex[0]), &to_xy_plane(&ex[1])));
@@ -211,14 +224,14 @@ fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path) -> Result<()> {
         tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&to_xy_plane(p)))).collect());
     let mos_packed: Vec<Tensor> =
         tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.mos.encode(&d.mos_input(&to_xy_plane(p), &speed)))).collect());
-    trace_to(&paths[0], STREAM[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
-    trace_to(&paths[1], STREAM[1], &eve_packed, &mut |x| {
+    trace_to(bar, &paths[0], STREAM[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
+    trace_to(bar, &paths[1], STREAM[1], &eve_packed, &mut |x| {
         vec![d.eve.decode(&unpack(&x[0], &eve_shapes), Some(&unpack(&x[1], &eve_shapes)))]
     })?;
-    trace_to(&paths[2], STREAM[2], &[ex[0].shallow_clone(), speed.shallow_clone()], &mut |x| {
+    trace_to(bar, &paths[2], STREAM[2], &[ex[0].shallow_clone(), speed.shallow_clone()], &mut |x| {
         vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &x[1])))]
     })?;
-    trace_to(&paths[3], STREAM[3], &mos_packed, &mut |x| {
+    trace_to(bar, &paths[3], STREAM[3], &mos_packed, &mut |x| {
         vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]
     })?;
     Ok(())

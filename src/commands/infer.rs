@@ -221,8 +221,8 @@ impl Job<'_> {
         let mut stream = Stream::new(self.net, self.cfg.num_point as usize, a as usize, self.device);
         let mut last: Option<u32> = None;
         let t0 = Instant::now();
-        let mut said = Instant::now();
-        for (i, f) in self.frames.iter().enumerate() {
+        let bar = crate::progress::Progress::new("infer", self.frames.len(), "frames", true);
+        for f in self.frames.iter() {
             let result = match self.mode {
                 InferMode::Frames { votes } => {
                     let p = Predictor::new(self.net, self.cfg, self.device, votes);
@@ -273,12 +273,7 @@ impl Job<'_> {
                     self.done.predicted += 1;
                 }
             }
-            if said.elapsed().as_secs() >= 10 && i + 1 < self.frames.len() {
-                said = Instant::now();
-                let rate = (i + 1) as f64 / t0.elapsed().as_secs_f64();
-                let eta = (self.frames.len() - i - 1) as f64 / rate;
-                eprintln!("infer: {}/{} frames, {rate:.1} frames/s, about {eta:.0} s left", i + 1, self.frames.len());
-            }
+            bar.advance(1);
         }
         self.done.secs = t0.elapsed().as_secs_f64();
         csv.into_inner().map_err(|e| anyhow::anyhow!("summary.csv: {}", e.error()))

@@ -14,17 +14,24 @@ pub fn pipeline(s: &Session, opts: StageOptions, stop: &StopSignal) -> Result<Re
     let t0 = std::time::Instant::now();
     let mut took: Vec<(&str, f64)> = Vec::new();
     let mut timed = |name: &'static str, t: std::time::Instant| took.push((name, t.elapsed().as_secs_f64()));
-    let t = std::time::Instant::now();
+    // Said where each stage starts, so that a log shows where the job is.
+    let stage = |k: usize, name: &str| {
+        if s.cluster.is_writer() {
+            println!("pipeline: stage {k} of 4, {name} ({:.0} s so far)", t0.elapsed().as_secs_f64());
+        }
+        std::time::Instant::now()
+    };
+    let t = stage(1, "EVE training");
     train_stage(s, Task::Eve, opts, stop)?;
     timed("EVE training", t);
-    let t = std::time::Instant::now();
+    let t = stage(2, "the velocity pass");
     predict_velocities(s, opts.force)?;
     timed("velocity pass", t);
-    let t = std::time::Instant::now();
+    let t = stage(3, "MOS training");
     train_stage(s, Task::Mos, opts, stop)?;
     timed("MOS training", t);
     // Every rank evaluates its share of the learned models' predictions; rank 0 writes.
-    let t = std::time::Instant::now();
+    let t = stage(4, "evaluation on the test split");
     let results = evaluate(s, Split::Test)?;
     if s.cluster.is_writer() {
         write(s, &results)?;

@@ -130,6 +130,17 @@ fn run_config(study: &StudyFile, variant: &Variant, seed: i64, extra: &[String],
         .with_context(|| format!("study {} variant {} seed {seed}", study.name, variant.name))
 }
 
+/// " (at most about 12 min left, 4.1 min a run)" for `left` runs still to go at the mean
+/// of those `took`, an upper bound since some may be finished; nothing before any ran.
+fn time_left(took: &[f64], left: usize) -> String {
+    if took.is_empty() {
+        return String::new();
+    }
+    let per_run = took.iter().sum::<f64>() / took.len() as f64;
+    let minutes = |s: f64| if s < 120.0 { format!("{s:.0} s") } else { format!("{:.1} min", s / 60.0) };
+    format!(" (at most about {} left, {} a run)", minutes(per_run * left as f64), minutes(per_run))
+}
+
 /// Each seed is one run: a seed listed twice would count one run twice in the spread.
 fn distinct_seeds(seeds: &[i64]) -> Result<()> {
     let mut seen = std::collections::BTreeSet::new();
@@ -158,9 +169,18 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], force: bool, 
     let runs: Vec<(&Variant, i64)> =
         study.variants.iter().flat_map(|v| study.seeds.iter().map(move |&s| (v, s))).collect();
     let configs = runs.iter().map(|(v, s)| run_config(&study, v, *s, extra, &root)).collect::<Result<Vec<_>>>()?;
+    // How long the runs trained here took, for the time left (finished ones are skipped).
+    let mut took: Vec<f64> = Vec::new();
     for (i, ((variant, seed), cfg)) in runs.iter().zip(configs).enumerate() {
         let dir = root.join(&variant.name).join(format!("seed-{seed}"));
-        println!("study {}: run {}/{}: {} seed {seed}", study.name, i + 1, runs.len(), variant.name);
+        println!(
+            "study {}: run {}/{}: {} seed {seed}{}",
+            study.name,
+            i + 1,
+            runs.len(),
+            variant.name,
+            time_left(&took, runs.len() - i)
+        );
         let mut redo = false;
         match results_split(&dir.join("results.json"))? {
             Some(split) if split == TEST => match (RunDir { root: dir.clone() }.bind_config(&cfg, false), force) {
@@ -186,8 +206,10 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], force: bool, 
             ),
             None => {}
         }
+        let t = std::time::Instant::now();
         let s = Session::open(cfg, redo)?;
         pipeline(&s, StageOptions { resume: !redo, force: redo }, stop)?;
+        took.push(t.elapsed().as_secs_f64());
     }
     let results = study.variants.iter().map(|v| aggregate(&root, v, &study.seeds)).collect::<Result<Vec<_>>>()?;
     let [json, md_file, png] = STUDY_FILES.map(|f| root.join(f));
@@ -353,6 +375,13 @@ fn chart(study: &StudyFile, results: &[VariantResult]) -> Result<Picture> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_time_left_is_the_mean_run_times_the_runs_to_go() {
+        assert_eq!(time_left(&[], 4), "");
+        assert_eq!(time_left(&[30.0, 50.0], 3), " (at most about 2.0 min left, 40 s a run)");
+        assert_eq!(time_left(&[600.0], 2), " (at most about 20.0 min left, 10.0 min a run)");
+    }
 
     fn study(text: &str) -> Result<StudyFile> {
         let dir = std::env::temp_dir().join(format!("radarmoseve-study-unit-{}", std::process::id()));

@@ -14,11 +14,13 @@ pub use frame::{EgoEstimate, Estimates, Predictor};
 pub use stream::{Stream, StreamOutput};
 pub use trust::{Flag, Limits, Trust};
 
+use crate::data::loader::Batches;
 use crate::data::sampling::Batch;
 use crate::data::Speeds;
 use crate::distributed::Cluster;
 use crate::metrics::{EveMetrics, MosMetrics};
 use crate::model::{fit_head, Model, Trace};
+use crate::progress::Progress;
 use crate::run::Session;
 use crate::task::Task;
 use anyhow::Result;
@@ -40,6 +42,14 @@ pub fn predict(model: &Model, batches: impl Iterator<Item = Batch>, device: Devi
     })
 }
 
+/// The evaluation batches of `pairs`, and a bar over them (validation, the velocity pass
+/// and the test tables all run through here).
+fn eval_pass(s: &Session, task: Task, pairs: &[(u32, u32)], speeds: Option<&Arc<Speeds>>) -> (Batches, Progress) {
+    let batches = s.eval_batches(task, pairs.to_vec(), speeds);
+    let bar = Progress::new(format!("{task}: predicting"), batches.len(), "batches", s.cluster.is_writer());
+    (batches, bar)
+}
+
 /// One EVE prediction.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SpeedRow {
@@ -58,7 +68,8 @@ pub struct SpeedRow {
 /// run each rank predicts its share and every rank gets all rows.
 pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<(EveMetrics, Vec<SpeedRow>)> {
     let mut local = Vec::new();
-    for (b, out) in predict(model, s.eval_batches(Task::Eve, pairs.clone(), None), s.device, s.cfg.seed) {
+    let (batches, bar) = eval_pass(s, Task::Eve, &pairs, None);
+    for (b, out) in predict(model, batches.inspect(|_| bar.advance(1)), s.device, s.cfg.seed) {
         let speed = fit_head::speed(&out).reshape([-1]);
         let nan = || speed.full_like(f64::NAN);
         let sigma = fit_head::sigma(&out).map_or_else(nan, |x| x.reshape([-1]));
@@ -89,7 +100,8 @@ pub fn mos_predictions(
     speeds: &Arc<Speeds>,
 ) -> Result<Vec<ClassRow>> {
     let mut local = Vec::new();
-    for (b, logits) in predict(model, s.eval_batches(Task::Mos, pairs.clone(), Some(speeds)), s.device, s.cfg.seed) {
+    let (batches, bar) = eval_pass(s, Task::Mos, &pairs, Some(speeds));
+    for (b, logits) in predict(model, batches.inspect(|_| bar.advance(1)), s.device, s.cfg.seed) {
         let rows = Tensor::stack(&[logits.argmax(-1, false), b.seg1], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }

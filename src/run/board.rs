@@ -68,10 +68,11 @@ impl Board {
         self.0.add_summary(tensorboard_rs::summary::scalar(tag, value as f32), step);
     }
 
-    /// An epoch's scalars, flushed so that a live TensorBoard follows.
+    /// An epoch's scalars at step = the epoch counted from 1, as the console and
+    /// metrics.jsonl count it; flushed so that a live TensorBoard follows.
     pub fn epoch(&mut self, r: &EpochRecord) {
         for (k, v) in &r.values {
-            self.scalar(&format!("{}/{k}", r.stage), *v, r.epoch as usize);
+            self.scalar(&format!("{}/{k}", r.stage), *v, r.epoch as usize + 1);
         }
         self.0.flush();
     }

@@ -244,7 +244,8 @@ impl RunDir {
         let mut text = String::new();
         for task in [Task::Eve, Task::Mos] {
             for r in self.state(task)?.map(|s| s.history).unwrap_or_default() {
-                text.push_str(&serde_json::to_string(&r)?);
+                // Epochs counted from 1, as the console counts them (state.json counts from 0).
+                text.push_str(&serde_json::to_string(&EpochRecord { epoch: r.epoch + 1, ..r })?);
                 text.push('\n');
             }
         }

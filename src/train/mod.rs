@@ -9,7 +9,6 @@
 pub mod checkpoint;
 pub mod objective;
 pub mod optim;
-pub mod progress;
 mod velocities;
 
 pub use velocities::predict_velocities;
@@ -20,13 +19,13 @@ use crate::data::pairs::Pairs;
 use crate::data::Split;
 use crate::metrics::{value, Metric, Values};
 use crate::model::{Model, Trace};
+use crate::progress::Progress;
 use crate::run::{EpochRecord, Session, StageState};
 use crate::task::Task;
 use crate::weights;
 use anyhow::{bail, Context, Result};
 use objective::{objective, Objective};
 use optim::{step_decay, Adam};
-use progress::Progress;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -268,9 +267,10 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         let saves = policy.after_epoch(epoch, &values, &mut state);
         let record = EpochRecord { stage: task, epoch, values };
         let best = saves.contains(&checkpoint::Save::Best);
-        println!("{}", epoch_line(&record, st.epochs, &obj.summary(&record.values), best));
         state.epochs_done = epoch + 1;
         state.history.push(record.clone());
+        let left = stage_left(&state.history, st.epochs - state.epochs_done);
+        println!("{}{left}", epoch_line(&record, st.epochs, &obj.summary(&record.values), best));
         if s.cluster.is_writer() {
             let staged = checkpoint::stage(s, task, &model, &opt, &saves)?;
             s.run.commit(task, &mut state, &staged)?;
@@ -324,7 +324,8 @@ impl EpochStep<'_> {
         let loader = batches(s.data.clone(), s.spec(task, true, self.obj.speeds()), plan);
         let first_step = self.epoch as usize * loader.len();
         let step_tags = [format!("{task}/step/train_loss"), format!("{task}/step/lr")];
-        let mut bar = Progress::new(format!("{task} epoch {}/{}", self.epoch + 1, self.settings.epochs), loader.len());
+        let label = format!("{task} epoch {}/{}", self.epoch + 1, self.settings.epochs);
+        let bar = Progress::new(label, loader.len(), "batches", s.cluster.is_writer());
         let mut sums = Values::new();
         let (mut n_batches, mut samples) = (0usize, 0usize);
         for b in loader {
@@ -332,7 +333,6 @@ impl EpochStep<'_> {
             let seg = b.seg1.to_device(device);
             let out = self.model.forward(&x1, &x2, true, &mut Trace::off());
             if let Some(failure) = self.model.take_sync_failure() {
-                bar.finish();
                 bail!(failure);
             }
             let (loss, parts) = self.obj.loss(&out, &b, &x1, &seg);
@@ -340,7 +340,6 @@ impl EpochStep<'_> {
             loss.backward();
             let step = s.cluster.step_values(loss.double_value(&[]), &parts, stop.is_set())?;
             if !step.loss.is_finite() {
-                bar.finish();
                 bail!(
                     "{task} epoch {}: the loss is {} at batch {} (frames {:?}); stopping. `last` keeps epoch {saved}",
                     self.epoch + 1,
@@ -366,15 +365,31 @@ impl EpochStep<'_> {
             }
             n_batches += 1;
             samples += b.frames.len() * s.cluster.world();
-            bar.tick(b.frames.len(), step.loss);
+            bar.advance(1);
+            bar.say(format!("loss {:.4}", step.loss));
             if step.stop {
-                bar.finish();
                 return Err(Stopped::Interrupted { task, epochs_done: saved, batches: n_batches }.into());
             }
         }
-        bar.finish();
+        drop(bar);
         let means = sums.iter().map(|(k, v)| (*k, v / n_batches.max(1) as f64)).collect();
         Ok((means, samples))
+    }
+}
+
+/// "; about 3.2 min left in the stage": the epochs to go at the mean epoch time so far
+/// (nothing after the last).
+fn stage_left(history: &[EpochRecord], epochs_left: i64) -> String {
+    let times: Vec<f64> =
+        history.iter().map(|r| value(&r.values, Metric::EpochTimeS)).filter(|t| t.is_finite()).collect();
+    if epochs_left <= 0 || times.is_empty() {
+        return String::new();
+    }
+    let left = times.iter().sum::<f64>() / times.len() as f64 * epochs_left as f64;
+    if left < 120.0 {
+        format!("; about {left:.0} s left in the stage")
+    } else {
+        format!("; about {:.1} min left in the stage", left / 60.0)
     }
 }
 
@@ -435,6 +450,16 @@ mod tests {
             "eve epoch 3/10: loss 1.2346, val MAE 0.500 m/s, lr 1.0e-3, bn 0.050, 12.3s *best"
         );
         assert!(!epoch_line(&r, 10, "x", false).contains("best"));
+    }
+
+    #[test]
+    fn the_time_left_in_a_stage_is_the_mean_epoch_time_times_the_epochs_to_go() {
+        let h = [record(&[(Metric::EpochTimeS, 20.0)]), record(&[(Metric::EpochTimeS, 40.0)])];
+        assert_eq!(stage_left(&h, 3), "; about 90 s left in the stage");
+        assert_eq!(stage_left(&h, 6), "; about 3.0 min left in the stage");
+        assert_eq!(stage_left(&h[..1], 2), "; about 40 s left in the stage");
+        assert_eq!(stage_left(&h, 0), "");
+        assert_eq!(stage_left(&[record(&[])], 2), "", "no epoch time, no estimate");
     }
 
     #[test]

@@ -217,9 +217,9 @@ const PANELS: [Panel; 4] = [
     Panel { task: Task::Mos, key: Metric::ValMiou, title: "MOS validation mIoU" },
 ];
 
-/// Four panels from metrics.jsonl (EVE loss and validation MAE, MOS loss and validation
-/// mIoU), epochs counted from 1 on integer ticks, each point marked, and ringed the epoch
-/// each stage kept (`kept`: EVE's and MOS's, from 1, as their state.json records).
+/// Four panels from the stages' epoch records (EVE loss and validation MAE, MOS loss and
+/// validation mIoU), epochs counted from 1 on integer ticks, each point marked, and ringed
+/// the epoch each stage kept (`kept`: EVE's and MOS's, counted from 1).
 pub fn curves(records: &[EpochRecord], kept: [Option<i64>; 2]) -> Result<Picture> {
     Picture::draw(CURVES_SIZE.0, CURVES_SIZE.1, |root| {
         let (plots, side) = root.split_horizontally(CURVES_SIZE.0 - LEGEND_WIDTH);
@@ -408,16 +408,12 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
         }
     }
 
-    let metrics = s.run.root.join("metrics.jsonl");
-    if metrics.exists() {
-        let records: Vec<EpochRecord> = std::fs::read_to_string(&metrics)?
-            .lines()
-            .map(serde_json::from_str)
-            .collect::<std::result::Result<_, _>>()
-            .with_context(|| format!("{}: damaged", metrics.display()))?;
+    // The stages' own histories, which metrics.jsonl is written from.
+    let states = [Task::Eve, Task::Mos].map(|t| s.run.state(t)).into_iter().collect::<Result<Vec<_>>>()?;
+    let records: Vec<EpochRecord> = states.iter().flatten().flat_map(|st| st.history.iter().cloned()).collect();
+    if !records.is_empty() {
         // The trainer's own choice, not a second rule that could disagree with it on ties.
-        let kept =
-            [Task::Eve, Task::Mos].map(|t| s.run.state(t).ok().flatten().and_then(|st| st.best_epoch).map(|e| e + 1));
+        let kept = [0, 1].map(|i| states[i].as_ref().and_then(|st| st.best_epoch).map(|e| e + 1));
         save(curves(&records, kept)?, "curves.png")?;
     }
     Ok(())
