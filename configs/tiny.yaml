@@ -13,7 +13,9 @@ seed: 3108
 device: cpu
 num_threads: 2
 model:
-  nneighbor: 8
+  # At most the 4 points of encoder level 2 (num_point / 4^2), so that every neighbourhood
+  # is as large as configured.
+  nneighbor: 4
   nblocks: 2
   transformer_dim: 32
   ball_radius: 2.0

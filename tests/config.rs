@@ -136,9 +136,9 @@ fn neighbourhoods_larger_than_the_frame_are_refused_and_larger_than_a_level_note
         Config::load(None, &[]).unwrap().notes().is_empty(),
         "the paper's model has 32 points at its coarsest level"
     );
-    let tiny = Config::load(Some(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"))), &[])
-        .unwrap();
-    let notes = tiny.notes();
+    let tiny_file = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"));
+    assert!(Config::load(Some(tiny_file), &[]).unwrap().notes().is_empty(), "tiny.yaml is valid without a note");
+    let notes = Config::load(Some(tiny_file), &["model.nneighbor=8".into()]).unwrap().notes();
     assert_eq!(notes.len(), 1, "{notes:?}");
     assert!(notes[0].contains("nneighbor = 8") && notes[0].contains("the 4 points of encoder level 2"), "{notes:?}");
 }

@@ -354,7 +354,8 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     let dir = common::tmpdir("fit-head");
     let data = hard_dataset(&dir);
     let mut a = args(&data, &dir.join("runs"));
-    a.extend(["model.eve_head=doppler_fit".to_string(), "eve.epoch=2".to_string()]);
+    // More neighbours than tiny's coarsest level holds, for the config's note.
+    a.extend(["model.eve_head=doppler_fit", "eve.epoch=2", "model.nneighbor=8"].map(String::from));
     let log = run("train-eve", &a);
     assert!(log.contains("eve epoch 2/2"), "{log}");
     assert!(log.contains("note: model.nneighbor = 8"), "the config's note, when the run opens: {log}");
