@@ -137,9 +137,12 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
         for (i, r) in rows.iter().enumerate() {
             // Counted from 1, as the console counts them.
             assert_eq!(r["epoch"].as_i64(), Some(i as i64 + 1));
-            for key in ["lr", "bn_momentum", "epoch_time_s"] {
+            for key in ["lr", "bn_momentum", "epoch_time_s", "data_wait_s", "val_time_s"] {
                 assert!(r[key].is_number(), "{name} epoch {i} lacks {key}");
             }
+            // The parts of an epoch's time fit inside it.
+            let part = |k: &str| r[k].as_f64().unwrap();
+            assert!(part("data_wait_s") + part("val_time_s") <= part("epoch_time_s"), "{name} epoch {i}: {r}");
         }
     }
     assert!(eve[0]["val_mae"].is_number() && mos[0]["val_miou"].is_number());
@@ -337,8 +340,9 @@ fn interrupted_and_resumed_training_equals_an_uninterrupted_run() {
         rows.into_iter()
             .map(|mut r| {
                 let o = r.as_object_mut().unwrap();
-                o.remove("epoch_time_s");
-                o.remove("train_samples_per_s");
+                for timing in common::TIMING_KEYS {
+                    o.remove(timing);
+                }
                 r
             })
             .collect()

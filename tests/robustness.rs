@@ -75,7 +75,7 @@ fn metrics(run: &Path) -> Vec<serde_json::Value> {
         .lines()
         .map(|l| {
             let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            for k in ["epoch_time_s", "train_samples_per_s"] {
+            for k in common::TIMING_KEYS {
                 v.as_object_mut().unwrap().remove(k);
             }
             v

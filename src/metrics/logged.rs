@@ -59,6 +59,10 @@ metrics! {
     Lr => "lr",
     BnMomentum => "bn_momentum",
     EpochTimeS => "epoch_time_s",
+    /// Of an epoch's time: how long the training loop waited for its next batch (the
+    /// loader's share), and how long validation took.
+    DataWaitS => "data_wait_s",
+    ValTimeS => "val_time_s",
 }
 
 impl Metric {

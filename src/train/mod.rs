@@ -259,7 +259,9 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         let step = EpochStep { s, obj: obj.as_ref(), model: &model, settings: &st, epoch, lr };
         let (mut values, samples) = step.train(&mut opt, &train, state.epochs_done, stop, board.as_mut())?;
         let train_time = t0.elapsed().as_secs_f64();
+        let t_val = Instant::now();
         values.extend(obj.validate(s, &model, val.pairs.clone())?);
+        values.insert(Metric::ValTimeS, t_val.elapsed().as_secs_f64());
         values.insert(Metric::Lr, lr);
         values.insert(Metric::BnMomentum, bn);
         values.insert(Metric::EpochTimeS, t0.elapsed().as_secs_f64());
@@ -328,7 +330,10 @@ impl EpochStep<'_> {
         let bar = Progress::new(label, loader.len(), "batches", s.cluster.is_writer());
         let mut sums = Values::new();
         let (mut n_batches, mut samples) = (0usize, 0usize);
+        // The time spent in the loader's `next`: what the model waited for its data.
+        let (mut data_wait, mut asked) = (0.0, Instant::now());
         for b in loader {
+            data_wait += asked.elapsed().as_secs_f64();
             let (x1, x2) = (b.x1.to_device(device), b.x2.to_device(device));
             let seg = b.seg1.to_device(device);
             let out = self.model.forward(&x1, &x2, true, &mut Trace::off());
@@ -370,9 +375,11 @@ impl EpochStep<'_> {
             if step.stop {
                 return Err(Stopped::Interrupted { task, epochs_done: saved, batches: n_batches }.into());
             }
+            asked = Instant::now();
         }
         drop(bar);
-        let means = sums.iter().map(|(k, v)| (*k, v / n_batches.max(1) as f64)).collect();
+        let mut means: Values = sums.iter().map(|(k, v)| (*k, v / n_batches.max(1) as f64)).collect();
+        means.insert(Metric::DataWaitS, data_wait);
         Ok((means, samples))
     }
 }

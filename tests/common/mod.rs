@@ -5,6 +5,9 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use tch::Tensor;
 
+/// metrics.jsonl's wall-clock fields, which differ between identical runs.
+pub const TIMING_KEYS: [&str; 4] = ["epoch_time_s", "train_samples_per_s", "data_wait_s", "val_time_s"];
+
 /// The file `make test` counts skipped tests from (one `binary::test<TAB>reason` line each).
 pub const SKIP_LEDGER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/target/skipped-tests.tsv");
 
