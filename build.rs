@@ -1,6 +1,7 @@
 //! Links the binaries so that they run without LD_LIBRARY_PATH, and builds the C++ shims
 //! in `ffi/`: the native neighbour kernels, the c10d shim, the profiler, the fused
-//! attention kernels, the block cache and in-memory TorchScript saving (each with its header, all behind `ffi/guard.h`).
+//! attention kernels, the block cache and in-memory TorchScript saving (each with its
+//! header, all behind `ffi/guard.h`).
 
 use std::env;
 use std::path::Path;
@@ -140,7 +141,7 @@ fn build_block_cache() {
     build_against_torch("ffi/allocator.cpp", "radarmoseve_allocator", "block_cache", "the CPU block cache not built");
 }
 
-/// TorchScript modules serialized into memory (`ffi/module.cpp`), so that export reports
+/// TorchScript modules serialised into memory (`ffi/module.cpp`), so that export reports
 /// a full disk instead of aborting inside libtorch's file writer.
 fn build_module_bytes() {
     build_against_torch(

@@ -1,4 +1,4 @@
-// TorchScript modules serialized into memory (see module.h for why).
+// TorchScript modules serialised into memory (see module.h for why).
 
 #include <torch/csrc/jit/api/module.h>
 

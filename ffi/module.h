@@ -1,4 +1,4 @@
-// A TorchScript module's serialized bytes, for `src/commands/export.rs`. tch saves a
+// A TorchScript module's serialised bytes, for `src/commands/export.rs`. tch saves a
 // module only to a path, through a writer that throws from its destructor when a write
 // failed (a full disk): an exception no try can catch, which ends the process in
 // std::terminate. Serialising into memory cannot fail that way; Rust then writes the

@@ -1,8 +1,8 @@
 //! Every C function of the C++ shims in `ffi/`, declared once as their headers declare
 //! them, each module only where `build.rs` built its shim. The safe wrappers live with
 //! their users: `ops` (fused kernels), `neighbours::native`, `device` (block cache),
-//! `bench` (profiler), `commands::export` (module bytes) and `distributed::group` (c10d). libc's own functions come from the
-//! `libc` crate.
+//! `bench` (profiler), `commands::export` (module bytes) and `distributed::group` (c10d).
+//! libc's own functions come from the `libc` crate.
 //!
 //! No shim lets a C++ exception unwind into Rust: every entry point runs behind
 //! `ffi/guard.h`, which catches everything and leaves the reason for [`last_error`].

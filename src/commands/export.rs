@@ -43,7 +43,7 @@ fn trace_to(
     Ok(())
 }
 
-/// Whether modules are serialized in memory (`ffi/module.cpp`), so that a failed write is
+/// Whether modules are serialised in memory (`ffi/module.cpp`), so that a failed write is
 /// an error; without the shim libtorch writes the file itself, and a full disk then ends
 /// the process inside libtorch.
 pub const SAVES_IN_MEMORY: bool = cfg!(module_bytes);
@@ -60,7 +60,7 @@ fn save(module: &CModule, path: &Path) -> Result<()> {
     })
 }
 
-/// What `module` saves to, serialized in memory.
+/// What `module` saves to, serialised in memory.
 #[cfg(module_bytes)]
 fn module_bytes(module: &CModule) -> Result<Vec<u8>> {
     use crate::ffi::module as ffi;
@@ -72,7 +72,7 @@ fn module_bytes(module: &CModule) -> Result<Vec<u8>> {
     let (mut bytes, mut len) = (std::ptr::null_mut(), 0usize);
     // SAFETY: `handle` is a live module and both out-pointers are valid for writes.
     if unsafe { ffi::rmm_module_bytes(handle, &mut bytes, &mut len) } != 0 {
-        bail!("cannot serialize the traced module: {}", crate::ffi::last_error(ffi::rmm_last_error));
+        bail!("cannot serialise the traced module: {}", crate::ffi::last_error(ffi::rmm_last_error));
     }
     // SAFETY: on success `bytes` holds `len` bytes that nothing else owns; they are copied
     // out, then freed once.
@@ -315,7 +315,7 @@ def piece(name):
     return torch.jit.load(os.path.join(stage, name))
 
 def save(module, name):
-    # Serialized in memory, then written: torch's file writer ends the process in
+    # Serialised in memory, then written: torch's file writer ends the process in
     # std::terminate when a write fails (a full disk), where Python's write raises.
     buffer = io.BytesIO()
     torch.jit.save(module, buffer, _extra_files={"radarmoseve.json": meta})
