@@ -42,3 +42,12 @@ impl Drop for Progress {
         self.0.finish_and_clear();
     }
 }
+
+/// A time left as people say it: "90 s" under two minutes, "3.5 min" above.
+pub fn duration(secs: f64) -> String {
+    if secs < 120.0 {
+        format!("{secs:.0} s")
+    } else {
+        format!("{:.1} min", secs / 60.0)
+    }
+}

@@ -9,6 +9,7 @@ use crate::commands::pipeline::pipeline;
 use crate::commands::render::plot::{drawn, font, tick, Picture, FAINT, FALSE_STATIC};
 use crate::config::Config;
 use crate::fsutil::write_atomic;
+use crate::progress::duration;
 use crate::run::{RunDir, Session};
 use crate::train::{StageOptions, StopSignal};
 use anyhow::{bail, Context, Result};
@@ -137,8 +138,8 @@ fn time_left(took: &[f64], left: usize) -> String {
         return String::new();
     }
     let per_run = took.iter().sum::<f64>() / took.len() as f64;
-    let minutes = |s: f64| if s < 120.0 { format!("{s:.0} s") } else { format!("{:.1} min", s / 60.0) };
-    format!(" (at most about {} left, {} a run)", minutes(per_run * left as f64), minutes(per_run))
+    let (all, one) = (duration(per_run * left as f64), duration(per_run));
+    format!(" (at most about {all} left, {one} a run)")
 }
 
 /// Each seed is one run: a seed listed twice would count one run twice in the spread.

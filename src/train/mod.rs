@@ -393,11 +393,7 @@ fn stage_left(history: &[EpochRecord], epochs_left: i64) -> String {
         return String::new();
     }
     let left = times.iter().sum::<f64>() / times.len() as f64 * epochs_left as f64;
-    if left < 120.0 {
-        format!("; about {left:.0} s left in the stage")
-    } else {
-        format!("; about {:.1} min left in the stage", left / 60.0)
-    }
+    format!("; about {} left in the stage", crate::progress::duration(left))
 }
 
 /// The console line of one epoch.
