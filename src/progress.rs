@@ -26,9 +26,9 @@ impl Progress {
         Progress(bar)
     }
 
-    /// `n` more done.
-    pub fn advance(&self, n: usize) {
-        self.0.inc(n as u64);
+    /// One more done.
+    pub fn advance(&self) {
+        self.0.inc(1);
     }
 
     /// Shown after the count (the last batch's loss, say).

@@ -277,8 +277,7 @@ fn two_ranks_average_gradients_exactly_and_keep_identical_replicas() {
     let dir = common::tmpdir("dist-grad");
     let data = common::synth(&dir, 120, 5);
     let me = std::env::current_exe().unwrap();
-    let args: Vec<String> =
-        ["gradient_worker", "--exact", "--ignored", "--nocapture", "--test-threads", "1"].map(String::from).to_vec();
+    let args = common::worker_args("gradient_worker");
     let env = [(WORKER_DATA, data.to_str().unwrap()), (WORKER_OUT, dir.to_str().unwrap())];
     let results = launch(&me, &args, 2, &dir, "grad", &env).wait(RUN_LIMIT);
     all_succeed(&results);

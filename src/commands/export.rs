@@ -39,7 +39,7 @@ fn trace_to(
     let module = tch::no_grad(|| CModule::create_by_tracing(name, "forward", inputs, &mut |x: &[Tensor]| f(x)))
         .with_context(|| format!("tracing {name}"))?;
     save(&module, path)?;
-    bar.advance(1);
+    bar.advance();
     Ok(())
 }
 
@@ -112,7 +112,7 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let bar = Progress::new("export", 8, "steps", true);
     let made = write_models(&d, cfg.num_point, &stage, &bar)
         .and_then(|()| assemble(&stage, &meta))
-        .inspect(|()| bar.advance(1))
+        .inspect(|()| bar.advance())
         .and_then(|()| move_in(&stage, &out, &names));
     let _ = std::fs::remove_dir_all(&stage);
     made.with_context(|| format!("cannot export into {} (nothing there was changed)", out.display()))?;

@@ -273,7 +273,7 @@ impl Job<'_> {
                     self.done.predicted += 1;
                 }
             }
-            bar.advance(1);
+            bar.advance();
         }
         self.done.secs = t0.elapsed().as_secs_f64();
         csv.into_inner().map_err(|e| anyhow::anyhow!("summary.csv: {}", e.error()))

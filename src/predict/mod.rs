@@ -69,7 +69,7 @@ pub struct SpeedRow {
 pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<(EveMetrics, Vec<SpeedRow>)> {
     let mut local = Vec::new();
     let (batches, bar) = eval_pass(s, Task::Eve, &pairs, None);
-    for (b, out) in predict(model, batches.inspect(|_| bar.advance(1)), s.device, s.cfg.seed) {
+    for (b, out) in predict(model, batches.inspect(|_| bar.advance()), s.device, s.cfg.seed) {
         let speed = fit_head::speed(&out).reshape([-1]);
         let nan = || speed.full_like(f64::NAN);
         let sigma = fit_head::sigma(&out).map_or_else(nan, |x| x.reshape([-1]));
@@ -101,7 +101,7 @@ pub fn mos_predictions(
 ) -> Result<Vec<ClassRow>> {
     let mut local = Vec::new();
     let (batches, bar) = eval_pass(s, Task::Mos, &pairs, Some(speeds));
-    for (b, logits) in predict(model, batches.inspect(|_| bar.advance(1)), s.device, s.cfg.seed) {
+    for (b, logits) in predict(model, batches.inspect(|_| bar.advance()), s.device, s.cfg.seed) {
         let rows = Tensor::stack(&[logits.argmax(-1, false), b.seg1], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }

@@ -370,7 +370,7 @@ impl EpochStep<'_> {
             }
             n_batches += 1;
             samples += b.frames.len() * s.cluster.world();
-            bar.advance(1);
+            bar.advance();
             bar.say(format!("loss {:.4}", step.loss));
             if step.stop {
                 return Err(Stopped::Interrupted { task, epochs_done: saved, batches: n_batches }.into());

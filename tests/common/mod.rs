@@ -149,6 +149,12 @@ pub fn make_run_with(dir: &std::path::Path, overrides: &[String]) -> radarmoseve
     cfg
 }
 
+/// The arguments that run the `#[ignore]`d test `worker` of the current test binary alone,
+/// as a helper process that another test starts.
+pub fn worker_args(worker: &str) -> Vec<String> {
+    [worker, "--exact", "--ignored", "--nocapture", "--test-threads", "1"].map(String::from).to_vec()
+}
+
 /// The memory limit the fuzzing suites run under: every private writable mapping of the
 /// process together (heap, anonymous maps, thread stacks), as RLIMIT_DATA counts them.
 pub const FUZZ_MEMORY_LIMIT: u64 = 2 << 30;
@@ -160,7 +166,7 @@ pub const FUZZ_MEMORY_LIMIT: u64 = 2 << 30;
 pub fn run_memory_limited(worker: &str, limit: std::time::Duration) -> (String, u64) {
     use std::os::unix::process::CommandExt;
     let mut cmd = std::process::Command::new(std::env::current_exe().unwrap());
-    cmd.args([worker, "--exact", "--ignored", "--nocapture", "--test-threads", "1"])
+    cmd.args(worker_args(worker))
         .env("RADARMOSEVE_FUZZ_WORKER", "1")
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped());
