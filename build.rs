@@ -127,18 +127,35 @@ fn build_distributed() {
 
 /// The shim over libtorch's operator profiler (`ffi/profile.cpp`), for `bench --profile`.
 fn build_profiler() {
-    build_against_torch("ffi/profile.cpp", "radarmoseve_profile", "torch_profiler", "bench --profile not built");
+    build_against_torch("ffi/profile.cpp", "radarmoseve_profile", "torch_profiler", "bench --profile not built", &[]);
 }
 
 /// The fused attention kernels and tensor facts of `ffi/ops.cpp`; without them the model
 /// runs libtorch's ops alone.
+///
+/// `-fno-trapping-math`: with floating-point traps assumed observable, GCC keeps the
+/// clamp of the softmax's exp as a branch and leaves its loop scalar, and the float32
+/// kernel ran at a third of libtorch's softmax (measured on a 2-core AVX2 machine). Traps
+/// are never enabled in libtorch's processes, and the results are the same IEEE values.
 fn build_ops() {
-    build_against_torch("ffi/ops.cpp", "radarmoseve_ops", "fused_ops", "fused attention kernels not built");
+    build_against_torch(
+        "ffi/ops.cpp",
+        "radarmoseve_ops",
+        "fused_ops",
+        "fused attention kernels not built",
+        &["-fno-trapping-math"],
+    );
 }
 
 /// The bounded cache of large CPU blocks (`ffi/allocator.cpp`) for `allocator_cache: N`.
 fn build_block_cache() {
-    build_against_torch("ffi/allocator.cpp", "radarmoseve_allocator", "block_cache", "the CPU block cache not built");
+    build_against_torch(
+        "ffi/allocator.cpp",
+        "radarmoseve_allocator",
+        "block_cache",
+        "the CPU block cache not built",
+        &[],
+    );
 }
 
 /// TorchScript modules serialised into memory (`ffi/module.cpp`), so that export reports
@@ -149,18 +166,23 @@ fn build_module_bytes() {
         "radarmoseve_module",
         "module_bytes",
         "in-memory TorchScript saving not built",
+        &[],
     );
 }
 
 /// Compiles one C++ file against the headers of the libtorch tch links, setting `cfg` when
-/// it compiled and warning with `what` when it did not.
-fn build_against_torch(file: &str, lib_name: &str, cfg: &str, what: &str) {
+/// it compiled and warning with `what` when it did not; `flags` are added to the defaults.
+fn build_against_torch(file: &str, lib_name: &str, cfg: &str, what: &str, flags: &[&str]) {
     println!("cargo::rustc-check-cfg=cfg({cfg})");
     let Ok(lib) = env::var("DEP_TCH_LIBTORCH_LIB") else {
         return println!("cargo:warning={what}: DEP_TCH_LIBTORCH_LIB is not set");
     };
     let include = Path::new(&lib).join("../include");
-    let built = cc::Build::new()
+    let mut build = cc::Build::new();
+    for flag in flags {
+        build.flag(flag);
+    }
+    let built = build
         .cpp(true)
         .file(file)
         .flag("-std=c++17")
