@@ -70,7 +70,8 @@ inline c10::BFloat16 store<c10::BFloat16>(float x) {
 
 // exp(x) for x <= 0 (softmax arguments after the max is subtracted): x = n ln2 + r with
 // |r| <= ln2/2, exp(r) by its Taylor series to r^7 (truncation below 6e-9 relative), and
-// 2^n built in the exponent bits. Branch-free, so that the loops below vectorise.
+// 2^n built in the exponent bits. Branch-free, so that the loops below vectorise (given
+// -fno-trapping-math, which build.rs sets: without it GCC keeps the clamp a branch).
 inline float exp_nonpositive(float x) {
   x = std::max(x, -87.0f);  // exp(-87) ~ 1.6e-38: still a normal float, and 0 next to 1
   const float magic = 12582912.0f;  // 1.5 * 2^23: adding it rounds to an integer
