@@ -1,19 +1,26 @@
 """This project against the PyTorch reference computation, alternating run by run.
 
 For each of --pairs rounds and each row (EVE and MOS training steps at batch 4, EVE + MOS
-inference at batch 1), ours runs in a fresh process and then the reference does, so that
-drift of a shared machine hits both and each peak resident memory is its own process's.
+inference at batch 1, and the next frame of a sequence), ours runs in a fresh process and
+then the reference does, so that drift of a shared machine hits both and each peak
+resident memory is its own process's.
 Each ratio (reference time / ours) is reported as min / median / max over the rounds. The
 machine (CPU model, AMX and AVX512-BF16 flags, threads), the libtorch version and the
 commit are recorded with the numbers.
 
-    python scripts/bench_pairs.py [--pairs 3] [--runs 3] [--threads 2] [--json OUT] [-- overrides...]
+    python scripts/bench_pairs.py [--pairs 3] [--runs 3] [--threads 2] [--json OUT] [--rows eve mos inference stream]
+        [-- overrides...]
 """
 import argparse, json, os, platform, statistics, subprocess, sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-ROWS = {"eve": "EVE training step, batch 4", "mos": "MOS training step, batch 4", "inference": "EVE + MOS inference, batch 1"}
+ROWS = {"eve": "EVE training step, batch 4", "mos": "MOS training step, batch 4", "inference": "EVE + MOS inference, batch 1",
+        "stream": "the next frame of a sequence (ours: the stream)"}
+# What the reference runs for each row: it has no streaming predictor, so the next frame of
+# a sequence costs it a pair inference, both frames encoded again (what `infer` over a
+# recording would cost with its code).
+REFERENCE_ROW = {"eve": "eve", "mos": "mos", "inference": "inference", "stream": "inference"}
 
 
 def machine(threads):
@@ -58,14 +65,16 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--bin", default=os.path.join(ROOT, "target/release/radarmoseve"))
     ap.add_argument("--json", help="also write every measurement here")
+    ap.add_argument("--rows", nargs="+", choices=list(ROWS), default=list(ROWS), help="the rows to time (all by default)")
     ap.add_argument("overrides", nargs="*", help="config overrides for ours, such as allocator_cache=true")
     a = ap.parse_args()
     check = subprocess.run([sys.executable, os.path.join(HERE, "reference_bench.py"), "--check"], capture_output=True, text=True, check=True)
     report = {"machine": machine(a.threads), "overrides": a.overrides, "runs": a.runs, **json.loads(check.stdout), "pairs": []}
     for i in range(a.pairs):
         pair = {}
-        for row in ROWS:
-            pair[row] = {"ours": ours(a.bin, row, a.runs, a.threads, a.overrides), "reference": reference(row, a.runs, a.threads)}
+        for row in a.rows:
+            pair[row] = {"ours": ours(a.bin, row, a.runs, a.threads, a.overrides),
+                         "reference": reference(REFERENCE_ROW[row], a.runs, a.threads)}
             print(f"pair {i + 1}/{a.pairs} {row}: ours {pair[row]['ours']['median_s']:.3f} s, "
                   f"reference {pair[row]['reference']['median_s']:.3f} s", file=sys.stderr)
         report["pairs"].append(pair)
@@ -75,7 +84,8 @@ def main():
           + (f", ours with {' '.join(a.overrides)}" if a.overrides else ""))
     print("\n| row | ours (median of pairs) | reference | ratio min / median / max | peak RSS ours / reference |")
     print("|---|---|---|---|---|")
-    for row, name in ROWS.items():
+    for row in a.rows:
+        name = ROWS[row]
         o = [p[row]["ours"]["median_s"] for p in report["pairs"]]
         r = [p[row]["reference"]["median_s"] for p in report["pairs"]]
         ratios = sorted(ri / oi for ri, oi in zip(r, o))
