@@ -134,8 +134,9 @@ fn build_profiler() {
 /// runs libtorch's ops alone.
 ///
 /// `-fno-trapping-math`: with floating-point traps assumed observable, GCC keeps the
-/// clamp of the softmax's exp as a branch and leaves its loop scalar, and the float32
-/// kernel ran at a third of libtorch's softmax (measured on a 2-core AVX2 machine). Traps
+/// clamp of the softmax's exp as a branch and leaves its loop scalar in the AVX2 and
+/// baseline clones (AVX-512's masked instructions need no branch), and the float32 kernel
+/// ran at a third of libtorch's softmax (measured on a 2-core AVX2 machine). Traps
 /// are never enabled in libtorch's processes, and the results are the same IEEE values.
 fn build_ops() {
     build_against_torch(
