@@ -72,7 +72,9 @@ demo: build
 	./scripts/demo.sh
 
 # This project and the PyTorch reference computation alternating run by run, each row in
-# its own process (ratios as min / median / max over the pairs): as configured (the
+# its own process (ratios as min / median / max over the pairs; the rows: the EVE and MOS
+# training steps, batch-1 inference, and the next frame of a sequence, ours through the
+# stream against the reference's pair inference): as configured (the
 # bounded block cache), with libtorch's own allocator, and in bf16; then the streaming
 # predictor in f32 and bf16, the neighbour backends and the loader.
 bench: build
