@@ -19,7 +19,9 @@ ROWS = {"eve": "EVE training step, batch 4", "mos": "MOS training step, batch 4"
         "stream": "the next frame of a sequence (ours: the stream)"}
 # What the reference runs for each row: it has no streaming predictor, so the next frame of
 # a sequence costs it a pair inference, both frames encoded again (what `infer` over a
-# recording would cost with its code).
+# recording would cost with its code). That pair inference is timed again for the stream
+# row rather than reused from the inference row, so that each of our runs has its own
+# reference run right after it and a drift of the machine hits both.
 REFERENCE_ROW = {"eve": "eve", "mos": "mos", "inference": "inference", "stream": "inference"}
 
 
