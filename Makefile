@@ -61,11 +61,17 @@ build: setup
 	cargo build --release
 
 # Every test binary runs (--no-fail-fast); the last lines count what passed, failed and
-# skipped, with each skip's reason (tests/common writes them to the ledger).
+# skipped, with each skip's reason (tests/common writes them to the ledger). First the
+# user's binary is checked to carry no test hook; then the tests run on a build with the
+# write-failure hook (`fault-injection`), and the user's binary is put back (cargo keeps
+# both builds, so switching relinks only).
 SKIP_LEDGER := target/skipped-tests.tsv
 test: build
 	@mkdir -p target && rm -f $(SKIP_LEDGER)
-	@set -o pipefail; cargo test --release --no-fail-fast 2>&1 | tee target/test.log; rc=$$?; \
+	@set -o pipefail; rc=0; \
+	  cargo test --release --no-fail-fast --test release_binary 2>&1 | tee target/test.log || rc=1; \
+	  cargo test --release --no-fail-fast --features fault-injection 2>&1 | tee -a target/test.log || rc=1; \
+	  cargo build --release --quiet || rc=1; \
 	  scripts/test_summary.sh target/test.log $(SKIP_LEDGER); exit $$rc
 
 demo: build
@@ -92,6 +98,7 @@ fmt:
 lint:
 	cargo fmt --all -- --check
 	cargo clippy --release --all-targets -- -D warnings
+	cargo clippy --release --all-targets --features fault-injection -- -D warnings
 
 clean:
 	cargo clean

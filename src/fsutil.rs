@@ -25,8 +25,10 @@ pub fn replace_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> R
     result
 }
 
-/// Test hook: `RADARMOSEVE_FAIL_WRITE=N` makes the N-th atomic file write of the process
-/// fail as a full disk would, so that tests can interrupt a save at each of its writes.
+/// Test hook, built only with the `fault-injection` feature: `RADARMOSEVE_FAIL_WRITE=N`
+/// makes the N-th atomic file write of the process fail as a full disk would, so that
+/// tests can interrupt a save at each of its writes.
+#[cfg(feature = "fault-injection")]
 fn injected_failure(path: &Path) -> Result<()> {
     use std::sync::atomic::{AtomicUsize, Ordering};
     static WRITES: AtomicUsize = AtomicUsize::new(0);
@@ -36,6 +38,12 @@ fn injected_failure(path: &Path) -> Result<()> {
     if WRITES.fetch_add(1, Ordering::SeqCst) + 1 == n {
         anyhow::bail!("cannot write {}: injected failure (RADARMOSEVE_FAIL_WRITE={n})", path.display());
     }
+    Ok(())
+}
+
+/// Without the test hook no environment variable can make a write fail.
+#[cfg(not(feature = "fault-injection"))]
+fn injected_failure(_path: &Path) -> Result<()> {
     Ok(())
 }
 

@@ -19,6 +19,7 @@ pub mod ops;
 pub mod points;
 pub mod predict;
 pub mod progress;
+pub mod python;
 pub mod rng;
 pub mod run;
 pub mod task;

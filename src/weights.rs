@@ -5,7 +5,7 @@
 use crate::fsutil::replace_atomic;
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use tch::nn::VarStore;
 use tch::{Device, Tensor};
@@ -109,20 +109,6 @@ fn mismatches(
     (total, lines)
 }
 
-/// The Python interpreter used to read pickled `.pth` files: `RADARMOSEVE_PYTHON`, else the
-/// project's `.venv`, else `python3`.
-pub fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("RADARMOSEVE_PYTHON") {
-        return p.into();
-    }
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
-    if venv.exists() {
-        venv
-    } else {
-        "python3".into()
-    }
-}
-
 const PTH_TO_SAFETENSORS: &str = r#"
 import sys, zipfile
 src, dst, bound = sys.argv[1], sys.argv[2], int(sys.argv[3])
@@ -171,9 +157,10 @@ pub fn import_pth(from: &Path, to: &Path, vs: &VarStore) -> Result<Imported> {
         bail!("{} already exists; not overwriting it", to.display());
     }
     let mut epoch = None;
+    let python = crate::python::Python::find();
     replace_atomic(to, |tmp| {
         // -I: no working folder, PYTHONPATH or user site on the module path.
-        let out = Command::new(python())
+        let out = Command::new(&python.program)
             .arg("-I")
             .arg("-c")
             .arg(PTH_TO_SAFETENSORS)
@@ -181,9 +168,10 @@ pub fn import_pth(from: &Path, to: &Path, vs: &VarStore) -> Result<Imported> {
             .arg(tmp)
             .arg(checkpoint_bound(variable_bytes(vs)).to_string())
             .output()
-            .with_context(|| format!("cannot run {} to read {}", python().display(), from.display()))?;
+            .with_context(|| format!("cannot run {} to read {}", python.program.display(), from.display()))?;
         if !out.status.success() {
-            bail!("cannot convert {}: {}", from.display(), String::from_utf8_lossy(&out.stderr).trim());
+            let why = String::from_utf8_lossy(&out.stderr);
+            bail!("cannot convert {} with {}: {}", from.display(), python.describe(), why.trim());
         }
         epoch = String::from_utf8_lossy(&out.stdout).trim().parse().ok();
         load(vs, tmp).with_context(|| format!("{} (converted from {})", to.display(), from.display()))

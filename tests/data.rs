@@ -410,7 +410,7 @@ fn written_datasets_follow_the_reference_reading_rules() {
     // The authors' loader itself, in the .venv's Python.
     let script = "import sys, numpy as np\nv = np.loadtxt(sys.argv[1])\nprint(float(v[[0]][0]))";
     if common::python_with("numpy") {
-        let o = std::process::Command::new(radarmoseve::weights::python())
+        let o = std::process::Command::new(radarmoseve::python::Python::find().program)
             .args(["-I", "-c", script])
             .arg(data.join("speed/000007.txt"))
             .output()

@@ -7,7 +7,6 @@ use radarmoseve::commands::export::export;
 use radarmoseve::commands::infer::{InferMode, InferSummary, Input};
 use radarmoseve::predict::{Deployable, Limits};
 use radarmoseve::run::RunDir;
-use radarmoseve::weights;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
@@ -76,7 +75,7 @@ m = torch.jit.load(sys.argv[2] + "/moseve.pt")
 s, l = m(x["p0"], x["p1"], x["p2"])
 save_file({"speed": s.contiguous(), "logits": l.contiguous()}, sys.argv[3])
 "#;
-    let status = std::process::Command::new(weights::python())
+    let status = std::process::Command::new(radarmoseve::python::Python::find().program)
         .arg("-c")
         .arg(script)
         .arg(&inputs)
@@ -199,6 +198,47 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
     assert!(!streamed.join("frames/000035.txt").exists());
 }
 
+/// `infer` with each EVE head and ego-motion the README documents (the paper's head, the
+/// Doppler-fit head, and the latter with planar compensation), in both modes (the stream
+/// and `--frames`) and into both outputs (a folder and a bag): every one predicts the
+/// frames with history, and says a σ and a lateral speed exactly where the head has them.
+#[test]
+fn infer_runs_with_every_eve_head_and_ego_motion_in_both_modes_into_both_outputs() {
+    let dir = common::tmpdir("infer-switches");
+    let data = common::synth(&dir, 30, 4);
+    let heads: [&[&str]; 3] =
+        [&[], &["model.eve_head=doppler_fit"], &["model.eve_head=doppler_fit", "model.ego_motion=planar"]];
+    for (h, overrides) in heads.iter().enumerate() {
+        let run = dir.join(format!("run{h}"));
+        common::make_run_with(&run, &overrides.iter().map(|o| o.to_string()).collect::<Vec<_>>());
+        let fit = !overrides.is_empty();
+        for (m, mode) in [InferMode::Stream, FRAMES2].into_iter().enumerate() {
+            for out in [dir.join(format!("out{h}{m}")), dir.join(format!("out{h}{m}.mcap"))] {
+                let what = format!("{overrides:?}, {mode:?}, {}", out.display());
+                let s = infer_moseve(&run, &data, &out, mode).unwrap_or_else(|e| panic!("{what}: {e:#}"));
+                // The tiny config pairs frames a = 10 apart: frames 20–29 have t − a and t − 2a.
+                assert_eq!((s.frames, s.predicted), (30, 10), "{what}");
+                if out.extension().is_some() {
+                    assert!(std::fs::metadata(&out).unwrap().len() > 0, "{what}");
+                    continue;
+                }
+                let table = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+                let rows: Vec<Vec<&str>> = table.lines().skip(1).map(|l| l.split(',').collect()).collect();
+                let ok: Vec<&Vec<&str>> = rows.iter().filter(|r| r[2] == "ok").collect();
+                assert_eq!(ok.len(), 10, "{what}");
+                for r in ok {
+                    let (sigma, lateral, lateral_sigma) = (r[4], r[10], r[11]);
+                    assert_eq!(
+                        !sigma.is_empty() && !lateral.is_empty() && !lateral_sigma.is_empty(),
+                        fit,
+                        "{what}: {r:?}"
+                    );
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn render_writes_valid_pngs_of_the_expected_size() {
     use radarmoseve::commands::render::plot::{FALSE_STATIC, MOVING};
@@ -293,11 +333,16 @@ fn export_is_all_or_nothing() {
     let siblings = || -> Vec<String> {
         std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect()
     };
-    let o = export(&[], Some("3"));
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && e.contains("injected failure") && e.contains("nothing there was changed"), "{e}");
-    assert!(!out.exists(), "a failed export left {:?}", siblings());
-    assert!(siblings().iter().all(|n| !n.starts_with("out.")), "{:?}", siblings());
+    if common::fault_hook() {
+        let o = export(&[], Some("3"));
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && e.contains("injected failure") && e.contains("nothing there was changed"),
+            "{e}"
+        );
+        assert!(!out.exists(), "a failed export left {:?}", siblings());
+        assert!(siblings().iter().all(|n| !n.starts_with("out.")), "{:?}", siblings());
+    }
     // A real failed write inside libtorch's serialisation: files limited to 1 MiB, as a
     // full disk would stop them (libtorch's own file writer aborted the process here).
     if common::shim_built(
@@ -387,21 +432,24 @@ fn render_keeps_existing_pictures_without_force() {
             .output()
             .unwrap()
     };
-    // A full disk at the second picture: the first one this render added is removed, so
-    // that a rerun needs no --force.
-    let o = std::process::Command::new(common::bin())
-        .args(["render", "--run"])
-        .arg(dir.join("run"))
-        .args(["--frames", "40,45", "--out"])
-        .arg(dir.join("pics"))
-        .arg(format!("data_path={}", data.display()))
-        .env("RADARMOSEVE_FAIL_WRITE", "2")
-        .output()
-        .unwrap();
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && e.contains("injected failure"), "{e}");
-    let left: Vec<_> = std::fs::read_dir(dir.join("pics")).map_or(vec![], |d| d.flatten().map(|e| e.path()).collect());
-    assert!(left.is_empty(), "pictures left after a failed render: {left:?}");
+    if common::fault_hook() {
+        // A full disk at the second picture: the first one this render added is removed, so
+        // that a rerun needs no --force.
+        let o = std::process::Command::new(common::bin())
+            .args(["render", "--run"])
+            .arg(dir.join("run"))
+            .args(["--frames", "40,45", "--out"])
+            .arg(dir.join("pics"))
+            .arg(format!("data_path={}", data.display()))
+            .env("RADARMOSEVE_FAIL_WRITE", "2")
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && e.contains("injected failure"), "{e}");
+        let left: Vec<_> =
+            std::fs::read_dir(dir.join("pics")).map_or(vec![], |d| d.flatten().map(|e| e.path()).collect());
+        assert!(left.is_empty(), "pictures left after a failed render: {left:?}");
+    }
     let o = render(&[]);
     assert!(o.status.success(), "the rerun needs no --force: {}", String::from_utf8_lossy(&o.stderr));
     std::fs::remove_dir_all(dir.join("pics")).unwrap();
@@ -432,13 +480,25 @@ fn the_doppler_fit_head_streams_and_exports_as_the_three_frame_path() {
 
 fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
     use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
-    use radarmoseve::model::fit_head;
+    use radarmoseve::model::EveOutput;
     use radarmoseve::predict::Stream;
     let dir = common::tmpdir(name);
     let cfg = common::make_run_with(&dir.join("run"), overrides);
     let fit = !overrides.is_empty();
     let run = RunDir { root: dir.join("run") };
-    let d = Deployable::from_run(&cfg, &run, radarmoseve::neighbours::NeighbourBackend::Torch, Device::Cpu).unwrap();
+    let deployable =
+        || Deployable::from_run(&cfg, &run, radarmoseve::neighbours::NeighbourBackend::Torch, Device::Cpu).unwrap();
+    // σ's calibration scale is a buffer of the checkpoint: set to 3 there, it must reach
+    // the deployed models and the export.
+    let unscaled = fit.then(|| {
+        let before = deployable();
+        let m = radarmoseve::model::Model::new(radarmoseve::task::Task::Eve, &cfg.net(), Device::Cpu);
+        radarmoseve::weights::load(&m.vs, &run.best(radarmoseve::task::Task::Eve)).unwrap();
+        assert!(m.set_sigma_scale(3.0), "the Doppler-fit head has a σ scale");
+        radarmoseve::weights::save(&m.vs, &run.best(radarmoseve::task::Task::Eve)).unwrap();
+        before
+    });
+    let d = deployable();
     let frames = generate(&SynthParams::new(Preset::Road, Difficulty::Hard, 9, 3)).frames;
     let a = 2;
     let mut stream = Stream::new(&d, cfg.num_point as usize, a, Device::Cpu);
@@ -448,9 +508,11 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
     let (eve_enc, eve_dec, mos_enc, mos_dec) =
         (piece("eve_encode"), piece("eve_decode"), piece("mos_encode"), piece("mos_decode"));
     let (mut eve_levels, mut mos_levels): (Vec<Tensor>, Vec<Option<Tensor>>) = (Vec::new(), Vec::new());
+    let mut streamed = Vec::new();
     assert!(samples[4].equal(&stream.sample(&frames[4])), "one deterministic sample a frame");
     for (t, f) in frames.iter().enumerate() {
         let out = stream.push(f);
+        streamed.push((out.sigma, out.lateral, out.lateral_sigma));
         assert!(out.sample.equal(&samples[t].squeeze_dim(0)));
         assert_eq!((out.speed.is_some(), out.moving.is_some()), (t >= a, t >= 2 * a), "frame {t}");
         assert!(stream.held().len() <= a && stream.held().last() == Some(&(t as u32)));
@@ -459,13 +521,33 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         }
         let (speed, logits) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
         if fit {
-            // MOS's input carries the head's lateral speed too: not the forward compensation.
+            // MOS's input is the frame compensated with the head's planar velocity, here by
+            // hand over the points: v' = v + v_f · y / |xy| + v_l · x / |xy|.
             let x = radarmoseve::egomotion::to_xy_plane(&samples[t]);
             let eve = tch::no_grad(|| d.eve(&x, &radarmoseve::egomotion::to_xy_plane(&samples[t - a])));
-            let planar = radarmoseve::egomotion::compensate_planar(&x, &fit_head::velocity(&eve));
-            assert!(d.mos_input(&x, &eve).equal(&planar), "frame {t}: planar compensation");
-            let forward = radarmoseve::egomotion::compensate(&x, &fit_head::speed(&eve));
-            assert!(!planar.equal(&forward), "frame {t}: the lateral speed is used");
+            let e = EveOutput::of(&eve).row(0);
+            let (forward, lateral) = (e.speed, e.lateral.expect("the Doppler-fit head's lateral speed"));
+            assert!(lateral.abs() > 1e-4, "frame {t}: a lateral speed to compensate ({lateral})");
+            let points = Vec::<f32>::try_from(x.reshape([-1])).unwrap();
+            let by_hand: Vec<f32> = points
+                .chunks(4)
+                .map(|p| {
+                    let xy = p[0].hypot(p[1]).max(1e-6);
+                    p[3] + forward * p[1] / xy + lateral * p[0] / xy
+                })
+                .collect();
+            let got = d.mos_input(&x, &EveOutput::of(&eve)).select(-1, 3).reshape([-1]);
+            let by_hand = Tensor::from_slice(&by_hand);
+            assert!(rel(&got, &by_hand) < 1e-5, "frame {t}: planar compensation");
+            // Both σs at three times the unscaled model's (a frame that fell back keeps its own).
+            let x1 = radarmoseve::egomotion::to_xy_plane(&samples[t - a]);
+            let u = EveOutput::of(&tch::no_grad(|| unscaled.as_ref().unwrap().eve(&x, &x1))).row(0);
+            let fallback = radarmoseve::egomotion::FALLBACK_SIGMA as f32;
+            for (s, s1) in [(e.sigma, u.sigma), (e.lateral_sigma, u.lateral_sigma)] {
+                let (s, s1) = (s.unwrap(), s1.unwrap());
+                let want = if s1 >= fallback { s1 } else { 3.0 * s1 };
+                assert!((s - want).abs() <= 1e-4 * want, "frame {t}: σ {s} against 3 × {s1}");
+            }
         }
         let got_speed = Tensor::from_slice(&[out.speed.unwrap()]).view([1, 1]);
         assert!(rel(&got_speed, &speed) < 1e-5, "frame {t}: speed {got_speed} vs {speed}");
@@ -484,8 +566,18 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         let cur = mos_levels[t].as_ref().unwrap();
         let logits = mos_dec.forward_ts(&[cur, mos_levels[t - a].as_ref().unwrap()]).unwrap();
         let (s, l) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
-        let exported = fit_head::speed(speed.as_ref().unwrap());
-        assert!(rel(&exported, &s) < 1e-5 && rel(&logits, &l) < 1e-5, "exported pieces, frame {t}");
+        let exported = EveOutput::of(speed.as_ref().unwrap());
+        assert!(rel(&exported.forward, &s) < 1e-5 && rel(&logits, &l) < 1e-5, "exported pieces, frame {t}");
+        // The exported decoder's σ, lateral speed and its σ are the stream's.
+        let e = exported.row(0);
+        let close = |a: Option<f32>, b: Option<f32>| match (a, b) {
+            (Some(a), Some(b)) => (a - b).abs() <= 1e-5 * b.abs().max(1.0),
+            (a, b) => a.is_none() && b.is_none(),
+        };
+        let (sigma, lateral, lateral_sigma) = streamed[t];
+        assert!(close(e.sigma, sigma) && close(e.lateral, lateral), "frame {t}: exported σ and lateral");
+        assert!(close(e.lateral_sigma, lateral_sigma), "frame {t}: exported lateral σ");
+        assert_eq!(e.lateral_sigma.is_some(), fit, "frame {t}: a lateral σ exactly with the Doppler-fit head");
     }
     // A frame without points starts the stream over.
     let empty = radarmoseve::data::Frame { number: 99, points: vec![], labels: None, ego_speed: None };
@@ -536,7 +628,7 @@ fn stream_pt_runs_from_plain_python_on_frames_of_any_size_and_equals_infer() {
         .unwrap();
 
     let numbers: Vec<u32> = (0..40).collect();
-    let out = Command::new(weights::python())
+    let out = Command::new(radarmoseve::python::Python::find().program)
         .args(["-c", STREAM_PY])
         .arg(stream_pt)
         .arg(&data)

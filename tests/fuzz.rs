@@ -11,6 +11,7 @@ mod common;
 use radarmoseve::config::Config;
 use radarmoseve::data::synth::{Difficulty, Preset, SynthParams, MAX_POINTS_PER_FRAME, MAX_SYNTH_POINTS};
 use radarmoseve::rng::Rng;
+use std::collections::BTreeMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 use std::time::Duration;
@@ -74,6 +75,11 @@ fn readers_never_panic_on_random_or_mutated_input() {
 #[test]
 fn generator_overrides_hydra_defaults_and_study_files_never_panic_and_stay_bounded() {
     suite("inputs_worker");
+}
+
+#[test]
+fn mutated_bags_never_abort_or_panic_and_every_error_names_the_file() {
+    suite("bags_worker");
 }
 
 /// Runs a worker under the memory limit and says what it used.
@@ -438,4 +444,182 @@ fn study_files(dir: &Path, n: usize, seed: u64) -> usize {
         });
     }
     accepted
+}
+
+/// A valid ROS 2 bag of `frames` radar clouds (x, y, z, v_r, rcs) with a twist each, in
+/// chunks of about 2 KiB (so several), each compressed with `compression`.
+fn valid_bag(compression: mcap::Compression, frames: usize, rng: &mut Rng) -> Vec<u8> {
+    use radarmoseve::data::bag::msgs::{self, Datatype, Header, PointCloud2, PointField, Twist};
+    let mut out = std::io::Cursor::new(Vec::new());
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .compression(Some(compression))
+        .chunk_size(Some(2048))
+        .create(&mut out)
+        .unwrap();
+    let cloud_schema =
+        w.add_schema(radarmoseve::data::bag::POINTCLOUD2, "ros2msg", &msgs::pointcloud2_schema()).unwrap();
+    let twist_type = msgs::TWIST_TYPES[2];
+    let twist_schema = w.add_schema(twist_type, "ros2msg", &msgs::twist_with_covariance_stamped_schema()).unwrap();
+    let cloud = w.add_channel(cloud_schema, "/radar/points", "cdr", &Default::default()).unwrap();
+    let twist = w.add_channel(twist_schema, "/odom", "cdr", &Default::default()).unwrap();
+    let names = ["x", "y", "z", "v_r", "rcs"];
+    let fields: Vec<PointField> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| PointField { name: (*n).into(), offset: 4 * i as u32, datatype: Datatype::F32, count: 1 })
+        .collect();
+    for f in 0..frames {
+        let stamp_ns = 1_700_000_000_000_000_000 + f as i64 * 100_000_000;
+        let header = Header { stamp_ns, frame_id: "radar".into() };
+        let points = 16 + rng.below(16);
+        let data: Vec<u8> =
+            (0..points * names.len()).flat_map(|_| (rng.uniform(-20.0, 40.0) as f32).to_le_bytes()).collect();
+        let step = 4 * names.len() as u32;
+        let c = PointCloud2 {
+            header: header.clone(),
+            height: 1,
+            width: points as u32,
+            fields: fields.clone(),
+            is_bigendian: false,
+            point_step: step,
+            row_step: step * points as u32,
+            data,
+            is_dense: true,
+        };
+        let t = Twist { header, linear: [5.0 + f as f64 * 0.1, 0.0, 0.0], angular: [0.0; 3] };
+        for (channel_id, bytes) in [(cloud, c.encode()), (twist, t.encode_with_covariance(&[0.01; 36]))] {
+            let time = stamp_ns as u64;
+            let h = mcap::records::MessageHeader { channel_id, sequence: f as u32, log_time: time, publish_time: time };
+            w.write_to_known_channel(&h, &bytes).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    drop(w);
+    out.into_inner()
+}
+
+/// Where the top-level records of a bag are: (offset of the opcode, opcode, body length).
+fn records(bag: &[u8]) -> Vec<(usize, u8, u64)> {
+    let mut at = 8;
+    let mut out = Vec::new();
+    while at + 9 <= bag.len() {
+        let len = u64::from_le_bytes(bag[at + 1..at + 9].try_into().unwrap());
+        out.push((at, bag[at], len));
+        at += 9 + len as usize;
+    }
+    out
+}
+
+/// Lengths a hostile writer puts in a length field: enormous, just past the data, or off by one.
+fn hostile_length(rng: &mut Rng, honest: u64, file: usize) -> u64 {
+    match rng.below(6) {
+        0 => u64::MAX - rng.below(16) as u64,
+        1 => 17_961_439_000_043_280,
+        2 => 1 << (32 + rng.below(31)),
+        3 => file as u64 * (2 + rng.below(1000) as u64),
+        4 => honest.wrapping_add(1 + rng.below(64) as u64),
+        _ => honest.saturating_sub(1 + rng.below(64) as u64),
+    }
+}
+
+/// A copy of `valid` mutated as a corrupt disk or a hostile writer would: cut short, bytes
+/// flipped, a record's length, a chunk's unpacked size, compressed size, CRC or codec name
+/// overwritten, or a record's opcode changed.
+fn mutate_bag(valid: &[u8], rng: &mut Rng) -> (Vec<u8>, &'static str) {
+    let recs = records(valid);
+    let mut b = valid.to_vec();
+    let (at, op, len) = recs[rng.below(recs.len())];
+    let chunks: Vec<&(usize, u8, u64)> = recs.iter().filter(|r| r.1 == 0x06).collect();
+    let &(chunk, _, chunk_len) = chunks[rng.below(chunks.len())];
+    let put8 = |b: &mut Vec<u8>, i: usize, v: u64| b[i..i + 8].copy_from_slice(&v.to_le_bytes());
+    let body = chunk + 9;
+    let what = match rng.below(8) {
+        0 => {
+            b.truncate(rng.below(valid.len()));
+            "truncated"
+        }
+        1 => {
+            b = mutate(valid, rng);
+            "bytes flipped, inserted or removed"
+        }
+        2 => {
+            put8(&mut b, at + 1, hostile_length(rng, len, valid.len()));
+            "a record length"
+        }
+        3 => {
+            let honest = u64::from_le_bytes(b[body + 16..body + 24].try_into().unwrap());
+            put8(&mut b, body + 16, hostile_length(rng, honest, valid.len()));
+            "a chunk's unpacked size"
+        }
+        4 => {
+            let name = u32::from_le_bytes(b[body + 28..body + 32].try_into().unwrap()) as usize;
+            let at = body + 32 + name;
+            let honest = u64::from_le_bytes(b[at..at + 8].try_into().unwrap());
+            put8(&mut b, at, hostile_length(rng, honest, chunk_len as usize));
+            "a chunk's compressed size"
+        }
+        5 => {
+            let crc = body + 24 + 4 * rng.below(2);
+            b[crc..crc + 4].copy_from_slice(&(rng.next_u64() as u32).to_le_bytes());
+            "a chunk's CRC or codec name length"
+        }
+        6 => {
+            // Inside the chunk's records: a flipped byte of the packed data.
+            let i = body + 40 + rng.below((chunk_len as usize).saturating_sub(40).max(1));
+            let i = i.min(b.len() - 1);
+            b[i] ^= 1 << rng.below(8);
+            "a chunk's packed bytes"
+        }
+        _ => {
+            b[at] = if rng.below(2) == 0 { rng.next_u64() as u8 } else { op ^ (1 << rng.below(4)) };
+            "a record's opcode"
+        }
+    };
+    (b, what)
+}
+
+#[test]
+#[ignore = "the bags' suite, which its parent test runs under the memory limit"]
+fn bags_worker() {
+    use radarmoseve::data::source::{self, ReadOptions, SourceFormat};
+    common::assert_memory_limited();
+    let dir = common::tmpdir("fuzz-bags");
+    let mut rng = Rng::new(7);
+    let valid = [valid_bag(mcap::Compression::Zstd, 40, &mut rng), valid_bag(mcap::Compression::Lz4, 40, &mut rng)];
+    let path = dir.join("b.mcap");
+    for v in &valid {
+        std::fs::write(&path, v).unwrap();
+        let rec = source::read(SourceFormat::Mcap, &path, &ReadOptions::default()).expect("the valid bag reads");
+        assert_eq!(rec.frames.len(), 40, "the valid bag's frames");
+        assert!(records(v).iter().filter(|r| r.1 == 0x06).count() >= 4, "the valid bag has several chunks");
+    }
+    let n = 2 * cases();
+    let (mut read, mut refused) = (0, BTreeMap::<&str, usize>::new());
+    for i in 0..n {
+        let (bytes, what) = mutate_bag(&valid[i % 2], &mut rng);
+        std::fs::write(&path, &bytes).unwrap();
+        let mut errors = Vec::new();
+        guarded("bag", i, &what, || {
+            if let Err(e) = radarmoseve::data::bag::inspect(&path) {
+                errors.push(format!("data inspect: {e:#}"));
+            }
+            // `convert --from mcap` and `infer --format mcap` read through this.
+            match source::read(SourceFormat::Mcap, &path, &ReadOptions::default()) {
+                Ok(_) => read += 1,
+                Err(e) => errors.push(format!("read: {e:#}")),
+            }
+        });
+        for e in &errors {
+            let kept = dir.join(format!("unnamed-{i}.mcap"));
+            if !e.contains(path.to_str().unwrap()) {
+                std::fs::copy(&path, &kept).unwrap();
+                panic!("bag {i} ({what}): an error that does not name the file (kept as {}): {e}", kept.display());
+            }
+        }
+        if !errors.is_empty() {
+            *refused.entry(what).or_default() += 1;
+        }
+    }
+    eprintln!("bags: {n} mutated bags (zstd and lz4, several chunks each), {read} read, refused with the file named: {refused:?}, no panic");
 }

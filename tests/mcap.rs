@@ -4,18 +4,21 @@
 
 mod common;
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/mcap/bag.py");
 const MODULES: &str = "mcap, mcap_ros2, zstandard, lz4";
+/// How far (m/s) full-frame RANSAC may be from the truth on the writer's synthetic frames.
+const RANSAC_BOUND: f32 = 0.2;
 /// The writer's first stamp and period (10 Hz).
 const T0: i64 = 1_700_000_000_000_000_005;
 const PERIOD: i64 = 100_000_000;
 
 /// Writes `data` as a bag with the Python writer.
 fn write_bag(data: &Path, bag: &Path, extra: &[&str]) {
-    let out = Command::new(radarmoseve::weights::python())
+    let out = Command::new(radarmoseve::python::Python::find().program)
         .arg(SCRIPT)
         .arg("write")
         .arg(data)
@@ -153,7 +156,7 @@ fn malformed_bags_get_errors_that_say_what_is_wrong() {
     let err = fails(&["convert", "--from", "mcap", s(&bag), "--to", &to("b"), "--topic", "/odom"]);
     assert!(err.contains("topic /odom is a nav_msgs/msg/Odometry, not a sensor_msgs/msg/PointCloud2"), "{err}");
     let err = fails(&["convert", "--from", "mcap", s(&bag), "--to", &to("c"), "--doppler-field", "speed"]);
-    assert!(err.contains("no field `speed` (fields: x, y, z, v_r, label)"), "{err}");
+    assert!(err.contains("no field `speed` (fields: x, y, z, v_r, label, rcs)"), "{err}");
     let err = fails(&["convert", "--from", "mcap", s(&bag), "--to", &to("d"), "--speed-topic", "/gps"]);
     assert!(err.contains("no topic /gps; speed topics here: /odom"), "{err}");
 
@@ -167,7 +170,7 @@ fn malformed_bags_get_errors_that_say_what_is_wrong() {
     );
 
     let short = dir.join("short.mcap");
-    write_bag(&data, &short, &["--frames", "3", "--extra-step", "-2"]);
+    write_bag(&data, &short, &["--frames", "3", "--extra-step", "-6"]);
     let err = fails(&["convert", "--from", "mcap", s(&short), "--to", &to("f")]);
     assert!(err.contains("message 0") && err.contains("field `v_r` ends at byte 17, past point_step 16"), "{err}");
     for name in ["a", "b", "c", "d", "e", "f"] {
@@ -178,7 +181,7 @@ fn malformed_bags_get_errors_that_say_what_is_wrong() {
 /// Rows of a CSV file as Python's `csv` reads them.
 fn python_csv(text: &str) -> Vec<Vec<String>> {
     let code = "import csv, json, sys; print(json.dumps(list(csv.reader(sys.stdin))))";
-    let mut child = Command::new(radarmoseve::weights::python())
+    let mut child = Command::new(radarmoseve::python::Python::find().program)
         .args(["-c", code])
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
@@ -197,7 +200,8 @@ fn infer_writes_a_bag_that_python_reads_back_frame_by_frame() {
     }
     let dir = common::tmpdir("mcap-infer");
     let data = dataset(&dir);
-    common::make_run(&dir.join("run"));
+    // The Doppler-fit head with planar ego-motion: a σ and a lateral speed with its σ.
+    common::make_run_with(&dir.join("run"), &["model.eve_head=doppler_fit".into(), "model.ego_motion=planar".into()]);
     let bag = dir.join("in.mcap");
     write_bag(&data, &bag, &["--mount-yaw", "180"]);
     let out = dir.join("out.mcap");
@@ -219,7 +223,8 @@ fn infer_writes_a_bag_that_python_reads_back_frame_by_frame() {
         said.contains("20 predicted, 10 without enough history") && said.contains("a = 5 from the override"),
         "{said}"
     );
-    let read = Command::new(radarmoseve::weights::python()).arg(SCRIPT).arg("read").arg(&out).output().unwrap();
+    let read =
+        Command::new(radarmoseve::python::Python::find().program).arg(SCRIPT).arg("read").arg(&out).output().unwrap();
     assert!(read.status.success(), "{}", String::from_utf8_lossy(&read.stderr));
     let back: serde_json::Value = serde_json::from_slice(&read.stdout).unwrap();
     let (clouds, twists) = (back["clouds"].as_array().unwrap(), back["twists"].as_array().unwrap());
@@ -233,37 +238,57 @@ fn infer_writes_a_bag_that_python_reads_back_frame_by_frame() {
     assert!(infer_yaml.contains("frame_interval: 5"), "{infer_yaml}");
 
     let input = radarmoseve::data::moseve::read(&data).unwrap();
+    let read_in =
+        Command::new(radarmoseve::python::Python::find().program).arg(SCRIPT).arg("read").arg(&bag).output().unwrap();
+    assert!(read_in.status.success(), "{}", String::from_utf8_lossy(&read_in.stderr));
+    let bag_in: serde_json::Value = serde_json::from_slice(&read_in.stdout).unwrap();
+    let clouds_in: BTreeMap<i64, &serde_json::Value> =
+        bag_in["clouds"].as_array().unwrap().iter().map(|c| (c["stamp"].as_i64().unwrap(), c)).collect();
+    let mut ransac_errors = Vec::new();
     for ((c, t), row) in clouds.iter().zip(twists).zip(predicted) {
         let n: i64 = row[0].parse().unwrap();
         assert_eq!(c["stamp"].as_i64().unwrap(), T0 + n * PERIOD, "the input's stamp");
         assert_eq!(c["frame_id"], "radar", "the input's frame id");
         assert_eq!(t["stamp"], c["stamp"]);
-        assert_eq!(t["frame_id"], "base_link", "the velocity in the mounting's base frame");
+        assert_eq!(t["frame_id"], "radar", "the velocity is the sensor's, in the sensor's frame");
         let names: Vec<&str> = c["fields"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
-        assert_eq!(names, ["x", "y", "z", "v_r", "moving_prob", "moving"]);
+        assert_eq!(names, ["x", "y", "z", "v_r", "label", "rcs", "moving_prob", "moving"], "every input field kept");
         let pts = c["points"].as_array().unwrap();
         let frame = &input.frames[&(n as u32)];
+        let pts_in = clouds_in[&c["stamp"].as_i64().unwrap()]["points"].as_array().unwrap();
         assert_eq!(pts.len(), frame.points.len(), "every input point of frame {n}");
-        for (p, q) in pts.iter().zip(&frame.points) {
+        assert_eq!(pts.len(), pts_in.len());
+        for ((p, q), p_in) in pts.iter().zip(&frame.points).zip(pts_in) {
             let prob = p["moving_prob"].as_f64().unwrap();
             assert!((0.0..=1.0).contains(&prob) && p["moving"].as_u64() == Some((prob > 0.5) as u64));
-            // Back in the rear radar's own frame: ROS x = −forward, y = right.
+            for field in ["x", "y", "z", "v_r", "label", "rcs"] {
+                assert_eq!(p[field], p_in[field], "frame {n}: the input's {field}, bit for bit");
+            }
+            // The rear radar's own frame: ROS x = −forward, y = right.
             let (x, y) = (p["x"].as_f64().unwrap() as f32, p["y"].as_f64().unwrap() as f32);
             assert!((x + q[1]).abs() < 1e-3 && (y - q[0]).abs() < 1e-3, "frame {n}: ({x}, {y}) vs {q:?}");
-            assert!((p["v_r"].as_f64().unwrap() as f32 - q[3]).abs() < 1e-5);
         }
-        let speed: f64 = row[3].parse().unwrap();
-        assert!((t["speed"].as_f64().unwrap() - speed).abs() < 1e-4, "the table's speed");
-        // The paper's head has no σ: REP 145's -1, "not estimated".
-        let variance = t["variance"].as_f64().unwrap();
-        match row[4].as_str() {
-            "" => assert_eq!(variance, -1.0),
-            sigma => assert!((variance - sigma.parse::<f64>().unwrap().powi(2)).abs() < 1e-3),
-        }
+        // The velocity in the rear radar's frame: x = −forward, y = the lateral speed (to the
+        // vehicle's right, the radar's left), with the σs on the diagonal.
+        let cell = |i: usize| -> f64 { row[i].parse().unwrap() };
+        let (speed, sigma, lateral, lateral_sigma) = (cell(3), cell(4), cell(10), cell(11));
+        let linear: Vec<f64> = t["linear"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert!((linear[0] + speed).abs() < 1e-4 && (linear[1] - lateral).abs() < 1e-4, "{linear:?} vs {row:?}");
+        assert!(lateral.abs() > 1e-4, "frame {n}: a lateral speed to check");
+        let cov: Vec<f64> = t["covariance"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let near = |a: f64, b: f64| (a - b).abs() <= 1e-3 * b.max(1e-3);
+        assert!(near(cov[0], sigma * sigma) && near(cov[7], lateral_sigma * lateral_sigma), "frame {n}: {cov:?}");
+        assert!(cov[1].abs() < 1e-9 && cov[14].abs() < 1e-9, "planar: no cross term, no vertical variance");
+        assert!([21, 28, 35].iter().all(|&i| cov[i] == -1.0), "the angular velocity is not estimated");
         let (ransac, truth): (f32, f32) = (row[8].parse().unwrap(), row[9].parse().unwrap());
         assert!((truth - frame.ego_speed.unwrap()).abs() < 1e-3, "the odometry's speed as the truth column");
-        assert!((ransac - truth).abs() < 1.0, "full-frame RANSAC on a synthetic frame: {ransac} vs {truth}");
+        ransac_errors.push((ransac - truth).abs());
     }
+    // Full-frame RANSAC on these synthetic frames: their Doppler noise puts it within a few
+    // cm/s of the truth; a wrong frame, axis or sign would be off by metres per second.
+    let worst = ransac_errors.iter().copied().fold(0.0, f32::max);
+    eprintln!("full-frame RANSAC against the odometry: worst {worst:.4} m/s over {} frames", ransac_errors.len());
+    assert!(worst < RANSAC_BOUND, "full-frame RANSAC off by up to {worst} m/s: {ransac_errors:?}");
 
     // The same frames into a folder: summary.csv parses with Python's csv at a constant
     // field count, although the status of the frames without history holds a comma.
@@ -271,7 +296,7 @@ fn infer_writes_a_bag_that_python_reads_back_frame_by_frame() {
     ok(&["infer", "--run", s(&dir.join("run")), "--data", s(&bag), "--format", "mcap", "--out", s(&folder)]);
     let rows = python_csv(&std::fs::read_to_string(folder.join("summary.csv")).unwrap());
     assert_eq!(rows.len(), 31);
-    assert!(rows.iter().all(|r| r.len() == 11), "{rows:?}");
+    assert!(rows.iter().all(|r| r.len() == 12), "{rows:?}");
     assert!(rows[1][2].contains("no history (the stream needs the 20 consecutive frames"), "{:?}", rows[1]);
     let yaml = std::fs::read_to_string(folder.join("infer.yaml")).unwrap();
     assert!(

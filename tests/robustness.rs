@@ -85,6 +85,9 @@ fn metrics(run: &Path) -> Vec<serde_json::Value> {
 
 #[test]
 fn a_save_that_fails_at_any_of_its_writes_resumes_exactly() {
+    if !common::fault_hook() {
+        return;
+    }
     let dir = common::tmpdir("robust-save");
     let data = synth(&dir, 160);
     let runs = dir.join("runs");

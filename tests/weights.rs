@@ -27,7 +27,8 @@ fn with_used_buffers(task: Task) -> Model {
 }
 
 fn python(script: &str, args: &[&Path]) -> String {
-    let out = Command::new(weights::python()).arg("-c").arg(script).args(args).output().unwrap();
+    let out =
+        Command::new(radarmoseve::python::Python::find().program).arg("-c").arg(script).args(args).output().unwrap();
     assert!(out.status.success(), "python failed: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap()
 }

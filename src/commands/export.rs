@@ -12,12 +12,11 @@
 //! the project's version) as a TorchScript extra file.
 
 use crate::egomotion::to_xy_plane;
-use crate::model::Level;
+use crate::model::{EveOutput, Level};
 use crate::neighbours::NeighbourBackend;
 use crate::predict::Deployable;
 use crate::progress::Progress;
 use crate::run::RunDir;
-use crate::weights;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use tch::{CModule, Device, Kind, Tensor};
@@ -216,20 +215,21 @@ fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path, bar: &Progress) -> R
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
     // An EVE output as MOS's encoder takes it: either head's width.
     let speed = tch::no_grad(|| d.eve(&to_xy_plane(&ex[0]), &to_xy_plane(&ex[1])));
+    let eve = EveOutput::of(&speed);
     let (eve_shapes, mos_shapes) = tch::no_grad(|| {
         let x = to_xy_plane(&ex[0]);
-        (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &speed))))
+        (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &eve))))
     });
     let eve_packed: Vec<Tensor> =
         tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&to_xy_plane(p)))).collect());
     let mos_packed: Vec<Tensor> =
-        tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.mos.encode(&d.mos_input(&to_xy_plane(p), &speed)))).collect());
+        tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.mos.encode(&d.mos_input(&to_xy_plane(p), &eve)))).collect());
     trace_to(bar, &paths[0], STREAM[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
     trace_to(bar, &paths[1], STREAM[1], &eve_packed, &mut |x| {
         vec![d.eve.decode(&unpack(&x[0], &eve_shapes), Some(&unpack(&x[1], &eve_shapes)))]
     })?;
     trace_to(bar, &paths[2], STREAM[2], &[ex[0].shallow_clone(), speed.shallow_clone()], &mut |x| {
-        vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &x[1])))]
+        vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &EveOutput::of(&x[1]))))]
     })?;
     trace_to(bar, &paths[3], STREAM[3], &mos_packed, &mut |x| {
         vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]
@@ -335,7 +335,7 @@ for name in sorted(os.listdir(stage)):
 "#;
 
 fn assemble(stage: &Path, meta: &str) -> Result<()> {
-    let python = weights::python();
+    let python = crate::python::Python::find();
     // TorchScript compiles from source files, not from `python -c`. The script goes into a
     // private folder, never the output folder, and -I keeps every folder the user or an
     // attacker controls (the script's, the working one, PYTHONPATH) off the module path.
@@ -347,11 +347,12 @@ fn assemble(stage: &Path, meta: &str) -> Result<()> {
     std::fs::create_dir(&private).with_context(|| format!("cannot create {}", private.display()))?;
     let script = private.join("assemble.py");
     std::fs::write(&script, ASSEMBLE)?;
-    let out = std::process::Command::new(&python).arg("-I").arg(&script).arg(stage).arg(meta).output();
+    let out = std::process::Command::new(&python.program).arg("-I").arg(&script).arg(stage).arg(meta).output();
     let _ = std::fs::remove_dir_all(&private);
-    let out = out.with_context(|| format!("cannot run {} to assemble moseve.pt and stream.pt", python.display()))?;
+    let out = out.with_context(|| format!("cannot run {} to assemble moseve.pt and stream.pt", python.describe()))?;
     if !out.status.success() {
-        bail!("assembling moseve.pt and stream.pt failed: {}", String::from_utf8_lossy(&out.stderr).trim());
+        let why = String::from_utf8_lossy(&out.stderr);
+        bail!("assembling moseve.pt and stream.pt with {} failed: {}", python.describe(), why.trim());
     }
     Ok(())
 }

@@ -4,7 +4,7 @@
 //! input point labelled by its nearest sampled point. `frames` covers every point of a frame
 //! through the whole-frame `Predictor`, several predictions per point.
 
-use crate::data::bag::{self, msgs::Header, output::OutBag};
+use crate::data::bag::{self, msgs::Header, output::OutBag, output::Points};
 use crate::data::source::{self, ReadOptions, SourceFormat};
 use crate::data::Frame;
 use crate::egomotion::{ransac_adaptive, xy_plane_points};
@@ -63,7 +63,7 @@ pub struct Input<'a> {
 type FrameResult = std::result::Result<(EgoEstimate, Vec<([f32; 4], f32)>), String>;
 
 /// The columns of `summary.csv`.
-const COLUMNS: [&str; 11] = [
+const COLUMNS: [&str; 12] = [
     "frame",
     "points",
     "status",
@@ -75,6 +75,7 @@ const COLUMNS: [&str; 11] = [
     "ransac_speed",
     "true_speed",
     "predicted_lateral",
+    "lateral_sigma",
 ];
 
 /// Whether `out` names a bag rather than a folder.
@@ -128,7 +129,8 @@ pub fn infer(
                     stamp_ns: (f.number as f64 / cfg.data.frame_rate_hz * 1e9).round() as i64,
                     frame_id: "radar".into(),
                 });
-                b.frame(&header, doppler, rows, rec.mount.as_ref(), estimate.velocity(), estimate.sigma)
+                let points = rec.raw.get(&f.number).map_or(Points::Plain { doppler }, Points::Bag);
+                b.frame(&header, points, rows, rec.mount.as_ref(), estimate)
             })?;
             b.finish(&[("summary.csv", "text/csv", table), ("infer.yaml", "application/yaml", choices.yaml(&job)?)])
         })?;
@@ -245,7 +247,7 @@ impl Job<'_> {
             match result {
                 Err(why) => {
                     self.done.without_history += 1;
-                    csv.write_record([&number, &count, &why, "", "", "", "", "", &ransac_speed, &truth, ""])?;
+                    csv.write_record([&number, &count, &why, "", "", "", "", "", &ransac_speed, &truth, "", ""])?;
                 }
                 Ok((estimate, rows)) => {
                     let flag = trust.check(f.number, &estimate);
@@ -255,6 +257,7 @@ impl Job<'_> {
                     let flagged = (flag.is_some() as u8).to_string();
                     let speed = format!("{:.4}", estimate.speed);
                     let lateral = estimate.lateral.map_or(String::new(), |l| format!("{l:.4}"));
+                    let lateral_sigma = estimate.lateral_sigma.map_or(String::new(), |s| format!("{s:.4}"));
                     let flag = flag.map_or("", Flag::name);
                     csv.write_record([
                         &number,
@@ -268,6 +271,7 @@ impl Job<'_> {
                         &ransac_speed,
                         &truth,
                         &lateral,
+                        &lateral_sigma,
                     ])?;
                     self.done.flagged += !flag.is_empty() as usize;
                     self.done.predicted += 1;
@@ -342,7 +346,7 @@ fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     let points = crate::points::points_to_tensor(&f.points);
     let nearest = crate::neighbours::square_distance(&xyz(&points), &xyz(&out.sample)).argmin(-1, false);
     let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
-    let estimate = EgoEstimate { speed, sigma: out.sigma, lateral: out.lateral };
+    let estimate = EgoEstimate { speed, sigma: out.sigma, lateral: out.lateral, lateral_sigma: out.lateral_sigma };
     Ok((estimate, f.points.iter().zip(nearest).map(|(p, j)| (*p, moving[j as usize])).collect()))
 }
 

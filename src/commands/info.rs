@@ -8,6 +8,7 @@ pub fn print() -> Result<()> {
     println!("tch {}, libtorch {}", env!("RADARMOSEVE_TCH_VERSION"), env!("RADARMOSEVE_LIBTORCH_VERSION"));
     println!("libtorch lib: {}", env!("RADARMOSEVE_LIBTORCH_LIB"));
     println!("threads: {} (libtorch intra-op)", tch::get_num_threads());
+    println!("python (reads .pth checkpoints, assembles exports): {}", crate::python::Python::find().describe());
     let n = tch::Cuda::device_count();
     println!("cuda: {} ({n} devices, cudnn {})", tch::Cuda::is_available(), tch::Cuda::cudnn_is_available());
     println!(

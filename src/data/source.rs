@@ -1,6 +1,6 @@
 //! The recording formats this project reads, and one reader over all of them.
 
-use super::bag::{self, msgs::Header, msgs::Transform, BagOptions};
+use super::bag::{self, msgs::Header, msgs::Transform, BagOptions, RawPoints};
 use super::{moseve, nuscenes, tj4d, vod, Frame, LabelKind, LayoutMeta, Split};
 use anyhow::{bail, Result};
 use std::collections::BTreeMap;
@@ -50,20 +50,22 @@ pub struct ReadOptions {
 
 /// A recording read from any source: its frames ordered by number, what is known about
 /// their labels and speeds, and the source's own splits where it has them; for a bag,
-/// each frame's original header, the sensor's rate and the mounting applied.
+/// each frame's original header and point fields, the sensor's rate and the mounting
+/// applied.
 #[derive(Debug, Clone)]
 pub struct Recording {
     pub frames: Vec<Frame>,
     pub meta: LayoutMeta,
     pub splits: Option<BTreeMap<Split, Vec<u32>>>,
     pub headers: BTreeMap<u32, Header>,
+    pub raw: BTreeMap<u32, RawPoints>,
     pub rate_hz: Option<f64>,
     pub mount: Option<Transform>,
 }
 
 impl Recording {
     fn plain(frames: Vec<Frame>, meta: LayoutMeta, splits: Option<BTreeMap<Split, Vec<u32>>>) -> Recording {
-        Recording { frames, meta, splits, headers: BTreeMap::new(), rate_hz: None, mount: None }
+        Recording { frames, meta, splits, headers: BTreeMap::new(), raw: BTreeMap::new(), rate_hz: None, mount: None }
     }
 }
 
@@ -121,7 +123,7 @@ pub fn read(format: SourceFormat, src: &Path, opts: &ReadOptions) -> Result<Reco
         SourceFormat::Mcap => {
             let b = bag::read(src, &opts.bag, opts.mount_yaw.map(yaw_mount))?;
             let mut rec = Recording::plain(b.frames, b.meta, None);
-            (rec.headers, rec.rate_hz, rec.mount) = (b.headers, b.rate_hz, b.mount);
+            (rec.headers, rec.raw, rec.rate_hz, rec.mount) = (b.headers, b.raw, b.rate_hz, b.mount);
             return Ok(rec);
         }
         SourceFormat::Vod => {

@@ -37,6 +37,8 @@ pub struct WeightedFit {
     /// The forward speed's standard deviation from the fit `B` (m/s): the weighted
     /// residual variance through the normal equations; `FALLBACK_SIGMA` where it fell back.
     pub sigma: Tensor,
+    /// The lateral speed's, alike `B` (m/s).
+    pub lateral_sigma: Tensor,
     /// Σ w c_y² `B`: how much the weights say about the forward speed.
     pub support: Tensor,
     /// Each point's Doppler residual v_i + v · u_i under the solution `B×N`.
@@ -64,15 +66,19 @@ pub fn weighted_fit(u: &Tensor, v: &Tensor, w: &Tensor, prior: &Tensor) -> Weigh
     let forward = (&a * &g1 - &b * &g0) / &det;
     let fitted = Tensor::stack(&[&lateral, &forward], -1);
     let residual = v + &lateral.unsqueeze(-1) * &ux + &forward.unsqueeze(-1) * &uy;
-    // Unbiased weighted residual variance (two unknowns), times [(AᵀWA + λI)⁻¹]_ff.
+    // Unbiased weighted residual variance (two unknowns), times [(AᵀWA + λI)⁻¹]_ff and _ll.
     let dof = (sum(w.shallow_clone()) - 2.0).clamp_min(1.0);
-    let variance = sum(w * residual.square()) / dof * (&a / &det);
+    let residual_variance = sum(w * residual.square()) / dof;
+    let variance = &residual_variance * (&a / &det);
+    let lateral_variance = residual_variance * (&d / &det);
     let support = &d - RIDGE;
     let fallback = support.lt(MIN_SUPPORT);
     let velocity = fitted.where_self(&fallback.unsqueeze(-1).logical_not(), prior);
     // The small floor keeps the square root's gradient finite at an exact fit.
-    let sigma = (variance + 1e-12).sqrt().where_self(&fallback.logical_not(), &support.full_like(FALLBACK_SIGMA));
-    WeightedFit { velocity, sigma, support, residual, fallback }
+    let sigma_of =
+        |v: Tensor| (v + 1e-12).sqrt().where_self(&fallback.logical_not(), &support.full_like(FALLBACK_SIGMA));
+    let (sigma, lateral_sigma) = (sigma_of(variance), sigma_of(lateral_variance));
+    WeightedFit { velocity, sigma, lateral_sigma, support, residual, fallback }
 }
 
 #[cfg(test)]

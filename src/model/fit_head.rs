@@ -53,7 +53,7 @@ const HOUGH_WIDTH: f64 = 0.3;
 const RIVAL_BINS: i64 = 41;
 const RIVAL_REACH: f64 = 10.0;
 
-/// The columns of the head's output `B×5`.
+/// The columns of the head's output `B×6`.
 pub const FORWARD: i64 = 0;
 pub const LATERAL: i64 = 1;
 pub const SIGMA: i64 = 2;
@@ -61,6 +61,8 @@ pub const SIGMA: i64 = 2;
 pub const PRIOR: i64 = 3;
 /// The first pass's forward speed (its own loss term trains the first pass directly).
 pub const FIRST_PASS: i64 = 4;
+/// The lateral speed's σ: the fit's own with the same learned term and scale as σ's.
+pub const LATERAL_SIGMA: i64 = 5;
 
 #[derive(Debug)]
 pub struct DopplerFitHead {
@@ -99,7 +101,8 @@ impl DopplerFitHead {
     }
 
     /// `frame` `B×N×4` (v in the XY plane), `pooled` the cross-attended context `B×C`,
-    /// `prior` the paper head's speed `B×1` → (forward, lateral, σ, prior, first pass) `B×5`.
+    /// `prior` the paper head's speed `B×1` → (forward, lateral, σ, prior, first pass,
+    /// lateral σ) `B×6`.
     /// σ is scaled by the validation split's calibration outside training only: its loss
     /// always sees the σ layers' own.
     pub fn forward(&self, frame: &Tensor, pooled: &Tensor, prior: &Tensor, train: bool) -> Tensor {
@@ -148,13 +151,26 @@ impl DopplerFitHead {
         }
         let fit = fits.last().expect("two passes");
         let rivals = rival_support(&v, &uy, &fit.velocity.select(-1, 1));
-        let mut sigma = self.sigma(&context, fit, &prior, &rivals);
-        if !train {
-            sigma = sigma.where_self(&fit.fallback, &(&sigma * &self.sigma_scale));
-        }
+        let learned = self.learned_sigma(&context, fit, &prior, &rivals);
+        let combined = |own: &Tensor| {
+            let s = (own.detach().square() + learned.square()).sqrt();
+            if train {
+                s
+            } else {
+                s.where_self(&fit.fallback, &(&s * &self.sigma_scale))
+            }
+        };
+        let (sigma, lateral_sigma) = (combined(&fit.sigma), combined(&fit.lateral_sigma));
         let first = fits[0].velocity.select(-1, 1);
         Tensor::stack(
-            &[fit.velocity.select(-1, 1), fit.velocity.select(-1, 0), sigma, prior.squeeze_dim(-1), first],
+            &[
+                fit.velocity.select(-1, 1),
+                fit.velocity.select(-1, 0),
+                sigma,
+                prior.squeeze_dim(-1),
+                first,
+                lateral_sigma,
+            ],
             -1,
         )
     }
@@ -166,12 +182,12 @@ impl DopplerFitHead {
         });
     }
 
-    /// σ² = σ_fit² + σ_learned², σ_learned from the context and the fit's summary: its own
-    /// σ, its support, how far it moved from the prior, and the support of the speeds
-    /// around it (`rival_support`). Fallback frames keep theirs.
+    /// σ_learned, with σ² = σ_fit² + σ_learned² for each speed: from the context and the
+    /// fit's summary (its own σ, its support, how far it moved from the prior, and the
+    /// support of the speeds around it, `rival_support`). Fallback frames keep theirs.
     /// Its inputs are detached: σ's loss trains the σ layers alone, never the weights (the
     /// fit is not paid for looking uncertain) nor the shared features.
-    fn sigma(&self, context: &Tensor, fit: &WeightedFit, prior: &Tensor, rivals: &Tensor) -> Tensor {
+    fn learned_sigma(&self, context: &Tensor, fit: &WeightedFit, prior: &Tensor, rivals: &Tensor) -> Tensor {
         let fit_sigma = fit.sigma.detach();
         let moved = (fit.velocity.select(-1, 1) - prior.squeeze_dim(-1)).abs().detach() / SPEED_SCALE;
         let support = (fit.support.detach() + 1.0).log();
@@ -179,8 +195,7 @@ impl DopplerFitHead {
             Tensor::stack(&[fit_sigma.clamp_min(1e-4).log(), support, moved, fit.fallback.to_kind(Kind::Float)], -1);
         let context = context.detach().to_kind(Kind::Float);
         let learned = self.sigma.forward(&Tensor::cat(&[context, summary, rivals.detach()], -1)).to_kind(Kind::Float);
-        let learned = learned.squeeze_dim(-1).softplus() + 1e-3;
-        (fit_sigma.square() + learned.square()).sqrt()
+        learned.squeeze_dim(-1).softplus() + 1e-3
     }
 }
 
@@ -223,10 +238,9 @@ pub fn sigma(out: &Tensor) -> Option<Tensor> {
     (out.size()[1] > SIGMA).then(|| out.narrow(-1, SIGMA, 1))
 }
 
-/// The (lateral, forward) velocity `B×2` of the Doppler-fit head's output, as
-/// `compensate_planar` takes it.
-pub fn velocity(out: &Tensor) -> Tensor {
-    Tensor::cat(&[out.narrow(-1, LATERAL, 1), out.narrow(-1, FORWARD, 1)], -1)
+/// The lateral speed's σ `B×1` of the Doppler-fit head's output; none for the paper's head.
+pub fn lateral_sigma(out: &Tensor) -> Option<Tensor> {
+    (out.size()[1] > LATERAL_SIGMA).then(|| out.narrow(-1, LATERAL_SIGMA, 1))
 }
 
 /// The lateral speed `B×1` of the Doppler-fit head's output; none for the paper's head.

@@ -1,12 +1,14 @@
 //! The RadarMOSEVE networks as libtorch tensors, with the reference's state_dict names.
 
 mod attention;
+mod eve_output;
 pub mod fit_head;
 pub mod layers;
 mod networks;
 mod trace;
 mod transition;
 
+pub use eve_output::{EgoEstimate, EveOutput};
 pub use layers::{BatchNorm, BnSettings, Linear, Mode};
 pub use networks::{level_channels, EveNet, Level, MosNet, Shared, Staged};
 pub use trace::Trace;

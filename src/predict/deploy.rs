@@ -2,7 +2,7 @@
 
 use crate::config::{Config, EgoMotion, ModelConfig, MosVelocity};
 use crate::egomotion::{compensate, compensate_planar, to_xy_plane};
-use crate::model::{fit_head, Model, Trace};
+use crate::model::{EveOutput, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
 use crate::task::Task;
@@ -66,20 +66,20 @@ impl Deployable {
     /// (P_t, P_{t−a}, P_{t−2a}) raw → (ego speed of t `B×1`, logits of t `B×N×2`).
     pub fn forward(&self, p0: &Tensor, p1: &Tensor, p2: &Tensor) -> (Tensor, Tensor) {
         let (x0, x1, x2) = (to_xy_plane(p0), to_xy_plane(p1), to_xy_plane(p2));
-        let s0 = self.eve(&x0, &x1);
-        let s1 = self.eve(&x1, &x2);
+        let s0 = EveOutput::of(&self.eve(&x0, &x1));
+        let s1 = EveOutput::of(&self.eve(&x1, &x2));
         let logits = self.mos(&self.mos_input(&x0, &s0), &self.mos_input(&x1, &s1));
-        (fit_head::speed(&s0), logits)
+        (s0.forward, logits)
     }
 
-    /// A frame (v in the XY plane) as MOS takes it: compensated with its speed (the first
-    /// column of `eve`'s output) or, for planar ego-motion, with the Doppler-fit head's
-    /// forward and lateral speed; unless the model was trained on the raw velocity.
-    pub fn mos_input(&self, x: &Tensor, eve: &Tensor) -> Tensor {
+    /// A frame (v in the XY plane) as MOS takes it: compensated with its forward speed
+    /// or, for planar ego-motion, with its forward and lateral speed; unless the model was
+    /// trained on the raw velocity.
+    pub fn mos_input(&self, x: &Tensor, eve: &EveOutput) -> Tensor {
         match (self.compensated, self.planar) {
             (false, _) => x.shallow_clone(),
-            (true, false) => compensate(x, &fit_head::speed(eve)),
-            (true, true) => compensate_planar(x, &fit_head::velocity(eve)),
+            (true, false) => compensate(x, &eve.forward),
+            (true, true) => compensate_planar(x, &eve.velocity()),
         }
     }
 }

@@ -12,27 +12,10 @@ use super::Deployable;
 use crate::config::Config;
 use crate::data::{sampling, Frame};
 use crate::egomotion::to_xy_plane;
-use crate::model::fit_head;
+use crate::model::{EgoEstimate, EveOutput};
 use crate::points::points_to_tensor;
 use crate::rng::Rng;
 use tch::{Device, Kind, Tensor};
-
-/// A frame's ego estimate: the forward speed (m/s) and, where the head gives one, its σ.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct EgoEstimate {
-    pub speed: f32,
-    pub sigma: Option<f32>,
-    /// The lateral speed (m/s, to the right), where the EVE head solves for one (the
-    /// Doppler-fit head).
-    pub lateral: Option<f32>,
-}
-
-impl EgoEstimate {
-    /// The planar velocity, lateral 0 where there is none.
-    pub fn velocity(&self) -> crate::egomotion::Velocity {
-        crate::egomotion::Velocity { forward: self.speed, lateral: self.lateral.unwrap_or(0.0) }
-    }
-}
 
 /// The estimates made so far, by frame number.
 pub type Estimates = std::collections::BTreeMap<u32, EgoEstimate>;
@@ -72,27 +55,30 @@ impl<'a> Predictor<'a> {
                 |f: &Frame, before: &Frame| *known.entry(f.number).or_insert_with(|| self.estimate(f, before, seed));
             let (e0, e1) = (estimate_of(cur, prev), estimate_of(prev, older));
             let mut rng = Rng::derive(seed, &[cur.number as u64, 2]);
-            (e0, self.moving(cur, prev, (e0.speed, e1.speed), &mut rng))
+            (e0, self.moving(cur, prev, (e0, e1), &mut rng))
         })
     }
 
     /// The mean EVE speed of `votes` resamples of (current, previous), and (for the
-    /// Doppler-fit head) the root mean square of their σ: a function of the frame and the
+    /// Doppler-fit head) the root mean square of their σs: a function of the frame and the
     /// seed alone.
     fn estimate(&self, cur: &Frame, prev: &Frame, seed: u64) -> EgoEstimate {
         let mut rng = Rng::derive(seed, &[cur.number as u64, 1]);
         let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
+        let s = EveOutput::of(&s);
         EgoEstimate {
-            speed: fit_head::speed(&s).mean(Kind::Float).double_value(&[]) as f32,
-            sigma: fit_head::sigma(&s).map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
-            lateral: fit_head::lateral(&s).map(|x| x.mean(Kind::Float).double_value(&[]) as f32),
+            speed: s.forward.mean(Kind::Float).double_value(&[]) as f32,
+            sigma: s.sigma.map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
+            lateral: s.lateral.map(|x| x.mean(Kind::Float).double_value(&[]) as f32),
+            lateral_sigma: s.lateral_sigma.map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
         }
     }
 
-    /// Moving probability of every point of `cur`.
-    fn moving(&self, cur: &Frame, prev: &Frame, speeds: (f32, f32), rng: &mut Rng) -> Vec<f32> {
+    /// Moving probability of every point of `cur`, each frame compensated with its own
+    /// estimate (forward, and lateral for planar ego-motion).
+    fn moving(&self, cur: &Frame, prev: &Frame, estimates: (EgoEstimate, EgoEstimate), rng: &mut Rng) -> Vec<f32> {
         let m = cur.points.len();
         let mut chunks: Vec<Vec<usize>> = Vec::new();
         for _ in 0..self.votes {
@@ -117,8 +103,8 @@ impl<'a> Predictor<'a> {
             );
             let x2 = Tensor::stack(&group.iter().map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
             let b = group.len() as i64;
-            let s1 = Tensor::full([b, 1], speeds.0 as f64, (Kind::Float, self.device));
-            let s2 = Tensor::full([b, 1], speeds.1 as f64, (Kind::Float, self.device));
+            let of = |e: EgoEstimate| EveOutput::repeated(e.speed, e.lateral, b, self.device);
+            let (s1, s2) = (of(estimates.0), of(estimates.1));
             let c1 = self.net.mos_input(&to_xy_plane(&x1.to_device(self.device)), &s1);
             let c2 = self.net.mos_input(&to_xy_plane(&x2.to_device(self.device)), &s2);
             let prob = self.net.mos(&c1, &c2).softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);

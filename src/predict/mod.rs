@@ -8,9 +8,10 @@ mod frame;
 mod stream;
 mod trust;
 
+pub use crate::model::EgoEstimate;
 pub use deploy::Deployable;
 pub use forward::forward_file;
-pub use frame::{EgoEstimate, Estimates, Predictor};
+pub use frame::{Estimates, Predictor};
 pub use stream::{Stream, StreamOutput};
 pub use trust::{Flag, Limits, Trust};
 
@@ -19,7 +20,7 @@ use crate::data::sampling::Batch;
 use crate::data::Speeds;
 use crate::distributed::Cluster;
 use crate::metrics::{EveMetrics, MosMetrics};
-use crate::model::{fit_head, Model, Trace};
+use crate::model::{EveOutput, Model, Trace};
 use crate::progress::Progress;
 use crate::run::Session;
 use crate::task::Task;
@@ -70,10 +71,11 @@ pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Resul
     let mut local = Vec::new();
     let (batches, bar) = eval_pass(s, Task::Eve, &pairs, None);
     for (b, out) in predict(model, batches.inspect(|_| bar.advance()), s.device, s.cfg.seed) {
-        let speed = fit_head::speed(&out).reshape([-1]);
+        let out = EveOutput::of(&out);
+        let speed = out.forward.reshape([-1]);
         let nan = || speed.full_like(f64::NAN);
-        let sigma = fit_head::sigma(&out).map_or_else(nan, |x| x.reshape([-1]));
-        let lateral = fit_head::lateral(&out).map_or_else(nan, |x| x.reshape([-1]));
+        let sigma = out.sigma.map_or_else(nan, |x| x.reshape([-1]));
+        let lateral = out.lateral.map_or_else(nan, |x| x.reshape([-1]));
         let rows = Tensor::stack(&[&speed, &b.speed.reshape([-1]), &sigma, &lateral], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }

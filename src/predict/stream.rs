@@ -12,7 +12,7 @@
 use super::Deployable;
 use crate::data::{sampling, Frame};
 use crate::egomotion::to_xy_plane;
-use crate::model::{fit_head, Level};
+use crate::model::{EveOutput, Level};
 use std::collections::VecDeque;
 use tch::{Device, Kind, Tensor};
 
@@ -37,6 +37,8 @@ pub struct StreamOutput {
     pub sigma: Option<f32>,
     /// The lateral speed (m/s, to the right), where the EVE head solves for one.
     pub lateral: Option<f32>,
+    /// Its σ (m/s), alike.
+    pub lateral_sigma: Option<f32>,
     /// Per sampled point, the moving probability: known from the 2a-th frame on.
     pub moving: Option<Vec<f32>>,
     /// The MOS logits `1×N×2`, as the networks return them.
@@ -75,6 +77,7 @@ impl<'a> Stream<'a> {
                 speed: None,
                 sigma: None,
                 lateral: None,
+                lateral_sigma: None,
                 moving: None,
                 logits: None,
             };
@@ -84,7 +87,7 @@ impl<'a> Stream<'a> {
             let x = to_xy_plane(&raw.to_device(self.device));
             let eve = self.net.eve.encode(&x);
             let previous = (self.ring.len() == self.interval).then(|| self.ring.front().unwrap());
-            let speed = previous.map(|p| self.net.eve.decode(&eve, Some(&p.eve)));
+            let speed = previous.map(|p| EveOutput::of(&self.net.eve.decode(&eve, Some(&p.eve))));
             let mos = speed.as_ref().map(|s| self.net.mos.encode(&self.net.mos_input(&x, s)));
             let logits = match (previous, &mos) {
                 (Some(Entry { mos: Some(prev_mos), .. }), Some(cur_mos)) => {
@@ -92,12 +95,14 @@ impl<'a> Stream<'a> {
                 }
                 _ => None,
             };
+            let row = speed.as_ref().map(|s| s.row(0));
             let out = StreamOutput {
                 frame: frame.number,
                 sample: raw.squeeze_dim(0),
-                speed: speed.as_ref().map(|s| s.double_value(&[0, 0]) as f32),
-                sigma: speed.as_ref().and_then(fit_head::sigma).map(|s| s.double_value(&[0, 0]) as f32),
-                lateral: speed.as_ref().and_then(fit_head::lateral).map(|s| s.double_value(&[0, 0]) as f32),
+                speed: row.map(|r| r.speed),
+                sigma: row.and_then(|r| r.sigma),
+                lateral: row.and_then(|r| r.lateral),
+                lateral_sigma: row.and_then(|r| r.lateral_sigma),
                 moving: logits.as_ref().map(|l| {
                     let p = l.softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
                     Vec::<f32>::try_from(p.flatten(0, -1)).expect("float32 probabilities")

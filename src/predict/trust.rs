@@ -75,7 +75,7 @@ mod tests {
     use super::*;
 
     fn e(speed: f32, sigma: f32) -> EgoEstimate {
-        EgoEstimate { speed, sigma: Some(sigma), lateral: None }
+        EgoEstimate { speed, sigma: Some(sigma), lateral: None, lateral_sigma: None }
     }
 
     #[test]
@@ -97,7 +97,7 @@ mod tests {
     #[test]
     fn the_paper_head_has_no_sigma_and_only_the_jump_check() {
         let mut t = Trust::new(Limits { max_sigma: 1e-6, max_step: 0.5 });
-        let paper = |speed| EgoEstimate { speed, sigma: None, lateral: None };
+        let paper = |speed| EgoEstimate { speed, sigma: None, lateral: None, lateral_sigma: None };
         assert_eq!(t.check(10, &paper(5.0)), None);
         assert_eq!(t.check(11, &paper(5.4)), None);
         assert_eq!(t.check(12, &paper(7.0)), Some(Flag::Jump));

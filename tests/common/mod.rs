@@ -30,6 +30,16 @@ pub fn skip(what: &str) {
     }
 }
 
+/// Whether this test build has the write-failure hook (`--features fault-injection`, as
+/// `make test` builds it); a plain `cargo test` skips what needs it, counted.
+pub fn fault_hook() -> bool {
+    if cfg!(feature = "fault-injection") {
+        return true;
+    }
+    skip("needs the write-failure hook: cargo test --features fault-injection (make test)");
+    false
+}
+
 /// `../shared/<sub>` beside the repository, where the real recordings and the reference
 /// state_dict listings live. A user's clone does not have it: the test skips, counted.
 pub fn shared_dir(sub: &str) -> Option<PathBuf> {
@@ -50,7 +60,7 @@ pub fn golden_dir() -> PathBuf {
 /// True where the `.venv`'s Python imports `modules` (comma-separated); otherwise the
 /// test skips, counted.
 pub fn python_with(modules: &str) -> bool {
-    let python = radarmoseve::weights::python();
+    let python = radarmoseve::python::Python::find().program;
     let ok = std::process::Command::new(&python)
         .args(["-c", &format!("import {modules}")])
         .output()

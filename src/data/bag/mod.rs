@@ -7,10 +7,12 @@
 pub mod cdr;
 pub mod msgs;
 pub mod output;
+mod records;
 
 use super::{Frame, LabelKind, LayoutMeta};
 use anyhow::{bail, Context, Result};
 use msgs::{PointCloud2, Transform, Twist, TWIST_TYPES};
+use records::{read_topics, Topics};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -67,25 +69,6 @@ pub struct TopicInfo {
     pub messages: usize,
     /// The PointCloud2 fields of the topic's first message: (name, type, offset, count).
     pub fields: Vec<(String, &'static str, u32, u32)>,
-}
-
-/// Every message of `path`, by topic: (schema name, message encoding, [(log time, data)]).
-type Topics = BTreeMap<String, (String, String, Vec<(u64, Vec<u8>)>)>;
-
-fn read_topics(path: &Path) -> Result<Topics> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut topics = Topics::new();
-    let stream = mcap::MessageStream::new(&bytes).with_context(|| format!("{}: not an MCAP file", path.display()))?;
-    for (i, m) in stream.enumerate() {
-        let m =
-            m.with_context(|| format!("{}: unreadable after {i} messages (truncated or corrupt)", path.display()))?;
-        let schema = m.channel.schema.as_ref().map_or(String::new(), |s| s.name.clone());
-        let entry = topics
-            .entry(m.channel.topic.clone())
-            .or_insert_with(|| (schema, m.channel.message_encoding.clone(), Vec::new()));
-        entry.2.push((m.log_time, m.data.into_owned()));
-    }
-    Ok(topics)
 }
 
 /// The bag's topics, their types and message counts, and each PointCloud2 topic's fields.
@@ -152,6 +135,8 @@ fn list(items: &[&str]) -> String {
 pub struct Bag {
     pub frames: Vec<Frame>,
     pub headers: BTreeMap<u32, msgs::Header>,
+    /// Each frame's points as the cloud stored them, every field included.
+    pub raw: BTreeMap<u32, RawPoints>,
     pub meta: LayoutMeta,
     /// Messages per second on the radar topic, from the median stamp difference.
     pub rate_hz: Option<f64>,
@@ -176,7 +161,7 @@ pub fn read(path: &Path, opts: &BagOptions, mount: Option<Transform>) -> Result<
     };
     let rate_hz = rate(&clouds);
     let mut counts = BTreeMap::<&str, usize>::new();
-    let (mut frames, mut headers) = (Vec::new(), BTreeMap::new());
+    let (mut frames, mut headers, mut raw) = (Vec::new(), BTreeMap::new(), BTreeMap::new());
     let t0 = clouds.first().map_or(0, |c| c.header.stamp_ns);
     for (i, c) in clouds.iter().enumerate() {
         let number = match rate_hz {
@@ -187,8 +172,8 @@ pub fn read(path: &Path, opts: &BagOptions, mount: Option<Transform>) -> Result<
             *counts.entry("clouds_sharing_a_slot").or_default() += 1;
             continue;
         }
-        let (points, labels, non_finite) = cloud_points(c, &doppler, opts, mount.as_ref(), path, i)?;
-        *counts.entry("non_finite_points").or_default() += non_finite;
+        let (points, labels, kept) = cloud_points(c, &doppler, opts, mount.as_ref(), path, i)?;
+        *counts.entry("non_finite_points").or_default() += c.points() - kept.len();
         let ego_speed =
             nearest(&twists, c.header.stamp_ns, opts.speed_tolerance).map(|t| forward_speed(t, mount.as_ref()));
         if ego_speed.is_none() && !twists.is_empty() {
@@ -196,6 +181,7 @@ pub fn read(path: &Path, opts: &BagOptions, mount: Option<Transform>) -> Result<
         }
         frames.push(Frame { number, points, labels, ego_speed });
         headers.insert(number, c.header.clone());
+        raw.insert(number, RawPoints::of(c, &kept));
     }
     let mut extra = BTreeMap::from([
         ("topic".to_string(), serde_yaml::to_value(topic)?),
@@ -221,7 +207,7 @@ pub fn read(path: &Path, opts: &BagOptions, mount: Option<Transform>) -> Result<
     }
     let labels = if opts.label_field.is_some() { LabelKind::Truth } else { LabelKind::None };
     let meta = LayoutMeta { source: "mcap".into(), labels, speed: frames.iter().any(|f| f.ego_speed.is_some()), extra };
-    Ok(Bag { frames, headers, meta, rate_hz, mount })
+    Ok(Bag { frames, headers, raw, meta, rate_hz, mount })
 }
 
 /// The radar topic's clouds, decoded and checked, in stamp order.
@@ -321,11 +307,12 @@ fn doppler_name(c: &PointCloud2) -> Result<&'static str> {
     })
 }
 
-type CloudPoints = (Vec<[f32; 4]>, Option<Vec<u8>>, usize);
+/// A cloud's points, their labels, and the indices of the points kept.
+type CloudPoints = (Vec<[f32; 4]>, Option<Vec<u8>>, Vec<usize>);
 
 /// The points of one cloud in this project's axes (x right, y forward, z up; ROS has x
 /// forward, y left), rotated by the mounting into the base frame's axes about the sensor;
-/// points with a non-finite value are left out and counted.
+/// points with a non-finite value are left out (the caller counts them).
 fn cloud_points(
     c: &PointCloud2,
     doppler: &str,
@@ -342,14 +329,14 @@ fn cloud_points(
     let doppler = field(doppler)?;
     let label = opts.label_field.as_deref().map(field).transpose()?;
     let rot = mount.map(|m| rotation(m.rotation));
-    let (mut points, mut labels, mut skipped) = (Vec::with_capacity(c.points()), label.map(|_| Vec::new()), 0);
+    let (mut points, mut labels, mut kept) = (Vec::with_capacity(c.points()), label.map(|_| Vec::new()), Vec::new());
     for p in 0..c.points() {
         let mut xyz = [c.value(x, p), c.value(y, p), c.value(z, p)];
         let v = c.value(doppler, p) * opts.doppler_scale;
         if !xyz.iter().chain([&v]).all(|a| a.is_finite()) {
-            skipped += 1;
             continue;
         }
+        kept.push(p);
         if let Some(r) = &rot {
             xyz = apply(r, xyz);
         }
@@ -358,5 +345,36 @@ fn cloud_points(
             l.push((c.value(f, p) != 0.0) as u8);
         }
     }
-    Ok((points, labels, skipped))
+    Ok((points, labels, kept))
+}
+
+/// Points as a cloud stored them: its fields, and `point_step` bytes a point, dense (an
+/// organised cloud's row padding dropped) and in the order of the frame's points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawPoints {
+    pub fields: Vec<msgs::PointField>,
+    pub point_step: u32,
+    pub is_bigendian: bool,
+    pub data: Vec<u8>,
+}
+
+impl RawPoints {
+    /// The points `kept` of `c`.
+    fn of(c: &PointCloud2, kept: &[usize]) -> RawPoints {
+        let step = c.point_step as usize;
+        let mut data = Vec::with_capacity(kept.len() * step);
+        for &p in kept {
+            let at = c.offset(p);
+            data.extend_from_slice(&c.data[at..at + step]);
+        }
+        RawPoints { fields: c.fields.clone(), point_step: c.point_step, is_bigendian: c.is_bigendian, data }
+    }
+
+    pub fn len(&self) -> usize {
+        self.data.len().checked_div(self.point_step as usize).unwrap_or(0)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
 }

@@ -149,10 +149,15 @@ impl PointCloud2 {
         self.fields.iter().find(|f| f.name == name)
     }
 
+    /// Where point `i` starts in `data`.
+    pub fn offset(&self, i: usize) -> usize {
+        let (row, col) = (i / self.width as usize, i % self.width as usize);
+        row * self.row_step as usize + col * self.point_step as usize
+    }
+
     /// Field `f` of point `i` as f64.
     pub fn value(&self, f: &PointField, i: usize) -> f64 {
-        let (row, col) = (i / self.width as usize, i % self.width as usize);
-        let at = row * self.row_step as usize + col * self.point_step as usize + f.offset as usize;
+        let at = self.offset(i) + f.offset as usize;
         let raw = &self.data[at..at + f.datatype.size()];
         let mut b = [0u8; 8];
         b[..raw.len()].copy_from_slice(raw);
@@ -236,20 +241,13 @@ impl Twist {
         Ok(Twist { header, linear, angular })
     }
 
-    /// `geometry_msgs/msg/TwistWithCovarianceStamped` with `variance` on the linear x.
-    pub fn encode_with_covariance(&self, variance: f64) -> Vec<u8> {
+    /// `geometry_msgs/msg/TwistWithCovarianceStamped` with the row-major 6×6 `covariance`
+    /// of (linear x, y, z, angular x, y, z).
+    pub fn encode_with_covariance(&self, covariance: &[f64; 36]) -> Vec<u8> {
         let mut e = Encoder::default();
         self.header.encode(&mut e);
-        for v in self.linear.iter().chain(&self.angular) {
+        for v in self.linear.iter().chain(&self.angular).chain(covariance) {
             e.f64(*v);
-        }
-        for i in 0..36 {
-            // Unknown components get -1 on the diagonal, as REP 145 suggests for "not estimated".
-            e.f64(match i {
-                0 => variance,
-                7 | 14 | 21 | 28 | 35 => -1.0,
-                _ => 0.0,
-            });
         }
         e.finish()
     }
@@ -364,8 +362,8 @@ mod tests {
             linear: [3.0, 0.0, 0.0],
             angular: [0.0, 0.0, 0.1],
         };
-        let back = Twist::decode(TWIST_TYPES[2], &t.encode_with_covariance(0.04)).unwrap();
+        let back = Twist::decode(TWIST_TYPES[2], &t.encode_with_covariance(&[0.04; 36])).unwrap();
         assert_eq!(back, t);
-        assert!(Twist::decode("std_msgs/msg/String", &t.encode_with_covariance(0.0)).is_err());
+        assert!(Twist::decode("std_msgs/msg/String", &t.encode_with_covariance(&[0.0; 36])).is_err());
     }
 }
