@@ -186,8 +186,12 @@ enum Command {
     Infer(InferArgs),
     /// One self-contained HTML page of a run (config, tables, pictures) or of a study root.
     Report {
-        /// A run folder, or a study's root folder.
-        dir: PathBuf,
+        /// A run folder, or a study's root folder (or give it as --run).
+        #[arg(required_unless_present = "run", conflicts_with = "run")]
+        dir: Option<PathBuf>,
+        /// The same folder, as `render` and `evaluate` take it.
+        #[arg(long)]
+        run: Option<PathBuf>,
         /// Where to write the page (default: <dir>/report.html).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -380,7 +384,8 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             Ok(())
         }
         Command::Infer(args) => infer(args),
-        Command::Report { dir, out } => {
+        Command::Report { dir, run, out } => {
+            let dir = dir.or(run).expect("clap requires one of them");
             println!("wrote {}", crate::commands::report::report(&dir, out.as_deref())?.display());
             Ok(())
         }

@@ -627,6 +627,7 @@ fn stratified_splits_hold_every_category_in_its_share() {
         let overall = share(&all, c);
         for split in Split::ALL {
             let got = share(&s.splits[&split], c);
+            eprintln!("{split}: {got:.3} {c} against {overall:.3} overall");
             assert!((got - overall).abs() < 0.1 && got > 0.0, "{split}: {got:.3} {c} against {overall:.3} overall");
         }
         let pattern_test = share(&pattern.splits[&Split::Test], c);

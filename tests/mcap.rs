@@ -11,7 +11,7 @@ use std::process::Command;
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/mcap/bag.py");
 const MODULES: &str = "mcap, mcap_ros2, zstandard, lz4";
 /// How far (m/s) full-frame RANSAC may be from the truth on the writer's synthetic frames.
-const RANSAC_BOUND: f32 = 0.2;
+const RANSAC_BOUND: f32 = 0.1;
 /// The writer's first stamp and period (10 Hz).
 const T0: i64 = 1_700_000_000_000_000_005;
 const PERIOD: i64 = 100_000_000;

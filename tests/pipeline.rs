@@ -165,10 +165,22 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     let mean = steps[..per_epoch].iter().map(|s| s.1 as f64).sum::<f64>() / per_epoch as f64;
     assert!((mean as f32 - first_loss).abs() < 1e-3, "{mean} vs {first_loss}");
     assert_eq!(tb["mos/step/lr"].len(), tb["mos/step/train_loss"].len());
-    // The test tables as scalars, equal to results.json.
+    // The test tables as scalars: the learned EVE's MAE is the mean error of the test
+    // frames' predictions that the velocity pass wrote (4 decimals each), and results.json
+    // says the same.
     let learned = results["eve"][0]["method"].as_str().unwrap();
-    let mae = tb[&format!("test/eve/{learned}/mae")][0].1;
-    assert!((mae as f64 - results["eve"][0]["mae"].as_f64().unwrap()).abs() < 1e-5);
+    let mae = tb[&format!("test/eve/{learned}/mae")][0].1 as f64;
+    let csv = std::fs::read_to_string(run_dir.join("velocity_pred/predictions.csv")).unwrap();
+    let errors: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|c| c[1] == "test")
+        .map(|c| (c[3].parse::<f64>().unwrap() - c[4].parse::<f64>().unwrap()).abs())
+        .collect();
+    let from_predictions = errors.iter().sum::<f64>() / errors.len() as f64;
+    assert!((mae - from_predictions).abs() < 2e-4, "TensorBoard's test MAE {mae} against {from_predictions}");
+    assert!((mae - results["eve"][0]["mae"].as_f64().unwrap()).abs() < 1e-5);
     // The config as hyperparameters and as text.
     let all = tensorboard_values(&run_dir.join("tb"));
     let plugin = |tag: &str| all[tag][0].1.get_metadata().get_plugin_data().get_plugin_name().to_string();
@@ -256,7 +268,13 @@ fn check_report(run_dir: &Path, results: &serde_json::Value) {
     let turning = results.get("turning").is_some() as usize;
     let tables = 2 * (1 + results["categories"].as_array().unwrap().len() + turning);
     assert_eq!(page.matches("<table>").count(), tables);
-    assert!(page.contains("<td class=\"paper\">mae 0.182</td>"), "the paper's number beside the learned EVE");
+    assert!(page.contains("<td class=\"paper\">MAE (m/s) 0.182</td>"), "the paper's number beside the learned EVE");
+    assert!(page.contains("<td class=\"paper\">mIoU (frame) 0.702</td>"), "and beside the learned MOS");
+    assert!(page.contains("<th>within 1σ</th>") && page.contains("<th>acc (all points)</th>"), "the tables' headings");
+    assert!(
+        !page.contains("<th>precision_0_1</th>") && !page.contains("<th>accuracy.static_</th>"),
+        "no JSON key as a heading"
+    );
     let Some(chromium) = ["/usr/bin/chromium", "/usr/bin/chromium-browser"].into_iter().find(|p| Path::new(p).exists())
     else {
         common::skip("no chromium (make test installs Debian's chromium where it runs as root)");
@@ -287,6 +305,26 @@ fn check_report(run_dir: &Path, results: &serde_json::Value) {
     let red = img.pixels().filter(|p| p.0 == [220, 30, 30]).count();
     let blue = img.pixels().filter(|p| p.0 == [40, 80, 230]).count();
     assert!(red > 50 && blue > 50, "pictures rendered: {red} red and {blue} blue pixels");
+
+    // A finished run without pictures: report draws them (as `render` would) and shows
+    // them; it takes the folder as --run too.
+    let rendered = run_dir.join("pictures-rendered");
+    std::fs::rename(run_dir.join("pictures"), &rendered).unwrap();
+    let said = run("report", &["--run".into(), run_dir.display().to_string()]);
+    assert!(said.contains("the run had no pictures; drew"), "{said}");
+    let drawn: Vec<String> = std::fs::read_dir(run_dir.join("pictures"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    for name in ["curves.png", "speed.png"] {
+        assert!(drawn.iter().any(|n| n == name), "{name} drawn: {drawn:?}");
+    }
+    assert!(drawn.iter().any(|n| n.starts_with("bev_")), "bird's-eye views drawn: {drawn:?}");
+    let page = std::fs::read_to_string(run_dir.join("report.html")).unwrap();
+    assert_eq!(page.matches("<img ").count(), drawn.len(), "and shown");
+    std::fs::remove_dir_all(run_dir.join("pictures")).unwrap();
+    std::fs::rename(&rendered, run_dir.join("pictures")).unwrap();
 }
 
 #[test]
@@ -366,7 +404,16 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     let run_dir = dir.join("runs/tiny");
     let epochs = metrics(&run_dir);
     assert!(epochs.iter().all(|e| e["train_fit"].is_number() && e["train_nll"].is_number()));
-    assert!(epochs.iter().all(|e| e["val_sigma_scale"].as_f64().is_some_and(|s| s > 0.0)), "σ calibrated each epoch");
+    // σ is calibrated each epoch, and the best epoch's scale is the one its checkpoint
+    // carries (a buffer, so that the export carries it too).
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("eve/state.json")).unwrap()).unwrap();
+    let best = state["best_epoch"].as_i64().unwrap() + 1; // state.json counts from 0
+    let best = epochs.iter().find(|e| e["epoch"].as_i64() == Some(best)).unwrap();
+    let scale = best["val_sigma_scale"].as_f64().unwrap();
+    let saved = common::read(&run_dir.join("eve/best.safetensors"));
+    let (name, buffer) = saved.iter().find(|(k, _)| k.ends_with("sigma_scale")).expect("a σ scale in the checkpoint");
+    assert!((buffer.double_value(&[0]) - scale).abs() < 1e-6, "{name} = {buffer} against the best epoch's {scale}");
     let rd = run_dir.display().to_string();
     let log = run("evaluate", &["--run".into(), rd.clone()]);
     assert!(!log.contains("note: model.nneighbor"), "said once, not by every command on the run: {log}");
@@ -379,7 +426,6 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
     let c = &results["eve"][0]["calibration"];
     let (one, two) = (c["within_1_sigma"].as_f64().unwrap(), c["within_2_sigma"].as_f64().unwrap());
-    assert!((0.0..=1.0).contains(&one) && one <= two && two <= 1.0, "{c}");
     assert!(results["eve"][4]["calibration"].is_null(), "ICP gives no σ");
     // The generator records the true motion: the planar fits have a lateral error, ICP none.
     for (row, lateral) in [(0, true), (2, true), (4, false)] {
@@ -389,8 +435,22 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     run("compensate", &a);
     let csv = std::fs::read_to_string(run_dir.join("velocity_pred/predictions.csv")).unwrap();
     assert!(csv.starts_with("frame,split,previous,predicted_speed,true_speed,sigma,predicted_lateral\n"));
-    let column = |l: &str, i: usize| l.split(',').nth(i).unwrap().parse::<f32>();
-    assert!(csv.lines().skip(1).all(|l| column(l, 5).is_ok_and(|s| s > 0.0) && column(l, 6).is_ok()), "{csv}");
+    let column = |l: &str, i: usize| l.split(',').nth(i).unwrap().parse::<f64>().unwrap();
+    // The calibration in the table is the share of the test frames whose error is within
+    // 1σ and 2σ, as the velocity pass's own predictions of them say (to a frame: the
+    // file rounds to 4 decimals).
+    let test: Vec<&str> = csv.lines().skip(1).filter(|l| l.split(',').nth(1) == Some("test")).collect();
+    let within = |k: f64| {
+        test.iter().filter(|l| (column(l, 3) - column(l, 4)).abs() < k * column(l, 5)).count() as f64
+            / test.len() as f64
+    };
+    let frame = 1.0 / test.len() as f64 + 1e-9;
+    assert!(
+        (within(1.0) - one).abs() <= frame && (within(2.0) - two).abs() <= frame,
+        "{c} against {}, {}",
+        within(1.0),
+        within(2.0)
+    );
 
     // Infer needs a MOS model too.
     run("train-mos", &a);
@@ -413,7 +473,7 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
         );
         let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
         assert!(summary.starts_with(
-            "frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,ransac_speed,true_speed,predicted_lateral\n"
+            "frame,points,status,predicted_speed,sigma,flagged,flag,moving_points,ransac_speed,true_speed,predicted_lateral,lateral_sigma\n"
         ));
         let ok: Vec<Vec<String>> = summary
             .lines()
@@ -428,8 +488,20 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
         rows.iter().filter(|r| r[5] == (!flag.is_empty() as u8).to_string() && r[6] == flag).count() as f64
             / rows.len() as f64
     };
-    assert_eq!(share(&infer(&data, "tight", "0.000001", "1000000"), "sigma"), 1.0, "every σ is above 1e-6 m/s");
-    assert_eq!(share(&infer(&data, "loose", "1000000", "1000000"), ""), 1.0, "nothing is flagged");
+    let loose = infer(&data, "loose", "1000000", "1000000");
+    assert_eq!(share(&loose, ""), 1.0, "nothing is flagged");
+    // A bound between two of the frames' σs flags exactly the frames above it.
+    let sigma = |r: &Vec<String>| r[4].parse::<f64>().unwrap();
+    let mut sigmas: Vec<f64> = loose.iter().map(sigma).collect();
+    sigmas.sort_by(f64::total_cmp);
+    sigmas.dedup();
+    let bound = (sigmas[sigmas.len() / 2 - 1] + sigmas[sigmas.len() / 2]) / 2.0;
+    let tight = infer(&data, "tight", &bound.to_string(), "1000000");
+    assert_eq!(tight.len(), loose.len());
+    for (t, l) in tight.iter().zip(&loose) {
+        let flagged = t[5] == "1" && t[6] == "sigma";
+        assert_eq!(flagged, sigma(l) > bound, "frame {}: σ {} against the bound {bound}", l[0], l[4]);
+    }
 
     // The paper's ill-posed case: in frames 250–254 every point moves with the sensor, so
     // its Doppler is zero, as if the sensor stood still, and the fit says so. With infer's

@@ -600,13 +600,53 @@ pub fn markdown(r: &Results) -> String {
     out
 }
 
+/// A column of the EVE or MOS tables: its key in `results.json` (dotted into nested
+/// objects), its heading and its decimals. One list for the Markdown tables and the report.
+pub struct Column {
+    pub key: &'static str,
+    pub head: &'static str,
+    pub decimals: usize,
+}
+
+const fn column(key: &'static str, head: &'static str, decimals: usize) -> Column {
+    Column { key, head, decimals }
+}
+
+/// The EVE table's columns; the last (the lateral MAE) only where some row has one.
+pub const EVE_COLUMNS: [Column; 8] = [
+    column("mae", "MAE (m/s)", 3),
+    column("mse", "MSE", 3),
+    column("precision_0_1", "prec@0.1", 3),
+    column("precision_0_3", "prec@0.3", 3),
+    column("precision_0_5", "prec@0.5", 3),
+    column("calibration.within_1_sigma", "within 1σ", 2),
+    column("calibration.within_2_sigma", "within 2σ", 2),
+    column("lateral_mae", "lateral MAE", 3),
+];
+
+pub const MOS_COLUMNS: [Column; 9] = [
+    column("iou_per_frame.static_", "IoU static", 3),
+    column("iou_per_frame.moving", "IoU moving", 3),
+    column("iou_per_frame.mean", "mIoU (frame)", 3),
+    column("iou_confusion.mean", "mIoU (confusion)", 3),
+    column("f1.static_", "F1 static", 3),
+    column("f1.moving", "F1 moving", 3),
+    column("accuracy.static_", "acc static", 3),
+    column("accuracy.moving", "acc moving", 3),
+    column("overall_accuracy", "acc (all points)", 3),
+];
+
+/// A Markdown table's heading and rule lines over `columns`.
+fn heading(out: &mut String, columns: &[Column]) {
+    let heads: Vec<&str> = columns.iter().map(|c| c.head).collect();
+    let _ = writeln!(out, "| method | {} |", heads.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---|".repeat(columns.len()));
+}
+
 /// The EVE table; the lateral MAE's column only where some row has one.
 fn eve_table(out: &mut String, rows: &[EveRow]) {
     let lateral = rows.iter().any(|r| r.lateral_mae.is_some());
-    let (head, rule) = if lateral { (" lateral MAE |", "---|") } else { ("", "") };
-    let _ =
-        writeln!(out, "| method | MAE (m/s) | MSE | prec@0.1 | prec@0.3 | prec@0.5 | within 1σ | within 2σ |{head}");
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|{rule}");
+    heading(out, &EVE_COLUMNS[..EVE_COLUMNS.len() - !lateral as usize]);
     for row in rows {
         let m = &row.metrics;
         let (c1, c2) = row.calibration.map_or(("-".into(), "-".into()), |c| {
@@ -626,8 +666,7 @@ fn eve_table(out: &mut String, rows: &[EveRow]) {
 }
 
 fn mos_table(out: &mut String, rows: &[MosRow]) {
-    let _ = writeln!(out, "| method | IoU static | IoU moving | mIoU (frame) | mIoU (confusion) | F1 static | F1 moving | acc static | acc moving | acc (all points) |");
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
+    heading(out, &MOS_COLUMNS);
     for row in rows {
         let m = &row.metrics;
         let _ = writeln!(

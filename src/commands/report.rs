@@ -3,6 +3,7 @@
 //! model and RANSAC, and every picture) or of a study root (the aggregate tables and the
 //! chart). Pictures are embedded as data URIs, so the page needs no other file.
 
+use super::evaluate::{Column, EVE_COLUMNS, MOS_COLUMNS};
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
 use std::fmt::Write as _;
@@ -16,7 +17,7 @@ const MARK: &str = "<!-- radarmoseve report -->";
 const PAPER: [(&str, &str, f64); 3] = [
     ("RadarMOSEVE (learned)", "mae", 0.182),
     ("RANSAC, paper protocol (Kellner 2013)", "mae", 0.601),
-    ("RadarMOSEVE (learned)", "iou_per_frame", 0.702),
+    ("RadarMOSEVE (learned)", "iou_per_frame.mean", 0.702),
 ];
 
 /// Writes `<dir>/report.html` (or `out`) and returns its path.
@@ -73,6 +74,9 @@ fn run_page(page: &mut String, dir: &Path, r: &Value) -> Result<()> {
     if let Some(t) = r.get("turning") {
         tables(page, t, &format!("turning frames (|yaw rate| > {} rad/s)", t["yaw_rate_above"]), false);
     }
+    if let Some(missing) = draw_missing_pictures(dir) {
+        let _ = writeln!(page, "<h2>Pictures</h2>\n<p>{}</p>", escape(&missing));
+    }
     pictures(page, &dir.join("pictures"))?;
     let config = dir.join("config.yaml");
     if let Ok(text) = std::fs::read_to_string(&config) {
@@ -81,36 +85,33 @@ fn run_page(page: &mut String, dir: &Path, r: &Value) -> Result<()> {
     Ok(())
 }
 
-/// The EVE and MOS tables of one set of results, a column per metric.
+/// The EVE and MOS tables of one set of results, with the Markdown tables' columns and
+/// headings; the lateral MAE's column only where some row has one.
 fn tables(page: &mut String, r: &Value, heading: &str, paper: bool) {
+    let lateral = |rows: &[Value]| rows.iter().any(|row| !row["lateral_mae"].is_null());
     for (key, title) in [("eve", "Ego-velocity estimation"), ("mos", "Moving object segmentation")] {
         let Some(rows) = r[key].as_array().filter(|rows| !rows.is_empty()) else { continue };
+        let columns = match key {
+            "eve" => &EVE_COLUMNS[..EVE_COLUMNS.len() - !lateral(rows) as usize],
+            _ => &MOS_COLUMNS[..],
+        };
         let _ = writeln!(page, "<h2>{title}: {}</h2>", escape(heading));
-        // Every row's columns, in the order they first appear: only some rows have a σ or
-        // a lateral speed.
-        let mut columns: Vec<String> = Vec::new();
-        for (k, _) in rows.iter().flat_map(flat) {
-            if !columns.contains(&k) {
-                columns.push(k);
-            }
-        }
         let _ = write!(page, "<table><tr><th>method</th>");
-        for c in &columns {
-            let _ = write!(page, "<th>{}</th>", escape(c));
+        for c in columns {
+            let _ = write!(page, "<th>{}</th>", escape(c.head));
         }
         let _ = writeln!(page, "{}</tr>", if paper { "<th>paper</th>" } else { "" });
         for row in rows {
             let method = row["method"].as_str().unwrap_or("?");
-            let values: std::collections::BTreeMap<String, String> = flat(row).into_iter().collect();
             let _ = write!(page, "<tr><td>{}</td>", escape(method));
-            for c in &columns {
-                let _ = write!(page, "<td>{}</td>", values.get(c).map_or("-", String::as_str));
+            for c in columns {
+                let _ = write!(page, "<td>{}</td>", cell(row, c));
             }
             if paper {
                 let p: Vec<String> = PAPER
                     .iter()
-                    .filter(|(m, k, _)| *m == method && columns.iter().any(|c| c == k))
-                    .map(|(_, k, v)| format!("{k} {v}"))
+                    .filter(|(m, ..)| *m == method)
+                    .filter_map(|(_, k, v)| columns.iter().find(|c| c.key == *k).map(|c| format!("{} {v}", c.head)))
                     .collect();
                 let _ =
                     write!(page, "<td class=\"paper\">{}</td>", if p.is_empty() { "-".into() } else { p.join(", ") });
@@ -121,40 +122,58 @@ fn tables(page: &mut String, r: &Value, heading: &str, paper: bool) {
     }
 }
 
-/// A row's numbers under their dotted keys, in the row's order, without the method.
-fn flat(row: &Value) -> Vec<(String, String)> {
-    let mut out = Vec::new();
-    fn walk(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
-        match v {
-            Value::Object(m) => {
-                for (k, v) in m {
-                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
-                    walk(&key, v, out);
-                }
-            }
-            Value::Number(n) => out.push((
-                prefix.to_string(),
-                n.as_f64()
-                    .map_or(n.to_string(), |f| if f.fract() == 0.0 { format!("{f:.0}") } else { format!("{f:.3}") }),
-            )),
-            Value::Null => out.push((prefix.to_string(), "NaN".into())),
-            _ => {}
-        }
+/// A row's value of `column` (a dotted key into nested objects) at its decimals: NaN
+/// where `results.json` holds null (how JSON writes NaN), "-" where the row has none.
+fn cell(row: &Value, column: &Column) -> String {
+    let value = column.key.split('.').try_fold(row, |v, k| v.get(k));
+    match value {
+        Some(Value::Number(n)) => n.as_f64().map_or(n.to_string(), |f| format!("{f:.*}", column.decimals)),
+        Some(Value::Null) => "NaN".into(),
+        _ => "-".into(),
     }
-    walk("", row, &mut out);
-    out.retain(|(k, _)| k != "method");
-    out
 }
 
-/// Every PNG and GIF (the sequence video) of `dir`, embedded, in name order.
-fn pictures(page: &mut String, dir: &Path) -> Result<()> {
-    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
+/// Draws the run's pictures where it has none yet (the training curves, the speed plot
+/// and a few bird's-eye views, as `render` draws them). Where they cannot be drawn (the
+/// dataset has moved, say), returns what the page and stderr say instead: why, and the
+/// command that draws them.
+fn draw_missing_pictures(dir: &Path) -> Option<String> {
+    let folder = dir.join("pictures");
+    if !picture_files(&folder).is_empty() {
+        return None;
+    }
+    let drawn = crate::run::Session::existing(dir, &[]).and_then(|s| super::render::render_run(&s, None, None, false));
+    match drawn {
+        Ok(paths) => {
+            eprintln!("report: the run had no pictures; drew {} into {}", paths.len(), folder.display());
+            None
+        }
+        Err(e) => {
+            let why = format!(
+                "No pictures: the run has none, and they could not be drawn ({e:#}). Draw them with `radarmoseve render --run {}` (with data_path=… where the dataset has moved), then run report again.",
+                dir.display()
+            );
+            eprintln!("report: {why}");
+            Some(why)
+        }
+    }
+}
+
+/// The PNG and GIF files (the sequence video) of `dir`, in name order.
+fn picture_files(dir: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(dir) else { return Vec::new() };
     let mut files: Vec<PathBuf> = entries
         .flatten()
         .map(|e| e.path())
         .filter(|p| p.extension().is_some_and(|x| x == "png" || x == "gif"))
         .collect();
     files.sort();
+    files
+}
+
+/// Every PNG and GIF (the sequence video) of `dir`, embedded, in name order.
+fn pictures(page: &mut String, dir: &Path) -> Result<()> {
+    let files = picture_files(dir);
     if !files.is_empty() {
         let _ = writeln!(page, "<h2>Pictures</h2>");
     }
