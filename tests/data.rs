@@ -625,11 +625,26 @@ fn stratified_splits_hold_every_category_in_its_share() {
     let all: Vec<u32> = (0..800).collect();
     for c in [Category::MovingDominated, Category::Sparse] {
         let overall = share(&all, c);
+        // Blocks of 50 frames, three of them in each of val and test: a split's share
+        // cannot be exact, but it stays within a factor of 2 of the sequence's, and nearer
+        // than the pattern's farthest split.
+        let off = |splits: &std::collections::BTreeMap<Split, Vec<u32>>| {
+            Split::ALL.iter().map(|sp| (share(&splits[sp], c) - overall).abs()).fold(0.0, f64::max)
+        };
         for split in Split::ALL {
             let got = share(&s.splits[&split], c);
-            eprintln!("{split}: {got:.3} {c} against {overall:.3} overall");
-            assert!((got - overall).abs() < 0.1 && got > 0.0, "{split}: {got:.3} {c} against {overall:.3} overall");
+            eprintln!(
+                "{split}: {got:.3} {c} against {overall:.3} overall (pattern {:.3})",
+                share(&pattern.splits[&split], c)
+            );
+            assert!((0.5..=2.0).contains(&(got / overall)), "{split}: {got:.3} {c} against {overall:.3} overall");
         }
+        assert!(
+            off(&s.splits) < off(&pattern.splits),
+            "{c}: stratified off by {}, the pattern by {}",
+            off(&s.splits),
+            off(&pattern.splits)
+        );
         let pattern_test = share(&pattern.splits[&Split::Test], c);
         assert!((pattern_test - overall).abs() > 0.05, "the pattern's test split is off: {pattern_test} vs {overall}");
     }
