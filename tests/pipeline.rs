@@ -417,19 +417,36 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
     let rd = run_dir.display().to_string();
     let log = run("evaluate", &["--run".into(), rd.clone()]);
     assert!(!log.contains("note: model.nneighbor"), "said once, not by every command on the run: {log}");
-    for row in
-        ["| RadarMOSEVE, Doppler-fit head (learned) |", "| RANSAC, full frame |", "| learned-prior consensus (k = "]
-    {
+    for row in [
+        "| RadarMOSEVE, Doppler-fit head (learned) |",
+        "| RANSAC, full frame |",
+        "| learned-prior consensus (k = ",
+        "| learned selection among consistent sets |",
+    ] {
         assert!(log.contains(row), "{row} missing:\n{log}");
     }
     let results: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
     let c = &results["eve"][0]["calibration"];
     let (one, two) = (c["within_1_sigma"].as_f64().unwrap(), c["within_2_sigma"].as_f64().unwrap());
-    assert!(results["eve"][4]["calibration"].is_null(), "ICP gives no σ");
+    let row = |name: &str| {
+        results["eve"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["method"] == name)
+            .unwrap_or_else(|| panic!("no {name} row"))
+    };
+    assert!(row("ICP (point-to-point)")["calibration"].is_null(), "ICP gives no σ");
+    assert!(row("learned selection among consistent sets")["calibration"].is_object(), "the selection's σ");
     // The generator records the true motion: the planar fits have a lateral error, ICP none.
-    for (row, lateral) in [(0, true), (2, true), (4, false)] {
-        assert_eq!(results["eve"][row]["lateral_mae"].is_number(), lateral, "{}", results["eve"][row]);
+    for (name, lateral) in [
+        ("RadarMOSEVE, Doppler-fit head (learned)", true),
+        ("RANSAC, full frame", true),
+        ("learned selection among consistent sets", true),
+        ("ICP (point-to-point)", false),
+    ] {
+        assert_eq!(row(name)["lateral_mae"].is_number(), lateral, "{}", row(name));
     }
 
     run("compensate", &a);
@@ -543,5 +560,42 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
         let sigma: f32 = r[4].parse().unwrap();
         let why = if sigma > 1.0 { "sigma" } else { "jump" };
         assert_eq!((r[5].as_str(), r[6].as_str()), ("1", why), "{r:?}\n{rows:?}");
+    }
+}
+
+/// Planar ego-motion (`model.ego_motion=planar`, the Doppler-fit head's forward and lateral
+/// speed compensating MOS's input) through every command of a run: the pipeline, export
+/// and infer in both modes.
+#[test]
+fn planar_ego_motion_runs_through_the_pipeline_export_and_infer() {
+    let dir = common::tmpdir("planar");
+    let data = hard_dataset(&dir);
+    let mut a = args(&data, &dir.join("runs"));
+    a.extend(["model.eve_head=doppler_fit", "model.ego_motion=planar", "eve.epoch=1", "mos.epoch=1"].map(String::from));
+    run("pipeline", &a);
+    let run_dir = dir.join("runs/tiny");
+    let csv = std::fs::read_to_string(run_dir.join("velocity_pred/predictions.csv")).unwrap();
+    let lateral: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(6).unwrap().parse().unwrap()).collect();
+    assert!(
+        lateral.iter().any(|l| l.abs() > 1e-4),
+        "the velocity pass wrote the lateral speeds MOS is compensated with"
+    );
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
+    assert!(results["mos"].as_array().unwrap().iter().any(|r| r["method"] == "RadarMOSEVE (learned)"), "{results}");
+    let rd = run_dir.display().to_string();
+    run("export", &["--run".into(), rd.clone(), "--out".into(), dir.join("export").display().to_string()]);
+    assert!(dir.join("export/stream.pt").exists());
+    for (name, extra) in [("stream", vec![]), ("frames", vec!["--frames".to_string()])] {
+        let out = dir.join(format!("infer-{name}"));
+        let mut args = vec!["--run".into(), rd.clone(), "--data".into(), data.display().to_string()];
+        args.extend(["--out".into(), out.display().to_string()]);
+        args.extend(extra);
+        let said = run("infer", &args);
+        assert!(said.contains("predicted"), "{said}");
+        let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+        let ok: Vec<&str> = summary.lines().filter(|l| l.contains(",ok,")).collect();
+        assert!(!ok.is_empty(), "{name}: {said}");
+        assert!(ok.iter().all(|l| l.split(',').nth(10).unwrap().parse::<f32>().is_ok()), "{name}: lateral speeds");
     }
 }

@@ -7,6 +7,7 @@ use crate::data::categories::Category;
 use crate::data::motion::{Motion, TURNING_YAW_RATE};
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::Split;
+use crate::egomotion::select::{self, Candidate, Prior, Scorer, Sets};
 use crate::egomotion::{
     compensate, compensate_planar, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points,
     EgoFit,
@@ -333,6 +334,109 @@ fn choose_window(s: &Session, model: &crate::model::Model) -> Result<(f64, f32, 
     Ok((best.1, fallback_sigma, note))
 }
 
+/// The row of the learned selection among a frame's consistent sets.
+const SELECTION: &str = "learned selection among consistent sets";
+/// Its sets: at most 4 a frame, of at least 5 points each (the full-frame RANSAC's band).
+const SELECTION_SETS: usize = 4;
+const SELECTION_MIN_POINTS: usize = 5;
+/// The scorer's L2 weights tried; the one with the lowest validation MAE is kept.
+const SELECTION_L2: [f64; 3] = [1e-3, 1e-2, 1e-1];
+
+/// A frame's candidates: its consistent sets and the learned estimate.
+fn frame_candidates(s: &Session, x: &RawSample, learned: &HashMap<u32, Learned>) -> Vec<Candidate> {
+    let sets = Sets {
+        ransac: s.cfg.baselines.full_frame_ransac(),
+        max_sets: SELECTION_SETS,
+        min_points: SELECTION_MIN_POINTS,
+    };
+    let prior = learned.get(&x.frame).map(|l| Prior {
+        velocity: [if l.lateral.is_nan() { 0.0 } else { l.lateral as f64 }, l.speed as f64],
+        sigma: l.sigma as f64,
+    });
+    select::candidates(&x.full, prior, &sets, frame_seed(s, x))
+}
+
+/// Each frame of a split with its candidates and true speed.
+type Labelled = Vec<(Vec<Candidate>, f32, u32)>;
+
+fn split_candidates(s: &Session, model: &crate::model::Model, split: Split, fallback_sigma: f32) -> Result<Labelled> {
+    let d = &s.cfg.data;
+    let pairs = eve_pairs(&s.data, split, d.frame_interval, d.min_static_points, true).pairs;
+    if pairs.is_empty() {
+        return Ok(Vec::new());
+    }
+    let (_, rows) = evaluate_eve(s, model, pairs.clone())?;
+    let learned = learned_estimates(&rows, fallback_sigma);
+    Ok(raw_samples(s, pairs).iter().map(|x| (frame_candidates(s, x, &learned), x.speed, x.frame)).collect())
+}
+
+/// A frame's selection as an estimate row; speed 0 and σ infinite where it has no
+/// candidate at all (no set of enough points, and no learned estimate).
+fn selected(scorer: &Scorer, candidates: &[Candidate], frame: u32, truth: f32) -> EveEstimate {
+    match scorer.choose(candidates) {
+        Some(c) => EveEstimate {
+            frame,
+            speed: c.velocity[1] as f32,
+            truth,
+            sigma: (c.sigma * scorer.sigma_scale) as f32,
+            lateral: c.velocity[0] as f32,
+        },
+        None => EveEstimate { frame, speed: 0.0, truth, sigma: f32::INFINITY, lateral: 0.0 },
+    }
+}
+
+fn mae(rows: &[EveEstimate]) -> f64 {
+    rows.iter().map(|r| (r.speed - r.truth).abs() as f64).sum::<f64>() / rows.len().max(1) as f64
+}
+
+/// The learned selection (`egomotion::select`) over `samples`: the scorer trained on the
+/// train split's frames (their consistent sets and learned estimates, the target the
+/// candidate nearest the true speed), its L2 weight and σ's scale chosen on the
+/// validation split. With the row, the note that says how it was chosen.
+fn selection(
+    s: &Session,
+    model: &crate::model::Model,
+    samples: &[RawSample],
+    learned: &HashMap<u32, Learned>,
+    fallback_sigma: f32,
+) -> Result<(EveMethod, String)> {
+    let t0 = Instant::now();
+    let train = split_candidates(s, model, Split::Train, fallback_sigma)?;
+    let val = split_candidates(s, model, Split::Val, fallback_sigma)?;
+    let labelled: Vec<(Vec<Candidate>, usize)> =
+        train.iter().filter_map(|(c, truth, _)| Some((c.clone(), select::nearest(c, *truth as f64)?))).collect();
+    let on_val = |scorer: &Scorer| -> Vec<EveEstimate> {
+        val.iter().map(|(c, truth, frame)| selected(scorer, c, *frame, *truth)).collect()
+    };
+    let mut tried = Vec::new();
+    let mut best: Option<(f64, f64, Scorer)> = None;
+    for l2 in SELECTION_L2 {
+        let scorer = Scorer::fit(&labelled, l2);
+        let val_mae = if val.is_empty() { 0.0 } else { mae(&on_val(&scorer)) };
+        tried.push(format!("{l2}: {val_mae:.3}"));
+        if best.as_ref().is_none_or(|b| val_mae < b.0) {
+            best = Some((val_mae, l2, scorer));
+        }
+    }
+    let (_, l2, mut scorer) = best.expect("at least one L2 weight");
+    let rows = on_val(&scorer);
+    let column = |f: fn(&EveEstimate) -> f32| rows.iter().map(f).collect::<Vec<f32>>();
+    scorer.sigma_scale =
+        Calibration::scale(&column(|r| r.speed), &column(|r| r.truth), &column(|r| r.sigma)).unwrap_or(1.0);
+    let rows = samples.iter().map(|x| selected(&scorer, &frame_candidates(s, x, learned), x.frame, x.speed)).collect();
+    progress(SELECTION, samples.len(), t0);
+    let note = format!(
+        "{SELECTION}: the full frame's consistent sets (sequential RANSAC: the best-supported set, refitted, removed, and again; at most {SELECTION_SETS} sets of at least {SELECTION_MIN_POINTS} points, inliers within {} m/s) and the learned estimate are the candidates; a conditional logit over {} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), × {:.3} chosen on the validation split as the head's σ is",
+        s.cfg.baselines.ransac_full_threshold,
+        select::FEATURES,
+        labelled.len(),
+        val.len(),
+        tried.join(", "),
+        scorer.sigma_scale
+    );
+    Ok((EveMethod { name: SELECTION.into(), rows }, note))
+}
+
 fn icp_fit(s: &Session, x: &RawSample) -> Option<IcpFit> {
     icp(&x.cur, &x.prev, s.cfg.baselines.icp_iterations, s.cfg.baselines.icp_max_distance)
 }
@@ -448,6 +552,9 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
     let consensus_rows = consensus(s, &samples, &learned_by_frame, k);
     progress("learned-prior consensus", samples.len(), t0);
     eve.push(EveMethod { name: format!("learned-prior consensus (k = {k})"), rows: consensus_rows });
+    let (row, note) = selection(s, &eve_model, &samples, &learned_by_frame, fallback_sigma)?;
+    eve.push(row);
+    notes.push(note);
     let dt = pair_dt(s);
     eve.push(eve_method("ICP (point-to-point)", &samples, |x| {
         let speed = icp_fit(s, x).map_or(0.0, |f| f.forward_speed(dt) as f32);

@@ -1,13 +1,15 @@
 //! Ego-motion and Doppler, in one place: a static point's radial velocity is the negative
 //! of the sensor's velocity along the point's direction. `doppler` holds the projections
 //! and the velocity compensation, `fit` the least-squares ego velocity, `ransac` the
-//! consensus fits of the classical baselines, and `weighted` the batched, differentiable
-//! weighted fit of the Doppler-fit EVE head; the readers, the baselines, calibration, the
-//! losses and the networks all use them.
+//! consensus fits of the classical baselines, `weighted` the batched, differentiable
+//! weighted fit of the Doppler-fit EVE head, and `select` the learned choice among a
+//! frame's consistent sets; the readers, the baselines, calibration, the losses and the
+//! networks all use them.
 
 mod doppler;
 mod fit;
 mod ransac;
+pub mod select;
 mod weighted;
 
 pub use doppler::{

@@ -36,12 +36,18 @@ impl EveMetrics {
 }
 
 /// How well a σ describes the errors: the share of frames with |error| below 1σ and 2σ
-/// (about 68 % and 95 % for a calibrated Gaussian σ).
+/// (about 68 % and 95 % for a calibrated Gaussian σ), and of the frames an estimator is
+/// confidently wrong on: off by more than `CONFIDENTLY_WRONG` m/s and more than 3σ.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
 pub struct Calibration {
     pub within_1_sigma: f64,
     pub within_2_sigma: f64,
+    pub confidently_wrong: f64,
 }
+
+/// The error (m/s) above which a frame outside 3σ counts as confidently wrong: a robot
+/// compensating with it mistakes static points for movers.
+pub const CONFIDENTLY_WRONG: f32 = 0.3;
 
 impl Calibration {
     /// None when a frame has no σ (NaN) or there are no frames.
@@ -54,7 +60,14 @@ impl Calibration {
         let within = |k: f32| {
             pred.iter().zip(truth).zip(sigma).filter(|((p, t), s)| (*p - *t).abs() < k * **s).count() as f64 / n
         };
-        Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0) })
+        let wrong = pred
+            .iter()
+            .zip(truth)
+            .zip(sigma)
+            .filter(|((p, t), s)| (*p - *t).abs() > CONFIDENTLY_WRONG && (*p - *t).abs() > 3.0 * **s)
+            .count() as f64
+            / n;
+        Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0), confidently_wrong: wrong })
     }
 
     /// The smallest factor s for σ under which these frames are at least as well covered as

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# The ego-motion benchmark of several sequences the project never used otherwise: two hard
+# road sequences and one hard water sequence (800 frames each, 50-frame split blocks
+# assigned stratified, so that validation sees every category), the Doppler-fit head
+# trained on each at two seeds (the demo's config, EVE only, the demo's 4 epochs by
+# default), every run evaluated on its own sequence's test split and, across sequences,
+# the road runs on the other road sequence's. Then the per-category tables, mean ± std
+# over the seeds (scripts/ego_table.py); the README's ego-motion tables come from it.
+#   scripts/ego_benchmark.sh [OUT (default checkpoints/ego-bench)] [extra overrides]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=target/release/radarmoseve
+OUT=${1:-checkpoints/ego-bench}
+shift || true
+EPOCHS=${EPOCHS:-4}
+SEEDS=${SEEDS:-"1 2"}
+declare -A SEQ=([road-a]="road 4242" [road-b]="road 5151" [water]="water 6161")
+mkdir -p "$OUT/data"
+for name in road-a road-b water; do
+  read -r preset seed <<<"${SEQ[$name]}"
+  [ -d "$OUT/data/$name" ] || "$BIN" synth --out "$OUT/data/$name" --preset "$preset" --difficulty hard \
+    --frames 800 --seed "$seed" --set block_frames=50 --set split_assignment=stratified >&2
+done
+for name in road-a road-b water; do
+  for seed in $SEEDS; do
+    run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EPOCHS"
+         "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$name-seed$seed" "$@")
+    "$BIN" train-eve "${run[@]}"
+    [ -f "$OUT/runs/$name-seed$seed/results.json" ] || "$BIN" evaluate --run "$OUT/runs/$name-seed$seed"
+  done
+done
+# Across sequences: each road run on the other road sequence's test split.
+for seed in $SEEDS; do
+  for pair in "road-a road-b" "road-b road-a"; do
+    read -r from to <<<"$pair"
+    [ -f "$OUT/runs/$from-seed$seed/results-$to.json" ] || \
+      "$BIN" evaluate --run "$OUT/runs/$from-seed$seed" "data_path=$OUT/data/$to"
+  done
+done
+python3 scripts/ego_table.py "$OUT" $SEEDS
