@@ -7,9 +7,10 @@ over the training seeds.
     python3 scripts/ego_table.py checkpoints/ego-bench 1 2
 """
 import json
-import statistics
 import sys
 from pathlib import Path
+
+from hard_table import cell, sections
 
 METHODS = [
     "RadarMOSEVE, Doppler-fit head (learned)",
@@ -18,21 +19,6 @@ METHODS = [
     "RANSAC, full frame",
     "RANSAC, paper protocol (Kellner 2013)",
 ]
-
-
-def cell(values, digits=3):
-    values = [v for v in values if v is not None]
-    if not values:
-        return "-"
-    if len(values) < 2:
-        return f"{values[0]:.{digits}f}"
-    return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
-
-
-def sections(r):
-    yield "all", r
-    for c in r.get("categories", []):
-        yield c["category"], c
 
 
 def table(title, files):

@@ -12,6 +12,10 @@ from pathlib import Path
 
 
 def cell(values, digits=3):
+    """mean ± std of the values given (None left out), or the one value, or "-"."""
+    values = [v for v in values if v is not None]
+    if not values:
+        return "-"
     if len(values) < 2:
         return f"{values[0]:.{digits}f}"
     return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
