@@ -295,25 +295,49 @@ fn learned_estimates(rows: &[SpeedRow], fallback_sigma: f32) -> HashMap<u32, Lea
 
 /// The consensus window's k, chosen on the validation split: the one of
 /// `baselines.consensus_windows` with the lowest MAE there (the smallest on a tie).
-fn choose_window(s: &Session, model: &crate::model::Model) -> Result<(f64, f32, String)> {
+/// The validation split as the consensus window and the selection choose on it: its
+/// samples, the learned estimate of each, and the σ the paper's head is given (its
+/// validation MAE · √(π/2); NaN without validation pairs). Predicted once for both.
+struct Validation {
+    samples: Vec<RawSample>,
+    learned: HashMap<u32, Learned>,
+    fallback_sigma: f32,
+    /// Whether the head gives its own σ.
+    own_sigma: bool,
+}
+
+fn validation(s: &Session, model: &crate::model::Model) -> Result<Validation> {
     let d = &s.cfg.data;
-    let val = eve_pairs(&s.data, Split::Val, d.frame_interval, d.min_static_points, true);
-    let windows = &s.cfg.baselines.consensus_windows;
-    if val.pairs.is_empty() {
-        return Ok((
-            windows[0],
-            f32::NAN,
-            format!("the validation split has no pairs: consensus window k = {}", windows[0]),
-        ));
+    let pairs = eve_pairs(&s.data, Split::Val, d.frame_interval, d.min_static_points, true).pairs;
+    if pairs.is_empty() {
+        return Ok(Validation {
+            samples: Vec::new(),
+            learned: HashMap::new(),
+            fallback_sigma: f32::NAN,
+            own_sigma: false,
+        });
     }
-    let (metrics, rows) = evaluate_eve(s, model, val.pairs.clone())?;
+    let (metrics, rows) = evaluate_eve(s, model, pairs.clone())?;
     let fallback_sigma = sigma_of_mae(metrics.mae);
-    let learned = learned_estimates(&rows, fallback_sigma);
-    let samples = raw_samples(s, val.pairs);
+    let own_sigma = !rows.iter().all(|r| r.sigma.is_nan());
+    Ok(Validation {
+        samples: raw_samples(s, pairs),
+        learned: learned_estimates(&rows, fallback_sigma),
+        fallback_sigma,
+        own_sigma,
+    })
+}
+
+fn choose_window(s: &Session, val: &Validation) -> (f64, String) {
+    let windows = &s.cfg.baselines.consensus_windows;
+    if val.samples.is_empty() {
+        return (windows[0], format!("the validation split has no pairs: consensus window k = {}", windows[0]));
+    }
+    let (samples, fallback_sigma) = (&val.samples, val.fallback_sigma);
     let mut best = (f64::INFINITY, windows[0]);
     let mut tried = Vec::new();
     for &k in windows {
-        let rows = consensus(s, &samples, &learned, k);
+        let rows = consensus(s, samples, &val.learned, k);
         let mae = rows.iter().map(|r| (r.speed - r.truth).abs() as f64).sum::<f64>() / rows.len() as f64;
         tried.push(format!("{k}: {mae:.3}"));
         if mae < best.0 {
@@ -323,15 +347,15 @@ fn choose_window(s: &Session, model: &crate::model::Model) -> Result<(f64, f32, 
     let note = format!(
         "learned-prior consensus: window k·σ, k = {} chosen on the validation split ({} pairs; val MAE by k {}); σ is the head's own{}",
         best.1,
-        rows.len(),
+        samples.len(),
         tried.join(", "),
-        if rows.iter().all(|r| r.sigma.is_nan()) {
-            format!(", here the paper head's validation MAE × sqrt(π/2) = {fallback_sigma:.3} m/s")
-        } else {
+        if val.own_sigma {
             String::new()
+        } else {
+            format!(", here the paper head's validation MAE × sqrt(π/2) = {fallback_sigma:.3} m/s")
         }
     );
-    Ok((best.1, fallback_sigma, note))
+    (best.1, note)
 }
 
 /// The row of the learned selection among a frame's consistent sets.
@@ -359,9 +383,10 @@ fn frame_candidates(s: &Session, x: &RawSample, learned: &HashMap<u32, Learned>)
 /// Each frame of a split with its candidates and true speed.
 type Labelled = Vec<(Vec<Candidate>, f32, u32)>;
 
-fn split_candidates(s: &Session, model: &crate::model::Model, split: Split, fallback_sigma: f32) -> Result<Labelled> {
+/// The train split's frames with their candidates and true speeds.
+fn train_candidates(s: &Session, model: &crate::model::Model, fallback_sigma: f32) -> Result<Labelled> {
     let d = &s.cfg.data;
-    let pairs = eve_pairs(&s.data, split, d.frame_interval, d.min_static_points, true).pairs;
+    let pairs = eve_pairs(&s.data, Split::Train, d.frame_interval, d.min_static_points, true).pairs;
     if pairs.is_empty() {
         return Ok(Vec::new());
     }
@@ -398,11 +423,12 @@ fn selection(
     model: &crate::model::Model,
     samples: &[RawSample],
     learned: &HashMap<u32, Learned>,
-    fallback_sigma: f32,
+    validation: &Validation,
 ) -> Result<(EveMethod, String)> {
     let t0 = Instant::now();
-    let train = split_candidates(s, model, Split::Train, fallback_sigma)?;
-    let val = split_candidates(s, model, Split::Val, fallback_sigma)?;
+    let train = train_candidates(s, model, validation.fallback_sigma)?;
+    let val: Labelled =
+        validation.samples.iter().map(|x| (frame_candidates(s, x, &validation.learned), x.speed, x.frame)).collect();
     let labelled: Vec<(Vec<Candidate>, usize)> =
         train.iter().filter_map(|(c, truth, _)| Some((c.clone(), select::nearest(c, *truth as f64)?))).collect();
     let on_val = |scorer: &Scorer| -> Vec<EveEstimate> {
@@ -544,15 +570,16 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
     eve.push(eve_method("RANSAC, paper protocol (Kellner 2013)", &samples, |x| fit_estimate(x, ransac_paper(s, x))));
     eve.push(eve_method("RANSAC, full frame", &samples, |x| fit_estimate(x, ransac_full(s, x))));
     let t0 = Instant::now();
-    let (k, fallback_sigma, note) = choose_window(s, &eve_model)?;
+    let val = validation(s, &eve_model)?;
+    let (k, note) = choose_window(s, &val);
     eprintln!("evaluate: the consensus window, chosen on the validation split, in {:.1} s", t0.elapsed().as_secs_f64());
     notes.push(note);
-    let learned_by_frame = learned_estimates(&learned, fallback_sigma);
+    let learned_by_frame = learned_estimates(&learned, val.fallback_sigma);
     let t0 = Instant::now();
     let consensus_rows = consensus(s, &samples, &learned_by_frame, k);
     progress("learned-prior consensus", samples.len(), t0);
     eve.push(EveMethod { name: format!("learned-prior consensus (k = {k})"), rows: consensus_rows });
-    let (row, note) = selection(s, &eve_model, &samples, &learned_by_frame, fallback_sigma)?;
+    let (row, note) = selection(s, &eve_model, &samples, &learned_by_frame, &val)?;
     eve.push(row);
     notes.push(note);
     let dt = pair_dt(s);
@@ -719,8 +746,13 @@ const fn column(key: &'static str, head: &'static str, decimals: usize) -> Colum
     Column { key, head, decimals }
 }
 
-/// The EVE table's columns; the last (the lateral MAE) only where some row has one.
-pub const EVE_COLUMNS: [Column; 8] = [
+/// The EVE table's columns, the lateral MAE's only where some row has one.
+pub fn eve_columns(lateral: bool) -> &'static [Column] {
+    &EVE_COLUMNS[..EVE_COLUMNS.len() - !lateral as usize]
+}
+
+/// Every column of the EVE table, the lateral MAE last.
+const EVE_COLUMNS: [Column; 8] = [
     column("mae", "MAE (m/s)", 3),
     column("mse", "MSE", 3),
     column("precision_0_1", "prec@0.1", 3),
@@ -753,7 +785,7 @@ fn heading(out: &mut String, columns: &[Column]) {
 /// The EVE table; the lateral MAE's column only where some row has one.
 fn eve_table(out: &mut String, rows: &[EveRow]) {
     let lateral = rows.iter().any(|r| r.lateral_mae.is_some());
-    heading(out, &EVE_COLUMNS[..EVE_COLUMNS.len() - !lateral as usize]);
+    heading(out, eve_columns(lateral));
     for row in rows {
         let m = &row.metrics;
         let (c1, c2) = row.calibration.map_or(("-".into(), "-".into()), |c| {

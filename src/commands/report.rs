@@ -3,7 +3,7 @@
 //! model and RANSAC, and every picture) or of a study root (the aggregate tables and the
 //! chart). Pictures are embedded as data URIs, so the page needs no other file.
 
-use super::evaluate::{Column, EVE_COLUMNS, MOS_COLUMNS};
+use super::evaluate::{eve_columns, Column, MOS_COLUMNS};
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
 use std::fmt::Write as _;
@@ -92,7 +92,7 @@ fn tables(page: &mut String, r: &Value, heading: &str, paper: bool) {
     for (key, title) in [("eve", "Ego-velocity estimation"), ("mos", "Moving object segmentation")] {
         let Some(rows) = r[key].as_array().filter(|rows| !rows.is_empty()) else { continue };
         let columns = match key {
-            "eve" => &EVE_COLUMNS[..EVE_COLUMNS.len() - !lateral(rows) as usize],
+            "eve" => eve_columns(lateral(rows)),
             _ => &MOS_COLUMNS[..],
         };
         let _ = writeln!(page, "<h2>{title}: {}</h2>", escape(heading));

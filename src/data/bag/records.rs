@@ -197,7 +197,7 @@ fn largest_chunk(bytes: &[u8]) -> Result<usize> {
         bail!("it does not start with the MCAP magic");
     }
     let (mut at, mut largest) = (MAGIC.len(), 0);
-    for i in 0.. {
+    for i in 0usize.. {
         if at == bytes.len() {
             bail!("it ends after record {i} without a footer (truncated)");
         }
@@ -216,10 +216,10 @@ fn largest_chunk(bytes: &[u8]) -> Result<usize> {
         }
         at += 9 + body.len();
         if opcode == FOOTER {
-            return Ok(largest);
+            break;
         }
     }
-    unreachable!("the loop ends at the footer or the end of the bytes")
+    Ok(largest)
 }
 
 /// What a chunk's body declares it unpacks to, checked.
