@@ -606,11 +606,28 @@ print(json.dumps({"meta": json.loads(extra["radarmoseve.json"]), "frames": out, 
 /// torch. Frames 24 and 33 are cut below num_point (64), so that it repeats points.
 #[test]
 fn stream_pt_runs_from_plain_python_on_frames_of_any_size_and_equals_infer() {
+    stream_pt_equals_infer("stream-pt", &[]);
+}
+
+/// The same with the learned selection (`model.eve_estimate=selection`), traced into
+/// `stream_select.pt` at num_point points and run on whole frames of every size. Its
+/// scorer here prefers the largest set: on road frames, where the world is the largest,
+/// the speed is the geometry's, not the untrained network's.
+#[test]
+fn the_selection_runs_inside_stream_pt_on_whole_frames_and_equals_infer() {
+    stream_pt_equals_infer("stream-pt-select", &["model.eve_estimate=selection".into()]);
+}
+
+fn stream_pt_equals_infer(name: &str, overrides: &[String]) {
     if !common::python_with("torch") {
         return;
     }
-    let dir = common::tmpdir("stream-pt");
-    let cfg = common::make_run(&dir.join("run"));
+    let dir = common::tmpdir(name);
+    let cfg = common::make_run_with(&dir.join("run"), overrides);
+    let selects = cfg.model.eve_estimate == radarmoseve::config::EveEstimate::Selection;
+    if selects {
+        common::write_selector(&dir.join("run"), &cfg);
+    }
     let data = common::synth(&dir, 40, 9);
     for n in [24, 33] {
         let path = data.join(format!("points/{n:06}.xyz"));
@@ -645,7 +662,7 @@ fn stream_pt_runs_from_plain_python_on_frames_of_any_size_and_equals_infer() {
     println!("stream.pt from Python: {:.1} frames/s", got["fps"].as_f64().unwrap());
 
     let summary = std::fs::read_to_string(inferred.join("summary.csv")).unwrap();
-    let mut compared = 0;
+    let (mut compared, mut geometric) = (0, 0);
     for (row, frame) in summary.lines().skip(1).zip(got["frames"].as_array().unwrap()) {
         let cols: Vec<&str> = row.split(',').collect();
         let n: u32 = cols[0].parse().unwrap();
@@ -657,6 +674,7 @@ fn stream_pt_runs_from_plain_python_on_frames_of_any_size_and_equals_infer() {
         }
         let speed = frame[1].as_f64().unwrap();
         assert!((speed - cols[3].parse::<f64>().unwrap()).abs() < 1e-4, "frame {n}: {speed} vs {}", cols[3]);
+        geometric += ((speed - cols[9].parse::<f64>().unwrap()).abs() < 0.3) as usize;
         let text = std::fs::read_to_string(inferred.join(format!("frames/{n:06}.txt"))).unwrap();
         let rows: Vec<f64> = text
             .lines()
@@ -672,6 +690,11 @@ fn stream_pt_runs_from_plain_python_on_frames_of_any_size_and_equals_infer() {
     // Frames 20–39 have two frames of history, but the cut frames 24 and 33 have fewer
     // points than num_point; they are predicted too (resampled with repeats).
     assert_eq!(compared, 20, "{summary}");
+    if selects {
+        assert!(geometric >= 18, "{geometric} of 20 frames within 0.3 m/s of the true speed: {summary}");
+    } else {
+        assert!(geometric <= 5, "the untrained network is not the geometry: {geometric} of 20 frames");
+    }
 
     // The same module from Rust through tch: the same speeds, frame by frame.
     let module = CModule::load(stream_pt).unwrap();

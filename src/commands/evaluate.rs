@@ -7,7 +7,6 @@ use crate::data::categories::Category;
 use crate::data::motion::{Motion, TURNING_YAW_RATE};
 use crate::data::pairs::{eve_pairs, mos_pairs};
 use crate::data::Split;
-use crate::egomotion::select::{self, Candidate, Prior, Scorer, Sets};
 use crate::egomotion::{
     compensate, compensate_planar, consensus_near, ransac_adaptive, ransac_ego_velocity, refine_near, xy_plane_points,
     EgoFit,
@@ -15,7 +14,7 @@ use crate::egomotion::{
 use crate::fsutil::write_atomic;
 use crate::metrics::{Calibration, EveMetrics, MosMetrics};
 use crate::points::{points_to_tensor, tensor_to_points};
-use crate::predict::{evaluate_eve, mos_predictions, ClassRow, SpeedRow};
+use crate::predict::{evaluate_eve, mos_predictions, selection, ClassRow, SpeedRow};
 use crate::run::Session;
 use crate::task::Task;
 use anyhow::{bail, Result};
@@ -98,6 +97,12 @@ struct EveEstimate {
     sigma: f32,
     /// The lateral speed (m/s, to the right); NaN where the method solves for none.
     lateral: f32,
+}
+
+impl EveEstimate {
+    fn of(r: &SpeedRow) -> EveEstimate {
+        EveEstimate { frame: r.frames.0, speed: r.speed, truth: r.truth, sigma: r.sigma, lateral: r.lateral }
+    }
 }
 
 /// A method's prediction for every evaluated frame, from which the tables of any subset
@@ -300,6 +305,8 @@ fn learned_estimates(rows: &[SpeedRow], fallback_sigma: f32) -> HashMap<u32, Lea
 /// validation MAE · √(π/2); NaN without validation pairs). Predicted once for both.
 struct Validation {
     samples: Vec<RawSample>,
+    /// The learned model's predictions.
+    rows: Vec<SpeedRow>,
     learned: HashMap<u32, Learned>,
     fallback_sigma: f32,
     /// Whether the head gives its own σ.
@@ -312,6 +319,7 @@ fn validation(s: &Session, model: &crate::model::Model) -> Result<Validation> {
     if pairs.is_empty() {
         return Ok(Validation {
             samples: Vec::new(),
+            rows: Vec::new(),
             learned: HashMap::new(),
             fallback_sigma: f32::NAN,
             own_sigma: false,
@@ -323,6 +331,7 @@ fn validation(s: &Session, model: &crate::model::Model) -> Result<Validation> {
     Ok(Validation {
         samples: raw_samples(s, pairs),
         learned: learned_estimates(&rows, fallback_sigma),
+        rows,
         fallback_sigma,
         own_sigma,
     })
@@ -360,107 +369,29 @@ fn choose_window(s: &Session, val: &Validation) -> (f64, String) {
 
 /// The row of the learned selection among a frame's consistent sets.
 const SELECTION: &str = "learned selection among consistent sets";
-/// Its sets: at most 4 a frame, of at least 5 points each (the full-frame RANSAC's band).
-const SELECTION_SETS: usize = 4;
-const SELECTION_MIN_POINTS: usize = 5;
-/// The scorer's L2 weights tried; the one with the lowest validation MAE is kept.
-const SELECTION_L2: [f64; 3] = [1e-3, 1e-2, 1e-1];
 
-/// A frame's candidates: its consistent sets and the learned estimate.
-fn frame_candidates(s: &Session, x: &RawSample, learned: &HashMap<u32, Learned>) -> Vec<Candidate> {
-    let sets = Sets {
-        ransac: s.cfg.baselines.full_frame_ransac(),
-        max_sets: SELECTION_SETS,
-        min_points: SELECTION_MIN_POINTS,
-    };
-    let prior = learned.get(&x.frame).map(|l| Prior {
-        velocity: [if l.lateral.is_nan() { 0.0 } else { l.lateral as f64 }, l.speed as f64],
-        sigma: l.sigma as f64,
-    });
-    select::candidates(&x.full, prior, &sets, frame_seed(s, x))
-}
-
-/// Each frame of a split with its candidates and true speed.
-type Labelled = Vec<(Vec<Candidate>, f32, u32)>;
-
-/// The train split's frames with their candidates and true speeds.
-fn train_candidates(s: &Session, model: &crate::model::Model, fallback_sigma: f32) -> Result<Labelled> {
-    let d = &s.cfg.data;
-    let pairs = eve_pairs(&s.data, Split::Train, d.frame_interval, d.min_static_points, true).pairs;
-    if pairs.is_empty() {
-        return Ok(Vec::new());
-    }
-    let (_, rows) = evaluate_eve(s, model, pairs.clone())?;
-    let learned = learned_estimates(&rows, fallback_sigma);
-    Ok(raw_samples(s, pairs).iter().map(|x| (frame_candidates(s, x, &learned), x.speed, x.frame)).collect())
-}
-
-/// A frame's selection as an estimate row; speed 0 and σ infinite where it has no
-/// candidate at all (no set of enough points, and no learned estimate).
-fn selected(scorer: &Scorer, candidates: &[Candidate], frame: u32, truth: f32) -> EveEstimate {
-    match scorer.choose(candidates) {
-        Some(c) => EveEstimate {
-            frame,
-            speed: c.velocity[1] as f32,
-            truth,
-            sigma: (c.sigma * scorer.sigma_scale) as f32,
-            lateral: c.velocity[0] as f32,
-        },
-        None => EveEstimate { frame, speed: 0.0, truth, sigma: f32::INFINITY, lateral: 0.0 },
-    }
-}
-
-fn mae(rows: &[EveEstimate]) -> f64 {
-    rows.iter().map(|r| (r.speed - r.truth).abs() as f64).sum::<f64>() / rows.len().max(1) as f64
-}
-
-/// The learned selection (`egomotion::select`) over `samples`: the scorer trained on the
-/// train split's frames (their consistent sets and learned estimates, the target the
-/// candidate nearest the true speed), its L2 weight and σ's scale chosen on the
-/// validation split. With the row, the note that says how it was chosen.
+/// The learned selection (`predict::selection`) over the learned model's `rows`: the
+/// run's own where the velocity pass fitted it (`model.eve_estimate: selection`), else
+/// fitted here as the pass would, on the learned model's train and validation rows.
 fn selection(
     s: &Session,
     model: &crate::model::Model,
-    samples: &[RawSample],
-    learned: &HashMap<u32, Learned>,
+    rows: &[SpeedRow],
     validation: &Validation,
 ) -> Result<(EveMethod, String)> {
     let t0 = Instant::now();
-    let train = train_candidates(s, model, validation.fallback_sigma)?;
-    let val: Labelled =
-        validation.samples.iter().map(|x| (frame_candidates(s, x, &validation.learned), x.speed, x.frame)).collect();
-    let labelled: Vec<(Vec<Candidate>, usize)> =
-        train.iter().filter_map(|(c, truth, _)| Some((c.clone(), select::nearest(c, *truth as f64)?))).collect();
-    let on_val = |scorer: &Scorer| -> Vec<EveEstimate> {
-        val.iter().map(|(c, truth, frame)| selected(scorer, c, *frame, *truth)).collect()
-    };
-    let mut tried = Vec::new();
-    let mut best: Option<(f64, f64, Scorer)> = None;
-    for l2 in SELECTION_L2 {
-        let scorer = Scorer::fit(&labelled, l2);
-        let val_mae = if val.is_empty() { 0.0 } else { mae(&on_val(&scorer)) };
-        tried.push(format!("{l2}: {val_mae:.3}"));
-        if best.as_ref().is_none_or(|b| val_mae < b.0) {
-            best = Some((val_mae, l2, scorer));
+    let (selector, note) = match s.run.selector()? {
+        Some(selector) => (selector, "the run's own, fitted by its velocity pass".to_string()),
+        None => {
+            let d = &s.cfg.data;
+            let pairs = eve_pairs(&s.data, Split::Train, d.frame_interval, d.min_static_points, true).pairs;
+            let (_, train) = evaluate_eve(s, model, pairs)?;
+            selection::fit(s, &train, &validation.rows)?
         }
-    }
-    let (_, l2, mut scorer) = best.expect("at least one L2 weight");
-    let rows = on_val(&scorer);
-    let column = |f: fn(&EveEstimate) -> f32| rows.iter().map(f).collect::<Vec<f32>>();
-    scorer.sigma_scale =
-        Calibration::scale(&column(|r| r.speed), &column(|r| r.truth), &column(|r| r.sigma)).unwrap_or(1.0);
-    let rows = samples.iter().map(|x| selected(&scorer, &frame_candidates(s, x, learned), x.frame, x.speed)).collect();
-    progress(SELECTION, samples.len(), t0);
-    let note = format!(
-        "{SELECTION}: the full frame's consistent sets (sequential RANSAC: the best-supported set, refitted, removed, and again; at most {SELECTION_SETS} sets of at least {SELECTION_MIN_POINTS} points, inliers within {} m/s) and the learned estimate are the candidates; a conditional logit over {} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), × {:.3} chosen on the validation split as the head's σ is",
-        s.cfg.baselines.ransac_full_threshold,
-        select::FEATURES,
-        labelled.len(),
-        val.len(),
-        tried.join(", "),
-        scorer.sigma_scale
-    );
-    Ok((EveMethod { name: SELECTION.into(), rows }, note))
+    };
+    let rows = selection::apply(&selector, s, rows).iter().map(EveEstimate::of).collect();
+    progress(SELECTION, rows.len(), t0);
+    Ok((EveMethod { name: SELECTION.into(), rows }, format!("{SELECTION}: {note}")))
 }
 
 fn icp_fit(s: &Session, x: &RawSample) -> Option<IcpFit> {
@@ -561,11 +492,7 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
         EveHead::Regress => "RadarMOSEVE (learned)",
         EveHead::DopplerFit => "RadarMOSEVE, Doppler-fit head (learned)",
     };
-    let rows = learned
-        .iter()
-        .map(|r| EveEstimate { frame: r.frames.0, speed: r.speed, truth: r.truth, sigma: r.sigma, lateral: r.lateral })
-        .collect();
-    let mut eve = vec![EveMethod { name: head.into(), rows }];
+    let mut eve = vec![EveMethod { name: head.into(), rows: learned.iter().map(EveEstimate::of).collect() }];
     let samples = raw_samples(s, pairs.to_vec());
     eve.push(eve_method("RANSAC, paper protocol (Kellner 2013)", &samples, |x| fit_estimate(x, ransac_paper(s, x))));
     eve.push(eve_method("RANSAC, full frame", &samples, |x| fit_estimate(x, ransac_full(s, x))));
@@ -579,7 +506,7 @@ fn eve_methods(s: &Session, pairs: &[(u32, u32)], notes: &mut Vec<String>) -> Re
     let consensus_rows = consensus(s, &samples, &learned_by_frame, k);
     progress("learned-prior consensus", samples.len(), t0);
     eve.push(EveMethod { name: format!("learned-prior consensus (k = {k})"), rows: consensus_rows });
-    let (row, note) = selection(s, &eve_model, &samples, &learned_by_frame, &val)?;
+    let (row, note) = selection(s, &eve_model, &learned, &val)?;
     eve.push(row);
     notes.push(note);
     let dt = pair_dt(s);

@@ -83,7 +83,8 @@ fn module_bytes(module: &CModule) -> Result<Vec<u8>> {
 
 /// The files an export writes, the whole models and the streaming pieces.
 const MODELS: [&str; 4] = ["eve.pt", "mos.pt", "moseve.pt", "stream.pt"];
-const STREAM: [&str; 4] = ["stream_eve_encode", "stream_eve_decode", "stream_mos_encode", "stream_mos_decode"];
+const STREAM: [&str; 5] =
+    ["stream_eve_encode", "stream_eve_decode", "stream_select", "stream_mos_encode", "stream_mos_decode"];
 
 /// Writes `eve.pt`, `mos.pt`, `moseve.pt` and the streaming pieces into `out` (default:
 /// `<run>/export`). Existing files are replaced only with `force`. All or nothing: every
@@ -107,8 +108,8 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let _ = std::fs::remove_dir_all(&stage);
     std::fs::create_dir_all(&stage).with_context(|| format!("cannot create {}", stage.display()))?;
     let meta = metadata(&cfg, &run)?;
-    // Seven traced modules, then the assembly of moseve.pt and stream.pt.
-    let bar = Progress::new("export", 8, "steps", true);
+    // Eight traced modules, then the assembly of moseve.pt and stream.pt.
+    let bar = Progress::new("export", 9, "steps", true);
     let made = write_models(&d, cfg.num_point, &stage, &bar)
         .and_then(|()| assemble(&stage, &meta))
         .inspect(|()| bar.advance())
@@ -156,6 +157,7 @@ fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
         "mos_velocity": m.mos_velocity,
         "eve_head": m.eve_head,
         "ego_motion": m.ego_motion,
+        "eve_estimate": m.eve_estimate,
         "sampling": "stream.pt: point floor(i*N/num_point) for slot i",
     })
     .to_string())
@@ -208,14 +210,17 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 }
 
 /// `stream_eve_encode.pt` (raw frame → packed levels), `stream_eve_decode.pt` (levels of t
-/// and t − a → speed of t), `stream_mos_encode.pt` (raw frame and its speed → packed
-/// levels of the compensated frame), `stream_mos_decode.pt` (levels of t and t − a →
-/// logits of t).
+/// and t − a → EVE output of t), `stream_select.pt` (every raw point of t and that
+/// output → the ego estimate of t: the learned selection's in the Doppler-fit head's
+/// layout, or the output as it is), `stream_mos_encode.pt` (raw frame and its estimate →
+/// packed levels of the compensated frame), `stream_mos_decode.pt` (levels of t and t − a
+/// → logits of t).
 fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path, bar: &Progress) -> Result<()> {
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
-    // An EVE output as MOS's encoder takes it: either head's width.
-    let speed = tch::no_grad(|| d.eve(&to_xy_plane(&ex[0]), &to_xy_plane(&ex[1])));
-    let eve = EveOutput::of(&speed);
+    let network = tch::no_grad(|| d.eve(&to_xy_plane(&ex[0]), &to_xy_plane(&ex[1])));
+    // An estimate as MOS's encoder takes it: either head's width, or the selection's.
+    let estimate = tch::no_grad(|| selected(d, &ex[0], &network));
+    let eve = EveOutput::of(&estimate);
     let (eve_shapes, mos_shapes) = tch::no_grad(|| {
         let x = to_xy_plane(&ex[0]);
         (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &eve))))
@@ -228,13 +233,25 @@ fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path, bar: &Progress) -> R
     trace_to(bar, &paths[1], STREAM[1], &eve_packed, &mut |x| {
         vec![d.eve.decode(&unpack(&x[0], &eve_shapes), Some(&unpack(&x[1], &eve_shapes)))]
     })?;
-    trace_to(bar, &paths[2], STREAM[2], &[ex[0].shallow_clone(), speed.shallow_clone()], &mut |x| {
+    trace_to(bar, &paths[2], STREAM[2], &[ex[0].shallow_clone(), network.shallow_clone()], &mut |x| {
+        vec![selected(d, &x[0], &x[1])]
+    })?;
+    trace_to(bar, &paths[3], STREAM[3], &[ex[0].shallow_clone(), estimate.shallow_clone()], &mut |x| {
         vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &EveOutput::of(&x[1]))))]
     })?;
-    trace_to(bar, &paths[3], STREAM[3], &mos_packed, &mut |x| {
+    trace_to(bar, &paths[4], STREAM[4], &mos_packed, &mut |x| {
         vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]
     })?;
     Ok(())
+}
+
+/// The ego estimate of a frame from every raw point of it (`1×M×4`, any M) and the EVE
+/// network's output: the learned selection's, packed, where the run has one.
+fn selected(d: &Deployable, raw: &Tensor, network: &Tensor) -> Tensor {
+    if !d.selects() {
+        return network.shallow_clone();
+    }
+    d.estimate(&to_xy_plane(raw), EveOutput::of(network)).packed()
 }
 
 /// Builds `moseve.pt` and `stream.pt` from the traced pieces in a stage folder (argv 1)
@@ -264,9 +281,10 @@ class Stream(torch.nn.Module):
     mos_ring: List[torch.Tensor]
     has_mos: List[bool]
 
-    def __init__(self, eve_enc, eve_dec, mos_enc, mos_dec, num_point: int, interval: int):
+    def __init__(self, eve_enc, eve_dec, select, mos_enc, mos_dec, num_point: int, interval: int):
         super().__init__()
-        self.eve_enc, self.eve_dec, self.mos_enc, self.mos_dec = eve_enc, eve_dec, mos_enc, mos_dec
+        self.eve_enc, self.eve_dec, self.select = eve_enc, eve_dec, select
+        self.mos_enc, self.mos_dec = mos_enc, mos_dec
         self.num_point = num_point
         self.interval = interval
         self.eve_ring, self.mos_ring, self.has_mos = [], [], []
@@ -291,7 +309,7 @@ class Stream(torch.nn.Module):
         m = torch.zeros([0])
         have_m = len(self.eve_ring) == self.interval
         if have_m:
-            out = self.eve_dec(e, self.eve_ring[0])
+            out = self.select(p.unsqueeze(0), self.eve_dec(e, self.eve_ring[0]))
             speed = out[0, 0:1]
             if out.size(1) > 2:
                 sigma = out[0, 2:3]
@@ -327,7 +345,7 @@ def save(module, name):
         sys.exit(f"cannot write {path}: {e.strerror}")
 
 save(torch.jit.script(MosEve(piece("moseve-packed.pt"))), "moseve.pt")
-pieces = [piece(f"stream_{n}.pt") for n in ("eve_encode", "eve_decode", "mos_encode", "mos_decode")]
+pieces = [piece(f"stream_{n}.pt") for n in ("eve_encode", "eve_decode", "select", "mos_encode", "mos_decode")]
 save(torch.jit.script(Stream(*pieces, cfg["num_point"], cfg["frame_interval"])), "stream.pt")
 for name in sorted(os.listdir(stage)):
     if name.endswith(".pt") and name not in ("moseve-packed.pt", "moseve.pt", "stream.pt"):

@@ -225,6 +225,18 @@ pub struct ModelConfig {
     /// Doppler-fit head's planar velocity (forward and lateral), for sensors that also move
     /// sideways (a turn, with the radar ahead of the rear axle; a drifting boat).
     pub ego_motion: EgoMotion,
+    /// The ego estimate the velocity pass, the stream and the export give: the EVE
+    /// network's own (the paper), or the learned selection among the frame's consistent
+    /// sets, with the network's estimate as one candidate (fitted by `compensate`).
+    pub eve_estimate: EveEstimate,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EveEstimate {
+    #[default]
+    Network,
+    Selection,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -288,6 +300,7 @@ impl Default for ModelConfig {
             eve_irls_steps: 3,
             eve_irls_width: 0.15,
             ego_motion: EgoMotion::Forward,
+            eve_estimate: EveEstimate::Network,
         }
     }
 }

@@ -7,25 +7,32 @@
 //! outnumbers the world, or sea clutter spreads every set), the network's estimate can
 //! win. σ is the chosen fit's, widened by how much the scorer hesitated: where two
 //! candidates score close, σ covers both.
+//!
+//! Everything is libtorch ops on one frame, without a shape read back into Rust: the same
+//! code runs in evaluation, in the velocity pass, in the stream, and traced into the
+//! exported `stream.pt`, which feeds it frames of any size. The RANSAC hypotheses are a
+//! fixed table of point-pair fractions, so that a frame's sets are a function of the
+//! frame alone.
 
-use super::ransac::{ransac_adaptive, Adaptive, EgoFit};
+use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
 
-/// How the consistent sets are found: RANSAC's settings (its threshold is a set's
-/// inlier band), the most sets a frame gives, and the fewest points a set may hold.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// How the consistent sets are found: a set's inlier band (m/s), the most sets a frame
+/// gives, and the fewest points a set may hold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sets {
-    pub ransac: Adaptive,
+    pub band: f64,
     pub max_sets: usize,
     pub min_points: usize,
 }
 
-/// The network's estimate of a frame: (lateral, forward) velocity and the forward σ.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Prior {
-    pub velocity: [f64; 2],
-    pub sigma: f64,
-}
+/// Two-point hypotheses drawn for each set. A set holding a share ε of the points left is
+/// missed with probability (1 − ε²)^256: 3·10⁻⁵ at ε = 0.2, 8·10⁻² at ε = 0.1, where a
+/// set is near the fewest points it may hold anyway.
+pub const HYPOTHESES: i64 = 256;
+/// The seed of the hypotheses' table: fixed, so that the export repeats evaluation.
+const HYPOTHESIS_SEED: u64 = 0x5e1e_c7ed;
 
 /// What the scorer sees of a candidate, each scaled to about unit size: its share of the
 /// frame's points, its size against the largest set's, whether it is the largest, the
@@ -37,137 +44,226 @@ pub struct Prior {
 pub const FEATURES: usize = 14;
 
 /// The scale (m/s) of the distance to the network's estimate: an error a robot notices.
+/// In m/s, not in the network's σ: that σ is fitted on the training frames, where the
+/// network is right more often than on frames it has never seen.
 const DISTANCE_SCALE: f64 = 0.3;
 
-#[derive(Debug, Clone, PartialEq)]
-pub struct Candidate {
-    /// (lateral, forward) m/s.
-    pub velocity: [f64; 2],
-    /// Its forward σ: the least-squares refit's, or the network's.
-    pub sigma: f64,
-    pub from_network: bool,
-    pub features: [f64; FEATURES],
+/// A frame's candidates, K = `max_sets` + 1 rows: the consistent sets in the order found
+/// (rows past the last set found are not valid), then the network's estimate.
+#[derive(Debug)]
+pub struct Candidates {
+    /// `K×2` (lateral, forward) m/s.
+    pub velocity: Tensor,
+    /// `K×2` their σ (lateral, forward): the least-squares refit's, or the network's.
+    pub sigma: Tensor,
+    /// `K×FEATURES`.
+    pub features: Tensor,
+    /// `K` booleans.
+    pub valid: Tensor,
 }
 
-/// The consistent sets of `points` (v in the XY plane), largest first as RANSAC finds
-/// them, each with its refit and the indices of its points: until `max_sets`, or until
-/// the best set of the points left holds fewer than `min_points`.
-pub fn consistent_sets(points: &[[f32; 4]], sets: &Sets, seed: u64) -> Vec<(EgoFit, Vec<usize>)> {
-    let band = sets.ransac.threshold;
-    let mut left: Vec<usize> = (0..points.len()).collect();
-    let mut found = Vec::new();
-    while found.len() < sets.max_sets && left.len() >= sets.min_points {
-        let remaining: Vec<[f32; 4]> = left.iter().map(|&i| points[i]).collect();
-        let Some(fit) = ransac_adaptive(&remaining, &sets.ransac, seed.wrapping_add(found.len() as u64)) else {
-            break;
-        };
-        let (members, rest): (Vec<usize>, Vec<usize>) =
-            left.iter().partition(|&&i| fit.residual(&points[i]).is_some_and(|r| r.abs() < band));
-        if members.len() < sets.min_points {
-            break;
+/// A frame as the fits see it: each point's unit XY direction, radial velocity, and
+/// whether it is off the sensor's vertical axis (a direction exists).
+struct Geometry {
+    xyz: Tensor,
+    u: Tensor,
+    d: Tensor,
+    usable: Tensor,
+}
+
+impl Geometry {
+    /// `points` `M×4`, v in the XY plane.
+    fn of(points: &Tensor) -> Geometry {
+        let points = points.to_kind(Kind::Float);
+        let xy = points.narrow(-1, 0, 2);
+        let norm = xy.norm_scalaropt_dim(2, [-1], true);
+        Geometry {
+            xyz: points.narrow(-1, 0, 3),
+            u: &xy / norm.clamp_min(1e-6),
+            d: points.select(-1, 3),
+            usable: norm.squeeze_dim(-1).gt(1e-6).to_kind(Kind::Float),
         }
-        found.push((fit, members));
-        left = rest;
     }
-    found
+
+    /// The Doppler residuals `K×M` of velocities `K×2`.
+    fn residuals(&self, v: &Tensor) -> Tensor {
+        self.d.unsqueeze(0) + v.matmul(&self.u.tr())
+    }
+
+    /// The least squares of the points weighted by `w` (`M`, 0 or 1): the velocity `2`
+    /// and its σ `2` from the residual variance through the normal equations.
+    fn least_squares(&self, w: &Tensor) -> (Tensor, Tensor) {
+        let wu = &self.u * w.unsqueeze(-1);
+        let a = wu.tr().matmul(&self.u);
+        let b = -wu.tr().matmul(&self.d.unsqueeze(-1)).squeeze_dim(-1);
+        let (axx, axy, ayy) = (a.get(0).get(0), a.get(0).get(1), a.get(1).get(1));
+        let (bx, by) = (b.get(0), b.get(1));
+        let det = (&axx * &ayy - axy.square()).clamp_min(1e-9);
+        let v = Tensor::stack(&[(&ayy * &bx - &axy * &by) / &det, (&axx * &by - &axy * &bx) / &det], 0);
+        let r = self.residuals(&v.unsqueeze(0)).squeeze_dim(0);
+        let variance = (r.square() * w).sum(Kind::Float) / (w.sum(Kind::Float) - 2.0).clamp_min(1.0);
+        let sigma = Tensor::stack(&[(&variance * &ayy / &det).sqrt(), (&variance * &axx / &det).sqrt()], 0);
+        (v, sigma)
+    }
 }
 
-/// The candidates of a frame: its consistent sets, then the network's estimate where
-/// there is one. Empty where no set has `min_points` points and there is no estimate.
-pub fn candidates(points: &[[f32; 4]], prior: Option<Prior>, sets: &Sets, seed: u64) -> Vec<Candidate> {
-    let band = sets.ransac.threshold;
-    let found = consistent_sets(points, sets, seed);
-    let largest = found.iter().map(|(_, m)| m.len()).max().unwrap_or(0);
-    let frame = Frame { points, band, largest, prior };
-    let mut out: Vec<Candidate> = found
-        .iter()
-        .map(|(fit, members)| Candidate {
-            velocity: fit.velocity,
-            sigma: fit.sigma,
-            from_network: false,
-            features: frame.features(fit.velocity, members, false),
-        })
-        .collect();
-    if let Some(p) = prior {
-        let explained: Vec<usize> = (0..points.len()).filter(|&i| frame.explains(p.velocity, i)).collect();
-        out.push(Candidate {
-            velocity: p.velocity,
-            sigma: p.sigma,
-            from_network: true,
-            features: frame.features(p.velocity, &explained, true),
+/// The fixed table of hypotheses: `HYPOTHESES×2` fractions in [0, 1), each picking a
+/// point among those left.
+pub fn hypotheses(device: Device) -> Tensor {
+    let mut rng = Rng::new(HYPOTHESIS_SEED);
+    let r: Vec<f32> = (0..2 * HYPOTHESES).map(|_| rng.f64() as f32).collect();
+    Tensor::from_slice(&r).view([HYPOTHESES, 2]).to_device(device)
+}
+
+/// One consistent set: its refit, σ, points (`M`, 0 or 1) and whether it was found.
+struct Set {
+    velocity: Tensor,
+    sigma: Tensor,
+    members: Tensor,
+    valid: Tensor,
+}
+
+/// The best-supported set among the points `remaining` (`M`, 0 or 1), as RANSAC finds it:
+/// every hypothesis's inliers within the band, the refit of the largest, its inliers.
+fn best_set(g: &Geometry, remaining: &Tensor, r: &Tensor, sets: &Sets) -> Set {
+    let left = remaining.sum(Kind::Float);
+    // The points left first, in their order: a fraction f of the table picks the
+    // floor(f · left)-th of them.
+    let order = (remaining * -1.0 + 1.0).argsort_stable(true, 0, false);
+    let pick = (r * &left).floor().minimum(&(&left - 1.0).clamp_min(0.0)).to_kind(Kind::Int64);
+    let at = |k: i64| order.index_select(0, &pick.select(1, k));
+    let (i, j) = (at(0), at(1));
+    let (ui, uj) = (g.u.index_select(0, &i), g.u.index_select(0, &j));
+    let (di, dj) = (g.d.index_select(0, &i), g.d.index_select(0, &j));
+    let (ui0, ui1, uj0, uj1) = (ui.select(1, 0), ui.select(1, 1), uj.select(1, 0), uj.select(1, 1));
+    let det = &ui0 * &uj1 - &ui1 * &uj0;
+    let ok = det.abs().gt(1e-6);
+    let safe = det.where_scalarother(&ok, 1.0);
+    let v =
+        Tensor::stack(&[(-&di * &uj1 + &dj * &ui1) / &safe, (-&ui0 * &dj + &uj0 * &di) / &safe], 1) * ok.unsqueeze(-1);
+    let inliers = g.residuals(&v).abs().lt(sets.band).to_kind(Kind::Float) * remaining.unsqueeze(0);
+    let count = inliers.sum_dim_intlist(1, false, Kind::Float).where_scalarother(&ok, -1.0);
+    let best = count.argmax(0, true);
+    let (velocity, sigma) = g.least_squares(&inliers.index_select(0, &best).squeeze_dim(0));
+    let members =
+        g.residuals(&velocity.unsqueeze(0)).squeeze_dim(0).abs().lt(sets.band).to_kind(Kind::Float) * remaining;
+    let min = sets.min_points as f64;
+    let valid = left.ge(min).logical_and(&members.sum(Kind::Float).ge(min)).logical_and(&count.max().gt(0.0));
+    Set { velocity, sigma, members, valid }
+}
+
+/// The consistent sets of a frame, largest first as RANSAC finds them: `max_sets` rows,
+/// those after the first that holds fewer than `min_points` not valid (and zero).
+fn consistent_sets(g: &Geometry, sets: &Sets, r: &Tensor) -> Set {
+    let mut remaining = g.usable.shallow_clone();
+    let mut still = g.usable.ones_like().sum(Kind::Float).gt(0.0);
+    let mut found = Vec::new();
+    for _ in 0..sets.max_sets {
+        let s = best_set(g, &remaining, r, sets);
+        still = still.logical_and(&s.valid);
+        let keep = still.to_kind(Kind::Float);
+        remaining = &remaining * (&s.members * &keep * -1.0 + 1.0);
+        found.push(Set {
+            velocity: s.velocity * &keep,
+            sigma: s.sigma.nan_to_num(0.0, None, None) * &keep,
+            members: s.members * &keep,
+            valid: still.shallow_clone(),
         });
     }
-    out
+    let cat = |f: fn(&Set) -> &Tensor| Tensor::stack(&found.iter().map(f).collect::<Vec<_>>(), 0);
+    Set {
+        velocity: cat(|s| &s.velocity),
+        sigma: cat(|s| &s.sigma),
+        members: cat(|s| &s.members),
+        valid: cat(|s| &s.valid),
+    }
 }
 
-/// What every candidate of one frame is measured against.
-struct Frame<'a> {
-    points: &'a [[f32; 4]],
+/// The candidates of a frame (`points` `M×4`, v in the XY plane): its consistent sets
+/// (found with the table `hypotheses`), then the network's estimate (`network` `2`,
+/// lateral and forward m/s, with its σ `2`).
+pub fn candidates(
+    points: &Tensor,
+    network: &Tensor,
+    network_sigma: &Tensor,
+    sets: &Sets,
+    hypotheses: &Tensor,
+) -> Candidates {
+    let g = Geometry::of(points);
+    let found = consistent_sets(&g, sets, hypotheses);
+    let network = network.to_kind(Kind::Float).view([1, 2]);
+    let explained = g.residuals(&network).abs().lt(sets.band).to_kind(Kind::Float) * &g.usable;
+    let velocity = Tensor::cat(&[&found.velocity, &network], 0);
+    let members = Tensor::cat(&[&found.members, &explained], 0);
+    let set_valid = found.valid.to_kind(Kind::Float);
+    let network_row = set_valid.narrow(0, 0, 1).ones_like();
+    let is_set = Tensor::cat(&[&set_valid, &network_row.zeros_like()], 0);
+    let is_network = Tensor::cat(&[set_valid.zeros_like(), network_row.shallow_clone()], 0);
+    let features = features(&g, &velocity, &members, &is_set, &is_network, &network, sets.band);
+    Candidates {
+        velocity,
+        sigma: Tensor::cat(&[&found.sigma, &network_sigma.to_kind(Kind::Float).view([1, 2])], 0),
+        features,
+        valid: Tensor::cat(&[&set_valid, &network_row], 0).gt(0.0),
+    }
+}
+
+/// The `K×FEATURES` features of candidates `velocity` `K×2` with their points `members`
+/// `K×M`: the sets found (`is_set`) and the network's estimate (`is_network`).
+fn features(
+    g: &Geometry,
+    velocity: &Tensor,
+    members: &Tensor,
+    is_set: &Tensor,
+    is_network: &Tensor,
+    network: &Tensor,
     band: f64,
-    largest: usize,
-    prior: Option<Prior>,
-}
-
-impl Frame<'_> {
-    fn residual(&self, v: [f64; 2], i: usize) -> Option<f64> {
-        EgoFit { velocity: v, inliers: 0, sigma: 0.0 }.residual(&self.points[i])
-    }
-
-    fn explains(&self, v: [f64; 2], i: usize) -> bool {
-        self.residual(v, i).is_some_and(|r| r.abs() < self.band)
-    }
-
-    fn features(&self, v: [f64; 2], members: &[usize], from_network: bool) -> [f64; FEATURES] {
-        let n = self.points.len().max(1) as f64;
-        let m = members.len();
-        let of = |f: &dyn Fn(&[f32; 4]) -> f64| members.iter().map(|&i| f(&self.points[i])).collect::<Vec<f64>>();
-        let azimuth = of(&|p| (p[0] as f64).atan2(p[1] as f64));
-        let (x, y) = (of(&|p| p[0] as f64), of(&|p| p[1] as f64));
-        let (cx, cy) = (mean(&x), mean(&y));
-        let compact = x.iter().zip(&y).map(|(a, b)| (a - cx).hypot(b - cy)).collect::<Vec<f64>>();
-        let range = of(&|p| (p[0] as f64).hypot(p[1] as f64));
-        let residual = members.iter().filter_map(|&i| self.residual(v, i)).map(f64::abs).collect::<Vec<f64>>();
-        let span = azimuth.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-            - azimuth.iter().copied().fold(f64::INFINITY, f64::min);
-        let support = (0..self.points.len()).filter(|&i| self.explains(v, i)).count() as f64 / n;
-        // In m/s, not in the network's σ: that σ is fitted on the training frames, where the
-        // network is right more often than on frames it has never seen.
-        let distance = self.prior.map_or(0.0, |p| (1.0 + (v[1] - p.velocity[1]).abs() / DISTANCE_SCALE).ln());
-        [
-            m as f64 / n,
-            m as f64 / self.largest.max(1) as f64,
-            (!from_network && m == self.largest) as u8 as f64,
-            spread(&azimuth),
-            if m > 0 { span } else { 0.0 },
-            mean(&compact) / 50.0,
-            mean(&range) / 50.0,
-            spread(&of(&|p| p[2] as f64)) / 5.0,
-            v[1] / 10.0,
-            v[0] / 10.0,
-            mean(&residual) / self.band,
-            support,
-            distance,
-            from_network as u8 as f64,
-        ]
-    }
-}
-
-fn mean(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        0.0
-    } else {
-        v.iter().sum::<f64>() / v.len() as f64
-    }
-}
-
-fn spread(v: &[f64]) -> f64 {
-    let m = mean(v);
-    mean(&v.iter().map(|x| (x - m).powi(2)).collect::<Vec<f64>>()).sqrt()
+) -> Tensor {
+    let n = g.usable.sum(Kind::Float).clamp_min(1.0);
+    let count = members.sum_dim_intlist(1, false, Kind::Float);
+    let per = count.clamp_min(1.0);
+    let mean = |x: &Tensor| (x * members).sum_dim_intlist(-1, false, Kind::Float) / &per;
+    let spread = |x: &Tensor| {
+        let m = mean(x).unsqueeze(-1);
+        mean(&(x - m).square()).sqrt()
+    };
+    let (x, y, z) =
+        (g.xyz.select(-1, 0).unsqueeze(0), g.xyz.select(-1, 1).unsqueeze(0), g.xyz.select(-1, 2).unsqueeze(0));
+    let azimuth = x.atan2(&y);
+    let largest = (&count * is_set).max();
+    let is_largest = count.eq_tensor(&largest).to_kind(Kind::Float) * is_set;
+    let inside = members.gt(0.0);
+    let top = azimuth.where_scalarother(&inside, f64::NEG_INFINITY).amax(-1, false);
+    let bottom = azimuth.where_scalarother(&inside, f64::INFINITY).amin(-1, false);
+    let span = (top - bottom).where_scalarother(&count.gt(0.0), 0.0);
+    let (cx, cy) = (mean(&x).unsqueeze(-1), mean(&y).unsqueeze(-1));
+    let compact = ((&x - cx).square() + (&y - cy).square()).sqrt();
+    let residual = g.residuals(velocity).abs();
+    let support = (residual.lt(band).to_kind(Kind::Float) * &g.usable).sum_dim_intlist(-1, false, Kind::Float) / &n;
+    let forward = velocity.select(1, 1);
+    let distance = ((&forward - network.get(0).get(1)).abs() / DISTANCE_SCALE).log1p();
+    let columns = [
+        &count / &n,
+        &count / largest.clamp_min(1.0),
+        is_largest,
+        spread(&azimuth),
+        span,
+        mean(&compact) / 50.0,
+        mean(&x.hypot(&y)) / 50.0,
+        spread(&z) / 5.0,
+        &forward / 10.0,
+        velocity.select(1, 0) / 10.0,
+        mean(&residual) / band,
+        support,
+        distance,
+        is_network.shallow_clone(),
+    ];
+    Tensor::stack(&columns, 1) * is_set.maximum(is_network).unsqueeze(-1)
 }
 
 /// A conditional logit over candidates: score w · (f − mean) / scale, the choice a softmax
-/// over a frame's scores. Trained on frames whose right candidate is known, as a JSON
-/// file it is a few dozen numbers.
+/// over a frame's valid candidates. Trained on frames whose right candidate is known; as
+/// a JSON file it is a few dozen numbers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Scorer {
     pub mean: Vec<f64>,
@@ -177,14 +273,14 @@ pub struct Scorer {
     pub sigma_scale: f64,
 }
 
-/// A frame's choice: the chosen candidate's velocity, σ widened by the scorer's
-/// hesitation (not yet scaled), and the probability of each candidate.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Selection {
-    pub velocity: [f64; 2],
-    pub sigma: f64,
-    pub chosen: usize,
-    pub probabilities: Vec<f64>,
+/// A frame's choice: the chosen candidate's velocity `2` (lateral, forward), σ `2` widened
+/// by the scorer's hesitation and scaled, the chosen row, and every candidate's probability.
+#[derive(Debug)]
+pub struct Choice {
+    pub velocity: Tensor,
+    pub sigma: Tensor,
+    pub chosen: Tensor,
+    pub probabilities: Tensor,
 }
 
 /// Full-batch gradient steps of the training: the loss is convex, so enough steps at a
@@ -194,80 +290,150 @@ const RATE: f64 = 0.5;
 
 impl Scorer {
     /// The weights that maximise the mean log probability of each frame's `target`
-    /// candidate, less `l2` · |w|², over features standardised on these frames.
-    pub fn fit(frames: &[(Vec<Candidate>, usize)], l2: f64) -> Scorer {
-        let all: Vec<&[f64; FEATURES]> = frames.iter().flat_map(|(c, _)| c.iter().map(|c| &c.features)).collect();
-        let column = |j: usize| all.iter().map(|f| f[j]).collect::<Vec<f64>>();
-        let mean_: Vec<f64> = (0..FEATURES).map(|j| mean(&column(j))).collect();
-        let scale: Vec<f64> = (0..FEATURES).map(|j| spread(&column(j)).max(1e-6)).collect();
-        let mut s = Scorer { mean: mean_, scale, weights: vec![0.0; FEATURES], sigma_scale: 1.0 };
-        let used: Vec<&(Vec<Candidate>, usize)> = frames.iter().filter(|(c, _)| c.len() > 1).collect();
-        if used.is_empty() {
-            return s;
+    /// candidate, less `l2` · |w|², over features standardised on these frames' valid
+    /// candidates. Frames with one candidate teach nothing and are left out.
+    pub fn fit(frames: &[(&Candidates, i64)], l2: f64) -> Scorer {
+        let untrained = Scorer {
+            mean: vec![0.0; FEATURES],
+            scale: vec![1.0; FEATURES],
+            weights: vec![0.0; FEATURES],
+            sigma_scale: 1.0,
+        };
+        if frames.is_empty() {
+            return untrained;
         }
+        let stack = |f: fn(&Candidates) -> &Tensor| {
+            Tensor::stack(&frames.iter().map(|(c, _)| f(c).to_device(Device::Cpu)).collect::<Vec<_>>(), 0)
+        };
+        let f = stack(|c| &c.features).to_kind(Kind::Double);
+        let valid = stack(|c| &c.valid);
+        let v = valid.to_kind(Kind::Double);
+        let vv = v.unsqueeze(-1);
+        let count = v.sum(Kind::Double).clamp_min(1.0);
+        let mean = (&f * &vv).sum_dim_intlist(&[0i64, 1][..], false, Kind::Double) / &count;
+        let variance = ((&f - &mean).square() * &vv).sum_dim_intlist(&[0i64, 1][..], false, Kind::Double) / &count;
+        let scale = variance.sqrt().clamp_min(1e-6);
+        let z = (&f - &mean) / &scale * &vv;
+        let used = v.sum_dim_intlist(1, false, Kind::Double).gt(1.0).to_kind(Kind::Double);
+        let n_used = used.sum(Kind::Double).double_value(&[]);
+        let to_vec = |t: &Tensor| Vec::<f64>::try_from(t).expect("float64 values");
+        if n_used == 0.0 {
+            return Scorer { mean: to_vec(&mean), scale: to_vec(&scale), ..untrained };
+        }
+        let targets: Vec<i64> = frames.iter().map(|(_, t)| *t).collect();
+        let k = valid.size()[1];
+        let y = Tensor::from_slice(&targets).one_hot(k).to_kind(Kind::Double);
+        let invalid = valid.logical_not();
+        let mut w = Tensor::zeros([FEATURES as i64], (Kind::Double, Device::Cpu));
         for _ in 0..STEPS {
-            let mut grad: Vec<f64> = s.weights.iter().map(|w| 2.0 * l2 * w).collect();
-            for (c, target) in &used {
-                let p = s.probabilities(c);
-                for (k, cand) in c.iter().enumerate() {
-                    let z = s.standardised(&cand.features);
-                    let g = p[k] - (k == *target) as u8 as f64;
-                    for j in 0..FEATURES {
-                        grad[j] += g * z[j] / used.len() as f64;
-                    }
-                }
-            }
-            for (w, g) in s.weights.iter_mut().zip(&grad) {
-                *w -= RATE * g;
-            }
+            let p = z.matmul(&w).masked_fill(&invalid, f64::NEG_INFINITY).softmax(-1, Kind::Double);
+            let g = (((p - &y) * used.unsqueeze(-1)).unsqueeze(-1) * &z).sum_dim_intlist(
+                &[0i64, 1][..],
+                false,
+                Kind::Double,
+            ) / n_used
+                + &w * (2.0 * l2);
+            w -= g * RATE;
         }
-        s
+        Scorer { mean: to_vec(&mean), scale: to_vec(&scale), weights: to_vec(&w), sigma_scale: 1.0 }
     }
 
-    fn standardised(&self, f: &[f64; FEATURES]) -> [f64; FEATURES] {
-        std::array::from_fn(|j| (f[j] - self.mean[j]) / self.scale[j])
-    }
-
-    /// The softmax of the candidates' scores.
-    pub fn probabilities(&self, candidates: &[Candidate]) -> Vec<f64> {
-        let scores: Vec<f64> = candidates
-            .iter()
-            .map(|c| self.standardised(&c.features).iter().zip(&self.weights).map(|(z, w)| z * w).sum())
-            .collect();
-        let top = scores.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let e: Vec<f64> = scores.iter().map(|s| (s - top).exp()).collect();
-        let sum: f64 = e.iter().sum();
-        e.iter().map(|x| x / sum).collect()
-    }
-
-    /// The most probable candidate, with σ² its own σ² plus the probability-weighted
-    /// squared distance of every candidate's forward speed from it; none without candidates.
-    pub fn choose(&self, candidates: &[Candidate]) -> Option<Selection> {
-        let p = self.probabilities(candidates);
-        let chosen = (0..candidates.len()).max_by(|&a, &b| p[a].total_cmp(&p[b]))?;
-        let c = &candidates[chosen];
-        let hesitation: f64 = candidates.iter().zip(&p).map(|(o, q)| q * (o.velocity[1] - c.velocity[1]).powi(2)).sum();
-        let sigma = (c.sigma.powi(2) + hesitation).sqrt();
-        Some(Selection { velocity: c.velocity, sigma, chosen, probabilities: p })
+    /// The scorer as tensors on `device`.
+    pub fn on(&self, device: Device) -> Weights {
+        let t = |v: &[f64]| Tensor::from_slice(v).to_kind(Kind::Float).to_device(device);
+        Weights { mean: t(&self.mean), scale: t(&self.scale), weights: t(&self.weights), sigma_scale: self.sigma_scale }
     }
 }
 
-/// The candidate nearest the true forward speed: what training teaches the scorer to pick.
-pub fn nearest(candidates: &[Candidate], truth: f64) -> Option<usize> {
-    (0..candidates.len()).min_by(|&a, &b| {
-        (candidates[a].velocity[1] - truth).abs().total_cmp(&(candidates[b].velocity[1] - truth).abs())
-    })
+/// A scorer's numbers as tensors, made once: a traced graph records a tensor made from
+/// Rust values inside it as zeros, so the export makes them before it traces.
+#[derive(Debug)]
+pub struct Weights {
+    mean: Tensor,
+    scale: Tensor,
+    weights: Tensor,
+    sigma_scale: f64,
+}
+
+impl Weights {
+    /// The most probable valid candidate, with σ² its own σ² plus the probability-weighted
+    /// squared distance of every candidate's velocity from it, times `sigma_scale`.
+    pub fn choose(&self, c: &Candidates) -> Choice {
+        let z = (&c.features - &self.mean) / &self.scale;
+        let p = z.matmul(&self.weights).masked_fill(&c.valid.logical_not(), f64::NEG_INFINITY).softmax(-1, Kind::Float);
+        let chosen = p.argmax(0, true);
+        let velocity = c.velocity.index_select(0, &chosen);
+        let hesitation = (p.unsqueeze(-1) * (&c.velocity - &velocity).square()).sum_dim_intlist(0, false, Kind::Float);
+        let own = c.sigma.index_select(0, &chosen).squeeze_dim(0);
+        let sigma = (own.square() + hesitation).sqrt() * self.sigma_scale;
+        Choice { velocity: velocity.squeeze_dim(0), sigma, chosen: chosen.squeeze_dim(0), probabilities: p }
+    }
+}
+
+/// The valid candidate nearest the true forward speed: what training teaches the scorer
+/// to pick.
+pub fn nearest(c: &Candidates, truth: f64) -> i64 {
+    (c.velocity.select(1, 1).to_kind(Kind::Double) - truth)
+        .abs()
+        .masked_fill(&c.valid.logical_not(), f64::INFINITY)
+        .argmin(0, false)
+        .int64_value(&[])
+}
+
+/// The selection as a run keeps it (`selector.json`): how the sets are found, the
+/// scorer, and the σ the network's estimate is given where its head has none.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Selector {
+    pub sets: Sets,
+    pub scorer: Scorer,
+    /// m/s; for the paper's head, its validation MAE · √(π/2).
+    pub network_sigma: f64,
+}
+
+impl Selector {
+    /// A selector that has not learned yet: its candidates are those it will choose among.
+    pub fn untrained(sets: Sets, network_sigma: f64) -> Selector {
+        Selector { sets, scorer: Scorer::fit(&[], 0.0), network_sigma }
+    }
+
+    /// The selector ready to run on `device`.
+    pub fn on(&self, device: Device) -> Ready {
+        Ready {
+            sets: self.sets,
+            network_sigma: self.network_sigma,
+            hypotheses: hypotheses(device),
+            weights: self.scorer.on(device),
+        }
+    }
+}
+
+/// A selector with its tensors made (see `Weights`).
+#[derive(Debug)]
+pub struct Ready {
+    sets: Sets,
+    network_sigma: f64,
+    hypotheses: Tensor,
+    weights: Weights,
+}
+
+impl Ready {
+    /// The candidates of a frame (`points` `M×4`, v in the XY plane) given the network's
+    /// velocity `2` (lateral, forward) and its σ `2`, or `network_sigma` for both.
+    pub fn candidates(&self, points: &Tensor, network: &Tensor, sigma: Option<&Tensor>) -> Candidates {
+        let sigma = sigma.map_or_else(|| network.ones_like() * self.network_sigma, Tensor::shallow_clone);
+        candidates(points, network, &sigma, &self.sets, &self.hypotheses)
+    }
+
+    pub fn choose(&self, points: &Tensor, network: &Tensor, sigma: Option<&Tensor>) -> Choice {
+        self.weights.choose(&self.candidates(points, network, sigma))
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    const SETS: Sets = Sets {
-        ransac: Adaptive { threshold: 0.15, confidence: 0.9999, max_iterations: 2000 },
-        max_sets: 4,
-        min_points: 5,
-    };
+    const SETS: Sets = Sets { band: 0.15, max_sets: 4, min_points: 5 };
 
     /// `n` points over ±57° at `range` whose Doppler is what a sensor moving forward at
     /// `speed` sees of static points.
@@ -280,30 +446,48 @@ mod tests {
             .collect()
     }
 
+    fn tensor(p: &[[f32; 4]]) -> Tensor {
+        Tensor::from_slice(&p.concat()).view([-1, 4])
+    }
+
+    fn of(network: [f32; 2], sigma: f32, p: &[[f32; 4]]) -> Candidates {
+        let h = hypotheses(Device::Cpu);
+        candidates(&tensor(p), &Tensor::from_slice(&network), &Tensor::from_slice(&[sigma, sigma]), &SETS, &h)
+    }
+
+    fn column(t: &Tensor) -> Vec<f32> {
+        Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1)).unwrap()
+    }
+
     #[test]
     fn two_consistent_sets_give_two_candidates_with_their_own_refits() {
         let mut frame = points(40, 9.0, 20.0);
         // A convoy driving 8.5 m/s beside and ahead of the sensor: consistent with 0.5 m/s.
         frame.extend(points(25, 0.5, 30.0));
-        let sets = consistent_sets(&frame, &SETS, 1);
-        assert_eq!(sets.len(), 2, "{sets:?}");
-        assert!((sets[0].0.forward_speed() - 9.0).abs() < 1e-6 && sets[0].1.len() == 40);
-        assert_eq!(sets[1].1.len(), 25);
-        let c = candidates(&frame, Some(Prior { velocity: [0.0, 8.5], sigma: 0.4 }), &SETS, 1);
-        assert_eq!(c.len(), 3);
-        assert!(c[2].from_network && c[2].features[13] == 1.0 && c[0].features[2] == 1.0 && c[1].features[2] == 0.0);
-        assert!((c[0].features[0] - 40.0 / 65.0).abs() < 1e-12, "the world's share: {:?}", c[0].features);
+        let c = of([0.0, 8.5], 0.4, &frame);
+        let valid: Vec<bool> = Vec::<bool>::try_from(&c.valid).unwrap();
+        assert_eq!(valid, [true, true, false, false, true], "two sets and the network's estimate");
+        let forward = column(&c.velocity.select(1, 1));
+        assert!((forward[0] - 9.0).abs() < 1e-4 && (forward[1] - 0.5).abs() < 1e-4, "{forward:?}");
+        let f = |k: i64| column(&c.features.get(k));
+        assert!((f(0)[0] - 40.0 / 65.0).abs() < 1e-6, "the world's share: {:?}", f(0));
+        assert!((f(1)[0] - 25.0 / 65.0).abs() < 1e-6 && (f(1)[1] - 25.0 / 40.0).abs() < 1e-6, "{:?}", f(1));
+        assert_eq!((f(0)[2], f(1)[2], f(4)[2]), (1.0, 0.0, 0.0), "only the world's set is the largest");
+        assert_eq!((f(0)[13], f(4)[13]), (0.0, 1.0));
+        assert_eq!(f(2), vec![0.0; FEATURES], "a set not found has no features");
+        // The refit's σ is that of exact data: near zero.
+        assert!(column(&c.sigma.get(0)).iter().all(|s| *s < 1e-3), "{:?}", column(&c.sigma));
     }
 
     #[test]
-    fn too_few_points_leave_only_the_network_or_nothing() {
-        let frame = points(4, 9.0, 20.0);
-        assert!(candidates(&frame, None, &SETS, 1).is_empty());
-        let prior = Prior { velocity: [0.0, 8.0], sigma: 0.5 };
-        let c = candidates(&frame, Some(prior), &SETS, 1);
-        assert_eq!(c.len(), 1);
-        let s = Scorer::fit(&[(c.clone(), 0)], 0.01).choose(&c).unwrap();
-        assert_eq!((s.velocity, s.sigma), (prior.velocity, 0.5), "the network's estimate and σ");
+    fn too_few_points_leave_the_network_alone() {
+        let c = of([0.2, 8.0], 0.5, &points(4, 9.0, 20.0));
+        assert_eq!(Vec::<bool>::try_from(&c.valid).unwrap(), [false, false, false, false, true]);
+        let scorer = Scorer::fit(&[(&c, 4)], 0.01);
+        let s = scorer.on(Device::Cpu).choose(&c);
+        assert_eq!(s.chosen.int64_value(&[]), 4);
+        assert_eq!(column(&s.velocity), [0.2, 8.0]);
+        assert_eq!(column(&s.sigma), [0.5, 0.5], "the network's own σ, with nothing to hesitate over");
     }
 
     /// Frames where a convoy outnumbers the world: the larger set is the convoy's, the
@@ -321,45 +505,39 @@ mod tests {
                 let a = -0.1 + 0.2 * i as f64 / convoy as f64;
                 [(15.0 * a.sin()) as f32, (15.0 * a.cos()) as f32, 0.5, (-0.2 * a.cos()) as f32]
             }));
-            let prior = Prior { velocity: [0.0, speed + 0.3], sigma: 0.5 };
-            (candidates(&f, Some(prior), &SETS, k as u64), speed)
+            (of([0.0, speed as f32 + 0.3], 0.5, &f), speed)
         };
-        let train: Vec<(Vec<Candidate>, usize)> = (0..12)
-            .map(|k| {
-                let (c, truth) = frame(k, k % 2 == 0);
-                let target = nearest(&c, truth).unwrap();
-                (c, target)
-            })
-            .collect();
-        let scorer = Scorer::fit(&train, 0.01);
+        let train: Vec<(Candidates, f64)> = (0..12).map(|k| frame(k, k % 2 == 0)).collect();
+        let labelled: Vec<(&Candidates, i64)> = train.iter().map(|(c, truth)| (c, nearest(c, *truth))).collect();
+        let scorer = Scorer::fit(&labelled, 0.01);
         let (c, truth) = frame(20, true);
-        assert!(c[0].velocity[1].abs() < 1.0, "RANSAC's largest set is the convoy: {:?}", c[0].velocity);
-        let s = scorer.choose(&c).unwrap();
+        let first = column(&c.velocity.get(0));
+        assert!(first[1].abs() < 1.0, "RANSAC's largest set is the convoy: {first:?}");
+        let s = scorer.on(Device::Cpu).choose(&c);
+        let chosen = column(&s.velocity);
         assert!(
-            (s.velocity[1] - truth).abs() < 1e-6,
-            "chose {:?} with {:?}, truth {truth}",
-            s.velocity,
-            s.probabilities
+            (chosen[1] as f64 - truth).abs() < 1e-3,
+            "chose {chosen:?} with {:?}, truth {truth}",
+            column(&s.probabilities)
         );
-        assert!(!c[s.chosen].from_network, "the world's refit, not the network's estimate");
+        assert!(s.chosen.int64_value(&[]) < 4, "the world's refit, not the network's estimate");
     }
 
     #[test]
     fn sigma_covers_both_sets_where_the_scorer_hesitates() {
         let frame = [points(30, 9.0, 20.0), points(30, 4.0, 40.0)].concat();
-        let c = candidates(&frame, None, &SETS, 3);
-        assert_eq!(c.len(), 2);
-        // Equal weights: the two score alike.
-        let even = Scorer {
-            mean: vec![0.0; FEATURES],
-            scale: vec![1.0; FEATURES],
-            weights: vec![0.0; FEATURES],
-            sigma_scale: 1.0,
-        };
-        let s = even.choose(&c).unwrap();
-        let gap = (c[0].velocity[1] - c[1].velocity[1]).abs();
-        assert!((gap - 5.0).abs() < 1e-6);
-        // Half the probability 5 m/s away: σ = sqrt(σ_fit² + 0.5 · 25) ≥ 3.5 m/s.
-        assert!(s.sigma >= 0.7 * gap && (s.velocity[1] - c[s.chosen].velocity[1]).abs() < 1e-12, "{s:?}");
+        // The network sits halfway: neither set explains it, and its own σ is small.
+        let c = of([0.0, 6.5], 0.1, &frame);
+        let forward = column(&c.velocity.select(1, 1));
+        let gap = (forward[0] - forward[1]).abs();
+        assert!((gap - 5.0).abs() < 1e-3, "{forward:?}");
+        // Equal weights: the three valid candidates score alike.
+        let even = Scorer::fit(&[], 0.0);
+        let s = even.on(Device::Cpu).choose(&c);
+        // A third of the probability 5 m/s away and a third 2.5 m/s: σ ≥ sqrt(25/3 + 6.25/3) > 3 m/s.
+        let sigma = column(&s.sigma)[1];
+        assert!(sigma >= 3.0, "σ {sigma} must reach the other set, {gap} m/s away");
+        let chosen = s.chosen.int64_value(&[]);
+        assert!((column(&s.velocity)[1] - forward[chosen as usize]).abs() < 1e-6);
     }
 }

@@ -35,6 +35,57 @@ impl EveOutput {
         EveOutput { forward: column(forward), lateral: lateral.map(column), sigma: None, lateral_sigma: None }
     }
 
+    /// One frame's estimate as a `1×1` output.
+    pub fn of_estimate(e: EgoEstimate) -> EveOutput {
+        let column = |v: f32| Tensor::from_slice(&[v]).view([1, 1]);
+        EveOutput {
+            forward: column(e.speed),
+            lateral: e.lateral.map(column),
+            sigma: e.sigma.map(column),
+            lateral_sigma: e.lateral_sigma.map(column),
+        }
+    }
+
+    /// Row `i` alone, `1×1` columns.
+    pub fn rows(&self, i: i64) -> EveOutput {
+        let row = |t: &Tensor| t.narrow(0, i, 1);
+        EveOutput {
+            forward: row(&self.forward),
+            lateral: self.lateral.as_ref().map(row),
+            sigma: self.sigma.as_ref().map(row),
+            lateral_sigma: self.lateral_sigma.as_ref().map(row),
+        }
+    }
+
+    /// The rows of several outputs one after the other.
+    pub fn cat(parts: &[EveOutput]) -> EveOutput {
+        let all = |f: &dyn Fn(&EveOutput) -> Option<Tensor>| -> Option<Tensor> {
+            parts.iter().map(f).collect::<Option<Vec<Tensor>>>().map(|v| Tensor::cat(&v, 0))
+        };
+        EveOutput {
+            forward: all(&|o| Some(o.forward.shallow_clone())).expect("a forward speed in every part"),
+            lateral: all(&|o| o.lateral.as_ref().map(Tensor::shallow_clone)),
+            sigma: all(&|o| o.sigma.as_ref().map(Tensor::shallow_clone)),
+            lateral_sigma: all(&|o| o.lateral_sigma.as_ref().map(Tensor::shallow_clone)),
+        }
+    }
+
+    /// The output in the Doppler-fit head's layout `B×6`, as the exported modules pass
+    /// it on: the forward speed in place of the prior and the first pass, NaN for what
+    /// it does not give.
+    pub fn packed(&self) -> Tensor {
+        let nan = || self.forward.full_like(f64::NAN);
+        let or_nan = |t: &Option<Tensor>| t.as_ref().map_or_else(nan, Tensor::shallow_clone);
+        let mut columns: Vec<Tensor> = (0..6).map(|_| nan()).collect();
+        columns[fit_head::FORWARD as usize] = self.forward.shallow_clone();
+        columns[fit_head::LATERAL as usize] = or_nan(&self.lateral);
+        columns[fit_head::SIGMA as usize] = or_nan(&self.sigma);
+        columns[fit_head::PRIOR as usize] = self.forward.shallow_clone();
+        columns[fit_head::FIRST_PASS as usize] = self.forward.shallow_clone();
+        columns[fit_head::LATERAL_SIGMA as usize] = or_nan(&self.lateral_sigma);
+        Tensor::cat(&columns, -1)
+    }
+
     /// The planar (lateral, forward) velocity `B×2` that `compensate_planar` takes, lateral
     /// 0 where the head has none.
     pub fn velocity(&self) -> Tensor {

@@ -1,13 +1,15 @@
 //! The run's best EVE and MOS models loaded together, as deployment uses them.
 
-use crate::config::{Config, EgoMotion, ModelConfig, MosVelocity};
+use super::selection;
+use crate::config::{Config, EgoMotion, EveEstimate, ModelConfig, MosVelocity};
+use crate::egomotion::select::Ready;
 use crate::egomotion::{compensate, compensate_planar, to_xy_plane};
 use crate::model::{EveOutput, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
 use crate::task::Task;
 use crate::weights;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use tch::{Device, Tensor};
 
 /// The deployable model: EVE on (t, t−a) and (t−a, t−2a), compensation of both frames
@@ -19,6 +21,8 @@ pub struct Deployable {
     compensated: bool,
     /// Whether the compensation uses the lateral speed as well (`model.ego_motion`).
     planar: bool,
+    /// The learned selection that replaces EVE's estimate (`model.eve_estimate`).
+    selector: Option<Ready>,
 }
 
 impl Deployable {
@@ -38,7 +42,20 @@ impl Deployable {
             m.vs.freeze();
             Ok(m)
         };
-        Ok(Deployable::new(load(Task::Eve)?, load(Task::Mos)?, &cfg.model))
+        let selector = match cfg.model.eve_estimate {
+            EveEstimate::Network => None,
+            EveEstimate::Selection => Some(
+                run.selector()?
+                    .with_context(|| {
+                        format!(
+                            "{}: model.eve_estimate = selection, and the velocity pass fitted none; run `radarmoseve compensate --force`",
+                            run.velocity_pred().display()
+                        )
+                    })?
+                    .on(device),
+            ),
+        };
+        Ok(Deployable { selector, ..Deployable::new(load(Task::Eve)?, load(Task::Mos)?, &cfg.model) })
     }
 
     /// The pair from models in memory (MOS on the velocity input it was built for,
@@ -49,7 +66,28 @@ impl Deployable {
             mos,
             compensated: m.mos_velocity != MosVelocity::Raw,
             planar: m.ego_motion == EgoMotion::Planar,
+            selector: None,
         }
+    }
+
+    /// The ego estimate of each frame of a batch from the network's: the learned
+    /// selection's over the frame's own points (`full` `B×M×4`, v in the XY plane) where
+    /// the run has one, else the network's as it is.
+    pub fn estimate(&self, full: &Tensor, network: EveOutput) -> EveOutput {
+        match &self.selector {
+            None => network,
+            Some(s) => {
+                let b = network.forward.size()[0];
+                EveOutput::cat(
+                    &(0..b).map(|i| selection::estimate(s, &full.get(i), &network.rows(i))).collect::<Vec<_>>(),
+                )
+            }
+        }
+    }
+
+    /// Whether the estimate is the learned selection's.
+    pub fn selects(&self) -> bool {
+        self.selector.is_some()
     }
 
     /// The EVE output for the current frame from the network inputs (v in the XY plane):
@@ -63,11 +101,12 @@ impl Deployable {
         self.mos.forward(c1, c2, false, &mut Trace::off())
     }
 
-    /// (P_t, P_{t−a}, P_{t−2a}) raw → (ego speed of t `B×1`, logits of t `B×N×2`).
+    /// (P_t, P_{t−a}, P_{t−2a}) raw → (ego speed of t `B×1`, logits of t `B×N×2`); the
+    /// selection, where the run has one, chooses among the sets of these points.
     pub fn forward(&self, p0: &Tensor, p1: &Tensor, p2: &Tensor) -> (Tensor, Tensor) {
         let (x0, x1, x2) = (to_xy_plane(p0), to_xy_plane(p1), to_xy_plane(p2));
-        let s0 = EveOutput::of(&self.eve(&x0, &x1));
-        let s1 = EveOutput::of(&self.eve(&x1, &x2));
+        let s0 = self.estimate(&x0, EveOutput::of(&self.eve(&x0, &x1)));
+        let s1 = self.estimate(&x1, EveOutput::of(&self.eve(&x1, &x2)));
         let logits = self.mos(&self.mos_input(&x0, &s0), &self.mos_input(&x1, &s1));
         (s0.forward, logits)
     }

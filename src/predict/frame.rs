@@ -8,7 +8,7 @@
 //! every point gets at least `votes` predictions. The ego speed of a frame is the mean of
 //! `votes` EVE predictions on independent resamples of (t, t − a).
 
-use super::Deployable;
+use super::{selection, Deployable};
 use crate::config::Config;
 use crate::data::{sampling, Frame};
 use crate::egomotion::to_xy_plane;
@@ -60,20 +60,26 @@ impl<'a> Predictor<'a> {
     }
 
     /// The mean EVE speed of `votes` resamples of (current, previous), and (for the
-    /// Doppler-fit head) the root mean square of their σs: a function of the frame and the
-    /// seed alone.
+    /// Doppler-fit head) the root mean square of their σs, or the learned selection's
+    /// estimate given that one: a function of the frame and the seed alone.
     fn estimate(&self, cur: &Frame, prev: &Frame, seed: u64) -> EgoEstimate {
         let mut rng = Rng::derive(seed, &[cur.number as u64, 1]);
         let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
         let s = EveOutput::of(&s);
-        EgoEstimate {
+        let network = EgoEstimate {
             speed: s.forward.mean(Kind::Float).double_value(&[]) as f32,
             sigma: s.sigma.map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
             lateral: s.lateral.map(|x| x.mean(Kind::Float).double_value(&[]) as f32),
             lateral_sigma: s.lateral_sigma.map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
+        };
+        if !self.net.selects() {
+            return network;
         }
+        // The selection sees every point of the frame and the network's mean estimate.
+        let full = selection::frame_points(&cur.points).unsqueeze(0).to_device(self.device);
+        self.net.estimate(&full, EveOutput::of_estimate(network)).row(0)
     }
 
     /// Moving probability of every point of `cur`, each frame compensated with its own

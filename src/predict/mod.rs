@@ -5,6 +5,7 @@
 mod deploy;
 mod forward;
 mod frame;
+pub mod selection;
 mod stream;
 mod trust;
 
@@ -63,6 +64,8 @@ pub struct SpeedRow {
     /// The lateral speed (m/s, to the right) the Doppler-fit head solves for; NaN for the
     /// paper's head.
     pub lateral: f32,
+    /// Its σ (m/s); NaN for the paper's head.
+    pub lateral_sigma: f32,
 }
 
 /// EVE metrics of `model` over the given pairs, with every prediction. In a distributed
@@ -76,15 +79,23 @@ pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Resul
         let nan = || speed.full_like(f64::NAN);
         let sigma = out.sigma.map_or_else(nan, |x| x.reshape([-1]));
         let lateral = out.lateral.map_or_else(nan, |x| x.reshape([-1]));
-        let rows = Tensor::stack(&[&speed, &b.speed.reshape([-1]), &sigma, &lateral], 1);
+        let lateral_sigma = out.lateral_sigma.map_or_else(nan, |x| x.reshape([-1]));
+        let rows = Tensor::stack(&[&speed, &b.speed.reshape([-1]), &sigma, &lateral, &lateral_sigma], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }
-    let all = assemble(&s.cluster, &pairs, local, &[4], Kind::Float)?;
+    let all = assemble(&s.cluster, &pairs, local, &[5], Kind::Float)?;
     let all = Vec::<f32>::try_from(all.reshape([-1])).expect("float32 speeds");
     let rows: Vec<SpeedRow> = pairs
         .iter()
-        .zip(all.chunks(4))
-        .map(|(&frames, v)| SpeedRow { frames, speed: v[0], truth: v[1], sigma: v[2], lateral: v[3] })
+        .zip(all.chunks(5))
+        .map(|(&frames, v)| SpeedRow {
+            frames,
+            speed: v[0],
+            truth: v[1],
+            sigma: v[2],
+            lateral: v[3],
+            lateral_sigma: v[4],
+        })
         .collect();
     let (p, t): (Vec<f32>, Vec<f32>) = rows.iter().map(|r| (r.speed, r.truth)).unzip();
     Ok((EveMetrics::compute(&p, &t), rows))

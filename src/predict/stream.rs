@@ -9,7 +9,7 @@
 //! `a` frames, so a stream costs one encoder pass per frame per network, where the
 //! three-frame `Deployable::forward` encodes five frames.
 
-use super::Deployable;
+use super::{selection, Deployable};
 use crate::data::{sampling, Frame};
 use crate::egomotion::to_xy_plane;
 use crate::model::{EveOutput, Level};
@@ -87,7 +87,14 @@ impl<'a> Stream<'a> {
             let x = to_xy_plane(&raw.to_device(self.device));
             let eve = self.net.eve.encode(&x);
             let previous = (self.ring.len() == self.interval).then(|| self.ring.front().unwrap());
-            let speed = previous.map(|p| EveOutput::of(&self.net.eve.decode(&eve, Some(&p.eve))));
+            let speed = previous.map(|p| {
+                let network = EveOutput::of(&self.net.eve.decode(&eve, Some(&p.eve)));
+                if !self.net.selects() {
+                    return network;
+                }
+                // The selection sees every point of the frame, not the sample.
+                self.net.estimate(&selection::frame_points(&frame.points).unsqueeze(0).to_device(self.device), network)
+            });
             let mos = speed.as_ref().map(|s| self.net.mos.encode(&self.net.mos_input(&x, s)));
             let logits = match (previous, &mos) {
                 (Some(Entry { mos: Some(prev_mos), .. }), Some(cur_mos)) => {

@@ -9,6 +9,7 @@ pub use session::Session;
 
 use crate::config::Config;
 use crate::data::Speeds;
+use crate::egomotion::select::{Selector, FEATURES};
 use crate::egomotion::Velocity;
 use crate::fsutil::write_atomic;
 use crate::metrics::{Metric, Values};
@@ -152,6 +153,8 @@ impl RunDir {
         self.stage_dir(task).join("state.json")
     }
 
+    /// The velocity pass's estimates (one file per frame, `predictions.csv`, and the
+    /// selection it fitted, `selector.json`).
     pub fn velocity_pred(&self) -> PathBuf {
         self.root.join("velocity_pred")
     }
@@ -277,6 +280,36 @@ impl RunDir {
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
     }
 
+    /// The selection the velocity pass fitted (`model.eve_estimate: selection`), after
+    /// checking the folder against its manifest; none where the pass fitted none.
+    pub fn selector(&self) -> Result<Option<Selector>> {
+        let dir = self.velocity_pred();
+        let path = dir.join(SELECTOR);
+        if !path.exists() {
+            return Ok(None);
+        }
+        check_manifest(&dir)?;
+        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        let selector: Selector = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a selection the velocity pass wrote", path.display()))?;
+        let s = &selector.scorer;
+        if [&s.mean, &s.scale, &s.weights].iter().any(|v| v.len() != FEATURES) {
+            bail!(
+                "{}: the scorer has {} weights; this version's has {FEATURES} features",
+                path.display(),
+                s.weights.len()
+            );
+        }
+        Ok(Some(selector))
+    }
+
+    /// Writes the selection into a velocity folder being assembled (before it is sealed).
+    pub fn write_selector(dir: &Path, selector: &Selector) -> Result<()> {
+        let path = dir.join(SELECTOR);
+        let text = serde_json::to_string_pretty(selector)?;
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+    }
+
     /// The EVE speed of every frame that the velocity pass predicted, after checking the
     /// folder against its manifest.
     pub fn predicted_speeds(&self) -> Result<Speeds> {
@@ -361,6 +394,8 @@ impl RunDir {
 /// The velocity folder's list of its files and their hashes (no `.txt`: it is not a
 /// frame's speed).
 const MANIFEST: &str = "MANIFEST";
+/// The velocity folder's selection (`model.eve_estimate: selection`).
+const SELECTOR: &str = "selector.json";
 
 /// The names of the plain files of `dir` other than the manifest, sorted.
 fn folder_files(dir: &Path) -> Result<Vec<String>> {

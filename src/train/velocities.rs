@@ -4,11 +4,12 @@
 //! MOS compensates its frames with these speeds. In a distributed run each rank predicts
 //! its share and rank 0 writes the folder.
 
-use crate::config::EgoMotion;
+use crate::config::{EgoMotion, EveEstimate};
 use crate::data::pairs::{velocity_frames, VelocityFrames};
 use crate::data::Split;
+use crate::egomotion::select::Selector;
 use crate::egomotion::Velocity;
-use crate::predict::{evaluate_eve, SpeedRow};
+use crate::predict::{evaluate_eve, selection, SpeedRow};
 use crate::run::{RunDir, Session};
 use crate::task::Task;
 use anyhow::{bail, Result};
@@ -37,16 +38,39 @@ pub fn predict_velocities(s: &Session, force: bool) -> Result<usize> {
         let skipped = s.data.split(split).len() - frames.len();
         predicted.push((split, evaluate_eve(s, &model, frames)?.1, skipped));
     }
+    let selector = match s.cfg.model.eve_estimate {
+        EveEstimate::Network => None,
+        EveEstimate::Selection => Some(select(s, &mut predicted)?),
+    };
     if !s.cluster.is_writer() {
         return Ok(predicted.iter().map(|(_, rows, _)| rows.len()).sum());
     }
     // A MOS model trained on other predictions no longer fits.
     super::clear(&s.run.stage_dir(Task::Mos))?;
-    write_predictions(s, &predicted)
+    write_predictions(s, &predicted, selector.as_ref())
+}
+
+/// Fits the selection on the network's train and validation rows and puts its estimates
+/// in place of the network's in every split. Every rank fits the same (the rows are the
+/// same on all), so that all compensate alike.
+fn select(s: &Session, predicted: &mut [(Split, Vec<SpeedRow>, usize)]) -> Result<Selector> {
+    let rows = |split: Split| predicted.iter().find(|(p, _, _)| *p == split).map_or(&[][..], |(_, r, _)| &r[..]);
+    let (selector, note) = selection::fit(s, rows(Split::Train), rows(Split::Val))?;
+    if s.cluster.is_writer() {
+        println!("compensate: selection: {note}");
+    }
+    for (_, rows, _) in predicted.iter_mut() {
+        *rows = selection::apply(&selector, s, rows);
+    }
+    Ok(selector)
 }
 
 /// The folder of predictions, replacing an older one whole.
-fn write_predictions(s: &Session, predicted: &[(Split, Vec<SpeedRow>, usize)]) -> Result<usize> {
+fn write_predictions(
+    s: &Session,
+    predicted: &[(Split, Vec<SpeedRow>, usize)],
+    selector: Option<&Selector>,
+) -> Result<usize> {
     let dir = s.run.velocity_pred();
     let replaced = dir.exists();
     let mut n = 0;
@@ -77,6 +101,9 @@ fn write_predictions(s: &Session, predicted: &[(Split, Vec<SpeedRow>, usize)]) -
             n += rows.len();
         }
         std::fs::write(tmp.join("predictions.csv"), csv)?;
+        if let Some(selector) = selector {
+            RunDir::write_selector(tmp, selector)?;
+        }
         RunDir::seal_velocities(tmp)
     })?;
     if replaced {

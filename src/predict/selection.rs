@@ -1,0 +1,173 @@
+//! The learned selection among a frame's consistent sets (`egomotion::select`) as the
+//! stage after EVE (`model.eve_estimate: selection`). The velocity pass fits it once the
+//! EVE network is trained: on the train split's frames, whose right candidate (the one
+//! nearest the true speed) is known, with the scorer's L2 weight and σ's scale chosen on
+//! the validation split. It is kept in the run as `velocity_pred/selector.json` beside
+//! the estimates it made, and everything after the pass (`infer`, the stream, the export)
+//! gives its estimate in place of the network's. A stage, not a head: it needs a trained
+//! network's estimates to learn when to trust them, and its training is a convex fit of a
+//! few dozen numbers, not a gradient through the network.
+
+use super::SpeedRow;
+use crate::config::Config;
+use crate::egomotion::select::{nearest, Candidates, Ready, Scorer, Selector, Sets, FEATURES};
+use crate::egomotion::to_xy_plane;
+use crate::metrics::{Calibration, EveMetrics};
+use crate::model::{EgoEstimate, EveOutput};
+use crate::points::points_to_tensor;
+use crate::progress::Progress;
+use crate::run::Session;
+use anyhow::{bail, Result};
+use tch::Tensor;
+
+/// At most 4 sets a frame, of at least 5 points each, within the full-frame RANSAC's band.
+const MAX_SETS: usize = 4;
+const MIN_POINTS: usize = 5;
+/// The scorer's L2 weights tried; the one with the lowest validation MAE is kept.
+const L2: [f64; 3] = [1e-3, 1e-2, 1e-1];
+
+pub fn sets(cfg: &Config) -> Sets {
+    Sets { band: cfg.baselines.ransac_full_threshold, max_sets: MAX_SETS, min_points: MIN_POINTS }
+}
+
+/// A frame's raw points as the selection takes them: `M×4`, v in the XY plane.
+pub fn frame_points(raw: &[[f32; 4]]) -> Tensor {
+    to_xy_plane(&points_to_tensor(raw))
+}
+
+/// The selection's estimate of a frame (`points` `M×4`, v in the XY plane) from the first
+/// row of the network's: `1×1` columns, σ and the lateral speed with its σ always given.
+/// A frame without points keeps the network's estimate.
+pub fn estimate(selector: &Ready, points: &Tensor, network: &EveOutput) -> EveOutput {
+    if points.size()[0] == 0 {
+        return network.rows(0);
+    }
+    let (v, sigma) = candidate_of(network);
+    let device = points.device();
+    let c = selector.choose(points, &v.to_device(device), sigma.map(|s| s.to_device(device)).as_ref());
+    let column = |t: &Tensor, k: i64| t.get(k).view([1, 1]);
+    EveOutput {
+        forward: column(&c.velocity, 1),
+        lateral: Some(column(&c.velocity, 0)),
+        sigma: Some(column(&c.sigma, 1)),
+        lateral_sigma: Some(column(&c.sigma, 0)),
+    }
+}
+
+/// The first row of the network's estimate as a candidate: its velocity `2` (lateral,
+/// forward) and σ `2`, the lateral σ the forward one's where the head gives only that;
+/// no σ where the head gives none.
+fn candidate_of(network: &EveOutput) -> (Tensor, Option<Tensor>) {
+    let sigma = network.sigma.as_ref().map(|s| {
+        let forward = s.get(0).reshape([1]);
+        let lateral = network.lateral_sigma.as_ref().map_or_else(|| forward.shallow_clone(), |l| l.get(0).reshape([1]));
+        Tensor::cat(&[lateral, forward], 0)
+    });
+    (network.velocity().get(0), sigma)
+}
+
+/// A row of the network's predictions as the selection takes it.
+fn network_of(r: &SpeedRow) -> EveOutput {
+    let given = |v: f32| (!v.is_nan()).then_some(v);
+    EveOutput::of_estimate(EgoEstimate {
+        speed: r.speed,
+        sigma: given(r.sigma),
+        lateral: given(r.lateral),
+        lateral_sigma: given(r.lateral_sigma),
+    })
+}
+
+/// The rows with the selection's estimates in place of the network's.
+pub fn apply(selector: &Selector, s: &Session, rows: &[SpeedRow]) -> Vec<SpeedRow> {
+    let selector = selector.on(tch::Device::Cpu);
+    let bar = Progress::new("selection: choosing", rows.len(), "frames", s.cluster.is_writer());
+    rows.iter()
+        .inspect(|_| bar.advance())
+        .map(|r| {
+            let e = estimate(&selector, &frame_points(&s.data.frames[&r.frames.0].points), &network_of(r)).row(0);
+            let known = |v: Option<f32>| v.unwrap_or(f32::NAN);
+            SpeedRow {
+                speed: e.speed,
+                sigma: known(e.sigma),
+                lateral: known(e.lateral),
+                lateral_sigma: known(e.lateral_sigma),
+                ..*r
+            }
+        })
+        .collect()
+}
+
+/// Every frame of `rows` with a true speed, its candidates and that speed.
+fn labelled(selector: &Ready, s: &Session, rows: &[SpeedRow], split: &str) -> Vec<(Candidates, f32)> {
+    let rows: Vec<&SpeedRow> = rows.iter().filter(|r| r.truth.is_finite()).collect();
+    let bar = Progress::new(format!("selection: {split} candidates"), rows.len(), "frames", s.cluster.is_writer());
+    rows.iter()
+        .inspect(|_| bar.advance())
+        .map(|r| {
+            let (v, sigma) = candidate_of(&network_of(r));
+            let points = frame_points(&s.data.frames[&r.frames.0].points);
+            (selector.candidates(&points, &v, sigma.as_ref()), r.truth)
+        })
+        .collect()
+}
+
+/// The forward speed and σ the scorer gives each labelled frame.
+fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> (Vec<f32>, Vec<f32>) {
+    let scorer = scorer.on(tch::Device::Cpu);
+    frames
+        .iter()
+        .map(|(c, _)| {
+            let choice = scorer.choose(c);
+            (choice.velocity.double_value(&[1]) as f32, choice.sigma.double_value(&[1]) as f32)
+        })
+        .unzip()
+}
+
+/// The selection fitted on the network's predictions of the train split, chosen on those
+/// of the validation split, with a note that says how.
+pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selector, String)> {
+    let column = |rows: &[SpeedRow], f: fn(&SpeedRow) -> f32| rows.iter().map(f).collect::<Vec<f32>>();
+    let own_sigma = train.iter().chain(val).any(|r| !r.sigma.is_nan());
+    let reference = if val.is_empty() { train } else { val };
+    let mae = EveMetrics::compute(&column(reference, |r| r.speed), &column(reference, |r| r.truth)).mae;
+    // A Gaussian error's σ from its mean absolute value, for a head without σ.
+    let network_sigma = mae * std::f64::consts::FRAC_PI_2.sqrt();
+    let mut selector = Selector::untrained(sets(&s.cfg), network_sigma);
+    let ready = selector.on(tch::Device::Cpu);
+    let train_frames = labelled(&ready, s, train, "train");
+    if train_frames.is_empty() {
+        bail!("model.eve_estimate = selection learns from the train split's true speeds, and this dataset has none");
+    }
+    let val_frames = labelled(&ready, s, val, "validation");
+    let targets: Vec<(&Candidates, i64)> = train_frames.iter().map(|(c, t)| (c, nearest(c, *t as f64))).collect();
+    let truths: Vec<f32> = val_frames.iter().map(|(_, t)| *t).collect();
+    let mut tried = Vec::new();
+    let mut best: Option<(f64, f64, Scorer)> = None;
+    for l2 in L2 {
+        let scorer = Scorer::fit(&targets, l2);
+        let val_mae = if val_frames.is_empty() {
+            0.0
+        } else {
+            EveMetrics::compute(&choices(&scorer, &val_frames).0, &truths).mae
+        };
+        tried.push(format!("{l2}: {val_mae:.3}"));
+        if best.as_ref().is_none_or(|b| val_mae < b.0) {
+            best = Some((val_mae, l2, scorer));
+        }
+    }
+    let (_, l2, mut scorer) = best.expect("at least one L2 weight");
+    let (speed, sigma) = choices(&scorer, &val_frames);
+    scorer.sigma_scale = Calibration::scale(&speed, &truths, &sigma).unwrap_or(1.0);
+    selector.scorer = scorer;
+    let note = format!(
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), × {:.3} chosen on the validation split",
+        crate::egomotion::select::HYPOTHESES,
+        selector.sets.band,
+        if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },
+        train_frames.len(),
+        val_frames.len(),
+        tried.join(", "),
+        selector.scorer.sigma_scale
+    );
+    Ok((selector, note))
+}
