@@ -564,16 +564,29 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
 }
 
 /// Planar ego-motion (`model.ego_motion=planar`, the Doppler-fit head's forward and lateral
-/// speed compensating MOS's input) through every command of a run: the pipeline, export
-/// and infer in both modes.
+/// speed compensating MOS's input) and the learned selection in place of the head's
+/// estimate (`model.eve_estimate=selection`, fitted by the velocity pass) through every
+/// command of a run: the pipeline, evaluate, export and infer in both modes.
 #[test]
-fn planar_ego_motion_runs_through_the_pipeline_export_and_infer() {
+fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer() {
     let dir = common::tmpdir("planar");
     let data = hard_dataset(&dir);
     let mut a = args(&data, &dir.join("runs"));
-    a.extend(["model.eve_head=doppler_fit", "model.ego_motion=planar", "eve.epoch=1", "mos.epoch=1"].map(String::from));
+    a.extend(
+        [
+            "model.eve_head=doppler_fit",
+            "model.ego_motion=planar",
+            "model.eve_estimate=selection",
+            "eve.epoch=1",
+            "mos.epoch=1",
+        ]
+        .map(String::from),
+    );
     run("pipeline", &a);
     let run_dir = dir.join("runs/tiny");
+    // The velocity pass fitted the selection, which evaluate, export and infer then use.
+    let selector = radarmoseve::run::RunDir { root: run_dir.clone() }.selector().unwrap().expect("selector.json");
+    assert!(selector.scorer.weights.iter().any(|w| w.abs() > 1e-3), "a fitted scorer: {selector:?}");
     let csv = std::fs::read_to_string(run_dir.join("velocity_pred/predictions.csv")).unwrap();
     let lateral: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(6).unwrap().parse().unwrap()).collect();
     assert!(
@@ -583,6 +596,13 @@ fn planar_ego_motion_runs_through_the_pipeline_export_and_infer() {
     let results: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
     assert!(results["mos"].as_array().unwrap().iter().any(|r| r["method"] == "RadarMOSEVE (learned)"), "{results}");
+    let eve = results["eve"].as_array().unwrap();
+    let mae =
+        |prefix: &str| eve.iter().find(|r| r["method"].as_str().unwrap().starts_with(prefix)).unwrap()["mae"].as_f64();
+    let (head, chosen) = (mae("RadarMOSEVE, Doppler-fit head").unwrap(), mae("learned selection").unwrap());
+    assert!(chosen < head, "after one epoch, the selection ({chosen}) beats the head it chooses against ({head})");
+    let notes = results["notes"].as_array().unwrap();
+    assert!(notes.iter().any(|n| n.as_str().unwrap().contains("the run's own")), "{results}");
     let rd = run_dir.display().to_string();
     run("export", &["--run".into(), rd.clone(), "--out".into(), dir.join("export").display().to_string()]);
     assert!(dir.join("export/stream.pt").exists());

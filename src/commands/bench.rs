@@ -1,7 +1,7 @@
 //! `radarmoseve bench`: training steps, inference, neighbour backends and the data loader,
 //! timed as medians after a warm-up, with peak memory and achieved GFLOP/s.
 
-use crate::config::{Config, EveHead};
+use crate::config::{Config, EveEstimate, EveHead};
 use crate::data::loader::{batches, EpochPlan, Shard};
 use crate::data::pairs::eve_pairs;
 use crate::data::sampling::SampleSpec;
@@ -241,11 +241,20 @@ fn inference(opts: &BenchOptions) -> BenchRow {
 
 /// One frame through the streaming predictor once its ring is full: each network's
 /// encoder once and its two-frame half once (frames per second = 1 / the time).
-fn stream(opts: &BenchOptions) -> BenchRow {
+fn stream(opts: &BenchOptions) -> Vec<BenchRow> {
     let cfg = &opts.cfg;
     let eve = Model::new(Task::Eve, &cfg.net(), opts.device);
     let mos = Model::new(Task::Mos, &cfg.net(), opts.device);
     let net = Deployable::new(eve, mos, &cfg.model);
+    // The selection's cost does not depend on what it learned: an untrained one costs
+    // what a fitted one does.
+    let selects = cfg.model.eve_estimate == EveEstimate::Selection;
+    let net = if selects {
+        let sets = crate::predict::selection::sets(cfg);
+        net.with_selector(crate::egomotion::select::Selector::untrained(sets, 0.5).on(opts.device))
+    } else {
+        net
+    };
     let a = cfg.data.frame_interval as usize;
     let frame = |number: u32| Frame {
         number,
@@ -266,7 +275,29 @@ fn stream(opts: &BenchOptions) -> BenchRow {
         EveHead::Regress => "the paper's EVE head",
         EveHead::DopplerFit => "the Doppler-fit EVE head",
     };
-    row(&format!("stream: one frame (EVE + MOS, each frame encoded once; {head})"), timing, opts.runs, None)
+    let estimate = if selects { ", the learned selection on the whole frame" } else { "" };
+    let mut rows = vec![row(
+        &format!("stream: one frame (EVE + MOS, each frame encoded once; {head}{estimate})"),
+        timing,
+        opts.runs,
+        None,
+    )];
+    if selects {
+        rows.push(selection(opts, &frame(next).points));
+    }
+    rows
+}
+
+/// The learned selection alone on one frame: its cost in the stream.
+fn selection(opts: &BenchOptions, points: &[[f32; 4]]) -> BenchRow {
+    use crate::predict::selection;
+    let ready = crate::egomotion::select::Selector::untrained(selection::sets(&opts.cfg), 0.5).on(opts.device);
+    let full = selection::frame_points(points).to_device(opts.device);
+    let network = crate::model::EveOutput::repeated(8.0, Some(0.0), 1, opts.device);
+    let timing = time(opts, "selection", || {
+        let _ = tch::no_grad(|| selection::estimate(&ready, &full, &network));
+    });
+    row(&format!("ego selection alone: one frame of {} points", points.len()), timing, opts.runs, None)
 }
 
 fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
@@ -338,7 +369,7 @@ pub fn run(opts: &BenchOptions) -> Vec<BenchRow> {
         rows.push(inference(opts));
     }
     if wanted(Group::Stream) {
-        rows.push(stream(opts));
+        rows.extend(stream(opts));
     }
     if wanted(Group::Neighbours) {
         rows.extend(neighbours(opts));

@@ -389,7 +389,7 @@ fn selection(
             selection::fit(s, &train, &validation.rows)?
         }
     };
-    let rows = selection::apply(&selector, s, rows).iter().map(EveEstimate::of).collect();
+    let rows: Vec<EveEstimate> = selection::apply(&selector, s, rows).iter().map(EveEstimate::of).collect();
     progress(SELECTION, rows.len(), t0);
     Ok((EveMethod { name: SELECTION.into(), rows }, format!("{SELECTION}: {note}")))
 }

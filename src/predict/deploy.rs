@@ -55,7 +55,11 @@ impl Deployable {
                     .on(device),
             ),
         };
-        Ok(Deployable { selector, ..Deployable::new(load(Task::Eve)?, load(Task::Mos)?, &cfg.model) })
+        let d = Deployable::new(load(Task::Eve)?, load(Task::Mos)?, &cfg.model);
+        Ok(match selector {
+            Some(s) => d.with_selector(s),
+            None => d,
+        })
     }
 
     /// The pair from models in memory (MOS on the velocity input it was built for,
@@ -83,6 +87,11 @@ impl Deployable {
                 )
             }
         }
+    }
+
+    /// The pair with a learned selection in place of EVE's estimate.
+    pub fn with_selector(self, selector: Ready) -> Deployable {
+        Deployable { selector: Some(selector), ..self }
     }
 
     /// Whether the estimate is the learned selection's.
