@@ -13,12 +13,14 @@ DATA=$(scripts/demo_data.sh)
 start=$(date +%s)
 "$BIN" pipeline --config configs/demo.yaml "data_path=$DATA" "$@"
 echo "demo pipeline wall time: $(( $(date +%s) - start )) s"
-# The Doppler-fit EVE head (model.eve_head: doppler_fit) on the same data: its EVE stage
-# and velocity pass, evaluated next to RANSAC (both protocols), the learned-prior
-# consensus and the threshold MOS with each speed. Four epochs keep the demo near 10
-# minutes; the README's tables train it for the config's ten.
+# The estimator to deploy: the Doppler-fit EVE head (model.eve_head: doppler_fit) with the
+# learned selection among consistent sets in place of its estimate
+# (model.eve_estimate: selection, fitted by the velocity pass), on the same data; its EVE
+# stage and velocity pass, evaluated next to the head alone, RANSAC (both protocols), the
+# learned-prior consensus and the threshold MOS with each speed. Four epochs keep the
+# demo near 10 minutes.
 start=$(date +%s)
-FIT=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit eve.epoch=4 experiment=demo-fit)
+FIT=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit model.eve_estimate=selection eve.epoch=4 experiment=demo-fit)
 "$BIN" train-eve "${FIT[@]}" "$@"
 "$BIN" compensate "${FIT[@]}" "$@"
 "$BIN" evaluate --run checkpoints/demo-fit "data_path=$DATA"

@@ -379,7 +379,7 @@ fn export_is_all_or_nothing() {
             .collect()
     };
     let before = files(&out);
-    assert_eq!(before.len(), 9, "{:?}", before.keys());
+    assert_eq!(before.len(), 10, "{:?}", before.keys());
     let o = export(&["--force"], Some("5"));
     assert!(!o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(files(&out) == before, "a failed --force export changed the folder");
@@ -735,5 +735,5 @@ fn progress_bars_draw_on_a_terminal_and_stay_off_logs() {
     assert!(text.contains("wrote") && !text.contains("export [") && !text.contains("steps"), "{text}");
     let on_tty = std::process::Command::new(script).args(["-qec", &export("tty"), "/dev/null"]).output().unwrap();
     let text = String::from_utf8_lossy(&on_tty.stdout);
-    assert!(on_tty.status.success() && text.contains("export [") && text.contains("/8 steps"), "{text}");
+    assert!(on_tty.status.success() && text.contains("export [") && text.contains("/9 steps"), "{text}");
 }

@@ -269,17 +269,45 @@ pub struct Scorer {
     pub mean: Vec<f64>,
     pub scale: Vec<f64>,
     pub weights: Vec<f64>,
-    /// σ's calibration factor, chosen on the validation split (1 leaves it as computed).
-    pub sigma_scale: f64,
+    /// σ's calibration factors by what was chosen (`Chosen`), each chosen on the
+    /// validation split's frames of its kind (1 leaves σ as computed).
+    pub sigma_scale: [f64; CHOSEN],
+}
+
+/// What a frame's choice was, by which σ is calibrated: its errors differ in kind. The
+/// largest set is RANSAC's answer, right where the world is the largest set; another set
+/// is a choice against RANSAC (a convoy passed over, or a mistake); the network's
+/// estimate is the fallback where no set fits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Chosen {
+    LargestSet = 0,
+    OtherSet = 1,
+    Network = 2,
+}
+
+pub const CHOSEN: usize = 3;
+
+impl Chosen {
+    pub const ALL: [Chosen; CHOSEN] = [Chosen::LargestSet, Chosen::OtherSet, Chosen::Network];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Chosen::LargestSet => "the largest set",
+            Chosen::OtherSet => "another set",
+            Chosen::Network => "the network's estimate",
+        }
+    }
 }
 
 /// A frame's choice: the chosen candidate's velocity `2` (lateral, forward), σ `2` widened
-/// by the scorer's hesitation and scaled, the chosen row, and every candidate's probability.
+/// by the scorer's hesitation and scaled, the chosen row, its kind (`Chosen` as an int64
+/// scalar), and every candidate's probability.
 #[derive(Debug)]
 pub struct Choice {
     pub velocity: Tensor,
     pub sigma: Tensor,
     pub chosen: Tensor,
+    pub kind: Tensor,
     pub probabilities: Tensor,
 }
 
@@ -297,7 +325,7 @@ impl Scorer {
             mean: vec![0.0; FEATURES],
             scale: vec![1.0; FEATURES],
             weights: vec![0.0; FEATURES],
-            sigma_scale: 1.0,
+            sigma_scale: [1.0; CHOSEN],
         };
         if frames.is_empty() {
             return untrained;
@@ -335,13 +363,18 @@ impl Scorer {
                 + &w * (2.0 * l2);
             w -= g * RATE;
         }
-        Scorer { mean: to_vec(&mean), scale: to_vec(&scale), weights: to_vec(&w), sigma_scale: 1.0 }
+        Scorer { mean: to_vec(&mean), scale: to_vec(&scale), weights: to_vec(&w), sigma_scale: [1.0; CHOSEN] }
     }
 
     /// The scorer as tensors on `device`.
     pub fn on(&self, device: Device) -> Weights {
         let t = |v: &[f64]| Tensor::from_slice(v).to_kind(Kind::Float).to_device(device);
-        Weights { mean: t(&self.mean), scale: t(&self.scale), weights: t(&self.weights), sigma_scale: self.sigma_scale }
+        Weights {
+            mean: t(&self.mean),
+            scale: t(&self.scale),
+            weights: t(&self.weights),
+            sigma_scale: t(&self.sigma_scale),
+        }
     }
 }
 
@@ -352,7 +385,7 @@ pub struct Weights {
     mean: Tensor,
     scale: Tensor,
     weights: Tensor,
-    sigma_scale: f64,
+    sigma_scale: Tensor,
 }
 
 impl Weights {
@@ -365,8 +398,13 @@ impl Weights {
         let velocity = c.velocity.index_select(0, &chosen);
         let hesitation = (p.unsqueeze(-1) * (&c.velocity - &velocity).square()).sum_dim_intlist(0, false, Kind::Float);
         let own = c.sigma.index_select(0, &chosen).squeeze_dim(0);
-        let sigma = (own.square() + hesitation).sqrt() * self.sigma_scale;
-        Choice { velocity: velocity.squeeze_dim(0), sigma, chosen: chosen.squeeze_dim(0), probabilities: p }
+        // Its kind from its features: whether it is the network's (13), or the largest set (2).
+        let f = c.features.index_select(0, &chosen).squeeze_dim(0);
+        let (network, largest) = (f.get(13), f.get(2));
+        let kind = (&network * 2.0 + (largest * -1.0 + 1.0) * (&network * -1.0 + 1.0)).round().to_kind(Kind::Int64);
+        let scale = self.sigma_scale.index_select(0, &kind.view([1]));
+        let sigma = (own.square() + hesitation).sqrt() * scale;
+        Choice { velocity: velocity.squeeze_dim(0), sigma, chosen: chosen.squeeze_dim(0), kind, probabilities: p }
     }
 }
 
@@ -485,7 +523,7 @@ mod tests {
         assert_eq!(Vec::<bool>::try_from(&c.valid).unwrap(), [false, false, false, false, true]);
         let scorer = Scorer::fit(&[(&c, 4)], 0.01);
         let s = scorer.on(Device::Cpu).choose(&c);
-        assert_eq!(s.chosen.int64_value(&[]), 4);
+        assert_eq!((s.chosen.int64_value(&[]), s.kind.int64_value(&[])), (4, Chosen::Network as i64));
         assert_eq!(column(&s.velocity), [0.2, 8.0]);
         assert_eq!(column(&s.sigma), [0.5, 0.5], "the network's own σ, with nothing to hesitate over");
     }
@@ -521,6 +559,7 @@ mod tests {
             column(&s.probabilities)
         );
         assert!(s.chosen.int64_value(&[]) < 4, "the world's refit, not the network's estimate");
+        assert_eq!(s.kind.int64_value(&[]), Chosen::OtherSet as i64, "a set that is not the largest");
     }
 
     #[test]

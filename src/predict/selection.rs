@@ -10,7 +10,7 @@
 
 use super::SpeedRow;
 use crate::config::Config;
-use crate::egomotion::select::{nearest, Candidates, Ready, Scorer, Selector, Sets, FEATURES};
+use crate::egomotion::select::{nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, FEATURES};
 use crate::egomotion::to_xy_plane;
 use crate::metrics::{Calibration, EveMetrics};
 use crate::model::{EgoEstimate, EveOutput};
@@ -111,16 +111,45 @@ fn labelled(selector: &Ready, s: &Session, rows: &[SpeedRow], split: &str) -> Ve
         .collect()
 }
 
-/// The forward speed and σ the scorer gives each labelled frame.
-fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> (Vec<f32>, Vec<f32>) {
+/// The forward speed, σ and kind of choice the scorer gives each labelled frame.
+fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<(f32, f32, usize)> {
     let scorer = scorer.on(tch::Device::Cpu);
     frames
         .iter()
         .map(|(c, _)| {
             let choice = scorer.choose(c);
-            (choice.velocity.double_value(&[1]) as f32, choice.sigma.double_value(&[1]) as f32)
+            let (speed, sigma) = (choice.velocity.double_value(&[1]), choice.sigma.double_value(&[1]));
+            (speed as f32, sigma as f32, choice.kind.int64_value(&[]) as usize)
         })
-        .unzip()
+        .collect()
+}
+
+/// The fewest validation frames of one kind of choice that get a σ scale of their own;
+/// kinds with fewer take the scale of all frames.
+const MIN_CALIBRATION: usize = 10;
+
+/// σ's scales by kind of choice, from the unscaled choices of the validation split, and
+/// what chose each.
+fn sigma_scales(chosen: &[(f32, f32, usize)], truths: &[f32]) -> ([f64; CHOSEN], String) {
+    let scale = |keep: &dyn Fn(usize) -> bool| {
+        let (mut p, mut t, mut s) = (Vec::new(), Vec::new(), Vec::new());
+        for (&(speed, sigma, _), &truth) in chosen.iter().zip(truths).filter(|((_, _, k), _)| keep(*k)) {
+            (p.push(speed), t.push(truth), s.push(sigma));
+        }
+        (Calibration::scale(&p, &t, &s).unwrap_or(1.0), p.len())
+    };
+    let (all, _) = scale(&|_| true);
+    let mut scales = [all; CHOSEN];
+    let mut said = Vec::new();
+    for kind in Chosen::ALL {
+        let (own, n) = scale(&|k| k == kind as usize);
+        if n >= MIN_CALIBRATION {
+            scales[kind as usize] = own;
+        }
+        let whose = if n >= MIN_CALIBRATION { "its own" } else { "all frames'" };
+        said.push(format!("{} {:.3} ({n} val frames, {whose})", kind.name(), scales[kind as usize]));
+    }
+    (scales, said.join(", "))
 }
 
 /// The selection fitted on the network's predictions of the train split, chosen on those
@@ -145,29 +174,25 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     let mut best: Option<(f64, f64, Scorer)> = None;
     for l2 in L2 {
         let scorer = Scorer::fit(&targets, l2);
-        let val_mae = if val_frames.is_empty() {
-            0.0
-        } else {
-            EveMetrics::compute(&choices(&scorer, &val_frames).0, &truths).mae
-        };
+        let speeds: Vec<f32> = choices(&scorer, &val_frames).iter().map(|c| c.0).collect();
+        let val_mae = if val_frames.is_empty() { 0.0 } else { EveMetrics::compute(&speeds, &truths).mae };
         tried.push(format!("{l2}: {val_mae:.3}"));
         if best.as_ref().is_none_or(|b| val_mae < b.0) {
             best = Some((val_mae, l2, scorer));
         }
     }
     let (_, l2, mut scorer) = best.expect("at least one L2 weight");
-    let (speed, sigma) = choices(&scorer, &val_frames);
-    scorer.sigma_scale = Calibration::scale(&speed, &truths, &sigma).unwrap_or(1.0);
+    let (scales, calibrated) = sigma_scales(&choices(&scorer, &val_frames), &truths);
+    scorer.sigma_scale = scales;
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), × {:.3} chosen on the validation split",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },
         train_frames.len(),
         val_frames.len(),
         tried.join(", "),
-        selector.scorer.sigma_scale
     );
     Ok((selector, note))
 }
