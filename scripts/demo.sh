@@ -20,10 +20,10 @@ echo "demo pipeline wall time: $(( $(date +%s) - start )) s"
 # learned-prior consensus and the threshold MOS with each speed. Four epochs keep the
 # demo near 10 minutes.
 start=$(date +%s)
-FIT=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit model.eve_estimate=selection eve.epoch=4 experiment=demo-fit)
+FIT=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit model.eve_estimate=selection eve.epoch=4 experiment=demo-deploy)
 "$BIN" train-eve "${FIT[@]}" "$@"
 "$BIN" compensate "${FIT[@]}" "$@"
-"$BIN" evaluate --run checkpoints/demo-fit "data_path=$DATA"
+"$BIN" evaluate --run checkpoints/demo-deploy "data_path=$DATA"
 echo "demo Doppler-fit EVE wall time: $(( $(date +%s) - start )) s"
 "$BIN" render --run checkpoints/demo-mixed --force "data_path=$DATA"
 "$BIN" export --run checkpoints/demo-mixed --force

@@ -584,11 +584,16 @@ fn mos_methods(s: &Session, split: Split, notes: &mut Vec<String>) -> Result<(Ve
             Some(f) => f.residuals.iter().map(|d| (*d > r) as i64).collect(),
             None => vec![0; x.seg.len()],
         }));
-        let method = format!("abs(v') > {th} m/s, EVE speed");
+        // The velocity pass's estimates: the network's, or the selection's in its place.
+        let source = match s.cfg.model.eve_estimate {
+            crate::config::EveEstimate::Network => "EVE",
+            crate::config::EveEstimate::Selection => "selected",
+        };
+        let method = format!("abs(v') > {th} m/s, {source} speed");
         mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speeds[&x.frame].forward, th)));
         let laterals = s.run.predicted_laterals()?;
         if samples.iter().all(|x| laterals.contains_key(&x.frame)) {
-            let method = format!("abs(v') > {th} m/s, EVE velocity (planar)");
+            let method = format!("abs(v') > {th} m/s, {source} velocity (planar)");
             mos.push(mos_method(method, &samples, |x| {
                 planar_threshold(x, [laterals[&x.frame] as f64, speeds[&x.frame].forward as f64], th)
             }));
