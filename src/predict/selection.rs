@@ -134,7 +134,9 @@ fn sigma_scales(chosen: &[(f32, f32, usize)], truths: &[f32]) -> ([f64; CHOSEN],
     let scale = |keep: &dyn Fn(usize) -> bool| {
         let (mut p, mut t, mut s) = (Vec::new(), Vec::new(), Vec::new());
         for (&(speed, sigma, _), &truth) in chosen.iter().zip(truths).filter(|((_, _, k), _)| keep(*k)) {
-            (p.push(speed), t.push(truth), s.push(sigma));
+            p.push(speed);
+            t.push(truth);
+            s.push(sigma);
         }
         (Calibration::scale(&p, &t, &s).unwrap_or(1.0), p.len())
     };
