@@ -269,11 +269,9 @@ pub struct Scorer {
     pub mean: Vec<f64>,
     pub scale: Vec<f64>,
     pub weights: Vec<f64>,
-    /// σ's calibration by what was chosen (`Chosen`), each chosen on the validation
-    /// split's frames of its kind: σ' = scale · sqrt(σ² + floor²) (1 and 0 leave σ as
-    /// computed).
+    /// σ's calibration factors by what was chosen (`Chosen`), each chosen on the
+    /// validation split's frames of its kind (1 leaves σ as computed).
     pub sigma_scale: [f64; CHOSEN],
-    pub sigma_floor: [f64; CHOSEN],
 }
 
 /// What a frame's choice was, by which σ is calibrated: its errors differ in kind. The
@@ -328,7 +326,6 @@ impl Scorer {
             scale: vec![1.0; FEATURES],
             weights: vec![0.0; FEATURES],
             sigma_scale: [1.0; CHOSEN],
-            sigma_floor: [0.0; CHOSEN],
         };
         if frames.is_empty() {
             return untrained;
@@ -366,7 +363,7 @@ impl Scorer {
                 + &w * (2.0 * l2);
             w -= g * RATE;
         }
-        Scorer { mean: to_vec(&mean), scale: to_vec(&scale), weights: to_vec(&w), ..untrained }
+        Scorer { mean: to_vec(&mean), scale: to_vec(&scale), weights: to_vec(&w), sigma_scale: [1.0; CHOSEN] }
     }
 
     /// The scorer as tensors on `device`.
@@ -377,7 +374,6 @@ impl Scorer {
             scale: t(&self.scale),
             weights: t(&self.weights),
             sigma_scale: t(&self.sigma_scale),
-            sigma_floor: t(&self.sigma_floor),
         }
     }
 }
@@ -390,12 +386,11 @@ pub struct Weights {
     scale: Tensor,
     weights: Tensor,
     sigma_scale: Tensor,
-    sigma_floor: Tensor,
 }
 
 impl Weights {
     /// The most probable valid candidate, with σ² its own σ² plus the probability-weighted
-    /// squared distance of every candidate's velocity from it, calibrated by its kind.
+    /// squared distance of every candidate's velocity from it, times `sigma_scale`.
     pub fn choose(&self, c: &Candidates) -> Choice {
         let z = (&c.features - &self.mean) / &self.scale;
         let p = z.matmul(&self.weights).masked_fill(&c.valid.logical_not(), f64::NEG_INFINITY).softmax(-1, Kind::Float);
@@ -407,9 +402,8 @@ impl Weights {
         let f = c.features.index_select(0, &chosen).squeeze_dim(0);
         let (network, largest) = (f.get(13), f.get(2));
         let kind = (&network * 2.0 + (largest * -1.0 + 1.0) * (&network * -1.0 + 1.0)).round().to_kind(Kind::Int64);
-        let (scale, floor) =
-            (self.sigma_scale.index_select(0, &kind.view([1])), self.sigma_floor.index_select(0, &kind.view([1])));
-        let sigma = (own.square() + hesitation + floor.square()).sqrt() * scale;
+        let scale = self.sigma_scale.index_select(0, &kind.view([1]));
+        let sigma = (own.square() + hesitation).sqrt() * scale;
         Choice { velocity: velocity.squeeze_dim(0), sigma, chosen: chosen.squeeze_dim(0), kind, probabilities: p }
     }
 }

@@ -95,32 +95,6 @@ impl Calibration {
     }
 }
 
-impl Calibration {
-    /// A floor b (m/s) added to σ in quadrature, and the factor s of `scale` for
-    /// s · sqrt(σ² + b²): where the errors have a part that σ does not see (a refit's σ
-    /// is that of the residuals, not of which set was refitted), one factor that covers
-    /// the tails at 2σ over-covers the rest at 1σ; a floor spreads that part evenly. b is
-    /// 0 or a quartile of these frames' absolute errors, whichever brings the share within
-    /// 1σ nearest a Gaussian's (the smallest on a tie). None without frames with a σ.
-    pub fn scale_and_floor(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<(f64, f64)> {
-        let mut errors: Vec<f64> = pred.iter().zip(truth).map(|(p, t)| (p - t).abs() as f64).collect();
-        errors.sort_by(f64::total_cmp);
-        let quartile = |q: f64| errors.get(((errors.len() as f64 - 1.0) * q).round() as usize).copied();
-        let mut best: Option<(f64, f64, f64)> = None;
-        for floor in [Some(0.0), quartile(0.25), quartile(0.5), quartile(0.75)].into_iter().flatten() {
-            let floored: Vec<f32> = sigma.iter().map(|s| (s.powi(2) + (floor * floor) as f32).sqrt()).collect();
-            let Some(scale) = Calibration::scale(pred, truth, &floored) else { continue };
-            let scaled: Vec<f32> = floored.iter().map(|s| s * scale as f32).collect();
-            let Some(c) = Calibration::compute(pred, truth, &scaled) else { continue };
-            let off = (c.within_1_sigma - GAUSSIAN_1_SIGMA).abs();
-            if best.is_none_or(|b| off < b.0 - 1e-12) {
-                best = Some((off, scale, floor));
-            }
-        }
-        best.map(|(_, scale, floor)| (scale, floor))
-    }
-}
-
 /// A Gaussian's shares within 1σ and 2σ.
 const GAUSSIAN_1_SIGMA: f64 = 0.6827;
 const GAUSSIAN_2_SIGMA: f64 = 0.9545;

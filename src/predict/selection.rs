@@ -124,35 +124,34 @@ fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<(f32, f32, usiz
         .collect()
 }
 
-/// The fewest validation frames of one kind of choice that get a σ calibration of their
-/// own; kinds with fewer take that of all frames.
+/// The fewest validation frames of one kind of choice that get a σ scale of their own;
+/// kinds with fewer take the scale of all frames.
 const MIN_CALIBRATION: usize = 10;
 
-/// σ's calibration (scale, floor) by kind of choice, from the uncalibrated choices of the
-/// validation split, and what chose each.
-fn sigma_calibration(chosen: &[(f32, f32, usize)], truths: &[f32]) -> ([(f64, f64); CHOSEN], String) {
-    let calibrate = |keep: &dyn Fn(usize) -> bool| {
+/// σ's scales by kind of choice, from the unscaled choices of the validation split, and
+/// what chose each.
+fn sigma_scales(chosen: &[(f32, f32, usize)], truths: &[f32]) -> ([f64; CHOSEN], String) {
+    let scale = |keep: &dyn Fn(usize) -> bool| {
         let (mut p, mut t, mut s) = (Vec::new(), Vec::new(), Vec::new());
         for (&(speed, sigma, _), &truth) in chosen.iter().zip(truths).filter(|((_, _, k), _)| keep(*k)) {
             p.push(speed);
             t.push(truth);
             s.push(sigma);
         }
-        (Calibration::scale_and_floor(&p, &t, &s).unwrap_or((1.0, 0.0)), p.len())
+        (Calibration::scale(&p, &t, &s).unwrap_or(1.0), p.len())
     };
-    let (all, _) = calibrate(&|_| true);
-    let mut out = [all; CHOSEN];
+    let (all, _) = scale(&|_| true);
+    let mut scales = [all; CHOSEN];
     let mut said = Vec::new();
     for kind in Chosen::ALL {
-        let (own, n) = calibrate(&|k| k == kind as usize);
+        let (own, n) = scale(&|k| k == kind as usize);
         if n >= MIN_CALIBRATION {
-            out[kind as usize] = own;
+            scales[kind as usize] = own;
         }
         let whose = if n >= MIN_CALIBRATION { "its own" } else { "all frames'" };
-        let (scale, floor) = out[kind as usize];
-        said.push(format!("{} × {scale:.3}, floor {floor:.3} m/s ({n} val frames, {whose})", kind.name()));
+        said.push(format!("{} {:.3} ({n} val frames, {whose})", kind.name(), scales[kind as usize]));
     }
-    (out, said.join(", "))
+    (scales, said.join(", "))
 }
 
 /// The selection fitted on the network's predictions of the train split, chosen on those
@@ -185,12 +184,11 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
         }
     }
     let (_, l2, mut scorer) = best.expect("at least one L2 weight");
-    let (calibration, calibrated) = sigma_calibration(&choices(&scorer, &val_frames), &truths);
-    scorer.sigma_scale = calibration.map(|(scale, _)| scale);
-    scorer.sigma_floor = calibration.map(|(_, floor)| floor);
+    let (scales, calibrated) = sigma_scales(&choices(&scorer, &val_frames), &truths);
+    scorer.sigma_scale = scales;
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), then calibrated by what was chosen as scale · sqrt(σ² + floor²), each pair chosen on the validation split (the floor 0 or a quartile of the absolute errors, whichever brings 1σ nearest 68 % with 2σ at least 95 %): {calibrated}",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },
