@@ -1,7 +1,7 @@
 # The demo: the whole pipeline on the built-in synthetic radar data, sized for 2 CPU cores.
 # The paper's model is D = 512, N = 512; this keeps its structure (K = 16, 2 blocks, 2 m
 # ball) at D = 64 and N = 256 so that both stages learn visibly in a few minutes.
-experiment: demo-mixed
+experiment: demo
 num_point: 256
 batch_size: 8
 epoch: 8
@@ -10,7 +10,7 @@ weight_decay: 1.0e-4
 lr_decay: 0.5
 step_size: 4
 optimizer: Adam
-data_path: data/demo-mixed
+data_path: data/demo
 seed: 3108
 device: auto
 num_threads: 2

@@ -36,7 +36,7 @@ ENV = dict(os.environ, OMP_NUM_THREADS="1")
 
 
 def metrics(out):
-    with open(os.path.join(out, "demo-mixed", "metrics.jsonl")) as f:
+    with open(os.path.join(out, "demo", "metrics.jsonl")) as f:
         line = json.loads(f.readline())
     return {"samples_per_s": line["train_samples_per_s"], "allreduce_ms_per_step": line.get("allreduce_ms_per_step")}
 

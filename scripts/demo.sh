@@ -25,5 +25,5 @@ FIT=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit mod
 "$BIN" compensate "${FIT[@]}" "$@"
 "$BIN" evaluate --run checkpoints/demo-deploy "data_path=$DATA"
 echo "demo Doppler-fit EVE wall time: $(( $(date +%s) - start )) s"
-"$BIN" render --run checkpoints/demo-mixed --force "data_path=$DATA"
-"$BIN" export --run checkpoints/demo-mixed --force
+"$BIN" render --run checkpoints/demo --force "data_path=$DATA"
+"$BIN" export --run checkpoints/demo --force

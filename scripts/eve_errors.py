@@ -3,7 +3,7 @@
 what explains where the learned model loses. Reads the run's velocity pass
 (velocity_pred/predictions.csv) and the dataset's frames.csv and point files.
 
-    python3 scripts/eve_errors.py checkpoints/demo-mixed data/demo-mixed [--split test]
+    python3 scripts/eve_errors.py checkpoints/demo data/demo [--split test]
 """
 import argparse
 import csv

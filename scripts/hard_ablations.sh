@@ -8,7 +8,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=target/release/radarmoseve
-DATA=$(scripts/demo_data.sh)
+# The README's tables were measured on the demo's data as it was before stratified split
+# blocks became the hard setting's default: the pattern.
+DATA=$(SPLIT=pattern scripts/demo_data.sh)
 SIZE=(data_path=$DATA train.out_dir=checkpoints/hard-ablations model.transformer_dim=32 num_point=128
   batch_size=8 learning_rate=2.0e-3 weight_decay=1.0e-4 model.dropout=0.1 model.neighbours=rust
   allocator_cache=true eve.epoch=8 eve.step_size=4 mos.epoch=5 mos.step_size=2 "$@")

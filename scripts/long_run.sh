@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 BIN=target/release/radarmoseve
 DATA=data/long
 if [ ! -d "$DATA" ]; then
-  "$BIN" synth --out "$DATA" --preset road --difficulty hard --frames 2400 --seed 3108 --set block_frames=50
+  "$BIN" synth --out "$DATA" --preset road --difficulty hard --frames 2400 --seed 3108 --set block_frames=50 --set split_assignment=pattern
 fi
 "$BIN" data stats "$DATA" --config configs/long.yaml
 "$BIN" study studies/long.yaml "data_path=$DATA" "$@"

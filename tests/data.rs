@@ -605,13 +605,17 @@ fn the_recorded_lateral_speed_is_the_one_the_doppler_shows() {
     assert!(zero > 3.0 * median(0), "mean |lateral| {zero} vs the fit's median error {}", median(0));
 }
 
-/// Stratified split blocks give every split each category near its share of the
-/// sequence; the default pattern keeps the splits the earlier datasets had.
+/// Stratified split blocks (the hard setting's default) give every split each category
+/// near its share of the sequence; the pattern keeps the splits the earlier datasets had.
 #[test]
 fn stratified_splits_hold_every_category_in_its_share() {
     use radarmoseve::data::synth::SplitAssignment;
     let mut p = SynthParams::new(Preset::Road, Difficulty::Hard, 800, 3108);
+    assert_eq!(p.split_assignment, SplitAssignment::Stratified, "the hard setting's default");
+    let easy = SynthParams::new(Preset::Road, Difficulty::Easy, 800, 3108);
+    assert_eq!(easy.split_assignment, SplitAssignment::Pattern);
     p.block_frames = 50;
+    p.split_assignment = SplitAssignment::Pattern;
     let pattern = generate(&p);
     // The pattern: blocks 2, 9 (val) and 5, 12 (test) of 16.
     assert_eq!(pattern.splits[&Split::Test][0], 250);

@@ -114,8 +114,10 @@ pub struct SynthParams {
     /// Frames per contiguous split block.
     pub block_frames: u32,
     /// Assign the blocks so that every split holds each frame category in about its share
-    /// of the sequence (`stratified`), or in the fixed repeating pattern (`pattern`, the
-    /// default, with which the earlier datasets were made).
+    /// of the sequence (`stratified`, the hard setting's default: with the pattern, the
+    /// demo's validation split held no moving-dominated frame, so nothing chosen on it
+    /// could learn them), or in the fixed repeating pattern (`pattern`, the easy setting's
+    /// default, with which the datasets before the change were made).
     #[serde(default)]
     pub split_assignment: SplitAssignment,
 }
@@ -199,7 +201,7 @@ impl SynthParams {
             // About eight blocks, so that short sequences give every split some frames, and
             // at least 50 frames each, so that MOS pairs (t, t-a, t-2a at a = 10) fit.
             block_frames: (frames / 8).clamp(50, 100),
-            split_assignment: SplitAssignment::Pattern,
+            split_assignment: if hard { SplitAssignment::Stratified } else { SplitAssignment::Pattern },
         }
     }
 
