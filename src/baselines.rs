@@ -1,10 +1,44 @@
 //! The paper's classical baselines (Tables 1–2; docs/reference.md) besides RANSAC (which
 //! lives with the rest of the Doppler maths in `egomotion`): MOS by a threshold on the
-//! compensated velocity, and ICP on the points' positions.
+//! compensated velocity, the same propagated over objects, and ICP on the points' positions.
 
 /// MOS baseline: moving where the compensated |v'| exceeds `threshold`.
 pub fn threshold_moving(compensated_v: &[f32], threshold: f64) -> Vec<i64> {
     compensated_v.iter().map(|v| (v.abs() as f64 > threshold) as i64).collect()
+}
+
+/// Object-level propagation of per-point labels: the points join into clusters by single
+/// linkage (two points within `radius` m in x, y and z share one), and every point of a
+/// cluster gets the label most of its points have, moving where more than half are. Labels
+/// are per object, so a point of a moving car whose Doppler happens to be small (seen
+/// from the side) follows the rest of the car.
+pub fn propagate_over_clusters(points: &[[f32; 4]], moving: &[i64], radius: f64) -> Vec<i64> {
+    assert_eq!(points.len(), moving.len());
+    let mut parent: Vec<usize> = (0..points.len()).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let r2 = radius * radius;
+    for i in 0..points.len() {
+        for j in i + 1..points.len() {
+            let d2: f64 = (0..3).map(|k| (points[i][k] as f64 - points[j][k] as f64).powi(2)).sum();
+            if d2 <= r2 {
+                let (a, b) = (root(&mut parent, i), root(&mut parent, j));
+                parent[a] = b;
+            }
+        }
+    }
+    let roots: Vec<usize> = (0..points.len()).map(|i| root(&mut parent, i)).collect();
+    let mut votes = vec![(0usize, 0usize); points.len()];
+    for (&r, &m) in roots.iter().zip(moving) {
+        votes[r].0 += (m == 1) as usize;
+        votes[r].1 += 1;
+    }
+    roots.iter().map(|&r| (2 * votes[r].0 > votes[r].1) as i64).collect()
 }
 
 /// Point-to-point ICP in the XY plane aligning the current frame onto the previous one.
@@ -77,4 +111,32 @@ pub fn icp(cur: &[[f32; 4]], prev: &[[f32; 4]], iterations: usize, max_distance:
     }
     let residuals = src.iter().map(|&p| nearest(apply(p, angle, t), &dst).1).collect();
     Some(IcpFit { angle, translation: t, residuals })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cluster_takes_the_label_most_of_its_points_have() {
+        // A car of four points, three over the threshold; a wall of three points, one
+        // over it (clutter); a lone point over it.
+        let p = |x: f32, y: f32| [x, y, 0.0, 0.0];
+        let points = [
+            p(0.0, 10.0),
+            p(0.5, 10.0),
+            p(1.0, 10.0),
+            p(1.5, 10.0),
+            p(20.0, 5.0),
+            p(20.0, 5.8),
+            p(20.0, 6.6),
+            p(-30.0, 30.0),
+        ];
+        let moving = [1, 0, 1, 1, 0, 1, 0, 1];
+        assert_eq!(propagate_over_clusters(&points, &moving, 1.0), [1, 1, 1, 1, 0, 0, 0, 1]);
+        // Below the points' spacing every point is its own cluster: the labels stay.
+        assert_eq!(propagate_over_clusters(&points, &moving, 0.1), moving);
+        // A tie is not a majority.
+        assert_eq!(propagate_over_clusters(&points[..2], &moving[..2], 1.0), [0, 0]);
+    }
 }

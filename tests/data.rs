@@ -612,8 +612,8 @@ fn stratified_splits_hold_every_category_in_its_share() {
     use radarmoseve::data::synth::SplitAssignment;
     let mut p = SynthParams::new(Preset::Road, Difficulty::Hard, 800, 3108);
     assert_eq!(p.split_assignment, SplitAssignment::Stratified, "the hard setting's default");
-    let easy = SynthParams::new(Preset::Road, Difficulty::Easy, 800, 3108);
-    assert_eq!(easy.split_assignment, SplitAssignment::Pattern);
+    let standard = SynthParams::new(Preset::Road, Difficulty::Standard, 800, 3108);
+    assert_eq!(standard.split_assignment, SplitAssignment::Pattern);
     p.block_frames = 50;
     p.split_assignment = SplitAssignment::Pattern;
     let pattern = generate(&p);

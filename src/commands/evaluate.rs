@@ -1,7 +1,7 @@
 //! `radarmoseve evaluate`: the paper's tables for a run, the learned models next to the
 //! classical baselines, written to `results.json` and `results.md`.
 
-use crate::baselines::{icp, threshold_moving, IcpFit};
+use crate::baselines::{icp, propagate_over_clusters, threshold_moving, IcpFit};
 use crate::config::EveHead;
 use crate::data::categories::Category;
 use crate::data::motion::{Motion, TURNING_YAW_RATE};
@@ -428,6 +428,43 @@ fn compensated_threshold(x: &RawSample, speed: f32, threshold: f64) -> Vec<i64> 
     moving_above(&compensate(&t, &Tensor::from_slice(&[speed])), threshold)
 }
 
+/// The threshold propagated over objects (`baselines::propagate_over_clusters`).
+const PROPAGATED: &str = "propagated over clusters";
+
+fn propagated(x: &RawSample, speed: f32, threshold: f64, radius: f64) -> Vec<i64> {
+    propagate_over_clusters(&x.cur, &compensated_threshold(x, speed, threshold), radius)
+}
+
+/// The cluster radius of the propagated threshold, chosen on the validation split: the one
+/// of `baselines.cluster_radii` with the highest per-frame mIoU there (the smallest on a
+/// tie), the threshold on the velocity pass's speeds as the row's; with the note that says so.
+fn choose_radius(s: &Session, speeds: &crate::data::Speeds, threshold: f64) -> (f64, String) {
+    let (d, radii) = (&s.cfg.data, &s.cfg.baselines.cluster_radii);
+    let val = mos_pairs(&s.data, Split::Val, d.frame_interval, d.min_static_points, &|f| speeds.contains_key(&f));
+    if val.pairs.is_empty() {
+        return (radii[0], format!("{PROPAGATED}: the validation split has no MOS pairs: radius {} m", radii[0]));
+    }
+    let samples = raw_samples(s, val.pairs);
+    let mut best = (f64::NEG_INFINITY, radii[0]);
+    let mut tried = Vec::new();
+    for &r in radii {
+        let rows: Vec<(Vec<i64>, &[i64])> =
+            samples.iter().map(|x| (propagated(x, speeds[&x.frame].forward, threshold, r), &x.seg[..])).collect();
+        let miou = MosMetrics::of_frames(rows.iter().map(|(p, t)| (p.as_slice(), *t))).iou_per_frame.mean;
+        tried.push(format!("{r}: {miou:.3}"));
+        if miou > best.0 {
+            best = (miou, r);
+        }
+    }
+    let note = format!(
+        "{PROPAGATED}: the threshold's labels, then every point of a cluster (single linkage within r m) labelled as most of its points; r = {} m chosen on the validation split ({} pairs; val mIoU by r {})",
+        best.1,
+        samples.len(),
+        tried.join(", ")
+    );
+    (best.1, note)
+}
+
 /// |v'| > threshold after compensating the current frame with the planar `velocity`
 /// (lateral, forward).
 fn planar_threshold(x: &RawSample, velocity: [f64; 2], threshold: f64) -> Vec<i64> {
@@ -591,6 +628,10 @@ fn mos_methods(s: &Session, split: Split, notes: &mut Vec<String>) -> Result<(Ve
         };
         let method = format!("abs(v') > {th} m/s, {source} speed");
         mos.push(mos_method(method, &samples, |x| compensated_threshold(x, speeds[&x.frame].forward, th)));
+        let (radius, note) = choose_radius(s, &speeds, th);
+        notes.push(note);
+        let method = format!("abs(v') > {th} m/s, {source} speed, {PROPAGATED}");
+        mos.push(mos_method(method, &samples, |x| propagated(x, speeds[&x.frame].forward, th, radius)));
         let laterals = s.run.predicted_laterals()?;
         if samples.iter().all(|x| laterals.contains_key(&x.frame)) {
             let method = format!("abs(v') > {th} m/s, {source} velocity (planar)");

@@ -72,6 +72,10 @@ pub struct BaselineConfig {
     pub consensus_windows: Vec<f64>,
     /// Fewer inliers than this near the prior: the learned speed stands.
     pub consensus_min_inliers: usize,
+    /// The threshold propagated over objects: points within r m share a cluster, labelled
+    /// moving where most of its points pass the threshold; r chosen on the validation
+    /// split from these.
+    pub cluster_radii: Vec<f64>,
 }
 
 impl Default for BaselineConfig {
@@ -88,6 +92,7 @@ impl Default for BaselineConfig {
             ransac_max_iterations: 5000,
             consensus_windows: vec![0.5, 1.0, 2.0, 3.0, 4.0, 6.0],
             consensus_min_inliers: 5,
+            cluster_radii: vec![0.5, 1.0, 2.0, 4.0],
         }
     }
 }

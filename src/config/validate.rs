@@ -165,8 +165,12 @@ impl BaselineConfig {
         if !(self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0) {
             bail!("baselines.ransac_confidence = {}: must be in (0, 1)", self.ransac_confidence);
         }
-        if self.consensus_windows.is_empty() || self.consensus_windows.iter().any(|k| !(*k > 0.0 && k.is_finite())) {
-            bail!("baselines.consensus_windows = {:?}: must be one or more positive numbers", self.consensus_windows);
+        for (key, values) in
+            [("baselines.consensus_windows", &self.consensus_windows), ("baselines.cluster_radii", &self.cluster_radii)]
+        {
+            if values.is_empty() || values.iter().any(|k| !(*k > 0.0 && k.is_finite())) {
+                bail!("{key} = {values:?}: must be one or more positive numbers");
+            }
         }
         for (key, v) in [
             ("baselines.ransac_iterations", self.ransac_iterations),

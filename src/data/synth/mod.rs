@@ -116,7 +116,7 @@ pub struct SynthParams {
     /// Assign the blocks so that every split holds each frame category in about its share
     /// of the sequence (`stratified`, the hard setting's default: with the pattern, the
     /// demo's validation split held no moving-dominated frame, so nothing chosen on it
-    /// could learn them), or in the fixed repeating pattern (`pattern`, the easy setting's
+    /// could learn them), or in the fixed repeating pattern (`pattern`, the standard setting's
     /// default, with which the datasets before the change were made).
     #[serde(default)]
     pub split_assignment: SplitAssignment,
