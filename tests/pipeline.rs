@@ -265,8 +265,15 @@ fn check_report(run_dir: &Path, results: &serde_json::Value) {
     assert!(!page.contains("src=\"http") && !page.contains("href="), "the page is self-contained");
     let pictures = std::fs::read_dir(run_dir.join("pictures")).unwrap().count();
     assert_eq!(page.matches("<img ").count(), pictures);
-    let turning = results.get("turning").is_some() as usize;
-    let tables = 2 * (1 + results["categories"].as_array().unwrap().len() + turning);
+    // A table for every set of results with rows: overall, each category, the turning frames
+    // (a category may have EVE pairs and no MOS pair in the split).
+    let sets: Vec<&serde_json::Value> = std::iter::once(results)
+        .chain(results["categories"].as_array().unwrap())
+        .chain(results.get("turning"))
+        .collect();
+    let tables =
+        sets.iter().flat_map(|r| ["eve", "mos"].map(|k| !r[k].as_array().unwrap().is_empty())).filter(|t| *t).count();
+    assert!(tables >= 6, "overall and per category: {results}");
     assert_eq!(page.matches("<table>").count(), tables);
     assert!(page.contains("<td class=\"paper\">MAE (m/s) 0.182</td>"), "the paper's number beside the learned EVE");
     assert!(page.contains("<td class=\"paper\">mIoU (frame) 0.702</td>"), "and beside the learned MOS");
