@@ -1,14 +1,15 @@
 //! TorchScript export of a run's best models, traced through libtorch: `eve.pt`, `mos.pt`
 //! and the deployable `moseve.pt` (three raw frames → ego speed and per-point logits), the
-//! streaming pieces `stream_*.pt` (each network's per-frame and two-frame halves), and
+//! streaming pieces `stream_*.pt` (each network's per-frame and two-frame halves, and the
+//! ego estimate from the whole frame: the learned selection's where the run has one), and
 //! `stream.pt`, the module a robot loads: one raw frame of any size at a time → ego
 //! speed, σ and every input point's moving probability, with the resampling, the ring of
 //! past frames and the compensation inside.
 //!
 //! The traced graphs use the `torch` neighbour backend and FPS from the first point, so
-//! they are self-contained and deterministic. Tracing fixes the shapes: every input of
-//! the traced files is `1×N×4` with N = `num_point` of the run; `stream.pt` resamples to
-//! it. Every file carries `radarmoseve.json` (N, a, the model's sizes, the config's hash,
+//! they are self-contained and deterministic. Tracing fixes the networks' shapes: their
+//! inputs are `1×N×4` with N = `num_point` of the run, to which `stream.pt` resamples;
+//! `stream_select.pt` reads no shape back into Rust and takes any number of points. Every file carries `radarmoseve.json` (N, a, the model's sizes, the config's hash,
 //! the project's version) as a TorchScript extra file.
 
 use crate::egomotion::to_xy_plane;
