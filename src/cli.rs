@@ -407,8 +407,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
         }
         Command::Evaluate { run, split, overrides } => {
             let s = Session::existing(&run, &overrides)?;
-            let results = crate::commands::evaluate::evaluate(&s, split)?;
-            crate::commands::evaluate::write(&s, &results)
+            crate::commands::evaluate::command(&s, split).map(|_| ())
         }
         Command::Info => crate::commands::info::print(),
         Command::Synth { out, preset, frames, seed, difficulty, set } => {

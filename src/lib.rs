@@ -9,6 +9,7 @@ pub mod data;
 pub mod device;
 pub mod distributed;
 pub mod egomotion;
+pub mod evaluate;
 pub mod ffi;
 pub mod fsutil;
 pub mod loss;

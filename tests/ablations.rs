@@ -32,15 +32,23 @@ fn every_switch_keeps_the_reference_names_and_drops_only_what_it_switches_off() 
             "model.eve_velocity=false",
             "model.mos_velocity=none",
             "model.mos_velocity=raw",
+            "model.mos_velocity=compensated_only",
         ] {
             let variant = shapes(&tiny(&[switch]), task);
+            // The first layer's input channels: 3 without the velocity, 1 for MOS's sanity
+            // model (v' alone), else the paper's 4.
+            let channels = match (task, switch) {
+                (Task::Eve, "model.eve_velocity=false") | (Task::Mos, "model.mos_velocity=none") => 3,
+                (Task::Mos, "model.mos_velocity=compensated_only") => 1,
+                _ => 4,
+            };
             for (name, shape) in &variant {
                 let want =
                     full.get(name).unwrap_or_else(|| panic!("{task} {switch}: `{name}` is not a reference name"));
                 let input_layer = name.ends_with("fc1.0.weight") && !name.contains("transformer");
                 if shape != want {
                     assert!(
-                        input_layer && shape[1] == 3 && want[1] == 4,
+                        input_layer && shape[1] == channels && want[1] == 4,
                         "{task} {switch}: {name} {shape:?} vs {want:?}"
                     );
                 }
@@ -51,14 +59,8 @@ fn every_switch_keeps_the_reference_names_and_drops_only_what_it_switches_off() 
             } else {
                 assert!(dropped.is_empty(), "{task} {switch} dropped {dropped:?}");
             }
-            let velocity_off = (task == Task::Eve && switch == "model.eve_velocity=false")
-                || (task == Task::Mos && switch == "model.mos_velocity=none");
             let prefix = if task == Task::Eve { "backbone" } else { "encoder" };
-            assert_eq!(
-                variant[&format!("{prefix}.fc1.0.weight")][1],
-                if velocity_off { 3 } else { 4 },
-                "{task} {switch}"
-            );
+            assert_eq!(variant[&format!("{prefix}.fc1.0.weight")][1], channels, "{task} {switch}");
         }
     }
 }

@@ -254,6 +254,29 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     let again: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
     assert_eq!(again["mos"], results["mos"], "the same data gives the same MOS tables");
+
+    // Every point of the frame, next to the paper's N sampled points: the full-frame row
+    // labels each point of a frame once, so its point count is the frames' own whatever N
+    // is; on frames of fewer than N points (this data has at most 220; N = 256 below),
+    // which the sampled protocol also sees nearly whole, the two rows agree. Not exactly:
+    // the sampled points repeat (drawn with replacement) and each chunk's fill differs.
+    let row = |r: &serde_json::Value, id: &str| {
+        let rows = r["mos"].as_array().unwrap();
+        rows.iter().find(|m| m["id"] == id).cloned().unwrap_or_else(|| panic!("no {id} row: {}", r["mos"]))
+    };
+    let (sampled, full) = (row(&results, "learned-mos"), row(&results, "learned-mos-full-frame"));
+    let frames = sampled["frames"].as_u64().unwrap();
+    assert_eq!(full["frames"].as_u64(), Some(frames));
+    assert_eq!(sampled["points"].as_u64(), Some(frames * 64));
+    run("evaluate", &["--run".into(), run_dir.display().to_string(), "num_point=256".into()]);
+    let wide: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
+    let (sampled_n, full_n) = (row(&wide, "learned-mos"), row(&wide, "learned-mos-full-frame"));
+    assert_eq!(full_n["points"], full["points"], "each point once, whatever N");
+    assert_eq!(sampled_n["points"].as_u64(), Some(frames * 256));
+    assert!(full["points"].as_u64().unwrap() < frames * 256, "{full}");
+    let miou = |r: &serde_json::Value| r["iou_per_frame"]["mean"].as_f64().unwrap();
+    assert!((miou(&full_n) - miou(&sampled_n)).abs() < 0.1, "full frame {full_n}\nsampled {sampled_n}");
 }
 
 /// `report` writes one self-contained page of the run, and a real browser (Debian's

@@ -8,7 +8,9 @@ use crate::data::bag::{self, msgs::Header, output::OutBag, output::Points};
 use crate::data::source::{self, ReadOptions, SourceFormat};
 use crate::data::Frame;
 use crate::egomotion::{ransac_adaptive, xy_plane_points};
-use crate::predict::{Deployable, EgoEstimate, Estimates, Flag, Limits, Predictor, Stream, Trust};
+use crate::predict::{
+    history, Deployable, EgoEstimate, Estimates, Flag, Limits, Predictor, Stream, Trust, DEFAULT_VOTES,
+};
 use crate::run::RunDir;
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
@@ -30,7 +32,7 @@ impl InferMode {
     /// The stream, unless `--frames` asks for whole frames (`--votes`, default 3).
     pub fn from_flags(frames: bool, votes: Option<usize>) -> InferMode {
         if frames {
-            InferMode::Frames { votes: votes.unwrap_or(3) }
+            InferMode::Frames { votes: votes.unwrap_or(DEFAULT_VOTES) }
         } else {
             InferMode::Stream
         }
@@ -323,34 +325,22 @@ fn whole_frame(
     seed: u64,
     known: &mut Estimates,
 ) -> FrameResult {
-    let history =
-        f.number.checked_sub(a).and_then(|p1| Some((by_number.get(&p1)?, by_number.get(&p1.checked_sub(a)?)?)));
-    // Every frame involved must have points to resample.
-    let usable = |(p, o): &(&&Frame, &&Frame)| !f.points.is_empty() && !p.points.is_empty() && !o.points.is_empty();
-    let Some((prev, older)) = history.filter(usable) else {
-        return Err(format!("no history (needs frames t-{a} and t-{} with points)", 2 * a));
-    };
+    let (prev, older) = history(f, a, |k| by_number.get(&k).copied())?;
     let (estimate, prob) = p.frame((f, prev, older), seed, known);
     Ok((estimate, f.points.iter().copied().zip(prob).collect()))
 }
 
 /// Every point of `f` from the stream, once it has 2a frames of history: the networks see
-/// the frame's one sample, and each input point takes the moving probability of the
-/// nearest sampled point (its own where it was sampled).
+/// the frame's one sample (`StreamOutput::moving_of`).
 fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     let out = stream.push(f);
-    let (Some(speed), Some(moving)) = (out.speed, out.moving) else {
+    let (Some(speed), Some(moving)) = (out.speed, out.moving_of(&f.points)) else {
         return Err(format!("no history (the stream needs the {} consecutive frames before it, with points)", 2 * a));
     };
-    let xyz = |t: &tch::Tensor| t.narrow(1, 0, 3).unsqueeze(0);
-    let points = crate::points::points_to_tensor(&f.points);
-    let nearest = crate::neighbours::square_distance(&xyz(&points), &xyz(&out.sample)).argmin(-1, false);
-    let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
     let estimate = EgoEstimate { speed, sigma: out.sigma, lateral: out.lateral, lateral_sigma: out.lateral_sigma };
-    Ok((estimate, f.points.iter().zip(nearest).map(|(p, j)| (*p, moving[j as usize])).collect()))
+    Ok((estimate, f.points.iter().copied().zip(moving).collect()))
 }
 
-/// `radarmoseve infer`: runs `infer` and says what it did.
 pub fn command(
     run: &Path,
     input: &Input,

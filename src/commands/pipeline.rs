@@ -1,8 +1,9 @@
 //! The whole job on one run: EVE training, the velocity pass, MOS training, then the
 //! paper's tables on the test split.
 
-use crate::commands::evaluate::{evaluate, write, Results};
+use crate::commands::evaluate::command as evaluate;
 use crate::data::Split;
+use crate::evaluate::Results;
 use crate::run::Session;
 use crate::task::Task;
 use crate::train::{predict_velocities, train_stage, StageOptions, StopSignal};
@@ -33,9 +34,6 @@ pub fn pipeline(s: &Session, opts: StageOptions, stop: &StopSignal) -> Result<Re
     // Every rank evaluates its share of the learned models' predictions; rank 0 writes.
     let t = stage(4, "evaluation on the test split");
     let results = evaluate(s, Split::Test)?;
-    if s.cluster.is_writer() {
-        write(s, &results)?;
-    }
     timed("evaluation", t);
     let parts: Vec<String> = took.iter().map(|(name, secs)| format!("{name} {secs:.1}s")).collect();
     println!(

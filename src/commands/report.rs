@@ -3,8 +3,10 @@
 //! model and RANSAC, and every picture) or of a study root (the aggregate tables and the
 //! chart). Pictures are embedded as data URIs, so the page needs no other file.
 
-use super::evaluate::{eve_columns, Column, MOS_COLUMNS};
+use crate::evaluate::report::{eve_columns, Column, MOS_COLUMNS};
+use crate::evaluate::{MethodId, Results};
 use anyhow::{bail, Context, Result};
+use serde::Serialize;
 use serde_json::Value;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -12,12 +14,12 @@ use std::path::{Path, PathBuf};
 /// The first line of every page this command writes: a page without it is not replaced.
 const MARK: &str = "<!-- radarmoseve report -->";
 
-/// The paper's numbers (Tables 1 and 2: 13.6k real frames, D = 512, N = 512), by the
-/// method names `evaluate` writes and the metric keys of `results.json`.
-const PAPER: [(&str, &str, f64); 3] = [
-    ("RadarMOSEVE (learned)", "mae", 0.182),
-    ("RANSAC, paper protocol (Kellner 2013)", "mae", 0.601),
-    ("RadarMOSEVE (learned)", "iou_per_frame.mean", 0.702),
+/// The paper's numbers (Tables 1 and 2: 13.6k real frames, D = 512, N = 512), by method
+/// and the metric keys of `results.json`.
+const PAPER: [(MethodId, &str, f64); 3] = [
+    (MethodId::Learned, "mae", 0.182),
+    (MethodId::RansacPaper, "mae", 0.601),
+    (MethodId::LearnedMos, "iou_per_frame.mean", 0.702),
 ];
 
 /// Writes `<dir>/report.html` (or `out`) and returns its path.
@@ -33,7 +35,7 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
     let _ = writeln!(page, "<h1>{}</h1>", escape(&name));
     match &json {
         Value::Array(variants) => study_page(&mut page, dir, variants)?,
-        Value::Object(_) => run_page(&mut page, dir, &json)?,
+        Value::Object(_) => run_page(&mut page, dir, &Results::read(&results)?)?,
         _ => bail!("{}: neither a run's nor a study's results", results.display()),
     }
     let _ = writeln!(
@@ -60,19 +62,19 @@ fn escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
-fn run_page(page: &mut String, dir: &Path, r: &Value) -> Result<()> {
-    let split = r["split"].as_str().unwrap_or("?");
+fn run_page(page: &mut String, dir: &Path, r: &Results) -> Result<()> {
     let _ = writeln!(
         page,
-        "<p>{split} split: {} EVE and {} MOS pairs. The paper's column is its Tables 1 and 2 (13.6k real frames, D = 512, N = 512), where it has the method.</p>",
-        r["eve_pairs"], r["mos_pairs"]
+        "<p>{} split: {} EVE and {} MOS pairs. The paper's column is its Tables 1 and 2 (13.6k real frames, D = 512, N = 512), where it has the method.</p>",
+        r.split, r.eve_pairs, r.mos_pairs
     );
-    tables(page, r, "all frames", true);
-    for c in r["categories"].as_array().into_iter().flatten() {
-        tables(page, c, &format!("{} frames", c["category"].as_str().unwrap_or("?")), false);
+    tables(page, (&r.eve, &r.mos), "all frames", true)?;
+    for c in &r.categories {
+        tables(page, (&c.tables.eve, &c.tables.mos), &format!("{} frames", c.category), false)?;
     }
-    if let Some(t) = r.get("turning") {
-        tables(page, t, &format!("turning frames (|yaw rate| > {} rad/s)", t["yaw_rate_above"]), false);
+    if let Some(t) = &r.turning {
+        let heading = format!("turning frames (|yaw rate| > {} rad/s)", t.yaw_rate_above);
+        tables(page, (&t.tables.eve, &t.tables.mos), &heading, false)?;
     }
     if let Some(missing) = draw_missing_pictures(dir) {
         let _ = writeln!(page, "<h2>Pictures</h2>\n<p>{}</p>", escape(&missing));
@@ -85,24 +87,35 @@ fn run_page(page: &mut String, dir: &Path, r: &Value) -> Result<()> {
     Ok(())
 }
 
+/// A row of a table as the page reads it: its method, and its numbers by column key.
+fn row_of(id: MethodId, method: &str, row: impl Serialize) -> Result<(MethodId, String, Value)> {
+    Ok((id, method.to_string(), serde_json::to_value(row)?))
+}
+
 /// The EVE and MOS tables of one set of results, with the Markdown tables' columns and
 /// headings; the lateral MAE's column only where some row has one.
-fn tables(page: &mut String, r: &Value, heading: &str, paper: bool) {
-    let lateral = |rows: &[Value]| rows.iter().any(|row| !row["lateral_mae"].is_null());
-    for (key, title) in [("eve", "Ego-velocity estimation"), ("mos", "Moving object segmentation")] {
-        let Some(rows) = r[key].as_array().filter(|rows| !rows.is_empty()) else { continue };
-        let columns = match key {
-            "eve" => eve_columns(lateral(rows)),
-            _ => &MOS_COLUMNS[..],
-        };
+fn tables(
+    page: &mut String,
+    (eve, mos): (&[crate::evaluate::results::EveRow], &[crate::evaluate::results::MosRow]),
+    heading: &str,
+    paper: bool,
+) -> Result<()> {
+    let lateral = eve.iter().any(|row| row.lateral_mae.is_some());
+    let eve = eve.iter().map(|r| row_of(r.id, &r.method, r)).collect::<Result<Vec<_>>>()?;
+    let mos = mos.iter().map(|r| row_of(r.id, &r.method, r)).collect::<Result<Vec<_>>>()?;
+    let both =
+        [("Ego-velocity estimation", eve_columns(lateral), eve), ("Moving object segmentation", &MOS_COLUMNS[..], mos)];
+    for (title, columns, rows) in both {
+        if rows.is_empty() {
+            continue;
+        }
         let _ = writeln!(page, "<h2>{title}: {}</h2>", escape(heading));
         let _ = write!(page, "<table><tr><th>method</th>");
         for c in columns {
             let _ = write!(page, "<th>{}</th>", escape(c.head));
         }
         let _ = writeln!(page, "{}</tr>", if paper { "<th>paper</th>" } else { "" });
-        for row in rows {
-            let method = row["method"].as_str().unwrap_or("?");
+        for (id, method, row) in &rows {
             let _ = write!(page, "<tr><td>{}</td>", escape(method));
             for c in columns {
                 let _ = write!(page, "<td>{}</td>", cell(row, c));
@@ -110,7 +123,7 @@ fn tables(page: &mut String, r: &Value, heading: &str, paper: bool) {
             if paper {
                 let p: Vec<String> = PAPER
                     .iter()
-                    .filter(|(m, ..)| *m == method)
+                    .filter(|(m, ..)| m == id)
                     .filter_map(|(_, k, v)| columns.iter().find(|c| c.key == *k).map(|c| format!("{} {v}", c.head)))
                     .collect();
                 let _ =
@@ -120,6 +133,7 @@ fn tables(page: &mut String, r: &Value, heading: &str, paper: bool) {
         }
         let _ = writeln!(page, "</table>");
     }
+    Ok(())
 }
 
 /// A row's value of `column` (a dotted key into nested objects) at its decimals: NaN

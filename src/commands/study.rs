@@ -8,6 +8,8 @@
 use crate::commands::pipeline::pipeline;
 use crate::commands::render::plot::{drawn, font, tick, Picture, FAINT, FALSE_STATIC};
 use crate::config::Config;
+use crate::data::Split;
+use crate::evaluate::Results;
 use crate::fsutil::write_atomic;
 use crate::progress::duration;
 use crate::run::{RunDir, Session};
@@ -184,7 +186,7 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], force: bool, 
         );
         let mut redo = false;
         match results_split(&dir.join("results.json"))? {
-            Some(split) if split == TEST => match (RunDir { root: dir.clone() }.bind_config(&cfg, false), force) {
+            Some(Split::Test) => match (RunDir { root: dir.clone() }.bind_config(&cfg, false), force) {
                 (Ok(()), _) => {
                     println!("study {}: {} has its results; skipping", study.name, dir.display());
                     continue;
@@ -222,49 +224,39 @@ pub fn run(path: &Path, seeds: Option<Vec<i64>>, extra: &[String], force: bool, 
     Ok(root)
 }
 
-/// A number of a results.json row by its dotted key.
-fn value(row: &serde_json::Value, key: &str) -> f64 {
-    key.split('.').fold(row, |v, k| &v[k]).as_f64().unwrap_or(f64::NAN)
-}
-
-/// The split a study aggregates: the paper's tables are on the test split.
-const TEST: &str = "test";
-
-fn read_results(p: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: damaged", p.display()))
+/// A number of a results.json row by its dotted key; NaN where the run has no such row.
+fn value(row: Option<impl Serialize>, key: &str) -> f64 {
+    let row = row.and_then(|r| serde_json::to_value(r).ok()).unwrap_or_default();
+    key.split('.').fold(&row, |v, k| &v[k]).as_f64().unwrap_or(f64::NAN)
 }
 
 /// The split of a run's results.json, `None` where the run has none yet.
-fn results_split(p: &Path) -> Result<Option<String>> {
+fn results_split(p: &Path) -> Result<Option<Split>> {
     if !p.exists() {
         return Ok(None);
     }
-    let r = read_results(p)?;
-    let split = r["split"].as_str().with_context(|| format!("{}: no `split` recorded", p.display()))?;
-    Ok(Some(split.to_string()))
+    Ok(Some(Results::read(p)?.split))
 }
 
 fn aggregate(root: &Path, variant: &Variant, seeds: &[i64]) -> Result<VariantResult> {
-    let mut rows = Vec::new();
+    let mut runs = Vec::new();
     for seed in seeds {
         let p = root.join(&variant.name).join(format!("seed-{seed}")).join("results.json");
-        let r = read_results(&p)?;
+        let r = Results::read(&p)?;
         // Never averaged under "test split" unless they are (the loop above re-evaluates).
-        if r["split"].as_str() != Some(TEST) {
-            bail!("{}: results of the {} split, not the {TEST} split", p.display(), r["split"]);
+        if r.split != Split::Test {
+            bail!("{}: results of the {} split, not the test split", p.display(), r.split);
         }
-        rows.push(r);
+        runs.push(r);
     }
-    // The first row of each table is the learned model.
-    let spread =
-        |table: &str, key: &str| Spread::of(&rows.iter().map(|r| value(&r[table][0], key)).collect::<Vec<_>>());
+    let eve = |key: &str| Spread::of(&runs.iter().map(|r| value(r.learned().0, key)).collect::<Vec<_>>());
+    let mos = |key: &str| Spread::of(&runs.iter().map(|r| value(r.learned().1, key)).collect::<Vec<_>>());
     Ok(VariantResult {
         name: variant.name.clone(),
         overrides: variant.overrides.clone(),
         seeds: seeds.to_vec(),
-        eve: EVE_KEYS.iter().map(|k| (k.to_string(), spread("eve", k))).collect(),
-        mos: MOS_KEYS.iter().map(|(k, _)| (k.to_string(), spread("mos", k))).collect(),
+        eve: EVE_KEYS.iter().map(|k| (k.to_string(), eve(k))).collect(),
+        mos: MOS_KEYS.iter().map(|(k, _)| (k.to_string(), mos(k))).collect(),
     })
 }
 

@@ -216,7 +216,8 @@ pub struct ModelConfig {
     pub cross_attention: bool,
     /// Table 4: EVE sees x, y, z and the radial velocity (the paper), or x, y, z only.
     pub eve_velocity: bool,
-    /// Table 4: MOS sees the compensated velocity (the paper), the raw one, or none.
+    /// Table 4: MOS sees the compensated velocity (the paper), the raw one, or none; or
+    /// (`compensated_only`) the compensated velocity and no position as its input feature.
     pub mos_velocity: MosVelocity,
     /// The EVE head: the paper's regression from the pooled coarsest features, or a
     /// per-point static weight and the weighted least squares of the Doppler equation.
@@ -283,6 +284,10 @@ pub enum MosVelocity {
     Compensated,
     Raw,
     None,
+    /// The compensated velocity as the only point feature (positions still place the
+    /// neighbourhoods): the sanity model, which can learn a threshold on v' and no more.
+    #[serde(rename = "compensated_only")]
+    CompensatedOnly,
 }
 
 impl Default for ModelConfig {

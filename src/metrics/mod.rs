@@ -3,17 +3,27 @@
 mod logged;
 
 pub use logged::{value, Direction, Metric, Selection, Values};
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
+
+/// JSON writes NaN as null (a metric of no frames, say): read null back as NaN.
+fn nan_if_null<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
 
 /// Speed errors over a split's frames (m/s).
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct EveMetrics {
     pub frames: usize,
+    #[serde(deserialize_with = "nan_if_null")]
     pub mae: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub mse: f64,
     /// Share of frames with |error| below 0.1, 0.3 and 0.5 m/s.
+    #[serde(deserialize_with = "nan_if_null")]
     pub precision_0_1: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub precision_0_3: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub precision_0_5: f64,
 }
 
@@ -38,10 +48,13 @@ impl EveMetrics {
 /// How well a σ describes the errors: the share of frames with |error| below 1σ and 2σ
 /// (about 68 % and 95 % for a calibrated Gaussian σ), and of the frames an estimator is
 /// confidently wrong on: off by more than `CONFIDENTLY_WRONG` m/s and more than 3σ.
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Calibration {
+    #[serde(deserialize_with = "nan_if_null")]
     pub within_1_sigma: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub within_2_sigma: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub confidently_wrong: f64,
 }
 
@@ -102,10 +115,13 @@ const GAUSSIAN_2_SIGMA: f64 = 0.9545;
 const SCALE_RANGE: (f64, f64) = (1e-2, 1e2);
 
 /// Per-class numbers for static (0) and moving (1).
-#[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Default)]
 pub struct PerClass {
+    #[serde(deserialize_with = "nan_if_null")]
     pub static_: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub moving: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean: f64,
 }
 
@@ -116,7 +132,7 @@ impl PerClass {
 }
 
 /// MOS metrics over a split.
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct MosMetrics {
     pub frames: usize,
     pub points: u64,
@@ -130,6 +146,7 @@ pub struct MosMetrics {
     /// The reference's per-class accuracy: the class recall over all points.
     pub accuracy: PerClass,
     /// Correct points over all points, the reference's "test Accuracy".
+    #[serde(deserialize_with = "nan_if_null")]
     pub overall_accuracy: f64,
 }
 

@@ -39,8 +39,38 @@ pub struct Encoder {
     transformers: Vec<PointAttention>,
     /// Absent when the ablation switches cross-attention off.
     cross_attention: Option<PointAttention>,
-    /// Input channels: x, y, z and, unless an ablation drops it, the velocity.
-    input_dim: i64,
+    /// What of a point the first layer sees.
+    features: Features,
+}
+
+/// What of a point (x, y, z, v) the encoder's first layer sees; x, y, z always place the
+/// neighbourhoods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Features {
+    /// x, y, z and v: the paper.
+    PositionVelocity,
+    /// x, y, z: the Table 4 ablation without velocity.
+    Position,
+    /// v alone: MOS's sanity model, which can do what a threshold on v does and no more.
+    Velocity,
+}
+
+impl Features {
+    fn of(&self, x: &Tensor) -> Tensor {
+        match self {
+            Features::PositionVelocity => x.shallow_clone(),
+            Features::Position => x.narrow(-1, 0, 3),
+            Features::Velocity => x.narrow(-1, 3, 1),
+        }
+    }
+
+    fn channels(&self, input_dim: i64) -> i64 {
+        match self {
+            Features::PositionVelocity => input_dim,
+            Features::Position => 3,
+            Features::Velocity => 1,
+        }
+    }
 }
 
 /// The object-attention neighbourhood (ball query, or kNN in the ablation).
@@ -60,7 +90,7 @@ fn scenario_hood(m: &ModelConfig) -> Neighbourhood {
 }
 
 impl Encoder {
-    fn new(p: &Path, cfg: &NetConfig, deep_cross_position: bool, velocity: bool, bn: &BnSettings) -> Self {
+    fn new(p: &Path, cfg: &NetConfig, deep_cross_position: bool, features: Features, bn: &BnSettings) -> Self {
         let m = &cfg.model;
         let (d, k) = (m.transformer_dim, m.nneighbor);
         let ball = object_hood(m);
@@ -75,16 +105,15 @@ impl Encoder {
             transformers.push(PointAttention::self_attention(&(p / "transformers" / i), c, d, k, hood));
         }
         let top = level_channels(m.nblocks);
-        let input_dim = if velocity { m.input_dim } else { 3 };
         Encoder {
-            fc1: Mlp::new(&(p / "fc1"), &[input_dim, 32, 32], false),
+            fc1: Mlp::new(&(p / "fc1"), &[features.channels(m.input_dim), 32, 32], false),
             transformer1: PointAttention::self_attention(&(p / "transformer1"), 32, d, k, ball),
             transition_downs,
             transformers,
             cross_attention: m
                 .cross_attention
                 .then(|| PointAttention::cross_attention(&(p / "cross_attention"), top, d, k, deep_cross_position)),
-            input_dim,
+            features,
         }
     }
 
@@ -96,8 +125,7 @@ impl Encoder {
     /// One frame's levels, full resolution first: what a stream computes once per frame.
     fn frame(&self, x: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Vec<Level> {
         let xyz = x.narrow(-1, 0, 3);
-        let input = if self.input_dim == 3 { xyz.shallow_clone() } else { x.shallow_clone() };
-        let (feats, attn) = self.transformer1.forward_self(&xyz, &self.fc1.forward(&input), &s.nb, mode);
+        let (feats, attn) = self.transformer1.forward_self(&xyz, &self.fc1.forward(&self.features.of(x)), &s.nb, mode);
         trace.record("transformer1", &[&feats, &attn]);
         let mut levels = vec![Level { xyz, feats }];
         for (i, (td, tf)) in self.transition_downs.iter().zip(&self.transformers).enumerate() {
@@ -156,8 +184,9 @@ pub struct EveNet {
 impl EveNet {
     pub fn new(p: &Path, cfg: &NetConfig, bn: &BnSettings) -> Self {
         let top = level_channels(cfg.model.nblocks);
+        let eve_features = if cfg.model.eve_velocity { Features::PositionVelocity } else { Features::Position };
         EveNet {
-            backbone: Encoder::new(&(p / "backbone"), cfg, false, cfg.model.eve_velocity, bn),
+            backbone: Encoder::new(&(p / "backbone"), cfg, false, eve_features, bn),
             fc_speed2: Mlp::new(&(p / "fc_speed2"), &[top, 256], true),
             fc_speed3: Mlp::new(&(p / "fc_speed3"), &[256, 64, 1], false),
             fit: (cfg.model.eve_head == EveHead::DopplerFit).then(|| {
@@ -205,6 +234,11 @@ impl MosNet {
         let m = &cfg.model;
         let (d, k, nblocks) = (m.transformer_dim, m.nneighbor, m.nblocks);
         let top = level_channels(nblocks);
+        let features = match m.mos_velocity {
+            MosVelocity::Compensated | MosVelocity::Raw => Features::PositionVelocity,
+            MosVelocity::None => Features::Position,
+            MosVelocity::CompensatedOnly => Features::Velocity,
+        };
         let mut transition_ups = Vec::new();
         let mut transformers = Vec::new();
         for i in 0..nblocks {
@@ -215,7 +249,7 @@ impl MosNet {
             transformers.push(PointAttention::self_attention(&(p / "transformers" / i), fine, d, k, hood));
         }
         MosNet {
-            encoder: Encoder::new(&(p / "encoder"), cfg, true, m.mos_velocity != MosVelocity::None, bn),
+            encoder: Encoder::new(&(p / "encoder"), cfg, true, features, bn),
             fc2: Mlp::new(&(p / "fc2"), &[top, 512, 512, top], false),
             transformer2: PointAttention::self_attention(&(p / "transformer2"), top, d, k, scenario_hood(m)),
             transition_ups,

@@ -17,6 +17,9 @@ use crate::points::points_to_tensor;
 use crate::rng::Rng;
 use tch::{Device, Kind, Tensor};
 
+/// How many times `infer --frames` predicts every point, unless `--votes` says otherwise.
+pub const DEFAULT_VOTES: usize = 3;
+
 /// The estimates made so far, by frame number.
 pub type Estimates = std::collections::BTreeMap<u32, EgoEstimate>;
 
@@ -24,6 +27,32 @@ pub type Estimates = std::collections::BTreeMap<u32, EgoEstimate>;
 fn resample(frame: &Frame, n: usize, rng: &mut Rng) -> Tensor {
     let (xs, _) = sampling::resample(&frame.points, None, n, rng);
     Tensor::from_slice(&xs).view([-1, 4])
+}
+
+/// Frames t − a and t − 2a of `cur`, as `get` finds them by number, each with points, as a
+/// whole-frame prediction of `cur` needs them (and points in `cur`); else what is missing.
+pub fn history<'f>(
+    cur: &Frame,
+    a: u32,
+    get: impl Fn(u32) -> Option<&'f Frame>,
+) -> Result<(&'f Frame, &'f Frame), String> {
+    let n = cur.number;
+    if n < a.saturating_mul(2) {
+        return Err(format!(
+            "frame {n} has no history: the networks need frames t-{a} and t-{}, before frame 0",
+            2 * a
+        ));
+    }
+    let back = |k: u32| get(n - k).ok_or_else(|| format!("frame {n} has no history: it needs frame {} (t-{k})", n - k));
+    let (prev, older) = (back(a)?, back(2 * a)?);
+    if let Some(empty) = [cur, prev, older].iter().find(|f| f.points.is_empty()) {
+        return Err(format!(
+            "frame {n} has no history with points: frame {} has none, and frames t, t-{a} and t-{} need them",
+            empty.number,
+            2 * a
+        ));
+    }
+    Ok((prev, older))
 }
 
 /// Whole-frame predictions from a run's networks.

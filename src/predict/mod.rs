@@ -12,7 +12,7 @@ mod trust;
 pub use crate::model::EgoEstimate;
 pub use deploy::Deployable;
 pub use forward::forward_file;
-pub use frame::{Estimates, Predictor};
+pub use frame::{history, Estimates, Predictor, DEFAULT_VOTES};
 pub use stream::{Stream, StreamOutput};
 pub use trust::{Flag, Limits, Trust};
 

@@ -45,6 +45,20 @@ pub struct StreamOutput {
     pub logits: Option<Tensor>,
 }
 
+impl StreamOutput {
+    /// The moving probability of each of `points` (the frame that was pushed): its nearest
+    /// sampled point's, its own where it was sampled. None before the stream has its
+    /// history.
+    pub fn moving_of(&self, points: &[[f32; 4]]) -> Option<Vec<f32>> {
+        let moving = self.moving.as_ref()?;
+        let xyz = |t: &Tensor| t.narrow(1, 0, 3).unsqueeze(0);
+        let all = crate::points::points_to_tensor(points);
+        let nearest = crate::neighbours::square_distance(&xyz(&all), &xyz(&self.sample)).argmin(-1, false);
+        let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
+        Some(nearest.iter().map(|&j| moving[j as usize]).collect())
+    }
+}
+
 pub struct Stream<'a> {
     net: &'a Deployable,
     n: usize,

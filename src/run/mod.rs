@@ -8,7 +8,7 @@ mod session;
 pub use session::Session;
 
 use crate::config::Config;
-use crate::data::Speeds;
+use crate::data::{Speeds, Split};
 use crate::egomotion::select::{Selector, FEATURES};
 use crate::egomotion::Velocity;
 use crate::fsutil::write_atomic;
@@ -22,6 +22,17 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone)]
 pub struct RunDir {
     pub root: PathBuf,
+}
+
+/// The files of one evaluation's tables (`RunDir::results_files`).
+pub struct ResultsFiles {
+    pub json: PathBuf,
+    pub md: PathBuf,
+    /// The rows the tables were computed from, one line per method and frame.
+    pub eve_frames: PathBuf,
+    pub mos_frames: PathBuf,
+    /// Whether these are the run's own tables (its data's test split).
+    pub own: bool,
 }
 
 /// One epoch of one stage: every scalar logged (losses, metrics, LR, BN momentum, time).
@@ -157,6 +168,28 @@ impl RunDir {
     /// selection it fitted, `selector.json`).
     pub fn velocity_pred(&self) -> PathBuf {
         self.root.join("velocity_pred")
+    }
+
+    /// Where `evaluate` writes its tables: `results.json` and `results.md` for the test
+    /// split of the run's own data, which the pipeline, studies and reports read;
+    /// `results-<split>` for another split and `results-<other data folder>[-<split>]`
+    /// for other data, so that neither ever replaces the run's own tables.
+    pub fn results_files(&self, other_data: Option<&str>, split: Split) -> ResultsFiles {
+        let mut stem = "results".to_string();
+        if let Some(name) = other_data {
+            stem.push('-');
+            stem.extend(name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '_' { c } else { '-' }));
+        }
+        if split != Split::Test {
+            stem = format!("{stem}-{split}");
+        }
+        ResultsFiles {
+            json: self.root.join(format!("{stem}.json")),
+            md: self.root.join(format!("{stem}.md")),
+            eve_frames: self.root.join(format!("{stem}-frames-eve.csv")),
+            mos_frames: self.root.join(format!("{stem}-frames-mos.csv")),
+            own: stem == "results",
+        }
     }
 
     pub fn tb(&self) -> PathBuf {

@@ -9,7 +9,7 @@ use crate::data::{Frame, Split};
 use crate::egomotion::ransac_ego_velocity;
 use crate::egomotion::xy_plane_points;
 use crate::metrics::Metric;
-use crate::predict::{Deployable, Predictor};
+use crate::predict::{history, Deployable, Predictor};
 use crate::run::{EpochRecord, Session};
 use crate::task::Task;
 use anyhow::{bail, Context, Result};
@@ -267,9 +267,9 @@ pub fn curves(records: &[EpochRecord], kept: [Option<i64>; 2]) -> Result<Picture
 
 /// Every frame of the test split that has the history MOS needs, in order.
 pub fn test_frames(s: &Session) -> Vec<u32> {
-    let a = s.cfg.data.frame_interval;
     let test = s.data.split(Split::Test);
-    test.iter().copied().filter(|&t| t >= 2 * a && test.contains(&(t - a)) && test.contains(&(t - 2 * a))).collect()
+    let in_test = |k: u32| test.contains(&k).then(|| &s.data.frames[&k]);
+    test.iter().copied().filter(|t| history(&s.data.frames[t], s.cfg.data.frame_interval, in_test).is_ok()).collect()
 }
 
 /// Frames of the test split that have the history MOS needs, a few spread over it.
@@ -333,18 +333,9 @@ impl View<'_> {
 
 /// Frame `n` through the networks, from frames t − a and t − 2a of the dataset.
 pub fn predict_view<'a>(s: &'a Session, predictor: &Predictor, n: u32) -> Result<View<'a>> {
-    let a = s.cfg.data.frame_interval;
-    let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
-    let history = |back: u32| {
-        let k = n.checked_sub(back).with_context(|| {
-            format!("frame {n} has no history: the networks need frames t-{a} and t-{}, before frame 0", 2 * a)
-        })?;
-        get(k).with_context(|| format!("frame {n} needs frame {k} (t-{back}) as its history"))
-    };
-    let (cur, prev, older) = (get(n)?, history(a)?, history(2 * a)?);
-    if let Some(empty) = [cur, prev, older].iter().find(|f| f.points.is_empty()) {
-        bail!("frame {} has no points; frame {n} needs points in frames t, t-{a} and t-{}", empty.number, 2 * a);
-    }
+    let cur = s.data.frames.get(&n).with_context(|| format!("frame {n} is not in the dataset"))?;
+    let (prev, older) =
+        history(cur, s.cfg.data.frame_interval, |k| s.data.frames.get(&k)).map_err(anyhow::Error::msg)?;
     let (estimate, moving_prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
     let compensated_v = crate::egomotion::compensated_doppler(&cur.points, estimate.speed);
     Ok(View { frame: cur, moving_prob, compensated_v, speed: estimate.speed })

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# The MOS diagnosis (README, "MOS: why the network loses to a threshold on its own input"):
+# one hard road sequence used nowhere else in the project (seed 7373, 800 frames, 50-frame
+# split blocks assigned stratified), the demo's config with the Doppler-fit head, at two
+# training seeds, each trained twice: MOS on the paper's input (x, y, z, v') and the sanity
+# model, a network of the same size on v' alone (model.mos_velocity=compensated_only).
+# Then the per-frame comparison with the threshold on the same speed (mos_diagnosis.py).
+#   scripts/mos_diagnosis.sh [OUT (default checkpoints/mos-diagnosis)] [extra overrides]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=${BIN:-target/release/radarmoseve}
+OUT=${1:-checkpoints/mos-diagnosis}
+shift || true
+SEEDS=${SEEDS:-"1 2"}
+EVE_EPOCHS=${EVE_EPOCHS:-4}
+DATA=$OUT/data/road
+[ -d "$DATA" ] || "$BIN" synth --out "$DATA" --preset road --difficulty hard --frames 800 --seed 7373 \
+  --set block_frames=50 --set split_assignment=stratified >&2
+for seed in $SEEDS; do
+  for variant in paper:compensated sanity:compensated_only; do
+    name=${variant%%:*}
+    run=(--config configs/demo.yaml "data_path=$DATA" model.eve_head=doppler_fit "eve.epoch=$EVE_EPOCHS"
+         "model.mos_velocity=${variant#*:}" "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$name-seed$seed" "$@")
+    [ -f "$OUT/runs/$name-seed$seed/results-frames-mos.csv" ] || "$BIN" pipeline "${run[@]}"
+  done
+done
+python3 scripts/mos_diagnosis.py "$OUT" $SEEDS

@@ -1,0 +1,13 @@
+//! The MOS table's methods, one a file.
+
+mod full_frame;
+mod icp_residual;
+mod learned;
+mod propagated;
+mod threshold;
+
+pub use full_frame::FullFrame;
+pub use icp_residual::IcpResidual;
+pub use learned::Network;
+pub use propagated::Propagated;
+pub use threshold::{Source, Threshold};

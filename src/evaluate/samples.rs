@@ -1,0 +1,40 @@
+//! The evaluated frame pairs as plain points, for the classical methods: the same samples
+//! the learned models are evaluated on.
+
+use crate::egomotion::xy_plane_points;
+use crate::points::tensor_to_points;
+use crate::run::Session;
+use crate::task::Task;
+
+/// One evaluation sample as plain points: the current and previous frame (v in the XY
+/// plane, uncompensated), the true speed and the current frame's labels.
+pub struct RawSample {
+    pub frame: u32,
+    /// Every point of the current frame, v in the XY plane.
+    pub full: Vec<[f32; 4]>,
+    pub cur: Vec<[f32; 4]>,
+    pub prev: Vec<[f32; 4]>,
+    pub speed: f32,
+    pub seg: Vec<i64>,
+}
+
+/// The samples of `pairs`, drawn as the learned models' evaluation draws them (each
+/// pair's draw depends on its position in `pairs`).
+pub fn raw_samples(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<RawSample> {
+    let mut out = Vec::new();
+    for b in s.eval_batches(Task::Eve, pairs, None) {
+        let speeds = Vec::<f32>::try_from(b.speed.flatten(0, -1)).unwrap();
+        for (i, &(frame, _)) in b.frames.iter().enumerate() {
+            let row = i as i64;
+            out.push(RawSample {
+                frame,
+                full: xy_plane_points(&s.data.frames[&frame].points),
+                cur: tensor_to_points(&b.x1.get(row)),
+                prev: tensor_to_points(&b.x2.get(row)),
+                speed: speeds[i],
+                seg: Vec::<i64>::try_from(b.seg1.get(row)).unwrap(),
+            });
+        }
+    }
+    out
+}
