@@ -368,7 +368,7 @@ fn loader_is_deterministic_resamples_and_augments() {
         epoch,
         shard: Shard::WHOLE,
     };
-    let spec = SampleSpec { num_point: 1024, augment: None, compensation: None };
+    let spec = SampleSpec { num_point: 1024, augment: None, compensation: None, evidence: None };
     let a: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let b: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let c: Vec<_> = batches(ds.clone(), spec.clone(), plan(1)).take(2).collect();

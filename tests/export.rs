@@ -206,8 +206,12 @@ fn infer_covers_every_point_and_reports_frames_without_history() {
 fn infer_runs_with_every_eve_head_and_ego_motion_in_both_modes_into_both_outputs() {
     let dir = common::tmpdir("infer-switches");
     let data = common::synth(&dir, 30, 4);
-    let heads: [&[&str]; 3] =
-        [&[], &["model.eve_head=doppler_fit"], &["model.eve_head=doppler_fit", "model.ego_motion=planar"]];
+    let heads: [&[&str]; 4] = [
+        &[],
+        &["model.eve_head=doppler_fit"],
+        &["model.eve_head=doppler_fit", "model.ego_motion=planar"],
+        &["model.eve_head=doppler_fit", "model.mos_evidence=true"],
+    ];
     for (h, overrides) in heads.iter().enumerate() {
         let run = dir.join(format!("run{h}"));
         common::make_run_with(&run, &overrides.iter().map(|o| o.to_string()).collect::<Vec<_>>());
@@ -618,6 +622,16 @@ fn the_selection_runs_inside_stream_pt_on_whole_frames_and_equals_infer() {
     stream_pt_equals_infer("stream-pt-select", &["model.eve_estimate=selection".into()]);
 }
 
+/// The same with MOS taking the ego-motion's evidence (`model.mos_evidence`), computed
+/// inside the traced MOS piece from the estimate's σs.
+#[test]
+fn the_mos_evidence_runs_inside_stream_pt_and_equals_infer() {
+    stream_pt_equals_infer(
+        "stream-pt-evidence",
+        &["model.eve_head=doppler_fit".into(), "model.mos_evidence=true".into()],
+    );
+}
+
 fn stream_pt_equals_infer(name: &str, overrides: &[String]) {
     if !common::python_with("torch") {
         return;
@@ -692,7 +706,7 @@ fn stream_pt_equals_infer(name: &str, overrides: &[String]) {
     assert_eq!(compared, 20, "{summary}");
     if selects {
         assert!(geometric >= 18, "{geometric} of 20 frames within 0.3 m/s of the true speed: {summary}");
-    } else {
+    } else if cfg.model.eve_head == radarmoseve::config::EveHead::Regress {
         assert!(geometric <= 5, "the untrained network is not the geometry: {geometric} of 20 frames");
     }
 

@@ -594,8 +594,9 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
 }
 
 /// Planar ego-motion (`model.ego_motion=planar`, the Doppler-fit head's forward and lateral
-/// speed compensating MOS's input) and the learned selection in place of the head's
-/// estimate (`model.eve_estimate=selection`, fitted by the velocity pass) through every
+/// speed compensating MOS's input), the learned selection in place of the head's
+/// estimate (`model.eve_estimate=selection`, fitted by the velocity pass) and MOS on the
+/// ego-motion's evidence (`model.mos_evidence`, scaled by the selection's σs) through every
 /// command of a run: the pipeline, evaluate, export and infer in both modes.
 #[test]
 fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer() {
@@ -607,6 +608,7 @@ fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer
             "model.eve_head=doppler_fit",
             "model.ego_motion=planar",
             "model.eve_estimate=selection",
+            "model.mos_evidence=true",
             "eve.epoch=1",
             "mos.epoch=1",
         ]

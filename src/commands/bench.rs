@@ -245,7 +245,7 @@ fn stream(opts: &BenchOptions) -> Vec<BenchRow> {
     let cfg = &opts.cfg;
     let eve = Model::new(Task::Eve, &cfg.net(), opts.device);
     let mos = Model::new(Task::Mos, &cfg.net(), opts.device);
-    let net = Deployable::new(eve, mos, &cfg.model);
+    let net = Deployable::new(eve, mos, cfg);
     // The selection's cost does not depend on what it learned: an untrained one costs
     // what a fitted one does.
     let selects = cfg.model.eve_estimate == EveEstimate::Selection;
@@ -293,7 +293,8 @@ fn selection(opts: &BenchOptions, points: &[[f32; 4]]) -> BenchRow {
     use crate::predict::selection;
     let ready = crate::egomotion::select::Selector::untrained(selection::sets(&opts.cfg), 0.5).on(opts.device);
     let full = selection::frame_points(points).to_device(opts.device);
-    let network = crate::model::EveOutput::repeated(8.0, Some(0.0), 1, opts.device);
+    let estimate = crate::model::EgoEstimate { speed: 8.0, sigma: None, lateral: Some(0.0), lateral_sigma: None };
+    let network = crate::model::EveOutput::repeated(estimate, 1, opts.device);
     let timing = time(opts, "selection", || {
         let _ = tch::no_grad(|| selection::estimate(&ready, &full, &network));
     });
@@ -329,7 +330,7 @@ fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
 fn loader(opts: &BenchOptions) -> BenchRow {
     let ds = Arc::new(generate(&SynthParams::new(Preset::Road, Difficulty::Standard, 400, 1)).into_dataset());
     let pairs = eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
-    let spec = SampleSpec { num_point: opts.cfg.num_point as usize, augment: None, compensation: None };
+    let spec = SampleSpec { num_point: opts.cfg.num_point as usize, augment: None, compensation: None, evidence: None };
     let mut samples = 0;
     let t = Instant::now();
     for epoch in 0..3 {

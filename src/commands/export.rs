@@ -124,9 +124,14 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
 fn write_models(d: &Deployable, n: i64, dir: &Path, bar: &Progress) -> Result<()> {
     let ex: Vec<Tensor> = (0..3).map(|i| example(n, 100 + i)).collect();
     let xy: Vec<Tensor> = ex.iter().map(to_xy_plane).collect();
-    export_stream(d, &ex, dir, bar)?;
+    // An estimate as MOS's encoder takes it: either head's width, or the selection's.
+    let estimate = tch::no_grad(|| selected(d, &ex[0], &d.eve(&xy[0], &xy[1])));
+    export_stream(d, &ex, &estimate, dir, bar)?;
     trace_to(bar, &dir.join(MODELS[0]), "eve", &xy[..2], &mut |x| vec![d.eve(&x[0], &x[1])])?;
-    trace_to(bar, &dir.join(MODELS[1]), "mos", &xy[..2], &mut |x| vec![d.mos(&x[0], &x[1])])?;
+    // mos.pt takes compensated frames, with the evidence's columns where MOS takes them.
+    let eve = EveOutput::of(&estimate);
+    let mos_in: Vec<Tensor> = tch::no_grad(|| xy[..2].iter().map(|x| d.with_evidence(x, &eve)).collect());
+    trace_to(bar, &dir.join(MODELS[1]), "mos", &mos_in, &mut |x| vec![d.mos(&x[0], &x[1])])?;
     // A traced method returns one tensor, so the whole is traced with speed and logits
     // packed side by side and wrapped by TorchScript into the (speed, logits) pair.
     trace_to(bar, &dir.join(PACKED), "moseve", &ex, &mut |x| {
@@ -156,6 +161,7 @@ fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
         "axes": "x right, y forward, z up (m); v the radial velocity (m/s), negative for a static point ahead of a forward-moving sensor",
         "eve_velocity": m.eve_velocity,
         "mos_velocity": m.mos_velocity,
+        "mos_evidence": m.mos_evidence,
         "eve_head": m.eve_head,
         "ego_motion": m.ego_motion,
         "eve_estimate": m.eve_estimate,
@@ -216,12 +222,10 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// layout, or the output as it is), `stream_mos_encode.pt` (raw frame and its estimate →
 /// packed levels of the compensated frame), `stream_mos_decode.pt` (levels of t and t − a
 /// → logits of t).
-fn export_stream(d: &Deployable, ex: &[Tensor], dir: &Path, bar: &Progress) -> Result<()> {
+fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, bar: &Progress) -> Result<()> {
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
     let network = tch::no_grad(|| d.eve(&to_xy_plane(&ex[0]), &to_xy_plane(&ex[1])));
-    // An estimate as MOS's encoder takes it: either head's width, or the selection's.
-    let estimate = tch::no_grad(|| selected(d, &ex[0], &network));
-    let eve = EveOutput::of(&estimate);
+    let eve = EveOutput::of(estimate);
     let (eve_shapes, mos_shapes) = tch::no_grad(|| {
         let x = to_xy_plane(&ex[0]);
         (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &eve))))

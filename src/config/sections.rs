@@ -235,6 +235,10 @@ pub struct ModelConfig {
     /// network's own (the paper), or the learned selection among the frame's consistent
     /// sets, with the network's estimate as one candidate (fitted by `compensate`).
     pub eve_estimate: EveEstimate,
+    /// MOS also sees, per point, the ego-motion's evidence (`egomotion::evidence`): v' in
+    /// units of the uncertainty the estimate's σ leaves on the point, and whether the
+    /// point is in the static set the estimate explains. Off for the paper's model.
+    pub mos_evidence: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -306,6 +310,7 @@ impl Default for ModelConfig {
             cross_attention: true,
             eve_velocity: true,
             mos_velocity: MosVelocity::Compensated,
+            mos_evidence: false,
             eve_head: EveHead::Regress,
             eve_irls_steps: 3,
             eve_irls_width: 0.15,

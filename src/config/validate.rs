@@ -1,7 +1,9 @@
 //! Impossible values, refused with the key that holds them. Each section checks itself;
 //! `Config::validate` checks the top-level keys and asks every section in turn.
 
-use super::{BaselineConfig, Config, DataConfig, EgoMotion, EveHead, ModelConfig, StageConfig, TrainConfig};
+use super::{
+    BaselineConfig, Config, DataConfig, EgoMotion, EveHead, ModelConfig, MosVelocity, StageConfig, TrainConfig,
+};
 use crate::distributed::DistributedConfig;
 use anyhow::{bail, Context, Result};
 
@@ -78,6 +80,12 @@ impl ModelConfig {
         }
         if self.ego_motion == EgoMotion::Planar && self.eve_head != EveHead::DopplerFit {
             bail!("model.ego_motion = planar: needs model.eve_head = doppler_fit (the paper's head gives the forward speed only)");
+        }
+        if self.mos_evidence && self.eve_head != EveHead::DopplerFit {
+            bail!("model.mos_evidence = true: needs model.eve_head = doppler_fit (the evidence is scaled by the estimate's σ, which the paper's head does not give)");
+        }
+        if self.mos_evidence && self.mos_velocity != MosVelocity::Compensated {
+            bail!("model.mos_evidence = true: needs model.mos_velocity = compensated (the evidence is of the compensated velocity)");
         }
         if !(0.0..1.0).contains(&self.dropout) {
             bail!("model.dropout = {}: must be in [0, 1)", self.dropout);

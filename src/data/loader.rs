@@ -125,7 +125,7 @@ pub fn batches(ds: Arc<Dataset>, spec: SampleSpec, plan: EpochPlan) -> Batches {
                 })
                 .collect();
             // The receiver is gone when the trainer stops early: end quietly.
-            if tx.send(collate(&samples, spec.num_point)).is_err() {
+            if tx.send(collate(&samples, &spec)).is_err() {
                 return;
             }
         }

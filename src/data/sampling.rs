@@ -26,6 +26,9 @@ pub struct SampleSpec {
     pub augment: Option<Augment>,
     /// MOS: the EVE-predicted speed of every frame; frames are compensated with it.
     pub compensation: Option<Arc<Speeds>>,
+    /// MOS with `model.mos_evidence`: the static set's band (m/s) of the ego-motion's
+    /// per-point evidence (`egomotion::evidence`), appended to each point after v'.
+    pub evidence: Option<f64>,
 }
 
 /// One drawn pair, before collation.
@@ -93,7 +96,8 @@ pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rn
 /// Network-ready tensors of a batch (CPU).
 #[derive(Debug)]
 pub struct Batch {
-    /// Current frame `B×N×4`, v in the XY plane (and compensated for MOS).
+    /// Current frame `B×N×4`, v in the XY plane (and compensated for MOS; `B×N×6` with
+    /// the evidence after v').
     pub x1: Tensor,
     /// Previous frame.
     pub x2: Tensor,
@@ -104,7 +108,8 @@ pub struct Batch {
     pub frames: Vec<(u32, u32)>,
 }
 
-pub fn collate(samples: &[Sample], num_point: usize) -> Batch {
+pub fn collate(samples: &[Sample], spec: &SampleSpec) -> Batch {
+    let num_point = spec.num_point;
     let b = samples.len() as i64;
     let n = num_point as i64;
     let stack = |f: &dyn Fn(&Sample) -> &[f32], cols: i64| {
@@ -120,8 +125,16 @@ pub fn collate(samples: &[Sample], num_point: usize) -> Batch {
             let v: Vec<f32> = samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].planar()).collect();
             x = compensate_planar(&x, &Tensor::from_slice(&v));
         }
+        // The evidence of the points as measured, before the augmentation moves them.
+        let evidence = spec.evidence.map(|band| {
+            let sigma: Vec<f32> =
+                samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].sigma.unwrap_or([f32::NAN; 2])).collect();
+            crate::egomotion::evidence(&x, &Tensor::from_slice(&sigma), band)
+        });
         let xyz = x.narrow(-1, 0, 3) * &scale + &shift;
-        Tensor::cat(&[xyz, x.narrow(-1, 3, 1)], -1)
+        let mut columns = vec![xyz, x.narrow(-1, 3, 1)];
+        columns.extend(evidence);
+        Tensor::cat(&columns, -1)
     };
     let seg: Vec<i64> = samples.iter().flat_map(|s| s.seg[0].iter().copied()).collect();
     let speed: Vec<f32> = samples.iter().map(|s| s.speed).collect();

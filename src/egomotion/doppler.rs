@@ -10,11 +10,14 @@ use tch::Tensor;
 pub struct Velocity {
     pub forward: f32,
     pub lateral: f32,
+    /// (lateral, forward) σ (m/s), where the estimator gives them (the Doppler-fit head,
+    /// the selection): what MOS's evidence inputs are scaled by.
+    pub sigma: Option<[f32; 2]>,
 }
 
 impl Velocity {
     pub fn forward_only(forward: f32) -> Velocity {
-        Velocity { forward, lateral: 0.0 }
+        Velocity { forward, lateral: 0.0, sigma: None }
     }
 
     /// (lateral, forward), the order of the planar fits and `compensate_planar`.
@@ -34,6 +37,28 @@ pub fn forward_projection(xyz: &Tensor) -> Tensor {
 
 fn xy_norm(x: &Tensor) -> Tensor {
     x.narrow(-1, 0, 2).square().sum_dim_intlist(-1, true, x.kind()).sqrt()
+}
+
+/// The compensated velocity above which a point's evidence is clipped, in σ: a mover
+/// already that far out needs no finer scale.
+const EVIDENCE_CLIP: f64 = 10.0;
+
+/// The ego-motion's per-point evidence, MOS's two extra inputs (`model.mos_evidence`), of
+/// compensated points `B×N×4` (v' in the XY plane) and their frames' velocity σ `B×2`
+/// (lateral, forward): `B×N×2`, each point's v' in units of the uncertainty the ego
+/// motion leaves on it, v' / √(σ_r² + band²) (σ_r: the velocity's σ projected on the
+/// point's direction; band: the sensor's noise floor), clipped to ±`EVIDENCE_CLIP`; and
+/// whether the point is in the static set the estimate explains, |v'| < band.
+pub fn evidence(compensated: &Tensor, sigma: &Tensor, band: f64) -> Tensor {
+    let b = compensated.size()[0];
+    let sigma = sigma.reshape([b, 1, 2]).to_kind(compensated.kind());
+    let xyz = compensated.narrow(-1, 0, 3);
+    let direction = xyz.narrow(-1, 0, 2) / xy_norm(&xyz).clamp_min(MIN_XY_NORM);
+    let projected = (direction * sigma).square().sum_dim_intlist(-1, false, compensated.kind());
+    let v = compensated.select(-1, 3);
+    let scaled = (&v / (projected + band * band).sqrt()).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
+    let in_static_set = v.abs().lt(band).to_kind(compensated.kind());
+    Tensor::stack(&[scaled, in_static_set], -1)
 }
 
 /// Moves the radial velocity of `…×4` points into the XY plane: v ← v / cos φ with
@@ -84,6 +109,31 @@ pub fn compensated_doppler(raw: &[[f32; 4]], speed: f32) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn evidence_scales_each_point_by_the_uncertainty_the_ego_motion_leaves_on_it() {
+        // Ahead (sees the forward σ), to the right (the lateral σ), and at 45° (both); v'
+        // 0.3, 0.1 and 2.0 m/s; σ (lateral 0.2, forward 0.4), band 0.15.
+        let x = Tensor::from_slice(&[0.0f32, 10.0, 0.0, 0.3, 5.0, 0.0, 1.0, 0.1, 3.0, 3.0, 0.0, 2.0]).view([1, 3, 4]);
+        let e = evidence(&x, &Tensor::from_slice(&[0.2f32, 0.4]), 0.15);
+        let got = Vec::<f32>::try_from(e.flatten(0, -1)).unwrap();
+        let diagonal = (0.5f32 * 0.2 * 0.2 + 0.5 * 0.4 * 0.4 + 0.15 * 0.15).sqrt();
+        let want = [
+            0.3 / (0.4f32 * 0.4 + 0.15 * 0.15).sqrt(),
+            0.0,
+            0.1 / (0.2f32 * 0.2 + 0.15 * 0.15).sqrt(),
+            1.0,
+            2.0 / diagonal,
+            0.0,
+        ];
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
+        }
+        // Far out of the static set: clipped.
+        let fast = Tensor::from_slice(&[0.0f32, 10.0, 0.0, -30.0]).view([1, 1, 4]);
+        let e = evidence(&fast, &Tensor::from_slice(&[0.0f32, 0.0]), 0.15);
+        assert_eq!(Vec::<f32>::try_from(e.flatten(0, -1)).unwrap(), vec![-EVIDENCE_CLIP as f32, 0.0]);
+    }
 
     #[test]
     fn planar_compensation_zeroes_static_points_of_a_sideways_motion() {

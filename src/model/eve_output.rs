@@ -29,10 +29,15 @@ impl EveOutput {
         }
     }
 
-    /// One frame's forward (and lateral) speed for each of `b` samples of it.
-    pub fn repeated(forward: f32, lateral: Option<f32>, b: i64, device: Device) -> EveOutput {
+    /// One frame's estimate for each of `b` samples of it.
+    pub fn repeated(e: EgoEstimate, b: i64, device: Device) -> EveOutput {
         let column = |v: f32| Tensor::full([b, 1], v as f64, (Kind::Float, device));
-        EveOutput { forward: column(forward), lateral: lateral.map(column), sigma: None, lateral_sigma: None }
+        EveOutput {
+            forward: column(e.speed),
+            lateral: e.lateral.map(column),
+            sigma: e.sigma.map(column),
+            lateral_sigma: e.lateral_sigma.map(column),
+        }
     }
 
     /// One frame's estimate as a `1×1` output.
@@ -86,6 +91,12 @@ impl EveOutput {
         Tensor::cat(&columns, -1)
     }
 
+    /// The (lateral, forward) σ `B×2` that `egomotion::evidence` takes, where the head
+    /// gives both.
+    pub fn velocity_sigma(&self) -> Option<Tensor> {
+        Some(Tensor::cat(&[self.lateral_sigma.as_ref()?.shallow_clone(), self.sigma.as_ref()?.shallow_clone()], -1))
+    }
+
     /// The planar (lateral, forward) velocity `B×2` that `compensate_planar` takes, lateral
     /// 0 where the head has none.
     pub fn velocity(&self) -> Tensor {
@@ -120,6 +131,7 @@ pub struct EgoEstimate {
 impl EgoEstimate {
     /// The planar velocity, lateral 0 where there is none.
     pub fn velocity(&self) -> crate::egomotion::Velocity {
-        crate::egomotion::Velocity { forward: self.speed, lateral: self.lateral.unwrap_or(0.0) }
+        let sigma = self.sigma.zip(self.lateral_sigma).map(|(s, l)| [l, s]);
+        crate::egomotion::Velocity { forward: self.speed, lateral: self.lateral.unwrap_or(0.0), sigma }
     }
 }

@@ -43,6 +43,9 @@ pub struct Encoder {
     features: Features,
 }
 
+/// The evidence's channels (`egomotion::evidence`): v' in σ, and the static set.
+const EVIDENCE_CHANNELS: i64 = 2;
+
 /// What of a point (x, y, z, v) the encoder's first layer sees; x, y, z always place the
 /// neighbourhoods.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,12 +56,14 @@ pub enum Features {
     Position,
     /// v alone: MOS's sanity model, which can do what a threshold on v does and no more.
     Velocity,
+    /// x, y, z, v and the ego-motion's evidence after it (`model.mos_evidence`).
+    PositionVelocityEvidence,
 }
 
 impl Features {
     fn of(&self, x: &Tensor) -> Tensor {
         match self {
-            Features::PositionVelocity => x.shallow_clone(),
+            Features::PositionVelocity | Features::PositionVelocityEvidence => x.shallow_clone(),
             Features::Position => x.narrow(-1, 0, 3),
             Features::Velocity => x.narrow(-1, 3, 1),
         }
@@ -69,6 +74,7 @@ impl Features {
             Features::PositionVelocity => input_dim,
             Features::Position => 3,
             Features::Velocity => 1,
+            Features::PositionVelocityEvidence => input_dim + EVIDENCE_CHANNELS,
         }
     }
 }
@@ -235,6 +241,7 @@ impl MosNet {
         let (d, k, nblocks) = (m.transformer_dim, m.nneighbor, m.nblocks);
         let top = level_channels(nblocks);
         let features = match m.mos_velocity {
+            MosVelocity::Compensated if m.mos_evidence => Features::PositionVelocityEvidence,
             MosVelocity::Compensated | MosVelocity::Raw => Features::PositionVelocity,
             MosVelocity::None => Features::Position,
             MosVelocity::CompensatedOnly => Features::Velocity,

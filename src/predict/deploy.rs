@@ -1,9 +1,9 @@
 //! The run's best EVE and MOS models loaded together, as deployment uses them.
 
 use super::selection;
-use crate::config::{Config, EgoMotion, EveEstimate, ModelConfig, MosVelocity};
+use crate::config::{Config, EgoMotion, EveEstimate, MosVelocity};
 use crate::egomotion::select::Ready;
-use crate::egomotion::{compensate, compensate_planar, to_xy_plane};
+use crate::egomotion::{compensate, compensate_planar, evidence, to_xy_plane};
 use crate::model::{EveOutput, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
@@ -21,6 +21,8 @@ pub struct Deployable {
     compensated: bool,
     /// Whether the compensation uses the lateral speed as well (`model.ego_motion`).
     planar: bool,
+    /// The static set's band where MOS takes the ego-motion's evidence (`model.mos_evidence`).
+    evidence: Option<f64>,
     /// The learned selection that replaces EVE's estimate (`model.eve_estimate`).
     selector: Option<Ready>,
 }
@@ -55,7 +57,7 @@ impl Deployable {
                     .on(device),
             ),
         };
-        let d = Deployable::new(load(Task::Eve)?, load(Task::Mos)?, &cfg.model);
+        let d = Deployable::new(load(Task::Eve)?, load(Task::Mos)?, cfg);
         Ok(match selector {
             Some(s) => d.with_selector(s),
             None => d,
@@ -64,12 +66,14 @@ impl Deployable {
 
     /// The pair from models in memory (MOS on the velocity input it was built for,
     /// compensated with the ego motion it was trained on).
-    pub fn new(eve: Model, mos: Model, m: &ModelConfig) -> Deployable {
+    pub fn new(eve: Model, mos: Model, cfg: &Config) -> Deployable {
+        let m = &cfg.model;
         Deployable {
             eve,
             mos,
             compensated: m.mos_velocity != MosVelocity::Raw,
             planar: m.ego_motion == EgoMotion::Planar,
+            evidence: m.mos_evidence.then_some(cfg.baselines.ransac_full_threshold),
             selector: None,
         }
     }
@@ -124,10 +128,20 @@ impl Deployable {
     /// or, for planar ego-motion, with its forward and lateral speed; unless the model was
     /// trained on the raw velocity.
     pub fn mos_input(&self, x: &Tensor, eve: &EveOutput) -> Tensor {
-        match (self.compensated, self.planar) {
+        let compensated = match (self.compensated, self.planar) {
             (false, _) => x.shallow_clone(),
             (true, false) => compensate(x, &eve.forward),
             (true, true) => compensate_planar(x, &eve.velocity()),
-        }
+        };
+        self.with_evidence(&compensated, eve)
+    }
+
+    /// Compensated points with the ego-motion's evidence after v', where MOS takes it
+    /// (`model.mos_evidence`); as they are, where it does not.
+    pub fn with_evidence(&self, compensated: &Tensor, eve: &EveOutput) -> Tensor {
+        let Some(band) = self.evidence else { return compensated.shallow_clone() };
+        // Config validation makes the evidence need the Doppler-fit head, which gives both σs.
+        let sigma = eve.velocity_sigma().expect("the Doppler-fit head's σs");
+        Tensor::cat(&[compensated.shallow_clone(), evidence(compensated, &sigma, band)], -1)
     }
 }

@@ -138,7 +138,7 @@ impl<'a> Predictor<'a> {
             );
             let x2 = Tensor::stack(&group.iter().map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
             let b = group.len() as i64;
-            let of = |e: EgoEstimate| EveOutput::repeated(e.speed, e.lateral, b, self.device);
+            let of = |e: EgoEstimate| EveOutput::repeated(e, b, self.device);
             let (s1, s2) = (of(estimates.0), of(estimates.1));
             let c1 = self.net.mos_input(&to_xy_plane(&x1.to_device(self.device)), &s1);
             let c2 = self.net.mos_input(&to_xy_plane(&x2.to_device(self.device)), &s2);

@@ -290,13 +290,16 @@ impl RunDir {
 
     /// Writes one frame's predicted speed into a velocity folder being assembled.
     /// A frame's file: its forward speed, as the reference writes it, then the lateral
-    /// speed where there is one (planar ego-motion).
+    /// speed where there is one (planar ego-motion), then both σs where the estimator
+    /// gives them (forward, lateral).
     pub fn write_speed(dir: &Path, frame: u32, v: Velocity) -> Result<()> {
         let path = dir.join(format!("{frame:06}.txt"));
-        let text = if v.lateral == 0.0 {
-            format!("{:.6}\n", v.forward)
-        } else {
-            format!("{:.6} {:.6}\n", v.forward, v.lateral)
+        let text = match v.sigma {
+            Some([lateral_sigma, sigma]) => {
+                format!("{:.6} {:.6} {sigma:.6} {lateral_sigma:.6}\n", v.forward, v.lateral)
+            }
+            None if v.lateral == 0.0 => format!("{:.6}\n", v.forward),
+            None => format!("{:.6} {:.6}\n", v.forward, v.lateral),
         };
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
     }
@@ -366,9 +369,12 @@ impl RunDir {
                 .with_context(|| format!("{}: not a speed", p.display()))?;
             let v = match numbers[..] {
                 [forward] => Velocity::forward_only(forward),
-                [forward, lateral] => Velocity { forward, lateral },
+                [forward, lateral] => Velocity { forward, lateral, sigma: None },
+                [forward, lateral, sigma, lateral_sigma] => {
+                    Velocity { forward, lateral, sigma: Some([lateral_sigma, sigma]) }
+                }
                 _ => bail!(
-                    "{}: {} numbers; expected the forward speed, then optionally the lateral",
+                    "{}: {} numbers; expected the forward speed, then optionally the lateral, then optionally both σs",
                     p.display(),
                     numbers.len()
                 ),
@@ -476,18 +482,21 @@ mod tests {
     use super::*;
 
     #[test]
-    fn velocity_files_hold_the_forward_speed_then_the_lateral_one() {
+    fn velocity_files_hold_the_forward_speed_then_the_lateral_one_then_both_sigmas() {
         let root = std::env::temp_dir().join(format!("radarmoseve-velocities-{}", std::process::id()));
         let run = RunDir { root: root.clone() };
         let dir = run.velocity_pred();
         std::fs::create_dir_all(&dir).unwrap();
-        let planar = Velocity { forward: 12.5, lateral: -0.375 };
+        let planar = Velocity { forward: 12.5, lateral: -0.375, sigma: None };
+        let with_sigma = Velocity { forward: 7.5, lateral: 0.0, sigma: Some([0.25, 0.125]) };
+        RunDir::write_speed(&dir, 5, with_sigma).unwrap();
         RunDir::write_speed(&dir, 3, Velocity::forward_only(9.25)).unwrap();
         RunDir::write_speed(&dir, 4, planar).unwrap();
         assert_eq!(std::fs::read_to_string(dir.join("000003.txt")).unwrap(), "9.250000\n", "the reference's file");
         RunDir::seal_velocities(&dir).unwrap();
         let read = run.predicted_speeds().unwrap();
-        assert_eq!((read[&3], read[&4]), (Velocity::forward_only(9.25), planar));
+        assert_eq!((read[&3], read[&4], read[&5]), (Velocity::forward_only(9.25), planar, with_sigma));
+        assert_eq!(std::fs::read_to_string(dir.join("000005.txt")).unwrap(), "7.500000 0.000000 0.125000 0.250000\n");
         std::fs::write(dir.join("000004.txt"), "1 2 3\n").unwrap();
         RunDir::seal_velocities(&dir).unwrap();
         let e = run.predicted_speeds().unwrap_err().to_string();

@@ -12,7 +12,7 @@ use crate::distributed::Cluster;
 use crate::egomotion::Velocity;
 use crate::model::Model;
 use crate::task::Task;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
@@ -98,7 +98,9 @@ impl Session {
     }
 
     /// How samples of `task` are drawn: augmented in training, and for MOS compensated with
-    /// `speeds` unless the model takes the raw velocity (the Table 4 ablation).
+    /// `speeds` unless the model takes the raw velocity (the Table 4 ablation), with the
+    /// ego-motion's evidence where the model takes it (within the full-frame RANSAC's band,
+    /// the static set the selection refits).
     pub fn spec(&self, task: Task, train: bool, speeds: Option<&Arc<Speeds>>) -> SampleSpec {
         let raw = task == Task::Mos && self.cfg.model.mos_velocity == MosVelocity::Raw;
         let speeds = speeds.filter(|_| !raw);
@@ -107,7 +109,9 @@ impl Session {
             Task::Eve => Augment { scale: Some((d.scale_range[0], d.scale_range[1])), shift: None, speed_noise: 0.0 },
             Task::Mos => Augment { scale: None, shift: Some(d.shift), speed_noise: d.speed_noise },
         });
-        SampleSpec { num_point: self.cfg.num_point as usize, augment, compensation: speeds.cloned() }
+        let evidence =
+            (task == Task::Mos && self.cfg.model.mos_evidence).then_some(self.cfg.baselines.ransac_full_threshold);
+        SampleSpec { num_point: self.cfg.num_point as usize, augment, compensation: speeds.cloned(), evidence }
     }
 
     /// Evaluation samples of `task` (uncompensated for EVE, compensated with `speeds` for
@@ -136,18 +140,37 @@ impl Session {
         )))
     }
 
-    /// The velocity predictions of the compensation pass, as rank 0 reads them.
+    /// The velocity predictions of the compensation pass, as rank 0 reads them; each with
+    /// its σs where MOS takes the evidence they scale.
     pub fn predicted_speeds(&self) -> Result<Arc<Speeds>> {
         let local = if self.cluster.is_writer() { self.run.predicted_speeds()? } else { BTreeMap::new() };
+        if self.cfg.model.mos_evidence {
+            if let Some((frame, _)) = local.iter().find(|(_, v)| v.sigma.is_none()) {
+                bail!(
+                    "{}: frame {frame} has no σ, which model.mos_evidence scales by; run `radarmoseve compensate --force` with model.eve_head = doppler_fit",
+                    self.run.velocity_pred().display()
+                );
+            }
+        }
         if self.cluster.world() == 1 {
             return Ok(Arc::new(local));
         }
-        // Frame numbers and speeds are exact in float64.
-        let flat: Vec<f64> = local.iter().flat_map(|(&f, v)| [f as f64, v.forward as f64, v.lateral as f64]).collect();
-        let rows = self.cluster.share_rows(Tensor::from_slice(&flat).view([-1, 3]))?;
+        // Frame numbers and speeds are exact in float64; NaN σs where there are none.
+        let flat: Vec<f64> = local
+            .iter()
+            .flat_map(|(&f, v)| {
+                let [ls, s] = v.sigma.map_or([f64::NAN; 2], |s| s.map(f64::from));
+                [f as f64, v.forward as f64, v.lateral as f64, ls, s]
+            })
+            .collect();
+        let rows = self.cluster.share_rows(Tensor::from_slice(&flat).view([-1, 5]))?;
         let rows = Vec::<f64>::try_from(rows.reshape([-1]))?;
-        let velocity = |r: &[f64]| Velocity { forward: r[1] as f32, lateral: r[2] as f32 };
-        Ok(Arc::new(rows.chunks(3).map(|r| (r[0] as u32, velocity(r))).collect()))
+        let velocity = |r: &[f64]| Velocity {
+            forward: r[1] as f32,
+            lateral: r[2] as f32,
+            sigma: (!r[3].is_nan()).then(|| [r[3] as f32, r[4] as f32]),
+        };
+        Ok(Arc::new(rows.chunks(5).map(|r| (r[0] as u32, velocity(r))).collect()))
     }
 
     /// Whether the run has a best model of `task` (as rank 0 sees the run folder).

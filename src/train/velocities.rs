@@ -80,10 +80,13 @@ fn write_predictions(
         for (split, rows, skipped) in predicted {
             for r in rows {
                 let (t, prev) = r.frames;
-                let velocity = match s.cfg.model.ego_motion {
-                    EgoMotion::Forward => Velocity::forward_only(r.speed),
-                    EgoMotion::Planar => Velocity { forward: r.speed, lateral: r.lateral },
+                let lateral = match s.cfg.model.ego_motion {
+                    EgoMotion::Forward => 0.0,
+                    EgoMotion::Planar => r.lateral,
                 };
+                // The σs where the estimator gives them, for MOS's evidence inputs.
+                let sigma = (!r.sigma.is_nan() && !r.lateral_sigma.is_nan()).then_some([r.lateral_sigma, r.sigma]);
+                let velocity = Velocity { forward: r.speed, lateral, sigma };
                 RunDir::write_speed(tmp, t, velocity)?;
                 csv.push_str(&format!(
                     "{t},{split},{prev},{:.6},{},{},{}\n",
