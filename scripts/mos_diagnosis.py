@@ -19,7 +19,11 @@ import math
 import sys
 from pathlib import Path
 
-VARIANTS = [("paper", "x, y, z, v' (the paper's input)"), ("sanity", "v' alone (model.mos_velocity=compensated_only)")]
+VARIANTS = [
+    ("paper", "x, y, z, v' (the paper's input)"),
+    ("sanity", "v' alone (model.mos_velocity=compensated_only)"),
+    ("evidence", "x, y, z, v' and the ego-motion's evidence (model.mos_evidence=true)"),
+]
 ROWS = [
     ("learned-mos", "learned, the N sampled points"),
     ("learned-mos-full-frame", "learned, every point of the frame"),

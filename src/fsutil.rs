@@ -1,6 +1,6 @@
 //! Writing files so that a crash or Ctrl-C never leaves a half-written one behind.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
 /// The temporary sibling that `path` is written to before the rename.
@@ -199,20 +199,6 @@ pub fn content_hash(path: &Path) -> Result<String> {
         h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
     }
     Ok(format!("{h:016x}"))
-}
-
-/// Sends this process's standard output to /dev/null (the other ranks of a distributed run,
-/// whose lines rank 0 already prints).
-pub fn silence_stdout() -> Result<()> {
-    use std::io::Write;
-    use std::os::fd::AsRawFd;
-    let null = std::fs::OpenOptions::new().write(true).open("/dev/null").context("cannot open /dev/null")?;
-    std::io::stdout().flush()?;
-    // SAFETY: both descriptors are open; dup2 replaces descriptor 1 atomically.
-    if unsafe { libc::dup2(null.as_raw_fd(), libc::STDOUT_FILENO) } < 0 {
-        bail!("cannot redirect standard output: {}", std::io::Error::last_os_error());
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -247,7 +247,7 @@ fn infer_runs_with_every_eve_head_and_ego_motion_in_both_modes_into_both_outputs
 fn render_writes_valid_pngs_of_the_expected_size() {
     use radarmoseve::commands::render::plot::{FALSE_STATIC, MOVING};
     use radarmoseve::commands::render::{
-        bev, curves, speed_plot, BevFrame, SpeedRow, BEV_SIZE, CURVES_SIZE, PLOT_SIZE,
+        bev, curves, speed_plot, BevFrame, SpeedPoint, BEV_SIZE, CURVES_SIZE, PLOT_SIZE,
     };
     let dir = common::tmpdir("render");
     let frame = radarmoseve::data::Frame {
@@ -263,7 +263,7 @@ fn render_writes_valid_pngs_of_the_expected_size() {
         predicted: 5.2,
         truth: Some(5.0),
     };
-    let row = |frame, predicted, truth| SpeedRow { frame, predicted, sigma: 0.2, truth, ransac: 1.0, category: None };
+    let row = |frame, predicted, truth| SpeedPoint { frame, predicted, sigma: 0.2, truth, ransac: 1.0, category: None };
     let records: Vec<radarmoseve::run::EpochRecord> = [0.9, 0.5, 0.7]
         .iter()
         .enumerate()

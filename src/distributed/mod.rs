@@ -249,6 +249,21 @@ fn each_bucket(tensors: &[Tensor], bytes: usize, mut op: impl FnMut(&mut Tensor)
     Ok(())
 }
 
+/// Sends this process's standard output to /dev/null (the other ranks of a distributed run,
+/// whose lines rank 0 already prints).
+pub fn silence_stdout() -> Result<()> {
+    use anyhow::Context as _;
+    use std::io::Write;
+    use std::os::fd::AsRawFd;
+    let null = std::fs::OpenOptions::new().write(true).open("/dev/null").context("cannot open /dev/null")?;
+    std::io::stdout().flush()?;
+    // SAFETY: both descriptors are open; dup2 replaces descriptor 1 atomically.
+    if unsafe { libc::dup2(null.as_raw_fd(), libc::STDOUT_FILENO) } < 0 {
+        bail!("cannot redirect standard output: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -67,7 +67,7 @@ impl Session {
         }
         if !cluster.is_writer() {
             // One console: the ranks would print the same lines. Errors still reach stderr.
-            crate::fsutil::silence_stdout()?;
+            crate::distributed::silence_stdout()?;
         }
         // Said when the run opens for the first time, not again by each later command on it.
         if !run.config_path().exists() {

@@ -133,7 +133,7 @@ fn arrow(p: &[f32; 4], v: f64) -> PathElement<(f64, f64)> {
 /// A frame of the speed plot: its number, the predicted speed and its σ (NaN where the
 /// head gives none), the true speed (NaN where unknown), RANSAC's, and its category.
 #[derive(Debug, Clone, Copy)]
-pub struct SpeedRow {
+pub struct SpeedPoint {
     pub frame: u32,
     pub predicted: f64,
     pub sigma: f64,
@@ -144,7 +144,7 @@ pub struct SpeedRow {
 
 /// The ego speed over a split: prediction with its ±σ band, ground truth and RANSAC, over
 /// the frames shaded by category.
-pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Result<Picture> {
+pub fn speed_plot(rows: &[SpeedPoint], title: &str) -> Result<Picture> {
     let x = range(rows.iter().map(|r| r.frame as f64), 0.01);
     let y = range(rows.iter().flat_map(|r| [r.predicted, r.truth, r.ransac]), 0.08);
     Picture::draw(PLOT_SIZE.0, PLOT_SIZE.1, |root| {
@@ -168,7 +168,7 @@ pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Result<Picture> {
             )
         })))?;
         // One line per run of consecutive frames: no line across the frames of other splits.
-        let mut runs: Vec<&[SpeedRow]> = Vec::new();
+        let mut runs: Vec<&[SpeedPoint]> = Vec::new();
         let mut start = 0;
         for i in 1..=rows.len() {
             if i == rows.len() || rows[i].frame != rows[i - 1].frame + 1 {
@@ -177,9 +177,9 @@ pub fn speed_plot(rows: &[SpeedRow], title: &str) -> Result<Picture> {
             }
         }
         for (get, style) in [
-            (&(|r: &SpeedRow| r.truth) as &dyn Fn(&SpeedRow) -> f64, STATIC.stroke_width(3)),
-            (&|r: &SpeedRow| r.ransac, FALSE_STATIC.stroke_width(1)),
-            (&|r: &SpeedRow| r.predicted, MOVING.stroke_width(2)),
+            (&(|r: &SpeedPoint| r.truth) as &dyn Fn(&SpeedPoint) -> f64, STATIC.stroke_width(3)),
+            (&|r: &SpeedPoint| r.ransac, FALSE_STATIC.stroke_width(1)),
+            (&|r: &SpeedPoint| r.predicted, MOVING.stroke_width(2)),
         ] {
             for run in &runs {
                 let pts: Vec<(f64, f64)> =
@@ -385,7 +385,7 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
             let pts = xy_plane_points(&frame.points);
             let ransac = ransac_ego_velocity(&pts, b.ransac_threshold, b.ransac_iterations, n as u64)
                 .map_or(f64::NAN, |r| r.forward_speed());
-            rows.push(SpeedRow {
+            rows.push(SpeedPoint {
                 frame: n,
                 predicted: f[3].parse()?,
                 sigma: f.get(5).and_then(|v| v.parse().ok()).unwrap_or(f64::NAN),

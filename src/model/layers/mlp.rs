@@ -1,0 +1,40 @@
+//! The reference's `nn.Sequential` of Linear layers and ReLUs.
+
+use super::linear::Linear;
+use tch::nn::Path;
+use tch::Tensor;
+
+/// ReLU over a freshly computed activation, in place: the ops that produce it (products,
+/// BatchNorm, dropout) keep their inputs for backward, not their outputs, so autograd is
+/// unaffected, and the largest tensors are not allocated twice.
+pub fn relu_in_place(mut x: Tensor) -> Tensor {
+    let _ = x.relu_();
+    x
+}
+
+/// Linear layers at Sequential indices 0, 2, 4, … with a ReLU between them (and after the
+/// last one when `trailing_relu`), as the reference's `nn.Sequential` blocks are written.
+#[derive(Debug)]
+pub struct Mlp {
+    layers: Vec<Linear>,
+    trailing_relu: bool,
+}
+
+impl Mlp {
+    pub fn new(p: &Path, dims: &[i64], trailing_relu: bool) -> Self {
+        let layers = dims.windows(2).enumerate().map(|(i, w)| Linear::new(&(p / (2 * i)), w[0], w[1], true)).collect();
+        Mlp { layers, trailing_relu }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let last = self.layers.len() - 1;
+        let mut x = x.shallow_clone();
+        for (i, l) in self.layers.iter().enumerate() {
+            x = l.forward(&x);
+            if i < last || self.trailing_relu {
+                x = relu_in_place(x);
+            }
+        }
+        x
+    }
+}

@@ -1,0 +1,33 @@
+//! The precision of the matrix products, per thread, as torch.autocast sets it.
+
+use crate::config::Precision;
+use std::cell::Cell;
+use tch::{Kind, Tensor};
+
+thread_local! {
+    /// Whether matrix products run in bf16 on this thread, as torch.autocast does.
+    static BF16: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with the matrix products of every Linear in `precision`; the previous setting
+/// is restored afterwards.
+pub fn with_precision<T>(precision: Precision, f: impl FnOnce() -> T) -> T {
+    let before = BF16.with(|c| c.replace(precision == Precision::Bf16));
+    let out = f();
+    BF16.with(|c| c.set(before));
+    out
+}
+
+/// The dtype that normalisation and softmax compute in: float32 whatever the products use.
+pub fn full_precision(x: &Tensor) -> Tensor {
+    if x.kind() == Kind::BFloat16 {
+        x.to_kind(Kind::Float)
+    } else {
+        x.shallow_clone()
+    }
+}
+
+/// Whether the matrix products run in bf16 on this thread (`with_precision`).
+pub(super) fn bf16_products() -> bool {
+    BF16.with(Cell::get)
+}
