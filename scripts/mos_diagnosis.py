@@ -105,7 +105,14 @@ def run_stats(run, data, motion):
     wrong = {f for f in frames if speeds.get(f, 0.0) > WRONG_SPEED}
     slow = {f for f in frames if slow_share(data, f, motion) > 0.5}
     sparse = {f for f in frames if int(learned[f]["moving"]) <= SPARSE}
+    out["sparse"] = len(sparse)
     out["recall"] = (mean([recall(learned[f]) for f in frames]), mean([recall(threshold[f]) for f in frames]))
+    out["sparse_recall"] = [mean([recall(by[m][f]) for f in frames if f in sparse]) for m in ("learned-mos", "threshold-pass")]
+    out["other_recall"] = [mean([recall(by[m][f]) for f in frames if f not in sparse]) for m in ("learned-mos", "threshold-pass")]
+    # Frames without a mover: a single point labelled moving makes their moving IoU 0.
+    still = [f for f in learned if int(learned[f]["moving"]) == 0 and f in threshold]
+    flagged = lambda rows: len([f for f in still if int(rows[f]["labelled_moving"]) > 0])
+    out["still"] = (len(still), flagged(learned), flagged(threshold))
     out["frames"], out["missed"] = len(frames), len(missed)
     share = lambda group, among: len([f for f in among if f in group]) / len(among) if among else float("nan")
     others = [f for f in frames if f not in missed]
@@ -142,6 +149,17 @@ def main():
         print(
             f"| {vname} | {cell([x['frames'] for x in st], 0)} | {cell([x['recall'][0] for x in st])} | "
             f"{cell([x['recall'][1] for x in st])} | {cell([x['missed'] for x in st], 1)} |" + "".join(causes)
+        )
+    print(f"\n### Where the recall is lost, and what the threshold pays for its recall\n")
+    print("| MOS trained on | frames with ≤ 10 moving points | their recall: learned / threshold | other frames' recall: learned / threshold | frames without movers | of them with a point labelled moving: learned / threshold |")
+    print("|---|---|---|---|---|---|")
+    for v, vname in VARIANTS:
+        st = [stats[(v, s)] for s in seeds]
+        print(
+            f"| {vname} | {cell([x['sparse'] for x in st], 0)} | "
+            f"{cell([x['sparse_recall'][0] for x in st])} / {cell([x['sparse_recall'][1] for x in st])} | "
+            f"{cell([x['other_recall'][0] for x in st])} / {cell([x['other_recall'][1] for x in st])} | "
+            f"{cell([x['still'][0] for x in st], 0)} | {cell([x['still'][1] for x in st], 1)} / {cell([x['still'][2] for x in st], 1)} |"
         )
 
 

@@ -38,6 +38,8 @@ pub enum MethodId {
     ThresholdPass,
     ThresholdPassPropagated,
     ThresholdPassPlanar,
+    /// The threshold with the sensor's true velocity.
+    ThresholdTrueVelocity,
 }
 
 impl MethodId {

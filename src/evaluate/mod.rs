@@ -32,7 +32,7 @@ const EVE: [&dyn EveMethod; 7] =
     [&eve::Network, &eve::RansacPaper, &eve::RansacFull, &eve::Consensus, &eve::Selection, &eve::Icp, &eve::Refit];
 
 /// The MOS table's rows, in order.
-const MOS: [&dyn MosMethod; 9] = [
+const MOS: [&dyn MosMethod; 10] = [
     &mos::Network,
     &mos::FullFrame,
     &mos::Threshold(mos::Source::RansacPaper),
@@ -42,6 +42,7 @@ const MOS: [&dyn MosMethod; 9] = [
     &mos::Threshold(mos::Source::Pass),
     &mos::Propagated,
     &mos::Threshold(mos::Source::PassPlanar),
+    &mos::Threshold(mos::Source::TrueVelocity),
 ];
 
 /// The tables of an evaluation, and the per-frame rows they were computed from.

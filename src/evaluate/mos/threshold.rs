@@ -26,6 +26,10 @@ pub enum Source {
     Pass,
     /// The velocity pass's planar velocity, where it solved for the lateral speed.
     PassPlanar,
+    /// The sensor's true planar velocity, where the dataset records it (`motion.csv`, as
+    /// the synthetic data does): the threshold with a perfect ego velocity, which a learned
+    /// MOS must beat to add anything beyond one.
+    TrueVelocity,
 }
 
 pub struct Threshold(pub Source);
@@ -73,6 +77,14 @@ impl MosMethod for Threshold {
                 }
                 let velocity = |x: &RawSample| [m.laterals[&x.frame] as f64, m.speeds[&x.frame].forward as f64];
                 (MethodId::ThresholdPassPlanar, format!("{source} velocity (planar)"), label(&velocity))
+            }
+            Source::TrueVelocity => {
+                let motion = &s.data.motion;
+                if !samples.iter().all(|x| motion.contains_key(&x.frame)) {
+                    return Ok(None);
+                }
+                let velocity = |x: &RawSample| [motion[&x.frame].lateral, motion[&x.frame].forward];
+                (MethodId::ThresholdTrueVelocity, "the true velocity (planar, motion.csv)".into(), label(&velocity))
             }
         };
         Ok(Some(MosRows { id, name: format!("abs(v') > {th} m/s, {what}"), rows }))
