@@ -30,6 +30,7 @@ ROWS = [
     ("threshold-pass", "abs(v') > 0.6 m/s, the pass's speed (the network's input)"),
     ("threshold-pass-propagated", "same, propagated over clusters"),
     ("threshold-ransac-full", "abs(v') > 0.6 m/s, full-frame RANSAC's speed"),
+    ("threshold-true-velocity", "abs(v') > 0.6 m/s, the true velocity"),
 ]
 MISSED = 0.2
 WRONG_SPEED = 0.3

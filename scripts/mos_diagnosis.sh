@@ -26,6 +26,10 @@ for seed in $SEEDS; do
          "model.mos_velocity=$input" "model.mos_evidence=$evidence" "seed=$seed" "train.out_dir=$OUT/runs"
          "experiment=$name-seed$seed" "$@")
     [ -f "$OUT/runs/$name-seed$seed/results-frames-mos.csv" ] || "$BIN" pipeline "${run[@]}"
+    # Runs made before a row was added are evaluated again (the tables are a function of
+    # the run and the code).
+    grep -q '^threshold-true-velocity,' "$OUT/runs/$name-seed$seed/results-frames-mos.csv" ||
+      "$BIN" evaluate --run "$OUT/runs/$name-seed$seed" >/dev/null
   done
 done
 python3 scripts/mos_diagnosis.py "$OUT" $SEEDS
