@@ -144,17 +144,21 @@ impl Session {
     /// its σs where MOS takes the evidence they scale.
     pub fn predicted_speeds(&self) -> Result<Arc<Speeds>> {
         let local = if self.cluster.is_writer() { self.run.predicted_speeds()? } else { BTreeMap::new() };
+        let speeds = if self.cluster.world() == 1 { local } else { self.shared_speeds(&local)? };
+        // Checked on the map every rank holds, so that every rank stops alike.
         if self.cfg.model.mos_evidence {
-            if let Some((frame, _)) = local.iter().find(|(_, v)| v.sigma.is_none()) {
+            if let Some((frame, _)) = speeds.iter().find(|(_, v)| v.sigma.is_none()) {
                 bail!(
                     "{}: frame {frame} has no σ, which model.mos_evidence scales by; run `radarmoseve compensate --force` with model.eve_head = doppler_fit",
                     self.run.velocity_pred().display()
                 );
             }
         }
-        if self.cluster.world() == 1 {
-            return Ok(Arc::new(local));
-        }
+        Ok(Arc::new(speeds))
+    }
+
+    /// Rank 0's velocity predictions, on every rank.
+    fn shared_speeds(&self, local: &Speeds) -> Result<Speeds> {
         // Frame numbers and speeds are exact in float64; NaN σs where there are none.
         let flat: Vec<f64> = local
             .iter()
@@ -170,7 +174,7 @@ impl Session {
             lateral: r[2] as f32,
             sigma: (!r[3].is_nan()).then(|| [r[3] as f32, r[4] as f32]),
         };
-        Ok(Arc::new(rows.chunks(5).map(|r| (r[0] as u32, velocity(r))).collect()))
+        Ok(rows.chunks(5).map(|r| (r[0] as u32, velocity(r))).collect())
     }
 
     /// Whether the run has a best model of `task` (as rank 0 sees the run folder).
