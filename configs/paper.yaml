@@ -27,7 +27,9 @@ model:
   ball_radius: 2.0
   dropout: 0.2
   fps_start: random
-  neighbours: torch
+  # Not the authors' value: every backend returns the same indices, and `auto` (native
+  # kernels on the CPU, libtorch ops elsewhere) is the fastest.
+  neighbours: auto
 eve:
   epoch: 60
   step_size: 20

@@ -231,7 +231,7 @@ enum Command {
         #[arg(long, value_enum)]
         only: Option<crate::commands::bench::Group>,
         /// Also profile one run of each benchmark with libtorch's operator profiler into
-        /// this new folder (summarised by scripts/profile_summary.py).
+        /// this new folder, each trace summarised beside it (`<row>.md`) and in the table.
         #[arg(long)]
         profile: Option<PathBuf>,
         #[command(flatten)]

@@ -77,9 +77,15 @@ fn a_second_profiler_on_a_thread_is_refused_with_the_reason() {
         assert!(second.is_null());
         let why = ffi::last_error(ffi::profile::rmp_last_error);
         assert!(why.to_lowercase().contains("profiler"), "{why}");
+        let a = tch::Tensor::ones([8, 8], (tch::Kind::Float, tch::Device::Cpu));
+        let _ = a.mm(&a).relu();
         // SAFETY: the first handle, ended once.
         assert_eq!(unsafe { ffi::profile::rmp_profile_end(first) }, 0);
-        assert!(dir.join("trace.json").exists(), "the first profile was written");
+        // The summary reads what libtorch wrote: the product and the ReLU are in it.
+        let summary = radarmoseve::commands::bench::TraceSummary::read(&dir.join("trace.json")).unwrap();
+        assert_eq!(summary.per_op.get("aten::mm").map(|c| c.0), Some(1), "{:?}", summary.per_op);
+        assert!(summary.per_op.contains_key("aten::relu"), "{:?}", summary.per_op);
+        assert!(summary.products_ms > 0.0 && summary.products_ms <= summary.span_ms);
     }
 }
 

@@ -160,7 +160,10 @@ fn ball_with_a_single_point_repeats_it() {
 
 #[test]
 fn fps_backends_agree_and_follow_the_definition() {
-    for (x, label) in [(cloud(3, 400, 7), "random"), (duplicated(3, 400, 30, 8), "duplicates")] {
+    // 4200 points are past the torch backend's distance matrix: its per-step path.
+    let clouds =
+        [(cloud(3, 400, 7), "random"), (duplicated(3, 400, 30, 8), "duplicates"), (cloud(1, 4200, 5), "large")];
+    for (x, label) in clouds {
         let want = brute_fps(&x, 100);
         for backend in common::backends() {
             let got = search(backend).fps(&x, 100);
@@ -169,6 +172,17 @@ fn fps_backends_agree_and_follow_the_definition() {
             assert_eq!(got, want, "{label}: {backend:?} fps");
         }
     }
+}
+
+#[test]
+fn auto_runs_the_kernels_on_the_cpu_and_libtorch_ops_elsewhere() {
+    let auto = search(NeighbourBackend::Auto);
+    let kernels =
+        if radarmoseve::neighbours::NATIVE_AVAILABLE { NeighbourBackend::Native } else { NeighbourBackend::Rust };
+    assert_eq!(auto.effective_backend(tch::Device::Cpu), kernels);
+    assert_eq!(auto.effective_backend(tch::Device::Cuda(0)), NeighbourBackend::Torch);
+    assert_eq!(auto.effective_backend(tch::Device::Mps), NeighbourBackend::Torch);
+    assert_eq!(search(NeighbourBackend::Torch).effective_backend(tch::Device::Cpu), NeighbourBackend::Torch);
 }
 
 #[test]

@@ -304,7 +304,7 @@ impl Default for ModelConfig {
             ball_radius: 2.0,
             dropout: 0.2,
             fps_start: FpsStart::Random,
-            neighbours: NeighbourBackend::Torch,
+            neighbours: NeighbourBackend::Auto,
             object_attention: ObjectAttention::Ball,
             scenario_attention: ScenarioAttention::Dilated,
             cross_attention: true,

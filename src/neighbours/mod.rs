@@ -2,7 +2,7 @@
 //!
 //! Three backends share one interface and return identical int64 indices: `torch`
 //! (libtorch ops, any device, traceable), `rust` (threaded CPU) and `native` (C++ kernels
-//! from `ffi/`). All follow the tie rule of the authors' code: candidates in ascending
+//! from `ffi/`); `auto` picks per call by the tensors' device. All follow the tie rule of the authors' code: candidates in ascending
 //! squared distance, exact ties broken by the lower index (a stable sort), with squared
 //! distances summed as dx*dx + dy*dy + dz*dz in float32.
 
@@ -29,6 +29,10 @@ pub enum FpsStart {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum NeighbourBackend {
+    /// The default: `native` for tensors on the CPU (`rust` where the C++ kernels were not
+    /// built), `torch` on any other device. On the CPU the libtorch ops cost thousands of
+    /// small op calls a frame (FPS is a loop of one step per sampled point), the kernels none.
+    Auto,
     /// libtorch ops: any device, traceable.
     Torch,
     /// Threaded Rust on the CPU.
@@ -64,11 +68,13 @@ impl NeighbourSearch {
         NeighbourSearch { backend, fps_start }
     }
 
-    /// The backend that actually runs: `native` falls back to `rust` where the C++
-    /// kernels were not built.
-    pub fn effective_backend(&self) -> NeighbourBackend {
+    /// The backend that actually runs on tensors of `device`: `auto` resolved, and `native`
+    /// falling back to `rust` where the C++ kernels were not built.
+    pub fn effective_backend(&self, device: Device) -> NeighbourBackend {
         match self.backend {
-            NeighbourBackend::Native if !NATIVE_AVAILABLE => NeighbourBackend::Rust,
+            NeighbourBackend::Auto if device != Device::Cpu => NeighbourBackend::Torch,
+            NeighbourBackend::Auto | NeighbourBackend::Native if !NATIVE_AVAILABLE => NeighbourBackend::Rust,
+            NeighbourBackend::Auto => NeighbourBackend::Native,
             b => b,
         }
     }
@@ -83,7 +89,7 @@ impl NeighbourSearch {
                 Vec::<i64>::try_from(Tensor::randint(n, [b], (Kind::Int64, Device::Cpu))).expect("int64 starts")
             }
         };
-        match self.effective_backend() {
+        match self.effective_backend(xyz.device()) {
             NeighbourBackend::Torch => torch_ops::fps(&as_f32(xyz), s, &starts),
             backend => on_cpu(xyz, |x| cpu::fps(backend, x, b, n, s, &starts), [b, s]),
         }
@@ -104,7 +110,7 @@ impl NeighbourSearch {
     pub fn ball_query(&self, q: &Tensor, p: &Tensor, radius: f64, k: i64) -> Tensor {
         let (b, nq, _) = shapes(q, p);
         let r2 = (radius * radius) as f32;
-        match self.effective_backend() {
+        match self.effective_backend(q.device()) {
             NeighbourBackend::Torch => torch_ops::ball_query(&as_f32(q), &as_f32(p), r2, k),
             backend => on_cpu2(q, p, |c| c.ball_query(backend, r2, k as usize), [b, nq, k]),
         }
@@ -112,7 +118,7 @@ impl NeighbourSearch {
 
     fn sorted_columns(&self, q: &Tensor, p: &Tensor, cols: Columns) -> Tensor {
         let (b, nq, m) = shapes(q, p);
-        match self.effective_backend() {
+        match self.effective_backend(q.device()) {
             NeighbourBackend::Torch => torch_ops::sorted_columns(&as_f32(q), &as_f32(p), cols),
             backend => on_cpu2(q, p, |c| c.sorted_columns(backend, cols), [b, nq, cols.width(m)]),
         }

@@ -37,8 +37,11 @@ pub fn ball_query(q: &Tensor, p: &Tensor, r2: f32, k: i64) -> Tensor {
     kept.where_self(&kept.ne(m), &first.expand([b, nq, k], false))
 }
 
+/// Farthest point sampling as libtorch ops. Each step is a few ops on the batch: small
+/// clouds read each pick's distances from a B×N×N matrix computed once (3 ops a step),
+/// large ones compute them anew (about 20 ops a step, N floats of memory).
 pub fn fps(xyz: &Tensor, s: i64, starts: &[i64]) -> Tensor {
-    let (b, _, _) = xyz.size3().unwrap();
+    let (b, n, _) = xyz.size3().unwrap();
     let first_coord = xyz.select(-1, 0);
     let mut dist = first_coord.ones_like() * 1e10;
     let mut far = if starts.iter().all(|&i| i == 0) {
@@ -46,13 +49,25 @@ pub fn fps(xyz: &Tensor, s: i64, starts: &[i64]) -> Tensor {
     } else {
         Tensor::from_slice(starts).to_device(xyz.device())
     };
+    // The matrix holds exactly the values the per-step distances would: the same products
+    // summed in the same order, and (a − c)² = (c − a)², so a row is the pick's column.
+    let matrix = (b * n * n <= FPS_MATRIX_MAX).then(|| square_distance(xyz, xyz));
+    let distances_to = |far: &Tensor| match &matrix {
+        Some(m) => m.gather(1, &far.view([b, 1, 1]).expand([b, 1, n], false), false).squeeze_dim(1),
+        None => {
+            let centre = xyz.gather(1, &far.view([b, 1, 1]).expand([b, 1, 3], false), false);
+            square_distance(xyz, &centre).squeeze_dim(-1)
+        }
+    };
     let mut picks = Vec::with_capacity(s as usize);
     for _ in 0..s {
-        let centre = xyz.gather(1, &far.view([b, 1, 1]).expand([b, 1, 3], false), false);
-        let d = square_distance(xyz, &centre).squeeze_dim(-1);
-        dist = dist.minimum(&d);
+        dist = dist.minimum(&distances_to(&far));
         picks.push(far);
         far = dist.argmax(-1, false);
     }
     Tensor::stack(&picks, 1)
 }
+
+/// The most distance-matrix entries FPS keeps (64 MiB of float32): a paper-size batch of
+/// 4 × 512 points takes 1 M.
+const FPS_MATRIX_MAX: i64 = 16 << 20;

@@ -1,6 +1,10 @@
 //! `radarmoseve bench`: training steps, inference, neighbour backends and the data loader,
 //! timed as medians after a warm-up, with peak memory and achieved GFLOP/s.
 
+mod trace;
+
+pub use trace::TraceSummary;
+
 use crate::config::{Config, EveEstimate, EveHead};
 use crate::data::loader::{batches, EpochPlan, Shard};
 use crate::data::pairs::eve_pairs;
@@ -30,6 +34,15 @@ pub struct BenchRow {
     pub gflops_per_s: Option<f64>,
     /// Throughput for the data loader (samples/s).
     pub samples_per_s: Option<f64>,
+    /// The profiled run's numbers, where `--profile` asked and the trace could be read.
+    pub profile: Option<TraceSummary>,
+}
+
+/// A benchmark's measurement: the median time, the peak memory and, where asked, the profile.
+struct Timing {
+    median_s: f64,
+    peak_rss_gb: Option<f64>,
+    profile: Option<TraceSummary>,
 }
 
 /// Knobs of a benchmark run.
@@ -39,7 +52,7 @@ pub struct BenchOptions {
     /// Where the model benchmarks run (the config's `device`).
     pub device: Device,
     /// A folder for one profiled run of each benchmark after its timing: libtorch's
-    /// operator profiler, as a Chrome trace per benchmark (scripts/profile_summary.py).
+    /// operator profiler, as a Chrome trace per benchmark and its summary beside it.
     pub profile: Option<PathBuf>,
     /// Largest N for the neighbour benchmarks.
     pub max_points: i64,
@@ -71,8 +84,9 @@ fn peak_rss_gb() -> Option<f64> {
 }
 
 /// The median time of `runs` calls of `f` after a warm-up, and the peak memory; then,
-/// where `opts.profile` asks, one more call under the profiler into `<profile>/<tag>.json`.
-fn time(opts: &BenchOptions, tag: &str, mut f: impl FnMut()) -> (f64, Option<f64>) {
+/// where `opts.profile` asks, one more call under the profiler into `<profile>/<tag>.json`,
+/// summarised into `<profile>/<tag>.md`.
+fn time(opts: &BenchOptions, tag: &str, mut f: impl FnMut()) -> Timing {
     let sync = || {
         if let Device::Cuda(i) = opts.device {
             tch::Cuda::synchronize(i as i64);
@@ -90,16 +104,34 @@ fn time(opts: &BenchOptions, tag: &str, mut f: impl FnMut()) -> (f64, Option<f64
         })
         .collect();
     times.sort_by(f64::total_cmp);
-    let timing = (times[times.len() / 2], peak_rss_gb());
-    if let Some(dir) = &opts.profile {
+    let (median_s, peak_rss_gb) = (times[times.len() / 2], peak_rss_gb());
+    let profile = opts.profile.as_ref().and_then(|dir| {
         let path = dir.join(format!("{tag}.json"));
         profiled(&path, || {
             f();
             sync();
         });
-        eprintln!("bench: profile of {tag} in {}", path.display());
+        summarise(&path, tag)
+    });
+    Timing { median_s, peak_rss_gb, profile }
+}
+
+/// The trace's summary, also written beside it; `None`, said why, where it cannot be read
+/// (no profiler shim, or a trace libtorch did not write).
+fn summarise(trace: &Path, tag: &str) -> Option<TraceSummary> {
+    let summary = match TraceSummary::read(trace) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("bench: no profile summary of {tag}: {e:#}");
+            return None;
+        }
+    };
+    let md = trace.with_extension("md");
+    if let Err(e) = std::fs::write(&md, summary.markdown(&trace.display().to_string(), 40)) {
+        eprintln!("bench: cannot write {}: {e}", md.display());
     }
-    timing
+    eprintln!("bench: profile of {tag} in {}, summarised in {}", trace.display(), md.display());
+    Some(summary)
 }
 
 /// Whether the profiler shim was built.
@@ -185,15 +217,16 @@ pub fn forward_gflop(cfg: &Config, task: Task, b: i64) -> f64 {
     total * b as f64 / 1e9
 }
 
-fn row(name: &str, (median_s, peak): (f64, Option<f64>), runs: usize, gflop: Option<f64>) -> BenchRow {
+fn row(name: &str, timing: Timing, runs: usize, gflop: Option<f64>) -> BenchRow {
     BenchRow {
         name: name.into(),
-        median_s,
+        median_s: timing.median_s,
         runs,
-        peak_rss_gb: peak,
+        peak_rss_gb: timing.peak_rss_gb,
         gflop,
-        gflops_per_s: gflop.map(|g| g / median_s),
+        gflops_per_s: gflop.map(|g| g / timing.median_s),
         samples_per_s: None,
+        profile: timing.profile,
     }
 }
 
@@ -354,6 +387,7 @@ fn loader(opts: &BenchOptions) -> BenchRow {
         gflop: None,
         gflops_per_s: None,
         samples_per_s: Some(samples as f64 / secs),
+        profile: None,
     }
 }
 
@@ -381,13 +415,18 @@ pub fn run(opts: &BenchOptions) -> Vec<BenchRow> {
     rows
 }
 
+/// The rows as Markdown; a profiled run adds its op calls, `copy_` calls, products' share
+/// and how many times the products' time the profiled call took.
 pub fn table(rows: &[BenchRow]) -> String {
-    let mut out =
-        String::from("| benchmark | median | peak RSS | GFLOP | GFLOP/s | samples/s |\n|---|---|---|---|---|---|\n");
+    let profiled = rows.iter().any(|r| r.profile.is_some());
+    let mut out = String::from("| benchmark | median | peak RSS | GFLOP | GFLOP/s | samples/s |");
+    out += if profiled { " op calls | copy_ | products' share | ÷ products |\n" } else { "\n" };
+    out += "|---|---|---|---|---|---|";
+    out += if profiled { "---|---|---|---|\n" } else { "\n" };
     let opt = |v: Option<f64>, digits: usize| v.map_or("".to_string(), |x| format!("{x:.digits$}"));
     for r in rows {
         out.push_str(&format!(
-            "| {} | {:.4} s | {} | {} | {} | {} |\n",
+            "| {} | {:.4} s | {} | {} | {} | {} |",
             r.name,
             r.median_s,
             r.peak_rss_gb.map_or(String::new(), |g| format!("{g:.2} GB")),
@@ -395,6 +434,20 @@ pub fn table(rows: &[BenchRow]) -> String {
             opt(r.gflops_per_s, 1),
             opt(r.samples_per_s, 0)
         ));
+        match (&r.profile, profiled) {
+            (Some(p), _) => {
+                out += &format!(
+                    " {} | {} | {:.1} % | {:.2}× |",
+                    p.op_calls,
+                    p.copy_calls,
+                    100.0 * p.products_ms / p.span_ms,
+                    p.products_ratio()
+                )
+            }
+            (None, true) => out += "  |  |  |  |",
+            (None, false) => {}
+        }
+        out += "\n";
     }
     out
 }
