@@ -13,18 +13,34 @@ pub fn untracked_view(x: &Tensor, shape: &[i64]) -> Tensor {
     x.internal_unsafe_view(shape)
 }
 
+/// `x.reshape(shape)` at 1 op call where `x` is contiguous: the view that `reshape` would
+/// dispatch to, without its own call (2 where `x` is not, as `reshape` copies).
+pub fn reshaped(x: &Tensor, shape: &[i64]) -> Tensor {
+    if x.is_contiguous() {
+        x.view(shape)
+    } else {
+        x.reshape(shape)
+    }
+}
+
 /// Gathers `t` (`B×M×C`) at `idx` (`B×S` or `B×S×K`): `B×S[×K]×C`. Differentiable in `t`.
 /// Rows are picked with `index_select` over the flattened batch (about twice as fast as
 /// `gather` on the CPU); the batch offsets derive from `idx` itself rather than from a
 /// tensor made on a named device, so that traced graphs run on any device.
 pub fn gather(t: &Tensor, idx: &Tensor) -> Tensor {
     let (b, m, c) = t.size3().expect("gather expects B×M×C");
-    let rows = idx.reshape([b, -1]);
-    let batch = rows.select(1, 0).ones_like().cumsum(0, Kind::Int64) - 1;
-    let flat = (rows + batch.unsqueeze(1) * m).flatten(0, -1);
+    // One cloud (a stream frame) needs no offsets: 1 op rather than 8. A trace fixes the
+    // batch size anyway, through the reshapes.
+    let flat = if b == 1 {
+        reshaped(idx, &[-1])
+    } else {
+        let rows = idx.reshape([b, -1]);
+        let batch = rows.select(1, 0).ones_like().cumsum(0, Kind::Int64) - 1;
+        (rows + batch.unsqueeze(1) * m).flatten(0, -1)
+    };
     let mut shape = idx.size();
     shape.push(c);
-    untracked_view(&t.reshape([b * m, c]).index_select(0, &flat), &shape)
+    untracked_view(&reshaped(t, &[b * m, c]).index_select(0, &flat), &shape)
 }
 
 /// Whether the fused kernels were built.

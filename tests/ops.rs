@@ -110,6 +110,43 @@ fn bf16_weight_cache_follows_writes_and_never_cuts_gradients() {
     assert!(g.defined() && g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "the weight gets a gradient");
 }
 
+#[test]
+fn a_linear_without_gradients_computes_what_it_does_with_them() {
+    use radarmoseve::config::Precision;
+    use radarmoseve::model::layers::{with_precision, Linear};
+    let vs = tch::nn::VarStore::new(Device::Cpu);
+    tch::manual_seed(5);
+    let layers = [
+        ("bias", Linear::new(&(vs.root() / "a"), 8, 6, true)),
+        ("no bias", Linear::new(&(vs.root() / "b"), 8, 6, false)),
+        ("conv1x1", Linear::conv1x1(&(vs.root() / "c"), 8, 6)),
+    ];
+    let inputs =
+        [Tensor::randn([5, 8], (Kind::Float, Device::Cpu)), Tensor::randn([2, 3, 4, 8], (Kind::Float, Device::Cpu))];
+    for precision in [Precision::F32, Precision::Bf16] {
+        for (name, lin) in &layers {
+            for x in &inputs {
+                let apply = || with_precision(precision, || lin.forward(x));
+                // With gradients: `linear`, through autograd; without: the cached weight.
+                let trained = apply().detach();
+                let frozen = tch::no_grad(apply);
+                let label = format!("{name}, {precision:?}, {:?}", x.size());
+                assert_eq!(frozen.size(), trained.size(), "{label}");
+                assert_eq!(frozen.kind(), trained.kind(), "{label}");
+                assert!(frozen.equal(&trained), "{label}: {frozen} {trained}");
+            }
+        }
+    }
+    // The cached float32 weight follows an in-place write, as the bf16 cast does.
+    let (_, lin) = &layers[0];
+    let before = tch::no_grad(|| lin.forward(&inputs[0]));
+    tch::no_grad(|| {
+        let _ = lin.weight.shallow_clone().g_mul_scalar_(-2.0);
+    });
+    let after = tch::no_grad(|| lin.forward(&inputs[0]));
+    assert!(after.equal(&lin.forward(&inputs[0]).detach()) && !after.equal(&before), "the cache follows the write");
+}
+
 /// (qk, vp, ∂q, ∂keys, ∂values, ∂pos) of a loss over both outputs, or over qk alone.
 fn run_relative(inputs: &[Tensor; 4], idx: &Tensor, w: (&Tensor, &Tensor), both: bool, fused: bool) -> Vec<Tensor> {
     let leaves: Vec<Tensor> = inputs.iter().map(|t| t.detach().set_requires_grad(true)).collect();

@@ -141,13 +141,27 @@ fn as_f32(t: &Tensor) -> Tensor {
     t.to_kind(Kind::Float)
 }
 
+/// A host copy of `t`'s values in float32. A float32 CPU tensor, the usual case, is read in
+/// place: no op calls (a stream frame makes dozens of these).
 fn host_f32(t: &Tensor) -> Vec<f32> {
-    let t = t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
-    Vec::<f32>::try_from(t.flatten(0, -1)).expect("float32 host copy")
+    let t = if t.device() == Device::Cpu && t.kind() == Kind::Float {
+        t.shallow_clone()
+    } else {
+        t.detach().to_device(Device::Cpu).to_kind(Kind::Float)
+    };
+    let n = t.numel();
+    let mut out = vec![0f32; n];
+    t.copy_data(&mut out, n);
+    out
 }
 
 fn to_index_tensor(out: Vec<i64>, shape: &[i64], device: Device) -> Tensor {
-    Tensor::from_slice(&out).view(shape).to_device(device)
+    let t = Tensor::from_slice(&out).view(shape);
+    if device == Device::Cpu {
+        t
+    } else {
+        t.to_device(device)
+    }
 }
 
 fn on_cpu<const R: usize>(x: &Tensor, f: impl FnOnce(&[f32]) -> Vec<i64>, shape: [i64; R]) -> Tensor {

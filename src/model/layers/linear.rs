@@ -2,7 +2,7 @@
 //! precision.
 
 use super::precision::bf16_products;
-use crate::ops::untracked_view;
+use crate::ops::{reshaped, untracked_view};
 use std::sync::Mutex;
 use tch::nn::{Init, Path};
 use tch::{Kind, Tensor};
@@ -18,16 +18,19 @@ fn pytorch_uniform(p: &Path, name: &str, dims: &[i64], fan_in: i64) -> Tensor {
 pub struct Linear {
     pub weight: Tensor,
     pub bias: Option<Tensor>,
-    /// The bf16 weight and bias of the last pass that did not record gradients for them,
+    /// The products' parameters of the last pass that did not record gradients for them,
     /// for as long as neither has changed.
-    bf16: Mutex<Option<Bf16Params>>,
+    frozen: Mutex<Option<Frozen>>,
 }
 
-/// A Linear's weight (2-D) and bias in bf16, and what they were cast from.
+/// A Linear's parameters as a pass without gradients multiplies by them: the weight
+/// transposed (`c_in × c_out`: a view in float32, a cast in bf16) and the bias, in the
+/// products' dtype, with what they were made from.
 #[derive(Debug)]
-struct Bf16Params {
+struct Frozen {
     source: Vec<(usize, i64)>,
-    weight: Tensor,
+    kind: Kind,
+    weight_t: Tensor,
     bias: Option<Tensor>,
 }
 
@@ -44,20 +47,29 @@ impl Linear {
     fn with_weight_shape(p: &Path, c_in: i64, shape: &[i64], bias: bool) -> Self {
         let weight = pytorch_uniform(p, "weight", shape, c_in);
         let bias = bias.then(|| pytorch_uniform(p, "bias", &shape[..1], c_in));
-        Linear { weight, bias, bf16: Mutex::new(None) }
+        Linear { weight, bias, frozen: Mutex::new(None) }
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
         // As rows of a 2-D matrix, libtorch fuses the bias into the product (addmm); on
         // 4-D inputs it adds it in a separate pass over the largest tensors.
         let shape = x.size();
-        let rows = x.reshape([-1, *shape.last().unwrap()]);
-        let y = if bf16_products() {
-            let (w, b) = self.bf16_params();
-            rows.to_kind(Kind::BFloat16).linear(&w, b.as_ref())
-        } else {
-            rows.linear(&self.matrix(), self.bias.as_ref())
+        let rows = if shape.len() == 2 { x.shallow_clone() } else { reshaped(x, &[-1, *shape.last().unwrap()]) };
+        let kind = if bf16_products() { Kind::BFloat16 } else { rows.kind() };
+        let rows = if rows.kind() == kind { rows } else { rows.to_kind(kind) };
+        let y = match self.frozen(kind) {
+            // The kernel `linear` runs (addmm on the transposed weight), without its
+            // transpose and dispatch ops on every call.
+            Some((w_t, Some(b))) => b.addmm(&rows, &w_t),
+            Some((w_t, None)) => rows.mm(&w_t),
+            None => {
+                let (w, b) = self.cast(kind);
+                rows.linear(&w, b.as_ref())
+            }
         };
+        if shape.len() == 2 {
+            return y;
+        }
         let mut out_shape = shape;
         *out_shape.last_mut().unwrap() = y.size()[1];
         untracked_view(&y, &out_shape)
@@ -72,27 +84,31 @@ impl Linear {
         }
     }
 
-    /// The weight matrix and bias in bf16. Where this pass records no gradient for them
-    /// (inference, validation, frozen deployed models), the cast is kept and reused until a
-    /// write changes either (their version counters, or their storage): every frame of a
-    /// stream would otherwise cast every weight again. Training casts each pass, through
-    /// autograd.
-    fn bf16_params(&self) -> (Tensor, Option<Tensor>) {
-        let cast = || (self.matrix().to_kind(Kind::BFloat16), self.bias.as_ref().map(|b| b.to_kind(Kind::BFloat16)));
+    /// The weight matrix and bias in `kind`, through autograd where it records.
+    fn cast(&self, kind: Kind) -> (Tensor, Option<Tensor>) {
+        let to = |t: Tensor| if t.kind() == kind { t } else { t.to_kind(kind) };
+        (to(self.matrix()), self.bias.as_ref().map(|b| to(b.shallow_clone())))
+    }
+
+    /// The transposed weight and the bias in `kind`, where this pass records no gradient
+    /// for them (inference, validation, frozen deployed models): kept and reused until a
+    /// write changes either (their version counters, or their storage), since every frame
+    /// of a stream would otherwise cast (bf16) or transpose every weight again. `None`
+    /// where the pass trains them, or without the shim that reads the version counters.
+    fn frozen(&self, kind: Kind) -> Option<(Tensor, Option<Tensor>)> {
         let params = || std::iter::once(&self.weight).chain(&self.bias);
         if crate::ops::grad_enabled().unwrap_or(true) && params().any(Tensor::requires_grad) {
-            return cast();
+            return None;
         }
         // What the cast depends on: each parameter's storage and version.
-        let source: Option<Vec<(usize, i64)>> =
-            params().map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect();
-        let Some(source) = source else { return cast() };
-        let mut cache = self.bf16.lock().expect("bf16 weight cache");
-        if cache.as_ref().is_none_or(|c| c.source != source) {
-            let (weight, bias) = tch::no_grad(cast);
-            *cache = Some(Bf16Params { source, weight, bias });
+        let source: Vec<(usize, i64)> =
+            params().map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect::<Option<_>>()?;
+        let mut cache = self.frozen.lock().expect("frozen Linear parameters");
+        if cache.as_ref().is_none_or(|c| c.source != source || c.kind != kind) {
+            let (weight, bias) = tch::no_grad(|| self.cast(kind));
+            *cache = Some(Frozen { source, kind, weight_t: weight.tr(), bias });
         }
         let c = cache.as_ref().expect("filled above");
-        (c.weight.shallow_clone(), c.bias.as_ref().map(Tensor::shallow_clone))
+        Some((c.weight_t.shallow_clone(), c.bias.as_ref().map(Tensor::shallow_clone)))
     }
 }
