@@ -4,13 +4,13 @@
 
 pub mod board;
 mod session;
+mod velocity;
 
 pub use session::Session;
+pub use velocity::{PredictionRow, PREDICTIONS_HEADER};
 
 use crate::config::Config;
-use crate::data::{Speeds, Split};
-use crate::egomotion::select::{Selector, FEATURES};
-use crate::egomotion::Velocity;
+use crate::data::Split;
 use crate::fsutil::write_atomic;
 use crate::metrics::{Metric, Values};
 use crate::task::Task;
@@ -83,9 +83,6 @@ pub struct StageState {
     #[serde(default)]
     pub files: BTreeMap<String, String>,
 }
-
-/// The columns of `velocity_pred/predictions.csv`.
-pub const PREDICTIONS_HEADER: &str = "frame,split,previous,predicted_speed,true_speed,sigma,predicted_lateral";
 
 impl RunDir {
     pub fn for_config(cfg: &Config) -> RunDir {
@@ -255,6 +252,8 @@ impl RunDir {
             }
         }
         let Some(state) = state else { return Ok(None) };
+        // Derived from the states, and one commit behind them where a crash came between.
+        self.write_metrics()?;
         for (name, hash) in &state.files {
             let path = dir.join(name);
             if crate::fsutil::content_hash(&path).ok().as_ref() != Some(hash) {
@@ -270,13 +269,12 @@ impl RunDir {
     }
 
     pub fn save_state(&self, task: Task, state: &StageState) -> Result<()> {
-        write_atomic(&self.state_path(task), serde_json::to_string_pretty(state)?.as_bytes())?;
-        self.write_metrics()
+        write_atomic(&self.state_path(task), serde_json::to_string_pretty(state)?.as_bytes())
     }
 
     /// metrics.jsonl: one line per epoch per stage, derived from the stage states so that a
     /// resumed stage never duplicates or loses a line.
-    fn write_metrics(&self) -> Result<()> {
+    pub fn write_metrics(&self) -> Result<()> {
         let mut text = String::new();
         for task in [Task::Eve, Task::Mos] {
             for r in self.state(task)?.map(|s| s.history).unwrap_or_default() {
@@ -286,120 +284,6 @@ impl RunDir {
             }
         }
         write_atomic(&self.root.join("metrics.jsonl"), text.as_bytes())
-    }
-
-    /// Writes one frame's predicted speed into a velocity folder being assembled.
-    /// A frame's file: its forward speed, as the reference writes it, then the lateral
-    /// speed where there is one (planar ego-motion), then both σs where the estimator
-    /// gives them (forward, lateral).
-    pub fn write_speed(dir: &Path, frame: u32, v: Velocity) -> Result<()> {
-        let path = dir.join(format!("{frame:06}.txt"));
-        let text = match v.sigma {
-            Some([lateral_sigma, sigma]) => {
-                format!("{:.6} {:.6} {sigma:.6} {lateral_sigma:.6}\n", v.forward, v.lateral)
-            }
-            None if v.lateral == 0.0 => format!("{:.6}\n", v.forward),
-            None => format!("{:.6} {:.6}\n", v.forward, v.lateral),
-        };
-        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
-    }
-
-    /// Seals a velocity folder being assembled: `manifest.txt` lists every file in it with
-    /// its content hash, so that a file deleted, added or changed afterwards is noticed
-    /// before MOS trains on the folder.
-    pub fn seal_velocities(dir: &Path) -> Result<()> {
-        let mut text = String::new();
-        for name in folder_files(dir)? {
-            text.push_str(&format!("{name} {}\n", crate::fsutil::content_hash(&dir.join(&name))?));
-        }
-        let path = dir.join(MANIFEST);
-        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
-    }
-
-    /// The selection the velocity pass fitted (`model.eve_estimate: selection`), after
-    /// checking the folder against its manifest; none where the pass fitted none.
-    pub fn selector(&self) -> Result<Option<Selector>> {
-        let dir = self.velocity_pred();
-        let path = dir.join(SELECTOR);
-        if !path.exists() {
-            return Ok(None);
-        }
-        check_manifest(&dir)?;
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        let selector: Selector = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a selection the velocity pass wrote", path.display()))?;
-        let s = &selector.scorer;
-        if [&s.mean, &s.scale, &s.weights].iter().any(|v| v.len() != FEATURES) {
-            bail!(
-                "{}: the scorer has {} weights; this version's has {FEATURES} features",
-                path.display(),
-                s.weights.len()
-            );
-        }
-        Ok(Some(selector))
-    }
-
-    /// Writes the selection into a velocity folder being assembled (before it is sealed).
-    pub fn write_selector(dir: &Path, selector: &Selector) -> Result<()> {
-        let path = dir.join(SELECTOR);
-        let text = serde_json::to_string_pretty(selector)?;
-        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
-    }
-
-    /// The EVE speed of every frame that the velocity pass predicted, after checking the
-    /// folder against its manifest.
-    pub fn predicted_speeds(&self) -> Result<Speeds> {
-        let dir = self.velocity_pred();
-        if !dir.is_dir() {
-            bail!("{}: no velocity predictions; run `radarmoseve compensate` (or `pipeline`) first", dir.display());
-        }
-        check_manifest(&dir)?;
-        let mut out = BTreeMap::new();
-        for p in crate::data::list_files(&dir, "txt")? {
-            let n: u32 = p
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .and_then(|s| s.parse().ok())
-                .with_context(|| format!("{}: not a frame file", p.display()))?;
-            let text = std::fs::read_to_string(&p)?;
-            let numbers: Vec<f32> = text
-                .split_whitespace()
-                .map(str::parse)
-                .collect::<std::result::Result<_, _>>()
-                .with_context(|| format!("{}: not a speed", p.display()))?;
-            let v = match numbers[..] {
-                [forward] => Velocity::forward_only(forward),
-                [forward, lateral] => Velocity { forward, lateral, sigma: None },
-                [forward, lateral, sigma, lateral_sigma] => {
-                    Velocity { forward, lateral, sigma: Some([lateral_sigma, sigma]) }
-                }
-                _ => bail!(
-                    "{}: {} numbers; expected the forward speed, then optionally the lateral, then optionally both σs",
-                    p.display(),
-                    numbers.len()
-                ),
-            };
-            out.insert(n, v);
-        }
-        Ok(out)
-    }
-
-    /// The Doppler-fit head's lateral speed of every frame the velocity pass predicted
-    /// (`predictions.csv`); empty for the paper's head, which solves for none, and for
-    /// folders written before the column.
-    pub fn predicted_laterals(&self) -> Result<BTreeMap<u32, f32>> {
-        let path = self.velocity_pred().join("predictions.csv");
-        let header = std::fs::read_to_string(&path).map(|t| t.lines().next().unwrap_or("").to_string());
-        if !header.is_ok_and(|h| h.split(',').any(|c| c == "predicted_lateral")) {
-            return Ok(BTreeMap::new());
-        }
-        let rows =
-            crate::data::frame_table::read(&path, &["predicted_lateral"], PREDICTIONS_HEADER)?.unwrap_or_default();
-        let mut out = BTreeMap::new();
-        for (frame, r) in rows.into_iter().filter(|(_, r)| !r.values[0].is_empty()) {
-            out.insert(frame, r.number(0, "predicted_lateral")? as f32);
-        }
-        Ok(out)
     }
 
     /// Records the resolved config; a run keeps one config for all its stages. Where the
@@ -427,80 +311,5 @@ impl RunDir {
         }
         std::fs::create_dir_all(&self.root).with_context(|| format!("cannot create {}", self.root.display()))?;
         write_atomic(&path, cfg.to_yaml().as_bytes())
-    }
-}
-
-/// The velocity folder's list of its files and their hashes (no `.txt`: it is not a
-/// frame's speed).
-const MANIFEST: &str = "MANIFEST";
-/// The velocity folder's selection (`model.eve_estimate: selection`).
-const SELECTOR: &str = "selector.json";
-
-/// The names of the plain files of `dir` other than the manifest, sorted.
-fn folder_files(dir: &Path) -> Result<Vec<String>> {
-    let mut names = Vec::new();
-    for e in std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))? {
-        let name = e?.file_name().to_string_lossy().into_owned();
-        if name != MANIFEST {
-            names.push(name);
-        }
-    }
-    names.sort();
-    Ok(names)
-}
-
-/// Refuses a velocity folder that is not exactly what its manifest lists, naming the file.
-fn check_manifest(dir: &Path) -> Result<()> {
-    let path = dir.join(MANIFEST);
-    let redo = "run `radarmoseve compensate --force` to predict it again";
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("{}: missing, so the folder cannot be checked; {redo}", path.display()))?;
-    let mut listed = BTreeMap::new();
-    for (i, line) in text.lines().enumerate() {
-        let (name, hash) =
-            line.split_once(' ').with_context(|| format!("{}:{}: not `file hash`; {redo}", path.display(), i + 1))?;
-        listed.insert(name.to_string(), hash.to_string());
-    }
-    let present = folder_files(dir)?;
-    if let Some(extra) = present.iter().find(|n| !listed.contains_key(*n)) {
-        bail!("{}: not written by the velocity pass (not in {MANIFEST}); {redo}", dir.join(extra).display());
-    }
-    for (name, hash) in &listed {
-        let file = dir.join(name);
-        if !file.exists() {
-            bail!("{}: missing (listed in {MANIFEST}); {redo}", file.display());
-        }
-        if &crate::fsutil::content_hash(&file)? != hash {
-            bail!("{}: changed since the velocity pass wrote it; {redo}", file.display());
-        }
-    }
-    Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn velocity_files_hold_the_forward_speed_then_the_lateral_one_then_both_sigmas() {
-        let root = std::env::temp_dir().join(format!("radarmoseve-velocities-{}", std::process::id()));
-        let run = RunDir { root: root.clone() };
-        let dir = run.velocity_pred();
-        std::fs::create_dir_all(&dir).unwrap();
-        let planar = Velocity { forward: 12.5, lateral: -0.375, sigma: None };
-        let with_sigma = Velocity { forward: 7.5, lateral: 0.0, sigma: Some([0.25, 0.125]) };
-        RunDir::write_speed(&dir, 5, with_sigma).unwrap();
-        RunDir::write_speed(&dir, 3, Velocity::forward_only(9.25)).unwrap();
-        RunDir::write_speed(&dir, 4, planar).unwrap();
-        assert_eq!(std::fs::read_to_string(dir.join("000003.txt")).unwrap(), "9.250000\n", "the reference's file");
-        RunDir::seal_velocities(&dir).unwrap();
-        let read = run.predicted_speeds().unwrap();
-        assert_eq!((read[&3], read[&4], read[&5]), (Velocity::forward_only(9.25), planar, with_sigma));
-        assert_eq!(std::fs::read_to_string(dir.join("000005.txt")).unwrap(), "7.500000 0.000000 0.125000 0.250000\n");
-        std::fs::write(dir.join("000004.txt"), "1 2 3\n").unwrap();
-        RunDir::seal_velocities(&dir).unwrap();
-        let e = run.predicted_speeds().unwrap_err().to_string();
-        assert!(e.contains("000004.txt: 3 numbers"), "{e}");
-        std::fs::remove_dir_all(&root).unwrap();
     }
 }

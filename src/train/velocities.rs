@@ -10,7 +10,7 @@ use crate::data::Split;
 use crate::egomotion::select::Selector;
 use crate::egomotion::Velocity;
 use crate::predict::{evaluate_eve, selection, SpeedRow};
-use crate::run::{RunDir, Session};
+use crate::run::{PredictionRow, RunDir, Session};
 use crate::task::Task;
 use anyhow::{bail, Result};
 
@@ -75,26 +75,19 @@ fn write_predictions(
     let replaced = dir.exists();
     let mut n = 0;
     crate::fsutil::write_dir_atomic(&dir, true, |tmp| {
-        let mut csv = format!("{}\n", crate::run::PREDICTIONS_HEADER);
-        let blank_nan = |x: f32| if x.is_nan() { String::new() } else { format!("{x:.6}") };
+        let mut table = Vec::new();
         for (split, rows, skipped) in predicted {
             for r in rows {
-                let (t, prev) = r.frames;
+                let (frame, previous) = r.frames;
                 let lateral = match s.cfg.model.ego_motion {
                     EgoMotion::Forward => 0.0,
                     EgoMotion::Planar => r.lateral,
                 };
                 // The σs where the estimator gives them, for MOS's evidence inputs.
                 let sigma = (!r.sigma.is_nan() && !r.lateral_sigma.is_nan()).then_some([r.lateral_sigma, r.sigma]);
-                let velocity = Velocity { forward: r.speed, lateral, sigma };
-                RunDir::write_speed(tmp, t, velocity)?;
-                csv.push_str(&format!(
-                    "{t},{split},{prev},{:.6},{},{},{}\n",
-                    r.speed,
-                    blank_nan(r.truth),
-                    blank_nan(r.sigma),
-                    blank_nan(r.lateral)
-                ));
+                RunDir::write_speed(tmp, frame, Velocity { forward: r.speed, lateral, sigma })?;
+                let (speed, truth, sigma, lateral) = (r.speed, r.truth, r.sigma, r.lateral);
+                table.push(PredictionRow { frame, split: *split, previous, speed, truth, sigma, lateral });
             }
             let why = match s.cfg.data.velocity_frames {
                 VelocityFrames::Reference => "whose pair (t, t-a) fails the EVE filter",
@@ -103,7 +96,7 @@ fn write_predictions(
             println!("compensate: {split}: {} frames predicted, {skipped} {why}", rows.len());
             n += rows.len();
         }
-        std::fs::write(tmp.join("predictions.csv"), csv)?;
+        RunDir::write_prediction_table(tmp, &table)?;
         if let Some(selector) = selector {
             RunDir::write_selector(tmp, selector)?;
         }
