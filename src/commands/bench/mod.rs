@@ -436,13 +436,11 @@ pub fn table(rows: &[BenchRow]) -> String {
         ));
         match (&r.profile, profiled) {
             (Some(p), _) => {
-                out += &format!(
-                    " {} | {} | {:.1} % | {:.2}× |",
-                    p.op_calls,
-                    p.copy_calls,
-                    100.0 * p.products_ms / p.span_ms,
-                    p.products_ratio()
-                )
+                // Blank where the row ran no matrix product (the neighbour search).
+                let (share, ratio) = p.products_ratio().map_or((String::new(), String::new()), |r| {
+                    (format!("{:.1} %", 100.0 * p.products_ms / p.span_ms), format!("{r:.2}×"))
+                });
+                out += &format!(" {} | {} | {share} | {ratio} |", p.op_calls, p.copy_calls)
             }
             (None, true) => out += "  |  |  |  |",
             (None, false) => {}

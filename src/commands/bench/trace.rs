@@ -83,8 +83,11 @@ impl TraceSummary {
             evs.sort_by(|a, b| a.ts.total_cmp(&b.ts).then(b.dur.total_cmp(&a.dur)));
             // The open calls: (end, name, duration, their children's time).
             let mut open: Vec<(f64, &str, f64, f64)> = Vec::new();
+            // Each call is closed once: its count and self time are taken then.
             let mut close = |(_, name, dur, children): (f64, &str, f64, f64)| {
-                per_op.entry(name.to_string()).or_default().1 += dur - children;
+                let op = per_op.entry(name.to_string()).or_default();
+                op.0 += 1;
+                op.1 += dur - children;
             };
             for e in &evs {
                 while open.last().is_some_and(|o| o.0 <= e.ts) {
@@ -99,9 +102,6 @@ impl TraceSummary {
                 (start, end) = (start.min(e.ts), end.max(e.ts + e.dur));
             }
             open.into_iter().rev().for_each(&mut close);
-            for e in &evs {
-                per_op.entry(e.name.clone()).or_default().0 += 1;
-            }
         }
         let span = if op_calls == 0 { 0.0 } else { end - start };
         let products = PRODUCTS.iter().filter_map(|p| per_op.get(*p)).map(|(_, t)| t).sum::<f64>();
@@ -116,9 +116,10 @@ impl TraceSummary {
         }
     }
 
-    /// How many times its matrix products' time the profiled call took.
-    pub fn products_ratio(&self) -> f64 {
-        self.span_ms / self.products_ms
+    /// How many times its matrix products' time the profiled call took; none where it ran
+    /// no product (the neighbour-search and loader rows).
+    pub fn products_ratio(&self) -> Option<f64> {
+        (self.products_ms > 0.0).then(|| self.span_ms / self.products_ms)
     }
 
     /// The parts and the `top` ops by self time, as Markdown.
@@ -126,12 +127,10 @@ impl TraceSummary {
         let pct = |t: f64| format!("{:.1} %", 100.0 * t / self.span_ms);
         let ops: f64 = self.per_op.values().map(|(_, t)| t).sum();
         let names: Vec<&str> = PRODUCTS.iter().filter(|p| self.per_op.contains_key(**p)).map(|p| &p[6..]).collect();
+        let ratio = self.products_ratio().map_or(String::new(), |r| format!(", {r:.2}× the matrix products' time"));
         let mut out = format!(
-            "{title}: {:.1} ms from the first op to the last, {} op calls ({} `copy_`), {:.2}× the matrix products' time\n\n",
-            self.span_ms,
-            self.op_calls,
-            self.copy_calls,
-            self.products_ratio()
+            "{title}: {:.1} ms from the first op to the last, {} op calls ({} `copy_`){ratio}\n\n",
+            self.span_ms, self.op_calls, self.copy_calls
         );
         out += "| part | time | share |\n|---|---|---|\n";
         out += &format!(
@@ -184,8 +183,12 @@ mod tests {
         assert_eq!(s.products_ms, 0.060);
         assert_eq!(s.span_ms, 0.160);
         assert!((s.outside_ms - 0.020).abs() < 1e-12);
-        assert!((s.products_ratio() - 0.160 / 0.060).abs() < 1e-12);
+        assert!((s.products_ratio().unwrap() - 0.160 / 0.060).abs() < 1e-12);
+        let none = TraceSummary::of(vec![event("aten::sort", 1, 0.0, 5.0)]);
+        assert_eq!(none.products_ratio(), None, "no product, no ratio");
+        assert!(!none.markdown("t", 5).contains('×'));
         let md = s.markdown("t", 2);
+        assert!(md.contains("2.67× the matrix products' time"), "{md}");
         assert!(md.contains("5 op calls (1 `copy_`)"), "{md}");
         assert!(md.contains("| aten::addmm | 1 | 0.1 ms |"), "{md}");
         assert!(!md.contains("aten::mul"), "only the top 2 ops: {md}");
