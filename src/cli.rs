@@ -136,8 +136,13 @@ enum Command {
         #[command(flatten)]
         flags: StageFlags,
     },
-    /// Predict every frame's speed with the best EVE model into the run's velocity_pred/.
+    /// Predict every frame's speed with the best EVE model into the run's velocity_pred/;
+    /// with --run and a `data_path=` override, the speeds of other data (the
+    /// cross-sequence case) into velocity_pred-<data folder>/, beside the run's own.
     Compensate {
+        /// An existing run, whose config (with the overrides) is used instead of --config.
+        #[arg(long, conflicts_with = "config")]
+        run: Option<PathBuf>,
         #[command(flatten)]
         cfg: ConfigArgs,
         #[command(flatten)]
@@ -360,8 +365,11 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             let s = Session::open(cfg.load()?, flags.force)?;
             train_stage(&s, Task::Eve, flags.options(), stop).map(|_| ())
         }
-        Command::Compensate { cfg, flags } => {
-            let s = Session::open(cfg.load()?, flags.force)?;
+        Command::Compensate { run, cfg, flags } => {
+            let s = match run {
+                Some(run) => Session::existing(&run, &cfg.overrides)?,
+                None => Session::open(cfg.load()?, flags.force)?,
+            };
             predict_velocities(&s, flags.force).map(|_| ())
         }
         Command::TrainMos { cfg, flags } => {
@@ -392,7 +400,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
         Command::Render { run, frames, out, force, video, overrides } => {
             let s = Session::existing(&run, &overrides)?;
             if video {
-                let path = out.clone().unwrap_or_else(|| s.run.root.join("pictures")).join("sequence.gif");
+                let path = out.clone().unwrap_or_else(|| s.run().root.join("pictures")).join("sequence.gif");
                 let range = frames.clone().unwrap_or_else(|| crate::commands::render::test_frames(&s));
                 let n = crate::commands::render::video::video(&s, &range, &path, force)?;
                 println!("wrote {} ({n} frames)", path.display());

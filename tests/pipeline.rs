@@ -236,15 +236,37 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     );
     check_report(&run_dir, &results);
 
-    // Other data under the run: its velocity predictions name other frames by the same
-    // numbers, so evaluate gives no MOS rows and says why, rather than mix them up.
+    // Other data under the run: the run's velocity predictions name other frames by the
+    // same numbers, so evaluate gives no MOS rows and says how to get them, rather than
+    // mix them up.
     let other = common::synth(&dir.join("other"), 400, 77);
     let own = std::fs::read_to_string(run_dir.join("results.json")).unwrap();
-    let out =
-        run("evaluate", &["--run".into(), run_dir.display().to_string(), format!("data_path={}", other.display())]);
-    assert!(out.contains("no MOS rows: the run's velocity predictions were made on"), "{out}");
+    let on_other = ["--run".into(), run_dir.display().to_string(), format!("data_path={}", other.display())];
+    let out = run("evaluate", &on_other);
+    assert!(out.contains("no MOS rows: no velocity predictions of data; run `radarmoseve compensate --run"), "{out}");
     assert!(out.contains("results-data.json"), "other data's tables go beside the run's own: {out}");
     assert_eq!(std::fs::read_to_string(run_dir.join("results.json")).unwrap(), own);
+    // The cross-sequence case: the run's models compensate the other data into its own
+    // folder, beside the run's predictions and MOS model, which stay; then its MOS rows.
+    let own_velocities = std::fs::read(run_dir.join("velocity_pred/predictions.csv")).unwrap();
+    let said = run("compensate", &on_other);
+    assert!(said.contains("velocity_pred-data"), "{said}");
+    assert_eq!(std::fs::read(run_dir.join("velocity_pred/predictions.csv")).unwrap(), own_velocities);
+    assert!(run_dir.join("mos/best.safetensors").exists(), "the run's MOS model stays");
+    let source = std::fs::read_to_string(run_dir.join("velocity_pred-data/SOURCE")).unwrap();
+    assert!(source.starts_with(&format!("{}\n", other.display())), "{source}");
+    let out = run("evaluate", &on_other);
+    assert!(!out.contains("no MOS rows"), "{out}");
+    let cross = radarmoseve::evaluate::Results::read(&run_dir.join("results-data.json")).unwrap();
+    assert!(cross.mos.iter().any(|r| r.id == radarmoseve::evaluate::MethodId::LearnedMos), "{:?}", cross.mos);
+    // Another dataset in a folder of the same name is not the one those speeds were made on.
+    let third = common::synth(&dir.join("third"), 400, 78);
+    let out = Command::new(common::bin())
+        .args(["evaluate", "--run", &run_dir.display().to_string(), &format!("data_path={}", third.display())])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains(&format!("other data than {}", third.display())), "{err}");
     // The same data under another path is the same data.
     let copy = dir.join("data-copy");
     assert!(Command::new("cp").arg("-r").arg(&data).arg(&copy).status().unwrap().success());

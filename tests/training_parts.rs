@@ -196,7 +196,7 @@ fn a_stop_signal_ends_a_stage_after_one_batch_without_a_process_signal() {
         Some(Stopped::Interrupted { task: Task::Eve, epochs_done: 0, batches: 1 }) => {}
         other => panic!("expected a stop after 1 batch with 0 epochs saved, got {other:?} ({err:#})"),
     }
-    assert!(!s.run.last(Task::Eve).exists(), "an unfinished epoch is never saved as `last`");
+    assert!(!s.run().last(Task::Eve).exists(), "an unfinished epoch is never saved as `last`");
     let state = train_stage(&s, Task::Eve, StageOptions::default(), &StopSignal::default()).unwrap();
     assert!(state.finished && state.epochs_done == 1);
     let _ = std::fs::remove_dir_all(&dir);

@@ -7,13 +7,12 @@ use crate::evaluate::{evaluate, Evaluation, Results};
 use crate::fsutil::write_atomic;
 use crate::run::Session;
 use anyhow::Result;
-use std::path::Path;
 
 /// Evaluates `split` and writes its tables (rank 0 writes; every rank evaluates its share
 /// of the learned models' predictions).
 pub fn command(s: &Session, split: Split) -> Result<Results> {
     let evaluation = evaluate(s, split)?;
-    if s.cluster.is_writer() {
+    if s.cluster().is_writer() {
         write(s, &evaluation)?;
     }
     Ok(evaluation.results)
@@ -26,12 +25,10 @@ fn write(s: &Session, e: &Evaluation) -> Result<()> {
     let r = &e.results;
     let md = markdown(r);
     print!("{md}");
-    let folder = || Path::new(&s.cfg.data_path).file_name().map_or("data".into(), |n| n.to_string_lossy().into_owned());
-    let other_data = s.foreign_predictions()?.map(|_| folder());
-    let files = s.run.results_files(other_data.as_deref(), r.split);
+    let files = s.run().results_files(s.other_data(), r.split);
     write_atomic(&files.json, serde_json::to_string_pretty(r)?.as_bytes())?;
     write_atomic(&files.md, md.as_bytes())?;
-    let categories = &s.data.categories;
+    let categories = &s.data().categories;
     write_atomic(&files.eve_frames, frames::eve_csv(&e.eve, categories).as_bytes())?;
     write_atomic(&files.mos_frames, frames::mos_csv(&e.mos, categories).as_bytes())?;
     println!(
@@ -42,7 +39,7 @@ fn write(s: &Session, e: &Evaluation) -> Result<()> {
         files.mos_frames.display()
     );
     if files.own {
-        board_tables(&s.run, r)?;
+        board_tables(s.run(), r)?;
     }
     Ok(())
 }

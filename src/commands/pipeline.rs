@@ -17,7 +17,7 @@ pub fn pipeline(s: &Session, opts: StageOptions, stop: &StopSignal) -> Result<Re
     let mut timed = |name: &'static str, t: std::time::Instant| took.push((name, t.elapsed().as_secs_f64()));
     // Said where each stage starts, so that a log shows where the job is.
     let stage = |k: usize, name: &str| {
-        if s.cluster.is_writer() {
+        if s.cluster().is_writer() {
             println!("pipeline: stage {k} of 4, {name} ({:.0} s so far)", t0.elapsed().as_secs_f64());
         }
         std::time::Instant::now()
@@ -40,7 +40,7 @@ pub fn pipeline(s: &Session, opts: StageOptions, stop: &StopSignal) -> Result<Re
         "pipeline finished in {:.1}s ({}); run folder {}",
         t0.elapsed().as_secs_f64(),
         parts.join(", "),
-        s.run.root.display()
+        s.run().root.display()
     );
     Ok(results)
 }

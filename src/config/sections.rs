@@ -156,6 +156,13 @@ pub struct DataConfig {
     pub velocity_frames: VelocityFrames,
 }
 
+impl DataConfig {
+    /// Seconds between frame t and frame t − a.
+    pub fn pair_dt(&self) -> f64 {
+        self.frame_interval as f64 / self.frame_rate_hz
+    }
+}
+
 impl Default for DataConfig {
     fn default() -> Self {
         DataConfig {

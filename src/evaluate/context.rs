@@ -154,20 +154,24 @@ impl<'a> Context<'a> {
     pub fn mos(&self, notes: &mut Vec<String>) -> Result<Option<MosData>> {
         let s = self.s;
         // A run of the EVE stage alone has no velocity predictions and no MOS rows; with
-        // predictions and no MOS model, the threshold rows compare the speed sources.
-        let foreign = s.foreign_predictions()?;
-        if let Some(why) = &foreign {
-            notes.push(format!("no MOS rows: {why}"));
+        // predictions and no MOS model, the threshold rows compare the speed sources. Other
+        // data than the run's has its own predictions, which `compensate` makes.
+        let exists = s.velocity_dir().exists();
+        if let (Some(name), false) = (s.other_data(), exists) {
+            notes.push(format!(
+                "no MOS rows: no velocity predictions of {name}; run `radarmoseve compensate --run {} data_path={}` for them",
+                s.run().root.display(),
+                s.cfg().data_path
+            ));
         }
-        let exists = s.run.velocity_pred().exists() && foreign.is_none();
-        let has_speeds = s.cluster.agree(&[exists as i64])?[0] == 1;
+        let has_speeds = s.cluster().agree(&[exists as i64])?[0] == 1;
         let speeds = if has_speeds { s.predicted_speeds()? } else { Default::default() };
         let pairs = s.pairs(Task::Mos, self.split, Some(&speeds)).pairs;
         if pairs.is_empty() {
             notes.push("no MOS rows: the run has no velocity predictions or the split no MOS pairs".into());
             return Ok(None);
         }
-        let laterals = s.run.predicted_laterals()?;
+        let laterals = if has_speeds { s.predicted_laterals()? } else { Default::default() };
         let val = s.pairs(Task::Mos, Split::Val, Some(&speeds)).pairs;
         Ok(Some(MosData {
             samples: Samples::new(pairs),
@@ -196,6 +200,8 @@ impl MosData {
     /// The full-frame RANSAC fit of every MOS sample, for the rows that compensate with
     /// its speed and with its planar velocity.
     pub fn full_fits(&self, s: &Session) -> &HashMap<u32, Option<EgoFit>> {
-        self.full_fits.get_or_init(|| self.samples.get(s).iter().map(|x| (x.frame, fits::ransac_full(s, x))).collect())
+        self.full_fits.get_or_init(|| {
+            self.samples.get(s).iter().map(|x| (x.frame, fits::ransac_full(&s.cfg().baselines, x))).collect()
+        })
     }
 }

@@ -57,7 +57,7 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Evaluation> {
     let mut notes = vec![
         format!(
             "{} samples of {} points per frame pair, drawn as in training (seed {})",
-            split, s.cfg.num_point, s.cfg.seed
+            split, s.cfg().num_point, s.cfg().seed
         ),
         "MOS IoU (frame): the reference's per-frame IoU averaged over frames; IoU (confusion): over the whole split"
             .into(),
@@ -76,7 +76,7 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Evaluation> {
         }
     }
     let categories = tables::per_category(s, &eve, &mos, &mut notes);
-    let motion = &s.data.motion;
+    let motion = &s.data().motion;
     let turning = tables::subset(motion, &eve, &mos, &|f| motion.get(&f).is_some_and(Motion::turning))
         .map(|tables| TurningResults { yaw_rate_above: TURNING_YAW_RATE, tables });
     if !motion.is_empty() {

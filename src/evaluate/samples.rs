@@ -16,6 +16,9 @@ pub struct RawSample {
     pub prev: Vec<[f32; 4]>,
     pub speed: f32,
     pub seg: Vec<i64>,
+    /// The seed of the frame's random hypotheses: the same frame gets the same ones in
+    /// every row.
+    pub seed: u64,
 }
 
 /// The samples of `pairs`, drawn as the learned models' evaluation draws them (each
@@ -28,11 +31,12 @@ pub fn raw_samples(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<RawSample> {
             let row = i as i64;
             out.push(RawSample {
                 frame,
-                full: xy_plane_points(&s.data.frames[&frame].points),
+                full: xy_plane_points(&s.data().frames[&frame].points),
                 cur: tensor_to_points(&b.x1.get(row)),
                 prev: tensor_to_points(&b.x2.get(row)),
                 speed: speeds[i],
                 seg: Vec::<i64>::try_from(b.seg1.get(row)).unwrap(),
+                seed: frame as u64 ^ s.cfg().seed as u64,
             });
         }
     }

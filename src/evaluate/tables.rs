@@ -67,13 +67,13 @@ pub fn subset(
 /// The tables per difficulty category of the current frame (categories with no
 /// evaluated frame are left out, and said so).
 pub fn per_category(s: &Session, eve: &[EveRows], mos: &[MosRows], notes: &mut Vec<String>) -> Vec<CategoryResults> {
-    let cats = &s.data.categories;
+    let cats = &s.data().categories;
     if cats.is_empty() {
         return Vec::new();
     }
     let mut out = Vec::new();
     for c in Category::ALL {
-        match subset(&s.data.motion, eve, mos, &|f| cats.get(&f) == Some(&c)) {
+        match subset(&s.data().motion, eve, mos, &|f| cats.get(&f) == Some(&c)) {
             Some(tables) => out.push(CategoryResults { category: c, tables }),
             None => notes.push(format!("no {c} frames among the evaluated ones")),
         }

@@ -48,7 +48,7 @@ pub fn predict(model: &Model, batches: impl Iterator<Item = Batch>, device: Devi
 /// and the test tables all run through here).
 fn eval_pass(s: &Session, task: Task, pairs: &[(u32, u32)], speeds: Option<&Arc<Speeds>>) -> (Batches, Progress) {
     let batches = s.eval_batches(task, pairs.to_vec(), speeds);
-    let bar = Progress::new(format!("{task}: predicting"), batches.len(), "batches", s.cluster.is_writer());
+    let bar = Progress::new(format!("{task}: predicting"), batches.len(), "batches", s.cluster().is_writer());
     (batches, bar)
 }
 
@@ -73,7 +73,7 @@ pub struct SpeedRow {
 pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<(EveMetrics, Vec<SpeedRow>)> {
     let mut local = Vec::new();
     let (batches, bar) = eval_pass(s, Task::Eve, &pairs, None);
-    for (b, out) in predict(model, batches.inspect(|_| bar.advance()), s.device, s.cfg.seed) {
+    for (b, out) in predict(model, batches.inspect(|_| bar.advance()), s.device(), s.cfg().seed) {
         let out = EveOutput::of(&out);
         let speed = out.forward.reshape([-1]);
         let nan = || speed.full_like(f64::NAN);
@@ -83,7 +83,7 @@ pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Resul
         let rows = Tensor::stack(&[&speed, &b.speed.reshape([-1]), &sigma, &lateral, &lateral_sigma], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }
-    let all = assemble(&s.cluster, &pairs, local, &[5], Kind::Float)?;
+    let all = assemble(s.cluster(), &pairs, local, &[5], Kind::Float)?;
     let all = Vec::<f32>::try_from(all.reshape([-1])).expect("float32 speeds");
     let rows: Vec<SpeedRow> = pairs
         .iter()
@@ -114,12 +114,12 @@ pub fn mos_predictions(
 ) -> Result<Vec<ClassRow>> {
     let mut local = Vec::new();
     let (batches, bar) = eval_pass(s, Task::Mos, &pairs, Some(speeds));
-    for (b, logits) in predict(model, batches.inspect(|_| bar.advance()), s.device, s.cfg.seed) {
+    for (b, logits) in predict(model, batches.inspect(|_| bar.advance()), s.device(), s.cfg().seed) {
         let rows = Tensor::stack(&[logits.argmax(-1, false), b.seg1], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
     }
-    let n = s.cfg.num_point;
-    let all = assemble(&s.cluster, &pairs, local, &[2, n], Kind::Int64)?;
+    let n = s.cfg().num_point;
+    let all = assemble(s.cluster(), &pairs, local, &[2, n], Kind::Int64)?;
     Ok(pairs
         .iter()
         .zip(all.unbind(0))

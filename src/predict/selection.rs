@@ -80,11 +80,11 @@ fn network_of(r: &SpeedRow) -> EveOutput {
 /// The rows with the selection's estimates in place of the network's.
 pub fn apply(selector: &Selector, s: &Session, rows: &[SpeedRow]) -> Vec<SpeedRow> {
     let selector = selector.on(tch::Device::Cpu);
-    let bar = Progress::new("selection: choosing", rows.len(), "frames", s.cluster.is_writer());
+    let bar = Progress::new("selection: choosing", rows.len(), "frames", s.cluster().is_writer());
     rows.iter()
         .inspect(|_| bar.advance())
         .map(|r| {
-            let e = estimate(&selector, &frame_points(&s.data.frames[&r.frames.0].points), &network_of(r)).row(0);
+            let e = estimate(&selector, &frame_points(&s.data().frames[&r.frames.0].points), &network_of(r)).row(0);
             let known = |v: Option<f32>| v.unwrap_or(f32::NAN);
             SpeedRow {
                 speed: e.speed,
@@ -100,12 +100,12 @@ pub fn apply(selector: &Selector, s: &Session, rows: &[SpeedRow]) -> Vec<SpeedRo
 /// Every frame of `rows` with a true speed, its candidates and that speed.
 fn labelled(selector: &Ready, s: &Session, rows: &[SpeedRow], split: &str) -> Vec<(Candidates, f32)> {
     let rows: Vec<&SpeedRow> = rows.iter().filter(|r| r.truth.is_finite()).collect();
-    let bar = Progress::new(format!("selection: {split} candidates"), rows.len(), "frames", s.cluster.is_writer());
+    let bar = Progress::new(format!("selection: {split} candidates"), rows.len(), "frames", s.cluster().is_writer());
     rows.iter()
         .inspect(|_| bar.advance())
         .map(|r| {
             let (v, sigma) = candidate_of(&network_of(r));
-            let points = frame_points(&s.data.frames[&r.frames.0].points);
+            let points = frame_points(&s.data().frames[&r.frames.0].points);
             (selector.candidates(&points, &v, sigma.as_ref()), r.truth)
         })
         .collect()
@@ -163,7 +163,7 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     let mae = EveMetrics::compute(&column(reference, |r| r.speed), &column(reference, |r| r.truth)).mae;
     // A Gaussian error's σ from its mean absolute value, for a head without σ.
     let network_sigma = mae * std::f64::consts::FRAC_PI_2.sqrt();
-    let mut selector = Selector::untrained(sets(&s.cfg), network_sigma);
+    let mut selector = Selector::untrained(sets(s.cfg()), network_sigma);
     let ready = selector.on(tch::Device::Cpu);
     let train_frames = labelled(&ready, s, train, "train");
     if train_frames.is_empty() {

@@ -1,4 +1,5 @@
-//! The run folder: `config.yaml`, `eve/`, `mos/`, `velocity_pred/`, `metrics.jsonl`, `tb/`,
+//! The run folder: `config.yaml`, `eve/`, `mos/`, `velocity_pred/` (and `velocity_pred-<data>/`
+//! of other data), `metrics.jsonl`, `tb/`,
 //! `results.*`, and the per-stage state that makes a stage resumable. Every command that
 //! reads or writes a run goes through here; `Session` adds the run's dataset and device.
 
@@ -167,6 +168,32 @@ impl RunDir {
         self.root.join("velocity_pred")
     }
 
+    /// The velocity folder of a data folder other than the run's own,
+    /// `velocity_pred-<folder>`: the run's models applied to other frames (cross-sequence
+    /// evaluation), which never replace the run's own predictions its MOS was trained on.
+    pub fn velocity_pred_of(&self, other_data: Option<&str>) -> PathBuf {
+        match other_data {
+            Some(name) => self.root.join(format!("velocity_pred-{}", file_tag(name))),
+            None => self.velocity_pred(),
+        }
+    }
+
+    /// Every velocity folder of the run: its own and those of other data.
+    pub fn velocity_folders(&self) -> Result<Vec<PathBuf>> {
+        let mut out = Vec::new();
+        if !self.root.is_dir() {
+            return Ok(out);
+        }
+        for e in std::fs::read_dir(&self.root).with_context(|| format!("cannot read {}", self.root.display()))? {
+            let name = e?.file_name().to_string_lossy().into_owned();
+            if name == "velocity_pred" || name.starts_with("velocity_pred-") {
+                out.push(self.root.join(name));
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
     /// Where `evaluate` writes its tables: `results.json` and `results.md` for the test
     /// split of the run's own data, which the pipeline, studies and reports read;
     /// `results-<split>` for another split and `results-<other data folder>[-<split>]`
@@ -174,8 +201,7 @@ impl RunDir {
     pub fn results_files(&self, other_data: Option<&str>, split: Split) -> ResultsFiles {
         let mut stem = "results".to_string();
         if let Some(name) = other_data {
-            stem.push('-');
-            stem.extend(name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '_' { c } else { '-' }));
+            stem = format!("{stem}-{}", file_tag(name));
         }
         if split != Split::Test {
             stem = format!("{stem}-{split}");
@@ -312,4 +338,10 @@ impl RunDir {
         std::fs::create_dir_all(&self.root).with_context(|| format!("cannot create {}", self.root.display()))?;
         write_atomic(&path, cfg.to_yaml().as_bytes())
     }
+}
+
+/// A data folder's name as a part of a file name: letters, digits and `_` kept, `-` for
+/// anything else.
+fn file_tag(name: &str) -> String {
+    name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '_' { c } else { '-' }).collect()
 }

@@ -14,18 +14,22 @@ use crate::model::Model;
 use crate::task::Task;
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tch::{Device, Tensor};
 
-/// Everything a stage, an evaluation or a picture needs.
+/// Everything a stage, an evaluation or a picture needs, read through its accessors: what
+/// a session opened with does not change under it.
 pub struct Session {
-    pub cfg: Config,
-    pub run: RunDir,
-    pub data: Arc<Dataset>,
-    pub device: Device,
+    cfg: Config,
+    run: RunDir,
+    data: Arc<Dataset>,
+    device: Device,
     /// The ranks of a distributed launch (one otherwise).
-    pub cluster: Cluster,
+    cluster: Cluster,
+    /// Where `data_path` holds other data than the run was trained on: that data folder's
+    /// name and fingerprint, which name and check its own velocity folder.
+    other_data: Option<(String, String)>,
     /// Rank 0 alone holds the run folder.
     _lock: Option<RunLock>,
 }
@@ -75,6 +79,7 @@ impl Session {
                 println!("note: {note}");
             }
         }
+        let other_data = other_data(&run, &cfg)?;
         let device = crate::device::init_runtime(&cfg.runtime(), cluster.local_rank())?;
         let data = Arc::new(crate::data::moseve::read(Path::new(&cfg.data_path)).with_context(|| {
             format!(
@@ -82,7 +87,58 @@ impl Session {
                 cfg.data_path
             )
         })?);
-        Ok(Session { cfg, run, data, device, cluster, _lock: lock })
+        Ok(Session { cfg, run, data, device, cluster, other_data, _lock: lock })
+    }
+
+    pub fn cfg(&self) -> &Config {
+        &self.cfg
+    }
+
+    pub fn run(&self) -> &RunDir {
+        &self.run
+    }
+
+    pub fn data(&self) -> &Arc<Dataset> {
+        &self.data
+    }
+
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    pub fn cluster(&self) -> &Cluster {
+        &self.cluster
+    }
+
+    /// The name of the data folder where `data_path` holds other data than the run's own
+    /// (a cross-sequence evaluation); none on the run's own data.
+    pub fn other_data(&self) -> Option<&str> {
+        self.other_data.as_ref().map(|(name, _)| name.as_str())
+    }
+
+    /// The velocity folder of this session's data: the run's own `velocity_pred/`, or
+    /// `velocity_pred-<folder>/` on other data.
+    pub fn velocity_dir(&self) -> PathBuf {
+        self.run.velocity_pred_of(self.other_data())
+    }
+
+    /// The velocity folder of this session's data, checked to hold predictions of this
+    /// data where it is other data than the run's.
+    pub fn checked_velocity_dir(&self) -> Result<PathBuf> {
+        let dir = self.velocity_dir();
+        if let (Some((_, fingerprint)), true) = (&self.other_data, dir.exists()) {
+            RunDir::check_velocity_source(&dir, &self.cfg.data_path, fingerprint)?;
+        }
+        Ok(dir)
+    }
+
+    /// Marks a velocity folder being assembled as this session's data's, where that is
+    /// other data than the run's.
+    pub fn write_velocity_source(&self, dir: &Path) -> Result<()> {
+        match &self.other_data {
+            Some((_, fingerprint)) => RunDir::write_velocity_source(dir, &self.cfg.data_path, fingerprint),
+            None => Ok(()),
+        }
     }
 
     /// The (t, t − a) pairs of a split for `task`: MOS pairs need a predicted speed for
@@ -122,39 +178,28 @@ impl Session {
         batches(self.data.clone(), self.spec(task, false, speeds), plan)
     }
 
-    /// Why the run's velocity predictions do not belong to this session's data, where they
-    /// do not: they were made on the run's own `data_path`, and a `data_path` override
-    /// names other frames under the same numbers unless it holds the same dataset.
-    pub fn foreign_predictions(&self) -> Result<Option<String>> {
-        let made_on = Config::load(Some(&self.run.config_path()), &[])?.data_path;
-        if made_on == self.cfg.data_path {
-            return Ok(None);
-        }
-        let fp = |p: &str| crate::data::moseve::fingerprint(Path::new(p)).ok();
-        if Path::new(&made_on).exists() && fp(&made_on) == fp(&self.cfg.data_path) {
-            return Ok(None);
-        }
-        Ok(Some(format!(
-            "the run's velocity predictions were made on {made_on}, not on {}; run `compensate` on this data for them",
-            self.cfg.data_path
-        )))
-    }
-
-    /// The velocity predictions of the compensation pass, as rank 0 reads them; each with
-    /// its σs where MOS takes the evidence they scale.
+    /// The velocity predictions of the compensation pass on this session's data, as rank 0
+    /// reads them; each with its σs where MOS takes the evidence they scale.
     pub fn predicted_speeds(&self) -> Result<Arc<Speeds>> {
-        let local = if self.cluster.is_writer() { self.run.predicted_speeds()? } else { BTreeMap::new() };
+        let dir = self.checked_velocity_dir()?;
+        let local = if self.cluster.is_writer() { RunDir::read_speeds(&dir)? } else { BTreeMap::new() };
         let speeds = if self.cluster.world() == 1 { local } else { self.shared_speeds(&local)? };
         // Checked on the map every rank holds, so that every rank stops alike.
         if self.cfg.model.mos_evidence {
             if let Some((frame, _)) = speeds.iter().find(|(_, v)| v.sigma.is_none()) {
                 bail!(
                     "{}: frame {frame} has no σ, which model.mos_evidence scales by; run `radarmoseve compensate --force` with model.eve_head = doppler_fit",
-                    self.run.velocity_pred().display()
+                    dir.display()
                 );
             }
         }
         Ok(Arc::new(speeds))
+    }
+
+    /// The lateral speeds of the compensation pass on this session's data, where it solved
+    /// for them.
+    pub fn predicted_laterals(&self) -> Result<BTreeMap<u32, f32>> {
+        RunDir::read_laterals(&self.checked_velocity_dir()?)
     }
 
     /// Rank 0's velocity predictions, on every rank.
@@ -196,4 +241,24 @@ impl Session {
         tch::manual_seed(self.cfg.seed);
         Model::new(task, &self.cfg.net(), self.device)
     }
+}
+
+/// The data folder's name and fingerprint where `cfg.data_path` holds other data than the
+/// run recorded (another path, and not a copy of the same dataset); none on a new run.
+fn other_data(run: &RunDir, cfg: &Config) -> Result<Option<(String, String)>> {
+    let path = run.config_path();
+    if !path.exists() {
+        return Ok(None);
+    }
+    let made_on = Config::load(Some(&path), &[])?.data_path;
+    if made_on == cfg.data_path {
+        return Ok(None);
+    }
+    let fp = |p: &str| crate::data::moseve::fingerprint(Path::new(p)).ok();
+    let here = fp(&cfg.data_path).unwrap_or_default();
+    if Path::new(&made_on).exists() && fp(&made_on).as_deref() == Some(here.as_str()) {
+        return Ok(None);
+    }
+    let name = Path::new(&cfg.data_path).file_name().map_or("data".into(), |n| n.to_string_lossy().into_owned());
+    Ok(Some((name, here)))
 }

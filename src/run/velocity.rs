@@ -84,16 +84,15 @@ impl RunDir {
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
     }
 
-    /// The EVE speed of every frame that the velocity pass predicted, after checking the
-    /// folder against its manifest.
-    pub fn predicted_speeds(&self) -> Result<Speeds> {
-        let dir = self.velocity_pred();
+    /// The EVE speed of every frame that the velocity pass predicted into `dir`, after
+    /// checking the folder against its manifest.
+    pub fn read_speeds(dir: &Path) -> Result<Speeds> {
         if !dir.is_dir() {
             bail!("{}: no velocity predictions; run `radarmoseve compensate` (or `pipeline`) first", dir.display());
         }
-        check_manifest(&dir)?;
+        check_manifest(dir)?;
         let mut out = BTreeMap::new();
-        for p in crate::data::list_files(&dir, "txt")? {
+        for p in crate::data::list_files(dir, "txt")? {
             let n: u32 = p
                 .file_stem()
                 .and_then(|s| s.to_str())
@@ -123,10 +122,10 @@ impl RunDir {
     }
 
     /// The Doppler-fit head's lateral speed of every frame the velocity pass predicted
-    /// (`predictions.csv`); empty for the paper's head, which solves for none, and for
-    /// folders written before the column.
-    pub fn predicted_laterals(&self) -> Result<BTreeMap<u32, f32>> {
-        let path = self.velocity_pred().join("predictions.csv");
+    /// into `dir` (its `predictions.csv`); empty for the paper's head, which solves for
+    /// none, and for folders written before the column.
+    pub fn read_laterals(dir: &Path) -> Result<BTreeMap<u32, f32>> {
+        let path = dir.join("predictions.csv");
         let header = std::fs::read_to_string(&path).map(|t| t.lines().next().unwrap_or("").to_string());
         if !header.is_ok_and(|h| h.split(',').any(|c| c == "predicted_lateral")) {
             return Ok(BTreeMap::new());
@@ -158,6 +157,36 @@ impl RunDir {
         }
         let path = dir.join("predictions.csv");
         std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))
+    }
+}
+
+/// A velocity folder of other data than the run's: the data it was predicted on, so that
+/// a folder of the same name made on other frames is refused (no `.txt`: it is not a
+/// frame's speed).
+const SOURCE: &str = "SOURCE";
+
+impl RunDir {
+    /// Records, in a velocity folder of other data being assembled, which data it holds:
+    /// its path, then its fingerprint (`data::moseve::fingerprint`).
+    pub fn write_velocity_source(dir: &Path, data_path: &str, fingerprint: &str) -> Result<()> {
+        let path = dir.join(SOURCE);
+        std::fs::write(&path, format!("{data_path}\n{fingerprint}\n"))
+            .with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// Refuses a velocity folder of other data that was not predicted on the data of
+    /// `fingerprint` (at `data_path`).
+    pub fn check_velocity_source(dir: &Path, data_path: &str, fingerprint: &str) -> Result<()> {
+        let path = dir.join(SOURCE);
+        let redo = format!("run `radarmoseve compensate --force --run RUN data_path={data_path}` to predict it again");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("{}: missing, so the folder's data cannot be checked; {redo}", path.display()))?;
+        let mut lines = text.lines();
+        let (made_on, made_fp) = (lines.next().unwrap_or(""), lines.next().unwrap_or(""));
+        if made_fp != fingerprint {
+            bail!("{}: these predictions were made on {made_on}, other data than {data_path}; {redo}", dir.display());
+        }
+        Ok(())
     }
 }
 
@@ -225,12 +254,12 @@ mod tests {
         RunDir::write_speed(&dir, 4, planar).unwrap();
         assert_eq!(std::fs::read_to_string(dir.join("000003.txt")).unwrap(), "9.250000\n", "the reference's file");
         RunDir::seal_velocities(&dir).unwrap();
-        let read = run.predicted_speeds().unwrap();
+        let read = RunDir::read_speeds(&dir).unwrap();
         assert_eq!((read[&3], read[&4], read[&5]), (Velocity::forward_only(9.25), planar, with_sigma));
         assert_eq!(std::fs::read_to_string(dir.join("000005.txt")).unwrap(), "7.500000 0.000000 0.125000 0.250000\n");
         std::fs::write(dir.join("000004.txt"), "1 2 3\n").unwrap();
         RunDir::seal_velocities(&dir).unwrap();
-        let e = run.predicted_speeds().unwrap_err().to_string();
+        let e = RunDir::read_speeds(&dir).unwrap_err().to_string();
         assert!(e.contains("000004.txt: 3 numbers"), "{e}");
         // The table's lateral column is read back; a blank cell is no estimate.
         let row = |frame, lateral| PredictionRow {
@@ -245,7 +274,12 @@ mod tests {
         RunDir::write_prediction_table(&dir, &[row(3, 0.5), row(4, f32::NAN)]).unwrap();
         let text = std::fs::read_to_string(dir.join("predictions.csv")).unwrap();
         assert_eq!(text.lines().nth(2), Some("4,test,3,1.000000,,,"), "{text}");
-        assert_eq!(run.predicted_laterals().unwrap(), BTreeMap::from([(3, 0.5)]));
+        assert_eq!(RunDir::read_laterals(&dir).unwrap(), BTreeMap::from([(3, 0.5)]));
+        // A folder of other data knows which: another dataset's is refused by name.
+        RunDir::write_velocity_source(&dir, "data/a", "fp-a").unwrap();
+        RunDir::check_velocity_source(&dir, "elsewhere/a", "fp-a").unwrap();
+        let e = RunDir::check_velocity_source(&dir, "data/b", "fp-b").unwrap_err().to_string();
+        assert!(e.contains("made on data/a, other data than data/b"), "{e}");
         std::fs::remove_dir_all(&root).unwrap();
     }
 }

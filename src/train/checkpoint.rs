@@ -49,13 +49,13 @@ pub fn stage(s: &Session, task: Task, model: &Model, opt: &Adam, saves: &[Save])
     for save in saves {
         match save {
             Save::Last => {
-                let (last, optimizer) = (s.run.last(task), s.run.optimizer(task));
+                let (last, optimizer) = (s.run().last(task), s.run().optimizer(task));
                 weights::save(&model.vs, &RunDir::staged(&last))?;
                 opt.save(&RunDir::staged(&optimizer))?;
                 paths.extend([last, optimizer]);
             }
             Save::Best => {
-                let best = s.run.best(task);
+                let best = s.run().best(task);
                 weights::save(&model.vs, &RunDir::staged(&best))?;
                 paths.push(best);
             }

@@ -103,14 +103,14 @@ enum Start {
 /// stage's outputs and, for EVE, everything derived from them. Rank 0 decides from the
 /// run folder and the other ranks follow its decision.
 fn resume_or_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
-    if !s.cluster.is_writer() {
+    if !s.cluster().is_writer() {
         let state = |epochs_done, finished| StageState { epochs_done, finished, ..Default::default() };
-        return match Decision::decode(&s.cluster.agree(&Decision::Failed.encode())?) {
+        return match Decision::decode(&s.cluster().agree(&Decision::Failed.encode())?) {
             Decision::Fresh => Ok(Start::Fresh),
             Decision::Resume { epochs_done } => Ok(Start::Resume(state(epochs_done, false))),
             Decision::Done { epochs_done } => Ok(Start::Done(state(epochs_done, true))),
             Decision::Failed => {
-                bail!("rank {}: rank 0 could not start the {task} stage (its output says why)", s.cluster.rank())
+                bail!("rank {}: rank 0 could not start the {task} stage (its output says why)", s.cluster().rank())
             }
         };
     }
@@ -121,7 +121,7 @@ fn resume_or_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start>
         Ok(Start::Done(st)) => Decision::Done { epochs_done: st.epochs_done },
         Err(_) => Decision::Failed,
     };
-    s.cluster.agree(&decision.encode())?;
+    s.cluster().agree(&decision.encode())?;
     start
 }
 
@@ -156,9 +156,9 @@ impl Decision {
 }
 
 fn writer_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
-    let stage_dir = s.run.stage_dir(task);
+    let stage_dir = s.run().stage_dir(task);
     // A damaged or inconsistent state stops a resume, never a start-over.
-    let existing = match s.run.recover(task) {
+    let existing = match s.run().recover(task) {
         Err(_) if opts.force => None,
         other => other?,
     };
@@ -185,9 +185,12 @@ fn writer_start(s: &Session, task: Task, opts: StageOptions) -> Result<Start> {
     if let Start::Fresh = start {
         clear(&stage_dir)?;
         if task == Task::Eve {
-            // Velocity predictions and MOS derive from the EVE model being replaced.
-            clear(&s.run.velocity_pred())?;
-            clear(&s.run.stage_dir(Task::Mos))?;
+            // Velocity predictions (of the run's data and of any other) and MOS derive
+            // from the EVE model being replaced.
+            for dir in s.run().velocity_folders()? {
+                clear(&dir)?;
+            }
+            clear(&s.run().stage_dir(Task::Mos))?;
         }
     }
     std::fs::create_dir_all(&stage_dir).with_context(|| format!("cannot create {}", stage_dir.display()))?;
@@ -206,7 +209,7 @@ fn stage_pairs(s: &Session, obj: &dyn Objective, st: &StageSettings) -> Result<(
         val.pairs.len(),
         val.dropped_summary()
     );
-    let global_batch = st.batch_size as usize * s.cluster.world();
+    let global_batch = st.batch_size as usize * s.cluster().world();
     if train.pairs.len() < global_batch {
         bail!("{task}: {} train pairs, fewer than one batch of {global_batch}", train.pairs.len());
     }
@@ -223,25 +226,25 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
         return Ok(state);
     }
     let obj = objective(s, task)?;
-    let settings = s.cfg.stage(task);
+    let settings = s.cfg().stage(task);
     let (train, val) = stage_pairs(s, obj.as_ref(), &settings)?;
     let model = s.model(task);
-    model.set_bn_sync(s.cluster.batchnorm_group());
-    let mut opt = Adam::new(&model.vs, s.cfg.weight_decay);
+    model.set_bn_sync(s.cluster().batchnorm_group());
+    let mut opt = Adam::new(&model.vs, s.cfg().weight_decay);
     let mut state = match start {
         Start::Resume(state) => {
-            if s.cluster.is_writer() {
-                weights::load(&model.vs, &s.run.last(task))?;
-                opt.load(&s.run.optimizer(task))?;
+            if s.cluster().is_writer() {
+                weights::load(&model.vs, &s.run().last(task))?;
+                opt.load(&s.run().optimizer(task))?;
             }
             state
         }
         _ => StageState::default(),
     };
     // Every replica starts from rank 0's parameters, buffers and optimizer state.
-    s.cluster.broadcast_variables(&model.vs)?;
-    opt.set_steps(s.cluster.agree(&[opt.steps()])?[0]);
-    s.cluster.broadcast(opt.moments())?;
+    s.cluster().broadcast_variables(&model.vs)?;
+    opt.set_steps(s.cluster().agree(&[opt.steps()])?[0]);
+    s.cluster().broadcast(opt.moments())?;
     let policy = checkpoint::Policy { selection: obj.selection(), has_val: !val.pairs.is_empty() };
     let loggers = loggers(s, &format!("{task}/{}", policy.selection.metric))?;
     let mut trainer = Trainer { s, obj: obj.as_ref(), model, opt, settings, policy, loggers };
@@ -253,11 +256,11 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
 /// hyperparameters against the `selection` tag, and metrics.jsonl on rank 0.
 fn loggers<'a>(s: &'a Session, selection: &str) -> Result<Vec<Box<dyn Logger + 'a>>> {
     let mut out: Vec<Box<dyn Logger + 'a>> = vec![Box::new(logger::Console)];
-    if s.cluster.is_writer() {
-        let mut board = crate::run::board::Board::open(&s.run)?;
-        board.config(&s.cfg, &[selection]);
+    if s.cluster().is_writer() {
+        let mut board = crate::run::board::Board::open(s.run())?;
+        board.config(s.cfg(), &[selection]);
         out.push(Box::new(logger::TensorBoard(board)));
-        out.push(Box::new(logger::MetricsFile(&s.run)));
+        out.push(Box::new(logger::MetricsFile(s.run())));
     }
     Ok(out)
 }

@@ -31,10 +31,10 @@ pub trait Objective {
 /// The objective of `task` for a session (MOS reads the velocity predictions).
 pub fn objective(s: &Session, task: Task) -> Result<Box<dyn Objective>> {
     Ok(match task {
-        Task::Eve => Box::new(EveObjective { device: s.device, doppler_weight: s.cfg.train.doppler_loss_weight }),
+        Task::Eve => Box::new(EveObjective { device: s.device(), doppler_weight: s.cfg().train.doppler_loss_weight }),
         Task::Mos => Box::new(MosObjective {
             speeds: s.predicted_speeds()?,
-            class_weights: Tensor::from_slice(&s.cfg.train.class_weights.map(|w| w as f32)).to_device(s.device),
+            class_weights: Tensor::from_slice(&s.cfg().train.class_weights.map(|w| w as f32)).to_device(s.device()),
         }),
     })
 }

@@ -63,8 +63,8 @@ impl Trainer<'_> {
             self.after_epoch(schedule, values, t0, val, state)?;
         }
         state.finished = true;
-        if self.s.cluster.is_writer() {
-            self.s.run.save_state(self.obj.task(), state)?;
+        if self.s.cluster().is_writer() {
+            self.s.run().save_state(self.obj.task(), state)?;
         }
         let (task, key) = (self.obj.task(), self.policy.selection.metric);
         self.loggers.iter_mut().try_for_each(|l| l.done(task, key, state))
@@ -73,8 +73,8 @@ impl Trainer<'_> {
     /// The epoch's seed (dropout masks and random FPS starts replay exactly on resume),
     /// learning rate and BatchNorm momentum.
     fn before_epoch(&self, epoch: i64) -> Schedule {
-        let (cfg, st) = (&self.s.cfg, &self.settings);
-        tch::manual_seed(epoch_seed(cfg.seed, self.obj.task(), epoch, self.s.cluster.rank()));
+        let (cfg, st) = (&self.s.cfg(), &self.settings);
+        tch::manual_seed(epoch_seed(cfg.seed, self.obj.task(), epoch, self.s.cluster().rank()));
         let lr = step_decay(st.learning_rate, cfg.lr_decay, st.step_size, cfg.train.lr_floor, epoch);
         let t = &cfg.train;
         let bn_momentum = step_decay(t.bn_momentum, cfg.lr_decay, st.step_size, t.bn_momentum_floor, epoch);
@@ -92,13 +92,13 @@ impl Trainer<'_> {
             batch_size: self.settings.batch_size as usize,
             drop_last: true,
             shuffle: true,
-            seed: s.cfg.seed as u64,
+            seed: s.cfg().seed as u64,
             epoch: sc.epoch as u64,
-            shard: s.cluster.shard(),
+            shard: s.cluster().shard(),
         };
-        let loader = batches(s.data.clone(), s.spec(task, true, self.obj.speeds()), plan);
+        let loader = batches(s.data().clone(), s.spec(task, true, self.obj.speeds()), plan);
         let label = format!("{task} epoch {}/{}", sc.epoch + 1, self.settings.epochs);
-        let bar = Progress::new(label, loader.len(), "batches", s.cluster.is_writer());
+        let bar = Progress::new(label, loader.len(), "batches", s.cluster().is_writer());
         let mut tally =
             Tally { sums: Values::new(), batches: 0, samples: 0, first_step: sc.epoch as usize * loader.len() };
         // The time spent in the loader's `next`: what the model waited for its data.
@@ -124,7 +124,7 @@ impl Trainer<'_> {
 
     /// Forward, loss and backward of one batch: the loss and its logged parts.
     fn backward(&mut self, b: &Batch) -> Result<(tch::Tensor, Vec<(Metric, f64)>)> {
-        let device = self.s.device;
+        let device = self.s.device();
         let (x1, x2) = (b.x1.to_device(device), b.x2.to_device(device));
         let seg = b.seg1.to_device(device);
         let out = self.model.forward(&x1, &x2, true, &mut Trace::off());
@@ -148,7 +148,7 @@ impl Trainer<'_> {
         (sc, saved): (Schedule, i64),
         stop: &StopSignal,
     ) -> Result<StepValues> {
-        let cluster = &self.s.cluster;
+        let cluster = &self.s.cluster();
         let step = cluster.step_values(loss.double_value(&[]), parts, stop.is_set())?;
         if !step.loss.is_finite() {
             bail!(
@@ -178,7 +178,7 @@ impl Trainer<'_> {
         sc: Schedule,
         tally: &mut Tally,
     ) -> Result<()> {
-        self.s.cluster.broadcast_buffers(&self.model.vs)?;
+        self.s.cluster().broadcast_buffers(&self.model.vs)?;
         *tally.sums.entry(Metric::TrainLoss).or_default() += step.loss;
         for (k, v) in parts.iter().map(|p| p.0).zip(&step.parts) {
             *tally.sums.entry(k).or_default() += v;
@@ -186,7 +186,7 @@ impl Trainer<'_> {
         let (task, at) = (self.obj.task(), tally.first_step + tally.batches);
         self.loggers.iter_mut().try_for_each(|l| l.step(task, at, step.loss, sc.lr))?;
         tally.batches += 1;
-        tally.samples += b.frames.len() * self.s.cluster.world();
+        tally.samples += b.frames.len() * self.s.cluster().world();
         Ok(())
     }
 
@@ -211,9 +211,9 @@ impl Trainer<'_> {
         let record = EpochRecord { stage: task, epoch: sc.epoch, values };
         state.epochs_done = sc.epoch + 1;
         state.history.push(record.clone());
-        if s.cluster.is_writer() {
+        if s.cluster().is_writer() {
             let staged = checkpoint::stage(s, task, &self.model, &self.opt, &saves)?;
-            s.run.commit(task, state, &staged)?;
+            s.run().commit(task, state, &staged)?;
         }
         let end = EpochEnd {
             record: &record,

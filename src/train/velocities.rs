@@ -3,6 +3,10 @@
 //! (t, t − a) passes the EVE filter) into the run's `velocity_pred/` (never the dataset).
 //! MOS compensates its frames with these speeds. In a distributed run each rank predicts
 //! its share and rank 0 writes the folder.
+//!
+//! On other data than the run's (`compensate --run RUN data_path=…`, the cross-sequence
+//! case) the run's models predict into `velocity_pred-<data folder>/`, beside the run's
+//! own predictions, which its MOS model was trained on and which stay.
 
 use crate::config::{EgoMotion, EveEstimate};
 use crate::data::pairs::{velocity_frames, VelocityFrames};
@@ -12,14 +16,16 @@ use crate::egomotion::Velocity;
 use crate::predict::{evaluate_eve, selection, SpeedRow};
 use crate::run::{PredictionRow, RunDir, Session};
 use crate::task::Task;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
+use std::path::Path;
 
-/// Writes `velocity_pred/` (one file per frame and `predictions.csv`); returns the number
-/// of frames predicted. An existing folder is kept unless `force`.
+/// Writes the velocity folder of the session's data (one file per frame and
+/// `predictions.csv`); returns the number of frames predicted. An existing folder is kept
+/// unless `force`.
 pub fn predict_velocities(s: &Session, force: bool) -> Result<usize> {
-    let dir = s.run.velocity_pred();
-    let best = s.run.best(Task::Eve);
-    let [exists, has_best] = s.cluster.agree(&[dir.exists() as i64, best.exists() as i64])?[..] else {
+    let dir = if force { s.velocity_dir() } else { s.checked_velocity_dir()? };
+    let best = s.run().best(Task::Eve);
+    let [exists, has_best] = s.cluster().agree(&[dir.exists() as i64, best.exists() as i64])?[..] else {
         unreachable!("two values agreed")
     };
     if exists == 1 && !force {
@@ -31,32 +37,44 @@ pub fn predict_velocities(s: &Session, force: bool) -> Result<usize> {
     }
     let model = s.model(Task::Eve);
     s.load_best(Task::Eve, &model)?;
-    let d = &s.cfg.data;
+    let d = &s.cfg().data;
     let mut predicted = Vec::new();
     for split in Split::ALL {
-        let frames = velocity_frames(&s.data, split, d.frame_interval, d.min_static_points, d.velocity_frames);
-        let skipped = s.data.split(split).len() - frames.len();
+        let frames = velocity_frames(s.data(), split, d.frame_interval, d.min_static_points, d.velocity_frames);
+        let skipped = s.data().split(split).len() - frames.len();
         predicted.push((split, evaluate_eve(s, &model, frames)?.1, skipped));
     }
-    let selector = match s.cfg.model.eve_estimate {
+    let selector = match s.cfg().model.eve_estimate {
         EveEstimate::Network => None,
         EveEstimate::Selection => Some(select(s, &mut predicted)?),
     };
-    if !s.cluster.is_writer() {
+    if !s.cluster().is_writer() {
         return Ok(predicted.iter().map(|(_, rows, _)| rows.len()).sum());
     }
-    // A MOS model trained on other predictions no longer fits.
-    super::clear(&s.run.stage_dir(Task::Mos))?;
-    write_predictions(s, &predicted, selector.as_ref())
+    if s.other_data().is_none() {
+        // A MOS model trained on other predictions no longer fits.
+        super::clear(&s.run().stage_dir(Task::Mos))?;
+    }
+    write_predictions(s, &dir, &predicted, selector.as_ref())
 }
 
-/// Fits the selection on the network's train and validation rows and puts its estimates
-/// in place of the network's in every split. Every rank fits the same (the rows are the
-/// same on all), so that all compensate alike.
+/// Puts the selection's estimates in place of the network's in every split: on the run's
+/// own data a selection fitted on the network's train and validation rows, on other data
+/// the run's own (a trained part of the model, as the export takes it). Every rank fits
+/// the same (the rows are the same on all), so that all compensate alike.
 fn select(s: &Session, predicted: &mut [(Split, Vec<SpeedRow>, usize)]) -> Result<Selector> {
     let rows = |split: Split| predicted.iter().find(|(p, _, _)| *p == split).map_or(&[][..], |(_, r, _)| &r[..]);
-    let (selector, note) = selection::fit(s, rows(Split::Train), rows(Split::Val))?;
-    if s.cluster.is_writer() {
+    let (selector, note) = match s.other_data() {
+        None => selection::fit(s, rows(Split::Train), rows(Split::Val))?,
+        Some(_) => {
+            let own = s.run().velocity_pred();
+            let selector = s.run().selector()?.with_context(|| {
+                format!("{}: no selection; run `radarmoseve compensate` on the run's own data first", own.display())
+            })?;
+            (selector, format!("the run's own, from {}", own.display()))
+        }
+    };
+    if s.cluster().is_writer() {
         println!("compensate: selection: {note}");
     }
     for (_, rows, _) in predicted.iter_mut() {
@@ -68,18 +86,18 @@ fn select(s: &Session, predicted: &mut [(Split, Vec<SpeedRow>, usize)]) -> Resul
 /// The folder of predictions, replacing an older one whole.
 fn write_predictions(
     s: &Session,
+    dir: &Path,
     predicted: &[(Split, Vec<SpeedRow>, usize)],
     selector: Option<&Selector>,
 ) -> Result<usize> {
-    let dir = s.run.velocity_pred();
     let replaced = dir.exists();
     let mut n = 0;
-    crate::fsutil::write_dir_atomic(&dir, true, |tmp| {
+    crate::fsutil::write_dir_atomic(dir, true, |tmp| {
         let mut table = Vec::new();
         for (split, rows, skipped) in predicted {
             for r in rows {
                 let (frame, previous) = r.frames;
-                let lateral = match s.cfg.model.ego_motion {
+                let lateral = match s.cfg().model.ego_motion {
                     EgoMotion::Forward => 0.0,
                     EgoMotion::Planar => r.lateral,
                 };
@@ -89,7 +107,7 @@ fn write_predictions(
                 let (speed, truth, sigma, lateral) = (r.speed, r.truth, r.sigma, r.lateral);
                 table.push(PredictionRow { frame, split: *split, previous, speed, truth, sigma, lateral });
             }
-            let why = match s.cfg.data.velocity_frames {
+            let why = match s.cfg().data.velocity_frames {
                 VelocityFrames::Reference => "whose pair (t, t-a) fails the EVE filter",
                 VelocityFrames::All => "without frame t-a in the split",
             };
@@ -97,8 +115,11 @@ fn write_predictions(
             n += rows.len();
         }
         RunDir::write_prediction_table(tmp, &table)?;
-        if let Some(selector) = selector {
-            RunDir::write_selector(tmp, selector)?;
+        match (selector, s.other_data()) {
+            (Some(selector), None) => RunDir::write_selector(tmp, selector)?,
+            // The run's own selection, kept in the run's own folder.
+            (_, Some(_)) => s.write_velocity_source(tmp)?,
+            (None, None) => {}
         }
         RunDir::seal_velocities(tmp)
     })?;

@@ -267,9 +267,12 @@ pub fn curves(records: &[EpochRecord], kept: [Option<i64>; 2]) -> Result<Picture
 
 /// Every frame of the test split that has the history MOS needs, in order.
 pub fn test_frames(s: &Session) -> Vec<u32> {
-    let test = s.data.split(Split::Test);
-    let in_test = |k: u32| test.contains(&k).then(|| &s.data.frames[&k]);
-    test.iter().copied().filter(|t| history(&s.data.frames[t], s.cfg.data.frame_interval, in_test).is_ok()).collect()
+    let test = s.data().split(Split::Test);
+    let in_test = |k: u32| test.contains(&k).then(|| &s.data().frames[&k]);
+    test.iter()
+        .copied()
+        .filter(|t| history(&s.data().frames[t], s.cfg().data.frame_interval, in_test).is_ok())
+        .collect()
 }
 
 /// Frames of the test split that have the history MOS needs, a few spread over it.
@@ -286,8 +289,8 @@ fn default_frames(s: &Session) -> Vec<u32> {
 /// Renders a run's pictures into `out` (default `<run>/pictures`); returns their paths.
 /// Existing pictures are replaced only with `force`.
 pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
-    let out = out.map_or_else(|| s.run.root.join("pictures"), Path::to_path_buf);
-    crate::fsutil::ensure_outside(&out, &s.data.root, "render")?;
+    let out = out.map_or_else(|| s.run().root.join("pictures"), Path::to_path_buf);
+    crate::fsutil::ensure_outside(&out, &s.data().root, "render")?;
     let frames = frames.unwrap_or_else(|| default_frames(s));
     let names = frames.iter().map(|n| format!("bev_{n:06}.png")).chain(["speed.png".into(), "curves.png".into()]);
     if let Some(p) = names.map(|n| out.join(n)).find(|p| p.exists() && !force) {
@@ -306,7 +309,7 @@ pub fn render_run(s: &Session, frames: Option<Vec<u32>>, out: Option<&Path>, for
     }
     result?;
     if written.is_empty() {
-        bail!("nothing to render in {}", s.run.root.display());
+        bail!("nothing to render in {}", s.run().root.display());
     }
     Ok(written.into_iter().map(|(p, _)| p).collect())
 }
@@ -333,10 +336,10 @@ impl View<'_> {
 
 /// Frame `n` through the networks, from frames t − a and t − 2a of the dataset.
 pub fn predict_view<'a>(s: &'a Session, predictor: &Predictor, n: u32) -> Result<View<'a>> {
-    let cur = s.data.frames.get(&n).with_context(|| format!("frame {n} is not in the dataset"))?;
+    let cur = s.data().frames.get(&n).with_context(|| format!("frame {n} is not in the dataset"))?;
     let (prev, older) =
-        history(cur, s.cfg.data.frame_interval, |k| s.data.frames.get(&k)).map_err(anyhow::Error::msg)?;
-    let (estimate, moving_prob) = predictor.frame((cur, prev, older), s.cfg.seed as u64, &mut Default::default());
+        history(cur, s.cfg().data.frame_interval, |k| s.data().frames.get(&k)).map_err(anyhow::Error::msg)?;
+    let (estimate, moving_prob) = predictor.frame((cur, prev, older), s.cfg().seed as u64, &mut Default::default());
     let compensated_v = crate::egomotion::compensated_doppler(&cur.points, estimate.speed);
     Ok(View { frame: cur, moving_prob, compensated_v, speed: estimate.speed })
 }
@@ -345,7 +348,7 @@ pub fn predict_view<'a>(s: &'a Session, predictor: &Predictor, n: u32) -> Result
 fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathBuf, bool)>) -> Result<()> {
     // Each picture also goes to the run's TensorBoard, under `pictures/<name>`, where the
     // run folder can be written (pictures may go elsewhere with --out).
-    let mut board = crate::run::board::Board::open(&s.run).ok();
+    let mut board = crate::run::board::Board::open(s.run()).ok();
     let mut save = |c: Picture, name: &str| -> Result<()> {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let path = out.join(name);
@@ -358,9 +361,9 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
         }
         Ok(())
     };
-    let net = Deployable::from_run(&s.cfg, &s.run, s.cfg.model.neighbours, s.device)?;
-    let predictor = Predictor::new(&net, &s.cfg, s.device, 2);
-    let get = |k: u32| s.data.frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
+    let net = Deployable::from_run(s.cfg(), s.run(), s.cfg().model.neighbours, s.device())?;
+    let predictor = Predictor::new(&net, s.cfg(), s.device(), 2);
+    let get = |k: u32| s.data().frames.get(&k).with_context(|| format!("frame {k} is not in the dataset"));
     let views = frames.iter().map(|&n| predict_view(s, &predictor, n)).collect::<Result<Vec<_>>>()?;
     // One view size for all the frames, so that they compare.
     let view = views.iter().map(|v| reach(v.frame)).fold(10.0, f64::max);
@@ -368,12 +371,12 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
         save(bev(&v.as_bev(), view)?, &format!("bev_{:06}.png", v.frame.number))?;
     }
 
-    // The velocity pass predicted the run's own data: over other data (a `data_path`
-    // override) its frame numbers name other frames, so there is no speed plot.
-    let pred = s.run.velocity_pred().join("predictions.csv");
-    if pred.exists() && s.foreign_predictions()?.is_none() {
+    // The velocity pass's predictions of this data (other data than the run's has its own
+    // folder, which `compensate` makes).
+    let pred = s.checked_velocity_dir()?.join("predictions.csv");
+    if pred.exists() {
         let text = std::fs::read_to_string(&pred)?;
-        let b = &s.cfg.baselines;
+        let b = &s.cfg().baselines;
         let mut rows = Vec::new();
         for line in text.lines().skip(1) {
             let f: Vec<&str> = line.split(',').collect();
@@ -391,7 +394,7 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
                 sigma: f.get(5).and_then(|v| v.parse().ok()).unwrap_or(f64::NAN),
                 truth: f[4].parse().unwrap_or(f64::NAN),
                 ransac,
-                category: s.data.categories.get(&n).copied(),
+                category: s.data().categories.get(&n).copied(),
             });
         }
         if !rows.is_empty() {
@@ -400,7 +403,7 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
     }
 
     // The stages' own histories, which metrics.jsonl is written from.
-    let states = [Task::Eve, Task::Mos].map(|t| s.run.state(t)).into_iter().collect::<Result<Vec<_>>>()?;
+    let states = [Task::Eve, Task::Mos].map(|t| s.run().state(t)).into_iter().collect::<Result<Vec<_>>>()?;
     let records: Vec<EpochRecord> = states.iter().flatten().flat_map(|st| st.history.iter().cloned()).collect();
     if !records.is_empty() {
         // The trainer's own choice, not a second rule that could disagree with it on ties.

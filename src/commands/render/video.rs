@@ -18,12 +18,12 @@ pub fn video(s: &Session, frames: &[u32], path: &Path, force: bool) -> Result<us
     if frames.is_empty() {
         bail!("no frames for the video: the test split has none with frames t-a and t-2a before them");
     }
-    crate::fsutil::ensure_outside(path, &s.data.root, "render")?;
+    crate::fsutil::ensure_outside(path, &s.data().root, "render")?;
     if path.exists() && !force {
         bail!("{} exists; pass --force to replace it", path.display());
     }
-    let net = Deployable::from_run(&s.cfg, &s.run, s.cfg.model.neighbours, s.device)?;
-    let predictor = Predictor::new(&net, &s.cfg, s.device, 2);
+    let net = Deployable::from_run(s.cfg(), s.run(), s.cfg().model.neighbours, s.device())?;
+    let predictor = Predictor::new(&net, s.cfg(), s.device(), 2);
     // Every frame through the networks first: the view size must hold all of them.
     let views = frames.iter().map(|&n| predict_view(s, &predictor, n)).collect::<Result<Vec<_>>>()?;
     let view = views.iter().map(|v| reach(v.frame)).fold(10.0, f64::max);

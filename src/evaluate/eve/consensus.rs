@@ -3,7 +3,6 @@
 
 use crate::egomotion::consensus_near;
 use crate::evaluate::context::{Context, Learned};
-use crate::evaluate::fits::frame_seed;
 use crate::evaluate::method::{EveEstimate, EveMethod, EveRows, MethodId};
 use crate::evaluate::samples::RawSample;
 use crate::run::Session;
@@ -30,7 +29,7 @@ impl EveMethod for Consensus {
 /// The consensus of each frame; the learned speed (and σ) where no hypothesis near it has
 /// enough inliers. `learned` holds the learned estimate of every sample's frame.
 fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, Learned>, k: f64) -> Vec<EveEstimate> {
-    let a = s.cfg.baselines.full_frame_ransac();
+    let a = s.cfg().baselines.full_frame_ransac();
     samples
         .iter()
         .map(|x| {
@@ -40,9 +39,9 @@ fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, Learned>
                 &x.full,
                 prior.speed as f64,
                 window,
-                s.cfg.baselines.consensus_min_inliers,
+                s.cfg().baselines.consensus_min_inliers,
                 &a,
-                frame_seed(s, x),
+                x.seed,
             );
             EveEstimate::of_fit_or(x, fit, prior)
         })
@@ -53,7 +52,7 @@ fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, Learned>
 /// validation split (the smallest on a tie), with the note that says so.
 fn choose_window(cx: &Context) -> Result<(f64, String)> {
     let (s, val) = (cx.s, cx.validation()?);
-    let windows = &s.cfg.baselines.consensus_windows;
+    let windows = &s.cfg().baselines.consensus_windows;
     let samples = val.samples.get(s);
     if samples.is_empty() {
         return Ok((windows[0], format!("the validation split has no pairs: consensus window k = {}", windows[0])));

@@ -9,7 +9,7 @@ pub struct Network;
 
 impl EveMethod for Network {
     fn run(&self, cx: &Context, _notes: &mut Vec<String>) -> Result<Option<EveRows>> {
-        let (id, name) = match cx.s.cfg.model.eve_head {
+        let (id, name) = match cx.s.cfg().model.eve_head {
             EveHead::Regress => (MethodId::Learned, "RadarMOSEVE (learned)"),
             EveHead::DopplerFit => (MethodId::LearnedDopplerFit, "RadarMOSEVE, Doppler-fit head (learned)"),
         };

@@ -9,7 +9,8 @@ pub struct Paper;
 
 impl EveMethod for Paper {
     fn run(&self, cx: &Context, _notes: &mut Vec<String>) -> Result<Option<EveRows>> {
-        let rows = cx.eve.get(cx.s).iter().map(|x| EveEstimate::of_fit(x, ransac_paper(cx.s, x))).collect();
+        let rows =
+            cx.eve.get(cx.s).iter().map(|x| EveEstimate::of_fit(x, ransac_paper(&cx.s.cfg().baselines, x))).collect();
         Ok(Some(EveRows { id: MethodId::RansacPaper, name: "RANSAC, paper protocol (Kellner 2013)".into(), rows }))
     }
 }
@@ -19,13 +20,13 @@ pub struct FullFrame;
 impl EveMethod for FullFrame {
     fn run(&self, cx: &Context, notes: &mut Vec<String>) -> Result<Option<EveRows>> {
         let s = cx.s;
-        let rows = cx.eve.get(s).iter().map(|x| EveEstimate::of_fit(x, ransac_full(s, x))).collect();
-        let b = &s.cfg.baselines;
+        let rows = cx.eve.get(s).iter().map(|x| EveEstimate::of_fit(x, ransac_full(&s.cfg().baselines, x))).collect();
+        let b = &s.cfg().baselines;
         notes.push(format!(
             "RANSAC, paper protocol: the {} resampled points the network sees, {} hypotheses, inliers within {} m/s; \
              full frame: every point, inliers within {} m/s, hypotheses until a clean sample is found with probability {} \
              (at most {}), both refitted by least squares on their inliers; σ from the refit",
-            s.cfg.num_point,
+            s.cfg().num_point,
             b.ransac_iterations,
             b.ransac_threshold,
             b.ransac_full_threshold,

@@ -16,10 +16,10 @@ impl EveMethod for Refit {
     /// estimate where too few points are near it. Only for the head that gives a σ.
     fn run(&self, cx: &Context, notes: &mut Vec<String>) -> Result<Option<EveRows>> {
         let s = cx.s;
-        if s.cfg.model.eve_head != EveHead::DopplerFit {
+        if s.cfg().model.eve_head != EveHead::DopplerFit {
             return Ok(None);
         }
-        let (b, learned) = (&s.cfg.baselines, cx.learned()?);
+        let (b, learned) = (&s.cfg().baselines, cx.learned()?);
         let rows = cx
             .eve
             .get(s)

@@ -18,7 +18,7 @@ impl EveMethod for Selection {
     /// and validation predictions.
     fn run(&self, cx: &Context, notes: &mut Vec<String>) -> Result<Option<EveRows>> {
         let s = cx.s;
-        let (selector, note) = match s.run.selector()? {
+        let (selector, note) = match s.run().selector()? {
             Some(selector) => (selector, "the run's own, fitted by its velocity pass".to_string()),
             None => {
                 let pairs = s.pairs(Task::Eve, Split::Train, None).pairs;

@@ -11,13 +11,13 @@ pub struct IcpResidual;
 impl MosMethod for IcpResidual {
     fn run(&self, cx: &Context, m: &MosData, _notes: &mut Vec<String>) -> Result<Option<MosRows>> {
         let s = cx.s;
-        let r = s.cfg.baselines.icp_moving_residual;
+        let r = s.cfg().baselines.icp_moving_residual;
         let rows = m
             .samples
             .get(s)
             .iter()
             .map(|x| {
-                let moving = match icp_fit(s, x) {
+                let moving = match icp_fit(&s.cfg().baselines, x) {
                     Some(f) => f.residuals.iter().map(|d| (*d > r) as i64).collect(),
                     None => vec![0; x.seg.len()],
                 };

@@ -18,7 +18,7 @@ pub struct Propagated;
 impl MosMethod for Propagated {
     fn run(&self, cx: &Context, m: &MosData, notes: &mut Vec<String>) -> Result<Option<MosRows>> {
         let s = cx.s;
-        let th = s.cfg.baselines.mos_threshold;
+        let th = s.cfg().baselines.mos_threshold;
         let (radius, note) = choose_radius(cx, m, th);
         notes.push(note);
         let rows =
@@ -35,7 +35,7 @@ fn propagated(x: &RawSample, speeds: &Speeds, threshold: f64, radius: f64) -> Ve
 /// The one of `baselines.cluster_radii` with the highest per-frame mIoU on the validation
 /// split (the smallest on a tie), with the note that says so.
 fn choose_radius(cx: &Context, m: &MosData, threshold: f64) -> (f64, String) {
-    let radii = &cx.s.cfg.baselines.cluster_radii;
+    let radii = &cx.s.cfg().baselines.cluster_radii;
     let samples = m.val.get(cx.s);
     if samples.is_empty() {
         return (radii[0], format!("{NAME}: the validation split has no MOS pairs: radius {} m", radii[0]));

@@ -37,7 +37,7 @@ pub struct Threshold(pub Source);
 impl MosMethod for Threshold {
     fn run(&self, cx: &Context, m: &MosData, _notes: &mut Vec<String>) -> Result<Option<MosRows>> {
         let s = cx.s;
-        let th = s.cfg.baselines.mos_threshold;
+        let th = s.cfg().baselines.mos_threshold;
         let samples = m.samples.get(s);
         let speed = |fit: Option<EgoFit>| fit.map_or(0.0, |f| f.forward_speed() as f32);
         let label = |velocity: &dyn Fn(&RawSample) -> [f64; 2]| -> Vec<_> {
@@ -48,7 +48,7 @@ impl MosMethod for Threshold {
             Source::RansacPaper => (
                 MethodId::ThresholdRansacPaper,
                 "RANSAC speed (paper protocol)".to_string(),
-                by_speed(samples, th, |x| speed(ransac_paper(s, x))),
+                by_speed(samples, th, |x| speed(ransac_paper(&s.cfg().baselines, x))),
             ),
             Source::RansacFull => {
                 let fits = m.full_fits(s);
@@ -79,7 +79,7 @@ impl MosMethod for Threshold {
                 (MethodId::ThresholdPassPlanar, format!("{source} velocity (planar)"), label(&velocity))
             }
             Source::TrueVelocity => {
-                let motion = &s.data.motion;
+                let motion = &s.data().motion;
                 if !samples.iter().all(|x| motion.contains_key(&x.frame)) {
                     return Ok(None);
                 }
@@ -93,7 +93,7 @@ impl MosMethod for Threshold {
 
 /// What the velocity pass's estimates are: the network's, or the selection's in its place.
 pub fn pass_source(s: &Session) -> &'static str {
-    match s.cfg.model.eve_estimate {
+    match s.cfg().model.eve_estimate {
         EveEstimate::Network => "EVE",
         EveEstimate::Selection => "selected",
     }

@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# The MOS benchmark, on the ego-motion benchmark's sequences (scripts/ego_benchmark.sh):
+# two hard road sequences and one hard water sequence used nowhere else in the project
+# (800 frames each, 50-frame split blocks assigned stratified). The whole pipeline with
+# the Doppler-fit head (the demo's config, EVE 4 epochs, MOS the demo's 6) on each at two
+# training seeds, each run evaluated on its own sequence's test split; across sequences,
+# each road run's models compensate the other road sequence (`compensate --run`, into the
+# run's velocity_pred-<sequence>/, beside its own predictions) and are evaluated on its
+# test split. Then the per-category tables, mean ± std over the seeds, and the targets
+# (scripts/mos_table.py); the README's multi-sequence MOS tables come from it.
+#   scripts/mos_benchmark.sh [OUT (default checkpoints/mos-bench)] [extra overrides]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=${BIN:-target/release/radarmoseve}
+OUT=${1:-checkpoints/mos-bench}
+shift || true
+EVE_EPOCHS=${EVE_EPOCHS:-4}
+SEEDS=${SEEDS:-"1 2"}
+declare -A SEQ=([road-a]="road 4242" [road-b]="road 5151" [water]="water 6161")
+mkdir -p "$OUT/data"
+for name in road-a road-b water; do
+  read -r preset seed <<<"${SEQ[$name]}"
+  [ -d "$OUT/data/$name" ] || "$BIN" synth --out "$OUT/data/$name" --preset "$preset" --difficulty hard \
+    --frames 800 --seed "$seed" --set block_frames=50 --set split_assignment=stratified >&2
+done
+for seed in $SEEDS; do
+  for name in road-a road-b water; do
+    run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EVE_EPOCHS"
+         "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$name-seed$seed" "$@")
+    [ -f "$OUT/runs/$name-seed$seed/results-frames-mos.csv" ] || "$BIN" pipeline "${run[@]}"
+  done
+done
+for seed in $SEEDS; do
+  for pair in "road-a road-b" "road-b road-a"; do
+    read -r from to <<<"$pair"
+    r=$OUT/runs/$from-seed$seed
+    [ -d "$r/velocity_pred-$to" ] || "$BIN" compensate --run "$r" "data_path=$OUT/data/$to"
+    [ -f "$r/results-$to.json" ] || "$BIN" evaluate --run "$r" "data_path=$OUT/data/$to" >/dev/null
+  done
+done
+python3 scripts/mos_table.py "$OUT" $SEEDS
