@@ -6,8 +6,9 @@
 # training seeds, each run evaluated on its own sequence's test split; across sequences,
 # each road run's models compensate the other road sequence (`compensate --run`, into the
 # run's velocity_pred-<sequence>/, beside its own predictions) and are evaluated on its
-# test split. Then the per-category tables, mean ± std over the seeds, and the targets
-# (scripts/mos_table.py); the README's multi-sequence MOS tables come from it.
+# test split. Each twice: MOS on the paper's input and with the ego-motion's evidence
+# (model.mos_evidence). Then the per-category tables, mean ± std over the seeds, and the
+# targets (scripts/mos_table.py); the README's multi-sequence MOS tables come from it.
 #   scripts/mos_benchmark.sh [OUT (default checkpoints/mos-bench)] [extra overrides]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,6 +17,8 @@ OUT=${1:-checkpoints/mos-bench}
 shift || true
 EVE_EPOCHS=${EVE_EPOCHS:-4}
 SEEDS=${SEEDS:-"1 2"}
+# name:model.mos_evidence; the paper's input, and with the ego-motion's evidence.
+VARIANTS=${VARIANTS:-"paper:false evidence:true"}
 declare -A SEQ=([road-a]="road 4242" [road-b]="road 5151" [water]="water 6161")
 mkdir -p "$OUT/data"
 for name in road-a road-b water; do
@@ -23,19 +26,24 @@ for name in road-a road-b water; do
   [ -d "$OUT/data/$name" ] || "$BIN" synth --out "$OUT/data/$name" --preset "$preset" --difficulty hard \
     --frames 800 --seed "$seed" --set block_frames=50 --set split_assignment=stratified >&2
 done
-for seed in $SEEDS; do
-  for name in road-a road-b water; do
-    run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EVE_EPOCHS"
-         "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$name-seed$seed" "$@")
-    [ -f "$OUT/runs/$name-seed$seed/results-frames-mos.csv" ] || "$BIN" pipeline "${run[@]}"
+# The run of a variant: <sequence>-seed<seed> for the paper's input, else
+# <sequence>-<variant>-seed<seed>.
+run_name() { if [ "$1" = paper ]; then echo "$2-seed$3"; else echo "$2-$1-seed$3"; fi; }
+for variant in $VARIANTS; do
+  IFS=: read -r vname evidence <<<"$variant"
+  for seed in $SEEDS; do
+    for name in road-a road-b water; do
+      exp=$(run_name "$vname" "$name" "$seed")
+      run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EVE_EPOCHS"
+           "model.mos_evidence=$evidence" "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
+      [ -f "$OUT/runs/$exp/results-frames-mos.csv" ] || "$BIN" pipeline "${run[@]}"
+    done
+    for pair in "road-a road-b" "road-b road-a"; do
+      read -r from to <<<"$pair"
+      r=$OUT/runs/$(run_name "$vname" "$from" "$seed")
+      [ -d "$r/velocity_pred-$to" ] || "$BIN" compensate --run "$r" "data_path=$OUT/data/$to"
+      [ -f "$r/results-$to.json" ] || "$BIN" evaluate --run "$r" "data_path=$OUT/data/$to" >/dev/null
+    done
   done
+  python3 scripts/mos_table.py "$OUT" "$vname" $SEEDS
 done
-for seed in $SEEDS; do
-  for pair in "road-a road-b" "road-b road-a"; do
-    read -r from to <<<"$pair"
-    r=$OUT/runs/$from-seed$seed
-    [ -d "$r/velocity_pred-$to" ] || "$BIN" compensate --run "$r" "data_path=$OUT/data/$to"
-    [ -f "$r/results-$to.json" ] || "$BIN" evaluate --run "$r" "data_path=$OUT/data/$to" >/dev/null
-  done
-done
-python3 scripts/mos_table.py "$OUT" $SEEDS

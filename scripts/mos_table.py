@@ -5,7 +5,8 @@ moving recall, mean ± std over the training seeds; then, per table, the issue's
 checks: the learned model against the best geometric row, against the threshold with the
 true velocity, and its moving recall against the threshold's on its own input.
 
-    python3 scripts/mos_table.py checkpoints/mos-bench 1 2
+    python3 scripts/mos_table.py checkpoints/mos-bench paper 1 2
+    python3 scripts/mos_table.py checkpoints/mos-bench evidence 1 2
 """
 import json
 import statistics
@@ -30,6 +31,11 @@ METHODS = [
     "threshold-true-velocity",
 ]
 GEOMETRIC = METHODS[2:]
+# What each variant of mos_benchmark.sh gives the network.
+LABELS = {
+    "paper": "x, y, z, v' (the paper's input)",
+    "evidence": "x, y, z, v' and the ego-motion's evidence (model.mos_evidence=true)",
+}
 
 
 def miou(row):
@@ -95,16 +101,19 @@ def verdicts(title, checks):
 
 
 def main():
-    if len(sys.argv) < 3:
+    if len(sys.argv) < 4:
         raise SystemExit(__doc__)
-    out, seeds = Path(sys.argv[1]), sys.argv[2:]
+    out, variant, seeds = Path(sys.argv[1]), sys.argv[2], sys.argv[3:]
+    # As mos_benchmark.sh names the runs.
+    run = lambda seq, s: out / "runs" / (f"{seq}-seed{s}" if variant == "paper" else f"{seq}-{variant}-seed{s}")
+    print(f"\n### MOS trained on {LABELS.get(variant, variant)}\n")
     lines = []
     for name in ["road-a", "road-b", "water"]:
         title = f"{name}, trained and tested on it"
-        lines += verdicts(name, table(title, [out / "runs" / f"{name}-seed{s}" / "results.json" for s in seeds]))
+        lines += verdicts(name, table(title, [run(name, s) / "results.json" for s in seeds]))
     for a, b in [("road-a", "road-b"), ("road-b", "road-a")]:
         title = f"trained on {a}, tested on {b}"
-        files = [out / "runs" / f"{a}-seed{s}" / f"results-{b}.json" for s in seeds]
+        files = [run(a, s) / f"results-{b}.json" for s in seeds]
         lines += verdicts(f"{a} → {b}", table(title, files))
     print("\n#### The targets, on the seeds' means\n")
     print(
