@@ -14,13 +14,8 @@ OUT=${1:-checkpoints/ego-bench}
 shift || true
 EPOCHS=${EPOCHS:-4}
 SEEDS=${SEEDS:-"1 2"}
-declare -A SEQ=([road-a]="road 4242" [road-b]="road 5151" [water]="water 6161")
-mkdir -p "$OUT/data"
-for name in road-a road-b water; do
-  read -r preset seed <<<"${SEQ[$name]}"
-  [ -d "$OUT/data/$name" ] || "$BIN" synth --out "$OUT/data/$name" --preset "$preset" --difficulty hard \
-    --frames 800 --seed "$seed" --set block_frames=50 --set split_assignment=stratified >&2
-done
+source scripts/sequences.sh
+make_sequences "$BIN" "$OUT"
 for name in road-a road-b water; do
   for seed in $SEEDS; do
     run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EPOCHS"

@@ -19,13 +19,8 @@ EVE_EPOCHS=${EVE_EPOCHS:-4}
 SEEDS=${SEEDS:-"1 2"}
 # name:model.mos_evidence; the paper's input, and with the ego-motion's evidence.
 VARIANTS=${VARIANTS:-"paper:false evidence:true"}
-declare -A SEQ=([road-a]="road 4242" [road-b]="road 5151" [water]="water 6161")
-mkdir -p "$OUT/data"
-for name in road-a road-b water; do
-  read -r preset seed <<<"${SEQ[$name]}"
-  [ -d "$OUT/data/$name" ] || "$BIN" synth --out "$OUT/data/$name" --preset "$preset" --difficulty hard \
-    --frames 800 --seed "$seed" --set block_frames=50 --set split_assignment=stratified >&2
-done
+source scripts/sequences.sh
+make_sequences "$BIN" "$OUT"
 # The run of a variant: <sequence>-seed<seed> for the paper's input, else
 # <sequence>-<variant>-seed<seed>.
 run_name() { if [ "$1" = paper ]; then echo "$2-seed$3"; else echo "$2-$1-seed$3"; fi; }

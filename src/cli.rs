@@ -359,19 +359,23 @@ pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     result
 }
 
+/// The velocity pass of a run being made (`--config`), or of an existing run over its own
+/// data or, with a `data_path` override, over other data (`--run`).
+fn compensate(run: Option<&Path>, cfg: &ConfigArgs, force: bool) -> Result<()> {
+    let s = match run {
+        Some(run) => Session::existing(run, &cfg.overrides)?,
+        None => Session::open(cfg.load()?, force)?,
+    };
+    predict_velocities(&s, force).map(|_| ())
+}
+
 fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
     match command {
         Command::TrainEve { cfg, flags } => {
             let s = Session::open(cfg.load()?, flags.force)?;
             train_stage(&s, Task::Eve, flags.options(), stop).map(|_| ())
         }
-        Command::Compensate { run, cfg, flags } => {
-            let s = match run {
-                Some(run) => Session::existing(&run, &cfg.overrides)?,
-                None => Session::open(cfg.load()?, flags.force)?,
-            };
-            predict_velocities(&s, flags.force).map(|_| ())
-        }
+        Command::Compensate { run, cfg, flags } => compensate(run.as_deref(), &cfg, flags.force),
         Command::TrainMos { cfg, flags } => {
             let s = Session::open(cfg.load()?, flags.force)?;
             train_stage(&s, Task::Mos, flags.options(), stop).map(|_| ())
