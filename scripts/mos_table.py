@@ -3,7 +3,9 @@
 sequences), per frame category, each MOS method's mIoU (frame), moving IoU (frame) and
 moving recall, mean ± std over the training seeds; then, per table, the issue's three
 checks: the learned model against the best geometric row, against the threshold with the
-true velocity, and its moving recall against the threshold's on its own input.
+true velocity, and its moving recall against the threshold's on its own input. The
+"no point moving" row is the floor of the per-frame mean: a frame without movers scores 1
+when nothing is labelled moving, so the mIoU over the split (confusion) is given too.
 
     python3 scripts/mos_table.py checkpoints/mos-bench paper 1 2
     python3 scripts/mos_table.py checkpoints/mos-bench evidence 1 2
@@ -29,8 +31,9 @@ METHODS = [
     "threshold-ransac-full-planar",
     "icp-residual",
     "threshold-true-velocity",
+    "all-static",
 ]
-GEOMETRIC = METHODS[2:]
+GEOMETRIC = METHODS[2:-1]
 # What each variant of mos_benchmark.sh gives the network.
 LABELS = {
     "paper": "x, y, z, v' (the paper's input)",
@@ -60,8 +63,8 @@ def table(title, files):
     if not runs:
         return []
     print(f"{len(runs)} training seeds; mean ± std over them.\n")
-    print("| frames | pairs | method | mIoU (frame) | moving IoU (frame) | moving recall |")
-    print("|---|---|---|---|---|---|")
+    print("| frames | pairs | method | mIoU (frame) | moving IoU (frame) | mIoU (split) | moving recall |")
+    print("|---|---|---|---|---|---|---|")
     checks = []
     for name, first in sections(runs[0]):
         per_run = [dict(sections(r)).get(name) for r in runs]
@@ -74,7 +77,8 @@ def table(title, files):
             by_id[method] = rows
             print(
                 f"| {name} | {first['mos_pairs']} | {rows[0]['method']} | {cell([miou(r) for r in rows])} | "
-                f"{cell([r['iou_per_frame']['moving'] for r in rows])} | {cell([recall(r) for r in rows])} |"
+                f"{cell([r['iou_per_frame']['moving'] for r in rows])} | "
+                f"{cell([r['iou_confusion']['mean'] for r in rows])} | {cell([recall(r) for r in rows])} |"
             )
         if LEARNED in by_id and first["mos_pairs"] > 0:
             checks.append((name, first["mos_pairs"], by_id))
@@ -91,8 +95,11 @@ def verdicts(title, checks):
         truth = geo.get("threshold-true-velocity")
         lr = mean([recall(r) for r in by_id[LEARNED]])
         tr = mean([recall(r) for r in by_id.get("threshold-pass", [])])
+        floor = mean([miou(r) for r in by_id.get("all-static", [])])
         out.append(
-            f"| {title} | {name} | {pairs} | {learned:.3f} | {by_id[best][0]['method']}: {geo[best]:.3f} | "
+            f"| {title} | {name} | {pairs} | {learned:.3f} | "
+            + (f"{floor:.3f} | " if floor is not None else "- | ")
+            + f"{by_id[best][0]['method']}: {geo[best]:.3f} | "
             f"{learned - geo[best]:+.3f} {'met' if learned >= geo[best] + 0.02 else 'missed'} | "
             + (f"{learned - truth:+.3f} {'met' if learned >= truth else 'missed'} | " if truth is not None else "- | ")
             + (f"{lr:.3f} / {tr:.3f} {'met' if lr >= tr - 0.05 else 'missed'} |" if tr is not None else "- |")
@@ -117,10 +124,10 @@ def main():
         lines += verdicts(f"{a} → {b}", table(title, files))
     print("\n#### The targets, on the seeds' means\n")
     print(
-        "| sequence | frames | pairs | learned mIoU | best geometric row | learned − best (target ≥ +0.02) | "
+        "| sequence | frames | pairs | learned mIoU | no point moving | best geometric row | learned − best (target ≥ +0.02) | "
         "learned − true-velocity threshold (target ≥ 0) | moving recall, learned / threshold on the pass's speed (target: ≥ threshold − 0.05) |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     print("\n".join(lines))
 
 

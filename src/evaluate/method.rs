@@ -40,6 +40,8 @@ pub enum MethodId {
     ThresholdPassPlanar,
     /// The threshold with the sensor's true velocity.
     ThresholdTrueVelocity,
+    /// No point moving: what the per-frame IoU gives for labelling nothing.
+    AllStatic,
 }
 
 impl MethodId {

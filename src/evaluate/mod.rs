@@ -32,7 +32,7 @@ const EVE: [&dyn EveMethod; 7] =
     [&eve::Network, &eve::RansacPaper, &eve::RansacFull, &eve::Consensus, &eve::Selection, &eve::Icp, &eve::Refit];
 
 /// The MOS table's rows, in order.
-const MOS: [&dyn MosMethod; 10] = [
+const MOS: [&dyn MosMethod; 11] = [
     &mos::Network,
     &mos::FullFrame,
     &mos::Threshold(mos::Source::RansacPaper),
@@ -43,6 +43,7 @@ const MOS: [&dyn MosMethod; 10] = [
     &mos::Propagated,
     &mos::Threshold(mos::Source::PassPlanar),
     &mos::Threshold(mos::Source::TrueVelocity),
+    &mos::AllStatic,
 ];
 
 /// The tables of an evaluation, and the per-frame rows they were computed from.

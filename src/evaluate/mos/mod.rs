@@ -1,11 +1,13 @@
 //! The MOS table's methods, one a file.
 
+mod all_static;
 mod full_frame;
 mod icp_residual;
 mod learned;
 mod propagated;
 mod threshold;
 
+pub use all_static::AllStatic;
 pub use full_frame::FullFrame;
 pub use icp_residual::IcpResidual;
 pub use learned::Network;
