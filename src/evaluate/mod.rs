@@ -27,12 +27,12 @@ pub use method::{EveRows, MosRows};
 pub use results::{Results, TurningResults};
 use std::time::Instant;
 
-/// The EVE table's rows, in order.
-const EVE: [&dyn EveMethod; 7] =
-    [&eve::Network, &eve::RansacPaper, &eve::RansacFull, &eve::Consensus, &eve::Selection, &eve::Icp, &eve::Refit];
+/// The EVE table's rows, in order: a new method is its file, its `MethodId` and a line here.
+const EVE: &[&dyn EveMethod] =
+    &[&eve::Network, &eve::RansacPaper, &eve::RansacFull, &eve::Consensus, &eve::Selection, &eve::Icp, &eve::Refit];
 
-/// The MOS table's rows, in order.
-const MOS: [&dyn MosMethod; 11] = [
+/// The MOS table's rows, in order, registered as the EVE rows are.
+const MOS: &[&dyn MosMethod] = &[
     &mos::Network,
     &mos::FullFrame,
     &mos::Threshold(mos::Source::RansacPaper),
