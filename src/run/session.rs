@@ -44,7 +44,8 @@ impl Session {
     pub fn open(cfg: Config, force: bool) -> Result<Session> {
         let cluster = Cluster::from_env(&cfg.distributed)?;
         let run = RunDir::for_config(&cfg);
-        let s = Session::with_run(cfg, run, cluster)?;
+        // The run is (re)bound to this config, so its data is the run's own.
+        let s = Session::with_run(cfg, run, cluster, None)?;
         if s.cluster.is_writer() {
             s.run.bind_config(&s.cfg, force)?;
         }
@@ -54,10 +55,11 @@ impl Session {
     /// A session on an existing run folder, with the config it holds (plus overrides).
     pub fn existing(dir: &Path, overrides: &[String]) -> Result<Session> {
         let (run, cfg) = RunDir::open(dir, overrides)?;
-        Session::with_run(cfg, run, Cluster::single())
+        let other = other_data(&run, &cfg)?;
+        Session::with_run(cfg, run, Cluster::single(), other)
     }
 
-    fn with_run(cfg: Config, run: RunDir, cluster: Cluster) -> Result<Session> {
+    fn with_run(cfg: Config, run: RunDir, cluster: Cluster, other_data: Option<(String, String)>) -> Result<Session> {
         crate::fsutil::ensure_apart_from_data(&run.root, Path::new(&cfg.data_path), "a run")?;
         crate::fsutil::ensure_outside_datasets(&run.root, "a run")?;
         let lock = if cluster.is_writer() { Some(run.lock()?) } else { None };
@@ -79,7 +81,6 @@ impl Session {
                 println!("note: {note}");
             }
         }
-        let other_data = other_data(&run, &cfg)?;
         let device = crate::device::init_runtime(&cfg.runtime(), cluster.local_rank())?;
         let data = Arc::new(crate::data::moseve::read(Path::new(&cfg.data_path)).with_context(|| {
             format!(
@@ -244,13 +245,9 @@ impl Session {
 }
 
 /// The data folder's name and fingerprint where `cfg.data_path` holds other data than the
-/// run recorded (another path, and not a copy of the same dataset); none on a new run.
+/// run recorded (another path, and not a copy of the same dataset).
 fn other_data(run: &RunDir, cfg: &Config) -> Result<Option<(String, String)>> {
-    let path = run.config_path();
-    if !path.exists() {
-        return Ok(None);
-    }
-    let made_on = Config::load(Some(&path), &[])?.data_path;
+    let made_on = Config::load(Some(&run.config_path()), &[])?.data_path;
     if made_on == cfg.data_path {
         return Ok(None);
     }
