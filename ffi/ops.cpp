@@ -160,6 +160,20 @@ RMO_CLONES void relative_block(const T *__restrict__ q, const T *__restrict__ Kf
   }
 }
 
+// y[i, c] = y[i, c] + b[c] over rows of C, then max(·, 0) where RELU: the bias and ReLU
+// of a product, in one pass over its output rather than libtorch's two (addmm copies the
+// bias into the output before the product, and the ReLU reads and writes it again after).
+// NaNs pass through the ReLU, as libtorch's.
+template <typename T, bool RELU>
+RMO_CLONES void bias_act_rows(T *__restrict__ y, const T *__restrict__ b, int64_t rows, int64_t C) {
+  for (int64_t i = 0; i < rows; ++i)
+    for (int64_t c = 0; c < C; ++c) {
+      float v = load(y[i * C + c]) + load(b[c]);
+      if (RELU) v = v < 0.0f ? 0.0f : v;
+      y[i * C + c] = store<T>(v);
+    }
+}
+
 // Rows of K×D blocks per parallel task: a few hundred KiB of work each.
 int64_t grain(int64_t K, int64_t D) { return std::max<int64_t>(1, 65536 / std::max<int64_t>(1, K * D)); }
 
@@ -217,6 +231,21 @@ void relative_typed(const at::Tensor &Q, const at::Tensor &Kf, const at::Tensor 
                         p + i * K * D, qk + i * K * D, vp + i * K * D, K, D);
     }
   });
+}
+
+template <typename T>
+void bias_act_typed(at::Tensor &Y, const at::Tensor &b, bool relu) {
+  const int64_t C = Y.size(1), rows = Y.size(0);
+  T *y = Y.data_ptr<T>();
+  const T *bias = b.data_ptr<T>();
+  at::parallel_for(0, rows, std::max<int64_t>(1, 65536 / std::max<int64_t>(1, C)),
+                   [&](int64_t begin, int64_t end) {
+                     T *at = y + begin * C;
+                     if (relu)
+                       bias_act_rows<T, true>(at, bias, end - begin, C);
+                     else
+                       bias_act_rows<T, false>(at, bias, end - begin, C);
+                   });
 }
 
 // (q - K[idx] + pos, V[idx] + pos) of contiguous inputs.
@@ -404,6 +433,35 @@ extern "C" bool rmo_relative_features(const rmo_tensor *Q, const rmo_tensor *Kf,
         return relative_forward(q, kf, vf, j, p);
       },
       qk, vp);
+}
+
+// Whether the bias kernel takes a product of `x` with bias `b`: both on the CPU in one
+// dtype (float32 or bf16), `b` one-dimensional, no gradient recorded for either, and no
+// trace being recorded (so that exported graphs are plain ops).
+extern "C" bool rmo_bias_act_applies(const rmo_tensor *x, const rmo_tensor *b) {
+  return rm::guarded(false, [&] {
+    const auto t = x->scalar_type();
+    return !torch::jit::tracer::isTracing() && x->device().is_cpu() && b->device().is_cpu() &&
+           b->dim() == 1 && b->scalar_type() == t && (t == at::kFloat || t == at::kBFloat16) &&
+           !(at::GradMode::is_enabled() && (x->requires_grad() || b->requires_grad()));
+  });
+}
+
+// y += b over the rows of the contiguous 2-D `y`, then ReLU where `relu`, in place.
+extern "C" bool rmo_bias_act(rmo_tensor *y, const rmo_tensor *b, bool relu) {
+  return rm::guarded(false, [&] {
+    RECORD_FUNCTION(relu ? "radarmoseve::bias_relu" : "radarmoseve::bias",
+                    std::vector<c10::IValue>({*y, *b}));
+    TORCH_CHECK(y->dim() == 2 && y->is_contiguous() && y->size(1) == b->size(0) &&
+                    y->scalar_type() == b->scalar_type(),
+                "bias kernel: a contiguous rows×C output and a C-long bias of its dtype");
+    const at::Tensor bias = b->contiguous();
+    if (y->scalar_type() == at::kFloat)
+      bias_act_typed<float>(*y, bias, relu);
+    else
+      bias_act_typed<c10::BFloat16>(*y, bias, relu);
+    return true;
+  });
 }
 
 // The version counter of a tensor's data: it changes with every in-place write.

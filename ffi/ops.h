@@ -31,6 +31,11 @@ bool rmo_relative_applies(const rmo_tensor *q, const rmo_tensor *k, const rmo_te
 bool rmo_relative_features(const rmo_tensor *q, const rmo_tensor *k, const rmo_tensor *v,
                            const rmo_tensor *idx, const rmo_tensor *pos, rmo_tensor **qk,
                            rmo_tensor **vp);
+// Whether rmo_bias_act takes the product of x with the bias b (false also where a check
+// threw).
+bool rmo_bias_act_applies(const rmo_tensor *x, const rmo_tensor *b);
+// y += b over the rows of the contiguous 2-D y, then ReLU where relu, in place.
+bool rmo_bias_act(rmo_tensor *y, const rmo_tensor *b, bool relu);
 // The version counter of a tensor's data (-1 where it cannot be read).
 int64_t rmo_version(const rmo_tensor *t);
 // Whether autograd records operations on this thread.

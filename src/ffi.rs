@@ -61,6 +61,8 @@ pub mod ops {
         pub fn rmo_relative_applies(q: Handle, k: Handle, v: Handle, idx: Handle, p: Handle) -> bool;
         pub fn rmo_relative_features(q: Handle, k: Handle, v: Handle, idx: Handle, p: Handle, qk: Out, vp: Out)
             -> bool;
+        pub fn rmo_bias_act_applies(x: Handle, b: Handle) -> bool;
+        pub fn rmo_bias_act(y: *mut c_void, b: Handle, relu: bool) -> bool;
         pub fn rmo_version(t: Handle) -> i64;
         pub fn rmo_grad_enabled() -> bool;
         pub fn rmo_last_error() -> *const c_char;

@@ -91,6 +91,20 @@ pub fn relative_features(
     (qk, vp)
 }
 
+/// Whether `bias_act` takes the product of `x` with the bias `b`: the kernel was built,
+/// both are CPU tensors of one dtype (float32 or bf16), no gradient is recorded for them,
+/// and no trace is being recorded.
+pub fn bias_act_applies(x: &Tensor, b: &Tensor) -> bool {
+    FUSED && sys::bias_act_applies(x, b)
+}
+
+/// `y + b`, then ReLU where `relu`, written over the fresh product `y` (`rows × C`) in one
+/// pass; only where `bias_act_applies` to the product's input and `b`.
+pub fn bias_act(mut y: Tensor, b: &Tensor, relu: bool) -> Tensor {
+    sys::bias_act(&mut y, b, relu);
+    y
+}
+
 /// A tensor's version counter, which every in-place write advances; None without the shim
 /// or where it cannot be read.
 pub fn version(t: &Tensor) -> Option<i64> {
@@ -146,6 +160,19 @@ mod sys {
         })
     }
 
+    pub fn bias_act_applies(x: &Tensor, b: &Tensor) -> bool {
+        // SAFETY: live handles for the call, read only.
+        unsafe { ffi::rmo_bias_act_applies(ptr(x), ptr(b)) }
+    }
+
+    pub fn bias_act(y: &mut Tensor, b: &Tensor, relu: bool) {
+        // SAFETY: `y` is a live handle the caller owns and lends mutably; `b` is read only.
+        // Only an allocation failure or a caller's broken precondition makes it fail.
+        if !unsafe { ffi::rmo_bias_act(y.as_mut_ptr() as *mut _, ptr(b), relu) } {
+            panic!("bias kernel failed: {}", crate::ffi::last_error(ffi::rmo_last_error));
+        }
+    }
+
     /// None where the shim could not read it (an undefined tensor).
     pub fn version(t: &Tensor) -> Option<i64> {
         // SAFETY: a live handle, read only.
@@ -168,6 +195,12 @@ mod sys {
     }
     pub fn relative_applies(_: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor) -> bool {
         false
+    }
+    pub fn bias_act_applies(_: &Tensor, _: &Tensor) -> bool {
+        false
+    }
+    pub fn bias_act(_: &mut Tensor, _: &Tensor, _: bool) {
+        unreachable!("the fused kernels are used only where they were built")
     }
     pub fn softmax_weighted_sum(_: &Tensor, _: &Tensor, _: f64) -> (Tensor, Tensor) {
         unreachable!("the fused kernels are used only where they were built")

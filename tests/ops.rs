@@ -81,6 +81,23 @@ fn version_counts_in_place_writes() {
     tch::no_grad(|| assert_eq!(ops::grad_enabled(), Some(false)));
 }
 
+/// What a Linear without gradients computes in bf16: the product rounded to bf16, then the
+/// bias added and rounded once more (and the ReLU), with libtorch's ops. `linear` (addmm)
+/// rounds once, after the bias.
+fn frozen_bf16(x: &Tensor, lin: &radarmoseve::model::Linear, relu: bool) -> Tensor {
+    let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
+    let w = lin.weight.flatten(1, -1);
+    let rows = bf(x).reshape([-1, *x.size().last().unwrap()]);
+    let mut y = rows.mm(&bf(&w).tr());
+    if let Some(b) = &lin.bias {
+        y += bf(b);
+    }
+    let y = if relu { y.relu() } else { y };
+    let mut shape = x.size();
+    *shape.last_mut().unwrap() = w.size()[0];
+    y.view(shape.as_slice())
+}
+
 #[test]
 fn bf16_weight_cache_follows_writes_and_never_cuts_gradients() {
     use radarmoseve::config::Precision;
@@ -90,18 +107,14 @@ fn bf16_weight_cache_follows_writes_and_never_cuts_gradients() {
     let lin = Linear::new(&vs.root(), 8, 4, true);
     let x = Tensor::randn([5, 8], (Kind::Float, Device::Cpu));
     let bf16 = |f: &dyn Fn() -> Tensor| with_precision(Precision::Bf16, f);
-    let want = |l: &Linear| {
-        x.to_kind(Kind::BFloat16)
-            .linear(&l.weight.to_kind(Kind::BFloat16), l.bias.as_ref().map(|b| b.to_kind(Kind::BFloat16)))
-    };
     // Inference: the cast is kept, and follows an in-place write of the weight.
     let first = tch::no_grad(|| bf16(&|| lin.forward(&x)));
-    assert!(first.equal(&tch::no_grad(|| want(&lin))));
+    assert!(first.equal(&tch::no_grad(|| frozen_bf16(&x, &lin, false))));
     tch::no_grad(|| {
         let _ = lin.weight.shallow_clone().g_mul_scalar_(-2.0);
     });
     let after = tch::no_grad(|| bf16(&|| lin.forward(&x)));
-    assert!(after.equal(&tch::no_grad(|| want(&lin))), "the cast follows the write");
+    assert!(after.equal(&tch::no_grad(|| frozen_bf16(&x, &lin, false))), "the cast follows the write");
     assert!(!after.equal(&first));
     // Training right after: the product goes through autograd to the float32 weight.
     let y = bf16(&|| lin.forward(&x));
@@ -126,14 +139,33 @@ fn a_linear_without_gradients_computes_what_it_does_with_them() {
     for precision in [Precision::F32, Precision::Bf16] {
         for (name, lin) in &layers {
             for x in &inputs {
-                let apply = || with_precision(precision, || lin.forward(x));
-                // With gradients: `linear`, through autograd; without: the cached weight.
-                let trained = apply().detach();
-                let frozen = tch::no_grad(apply);
-                let label = format!("{name}, {precision:?}, {:?}", x.size());
-                assert_eq!(frozen.size(), trained.size(), "{label}");
-                assert_eq!(frozen.kind(), trained.kind(), "{label}");
-                assert!(frozen.equal(&trained), "{label}: {frozen} {trained}");
+                for relu in [false, true] {
+                    let apply =
+                        || with_precision(precision, || if relu { lin.forward_relu(x) } else { lin.forward(x) });
+                    // With gradients: `linear`, through autograd; without: the cached
+                    // weight, and the bias and ReLU in one pass.
+                    let trained = apply().detach();
+                    let frozen = tch::no_grad(apply);
+                    let label = format!("{name}, {precision:?}, {:?}, relu {relu}", x.size());
+                    assert_eq!(frozen.size(), trained.size(), "{label}");
+                    assert_eq!(frozen.kind(), trained.kind(), "{label}");
+                    match (&lin.bias, precision) {
+                        // In float32 (or without a bias) the bias is added to the exact
+                        // float32 accumulators either way: the same bits.
+                        (None, _) | (_, Precision::F32) => {
+                            assert!(frozen.equal(&trained), "{label}: {frozen} {trained}")
+                        }
+                        (Some(b), _) => {
+                            assert!(frozen.equal(&tch::no_grad(|| frozen_bf16(x, lin, relu))), "{label}");
+                            // One more rounding, of the product before the bias: half a bf16
+                            // step (2^-9 relative) of |x·W| ≤ |y| + |b| more than `linear`'s.
+                            let (f, t) = (frozen.to_kind(Kind::Float), trained.to_kind(Kind::Float));
+                            let b = b.to_kind(Kind::BFloat16).to_kind(Kind::Float);
+                            let bound = (t.abs() * 2.0 + b.abs()) * 2f64.powi(-8);
+                            assert!(bool::try_from((f - &t).abs().le_tensor(&bound).all()).unwrap(), "{label}");
+                        }
+                    }
+                }
             }
         }
     }
@@ -145,6 +177,44 @@ fn a_linear_without_gradients_computes_what_it_does_with_them() {
     });
     let after = tch::no_grad(|| lin.forward(&inputs[0]));
     assert!(after.equal(&lin.forward(&inputs[0]).detach()) && !after.equal(&before), "the cache follows the write");
+}
+
+#[test]
+fn a_batchnorm_folds_into_its_linear_outside_training() {
+    use radarmoseve::model::{BatchNorm, BnSettings, Linear, Mode};
+    let vs = tch::nn::VarStore::new(Device::Cpu);
+    tch::manual_seed(9);
+    let lin = Linear::conv1x1(&(vs.root() / "conv"), 8, 6);
+    let bn = BatchNorm::new(&(vs.root() / "bn"), 6, &BnSettings::new(0.1));
+    // Statistics and an affine map far from the identity, so that a missing fold shows.
+    let vars = vs.variables();
+    tch::no_grad(|| {
+        for (name, lo, hi) in [("bn.weight", 0.5, 2.0), ("bn.bias", -1.0, 1.0), ("bn.running_mean", -0.5, 0.5)] {
+            let _ = vars[name].shallow_clone().uniform_(lo, hi);
+        }
+        let _ = vars["bn.running_var"].shallow_clone().uniform_(0.2, 3.0);
+    });
+    let x = Tensor::randn([2, 3, 4, 8], (Kind::Float, Device::Cpu));
+    let unfolded = |mode: Mode| bn.forward(&lin.forward(&x), mode).relu();
+    let eval = Mode::eval();
+    let folded = tch::no_grad(|| lin.forward_bn_relu(&x, &bn, eval));
+    let want = unfolded(eval).detach();
+    assert_eq!(folded.size(), want.size());
+    assert!(rel_err(&folded, &want) < 1e-6, "folded {}", rel_err(&folded, &want));
+    assert!(want.gt(0.0).any().int64_value(&[]) == 1 && want.eq(0.0).any().int64_value(&[]) == 1, "ReLU both ways");
+    // With gradients it is the layers themselves, to the bit.
+    assert!(lin.forward_bn_relu(&x, &bn, eval).detach().equal(&want));
+    // The fold follows a change of the statistics (training updates them in place).
+    tch::no_grad(|| {
+        let _ = vars["bn.running_var"].shallow_clone().g_mul_scalar_(4.0);
+    });
+    let refolded = tch::no_grad(|| lin.forward_bn_relu(&x, &bn, eval));
+    assert!(rel_err(&refolded, &unfolded(eval).detach()) < 1e-6, "the fold follows the write");
+    assert!(!refolded.equal(&folded));
+    // Training mode normalises by the batch's statistics: never folded.
+    let train = Mode { train: true, dropout: 0.0, fused: true };
+    let trained = tch::no_grad(|| lin.forward_bn_relu(&x, &bn, train));
+    assert!(rel_err(&trained, &tch::no_grad(|| bn.forward(&lin.forward(&x), train).relu())) < 1e-6);
 }
 
 /// (qk, vp, ∂q, ∂keys, ∂values, ∂pos) of a loss over both outputs, or over qk alone.

@@ -1,7 +1,7 @@
 //! Point-transformer attention: self-attention over a ball or dilated-kNN neighbourhood,
 //! and cross-attention from the current frame to the previous one.
 
-use super::layers::{relu_in_place, Linear, Mlp, Mode};
+use super::layers::{Linear, Mlp, Mode};
 use crate::neighbours::NeighbourSearch;
 use crate::ops::{gather, relative_features, softmax_weighted_sum};
 use tch::nn::Path;
@@ -111,8 +111,9 @@ impl PointAttention {
         let values = mode.dropout(self.w_vs.forward(x_kv));
         let pos = self.fc_delta.forward(&(xyz_q.unsqueeze(2) - gather(xyz_kv, idx)));
         let (qk, vp) = relative_features(&q, (&keys, &values), idx, &pos, mode.fused);
-        let a = mode.dropout(self.fc_gamma[0].forward(&qk));
-        let logits = mode.dropout(self.fc_gamma[1].forward(&relu_in_place(a)));
+        // ReLU and dropout commute (the kept values are scaled by a positive factor).
+        let a = mode.dropout(self.fc_gamma[0].forward_relu(&qk));
+        let logits = mode.dropout(self.fc_gamma[1].forward(&a));
         let (r, a) = softmax_weighted_sum(logits, &vp, (self.dim as f64).sqrt(), mode.fused);
         (mode.dropout(self.fc2.forward(&r)) + residual, a)
     }

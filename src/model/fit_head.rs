@@ -128,7 +128,7 @@ impl DopplerFitHead {
             implied.shallow_clone(),
         ];
         let features = self.points.forward(&Tensor::stack(&inputs, -1));
-        let context = self.context.forward(pooled).relu().to_kind(Kind::Float) + features.amax([1i64], false);
+        let context = self.context.forward_relu(pooled).to_kind(Kind::Float) + features.amax([1i64], false);
         let per_point = Tensor::cat(&[features, context.unsqueeze(1).expand([-1, n, -1], false)], -1);
         let geometry = Tensor::stack(&[ux, uy.shallow_clone(), v_scaled, implied], -1);
         let votes = hough(&v, &uy);

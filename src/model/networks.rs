@@ -130,7 +130,9 @@ impl Encoder {
 
     /// One frame's levels, full resolution first: what a stream computes once per frame.
     fn frame(&self, x: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Vec<Level> {
-        let xyz = x.narrow(-1, 0, 3);
+        // Contiguous once here: every neighbour search on the full level reads a host copy
+        // of it, which a strided view would make each time.
+        let xyz = x.narrow(-1, 0, 3).contiguous();
         let (feats, attn) = self.transformer1.forward_self(&xyz, &self.fc1.forward(&self.features.of(x)), &s.nb, mode);
         trace.record("transformer1", &[&feats, &attn]);
         let mut levels = vec![Level { xyz, feats }];

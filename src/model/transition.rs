@@ -1,7 +1,7 @@
 //! Down-sampling (PointNet set abstraction with kNN grouping) and up-sampling (inverse
 //! squared-distance interpolation from the 3 nearest coarse points).
 
-use super::layers::{relu_in_place, BatchNorm, BnSettings, Linear, Mode};
+use super::layers::{BatchNorm, BnSettings, Linear, Mode};
 use crate::neighbours::{square_distance, NeighbourSearch};
 use crate::ops::gather;
 use tch::nn::Path;
@@ -36,7 +36,7 @@ impl TransitionDown {
         let offsets = gather(xyz, &idx) - new_xyz.unsqueeze(2);
         let mut g = Tensor::cat(&[offsets, gather(f, &idx)], -1);
         for (conv, bn) in self.convs.iter().zip(&self.bns) {
-            g = relu_in_place(bn.forward(&conv.forward(&g), mode));
+            g = conv.forward_bn_relu(&g, bn, mode);
         }
         // max (not amax) so that tied maxima send the gradient to one neighbour, as the reference.
         let (pooled, _) = g.max_dim(2, false);
@@ -67,8 +67,8 @@ impl TransitionUp {
         nb: &NeighbourSearch,
         mode: Mode,
     ) -> Tensor {
-        let a = relu_in_place(self.fc1.1.forward(&self.fc1.0.forward(f_coarse), mode));
-        let b = relu_in_place(self.fc2.1.forward(&self.fc2.0.forward(f_fine), mode));
+        let a = self.fc1.0.forward_bn_relu(f_coarse, &self.fc1.1, mode);
+        let b = self.fc2.0.forward_bn_relu(f_fine, &self.fc2.1, mode);
         interpolate(xyz_fine, xyz_coarse, &a, nb) + b
     }
 }

@@ -111,6 +111,19 @@ impl BatchNorm {
         untracked_view(&y, &shape)
     }
 
+    /// The evaluation-mode map y ↦ scale·y + shift per channel (float32): weight /
+    /// √(running_var + ε) and bias − running_mean · scale.
+    pub(super) fn affine(&self) -> (Tensor, Tensor) {
+        let scale = &self.weight / (&self.running_var + BN_EPS).sqrt();
+        let shift = &self.bias - &self.running_mean * &scale;
+        (scale, shift)
+    }
+
+    /// The tensors `affine` reads.
+    pub(super) fn parameters(&self) -> [&Tensor; 4] {
+        [&self.weight, &self.bias, &self.running_mean, &self.running_var]
+    }
+
     /// Training-mode BatchNorm with the mean and variance of the rows of every rank. Each
     /// rank's (count, mean, biased variance) are gathered with autograd, so the backward
     /// pass carries every rank's share of the gradient as SyncBatchNorm's does. The pooled

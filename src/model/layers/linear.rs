@@ -1,8 +1,11 @@
 //! Linear with PyTorch's parameter names and default initialisation, in the products'
 //! precision.
 
+use super::batch_norm::BatchNorm;
+use super::mlp::relu_in_place;
+use super::mode::Mode;
 use super::precision::bf16_products;
-use crate::ops::{reshaped, untracked_view};
+use crate::ops::{self, reshaped, untracked_view};
 use std::sync::Mutex;
 use tch::nn::{Init, Path};
 use tch::{Kind, Tensor};
@@ -51,20 +54,49 @@ impl Linear {
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        // As rows of a 2-D matrix, libtorch fuses the bias into the product (addmm); on
-        // 4-D inputs it adds it in a separate pass over the largest tensors.
+        self.apply(x, false, None)
+    }
+
+    /// ReLU(linear(x)). Without gradients, the bias and the ReLU are one pass over the
+    /// product's output (`ops::bias_act`).
+    pub fn forward_relu(&self, x: &Tensor) -> Tensor {
+        self.apply(x, true, None)
+    }
+
+    /// ReLU(bn(linear(x))), the reference's Conv–BatchNorm–ReLU. Outside training and
+    /// without gradients the BatchNorm is an affine map of fixed statistics, folded into
+    /// this layer's weight and bias: one product and one pass, in the products' dtype.
+    pub fn forward_bn_relu(&self, x: &Tensor, bn: &BatchNorm, mode: Mode) -> Tensor {
+        self.apply(x, true, Some((bn, mode)))
+    }
+
+    /// The product over the last axis, then the bias, `bn` where given, and the ReLU
+    /// where `relu`.
+    fn apply(&self, x: &Tensor, relu: bool, bn: Option<(&BatchNorm, Mode)>) -> Tensor {
+        let activate = |y: Tensor| if relu { relu_in_place(y) } else { y };
         let shape = x.size();
         let rows = if shape.len() == 2 { x.shallow_clone() } else { reshaped(x, &[-1, *shape.last().unwrap()]) };
         let kind = if bf16_products() { Kind::BFloat16 } else { rows.kind() };
         let rows = if rows.kind() == kind { rows } else { rows.to_kind(kind) };
-        let y = match self.frozen(kind) {
-            // The kernel `linear` runs (addmm on the transposed weight), without its
-            // transpose and dispatch ops on every call.
-            Some((w_t, Some(b))) => b.addmm(&rows, &w_t),
-            Some((w_t, None)) => rows.mm(&w_t),
+        let frozen = match bn {
+            Some((_, mode)) if mode.train => None,
+            Some((bn, _)) => self.frozen(kind, Some(bn)),
+            None => self.frozen(kind, None),
+        };
+        let y = match frozen {
+            // The kernel `linear` runs (a product with the transposed weight), without its
+            // transpose and dispatch ops on every call, and with the bias and ReLU in one
+            // pass where the kernel applies (addmm would copy the bias in first).
+            Some((w_t, Some(b))) if ops::bias_act_applies(&rows, &b) => ops::bias_act(rows.mm(&w_t), &b, relu),
+            Some((w_t, Some(b))) => activate(b.addmm(&rows, &w_t)),
+            Some((w_t, None)) => activate(rows.mm(&w_t)),
             None => {
                 let (w, b) = self.cast(kind);
-                rows.linear(&w, b.as_ref())
+                let y = rows.linear(&w, b.as_ref());
+                activate(match bn {
+                    Some((bn, mode)) => bn.forward(&y, mode),
+                    None => y,
+                })
             }
         };
         if shape.len() == 2 {
@@ -90,22 +122,48 @@ impl Linear {
         (to(self.matrix()), self.bias.as_ref().map(|b| to(b.shallow_clone())))
     }
 
+    /// The weight matrix and bias of this layer followed by `bn`'s affine map
+    /// (y ↦ scale·y + shift per output channel), computed in float32, then in `kind`.
+    fn cast_folded(&self, bn: &BatchNorm, kind: Kind) -> (Tensor, Tensor) {
+        let (scale, shift) = bn.affine();
+        let weight = self.matrix().to_kind(Kind::Float) * scale.unsqueeze(1);
+        let bias = match &self.bias {
+            Some(b) => b.to_kind(Kind::Float) * &scale + shift,
+            None => shift,
+        };
+        (weight.to_kind(kind), bias.to_kind(kind))
+    }
+
+    /// Whether this pass records gradients for this layer's parameters (or `fold`'s).
+    fn records_gradients(&self, fold: Option<&BatchNorm>) -> bool {
+        crate::ops::grad_enabled().unwrap_or(true) && self.params(fold).any(Tensor::requires_grad)
+    }
+
+    fn params<'a>(&'a self, fold: Option<&'a BatchNorm>) -> impl Iterator<Item = &'a Tensor> {
+        std::iter::once(&self.weight).chain(&self.bias).chain(fold.into_iter().flat_map(BatchNorm::parameters))
+    }
+
     /// The transposed weight and the bias in `kind`, where this pass records no gradient
     /// for them (inference, validation, frozen deployed models): kept and reused until a
     /// write changes either (their version counters, or their storage), since every frame
     /// of a stream would otherwise cast (bf16) or transpose every weight again. `None`
     /// where the pass trains them, or without the shim that reads the version counters.
-    fn frozen(&self, kind: Kind) -> Option<(Tensor, Option<Tensor>)> {
-        let params = || std::iter::once(&self.weight).chain(&self.bias);
-        if crate::ops::grad_enabled().unwrap_or(true) && params().any(Tensor::requires_grad) {
+    fn frozen(&self, kind: Kind, fold: Option<&BatchNorm>) -> Option<(Tensor, Option<Tensor>)> {
+        if self.records_gradients(fold) {
             return None;
         }
-        // What the cast depends on: each parameter's storage and version.
+        // What the cast depends on: each parameter's (and statistic's) storage and version.
         let source: Vec<(usize, i64)> =
-            params().map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect::<Option<_>>()?;
+            self.params(fold).map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect::<Option<_>>()?;
         let mut cache = self.frozen.lock().expect("frozen Linear parameters");
         if cache.as_ref().is_none_or(|c| c.source != source || c.kind != kind) {
-            let (weight, bias) = tch::no_grad(|| self.cast(kind));
+            let (weight, bias) = tch::no_grad(|| match fold {
+                Some(bn) => {
+                    let (w, b) = self.cast_folded(bn, kind);
+                    (w, Some(b))
+                }
+                None => self.cast(kind),
+            });
             *cache = Some(Frozen { source, kind, weight_t: weight.tr(), bias });
         }
         let c = cache.as_ref().expect("filled above");

@@ -30,10 +30,7 @@ impl Mlp {
         let last = self.layers.len() - 1;
         let mut x = x.shallow_clone();
         for (i, l) in self.layers.iter().enumerate() {
-            x = l.forward(&x);
-            if i < last || self.trailing_relu {
-                x = relu_in_place(x);
-            }
+            x = if i < last || self.trailing_relu { l.forward_relu(&x) } else { l.forward(&x) };
         }
         x
     }
