@@ -27,6 +27,7 @@
 #include "ops.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cstdint>
 #include <cstring>
 #include <exception>
@@ -174,6 +175,23 @@ RMO_CLONES void bias_act_rows(T *__restrict__ y, const T *__restrict__ b, int64_
     }
 }
 
+// The offsets between one query and its K neighbours' positions (3 wide), in the output's
+// dtype: p[j] - q, or q - p[j] where QUERY_FIRST, each difference rounded once, as
+// libtorch's float32 subtraction then a cast would. False where an index is outside the
+// M points (libtorch's gather would raise).
+template <typename T, bool QUERY_FIRST>
+RMO_CLONES bool offsets_row(const float *__restrict__ q, const float *__restrict__ p,
+                            const int64_t *__restrict__ j, T *__restrict__ out, int64_t K,
+                            int64_t M) {
+  for (int64_t k = 0; k < K; ++k) {
+    if (j[k] < 0 || j[k] >= M) return false;
+    const float *r = p + j[k] * 3;
+    for (int64_t c = 0; c < 3; ++c)
+      out[k * 3 + c] = store<T>(QUERY_FIRST ? q[c] - r[c] : r[c] - q[c]);
+  }
+  return true;
+}
+
 // Rows of K×D blocks per parallel task: a few hundred KiB of work each.
 int64_t grain(int64_t K, int64_t D) { return std::max<int64_t>(1, 65536 / std::max<int64_t>(1, K * D)); }
 
@@ -246,6 +264,21 @@ void bias_act_typed(at::Tensor &Y, const at::Tensor &b, bool relu) {
                      else
                        bias_act_rows<T, false>(at, bias, end - begin, C);
                    });
+}
+
+template <typename T, bool QUERY_FIRST>
+void offsets_typed(const at::Tensor &Q, const at::Tensor &P, const at::Tensor &idx, at::Tensor &O) {
+  const int64_t N = idx.size(1), K = idx.size(2), M = P.size(1), rows = idx.size(0) * N;
+  const float *q = Q.data_ptr<float>(), *p = P.data_ptr<float>();
+  const int64_t *j = idx.data_ptr<int64_t>();
+  T *o = O.data_ptr<T>();
+  std::atomic<bool> inside{true};
+  at::parallel_for(0, rows, grain(K, 3), [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i)
+      if (!offsets_row<T, QUERY_FIRST>(q + i * 3, p + (i / N) * M * 3, j + i * K, o + i * K * 3, K, M))
+        inside = false;
+  });
+  TORCH_CHECK(inside.load(), "neighbour offsets: an index outside the ", M, " points");
 }
 
 // (q - K[idx] + pos, V[idx] + pos) of contiguous inputs.
@@ -460,6 +493,40 @@ extern "C" bool rmo_bias_act(rmo_tensor *y, const rmo_tensor *b, bool relu) {
       bias_act_typed<float>(*y, bias, relu);
     else
       bias_act_typed<c10::BFloat16>(*y, bias, relu);
+    return true;
+  });
+}
+
+// Whether rmo_offsets takes these inputs: q B×N×3 and p B×M×3 float32, idx B×N×K int64,
+// on the CPU, no gradient recorded for the positions, and no trace being recorded.
+extern "C" bool rmo_offsets_applies(const rmo_tensor *Q, const rmo_tensor *P, const rmo_tensor *idx) {
+  return rm::guarded(false, [&] {
+    if (torch::jit::tracer::isTracing() || Q->dim() != 3 || P->dim() != 3 || idx->dim() != 3)
+      return false;
+    for (const rmo_tensor *x : {Q, P, idx})
+      if (!x->device().is_cpu()) return false;
+    return Q->scalar_type() == at::kFloat && P->scalar_type() == at::kFloat &&
+           idx->scalar_type() == at::kLong && Q->size(2) == 3 && P->size(2) == 3 &&
+           P->size(0) == Q->size(0) && idx->size(0) == Q->size(0) && idx->size(1) == Q->size(1) &&
+           !(at::GradMode::is_enabled() && (Q->requires_grad() || P->requires_grad()));
+  });
+}
+
+// p[idx] - q (q - p[idx] where query_first), B×N×K×3 in bf16 where `bf16`, else float32,
+// as a new tensor in *out.
+extern "C" bool rmo_offsets(const rmo_tensor *Q, const rmo_tensor *P, const rmo_tensor *idx,
+                            bool bf16, bool query_first, rmo_tensor **out) {
+  return rm::guarded(false, [&] {
+    RECORD_FUNCTION("radarmoseve::neighbour_offsets", std::vector<c10::IValue>({*Q, *P, *idx}));
+    const at::Tensor q = Q->contiguous(), p = P->contiguous(), j = idx->contiguous();
+    at::Tensor O = at::empty({j.size(0), j.size(1), j.size(2), 3},
+                             q.options().dtype(bf16 ? at::kBFloat16 : at::kFloat));
+    if (bf16)
+      query_first ? offsets_typed<c10::BFloat16, true>(q, p, j, O)
+                  : offsets_typed<c10::BFloat16, false>(q, p, j, O);
+    else
+      query_first ? offsets_typed<float, true>(q, p, j, O) : offsets_typed<float, false>(q, p, j, O);
+    *out = new at::Tensor(std::move(O));
     return true;
   });
 }

@@ -36,6 +36,12 @@ bool rmo_relative_features(const rmo_tensor *q, const rmo_tensor *k, const rmo_t
 bool rmo_bias_act_applies(const rmo_tensor *x, const rmo_tensor *b);
 // y += b over the rows of the contiguous 2-D y, then ReLU where relu, in place.
 bool rmo_bias_act(rmo_tensor *y, const rmo_tensor *b, bool relu);
+// Whether rmo_offsets takes these inputs (false also where a check threw).
+bool rmo_offsets_applies(const rmo_tensor *q, const rmo_tensor *p, const rmo_tensor *idx);
+// p[idx] - q (q - p[idx] where query_first), B×N×K×3 in bf16 or float32, as a new tensor
+// in *out.
+bool rmo_offsets(const rmo_tensor *q, const rmo_tensor *p, const rmo_tensor *idx, bool bf16,
+                 bool query_first, rmo_tensor **out);
 // The version counter of a tensor's data (-1 where it cannot be read).
 int64_t rmo_version(const rmo_tensor *t);
 // Whether autograd records operations on this thread.

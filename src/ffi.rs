@@ -63,6 +63,8 @@ pub mod ops {
             -> bool;
         pub fn rmo_bias_act_applies(x: Handle, b: Handle) -> bool;
         pub fn rmo_bias_act(y: *mut c_void, b: Handle, relu: bool) -> bool;
+        pub fn rmo_offsets_applies(q: Handle, p: Handle, idx: Handle) -> bool;
+        pub fn rmo_offsets(q: Handle, p: Handle, idx: Handle, bf16: bool, query_first: bool, out: Out) -> bool;
         pub fn rmo_version(t: Handle) -> i64;
         pub fn rmo_grad_enabled() -> bool;
         pub fn rmo_last_error() -> *const c_char;

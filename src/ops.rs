@@ -105,6 +105,36 @@ pub fn bias_act(mut y: Tensor, b: &Tensor, relu: bool) -> Tensor {
     y
 }
 
+/// Which way `offsets` points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Offset {
+    /// `q − p[idx]`: the attention's relative positions.
+    FromNeighbour,
+    /// `p[idx] − q`: a grouped neighbourhood around its centre.
+    ToNeighbour,
+}
+
+/// The offsets (`B×N×K×3`) between the positions `q` (`B×N×3`) and their neighbours
+/// `p[idx]` (`p` `B×M×3`, `idx` `B×N×K`), in `kind` (the products' dtype): each difference
+/// computed in float32 and rounded once. The CPU kernel writes them straight in `kind`
+/// from the rows where they lie; elsewhere (gradients through the positions, CUDA, a
+/// trace) libtorch's gather, subtraction and cast, which give the same values.
+pub fn offsets(q: &Tensor, p: &Tensor, idx: &Tensor, kind: Kind, way: Offset) -> Tensor {
+    let bf16 = kind == Kind::BFloat16;
+    if FUSED && (bf16 || kind == Kind::Float) && sys::offsets_applies(q, p, idx) {
+        return sys::offsets(q, p, idx, bf16, way == Offset::FromNeighbour);
+    }
+    let d = match way {
+        Offset::FromNeighbour => q.unsqueeze(2) - gather(p, idx),
+        Offset::ToNeighbour => gather(p, idx) - q.unsqueeze(2),
+    };
+    if d.kind() == kind {
+        d
+    } else {
+        d.to_kind(kind)
+    }
+}
+
 /// A tensor's version counter, which every in-place write advances; None without the shim
 /// or where it cannot be read.
 pub fn version(t: &Tensor) -> Option<i64> {
@@ -173,6 +203,21 @@ mod sys {
         }
     }
 
+    pub fn offsets_applies(q: &Tensor, p: &Tensor, idx: &Tensor) -> bool {
+        // SAFETY: live handles for the call, read only.
+        unsafe { ffi::rmo_offsets_applies(ptr(q), ptr(p), ptr(idx)) }
+    }
+
+    pub fn offsets(q: &Tensor, p: &Tensor, idx: &Tensor, bf16: bool, query_first: bool) -> Tensor {
+        let mut out = std::ptr::null_mut();
+        // SAFETY: live input handles, read only; `out` is a slot for the new tensor.
+        if !unsafe { ffi::rmo_offsets(ptr(q), ptr(p), ptr(idx), bf16, query_first, &mut out) } {
+            panic!("neighbour offsets failed: {}", crate::ffi::last_error(ffi::rmo_last_error));
+        }
+        // SAFETY: on success `out` points at a new at::Tensor that nothing else owns.
+        unsafe { Tensor::from_ptr(out as *mut _) }
+    }
+
     /// None where the shim could not read it (an undefined tensor).
     pub fn version(t: &Tensor) -> Option<i64> {
         // SAFETY: a live handle, read only.
@@ -200,6 +245,12 @@ mod sys {
         false
     }
     pub fn bias_act(_: &mut Tensor, _: &Tensor, _: bool) {
+        unreachable!("the fused kernels are used only where they were built")
+    }
+    pub fn offsets_applies(_: &Tensor, _: &Tensor, _: &Tensor) -> bool {
+        false
+    }
+    pub fn offsets(_: &Tensor, _: &Tensor, _: &Tensor, _: bool, _: bool) -> Tensor {
         unreachable!("the fused kernels are used only where they were built")
     }
     pub fn softmax_weighted_sum(_: &Tensor, _: &Tensor, _: f64) -> (Tensor, Tensor) {

@@ -266,3 +266,30 @@ fn fused_relative_features_match_libtorch_forward_and_backward() {
         }
     }
 }
+
+#[test]
+fn neighbour_offsets_match_libtorchs_gather_subtraction_and_cast() {
+    use radarmoseve::ops::{gather, offsets, Offset};
+    tch::manual_seed(11);
+    let (b, n, m, k) = (2, 5, 7, 4);
+    let q = Tensor::randn([b, n, 3], (Kind::Float, Device::Cpu)) * 40.0;
+    let p = Tensor::randn([b, m, 3], (Kind::Float, Device::Cpu)) * 40.0;
+    let idx = Tensor::randint(m, [b, n, k], (Kind::Int64, Device::Cpu));
+    for kind in [Kind::Float, Kind::BFloat16] {
+        for way in [Offset::FromNeighbour, Offset::ToNeighbour] {
+            let want = match way {
+                Offset::FromNeighbour => q.unsqueeze(2) - gather(&p, &idx),
+                Offset::ToNeighbour => gather(&p, &idx) - q.unsqueeze(2),
+            }
+            .to_kind(kind);
+            let got = offsets(&q, &p, &idx, kind, way);
+            assert_eq!(got.kind(), kind);
+            assert!(got.equal(&want), "{kind:?} {way:?}: {got} {want}");
+        }
+    }
+    // Positions that take a gradient go through libtorch's ops, and get it.
+    let qg = q.copy().set_requires_grad(true);
+    let d = offsets(&qg, &p, &idx, Kind::Float, Offset::ToNeighbour);
+    d.sum(Kind::Float).backward();
+    assert!(qg.grad().equal(&Tensor::full([b, n, 3], -(k as f64), (Kind::Float, Device::Cpu))));
+}

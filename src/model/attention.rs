@@ -1,9 +1,9 @@
 //! Point-transformer attention: self-attention over a ball or dilated-kNN neighbourhood,
 //! and cross-attention from the current frame to the previous one.
 
-use super::layers::{Linear, Mlp, Mode};
+use super::layers::{products_kind, Linear, Mlp, Mode};
 use crate::neighbours::NeighbourSearch;
-use crate::ops::{gather, relative_features, softmax_weighted_sum};
+use crate::ops::{offsets, relative_features, softmax_weighted_sum, Offset};
 use tch::nn::Path;
 use tch::Tensor;
 
@@ -109,7 +109,7 @@ impl PointAttention {
         let q = mode.dropout(self.w_qs.forward(x_q));
         let keys = mode.dropout(self.w_ks.forward(x_kv));
         let values = mode.dropout(self.w_vs.forward(x_kv));
-        let pos = self.fc_delta.forward(&(xyz_q.unsqueeze(2) - gather(xyz_kv, idx)));
+        let pos = self.fc_delta.forward(&offsets(xyz_q, xyz_kv, idx, products_kind(), Offset::FromNeighbour));
         let (qk, vp) = relative_features(&q, (&keys, &values), idx, &pos, mode.fused);
         // ReLU and dropout commute (the kept values are scaled by a positive factor).
         let a = mode.dropout(self.fc_gamma[0].forward_relu(&qk));

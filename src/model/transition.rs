@@ -1,9 +1,9 @@
 //! Down-sampling (PointNet set abstraction with kNN grouping) and up-sampling (inverse
 //! squared-distance interpolation from the 3 nearest coarse points).
 
-use super::layers::{BatchNorm, BnSettings, Linear, Mode};
+use super::layers::{products_kind, BatchNorm, BnSettings, Linear, Mode};
 use crate::neighbours::{square_distance, NeighbourSearch};
-use crate::ops::gather;
+use crate::ops::{gather, offsets, Offset};
 use tch::nn::Path;
 use tch::Tensor;
 
@@ -33,8 +33,8 @@ impl TransitionDown {
     pub fn forward(&self, xyz: &Tensor, f: &Tensor, nb: &NeighbourSearch, mode: Mode) -> (Tensor, Tensor) {
         let new_xyz = gather(xyz, &nb.fps(xyz, self.npoint));
         let idx = nb.knn(&new_xyz, xyz, self.k);
-        let offsets = gather(xyz, &idx) - new_xyz.unsqueeze(2);
-        let mut g = Tensor::cat(&[offsets, gather(f, &idx)], -1);
+        let centred = offsets(&new_xyz, xyz, &idx, products_kind(), Offset::ToNeighbour);
+        let mut g = Tensor::cat(&[centred, gather(f, &idx)], -1);
         for (conv, bn) in self.convs.iter().zip(&self.bns) {
             g = conv.forward_bn_relu(&g, bn, mode);
         }

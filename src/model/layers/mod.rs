@@ -11,4 +11,4 @@ pub use batch_norm::{BatchNorm, BnSettings};
 pub use linear::Linear;
 pub use mlp::{relu_in_place, Mlp};
 pub use mode::Mode;
-pub use precision::{full_precision, with_precision};
+pub use precision::{full_precision, products_kind, with_precision};

@@ -31,3 +31,13 @@ pub fn full_precision(x: &Tensor) -> Tensor {
 pub(super) fn bf16_products() -> bool {
     BF16.with(Cell::get)
 }
+
+/// The dtype in which this thread's products take their inputs: what the layers feed a
+/// product is made in it where it is made, rather than converted on the way in.
+pub fn products_kind() -> Kind {
+    if bf16_products() {
+        Kind::BFloat16
+    } else {
+        Kind::Float
+    }
+}
