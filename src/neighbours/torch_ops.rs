@@ -12,6 +12,9 @@ pub fn square_distance(q: &Tensor, p: &Tensor) -> Tensor {
     &dx * &dx + &dy * &dy + &dz * &dz
 }
 
+/// The stable sort keeps the reference's tie rule (the lower column first). A partial
+/// selection (`topk`) has none; an exact one from a unique (distance bits, column) key
+/// needs a bit cast, which libtorch's tracer cannot record (`view(dtype)`).
 pub fn sorted_columns(q: &Tensor, p: &Tensor, cols: Columns) -> Tensor {
     let m = p.size()[1];
     let keep = m.min(cols.limit);
@@ -27,9 +30,9 @@ pub fn ball_query(q: &Tensor, p: &Tensor, r2: f32, k: i64) -> Tensor {
     // 0, 1, …, m − 1 along the last axis.
     let candidates = d.ones_like().to_kind(Kind::Int64).cumsum(-1, Kind::Int64) - 1;
     let candidates = candidates.masked_fill(&outside, m);
-    // Indices are unique below m, so the sort order needs no tie rule.
-    let (sorted, _) = candidates.sort(-1, false);
-    let kept = sorted.narrow(-1, 0, k.min(m));
+    // The k smallest candidates, ascending: indices are unique below m, so the partial
+    // selection needs no tie rule.
+    let (kept, _) = candidates.topk(k.min(m), -1, false, true);
     let first = kept.narrow(-1, 0, 1);
     let kept = if k > m { Tensor::cat(&[kept.shallow_clone(), first.expand([b, nq, k - m], false)], -1) } else { kept };
     // An empty ball (a cross query) falls back to index 0, as the CPU backends do.
