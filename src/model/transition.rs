@@ -86,5 +86,7 @@ fn interpolate(xyz_fine: &Tensor, xyz_coarse: &Tensor, f_coarse: &Tensor, nb: &N
     let d2 = square_distance(&xyz_fine.reshape([b * n, 1, 3]), &neighbours.reshape([b * n, -1, 3])).view([b, n, -1]);
     let recip = (d2 + 1e-8).reciprocal();
     let w = &recip / recip.sum_dim_intlist(-1, true, recip.kind());
+    // bf16 features times float32 weights promote to float32 (two conversions a call), as
+    // torch.autocast computes this sum.
     (gather(f_coarse, &idx) * w.unsqueeze(-1)).sum_dim_intlist(2, false, f_coarse.kind())
 }

@@ -77,6 +77,9 @@ impl Linear {
         let shape = x.size();
         let rows = if shape.len() == 2 { x.shallow_clone() } else { reshaped(x, &[-1, *shape.last().unwrap()]) };
         let kind = if bf16_products() { Kind::BFloat16 } else { rows.kind() };
+        // In bf16 only the network's inputs and the results kept in float32 (training's
+        // BatchNorm, the EVE head's pooled mean) arrive here in float32: everywhere else
+        // the products' inputs are made in their dtype.
         let rows = if rows.kind() == kind { rows } else { rows.to_kind(kind) };
         let frozen = match bn {
             Some((_, mode)) if mode.train => None,
