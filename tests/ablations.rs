@@ -115,10 +115,11 @@ fn bf16_follows_float32_within_bf16_rounding() {
         assert_eq!(bf16_out.kind(), tch::Kind::Float, "{task}: outputs reach losses in float32");
         let rel = common::rel_err(&bf16_out, &f32_out);
         println!("{task}: bf16 output relative error {rel:.3e} from float32");
-        // Measured 5.566e-3 (EVE) and 5.080e-3 (MOS), the same on every run: held within
-        // 3x either way (the float32 path gives 0 exactly, so the lower bound shows the
-        // bf16 path is taken).
-        assert!(rel > 1.7e-3 && rel < 1.7e-2, "{task}: bf16 is {rel:e} (relative) from float32");
+        // Measured 1.416e-3 (EVE) and 8.839e-3 (MOS), the same on every run, since a pass
+        // without gradients folds BatchNorm into its product and rounds the product before
+        // the bias (5.566e-3 and 5.080e-3 before): held within 3x either way (the float32
+        // path gives 0 exactly, so the lower bound shows the bf16 path is taken).
+        assert!(rel > 4.7e-4 && rel < 2.7e-2, "{task}: bf16 is {rel:e} (relative) from float32");
     }
 }
 
