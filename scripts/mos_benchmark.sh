@@ -17,21 +17,38 @@ OUT=${1:-checkpoints/mos-bench}
 shift || true
 EVE_EPOCHS=${EVE_EPOCHS:-4}
 SEEDS=${SEEDS:-"1 2"}
-# name:model.mos_evidence; the paper's input, and with the ego-motion's evidence.
-VARIANTS=${VARIANTS:-"paper:false evidence:true"}
+# name:model.mos_evidence:train.mos_selection; the paper's input, with the ego-motion's
+# evidence, and the paper's input with MOS's best epoch chosen by the validation split's
+# mIoU rather than the mean of the frames'.
+VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split"}
 source scripts/sequences.sh
 make_sequences "$BIN" "$OUT"
 # The run of a variant: <sequence>-seed<seed> for the paper's input, else
 # <sequence>-<variant>-seed<seed>.
 run_name() { if [ "$1" = paper ]; then echo "$2-seed$3"; else echo "$2-$1-seed$3"; fi; }
+# The variant whose runs a selection variant starts from: the same input, the frame
+# selection. Only MOS's checkpoint choice differs, so its run is a copy of that one's with
+# MOS retrained (the same seed retrains the same epochs; only `best` differs).
+base_variant() { if [ "$1" = true ]; then echo evidence; else echo paper; fi; }
 for variant in $VARIANTS; do
-  IFS=: read -r vname evidence <<<"$variant"
+  IFS=: read -r vname evidence selection <<<"$variant"
   for seed in $SEEDS; do
     for name in road-a road-b water; do
       exp=$(run_name "$vname" "$name" "$seed")
       run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EVE_EPOCHS"
-           "model.mos_evidence=$evidence" "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
-      [ -f "$OUT/runs/$exp/results-frames-mos.csv" ] || "$BIN" pipeline "${run[@]}"
+           "model.mos_evidence=$evidence" "train.mos_selection=${selection:-frame}" "seed=$seed"
+           "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
+      [ -f "$OUT/runs/$exp/results-frames-mos.csv" ] && continue
+      base=$OUT/runs/$(run_name "$(base_variant "$evidence")" "$name" "$seed")
+      if [ "${selection:-frame}" != frame ] && [ -f "$base/results-frames-mos.csv" ]; then
+        [ -d "$OUT/runs/$exp" ] || cp -r "$base" "$OUT/runs/$exp"
+        # The copy's results are the base's until MOS is retrained and evaluated again.
+        rm -f "$OUT/runs/$exp"/results*
+        "$BIN" train-mos --force "${run[@]}"
+        "$BIN" evaluate --run "$OUT/runs/$exp" >/dev/null
+      else
+        "$BIN" pipeline "${run[@]}"
+      fi
     done
     for pair in "road-a road-b" "road-b road-a"; do
       read -r from to <<<"$pair"

@@ -38,6 +38,7 @@ GEOMETRIC = METHODS[2:-1]
 LABELS = {
     "paper": "x, y, z, v' (the paper's input)",
     "evidence": "x, y, z, v' and the ego-motion's evidence (model.mos_evidence=true)",
+    "split": "x, y, z, v', the best epoch by the validation split's mIoU (train.mos_selection=split)",
 }
 
 

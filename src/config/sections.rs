@@ -32,6 +32,22 @@ pub struct TrainConfig {
     pub doppler_loss_weight: f64,
     /// Run folders are `<out_dir>/<experiment>`.
     pub out_dir: String,
+    /// The validation value that selects MOS's best epoch.
+    pub mos_selection: MosSelection,
+}
+
+/// The validation value that selects MOS's best epoch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum MosSelection {
+    /// The mean over frames of each frame's mIoU (`val_miou`), as the reference selects. A
+    /// frame without movers scores a moving IoU of 1 when nothing is labelled moving, so
+    /// on a split of mostly such frames it can select a model that finds no mover.
+    #[default]
+    Frame,
+    /// The mIoU of the split's confusion matrix (`val_miou_confusion`): every point counts
+    /// once, and labelling nothing moving scores a moving IoU of 0.
+    Split,
 }
 
 impl Default for TrainConfig {
@@ -43,6 +59,7 @@ impl Default for TrainConfig {
             class_weights: [1.0, 1.0],
             doppler_loss_weight: 1.0,
             out_dir: "checkpoints".into(),
+            mos_selection: MosSelection::Frame,
         }
     }
 }

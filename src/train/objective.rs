@@ -1,6 +1,7 @@
 //! What differs between the two stages: the loss, the validation metrics, the value that
 //! selects the best epoch, and the summary on the epoch line.
 
+use crate::config::MosSelection;
 use crate::data::sampling::Batch;
 use crate::data::Speeds;
 use crate::egomotion::FALLBACK_SIGMA;
@@ -33,6 +34,7 @@ pub fn objective(s: &Session, task: Task) -> Result<Box<dyn Objective>> {
     Ok(match task {
         Task::Eve => Box::new(EveObjective { device: s.device(), doppler_weight: s.cfg().train.doppler_loss_weight }),
         Task::Mos => Box::new(MosObjective {
+            selection: s.cfg().train.mos_selection,
             speeds: s.predicted_speeds()?,
             class_weights: Tensor::from_slice(&s.cfg().train.class_weights.map(|w| w as f32)).to_device(s.device()),
         }),
@@ -96,7 +98,17 @@ impl Objective for EveObjective {
     }
 }
 
+/// The logged value `train.mos_selection` names, highest best.
+fn mos_selection(choice: MosSelection) -> Selection {
+    let metric = match choice {
+        MosSelection::Frame => Metric::ValMiou,
+        MosSelection::Split => Metric::ValMiouConfusion,
+    };
+    Selection { metric, direction: Direction::Highest }
+}
+
 struct MosObjective {
+    selection: MosSelection,
     speeds: Arc<Speeds>,
     class_weights: Tensor,
 }
@@ -107,7 +119,7 @@ impl Objective for MosObjective {
     }
 
     fn selection(&self) -> Selection {
-        Selection { metric: Metric::ValMiou, direction: Direction::Highest }
+        mos_selection(self.selection)
     }
 
     fn speeds(&self) -> Option<&Arc<Speeds>> {
@@ -129,5 +141,33 @@ impl Objective for MosObjective {
             value(v, Metric::ValIouMoving),
             value(v, Metric::ValF1Moving)
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The epoch (from 1) a selection keeps over a history, as the checkpoint policy does.
+    fn kept(choice: MosSelection, history: &[Values]) -> usize {
+        let sel = mos_selection(choice);
+        let (mut best, mut value) = (0, None);
+        for (i, v) in history.iter().enumerate() {
+            if sel.better(sel.score(v), value, true) {
+                (best, value) = (i + 1, sel.score(v));
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn the_split_selection_skips_an_epoch_that_labels_nothing_moving() {
+        // Epoch 1 labels nothing: every frame without movers scores 1, so its mean over
+        // frames is the highest, while the split's moving IoU is 0. Epoch 2 finds movers.
+        let epoch =
+            |frame: f64, split: f64| Values::from([(Metric::ValMiou, frame), (Metric::ValMiouConfusion, split)]);
+        let history = [epoch(0.767, 0.437), epoch(0.716, 0.562), epoch(0.690, 0.540)];
+        assert_eq!(kept(MosSelection::Frame, &history), 1);
+        assert_eq!(kept(MosSelection::Split, &history), 2);
     }
 }
