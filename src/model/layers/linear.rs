@@ -2,7 +2,6 @@
 //! precision.
 
 use super::batch_norm::BatchNorm;
-use super::mlp::relu_in_place;
 use super::mode::Mode;
 use super::precision::bf16_products;
 use crate::ops::{self, reshaped, untracked_view};
@@ -15,6 +14,14 @@ use tch::{Kind, Tensor};
 fn pytorch_uniform(p: &Path, name: &str, dims: &[i64], fan_in: i64) -> Tensor {
     let bound = 1.0 / (fan_in as f64).sqrt();
     p.var(name, dims, Init::Uniform { lo: -bound, up: bound })
+}
+
+/// ReLU over a freshly computed activation, in place: the ops that produce it (products and
+/// BatchNorm) keep their inputs for backward, not their outputs, so autograd is
+/// unaffected, and the largest tensors are not allocated twice.
+fn relu_in_place(mut x: Tensor) -> Tensor {
+    let _ = x.relu_();
+    x
 }
 
 #[derive(Debug)]

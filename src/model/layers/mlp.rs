@@ -4,14 +4,6 @@ use super::linear::Linear;
 use tch::nn::Path;
 use tch::Tensor;
 
-/// ReLU over a freshly computed activation, in place: the ops that produce it (products,
-/// BatchNorm, dropout) keep their inputs for backward, not their outputs, so autograd is
-/// unaffected, and the largest tensors are not allocated twice.
-pub fn relu_in_place(mut x: Tensor) -> Tensor {
-    let _ = x.relu_();
-    x
-}
-
 /// Linear layers at Sequential indices 0, 2, 4, … with a ReLU between them (and after the
 /// last one when `trailing_relu`), as the reference's `nn.Sequential` blocks are written.
 #[derive(Debug)]

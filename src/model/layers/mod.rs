@@ -9,6 +9,6 @@ mod precision;
 
 pub use batch_norm::{BatchNorm, BnSettings};
 pub use linear::Linear;
-pub use mlp::{relu_in_place, Mlp};
+pub use mlp::Mlp;
 pub use mode::Mode;
 pub use precision::{full_precision, products_kind, with_precision};
