@@ -17,10 +17,10 @@ OUT=${1:-checkpoints/mos-bench}
 shift || true
 EVE_EPOCHS=${EVE_EPOCHS:-4}
 SEEDS=${SEEDS:-"1 2"}
-# name:model.mos_evidence:train.mos_selection; the paper's input, with the ego-motion's
-# evidence, and the paper's input with MOS's best epoch chosen by the validation split's
-# mIoU rather than the mean of the frames'.
-VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split"}
+# name:model.mos_evidence:train.mos_selection; the paper's input and with the ego-motion's
+# evidence, each with MOS's best epoch chosen by the mean of the frames' mIoU (the
+# reference's) and by the validation split's mIoU.
+VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split evidence-split:true:split"}
 source scripts/sequences.sh
 make_sequences "$BIN" "$OUT"
 # The run of a variant: <sequence>-seed<seed> for the paper's input, else

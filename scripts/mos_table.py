@@ -39,6 +39,7 @@ LABELS = {
     "paper": "x, y, z, v' (the paper's input)",
     "evidence": "x, y, z, v' and the ego-motion's evidence (model.mos_evidence=true)",
     "split": "x, y, z, v', the best epoch by the validation split's mIoU (train.mos_selection=split)",
+    "evidence-split": "x, y, z, v' and the ego-motion's evidence, the best epoch by the validation split's mIoU",
 }
 
 
