@@ -135,10 +135,12 @@ impl Objective for MosObjective {
     }
 
     fn summary(&self, v: &Values) -> String {
+        // Both mIoUs, so that the epoch `train.mos_selection` marks best can be read off.
         format!(
-            "val mIoU {:.3} (moving IoU {:.3}), F1 moving {:.3}",
+            "val mIoU {:.3} (moving IoU {:.3}; over the split {:.3}), F1 moving {:.3}",
             value(v, Metric::ValMiou),
             value(v, Metric::ValIouMoving),
+            value(v, Metric::ValMiouConfusion),
             value(v, Metric::ValF1Moving)
         )
     }
@@ -148,16 +150,14 @@ impl Objective for MosObjective {
 mod tests {
     use super::*;
 
-    /// The epoch (from 1) a selection keeps over a history, as the checkpoint policy does.
-    fn kept(choice: MosSelection, history: &[Values]) -> usize {
-        let sel = mos_selection(choice);
-        let (mut best, mut value) = (0, None);
-        for (i, v) in history.iter().enumerate() {
-            if sel.better(sel.score(v), value, true) {
-                (best, value) = (i + 1, sel.score(v));
-            }
+    /// The epoch (from 1) the checkpoint policy keeps over a history under `choice`.
+    fn kept(choice: MosSelection, history: &[Values]) -> Option<i64> {
+        let policy = super::super::checkpoint::Policy { selection: mos_selection(choice), has_val: true };
+        let mut state = crate::run::StageState::default();
+        for (epoch, values) in history.iter().enumerate() {
+            policy.after_epoch(epoch as i64, values, &mut state);
         }
-        best
+        state.best_epoch.map(|e| e + 1)
     }
 
     #[test]
@@ -167,7 +167,7 @@ mod tests {
         let epoch =
             |frame: f64, split: f64| Values::from([(Metric::ValMiou, frame), (Metric::ValMiouConfusion, split)]);
         let history = [epoch(0.767, 0.437), epoch(0.716, 0.562), epoch(0.690, 0.540)];
-        assert_eq!(kept(MosSelection::Frame, &history), 1);
-        assert_eq!(kept(MosSelection::Split, &history), 2);
+        assert_eq!(kept(MosSelection::Frame, &history), Some(1));
+        assert_eq!(kept(MosSelection::Split, &history), Some(2));
     }
 }
