@@ -14,7 +14,7 @@ pub struct EveLoss {
     pub fit: Option<(Tensor, Tensor)>,
 }
 
-/// The loss of either head's output (`B×1` or the Doppler-fit head's `B×5`).
+/// The loss of either head's output (`B×1` or the Doppler-fit head's `B×(6 + N)`).
 pub fn eve_objective_loss(out: &Tensor, target: &Tensor, x1: &Tensor, seg: &Tensor, doppler_weight: f64) -> EveLoss {
     if sigma(out).is_none() {
         return eve_loss(out, target, x1, seg, doppler_weight);

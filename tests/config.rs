@@ -105,6 +105,10 @@ fn impossible_values_say_what_is_allowed() {
     let e = err(None, &["model.ego_motion=planar"]);
     assert!(e.contains("model.ego_motion = planar") && e.contains("model.eve_head = doppler_fit"), "{e}");
     assert!(err(None, &["model.ego_motion=sideways"]).contains("model.ego_motion"));
+    let e = err(None, &["model.mos_static_weight=true"]);
+    assert!(e.contains("model.mos_static_weight = true") && e.contains("model.eve_head = doppler_fit"), "{e}");
+    let e = err(None, &["model.eve_head=doppler_fit", "model.mos_static_weight=true", "model.mos_velocity=raw"]);
+    assert!(e.contains("model.mos_velocity = compensated"), "{e}");
 }
 
 #[test]

@@ -368,7 +368,7 @@ fn loader_is_deterministic_resamples_and_augments() {
         epoch,
         shard: Shard::WHOLE,
     };
-    let spec = SampleSpec { num_point: 1024, augment: None, compensation: None, evidence: None };
+    let spec = SampleSpec { num_point: 1024, augment: None, compensation: None, evidence: None, static_weights: None };
     let a: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let b: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let c: Vec<_> = batches(ds.clone(), spec.clone(), plan(1)).take(2).collect();
@@ -672,4 +672,46 @@ fn a_raw_recording_read_as_the_layout_names_the_format_to_use() {
     let out = std::process::Command::new(common::bin()).args(["data", "calibrate"]).arg(&plain).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && !err.contains("looks like") && err.contains("train.txt"), "{err}");
+}
+
+/// MOS's samples with the Doppler-fit head's static weights (`model.mos_static_weight`):
+/// each sampled point takes the weight the head gave it, after the evidence's two
+/// columns, clipped as MOS takes it; and in both frames of the pair.
+#[test]
+fn mos_samples_carry_the_static_weight_of_each_of_their_points() {
+    use radarmoseve::data::StaticWeights;
+    use radarmoseve::egomotion::Velocity;
+    let dir = common::tmpdir("static-weights").join("ds");
+    generate(&SynthParams::new(Preset::Road, Difficulty::Standard, 40, 5)).write(&dir).unwrap();
+    let ds = Arc::new(moseve::read(&dir).unwrap());
+    // A weight that no other point of the frame shares, some of them above the clip at 10.
+    let weight = |p: &[f32]| (p[0] * 7.0 + p[1] * 3.0).abs() % 12.0;
+    let frames = ds.frames.values();
+    let weighed: StaticWeights =
+        frames.map(|f| (f.number, f.points.iter().map(|p| [p[0], p[1], p[2], weight(p)]).collect())).collect();
+    let speeds = ds.frames.keys().map(|&f| (f, Velocity { forward: 5.0, lateral: 0.0, sigma: Some([0.2, 0.3]) }));
+    let spec = SampleSpec {
+        num_point: 128,
+        augment: None,
+        compensation: Some(Arc::new(speeds.collect())),
+        evidence: Some(0.15),
+        static_weights: Some(Arc::new(weighed)),
+    };
+    let plan = EpochPlan {
+        pairs: pairs::eve_pairs(&ds, Split::Train, 10, 5, true).pairs,
+        batch_size: 2,
+        drop_last: true,
+        shuffle: false,
+        seed: 1,
+        epoch: 0,
+        shard: Shard::WHOLE,
+    };
+    let b = batches(ds.clone(), spec, plan).next().unwrap();
+    for x in [&b.x1, &b.x2] {
+        assert_eq!(x.size(), vec![2, 128, 7], "x, y, z, v', the evidence's two columns, the weight");
+        let rows = Vec::<f32>::try_from(x.flatten(0, -1)).unwrap();
+        for r in rows.chunks(7) {
+            assert_eq!(r[6], weight(r).min(10.0), "{r:?}");
+        }
+    }
 }

@@ -210,7 +210,13 @@ fn gradient_worker() {
     assert_eq!(cluster.world(), 2, "started as one of two ranks");
     let ds = Arc::new(radarmoseve::data::moseve::read(Path::new(&std::env::var(WORKER_DATA).unwrap())).unwrap());
     let pairs = eve_pairs(&ds, Split::Train, cfg.data.frame_interval, cfg.data.min_static_points, true).pairs;
-    let spec = SampleSpec { num_point: cfg.num_point as usize, augment: None, compensation: None, evidence: None };
+    let spec = SampleSpec {
+        num_point: cfg.num_point as usize,
+        augment: None,
+        compensation: None,
+        evidence: None,
+        static_weights: None,
+    };
     let first_batch = |rank| {
         let plan = EpochPlan {
             pairs: pairs.clone(),

@@ -210,7 +210,7 @@ fn infer_runs_with_every_eve_head_and_ego_motion_in_both_modes_into_both_outputs
         &[],
         &["model.eve_head=doppler_fit"],
         &["model.eve_head=doppler_fit", "model.ego_motion=planar"],
-        &["model.eve_head=doppler_fit", "model.mos_evidence=true"],
+        &["model.eve_head=doppler_fit", "model.mos_evidence=true", "model.mos_static_weight=true"],
     ];
     for (h, overrides) in heads.iter().enumerate() {
         let run = dir.join(format!("run{h}"));
@@ -623,12 +623,14 @@ fn the_selection_runs_inside_stream_pt_on_whole_frames_and_equals_infer() {
 }
 
 /// The same with MOS taking the ego-motion's evidence (`model.mos_evidence`), computed
-/// inside the traced MOS piece from the estimate's σs.
+/// inside the traced MOS piece from the estimate's σs, and the Doppler-fit head's static
+/// weights (`model.mos_static_weight`), which the EVE piece hands the MOS piece with its
+/// estimate.
 #[test]
-fn the_mos_evidence_runs_inside_stream_pt_and_equals_infer() {
+fn the_mos_evidence_and_static_weights_run_inside_stream_pt_and_equal_infer() {
     stream_pt_equals_infer(
         "stream-pt-evidence",
-        &["model.eve_head=doppler_fit".into(), "model.mos_evidence=true".into()],
+        &["model.eve_head=doppler_fit".into(), "model.mos_evidence=true".into(), "model.mos_static_weight=true".into()],
     );
 }
 

@@ -618,8 +618,9 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
 /// Planar ego-motion (`model.ego_motion=planar`, the Doppler-fit head's forward and lateral
 /// speed compensating MOS's input), the learned selection in place of the head's
 /// estimate (`model.eve_estimate=selection`, fitted by the velocity pass) and MOS on the
-/// ego-motion's evidence (`model.mos_evidence`, scaled by the selection's σs) through every
-/// command of a run: the pipeline, evaluate, export and infer in both modes.
+/// ego-motion's evidence (`model.mos_evidence`, scaled by the selection's σs) and the
+/// Doppler-fit head's static weights (`model.mos_static_weight`) through every command of
+/// a run: the pipeline, evaluate, export and infer in both modes.
 #[test]
 fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer() {
     let dir = common::tmpdir("planar");
@@ -631,6 +632,7 @@ fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer
             "model.ego_motion=planar",
             "model.eve_estimate=selection",
             "model.mos_evidence=true",
+            "model.mos_static_weight=true",
             "eve.epoch=1",
             "mos.epoch=1",
         ]
@@ -641,6 +643,18 @@ fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer
     // The velocity pass fitted the selection, which evaluate, export and infer then use.
     let selector = radarmoseve::run::RunDir { root: run_dir.clone() }.selector().unwrap().expect("selector.json");
     assert!(selector.scorer.weights.iter().any(|w| w.abs() > 1e-3), "a fitted scorer: {selector:?}");
+    // The points the head weighed in every predicted frame, num_point of them (64 here).
+    let velocities = run_dir.join("velocity_pred");
+    let names: Vec<String> =
+        std::fs::read_dir(&velocities).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    let speeds = names.iter().filter(|n| n.ends_with(".txt")).count();
+    let weights: Vec<&String> = names.iter().filter(|n| n.ends_with(".weights")).collect();
+    assert_eq!(weights.len(), speeds, "a weights file beside every speed: {names:?}");
+    let lines = std::fs::read_to_string(velocities.join(weights[0])).unwrap();
+    let w: Vec<f32> = lines.lines().map(|l| l.split(' ').nth(3).unwrap().parse().unwrap()).collect();
+    assert_eq!(w.len(), 64);
+    // The head's softmax weights average 1 over the frame.
+    assert!((w.iter().sum::<f32>() / 64.0 - 1.0).abs() < 1e-3, "{w:?}");
     let csv = std::fs::read_to_string(run_dir.join("velocity_pred/predictions.csv")).unwrap();
     let lateral: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(6).unwrap().parse().unwrap()).collect();
     assert!(

@@ -128,9 +128,10 @@ fn write_models(d: &Deployable, n: i64, dir: &Path, bar: &Progress) -> Result<()
     let estimate = tch::no_grad(|| selected(d, &ex[0], &d.eve(&xy[0], &xy[1])));
     export_stream(d, &ex, &estimate, dir, bar)?;
     trace_to(bar, &dir.join(MODELS[0]), "eve", &xy[..2], &mut |x| vec![d.eve(&x[0], &x[1])])?;
-    // mos.pt takes compensated frames, with the evidence's columns where MOS takes them.
+    // mos.pt takes compensated frames, with the ego motion's columns where MOS takes them
+    // (the evidence, the static weights).
     let eve = EveOutput::of(&estimate);
-    let mos_in: Vec<Tensor> = tch::no_grad(|| xy[..2].iter().map(|x| d.with_evidence(x, &eve)).collect());
+    let mos_in: Vec<Tensor> = tch::no_grad(|| xy[..2].iter().map(|x| d.with_ego_inputs(x, &eve)).collect());
     trace_to(bar, &dir.join(MODELS[1]), "mos", &mos_in, &mut |x| vec![d.mos(&x[0], &x[1])])?;
     // A traced method returns one tensor, so the whole is traced with speed and logits
     // packed side by side and wrapped by TorchScript into the (speed, logits) pair.
@@ -162,6 +163,7 @@ fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
         "eve_velocity": m.eve_velocity,
         "mos_velocity": m.mos_velocity,
         "mos_evidence": m.mos_evidence,
+        "mos_static_weight": m.mos_static_weight,
         "eve_head": m.eve_head,
         "ego_motion": m.ego_motion,
         "eve_estimate": m.eve_estimate,
@@ -219,7 +221,8 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// `stream_eve_encode.pt` (raw frame → packed levels), `stream_eve_decode.pt` (levels of t
 /// and t − a → EVE output of t), `stream_select.pt` (every raw point of t and that
 /// output → the ego estimate of t: the learned selection's in the Doppler-fit head's
-/// layout, or the output as it is), `stream_mos_encode.pt` (raw frame and its estimate →
+/// layout with the head's static weights of the sample, or the output as it is),
+/// `stream_mos_encode.pt` (raw frame and its estimate →
 /// packed levels of the compensated frame), `stream_mos_decode.pt` (levels of t and t − a
 /// → logits of t).
 fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, bar: &Progress) -> Result<()> {

@@ -263,6 +263,10 @@ pub struct ModelConfig {
     /// units of the uncertainty the estimate's σ leaves on the point, and whether the
     /// point is in the static set the estimate explains. Off for the paper's model.
     pub mos_evidence: bool,
+    /// MOS also sees, per point, the static weight the Doppler-fit head gave it in its
+    /// fit (`egomotion::static_weights_at`): how much the learned ego motion relied on the
+    /// point being static. Off for the paper's model.
+    pub mos_static_weight: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -335,6 +339,7 @@ impl Default for ModelConfig {
             eve_velocity: true,
             mos_velocity: MosVelocity::Compensated,
             mos_evidence: false,
+            mos_static_weight: false,
             eve_head: EveHead::Regress,
             eve_irls_steps: 3,
             eve_irls_width: 0.15,

@@ -87,6 +87,14 @@ impl ModelConfig {
         if self.mos_evidence && self.mos_velocity != MosVelocity::Compensated {
             bail!("model.mos_evidence = true: needs model.mos_velocity = compensated (the evidence is of the compensated velocity)");
         }
+        if self.mos_static_weight && self.eve_head != EveHead::DopplerFit {
+            bail!(
+                "model.mos_static_weight = true: needs model.eve_head = doppler_fit (the paper's head weighs no point)"
+            );
+        }
+        if self.mos_static_weight && self.mos_velocity != MosVelocity::Compensated {
+            bail!("model.mos_static_weight = true: needs model.mos_velocity = compensated (MOS's other inputs are the compensated frame's)");
+        }
         if !(0.0..1.0).contains(&self.dropout) {
             bail!("model.dropout = {}: must be in [0, 1)", self.dropout);
         }

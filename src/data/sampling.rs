@@ -2,8 +2,8 @@
 //! replacement, the XY-plane velocity, augmentation and (for MOS) compensation.
 
 use super::Dataset;
-use super::Speeds;
-use crate::egomotion::{compensate_planar, to_xy_plane, Velocity};
+use super::{Speeds, StaticWeights};
+use crate::egomotion::{compensate_planar, static_weight_input, static_weights_at, to_xy_plane, Velocity};
 use crate::rng::Rng;
 use std::sync::Arc;
 use tch::{Kind, Tensor};
@@ -29,6 +29,10 @@ pub struct SampleSpec {
     /// MOS with `model.mos_evidence`: the static set's band (m/s) of the ego-motion's
     /// per-point evidence (`egomotion::evidence`), appended to each point after v'.
     pub evidence: Option<f64>,
+    /// MOS with `model.mos_static_weight`: the points the Doppler-fit head weighed in the
+    /// velocity pass; each sampled point takes the weight of those nearest to it, appended
+    /// after the evidence.
+    pub static_weights: Option<Arc<StaticWeights>>,
 }
 
 /// One drawn pair, before collation.
@@ -41,6 +45,7 @@ pub struct Sample {
     scale: f32,
     shift: [f32; 3],
     comp_speed: Option<[Velocity; 2]>,
+    static_weight: Option<[Vec<f32>; 2]>,
 }
 
 /// Uniform resampling with replacement to `n` points, as flat `x y z v` and labels.
@@ -82,6 +87,13 @@ pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rn
         };
         [noisy(t), noisy(prev)]
     });
+    let static_weight = spec.static_weights.as_ref().map(|weighed| {
+        let at = |raw: &[f32], f: u32| {
+            let weighed = weighed.get(&f).unwrap_or_else(|| panic!("frame {f}: no static weights were loaded"));
+            static_weights_at(&raw.chunks(4).collect::<Vec<_>>(), weighed)
+        };
+        [at(&raw1, t), at(&raw2, prev)]
+    });
     Sample {
         frames: (t, prev),
         raw: [raw1, raw2],
@@ -90,14 +102,15 @@ pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rn
         scale,
         shift,
         comp_speed,
+        static_weight,
     }
 }
 
 /// Network-ready tensors of a batch (CPU).
 #[derive(Debug)]
 pub struct Batch {
-    /// Current frame `B×N×4`, v in the XY plane (and compensated for MOS; `B×N×6` with
-    /// the evidence after v').
+    /// Current frame `B×N×4`, v in the XY plane (and compensated for MOS; with the
+    /// evidence, then the static weight, after v' where MOS takes them).
     pub x1: Tensor,
     /// Previous frame.
     pub x2: Tensor,
@@ -131,9 +144,14 @@ pub fn collate(samples: &[Sample], spec: &SampleSpec) -> Batch {
                 samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].sigma.unwrap_or([f32::NAN; 2])).collect();
             crate::egomotion::evidence(&x, &Tensor::from_slice(&sigma), band)
         });
+        let weights = samples[0].static_weight.is_some().then(|| {
+            let w = stack(&|s| &s.static_weight.as_ref().expect("static weights in every sample")[i], 1);
+            static_weight_input(&w.squeeze_dim(-1))
+        });
         let xyz = x.narrow(-1, 0, 3) * &scale + &shift;
         let mut columns = vec![xyz, x.narrow(-1, 3, 1)];
         columns.extend(evidence);
+        columns.extend(weights);
         Tensor::cat(&columns, -1)
     };
     let seg: Vec<i64> = samples.iter().flat_map(|s| s.seg[0].iter().copied()).collect();

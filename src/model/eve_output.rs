@@ -1,5 +1,5 @@
 //! What an EVE head says of a batch of frames, read by name: either head's raw output
-//! (the paper's `B×1`, the Doppler-fit head's `B×5`, whose columns `fit_head` lays out),
+//! (the paper's `B×1`, the Doppler-fit head's `B×(6 + N)`, whose columns `fit_head` lays out),
 //! or one frame's estimate repeated over a batch. Everything after the head takes this,
 //! so that no caller reads a column that one of the heads does not have.
 
@@ -16,6 +16,11 @@ pub struct EveOutput {
     pub sigma: Option<Tensor>,
     /// The lateral speed's σ `B×1` (m/s), where the head gives one.
     pub lateral_sigma: Option<Tensor>,
+    /// The static weight `B×N` of each point of the frame MOS takes with this estimate
+    /// (`model.mos_static_weight`), where the head gives one: the head's own weights of
+    /// the points it weighed, or those carried over to other points of the frame
+    /// (`egomotion::static_weights_at`).
+    pub static_weight: Option<Tensor>,
 }
 
 impl EveOutput {
@@ -26,6 +31,7 @@ impl EveOutput {
             lateral: fit_head::lateral(out),
             sigma: fit_head::sigma(out),
             lateral_sigma: fit_head::lateral_sigma(out),
+            static_weight: fit_head::static_weights(out),
         }
     }
 
@@ -37,6 +43,7 @@ impl EveOutput {
             lateral: e.lateral.map(column),
             sigma: e.sigma.map(column),
             lateral_sigma: e.lateral_sigma.map(column),
+            static_weight: None,
         }
     }
 
@@ -48,6 +55,7 @@ impl EveOutput {
             lateral: e.lateral.map(column),
             sigma: e.sigma.map(column),
             lateral_sigma: e.lateral_sigma.map(column),
+            static_weight: None,
         }
     }
 
@@ -59,6 +67,7 @@ impl EveOutput {
             lateral: self.lateral.as_ref().map(row),
             sigma: self.sigma.as_ref().map(row),
             lateral_sigma: self.lateral_sigma.as_ref().map(row),
+            static_weight: self.static_weight.as_ref().map(row),
         }
     }
 
@@ -72,12 +81,13 @@ impl EveOutput {
             lateral: all(&|o| o.lateral.as_ref().map(Tensor::shallow_clone)),
             sigma: all(&|o| o.sigma.as_ref().map(Tensor::shallow_clone)),
             lateral_sigma: all(&|o| o.lateral_sigma.as_ref().map(Tensor::shallow_clone)),
+            static_weight: all(&|o| o.static_weight.as_ref().map(Tensor::shallow_clone)),
         }
     }
 
-    /// The output in the Doppler-fit head's layout `B×6`, as the exported modules pass
-    /// it on: the forward speed in place of the prior and the first pass, NaN for what
-    /// it does not give.
+    /// The output in the Doppler-fit head's layout `B×6`, then the static weights where
+    /// it has them, as the exported modules pass it on: the forward speed in place of the
+    /// prior and the first pass, NaN for what it does not give.
     pub fn packed(&self) -> Tensor {
         let nan = || self.forward.full_like(f64::NAN);
         let or_nan = |t: &Option<Tensor>| t.as_ref().map_or_else(nan, Tensor::shallow_clone);
@@ -88,6 +98,7 @@ impl EveOutput {
         columns[fit_head::PRIOR as usize] = self.forward.shallow_clone();
         columns[fit_head::FIRST_PASS as usize] = self.forward.shallow_clone();
         columns[fit_head::LATERAL_SIGMA as usize] = or_nan(&self.lateral_sigma);
+        columns.extend(self.static_weight.as_ref().map(Tensor::shallow_clone));
         Tensor::cat(&columns, -1)
     }
 

@@ -53,7 +53,7 @@ const HOUGH_WIDTH: f64 = 0.3;
 const RIVAL_BINS: i64 = 41;
 const RIVAL_REACH: f64 = 10.0;
 
-/// The columns of the head's output `B×6`.
+/// The columns of the head's output `B×(6 + N)`.
 pub const FORWARD: i64 = 0;
 pub const LATERAL: i64 = 1;
 pub const SIGMA: i64 = 2;
@@ -63,6 +63,10 @@ pub const PRIOR: i64 = 3;
 pub const FIRST_PASS: i64 = 4;
 /// The lateral speed's σ: the fit's own with the same learned term and scale as σ's.
 pub const LATERAL_SIGMA: i64 = 5;
+/// The first of the N columns that give each point of the current frame the static
+/// weight of the final fit (mean 1 over the frame): what MOS's `model.mos_static_weight`
+/// input reads.
+pub const WEIGHTS: i64 = 6;
 
 #[derive(Debug)]
 pub struct DopplerFitHead {
@@ -102,7 +106,7 @@ impl DopplerFitHead {
 
     /// `frame` `B×N×4` (v in the XY plane), `pooled` the cross-attended context `B×C`,
     /// `prior` the paper head's speed `B×1` → (forward, lateral, σ, prior, first pass,
-    /// lateral σ) `B×6`.
+    /// lateral σ) and the N points' static weights, `B×(6 + N)`.
     /// σ is scaled by the validation split's calibration outside training only: its loss
     /// always sees the σ layers' own.
     pub fn forward(&self, frame: &Tensor, pooled: &Tensor, prior: &Tensor, train: bool) -> Tensor {
@@ -162,7 +166,7 @@ impl DopplerFitHead {
         };
         let (sigma, lateral_sigma) = (combined(&fit.sigma), combined(&fit.lateral_sigma));
         let first = fits[0].velocity.select(-1, 1);
-        Tensor::stack(
+        let estimate = Tensor::stack(
             &[
                 fit.velocity.select(-1, 1),
                 fit.velocity.select(-1, 0),
@@ -172,7 +176,8 @@ impl DopplerFitHead {
                 lateral_sigma,
             ],
             -1,
-        )
+        );
+        Tensor::cat(&[estimate, weights], -1)
     }
 
     /// Sets σ's calibration scale (1 leaves σ as the layers give it).
@@ -241,6 +246,13 @@ pub fn sigma(out: &Tensor) -> Option<Tensor> {
 /// The lateral speed's σ `B×1` of the Doppler-fit head's output; none for the paper's head.
 pub fn lateral_sigma(out: &Tensor) -> Option<Tensor> {
     (out.size()[1] > LATERAL_SIGMA).then(|| out.narrow(-1, LATERAL_SIGMA, 1))
+}
+
+/// The static weight of each point of the current frame `B×N` in the Doppler-fit head's
+/// output; none for the paper's head.
+pub fn static_weights(out: &Tensor) -> Option<Tensor> {
+    let width = out.size()[1];
+    (width > WEIGHTS).then(|| out.narrow(-1, WEIGHTS, width - WEIGHTS))
 }
 
 /// The lateral speed `B×1` of the Doppler-fit head's output; none for the paper's head.

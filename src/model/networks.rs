@@ -46,6 +46,12 @@ pub struct Encoder {
 /// The evidence's channels (`egomotion::evidence`): v' in σ, and the static set.
 const EVIDENCE_CHANNELS: i64 = 2;
 
+/// The channels MOS takes after v' from the ego motion: the evidence
+/// (`model.mos_evidence`), then the static weight (`model.mos_static_weight`).
+fn ego_input_channels(m: &ModelConfig) -> i64 {
+    EVIDENCE_CHANNELS * m.mos_evidence as i64 + m.mos_static_weight as i64
+}
+
 /// What of a point (x, y, z, v) the encoder's first layer sees; x, y, z always place the
 /// neighbourhoods.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,14 +62,15 @@ pub enum Features {
     Position,
     /// v alone: MOS's sanity model, which can do what a threshold on v does and no more.
     Velocity,
-    /// x, y, z, v and the ego-motion's evidence after it (`model.mos_evidence`).
-    PositionVelocityEvidence,
+    /// x, y, z, v and that many channels from the ego motion after it
+    /// (`ego_input_channels`).
+    PositionVelocityEgo(i64),
 }
 
 impl Features {
     fn of(&self, x: &Tensor) -> Tensor {
         match self {
-            Features::PositionVelocity | Features::PositionVelocityEvidence => x.shallow_clone(),
+            Features::PositionVelocity | Features::PositionVelocityEgo(_) => x.shallow_clone(),
             Features::Position => x.narrow(-1, 0, 3),
             Features::Velocity => x.narrow(-1, 3, 1),
         }
@@ -74,7 +81,7 @@ impl Features {
             Features::PositionVelocity => input_dim,
             Features::Position => 3,
             Features::Velocity => 1,
-            Features::PositionVelocityEvidence => input_dim + EVIDENCE_CHANNELS,
+            Features::PositionVelocityEgo(extra) => input_dim + extra,
         }
     }
 }
@@ -178,8 +185,8 @@ impl Encoder {
 }
 
 /// Ego-velocity estimation: (current, previous frame) → forward ego speed `B×1` (the
-/// paper's head), or (forward, lateral, σ, prior, first pass) `B×5` (the Doppler-fit head, whose
-/// `fit_head` columns name them).
+/// paper's head), or (forward, lateral, σ, prior, first pass, lateral σ) and the points'
+/// static weights `B×(6 + N)` (the Doppler-fit head, whose `fit_head` columns name them).
 #[derive(Debug)]
 pub struct EveNet {
     backbone: Encoder,
@@ -243,7 +250,9 @@ impl MosNet {
         let (d, k, nblocks) = (m.transformer_dim, m.nneighbor, m.nblocks);
         let top = level_channels(nblocks);
         let features = match m.mos_velocity {
-            MosVelocity::Compensated if m.mos_evidence => Features::PositionVelocityEvidence,
+            MosVelocity::Compensated if ego_input_channels(m) > 0 => {
+                Features::PositionVelocityEgo(ego_input_channels(m))
+            }
             MosVelocity::Compensated | MosVelocity::Raw => Features::PositionVelocity,
             MosVelocity::None => Features::Position,
             MosVelocity::CompensatedOnly => Features::Velocity,

@@ -3,7 +3,7 @@
 use super::selection;
 use crate::config::{Config, EgoMotion, EveEstimate, MosVelocity};
 use crate::egomotion::select::Ready;
-use crate::egomotion::{compensate, compensate_planar, evidence, to_xy_plane};
+use crate::egomotion::{compensate, compensate_planar, evidence, static_weight_input, to_xy_plane};
 use crate::model::{EveOutput, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
@@ -23,6 +23,8 @@ pub struct Deployable {
     planar: bool,
     /// The static set's band where MOS takes the ego-motion's evidence (`model.mos_evidence`).
     evidence: Option<f64>,
+    /// Whether MOS takes the Doppler-fit head's static weights (`model.mos_static_weight`).
+    static_weight: bool,
     /// The learned selection that replaces EVE's estimate (`model.eve_estimate`).
     selector: Option<Ready>,
 }
@@ -74,6 +76,7 @@ impl Deployable {
             compensated: m.mos_velocity != MosVelocity::Raw,
             planar: m.ego_motion == EgoMotion::Planar,
             evidence: m.mos_evidence.then_some(cfg.baselines.ransac_full_threshold),
+            static_weight: m.mos_static_weight,
             selector: None,
         }
     }
@@ -98,13 +101,18 @@ impl Deployable {
         Deployable { selector: Some(selector), ..self }
     }
 
+    /// Whether MOS takes the Doppler-fit head's static weights (`model.mos_static_weight`).
+    pub fn takes_static_weights(&self) -> bool {
+        self.static_weight
+    }
+
     /// Whether the estimate is the learned selection's.
     pub fn selects(&self) -> bool {
         self.selector.is_some()
     }
 
     /// The EVE output for the current frame from the network inputs (v in the XY plane):
-    /// the ego speed `B×1`, or the Doppler-fit head's (forward, lateral, σ, prior, first pass) `B×5`.
+    /// the ego speed `B×1`, or the Doppler-fit head's `B×(6 + N)` (`fit_head`'s columns).
     pub fn eve(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
         self.eve.forward(x1, x2, false, &mut Trace::off())
     }
@@ -133,15 +141,28 @@ impl Deployable {
             (true, false) => compensate(x, &eve.forward),
             (true, true) => compensate_planar(x, &eve.velocity()),
         };
-        self.with_evidence(&compensated, eve)
+        self.with_ego_inputs(&compensated, eve)
     }
 
-    /// Compensated points with the ego-motion's evidence after v', where MOS takes it
-    /// (`model.mos_evidence`); as they are, where it does not.
-    pub fn with_evidence(&self, compensated: &Tensor, eve: &EveOutput) -> Tensor {
-        let Some(band) = self.evidence else { return compensated.shallow_clone() };
-        // Config validation makes the evidence need the Doppler-fit head, which gives both σs.
-        let sigma = eve.velocity_sigma().expect("the Doppler-fit head's σs");
-        Tensor::cat(&[compensated.shallow_clone(), evidence(compensated, &sigma, band)], -1)
+    /// Compensated points `B×N×4` with what MOS takes from the ego motion after v': the
+    /// evidence (`model.mos_evidence`), then the static weight (`model.mos_static_weight`),
+    /// whose `B×N` weights `eve` gives for these very points; as they are, where it takes
+    /// neither.
+    pub fn with_ego_inputs(&self, compensated: &Tensor, eve: &EveOutput) -> Tensor {
+        let mut columns = vec![compensated.shallow_clone()];
+        if let Some(band) = self.evidence {
+            // Config validation makes the evidence need the Doppler-fit head, which gives both σs.
+            let sigma = eve.velocity_sigma().expect("the Doppler-fit head's σs");
+            columns.push(evidence(compensated, &sigma, band));
+        }
+        if self.static_weight {
+            // Config validation makes the weights need the Doppler-fit head, which gives them.
+            let weights = eve.static_weight.as_ref().expect("the Doppler-fit head's static weights");
+            columns.push(static_weight_input(&weights.to_kind(compensated.kind())));
+        }
+        match columns.len() {
+            1 => compensated.shallow_clone(),
+            _ => Tensor::cat(&columns, -1),
+        }
     }
 }

@@ -11,7 +11,7 @@
 use super::{selection, Deployable};
 use crate::config::Config;
 use crate::data::{sampling, Frame};
-use crate::egomotion::to_xy_plane;
+use crate::egomotion::{static_weights_at, to_xy_plane};
 use crate::model::{EgoEstimate, EveOutput};
 use crate::points::points_to_tensor;
 use crate::rng::Rng;
@@ -21,7 +21,15 @@ use tch::{Device, Kind, Tensor};
 pub const DEFAULT_VOTES: usize = 3;
 
 /// The estimates made so far, by frame number.
-pub type Estimates = std::collections::BTreeMap<u32, EgoEstimate>;
+pub type Estimates = std::collections::BTreeMap<u32, FrameEstimate>;
+
+/// A frame's ego estimate and, where MOS takes the Doppler-fit head's static weights
+/// (`model.mos_static_weight`), the points the head weighed in it, with their weights.
+#[derive(Debug, Clone)]
+pub struct FrameEstimate {
+    ego: EgoEstimate,
+    weighed: Option<std::sync::Arc<Vec<[f32; 4]>>>,
+}
 
 /// `n` points of `frame` drawn uniformly with replacement, as training samples them.
 fn resample(frame: &Frame, n: usize, rng: &mut Rng) -> Tensor {
@@ -80,23 +88,31 @@ impl<'a> Predictor<'a> {
         known: &mut Estimates,
     ) -> (EgoEstimate, Vec<f32>) {
         tch::no_grad(|| {
-            let mut estimate_of =
-                |f: &Frame, before: &Frame| *known.entry(f.number).or_insert_with(|| self.estimate(f, before, seed));
+            let mut estimate_of = |f: &Frame, before: &Frame| {
+                known.entry(f.number).or_insert_with(|| self.estimate(f, before, seed)).clone()
+            };
             let (e0, e1) = (estimate_of(cur, prev), estimate_of(prev, older));
             let mut rng = Rng::derive(seed, &[cur.number as u64, 2]);
-            (e0, self.moving(cur, prev, (e0, e1), &mut rng))
+            let moving = self.moving(cur, prev, (&e0, &e1), &mut rng);
+            (e0.ego, moving)
         })
     }
 
     /// The mean EVE speed of `votes` resamples of (current, previous), and (for the
     /// Doppler-fit head) the root mean square of their σs, or the learned selection's
-    /// estimate given that one: a function of the frame and the seed alone.
-    fn estimate(&self, cur: &Frame, prev: &Frame, seed: u64) -> EgoEstimate {
+    /// estimate given that one: a function of the frame and the seed alone. With the
+    /// points the head weighed in those resamples, where MOS takes their static weights.
+    fn estimate(&self, cur: &Frame, prev: &Frame, seed: u64) -> FrameEstimate {
         let mut rng = Rng::derive(seed, &[cur.number as u64, 1]);
         let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
         let s = EveOutput::of(&s);
+        let weighed = s.static_weight.as_ref().filter(|_| self.net.takes_static_weights()).map(|w| {
+            let points = Tensor::cat(&[x1.narrow(-1, 0, 3), w.to_device(Device::Cpu).unsqueeze(-1)], -1);
+            let flat = Vec::<f32>::try_from(points.flatten(0, -1)).expect("float32 weights");
+            std::sync::Arc::new(flat.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect())
+        });
         let network = EgoEstimate {
             speed: s.forward.mean(Kind::Float).double_value(&[]) as f32,
             sigma: s.sigma.map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
@@ -104,16 +120,35 @@ impl<'a> Predictor<'a> {
             lateral_sigma: s.lateral_sigma.map(|x| x.square().mean(Kind::Float).sqrt().double_value(&[]) as f32),
         };
         if !self.net.selects() {
-            return network;
+            return FrameEstimate { ego: network, weighed };
         }
         // The selection sees every point of the frame and the network's mean estimate.
         let full = selection::frame_points(&cur.points).unsqueeze(0).to_device(self.device);
-        self.net.estimate(&full, EveOutput::of_estimate(network)).row(0)
+        FrameEstimate { ego: self.net.estimate(&full, EveOutput::of_estimate(network)).row(0), weighed }
+    }
+
+    /// A frame's estimate for each of the samples `x` (`b×n×4`, on the CPU) of it, with
+    /// the static weights of their points where MOS takes them.
+    fn estimate_for(&self, e: &FrameEstimate, x: &Tensor) -> EveOutput {
+        let b = x.size()[0];
+        let mut out = EveOutput::repeated(e.ego, b, self.device);
+        if let Some(weighed) = &e.weighed {
+            let points = Vec::<f32>::try_from(x.flatten(0, -1)).expect("float32 points");
+            let w = static_weights_at(&points.chunks(4).collect::<Vec<_>>(), weighed);
+            out.static_weight = Some(Tensor::from_slice(&w).view([b, -1]).to_device(self.device));
+        }
+        out
     }
 
     /// Moving probability of every point of `cur`, each frame compensated with its own
     /// estimate (forward, and lateral for planar ego-motion).
-    fn moving(&self, cur: &Frame, prev: &Frame, estimates: (EgoEstimate, EgoEstimate), rng: &mut Rng) -> Vec<f32> {
+    fn moving(
+        &self,
+        cur: &Frame,
+        prev: &Frame,
+        estimates: (&FrameEstimate, &FrameEstimate),
+        rng: &mut Rng,
+    ) -> Vec<f32> {
         let m = cur.points.len();
         let mut chunks: Vec<Vec<usize>> = Vec::new();
         for _ in 0..self.votes {
@@ -137,9 +172,7 @@ impl<'a> Predictor<'a> {
                 0,
             );
             let x2 = Tensor::stack(&group.iter().map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
-            let b = group.len() as i64;
-            let of = |e: EgoEstimate| EveOutput::repeated(e, b, self.device);
-            let (s1, s2) = (of(estimates.0), of(estimates.1));
+            let (s1, s2) = (self.estimate_for(estimates.0, &x1), self.estimate_for(estimates.1, &x2));
             let c1 = self.net.mos_input(&to_xy_plane(&x1.to_device(self.device)), &s1);
             let c2 = self.net.mos_input(&to_xy_plane(&x2.to_device(self.device)), &s2);
             let prob = self.net.mos(&c1, &c2).softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);

@@ -71,7 +71,26 @@ pub struct SpeedRow {
 /// EVE metrics of `model` over the given pairs, with every prediction. In a distributed
 /// run each rank predicts its share and every rank gets all rows.
 pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<(EveMetrics, Vec<SpeedRow>)> {
+    let (rows, _) = eve_predictions(s, model, pairs, false)?;
+    let (p, t): (Vec<f32>, Vec<f32>) = rows.iter().map(|r| (r.speed, r.truth)).unzip();
+    Ok((EveMetrics::compute(&p, &t), rows))
+}
+
+/// The points of one current frame that the Doppler-fit head weighed, with their static
+/// weights (x, y, z, weight).
+pub type Weighed = Vec<[f32; 4]>;
+
+/// Every EVE prediction of `model` over the given pairs, as `evaluate_eve`, and with
+/// `weighed` the points of each pair's current frame that the Doppler-fit head weighed
+/// (none for the paper's head; every rank must ask alike).
+pub fn eve_predictions(
+    s: &Session,
+    model: &Model,
+    pairs: Vec<(u32, u32)>,
+    weighed: bool,
+) -> Result<(Vec<SpeedRow>, Option<Vec<Weighed>>)> {
     let mut local = Vec::new();
+    let mut local_weighed = Vec::new();
     let (batches, bar) = eval_pass(s, Task::Eve, &pairs, None);
     for (b, out) in predict(model, batches.inspect(|_| bar.advance()), s.device(), s.cfg().seed) {
         let out = EveOutput::of(&out);
@@ -82,6 +101,11 @@ pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Resul
         let lateral_sigma = out.lateral_sigma.map_or_else(nan, |x| x.reshape([-1]));
         let rows = Tensor::stack(&[&speed, &b.speed.reshape([-1]), &sigma, &lateral, &lateral_sigma], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
+        if let (true, Some(w)) = (weighed, &out.static_weight) {
+            // The evaluation samples are not augmented: x, y, z as the frame has them.
+            let points = Tensor::cat(&[b.x1.narrow(-1, 0, 3), w.unsqueeze(-1)], -1);
+            local_weighed.extend(b.frames.iter().copied().zip(points.unbind(0)));
+        }
     }
     let all = assemble(s.cluster(), &pairs, local, &[5], Kind::Float)?;
     let all = Vec::<f32>::try_from(all.reshape([-1])).expect("float32 speeds");
@@ -97,8 +121,16 @@ pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Resul
             lateral_sigma: v[4],
         })
         .collect();
-    let (p, t): (Vec<f32>, Vec<f32>) = rows.iter().map(|r| (r.speed, r.truth)).unzip();
-    Ok((EveMetrics::compute(&p, &t), rows))
+    let weighed = match weighed && s.cfg().model.eve_head == crate::config::EveHead::DopplerFit {
+        false => None,
+        true => {
+            let all = assemble(s.cluster(), &pairs, local_weighed, &[s.cfg().num_point, 4], Kind::Float)?;
+            let all = Vec::<f32>::try_from(all.reshape([-1])).expect("float32 weights");
+            let frame = |v: &[f32]| v.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect();
+            Some(all.chunks(4 * s.cfg().num_point as usize).map(frame).collect())
+        }
+    };
+    Ok((rows, weighed))
 }
 
 /// One MOS prediction: the current frame, predicted and true per-point classes.

@@ -51,6 +51,8 @@ pub fn estimate(selector: &Ready, points: &Tensor, network: &EveOutput) -> EveOu
         lateral: Some(column(&c.velocity, 0)),
         sigma: Some(column(&c.sigma, 1)),
         lateral_sigma: Some(column(&c.sigma, 0)),
+        // The head's weights stay MOS's input: the selection weighs no point.
+        static_weight: network.rows(0).static_weight,
     }
 }
 

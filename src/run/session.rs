@@ -6,8 +6,7 @@ use crate::config::{Config, MosVelocity};
 use crate::data::loader::{batches, Batches, EpochPlan};
 use crate::data::pairs::{eve_pairs, mos_pairs, Pairs};
 use crate::data::sampling::{Augment, SampleSpec};
-use crate::data::Speeds;
-use crate::data::{Dataset, Split};
+use crate::data::{Dataset, Speeds, Split, StaticWeights};
 use crate::distributed::Cluster;
 use crate::egomotion::Velocity;
 use crate::model::Model;
@@ -15,7 +14,7 @@ use crate::task::Task;
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use tch::{Device, Tensor};
 
 /// Everything a stage, an evaluation or a picture needs, read through its accessors: what
@@ -30,6 +29,9 @@ pub struct Session {
     /// Where `data_path` holds other data than the run was trained on: that data folder's
     /// name and fingerprint, which name and check its own velocity folder.
     other_data: Option<(String, String)>,
+    /// The velocity pass's static weights where MOS takes them (`model.mos_static_weight`),
+    /// read with its speeds (`predicted_speeds`), whose samples take them.
+    static_weights: OnceLock<Arc<StaticWeights>>,
     /// Rank 0 alone holds the run folder.
     _lock: Option<RunLock>,
 }
@@ -88,7 +90,7 @@ impl Session {
                 cfg.data_path
             )
         })?);
-        Ok(Session { cfg, run, data, device, cluster, other_data, _lock: lock })
+        Ok(Session { cfg, run, data, device, cluster, other_data, static_weights: OnceLock::new(), _lock: lock })
     }
 
     pub fn cfg(&self) -> &Config {
@@ -166,9 +168,18 @@ impl Session {
             Task::Eve => Augment { scale: Some((d.scale_range[0], d.scale_range[1])), shift: None, speed_noise: 0.0 },
             Task::Mos => Augment { scale: None, shift: Some(d.shift), speed_noise: d.speed_noise },
         });
-        let evidence =
-            (task == Task::Mos && self.cfg.model.mos_evidence).then_some(self.cfg.baselines.ransac_full_threshold);
-        SampleSpec { num_point: self.cfg.num_point as usize, augment, compensation: speeds.cloned(), evidence }
+        let mos = |on: bool| task == Task::Mos && on;
+        let evidence = mos(self.cfg.model.mos_evidence).then_some(self.cfg.baselines.ransac_full_threshold);
+        // Empty until the speeds are read: there are no MOS pairs before.
+        let static_weights =
+            mos(self.cfg.model.mos_static_weight).then(|| self.static_weights.get().cloned().unwrap_or_default());
+        SampleSpec {
+            num_point: self.cfg.num_point as usize,
+            augment,
+            compensation: speeds.cloned(),
+            evidence,
+            static_weights,
+        }
     }
 
     /// Evaluation samples of `task` (uncompensated for EVE, compensated with `speeds` for
@@ -180,7 +191,8 @@ impl Session {
     }
 
     /// The velocity predictions of the compensation pass on this session's data, as rank 0
-    /// reads them; each with its σs where MOS takes the evidence they scale.
+    /// reads them; each with its σs where MOS takes the evidence they scale, and with the
+    /// static weights read beside them where MOS takes those (`spec` gives them).
     pub fn predicted_speeds(&self) -> Result<Arc<Speeds>> {
         let dir = self.checked_velocity_dir()?;
         let local = if self.cluster.is_writer() { RunDir::read_speeds(&dir)? } else { BTreeMap::new() };
@@ -194,7 +206,45 @@ impl Session {
                 );
             }
         }
+        if self.cfg.model.mos_static_weight && self.static_weights.get().is_none() {
+            let weights = self.predicted_static_weights(&dir, &speeds)?;
+            let _ = self.static_weights.set(Arc::new(weights));
+        }
         Ok(Arc::new(speeds))
+    }
+
+    /// The static weights of every frame with a speed in the velocity folder `dir`, as
+    /// rank 0 reads them.
+    fn predicted_static_weights(&self, dir: &Path, speeds: &Speeds) -> Result<StaticWeights> {
+        let redo = "run `radarmoseve compensate --force` with model.mos_static_weight = true";
+        let local = if self.cluster.is_writer() {
+            RunDir::read_static_weights(dir).with_context(|| format!("model.mos_static_weight: {redo}"))?
+        } else {
+            BTreeMap::new()
+        };
+        let weights = if self.cluster.world() == 1 { local } else { self.shared_static_weights(&local)? };
+        if let Some(frame) = speeds.keys().find(|f| !weights.contains_key(f)) {
+            bail!(
+                "{}: frame {frame} has a speed and no static weights, which model.mos_static_weight takes; {redo}",
+                dir.display()
+            );
+        }
+        Ok(weights)
+    }
+
+    /// Rank 0's static weights, on every rank.
+    fn shared_static_weights(&self, local: &StaticWeights) -> Result<StaticWeights> {
+        // Frame numbers are exact in float64, as the weights' float32 values.
+        let flat: Vec<f64> = local
+            .iter()
+            .flat_map(|(&f, w)| w.iter().flat_map(move |p| [f as f64].into_iter().chain(p.map(f64::from))))
+            .collect();
+        let rows = self.cluster.share_rows(Tensor::from_slice(&flat).view([-1, 5]))?;
+        let mut out = StaticWeights::new();
+        for r in Vec::<f64>::try_from(rows.reshape([-1]))?.chunks(5) {
+            out.entry(r[0] as u32).or_default().push([r[1] as f32, r[2] as f32, r[3] as f32, r[4] as f32]);
+        }
+        Ok(out)
     }
 
     /// The lateral speeds of the compensation pass on this session's data, where it solved

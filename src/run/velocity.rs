@@ -1,9 +1,10 @@
 //! The velocity folder (`velocity_pred/`): what the velocity pass writes and MOS reads. A
-//! file per frame with its speed, `predictions.csv` with every estimate, the selection
+//! file per frame with its speed, where MOS takes them a file per frame with the points
+//! the Doppler-fit head weighed, `predictions.csv` with every estimate, the selection
 //! where one was fitted, and the manifest that seals them.
 
 use super::RunDir;
-use crate::data::{Speeds, Split};
+use crate::data::{Speeds, Split, StaticWeights};
 use crate::egomotion::select::{Selector, FEATURES};
 use crate::egomotion::Velocity;
 use anyhow::{bail, Context, Result};
@@ -40,6 +41,40 @@ impl RunDir {
             None => format!("{:.6} {:.6}\n", v.forward, v.lateral),
         };
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// Writes the points of one frame that the Doppler-fit head weighed, with their static
+    /// weights, into a velocity folder being assembled (`model.mos_static_weight`): a line
+    /// `x y z weight` each.
+    pub fn write_static_weights(dir: &Path, frame: u32, weighed: &[[f32; 4]]) -> Result<()> {
+        let path = dir.join(format!("{frame:06}.{WEIGHTS}"));
+        let text: String = weighed.iter().map(|[x, y, z, w]| format!("{x:.6} {y:.6} {z:.6} {w:.6}\n")).collect();
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// The static weights of every frame in a velocity folder (`write_static_weights`),
+    /// after checking it against its manifest.
+    pub fn read_static_weights(dir: &Path) -> Result<StaticWeights> {
+        check_manifest(dir)?;
+        let mut out = BTreeMap::new();
+        for p in crate::data::list_files(dir, WEIGHTS)? {
+            let frame: u32 = p
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .and_then(|s| s.parse().ok())
+                .with_context(|| format!("{}: not a frame file", p.display()))?;
+            let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+            let mut weighed = Vec::new();
+            for (i, line) in text.lines().enumerate() {
+                let numbers: Vec<f32> = line.split_whitespace().filter_map(|x| x.parse().ok()).collect();
+                match numbers[..] {
+                    [x, y, z, w] if line.split_whitespace().count() == 4 => weighed.push([x, y, z, w]),
+                    _ => bail!("{}:{}: expected x y z weight, got {line:?}", p.display(), i + 1),
+                }
+            }
+            out.insert(frame, weighed);
+        }
+        Ok(out)
     }
 
     /// Seals a velocity folder being assembled: `manifest.txt` lists every file in it with
@@ -193,6 +228,9 @@ impl RunDir {
 /// The velocity folder's list of its files and their hashes (no `.txt`: it is not a
 /// frame's speed).
 const MANIFEST: &str = "MANIFEST";
+/// The extension of a velocity folder's static-weight files (no `.txt`: they are not a
+/// frame's speed).
+const WEIGHTS: &str = "weights";
 /// The velocity folder's selection (`model.eve_estimate: selection`).
 const SELECTOR: &str = "selector.json";
 

@@ -13,7 +13,7 @@ use crate::data::pairs::{velocity_frames, VelocityFrames};
 use crate::data::Split;
 use crate::egomotion::select::Selector;
 use crate::egomotion::Velocity;
-use crate::predict::{evaluate_eve, selection, SpeedRow};
+use crate::predict::{eve_predictions, selection, SpeedRow, Weighed};
 use crate::run::{PredictionRow, RunDir, Session};
 use crate::task::Task;
 use anyhow::{bail, Context, Result};
@@ -42,14 +42,15 @@ pub fn predict_velocities(s: &Session, force: bool) -> Result<usize> {
     for split in Split::ALL {
         let frames = velocity_frames(s.data(), split, d.frame_interval, d.min_static_points, d.velocity_frames);
         let skipped = s.data().split(split).len() - frames.len();
-        predicted.push((split, evaluate_eve(s, &model, frames)?.1, skipped));
+        let (rows, weighed) = eve_predictions(s, &model, frames, s.cfg().model.mos_static_weight)?;
+        predicted.push(Predicted { split, rows, weighed, skipped });
     }
     let selector = match s.cfg().model.eve_estimate {
         EveEstimate::Network => None,
         EveEstimate::Selection => Some(select(s, &mut predicted)?),
     };
     if !s.cluster().is_writer() {
-        return Ok(predicted.iter().map(|(_, rows, _)| rows.len()).sum());
+        return Ok(predicted.iter().map(|p| p.rows.len()).sum());
     }
     if s.other_data().is_none() {
         // A MOS model trained on other predictions no longer fits.
@@ -62,8 +63,8 @@ pub fn predict_velocities(s: &Session, force: bool) -> Result<usize> {
 /// own data a selection fitted on the network's train and validation rows, on other data
 /// the run's own (a trained part of the model, as the export takes it). Every rank fits
 /// the same (the rows are the same on all), so that all compensate alike.
-fn select(s: &Session, predicted: &mut [(Split, Vec<SpeedRow>, usize)]) -> Result<Selector> {
-    let rows = |split: Split| predicted.iter().find(|(p, _, _)| *p == split).map_or(&[][..], |(_, r, _)| &r[..]);
+fn select(s: &Session, predicted: &mut [Predicted]) -> Result<Selector> {
+    let rows = |split: Split| predicted.iter().find(|p| p.split == split).map_or(&[][..], |p| &p.rows[..]);
     let (selector, note) = match s.other_data() {
         None => selection::fit(s, rows(Split::Train), rows(Split::Val))?,
         Some(_) => {
@@ -77,25 +78,30 @@ fn select(s: &Session, predicted: &mut [(Split, Vec<SpeedRow>, usize)]) -> Resul
     if s.cluster().is_writer() {
         println!("compensate: selection: {note}");
     }
-    for (_, rows, _) in predicted.iter_mut() {
-        *rows = selection::apply(&selector, s, rows);
+    for p in predicted.iter_mut() {
+        p.rows = selection::apply(&selector, s, &p.rows);
     }
     Ok(selector)
 }
 
+/// One split's predictions: a row per frame and, where MOS takes them, the points the
+/// Doppler-fit head weighed in each (the selection weighs none, and keeps them).
+struct Predicted {
+    split: Split,
+    rows: Vec<SpeedRow>,
+    weighed: Option<Vec<Weighed>>,
+    /// The split's frames without a prediction.
+    skipped: usize,
+}
+
 /// The folder of predictions, replacing an older one whole.
-fn write_predictions(
-    s: &Session,
-    dir: &Path,
-    predicted: &[(Split, Vec<SpeedRow>, usize)],
-    selector: Option<&Selector>,
-) -> Result<usize> {
+fn write_predictions(s: &Session, dir: &Path, predicted: &[Predicted], selector: Option<&Selector>) -> Result<usize> {
     let replaced = dir.exists();
     let mut n = 0;
     crate::fsutil::write_dir_atomic(dir, true, |tmp| {
         let mut table = Vec::new();
-        for (split, rows, skipped) in predicted {
-            for r in rows {
+        for Predicted { split, rows, weighed, skipped } in predicted {
+            for (i, r) in rows.iter().enumerate() {
                 let (frame, previous) = r.frames;
                 let lateral = match s.cfg().model.ego_motion {
                     EgoMotion::Forward => 0.0,
@@ -104,6 +110,9 @@ fn write_predictions(
                 // The σs where the estimator gives them, for MOS's evidence inputs.
                 let sigma = (!r.sigma.is_nan() && !r.lateral_sigma.is_nan()).then_some([r.lateral_sigma, r.sigma]);
                 RunDir::write_speed(tmp, frame, Velocity { forward: r.speed, lateral, sigma })?;
+                if let Some(weighed) = weighed {
+                    RunDir::write_static_weights(tmp, frame, &weighed[i])?;
+                }
                 let (speed, truth, sigma, lateral) = (r.speed, r.truth, r.sigma, r.lateral);
                 table.push(PredictionRow { frame, split: *split, previous, speed, truth, sigma, lateral });
             }

@@ -363,7 +363,13 @@ fn neighbours(opts: &BenchOptions) -> Vec<BenchRow> {
 fn loader(opts: &BenchOptions) -> BenchRow {
     let ds = Arc::new(generate(&SynthParams::new(Preset::Road, Difficulty::Standard, 400, 1)).into_dataset());
     let pairs = eve_pairs(&ds, Split::Train, 10, 5, true).pairs;
-    let spec = SampleSpec { num_point: opts.cfg.num_point as usize, augment: None, compensation: None, evidence: None };
+    let spec = SampleSpec {
+        num_point: opts.cfg.num_point as usize,
+        augment: None,
+        compensation: None,
+        evidence: None,
+        static_weights: None,
+    };
     let mut samples = 0;
     let t = Instant::now();
     for epoch in 0..3 {
