@@ -6,8 +6,9 @@
 # training seeds, each run evaluated on its own sequence's test split; across sequences,
 # each road run's models compensate the other road sequence (`compensate --run`, into the
 # run's velocity_pred-<sequence>/, beside its own predictions) and are evaluated on its
-# test split. Each twice: MOS on the paper's input and with the ego-motion's evidence
-# (model.mos_evidence). Then the per-category tables, mean ± std over the seeds, and the
+# test split. Each variant once: MOS on the paper's input, with the ego-motion's evidence
+# (model.mos_evidence) and with the Doppler-fit head's static weights as well
+# (model.mos_static_weight). Then the per-category tables, mean ± std over the seeds, and the
 # targets (scripts/mos_table.py); the README's multi-sequence MOS tables come from it.
 #   scripts/mos_benchmark.sh [OUT (default checkpoints/mos-bench)] [extra overrides]
 set -euo pipefail
@@ -17,33 +18,46 @@ OUT=${1:-checkpoints/mos-bench}
 shift || true
 EVE_EPOCHS=${EVE_EPOCHS:-4}
 SEEDS=${SEEDS:-"1 2"}
-# name:model.mos_evidence:train.mos_selection; the paper's input and with the ego-motion's
-# evidence, each with MOS's best epoch chosen by the mean of the frames' mIoU (the
-# reference's) and by the validation split's mIoU.
-VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split evidence-split:true:split"}
+# name:model.mos_evidence:train.mos_selection:model.mos_static_weight; the paper's input
+# and with the ego-motion's evidence, each with MOS's best epoch chosen by the mean of the
+# frames' mIoU (the reference's) and by the validation split's mIoU; then the evidence and
+# the head's static weights, by the split's mIoU.
+VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split evidence-split:true:split weight-split:true:split:true"}
+SEQUENCES=${SEQUENCES:-"road-a road-b water"}
 source scripts/sequences.sh
 make_sequences "$BIN" "$OUT"
 # The run of a variant: <sequence>-seed<seed> for the paper's input, else
 # <sequence>-<variant>-seed<seed>.
 run_name() { if [ "$1" = paper ]; then echo "$2-seed$3"; else echo "$2-$1-seed$3"; fi; }
-# The variant whose runs a selection variant starts from: the same input, the frame
-# selection. Only MOS's checkpoint choice differs, so its run is a copy of that one's with
-# MOS retrained (the same seed retrains the same epochs; only `best` differs).
-base_variant() { if [ "$1" = true ]; then echo evidence; else echo paper; fi; }
+# The variant whose runs the others start from: the same evidence input, the frame
+# selection, no static weights. The EVE stage is the same, so another variant's run is a
+# copy of that one's with MOS retrained (the same seed retrains the same epochs; with the
+# frame selection only `best` differs), after the velocity pass has written the head's
+# static weights where the variant takes them (the speeds it predicts are the same).
+# With the frame selection's run absent (VARIANTS left it out), the split selection's.
+base_variant() {
+  local v
+  if [ "$1" = true ]; then set -- "$@" evidence evidence-split; else set -- "$@" paper split; fi
+  for v in "${@:4}"; do [ -f "$OUT/runs/$(run_name "$v" "$2" "$3")/results-frames-mos.csv" ] && break; done
+  echo "$v"
+}
 for variant in $VARIANTS; do
-  IFS=: read -r vname evidence selection <<<"$variant"
+  IFS=: read -r vname evidence selection weight <<<"$variant"
+  selection=${selection:-frame} weight=${weight:-false}
   for seed in $SEEDS; do
-    for name in road-a road-b water; do
+    for name in $SEQUENCES; do
       exp=$(run_name "$vname" "$name" "$seed")
       run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EVE_EPOCHS"
-           "model.mos_evidence=$evidence" "train.mos_selection=${selection:-frame}" "seed=$seed"
-           "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
+           "model.mos_evidence=$evidence" "train.mos_selection=$selection" "model.mos_static_weight=$weight"
+           "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
       [ -f "$OUT/runs/$exp/results-frames-mos.csv" ] && continue
-      base=$OUT/runs/$(run_name "$(base_variant "$evidence")" "$name" "$seed")
-      if [ "${selection:-frame}" != frame ] && [ -f "$base/results-frames-mos.csv" ]; then
+      base=$OUT/runs/$(run_name "$(base_variant "$evidence" "$name" "$seed")" "$name" "$seed")
+      if [ "$OUT/runs/$exp" != "$base" ] && [ -f "$base/results-frames-mos.csv" ]; then
         [ -d "$OUT/runs/$exp" ] || cp -r "$base" "$OUT/runs/$exp"
-        # The copy's results are the base's until MOS is retrained and evaluated again.
-        rm -f "$OUT/runs/$exp"/results*
+        # The copy's results are the base's until MOS is retrained and evaluated again; its
+        # cross-sequence predictions are redone with its own MOS input.
+        rm -rf "$OUT/runs/$exp"/results* "$OUT/runs/$exp"/velocity_pred-*
+        [ "$weight" = true ] && "$BIN" compensate --force "${run[@]}"
         "$BIN" train-mos --force "${run[@]}"
         "$BIN" evaluate --run "$OUT/runs/$exp" >/dev/null
       else
@@ -52,6 +66,8 @@ for variant in $VARIANTS; do
     done
     for pair in "road-a road-b" "road-b road-a"; do
       read -r from to <<<"$pair"
+      # Both road sequences' runs are needed (SEQUENCES may leave one out).
+      [[ " $SEQUENCES " == *" $from "* && " $SEQUENCES " == *" $to "* ]] || continue
       r=$OUT/runs/$(run_name "$vname" "$from" "$seed")
       [ -d "$r/velocity_pred-$to" ] || "$BIN" compensate --run "$r" "data_path=$OUT/data/$to"
       [ -f "$r/results-$to.json" ] || "$BIN" evaluate --run "$r" "data_path=$OUT/data/$to" >/dev/null

@@ -40,6 +40,8 @@ LABELS = {
     "evidence": "x, y, z, v' and the ego-motion's evidence (model.mos_evidence=true)",
     "split": "x, y, z, v', the best epoch by the validation split's mIoU (train.mos_selection=split)",
     "evidence-split": "x, y, z, v' and the ego-motion's evidence, the best epoch by the validation split's mIoU",
+    "weight-split": "x, y, z, v', the ego-motion's evidence and the head's static weights (model.mos_static_weight=true), "
+    "the best epoch by the validation split's mIoU",
 }
 
 

@@ -25,9 +25,11 @@ use std::path::PathBuf;
 /// baseline's estimates, that compensate the Doppler for MOS (lateral 0 unless
 /// `model.ego_motion` is planar).
 pub type Speeds = BTreeMap<u32, crate::egomotion::Velocity>;
-/// The points of each frame that the Doppler-fit head weighed in the velocity pass, with
-/// their static weights (x, y, z, weight), by frame number (`model.mos_static_weight`).
-pub type StaticWeights = BTreeMap<u32, Vec<[f32; 4]>>;
+/// The points of a frame that the Doppler-fit head weighed, with their static weights
+/// (x, y, z, weight): what MOS's `model.mos_static_weight` input is taken from.
+pub type Weighed = Vec<[f32; 4]>;
+/// The weighed points of each frame in the velocity pass, by frame number.
+pub type StaticWeights = BTreeMap<u32, Weighed>;
 
 /// One radar scan in this project's convention: x lateral (right), y forward, z up,
 /// v the measured radial (Doppler) velocity, negative for a static point ahead of a

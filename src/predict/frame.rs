@@ -10,10 +10,10 @@
 
 use super::{selection, Deployable};
 use crate::config::Config;
-use crate::data::{sampling, Frame};
+use crate::data::{sampling, Frame, Weighed};
 use crate::egomotion::{static_weights_at, to_xy_plane};
 use crate::model::{EgoEstimate, EveOutput};
-use crate::points::points_to_tensor;
+use crate::points::{points_to_tensor, tensor_to_points};
 use crate::rng::Rng;
 use tch::{Device, Kind, Tensor};
 
@@ -28,7 +28,7 @@ pub type Estimates = std::collections::BTreeMap<u32, FrameEstimate>;
 #[derive(Debug, Clone)]
 pub struct FrameEstimate {
     ego: EgoEstimate,
-    weighed: Option<std::sync::Arc<Vec<[f32; 4]>>>,
+    weighed: Option<std::sync::Arc<Weighed>>,
 }
 
 /// `n` points of `frame` drawn uniformly with replacement, as training samples them.
@@ -110,8 +110,7 @@ impl<'a> Predictor<'a> {
         let s = EveOutput::of(&s);
         let weighed = s.static_weight.as_ref().filter(|_| self.net.takes_static_weights()).map(|w| {
             let points = Tensor::cat(&[x1.narrow(-1, 0, 3), w.to_device(Device::Cpu).unsqueeze(-1)], -1);
-            let flat = Vec::<f32>::try_from(points.flatten(0, -1)).expect("float32 weights");
-            std::sync::Arc::new(flat.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect())
+            std::sync::Arc::new(tensor_to_points(&points))
         });
         let network = EgoEstimate {
             speed: s.forward.mean(Kind::Float).double_value(&[]) as f32,
@@ -133,8 +132,7 @@ impl<'a> Predictor<'a> {
         let b = x.size()[0];
         let mut out = EveOutput::repeated(e.ego, b, self.device);
         if let Some(weighed) = &e.weighed {
-            let points = Vec::<f32>::try_from(x.flatten(0, -1)).expect("float32 points");
-            let w = static_weights_at(&points.chunks(4).collect::<Vec<_>>(), weighed);
+            let w = static_weights_at(&tensor_to_points(x), weighed);
             out.static_weight = Some(Tensor::from_slice(&w).view([b, -1]).to_device(self.device));
         }
         out

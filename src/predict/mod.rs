@@ -18,7 +18,7 @@ pub use trust::{Flag, Limits, Trust};
 
 use crate::data::loader::Batches;
 use crate::data::sampling::Batch;
-use crate::data::Speeds;
+use crate::data::{Speeds, Weighed};
 use crate::distributed::Cluster;
 use crate::metrics::{EveMetrics, MosMetrics};
 use crate::model::{EveOutput, Model, Trace};
@@ -76,10 +76,6 @@ pub fn evaluate_eve(s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Resul
     Ok((EveMetrics::compute(&p, &t), rows))
 }
 
-/// The points of one current frame that the Doppler-fit head weighed, with their static
-/// weights (x, y, z, weight).
-pub type Weighed = Vec<[f32; 4]>;
-
 /// Every EVE prediction of `model` over the given pairs, as `evaluate_eve`, and with
 /// `weighed` the points of each pair's current frame that the Doppler-fit head weighed
 /// (none for the paper's head; every rank must ask alike).
@@ -125,9 +121,7 @@ pub fn eve_predictions(
         false => None,
         true => {
             let all = assemble(s.cluster(), &pairs, local_weighed, &[s.cfg().num_point, 4], Kind::Float)?;
-            let all = Vec::<f32>::try_from(all.reshape([-1])).expect("float32 weights");
-            let frame = |v: &[f32]| v.chunks(4).map(|p| [p[0], p[1], p[2], p[3]]).collect();
-            Some(all.chunks(4 * s.cfg().num_point as usize).map(frame).collect())
+            Some(all.unbind(0).iter().map(crate::points::tensor_to_points).collect())
         }
     };
     Ok((rows, weighed))

@@ -10,10 +10,10 @@
 
 use crate::config::{EgoMotion, EveEstimate};
 use crate::data::pairs::{velocity_frames, VelocityFrames};
-use crate::data::Split;
+use crate::data::{Split, Weighed};
 use crate::egomotion::select::Selector;
 use crate::egomotion::Velocity;
-use crate::predict::{eve_predictions, selection, SpeedRow, Weighed};
+use crate::predict::{eve_predictions, selection, SpeedRow};
 use crate::run::{PredictionRow, RunDir, Session};
 use crate::task::Task;
 use anyhow::{bail, Context, Result};
