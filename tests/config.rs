@@ -236,3 +236,34 @@ fn an_override_of_a_key_the_stages_shadow_reaches_the_stages() {
     let batch = load(&["batch_size=2"]);
     assert_eq!((batch.stage(Task::Eve).batch_size, batch.eve.batch_size), (2, None));
 }
+
+/// `bench`'s model groups build their inputs as the deployment does, so that every MOS
+/// input the config allows runs: the Doppler-fit head's wider output, the evidence's and
+/// the static weights' columns (once, `bench model.eve_head=doppler_fit` stopped with a
+/// shape error in its inference row).
+#[test]
+fn bench_runs_its_model_groups_with_every_mos_input() {
+    use radarmoseve::commands::bench::{run, BenchOptions, Group};
+    let tiny = configs().join("tiny.yaml");
+    let variants: [&[&str]; 3] = [
+        &[],
+        &["model.eve_head=doppler_fit"],
+        &["model.eve_head=doppler_fit", "model.mos_evidence=true", "model.mos_static_weight=true"],
+    ];
+    for overrides in variants {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        let cfg = Config::load(Some(&tiny), &o).unwrap();
+        for only in [Group::Mos, Group::Inference, Group::Stream] {
+            let opts = BenchOptions {
+                runs: 1,
+                device: tch::Device::Cpu,
+                profile: None,
+                max_points: 512,
+                only: Some(only),
+                cfg: cfg.clone(),
+            };
+            let rows = run(&opts);
+            assert!(!rows.is_empty() && rows.iter().all(|r| r.median_s > 0.0), "{overrides:?} {only:?}");
+        }
+    }
+}

@@ -12,7 +12,7 @@ use crate::data::sampling::SampleSpec;
 use crate::data::synth::{generate, uniform_frames, Difficulty, Preset, SynthParams};
 use crate::data::{Frame, Split};
 use crate::loss::{eve_objective_loss, mos_loss};
-use crate::model::{level_channels, Model, Trace};
+use crate::model::{level_channels, EveOutput, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend, NeighbourSearch};
 use crate::predict::{Deployable, Stream};
 use crate::task::Task;
@@ -238,6 +238,14 @@ fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
     let mut opt = Adam::new(&model.vs, cfg.weight_decay);
     let b = 4;
     let (x1, x2) = (uniform_frames(b, cfg.num_point).to_device(dev), uniform_frames(b, cfg.num_point).to_device(dev));
+    let (x1, x2) = match task {
+        Task::Eve => (x1, x2),
+        Task::Mos => {
+            let d =
+                Deployable::new(Model::new(Task::Eve, &cfg.net(), dev), Model::new(Task::Mos, &cfg.net(), dev), cfg);
+            tch::no_grad(|| mos_inputs(&d, &x1, &x2))
+        }
+    };
     let seg = Tensor::randint(2, [b, cfg.num_point], (Kind::Int64, dev));
     let speed = Tensor::rand([b, 1], (Kind::Float, dev)) * 15.0;
     let timing = time(opts, &format!("{task}_step"), || {
@@ -257,19 +265,24 @@ fn train_step(opts: &BenchOptions, task: Task) -> BenchRow {
 fn inference(opts: &BenchOptions) -> BenchRow {
     let cfg = &opts.cfg;
     let dev = opts.device;
-    let eve = Model::new(Task::Eve, &cfg.net(), dev);
-    let mos = Model::new(Task::Mos, &cfg.net(), dev);
+    let d = Deployable::new(Model::new(Task::Eve, &cfg.net(), dev), Model::new(Task::Mos, &cfg.net(), dev), cfg);
     let (x1, x2) = (uniform_frames(1, cfg.num_point).to_device(dev), uniform_frames(1, cfg.num_point).to_device(dev));
     let timing = time(opts, "inference", || {
         tch::no_grad(|| {
-            let s = eve.forward(&x1, &x2, false, &mut Trace::off());
-            let c1 = crate::egomotion::compensate(&x1, &s);
-            let c2 = crate::egomotion::compensate(&x2, &s);
-            let _ = mos.forward(&c1, &c2, false, &mut Trace::off());
+            let (c1, c2) = mos_inputs(&d, &x1, &x2);
+            let _ = d.mos(&c1, &c2);
         })
     });
     let gflop = forward_gflop(cfg, Task::Eve, 1) + forward_gflop(cfg, Task::Mos, 1);
     row("inference EVE + MOS, batch 1", timing, opts.runs, Some(gflop))
+}
+
+/// MOS's inputs from two frames as the deployment makes them, both compensated with the
+/// current frame's EVE estimate, with the ego motion's columns where MOS takes them (its
+/// static weights, where it takes those, of the current frame's points for both).
+fn mos_inputs(d: &Deployable, x1: &Tensor, x2: &Tensor) -> (Tensor, Tensor) {
+    let e = EveOutput::of(&d.eve(x1, x2));
+    (d.mos_input(x1, &e), d.mos_input(x2, &e))
 }
 
 /// One frame through the streaming predictor once its ring is full: each network's
