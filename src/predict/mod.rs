@@ -85,6 +85,7 @@ pub fn eve_predictions(
     pairs: Vec<(u32, u32)>,
     weighed: bool,
 ) -> Result<(Vec<SpeedRow>, Option<Vec<Weighed>>)> {
+    let weighed = weighed && s.cfg().model.eve_head == crate::config::EveHead::DopplerFit;
     let mut local = Vec::new();
     let mut local_weighed = Vec::new();
     let (batches, bar) = eval_pass(s, Task::Eve, &pairs, None);
@@ -97,7 +98,8 @@ pub fn eve_predictions(
         let lateral_sigma = out.lateral_sigma.map_or_else(nan, |x| x.reshape([-1]));
         let rows = Tensor::stack(&[&speed, &b.speed.reshape([-1]), &sigma, &lateral, &lateral_sigma], 1);
         local.extend(b.frames.iter().copied().zip(rows.unbind(0)));
-        if let (true, Some(w)) = (weighed, &out.static_weight) {
+        if weighed {
+            let w = out.static_weight.as_ref().expect("the Doppler-fit head's static weights");
             // The evaluation samples are not augmented: x, y, z as the frame has them.
             let points = Tensor::cat(&[b.x1.narrow(-1, 0, 3), w.unsqueeze(-1)], -1);
             local_weighed.extend(b.frames.iter().copied().zip(points.unbind(0)));
@@ -117,14 +119,11 @@ pub fn eve_predictions(
             lateral_sigma: v[4],
         })
         .collect();
-    let weighed = match weighed && s.cfg().model.eve_head == crate::config::EveHead::DopplerFit {
-        false => None,
-        true => {
-            let all = assemble(s.cluster(), &pairs, local_weighed, &[s.cfg().num_point, 4], Kind::Float)?;
-            Some(all.unbind(0).iter().map(crate::points::tensor_to_points).collect())
-        }
-    };
-    Ok((rows, weighed))
+    if !weighed {
+        return Ok((rows, None));
+    }
+    let all = assemble(s.cluster(), &pairs, local_weighed, &[s.cfg().num_point, 4], Kind::Float)?;
+    Ok((rows, Some(all.unbind(0).iter().map(crate::points::tensor_to_points).collect())))
 }
 
 /// One MOS prediction: the current frame, predicted and true per-point classes.

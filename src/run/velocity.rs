@@ -66,9 +66,9 @@ impl RunDir {
             let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
             let mut weighed = Vec::new();
             for (i, line) in text.lines().enumerate() {
-                let numbers: Vec<f32> = line.split_whitespace().filter_map(|x| x.parse().ok()).collect();
-                match numbers[..] {
-                    [x, y, z, w] if line.split_whitespace().count() == 4 => weighed.push([x, y, z, w]),
+                let numbers: Option<Vec<f32>> = line.split_whitespace().map(|x| x.parse().ok()).collect();
+                match numbers.as_deref() {
+                    Some(&[x, y, z, w]) => weighed.push([x, y, z, w]),
                     _ => bail!("{}:{}: expected x y z weight, got {line:?}", p.display(), i + 1),
                 }
             }
