@@ -19,10 +19,15 @@ pub fn static_weights_at<P: AsRef<[f32]>>(points: &[P], weighed: &[[f32; 4]]) ->
         .iter()
         .map(|p| {
             let p = p.as_ref();
-            let d2 = |w: &[f32; 4]| (0..3).map(|k| (w[k] - p[k]).powi(2)).sum::<f32>();
-            let nearest = weighed.iter().map(d2).fold(f32::INFINITY, f32::min);
-            let (sum, n) =
-                weighed.iter().filter(|w| d2(w) == nearest).fold((0.0f64, 0u32), |(s, n), w| (s + w[3] as f64, n + 1));
+            // One pass: the nearest distance so far, and the weights' sum and count at it.
+            let (_, sum, n) = weighed.iter().fold((f32::INFINITY, 0.0f64, 0u32), |(best, sum, n), w| {
+                let d2 = (0..3).map(|k| (w[k] - p[k]).powi(2)).sum::<f32>();
+                match d2.partial_cmp(&best) {
+                    Some(std::cmp::Ordering::Less) => (d2, w[3] as f64, 1),
+                    Some(std::cmp::Ordering::Equal) => (best, sum + w[3] as f64, n + 1),
+                    _ => (best, sum, n),
+                }
+            });
             if n == 0 {
                 f32::NAN
             } else {

@@ -53,9 +53,8 @@ impl RunDir {
     }
 
     /// The static weights of every frame in a velocity folder (`write_static_weights`),
-    /// after checking it against its manifest.
+    /// read after `read_speeds`, which checks the folder against its manifest.
     pub fn read_static_weights(dir: &Path) -> Result<StaticWeights> {
-        check_manifest(dir)?;
         let mut out = BTreeMap::new();
         for p in crate::data::list_files(dir, WEIGHTS)? {
             let frame: u32 = p
