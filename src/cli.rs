@@ -242,6 +242,23 @@ enum Command {
         #[command(flatten)]
         cfg: ConfigArgs,
     },
+    /// The systems of several evaluated runs on one table, each as deployed (its velocity
+    /// pass's ego estimate and its MOS), beside the first run's geometric rows, over the
+    /// test split and each category.
+    Compare {
+        /// A run folder with results.json; give two or more.
+        #[arg(long = "run", required = true)]
+        runs: Vec<PathBuf>,
+        /// The source commit the runs were made at, for the page's header.
+        #[arg(long)]
+        commit: Option<String>,
+        /// Also write the page here (a new file, or with --force).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing --out file.
+        #[arg(long)]
+        force: bool,
+    },
     /// The paper's tables for a run: learned models and classical baselines.
     Evaluate {
         #[arg(long)]
@@ -296,6 +313,9 @@ enum Command {
         /// Also write the resolved config here (never replacing a different file).
         #[arg(long)]
         save: Option<PathBuf>,
+        /// Print the reference of every key instead (docs/config-reference.md).
+        #[arg(long, conflicts_with = "save")]
+        reference: bool,
     },
     /// Convert a reference `.pth` checkpoint into safetensors, checked against the model.
     Import {
@@ -324,6 +344,32 @@ enum Command {
         #[command(flatten)]
         cfg: ConfigArgs,
     },
+}
+
+/// Whether a command line (its words, `radarmoseve` first) is one this binary takes: the
+/// subcommand and its flags exist and their values parse, and every `key=value`
+/// override names a config key (values are not checked: a shown line may hold a shell
+/// variable). A line quoted in a sentence (`whole` false) may leave out required
+/// arguments. Runs nothing; the docs test checks every command line the docs show.
+pub fn check(args: &[String], whole: bool) -> Result<()> {
+    if let Err(e) = Cli::try_parse_from(args) {
+        let partial = e.kind() == clap::error::ErrorKind::MissingRequiredArgument;
+        if whole || !partial {
+            bail!("{}", e.render().to_string().lines().next().unwrap_or("does not parse"));
+        }
+    }
+    let keys = Config::keys();
+    // `synth --set` takes the generator's parameters, not config keys.
+    let mut after_set = false;
+    for word in &args[1..] {
+        let config_override = !word.starts_with('-') && !after_set;
+        after_set = word == "--set";
+        let Some((key, _)) = word.split_once('=').filter(|_| config_override) else { continue };
+        if !keys.contains(key) {
+            bail!("`{word}`: {key} is not a config key (docs/config-reference.md lists them)");
+        }
+    }
+    Ok(())
 }
 
 pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
@@ -421,21 +467,16 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             let s = Session::existing(&run, &overrides)?;
             crate::commands::evaluate::command(&s, split).map(|_| ())
         }
+        Command::Compare { runs, commit, out, force } => {
+            crate::commands::compare::command(&runs, commit.as_deref(), out.as_deref(), force)
+        }
         Command::Info => crate::commands::info::print(),
         Command::Synth { out, preset, frames, seed, difficulty, set } => {
             crate::commands::data::synth(&out, preset, difficulty, frames, seed, &set)
         }
         Command::Data { command } => data(command),
         Command::Convert { format, src, to, split, read } => convert(format, &src, &to, split, &read),
-        Command::Config { cfg, save } => {
-            let cfg = cfg.load()?;
-            print!("{}", cfg.to_yaml());
-            if let Some(path) = save {
-                cfg.save(&path)?;
-                eprintln!("saved {}", path.display());
-            }
-            Ok(())
-        }
+        Command::Config { cfg, save, reference } => config(&cfg, save.as_deref(), reference),
         Command::Import { task, from, to, cfg } => crate::commands::import::command(task, &from, &to, &cfg.load()?),
         Command::Forward { task, weights: w, inputs, output, force, cfg } => {
             let size = crate::predict::forward_file(task, &w, &inputs, &output, force, &cfg.load()?)?;
@@ -443,6 +484,21 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `config`: the resolved config (and saved), or the reference of every key.
+fn config(cfg: &ConfigArgs, save: Option<&Path>, reference: bool) -> Result<()> {
+    if reference {
+        print!("{}", crate::config::reference::markdown());
+        return Ok(());
+    }
+    let cfg = cfg.load()?;
+    print!("{}", cfg.to_yaml());
+    if let Some(path) = save {
+        cfg.save(path)?;
+        eprintln!("saved {}", path.display());
+    }
+    Ok(())
 }
 
 fn infer(a: InferArgs) -> Result<()> {

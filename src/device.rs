@@ -88,12 +88,23 @@ pub fn device_name(d: tch::Device) -> String {
 
 /// The default bound, in MiB: at the paper's size a 1 GiB cache serves most of a training
 /// step's large tensors, and the peak resident memory stays below libtorch's default
-/// (BENCHMARKS.md).
+/// (docs/benchmarks-log.md).
 pub const DEFAULT_BLOCK_CACHE_MIB: u64 = 1024;
 
 impl Default for AllocatorCache {
     fn default() -> Self {
         AllocatorCache::Bounded { mib: DEFAULT_BLOCK_CACHE_MIB }
+    }
+}
+
+/// As a config key: `false`, `true` or a size in MiB (`Serialize` below).
+impl schemars::JsonSchema for AllocatorCache {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "AllocatorCache".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({ "type": ["boolean", "integer"], "minimum": 0 })
     }
 }
 
@@ -152,7 +163,7 @@ pub fn init_runtime(rt: &Runtime, local_rank: usize) -> Result<Device> {
 /// Keeps freed large blocks in the heap instead of returning them to the kernel: libtorch
 /// allocates and frees tensors of tens of megabytes per layer, and with glibc's defaults
 /// each one is a fresh mmap whose pages fault in again on first touch. Faster training,
-/// at the price of a higher peak resident memory (numbers in BENCHMARKS.md).
+/// at the price of a higher peak resident memory (numbers in docs/benchmarks-log.md).
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only adjusts glibc's allocator parameters.

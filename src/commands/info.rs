@@ -22,3 +22,18 @@ pub fn print() -> Result<()> {
     );
     Ok(())
 }
+
+/// The CPU this runs on, as a benchmark names its machine: the model and the flags that
+/// change libtorch's speed (AVX2, AVX-512, AVX512-BF16, AMX), and the cores.
+pub fn machine() -> String {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |name: &str| {
+        cpuinfo.lines().find_map(|l| l.strip_prefix(name).and_then(|r| r.trim_start().strip_prefix(':')).map(str::trim))
+    };
+    let model = field("model name").unwrap_or("an unknown CPU");
+    let flags: Vec<&str> = field("flags").unwrap_or("").split_whitespace().collect();
+    let shown: Vec<&str> =
+        ["avx2", "avx512f", "avx512_bf16", "amx_tile"].into_iter().filter(|f| flags.contains(f)).collect();
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{model} ({cores} cores; {})", if shown.is_empty() { "no AVX2".to_string() } else { shown.join(", ") })
+}

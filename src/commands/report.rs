@@ -3,6 +3,7 @@
 //! model and RANSAC, and every picture) or of a study root (the aggregate tables and the
 //! chart). Pictures are embedded as data URIs, so the page needs no other file.
 
+use crate::commands::study::{Spread, VariantResult};
 use crate::evaluate::report::{eve_columns, Column, MOS_COLUMNS};
 use crate::evaluate::{MethodId, Results};
 use anyhow::{bail, Context, Result};
@@ -34,7 +35,7 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
     let _ = writeln!(page, "<title>radarmoseve: {}</title>\n<style>{STYLE}</style></head><body>", escape(&name));
     let _ = writeln!(page, "<h1>{}</h1>", escape(&name));
     match &json {
-        Value::Array(variants) => study_page(&mut page, dir, variants)?,
+        Value::Array(_) => study_page(&mut page, dir, &VariantResult::read_all(&results)?)?,
         Value::Object(_) => run_page(&mut page, dir, &Results::read(&results)?)?,
         _ => bail!("{}: neither a run's nor a study's results", results.display()),
     }
@@ -209,35 +210,22 @@ fn embed(page: &mut String, file: &Path, name: &str) -> Result<()> {
     Ok(())
 }
 
-fn study_page(page: &mut String, dir: &Path, variants: &[Value]) -> Result<()> {
-    let seeds = variants.first().and_then(|v| v["seeds"].as_array()).map_or(0, Vec::len);
+fn study_page(page: &mut String, dir: &Path, variants: &[VariantResult]) -> Result<()> {
+    let seeds = variants.first().map_or(0, |v| v.seeds.len());
     let _ = writeln!(page, "<p>{} variants, mean ± std over {seeds} seeds, test split.</p>", variants.len());
-    for (key, title) in [("eve", "Ego-velocity estimation"), ("mos", "Moving object segmentation")] {
+    type Table = fn(&VariantResult) -> &[(String, Spread)];
+    let tables: [(&str, Table); 2] =
+        [("Ego-velocity estimation", |v| &v.eve), ("Moving object segmentation", |v| &v.mos)];
+    for (title, table) in tables {
         let _ = writeln!(page, "<h2>{title}</h2>\n<table><tr><th>variant</th><th>overrides</th>");
-        let metrics: Vec<&str> = variants
-            .first()
-            .and_then(|v| v[key].as_array())
-            .into_iter()
-            .flatten()
-            .filter_map(|m| m[0].as_str())
-            .collect();
-        for m in &metrics {
+        for (m, _) in variants.first().map(table).unwrap_or_default() {
             let _ = write!(page, "<th>{}</th>", escape(m));
         }
         let _ = writeln!(page, "</tr>");
         for v in variants {
-            let overrides: Vec<&str> =
-                v["overrides"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
-            let _ = write!(
-                page,
-                "<tr><td>{}</td><td>{}</td>",
-                escape(v["name"].as_str().unwrap_or("?")),
-                escape(&overrides.join(" "))
-            );
-            for pair in v[key].as_array().into_iter().flatten() {
-                let (mean, std) =
-                    (pair[1]["mean"].as_f64().unwrap_or(f64::NAN), pair[1]["std"].as_f64().unwrap_or(f64::NAN));
-                let _ = write!(page, "<td>{mean:.3} ± {std:.3}</td>");
+            let _ = write!(page, "<tr><td>{}</td><td>{}</td>", escape(&v.name), escape(&v.overrides.join(" ")));
+            for (_, s) in table(v) {
+                let _ = write!(page, "<td>{:.3} ± {:.3}</td>", s.mean, s.std);
             }
             let _ = writeln!(page, "</tr>");
         }

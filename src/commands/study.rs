@@ -63,9 +63,11 @@ const MOS_KEYS: [(&str, &str); 10] = [
 ];
 
 /// Mean and sample standard deviation over seeds (NaN with fewer than two).
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Spread {
+    #[serde(deserialize_with = "crate::metrics::nan_if_null")]
     pub mean: f64,
+    #[serde(deserialize_with = "crate::metrics::nan_if_null")]
     pub std: f64,
     pub n: usize,
 }
@@ -87,13 +89,27 @@ impl Spread {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+/// A variant's line of a study's `results.json`, read back typed by `report`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct VariantResult {
     pub name: String,
     pub overrides: Vec<String>,
     pub seeds: Vec<i64>,
     pub eve: Vec<(String, Spread)>,
     pub mos: Vec<(String, Spread)>,
+}
+
+impl VariantResult {
+    /// A study's `results.json`, naming the file where it is not one this version writes.
+    pub fn read_all(path: &Path) -> Result<Vec<VariantResult>> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| {
+            format!(
+                "{}: not the results of this version's `study` (damaged, or older: run the study again)",
+                path.display()
+            )
+        })
+    }
 }
 
 /// Reads a study file, checking every variant's config before any run starts.

@@ -11,6 +11,7 @@
 mod hydra;
 mod load;
 mod overrides;
+pub mod reference;
 mod sections;
 mod validate;
 
@@ -23,26 +24,42 @@ use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     /// Name of the run folder under `checkpoints/`.
     pub experiment: String,
     /// Points sampled per frame; every level of the encoder divides it by 4.
+    #[schemars(range(min = 1, max = 1048576))]
     pub num_point: i64,
+    /// Frame pairs a training step.
+    #[schemars(range(min = 1, max = 4096))]
     pub batch_size: i64,
+    /// Training epochs of a stage without its own `epoch`.
+    #[schemars(range(min = 1))]
     pub epoch: i64,
+    /// Adam's initial learning rate.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub learning_rate: f64,
+    /// Adam's L2 weight decay.
+    #[schemars(range(min = 0))]
     pub weight_decay: f64,
     /// Factor applied to the learning rate and the BN momentum every `step_size` epochs.
+    #[schemars(range(max = 1), extend("exclusiveMinimum" = 0))]
     pub lr_decay: f64,
+    /// Epochs between decays of the learning rate and the BatchNorm momentum.
+    #[schemars(range(min = 1))]
     pub step_size: i64,
+    /// The optimiser (the reference's Adam).
     pub optimizer: Optimizer,
+    /// The dataset folder, in the RadarMOSEVE layout (`radarmoseve convert` makes one).
     pub data_path: String,
+    /// Seeds sampling, augmentation, initialisation and dropout: the same seed repeats a run.
     pub seed: i64,
     /// `auto`, `cpu`, `cuda` or `cuda:N`.
     pub device: String,
     /// libtorch intra-op threads; 0 keeps libtorch's default.
+    #[schemars(range(min = 0, max = 1024))]
     pub num_threads: i64,
     /// `f32`, or `bf16`: mixed precision with bf16 matrix products (AMX or CUDA) and
     /// float32 master weights, normalisation and losses.
@@ -106,6 +123,16 @@ impl Config {
         let mut out = std::collections::BTreeMap::new();
         flatten("", &serde_yaml::to_value(self).expect("a Config always serialises"), &mut out);
         out
+    }
+
+    /// Every key a file or an override may set, dotted: the leaves of a config with every
+    /// optional key given (the stage sections' and, left out at their defaults, the
+    /// distributed section's).
+    pub fn keys() -> std::collections::BTreeSet<String> {
+        let stage = StageConfig { epoch: Some(1), step_size: Some(1), learning_rate: Some(1.0), batch_size: Some(1) };
+        let mut c = Config { eve: stage.clone(), mos: stage, ..Config::default() };
+        c.distributed.timeout_s += 1.0;
+        c.leaves().into_keys().collect()
     }
 
     /// The keys whose values differ from `other`'s, as `key: this → other`, in key order.

@@ -4,31 +4,40 @@ use crate::data::pairs::VelocityFrames;
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct StageConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
+    /// The stage's epochs; none: the top-level `epoch`.
     pub epoch: Option<i64>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    /// The stage's epochs between learning-rate decays; none: the top-level `step_size`.
     pub step_size: Option<i64>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    /// The stage's initial learning rate; none: the top-level `learning_rate`.
     pub learning_rate: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    /// The stage's frame pairs a step; none: the top-level `batch_size`.
     pub batch_size: Option<i64>,
 }
 
 /// Schedule floors, loss weights and where runs go.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
+    /// The learning rate never decays below this.
     pub lr_floor: f64,
     /// BatchNorm momentum at epoch 0, decayed by `lr_decay` every `step_size` epochs.
+    #[schemars(range(min = 0, max = 1))]
     pub bn_momentum: f64,
+    /// The BatchNorm momentum never decays below this.
+    #[schemars(range(min = 0, max = 1))]
     pub bn_momentum_floor: f64,
     /// MOS cross-entropy weights for (static, moving).
     pub class_weights: [f64; 2],
     /// Weight of EVE's Doppler loss next to its MSE (1 as the reference; 0 turns it off, the
     /// paper's supplementary ablation).
+    #[schemars(range(min = 0))]
     pub doppler_loss_weight: f64,
     /// Run folders are `<out_dir>/<experiment>`.
     pub out_dir: String,
@@ -37,7 +46,7 @@ pub struct TrainConfig {
 }
 
 /// The validation value that selects MOS's best epoch.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum MosSelection {
     /// The mean over frames of each frame's mIoU (`val_miou`), as the reference selects. A
@@ -65,14 +74,18 @@ impl Default for TrainConfig {
 }
 
 /// The classical baselines of the paper (Tables 1–2; docs/reference.md).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct BaselineConfig {
     /// RANSAC inlier threshold on the XY-plane Doppler residual (m/s).
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub ransac_threshold: f64,
+    /// RANSAC's hypotheses under the paper's protocol.
+    #[schemars(range(min = 1))]
     pub ransac_iterations: usize,
     /// A point moves when its compensated |v'| exceeds this (m/s).
     pub mos_threshold: f64,
+    /// ICP's alignment iterations.
     pub icp_iterations: usize,
     /// ICP rejects nearest-neighbour pairs farther apart than this (m).
     pub icp_max_distance: f64,
@@ -82,7 +95,10 @@ pub struct BaselineConfig {
     /// 0.15), as many hypotheses as the inlier ratio needs at `ransac_confidence`, at most
     /// `ransac_max_iterations`.
     pub ransac_full_threshold: f64,
+    /// "RANSAC, full frame": the probability of drawing one clean sample that sets its hypotheses' count.
+    #[schemars(extend("exclusiveMinimum" = 0, "exclusiveMaximum" = 1))]
     pub ransac_confidence: f64,
+    /// "RANSAC, full frame": at most this many hypotheses.
     pub ransac_max_iterations: usize,
     /// The learned-prior consensus: hypotheses within k σ of the learned speed, k chosen
     /// on the validation split from these (σ is the head's own, or its validation MAE).
@@ -153,20 +169,24 @@ pub struct StageSettings {
 }
 
 /// Pairing, sampling and augmentation (docs/reference.md, Data pipeline).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
     /// a: the previous frame of t is t − a.
+    #[schemars(range(min = 1))]
     pub frame_interval: u32,
     /// A pair needs more than this many static points in each frame.
     pub min_static_points: usize,
     /// EVE: xyz scale factor range, one factor for both frames.
     pub scale_range: [f64; 2],
     /// MOS: xyz shift U(−s, s)^3, one shift for both frames.
+    #[schemars(range(min = 0))]
     pub shift: f64,
     /// MOS: noise U(−n, n) on each frame's compensation speed in training.
+    #[schemars(range(min = 0))]
     pub speed_noise: f64,
     /// Radar frame rate (Hz): turns ICP's displacement over a frames into a speed.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub frame_rate_hz: f64,
     /// Which frames the velocity pass predicts: `reference` (those whose pair passes the
     /// EVE filter, as the authors' code) or `all` (every frame with t − a, as at deployment).
@@ -194,12 +214,12 @@ impl Default for DataConfig {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum Optimizer {
     Adam,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     #[default]
@@ -216,17 +236,23 @@ impl std::fmt::Display for Precision {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
+    /// K: the neighbours of each point's attention (kNN and ball query).
     pub nneighbor: i64,
+    /// Encoder levels; each divides the points by 4 (1 to 6).
+    #[schemars(range(min = 1, max = 6))]
     pub nblocks: i64,
+    /// D: the width of every attention block.
     pub transformer_dim: i64,
     /// Point features fed to the network: x, y, z, v.
     pub input_dim: i64,
     /// Radius of the object-attention ball query, in metres.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub ball_radius: f64,
     /// Dropout probability of every attention block.
+    #[schemars(range(min = 0), extend("exclusiveMaximum" = 1))]
     pub dropout: f64,
     pub fps_start: FpsStart,
     pub neighbours: NeighbourBackend,
@@ -249,7 +275,10 @@ pub struct ModelConfig {
     /// Doppler-fit head: reweighting steps after its two learned passes, each multiplying
     /// the weights by a Cauchy kernel of the residual (width `eve_irls_width` m/s; REVE's
     /// inlier threshold). 3 had the lowest validation MAE of 0–3 on the demo's run.
+    #[schemars(range(min = 0, max = 10))]
     pub eve_irls_steps: i64,
+    /// The Cauchy kernel's width of the reweighting steps (m/s).
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub eve_irls_width: f64,
     /// What the velocity pass compensates: the forward speed (the paper), or the
     /// Doppler-fit head's planar velocity (forward and lateral), for sensors that also move
@@ -269,7 +298,7 @@ pub struct ModelConfig {
     pub mos_static_weight: bool,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum EveEstimate {
     #[default]
@@ -277,7 +306,7 @@ pub enum EveEstimate {
     Selection,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum EgoMotion {
     #[default]
@@ -285,7 +314,7 @@ pub enum EgoMotion {
     Planar,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum EveHead {
     #[default]
@@ -293,7 +322,7 @@ pub enum EveHead {
     DopplerFit,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ObjectAttention {
     #[default]
@@ -301,7 +330,7 @@ pub enum ObjectAttention {
     Knn,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ScenarioAttention {
     #[default]
@@ -309,7 +338,7 @@ pub enum ScenarioAttention {
     Knn,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum MosVelocity {
     #[default]

@@ -54,7 +54,7 @@ pub fn eve_pairs(ds: &Dataset, split: Split, interval: u32, min_static: usize, r
 }
 
 /// Which frames the velocity pass predicts, and so which frames MOS can use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum VelocityFrames {
     /// The reference's rule: frame t when its pair (t, t − a) passes the EVE filter (same

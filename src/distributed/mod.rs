@@ -23,7 +23,7 @@ use tch::nn::VarStore;
 use tch::{Kind, Tensor};
 
 /// The `distributed:` config section (read only in a multi-process launch).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DistributedConfig {
     /// BatchNorm statistics over the whole global batch instead of each rank's part.

@@ -272,7 +272,60 @@ pub struct Scorer {
     /// σ's calibration factors by what was chosen (`Chosen`), each chosen on the
     /// validation split's frames of its kind (1 leaves σ as computed).
     pub sigma_scale: [f64; CHOSEN],
+    /// The frames the scorer knows; none for a selector written before it had one, which
+    /// then calls every frame known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub domain: Option<Domain>,
 }
+
+/// The training domain of a scorer, in two parts, each with a limit chosen on the
+/// validation split (`Scorer::set_limits`):
+/// - every standardised feature's range over the train split's valid candidates, and how
+///   far past it (in standard deviations of the feature) a frame's candidates may reach;
+/// - the network's disagreement with the geometry: the distance feature of the
+///   consistent set nearest the network's estimate (log(1 + |Δ| / 0.3 m/s)). In the
+///   training domain the network lands on one of the frame's sets, the world's, even
+///   where a convoy is larger; out of it, the learned estimate leaves the geometry.
+///
+/// A frame unlike the training frames is where the selection is confidently wrong: the
+/// network's estimate, which is learned, is off, and the scorer's weights extrapolate
+/// while its softmax stays as sure as in training. So out of the domain the choice is
+/// not trusted (`Weights::choose`): the estimate falls back to the geometric choice, the
+/// largest consistent set (full-frame RANSAC's answer), and σ widens to cover every
+/// candidate, the network's included. Keeping the scorer's choice with a wide σ alone
+/// would leave a robot that ignores σ with the learned error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Domain {
+    pub low: Vec<f64>,
+    pub high: Vec<f64>,
+    /// Standard deviations past the range.
+    #[serde(with = "unlimited_as_null")]
+    pub margin: f64,
+    /// The largest disagreement still known.
+    #[serde(with = "unlimited_as_null")]
+    pub disagreement: f64,
+}
+
+/// A limit as JSON writes it: null for none (JSON has no infinity).
+mod unlimited_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
+    }
+}
+
+/// The share of validation frames (known, as the training frames are) that the domain's
+/// features' margin may call unknown: its false alarms.
+pub const DOMAIN_FALSE_ALARMS: f64 = 0.01;
 
 /// What a frame's choice was, by which σ is calibrated: its errors differ in kind. The
 /// largest set is RANSAC's answer, right where the world is the largest set; another set
@@ -300,8 +353,9 @@ impl Chosen {
 }
 
 /// A frame's choice: the chosen candidate's velocity `2` (lateral, forward), σ `2` widened
-/// by the scorer's hesitation and scaled, the chosen row, its kind (`Chosen` as an int64
-/// scalar), and every candidate's probability.
+/// by the scorer's hesitation and scaled (and, out of the domain, widened to every valid
+/// candidate), the chosen row, its kind (`Chosen` as an int64 scalar), every candidate's
+/// probability, and whether the frame is out of the domain (a boolean scalar).
 #[derive(Debug)]
 pub struct Choice {
     pub velocity: Tensor,
@@ -309,6 +363,7 @@ pub struct Choice {
     pub chosen: Tensor,
     pub kind: Tensor,
     pub probabilities: Tensor,
+    pub unknown: Tensor,
 }
 
 /// Full-batch gradient steps of the training: the loss is convex, so enough steps at a
@@ -326,6 +381,7 @@ impl Scorer {
             scale: vec![1.0; FEATURES],
             weights: vec![0.0; FEATURES],
             sigma_scale: [1.0; CHOSEN],
+            domain: None,
         };
         if frames.is_empty() {
             return untrained;
@@ -363,17 +419,87 @@ impl Scorer {
                 + &w * (2.0 * l2);
             w -= g * RATE;
         }
-        Scorer { mean: to_vec(&mean), scale: to_vec(&scale), weights: to_vec(&w), sigma_scale: [1.0; CHOSEN] }
+        let z = z.masked_fill(&valid.logical_not().unsqueeze(-1), f64::NAN).flatten(0, 1);
+        let known = z.select(1, 0).isnan().logical_not();
+        let z = z.index(&[Some(known)]);
+        let domain = Domain {
+            low: to_vec(&z.amin(0, false)),
+            high: to_vec(&z.amax(0, false)),
+            margin: f64::INFINITY,
+            disagreement: f64::INFINITY,
+        };
+        Scorer {
+            mean: to_vec(&mean),
+            scale: to_vec(&scale),
+            weights: to_vec(&w),
+            sigma_scale: [1.0; CHOSEN],
+            domain: Some(domain),
+        }
+    }
+
+    /// Sets the domain's limits from these validation frames and their true forward
+    /// speeds. The features' margin is the smallest that calls at most
+    /// `DOMAIN_FALSE_ALARMS` of them unknown. The disagreement's limit is where falling
+    /// back to the largest set most lowers their MAE (none where it never does): the
+    /// frames are taken in order of disagreement, most first, and the limit falls after
+    /// the run whose fallbacks gain the most. So the validation frames are never estimated
+    /// worse for the guard, and it catches what the training domain shows of a network
+    /// that left the geometry. Without a domain, or without frames, nothing.
+    pub fn set_limits(&mut self, frames: &[(&Candidates, f64)]) {
+        let Some(domain) = self.domain.as_mut().filter(|_| !frames.is_empty()) else { return };
+        (domain.margin, domain.disagreement) = (f64::INFINITY, f64::INFINITY);
+        let weights = self.on(Device::Cpu);
+        let n = frames.len();
+        let mut novelty: Vec<f64> = frames.iter().map(|(c, _)| weights.novelty(c).double_value(&[])).collect();
+        novelty.sort_by(f64::total_cmp);
+        let allowed = ((DOMAIN_FALSE_ALARMS * n as f64).floor() as usize).min(n - 1);
+        let margin = novelty[n - 1 - allowed];
+        // Each frame's disagreement and what falling back changes of its error.
+        let mut gains: Vec<(f64, f64)> = frames
+            .iter()
+            .map(|(c, truth)| {
+                let error = |row: &Tensor| (c.velocity.get(row.int64_value(&[0])).double_value(&[1]) - truth).abs();
+                let scored = weights.choose(c).chosen.view([1]);
+                let (largest, exists) = largest_set(c);
+                let change = if exists.int64_value(&[]) != 0 { error(&largest) - error(&scored) } else { 0.0 };
+                (disagreement(c).double_value(&[]), change)
+            })
+            .collect();
+        gains.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let (mut sum, mut best, mut flagged) = (0.0, 0.0, 0);
+        for (k, (_, change)) in gains.iter().enumerate() {
+            sum += change;
+            if sum < best - 1e-9 {
+                (best, flagged) = (sum, k + 1);
+            }
+        }
+        let limit = match flagged {
+            0 => f64::INFINITY,
+            // Every frame: any disagreement (never negative) is past it.
+            k if k == n => -1.0,
+            k => gains[k].0,
+        };
+        let domain = self.domain.as_mut().expect("a domain");
+        (domain.margin, domain.disagreement) = (margin, limit);
     }
 
     /// The scorer as tensors on `device`.
     pub fn on(&self, device: Device) -> Weights {
         let t = |v: &[f64]| Tensor::from_slice(v).to_kind(Kind::Float).to_device(device);
+        let unbounded = |sign: f64| vec![sign * f64::INFINITY; self.mean.len()];
+        let (low, high, margin, disagreement) = self.domain.as_ref().map_or_else(
+            || (unbounded(-1.0), unbounded(1.0), f64::INFINITY, f64::INFINITY),
+            |d| (d.low.clone(), d.high.clone(), d.margin, d.disagreement),
+        );
         Weights {
             mean: t(&self.mean),
             scale: t(&self.scale),
             weights: t(&self.weights),
             sigma_scale: t(&self.sigma_scale),
+            low: t(&low),
+            high: t(&high),
+            margin: t(&[margin]),
+            disagreement: t(&[disagreement]),
         }
     }
 }
@@ -386,25 +512,82 @@ pub struct Weights {
     scale: Tensor,
     weights: Tensor,
     sigma_scale: Tensor,
+    low: Tensor,
+    high: Tensor,
+    margin: Tensor,
+    disagreement: Tensor,
+}
+
+/// Column 13 of the features: whether a candidate is the network's estimate; 12: its
+/// forward speed's distance to the network's; 2: whether it is the largest set.
+const IS_NETWORK: i64 = 13;
+const DISTANCE: i64 = 12;
+const IS_LARGEST: i64 = 2;
+
+/// The valid consistent sets of a frame (`K`, 0 or 1): the valid rows but the network's.
+fn sets_of(c: &Candidates) -> Tensor {
+    c.valid.to_kind(Kind::Float) * (c.features.select(1, IS_NETWORK) * -1.0 + 1.0)
+}
+
+/// How far the network's estimate is from the geometry: the distance feature of the
+/// consistent set nearest it (0 where the frame has no set).
+fn disagreement(c: &Candidates) -> Tensor {
+    let sets = sets_of(c);
+    let nearest = c.features.select(1, DISTANCE).masked_fill(&sets.eq(0.0), f64::INFINITY).amin(0, false);
+    nearest.where_scalarother(&sets.sum(Kind::Float).gt(0.0), 0.0)
+}
+
+/// The row of a frame's largest consistent set (`1`) and whether it has one.
+fn largest_set(c: &Candidates) -> (Tensor, Tensor) {
+    let largest = c.features.select(1, IS_LARGEST) * sets_of(c);
+    (largest.argmax(0, true), largest.sum(Kind::Float).gt(0.0))
 }
 
 impl Weights {
+    /// How far a frame's candidates reach past the training domain: the largest distance
+    /// of a valid candidate's standardised feature outside its training range, 0 inside.
+    pub fn novelty(&self, c: &Candidates) -> Tensor {
+        let z = (&c.features - &self.mean) / &self.scale;
+        let past = (&z - &self.high).clamp_min(0.0) + (&self.low - &z).clamp_min(0.0);
+        (past.amax(-1, false) * c.valid.to_kind(Kind::Float)).amax(0, false)
+    }
+
+    /// Whether a frame is out of the domain (a boolean scalar): past either limit.
+    pub fn unknown(&self, c: &Candidates) -> Tensor {
+        let past = |x: Tensor, limit: &Tensor| x.gt_tensor(&limit.squeeze());
+        past(self.novelty(c), &self.margin).logical_or(&past(disagreement(c), &self.disagreement))
+    }
+
     /// The most probable valid candidate, with σ² its own σ² plus the probability-weighted
-    /// squared distance of every candidate's velocity from it, times `sigma_scale`.
+    /// squared distance of every candidate's velocity from it, times `sigma_scale`; out of
+    /// the domain (`Domain`), the largest set, with σ² widened by the squared distance of
+    /// the farthest valid candidate.
     pub fn choose(&self, c: &Candidates) -> Choice {
         let z = (&c.features - &self.mean) / &self.scale;
         let p = z.matmul(&self.weights).masked_fill(&c.valid.logical_not(), f64::NEG_INFINITY).softmax(-1, Kind::Float);
-        let chosen = p.argmax(0, true);
+        let scored = p.argmax(0, true);
+        let (largest_row, has_largest) = largest_set(c);
+        let unknown = self.unknown(c);
+        let chosen = largest_row.where_self(&unknown.logical_and(&has_largest), &scored);
         let velocity = c.velocity.index_select(0, &chosen);
         let hesitation = (p.unsqueeze(-1) * (&c.velocity - &velocity).square()).sum_dim_intlist(0, false, Kind::Float);
         let own = c.sigma.index_select(0, &chosen).squeeze_dim(0);
-        // Its kind from its features: whether it is the network's (13), or the largest set (2).
         let f = c.features.index_select(0, &chosen).squeeze_dim(0);
-        let (network, largest) = (f.get(13), f.get(2));
+        let (network, largest) = (f.get(IS_NETWORK), f.get(IS_LARGEST));
         let kind = (&network * 2.0 + (largest * -1.0 + 1.0) * (&network * -1.0 + 1.0)).round().to_kind(Kind::Int64);
         let scale = self.sigma_scale.index_select(0, &kind.view([1]));
-        let sigma = (own.square() + hesitation).sqrt() * scale;
-        Choice { velocity: velocity.squeeze_dim(0), sigma, chosen: chosen.squeeze_dim(0), kind, probabilities: p }
+        // Out of the domain, σ reaches every valid candidate, as if the scorer had no say.
+        let farthest = ((&c.velocity - &velocity).square() * c.valid.to_kind(Kind::Float).unsqueeze(-1)).amax(0, false);
+        let widened = unknown.to_kind(Kind::Float) * farthest;
+        let sigma = ((own.square() + hesitation) * scale.square() + widened).sqrt();
+        Choice {
+            velocity: velocity.squeeze_dim(0),
+            sigma,
+            chosen: chosen.squeeze_dim(0),
+            kind,
+            probabilities: p,
+            unknown,
+        }
     }
 }
 
@@ -578,5 +761,58 @@ mod tests {
         assert!(sigma >= 3.0, "σ {sigma} must reach the other set, {gap} m/s away");
         let chosen = s.chosen.int64_value(&[]);
         assert!((column(&s.velocity)[1] - forward[chosen as usize]).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_frame_unlike_the_training_frames_falls_back_to_the_largest_set_with_sigma_over_every_candidate() {
+        // Training: a world at 20 m with a small convoy, at speeds 6–10 m/s, where the
+        // network is right and the world's Doppler 0.5 m/s off: the scorer learns to trust
+        // the network.
+        let frame = |speed: f64, range: f64, convoy: f64, network: f64| {
+            let mut f = points(50, speed, range);
+            f.extend(points(12, convoy, range + 10.0));
+            of([0.0, network as f32], 0.3, &f)
+        };
+        let at = |k: usize| 6.0 + 0.25 * k as f64;
+        let train: Vec<(Candidates, f64)> = (0..16)
+            .map(|k| (frame(at(k), 20.0 + k as f64 * 0.3, 0.5 + 0.1 * k as f64, at(k) + 0.5), at(k) + 0.5))
+            .collect();
+        let labelled: Vec<(&Candidates, i64)> = train.iter().map(|(c, t)| (c, nearest(c, *t))).collect();
+        let mut scorer = Scorer::fit(&labelled, 0.01);
+        // Validation: the same, but in two frames the network is 3 m/s off and the world's
+        // set right: falling back there lowers the validation MAE, elsewhere it raises it.
+        let val: Vec<(Candidates, f64)> = (0..8)
+            .map(|k| {
+                let speed = 6.1 + 0.5 * k as f64;
+                let (network, truth) =
+                    if k < 2 { (speed + 3.0, speed) } else { (speed + 0.5 + 0.01 * k as f64, speed + 0.5) };
+                (frame(speed, 21.0 + k as f64 * 0.5, 0.8, network), truth)
+            })
+            .collect();
+        scorer.set_limits(&val.iter().map(|(c, t)| (c, *t)).collect::<Vec<_>>());
+        let domain = scorer.domain.clone().unwrap();
+        assert!(domain.margin.is_finite() && domain.margin >= 0.0, "{domain:?}");
+        let w = scorer.on(Device::Cpu);
+        let off = |c: &Candidates| disagreement(c).double_value(&[]);
+        assert!(domain.disagreement < off(&val[0].0).min(off(&val[1].0)), "{domain:?}");
+        assert!(val[2..].iter().all(|(c, _)| w.unknown(c).int64_value(&[]) == 0), "the plain frames are known");
+        assert_eq!(w.choose(&val[3].0).chosen.int64_value(&[]), 4, "where it is known, the network's estimate");
+        // A network 4 m/s off the geometry: unknown, the world's set, σ over the network.
+        let far = frame(8.0, 22.0, 0.7, 12.0);
+        let c = w.choose(&far);
+        assert_eq!(c.unknown.int64_value(&[]), 1, "{domain:?}, disagreement {}", off(&far));
+        let chosen = column(&c.velocity)[1];
+        assert!((chosen - 8.0).abs() < 1e-3, "the largest set: {chosen}");
+        assert!(column(&c.sigma)[1] >= 4.0 - 1e-3, "σ {:?} must reach the network's 12 m/s", column(&c.sigma));
+        // No limit is written as null, and read back as none.
+        let unlimited =
+            Scorer { domain: Some(Domain { disagreement: f64::INFINITY, ..domain.clone() }), ..scorer.clone() };
+        let json = serde_json::to_string(&unlimited).unwrap();
+        assert!(json.contains("\"disagreement\":null"), "{json}");
+        let back = serde_json::from_str::<Scorer>(&json).unwrap().domain.unwrap();
+        assert_eq!((back.disagreement, back.margin as f32), (f64::INFINITY, domain.margin as f32));
+        // A selector written before the domain calls every frame known.
+        let old = Scorer { domain: None, ..scorer };
+        assert_eq!(old.on(Device::Cpu).choose(&far).unknown.int64_value(&[]), 0);
     }
 }

@@ -6,7 +6,7 @@ pub use logged::{value, Direction, Metric, Selection, Values};
 use serde::{Deserialize, Deserializer, Serialize};
 
 /// JSON writes NaN as null (a metric of no frames, say): read null back as NaN.
-fn nan_if_null<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+pub fn nan_if_null<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
@@ -83,10 +83,14 @@ impl Calibration {
         Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0), confidently_wrong: wrong })
     }
 
-    /// The smallest factor s for σ under which these frames are at least as well covered as
-    /// a Gaussian's: |error| < sσ for 68.27 % of them and < 2sσ for 95.45 %. Both levels
-    /// count because the errors are heavy-tailed (a frame that takes a convoy is off by
-    /// metres): a scale for 1σ alone would leave 2σ short. None without frames with a σ.
+    /// The factor s for σ under which these frames' shares outside sσ and outside 2sσ
+    /// are each as near a Gaussian's (31.73 % and 4.55 %) as one factor allows, nearness
+    /// measured as the log of the ratio of shares, so that missing 2σ's 4.55 % by a few
+    /// frames weighs as much as missing 1σ's 31.73 % by many. The errors are heavy-tailed
+    /// (most frames exact to centimetres, a few that take a convoy off by metres): a factor
+    /// that covers 2σ in full leaves 1σ covering nearly every frame, which tells a filter
+    /// that fuses it to all but ignore the radar, and one for 1σ alone leaves 2σ short.
+    /// Of equally near factors the largest. None without frames with a σ.
     pub fn scale(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<f64> {
         assert!(pred.len() == truth.len() && pred.len() == sigma.len());
         let mut ratios: Vec<f64> = (pred.iter().zip(truth).zip(sigma))
@@ -98,13 +102,20 @@ impl Calibration {
             return None;
         }
         ratios.sort_by(f64::total_cmp);
-        // The k-th smallest ratio must lie strictly inside k·s·σ: s just above r_(k) / level.
-        let needed = |share: f64, multiple: f64| {
-            let k = ((share * ratios.len() as f64).ceil() as usize).clamp(1, ratios.len());
-            ratios[k - 1] / multiple
+        let n = ratios.len() as f64;
+        // A share of 0 has no log: half a frame stands in for it.
+        let outside = |bound: f64| (n - ratios.partition_point(|r| *r < bound) as f64).max(0.5) / n;
+        let distance = |s: f64| {
+            let miss = |multiple: f64, gaussian: f64| (outside(multiple * s) / (1.0 - gaussian)).ln().abs();
+            miss(1.0, GAUSSIAN_1_SIGMA).max(miss(2.0, GAUSSIAN_2_SIGMA))
         };
-        let s = needed(GAUSSIAN_1_SIGMA, 1.0).max(needed(GAUSSIAN_2_SIGMA, 2.0));
-        Some((s * (1.0 + 1e-6)).clamp(SCALE_RANGE.0, SCALE_RANGE.1))
+        // The shares change only where sσ or 2sσ passes a frame's error: just above each.
+        let candidates = ratios.iter().flat_map(|r| [*r, r / 2.0]).map(|s| (s * (1.0 + 1e-6)).max(f64::MIN_POSITIVE));
+        let best = candidates
+            .map(|s| (distance(s), s))
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(b.1.total_cmp(&a.1)))
+            .map(|(_, s)| s)?;
+        Some(best.clamp(SCALE_RANGE.0, SCALE_RANGE.1))
     }
 }
 
@@ -223,21 +234,63 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_scale_covers_both_gaussian_levels() {
-        // 10 frames of σ 1 with errors 0.1 … 1.0: 1σ needs the 7th smallest (0.7) inside,
-        // 2σ the 10th (1.0) inside 2s, so s = max(0.7, 0.5) = 0.7.
-        let truth = vec![0.0f32; 10];
-        let pred: Vec<f32> = (1..=10).map(|i| i as f32 / 10.0).collect();
-        let s = Calibration::scale(&pred, &truth, &[1.0; 10]).unwrap();
-        assert!((s - 0.7).abs() < 1e-5, "{s}");
-        let scaled: Vec<f32> = vec![s as f32; 10];
-        let c = Calibration::compute(&pred, &truth, &scaled).unwrap();
-        assert_eq!((c.within_1_sigma, c.within_2_sigma), (0.7, 1.0));
-        // One frame far off: 2σ then decides, and 1σ is over-covered.
-        let mut heavy = pred.clone();
-        heavy[9] = 30.0;
-        let s = Calibration::scale(&heavy, &truth, &[1.0; 10]).unwrap();
-        assert!((s - 15.0).abs() < 1e-3, "{s}");
+    fn the_scale_brings_both_levels_near_a_gaussians_shares() {
+        // 100 frames of σ 1: 60 exact to 1 cm, 40 spread from 0.2 to 2.15 m/s. Covering
+        // 2σ in full (the largest error inside 2s) puts 78 % inside 1σ; covering 1σ's
+        // 68 % alone (s 0.6) leaves 2σ at 84 %.
+        let truth = vec![0.0f32; 100];
+        let pred: Vec<f32> = (0..100).map(|i| if i < 60 { 0.01 } else { 0.2 + 0.05 * (i - 60) as f32 }).collect();
+        let sigma = [1.0f32; 100];
+        let coverage = |s: f64| {
+            let scaled: Vec<f32> = sigma.iter().map(|x| x * s as f32).collect();
+            let c = Calibration::compute(&pred, &truth, &scaled).unwrap();
+            (c.within_1_sigma, c.within_2_sigma)
+        };
+        // The distance the scale minimises, computed here from the shares outside.
+        let distance = |s: f64| {
+            let (c1, c2) = coverage(s);
+            let miss = |c: f64, g: f64| (((1.0 - c) * 100.0).max(0.5) / 100.0 / (1.0 - g)).ln().abs();
+            miss(c1, GAUSSIAN_1_SIGMA).max(miss(c2, GAUSSIAN_2_SIGMA))
+        };
+        let s = Calibration::scale(&pred, &truth, &sigma).unwrap();
+        for k in 1..400 {
+            let other = k as f64 / 100.0;
+            assert!(
+                distance(s) <= distance(other) + 1e-9,
+                "s {s} ({:?}) is farther than {other} ({:?})",
+                coverage(s),
+                coverage(other)
+            );
+        }
+        let (c1, c2) = coverage(s);
+        assert!(c1 < 0.78 && c2 > 0.84, "between the two one-level scales: {c1}, {c2} at s {s}");
+        // Gaussian-like errors keep s near 1: the 68th and 95th errors near 1 and 2.
+        let gaussian: Vec<f32> = (1..=100).map(|i| normal_quantile(i as f64 / 101.0).abs() as f32).collect();
+        let s = Calibration::scale(&gaussian, &truth, &sigma).unwrap();
+        assert!((0.85..1.2).contains(&s), "{s}");
+    }
+
+    /// The standard normal's quantile by bisection of erf's series (enough for a test).
+    fn normal_quantile(p: f64) -> f64 {
+        let cdf = |x: f64| {
+            let (mut term, mut sum, mut k) = (x, x, 0.0);
+            while term.abs() > 1e-12 {
+                k += 1.0;
+                term *= -x * x / 2.0 / k;
+                sum += term / (2.0 * k + 1.0);
+            }
+            0.5 + sum / (2.0 * std::f64::consts::PI).sqrt()
+        };
+        let (mut lo, mut hi) = (-6.0, 6.0);
+        for _ in 0..60 {
+            let mid = (lo + hi) / 2.0;
+            if cdf(mid) < p {
+                lo = mid
+            } else {
+                hi = mid
+            }
+        }
+        lo
     }
 
     #[test]

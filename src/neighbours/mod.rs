@@ -16,7 +16,7 @@ use tch::{Device, Kind, Tensor};
 pub use native::AVAILABLE as NATIVE_AVAILABLE;
 
 /// Where farthest point sampling starts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum FpsStart {
     /// A uniformly random point per batch element and call, as the reference does.
@@ -26,7 +26,7 @@ pub enum FpsStart {
 }
 
 /// Which implementation of the neighbour search the model uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum NeighbourBackend {
     /// The default: `native` for tensors on the CPU (`rust` where the C++ kernels were not

@@ -113,15 +113,27 @@ fn labelled(selector: &Ready, s: &Session, rows: &[SpeedRow], split: &str) -> Ve
         .collect()
 }
 
-/// The forward speed, σ and kind of choice the scorer gives each labelled frame.
-fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<(f32, f32, usize)> {
+/// What the scorer gives a labelled frame: the forward speed, its σ, the kind of choice,
+/// and whether the frame is out of the scorer's domain.
+struct Picked {
+    speed: f32,
+    sigma: f32,
+    kind: usize,
+    unknown: bool,
+}
+
+fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<Picked> {
     let scorer = scorer.on(tch::Device::Cpu);
     frames
         .iter()
         .map(|(c, _)| {
             let choice = scorer.choose(c);
-            let (speed, sigma) = (choice.velocity.double_value(&[1]), choice.sigma.double_value(&[1]));
-            (speed as f32, sigma as f32, choice.kind.int64_value(&[]) as usize)
+            Picked {
+                speed: choice.velocity.double_value(&[1]) as f32,
+                sigma: choice.sigma.double_value(&[1]) as f32,
+                kind: choice.kind.int64_value(&[]) as usize,
+                unknown: choice.unknown.int64_value(&[]) != 0,
+            }
         })
         .collect()
 }
@@ -130,16 +142,20 @@ fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<(f32, f32, usiz
 /// kinds with fewer take the scale of all frames.
 const MIN_CALIBRATION: usize = 10;
 
-/// σ's scales by kind of choice, from the unscaled choices of the validation split, and
-/// what chose each.
-fn sigma_scales(chosen: &[(f32, f32, usize)], truths: &[f32]) -> ([f64; CHOSEN], String) {
+/// σ's scales by kind of choice, from the unscaled choices of the validation split's
+/// frames in the scorer's domain (out of it, σ covers the candidates rather than
+/// measures an error), and what chose each, with the coverage before and after.
+fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> ([f64; CHOSEN], String) {
+    let known: Vec<(&Picked, f32)> = chosen.iter().zip(truths.iter().copied()).filter(|(c, _)| !c.unknown).collect();
+    let columns = |keep: &dyn Fn(usize) -> bool| {
+        let kept: Vec<&(&Picked, f32)> = known.iter().filter(|(c, _)| keep(c.kind)).collect();
+        let p: Vec<f32> = kept.iter().map(|(c, _)| c.speed).collect();
+        let t: Vec<f32> = kept.iter().map(|(_, t)| *t).collect();
+        let s: Vec<f32> = kept.iter().map(|(c, _)| c.sigma).collect();
+        (p, t, s)
+    };
     let scale = |keep: &dyn Fn(usize) -> bool| {
-        let (mut p, mut t, mut s) = (Vec::new(), Vec::new(), Vec::new());
-        for (&(speed, sigma, _), &truth) in chosen.iter().zip(truths).filter(|((_, _, k), _)| keep(*k)) {
-            p.push(speed);
-            t.push(truth);
-            s.push(sigma);
-        }
+        let (p, t, s) = columns(keep);
         (Calibration::scale(&p, &t, &s).unwrap_or(1.0), p.len())
     };
     let (all, _) = scale(&|_| true);
@@ -153,7 +169,23 @@ fn sigma_scales(chosen: &[(f32, f32, usize)], truths: &[f32]) -> ([f64; CHOSEN],
         let whose = if n >= MIN_CALIBRATION { "its own" } else { "all frames'" };
         said.push(format!("{} {:.3} ({n} val frames, {whose})", kind.name(), scales[kind as usize]));
     }
-    (scales, said.join(", "))
+    let (p, t, s) = columns(&|_| true);
+    let scaled: Vec<f32> = s.iter().zip(&known).map(|(s, (c, _))| s * scales[c.kind] as f32).collect();
+    let coverage = |sigma: &[f32]| {
+        Calibration::compute(&p, &t, sigma)
+            .map_or("-".into(), |c| format!("{:.2} within 1σ, {:.2} within 2σ", c.within_1_sigma, c.within_2_sigma))
+    };
+    let unknown = chosen.len() - known.len();
+    (
+        scales,
+        format!(
+            "{}; on the validation frames in the domain, {} before and {} after ({unknown} of {} val frames out of the domain)",
+            said.join(", "),
+            coverage(&s),
+            coverage(&scaled),
+            chosen.len()
+        ),
+    )
 }
 
 /// The selection fitted on the network's predictions of the train split, chosen on those
@@ -178,7 +210,7 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     let mut best: Option<(f64, f64, Scorer)> = None;
     for l2 in L2 {
         let scorer = Scorer::fit(&targets, l2);
-        let speeds: Vec<f32> = choices(&scorer, &val_frames).iter().map(|c| c.0).collect();
+        let speeds: Vec<f32> = choices(&scorer, &val_frames).iter().map(|c| c.speed).collect();
         let val_mae = if val_frames.is_empty() { 0.0 } else { EveMetrics::compute(&speeds, &truths).mae };
         tried.push(format!("{l2}: {val_mae:.3}"));
         if best.as_ref().is_none_or(|b| val_mae < b.0) {
@@ -186,17 +218,22 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
         }
     }
     let (_, l2, mut scorer) = best.expect("at least one L2 weight");
+    scorer.set_limits(&val_frames.iter().map(|(c, t)| (c, *t as f64)).collect::<Vec<_>>());
+    let (margin, disagreement) = scorer.domain.as_ref().map_or((f64::NAN, f64::NAN), |d| (d.margin, d.disagreement));
+    // The disagreement limit as a speed: the feature is log(1 + |Δ| / 0.3 m/s).
+    let apart = disagreement.exp_m1() * 0.3;
     let (scales, calibrated) = sigma_scales(&choices(&scorer, &val_frames), &truths);
     scorer.sigma_scale = scales;
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is more than {apart:.2} m/s from every consistent set (the limit past which falling back most lowers the validation MAE), is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },
         train_frames.len(),
         val_frames.len(),
         tried.join(", "),
+        crate::egomotion::select::DOMAIN_FALSE_ALARMS * 100.0,
     );
     Ok((selector, note))
 }

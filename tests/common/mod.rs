@@ -166,7 +166,13 @@ pub fn write_selector(run: &std::path::Path, cfg: &radarmoseve::config::Config) 
     use radarmoseve::egomotion::select::{Scorer, Selector, CHOSEN, FEATURES};
     let mut weights = vec![0.0; FEATURES];
     (weights[2], weights[11], weights[13]) = (4.0, 4.0, -4.0);
-    let scorer = Scorer { mean: vec![0.0; FEATURES], scale: vec![1.0; FEATURES], weights, sigma_scale: [1.0; CHOSEN] };
+    let scorer = Scorer {
+        mean: vec![0.0; FEATURES],
+        scale: vec![1.0; FEATURES],
+        weights,
+        sigma_scale: [1.0; CHOSEN],
+        domain: None,
+    };
     let selector = Selector { sets: radarmoseve::predict::selection::sets(cfg), scorer, network_sigma: 0.5 };
     let dir = radarmoseve::run::RunDir { root: run.to_path_buf() }.velocity_pred();
     std::fs::create_dir_all(&dir).unwrap();

@@ -44,8 +44,12 @@ fn eve_table(out: &mut String, rows: &[EveRow]) {
     heading(out, eve_columns(lateral));
     for row in rows {
         let m = &row.metrics;
-        let (c1, c2) = row.calibration.map_or(("-".into(), "-".into()), |c| {
-            (format!("{:.2}", c.within_1_sigma), format!("{:.2}", c.within_2_sigma))
+        let (c1, c2, c3) = row.calibration.map_or(("-".into(), "-".into(), "-".into()), |c| {
+            (
+                format!("{:.2}", c.within_1_sigma),
+                format!("{:.2}", c.within_2_sigma),
+                format!("{:.3}", c.confidently_wrong),
+            )
         });
         let l = match (lateral, row.lateral_mae) {
             (false, _) => String::new(),
@@ -54,7 +58,7 @@ fn eve_table(out: &mut String, rows: &[EveRow]) {
         };
         let _ = writeln!(
             out,
-            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {c1} | {c2} |{l}",
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {c1} | {c2} | {c3} |{l}",
             row.method, m.mae, m.mse, m.precision_0_1, m.precision_0_3, m.precision_0_5
         );
     }

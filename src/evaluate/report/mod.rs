@@ -26,7 +26,7 @@ pub fn eve_columns(lateral: bool) -> &'static [Column] {
 }
 
 /// Every column of the EVE table, the lateral MAE last.
-const EVE_COLUMNS: [Column; 8] = [
+const EVE_COLUMNS: [Column; 9] = [
     column("mae", "MAE (m/s)", 3),
     column("mse", "MSE", 3),
     column("precision_0_1", "prec@0.1", 3),
@@ -34,6 +34,7 @@ const EVE_COLUMNS: [Column; 8] = [
     column("precision_0_5", "prec@0.5", 3),
     column("calibration.within_1_sigma", "within 1σ", 2),
     column("calibration.within_2_sigma", "within 2σ", 2),
+    column("calibration.confidently_wrong", "confidently wrong", 3),
     column("lateral_mae", "lateral MAE", 3),
 ];
 
