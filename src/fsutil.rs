@@ -194,11 +194,16 @@ fn stale_pid(name: &str) -> Option<u32> {
 /// came from, not a defence against tampering.
 pub fn content_hash(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(bytes_hash(&bytes))
+}
+
+/// The FNV-1a hash of `bytes`, as 16 hex digits.
+pub fn bytes_hash(bytes: &[u8]) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in bytes {
-        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        h = (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3);
     }
-    Ok(format!("{h:016x}"))
+    format!("{h:016x}")
 }
 
 #[cfg(test)]

@@ -259,14 +259,27 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     assert!(!out.contains("no MOS rows"), "{out}");
     let cross = radarmoseve::evaluate::Results::read(&run_dir.join("results-data.json")).unwrap();
     assert!(cross.mos.iter().any(|r| r.id == radarmoseve::evaluate::MethodId::LearnedMos), "{:?}", cross.mos);
-    // Another dataset in a folder of the same name is not the one those speeds were made on.
+    // Another dataset in a folder of the same name is not the one those speeds were made
+    // on: it gets a folder of its own, keyed by its fingerprint too, and the first stays.
     let third = common::synth(&dir.join("third"), 400, 78);
-    let out = Command::new(common::bin())
-        .args(["evaluate", "--run", &run_dir.display().to_string(), &format!("data_path={}", third.display())])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains(&format!("other data than {}", third.display())), "{err}");
+    let on_third = ["--run".into(), run_dir.display().to_string(), format!("data_path={}", third.display())];
+    let out = run("evaluate", &on_third);
+    assert!(out.contains("no MOS rows: no velocity predictions of data-"), "{out}");
+    let first = std::fs::read(run_dir.join("velocity_pred-data/predictions.csv")).unwrap();
+    let said = run("compensate", &on_third);
+    let keyed: Vec<String> = std::fs::read_dir(&run_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("velocity_pred-data-"))
+        .collect();
+    assert_eq!(keyed.len(), 1, "{keyed:?}: {said}");
+    let source = std::fs::read_to_string(run_dir.join(&keyed[0]).join("SOURCE")).unwrap();
+    assert!(source.starts_with(&format!("{}\n", third.display())), "{source}");
+    assert_eq!(std::fs::read(run_dir.join("velocity_pred-data/predictions.csv")).unwrap(), first, "the first stays");
+    let out = run("evaluate", &on_third);
+    assert!(!out.contains("no MOS rows"), "{out}");
+    let tag = keyed[0].trim_start_matches("velocity_pred-");
+    assert!(run_dir.join(format!("results-{tag}.json")).exists() && run_dir.join("results-data.json").exists());
     // The same data under another path is the same data.
     let copy = dir.join("data-copy");
     assert!(Command::new("cp").arg("-r").arg(&data).arg(&copy).status().unwrap().success());

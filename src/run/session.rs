@@ -295,7 +295,10 @@ impl Session {
 }
 
 /// The data folder's name and fingerprint where `cfg.data_path` holds other data than the
-/// run recorded (another path, and not a copy of the same dataset).
+/// run recorded (another path, and not a copy of the same dataset). The name keys the
+/// run's velocity folder and tables of that data; where the run already holds a velocity
+/// folder of that name made on other data (two datasets both called `ds`), the name
+/// also carries the start of this data's fingerprint hash, so that both live in one run.
 fn other_data(run: &RunDir, cfg: &Config) -> Result<Option<(String, String)>> {
     let made_on = Config::load(Some(&run.config_path()), &[])?.data_path;
     if made_on == cfg.data_path {
@@ -307,5 +310,10 @@ fn other_data(run: &RunDir, cfg: &Config) -> Result<Option<(String, String)>> {
         return Ok(None);
     }
     let name = Path::new(&cfg.data_path).file_name().map_or("data".into(), |n| n.to_string_lossy().into_owned());
+    let taken = run.velocity_pred_of(Some(&name));
+    if taken.exists() && RunDir::check_velocity_source(&taken, &cfg.data_path, &here).is_err() {
+        let key = &crate::fsutil::bytes_hash(here.as_bytes())[..8];
+        return Ok(Some((format!("{name}-{key}"), here)));
+    }
     Ok(Some((name, here)))
 }
