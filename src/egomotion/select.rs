@@ -272,6 +272,13 @@ pub struct Scorer {
     /// σ's calibration factors by what was chosen (`Chosen`), each chosen on the
     /// validation split's frames of its kind (1 leaves σ as computed).
     pub sigma_scale: [f64; CHOSEN],
+    /// The temperature of the probabilities σ's hesitation weighs the candidates by (the
+    /// choice, their argmax, is the same at any): the logit's probabilities are fitted to
+    /// pick the right candidate, not to say how likely the others are, and a few per cent
+    /// on a candidate metres away widens σ more than the errors do. Chosen on the
+    /// validation split with the scales; 1 for a selector written before it.
+    #[serde(default = "one")]
+    pub temperature: f64,
     /// The frames the scorer knows; none for a selector written before it had one, which
     /// then calls every frame known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -304,6 +311,10 @@ pub struct Domain {
     /// The largest disagreement still known.
     #[serde(with = "unlimited_as_null")]
     pub disagreement: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// A limit as JSON writes it: null for none (JSON has no infinity).
@@ -381,6 +392,7 @@ impl Scorer {
             scale: vec![1.0; FEATURES],
             weights: vec![0.0; FEATURES],
             sigma_scale: [1.0; CHOSEN],
+            temperature: 1.0,
             domain: None,
         };
         if frames.is_empty() {
@@ -433,6 +445,7 @@ impl Scorer {
             scale: to_vec(&scale),
             weights: to_vec(&w),
             sigma_scale: [1.0; CHOSEN],
+            temperature: 1.0,
             domain: Some(domain),
         }
     }
@@ -496,6 +509,7 @@ impl Scorer {
             scale: t(&self.scale),
             weights: t(&self.weights),
             sigma_scale: t(&self.sigma_scale),
+            temperature: t(&[self.temperature]),
             low: t(&low),
             high: t(&high),
             margin: t(&[margin]),
@@ -512,6 +526,7 @@ pub struct Weights {
     scale: Tensor,
     weights: Tensor,
     sigma_scale: Tensor,
+    temperature: Tensor,
     low: Tensor,
     high: Tensor,
     margin: Tensor,
@@ -564,7 +579,9 @@ impl Weights {
     /// the farthest valid candidate.
     pub fn choose(&self, c: &Candidates) -> Choice {
         let z = (&c.features - &self.mean) / &self.scale;
-        let p = z.matmul(&self.weights).masked_fill(&c.valid.logical_not(), f64::NEG_INFINITY).softmax(-1, Kind::Float);
+        let p = (z.matmul(&self.weights) / &self.temperature)
+            .masked_fill(&c.valid.logical_not(), f64::NEG_INFINITY)
+            .softmax(-1, Kind::Float);
         let scored = p.argmax(0, true);
         let (largest_row, has_largest) = largest_set(c);
         let unknown = self.unknown(c);
@@ -811,7 +828,11 @@ mod tests {
         assert!(json.contains("\"disagreement\":null"), "{json}");
         let back = serde_json::from_str::<Scorer>(&json).unwrap().domain.unwrap();
         assert_eq!((back.disagreement, back.margin as f32), (f64::INFINITY, domain.margin as f32));
-        // A selector written before the domain calls every frame known.
+        // A selector written before the temperature and the domain: 1, and every frame known.
+        let mut older = serde_json::to_value(&scorer).unwrap();
+        older.as_object_mut().unwrap().retain(|k, _| k != "temperature" && k != "domain");
+        let read: Scorer = serde_json::from_value(older).unwrap();
+        assert_eq!((read.temperature, read.domain.is_none()), (1.0, true));
         let old = Scorer { domain: None, ..scorer };
         assert_eq!(old.on(Device::Cpu).choose(&far).unknown.int64_value(&[]), 0);
     }

@@ -103,12 +103,8 @@ impl Calibration {
         }
         ratios.sort_by(f64::total_cmp);
         let n = ratios.len() as f64;
-        // A share of 0 has no log: half a frame stands in for it.
-        let outside = |bound: f64| (n - ratios.partition_point(|r| *r < bound) as f64).max(0.5) / n;
-        let distance = |s: f64| {
-            let miss = |multiple: f64, gaussian: f64| (outside(multiple * s) / (1.0 - gaussian)).ln().abs();
-            miss(1.0, GAUSSIAN_1_SIGMA).max(miss(2.0, GAUSSIAN_2_SIGMA))
-        };
+        let outside = |bound: f64| (n - ratios.partition_point(|r| *r < bound) as f64) / n;
+        let distance = |s: f64| gaussian_distance(outside(s), outside(2.0 * s), n);
         // The shares change only where sσ or 2sσ passes a frame's error: just above each.
         let candidates = ratios.iter().flat_map(|r| [*r, r / 2.0]).map(|s| (s * (1.0 + 1e-6)).max(f64::MIN_POSITIVE));
         let best = candidates
@@ -117,6 +113,22 @@ impl Calibration {
             .map(|(_, s)| s)?;
         Some(best.clamp(SCALE_RANGE.0, SCALE_RANGE.1))
     }
+}
+
+impl Calibration {
+    /// How far these frames' σ is from a Gaussian's coverage, as `scale` measures it (0
+    /// for exactly a Gaussian's shares). None as for `compute`.
+    pub fn distance(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<f64> {
+        let c = Calibration::compute(pred, truth, sigma)?;
+        Some(gaussian_distance(1.0 - c.within_1_sigma, 1.0 - c.within_2_sigma, pred.len() as f64))
+    }
+}
+
+/// The larger of |log(share outside 1σ / a Gaussian's)| and the same at 2σ, over `n`
+/// frames; a share of 0 has no log, and half a frame stands in for it.
+fn gaussian_distance(outside_1: f64, outside_2: f64, n: f64) -> f64 {
+    let miss = |outside: f64, gaussian: f64| (outside.max(0.5 / n) / (1.0 - gaussian)).ln().abs();
+    miss(outside_1, GAUSSIAN_1_SIGMA).max(miss(outside_2, GAUSSIAN_2_SIGMA))
 }
 
 /// A Gaussian's shares within 1σ and 2σ.

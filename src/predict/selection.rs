@@ -144,8 +144,9 @@ const MIN_CALIBRATION: usize = 10;
 
 /// σ's scales by kind of choice, from the unscaled choices of the validation split's
 /// frames in the scorer's domain (out of it, σ covers the candidates rather than
-/// measures an error), and what chose each, with the coverage before and after.
-fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> ([f64; CHOSEN], String) {
+/// measures an error), and what chose each, with the coverage before and after; and how
+/// far the scaled σ is from a Gaussian's coverage there (`Calibration::distance`).
+fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> ([f64; CHOSEN], String, f64) {
     let known: Vec<(&Picked, f32)> = chosen.iter().zip(truths.iter().copied()).filter(|(c, _)| !c.unknown).collect();
     let columns = |keep: &dyn Fn(usize) -> bool| {
         let kept: Vec<&(&Picked, f32)> = known.iter().filter(|(c, _)| keep(c.kind)).collect();
@@ -176,6 +177,7 @@ fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> ([f64; CHOSEN], String) {
             .map_or("-".into(), |c| format!("{:.2} within 1σ, {:.2} within 2σ", c.within_1_sigma, c.within_2_sigma))
     };
     let unknown = chosen.len() - known.len();
+    let distance = Calibration::distance(&p, &t, &scaled).unwrap_or(f64::INFINITY);
     (
         scales,
         format!(
@@ -185,8 +187,12 @@ fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> ([f64; CHOSEN], String) {
             coverage(&scaled),
             chosen.len()
         ),
+        distance,
     )
 }
+
+/// The temperatures tried for the hesitation's probabilities (`Scorer::temperature`).
+const TEMPERATURES: [f64; 7] = [1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01];
 
 /// The selection fitted on the network's predictions of the train split, chosen on those
 /// of the validation split, with a note that says how.
@@ -222,11 +228,22 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     let (margin, disagreement) = scorer.domain.as_ref().map_or((f64::NAN, f64::NAN), |d| (d.margin, d.disagreement));
     // The disagreement limit as a speed: the feature is log(1 + |Δ| / 0.3 m/s).
     let apart = disagreement.exp_m1() * 0.3;
-    let (scales, calibrated) = sigma_scales(&choices(&scorer, &val_frames), &truths);
-    scorer.sigma_scale = scales;
+    // The temperature whose scaled σ comes nearest a Gaussian's coverage on validation.
+    let mut calibrated = String::new();
+    let mut best: Option<(f64, f64, [f64; CHOSEN])> = None;
+    for temperature in TEMPERATURES {
+        scorer.temperature = temperature;
+        let (scales, note, distance) = sigma_scales(&choices(&scorer, &val_frames), &truths);
+        if best.as_ref().is_none_or(|b| distance < b.0 - 1e-9) {
+            best = Some((distance, temperature, scales));
+            calibrated = note;
+        }
+    }
+    let (_, temperature, scales) = best.expect("at least one temperature");
+    (scorer.temperature, scorer.sigma_scale) = (temperature, scales);
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k²), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is more than {apart:.2} m/s from every consistent set (the limit past which falling back most lowers the validation MAE), is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one nearest a Gaussian's coverage on the validation split), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is more than {apart:.2} m/s from every consistent set (the limit past which falling back most lowers the validation MAE), is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },
