@@ -227,7 +227,11 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     scorer.set_limits(&val_frames.iter().map(|(c, t)| (c, *t as f64)).collect::<Vec<_>>());
     let (margin, disagreement) = scorer.domain.as_ref().map_or((f64::NAN, f64::NAN), |d| (d.margin, d.disagreement));
     // The disagreement limit as a speed: the feature is log(1 + |Δ| / 0.3 m/s).
-    let apart = disagreement.exp_m1() * 0.3;
+    let apart = if disagreement.is_finite() {
+        format!("more than {:.2} m/s from every consistent set (the limit past which falling back most lowers the validation MAE)", disagreement.exp_m1() * 0.3)
+    } else {
+        "far from every consistent set (no limit here: falling back never lowered the validation MAE)".to_string()
+    };
     // The temperature whose scaled σ comes nearest a Gaussian's coverage on validation.
     let mut calibrated = String::new();
     let mut best: Option<(f64, f64, [f64; CHOSEN])> = None;
@@ -243,7 +247,7 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     (scorer.temperature, scorer.sigma_scale) = (temperature, scales);
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one nearest a Gaussian's coverage on the validation split), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is more than {apart:.2} m/s from every consistent set (the limit past which falling back most lowers the validation MAE), is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one nearest a Gaussian's coverage on the validation split), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },
