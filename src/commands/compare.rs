@@ -77,31 +77,8 @@ pub fn page(dirs: &[PathBuf], commit: Option<&str>) -> Result<String> {
         crate::commands::info::machine(),
         today(),
     );
-    for r in &runs[1..] {
-        if r.cfg.data_path != first.cfg.data_path || r.results.eve_pairs != first.results.eve_pairs {
-            bail!(
-                "{} was evaluated on {} ({} EVE pairs) and {} on {} ({}): compare runs on the same data",
-                first.name,
-                first.cfg.data_path,
-                first.results.eve_pairs,
-                r.name,
-                r.cfg.data_path,
-                r.results.eve_pairs
-            );
-        }
-    }
-    let whole: Vec<Rows> = runs.iter().map(|r| (r.results.eve.as_slice(), r.results.mos.as_slice())).collect();
-    let mut subsets = vec![("All test frames".to_string(), first.results.eve_pairs, first.results.mos_pairs, whole)];
-    for c in &first.results.categories {
-        let tables: Option<Vec<Rows>> = runs
-            .iter()
-            .map(|r| r.results.categories.iter().find(|x| x.category == c.category).map(|x| rows(&x.tables)))
-            .collect();
-        if let Some(tables) = tables {
-            subsets.push((format!("{} frames", c.category), c.tables.eve_pairs, c.tables.mos_pairs, tables));
-        }
-    }
-    for (heading, eve_pairs, mos_pairs, tables) in subsets {
+    same_data(&runs)?;
+    for (heading, eve_pairs, mos_pairs, tables) in subsets(&runs) {
         let _ = writeln!(out, "**{heading}** ({eve_pairs} EVE / {mos_pairs} MOS pairs)\n");
         table(&mut out, &runs, &tables);
         let _ = writeln!(out);
@@ -116,8 +93,45 @@ pub fn page(dirs: &[PathBuf], commit: Option<&str>) -> Result<String> {
     Ok(out)
 }
 
+/// Refuses runs evaluated on other data than the first's: their rows are of other frames.
+fn same_data(runs: &[Run]) -> Result<()> {
+    let first = &runs[0];
+    for r in &runs[1..] {
+        if r.cfg.data_path != first.cfg.data_path || r.results.eve_pairs != first.results.eve_pairs {
+            bail!(
+                "{} was evaluated on {} ({} EVE pairs) and {} on {} ({}): compare runs on the same data",
+                first.name,
+                first.cfg.data_path,
+                first.results.eve_pairs,
+                r.name,
+                r.cfg.data_path,
+                r.results.eve_pairs
+            );
+        }
+    }
+    Ok(())
+}
+
 /// A subset's EVE and MOS rows.
 type Rows<'a> = (&'a [EveRow], &'a [MosRow]);
+
+/// The tables to show, each with its heading, its pair counts and every run's rows: all
+/// test frames, then each category every run has.
+fn subsets(runs: &[Run]) -> Vec<(String, usize, usize, Vec<Rows<'_>>)> {
+    let first = &runs[0];
+    let whole: Vec<Rows> = runs.iter().map(|r| (r.results.eve.as_slice(), r.results.mos.as_slice())).collect();
+    let mut out = vec![("All test frames".to_string(), first.results.eve_pairs, first.results.mos_pairs, whole)];
+    for c in &first.results.categories {
+        let tables: Option<Vec<Rows>> = runs
+            .iter()
+            .map(|r| r.results.categories.iter().find(|x| x.category == c.category).map(|x| rows(&x.tables)))
+            .collect();
+        if let Some(tables) = tables {
+            out.push((format!("{} frames", c.category), c.tables.eve_pairs, c.tables.mos_pairs, tables));
+        }
+    }
+    out
+}
 
 fn rows(t: &Subset) -> Rows<'_> {
     (t.eve.as_slice(), t.mos.as_slice())
