@@ -200,6 +200,30 @@ pub fn command(dirs: &[PathBuf], commit: Option<&str>, out: Option<&Path>, force
     Ok(())
 }
 
+/// `radarmoseve compare`: the systems of several evaluated runs on one table, each as
+/// deployed, beside the first run's geometric rows.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// A run folder with results.json; give two or more.
+    #[arg(long = "run", required = true)]
+    runs: Vec<PathBuf>,
+    /// The source commit the runs were made at, for the page's header.
+    #[arg(long)]
+    commit: Option<String>,
+    /// Also write the page here (a new file, or with --force).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Replace an existing --out file.
+    #[arg(long)]
+    force: bool,
+}
+
+impl Args {
+    pub fn run(self) -> Result<()> {
+        command(&self.runs, self.commit.as_deref(), self.out.as_deref(), self.force)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,18 +1,118 @@
-//! `radarmoseve synth` and `radarmoseve data stats`.
+//! `radarmoseve synth`, `radarmoseve convert` and `radarmoseve data …`.
 
-use crate::config::Config;
+use crate::config::{Config, ConfigArgs};
+use crate::data::source::{ReadOptions, SourceFormat};
+use crate::data::synth::{Difficulty, Preset};
+use crate::data::Split;
 use anyhow::Result;
-use std::path::Path;
+use clap::Subcommand;
+use std::path::{Path, PathBuf};
+
+/// `radarmoseve synth`: a synthetic 4D-radar sequence in the RadarMOSEVE layout.
+#[derive(clap::Args, Debug)]
+pub struct SynthArgs {
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, value_enum, default_value = "road")]
+    preset: Preset,
+    #[arg(long, default_value_t = 600)]
+    frames: u32,
+    #[arg(long, default_value_t = 3108)]
+    seed: u64,
+    /// `hard` adds convoys, sparse stretches, occlusion, resolution cells, a sensor ahead
+    /// of the rotation centre and odometry noise (every value recorded in meta.yaml).
+    #[arg(long, value_enum, default_value = "standard")]
+    difficulty: Difficulty,
+    /// Any generator parameter, `key=value` (repeatable), e.g. `doppler_unambiguous=13.9`.
+    #[arg(long = "set")]
+    set: Vec<String>,
+}
+
+impl SynthArgs {
+    pub fn run(self) -> Result<()> {
+        synth(&self.out, self.preset, self.difficulty, self.frames, self.seed, &self.set)
+    }
+}
+
+/// `radarmoseve convert`: any supported source into the RadarMOSEVE layout (never
+/// writing into SRC).
+#[derive(clap::Args, Debug)]
+pub struct ConvertArgs {
+    #[arg(long = "from", value_enum)]
+    format: SourceFormat,
+    src: PathBuf,
+    #[arg(long)]
+    to: PathBuf,
+    /// The split that the converted frames are listed in.
+    #[arg(long, value_enum, default_value = "test")]
+    split: Split,
+    #[command(flatten)]
+    read: ReadOptions,
+}
+
+impl ConvertArgs {
+    pub fn run(self) -> Result<()> {
+        let c = crate::data::convert::convert(self.format, &self.src, &self.to, self.split, &self.read)?;
+        let left_out = match c.without_speed {
+            0 => String::new(),
+            n => format!("; left out {n} frames with no ego speed within the tolerance"),
+        };
+        println!(
+            "wrote {} frames from {} to {} (split {}){left_out}",
+            c.frames,
+            self.src.display(),
+            self.to.display(),
+            self.split
+        );
+        Ok(())
+    }
+}
+
+/// `radarmoseve data …`: inspecting a dataset or a recording.
+#[derive(Subcommand, Debug)]
+pub enum DataCommand {
+    /// Frames, usable pairs per split and why the others were dropped, points per frame,
+    /// moving share and ego-speed range.
+    Stats {
+        dir: PathBuf,
+        #[command(flatten)]
+        cfg: ConfigArgs,
+    },
+    /// The sensor statistics the synthetic generator is calibrated on (static Doppler
+    /// residual around a RANSAC ego-velocity fit, points off the fit, points per frame,
+    /// ranges), as a markdown table row, for a recording of any format.
+    Calibrate {
+        #[arg(long = "from", value_enum, default_value = "moseve")]
+        format: SourceFormat,
+        src: PathBuf,
+        #[command(flatten)]
+        read: ReadOptions,
+        /// The row's name (default: the folder name).
+        #[arg(long)]
+        name: Option<String>,
+        /// Print the table header first.
+        #[arg(long)]
+        header: bool,
+    },
+    /// A ROS 2 bag's (MCAP) topics, message types and counts, and each PointCloud2
+    /// topic's fields, for choosing `--topic`, `--doppler-field` and `--speed-topic`.
+    Inspect { bag: PathBuf },
+}
+
+impl DataCommand {
+    pub fn run(self) -> Result<()> {
+        match self {
+            DataCommand::Calibrate { format, src, read, name, header } => {
+                crate::commands::calibrate::command(format, &src, &read, name, header)
+            }
+            DataCommand::Inspect { bag } => inspect(&bag),
+            DataCommand::Stats { dir, cfg } => stats(&dir, &cfg.load()?),
+        }
+    }
+}
 
 /// `radarmoseve synth`: a synthetic sequence written to `out`, with its frame categories.
-pub fn synth(
-    out: &Path,
-    preset: crate::data::synth::Preset,
-    difficulty: crate::data::synth::Difficulty,
-    frames: u32,
-    seed: u64,
-    set: &[String],
-) -> Result<()> {
+pub fn synth(out: &Path, preset: Preset, difficulty: Difficulty, frames: u32, seed: u64, set: &[String]) -> Result<()> {
     use crate::data::categories::Category;
     crate::fsutil::ensure_outside_datasets(out, "synth")?;
     let params = crate::data::synth::SynthParams::new(preset, difficulty, frames, seed).with_overrides(set)?;

@@ -43,3 +43,21 @@ fn write(s: &Session, e: &Evaluation) -> Result<()> {
     }
     Ok(())
 }
+
+/// `radarmoseve evaluate`: the paper's tables for a run, learned models and classical
+/// baselines.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[arg(long)]
+    run: std::path::PathBuf,
+    #[arg(long, value_enum, default_value = "test")]
+    split: Split,
+    /// Overrides of the run's config, such as `data_path=...`.
+    overrides: Vec<String>,
+}
+
+impl Args {
+    pub fn run(self) -> Result<()> {
+        command(&Session::existing(&self.run, &self.overrides)?, self.split).map(|_| ())
+    }
+}

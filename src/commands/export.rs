@@ -289,3 +289,24 @@ fn assemble(stage: &Path, meta: &str) -> Result<()> {
     }
     Ok(())
 }
+
+/// `radarmoseve export`: a run's best models as TorchScript (eve.pt, mos.pt, moseve.pt,
+/// stream.pt and the streaming pieces).
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[arg(long)]
+    run: PathBuf,
+    /// Where to write them (default: <run>/export).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Replace existing files.
+    #[arg(long)]
+    force: bool,
+}
+
+impl Args {
+    pub fn run(self) -> Result<()> {
+        export(&self.run, self.out.as_deref(), self.force)?.iter().for_each(|p| println!("wrote {}", p.display()));
+        Ok(())
+    }
+}

@@ -15,7 +15,7 @@ use crate::run::RunDir;
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// How `infer` predicts.
@@ -341,27 +341,78 @@ fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     Ok((estimate, f.points.iter().copied().zip(moving).collect()))
 }
 
-pub fn command(
-    run: &Path,
-    input: &Input,
-    out: &Path,
-    (frames, votes): (bool, Option<usize>),
-    limits: Limits,
-    overrides: &[String],
-) -> Result<()> {
-    let s = infer(run, input, out, InferMode::from_flags(frames, votes), limits, overrides)?;
-    println!(
-        "infer: {} frames, {} predicted, {} without enough history (frames t-a and t-2a, a = {} from {}), {} flagged (σ above {} m/s, or a speed change above {} m/s per frame), {:.2} frames/s; wrote {}",
-        s.frames,
-        s.predicted,
-        s.without_history,
-        s.frame_interval,
-        s.interval_from,
-        s.flagged,
-        limits.max_sigma,
-        limits.max_step,
-        s.frames_per_s,
-        out.display()
-    );
-    Ok(())
+/// `radarmoseve infer`: ego speed and a moving probability for every point of every frame
+/// of a sequence.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[arg(long)]
+    run: PathBuf,
+    #[arg(long)]
+    data: PathBuf,
+    #[arg(long, value_enum, default_value = "moseve")]
+    format: SourceFormat,
+    /// A new folder for frames/*.txt and summary.csv, or a new `.mcap` bag with the
+    /// clouds, moving probabilities and ego velocity (the table attached).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    read: ReadOptions,
+    /// Every point of every frame through whole-frame chunks, several predictions per
+    /// point (`--votes`), instead of the stream: slower, and labels every point from
+    /// its own neighbourhood.
+    #[arg(long, conflicts_with = "stream")]
+    frames: bool,
+    /// Predictions per point with `--frames` (each a different resampling; default 3).
+    #[arg(long, requires = "frames", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    votes: Option<usize>,
+    /// One frame at a time, as a robot sees them (the default): each frame sampled once
+    /// (num_point points) and encoded once per network; every point takes the
+    /// prediction of its nearest sampled point.
+    #[arg(long)]
+    stream: bool,
+    /// Flag frames whose ego speed's σ exceeds this (m/s; the Doppler-fit head gives
+    /// a σ, the paper's head none).
+    #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
+    max_sigma: f32,
+    /// Flag frames whose speed differs from the last trusted frame's by more than this
+    /// per frame (m/s; beyond 2σ): 1 is 10 m/s² at 10 Hz. It is what flags a frame
+    /// whose points all move with the sensor, which looks like standing still.
+    #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
+    max_speed_step: f32,
+    /// Overrides of the run's config for this data, such as `data.frame_interval=13`
+    /// (default for a bag: a frame interval of about 1 s at its rate) or `num_point=256`.
+    overrides: Vec<String>,
+}
+
+/// A positive, finite speed in m/s.
+fn positive_speed(text: &str) -> std::result::Result<f32, String> {
+    let v: f32 = text.parse().map_err(|e| format!("{text:?}: {e}"))?;
+    if v > 0.0 && v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("{text}: must be a positive speed in m/s"))
+    }
+}
+
+impl Args {
+    pub fn run(self) -> Result<()> {
+        let input = Input { path: &self.data, format: self.format, read: &self.read };
+        let limits = Limits { max_sigma: self.max_sigma, max_step: self.max_speed_step };
+        let mode = InferMode::from_flags(self.frames, self.votes);
+        let s = infer(&self.run, &input, &self.out, mode, limits, &self.overrides)?;
+        println!(
+            "infer: {} frames, {} predicted, {} without enough history (frames t-a and t-2a, a = {} from {}), {} flagged (σ above {} m/s, or a speed change above {} m/s per frame), {:.2} frames/s; wrote {}",
+            s.frames,
+            s.predicted,
+            s.without_history,
+            s.frame_interval,
+            s.interval_from,
+            s.flagged,
+            limits.max_sigma,
+            limits.max_step,
+            s.frames_per_s,
+            self.out.display()
+        );
+        Ok(())
+    }
 }

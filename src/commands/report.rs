@@ -256,6 +256,28 @@ fn base64(bytes: &[u8]) -> String {
     out
 }
 
+/// `radarmoseve report`: one self-contained HTML page of a run or of a study root.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// A run folder, or a study's root folder (or give it as --run).
+    #[arg(required_unless_present = "run", conflicts_with = "run")]
+    dir: Option<PathBuf>,
+    /// The same folder, as `render` and `evaluate` take it.
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// Where to write the page (default: <dir>/report.html).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+impl Args {
+    pub fn run(self) -> Result<()> {
+        let dir = self.dir.or(self.run).expect("clap requires one of them");
+        println!("wrote {}", report(&dir, self.out.as_deref())?.display());
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

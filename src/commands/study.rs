@@ -381,6 +381,31 @@ fn chart(study: &StudyFile, results: &[VariantResult]) -> Result<Picture> {
     })
 }
 
+/// `radarmoseve study`: a study file's variants × seeds of the pipeline, then mean ± std
+/// tables.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// A study YAML file (see studies/).
+    file: PathBuf,
+    /// Seeds to run instead of the file's, comma-separated (`--seeds 1,2`).
+    #[arg(long, value_delimiter = ',')]
+    seeds: Option<Vec<i64>>,
+    /// Run again the finished runs whose config differs from the study's (another
+    /// `data_path`, say), instead of refusing.
+    #[arg(long)]
+    force: bool,
+    /// Overrides applied to every run, such as `data_path=...` or `eve.epoch=2`.
+    overrides: Vec<String>,
+}
+
+impl Args {
+    pub fn run(self, stop: &StopSignal) -> Result<()> {
+        let root = run(&self.file, self.seeds, &self.overrides, self.force, stop)?;
+        println!("study: wrote {} and results.md", root.join("results.json").display());
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,6 +8,7 @@
 //! guard), `overrides` applies `key=value` overrides, `hydra` reads the authors' Hydra
 //! files, and `validate` checks every section, each by itself.
 
+mod args;
 mod hydra;
 mod load;
 mod overrides;
@@ -15,6 +16,7 @@ pub mod reference;
 mod sections;
 mod validate;
 
+pub use args::ConfigArgs;
 pub use sections::*;
 
 use crate::device::{AllocatorCache, Runtime};

@@ -44,12 +44,14 @@ impl StopSignal {
     }
 }
 
-/// How a stage command treats existing outputs.
-#[derive(Debug, Clone, Copy, Default)]
+/// How a stage command treats existing outputs (its `--resume` and `--force`).
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
 pub struct StageOptions {
     /// Continue an interrupted stage from its last checkpoint.
+    #[arg(long)]
     pub resume: bool,
-    /// Redo a stage whose outputs exist.
+    /// Redo stages whose outputs already exist.
+    #[arg(long)]
     pub force: bool,
 }
 

@@ -508,3 +508,33 @@ pub fn command(
     }
     Ok(())
 }
+
+/// `radarmoseve bench`: times training steps, inference, neighbour backends and the
+/// loader (default model size).
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Timed runs per benchmark, after one warm-up.
+    #[arg(long, default_value_t = 3)]
+    runs: usize,
+    /// Largest N of the neighbour-search benchmarks (512, 2048, 8192, …).
+    #[arg(long, default_value_t = 8192)]
+    max_points: i64,
+    /// Only this group (scripts/bench_pairs.py runs each in its own process).
+    #[arg(long, value_enum)]
+    only: Option<Group>,
+    /// Also profile one run of each benchmark with libtorch's operator profiler into
+    /// this new folder, each trace summarised beside it (`<row>.md`) and in the table.
+    #[arg(long)]
+    profile: Option<PathBuf>,
+    #[command(flatten)]
+    cfg: crate::config::ConfigArgs,
+}
+
+impl Args {
+    pub fn run(self) -> anyhow::Result<()> {
+        command(self.json, self.runs, self.max_points, self.only, self.profile, self.cfg.load()?)
+    }
+}

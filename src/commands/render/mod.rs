@@ -412,3 +412,42 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
     }
     Ok(())
 }
+
+/// `radarmoseve render`: a run's pictures (bird's-eye views, ego speed over the test
+/// split, training curves), and with `--video` an animation.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[arg(long)]
+    run: PathBuf,
+    /// Frame numbers to draw (default: three test frames).
+    #[arg(long, value_delimiter = ',')]
+    frames: Option<Vec<u32>>,
+    /// Where to write the PNGs (default: <run>/pictures).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Replace existing pictures.
+    #[arg(long)]
+    force: bool,
+    /// Also write `sequence.gif`: the bird's-eye view of every frame of `--frames`, or
+    /// of every test frame with its history, at 10 frames a second.
+    #[arg(long)]
+    video: bool,
+    /// Overrides of the run's config, such as `data_path=...`.
+    overrides: Vec<String>,
+}
+
+impl Args {
+    pub fn run(self) -> Result<()> {
+        let s = Session::existing(&self.run, &self.overrides)?;
+        if self.video {
+            let path = self.out.clone().unwrap_or_else(|| s.run().root.join("pictures")).join("sequence.gif");
+            let range = self.frames.clone().unwrap_or_else(|| test_frames(&s));
+            let n = video::video(&s, &range, &path, self.force)?;
+            println!("wrote {} ({n} frames)", path.display());
+        }
+        render_run(&s, self.frames, self.out.as_deref(), self.force)?
+            .iter()
+            .for_each(|p| println!("wrote {}", p.display()));
+        Ok(())
+    }
+}
