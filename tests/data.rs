@@ -715,3 +715,43 @@ fn mos_samples_carry_the_static_weight_of_each_of_their_points() {
         }
     }
 }
+
+/// The origins the generator writes explain its labels and what a threshold on |v'| with
+/// the true velocity gets wrong: ghosts and spurious points carry a mover's or a random
+/// Doppler, clutter and the static world none.
+#[test]
+fn every_synthetic_point_has_an_origin_that_explains_its_label_and_doppler() {
+    use radarmoseve::data::origins::Origin;
+    use radarmoseve::egomotion::compensated_doppler_planar;
+    let params = SynthParams::new(Preset::Road, Difficulty::Hard, 300, 21);
+    let dir = common::tmpdir("origins").join("ds");
+    generate(&params).write(&dir).unwrap();
+    let ds = moseve::read(&dir).unwrap();
+    assert_eq!(ds.origins.len(), ds.frames.len(), "origins.csv names every listed frame");
+    let mut share_above = std::collections::BTreeMap::<Origin, (usize, usize)>::new();
+    for f in ds.frames.values() {
+        let origins = &ds.origins[&f.number];
+        let labels = f.labels.as_ref().unwrap();
+        assert_eq!(origins.len(), f.points.len());
+        for (o, &l) in origins.iter().zip(labels) {
+            assert_eq!(*o == Origin::Mover, l == 1, "frame {}: a {} labelled {l}", f.number, o.name());
+        }
+        let m = ds.motion[&f.number];
+        let v = compensated_doppler_planar(&f.points, [m.lateral, m.forward]);
+        for (o, v) in origins.iter().zip(v) {
+            let e = share_above.entry(*o).or_default();
+            e.0 += (v.abs() > params.moving_threshold as f32) as usize;
+            e.1 += 1;
+        }
+    }
+    let share = |o: Origin| share_above.get(&o).map_or(f64::NAN, |&(k, n)| k as f64 / n as f64);
+    for o in [Origin::World, Origin::Mover, Origin::Ghost, Origin::Clutter, Origin::Spurious] {
+        assert!(share_above.get(&o).is_some_and(|&(_, n)| n > 0), "no {} point in 300 hard road frames", o.name());
+    }
+    assert!(share(Origin::World) < 0.05 && share(Origin::Clutter) < 0.05, "{share_above:?}");
+    assert!(share(Origin::Ghost) > 0.5 && share(Origin::Spurious) > 0.5, "{share_above:?}");
+    // A file that no longer fits its frames is refused by name.
+    std::fs::write(dir.join("origins.csv"), "frame,origins\n0,w\n").unwrap();
+    let e = err_text(moseve::read(&dir));
+    assert!(e.contains("origins.csv:2") && e.contains("1 origins for frame 0"), "{e}");
+}

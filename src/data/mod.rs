@@ -9,6 +9,7 @@ pub mod loader;
 pub mod moseve;
 pub mod motion;
 pub mod nuscenes;
+pub mod origins;
 pub mod pairs;
 pub mod sampling;
 pub mod source;
@@ -137,6 +138,8 @@ pub struct Dataset {
     pub categories: BTreeMap<u32, categories::Category>,
     /// The sensor's true motion per frame from `motion.csv`, where the dataset has one.
     pub motion: BTreeMap<u32, motion::Motion>,
+    /// Each point's origin per frame from `origins.csv`, where the dataset has one.
+    pub origins: BTreeMap<u32, Vec<origins::Origin>>,
 }
 
 impl Dataset {

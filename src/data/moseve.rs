@@ -88,7 +88,8 @@ pub fn read(root: &Path) -> Result<Dataset> {
     }
     let mut motion = super::motion::read(root)?;
     motion.retain(|n, _| frames.contains_key(n));
-    Ok(Dataset { root: root.to_path_buf(), meta, frames, splits, categories, motion })
+    let origins = super::origins::read(root, &|n| frames.get(&n).map(|f| f.points.len()))?;
+    Ok(Dataset { root: root.to_path_buf(), meta, frames, splits, categories, motion, origins })
 }
 
 /// A split file's frame numbers, each with "file:line" for errors.

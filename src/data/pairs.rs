@@ -134,6 +134,7 @@ mod tests {
             splits,
             categories: Default::default(),
             motion: Default::default(),
+            origins: Default::default(),
         }
     }
 

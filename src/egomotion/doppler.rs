@@ -106,6 +106,14 @@ pub fn compensated_doppler(raw: &[[f32; 4]], speed: f32) -> Vec<f32> {
         .expect("float32 velocities")
 }
 
+/// The compensated radial velocity v' of each raw point, for a planar ego velocity
+/// (lateral, forward).
+pub fn compensated_doppler_planar(raw: &[[f32; 4]], velocity: [f64; 2]) -> Vec<f32> {
+    let x = to_xy_plane(&points_to_tensor(raw).unsqueeze(0));
+    let v = Tensor::from_slice(&velocity.map(|c| c as f32));
+    Vec::<f32>::try_from(compensate_planar(&x, &v).select(-1, 3).flatten(0, -1)).expect("float32 velocities")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -20,6 +20,7 @@ mod world;
 
 use super::categories::{self, Category, FrameNote};
 use super::motion::{self, Motion};
+use super::origins::{self, Origin};
 use super::{Frame, LabelKind, LayoutMeta, Split};
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
@@ -390,14 +391,19 @@ pub struct Synthetic {
     pub meta: LayoutMeta,
     pub notes: Vec<FrameNote>,
     pub motion: Vec<Motion>,
+    /// Each frame's points' origins, in their order.
+    pub origins: Vec<Vec<Origin>>,
 }
 
 impl Synthetic {
-    /// Writes the dataset folder (never replacing one), `frames.csv` and `motion.csv` included.
+    /// Writes the dataset folder (never replacing one), `frames.csv`, `motion.csv` and
+    /// `origins.csv` included.
     pub fn write(&self, dst: &Path) -> Result<()> {
         let csv = categories::to_csv(&self.notes);
         let motion = motion::to_csv(&self.motion);
-        let extra = [(categories::FILE, csv.as_str()), (motion::FILE, motion.as_str())];
+        let origins = origins::to_csv(self.frames.iter().map(|f| f.number).zip(self.origins.iter().map(Vec::as_slice)));
+        let extra =
+            [(categories::FILE, csv.as_str()), (motion::FILE, motion.as_str()), (origins::FILE, origins.as_str())];
         super::moseve::write_with(dst, &self.frames, &self.splits, &self.meta, &extra)
     }
 
@@ -407,6 +413,7 @@ impl Synthetic {
 
     /// The dataset in memory, as reading the written folder would give it.
     pub fn into_dataset(self) -> super::Dataset {
+        let origins = self.frames.iter().map(|f| f.number).zip(self.origins).collect();
         super::Dataset {
             root: "<memory>".into(),
             meta: self.meta,
@@ -414,6 +421,7 @@ impl Synthetic {
             splits: self.splits,
             categories: self.notes.iter().map(|n| (n.frame, n.category)).collect(),
             motion: (0..).zip(self.motion).collect(),
+            origins,
         }
     }
 }
@@ -429,6 +437,7 @@ pub fn generate(params: &SynthParams) -> Synthetic {
     let speeds = odometry(params, &poses);
     let mut frames = Vec::with_capacity(poses.len());
     let mut notes = Vec::with_capacity(poses.len());
+    let mut origins: Vec<Vec<Origin>> = Vec::with_capacity(poses.len());
     let motion = poses
         .iter()
         .map(|p| {
@@ -439,7 +448,8 @@ pub fn generate(params: &SynthParams) -> Synthetic {
     for (i, pose) in poses.iter().enumerate() {
         let scan = sensor::detect_frame(params, i, pose, &path, &objects, &walls, &mut rng);
         let points: Vec<[f32; 4]> = scan.detections.iter().map(|d| d.point).collect();
-        let labels: Vec<u8> = scan.detections.iter().map(|d| d.moving as u8).collect();
+        let labels: Vec<u8> = scan.detections.iter().map(|d| (d.origin == Origin::Mover) as u8).collect();
+        origins.push(scan.detections.iter().map(|d| d.origin).collect());
         notes.push(classify(params, i as u32, &points, &labels, &scan));
         frames.push(Frame { number: i as u32, labels: Some(labels), points, ego_speed: Some(speeds[i] as f32) });
     }
@@ -451,7 +461,7 @@ pub fn generate(params: &SynthParams) -> Synthetic {
     extra.insert("category_shares".to_string(), serde_yaml::to_value(shares).expect("shares serialise"));
     let meta = LayoutMeta { source: "synth".into(), labels: LabelKind::Truth, speed: true, extra };
     let splits = split_blocks(params, &notes);
-    Synthetic { frames, splits, meta, notes, motion }
+    Synthetic { frames, splits, meta, notes, motion, origins }
 }
 
 const ODOMETRY_STREAM: u64 = 0x0d0;

@@ -4,6 +4,7 @@
 
 use super::world::{dot, forward, right, Footprint, Object, Path, Placement, Pose, Wall};
 use super::{Preset, SynthParams};
+use crate::data::origins::Origin;
 use crate::rng::Rng;
 use std::collections::HashSet;
 use std::f64::consts::PI;
@@ -13,10 +14,10 @@ const SENSOR_HEIGHT: f64 = 0.8;
 /// hidden: a point on the body's near surface stays visible.
 const OCCLUSION_MARGIN: f64 = 0.35;
 
-/// One detection before labelling.
+/// One detection, and what it is a return of (its label: moving where a mover's).
 pub(super) struct Detection {
     pub point: [f32; 4],
-    pub moving: bool,
+    pub origin: Origin,
 }
 
 /// A frame's detections, and what the frame classification needs to know about it.
@@ -176,6 +177,11 @@ pub(super) fn detect_frame(
         let obj = &world[index];
         let v_obj = [dot(at.velocity, right(sensor.heading)), dot(at.velocity, forward(sensor.heading))];
         let moving = obj.moving(params.moving_threshold);
+        let origin = match (moving, obj.speed() > 0.0) {
+            (true, _) => Origin::Mover,
+            (false, true) => Origin::Slow,
+            (false, false) => Origin::World,
+        };
         let v_rel2 = [v_obj[0] - v_sensor[0], v_obj[1] - v_sensor[1]];
         let (r_dir, f_dir) = (right(at.heading), forward(at.heading));
         let detected_before = out.len();
@@ -199,7 +205,7 @@ pub(super) fn detect_frame(
             }
             let vz = if obj.bob > 0.0 { obj.bob * (2.0 * PI * t / 3.0 + sc[2]).sin() } else { 0.0 };
             let v_rel = [v_rel2[0], v_rel2[1], vz - v_sensor[2]];
-            out.push(Detection { point: measure(params, s, v_rel, rng), moving });
+            out.push(Detection { point: measure(params, s, v_rel, rng), origin });
             if moving && rng.chance(params.ghost_rate) {
                 ghosts.push((xy, sc[2], v_rel));
             }
@@ -242,7 +248,7 @@ fn multipath(
         let mirrored = [xy[0] - 2.0 * d * n[0], xy[1] - 2.0 * d * n[1]];
         let s = to_sensor(sensor, mirrored, z);
         if in_view(params, s) {
-            out.push(Detection { point: measure(params, s, v_rel, rng), moving: false });
+            out.push(Detection { point: measure(params, s, v_rel, rng), origin: Origin::Ghost });
         }
     }
 }
@@ -293,10 +299,12 @@ fn clutter(params: &SynthParams, v_sensor: [f64; 3], rng: &mut Rng, out: &mut Ve
             }
         }
         let mut point = measure(params, s, v_rel, rng);
+        let mut origin = Origin::Clutter;
         if k >= wanted {
             point[3] = doppler_reading(params, rng.uniform(-12.0, 12.0)) as f32;
+            origin = Origin::Spurious;
         }
-        out.push(Detection { point, moving: false });
+        out.push(Detection { point, origin });
     }
 }
 

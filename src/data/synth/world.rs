@@ -70,11 +70,15 @@ impl Object {
 
     /// Whether the object is labelled moving (its world speed above the threshold).
     pub fn moving(&self, threshold: f64) -> bool {
-        let speed = match self.motion {
+        self.speed() > threshold
+    }
+
+    /// Its speed over the ground (m/s).
+    pub fn speed(&self) -> f64 {
+        match self.motion {
             Motion::Straight { velocity, .. } => velocity[0].hypot(velocity[1]),
             Motion::Road { speed, .. } => speed.abs(),
-        };
-        speed > threshold
+        }
     }
 }
 
