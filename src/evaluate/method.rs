@@ -108,6 +108,16 @@ pub struct MosRows {
     pub id: MethodId,
     pub name: String,
     pub rows: Vec<ClassRow>,
+    pub scored: Scored,
+}
+
+/// Which points of a frame a MOS row labels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scored {
+    /// The `num_point` points sampled from it, as the paper scores (`RawSample::cur`).
+    Sampled,
+    /// Every point, in the frame's order.
+    Frame,
 }
 
 /// A row of the EVE table. `run` adds what the table's notes say about the method (a

@@ -11,6 +11,7 @@ mod eve;
 mod fits;
 pub mod method;
 mod mos;
+pub mod origins;
 pub mod report;
 pub mod results;
 pub mod samples;
@@ -76,6 +77,11 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Evaluation> {
             mos.extend(timed(|| method.run(&cx, m, &mut notes), |r: &MosRows| (r.name.clone(), r.rows.len()))?);
         }
     }
+    let th = s.cfg().baselines.mos_threshold;
+    let origins = mos_data.as_ref().and_then(|m| origins::table(s.data(), m.samples.get(s), &mos, th));
+    if origins.is_some() {
+        notes.push(format!("errors by origin (origins.csv): a static origin's share of points called moving; a mover's share missed, split at |v'| = {th} m/s with the sensor's true velocity (motion.csv), which the threshold with the true velocity cannot see below"));
+    }
     let categories = tables::per_category(s, &eve, &mos, &mut notes);
     let motion = &s.data().motion;
     let turning = tables::subset(motion, &eve, &mos, &|f| motion.get(&f).is_some_and(Motion::turning))
@@ -94,6 +100,7 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Evaluation> {
         mos: tables::mos_rows(&mos, &|_| true),
         categories,
         turning,
+        origins,
         notes,
     };
     Ok(Evaluation { results, eve, mos })

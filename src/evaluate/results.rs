@@ -46,6 +46,10 @@ pub struct Results {
     /// motion (`motion.csv`) and some evaluated frames turn.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub turning: Option<TurningResults>,
+    /// Each MOS row's errors by the origin of the points, where the dataset records
+    /// origins (`origins.csv`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub origins: Option<Vec<super::origins::OriginErrors>>,
     pub notes: Vec<String>,
 }
 

@@ -6,7 +6,7 @@
 //! the moving class.
 
 use crate::evaluate::context::{Context, MosData};
-use crate::evaluate::method::{MethodId, MosMethod, MosRows};
+use crate::evaluate::method::{MethodId, MosMethod, MosRows, Scored};
 use anyhow::Result;
 
 pub struct AllStatic;
@@ -14,7 +14,7 @@ pub struct AllStatic;
 impl MosMethod for AllStatic {
     fn run(&self, cx: &Context, m: &MosData, _notes: &mut Vec<String>) -> Result<Option<MosRows>> {
         let rows = m.samples.get(cx.s).iter().map(|x| (x.frame, vec![0; x.seg.len()], x.seg.clone())).collect();
-        Ok(Some(MosRows { id: MethodId::AllStatic, name: "no point moving".into(), rows }))
+        Ok(Some(MosRows { id: MethodId::AllStatic, name: "no point moving".into(), rows, scored: Scored::Sampled }))
     }
 }
 

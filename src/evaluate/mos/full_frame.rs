@@ -6,7 +6,7 @@
 //! has one), not with the velocity pass's.
 
 use crate::evaluate::context::{Context, MosData};
-use crate::evaluate::method::{MethodId, MosMethod, MosRows};
+use crate::evaluate::method::{MethodId, MosMethod, MosRows, Scored};
 use crate::predict::{history, Deployable, Estimates, Predictor, DEFAULT_VOTES};
 use crate::task::Task;
 use anyhow::{Context as _, Result};
@@ -35,7 +35,7 @@ impl MosMethod for FullFrame {
             "{NAME}: every point of the frame, as `infer --frames` labels it ({DEFAULT_VOTES} predictions a point or more, moving where their mean probability is above 0.5), each frame compensated with its deployed ego estimate; the other rows score the {} sampled points",
             s.cfg().num_point
         ));
-        Ok(Some(MosRows { id: MethodId::LearnedMosFullFrame, name: NAME.into(), rows }))
+        Ok(Some(MosRows { id: MethodId::LearnedMosFullFrame, name: NAME.into(), rows, scored: Scored::Frame }))
     }
 }
 

@@ -3,7 +3,7 @@
 
 use crate::evaluate::context::{Context, MosData};
 use crate::evaluate::fits::icp_fit;
-use crate::evaluate::method::{MethodId, MosMethod, MosRows};
+use crate::evaluate::method::{MethodId, MosMethod, MosRows, Scored};
 use anyhow::Result;
 
 pub struct IcpResidual;
@@ -24,6 +24,11 @@ impl MosMethod for IcpResidual {
                 (x.frame, moving, x.seg.clone())
             })
             .collect();
-        Ok(Some(MosRows { id: MethodId::IcpResidual, name: format!("ICP residual > {r} m"), rows }))
+        Ok(Some(MosRows {
+            id: MethodId::IcpResidual,
+            name: format!("ICP residual > {r} m"),
+            rows,
+            scored: Scored::Sampled,
+        }))
     }
 }

@@ -1,7 +1,7 @@
 //! The learned MOS model's row.
 
 use crate::evaluate::context::{Context, MosData};
-use crate::evaluate::method::{MethodId, MosMethod, MosRows};
+use crate::evaluate::method::{MethodId, MosMethod, MosRows, Scored};
 use crate::predict::mos_predictions;
 use crate::task::Task;
 use anyhow::Result;
@@ -18,6 +18,11 @@ impl MosMethod for Network {
         let model = s.model(Task::Mos);
         s.load_best(Task::Mos, &model)?;
         let rows = mos_predictions(s, &model, m.samples.pairs.clone(), &m.speeds)?;
-        Ok(Some(MosRows { id: MethodId::LearnedMos, name: "RadarMOSEVE (learned)".into(), rows }))
+        Ok(Some(MosRows {
+            id: MethodId::LearnedMos,
+            name: "RadarMOSEVE (learned)".into(),
+            rows,
+            scored: Scored::Sampled,
+        }))
     }
 }

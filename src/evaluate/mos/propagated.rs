@@ -6,7 +6,7 @@ use super::threshold::{compensated_threshold, pass_source};
 use crate::baselines::propagate_over_clusters;
 use crate::data::Speeds;
 use crate::evaluate::context::{Context, MosData};
-use crate::evaluate::method::{MethodId, MosMethod, MosRows};
+use crate::evaluate::method::{MethodId, MosMethod, MosRows, Scored};
 use crate::evaluate::samples::RawSample;
 use crate::metrics::MosMetrics;
 use anyhow::Result;
@@ -24,7 +24,7 @@ impl MosMethod for Propagated {
         let rows =
             m.samples.get(s).iter().map(|x| (x.frame, propagated(x, &m.speeds, th, radius), x.seg.clone())).collect();
         let name = format!("abs(v') > {th} m/s, {} speed, {NAME}", pass_source(s));
-        Ok(Some(MosRows { id: MethodId::ThresholdPassPropagated, name, rows }))
+        Ok(Some(MosRows { id: MethodId::ThresholdPassPropagated, name, rows, scored: Scored::Sampled }))
     }
 }
 

@@ -6,7 +6,7 @@ use crate::config::EveEstimate;
 use crate::egomotion::{compensate, compensate_planar, EgoFit};
 use crate::evaluate::context::{Context, MosData};
 use crate::evaluate::fits::ransac_paper;
-use crate::evaluate::method::{MethodId, MosMethod, MosRows};
+use crate::evaluate::method::{MethodId, MosMethod, MosRows, Scored};
 use crate::evaluate::samples::RawSample;
 use crate::points::points_to_tensor;
 use crate::predict::ClassRow;
@@ -87,7 +87,7 @@ impl MosMethod for Threshold {
                 (MethodId::ThresholdTrueVelocity, "the true velocity (planar, motion.csv)".into(), label(&velocity))
             }
         };
-        Ok(Some(MosRows { id, name: format!("abs(v') > {th} m/s, {what}"), rows }))
+        Ok(Some(MosRows { id, name: format!("abs(v') > {th} m/s, {what}"), rows, scored: Scored::Sampled }))
     }
 }
 

@@ -1,6 +1,7 @@
 //! `results.md`: every table of `Results`, then its notes.
 
 use super::{eve_columns, Column, MOS_COLUMNS};
+use crate::evaluate::origins::{Count, OriginErrors, STATIC};
 use crate::evaluate::results::{EveRow, MosRow, Results};
 use std::fmt::Write as _;
 
@@ -11,6 +12,10 @@ pub fn markdown(r: &Results) -> String {
     if !r.mos.is_empty() {
         let _ = writeln!(out, "\n## Moving object segmentation ({} split, {} frame pairs)\n", r.split, r.mos_pairs);
         mos_table(&mut out, &r.mos);
+    }
+    if let Some(errors) = &r.origins {
+        let _ = writeln!(out, "\n## MOS errors by origin ({} split)\n", r.split);
+        origin_table(&mut out, errors);
     }
     let subsets = r.categories.iter().map(|c| (format!("{} frames", c.category), &c.tables));
     let turning =
@@ -126,6 +131,7 @@ mod tests {
                 tables: Subset { eve_pairs: 0, mos_pairs: 0, eve: vec![empty], mos: Vec::new() },
             }],
             turning: None,
+            origins: None,
             notes: vec!["a note".into()],
         }
     }
@@ -150,5 +156,25 @@ mod tests {
         let e = format!("{:#}", Results::read(&path).unwrap_err());
         assert!(e.contains(&path.display().to_string()) && e.contains("evaluate again"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+/// Each row's share of wrong calls by origin, with the points counted under each share.
+fn origin_table(out: &mut String, rows: &[OriginErrors]) {
+    let statics: Vec<String> = STATIC.iter().map(|o| format!("{} called moving", o.name())).collect();
+    let _ = writeln!(out, "| method | {} | movers missed, |v'| ≤ τ | movers missed, |v'| > τ |", statics.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---|".repeat(STATIC.len() + 2));
+    let cell = |c: Count| if c.points == 0 { "-".to_string() } else { format!("{:.3} of {}", c.share(), c.points) };
+    for r in rows {
+        let cells: Vec<String> =
+            STATIC.iter().map(|o| cell(r.false_moving.get(o).copied().unwrap_or_default())).collect();
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} |",
+            r.method,
+            cells.join(" | "),
+            cell(r.movers_below),
+            cell(r.movers_above)
+        );
     }
 }
