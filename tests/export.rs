@@ -475,10 +475,18 @@ fn the_stream_equals_the_three_frame_path() {
 
 /// The same with the Doppler-fit head, whose frame levels carry the frame itself to the
 /// fit; its σ comes through the stream and the exported decoder as well, and MOS takes
-/// frames compensated with its planar velocity (`model.ego_motion=planar`).
+/// frames compensated with its planar velocity (`model.ego_motion=planar`), with the
+/// ego-motion's evidence and the residual head (`model.mos_head=residual`), whose frame
+/// levels carry the threshold's margin to the decoder and which, untrained, is the
+/// threshold on |v'|.
 #[test]
 fn the_doppler_fit_head_streams_and_exports_as_the_three_frame_path() {
-    let planar = ["model.eve_head=doppler_fit".into(), "model.ego_motion=planar".into()];
+    let planar = [
+        "model.eve_head=doppler_fit".into(),
+        "model.ego_motion=planar".into(),
+        "model.mos_evidence=true".into(),
+        "model.mos_head=residual".into(),
+    ];
     stream_equals_the_three_frame_path("stream-fit", &planar);
 }
 
@@ -513,6 +521,8 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         (piece("eve_encode"), piece("eve_decode"), piece("mos_encode"), piece("mos_decode"));
     let (mut eve_levels, mut mos_levels): (Vec<Tensor>, Vec<Option<Tensor>>) = (Vec::new(), Vec::new());
     let mut streamed = Vec::new();
+    // The points above the threshold in the frames compared (none would compare nothing).
+    let mut above = 0;
     assert!(samples[4].equal(&stream.sample(&frames[4])), "one deterministic sample a frame");
     for (t, f) in frames.iter().enumerate() {
         let out = stream.push(f);
@@ -543,6 +553,11 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
             let got = d.mos_input(&x, &EveOutput::of(&eve)).select(-1, 3).reshape([-1]);
             let by_hand = Tensor::from_slice(&by_hand);
             assert!(rel(&got, &by_hand) < 1e-5, "frame {t}: planar compensation");
+            // Untrained, the residual head calls moving exactly the points the threshold does.
+            let threshold = got.abs().gt(cfg.baselines.mos_threshold).to_kind(tch::Kind::Int64);
+            let calls = logits.argmax(-1, false).reshape([-1]);
+            assert!(calls.equal(&threshold), "frame {t}: the untrained residual head is the threshold");
+            above += threshold.sum(tch::Kind::Int64).int64_value(&[]);
             // Both σs at three times the unscaled model's (a frame that fell back keeps its own).
             let x1 = radarmoseve::egomotion::to_xy_plane(&samples[t - a]);
             let u = EveOutput::of(&tch::no_grad(|| unscaled.as_ref().unwrap().eve(&x, &x1))).row(0);
@@ -559,6 +574,7 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         assert!(rel(out.logits.as_ref().unwrap(), &logits) < 1e-5, "frame {t}: logits");
         assert_eq!(out.moving.as_ref().unwrap().len(), cfg.num_point as usize);
     }
+    assert!(!fit || above > 0, "some point above the threshold");
     // The exported pieces, one frame at a time.
     for (t, p) in samples.iter().enumerate() {
         eve_levels.push(eve_enc.forward_ts(&[p]).unwrap());

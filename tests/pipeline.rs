@@ -632,8 +632,10 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
 /// speed compensating MOS's input), the learned selection in place of the head's
 /// estimate (`model.eve_estimate=selection`, fitted by the velocity pass) and MOS on the
 /// ego-motion's evidence (`model.mos_evidence`, scaled by the selection's σs) and the
-/// Doppler-fit head's static weights (`model.mos_static_weight`) through every command of
-/// a run: the pipeline, evaluate, export and infer in both modes.
+/// Doppler-fit head's static weights (`model.mos_static_weight`), with the residual MOS
+/// head (`model.mos_head=residual`, the threshold at step 0, validated as epoch 0 and kept
+/// unless an epoch beats it) through every command of a run: the pipeline, evaluate,
+/// export and infer in both modes.
 #[test]
 fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer() {
     let dir = common::tmpdir("planar");
@@ -646,13 +648,21 @@ fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer
             "model.eve_estimate=selection",
             "model.mos_evidence=true",
             "model.mos_static_weight=true",
+            "model.mos_head=residual",
             "eve.epoch=1",
             "mos.epoch=1",
         ]
         .map(String::from),
     );
-    run("pipeline", &a);
+    let said = run("pipeline", &a);
     let run_dir = dir.join("runs/tiny");
+    // Epoch 0, the threshold, was validated and is the bar the kept epoch clears.
+    let line = said.lines().find(|l| l.starts_with("mos epoch 0 (the threshold")).expect("an epoch-0 line");
+    let untrained: f64 = line.split("val mIoU ").nth(1).unwrap()[..5].parse().unwrap();
+    let st = radarmoseve::run::RunDir { root: run_dir.clone() }.state(radarmoseve::task::Task::Mos).unwrap().unwrap();
+    let (best, kept) = (st.best_value.unwrap(), st.best_epoch.unwrap());
+    assert!(best >= untrained - 1e-3 && (kept == -1 || kept == 0), "{line}; kept epoch {kept} with {best}");
+    assert_eq!(st.history.len(), 1, "epoch 0 is not a trained epoch");
     // The velocity pass fitted the selection, which evaluate, export and infer then use.
     let selector = radarmoseve::run::RunDir { root: run_dir.clone() }.selector().unwrap().expect("selector.json");
     assert!(selector.scorer.weights.iter().any(|w| w.abs() > 1e-3), "a fitted scorer: {selector:?}");

@@ -164,6 +164,8 @@ fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
         "mos_velocity": m.mos_velocity,
         "mos_evidence": m.mos_evidence,
         "mos_static_weight": m.mos_static_weight,
+        "mos_head": m.mos_head,
+        "mos_threshold": cfg.baselines.mos_threshold,
         "eve_head": m.eve_head,
         "ego_motion": m.ego_motion,
         "eve_estimate": m.eve_estimate,

@@ -116,6 +116,16 @@ impl Default for Config {
 }
 
 impl Config {
+    /// The ego-motion's evidence MOS takes (`model.mos_evidence`): within the full-frame
+    /// RANSAC's band, the static set the selection refits; with the threshold's margin
+    /// where the residual head starts from it (`model.mos_head: residual`).
+    pub fn mos_evidence(&self) -> Option<crate::egomotion::Evidence> {
+        let margin = (self.model.mos_head == MosHead::Residual).then_some(self.baselines.mos_threshold);
+        self.model
+            .mos_evidence
+            .then_some(crate::egomotion::Evidence { band: self.baselines.ransac_full_threshold, margin })
+    }
+
     pub fn to_yaml(&self) -> String {
         serde_yaml::to_string(self).expect("a Config always serialises")
     }

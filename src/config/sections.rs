@@ -296,6 +296,21 @@ pub struct ModelConfig {
     /// fit (`egomotion::static_weights_at`): how much the learned ego motion relied on the
     /// point being static. Off for the paper's model.
     pub mos_static_weight: bool,
+    /// MOS's output: the paper's (`paper`), or `residual`: the moving logit is the
+    /// threshold's own on |v'| (`baselines.mos_threshold`), a learned scale times the
+    /// point's margin (|v'| − τ) in units of the ego-motion's σ, plus the network's
+    /// correction, whose last layer starts at zero. At step 0 it is the threshold; the
+    /// untrained model is validated as epoch 0, so that training keeps what improves on
+    /// it. Needs `model.mos_evidence`.
+    pub mos_head: MosHead,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum MosHead {
+    #[default]
+    Paper,
+    Residual,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
@@ -369,6 +384,7 @@ impl Default for ModelConfig {
             mos_velocity: MosVelocity::Compensated,
             mos_evidence: false,
             mos_static_weight: false,
+            mos_head: MosHead::Paper,
             eve_head: EveHead::Regress,
             eve_irls_steps: 3,
             eve_irls_width: 0.15,

@@ -2,7 +2,7 @@
 //! `Config::validate` checks the top-level keys and asks every section in turn.
 
 use super::{
-    BaselineConfig, Config, DataConfig, EgoMotion, EveHead, ModelConfig, MosVelocity, StageConfig, TrainConfig,
+    BaselineConfig, Config, DataConfig, EgoMotion, EveHead, ModelConfig, MosHead, MosVelocity, StageConfig, TrainConfig,
 };
 use crate::distributed::DistributedConfig;
 use anyhow::{bail, Context, Result};
@@ -86,6 +86,9 @@ impl ModelConfig {
         }
         if self.mos_evidence && self.mos_velocity != MosVelocity::Compensated {
             bail!("model.mos_evidence = true: needs model.mos_velocity = compensated (the evidence is of the compensated velocity)");
+        }
+        if self.mos_head == MosHead::Residual && !self.mos_evidence {
+            bail!("model.mos_head = residual: needs model.mos_evidence = true (the threshold's margin is in units of the ego-motion's σ, part of its evidence)");
         }
         if self.mos_static_weight && self.eve_head != EveHead::DopplerFit {
             bail!(

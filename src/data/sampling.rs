@@ -26,9 +26,9 @@ pub struct SampleSpec {
     pub augment: Option<Augment>,
     /// MOS: the EVE-predicted speed of every frame; frames are compensated with it.
     pub compensation: Option<Arc<Speeds>>,
-    /// MOS with `model.mos_evidence`: the static set's band (m/s) of the ego-motion's
-    /// per-point evidence (`egomotion::evidence`), appended to each point after v'.
-    pub evidence: Option<f64>,
+    /// MOS with `model.mos_evidence`: the ego-motion's per-point evidence
+    /// (`egomotion::Evidence`), appended to each point after v'.
+    pub evidence: Option<crate::egomotion::Evidence>,
     /// MOS with `model.mos_static_weight`: the points the Doppler-fit head weighed in the
     /// velocity pass; each sampled point takes the weight of those nearest to it, appended
     /// after the evidence.
@@ -139,10 +139,10 @@ pub fn collate(samples: &[Sample], spec: &SampleSpec) -> Batch {
             x = compensate_planar(&x, &Tensor::from_slice(&v));
         }
         // The evidence of the points as measured, before the augmentation moves them.
-        let evidence = spec.evidence.map(|band| {
+        let evidence = spec.evidence.map(|evidence| {
             let sigma: Vec<f32> =
                 samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].sigma.unwrap_or([f32::NAN; 2])).collect();
-            crate::egomotion::evidence(&x, &Tensor::from_slice(&sigma), band)
+            evidence.of(&x, &Tensor::from_slice(&sigma))
         });
         let weights = samples[0].static_weight.is_some().then(|| {
             let w = stack(&|s| &s.static_weight.as_ref().expect("static weights in every sample")[i], 1);

@@ -43,22 +43,42 @@ fn xy_norm(x: &Tensor) -> Tensor {
 /// already that far out needs no finer scale.
 const EVIDENCE_CLIP: f64 = 10.0;
 
-/// The ego-motion's per-point evidence, MOS's two extra inputs (`model.mos_evidence`), of
-/// compensated points `B×N×4` (v' in the XY plane) and their frames' velocity σ `B×2`
-/// (lateral, forward): `B×N×2`, each point's v' in units of the uncertainty the ego
-/// motion leaves on it, v' / √(σ_r² + band²) (σ_r: the velocity's σ projected on the
-/// point's direction; band: the sensor's noise floor), clipped to ±`EVIDENCE_CLIP`; and
-/// whether the point is in the static set the estimate explains, |v'| < band.
-pub fn evidence(compensated: &Tensor, sigma: &Tensor, band: f64) -> Tensor {
-    let b = compensated.size()[0];
-    let sigma = sigma.reshape([b, 1, 2]).to_kind(compensated.kind());
-    let xyz = compensated.narrow(-1, 0, 3);
-    let direction = xyz.narrow(-1, 0, 2) / xy_norm(&xyz).clamp_min(MIN_XY_NORM);
-    let projected = (direction * sigma).square().sum_dim_intlist(-1, false, compensated.kind());
-    let v = compensated.select(-1, 3);
-    let scaled = (&v / (projected + band * band).sqrt()).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
-    let in_static_set = v.abs().lt(band).to_kind(compensated.kind());
-    Tensor::stack(&[scaled, in_static_set], -1)
+/// The ego-motion's per-point evidence, MOS's extra inputs after v' (`model.mos_evidence`):
+/// for compensated points `B×N×4` (v' in the XY plane) and their frames' velocity σ `B×2`
+/// (lateral, forward), `B×N×2`: each point's v' in units of the uncertainty the ego motion
+/// leaves on it, v' / √(σ_r² + band²) (σ_r: the velocity's σ projected on the point's
+/// direction; band: the sensor's noise floor), clipped to ±`EVIDENCE_CLIP`; and whether
+/// the point is in the static set the estimate explains, |v'| < band. With `margin` (the
+/// residual MOS head's, `model.mos_head: residual`), a third channel: the threshold's own
+/// margin (|v'| − τ) in the same units, clipped alike, whose sign is the threshold's call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Evidence {
+    pub band: f64,
+    /// The threshold τ (m/s) on |v'|, where MOS takes its margin.
+    pub margin: Option<f64>,
+}
+
+impl Evidence {
+    pub fn channels(&self) -> i64 {
+        2 + self.margin.is_some() as i64
+    }
+
+    pub fn of(&self, compensated: &Tensor, sigma: &Tensor) -> Tensor {
+        let b = compensated.size()[0];
+        let sigma = sigma.reshape([b, 1, 2]).to_kind(compensated.kind());
+        let xyz = compensated.narrow(-1, 0, 3);
+        let direction = xyz.narrow(-1, 0, 2) / xy_norm(&xyz).clamp_min(MIN_XY_NORM);
+        let projected = (direction * sigma).square().sum_dim_intlist(-1, false, compensated.kind());
+        let unit = (projected + self.band * self.band).sqrt();
+        let v = compensated.select(-1, 3);
+        let scaled = (&v / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
+        let in_static_set = v.abs().lt(self.band).to_kind(compensated.kind());
+        let mut columns = vec![scaled, in_static_set];
+        if let Some(threshold) = self.margin {
+            columns.push(((v.abs() - threshold) / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP));
+        }
+        Tensor::stack(&columns, -1)
+    }
 }
 
 /// Moves the radial velocity of `…×4` points into the XY plane: v ← v / cos φ with
@@ -123,7 +143,8 @@ mod tests {
         // Ahead (sees the forward σ), to the right (the lateral σ), and at 45° (both); v'
         // 0.3, 0.1 and 2.0 m/s; σ (lateral 0.2, forward 0.4), band 0.15.
         let x = Tensor::from_slice(&[0.0f32, 10.0, 0.0, 0.3, 5.0, 0.0, 1.0, 0.1, 3.0, 3.0, 0.0, 2.0]).view([1, 3, 4]);
-        let e = evidence(&x, &Tensor::from_slice(&[0.2f32, 0.4]), 0.15);
+        let sigma = Tensor::from_slice(&[0.2f32, 0.4]);
+        let e = Evidence { band: 0.15, margin: None }.of(&x, &sigma);
         let got = Vec::<f32>::try_from(e.flatten(0, -1)).unwrap();
         let diagonal = (0.5f32 * 0.2 * 0.2 + 0.5 * 0.4 * 0.4 + 0.15 * 0.15).sqrt();
         let want = [
@@ -137,10 +158,17 @@ mod tests {
         for (g, w) in got.iter().zip(want) {
             assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
         }
+        // With the threshold's margin: (|v'| − 0.6) in the same units, its sign the call.
+        let e = Evidence { band: 0.15, margin: Some(0.6) }.of(&x, &sigma);
+        let margin = Vec::<f32>::try_from(e.select(-1, 2).flatten(0, -1)).unwrap();
+        assert!((margin[0] - (0.3 - 0.6) / (0.4f32 * 0.4 + 0.15 * 0.15).sqrt()).abs() < 1e-5, "{margin:?}");
+        assert!((margin[2] - (2.0 - 0.6) / diagonal).abs() < 1e-5, "{margin:?}");
+        assert!(margin[0] < 0.0 && margin[1] < 0.0 && margin[2] > 0.0);
         // Far out of the static set: clipped.
         let fast = Tensor::from_slice(&[0.0f32, 10.0, 0.0, -30.0]).view([1, 1, 4]);
-        let e = evidence(&fast, &Tensor::from_slice(&[0.0f32, 0.0]), 0.15);
-        assert_eq!(Vec::<f32>::try_from(e.flatten(0, -1)).unwrap(), vec![-EVIDENCE_CLIP as f32, 0.0]);
+        let e = Evidence { band: 0.15, margin: Some(0.6) }.of(&fast, &Tensor::from_slice(&[0.0f32, 0.0]));
+        let c = EVIDENCE_CLIP as f32;
+        assert_eq!(Vec::<f32>::try_from(e.flatten(0, -1)).unwrap(), vec![-c, 0.0, c]);
     }
 
     #[test]

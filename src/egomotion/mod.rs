@@ -14,8 +14,8 @@ mod static_weight;
 mod weighted;
 
 pub use doppler::{
-    compensate, compensate_planar, compensated_doppler, compensated_doppler_planar, evidence, forward_projection,
-    to_xy_plane, xy_plane_points, Velocity,
+    compensate, compensate_planar, compensated_doppler, compensated_doppler_planar, forward_projection, to_xy_plane,
+    xy_plane_points, Evidence, Velocity,
 };
 pub use fit::fit_ego_velocity;
 pub use ransac::{

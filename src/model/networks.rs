@@ -5,7 +5,7 @@ use super::fit_head::{DopplerFitHead, Irls};
 use super::layers::{BnSettings, Mlp, Mode};
 use super::trace::Trace;
 use super::transition::{TransitionDown, TransitionUp};
-use crate::config::{EveHead, ModelConfig, MosVelocity, NetConfig, ObjectAttention, ScenarioAttention};
+use crate::config::{EveHead, ModelConfig, MosHead, MosVelocity, NetConfig, ObjectAttention, ScenarioAttention};
 use crate::neighbours::NeighbourSearch;
 use tch::nn::Path;
 use tch::{Kind, Tensor};
@@ -43,14 +43,22 @@ pub struct Encoder {
     features: Features,
 }
 
-/// The evidence's channels (`egomotion::evidence`): v' in σ, and the static set.
+/// The evidence's channels (`egomotion::Evidence`): v' in σ, and the static set; then,
+/// for the residual head, the threshold's margin, at `MARGIN_CHANNEL` of MOS's input.
 const EVIDENCE_CHANNELS: i64 = 2;
+const MARGIN_CHANNEL: i64 = 4 + EVIDENCE_CHANNELS;
 
 /// The channels MOS takes after v' from the ego motion: the evidence
-/// (`model.mos_evidence`), then the static weight (`model.mos_static_weight`).
+/// (`model.mos_evidence`, with the margin for `model.mos_head: residual`), then the
+/// static weight (`model.mos_static_weight`).
 fn ego_input_channels(m: &ModelConfig) -> i64 {
-    EVIDENCE_CHANNELS * m.mos_evidence as i64 + m.mos_static_weight as i64
+    let residual = m.mos_head == MosHead::Residual;
+    (EVIDENCE_CHANNELS + residual as i64) * m.mos_evidence as i64 + m.mos_static_weight as i64
 }
+
+/// The residual head's scale of the margin at step 0: a point 1σ past the threshold is
+/// moving with probability 0.73.
+const INITIAL_MARGIN_SCALE: f64 = 1.0;
 
 /// What of a point (x, y, z, v) the encoder's first layer sees; x, y, z always place the
 /// neighbourhoods.
@@ -242,6 +250,9 @@ pub struct MosNet {
     transition_ups: Vec<TransitionUp>,
     transformers: Vec<PointAttention>,
     mlp: Mlp,
+    /// The residual head's learned scale of the threshold's margin (`model.mos_head:
+    /// residual`): the logits are the threshold's, [0, scale · margin], plus `mlp`'s.
+    margin_scale: Option<Tensor>,
 }
 
 impl MosNet {
@@ -266,19 +277,35 @@ impl MosNet {
             let hood = if i + 1 == nblocks { object_hood(m) } else { scenario_hood(m) };
             transformers.push(PointAttention::self_attention(&(p / "transformers" / i), fine, d, k, hood));
         }
+        let mlp = Mlp::new(&(p / "mlp"), &[32, 64, 64, 2], false);
+        let margin_scale = (m.mos_head == MosHead::Residual).then(|| {
+            // The correction starts at nothing: at step 0 the model is the threshold.
+            mlp.zero_last();
+            p.var("margin_scale", &[1], tch::nn::Init::Const(INITIAL_MARGIN_SCALE))
+        });
         MosNet {
             encoder: Encoder::new(&(p / "encoder"), cfg, true, features, bn),
             fc2: Mlp::new(&(p / "fc2"), &[top, 512, 512, top], false),
             transformer2: PointAttention::self_attention(&(p / "transformer2"), top, d, k, scenario_hood(m)),
             transition_ups,
             transformers,
-            mlp: Mlp::new(&(p / "mlp"), &[32, 64, 64, 2], false),
+            mlp,
+            margin_scale,
         }
     }
 
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
         let (f, levels) = self.encoder.forward(x1, x2, s, mode, trace);
-        self.decoder(&f, &levels, s, mode, trace)
+        let logits = self.decoder(&f, &levels, s, mode, trace);
+        self.with_threshold(logits, || x1.narrow(-1, MARGIN_CHANNEL, 1))
+    }
+
+    /// The residual head's logits: the threshold's own on the points' margin `B×N×1`,
+    /// plus the network's; the network's alone for the paper's head.
+    fn with_threshold(&self, logits: Tensor, margin: impl FnOnce() -> Tensor) -> Tensor {
+        let Some(scale) = &self.margin_scale else { return logits };
+        let moving = margin().to_kind(logits.kind()) * scale.to_kind(logits.kind());
+        logits + Tensor::cat(&[moving.zeros_like(), moving], -1)
     }
 
     fn decoder(&self, f: &Tensor, levels: &[Level], s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
@@ -335,14 +362,26 @@ impl Staged for EveNet {
     }
 }
 
+/// With the residual head, a MOS frame's levels start with its margin (as a level whose
+/// features are that channel), which the decode adds the threshold's logits from.
 impl Staged for MosNet {
     fn encode(&self, x: &Tensor, s: &Shared, mode: Mode) -> Vec<Level> {
-        self.encoder.frame(x, s, mode, &mut Trace::off())
+        let levels = self.encoder.frame(x, s, mode, &mut Trace::off());
+        match self.margin_scale {
+            None => levels,
+            Some(_) => {
+                let margin = Level { xyz: x.narrow(-1, 0, 3), feats: x.narrow(-1, MARGIN_CHANNEL, 1) };
+                std::iter::once(margin).chain(levels).collect()
+            }
+        }
     }
 
     fn decode(&self, current: &[Level], previous: Option<&[Level]>, s: &Shared, mode: Mode) -> Tensor {
-        let f = self.encoder.combine(current, previous, s, mode, &mut Trace::off());
-        self.decoder(&f, current, s, mode, &mut Trace::off())
+        let skip = self.margin_scale.is_some() as usize;
+        let (cur, prev) = (&current[skip..], previous.map(|p| &p[skip..]));
+        let f = self.encoder.combine(cur, prev, s, mode, &mut Trace::off());
+        let logits = self.decoder(&f, cur, s, mode, &mut Trace::off());
+        self.with_threshold(logits, || current[0].feats.shallow_clone())
     }
 
     fn uses_previous(&self) -> bool {

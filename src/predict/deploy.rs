@@ -3,7 +3,7 @@
 use super::selection;
 use crate::config::{Config, EgoMotion, EveEstimate, MosVelocity};
 use crate::egomotion::select::Ready;
-use crate::egomotion::{compensate, compensate_planar, evidence, static_weight_input, to_xy_plane};
+use crate::egomotion::{compensate, compensate_planar, static_weight_input, to_xy_plane, Evidence};
 use crate::model::{EveOutput, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
@@ -21,8 +21,8 @@ pub struct Deployable {
     compensated: bool,
     /// Whether the compensation uses the lateral speed as well (`model.ego_motion`).
     planar: bool,
-    /// The static set's band where MOS takes the ego-motion's evidence (`model.mos_evidence`).
-    evidence: Option<f64>,
+    /// The ego-motion's evidence, where MOS takes it (`model.mos_evidence`).
+    evidence: Option<Evidence>,
     /// Whether MOS takes the Doppler-fit head's static weights (`model.mos_static_weight`).
     static_weight: bool,
     /// The learned selection that replaces EVE's estimate (`model.eve_estimate`).
@@ -75,7 +75,7 @@ impl Deployable {
             mos,
             compensated: m.mos_velocity != MosVelocity::Raw,
             planar: m.ego_motion == EgoMotion::Planar,
-            evidence: m.mos_evidence.then_some(cfg.baselines.ransac_full_threshold),
+            evidence: cfg.mos_evidence(),
             static_weight: m.mos_static_weight,
             selector: None,
         }
@@ -150,10 +150,10 @@ impl Deployable {
     /// neither.
     pub fn with_ego_inputs(&self, compensated: &Tensor, eve: &EveOutput) -> Tensor {
         let mut columns = vec![compensated.shallow_clone()];
-        if let Some(band) = self.evidence {
+        if let Some(evidence) = &self.evidence {
             // Config validation makes the evidence need the Doppler-fit head, which gives both σs.
             let sigma = eve.velocity_sigma().expect("the Doppler-fit head's σs");
-            columns.push(evidence(compensated, &sigma, band));
+            columns.push(evidence.of(compensated, &sigma));
         }
         if self.static_weight {
             // Config validation makes the weights need the Doppler-fit head, which gives them.

@@ -169,7 +169,7 @@ impl Session {
             Task::Mos => Augment { scale: None, shift: Some(d.shift), speed_noise: d.speed_noise },
         });
         let mos = |on: bool| task == Task::Mos && on;
-        let evidence = mos(self.cfg.model.mos_evidence).then_some(self.cfg.baselines.ransac_full_threshold);
+        let evidence = self.cfg.mos_evidence().filter(|_| task == Task::Mos);
         // Empty until the speeds are read: there are no MOS pairs before.
         let static_weights =
             mos(self.cfg.model.mos_static_weight).then(|| self.static_weights.get().cloned().unwrap_or_default());

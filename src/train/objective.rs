@@ -1,7 +1,7 @@
 //! What differs between the two stages: the loss, the validation metrics, the value that
 //! selects the best epoch, and the summary on the epoch line.
 
-use crate::config::MosSelection;
+use crate::config::{MosHead, MosSelection};
 use crate::data::sampling::Batch;
 use crate::data::Speeds;
 use crate::egomotion::FALLBACK_SIGMA;
@@ -27,6 +27,11 @@ pub trait Objective {
     fn validate(&self, s: &Session, model: &Model, pairs: Vec<(u32, u32)>) -> Result<Values>;
     /// The metrics part of the epoch line.
     fn summary(&self, values: &Values) -> String;
+    /// What the untrained model is, where it is a baseline worth keeping (the residual
+    /// MOS head is the threshold at step 0): validated as epoch 0, it can be the best.
+    fn untrained(&self) -> Option<&'static str> {
+        None
+    }
 }
 
 /// The objective of `task` for a session (MOS reads the velocity predictions).
@@ -34,6 +39,7 @@ pub fn objective(s: &Session, task: Task) -> Result<Box<dyn Objective>> {
     Ok(match task {
         Task::Eve => Box::new(EveObjective { device: s.device(), doppler_weight: s.cfg().train.doppler_loss_weight }),
         Task::Mos => Box::new(MosObjective {
+            residual: s.cfg().model.mos_head == MosHead::Residual,
             selection: s.cfg().train.mos_selection,
             speeds: s.predicted_speeds()?,
             class_weights: Tensor::from_slice(&s.cfg().train.class_weights.map(|w| w as f32)).to_device(s.device()),
@@ -108,6 +114,7 @@ fn mos_selection(choice: MosSelection) -> Selection {
 }
 
 struct MosObjective {
+    residual: bool,
     selection: MosSelection,
     speeds: Arc<Speeds>,
     class_weights: Tensor,
@@ -143,6 +150,10 @@ impl Objective for MosObjective {
             value(v, Metric::ValMiouConfusion),
             value(v, Metric::ValF1Moving)
         )
+    }
+
+    fn untrained(&self) -> Option<&'static str> {
+        self.residual.then_some("the threshold on |v'|, as the residual head starts")
     }
 }
 

@@ -55,6 +55,9 @@ struct Tally {
 impl Trainer<'_> {
     /// Runs the epochs from `state.epochs_done` on; `state` holds each finished one.
     pub fn fit(&mut self, state: &mut StageState, train: &Pairs, val: &Pairs, stop: &StopSignal) -> Result<()> {
+        if state.epochs_done == 0 {
+            self.validate_untrained(val, state)?;
+        }
         for epoch in state.epochs_done..self.settings.epochs {
             let t0 = Instant::now();
             let schedule = self.before_epoch(epoch);
@@ -68,6 +71,23 @@ impl Trainer<'_> {
         }
         let (task, key) = (self.obj.task(), self.policy.selection.metric);
         self.loggers.iter_mut().try_for_each(|l| l.done(task, key, state))
+    }
+
+    /// Epoch 0, where the untrained model is a baseline (`Objective::untrained`): its
+    /// validation, kept as the best so far (`best` its weights, committed with the state),
+    /// so that a later epoch is kept only where it improves on it. Not in the history:
+    /// no training went into it.
+    fn validate_untrained(&mut self, val: &Pairs, state: &mut StageState) -> Result<()> {
+        let (s, task) = (self.s, self.obj.task());
+        let Some(what) = self.obj.untrained().filter(|_| !val.pairs.is_empty()) else { return Ok(()) };
+        let values = self.obj.validate(s, &self.model, val.pairs.clone())?;
+        let saves = self.policy.after_epoch(-1, &values, state);
+        if s.cluster().is_writer() {
+            let staged = checkpoint::stage(s, task, &self.model, &self.opt, &saves)?;
+            s.run().commit(task, state, &staged)?;
+            println!("{task} epoch 0 ({what}): {}", self.obj.summary(&values));
+        }
+        Ok(())
     }
 
     /// The epoch's seed (dropout masks and random FPS starts replay exactly on resume),

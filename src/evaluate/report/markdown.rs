@@ -90,6 +90,26 @@ fn mos_table(out: &mut String, rows: &[MosRow]) {
     }
 }
 
+/// Each row's share of wrong calls by origin, with the points counted under each share.
+fn origin_table(out: &mut String, rows: &[OriginErrors]) {
+    let statics: Vec<String> = STATIC.iter().map(|o| format!("{} called moving", o.name())).collect();
+    let _ = writeln!(out, "| method | {} | movers missed, |v'| ≤ τ | movers missed, |v'| > τ |", statics.join(" | "));
+    let _ = writeln!(out, "|---|{}", "---|".repeat(STATIC.len() + 2));
+    let cell = |c: Count| if c.points == 0 { "-".to_string() } else { format!("{:.3} of {}", c.share(), c.points) };
+    for r in rows {
+        let cells: Vec<String> =
+            STATIC.iter().map(|o| cell(r.false_moving.get(o).copied().unwrap_or_default())).collect();
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} |",
+            r.method,
+            cells.join(" | "),
+            cell(r.movers_below),
+            cell(r.movers_above)
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -156,25 +176,5 @@ mod tests {
         let e = format!("{:#}", Results::read(&path).unwrap_err());
         assert!(e.contains(&path.display().to_string()) && e.contains("evaluate again"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
-    }
-}
-
-/// Each row's share of wrong calls by origin, with the points counted under each share.
-fn origin_table(out: &mut String, rows: &[OriginErrors]) {
-    let statics: Vec<String> = STATIC.iter().map(|o| format!("{} called moving", o.name())).collect();
-    let _ = writeln!(out, "| method | {} | movers missed, |v'| ≤ τ | movers missed, |v'| > τ |", statics.join(" | "));
-    let _ = writeln!(out, "|---|{}", "---|".repeat(STATIC.len() + 2));
-    let cell = |c: Count| if c.points == 0 { "-".to_string() } else { format!("{:.3} of {}", c.share(), c.points) };
-    for r in rows {
-        let cells: Vec<String> =
-            STATIC.iter().map(|o| cell(r.false_moving.get(o).copied().unwrap_or_default())).collect();
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {} |",
-            r.method,
-            cells.join(" | "),
-            cell(r.movers_below),
-            cell(r.movers_above)
-        );
     }
 }

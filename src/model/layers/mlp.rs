@@ -18,6 +18,17 @@ impl Mlp {
         Mlp { layers, trailing_relu }
     }
 
+    /// Zeroes the last layer: the MLP then adds nothing until training moves it.
+    pub fn zero_last(&self) {
+        let last = self.layers.last().expect("an MLP has a layer");
+        tch::no_grad(|| {
+            let _ = last.weight.shallow_clone().zero_();
+            if let Some(b) = &last.bias {
+                let _ = b.shallow_clone().zero_();
+            }
+        });
+    }
+
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let last = self.layers.len() - 1;
         let mut x = x.shallow_clone();
