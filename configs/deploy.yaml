@@ -1,5 +1,5 @@
 # The system this project recommends deploying, sized like configs/demo.yaml (2 CPU cores:
-# D = 64, N = 256) so that `make demo` trains it next to the paper's. Five switches away
+# D = 64, N = 256) so that `make demo` trains it next to the paper's. Six switches away
 # from the paper's model (docs/deployment.md says why each, and where each is worse):
 #   model.eve_head: doppler_fit     EVE fits the Doppler equation through learned static
 #                                   weights, with a σ calibrated on the validation split;
@@ -9,6 +9,10 @@
 #   model.mos_evidence: true        MOS sees v' in units of the ego-motion's uncertainty and
 #                                   whether the point is in the explained static set;
 #   model.mos_static_weight: true   MOS sees the static weight the EVE fit gave each point;
+#   model.mos_head: residual        MOS's moving logit is the threshold's on |v'| plus a
+#                                   learned correction that starts at zero; the untrained
+#                                   model (the threshold) is kept unless an epoch beats it
+#                                   on validation;
 #   train.mos_selection: split      MOS's best epoch by the validation split's mIoU, which,
 #                                   unlike the per-frame mean, does not reward calling
 #                                   nothing moving.
@@ -38,6 +42,7 @@ model:
   eve_estimate: selection
   mos_evidence: true
   mos_static_weight: true
+  mos_head: residual
 train:
   mos_selection: split
 eve:

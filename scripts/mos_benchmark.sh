@@ -8,7 +8,8 @@
 # run's velocity_pred-<sequence>/, beside its own predictions) and are evaluated on its
 # test split. Each variant once: MOS on the paper's input, with the ego-motion's evidence
 # (model.mos_evidence) and with the Doppler-fit head's static weights as well
-# (model.mos_static_weight). Then the per-category tables, mean ± std over the seeds, and the
+# (model.mos_static_weight), and with the residual head on top (model.mos_head=residual,
+# the threshold at step 0, kept unless an epoch beats it on validation). Then the per-category tables, mean ± std over the seeds, and the
 # targets (scripts/mos_table.py); the README's multi-sequence MOS tables come from it.
 #   scripts/mos_benchmark.sh [OUT (default checkpoints/mos-bench)] [extra overrides]
 set -euo pipefail
@@ -18,11 +19,11 @@ OUT=${1:-checkpoints/mos-bench}
 shift || true
 EVE_EPOCHS=${EVE_EPOCHS:-4}
 SEEDS=${SEEDS:-"1 2"}
-# name:model.mos_evidence:train.mos_selection:model.mos_static_weight; the paper's input
+# name:model.mos_evidence:train.mos_selection:model.mos_static_weight:model.mos_head; the paper's input
 # and with the ego-motion's evidence, each with MOS's best epoch chosen by the mean of the
 # frames' mIoU (the reference's) and by the validation split's mIoU; then the evidence and
-# the head's static weights, by the split's mIoU.
-VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split evidence-split:true:split weight-split:true:split:true"}
+# the head's static weights, by the split's mIoU; then the residual head with all of it.
+VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split evidence-split:true:split weight-split:true:split:true residual:true:split:true:residual"}
 SEQUENCES=${SEQUENCES:-"road-a road-b water"}
 source scripts/sequences.sh
 make_sequences "$BIN" "$OUT"
@@ -42,14 +43,14 @@ base_variant() {
   echo "$v"
 }
 for variant in $VARIANTS; do
-  IFS=: read -r vname evidence selection weight <<<"$variant"
-  selection=${selection:-frame} weight=${weight:-false}
+  IFS=: read -r vname evidence selection weight head <<<"$variant"
+  selection=${selection:-frame} weight=${weight:-false} head=${head:-paper}
   for seed in $SEEDS; do
     for name in $SEQUENCES; do
       exp=$(run_name "$vname" "$name" "$seed")
       run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EVE_EPOCHS"
            "model.mos_evidence=$evidence" "train.mos_selection=$selection" "model.mos_static_weight=$weight"
-           "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
+           "model.mos_head=$head" "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
       [ -f "$OUT/runs/$exp/results-frames-mos.csv" ] && continue
       base=$OUT/runs/$(run_name "$(base_variant "$evidence" "$name" "$seed")" "$name" "$seed")
       if [ "$OUT/runs/$exp" != "$base" ] && [ -f "$base/results-frames-mos.csv" ]; then

@@ -42,6 +42,8 @@ LABELS = {
     "evidence-split": "x, y, z, v' and the ego-motion's evidence, the best epoch by the validation split's mIoU",
     "weight-split": "x, y, z, v', the ego-motion's evidence and the head's static weights (model.mos_static_weight=true), "
     "the best epoch by the validation split's mIoU",
+    "residual": "the same with the residual head (model.mos_head=residual): the threshold's logit plus a learned "
+    "correction, epoch 0 (the threshold) kept unless an epoch beats it on validation",
 }
 
 
