@@ -486,8 +486,9 @@ pub fn command(
     let opts = BenchOptions { runs, device, profile, max_points, only, cfg };
     let cfg = &opts.cfg;
     eprintln!(
-        "bench: {}, {} threads, D = {}, K = {}, N = {}, {}, allocator cache {}, fused attention {}",
+        "bench: {} on {}, {} threads, D = {}, K = {}, N = {}, {}, allocator cache {}, fused attention {}",
         crate::device::device_name(device),
+        crate::commands::info::machine(),
         tch::get_num_threads(),
         cfg.model.transformer_dim,
         cfg.model.nneighbor,
