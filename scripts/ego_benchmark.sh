@@ -5,7 +5,8 @@
 # trained on each at two seeds (the demo's config, EVE only, the demo's 4 epochs by
 # default), every run evaluated on its own sequence's test split and, across sequences,
 # the road runs on the other road sequence's. Then the per-category tables, mean ± std
-# over the seeds (scripts/ego_table.py); the README's ego-motion tables come from it.
+# over the seeds (scripts/ego_table.py), printed and written to PAGE (default
+# docs/results/ego-benchmark.md) with the commit, the machine and the date.
 #   scripts/ego_benchmark.sh [OUT (default checkpoints/ego-bench)] [extra overrides]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -32,4 +33,10 @@ for seed in $SEEDS; do
       "$BIN" evaluate --run "$OUT/runs/$from-seed$seed" "data_path=$OUT/data/$to"
   done
 done
-python3 scripts/ego_table.py "$OUT" $SEEDS
+PAGE=${PAGE:-docs/results/ego-benchmark.md}
+{
+  echo "# The ego-motion benchmark"
+  echo
+  echo "Written by \`scripts/ego_benchmark.sh\` (EVE $EPOCHS epochs, seeds $SEEDS) at commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown), on $("$BIN" info | sed -n 's/^machine: //p'), $(date -u +%Y-%m-%d)."
+  python3 scripts/ego_table.py "$OUT" $SEEDS
+} | tee "$PAGE"

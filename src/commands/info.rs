@@ -7,6 +7,7 @@ pub fn print() -> Result<()> {
     println!("radarmoseve {}", env!("CARGO_PKG_VERSION"));
     println!("tch {}, libtorch {}", env!("RADARMOSEVE_TCH_VERSION"), env!("RADARMOSEVE_LIBTORCH_VERSION"));
     println!("libtorch lib: {}", env!("RADARMOSEVE_LIBTORCH_LIB"));
+    println!("machine: {}", machine());
     println!("threads: {} (libtorch intra-op)", tch::get_num_threads());
     println!("python (reads .pth checkpoints, assembles exports): {}", crate::python::Python::find().describe());
     let n = tch::Cuda::device_count();
