@@ -33,8 +33,10 @@ pub fn machine() -> String {
     };
     let model = field("model name").unwrap_or("an unknown CPU");
     let flags: Vec<&str> = field("flags").unwrap_or("").split_whitespace().collect();
-    let shown: Vec<&str> =
-        ["avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile"].into_iter().filter(|f| flags.contains(f)).collect();
+    let shown: Vec<&str> = ["avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile"]
+        .into_iter()
+        .filter(|f| flags.contains(f))
+        .collect();
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
     format!("{model} ({cores} cores; {})", if shown.is_empty() { "no AVX2".to_string() } else { shown.join(", ") })
 }
