@@ -750,8 +750,12 @@ fn every_synthetic_point_has_an_origin_that_explains_its_label_and_doppler() {
     }
     assert!(share(Origin::World) < 0.05 && share(Origin::Clutter) < 0.05, "{share_above:?}");
     assert!(share(Origin::Ghost) > 0.5 && share(Origin::Spurious) > 0.5, "{share_above:?}");
-    // A file that no longer fits its frames is refused by name.
-    std::fs::write(dir.join("origins.csv"), "frame,origins\n0,w\n").unwrap();
+    // A row that no longer fits its frame's points is left out (a note names it); a letter
+    // that is no origin is refused by name.
+    let first = *ds.frames.keys().next().unwrap();
+    std::fs::write(dir.join("origins.csv"), format!("frame,origins\n{first},w\n")).unwrap();
+    assert!(moseve::read(&dir).unwrap().origins.is_empty());
+    std::fs::write(dir.join("origins.csv"), format!("frame,origins\n{first},q\n")).unwrap();
     let e = err_text(moseve::read(&dir));
-    assert!(e.contains("origins.csv:2") && e.contains("1 origins for frame 0"), "{e}");
+    assert!(e.contains("origins.csv:2") && e.contains("`q` is not an origin"), "{e}");
 }

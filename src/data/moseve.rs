@@ -88,7 +88,13 @@ pub fn read(root: &Path) -> Result<Dataset> {
     }
     let mut motion = super::motion::read(root)?;
     motion.retain(|n, _| frames.contains_key(n));
-    let origins = super::origins::read(root, &|n| frames.get(&n).map(|f| f.points.len()))?;
+    let (origins, mismatched) = super::origins::read(root, &|n| frames.get(&n).map(|f| f.points.len()))?;
+    if let Some(first) = mismatched.first() {
+        eprintln!(
+            "note: {first}: {} frames' rows of origins do not have one letter per point of their points file (edited since?); those frames have no origins",
+            mismatched.len()
+        );
+    }
     Ok(Dataset { root: root.to_path_buf(), meta, frames, splits, categories, motion, origins })
 }
 

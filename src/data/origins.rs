@@ -4,7 +4,7 @@
 //! says why a point that a threshold on |v'| gets wrong is there, for `evaluate`'s table
 //! of errors by origin. One row a frame, one letter a point, in the points file's order.
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -74,15 +74,17 @@ pub fn to_csv<'a>(frames: impl IntoIterator<Item = (u32, &'a [Origin])>) -> Stri
     out
 }
 
-/// `root/origins.csv` by frame, each row checked to have one letter per point of its
-/// frame (`points`, by frame; a frame in no split list is left out); empty where there is
-/// no file. Every error names the file and line.
-pub fn read(root: &Path, points: &dyn Fn(u32) -> Option<usize>) -> Result<BTreeMap<u32, Vec<Origin>>> {
+/// `root/origins.csv` by frame (a frame in no split list is left out; `points` gives each
+/// listed frame's point count), empty where there is no file; and the rows whose count of
+/// letters is not their frame's points (a points file edited since the file was written),
+/// as "file:line", left out: the origins only explain errors, and a frame without them is
+/// still a frame. A letter that is no origin is an error that names the file and line.
+pub fn read(root: &Path, points: &dyn Fn(u32) -> Option<usize>) -> Result<(BTreeMap<u32, Vec<Origin>>, Vec<String>)> {
     let path = root.join(FILE);
     let Some(rows) = super::frame_table::read(&path, &["origins"], HEADER)? else {
-        return Ok(BTreeMap::new());
+        return Ok((BTreeMap::new(), Vec::new()));
     };
-    let mut out = BTreeMap::new();
+    let (mut out, mut mismatched) = (BTreeMap::new(), Vec::new());
     for (frame, row) in rows {
         let Some(n) = points(frame) else { continue };
         let letters = &row.values[0];
@@ -95,12 +97,13 @@ pub fn read(root: &Path, points: &dyn Fn(u32) -> Option<usize>) -> Result<BTreeM
                 })
             })
             .collect::<Result<Vec<Origin>>>()?;
-        if origins.len() != n {
-            bail!("{}: {} origins for frame {frame}, whose points file has {n} points", row.at, origins.len());
+        if origins.len() == n {
+            out.insert(frame, origins);
+        } else {
+            mismatched.push(row.at.clone());
         }
-        out.insert(frame, origins);
     }
-    Ok(out)
+    Ok((out, mismatched))
 }
 
 #[cfg(test)]
@@ -108,23 +111,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_file_reads_back_and_a_wrong_row_names_its_line() {
+    fn the_file_reads_back_and_a_row_that_no_longer_fits_is_left_out_by_line() {
         let dir = std::env::temp_dir().join(format!("radarmoseve-origins-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let a = [Origin::World, Origin::Mover, Origin::Ghost];
         let b = [Origin::Clutter, Origin::Spurious, Origin::Slow];
         std::fs::write(dir.join(FILE), to_csv([(0, &a[..]), (1, &b[..])])).unwrap();
         let sizes = |f: u32| (f < 2).then_some(3);
-        let read_back = read(&dir, &sizes).unwrap();
-        assert_eq!(read_back[&0], a);
-        assert_eq!(read_back[&1], b);
-        // A frame in no split list is left out; a row of the wrong length is refused.
-        assert_eq!(read(&dir, &|f| (f == 1).then_some(3)).unwrap().len(), 1);
-        let e = read(&dir, &|_| Some(4)).unwrap_err().to_string();
-        assert!(
-            e.contains("origins.csv:2") && e.contains("3 origins for frame 0") && e.contains("has 4 points"),
-            "{e}"
-        );
+        let (read_back, mismatched) = read(&dir, &sizes).unwrap();
+        assert_eq!((read_back[&0].as_slice(), read_back[&1].as_slice(), mismatched.len()), (&a[..], &b[..], 0));
+        // A frame in no split list is left out; a row of the wrong length is left out and named.
+        assert_eq!(read(&dir, &|f| (f == 1).then_some(3)).unwrap().0.len(), 1);
+        let (kept, mismatched) = read(&dir, &|f| Some(if f == 0 { 4 } else { 3 })).unwrap();
+        assert_eq!(kept.keys().copied().collect::<Vec<_>>(), vec![1]);
+        assert!(mismatched.len() == 1 && mismatched[0].ends_with("origins.csv:2"), "{mismatched:?}");
         std::fs::write(dir.join(FILE), format!("{HEADER}\n0,wmx\n")).unwrap();
         let e = read(&dir, &sizes).unwrap_err().to_string();
         assert!(e.contains("origins.csv:2") && e.contains("`x` is not an origin") && e.contains("g (ghost)"), "{e}");

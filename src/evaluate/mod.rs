@@ -83,7 +83,7 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Evaluation> {
         notes.push(format!("errors by origin (origins.csv): a static origin's share of points called moving; a mover's share missed, split at |v'| = {th} m/s with the sensor's true velocity (motion.csv), which the threshold with the true velocity cannot see below"));
         for e in errors.iter().filter(|e| e.unmatched > 0) {
             notes.push(format!(
-                "errors by origin, {}: {} scored points were not found in their frame and are left out",
+                "errors by origin, {}: {} scored points were not found in their frame, or their frame has no origins, and are left out",
                 e.method, e.unmatched
             ));
         }

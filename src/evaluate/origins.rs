@@ -47,7 +47,7 @@ pub struct OriginErrors {
     /// Movers above it: wrong = missed.
     pub movers_above: Count,
     /// The points scored that were not found in their frame (none but for a sample
-    /// drawn with augmentation).
+    /// drawn with augmentation), or whose frame has no origins or true motion.
     pub unmatched: usize,
 }
 
@@ -74,6 +74,7 @@ pub fn table(ds: &Dataset, samples: &[RawSample], mos: &[MosRows], threshold: f6
             let (Some(origins), Some(motion), Some(f)) =
                 (ds.origins.get(frame), ds.motion.get(frame), ds.frames.get(frame))
             else {
+                e.unmatched += predicted.len();
                 continue;
             };
             let v = true_speed
