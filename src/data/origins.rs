@@ -65,6 +65,9 @@ impl Origin {
     }
 }
 
+/// Each frame's points' origins, by frame.
+pub type ByFrame = BTreeMap<u32, Vec<Origin>>;
+
 /// The file's text: a row per frame, its points' letters in order.
 pub fn to_csv<'a>(frames: impl IntoIterator<Item = (u32, &'a [Origin])>) -> String {
     let mut out = format!("{HEADER}\n");
@@ -79,7 +82,7 @@ pub fn to_csv<'a>(frames: impl IntoIterator<Item = (u32, &'a [Origin])>) -> Stri
 /// letters is not their frame's points (a points file edited since the file was written),
 /// as "file:line", left out: the origins only explain errors, and a frame without them is
 /// still a frame. A letter that is no origin is an error that names the file and line.
-pub fn read(root: &Path, points: &dyn Fn(u32) -> Option<usize>) -> Result<(BTreeMap<u32, Vec<Origin>>, Vec<String>)> {
+pub fn read(root: &Path, points: &dyn Fn(u32) -> Option<usize>) -> Result<(ByFrame, Vec<String>)> {
     let path = root.join(FILE);
     let Some(rows) = super::frame_table::read(&path, &["origins"], HEADER)? else {
         return Ok((BTreeMap::new(), Vec::new()));

@@ -119,11 +119,10 @@ pub fn xy_plane_points(raw: &[[f32; 4]]) -> Vec<[f32; 4]> {
     tensor_to_points(&to_xy_plane(&points_to_tensor(raw)))
 }
 
-/// The compensated radial velocity v' of each raw point, for a forward ego speed.
+/// The compensated radial velocity v' of each raw point, for a forward ego speed: the
+/// planar one with no lateral speed, which changes no bit of the forward compensation.
 pub fn compensated_doppler(raw: &[[f32; 4]], speed: f32) -> Vec<f32> {
-    let x = to_xy_plane(&points_to_tensor(raw).unsqueeze(0));
-    Vec::<f32>::try_from(compensate(&x, &Tensor::from_slice(&[speed])).select(-1, 3).flatten(0, -1))
-        .expect("float32 velocities")
+    compensated_doppler_planar(raw, [0.0, speed as f64])
 }
 
 /// The compensated radial velocity v' of each raw point, for a planar ego velocity
