@@ -4,9 +4,10 @@ VENV := .venv
 PY := $(VENV)/bin/python
 TORCH_VERSION := 2.11.0
 STAMP := $(VENV)/.torch-$(TORCH_VERSION)
-# Independent writers and readers of ROS 2 bags for the MCAP tests (Foxglove's Python
-# packages, with the chunk codecs), never used by the product itself.
-TEST_PY := $(VENV)/.test-py-mcap-1.6.0
+# Independent peers for the tests, never used by the product itself: writers and readers
+# of ROS 2 bags (Foxglove's Python packages, with the chunk codecs), and a WebSocket
+# client with a protobuf decoder for the live view's Foxglove protocol.
+TEST_PY := $(VENV)/.test-py-mcap-1.6.0-websockets-17.4
 # The CUDA headers that the wheel's own CUDA headers include but it does not ship, for
 # building the NCCL backend (header-only, the wheel's CUDA 13.0).
 CUDA_HEADERS := 13.0.*
@@ -32,7 +33,8 @@ $(STAMP):
 	touch $@
 
 $(TEST_PY): $(STAMP)
-	$(PY) -m pip install --quiet --disable-pip-version-check mcap==1.6.0 mcap-ros2-support==0.6.0 zstandard==0.26.0 lz4==4.4.5
+	$(PY) -m pip install --quiet --disable-pip-version-check mcap==1.6.0 mcap-ros2-support==0.6.0 zstandard==0.26.0 lz4==4.4.5 \
+	  websockets==17.4 protobuf==7.37.1
 	touch $@
 
 $(CUDA_STAMP): $(STAMP)

@@ -14,6 +14,19 @@ pub fn threshold_moving(compensated_v: &[f32], threshold: f64) -> Vec<i64> {
 /// from the side) follows the rest of the car.
 pub fn propagate_over_clusters(points: &[[f32; 4]], moving: &[i64], radius: f64) -> Vec<i64> {
     assert_eq!(points.len(), moving.len());
+    let roots = clusters(points, radius);
+    let mut votes = vec![(0usize, 0usize); points.len()];
+    for (&r, &m) in roots.iter().zip(moving) {
+        votes[r].0 += (m == 1) as usize;
+        votes[r].1 += 1;
+    }
+    roots.iter().map(|&r| (2 * votes[r].0 > votes[r].1) as i64).collect()
+}
+
+/// The objects among `points` by single linkage: two points within `radius` m of each
+/// other in x, y and z are one object. Each point's object is named by one of its points
+/// (the same index for every point of it).
+pub fn clusters(points: &[[f32; 4]], radius: f64) -> Vec<usize> {
     let mut parent: Vec<usize> = (0..points.len()).collect();
     fn root(parent: &mut [usize], mut i: usize) -> usize {
         while parent[i] != i {
@@ -32,13 +45,7 @@ pub fn propagate_over_clusters(points: &[[f32; 4]], moving: &[i64], radius: f64)
             }
         }
     }
-    let roots: Vec<usize> = (0..points.len()).map(|i| root(&mut parent, i)).collect();
-    let mut votes = vec![(0usize, 0usize); points.len()];
-    for (&r, &m) in roots.iter().zip(moving) {
-        votes[r].0 += (m == 1) as usize;
-        votes[r].1 += 1;
-    }
-    roots.iter().map(|&r| (2 * votes[r].0 > votes[r].1) as i64).collect()
+    (0..points.len()).map(|i| root(&mut parent, i)).collect()
 }
 
 /// Point-to-point ICP in the XY plane aligning the current frame onto the previous one.

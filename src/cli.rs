@@ -2,7 +2,7 @@
 //! flags and their help live beside its code in `commands::<job>` (`Args`); the stage
 //! commands, whose flags are a config and `--resume`/`--force`, are here.
 
-use crate::commands::{bench, compare, data, evaluate, export, infer, render, report, study};
+use crate::commands::{bench, compare, data, evaluate, export, infer, render, report, study, view};
 use crate::config::{Config, ConfigArgs};
 use crate::run::Session;
 use crate::task::Task;
@@ -65,6 +65,8 @@ enum Command {
     Export(export::Args),
     /// Ego speed and a moving probability for every point of every frame of a sequence.
     Infer(infer::Args),
+    /// The stream over a recording, each frame served live to Foxglove (WebSocket).
+    View(view::Args),
     /// One self-contained HTML page of a run (config, tables, pictures) or of a study root.
     Report(report::Args),
     /// Pictures of a run: bird's-eye views, ego speed over the test split, training curves.
@@ -167,13 +169,20 @@ pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
         );
     }
     let stop = StopSignal::default();
-    if let Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } | Command::Study(_) = command
-    {
+    let stopping = match command {
         // Ctrl-C stops after the current batch with `last` saved.
+        Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } | Command::Study(_) => {
+            Some("stopping after this batch (Ctrl-C again to kill)…")
+        }
+        // Ctrl-C stops after the current frame and closes the connections.
+        Command::View(_) => Some("stopping the live view after this frame…"),
+        _ => None,
+    };
+    if let Some(message) = stopping {
         let on_signal = stop.clone();
         let _ = ctrlc::set_handler(move || {
             on_signal.stop();
-            eprintln!("\nstopping after this batch (Ctrl-C again to kill)…");
+            eprintln!("\n{message}");
         });
     }
     let result = dispatch(command, &stop);
@@ -214,6 +223,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
         Command::Study(args) => args.run(stop),
         Command::Export(args) => args.run(),
         Command::Infer(args) => args.run(),
+        Command::View(args) => args.run(stop),
         Command::Report(args) => args.run(),
         Command::Render(args) => args.run(),
         Command::Bench(args) => args.run(),

@@ -12,6 +12,7 @@ pub mod egomotion;
 pub mod evaluate;
 pub mod ffi;
 pub mod fsutil;
+pub mod live;
 pub mod loss;
 pub mod metrics;
 pub mod model;

@@ -113,24 +113,18 @@ pub fn infer(
     crate::fsutil::ensure_outside(out, input.path, "infer")?;
     // Said before the models and frames load; the atomic write checks again at the end.
     crate::fsutil::ensure_new(out)?;
-    let (run, mut cfg) = RunDir::open(run_dir, overrides)?;
-    let device = crate::device::init_runtime(&cfg.runtime(), 0)?;
-    let net = Deployable::from_run(&cfg, &run, cfg.model.neighbours, device)?;
-    let rec = source::read(input.format, input.path, input.read)?;
-    let (a, interval_from) = frame_interval(cfg.data.frame_interval, overrides, rec.rate_hz);
-    cfg.data.frame_interval = a;
-    let choices = Choices { input, rec: &rec, a, interval_from: &interval_from, overrides };
-    let mut job = Job { net: &net, cfg: &cfg, device, mode, limits, frames: &rec.frames, done: Counts::default() };
+    let p = Prepared::open(run_dir, input, overrides)?;
+    let (cfg, rec) = (&p.cfg, &p.rec);
+    let choices = Choices { input, rec, a: cfg.data.frame_interval, interval_from: &p.interval_from, overrides };
+    let mut job = p.job(mode, limits);
     if writes_bag(out) {
         let doppler = rec.meta.extra.get("doppler_field").and_then(|v| v.as_str()).unwrap_or(bag::DOPPLER_NAMES[0]);
         crate::fsutil::ensure_new(out)?;
         crate::fsutil::replace_atomic(out, |tmp| {
             let mut b = OutBag::create(tmp)?;
-            let table = job.run(|f, estimate, _flag, rows| {
-                let header = rec.headers.get(&f.number).cloned().unwrap_or_else(|| Header {
-                    stamp_ns: (f.number as f64 / cfg.data.frame_rate_hz * 1e9).round() as i64,
-                    frame_id: "radar".into(),
-                });
+            let table = job.run(|f, outcome| {
+                let Outcome::Predicted { estimate, rows, .. } = outcome else { return Ok(()) };
+                let header = p.header(f);
                 let points = rec.raw.get(&f.number).map_or(Points::Plain { doppler }, Points::Bag);
                 b.frame(&header, points, rows, rec.mount.as_ref(), estimate)
             })?;
@@ -140,8 +134,12 @@ pub fn infer(
         crate::fsutil::write_dir_atomic(out, false, |tmp| {
             let frames = tmp.join("frames");
             std::fs::create_dir_all(&frames)?;
-            let table =
-                job.run(|f, estimate, flag, rows| write_frame(&frames, f.number, estimate, flag, limits, rows))?;
+            let table = job.run(|f, outcome| match outcome {
+                Outcome::Predicted { estimate, flag, rows } => {
+                    write_frame(&frames, f.number, estimate, flag, limits, rows)
+                }
+                Outcome::NoHistory(_) => Ok(()),
+            })?;
             let write = |name: &str, bytes: &[u8]| {
                 let path = tmp.join(name);
                 std::fs::write(&path, bytes).with_context(|| format!("cannot write {}", path.display()))
@@ -156,9 +154,52 @@ pub fn infer(
         without_history: job.done.without_history,
         flagged: job.done.flagged,
         frames_per_s: job.done.predicted as f64 / job.done.secs.max(1e-9),
-        frame_interval: a,
-        interval_from,
+        frame_interval: cfg.data.frame_interval,
+        interval_from: p.interval_from.clone(),
     })
+}
+
+/// A run's deployable networks and a recording, ready to predict: what `infer` and the
+/// live view share.
+pub(crate) struct Prepared {
+    pub cfg: crate::config::Config,
+    pub device: tch::Device,
+    pub net: Deployable,
+    pub rec: source::Recording,
+    /// Where the frame interval (`cfg.data.frame_interval`) came from.
+    pub interval_from: String,
+}
+
+impl Prepared {
+    pub fn open(run_dir: &Path, input: &Input, overrides: &[String]) -> Result<Prepared> {
+        let (run, mut cfg) = RunDir::open(run_dir, overrides)?;
+        let device = crate::device::init_runtime(&cfg.runtime(), 0)?;
+        let net = Deployable::from_run(&cfg, &run, cfg.model.neighbours, device)?;
+        let rec = source::read(input.format, input.path, input.read)?;
+        let (a, interval_from) = frame_interval(cfg.data.frame_interval, overrides, rec.rate_hz);
+        cfg.data.frame_interval = a;
+        Ok(Prepared { cfg, device, net, rec, interval_from })
+    }
+
+    pub fn job(&self, mode: InferMode, limits: Limits) -> Job<'_> {
+        let (net, cfg, device, frames) = (&self.net, &self.cfg, self.device, &self.rec.frames[..]);
+        Job { net, cfg, device, mode, limits, frames, done: Counts::default() }
+    }
+
+    /// A frame's stamp and frame id: the recording's own, else its number at the config's
+    /// frame rate, in the frame "radar".
+    pub fn header(&self, f: &Frame) -> Header {
+        self.rec.headers.get(&f.number).cloned().unwrap_or_else(|| Header {
+            stamp_ns: (f.number as f64 / self.cfg.data.frame_rate_hz * 1e9).round() as i64,
+            frame_id: "radar".into(),
+        })
+    }
+}
+
+/// What became of one frame: its prediction, or why there is none.
+pub(crate) enum Outcome<'a> {
+    Predicted { estimate: &'a EgoEstimate, flag: Option<Flag>, rows: &'a [([f32; 4], f32)] },
+    NoHistory(&'a str),
 }
 
 /// What `infer.yaml` records: the input, every choice made for it, and what was counted.
@@ -189,32 +230,30 @@ impl Choices<'_> {
 }
 
 /// The frames, predicted one by one, with the counts and the per-frame table.
-struct Job<'a> {
+pub(crate) struct Job<'a> {
     net: &'a Deployable,
     cfg: &'a crate::config::Config,
     device: tch::Device,
     mode: InferMode,
     limits: Limits,
     frames: &'a [Frame],
-    done: Counts,
+    pub done: Counts,
 }
 
 /// What a job has done.
 #[derive(Debug, Default)]
-struct Counts {
-    predicted: usize,
-    without_history: usize,
-    flagged: usize,
-    secs: f64,
+pub(crate) struct Counts {
+    pub predicted: usize,
+    pub without_history: usize,
+    pub flagged: usize,
+    pub secs: f64,
 }
 
 impl Job<'_> {
-    /// Predicts every frame, hands each predicted one to `emit`, and returns
-    /// `summary.csv`. Progress with an ETA goes to stderr every 10 s.
-    fn run(
-        &mut self,
-        mut emit: impl FnMut(&Frame, &EgoEstimate, Option<Flag>, &[([f32; 4], f32)]) -> Result<()>,
-    ) -> Result<Vec<u8>> {
+    /// Predicts every frame, hands each to `emit` as it is done, and returns
+    /// `summary.csv`. Progress with an ETA goes to stderr every 10 s. An error of `emit`
+    /// stops the job.
+    pub fn run(&mut self, mut emit: impl FnMut(&Frame, Outcome) -> Result<()>) -> Result<Vec<u8>> {
         let (a, seed) = (self.cfg.data.frame_interval, self.cfg.seed as u64);
         let by_number: BTreeMap<u32, &Frame> = self.frames.iter().map(|f| (f.number, f)).collect();
         let ransac = self.cfg.baselines.full_frame_ransac();
@@ -248,12 +287,13 @@ impl Job<'_> {
             let (count, number) = (f.points.len().to_string(), f.number.to_string());
             match result {
                 Err(why) => {
+                    emit(f, Outcome::NoHistory(&why))?;
                     self.done.without_history += 1;
                     csv.write_record([&number, &count, &why, "", "", "", "", "", &ransac_speed, &truth, "", ""])?;
                 }
                 Ok((estimate, rows)) => {
                     let flag = trust.check(f.number, &estimate);
-                    emit(f, &estimate, flag, &rows)?;
+                    emit(f, Outcome::Predicted { estimate: &estimate, flag, rows: &rows })?;
                     let moving = rows.iter().filter(|(_, p)| *p > 0.5).count();
                     let sigma = estimate.sigma.map_or(String::new(), |s| format!("{s:.4}"));
                     let flagged = (flag.is_some() as u8).to_string();
@@ -370,6 +410,16 @@ pub struct Args {
     /// prediction of its nearest sampled point.
     #[arg(long)]
     stream: bool,
+    #[command(flatten)]
+    limits: LimitArgs,
+    /// Overrides of the run's config for this data, such as `data.frame_interval=13`
+    /// (default for a bag: a frame interval of about 1 s at its rate) or `num_point=256`.
+    overrides: Vec<String>,
+}
+
+/// When a frame's ego estimate is flagged as not to be trusted.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct LimitArgs {
     /// Flag frames whose ego speed's σ exceeds this (m/s; the Doppler-fit head gives
     /// a σ, the paper's head none).
     #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
@@ -379,9 +429,12 @@ pub struct Args {
     /// whose points all move with the sensor, which looks like standing still.
     #[arg(long, default_value_t = 1.0, value_parser = positive_speed)]
     max_speed_step: f32,
-    /// Overrides of the run's config for this data, such as `data.frame_interval=13`
-    /// (default for a bag: a frame interval of about 1 s at its rate) or `num_point=256`.
-    overrides: Vec<String>,
+}
+
+impl LimitArgs {
+    pub fn limits(self) -> Limits {
+        Limits { max_sigma: self.max_sigma, max_step: self.max_speed_step }
+    }
 }
 
 /// A positive, finite speed in m/s.
@@ -397,7 +450,7 @@ fn positive_speed(text: &str) -> std::result::Result<f32, String> {
 impl Args {
     pub fn run(self) -> Result<()> {
         let input = Input { path: &self.data, format: self.format, read: &self.read };
-        let limits = Limits { max_sigma: self.max_sigma, max_step: self.max_speed_step };
+        let limits = self.limits.limits();
         let mode = InferMode::from_flags(self.frames, self.votes);
         let s = infer(&self.run, &input, &self.out, mode, limits, &self.overrides)?;
         println!(
