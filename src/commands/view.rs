@@ -59,6 +59,10 @@ fn playback_rate(text: &str) -> std::result::Result<f64, String> {
     }
 }
 
+/// How long the server stays up after the last frame of the last pass, for the clients'
+/// queues to empty: closing it drops what they still hold.
+const DRAIN: Duration = Duration::from_secs(1);
+
 /// The frames the status's rate is measured over.
 const RATE_WINDOW: usize = 10;
 
@@ -69,6 +73,9 @@ struct Played {
     passes: u64,
     late: u64,
     recent: VecDeque<Instant>,
+    /// Frames predicted, and the seconds the passes took (as `infer` counts its rate).
+    predicted: usize,
+    secs: f64,
 }
 
 impl Played {
@@ -129,10 +136,18 @@ impl Args {
                 Ok(()) => {}
             }
         }
+        if !stop.is_set() {
+            // Closing drops what the clients' queues still hold: the last frames.
+            std::thread::sleep(DRAIN);
+        }
         drop(server);
         println!(
-            "view: {} frames published in {} pass(es), {} late (more than one frame's time behind the recording at --rate {})",
-            played.published, played.passes, played.late, self.rate
+            "view: {} frames published in {} pass(es), {} late (more than one frame's time behind the recording at --rate {}), {:.2} frames/s",
+            played.published,
+            played.passes,
+            played.late,
+            self.rate,
+            played.predicted as f64 / played.secs.max(1e-9)
         );
         Ok(())
     }
@@ -143,7 +158,7 @@ impl Args {
         let mut job = p.job(super::infer::InferMode::Stream, self.limits.limits());
         let start = Instant::now();
         let first = p.rec.frames.first().map(|f| p.header(f).stamp_ns);
-        job.run(|f, outcome| {
+        let result = job.run(|f, outcome| {
             if stop.is_set() {
                 return Err(Interrupted.into());
             }
@@ -178,7 +193,9 @@ impl Args {
                 clients: server.clients(),
             };
             server.publish(&frame, &status)
-        })?;
-        Ok(())
+        });
+        played.predicted += job.done.predicted;
+        played.secs += start.elapsed().as_secs_f64();
+        result.map(|_| ())
     }
 }

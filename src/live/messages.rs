@@ -64,9 +64,9 @@ pub fn objects(rows: &[([f32; 4], f32)], radius: f64) -> Vec<Object> {
     let mut boxes: std::collections::BTreeMap<usize, ([f32; 3], [f32; 3], usize)> = Default::default();
     for (x, r) in moving.iter().zip(roots) {
         let b = boxes.entry(r).or_insert(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3], 0));
-        for k in 0..3 {
-            b.0[k] = b.0[k].min(x[k]);
-            b.1[k] = b.1[k].max(x[k]);
+        for (k, &c) in x[..3].iter().enumerate() {
+            b.0[k] = b.0[k].min(c);
+            b.1[k] = b.1[k].max(c);
         }
         b.2 += 1;
     }
@@ -78,7 +78,7 @@ pub fn objects(rows: &[([f32; 4], f32)], radius: f64) -> Vec<Object> {
             points,
         })
         .collect();
-    out.sort_by(|a, b| b.points.cmp(&a.points));
+    out.sort_by_key(|o| std::cmp::Reverse(o.points));
     out
 }
 

@@ -94,6 +94,9 @@ impl Server {
             }
             _ => anyhow::anyhow!("--listen {address}: cannot listen there: {e}"),
         })?);
+        if address.ip().is_unspecified() {
+            eprintln!("note: --listen {address} serves every network interface of this machine, not only this one");
+        }
         let ctx = Context::new();
         let watchers = Arc::new(Watchers::default());
         let handle = WebSocketServer::new()
@@ -152,6 +155,40 @@ impl Drop for Server {
     fn drop(&mut self) {
         if let Some(h) = self.handle.take() {
             h.stop().wait_blocking();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_layout_in_the_docs_shows_the_topics_served() {
+        let layout: serde_json::Value =
+            serde_json::from_str(include_str!("../../docs/foxglove-layout.json")).expect("the layout is JSON");
+        let panels = &layout["configById"];
+        let three_d = &panels["3D!radarmoseve"]["topics"];
+        assert!(three_d[POINTS_TOPIC]["visible"] == true && three_d[OBJECTS_TOPIC]["visible"] == true);
+        let plotted: Vec<&str> =
+            panels["Plot!egospeed"]["paths"].as_array().unwrap().iter().map(|p| p["value"].as_str().unwrap()).collect();
+        assert!(plotted.contains(&format!("{EGO_TOPIC}.speed").as_str()));
+        assert!(plotted.contains(&format!("{EGO_TOPIC}.sigma").as_str()));
+        assert_eq!(panels["RawMessages!status"]["topicPath"], STATUS_TOPIC);
+        // The three panels are the ones the layout places.
+        let placed = layout["layout"].to_string();
+        for id in ["3D!radarmoseve", "Plot!egospeed", "RawMessages!status"] {
+            assert!(placed.contains(id), "{id} is not placed");
+        }
+    }
+
+    #[test]
+    fn an_address_is_host_and_port() {
+        assert_eq!(parse_address("127.0.0.1:0").unwrap().port(), 0);
+        assert!(parse_address("localhost:8765").is_ok());
+        for bad in ["8765", "127.0.0.1", "127.0.0.1:70000", ""] {
+            let e = parse_address(bad).unwrap_err().to_string();
+            assert!(e.contains(&format!("{bad:?}")), "{e}");
         }
     }
 }

@@ -9,8 +9,11 @@ schema the server advertised (a base64 FileDescriptorSet), JSON ones as JSON.
 Modes (one client each; the tests start several at once):
   decode  URL N OUT    subscribe to every channel, decode until N status messages, and
                        write every decoded message to OUT (JSON lines)
-  stall   URL SECS OUT subscribe, read nothing for SECS, then read what is there: writes
-                       the status `published` counts received (their gaps are its losses)
+  stall   URL K OUT    subscribe, read nothing until frame K is published, then read to the
+                       end: writes the status `published` counts received (their gaps
+                       are its losses)
+  drain   URL N        subscribe to every channel and receive until N status messages,
+                       decoding only those (the benchmark's light viewer)
   hangup  URL          subscribe, read one message, and drop the TCP connection mid-stream
   garbage URL          send malformed and oversized messages, then check the server answers
 """
@@ -29,8 +32,16 @@ SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 MESSAGE_DATA = 0x01
 
 
-def open_connection(url):
-    ws = connect(url, subprotocols=SUBPROTOCOLS, max_size=None, open_timeout=20)
+def open_connection(url, receive_buffer=None):
+    """A connection; `receive_buffer` (bytes) shrinks the socket's receive buffer, so that
+    a client that stops reading holds up the server's sends within a few frames."""
+    sock = None
+    if receive_buffer:
+        host, port = url.split("//")[1].rsplit(":", 1)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer)
+        sock.connect((host, int(port)))
+    ws = connect(url, sock=sock, subprotocols=SUBPROTOCOLS, max_size=None, open_timeout=20)
     assert ws.subprotocol in SUBPROTOCOLS, ws.subprotocol
     return ws
 
@@ -133,28 +144,50 @@ def decode_mode(url, n, out):
     assert len(statuses) >= n, f"{len(statuses)} status messages of {n}"
 
 
-def stall_mode(url, secs, out):
+def drain_mode(url, n):
+    """Subscribes to every channel and receives every message until N status messages,
+    decoding only the statuses: a viewer that costs the machine little, for the benchmark."""
     ws = open_connection(url)
     _, channels = handshake(ws)
     subs = subscribe_all(ws, channels)
-    decoders = {s: decoder(c) for s, c in subs.items() if c["encoding"] == "json"}
-    time.sleep(secs)
+    statuses, received = 0, 0
+    while statuses < n:
+        msg = ws.recv(timeout=120)
+        if isinstance(msg, bytes) and msg[0] == MESSAGE_DATA:
+            received += 1
+            sub, _ = struct.unpack_from("<IQ", msg, 1)
+            statuses += subs[sub]["topic"].endswith("/status")
+    ws.close()
+    print(f"drain: {received} messages, {statuses} statuses")
+
+
+def stall_mode(url, resume_at, out):
+    """Subscribes and reads nothing until a second connection sees frame `resume_at`
+    published, then reads until 100 frames past it (or the server closes): what it lost
+    shows as the gaps in the `published` counts it did receive."""
+    ws = open_connection(url, receive_buffer=4096)
+    _, channels = handshake(ws)
+    subs = subscribe_all(ws, channels)
+    watch = open_connection(url)
+    _, watch_channels = handshake(watch)
+    watch_subs = subscribe_all(watch, {i: c for i, c in watch_channels.items() if c["topic"].endswith("/status")})
+    seen = [0]
+    for _, value in data_frames(watch, watch_subs, {1: json.loads}, lambda: seen[0] >= resume_at, 120):
+        seen[0] = value["published"]
+    watch.close()
     published = []
-    deadline = time.time() + 5
-    while time.time() < deadline:
+    deadline = time.time() + 60
+    while time.time() < deadline and not (published and published[-1] >= seen[0] + 100):
         try:
-            msg = ws.recv(timeout=1)
-        except TimeoutError:
-            break
-        except Exception:
+            msg = ws.recv(timeout=10)
+        except Exception:  # closed by the server at its end, or nothing more
             break
         if isinstance(msg, bytes) and msg[0] == MESSAGE_DATA:
             sub, _ = struct.unpack_from("<IQ", msg, 1)
             if subs[sub]["topic"].endswith("/status"):
-                published.append(decoders[sub](msg[13:])["published"])
+                published.append(json.loads(msg[13:])["published"])
     with open(out, "w") as f:
-        json.dump({"published": published}, f)
-    ws.close()
+        json.dump({"resumed_at": seen[0], "published": published}, f)
 
 
 def hangup_mode(url):
@@ -194,8 +227,10 @@ if __name__ == "__main__":
     mode, url = sys.argv[1], sys.argv[2]
     if mode == "decode":
         decode_mode(url, int(sys.argv[3]), sys.argv[4])
+    elif mode == "drain":
+        drain_mode(url, int(sys.argv[3]))
     elif mode == "stall":
-        stall_mode(url, float(sys.argv[3]), sys.argv[4])
+        stall_mode(url, int(sys.argv[3]), sys.argv[4])
     elif mode == "hangup":
         hangup_mode(url)
     elif mode == "garbage":
