@@ -14,6 +14,7 @@ Modes (one client each; the tests start several at once):
                        are its losses)
   drain   URL N        subscribe to every channel and receive until N status messages,
                        decoding only those (the benchmark's light viewer)
+  silent  URL          subscribe to every channel and never read again, until killed
   hangup  URL          subscribe, read one message, and drop the TCP connection mid-stream
   garbage URL          send malformed and oversized messages, then check the server answers
 """
@@ -161,6 +162,14 @@ def drain_mode(url, n):
     print(f"drain: {received} messages, {statuses} statuses")
 
 
+def silent_mode(url):
+    """Subscribes to every channel and never reads again, until killed."""
+    ws = open_connection(url, receive_buffer=4096)
+    _, channels = handshake(ws)
+    subscribe_all(ws, channels)
+    time.sleep(3600)
+
+
 def stall_mode(url, resume_at, out):
     """Subscribes and reads nothing until a second connection sees frame `resume_at`
     published, then reads until 100 frames past it (or the server closes): what it lost
@@ -229,6 +238,8 @@ if __name__ == "__main__":
         decode_mode(url, int(sys.argv[3]), sys.argv[4])
     elif mode == "drain":
         drain_mode(url, int(sys.argv[3]))
+    elif mode == "silent":
+        silent_mode(url)
     elif mode == "stall":
         stall_mode(url, int(sys.argv[3]), sys.argv[4])
     elif mode == "hangup":
