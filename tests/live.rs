@@ -236,3 +236,70 @@ fn a_port_in_use_or_a_bad_address_is_refused_before_any_work() {
     }
     drop(taken);
 }
+
+#[test]
+fn a_recording_holds_every_message_at_its_frame_s_stamp_and_is_never_overwritten() {
+    if !common::python_with("mcap, google.protobuf") {
+        return;
+    }
+    let dir = common::tmpdir("live-record");
+    common::make_run(&dir.join("run"));
+    let data = common::synth(&dir, 30, 4);
+    let rec = dir.join("seen.mcap");
+    let view = || {
+        Command::new(common::bin())
+            .args(["view", "--run"])
+            .arg(dir.join("run"))
+            .arg("--data")
+            .arg(&data)
+            .args(["--listen", "127.0.0.1:0", "--rate", "0", "--record"])
+            .arg(&rec)
+            .output()
+            .unwrap()
+    };
+    let out = view();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Read by Foxglove's own Python reader, the clouds decoded from the schema stored.
+    let script = r#"
+import sys, collections
+from mcap.reader import make_reader
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+r = make_reader(open(sys.argv[1], "rb"))
+count, stamps, points = collections.Counter(), [], []
+for schema, channel, m in r.iter_messages():
+    count[channel.topic] += 1
+    if channel.topic.endswith("/status"):
+        stamps.append(m.log_time)
+    if schema.name == "foxglove.PointCloud":
+        pool = descriptor_pool.DescriptorPool()
+        for f in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+            pool.Add(f)
+        cloud = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString(m.data)
+        points.append(len(cloud.data) // cloud.point_stride)
+print(count["/radarmoseve/status"], count["/radarmoseve/points"], count["/radarmoseve/objects"], count["/radarmoseve/ego_velocity"])
+print(" ".join(str(s) for s in stamps))
+print(" ".join(str(p) for p in points))
+"#;
+    let read = Command::new(python()).args(["-c", script]).arg(&rec).output().unwrap();
+    assert!(read.status.success(), "{}", String::from_utf8_lossy(&read.stderr));
+    let text = String::from_utf8(read.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    // Frames 0–19 have no history: a status each, and the rest everything.
+    assert_eq!(lines[0], "30 10 10 10");
+    let stamps: Vec<u64> = lines[1].split(' ').map(|s| s.parse().unwrap()).collect();
+    assert_eq!(stamps, (0..30).map(|n| n * 100_000_000).collect::<Vec<u64>>(), "each at its frame's stamp (10 Hz)");
+    let frames = radarmoseve::data::source::read(
+        radarmoseve::data::source::SourceFormat::Moseve,
+        &data,
+        &radarmoseve::data::source::ReadOptions::default(),
+    )
+    .unwrap()
+    .frames;
+    let expected: Vec<String> = frames[20..].iter().map(|f| f.points.len().to_string()).collect();
+    assert_eq!(lines[2], expected.join(" "), "every point of every predicted frame");
+
+    let before = std::fs::read(&rec).unwrap();
+    let again = view();
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("seen.mcap"));
+    assert_eq!(std::fs::read(&rec).unwrap(), before, "an existing file is never overwritten");
+}

@@ -43,6 +43,11 @@ pub struct Args {
     /// box.
     #[arg(long, default_value_t = 1.0)]
     object_radius: f64,
+    /// Also write every message served into this new MCAP file (Foxglove's schemas, each
+    /// message at its frame's stamp), to open in Foxglove afterwards; a Ctrl-C keeps the
+    /// frames written.
+    #[arg(long, conflicts_with = "repeat")]
+    record: Option<PathBuf>,
     #[command(flatten)]
     limits: LimitArgs,
     /// Overrides of the run's config for this data, as for `infer`.
@@ -112,11 +117,30 @@ impl std::error::Error for Interrupted {}
 
 impl Args {
     pub fn run(self, stop: &StopSignal) -> Result<()> {
+        if let Some(out) = &self.record {
+            crate::fsutil::ensure_outside(out, &self.data, "view")?;
+            crate::fsutil::ensure_new(out)?;
+        }
         // The address is checked and bound before the models and frames load.
-        let server = Server::start(parse_address(&self.listen)?, "radarmoseve")?;
+        let mut server = Server::start(parse_address(&self.listen)?, "radarmoseve")?;
         let url = format!("ws://{}", server.address());
         println!("view: serving {url} (in Foxglove: Open connection, Foxglove WebSocket, {url})");
         std::io::stdout().flush()?;
+        match &self.record {
+            None => self.play(&server, stop),
+            Some(out) => crate::fsutil::replace_atomic(out, |tmp| {
+                server.record(tmp)?;
+                let played = self.play(&server, stop);
+                server.finish_recording()?;
+                played?;
+                println!("view: wrote {}", out.display());
+                Ok(())
+            }),
+        }
+    }
+
+    /// Every pass, then the summary line.
+    fn play(&self, server: &Server, stop: &StopSignal) -> Result<()> {
         let input = Input { path: &self.data, format: self.format, read: &self.read };
         let p = Prepared::open(&self.run, &input, &self.overrides)?;
         let period = 1.0 / p.rec.rate_hz.unwrap_or(p.cfg.data.frame_rate_hz);
@@ -129,7 +153,7 @@ impl Args {
         let mut played = Played::default();
         loop {
             played.passes += 1;
-            match self.pass(&p, &server, stop, period, &mut played) {
+            match self.pass(&p, server, stop, period, &mut played) {
                 Err(e) if e.is::<Interrupted>() => break,
                 Err(e) => return Err(e),
                 Ok(()) if !self.repeat => break,
@@ -140,7 +164,6 @@ impl Args {
             // Closing drops what the clients' queues still hold: the last frames.
             std::thread::sleep(DRAIN);
         }
-        drop(server);
         println!(
             "view: {} frames published in {} pass(es), {} late (more than one frame's time behind the recording at --rate {}), {:.2} frames/s",
             played.published,

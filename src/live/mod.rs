@@ -15,8 +15,14 @@ pub use messages::{objects, LiveFrame, Object, Predicted, Status};
 use anyhow::{Context as _, Result};
 use foxglove::schemas::{PointCloud, SceneUpdate};
 use foxglove::websocket::{ChannelView, Client, ServerListener};
-use foxglove::{Channel, ChannelBuilder, Context, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
+use foxglove::{
+    Channel, ChannelBuilder, Context, McapWriter, McapWriterHandle, PartialMetadata, RawChannel, Schema,
+    WebSocketServer, WebSocketServerHandle,
+};
+use std::fs::File;
+use std::io::BufWriter;
 use std::net::{SocketAddr, TcpListener, ToSocketAddrs};
+use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
@@ -45,8 +51,9 @@ pub struct Server {
     ego: Arc<RawChannel>,
     status: Arc<RawChannel>,
     watchers: Arc<Watchers>,
+    recording: Option<McapWriterHandle<BufWriter<File>>>,
     /// The server and the channels hold it weakly: it lives as long as the server.
-    _context: Arc<Context>,
+    context: Arc<Context>,
 }
 
 /// Counts the clients subscribed to the status channel: the viewers `--wait-clients`
@@ -120,7 +127,17 @@ impl Server {
         let status = json(STATUS_TOPIC, "radarmoseve.Status", messages::STATUS_SCHEMA)?;
         let points = ChannelBuilder::new(POINTS_TOPIC).context(&ctx).build::<PointCloud>();
         let objects = ChannelBuilder::new(OBJECTS_TOPIC).context(&ctx).build::<SceneUpdate>();
-        Ok(Server { handle: Some(handle), address, points, objects, ego, status, watchers, _context: ctx })
+        Ok(Server {
+            handle: Some(handle),
+            address,
+            points,
+            objects,
+            ego,
+            status,
+            watchers,
+            recording: None,
+            context: ctx,
+        })
     }
 
     /// Where it listens (the port chosen where 0 was asked for).
@@ -137,15 +154,35 @@ impl Server {
         self.watchers.0.load(Ordering::SeqCst)
     }
 
-    /// One frame on every channel: the points, objects and ego velocity where it was
-    /// predicted, and the status always.
-    pub fn publish(&self, frame: &LiveFrame, status: &Status) -> Result<()> {
-        if let Some(p) = &frame.predicted {
-            self.points.log(&messages::point_cloud(frame, p));
-            self.objects.log(&messages::scene(frame, p));
-            self.ego.log(&serde_json::to_vec(&messages::ego(frame, p))?);
+    /// From now on, every message also goes into a new MCAP file at `path` (Foxglove's
+    /// schemas, as served), until `finish_recording`.
+    pub fn record(&mut self, path: &Path) -> Result<()> {
+        let writer = McapWriter::new()
+            .context(&self.context)
+            .create_new_buffered_file(path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        self.recording = Some(writer);
+        Ok(())
+    }
+
+    /// Writes the recording's indexes and summary and closes it.
+    pub fn finish_recording(&mut self) -> Result<()> {
+        if let Some(w) = self.recording.take() {
+            w.close().context("cannot finish the MCAP recording")?;
         }
-        self.status.log(&serde_json::to_vec(status)?);
+        Ok(())
+    }
+
+    /// One frame on every channel: the points, objects and ego velocity where it was
+    /// predicted, and the status always, each stamped with the frame's time.
+    pub fn publish(&self, frame: &LiveFrame, status: &Status) -> Result<()> {
+        let at = PartialMetadata { log_time: Some(frame.stamp_ns.max(0) as u64) };
+        if let Some(p) = &frame.predicted {
+            self.points.log_with_meta(&messages::point_cloud(frame, p), at);
+            self.objects.log_with_meta(&messages::scene(frame, p), at);
+            self.ego.log_with_meta(&serde_json::to_vec(&messages::ego(frame, p))?, at);
+        }
+        self.status.log_with_meta(&serde_json::to_vec(status)?, at);
         Ok(())
     }
 }
