@@ -169,6 +169,8 @@ fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
         "eve_head": m.eve_head,
         "ego_motion": m.ego_motion,
         "eve_estimate": m.eve_estimate,
+        // The σ output is the 1σ; this times it is the σ for 2σ and 3σ (heavy tails).
+        "sigma_tail": run.selector()?.filter(|_| m.eve_estimate == crate::config::EveEstimate::Selection).map_or(1.0, |s| s.scorer.tail),
         "sampling": "stream.pt: point floor(i*N/num_point) for slot i",
     })
     .to_string())

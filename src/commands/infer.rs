@@ -224,6 +224,9 @@ impl Choices<'_> {
             ("predicted", serde_yaml::to_value(job.done.predicted)?),
             ("without_history", serde_yaml::to_value(job.done.without_history)?),
             ("flagged", serde_yaml::to_value(job.done.flagged)?),
+            // σ in the tables and the bag's covariance is the 1σ; this times it is the σ
+            // for 2σ and 3σ (the errors are heavy-tailed).
+            ("sigma_tail", serde_yaml::to_value(job.net.sigma_tail())?),
         ]))?;
         Ok(serde_yaml::to_string(&doc)?.into_bytes())
     }

@@ -188,7 +188,11 @@ impl Args {
             let header = p.header(f);
             let (predicted, state) = match outcome {
                 Outcome::Predicted { estimate, flag, rows } => {
-                    (Some(Predicted::new(estimate, flag.map(Flag::name), rows, self.object_radius)), "ok".to_string())
+                    let tail = p.net.sigma_tail() as f32;
+                    (
+                        Some(Predicted::new(estimate, tail, flag.map(Flag::name), rows, self.object_radius)),
+                        "ok".to_string(),
+                    )
                 }
                 Outcome::NoHistory(why) => (None, why.to_string()),
             };

@@ -279,6 +279,12 @@ pub struct Scorer {
     /// validation split with the scales; 1 for a selector written before it.
     #[serde(default = "one")]
     pub temperature: f64,
+    /// σ₂ / σ: where one Gaussian cannot hold both 68 % within 1σ and 95 % within 2σ
+    /// (the errors are heavy-tailed), σ is scaled for 1σ (`sigma_scale`) and σ₂ = tail · σ
+    /// is the σ for 2σ and 3σ, chosen on the validation split. 1 for a selector written
+    /// before it, whose one σ was a compromise of both.
+    #[serde(default = "one")]
+    pub tail: f64,
     /// The frames the scorer knows; none for a selector written before it had one, which
     /// then calls every frame known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -393,6 +399,7 @@ impl Scorer {
             weights: vec![0.0; FEATURES],
             sigma_scale: [1.0; CHOSEN],
             temperature: 1.0,
+            tail: 1.0,
             domain: None,
         };
         if frames.is_empty() {
@@ -446,6 +453,7 @@ impl Scorer {
             weights: to_vec(&w),
             sigma_scale: [1.0; CHOSEN],
             temperature: 1.0,
+            tail: 1.0,
             domain: Some(domain),
         }
     }
@@ -641,6 +649,7 @@ impl Selector {
             network_sigma: self.network_sigma,
             hypotheses: hypotheses(device),
             weights: self.scorer.on(device),
+            tail: self.scorer.tail,
         }
     }
 }
@@ -652,9 +661,15 @@ pub struct Ready {
     network_sigma: f64,
     hypotheses: Tensor,
     weights: Weights,
+    tail: f64,
 }
 
 impl Ready {
+    /// σ₂ / σ (`Scorer::tail`).
+    pub fn tail(&self) -> f64 {
+        self.tail
+    }
+
     /// The candidates of a frame (`points` `M×4`, v in the XY plane) given the network's
     /// velocity `2` (lateral, forward) and its σ `2`, or `network_sigma` for both.
     pub fn candidates(&self, points: &Tensor, network: &Tensor, sigma: Option<&Tensor>) -> Candidates {

@@ -101,6 +101,8 @@ pub struct EveRows {
     pub id: MethodId,
     pub name: String,
     pub rows: Vec<EveEstimate>,
+    /// σ₂ / σ, the σ for 2σ and 3σ (`Calibration::compute_with_tail`): 1 for a Gaussian σ.
+    pub tail: f32,
 }
 
 /// A method's labels of every evaluated frame's points.

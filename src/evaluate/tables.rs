@@ -20,7 +20,7 @@ pub fn eve_rows(methods: &[EveRows], motion: &BTreeMap<u32, Motion>, keep: &dyn 
                 id: m.id,
                 method: m.name.clone(),
                 metrics: EveMetrics::compute(&p, &t),
-                calibration: Calibration::compute(&p, &t, &sigma),
+                calibration: Calibration::compute_with_tail(&p, &t, &sigma, m.tail),
                 lateral_mae: lateral_mae(&kept, motion),
             }
         })

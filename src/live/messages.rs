@@ -22,6 +22,8 @@ pub struct LiveFrame<'a> {
 /// A predicted frame's results.
 pub struct Predicted<'a> {
     pub estimate: &'a EgoEstimate,
+    /// σ₂ / σ: the σ for 2σ and 3σ is this times the estimate's σ.
+    pub sigma_tail: f32,
     /// Why the estimate is flagged (`infer`'s flags), if it is.
     pub flag: Option<&'static str>,
     /// Every point with its moving probability.
@@ -34,6 +36,7 @@ pub struct Predicted<'a> {
 impl<'a> Predicted<'a> {
     pub fn new(
         estimate: &'a EgoEstimate,
+        sigma_tail: f32,
         flag: Option<&'static str>,
         rows: &'a [([f32; 4], f32)],
         object_radius: f64,
@@ -41,7 +44,7 @@ impl<'a> Predicted<'a> {
         let points: Vec<[f32; 4]> = rows.iter().map(|(p, _)| *p).collect();
         let v = estimate.velocity();
         let compensated = crate::egomotion::compensated_doppler_planar(&points, [v.lateral as f64, v.forward as f64]);
-        Predicted { estimate, flag, rows, compensated, objects: objects(rows, object_radius) }
+        Predicted { estimate, sigma_tail, flag, rows, compensated, objects: objects(rows, object_radius) }
     }
 }
 
@@ -193,6 +196,8 @@ pub struct Ego {
     /// Forward speed and its σ (m/s; σ null where the estimator gives none).
     pub speed: f32,
     pub sigma: Option<f32>,
+    /// The σ for 2σ and 3σ (the errors are heavy-tailed): 2 `sigma_2` bounds 95 % of them.
+    pub sigma_2: Option<f32>,
     pub lateral: Option<f32>,
     pub lateral_sigma: Option<f32>,
     /// Why the estimate is not to be trusted (`sigma` or `jump`), null where it is.
@@ -208,6 +213,7 @@ pub fn ego(frame: &LiveFrame, p: &Predicted) -> Ego {
         time: frame.stamp_ns as f64 * 1e-9,
         speed: e.speed,
         sigma: e.sigma,
+        sigma_2: e.sigma.map(|s| s * p.sigma_tail),
         lateral: e.lateral,
         lateral_sigma: e.lateral_sigma,
         flag: p.flag,
@@ -216,7 +222,7 @@ pub fn ego(frame: &LiveFrame, p: &Predicted) -> Ego {
     }
 }
 
-pub const EGO_SCHEMA: &str = r#"{"type":"object","properties":{"frame":{"type":"integer"},"time":{"type":"number"},"speed":{"type":"number"},"sigma":{"type":["number","null"]},"lateral":{"type":["number","null"]},"lateral_sigma":{"type":["number","null"]},"flag":{"type":["string","null"]},"moving_points":{"type":"integer"},"objects":{"type":"integer"}}}"#;
+pub const EGO_SCHEMA: &str = r#"{"type":"object","properties":{"frame":{"type":"integer"},"time":{"type":"number"},"speed":{"type":"number"},"sigma":{"type":["number","null"]},"sigma_2":{"type":["number","null"]},"lateral":{"type":["number","null"]},"lateral_sigma":{"type":["number","null"]},"flag":{"type":["string","null"]},"moving_points":{"type":"integer"},"objects":{"type":"integer"}}}"#;
 
 /// The status channel's message, one per frame, predicted or not.
 #[derive(Debug, Clone, Serialize)]
@@ -267,7 +273,7 @@ mod tests {
         let e = EgoEstimate { speed: 2.0, sigma: Some(0.1), lateral: None, lateral_sigma: None };
         // The second point is static, straight ahead: its compensated Doppler is 0.
         let rows = [([1.0, 2.0, 3.0, -1.5], 0.75), ([0.0, 10.0, 0.0, -2.0], 0.25)];
-        let p = Predicted::new(&e, None, &rows, 1.0);
+        let p = Predicted::new(&e, 1.0, None, &rows, 1.0);
         let frame = LiveFrame { number: 7, stamp_ns: 1_500_000_000, frame_id: "radar", predicted: None };
         let c = point_cloud(&frame, &p);
         assert_eq!(c.data.len(), 2 * POINT_STRIDE as usize);

@@ -48,6 +48,9 @@ impl EveMetrics {
 /// How well a σ describes the errors: the share of frames with |error| below 1σ and 2σ
 /// (about 68 % and 95 % for a calibrated Gaussian σ), and of the frames an estimator is
 /// confidently wrong on: off by more than `CONFIDENTLY_WRONG` m/s and more than 3σ.
+///
+/// An estimator whose errors are heavy-tailed gives two σ: σ for 1σ, and σ₂ = tail · σ
+/// for 2σ and 3σ (`compute_with_tail`), since one Gaussian cannot hold both shares.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Calibration {
     #[serde(deserialize_with = "nan_if_null")]
@@ -65,6 +68,11 @@ pub const CONFIDENTLY_WRONG: f32 = 0.3;
 impl Calibration {
     /// None when a frame has no σ (NaN) or there are no frames.
     pub fn compute(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<Calibration> {
+        Calibration::compute_with_tail(pred, truth, sigma, 1.0)
+    }
+
+    /// The same for an estimator whose 2σ and 3σ are `tail` times its 1σ.
+    pub fn compute_with_tail(pred: &[f32], truth: &[f32], sigma: &[f32], tail: f32) -> Option<Calibration> {
         assert!(pred.len() == truth.len() && pred.len() == sigma.len());
         if pred.is_empty() || sigma.iter().any(|s| s.is_nan()) {
             return None;
@@ -77,10 +85,19 @@ impl Calibration {
             .iter()
             .zip(truth)
             .zip(sigma)
-            .filter(|((p, t), s)| (*p - *t).abs() > CONFIDENTLY_WRONG && (*p - *t).abs() > 3.0 * **s)
+            .filter(|((p, t), s)| (*p - *t).abs() > CONFIDENTLY_WRONG && (*p - *t).abs() > 3.0 * tail * **s)
             .count() as f64
             / n;
-        Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0), confidently_wrong: wrong })
+        Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0 * tail), confidently_wrong: wrong })
+    }
+
+    /// The split-conformal factor s for σ under which at least `share` of these frames
+    /// lie within sσ: the ⌈share · (n + 1)⌉-th smallest |error| / σ (the largest where
+    /// that is past n), just above it. None without frames with a σ.
+    pub fn quantile(pred: &[f32], truth: &[f32], sigma: &[f32], share: f64) -> Option<f64> {
+        let ratios = error_ratios(pred, truth, sigma)?;
+        let rank = ((share * (ratios.len() + 1) as f64).ceil() as usize).clamp(1, ratios.len());
+        Some((ratios[rank - 1] * (1.0 + 1e-6)).clamp(SCALE_RANGE.0, SCALE_RANGE.1))
     }
 
     /// The factor s for σ under which these frames' shares outside sσ and outside 2sσ
@@ -92,16 +109,7 @@ impl Calibration {
     /// that fuses it to all but ignore the radar, and one for 1σ alone leaves 2σ short.
     /// Of equally near factors the largest. None without frames with a σ.
     pub fn scale(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<f64> {
-        assert!(pred.len() == truth.len() && pred.len() == sigma.len());
-        let mut ratios: Vec<f64> = (pred.iter().zip(truth).zip(sigma))
-            .filter(|(_, s)| s.is_finite() && **s > 0.0)
-            .map(|((p, t), s)| ((p - t).abs() / s) as f64)
-            .filter(|r| r.is_finite())
-            .collect();
-        if ratios.is_empty() {
-            return None;
-        }
-        ratios.sort_by(f64::total_cmp);
+        let ratios = error_ratios(pred, truth, sigma)?;
         let n = ratios.len() as f64;
         let outside = |bound: f64| (n - ratios.partition_point(|r| *r < bound) as f64) / n;
         let distance = |s: f64| gaussian_distance(outside(s), outside(2.0 * s), n);
@@ -115,13 +123,17 @@ impl Calibration {
     }
 }
 
-impl Calibration {
-    /// How far these frames' σ is from a Gaussian's coverage, as `scale` measures it (0
-    /// for exactly a Gaussian's shares). None as for `compute`.
-    pub fn distance(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<f64> {
-        let c = Calibration::compute(pred, truth, sigma)?;
-        Some(gaussian_distance(1.0 - c.within_1_sigma, 1.0 - c.within_2_sigma, pred.len() as f64))
-    }
+/// Every frame's |error| / σ, ascending, over the frames with a finite positive σ; None
+/// without any.
+fn error_ratios(pred: &[f32], truth: &[f32], sigma: &[f32]) -> Option<Vec<f64>> {
+    assert!(pred.len() == truth.len() && pred.len() == sigma.len());
+    let mut ratios: Vec<f64> = (pred.iter().zip(truth).zip(sigma))
+        .filter(|(_, s)| s.is_finite() && **s > 0.0)
+        .map(|((p, t), s)| ((p - t).abs() / s) as f64)
+        .filter(|r| r.is_finite())
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    (!ratios.is_empty()).then_some(ratios)
 }
 
 /// The larger of |log(share outside 1σ / a Gaussian's)| and the same at 2σ, over `n`
@@ -132,8 +144,8 @@ fn gaussian_distance(outside_1: f64, outside_2: f64, n: f64) -> f64 {
 }
 
 /// A Gaussian's shares within 1σ and 2σ.
-const GAUSSIAN_1_SIGMA: f64 = 0.6827;
-const GAUSSIAN_2_SIGMA: f64 = 0.9545;
+pub const GAUSSIAN_1_SIGMA: f64 = 0.6827;
+pub const GAUSSIAN_2_SIGMA: f64 = 0.9545;
 /// The scales `Calibration::scale` gives: exact frames (error 0) must not make σ vanish.
 const SCALE_RANGE: (f64, f64) = (1e-2, 1e2);
 
@@ -310,5 +322,32 @@ mod tests {
         let s = Calibration::scale(&[0.0, 5.0], &[0.0, 0.0], &[1.0, f32::NAN]).unwrap();
         assert_eq!(s, SCALE_RANGE.0, "an exact frame alone gives the smallest scale");
         assert_eq!(Calibration::scale(&[1.0], &[0.0], &[f32::NAN]), None);
+    }
+
+    #[test]
+    fn two_conformal_sigmas_hold_both_levels_where_one_scale_cannot() {
+        // The heavy-tailed frames above: σ scaled for 1σ, σ₂ for 2σ.
+        let truth = vec![0.0f32; 100];
+        let pred: Vec<f32> = (0..100).map(|i| if i < 60 { 0.01 } else { 0.2 + 0.05 * (i - 60) as f32 }).collect();
+        let sigma = [1.0f32; 100];
+        let s1 = Calibration::quantile(&pred, &truth, &sigma, GAUSSIAN_1_SIGMA).unwrap();
+        let scaled: Vec<f32> = sigma.iter().map(|x| x * s1 as f32).collect();
+        let tail = Calibration::quantile(&pred, &truth, &scaled, GAUSSIAN_2_SIGMA).unwrap() / 2.0;
+        let c = Calibration::compute_with_tail(&pred, &truth, &scaled, tail as f32).unwrap();
+        // ⌈0.6827 · 101⌉ = 69 frames within 1σ, ⌈0.9545 · 101⌉ = 97 within 2σ₂.
+        assert_eq!((c.within_1_sigma, c.within_2_sigma), (0.69, 0.97));
+        assert!(tail > 1.3, "the tail is heavier than a Gaussian's: {tail}");
+        // With one σ (tail 1) the same scale leaves 2σ short, and calls more frames
+        // confidently wrong.
+        let one = Calibration::compute(&pred, &truth, &scaled).unwrap();
+        assert!(one.within_2_sigma < 0.9 && one.confidently_wrong > c.confidently_wrong, "{one:?} {c:?}");
+    }
+
+    #[test]
+    fn the_quantile_is_of_the_frames_with_a_sigma() {
+        let q = |share| Calibration::quantile(&[1.0, 2.0, 3.0, 9.0], &[0.0; 4], &[1.0, 1.0, 1.0, f32::NAN], share);
+        assert!((q(0.5).unwrap() - 2.0).abs() < 1e-5, "rank ⌈0.5 · 4⌉ = 2 of 3");
+        assert!((q(0.99).unwrap() - 3.0).abs() < 1e-5, "past n: the largest");
+        assert_eq!(Calibration::quantile(&[1.0], &[0.0], &[f32::NAN], 0.5), None);
     }
 }

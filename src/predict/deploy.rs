@@ -106,6 +106,12 @@ impl Deployable {
         self.static_weight
     }
 
+    /// σ₂ / σ of the estimate's σ: the σ for 2σ and 3σ is this times the σ given (the
+    /// selection's `Scorer::tail`; 1 for the network's).
+    pub fn sigma_tail(&self) -> f64 {
+        self.selector.as_ref().map_or(1.0, Ready::tail)
+    }
+
     /// Whether the estimate is the learned selection's.
     pub fn selects(&self) -> bool {
         self.selector.is_some()

@@ -12,7 +12,7 @@ use super::SpeedRow;
 use crate::config::Config;
 use crate::egomotion::select::{nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, FEATURES};
 use crate::egomotion::to_xy_plane;
-use crate::metrics::{Calibration, EveMetrics};
+use crate::metrics::{Calibration, EveMetrics, GAUSSIAN_1_SIGMA, GAUSSIAN_2_SIGMA};
 use crate::model::{EgoEstimate, EveOutput};
 use crate::points::points_to_tensor;
 use crate::progress::Progress;
@@ -142,11 +142,22 @@ fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<Picked> {
 /// kinds with fewer take the scale of all frames.
 const MIN_CALIBRATION: usize = 10;
 
-/// σ's scales by kind of choice, from the unscaled choices of the validation split's
-/// frames in the scorer's domain (out of it, σ covers the candidates rather than
-/// measures an error), and what chose each, with the coverage before and after; and how
-/// far the scaled σ is from a Gaussian's coverage there (`Calibration::distance`).
-fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> ([f64; CHOSEN], String, f64) {
+/// σ calibrated on the validation split's frames in the scorer's domain (out of it, σ
+/// covers the candidates rather than measures an error), split-conformal: one σ for 1σ and
+/// one for 2σ, since the errors are heavy-tailed (most frames right to centimetres, a few
+/// that take a convoy off by metres) and one Gaussian σ cannot hold both a Gaussian's
+/// 68.27 % within 1σ and 95.45 % within 2σ.
+struct Calibrated {
+    /// By kind of choice: each puts 68.27 % of its kind's frames within 1σ (a kind with
+    /// fewer than `MIN_CALIBRATION` frames takes all frames' scale).
+    scales: [f64; CHOSEN],
+    /// σ₂ / σ: puts 95.45 % of all the frames within 2σ₂ once σ is scaled.
+    tail: f64,
+    /// What was chosen, with the coverage before and after.
+    note: String,
+}
+
+fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> Calibrated {
     let known: Vec<(&Picked, f32)> = chosen.iter().zip(truths.iter().copied()).filter(|(c, _)| !c.unknown).collect();
     let columns = |keep: &dyn Fn(usize) -> bool| {
         let kept: Vec<&(&Picked, f32)> = known.iter().filter(|(c, _)| keep(c.kind)).collect();
@@ -157,7 +168,7 @@ fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> ([f64; CHOSEN], String, f6
     };
     let scale = |keep: &dyn Fn(usize) -> bool| {
         let (p, t, s) = columns(keep);
-        (Calibration::scale(&p, &t, &s).unwrap_or(1.0), p.len())
+        (Calibration::quantile(&p, &t, &s, GAUSSIAN_1_SIGMA).unwrap_or(1.0), p.len())
     };
     let (all, _) = scale(&|_| true);
     let mut scales = [all; CHOSEN];
@@ -172,23 +183,20 @@ fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> ([f64; CHOSEN], String, f6
     }
     let (p, t, s) = columns(&|_| true);
     let scaled: Vec<f32> = s.iter().zip(&known).map(|(s, (c, _))| s * scales[c.kind] as f32).collect();
-    let coverage = |sigma: &[f32]| {
-        Calibration::compute(&p, &t, sigma)
+    let tail = Calibration::quantile(&p, &t, &scaled, GAUSSIAN_2_SIGMA).map_or(1.0, |q| q / 2.0);
+    let coverage = |sigma: &[f32], tail: f64| {
+        Calibration::compute_with_tail(&p, &t, sigma, tail as f32)
             .map_or("-".into(), |c| format!("{:.2} within 1σ, {:.2} within 2σ", c.within_1_sigma, c.within_2_sigma))
     };
     let unknown = chosen.len() - known.len();
-    let distance = Calibration::distance(&p, &t, &scaled).unwrap_or(f64::INFINITY);
-    (
-        scales,
-        format!(
-            "{}; on the validation frames in the domain, {} before and {} after ({unknown} of {} val frames out of the domain)",
-            said.join(", "),
-            coverage(&s),
-            coverage(&scaled),
-            chosen.len()
-        ),
-        distance,
-    )
+    let note = format!(
+        "{}; σ₂ = {tail:.2} σ for 2σ and 3σ; on the validation frames in the domain, {} before and {} after ({unknown} of {} val frames out of the domain)",
+        said.join(", "),
+        coverage(&s, 1.0),
+        coverage(&scaled, tail),
+        chosen.len()
+    );
+    Calibrated { scales, tail, note }
 }
 
 /// The temperatures tried for the hesitation's probabilities (`Scorer::temperature`).
@@ -232,22 +240,23 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     } else {
         "far from every consistent set (no limit here: falling back never lowered the validation MAE)".to_string()
     };
-    // The temperature whose scaled σ comes nearest a Gaussian's coverage on validation.
-    let mut calibrated = String::new();
-    let mut best: Option<(f64, f64, [f64; CHOSEN])> = None;
+    // The temperature whose σ, once scaled for 1σ, has the tail nearest a Gaussian's on
+    // validation (σ₂ nearest σ): the one that needs the second σ least.
+    let mut best: Option<(f64, f64, Calibrated)> = None;
     for temperature in TEMPERATURES {
         scorer.temperature = temperature;
-        let (scales, note, distance) = sigma_scales(&choices(&scorer, &val_frames), &truths);
+        let c = sigma_scales(&choices(&scorer, &val_frames), &truths);
+        let distance = c.tail.ln().abs();
         if best.as_ref().is_none_or(|b| distance < b.0 - 1e-9) {
-            best = Some((distance, temperature, scales));
-            calibrated = note;
+            best = Some((distance, temperature, c));
         }
     }
-    let (_, temperature, scales) = best.expect("at least one temperature");
-    (scorer.temperature, scorer.sigma_scale) = (temperature, scales);
+    let (_, temperature, calibrated) = best.expect("at least one temperature");
+    (scorer.temperature, scorer.sigma_scale, scorer.tail) = (temperature, calibrated.scales, calibrated.tail);
+    let calibrated = calibrated.note;
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one nearest a Gaussian's coverage on the validation split), scaled by what was chosen, each scale chosen on the validation split as the head's σ is: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen so that 68.27 % of the validation frames of each kind lie within 1σ, and a second σ₂ for 2σ and 3σ so that 95.45 % of them lie within 2σ₂ (split-conformal): {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },

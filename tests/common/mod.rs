@@ -172,6 +172,7 @@ pub fn write_selector(run: &std::path::Path, cfg: &radarmoseve::config::Config) 
         weights,
         sigma_scale: [1.0; CHOSEN],
         temperature: 1.0,
+        tail: 1.0,
         domain: None,
     };
     let selector = Selector { sets: radarmoseve::predict::selection::sets(cfg), scorer, network_sigma: 0.5 };

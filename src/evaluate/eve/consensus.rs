@@ -22,7 +22,12 @@ impl EveMethod for Consensus {
         );
         notes.push(note);
         let rows = consensus(cx.s, cx.eve.get(cx.s), cx.learned()?, k);
-        Ok(Some(EveRows { id: MethodId::Consensus, name: format!("learned-prior consensus (k = {k})"), rows }))
+        Ok(Some(EveRows {
+            id: MethodId::Consensus,
+            name: format!("learned-prior consensus (k = {k})"),
+            rows,
+            tail: 1.0,
+        }))
     }
 }
 

@@ -23,6 +23,6 @@ impl EveMethod for Icp {
             "ICP aligns frame t onto t-{} over {dt} s (data.frame_rate_hz)",
             s.cfg().data.frame_interval
         ));
-        Ok(Some(EveRows { id: MethodId::Icp, name: "ICP (point-to-point)".into(), rows }))
+        Ok(Some(EveRows { id: MethodId::Icp, name: "ICP (point-to-point)".into(), rows, tail: 1.0 }))
     }
 }

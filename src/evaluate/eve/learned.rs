@@ -14,6 +14,6 @@ impl EveMethod for Network {
             EveHead::DopplerFit => (MethodId::LearnedDopplerFit, "RadarMOSEVE, Doppler-fit head (learned)"),
         };
         let rows = cx.predicted()?.iter().map(EveEstimate::of).collect();
-        Ok(Some(EveRows { id, name: name.into(), rows }))
+        Ok(Some(EveRows { id, name: name.into(), rows, tail: 1.0 }))
     }
 }

@@ -11,7 +11,12 @@ impl EveMethod for Paper {
     fn run(&self, cx: &Context, _notes: &mut Vec<String>) -> Result<Option<EveRows>> {
         let rows =
             cx.eve.get(cx.s).iter().map(|x| EveEstimate::of_fit(x, ransac_paper(&cx.s.cfg().baselines, x))).collect();
-        Ok(Some(EveRows { id: MethodId::RansacPaper, name: "RANSAC, paper protocol (Kellner 2013)".into(), rows }))
+        Ok(Some(EveRows {
+            id: MethodId::RansacPaper,
+            name: "RANSAC, paper protocol (Kellner 2013)".into(),
+            rows,
+            tail: 1.0,
+        }))
     }
 }
 
@@ -33,6 +38,6 @@ impl EveMethod for FullFrame {
             b.ransac_confidence,
             b.ransac_max_iterations
         ));
-        Ok(Some(EveRows { id: MethodId::RansacFull, name: "RANSAC, full frame".into(), rows }))
+        Ok(Some(EveRows { id: MethodId::RansacFull, name: "RANSAC, full frame".into(), rows, tail: 1.0 }))
     }
 }

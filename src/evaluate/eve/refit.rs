@@ -42,6 +42,6 @@ impl EveMethod for Refit {
             "{NAME}: the points within 2σ (at least {} m/s) of the head's speed, their least squares, then {ROUNDS} refits on the inliers within {} m/s; the head's estimate where fewer than {} points are near it",
             b.ransac_full_threshold, b.ransac_full_threshold, b.consensus_min_inliers
         ));
-        Ok(Some(EveRows { id: MethodId::Refit, name: NAME.into(), rows }))
+        Ok(Some(EveRows { id: MethodId::Refit, name: NAME.into(), rows, tail: 1.0 }))
     }
 }

@@ -28,6 +28,6 @@ impl EveMethod for Selection {
         };
         notes.push(format!("{NAME}: {note}"));
         let rows = selection::apply(&selector, s, cx.predicted()?).iter().map(EveEstimate::of).collect();
-        Ok(Some(EveRows { id: MethodId::Selection, name: NAME.into(), rows }))
+        Ok(Some(EveRows { id: MethodId::Selection, name: NAME.into(), rows, tail: selector.scorer.tail as f32 }))
     }
 }
