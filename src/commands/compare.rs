@@ -85,7 +85,7 @@ pub fn page(dirs: &[PathBuf], commit: Option<&str>) -> Result<String> {
     }
     let _ = writeln!(
         out,
-        "EVE MAE in m/s; 1σ and 2σ: the share of frames whose error is inside; wrong: the share off by more than {} m/s and more than 3σ. mIoU (frame) is the paper's mean over frames, mIoU (split) that of the split's confusion matrix, recall the share of moving points found (docs/evaluation.md).",
+        "EVE MAE in m/s; 1σ and 2σ: the share of frames whose error is inside; wrong: the share off by more than {} m/s and more than 3σ (for the learned selection 2σ and 3σ are of its second σ, σ₂, for heavy tails). mIoU (frame) is the paper's mean over frames, mIoU (split) that of the split's confusion matrix, recall the share of moving points found (docs/evaluation.md).",
         crate::metrics::CONFIDENTLY_WRONG
     );
     let given: Vec<String> = dirs.iter().map(|d| format!("--run {}", d.display())).collect();
