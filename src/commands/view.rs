@@ -164,13 +164,15 @@ impl Args {
             // Closing drops what the clients' queues still hold: the last frames.
             std::thread::sleep(DRAIN);
         }
+        let per_s = |n: f64| n / played.secs.max(1e-9);
         println!(
-            "view: {} frames published in {} pass(es), {} late (more than one frame's time behind the recording at --rate {}), {:.2} frames/s",
+            "view: {} frames published in {} pass(es), {} late (more than one frame's time behind the recording at --rate {}), {:.2} frames/s published; predicted: {:.2} frames/s (as infer counts its rate)",
             played.published,
             played.passes,
             played.late,
             self.rate,
-            played.predicted as f64 / played.secs.max(1e-9)
+            per_s(played.published as f64),
+            per_s(played.predicted as f64)
         );
         Ok(())
     }
