@@ -60,7 +60,15 @@ pub struct Candidates {
     pub features: Tensor,
     /// `K` booleans.
     pub valid: Tensor,
+    /// The points of the frame's largest valid set (a float scalar): fewer than
+    /// `SPARSE_POINTS` make the frame sparse, whose σ has a scale of its own.
+    pub largest: Tensor,
 }
+
+/// A frame whose largest consistent set has fewer points than this is sparse: the count
+/// by which the data's frame categories call a frame sparse (`sparse_static_points`). Its
+/// fit's σ, from few points, errs otherwise than a full frame's, and its scale is its own.
+pub const SPARSE_POINTS: f64 = 30.0;
 
 /// A frame as the fits see it: each point's unit XY direction, radial velocity, and
 /// whether it is off the sensor's vertical axis (a direction exists).
@@ -200,11 +208,13 @@ pub fn candidates(
     let is_set = Tensor::cat(&[&set_valid, &network_row.zeros_like()], 0);
     let is_network = Tensor::cat(&[set_valid.zeros_like(), network_row.shallow_clone()], 0);
     let features = features(&g, &velocity, &members, &is_set, &is_network, &network, sets.band);
+    let largest = (found.members.sum_dim_intlist(1, false, Kind::Float) * &set_valid).max();
     Candidates {
         velocity,
         sigma: Tensor::cat(&[&found.sigma, &network_sigma.to_kind(Kind::Float).view([1, 2])], 0),
         features,
         valid: Tensor::cat(&[&set_valid, &network_row], 0).gt(0.0),
+        largest,
     }
 }
 
@@ -272,6 +282,11 @@ pub struct Scorer {
     /// σ's calibration factors by what was chosen (`Chosen`), each chosen on the
     /// validation split's frames of its kind (1 leaves σ as computed).
     pub sigma_scale: [f64; CHOSEN],
+    /// The same for sparse frames (`SPARSE_POINTS`), chosen on the validation split's
+    /// sparse frames of each kind; none for a selector written before it, whose sparse
+    /// frames take `sigma_scale`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sparse_scale: Option<[f64; CHOSEN]>,
     /// The temperature of the probabilities σ's hesitation weighs the candidates by (the
     /// choice, their argmax, is the same at any): the logit's probabilities are fitted to
     /// pick the right candidate, not to say how likely the others are, and a few per cent
@@ -381,6 +396,8 @@ pub struct Choice {
     pub kind: Tensor,
     pub probabilities: Tensor,
     pub unknown: Tensor,
+    /// Whether the frame is sparse (`SPARSE_POINTS`; a boolean scalar).
+    pub sparse: Tensor,
 }
 
 /// Full-batch gradient steps of the training: the loss is convex, so enough steps at a
@@ -398,6 +415,7 @@ impl Scorer {
             scale: vec![1.0; FEATURES],
             weights: vec![0.0; FEATURES],
             sigma_scale: [1.0; CHOSEN],
+            sparse_scale: None,
             temperature: 1.0,
             tail: 1.0,
             domain: None,
@@ -452,6 +470,7 @@ impl Scorer {
             scale: to_vec(&scale),
             weights: to_vec(&w),
             sigma_scale: [1.0; CHOSEN],
+            sparse_scale: None,
             temperature: 1.0,
             tail: 1.0,
             domain: Some(domain),
@@ -517,6 +536,7 @@ impl Scorer {
             scale: t(&self.scale),
             weights: t(&self.weights),
             sigma_scale: t(&self.sigma_scale),
+            sparse_scale: t(&self.sparse_scale.unwrap_or(self.sigma_scale)),
             temperature: t(&[self.temperature]),
             low: t(&low),
             high: t(&high),
@@ -534,6 +554,7 @@ pub struct Weights {
     scale: Tensor,
     weights: Tensor,
     sigma_scale: Tensor,
+    sparse_scale: Tensor,
     temperature: Tensor,
     low: Tensor,
     high: Tensor,
@@ -600,7 +621,11 @@ impl Weights {
         let f = c.features.index_select(0, &chosen).squeeze_dim(0);
         let (network, largest) = (f.get(IS_NETWORK), f.get(IS_LARGEST));
         let kind = (&network * 2.0 + (largest * -1.0 + 1.0) * (&network * -1.0 + 1.0)).round().to_kind(Kind::Int64);
-        let scale = self.sigma_scale.index_select(0, &kind.view([1]));
+        let sparse = c.largest.lt(SPARSE_POINTS);
+        let scale = self
+            .sparse_scale
+            .index_select(0, &kind.view([1]))
+            .where_self(&sparse, &self.sigma_scale.index_select(0, &kind.view([1])));
         // Out of the domain, σ reaches every valid candidate, as if the scorer had no say.
         let farthest = ((&c.velocity - &velocity).square() * c.valid.to_kind(Kind::Float).unsqueeze(-1)).amax(0, false);
         let widened = unknown.to_kind(Kind::Float) * farthest;
@@ -612,6 +637,7 @@ impl Weights {
             kind,
             probabilities: p,
             unknown,
+            sparse,
         }
     }
 }

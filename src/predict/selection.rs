@@ -10,7 +10,9 @@
 
 use super::SpeedRow;
 use crate::config::Config;
-use crate::egomotion::select::{nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, FEATURES};
+use crate::egomotion::select::{
+    nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, FEATURES, SPARSE_POINTS,
+};
 use crate::egomotion::to_xy_plane;
 use crate::metrics::{Calibration, EveMetrics, GAUSSIAN_1_SIGMA, GAUSSIAN_2_SIGMA};
 use crate::model::{EgoEstimate, EveOutput};
@@ -120,6 +122,7 @@ struct Picked {
     sigma: f32,
     kind: usize,
     unknown: bool,
+    sparse: bool,
 }
 
 fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<Picked> {
@@ -133,6 +136,7 @@ fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<Picked> {
                 sigma: choice.sigma.double_value(&[1]) as f32,
                 kind: choice.kind.int64_value(&[]) as usize,
                 unknown: choice.unknown.int64_value(&[]) != 0,
+                sparse: choice.sparse.int64_value(&[]) != 0,
             }
         })
         .collect()
@@ -148,9 +152,13 @@ const MIN_CALIBRATION: usize = 10;
 /// that take a convoy off by metres) and one Gaussian σ cannot hold both a Gaussian's
 /// 68.27 % within 1σ and 95.45 % within 2σ.
 struct Calibrated {
-    /// By kind of choice: each puts 68.27 % of its kind's frames within 1σ (a kind with
-    /// fewer than `MIN_CALIBRATION` frames takes all frames' scale).
+    /// By kind of choice, for frames that are not sparse: each puts 68.27 % of its kind's
+    /// frames within 1σ (a kind with fewer than `MIN_CALIBRATION` frames takes all its
+    /// kind's frames' scale, and with fewer still all frames').
     scales: [f64; CHOSEN],
+    /// The same for the sparse frames (`SPARSE_POINTS`), whose fit's σ errs otherwise;
+    /// with too few, the kind's.
+    sparse: [f64; CHOSEN],
     /// σ₂ / σ: puts 95.45 % of all the frames within 2σ₂ once σ is scaled.
     tail: f64,
     /// What was chosen, with the coverage before and after.
@@ -159,30 +167,42 @@ struct Calibrated {
 
 fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> Calibrated {
     let known: Vec<(&Picked, f32)> = chosen.iter().zip(truths.iter().copied()).filter(|(c, _)| !c.unknown).collect();
-    let columns = |keep: &dyn Fn(usize) -> bool| {
-        let kept: Vec<&(&Picked, f32)> = known.iter().filter(|(c, _)| keep(c.kind)).collect();
+    let columns = |keep: &dyn Fn(&Picked) -> bool| {
+        let kept: Vec<&(&Picked, f32)> = known.iter().filter(|(c, _)| keep(c)).collect();
         let p: Vec<f32> = kept.iter().map(|(c, _)| c.speed).collect();
         let t: Vec<f32> = kept.iter().map(|(_, t)| *t).collect();
         let s: Vec<f32> = kept.iter().map(|(c, _)| c.sigma).collect();
         (p, t, s)
     };
-    let scale = |keep: &dyn Fn(usize) -> bool| {
+    // The scale of the frames `keep` takes, or `fallback` with fewer than MIN_CALIBRATION.
+    let scale = |keep: &dyn Fn(&Picked) -> bool, fallback: f64| {
         let (p, t, s) = columns(keep);
-        (Calibration::quantile(&p, &t, &s, GAUSSIAN_1_SIGMA).unwrap_or(1.0), p.len())
+        let own = p.len() >= MIN_CALIBRATION;
+        let value =
+            if own { Calibration::quantile(&p, &t, &s, GAUSSIAN_1_SIGMA).unwrap_or(fallback) } else { fallback };
+        (value, p.len(), own)
     };
-    let (all, _) = scale(&|_| true);
-    let mut scales = [all; CHOSEN];
+    let (all, _, _) = scale(&|_| true, 1.0);
+    let (mut scales, mut sparse) = ([all; CHOSEN], [all; CHOSEN]);
     let mut said = Vec::new();
     for kind in Chosen::ALL {
-        let (own, n) = scale(&|k| k == kind as usize);
-        if n >= MIN_CALIBRATION {
-            scales[kind as usize] = own;
-        }
-        let whose = if n >= MIN_CALIBRATION { "its own" } else { "all frames'" };
-        said.push(format!("{} {:.3} ({n} val frames, {whose})", kind.name(), scales[kind as usize]));
+        let k = kind as usize;
+        let (of_kind, _, _) = scale(&|c| c.kind == k, all);
+        let mut part = |frames: bool, what: &str| {
+            let (value, n, own) = scale(&|c| c.kind == k && c.sparse == frames, of_kind);
+            let whose = if own { "its own" } else { "its kind's" };
+            said.push(format!("{} ({what}) {value:.3} ({n} val frames, {whose})", kind.name()));
+            value
+        };
+        scales[k] = part(false, "dense");
+        sparse[k] = part(true, "sparse");
     }
     let (p, t, s) = columns(&|_| true);
-    let scaled: Vec<f32> = s.iter().zip(&known).map(|(s, (c, _))| s * scales[c.kind] as f32).collect();
+    let scaled: Vec<f32> = s
+        .iter()
+        .zip(&known)
+        .map(|(s, (c, _))| s * if c.sparse { sparse[c.kind] } else { scales[c.kind] } as f32)
+        .collect();
     let tail = Calibration::quantile(&p, &t, &scaled, GAUSSIAN_2_SIGMA).map_or(1.0, |q| q / 2.0);
     let coverage = |sigma: &[f32], tail: f64| {
         Calibration::compute_with_tail(&p, &t, sigma, tail as f32)
@@ -196,7 +216,7 @@ fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> Calibrated {
         coverage(&scaled, tail),
         chosen.len()
     );
-    Calibrated { scales, tail, note }
+    Calibrated { scales, sparse, tail, note }
 }
 
 /// The temperatures tried for the hesitation's probabilities (`Scorer::temperature`).
@@ -253,10 +273,11 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     }
     let (_, temperature, calibrated) = best.expect("at least one temperature");
     (scorer.temperature, scorer.sigma_scale, scorer.tail) = (temperature, calibrated.scales, calibrated.tail);
+    scorer.sparse_scale = Some(calibrated.sparse);
     let calibrated = calibrated.note;
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen so that 68.27 % of the validation frames of each kind lie within 1σ, and a second σ₂ for 2σ and 3σ so that 95.45 % of them lie within 2σ₂ (split-conformal): {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen and whether the frame is sparse (its largest set under {SPARSE_POINTS} points) so that 68.27 % of the validation frames of each lie within 1σ, and a second σ₂ for 2σ and 3σ so that 95.45 % of them lie within 2σ₂ (split-conformal): {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },

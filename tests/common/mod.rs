@@ -171,6 +171,7 @@ pub fn write_selector(run: &std::path::Path, cfg: &radarmoseve::config::Config) 
         scale: vec![1.0; FEATURES],
         weights,
         sigma_scale: [1.0; CHOSEN],
+        sparse_scale: None,
         temperature: 1.0,
         tail: 1.0,
         domain: None,
