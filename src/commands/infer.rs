@@ -388,18 +388,12 @@ fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
 /// of a sequence.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    #[arg(long)]
-    run: PathBuf,
-    #[arg(long)]
-    data: PathBuf,
-    #[arg(long, value_enum, default_value = "moseve")]
-    format: SourceFormat,
+    #[command(flatten)]
+    from: RunAndData,
     /// A new folder for frames/*.txt and summary.csv, or a new `.mcap` bag with the
     /// clouds, moving probabilities and ego velocity (the table attached).
     #[arg(long)]
     out: PathBuf,
-    #[command(flatten)]
-    read: ReadOptions,
     /// Every point of every frame through whole-frame chunks, several predictions per
     /// point (`--votes`), instead of the stream: slower, and labels every point from
     /// its own neighbourhood.
@@ -418,6 +412,29 @@ pub struct Args {
     /// Overrides of the run's config for this data, such as `data.frame_interval=13`
     /// (default for a bag: a frame interval of about 1 s at its rate) or `num_point=256`.
     overrides: Vec<String>,
+}
+
+/// The run and the recording that `infer` and `view` read.
+#[derive(clap::Args, Debug)]
+pub struct RunAndData {
+    /// The run folder whose best models (and learned selection, where it has one) predict.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// The recording: a dataset folder, another dataset's layout (`--format`), or a ROS 2
+    /// bag (`--format mcap`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// How `--data` is laid out.
+    #[arg(long, value_enum, default_value = "moseve")]
+    pub format: SourceFormat,
+    #[command(flatten)]
+    pub read: ReadOptions,
+}
+
+impl RunAndData {
+    pub fn input(&self) -> Input<'_> {
+        Input { path: &self.data, format: self.format, read: &self.read }
+    }
 }
 
 /// When a frame's ego estimate is flagged as not to be trusted.
@@ -452,10 +469,10 @@ fn positive_speed(text: &str) -> std::result::Result<f32, String> {
 
 impl Args {
     pub fn run(self) -> Result<()> {
-        let input = Input { path: &self.data, format: self.format, read: &self.read };
+        let input = self.from.input();
         let limits = self.limits.limits();
         let mode = InferMode::from_flags(self.frames, self.votes);
-        let s = infer(&self.run, &input, &self.out, mode, limits, &self.overrides)?;
+        let s = infer(&self.from.run, &input, &self.out, mode, limits, &self.overrides)?;
         println!(
             "infer: {} frames, {} predicted, {} without enough history (frames t-a and t-2a, a = {} from {}), {} flagged (σ above {} m/s, or a speed change above {} m/s per frame), {:.2} frames/s; wrote {}",
             s.frames,

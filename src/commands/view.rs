@@ -2,8 +2,7 @@
 //! each frame served live to Foxglove over its WebSocket protocol (`live`), at the
 //! recording's own rate or as fast as the stream runs.
 
-use super::infer::{Input, LimitArgs, Outcome, Prepared};
-use crate::data::source::{ReadOptions, SourceFormat};
+use super::infer::{LimitArgs, Outcome, Prepared, RunAndData};
 use crate::live::{parse_address, LiveFrame, Predicted, Server, Status, DEFAULT_ADDRESS};
 use crate::predict::Flag;
 use crate::train::StopSignal;
@@ -17,14 +16,8 @@ use std::time::{Duration, Instant};
 /// frame's points, moving objects, ego velocity and status served live to Foxglove.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    #[arg(long)]
-    run: PathBuf,
-    #[arg(long)]
-    data: PathBuf,
-    #[arg(long, value_enum, default_value = "moseve")]
-    format: SourceFormat,
     #[command(flatten)]
-    read: ReadOptions,
+    from: RunAndData,
     /// Where Foxglove connects: HOST:PORT (port 0: any free port, printed at the start).
     #[arg(long, default_value = DEFAULT_ADDRESS)]
     listen: String,
@@ -118,7 +111,7 @@ impl std::error::Error for Interrupted {}
 impl Args {
     pub fn run(self, stop: &StopSignal) -> Result<()> {
         if let Some(out) = &self.record {
-            crate::fsutil::ensure_outside(out, &self.data, "view")?;
+            crate::fsutil::ensure_outside(out, &self.from.data, "view")?;
             crate::fsutil::ensure_new(out)?;
         }
         // The address is checked and bound before the models and frames load.
@@ -141,8 +134,7 @@ impl Args {
 
     /// Every pass, then the summary line.
     fn play(&self, server: &Server, stop: &StopSignal) -> Result<()> {
-        let input = Input { path: &self.data, format: self.format, read: &self.read };
-        let p = Prepared::open(&self.run, &input, &self.overrides)?;
+        let p = Prepared::open(&self.from.run, &self.from.input(), &self.overrides)?;
         let period = 1.0 / p.rec.rate_hz.unwrap_or(p.cfg.data.frame_rate_hz);
         if self.wait_clients > 0 {
             println!("view: waiting for {} viewer(s)", self.wait_clients);
