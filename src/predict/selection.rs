@@ -142,8 +142,8 @@ fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<Picked> {
         .collect()
 }
 
-/// The fewest validation frames of one kind of choice that get a σ scale of their own;
-/// kinds with fewer take the scale of all frames.
+/// The fewest validation frames of a group (a kind of choice, dense or sparse) that get a
+/// σ scale of their own; a group with fewer takes its kind's, a kind with fewer all frames'.
 const MIN_CALIBRATION: usize = 10;
 
 /// σ calibrated on the validation split's frames in the scorer's domain (out of it, σ
