@@ -37,15 +37,15 @@ impl View {
             .args(["--listen", "127.0.0.1:0"])
             .args(extra)
             .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
+            // Never read here: a pipe nobody reads would block the view once full.
+            .stderr(Stdio::inherit())
             .spawn()
             .unwrap();
         let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
         let first = lines.next().expect("the view printed nothing").unwrap();
         let url = first.split_whitespace().find(|w| w.starts_with("ws://")).expect(&first).to_string();
-        // The rest of stdout drains in the background, so the view never blocks on it.
-        let rest = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>().join("\n"));
-        std::mem::forget(rest);
+        // The rest of stdout drains in a detached thread, so the view never blocks on it.
+        std::thread::spawn(move || lines.map_while(Result::ok).for_each(drop));
         View { child, url }
     }
 

@@ -10,7 +10,7 @@
 
 mod messages;
 
-pub use messages::{objects, LiveFrame, Object, Predicted, Status};
+pub use messages::{LiveFrame, Predicted, Status};
 
 use anyhow::{Context as _, Result};
 use foxglove::schemas::{PointCloud, SceneUpdate};
