@@ -2,7 +2,7 @@
 //! flags and their help live beside its code in `commands::<job>` (`Args`); the stage
 //! commands, whose flags are a config and `--resume`/`--force`, are here.
 
-use crate::commands::{bench, compare, data, evaluate, export, infer, render, report, study, view};
+use crate::commands::{adapt, bench, compare, data, evaluate, export, infer, render, report, study, view};
 use crate::config::{Config, ConfigArgs};
 use crate::run::Session;
 use crate::task::Task;
@@ -61,6 +61,9 @@ enum Command {
     },
     /// Run a study file: variants × seeds of the pipeline, then mean ± std tables.
     Study(study::Args),
+    /// Fine-tune a trained run on a recording without labels or ego speeds, into a new
+    /// run: pseudo-labels from the run and from geometry, then EVE, the velocity pass and MOS.
+    Adapt(adapt::Args),
     /// Export a run's best models to TorchScript: eve.pt, mos.pt, moseve.pt and stream.pt.
     Export(export::Args),
     /// Ego speed and a moving probability for every point of every frame of a sequence.
@@ -171,9 +174,11 @@ pub fn run(args: impl IntoIterator<Item = OsString>) -> Result<()> {
     let stop = StopSignal::default();
     let stopping = match command {
         // Ctrl-C stops after the current batch with `last` saved.
-        Command::TrainEve { .. } | Command::TrainMos { .. } | Command::Pipeline { .. } | Command::Study(_) => {
-            Some("stopping after this batch (Ctrl-C again to kill)…")
-        }
+        Command::TrainEve { .. }
+        | Command::TrainMos { .. }
+        | Command::Pipeline { .. }
+        | Command::Study(_)
+        | Command::Adapt(_) => Some("stopping after this batch (Ctrl-C again to kill)…"),
         // Ctrl-C stops after the current frame and closes the connections.
         Command::View(_) => Some("stopping the live view after this frame…"),
         _ => None,
@@ -221,6 +226,7 @@ fn dispatch(command: Command, stop: &StopSignal) -> Result<()> {
             crate::commands::pipeline::pipeline(&s, flags, stop).map(|_| ())
         }
         Command::Study(args) => args.run(stop),
+        Command::Adapt(args) => args.run(stop),
         Command::Export(args) => args.run(),
         Command::Infer(args) => args.run(),
         Command::View(args) => args.run(stop),

@@ -1,6 +1,7 @@
 //! radarmoseve: RadarMOSEVE (AAAI 2024) on libtorch. Ego-velocity estimation and moving
 //! object segmentation from a single 4D mmWave radar.
 
+pub mod adapt;
 pub mod baselines;
 pub mod cli;
 pub mod commands;

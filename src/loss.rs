@@ -54,7 +54,10 @@ pub fn eve_loss(pred: &Tensor, target: &Tensor, x1: &Tensor, seg: &Tensor, doppl
     EveLoss { total, mse, doppler, fit: None }
 }
 
-/// Cross entropy over all points with per-class weights (static, moving).
+/// The label of a point that no loss or metric counts (a pseudo-label's unknown point).
+pub const IGNORED: i64 = -100;
+
+/// Cross entropy over all labelled points with per-class weights (static, moving).
 pub fn mos_loss(logits: &Tensor, seg: &Tensor, class_weights: Option<&Tensor>) -> Tensor {
-    logits.reshape([-1, 2]).cross_entropy_loss(&seg.reshape([-1]), class_weights, Reduction::Mean, -100, 0.0)
+    logits.reshape([-1, 2]).cross_entropy_loss(&seg.reshape([-1]), class_weights, Reduction::Mean, IGNORED, 0.0)
 }

@@ -6,12 +6,9 @@
 //! far off the fit, points per frame and the range distribution.
 
 use crate::data::Frame;
-use crate::egomotion::ransac_ego_velocity;
-use crate::egomotion::xy_plane_points;
+use crate::egomotion::{ransac_ego_velocity, robust_residual_sigma, xy_plane_points, OFF_FIT};
 use serde::Serialize;
 
-/// |residual| above this (m/s) counts as far off the fit: about 3σ of the noisiest sensor.
-pub const OFF_FIT: f64 = 0.5;
 const CORE: f64 = 0.3;
 const THRESHOLD: f64 = 0.25;
 const ITERATIONS: usize = 200;
@@ -31,6 +28,9 @@ pub struct Calibration {
     pub residual_std: f64,
     /// Share of all points with |residual| > OFF_FIT.
     pub off_fit: f64,
+    /// |Forward ego speed| of the fit (m/s), which needs no odometry: median and 90th
+    /// percentile over the frames.
+    pub speed: [f64; 2],
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -41,11 +41,12 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-/// The Doppler residuals of a frame around its RANSAC ego-velocity fit, in the XY plane.
-fn residuals(f: &Frame) -> Option<Vec<f64>> {
+/// A frame's RANSAC ego-velocity fit's |forward speed| and the Doppler residuals around
+/// it, in the XY plane.
+fn residuals(f: &Frame) -> Option<(f64, Vec<f64>)> {
     let pts = xy_plane_points(&f.points);
     let fit = ransac_ego_velocity(&pts, THRESHOLD, ITERATIONS, f.number as u64)?;
-    Some(pts.iter().filter_map(|p| fit.residual(p)).collect())
+    Some((fit.forward_speed().abs(), pts.iter().filter_map(|p| fit.residual(p)).collect()))
 }
 
 pub fn measure(frames: &[Frame]) -> Calibration {
@@ -54,12 +55,10 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         .iter()
         .flat_map(|f| f.points.iter().map(|p| (p[0] as f64).hypot(p[1] as f64).hypot(p[2] as f64)))
         .collect();
-    let (mut sigmas, mut stds, mut off, mut total) = (Vec::new(), Vec::new(), 0usize, 0usize);
-    for r in frames.iter().filter(|f| f.points.len() >= 10).filter_map(residuals) {
-        let mut core: Vec<f64> = r.iter().copied().filter(|x| x.abs() <= OFF_FIT).collect();
-        let m = quantile(&mut core, 0.5);
-        let mut dev: Vec<f64> = core.iter().map(|x| (x - m).abs()).collect();
-        sigmas.push(1.4826 * quantile(&mut dev, 0.5));
+    let (mut sigmas, mut stds, mut speeds, mut off, mut total) = (Vec::new(), Vec::new(), Vec::new(), 0usize, 0usize);
+    for (speed, r) in frames.iter().filter(|f| f.points.len() >= 10).filter_map(residuals) {
+        speeds.push(speed);
+        sigmas.push(robust_residual_sigma(&r));
         let near: Vec<f64> = r.iter().copied().filter(|x| x.abs() <= CORE).collect();
         let mean = near.iter().sum::<f64>() / near.len().max(1) as f64;
         stds.push((near.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / near.len().max(1) as f64).sqrt());
@@ -73,14 +72,15 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         residual_sigma: quantile(&mut sigmas, 0.5),
         residual_std: quantile(&mut stds, 0.5),
         off_fit: off as f64 / total.max(1) as f64,
+        speed: [quantile(&mut speeds, 0.5), quantile(&mut speeds, 0.9)],
     }
 }
 
-pub const HEADER: &str = "| source | frames | points / frame (p10, median, p90) | range m (median, p90) | static Doppler residual σ, robust (m/s) | std within ±0.3 (m/s) | points off the fit (> 0.5 m/s) |\n|---|---|---|---|---|---|---|";
+pub const HEADER: &str = "| source | frames | points / frame (p10, median, p90) | range m (median, p90) | static Doppler residual σ, robust (m/s) | std within ±0.3 (m/s) | points off the fit (> 0.5 m/s) | ego speed of the fit m/s (median, p90) |\n|---|---|---|---|---|---|---|---|";
 
 pub fn row(name: &str, c: &Calibration) -> String {
     format!(
-        "| {name} | {} | {:.0}, {:.0}, {:.0} | {:.1}, {:.1} | {:.3} | {:.3} | {:.1} % |",
+        "| {name} | {} | {:.0}, {:.0}, {:.0} | {:.1}, {:.1} | {:.3} | {:.3} | {:.1} % | {:.1}, {:.1} |",
         c.frames,
         c.points[0],
         c.points[1],
@@ -89,7 +89,9 @@ pub fn row(name: &str, c: &Calibration) -> String {
         c.range[1],
         c.residual_sigma,
         c.residual_std,
-        100.0 * c.off_fit
+        100.0 * c.off_fit,
+        c.speed[0],
+        c.speed[1]
     )
 }
 

@@ -2,7 +2,7 @@
 
 use crate::config::{Config, ConfigArgs};
 use crate::data::source::{ReadOptions, SourceFormat};
-use crate::data::synth::{Difficulty, Preset};
+use crate::data::synth::{Difficulty, Preset, Sensor, SynthParams};
 use crate::data::Split;
 use anyhow::Result;
 use clap::Subcommand;
@@ -23,6 +23,10 @@ pub struct SynthArgs {
     /// of the rotation centre and odometry noise (every value recorded in meta.yaml).
     #[arg(long, value_enum, default_value = "standard")]
     difficulty: Difficulty,
+    /// The radar: `automotive` (the paper's kind, up to 80 m) or `tj4d`, a dense long-range
+    /// 4D imaging radar calibrated on TJ4DRadSet (about 2,500 points a frame, up to 400 m).
+    #[arg(long, value_enum, default_value = "automotive")]
+    sensor: Sensor,
     /// Any generator parameter, `key=value` (repeatable), e.g. `doppler_unambiguous=13.9`.
     #[arg(long = "set")]
     set: Vec<String>,
@@ -30,7 +34,10 @@ pub struct SynthArgs {
 
 impl SynthArgs {
     pub fn run(self) -> Result<()> {
-        synth(&self.out, self.preset, self.difficulty, self.frames, self.seed, &self.set)
+        let params = SynthParams::new(self.preset, self.difficulty, self.frames, self.seed)
+            .with_sensor(self.sensor)
+            .with_overrides(&self.set)?;
+        synth(&self.out, &params)
     }
 }
 
@@ -112,11 +119,10 @@ impl DataCommand {
 }
 
 /// `radarmoseve synth`: a synthetic sequence written to `out`, with its frame categories.
-pub fn synth(out: &Path, preset: Preset, difficulty: Difficulty, frames: u32, seed: u64, set: &[String]) -> Result<()> {
+pub fn synth(out: &Path, params: &SynthParams) -> Result<()> {
     use crate::data::categories::Category;
     crate::fsutil::ensure_outside_datasets(out, "synth")?;
-    let params = crate::data::synth::SynthParams::new(preset, difficulty, frames, seed).with_overrides(set)?;
-    let data = crate::data::synth::generate(&params);
+    let data = crate::data::synth::generate(params);
     data.write(out)?;
     let points: usize = data.frames.iter().map(|f| f.points.len()).sum();
     let counts: Vec<String> = Category::ALL.iter().map(|&c| format!("{} {c}", data.count(c))).collect();

@@ -2,6 +2,7 @@
 //! reads its inputs, runs the library and prints or writes its results; none holds maths
 //! of its own that another command needs.
 
+pub mod adapt;
 pub mod bench;
 pub mod calibrate;
 pub mod compare;

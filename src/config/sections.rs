@@ -43,6 +43,10 @@ pub struct TrainConfig {
     pub out_dir: String,
     /// The validation value that selects MOS's best epoch.
     pub mos_selection: MosSelection,
+    /// A finished run folder whose best models start each stage instead of a random
+    /// initialisation: fine-tuning (`adapt` sets it). Its architecture must be this run's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<String>,
 }
 
 /// The validation value that selects MOS's best epoch.
@@ -69,6 +73,7 @@ impl Default for TrainConfig {
             doppler_loss_weight: 1.0,
             out_dir: "checkpoints".into(),
             mos_selection: MosSelection::Frame,
+            init_from: None,
         }
     }
 }

@@ -40,11 +40,16 @@ pub struct Frame {
     /// The frame number (`000123.xyz` is 123).
     pub number: u32,
     pub points: Vec<[f32; 4]>,
-    /// Per-point labels, 0 static and 1 moving, where known.
+    /// Per-point labels, 0 static and 1 moving, where known; [`UNKNOWN`] marks a point of a
+    /// pseudo-labelled frame that is neither trained on nor scored.
     pub labels: Option<Vec<u8>>,
     /// Forward ego speed in m/s, where known.
     pub ego_speed: Option<f32>,
 }
+
+/// The label of a point whose motion is not known (`-1` in a points file): `adapt`'s
+/// pseudo-labels leave the points they are not confident about so.
+pub const UNKNOWN: u8 = 255;
 
 impl Frame {
     pub fn static_points(&self) -> usize {
@@ -81,7 +86,7 @@ impl std::fmt::Display for LabelKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
             LabelKind::Truth => "annotated",
-            LabelKind::Pseudo => "pseudo (from the compensated Doppler)",
+            LabelKind::Pseudo => "pseudo (from the compensated Doppler, or `adapt`'s)",
             LabelKind::None => "none",
         })
     }

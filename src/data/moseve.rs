@@ -8,6 +8,9 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+/// A speed file's word for a frame whose ego speed is not known.
+const UNKNOWN_SPEED: &str = "unknown";
+
 /// The largest ego speed (m/s) a speed file may hold: the speed of sound, beyond any ground
 /// or sea vehicle's, so that a corrupt or mis-scaled number is refused rather than trained on.
 pub const MAX_SPEED: f32 = 343.0;
@@ -125,7 +128,7 @@ fn read_frame(root: &Path, number: u32, meta: &LayoutMeta) -> Result<(Frame, boo
     let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let (points, labels) = parse_points(&text, &path, meta.labels != LabelKind::None)?;
     let (ego_speed, odd) = match meta.speed {
-        true => read_speed(root, number).map(|(s, odd)| (Some(s), odd))?,
+        true => read_speed(root, number)?,
         false => (None, false),
     };
     Ok((Frame { number, points, labels, ego_speed }, odd))
@@ -170,7 +173,12 @@ pub fn parse_points(text: &str, path: &Path, labelled: bool) -> Result<ParsedPoi
             labels.push(match fields[4].parse::<f64>() {
                 Ok(0.0) => 0,
                 Ok(l) if l == 1.0 || l == MOVING_LABEL as f64 => 1,
-                _ => bail!("{}: label `{}`: expected 0 (static), or 1 or {MOVING_LABEL} (moving)", at(), fields[4]),
+                Ok(-1.0) => super::UNKNOWN,
+                _ => bail!(
+                    "{}: label `{}`: expected 0 (static), 1 or {MOVING_LABEL} (moving), or -1 (unknown)",
+                    at(),
+                    fields[4]
+                ),
             });
         }
     }
@@ -179,19 +187,23 @@ pub fn parse_points(text: &str, path: &Path, labelled: bool) -> Result<ParsedPoi
 
 /// The first number of the speed file (the forward speed), and whether the file holds a
 /// count of numbers other than the two layouts read here: the forward speed alone, or
-/// forward, lateral and vertical speed as this project writes them.
-fn read_speed(root: &Path, number: u32) -> Result<(f32, bool)> {
+/// forward, lateral and vertical speed as this project writes them. A file that says
+/// `unknown` (a pseudo-labelled frame whose ego speed was not trusted) gives none.
+fn read_speed(root: &Path, number: u32) -> Result<(Option<f32>, bool)> {
     let path = root.join("speed").join(format!("{number:06}.txt"));
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("missing speed file {} for frame {number:06}", path.display()))?;
     let mut numbers = text.split_whitespace();
     let first = numbers.next().with_context(|| format!("{}: empty speed file", path.display()))?;
+    if first == UNKNOWN_SPEED && numbers.next().is_none() {
+        return Ok((None, false));
+    }
     let s: f32 = first.parse().with_context(|| format!("{}:1: `{first}` is not a speed", path.display()))?;
     if !(s.is_finite() && s.abs() <= MAX_SPEED) {
         bail!("{}:1: speed is {s} m/s; a vehicle's is finite and at most {MAX_SPEED} m/s", path.display());
     }
     let rest = numbers.count();
-    Ok((s, rest != 0 && rest != 2))
+    Ok((Some(s), rest != 0 && rest != 2))
 }
 
 /// Writes frames and splits as a new dataset folder. The folder is assembled beside `dst`
@@ -225,14 +237,22 @@ fn write_into(dir: &Path, frames: &[Frame], splits: &BTreeMap<Split, Vec<u32>>, 
     for f in frames {
         let mut text = String::with_capacity(f.points.len() * 40);
         for (i, p) in f.points.iter().enumerate() {
-            let label = f.labels.as_ref().map_or(0, |l| if l[i] == 1 { MOVING_LABEL } else { 0 });
+            let label = f.labels.as_ref().map_or(0, |l| match l[i] {
+                1 => MOVING_LABEL as i32,
+                super::UNKNOWN => -1,
+                _ => 0,
+            });
             writeln!(text, "{:.4} {:.4} {:.4} {:.4} {label}", p[0], p[1], p[2], p[3]).unwrap();
         }
         std::fs::write(dir.join("points").join(frame_file(f.number)), text)?;
+        let speed = dir.join("speed").join(format!("{:06}.txt", f.number));
         if let Some(s) = f.ego_speed {
             // The authors' loader indexes the file's values (`velocity[[0]]`), which fails on a
             // file of one number: forward, lateral and vertical speed, the last two 0 here.
-            std::fs::write(dir.join("speed").join(format!("{:06}.txt", f.number)), format!("{s:.4} 0 0\n"))?;
+            std::fs::write(speed, format!("{s:.4} 0 0\n"))?;
+        } else if meta.speed {
+            // Else the dataset would not read back.
+            std::fs::write(speed, format!("{UNKNOWN_SPEED}\n"))?;
         }
     }
     for split in Split::ALL {

@@ -48,6 +48,16 @@ pub struct Sample {
     static_weight: Option<[Vec<f32>; 2]>,
 }
 
+/// A label as the losses and metrics read it: an unknown point is the cross entropy's
+/// ignored index, and neither static nor moving for the metrics and EVE's Doppler loss.
+pub(crate) fn label_index(label: u8) -> i64 {
+    if label == super::UNKNOWN {
+        crate::loss::IGNORED
+    } else {
+        label as i64
+    }
+}
+
 /// Uniform resampling with replacement to `n` points, as flat `x y z v` and labels.
 pub(crate) fn resample(points: &[[f32; 4]], labels: Option<&Vec<u8>>, n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<i64>) {
     let mut xs = Vec::with_capacity(n * 4);
@@ -55,7 +65,7 @@ pub(crate) fn resample(points: &[[f32; 4]], labels: Option<&Vec<u8>>, n: usize, 
     for _ in 0..n {
         let j = rng.below(points.len());
         xs.extend_from_slice(&points[j]);
-        seg.push(labels.map_or(0, |l| l[j] as i64));
+        seg.push(labels.map_or(0, |l| label_index(l[j])));
     }
     (xs, seg)
 }

@@ -47,3 +47,26 @@ fn solve<const D: usize>(mut a: [[f64; D]; D], mut b: [f64; D]) -> Option<[f64; 
     }
     Some(x)
 }
+
+/// Residuals beyond this (m/s) of a fit are off it: moving points, ghosts and clutter
+/// (about 3σ of the noisiest sensor).
+pub const OFF_FIT: f64 = 0.5;
+
+/// The robust standard deviation (1.4826 × the median absolute deviation) of the Doppler
+/// residuals within ±[`OFF_FIT`] of a fit, which what lies off the fit does not inflate.
+/// NaN when none is within.
+pub fn robust_residual_sigma(residuals: &[f64]) -> f64 {
+    let mut core: Vec<f64> = residuals.iter().copied().filter(|x| x.abs() <= OFF_FIT).collect();
+    let m = median(&mut core);
+    let mut dev: Vec<f64> = core.iter().map(|x| (x - m).abs()).collect();
+    1.4826 * median(&mut dev)
+}
+
+/// The middle value (the upper one of an even count), NaN of none.
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}

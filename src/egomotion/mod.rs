@@ -17,7 +17,7 @@ pub use doppler::{
     compensate, compensate_planar, compensated_doppler, compensated_doppler_planar, forward_projection, to_xy_plane,
     xy_plane_points, Evidence, Velocity,
 };
-pub use fit::fit_ego_velocity;
+pub use fit::{fit_ego_velocity, robust_residual_sigma, OFF_FIT};
 pub use ransac::{
     consensus_near, iterations_needed, ransac_adaptive, ransac_ego_velocity, refine_near, Adaptive, EgoFit,
 };

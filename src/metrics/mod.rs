@@ -209,7 +209,8 @@ impl MosAccumulator {
     #[allow(clippy::needless_range_loop)]
     pub fn add_frame(&mut self, pred: &[i64], truth: &[i64]) {
         let mut c = [[0u64; 2]; 2];
-        for (p, t) in pred.iter().zip(truth) {
+        // An ignored point (unknown label) is scored as neither class.
+        for (p, t) in pred.iter().zip(truth).filter(|(_, t)| **t != crate::loss::IGNORED) {
             c[(*t != 0) as usize][(*p != 0) as usize] += 1;
         }
         for class in 0..2 {

@@ -241,7 +241,15 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
             }
             state
         }
-        _ => StageState::default(),
+        _ => {
+            if let (Some(from), true) = (&s.cfg().train.init_from, s.cluster().is_writer()) {
+                let best = crate::run::RunDir { root: from.into() }.best(task);
+                weights::load(&model.vs, &best)
+                    .with_context(|| format!("train.init_from = {from}: cannot start the {task} stage from it"))?;
+                println!("{task}: starting from {}", best.display());
+            }
+            StageState::default()
+        }
     };
     // Every replica starts from rank 0's parameters, buffers and optimizer state.
     s.cluster().broadcast_variables(&model.vs)?;

@@ -45,7 +45,43 @@ pub enum Difficulty {
     Hard,
 }
 
-/// Every parameter of a generated dataset; written to its `meta.yaml`.
+/// The radar whose statistics the parameters start from: `automotive` is a corner or front
+/// radar of the kind the paper used (about 100–300 points a frame out to 80 m); `tj4d` is a
+/// dense long-range 4D imaging radar, calibrated on TJ4DRadSet (docs/calibration.md): some
+/// 2,500 points a frame out to 400 m, at highway speeds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Sensor {
+    #[default]
+    Automotive,
+    Tj4d,
+}
+
+impl Sensor {
+    fn is_automotive(&self) -> bool {
+        *self == Sensor::Automotive
+    }
+}
+
+/// Static structure beyond the roadside or the shore (buildings, tree lines, hills), which a
+/// long-range radar sees and a short-range one does not: facades 10 m long on both sides of
+/// every 10 m of path.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FarStructure {
+    /// Facades per side per 10 m of path.
+    pub per_segment: f64,
+    /// Their distance from the path (m), nearest and farthest.
+    pub lateral: (f64, f64),
+    /// Their height (m), lowest and highest.
+    pub height: (f64, f64),
+    /// Their radar cross-section, as the objects' reflectivity.
+    pub reflectivity: f64,
+}
+
+/// Every parameter of a generated dataset; written to its `meta.yaml`. The fields added
+/// after the first datasets (`sensor`, `far_structure`) are left out of it at their
+/// defaults, so that the existing settings write the same bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SynthParams {
@@ -121,6 +157,12 @@ pub struct SynthParams {
     /// default, with which the datasets before the change were made).
     #[serde(default)]
     pub split_assignment: SplitAssignment,
+    /// The sensor profile the values were started from (see [`Sensor`]).
+    #[serde(default, skip_serializing_if = "Sensor::is_automotive")]
+    pub sensor: Sensor,
+    /// Far static structure (none by default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub far_structure: Option<FarStructure>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -203,6 +245,38 @@ impl SynthParams {
             // at least 50 frames each, so that MOS pairs (t, t-a, t-2a at a = 10) fit.
             block_frames: (frames / 8).clamp(50, 100),
             split_assignment: if hard { SplitAssignment::Stratified } else { SplitAssignment::Pattern },
+            sensor: Sensor::Automotive,
+            far_structure: None,
+        }
+    }
+
+    /// The parameters of `sensor`, on top of the preset's and the difficulty's world. The
+    /// TJ4DRadSet profile's values were set with `scripts/calibrate.sh` against the real
+    /// sample's points per frame, range and static Doppler σ (docs/calibration.md), and its
+    /// ego speed (about 17 m/s).
+    pub fn with_sensor(self, sensor: Sensor) -> Self {
+        let hard = self.difficulty == Difficulty::Hard;
+        match sensor {
+            Sensor::Automotive => self,
+            Sensor::Tj4d => SynthParams {
+                sensor,
+                max_sensor_speed: if self.preset == Preset::Water { self.max_sensor_speed } else { 22.0 },
+                max_range: 400.0,
+                detection_range: 70.0,
+                // The hard setting adds a 0.1 m/s quantisation step to it.
+                doppler_noise: if hard { 0.03 } else { 0.05 },
+                max_points: 5000,
+                spurious_per_frame: 80.0,
+                far_structure: Some(FarStructure {
+                    // The hard setting's occlusion and resolution cells remove about two
+                    // thirds of what the standard setting detects.
+                    per_segment: if hard { 30.0 } else { 11.0 },
+                    lateral: (10.0, 60.0),
+                    height: (3.0, 20.0),
+                    reflectivity: 0.8,
+                }),
+                ..self
+            },
         }
     }
 
@@ -271,6 +345,9 @@ impl SynthParams {
                 bail!("--set {key}={v:?}: must be in [{lo}, {hi}]");
             }
         }
+        if let Some(far) = &self.far_structure {
+            far.validate()?;
+        }
         if self.block_frames == 0 {
             bail!("--set block_frames=0: a split block holds at least one frame");
         }
@@ -294,6 +371,25 @@ impl SynthParams {
                 self.frames,
                 self.max_points
             );
+        }
+        Ok(())
+    }
+}
+
+impl FarStructure {
+    fn validate(&self) -> Result<()> {
+        let ranges = [
+            ("per_segment", self.per_segment, 0.0, 50.0),
+            ("lateral (nearest)", self.lateral.0, 0.0, self.lateral.1),
+            ("lateral (farthest)", self.lateral.1, 0.0, 1000.0),
+            ("height (lowest)", self.height.0, 0.0, self.height.1),
+            ("height (highest)", self.height.1, 0.0, 200.0),
+            ("reflectivity", self.reflectivity, 0.0, 1.0),
+        ];
+        for (key, v, lo, hi) in ranges {
+            if !(v >= lo && v <= hi) {
+                bail!("--set far_structure: {key} {v:?} must be in [{lo}, {hi}]");
+            }
         }
         Ok(())
     }

@@ -1,7 +1,7 @@
 //! The world of a synthetic sequence: the sensor's path, static structure along it, and
 //! moving agents, including the hard setting's convoys and sparse stretches.
 
-use super::{Preset, SynthParams};
+use super::{FarStructure, Preset, SynthParams};
 use crate::rng::Rng;
 use std::f64::consts::PI;
 
@@ -285,11 +285,39 @@ pub(super) fn static_world(params: &SynthParams, path: &Path, rng: &mut Rng) -> 
         }
         s += SEGMENT;
     }
+    if let Some(far) = &params.far_structure {
+        objects.extend(far_structure(params, far, path));
+    }
     (objects, walls)
+}
+
+/// Facades beyond the roadside along the whole path, from their own random stream, so that
+/// the settings without them draw what they always drew.
+fn far_structure(params: &SynthParams, far: &FarStructure, path: &Path) -> Vec<Object> {
+    let mut rng = Rng::derive(params.seed, &[FAR_STREAM]);
+    let mut out = Vec::new();
+    let mut s = 0.0;
+    while s < path.length() + params.max_range {
+        let p = path.at(s);
+        for side in [-1.0, 1.0] {
+            // Whole facades, then one more with the fractional chance.
+            let n = far.per_segment.floor() as usize + rng.chance(far.per_segment.fract()) as usize;
+            for _ in 0..n {
+                let xy = offset(&p, side * rng.uniform(far.lateral.0, far.lateral.1), rng.uniform(-5.0, 5.0));
+                let height = rng.uniform(far.height.0, far.height.1);
+                // Facades stand at any angle to the road beyond the first row.
+                let heading = p.heading + rng.uniform(-0.5, 0.5);
+                out.push(still(xy, heading, wall(SEGMENT, height, 0.8, &mut rng), far.reflectivity));
+            }
+        }
+        s += SEGMENT;
+    }
+    out
 }
 
 const SEGMENT: f64 = 10.0;
 const SPARSE_STREAM: u64 = 0x5ba5;
+const FAR_STREAM: u64 = 0xfa7;
 /// Length of one sparse stretch (m): a bridge or an empty stretch of wide road.
 const SPARSE_STRETCH: (f64, f64) = (60.0, 200.0);
 

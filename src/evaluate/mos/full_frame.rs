@@ -29,7 +29,11 @@ impl MosMethod for FullFrame {
             let truth = cur.labels.as_ref().with_context(|| format!("frame {t} has no labels"))?;
             let (prev, older) = history(cur, a, |k| frames.get(&k)).map_err(anyhow::Error::msg)?;
             let (_, prob) = predictor.frame((cur, prev, older), s.cfg().seed as u64, &mut known);
-            rows.push((t, prob.iter().map(|&p| (p > 0.5) as i64).collect(), truth.iter().map(|&l| l as i64).collect()));
+            rows.push((
+                t,
+                prob.iter().map(|&p| (p > 0.5) as i64).collect(),
+                truth.iter().map(|&l| crate::data::sampling::label_index(l)).collect(),
+            ));
         }
         notes.push(format!(
             "{NAME}: every point of the frame, as `infer --frames` labels it ({DEFAULT_VOTES} predictions a point or more, moving where their mean probability is above 0.5), each frame compensated with its deployed ego estimate; the other rows score the {} sampled points",

@@ -1,0 +1,283 @@
+//! `radarmoseve adapt`: a trained run fine-tuned on a recording without labels or ego
+//! speeds, into a new run. The source run labels the recording together with geometry
+//! (`crate::adapt`); the pseudo-labelled dataset is written beside the new run; then the
+//! staged trainer (EVE, the velocity pass, MOS) runs on it, every stage starting from the
+//! source's best models, resumable like any run.
+
+use super::infer::{InferMode, Input, Outcome, Prepared, RunAndData};
+use crate::adapt::{Counts, Labeller, Settings, Teaching};
+use crate::config::Config;
+use crate::data::{Frame, LabelKind, LayoutMeta, Split};
+use crate::predict::Limits;
+use crate::run::{RunDir, Session};
+use crate::task::Task;
+use crate::train::{predict_velocities, train_stage, StageOptions, StopSignal};
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// `--run`: the trained source run (EVE and MOS), which teaches and which training
+    /// starts from. `--data`: the recording to adapt to; its labels and ego speeds, where
+    /// it has them, are never read.
+    #[command(flatten)]
+    from: RunAndData,
+    /// The new run folder. Its pseudo-labelled dataset is written beside it, as
+    /// `OUT-pseudo-labels`.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    settings: Settings,
+    /// Continue an interrupted adaptation.
+    #[arg(long)]
+    resume: bool,
+    /// Overrides of the new run's config (the source's), such as `epoch=5`.
+    overrides: Vec<String>,
+}
+
+/// What `adapt.yaml` in the pseudo-labelled dataset records: where the labels came from
+/// and what they kept. A resume reuses the dataset only when the first three match.
+#[derive(Debug, Serialize, serde::Deserialize, PartialEq)]
+struct Record {
+    source: String,
+    target: String,
+    settings: Settings,
+    frames: usize,
+    trusted: usize,
+    no_teacher: usize,
+    no_fit: usize,
+    disagree: usize,
+    static_points: usize,
+    moving_points: usize,
+    unknown_points: usize,
+}
+
+/// The frames of a target without train and val splits go to train and val by blocks of
+/// this many frames: every seventh block is val, as the synthetic pattern.
+const BLOCK: u32 = 50;
+
+impl Args {
+    pub fn run(self, stop: &StopSignal) -> Result<()> {
+        let source = self.from.run.as_path();
+        let (source_run, source_cfg) = RunDir::open(source, &[])?;
+        for task in [Task::Eve, Task::Mos] {
+            if !source_run.best(task).is_file() {
+                bail!(
+                    "{}: the source run has no trained {task} (no {}); adapt fine-tunes a run with both stages",
+                    source.display(),
+                    source_run.best(task).display()
+                );
+            }
+        }
+        let labels = labels_dir(&self.out)?;
+        check_target(&self.from.data, Path::new(&source_cfg.data_path))?;
+        if !self.resume {
+            crate::fsutil::ensure_new(&self.out)?;
+            crate::fsutil::ensure_new(&labels)?;
+        }
+        crate::fsutil::ensure_outside_datasets(&self.out, "adapt")?;
+        let source_abs = std::fs::canonicalize(source)?;
+        let record = Record::new(&source_abs, &self.from.data, self.settings);
+        if labels.exists() {
+            reuse(&labels, &record)?;
+        } else {
+            let input = self.from.input();
+            pseudo_label(&source_abs, &input, Labeller::new(self.settings, &source_cfg.baselines), record, &labels)?;
+        }
+        let cfg = adapted_config(&source_run, &source_abs, &labels, &self.out, &self.overrides)?;
+        let s = Session::open(cfg, false)?;
+        let opts = StageOptions { resume: self.resume, force: false };
+        train_stage(&s, Task::Eve, opts, stop)?;
+        predict_velocities(&s, false)?;
+        train_stage(&s, Task::Mos, opts, stop)?;
+        println!(
+            "adapt: wrote {} (trained on the pseudo-labels in {}); where the target has labels, score it with \
+             `radarmoseve compensate --run {out} data_path=TARGET` then `radarmoseve evaluate --run {out} data_path=TARGET`",
+            self.out.display(),
+            labels.display(),
+            out = self.out.display()
+        );
+        Ok(())
+    }
+}
+
+/// `OUT-pseudo-labels`, beside the run: a run never holds a dataset.
+fn labels_dir(out: &Path) -> Result<PathBuf> {
+    let name = out.file_name().with_context(|| format!("--out {}: not a folder name", out.display()))?;
+    let mut name = name.to_os_string();
+    name.push("-pseudo-labels");
+    Ok(out.with_file_name(name))
+}
+
+/// Refuses the source run's own dataset as the target: adapting to it would train on
+/// pseudo-labels of what the source was trained on with true ones.
+fn check_target(target: &Path, source_data: &Path) -> Result<()> {
+    let (t, s) = (std::fs::canonicalize(target), std::fs::canonicalize(source_data));
+    if let (Ok(t), Ok(s)) = (t, s) {
+        if t == s {
+            bail!(
+                "--data {}: the source run's own dataset (its data_path); adapt learns a recording the source was not trained on",
+                target.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+impl Record {
+    fn new(source: &Path, target: &Path, settings: Settings) -> Record {
+        Record {
+            source: source.display().to_string(),
+            target: target.display().to_string(),
+            settings,
+            frames: 0,
+            trusted: 0,
+            no_teacher: 0,
+            no_fit: 0,
+            disagree: 0,
+            static_points: 0,
+            moving_points: 0,
+            unknown_points: 0,
+        }
+    }
+
+    fn with_counts(self, c: &Counts) -> Record {
+        Record {
+            frames: c.frames,
+            trusted: c.trusted,
+            no_teacher: c.no_teacher,
+            no_fit: c.no_fit,
+            disagree: c.disagree,
+            static_points: c.static_points,
+            moving_points: c.moving_points,
+            unknown_points: c.unknown_points,
+            ..self
+        }
+    }
+}
+
+/// A resume's pseudo-labels: those written before, if they were made the same way.
+fn reuse(labels: &Path, want: &Record) -> Result<()> {
+    let path = labels.join("adapt.yaml");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let had: Record =
+        serde_yaml::from_str(&text).with_context(|| format!("{}: not an adapt record", path.display()))?;
+    if (&had.source, &had.target, had.settings) != (&want.source, &want.target, want.settings) {
+        bail!(
+            "{}: made from {} on {} with {:?}, not from {} on {} with {:?}; choose a new --out",
+            labels.display(),
+            had.source,
+            had.target,
+            had.settings,
+            want.source,
+            want.target,
+            want.settings
+        );
+    }
+    println!("adapt: reusing the pseudo-labels in {}", labels.display());
+    Ok(())
+}
+
+/// The source run's stream over the target, its predictions labelled with geometry,
+/// written as a dataset (atomically: a kill leaves none).
+fn pseudo_label(source: &Path, input: &Input, labeller: Labeller, record: Record, dst: &Path) -> Result<()> {
+    let prepared = Prepared::open(source, input, &[])?;
+    let frames = &prepared.rec.frames;
+    if frames.is_empty() {
+        bail!("--data {}: no frames to adapt to", input.path.display());
+    }
+    // The teacher's estimate where it made one. Its trust flags (σ, speed steps) are not
+    // used: out of its domain it flags most frames, and the agreement with geometry is
+    // the test that counts.
+    let mut taught: BTreeMap<u32, (f32, Vec<f32>)> = BTreeMap::new();
+    let mut job = prepared.job(InferMode::Stream, Limits { max_sigma: 1.0, max_step: 1.0 });
+    job.run(|f, outcome| {
+        if let Outcome::Predicted { estimate, rows, .. } = outcome {
+            taught.insert(f.number, (estimate.speed, rows.iter().map(|r| r.1).collect()));
+        }
+        Ok(())
+    })?;
+    let splits = adapt_splits(frames, prepared.rec.splits.as_ref());
+    let mut counts = Counts::default();
+    let mut out = Vec::new();
+    let kept: std::collections::BTreeSet<u32> = splits.values().flatten().copied().collect();
+    for f in frames.iter().filter(|f| kept.contains(&f.number)) {
+        let teaching = taught.get(&f.number).map(|(speed, moving)| Teaching { speed: *speed, moving });
+        let seed = prepared.cfg.seed as u64 ^ f.number as u64;
+        let l = labeller.label(f, teaching, seed);
+        counts.add(&l);
+        out.push(Frame { number: f.number, points: f.points.clone(), labels: Some(l.labels), ego_speed: l.speed });
+    }
+    if counts.trusted == 0 {
+        bail!(
+            "--data {}: no frame trusted ({} where the source's ego speed and the geometry's differ by more than \
+             --agree {} m/s, {} without a prediction, {} without a fit); nothing written",
+            input.path.display(),
+            counts.disagree,
+            labeller.settings.agree,
+            counts.no_teacher,
+            counts.no_fit
+        );
+    }
+    let record = record.with_counts(&counts);
+    println!(
+        "adapt: {} frames pseudo-labelled, {} trusted ({} without a teacher's estimate, {} without a fit, {} where \
+         teacher and geometry disagree); points {} static, {} moving, {} unknown",
+        counts.frames,
+        counts.trusted,
+        counts.no_teacher,
+        counts.no_fit,
+        counts.disagree,
+        counts.static_points,
+        counts.moving_points,
+        counts.unknown_points
+    );
+    let meta = LayoutMeta { source: "adapt".into(), labels: LabelKind::Pseudo, speed: true, extra: BTreeMap::new() };
+    let yaml = serde_yaml::to_string(&record)?;
+    crate::data::moseve::write_with(dst, &out, &splits, &meta, &[("adapt.yaml", &yaml)])
+}
+
+/// The target's train and val splits where it has both (its test split stays unseen),
+/// else every frame in blocks, one in seven val.
+fn adapt_splits(frames: &[Frame], splits: Option<&BTreeMap<Split, Vec<u32>>>) -> BTreeMap<Split, Vec<u32>> {
+    let has = |s: Split| splits.and_then(|m| m.get(&s)).is_some_and(|v| !v.is_empty());
+    let mut out: BTreeMap<Split, Vec<u32>> = BTreeMap::new();
+    if has(Split::Train) && has(Split::Val) {
+        let m = splits.expect("splits");
+        out.insert(Split::Train, m[&Split::Train].clone());
+        out.insert(Split::Val, m[&Split::Val].clone());
+        out.insert(Split::Test, Vec::new());
+        return out;
+    }
+    for s in Split::ALL {
+        out.insert(s, Vec::new());
+    }
+    for f in frames {
+        let split = if (f.number / BLOCK) % 7 == 2 { Split::Val } else { Split::Train };
+        out.get_mut(&split).expect("a split").push(f.number);
+    }
+    out
+}
+
+/// The source's config on the pseudo-labels, starting from the source's models, in the
+/// new run folder; the user's overrides first, so that these four stay.
+fn adapted_config(
+    source: &RunDir,
+    source_abs: &Path,
+    labels: &Path,
+    out: &Path,
+    overrides: &[String],
+) -> Result<Config> {
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = out.file_name().expect("checked by labels_dir").to_string_lossy();
+    let mut all = overrides.to_vec();
+    all.extend([
+        format!("data_path={}", labels.display()),
+        format!("train.init_from={}", source_abs.display()),
+        format!("train.out_dir={}", parent.display()),
+        format!("experiment={name}"),
+    ]);
+    Config::load(Some(&source.config_path()), &all)
+}
