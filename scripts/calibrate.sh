@@ -4,7 +4,7 @@
 # seed 3108.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=target/release/radarmoseve
+BIN=${BIN:-target/release/radarmoseve}
 REAL=${REAL:-../shared/data/real}
 TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT

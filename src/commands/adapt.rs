@@ -33,7 +33,8 @@ pub struct Args {
     /// Continue an interrupted adaptation.
     #[arg(long)]
     resume: bool,
-    /// Overrides of the new run's config (the source's), such as `epoch=5`.
+    /// Overrides of the new run's config (the source's), such as `epoch=5`. Those of
+    /// `data.` (such as `data.frame_interval=1`) apply to the teacher's predictions too.
     overrides: Vec<String>,
 }
 
@@ -44,6 +45,8 @@ struct Record {
     source: String,
     target: String,
     settings: Settings,
+    /// The overrides the teacher predicted with.
+    teacher_overrides: Vec<String>,
     frames: usize,
     trusted: usize,
     no_teacher: usize,
@@ -79,7 +82,8 @@ impl Args {
         }
         crate::fsutil::ensure_outside_datasets(&self.out, "adapt")?;
         let source_abs = std::fs::canonicalize(source)?;
-        let record = Record::new(&source_abs, &self.from.data, self.settings);
+        let teacher: Vec<String> = self.overrides.iter().filter(|o| o.starts_with("data.")).cloned().collect();
+        let record = Record::new(&source_abs, &self.from.data, self.settings, teacher);
         if labels.exists() {
             reuse(&labels, &record)?;
         } else {
@@ -127,11 +131,12 @@ fn check_target(target: &Path, source_data: &Path) -> Result<()> {
 }
 
 impl Record {
-    fn new(source: &Path, target: &Path, settings: Settings) -> Record {
+    fn new(source: &Path, target: &Path, settings: Settings, teacher_overrides: Vec<String>) -> Record {
         Record {
             source: source.display().to_string(),
             target: target.display().to_string(),
             settings,
+            teacher_overrides,
             frames: 0,
             trusted: 0,
             no_teacher: 0,
@@ -164,16 +169,20 @@ fn reuse(labels: &Path, want: &Record) -> Result<()> {
     let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let had: Record =
         serde_yaml::from_str(&text).with_context(|| format!("{}: not an adapt record", path.display()))?;
-    if (&had.source, &had.target, had.settings) != (&want.source, &want.target, want.settings) {
+    let made = |r: &Record| (r.source.clone(), r.target.clone(), r.settings, r.teacher_overrides.clone());
+    if made(&had) != made(want) {
         bail!(
-            "{}: made from {} on {} with {:?}, not from {} on {} with {:?}; choose a new --out",
+            "{}: made from {} on {} with {:?} and overrides {:?}, not from {} on {} with {:?} and overrides {:?}; \
+             choose a new --out",
             labels.display(),
             had.source,
             had.target,
             had.settings,
+            had.teacher_overrides,
             want.source,
             want.target,
-            want.settings
+            want.settings,
+            want.teacher_overrides
         );
     }
     println!("adapt: reusing the pseudo-labels in {}", labels.display());
@@ -183,7 +192,7 @@ fn reuse(labels: &Path, want: &Record) -> Result<()> {
 /// The source run's stream over the target, its predictions labelled with geometry,
 /// written as a dataset (atomically: a kill leaves none).
 fn pseudo_label(source: &Path, input: &Input, labeller: Labeller, record: Record, dst: &Path) -> Result<()> {
-    let prepared = Prepared::open(source, input, &[])?;
+    let prepared = Prepared::open(source, input, &record.teacher_overrides)?;
     let frames = &prepared.rec.frames;
     if frames.is_empty() {
         bail!("--data {}: no frames to adapt to", input.path.display());

@@ -163,6 +163,20 @@ pub struct SynthParams {
     /// Far static structure (none by default).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub far_structure: Option<FarStructure>,
+    /// Between stops the sensor cruises at a speed drawn from [this, max_sensor_speed] (m/s).
+    #[serde(default = "default_min_cruise", skip_serializing_if = "is_default_min_cruise")]
+    pub min_cruise_speed: f64,
+}
+
+/// The cruise speed's lower end of the settings that existed before it was a parameter.
+const MIN_CRUISE: f64 = 1.5;
+
+fn default_min_cruise() -> f64 {
+    MIN_CRUISE
+}
+
+fn is_default_min_cruise(v: &f64) -> bool {
+    *v == MIN_CRUISE
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -247,6 +261,7 @@ impl SynthParams {
             split_assignment: if hard { SplitAssignment::Stratified } else { SplitAssignment::Pattern },
             sensor: Sensor::Automotive,
             far_structure: None,
+            min_cruise_speed: MIN_CRUISE,
         }
     }
 
@@ -260,13 +275,20 @@ impl SynthParams {
             Sensor::Automotive => self,
             Sensor::Tj4d => SynthParams {
                 sensor,
+                // The sample drives at 17–18 m/s: an arterial road's cruise, with stops.
                 max_sensor_speed: if self.preset == Preset::Water { self.max_sensor_speed } else { 22.0 },
+                min_cruise_speed: if self.preset == Preset::Water { self.min_cruise_speed } else { 14.0 },
                 max_range: 400.0,
                 detection_range: 70.0,
-                // The hard setting adds a 0.1 m/s quantisation step to it.
-                doppler_noise: if hard { 0.03 } else { 0.05 },
+                // On top of the angle noise, which at these speeds is most of it; the hard
+                // setting adds a 0.1 m/s quantisation step.
+                doppler_noise: if hard { 0.01 } else { 0.03 },
                 max_points: 5000,
-                spurious_per_frame: 80.0,
+                // Movers and spurious points about 2 : 1 among the points off the fit, as
+                // the sample's boxes hold about two thirds of what a threshold calls
+                // moving (scripts/tj4d_boxes.sh), and about 4.5 % of all points off it.
+                spurious_per_frame: 30.0,
+                traffic_per_frame: 0.12,
                 far_structure: Some(FarStructure {
                     // The hard setting's occlusion and resolution cells remove about two
                     // thirds of what the standard setting detects.
@@ -309,9 +331,10 @@ impl SynthParams {
         if self.frames == 0 {
             bail!("--frames 0: a sequence needs at least one frame");
         }
-        let ranges: [(&str, f64, f64, f64); 28] = [
+        let ranges: [(&str, f64, f64, f64); 29] = [
             ("rate_hz", self.rate_hz, 0.1, 1000.0),
             ("max_sensor_speed", self.max_sensor_speed, 0.0, 100.0),
+            ("min_cruise_speed", self.min_cruise_speed, 0.0, self.max_sensor_speed),
             ("max_yaw_rate", self.max_yaw_rate, 0.0, 3.0),
             ("mount_offset", self.mount_offset, -20.0, 20.0),
             ("fov_azimuth_deg", self.fov_azimuth_deg, 1.0, 360.0),

@@ -165,7 +165,7 @@ pub(super) fn trajectory(params: &SynthParams, rng: &mut Rng) -> Vec<Pose> {
         hold -= dt;
         if hold <= 0.0 {
             // A stop now and then, otherwise a new cruise speed.
-            target = if rng.chance(0.2) { 0.0 } else { rng.uniform(1.5, params.max_sensor_speed) };
+            target = if rng.chance(0.2) { 0.0 } else { rng.uniform(params.min_cruise_speed, params.max_sensor_speed) };
             hold = rng.uniform(3.0, 8.0);
         }
         let accel = (target - pose.speed).clamp(-2.5 * dt, 2.0 * dt);

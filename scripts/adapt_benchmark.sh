@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# The benchmark of the domain shift and of `adapt`: the demo's deployed system
+# (checkpoints/deploy, trained on the demo road by `make demo`) is the source; each target
+# is a sequence used nowhere else, its labels and ego speeds withheld from training:
+#   dense  the dense long-range imaging-radar profile (synth --sensor tj4d), hard road
+#   water  a hard water sequence
+#   road2  a second hard road seed
+# Rows per target, on its test split: the source only (its models on the target, as
+# `compensate --run` and `evaluate` give them), adapted (`adapt`, the source's schedule,
+# at each seed), supervised on the target's own labels (configs/deploy.yaml, the upper
+# bound, at each seed), and the geometric rows. Then scripts/adapt_table.py writes
+# docs/results/adapt-benchmark.md.
+#   scripts/adapt_benchmark.sh [OUT (default checkpoints/adapt-bench)]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=${BIN:-target/release/radarmoseve}
+OUT=${1:-checkpoints/adapt-bench}
+SOURCE=${SOURCE:-checkpoints/deploy}
+SEEDS=${SEEDS:-"1 2"}
+TARGETS=${TARGETS:-"dense water road2"}
+[ -f "$SOURCE/mos/best.safetensors" ] || { echo "$SOURCE: no trained source run; run make demo first" >&2; exit 1; }
+declare -A seq=([dense]="road 8181 600 --sensor tj4d" [water]="water 7171 800" [road2]="road 9191 800")
+mkdir -p "$OUT/data" "$OUT/runs"
+for name in $TARGETS; do
+  read -r preset seed frames extra <<<"${seq[$name]}"
+  data="$OUT/data/$name"
+  # shellcheck disable=SC2086 # $extra is a flag and its value
+  [ -d "$data" ] || "$BIN" synth --out "$data" --preset "$preset" --difficulty hard --frames "$frames" \
+    --seed "$seed" --set block_frames=50 --set split_assignment=stratified $extra
+  if [ ! -f "$SOURCE/results-$name.json" ]; then
+    "$BIN" compensate --run "$SOURCE" "data_path=$data"
+    "$BIN" evaluate --run "$SOURCE" "data_path=$data"
+  fi
+  for s in $SEEDS; do
+    adapted="$OUT/runs/$name-adapted-seed$s"
+    if [ ! -f "$adapted/results-$name.json" ]; then
+      resume=$([ -d "$adapted" ] && echo --resume || true)
+      "$BIN" adapt --run "$SOURCE" --data "$data" --out "$adapted" $resume "seed=$s"
+      "$BIN" compensate --run "$adapted" "data_path=$data"
+      "$BIN" evaluate --run "$adapted" "data_path=$data"
+    fi
+    supervised="$name-supervised-seed$s"
+    [ -f "$OUT/runs/$supervised/results.json" ] || "$BIN" pipeline --config configs/deploy.yaml --resume \
+      "data_path=$data" "experiment=$supervised" "train.out_dir=$OUT/runs" "seed=$s"
+  done
+done
+python3 scripts/adapt_table.py "$OUT" "$SOURCE" $SEEDS > docs/results/adapt-benchmark.md
+echo "wrote docs/results/adapt-benchmark.md"

@@ -1,0 +1,132 @@
+#!/usr/bin/env python3
+"""The domain-shift benchmark's tables (scripts/adapt_benchmark.sh): per target and frame
+category, the deployed ego estimate's MAE and MOS's mIoU (over the split's confusion, and
+per frame) and moving recall, for the source only, adapted and supervised-on-target runs
+(mean ± std over the seeds) beside the geometric rows; then the issue's checks.
+
+    python3 scripts/adapt_table.py checkpoints/adapt-bench checkpoints/deploy 1 2
+"""
+import datetime
+import json
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+from hard_table import cell, sections
+
+TARGETS = {
+    "dense": "the dense long-range imaging-radar profile (synth --sensor tj4d), hard road, seed 8181, 600 frames",
+    "water": "hard water, seed 7171, 800 frames",
+    "road2": "a second hard road seed, 9191, 800 frames",
+}
+# (row, EVE id, MOS id) of the geometric rows, read from the source's evaluation.
+GEOMETRIC = [
+    ("RANSAC, paper protocol + threshold", "ransac-paper", "threshold-ransac-paper"),
+    ("RANSAC, full frame + threshold", "ransac-full", "threshold-ransac-full"),
+    ("threshold with the true velocity", None, "threshold-true-velocity"),
+]
+
+
+def find(rows, wanted):
+    return next((r for r in rows if r["id"] == wanted), None) if wanted else None
+
+
+def measures(section, eve_id, mos_id):
+    """EVE MAE, MOS split mIoU, frame mIoU, moving recall of one section (None where absent)."""
+    eve, mos = find(section["eve"], eve_id), find(section["mos"], mos_id)
+    return (
+        eve["mae"] if eve else None,
+        mos["iou_confusion"]["mean"] if mos else None,
+        mos["iou_per_frame"]["mean"] if mos else None,
+        mos["accuracy"]["moving"] if mos else None,
+    )
+
+
+def load(path):
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def machine():
+    cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
+    flags = next((l.split(":", 1)[1].split() for l in open("/proc/cpuinfo") if l.startswith("flags")), [])
+    wide = [f for f in flags if f.startswith(("avx512", "amx")) or f in ("avx2",)]
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    return f"commit {commit}, {cpu} ({', '.join(wide) or 'no AVX'}), {platform.system()}, {datetime.date.today()}"
+
+
+def main():
+    if len(sys.argv) < 4:
+        raise SystemExit(__doc__)
+    out, source, seeds = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3:]
+    print("# The domain shift, and `adapt`\n")
+    print(f"Written by `scripts/adapt_benchmark.sh` ({machine()}). The source is `{source}` (the demo's")
+    print("deployed system, trained on the demo road by `make demo`). Each target's labels and ego speeds")
+    print("are withheld from `adapt`, which sees only its points; they score its test split here.")
+    print(f"Adapted and supervised rows: mean ± std over seeds {', '.join(seeds)}. EVE: the deployed")
+    print("estimate's MAE (m/s). MOS: the mIoU over the split's confusion matrix, the per-frame mean")
+    print("(the paper's), and the recall of moving points.\n")
+    checks = []
+    for name, what in TARGETS.items():
+        src = load(source / f"results-{name}.json")
+        if src is None:
+            continue
+        adapted = [load(out / "runs" / f"{name}-adapted-seed{s}" / f"results-{name}.json") for s in seeds]
+        supervised = [load(out / "runs" / f"{name}-supervised-seed{s}" / "results.json") for s in seeds]
+        adapted, supervised = [r for r in adapted if r], [r for r in supervised if r]
+        print(f"## {name}: {what}\n")
+        for cat, sec in sections(src):
+            def of(runs):
+                return [dict(sections(r)).get(cat) for r in runs if dict(sections(r)).get(cat)]
+
+            print(f"**{cat}** ({sec['eve_pairs']} EVE / {sec['mos_pairs']} MOS pairs)\n")
+            print("| system | EVE MAE | mIoU (split) | mIoU (frame) | moving recall |")
+            print("|---|---|---|---|---|")
+            rows = [("source only", [sec]), (f"adapted ({len(adapted)} seeds)", of(adapted)),
+                    (f"supervised on the target ({len(supervised)} seeds)", of(supervised))]
+            got = {}
+            for label, secs in rows:
+                values = [measures(s, "selection", "learned-mos") for s in secs]
+                got[label.split(" (")[0]] = values
+                print(f"| **{label}** | " + " | ".join(cell([v[k] for v in values]) for k in range(4)) + " |")
+            geo = {}
+            for label, eve_id, mos_id in GEOMETRIC:
+                v = measures(sec, eve_id, mos_id)
+                geo[label] = v
+                print(f"| {label} | " + " | ".join(cell([x]) for x in v) + " |")
+            print()
+            checks.append((name, cat, got, geo))
+    print("## The targets\n")
+    print("| target | frames | adapted split mIoU ≥ max(source, best geometric) + 0.02 | within 0.05 of supervised | "
+          "adapted EVE ≤ source | adapted EVE ≤ 1.2 × better RANSAC |")
+    print("|---|---|---|---|---|---|")
+
+    def mean(values):
+        values = [v for v in values if v is not None]
+        return sum(values) / len(values) if values else None
+
+    for name, cat, got, geo in checks:
+        a = [mean([v[k] for v in got["adapted"]]) for k in range(2)]
+        s = [mean([v[k] for v in got["source only"]]) for k in range(2)]
+        sup = mean([v[1] for v in got["supervised on the target"]])
+        best_geo = max((g[1] for g in geo.values() if g[1] is not None and g is not geo["threshold with the true velocity"]),
+                       default=None)
+        ransac = min((g[0] for g in geo.values() if g[0] is not None), default=None)
+
+        def verdict(ok, text):
+            return "-" if ok is None else f"{'yes' if ok else 'no'} ({text})"
+
+        def fmt(x):
+            return "-" if x is None else f"{x:.3f}"
+
+        bar = None if None in (a[1], s[1], best_geo) else max(s[1], best_geo) + 0.02
+        print(f"| {name} | {cat} | "
+              + verdict(None if bar is None else a[1] >= bar, f"{fmt(a[1])} vs {fmt(bar)}") + " | "
+              + verdict(None if None in (a[1], sup) else abs(sup - a[1]) <= 0.05, f"{fmt(a[1])} vs {fmt(sup)}") + " | "
+              + verdict(None if None in (a[0], s[0]) else a[0] <= s[0], f"{fmt(a[0])} vs {fmt(s[0])}") + " | "
+              + verdict(None if None in (a[0], ransac) else a[0] <= 1.2 * ransac, f"{fmt(a[0])} vs {fmt(ransac)}")
+              + " |")
+
+
+if __name__ == "__main__":
+    main()
