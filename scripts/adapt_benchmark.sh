@@ -44,5 +44,31 @@ for name in $TARGETS; do
       "data_path=$data" "experiment=$supervised" "train.out_dir=$OUT/runs" "seed=$s"
   done
 done
+# The real TJ4DRadSet frames (outside the repository; skipped where absent): the source and
+# each seed's adaptation to them (every frame at frame interval 1, as they are 41
+# consecutive frames), each run's stream compared with the sample's boxes.
+TJ4D=${TJ4D:-../shared/data/real/tj4d_sample}
+PYTHON=${PYTHON:-.venv/bin/python}
+if [ -d "$TJ4D/training/label_2" ]; then
+  mkdir -p "$OUT/tj4d"
+  runs="$SOURCE"
+  for s in $SEEDS; do
+    real="$OUT/runs/tj4d-adapted-seed$s"
+    if [ ! -f "$real/mos/state.json" ] || ! grep -q '"finished": *true' "$real/mos/state.json"; then
+      resume=$([ -d "$real" ] && echo --resume || true)
+      "$BIN" adapt --run "$SOURCE" --data "$TJ4D" --format tj4d --out "$real" $resume "seed=$s" data.frame_interval=1
+    fi
+    runs="$runs $real"
+  done
+  threshold=$(awk '/^  mos_threshold:/ {print $2}' "$SOURCE/config.yaml")
+  for run in $runs; do
+    name=$(basename "$run")
+    [ -d "$OUT/tj4d/$name" ] || "$BIN" infer --run "$run" --data "$TJ4D" --format tj4d --out "$OUT/tj4d/$name" \
+      data.frame_interval=1
+    echo "### $name"
+    "$PYTHON" scripts/tj4d_boxes.py --infer "$OUT/tj4d/$name" --data "$TJ4D" --threshold "$threshold" --margin 0
+    echo
+  done > "$OUT/tj4d-boxes.md"
+fi
 python3 scripts/adapt_table.py "$OUT" "$SOURCE" $SEEDS > docs/results/adapt-benchmark.md
 echo "wrote docs/results/adapt-benchmark.md"

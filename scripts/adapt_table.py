@@ -126,6 +126,43 @@ def main():
               + verdict(None if None in (a[0], s[0]) else a[0] <= s[0], f"{fmt(a[0])} vs {fmt(s[0])}") + " | "
               + verdict(None if None in (a[0], ransac) else a[0] <= 1.2 * ransac, f"{fmt(a[0])} vs {fmt(ransac)}")
               + " |")
+    real_frames(out, seeds)
+
+
+def real_frames(out, seeds):
+    """The box diagnostics of the real TJ4DRadSet frames (tj4d-boxes.md), and their targets."""
+    path = out / "tj4d-boxes.md"
+    if not path.is_file():
+        return
+    text = path.read_text()
+    print("\n## The 41 real TJ4DRadSet frames\n")
+    print("The source and each seed's adaptation to the frames themselves (`adapt --format tj4d")
+    print("data.frame_interval=1`), each run's stream against the sample's KITTI boxes")
+    print("(`scripts/tj4d_boxes.py`, boxes not grown). The boxes are used to score only.\n")
+    print(text.replace("### ", "#### "))
+    runs, name = {}, None
+    for line in text.splitlines():
+        if line.startswith("### "):
+            name = line[4:].strip()
+        cells = [c.strip().rstrip(" %") for c in line.strip("|").split("|")]
+        if name and len(cells) == 4 and cells[0] in ("learned MOS (p > 0.5)", "|v'| > 0.6 m/s, the same speed"):
+            runs.setdefault(name, {})[cells[0].split(" ")[0]] = [float(c) for c in cells[1:]]
+    adapted = [runs[f"tj4d-adapted-seed{s}"]["learned"] for s in seeds if f"tj4d-adapted-seed{s}" in runs]
+    if not adapted:
+        return
+    shares = [a[0] for a in adapted]
+    threshold = [runs[f"tj4d-adapted-seed{s}"]["|v'|"][2] for s in seeds if f"tj4d-adapted-seed{s}" in runs]
+    print("| target | measured | met |")
+    print("|---|---|---|")
+    ratio = max(shares) / min(shares) if min(shares) > 0 else float("inf")
+    print(f"| the seeds agree within 1.5× on the share called moving | {', '.join(f'{x:.2f} %' for x in shares)} "
+          f"(ratio {ratio:.2f}) | {'yes' if ratio <= 1.5 else 'no'} |")
+    found = [a[1] for a in adapted]
+    print(f"| ≥ 90 % of the points of moving boxes called moving | {', '.join(f'{x:.1f} %' for x in found)} | "
+          f"{'yes' if min(found) >= 90 else 'no'} |")
+    outside = [a[2] for a in adapted]
+    print(f"| the share outside every box ≤ the threshold's | {', '.join(f'{x:.1f} %' for x in outside)} against "
+          f"{', '.join(f'{x:.1f} %' for x in threshold)} | {'yes' if all(o <= t for o, t in zip(outside, threshold)) else 'no'} |")
 
 
 if __name__ == "__main__":

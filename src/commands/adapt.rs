@@ -58,8 +58,8 @@ struct Record {
 }
 
 /// The frames of a target without train and val splits go to train and val by blocks of
-/// this many frames: every seventh block is val, as the synthetic pattern.
-const BLOCK: u32 = 50;
+/// at most this many frames: every seventh block is val, as the synthetic pattern.
+const BLOCK: usize = 50;
 
 impl Args {
     pub fn run(self, stop: &StopSignal) -> Result<()> {
@@ -249,7 +249,8 @@ fn pseudo_label(source: &Path, input: &Input, labeller: Labeller, record: Record
 }
 
 /// The target's train and val splits where it has both (its test split stays unseen),
-/// else every frame in blocks, one in seven val.
+/// else every frame in contiguous blocks, one in seven val (blocks shorter than
+/// [`BLOCK`] where the recording has fewer than seven of them, so that val has frames).
 fn adapt_splits(frames: &[Frame], splits: Option<&BTreeMap<Split, Vec<u32>>>) -> BTreeMap<Split, Vec<u32>> {
     let has = |s: Split| splits.and_then(|m| m.get(&s)).is_some_and(|v| !v.is_empty());
     let mut out: BTreeMap<Split, Vec<u32>> = BTreeMap::new();
@@ -263,8 +264,9 @@ fn adapt_splits(frames: &[Frame], splits: Option<&BTreeMap<Split, Vec<u32>>>) ->
     for s in Split::ALL {
         out.insert(s, Vec::new());
     }
-    for f in frames {
-        let split = if (f.number / BLOCK) % 7 == 2 { Split::Val } else { Split::Train };
+    let block = (frames.len() / 7).clamp(1, BLOCK);
+    for (i, f) in frames.iter().enumerate() {
+        let split = if (i / block) % 7 == 2 { Split::Val } else { Split::Train };
         out.get_mut(&split).expect("a split").push(f.number);
     }
     out
