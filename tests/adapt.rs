@@ -87,21 +87,9 @@ fn outputs(run: &Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
+/// Every file under `dir`, by its relative path, sorted, with its bytes.
 fn tree(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push((p.strip_prefix(dir).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
-            }
-        }
-    }
-    out.sort();
-    out
+    common::checksums(dir).into_keys().map(|name| (name.clone(), std::fs::read(dir.join(&name)).unwrap())).collect()
 }
 
 /// A copy of a dataset with every label flipped and every speed file wrong.

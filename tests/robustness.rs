@@ -6,7 +6,6 @@
 
 mod common;
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -44,22 +43,7 @@ fn refused(o: &Output) -> String {
     text(o)
 }
 
-/// Every file under `dir` with its content hash, to show that nothing changed.
-fn checksums(dir: &Path) -> BTreeMap<PathBuf, String> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(p.clone(), radarmoseve::fsutil::content_hash(&p).unwrap());
-            }
-        }
-    }
-    out
-}
+use common::checksums;
 
 fn stage_files(run: &Path) -> Vec<(String, Vec<u8>)> {
     ["last.safetensors", "best.safetensors", "optimizer.safetensors"]

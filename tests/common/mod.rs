@@ -272,3 +272,23 @@ pub fn assert_memory_limited() {
         "the memory limit is not in force"
     );
 }
+
+/// Every file under `dir` (its path relative to `dir`) with its content hash, to show that
+/// nothing changed or that two folders hold the same files.
+#[allow(dead_code)] // not every test binary uses it
+pub fn checksums(dir: &std::path::Path) -> std::collections::BTreeMap<String, String> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let name = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(name, radarmoseve::fsutil::content_hash(&p).unwrap());
+            }
+        }
+    }
+    out
+}
