@@ -8,7 +8,7 @@
 # Rows per target, on its test split: the source only (its models on the target, as
 # `compensate --run` and `evaluate` give them), adapted (`adapt`, the source's schedule,
 # at each seed), supervised on the target's own labels (configs/deploy.yaml, the upper
-# bound, at each seed), and the geometric rows. Then scripts/adapt_table.py writes
+# bound, at each of SUPERVISED_SEEDS), and the geometric rows. Then scripts/adapt_table.py writes
 # docs/results/adapt-benchmark.md.
 #   scripts/adapt_benchmark.sh [OUT (default checkpoints/adapt-bench)]
 set -euo pipefail
@@ -17,6 +17,8 @@ BIN=${BIN:-target/release/radarmoseve}
 OUT=${1:-checkpoints/adapt-bench}
 SOURCE=${SOURCE:-checkpoints/deploy}
 SEEDS=${SEEDS:-"1 2"}
+# The supervised upper bound's seeds (default: the same).
+SUPERVISED_SEEDS=${SUPERVISED_SEEDS:-$SEEDS}
 TARGETS=${TARGETS:-"dense water road2"}
 [ -f "$SOURCE/mos/best.safetensors" ] || { echo "$SOURCE: no trained source run; run make demo first" >&2; exit 1; }
 declare -A seq=([dense]="road 8181 600 --sensor tj4d" [water]="water 7171 800" [road2]="road 9191 800")
@@ -39,6 +41,8 @@ for name in $TARGETS; do
       "$BIN" compensate --run "$adapted" "data_path=$data"
       "$BIN" evaluate --run "$adapted" "data_path=$data"
     fi
+  done
+  for s in $SUPERVISED_SEEDS; do
     supervised="$name-supervised-seed$s"
     [ -f "$OUT/runs/$supervised/results.json" ] || "$BIN" pipeline --config configs/deploy.yaml --resume \
       "data_path=$data" "experiment=$supervised" "train.out_dir=$OUT/runs" "seed=$s"

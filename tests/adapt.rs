@@ -173,7 +173,7 @@ fn adapt_trains_from_the_source_on_pseudo_labels_that_never_read_the_targets_own
 }
 
 #[test]
-fn adapt_refuses_an_empty_target_a_source_without_mos_and_the_sources_own_data_writing_nothing() {
+fn adapt_refuses_an_empty_target_a_source_without_mos_the_sources_own_data_and_bad_keys_writing_nothing() {
     let dir = common::tmpdir("adapt-refuse");
     let check = |o: Output, out: &Path, want: &str| {
         let t = text(&o);
@@ -194,6 +194,9 @@ fn adapt_refuses_an_empty_target_a_source_without_mos_and_the_sources_own_data_w
     // The source's own dataset.
     let out = dir.join("b");
     check(adapt(&out, &source().1, &[]), &out, "the source run's own dataset");
+    // An override that names no key of the config.
+    let out = dir.join("d");
+    check(adapt(&out, &target(&dir.join("t")), &["no_such_key=1"]), &out, "no_such_key");
     // A source run without a trained MOS.
     let partial = dir.join("partial");
     for (name, bytes) in tree(&source().0) {

@@ -81,16 +81,19 @@ impl Args {
             crate::fsutil::ensure_new(&labels)?;
         }
         crate::fsutil::ensure_outside_datasets(&self.out, "adapt")?;
-        let source_abs = std::fs::canonicalize(source)?;
+        let source_abs = std::fs::canonicalize(source).with_context(|| format!("--run {}", source.display()))?;
+        let target_abs =
+            std::fs::canonicalize(&self.from.data).with_context(|| format!("--data {}", self.from.data.display()))?;
+        // The new run's config is checked (an unknown key, a bad value) before anything is written.
+        let cfg = adapted_config(&source_run, &source_abs, &labels, &self.out, &self.overrides)?;
         let teacher: Vec<String> = self.overrides.iter().filter(|o| o.starts_with("data.")).cloned().collect();
-        let record = Record::new(&source_abs, &self.from.data, self.settings, teacher);
+        let record = Record::new(&source_abs, &target_abs, self.settings, teacher);
         if labels.exists() {
             reuse(&labels, &record)?;
         } else {
             let input = self.from.input();
             pseudo_label(&source_abs, &input, Labeller::new(self.settings, &source_cfg.baselines), record, &labels)?;
         }
-        let cfg = adapted_config(&source_run, &source_abs, &labels, &self.out, &self.overrides)?;
         let s = Session::open(cfg, false)?;
         let opts = StageOptions { resume: self.resume, force: false };
         train_stage(&s, Task::Eve, opts, stop)?;
