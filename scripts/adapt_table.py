@@ -20,7 +20,9 @@ TARGETS = {
     "water": "hard water, seed 7171, 800 frames",
     "road2": "a second hard road seed, 9191, 800 frames",
 }
-# (row, EVE id, MOS id) of the geometric rows, read from the source's evaluation.
+# (row, EVE id, MOS id) of the geometric rows: each evaluation of a target has them, over
+# the same frames, with RANSAC's hypotheses drawn from the run's seed; the table gives
+# their mean ± std over every evaluation of the target.
 GEOMETRIC = [
     ("RANSAC, paper protocol + threshold", "ransac-paper", "threshold-ransac-paper"),
     ("RANSAC, full frame + threshold", "ransac-full", "threshold-ransac-full"),
@@ -41,6 +43,11 @@ def measures(section, eve_id, mos_id):
         mos["iou_per_frame"]["mean"] if mos else None,
         mos["accuracy"]["moving"] if mos else None,
     )
+
+
+def mean_of(values):
+    values = [v for v in values if v is not None]
+    return sum(values) / len(values) if values else None
 
 
 def load(path):
@@ -65,7 +72,8 @@ def main():
     print("are withheld from `adapt`, which sees only its points; they score its test split here.")
     print(f"Adapted and supervised rows: mean ± std over seeds {', '.join(seeds)}. EVE: the deployed")
     print("estimate's MAE (m/s). MOS: the mIoU over the split's confusion matrix, the per-frame mean")
-    print("(the paper's), and the recall of moving points.\n")
+    print("(the paper's), and the recall of moving points. The geometric rows: mean ± std over every")
+    print("evaluation of the target (RANSAC draws its hypotheses from each run's seed).\n")
     checks = []
     for name, what in TARGETS.items():
         src = load(source / f"results-{name}.json")
@@ -82,29 +90,32 @@ def main():
             print(f"**{cat}** ({sec['eve_pairs']} EVE / {sec['mos_pairs']} MOS pairs)\n")
             print("| system | EVE MAE | mIoU (split) | mIoU (frame) | moving recall |")
             print("|---|---|---|---|---|")
-            rows = [("source only", [sec]), (f"adapted ({len(adapted)} seeds)", of(adapted)),
-                    (f"supervised on the target ({len(supervised)} seeds)", of(supervised))]
+            def seeds_of(runs):
+                return f"{len(runs)} seed{'' if len(runs) == 1 else 's'}"
+
+            rows = [("source only", [sec]), (f"adapted ({seeds_of(adapted)})", of(adapted)),
+                    (f"supervised on the target ({seeds_of(supervised)})", of(supervised))]
             got = {}
             for label, secs in rows:
                 values = [measures(s, "selection", "learned-mos") for s in secs]
                 got[label.split(" (")[0]] = values
                 print(f"| **{label}** | " + " | ".join(cell([v[k] for v in values]) for k in range(4)) + " |")
             geo = {}
+            every = [sec] + of(adapted) + of(supervised)
             for label, eve_id, mos_id in GEOMETRIC:
-                v = measures(sec, eve_id, mos_id)
-                geo[label] = v
-                print(f"| {label} | " + " | ".join(cell([x]) for x in v) + " |")
+                values = [measures(s, eve_id, mos_id) for s in every]
+                geo[label] = [mean_of([v[k] for v in values]) for k in range(4)]
+                print(f"| {label} | " + " | ".join(cell([v[k] for v in values]) for k in range(4)) + " |")
             print()
             checks.append((name, cat, got, geo))
     print("## The targets\n")
-    print("| target | frames | adapted split mIoU ≥ max(source, best geometric) + 0.02 | within 0.05 of supervised | "
+    print("The best geometric row is the better RANSAC + threshold row (the threshold with the true velocity is an")
+    print("oracle and is left out of it); the better RANSAC row is the lower of the two RANSAC MAEs.\n")
+    print("| target | category | adapted split mIoU ≥ max(source, best geometric) + 0.02 | within 0.05 of supervised | "
           "adapted EVE ≤ source | adapted EVE ≤ 1.2 × better RANSAC |")
     print("|---|---|---|---|---|---|")
 
-    def mean(values):
-        values = [v for v in values if v is not None]
-        return sum(values) / len(values) if values else None
-
+    mean = mean_of
     for name, cat, got, geo in checks:
         a = [mean([v[k] for v in got["adapted"]]) for k in range(2)]
         s = [mean([v[k] for v in got["source only"]]) for k in range(2)]
