@@ -68,7 +68,7 @@ if [ -d "$TJ4D/training/label_2" ]; then
   for run in $runs; do
     name=$(basename "$run")
     [ -d "$OUT/tj4d/$name" ] || "$BIN" infer --run "$run" --data "$TJ4D" --format tj4d --out "$OUT/tj4d/$name" \
-      data.frame_interval=1
+      data.frame_interval=1 >&2
     echo "### $name"
     "$PYTHON" scripts/tj4d_boxes.py --infer "$OUT/tj4d/$name" --data "$TJ4D" --threshold "$threshold" --margin 0
     echo

@@ -155,14 +155,16 @@ def real_frames(out, seeds):
     for line in text.splitlines():
         if line.startswith("### "):
             name = line[4:].strip()
-        cells = [c.strip().rstrip(" %") for c in line.strip("|").split("|")]
-        if name and len(cells) == 4 and cells[0] in ("learned MOS (p > 0.5)", "|v'| > 0.6 m/s, the same speed"):
-            runs.setdefault(name, {})[cells[0].split(" ")[0]] = [float(c) for c in cells[1:]]
+        # The threshold's name holds `|`: the three numbers are the last cells.
+        cells = [c.strip().rstrip(" %") for c in line.strip().strip("|").split("|")]
+        kind = "learned" if line.startswith("| learned MOS") else "threshold" if line.startswith("| |v'|") else None
+        if name and kind:
+            runs.setdefault(name, {})[kind] = [float(c) for c in cells[-3:]]
     adapted = [runs[f"tj4d-adapted-seed{s}"]["learned"] for s in seeds if f"tj4d-adapted-seed{s}" in runs]
     if not adapted:
         return
     shares = [a[0] for a in adapted]
-    threshold = [runs[f"tj4d-adapted-seed{s}"]["|v'|"][2] for s in seeds if f"tj4d-adapted-seed{s}" in runs]
+    threshold = [runs[f"tj4d-adapted-seed{s}"]["threshold"][2] for s in seeds if f"tj4d-adapted-seed{s}" in runs]
     print("| target | measured | met |")
     print("|---|---|---|")
     ratio = max(shares) / min(shares) if min(shares) > 0 else float("inf")
