@@ -17,12 +17,14 @@
 // uses libtorch's ops elsewhere, and while tracing, so that exported graphs are plain ops.
 
 #include <ATen/ATen.h>
+#include <ATen/core/dispatch/Dispatcher.h>
 #include <ATen/Parallel.h>
 #include <ATen/record_function.h>
 #include <c10/util/BFloat16.h>
 #include <torch/csrc/autograd/custom_function.h>
 #include <torch/csrc/jit/frontend/tracer.h>
 
+#include "avx512.h"
 #include "guard.h"
 #include "ops.h"
 
@@ -32,6 +34,7 @@
 #include <cstring>
 #include <exception>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 // AVX-512, AVX2 and baseline versions of each kernel on x86-64, picked when the library
@@ -44,6 +47,23 @@
 
 namespace {
 
+// The kernels' path: the AVX-512 one where the CPU has AVX512-BF16, else the portable
+// one (itself cloned for AVX-512, AVX2 and baseline x86-64 above). Tests switch it.
+enum class Path { Portable, Avx512Bf16 };
+
+bool avx512_supported() {
+#ifdef RMO_HAVE_AVX512_PATH
+  static const bool yes = rmo_avx512::supported();
+  return yes;
+#else
+  return false;
+#endif
+}
+
+std::atomic<Path> &path() {
+  static std::atomic<Path> p{avx512_supported() ? Path::Avx512Bf16 : Path::Portable};
+  return p;
+}
 
 inline float load(float x) { return x; }
 // bf16 is float32's upper half. Both conversions are branch-free, unlike c10::BFloat16's,
@@ -201,6 +221,20 @@ void forward_typed(const at::Tensor &L, const at::Tensor &V, at::Tensor &A, at::
   const int64_t K = L.size(2), D = L.size(3), rows = L.size(0) * L.size(1);
   const T *l = L.data_ptr<T>(), *v = V.data_ptr<T>();
   T *a = A.data_ptr<T>(), *r = R.data_ptr<T>();
+#ifdef RMO_HAVE_AVX512_PATH
+  // bf16 only: in float32 its strided walk (16 rows of each block at once) ran slower than
+  // the portable kernel once the blocks no longer fit the cache (5.0 against 3.0–3.6 ms at
+  // the paper's first level, 1×512×16×512, 2 threads, on a 2-core AMD EPYC).
+  if (std::is_same_v<T, c10::BFloat16> && path().load() == Path::Avx512Bf16 &&
+      K <= rmo_avx512::kMaxNeighbours) {
+    at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i)
+        rmo_avx512::forward_block<T>(l + i * K * D, v + i * K * D, a + i * K * D, r + i * D, K, D,
+                                     scale);
+    });
+    return;
+  }
+#endif
   at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
     std::vector<float> e(K * D), m(D), s(D);
     for (int64_t i = begin; i < end; ++i)
@@ -242,9 +276,17 @@ void relative_typed(const at::Tensor &Q, const at::Tensor &Kf, const at::Tensor 
           *p = P.data_ptr<T>();
   const int64_t *j = idx.data_ptr<int64_t>();
   T *qk = QK.data_ptr<T>(), *vp = VP.data_ptr<T>();
+  [[maybe_unused]] const bool simd = path().load() == Path::Avx512Bf16;
   at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
     for (int64_t i = begin; i < end; ++i) {
       const int64_t batch = i / N;
+#ifdef RMO_HAVE_AVX512_PATH
+      if (simd) {
+        rmo_avx512::relative_block<T>(q + i * D, kf + batch * M * D, vf + batch * M * D, j + i * K,
+                                      p + i * K * D, qk + i * K * D, vp + i * K * D, K, D);
+        continue;
+      }
+#endif
       relative_block<T>(q + i * D, kf + batch * M * D, vf + batch * M * D, j + i * K,
                         p + i * K * D, qk + i * K * D, vp + i * K * D, K, D);
     }
@@ -256,9 +298,19 @@ void bias_act_typed(at::Tensor &Y, const at::Tensor &b, bool relu) {
   const int64_t C = Y.size(1), rows = Y.size(0);
   T *y = Y.data_ptr<T>();
   const T *bias = b.data_ptr<T>();
+  [[maybe_unused]] const bool simd = path().load() == Path::Avx512Bf16;
   at::parallel_for(0, rows, std::max<int64_t>(1, 65536 / std::max<int64_t>(1, C)),
                    [&](int64_t begin, int64_t end) {
                      T *at = y + begin * C;
+#ifdef RMO_HAVE_AVX512_PATH
+                     if (simd) {
+                       if (relu)
+                         rmo_avx512::bias_act_rows<T, true>(at, bias, end - begin, C);
+                       else
+                         rmo_avx512::bias_act_rows<T, false>(at, bias, end - begin, C);
+                       return;
+                     }
+#endif
                      if (relu)
                        bias_act_rows<T, true>(at, bias, end - begin, C);
                      else
@@ -531,6 +583,61 @@ extern "C" bool rmo_offsets(const rmo_tensor *Q, const rmo_tensor *P, const rmo_
   });
 }
 
+// A packed int8 Linear: the IValue `quantized::linear_prepack` returns (a
+// LinearPackedParamsBase), called through the dispatcher so that no quantized header is
+// needed; whether its CPU has VNNI decides `reduce_range` (below).
+struct rmo_int8_linear {
+  c10::IValue packed;
+};
+
+// Dynamic quantization's activations: without VNNI, FBGEMM's u8·s8 products sum pairs in
+// 16 bits (vpmaddubsw) and saturate, so activations use 7 bits (`reduce_range`), as
+// PyTorch's x86 default does; with VNNI they are summed in 32 bits and keep all 8.
+static bool reduce_range() {
+#if defined(__x86_64__) && defined(__GNUC__)
+  static const bool reduce = !(__builtin_cpu_supports("avx512vnni") || __builtin_cpu_supports("avxvnni"));
+  return reduce;
+#else
+  return false;
+#endif
+}
+
+// Symmetric per-output-channel qint8 (scale = max |w| / 127 of each row), as PyTorch's
+// per-channel weight observer makes it, then packed.
+extern "C" rmo_int8_linear *rmo_int8_prepack(const rmo_tensor *W, const rmo_tensor *B) {
+  return rm::guarded(static_cast<rmo_int8_linear *>(nullptr), [&] {
+    at::NoGradGuard no_grad;
+    const at::Tensor w = W->to(at::kFloat).contiguous();
+    TORCH_CHECK(w.dim() == 2, "int8 Linear: a c_out × c_in weight");
+    const at::Tensor scales = (w.abs().amax({1}).clamp_min(1e-12) / 127.0).to(at::kDouble);
+    const at::Tensor zeros = at::zeros({w.size(0)}, w.options().dtype(at::kLong));
+    const at::Tensor q = at::quantize_per_channel(w, scales, zeros, 0, at::kQInt8);
+    static const auto prepack =
+        c10::Dispatcher::singleton().findSchemaOrThrow("quantized::linear_prepack", "");
+    std::vector<c10::IValue> stack{q, B ? c10::IValue(B->to(at::kFloat).contiguous()) : c10::IValue()};
+    prepack.callBoxed(&stack);
+    return new rmo_int8_linear{std::move(stack.at(0))};
+  });
+}
+
+extern "C" bool rmo_int8_linear_forward(const rmo_int8_linear *l, const rmo_tensor *X, bool relu,
+                                        rmo_tensor **out) {
+  return rm::guarded(false, [&] {
+    static const auto linear =
+        c10::Dispatcher::singleton().findSchemaOrThrow("quantized::linear_dynamic", "");
+    static const auto linear_relu =
+        c10::Dispatcher::singleton().findSchemaOrThrow("quantized::linear_relu_dynamic", "");
+    TORCH_CHECK(X->scalar_type() == at::kFloat && X->device().is_cpu(),
+                "int8 Linear: float32 CPU inputs");
+    std::vector<c10::IValue> stack{X->contiguous(), l->packed, reduce_range()};
+    (relu ? linear_relu : linear).callBoxed(&stack);
+    *out = new at::Tensor(stack.at(0).toTensor());
+    return true;
+  });
+}
+
+extern "C" void rmo_int8_free(rmo_int8_linear *l) { delete l; }
+
 // The version counter of a tensor's data: it changes with every in-place write.
 extern "C" int64_t rmo_version(const rmo_tensor *t) {
   return rm::guarded(int64_t{-1}, [&] { return static_cast<int64_t>(t->_version()); });
@@ -539,6 +646,26 @@ extern "C" int64_t rmo_version(const rmo_tensor *t) {
 // Whether autograd records operations on this thread.
 extern "C" bool rmo_grad_enabled() {
   return rm::guarded(false, [] { return at::GradMode::is_enabled(); });
+}
+
+// The kernels' path now: "avx512_bf16" or "portable".
+extern "C" const char *rmo_kernel_path() {
+  return path().load() == Path::Avx512Bf16 ? "avx512_bf16" : "portable";
+}
+
+// Switches the kernels to `name` ("avx512_bf16" or "portable"); false where this CPU or
+// build lacks it.
+extern "C" bool rmo_set_kernel_path(const char *name) {
+  const std::string n(name);
+  if (n == "portable") {
+    path().store(Path::Portable);
+    return true;
+  }
+  if (n == "avx512_bf16" && avx512_supported()) {
+    path().store(Path::Avx512Bf16);
+    return true;
+  }
+  return false;
 }
 
 extern "C" const char *rmo_last_error() { return rm::last_error().c_str(); }

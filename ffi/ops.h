@@ -42,10 +42,26 @@ bool rmo_offsets_applies(const rmo_tensor *q, const rmo_tensor *p, const rmo_ten
 // in *out.
 bool rmo_offsets(const rmo_tensor *q, const rmo_tensor *p, const rmo_tensor *idx, bool bf16,
                  bool query_first, rmo_tensor **out);
+// An int8 Linear: its weight quantized per output channel and packed, with its float bias,
+// by libtorch's quantized engine (FBGEMM or oneDNN).
+typedef struct rmo_int8_linear rmo_int8_linear;
+// Packs the float weight `w` (c_out × c_in) and the bias `b` (c_out, or null); null with
+// the reason in rmo_last_error where it fails.
+rmo_int8_linear *rmo_int8_prepack(const rmo_tensor *w, const rmo_tensor *b);
+// x · wᵀ + b (then ReLU where relu) for float32 rows `x` (… × c_in), with `x` quantized per
+// call (dynamic quantization), as a new float32 tensor in *out.
+bool rmo_int8_linear_forward(const rmo_int8_linear *l, const rmo_tensor *x, bool relu,
+                             rmo_tensor **out);
+void rmo_int8_free(rmo_int8_linear *l);
 // The version counter of a tensor's data (-1 where it cannot be read).
 int64_t rmo_version(const rmo_tensor *t);
 // Whether autograd records operations on this thread.
 bool rmo_grad_enabled(void);
+// The kernels' path now: "avx512_bf16" (AVX-512 with bf16 conversions, chosen where the
+// CPU has them) or "portable".
+const char *rmo_kernel_path(void);
+// Switches the kernels to the path `name`; false where this CPU or build lacks it.
+bool rmo_set_kernel_path(const char *name);
 const char *rmo_last_error(void);
 
 #ifdef __cplusplus

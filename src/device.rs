@@ -49,6 +49,7 @@ pub struct Runtime {
     /// libtorch intra-op threads; 0 keeps libtorch's default.
     pub num_threads: i64,
     pub allocator_cache: AllocatorCache,
+    pub kernels: crate::config::KernelPath,
     pub seed: i64,
 }
 
@@ -156,8 +157,31 @@ pub fn init_runtime(rt: &Runtime, local_rank: usize) -> Result<Device> {
         AllocatorCache::Unbounded => tune_allocator(),
         AllocatorCache::Bounded { mib } => install_block_cache(mib)?,
     }
+    select_kernels(rt.kernels)?;
     tch::manual_seed(rt.seed);
     resolve(&rt.device, local_rank)
+}
+
+/// Switches the fused kernels to the `kernels` key's path; `auto` keeps the one chosen for
+/// this CPU when the library loaded.
+fn select_kernels(path: crate::config::KernelPath) -> Result<()> {
+    use crate::config::KernelPath;
+    let name = match path {
+        KernelPath::Auto => return Ok(()),
+        KernelPath::Portable => "portable",
+        KernelPath::Avx512Bf16 => "avx512_bf16",
+    };
+    if !crate::ops::set_kernel_path(name) {
+        bail!(
+            "kernels: {name}: {}",
+            if crate::ops::FUSED {
+                "this CPU lacks AVX512-BF16 (see `radarmoseve info`)"
+            } else {
+                "the fused kernels were not built"
+            }
+        );
+    }
+    Ok(())
 }
 
 /// Keeps freed large blocks in the heap instead of returning them to the kernel: libtorch

@@ -65,8 +65,13 @@ pub mod ops {
         pub fn rmo_bias_act(y: *mut c_void, b: Handle, relu: bool) -> bool;
         pub fn rmo_offsets_applies(q: Handle, p: Handle, idx: Handle) -> bool;
         pub fn rmo_offsets(q: Handle, p: Handle, idx: Handle, bf16: bool, query_first: bool, out: Out) -> bool;
+        pub fn rmo_int8_prepack(w: Handle, b: Handle) -> *mut c_void;
+        pub fn rmo_int8_linear_forward(l: *const c_void, x: Handle, relu: bool, out: Out) -> bool;
+        pub fn rmo_int8_free(l: *mut c_void);
         pub fn rmo_version(t: Handle) -> i64;
         pub fn rmo_grad_enabled() -> bool;
+        pub fn rmo_kernel_path() -> *const c_char;
+        pub fn rmo_set_kernel_path(name: *const c_char) -> bool;
         pub fn rmo_last_error() -> *const c_char;
     }
 }

@@ -146,6 +146,38 @@ pub fn grad_enabled() -> Option<bool> {
     FUSED.then(sys::grad_enabled)
 }
 
+/// A Linear's weight quantized to int8 per output channel and packed, with its float bias,
+/// by libtorch's quantized engine (FBGEMM on x86): `forward` quantizes its float32 input
+/// per call (dynamic quantization) and returns float32. CPU only, without gradients.
+#[derive(Debug)]
+pub struct Int8Linear(sys::Int8Handle);
+
+impl Int8Linear {
+    /// Packs `weight` (`c_out × c_in`) and `bias`; an error where the quantized engine
+    /// refuses them or the shim was not built.
+    pub fn pack(weight: &Tensor, bias: Option<&Tensor>) -> anyhow::Result<Self> {
+        anyhow::ensure!(FUSED, "precision int8 needs the kernels of ffi/ops.cpp, which were not built");
+        sys::int8_pack(weight, bias).map(Int8Linear)
+    }
+
+    /// `x · wᵀ + b`, then ReLU where `relu`, over the rows of float32 CPU `x` (`rows × c_in`).
+    pub fn forward(&self, x: &Tensor, relu: bool) -> Tensor {
+        sys::int8_forward(&self.0, x, relu)
+    }
+}
+
+/// The fused kernels' path: `avx512_bf16` (chosen where the CPU has AVX512-BF16) or
+/// `portable`; None without the kernels.
+pub fn kernel_path() -> Option<String> {
+    FUSED.then(sys::kernel_path)
+}
+
+/// Switches the fused kernels to the path `name` (for the parity tests of each path);
+/// false where this CPU or build lacks it.
+pub fn set_kernel_path(name: &str) -> bool {
+    FUSED && sys::set_kernel_path(name)
+}
+
 #[cfg(fused_ops)]
 mod sys {
     use crate::ffi::ops::{self as ffi, Handle, Out};
@@ -229,11 +261,67 @@ mod sys {
         // SAFETY: reads a thread-local flag.
         unsafe { ffi::rmo_grad_enabled() }
     }
+
+    /// A packed int8 Linear the shim owns, freed on drop. The packed weight is read only
+    /// after packing, so threads may share it.
+    #[derive(Debug)]
+    pub struct Int8Handle(std::ptr::NonNull<std::ffi::c_void>);
+
+    // SAFETY: the packed parameters are immutable once made, and libtorch's quantized
+    // linear reads them from any thread.
+    unsafe impl Send for Int8Handle {}
+    unsafe impl Sync for Int8Handle {}
+
+    impl Drop for Int8Handle {
+        fn drop(&mut self) {
+            // SAFETY: made by rmo_int8_prepack and freed once, here.
+            unsafe { ffi::rmo_int8_free(self.0.as_ptr()) }
+        }
+    }
+
+    pub fn int8_pack(w: &Tensor, b: Option<&Tensor>) -> anyhow::Result<Int8Handle> {
+        // SAFETY: live handles, read only (a null bias is allowed).
+        let raw = unsafe { ffi::rmo_int8_prepack(ptr(w), b.map_or(std::ptr::null(), ptr)) };
+        std::ptr::NonNull::new(raw)
+            .map(Int8Handle)
+            .ok_or_else(|| anyhow::anyhow!("int8 Linear: {}", crate::ffi::last_error(ffi::rmo_last_error)))
+    }
+
+    pub fn int8_forward(l: &Int8Handle, x: &Tensor, relu: bool) -> Tensor {
+        let mut out = std::ptr::null_mut();
+        // SAFETY: a live packed Linear and input handle, read only; `out` is a slot.
+        if !unsafe { ffi::rmo_int8_linear_forward(l.0.as_ptr(), ptr(x), relu, &mut out) } {
+            panic!("int8 Linear failed: {}", crate::ffi::last_error(ffi::rmo_last_error));
+        }
+        // SAFETY: on success `out` points at a new at::Tensor that nothing else owns.
+        unsafe { Tensor::from_ptr(out as *mut _) }
+    }
+
+    pub fn kernel_path() -> String {
+        // SAFETY: a static NUL-terminated string.
+        unsafe { std::ffi::CStr::from_ptr(ffi::rmo_kernel_path()) }.to_string_lossy().into_owned()
+    }
+
+    pub fn set_kernel_path(name: &str) -> bool {
+        let Ok(c) = std::ffi::CString::new(name) else { return false };
+        // SAFETY: a NUL-terminated string that outlives the call, read only.
+        unsafe { ffi::rmo_set_kernel_path(c.as_ptr()) }
+    }
 }
 
 #[cfg(not(fused_ops))]
 mod sys {
     use tch::Tensor;
+
+    #[derive(Debug)]
+    pub enum Int8Handle {}
+
+    pub fn int8_pack(_: &Tensor, _: Option<&Tensor>) -> anyhow::Result<Int8Handle> {
+        unreachable!("only packed where the shim was built")
+    }
+    pub fn int8_forward(l: &Int8Handle, _: &Tensor, _: bool) -> Tensor {
+        match *l {}
+    }
 
     pub fn applies(_: &Tensor, _: &Tensor) -> bool {
         false
@@ -263,6 +351,12 @@ mod sys {
         unreachable!("only asked where the shim was built")
     }
     pub fn grad_enabled() -> bool {
+        unreachable!("only asked where the shim was built")
+    }
+    pub fn kernel_path() -> String {
+        unreachable!("only asked where the shim was built")
+    }
+    pub fn set_kernel_path(_: &str) -> bool {
         unreachable!("only asked where the shim was built")
     }
 }

@@ -8,8 +8,13 @@ use tch::{Device, Kind, Tensor};
 
 #[test]
 fn freed_blocks_serve_the_next_request_and_the_cache_stays_under_its_bound() {
-    let rt =
-        Runtime { device: "cpu".into(), num_threads: 1, allocator_cache: AllocatorCache::Bounded { mib: 8 }, seed: 1 };
+    let rt = Runtime {
+        device: "cpu".into(),
+        num_threads: 1,
+        allocator_cache: AllocatorCache::Bounded { mib: 8 },
+        kernels: Default::default(),
+        seed: 1,
+    };
     init_runtime(&rt, 0).unwrap();
     if !common::shim_built(BLOCK_CACHE, "the block cache (ffi/allocator.cpp)") {
         return;

@@ -22,6 +22,24 @@ fn run(logits: &Tensor, values: &Tensor, weights: (&Tensor, &Tensor), through_ma
     [r.detach(), a.detach(), l.grad(), v.grad()]
 }
 
+/// Runs `f` under each path of the fused kernels this CPU has (the portable one always, the
+/// AVX-512 one where it has AVX512-BF16), one test at a time, as the path is the process's;
+/// then puts back the path chosen at load.
+fn on_each_path(f: impl Fn(&str)) {
+    static PATH: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _held = PATH.lock().unwrap_or_else(|e| e.into_inner());
+    let chosen = ops::kernel_path().expect("the kernels were built");
+    for path in ["portable", "avx512_bf16"] {
+        if ops::set_kernel_path(path) {
+            f(path);
+        } else {
+            // A CPU feature, not a tool to install: said, not counted as a skip.
+            eprintln!("kernel path {path}: this CPU lacks it, not checked here");
+        }
+    }
+    assert!(ops::set_kernel_path(&chosen));
+}
+
 fn check(kind: Kind, (b, n, k, d): (i64, i64, i64, i64), bound: f64) {
     tch::manual_seed(11);
     let opts = (Kind::Float, Device::Cpu);
@@ -49,12 +67,17 @@ fn fused_softmax_weighted_sum_matches_libtorch_forward_and_backward() {
     if !common::shim_built(ops::FUSED, "the fused attention kernels (ffi/ops.cpp)") {
         return;
     }
-    // An odd channel count (no whole vector registers) and the paper's K = 16, D = 512.
-    for shape in [(2, 5, 7, 19), (1, 8, 16, 512)] {
-        check(Kind::Float, shape, 1e-6);
-        // bf16 inputs and outputs, float32 inside: within a few bf16 roundings (2^-9 each).
-        check(Kind::BFloat16, shape, 1e-2);
-    }
+    on_each_path(|path| {
+        eprintln!("path {path}");
+        // An odd channel count (no whole vector registers) and the paper's K = 16, D = 512.
+        for shape in [(2, 5, 7, 19), (1, 8, 16, 512)] {
+            check(Kind::Float, shape, 1e-6);
+            // bf16 inputs and outputs, float32 inside: within a few bf16 roundings (2^-9 each).
+            check(Kind::BFloat16, shape, 1e-2);
+        }
+        // More neighbours than the AVX-512 path holds in registers take the portable one.
+        check(Kind::Float, (1, 2, 70, 16), 1e-6);
+    });
 }
 
 #[test]
@@ -136,39 +159,41 @@ fn a_linear_without_gradients_computes_what_it_does_with_them() {
     ];
     let inputs =
         [Tensor::randn([5, 8], (Kind::Float, Device::Cpu)), Tensor::randn([2, 3, 4, 8], (Kind::Float, Device::Cpu))];
-    for precision in [Precision::F32, Precision::Bf16] {
-        for (name, lin) in &layers {
-            for x in &inputs {
-                for relu in [false, true] {
-                    let apply =
-                        || with_precision(precision, || if relu { lin.forward_relu(x) } else { lin.forward(x) });
-                    // With gradients: `linear`, through autograd; without: the cached
-                    // weight, and the bias and ReLU in one pass.
-                    let trained = apply().detach();
-                    let frozen = tch::no_grad(apply);
-                    let label = format!("{name}, {precision:?}, {:?}, relu {relu}", x.size());
-                    assert_eq!(frozen.size(), trained.size(), "{label}");
-                    assert_eq!(frozen.kind(), trained.kind(), "{label}");
-                    match (&lin.bias, precision) {
-                        // In float32 (or without a bias) the bias is added to the exact
-                        // float32 accumulators either way: the same bits.
-                        (None, _) | (_, Precision::F32) => {
-                            assert!(frozen.equal(&trained), "{label}: {frozen} {trained}")
-                        }
-                        (Some(b), _) => {
-                            assert!(frozen.equal(&tch::no_grad(|| frozen_bf16(x, lin, relu))), "{label}");
-                            // One more rounding, of the product before the bias: half a bf16
-                            // step (2^-9 relative) of |x·W| ≤ |y| + |b| more than `linear`'s.
-                            let (f, t) = (frozen.to_kind(Kind::Float), trained.to_kind(Kind::Float));
-                            let b = b.to_kind(Kind::BFloat16).to_kind(Kind::Float);
-                            let bound = (t.abs() * 2.0 + b.abs()) * 2f64.powi(-8);
-                            assert!(bool::try_from((f - &t).abs().le_tensor(&bound).all()).unwrap(), "{label}");
+    on_each_path(|path| {
+        for precision in [Precision::F32, Precision::Bf16] {
+            for (name, lin) in &layers {
+                for x in &inputs {
+                    for relu in [false, true] {
+                        let apply =
+                            || with_precision(precision, || if relu { lin.forward_relu(x) } else { lin.forward(x) });
+                        // With gradients: `linear`, through autograd; without: the cached
+                        // weight, and the bias and ReLU in one pass.
+                        let trained = apply().detach();
+                        let frozen = tch::no_grad(apply);
+                        let label = format!("{path}: {name}, {precision:?}, {:?}, relu {relu}", x.size());
+                        assert_eq!(frozen.size(), trained.size(), "{label}");
+                        assert_eq!(frozen.kind(), trained.kind(), "{label}");
+                        match (&lin.bias, precision) {
+                            // In float32 (or without a bias) the bias is added to the exact
+                            // float32 accumulators either way: the same bits.
+                            (None, _) | (_, Precision::F32) => {
+                                assert!(frozen.equal(&trained), "{label}: {frozen} {trained}")
+                            }
+                            (Some(b), _) => {
+                                assert!(frozen.equal(&tch::no_grad(|| frozen_bf16(x, lin, relu))), "{label}");
+                                // One more rounding, of the product before the bias: half a bf16
+                                // step (2^-9 relative) of |x·W| ≤ |y| + |b| more than `linear`'s.
+                                let (f, t) = (frozen.to_kind(Kind::Float), trained.to_kind(Kind::Float));
+                                let b = b.to_kind(Kind::BFloat16).to_kind(Kind::Float);
+                                let bound = (t.abs() * 2.0 + b.abs()) * 2f64.powi(-8);
+                                assert!(bool::try_from((f - &t).abs().le_tensor(&bound).all()).unwrap(), "{label}");
+                            }
                         }
                     }
                 }
             }
         }
-    }
+    });
     // The cached float32 weight follows an in-place write, as the bf16 cast does.
     let (_, lin) = &layers[0];
     let before = tch::no_grad(|| lin.forward(&inputs[0]));
@@ -237,34 +262,36 @@ fn fused_relative_features_match_libtorch_forward_and_backward() {
     if !common::shim_built(ops::FUSED, "the fused attention kernels (ffi/ops.cpp)") {
         return;
     }
-    let (b, n, m, k, d) = (2, 6, 9, 5, 19);
-    tch::manual_seed(12);
-    let opts = (Kind::Float, Device::Cpu);
-    // Repeated neighbours, as a ball query pads with its first: their gradients add up.
-    let idx = Tensor::randint(m, [b, n, k], (Kind::Int64, Device::Cpu));
-    for kind in [Kind::Float, Kind::BFloat16] {
-        let shapes: [&[i64]; 4] = [&[b, n, d], &[b, m, d], &[b, m, d], &[b, n, k, d]];
-        let inputs = shapes.map(|s| Tensor::randn(s, opts).to_kind(kind));
-        let w = (Tensor::randn([b, n, k, d], opts).to_kind(kind), Tensor::randn([b, n, k, d], opts).to_kind(kind));
-        // f32 sums in libtorch's order: equal; bf16 rounds once where libtorch rounds twice.
-        let bound = if kind == Kind::Float { 1e-6 } else { 1e-2 };
-        for both in [true, false] {
-            let fused = run_relative(&inputs, &idx, (&w.0, &w.1), both, true);
-            let torch = run_relative(&inputs, &idx, (&w.0, &w.1), both, false);
-            let names = ["qk", "vp", "grad q", "grad keys", "grad values", "grad pos"];
-            for ((name, f), t) in names.iter().zip(&fused).zip(&torch) {
-                // Without a loss over vp the values get no gradient on either path.
-                assert_eq!(f.defined(), t.defined(), "{kind:?} both {both}: {name} defined");
-                if !t.defined() {
-                    continue;
+    on_each_path(|path| {
+        let (b, n, m, k, d) = (2, 6, 9, 5, 19);
+        tch::manual_seed(12);
+        let opts = (Kind::Float, Device::Cpu);
+        // Repeated neighbours, as a ball query pads with its first: their gradients add up.
+        let idx = Tensor::randint(m, [b, n, k], (Kind::Int64, Device::Cpu));
+        for kind in [Kind::Float, Kind::BFloat16] {
+            let shapes: [&[i64]; 4] = [&[b, n, d], &[b, m, d], &[b, m, d], &[b, n, k, d]];
+            let inputs = shapes.map(|s| Tensor::randn(s, opts).to_kind(kind));
+            let w = (Tensor::randn([b, n, k, d], opts).to_kind(kind), Tensor::randn([b, n, k, d], opts).to_kind(kind));
+            // f32 sums in libtorch's order: equal; bf16 rounds once where libtorch rounds twice.
+            let bound = if kind == Kind::Float { 1e-6 } else { 1e-2 };
+            for both in [true, false] {
+                let fused = run_relative(&inputs, &idx, (&w.0, &w.1), both, true);
+                let torch = run_relative(&inputs, &idx, (&w.0, &w.1), both, false);
+                let names = ["qk", "vp", "grad q", "grad keys", "grad values", "grad pos"];
+                for ((name, f), t) in names.iter().zip(&fused).zip(&torch) {
+                    // Without a loss over vp the values get no gradient on either path.
+                    assert_eq!(f.defined(), t.defined(), "{kind:?} both {both}: {name} defined");
+                    if !t.defined() {
+                        continue;
+                    }
+                    let (f, t) = (f.to_kind(Kind::Float), t.to_kind(Kind::Float));
+                    let e = rel_err(&f, &t);
+                    eprintln!("{path} {kind:?} both {both}: {name} rel err {e:.2e}");
+                    assert!(e <= bound, "{path} {kind:?} both {both}: {name} rel err {e} > {bound}");
                 }
-                let (f, t) = (f.to_kind(Kind::Float), t.to_kind(Kind::Float));
-                let e = rel_err(&f, &t);
-                eprintln!("{kind:?} both {both}: {name} rel err {e:.2e}");
-                assert!(e <= bound, "{kind:?} both {both}: {name} rel err {e} > {bound}");
             }
         }
-    }
+    });
 }
 
 #[test]
@@ -292,4 +319,74 @@ fn neighbour_offsets_match_libtorchs_gather_subtraction_and_cast() {
     let d = offsets(&qg, &p, &idx, Kind::Float, Offset::ToNeighbour);
     d.sum(Kind::Float).backward();
     assert!(qg.grad().equal(&Tensor::full([b, n, 3], -(k as f64), (Kind::Float, Device::Cpu))));
+}
+
+/// Relative Frobenius error of `a` against `b`.
+fn frob(a: &Tensor, b: &Tensor) -> f64 {
+    let d = (a.to_kind(Kind::Float) - b.to_kind(Kind::Float)).norm().double_value(&[]);
+    d / b.to_kind(Kind::Float).norm().double_value(&[])
+}
+
+#[test]
+fn int8_linears_stay_within_quantization_error_of_float32_and_follow_writes() {
+    use radarmoseve::config::Precision;
+    use radarmoseve::model::layers::{with_precision, Linear};
+    use radarmoseve::model::{BatchNorm, BnSettings, Mode};
+    if !common::shim_built(ops::FUSED, "the fused kernels with the int8 Linear (ffi/ops.cpp)") {
+        return;
+    }
+    let vs = tch::nn::VarStore::new(Device::Cpu);
+    tch::manual_seed(21);
+    let lin = Linear::new(&(vs.root() / "a"), 64, 48, true);
+    let conv = Linear::conv1x1(&(vs.root() / "c"), 64, 48);
+    let bn = BatchNorm::new(&(vs.root() / "bn"), 48, &BnSettings::new(0.1));
+    tch::no_grad(|| {
+        let _ = vs.variables()["bn.running_var"].shallow_clone().uniform_(0.2, 3.0);
+    });
+    let x = Tensor::randn([3, 40, 64], (Kind::Float, Device::Cpu));
+    let int8 = |f: &dyn Fn() -> Tensor| tch::no_grad(|| with_precision(Precision::Int8, f));
+    let float = |f: &dyn Fn() -> Tensor| tch::no_grad(|| with_precision(Precision::F32, f));
+    let eval = Mode::eval();
+    let cases: [(&str, &dyn Fn() -> Tensor); 3] = [
+        ("linear", &|| lin.forward(&x)),
+        ("linear + relu", &|| lin.forward_relu(&x)),
+        ("conv + folded batchnorm + relu", &|| conv.forward_bn_relu(&x, &bn, eval)),
+    ];
+    for (name, f) in cases {
+        let (q, want) = (int8(f), float(f));
+        assert_eq!((q.size(), q.kind()), (want.size(), Kind::Float), "{name}");
+        // 8-bit weights per output channel and 8-bit inputs per call: about 1 % here.
+        let e = frob(&q, &want);
+        eprintln!("int8 {name}: relative error {e:.2e}");
+        assert!(e < 3e-2, "{name}: int8 off float32 by {e}");
+        assert!(e > 1e-5, "{name}: int8 equals float32 ({e}): not quantized");
+    }
+    assert!(int8(&|| lin.forward_relu(&x)).min().double_value(&[]) >= 0.0, "the ReLU applies");
+    // The packed weight follows an in-place write, as the float caches do.
+    let before = int8(&|| lin.forward(&x));
+    tch::no_grad(|| {
+        let _ = lin.weight.shallow_clone().g_mul_scalar_(-2.0);
+    });
+    let after = int8(&|| lin.forward(&x));
+    assert!(frob(&after, &float(&|| lin.forward(&x))) < 3e-2, "repacked after the write");
+    assert!(frob(&after, &before) > 0.5, "the write changed the output");
+    // A pass that records gradients keeps float32 products (training refuses int8).
+    let trained = with_precision(Precision::Int8, || lin.forward(&x));
+    assert!(trained.requires_grad() && trained.detach().equal(&lin.forward(&x).detach()));
+}
+
+#[test]
+fn training_in_int8_is_refused_by_name() {
+    let dir = common::tmpdir("int8-train");
+    let data = common::synth(&dir, 40, 3);
+    let out = std::process::Command::new(common::bin())
+        .args(["pipeline", "--config", concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml")])
+        .arg(format!("data_path={}", data.display()))
+        .arg(format!("train.out_dir={}", dir.join("runs").display()))
+        .arg("precision=int8")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "int8 training ran: {err}");
+    assert!(err.contains("precision: int8 is for inference only"), "{err}");
 }

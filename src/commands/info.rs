@@ -16,6 +16,13 @@ pub fn print() -> Result<()> {
         "native neighbour kernels (ffi/): {}",
         if crate::neighbours::NATIVE_AVAILABLE { "built" } else { "not built, `native` uses `rust`" }
     );
+    println!(
+        "fused attention kernels (ffi/ops.cpp): {}",
+        match crate::ops::kernel_path() {
+            Some(path) => format!("built, path {path}"),
+            None => "not built, libtorch's ops run".into(),
+        }
+    );
     let backends = if crate::distributed::Group::has_nccl() { "Gloo (CPU) and NCCL (CUDA)" } else { "Gloo (CPU)" };
     println!(
         "distributed training (c10d): {}",

@@ -71,6 +71,10 @@ pub struct Config {
     /// The attention's softmax and weighted sum in one CPU kernel (float32 and bf16);
     /// `false` runs libtorch's ops, as CUDA and exported graphs always do.
     pub fused_attention: bool,
+    /// The fused kernels' path: `auto`, `portable` or `avx512_bf16` (the same numbers to
+    /// float32 rounding; `bench` compares them). Left out of saved configs at `auto`.
+    #[serde(skip_serializing_if = "KernelPath::is_auto")]
+    pub kernels: KernelPath,
     pub model: ModelConfig,
     pub data: DataConfig,
     pub train: TrainConfig,
@@ -104,6 +108,7 @@ impl Default for Config {
             precision: Precision::F32,
             allocator_cache: AllocatorCache::default(),
             fused_attention: true,
+            kernels: KernelPath::Auto,
             model: ModelConfig::default(),
             data: DataConfig::default(),
             train: TrainConfig::default(),
@@ -210,6 +215,7 @@ impl Config {
             device: self.device.clone(),
             num_threads: self.num_threads,
             allocator_cache: self.allocator_cache,
+            kernels: self.kernels,
             seed: self.seed,
         }
     }

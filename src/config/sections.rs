@@ -230,6 +230,10 @@ pub enum Precision {
     #[default]
     F32,
     Bf16,
+    /// Inference only (`infer`, the stream, `bench`): the Linear layers' products in int8,
+    /// weights quantized per output channel and inputs per call (dynamic quantization
+    /// through libtorch's quantized engine), everything else in float32, on the CPU.
+    Int8,
 }
 
 impl std::fmt::Display for Precision {
@@ -237,7 +241,27 @@ impl std::fmt::Display for Precision {
         f.write_str(match self {
             Precision::F32 => "float32",
             Precision::Bf16 => "bf16 products",
+            Precision::Int8 => "int8 products (dynamic quantization)",
         })
+    }
+}
+
+/// Which path of the fused CPU kernels runs (`ffi/ops.cpp`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum KernelPath {
+    /// The fastest this CPU runs: `avx512_bf16` where it has AVX512-BF16, else `portable`.
+    #[default]
+    Auto,
+    /// Plain C++ loops, compiled for AVX-512, AVX2 and baseline x86-64.
+    Portable,
+    /// AVX-512 intrinsics with the bf16 conversion instructions.
+    Avx512Bf16,
+}
+
+impl KernelPath {
+    pub fn is_auto(&self) -> bool {
+        *self == KernelPath::Auto
     }
 }
 

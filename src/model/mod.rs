@@ -44,6 +44,9 @@ pub const BN_MOMENTUM_START: f64 = 0.1;
 impl Model {
     /// Builds the network with PyTorch's default initialisation from the current torch seed.
     pub fn new(task: Task, net: &NetConfig, device: Device) -> Model {
+        if net.precision == crate::config::Precision::Int8 && device != Device::Cpu {
+            eprintln!("warning: precision int8 runs on the CPU only; on {device:?} the products stay float32");
+        }
         let vs = VarStore::new(device);
         let shared = Shared {
             nb: NeighbourSearch::new(net.model.neighbours, net.model.fps_start),

@@ -34,6 +34,8 @@ pub struct BenchRow {
     pub gflops_per_s: Option<f64>,
     /// Throughput for the data loader (samples/s).
     pub samples_per_s: Option<f64>,
+    /// The stream's frames per second (1 / the median frame).
+    pub frames_per_s: Option<f64>,
     /// The profiled run's numbers, where `--profile` asked and the trace could be read.
     pub profile: Option<TraceSummary>,
 }
@@ -226,6 +228,7 @@ fn row(name: &str, timing: Timing, runs: usize, gflop: Option<f64>) -> BenchRow 
         gflop,
         gflops_per_s: gflop.map(|g| g / timing.median_s),
         samples_per_s: None,
+        frames_per_s: None,
         profile: timing.profile,
     }
 }
@@ -322,12 +325,14 @@ fn stream(opts: &BenchOptions) -> Vec<BenchRow> {
         EveHead::DopplerFit => "the Doppler-fit EVE head",
     };
     let estimate = if selects { ", the learned selection on the whole frame" } else { "" };
-    let mut rows = vec![row(
-        &format!("stream: one frame (EVE + MOS, each frame encoded once; {head}{estimate})"),
+    let mut stream_row = row(
+        &format!("stream: one frame (EVE + MOS, each frame encoded once; {head}{estimate}; {})", cfg.precision),
         timing,
         opts.runs,
         None,
-    )];
+    );
+    stream_row.frames_per_s = Some(1.0 / stream_row.median_s);
+    let mut rows = vec![stream_row];
     if selects {
         rows.push(selection(opts, &frame(next).points));
     }
@@ -406,6 +411,7 @@ fn loader(opts: &BenchOptions) -> BenchRow {
         gflop: None,
         gflops_per_s: None,
         samples_per_s: Some(samples as f64 / secs),
+        frames_per_s: None,
         profile: None,
     }
 }
@@ -413,10 +419,15 @@ fn loader(opts: &BenchOptions) -> BenchRow {
 pub fn run(opts: &BenchOptions) -> Vec<BenchRow> {
     let wanted = |g: Group| opts.only.is_none_or(|o| o == g);
     let mut rows = Vec::new();
-    if wanted(Group::Eve) {
+    // int8 is for inference: its products would run in float32 under autograd.
+    let trains = opts.cfg.precision != crate::config::Precision::Int8;
+    if !trains && (wanted(Group::Eve) || wanted(Group::Mos)) {
+        eprintln!("bench: precision int8 is for inference only; the training steps are not timed");
+    }
+    if trains && wanted(Group::Eve) {
         rows.push(train_step(opts, Task::Eve));
     }
-    if wanted(Group::Mos) {
+    if trains && wanted(Group::Mos) {
         rows.push(train_step(opts, Task::Mos));
     }
     if wanted(Group::Inference) {
@@ -438,20 +449,21 @@ pub fn run(opts: &BenchOptions) -> Vec<BenchRow> {
 /// and how many times the products' time the profiled call took.
 pub fn table(rows: &[BenchRow]) -> String {
     let profiled = rows.iter().any(|r| r.profile.is_some());
-    let mut out = String::from("| benchmark | median | peak RSS | GFLOP | GFLOP/s | samples/s |");
+    let mut out = String::from("| benchmark | median | peak RSS | GFLOP | GFLOP/s | samples/s | frames/s |");
     out += if profiled { " op calls | copy_ | products' share | ÷ products |\n" } else { "\n" };
-    out += "|---|---|---|---|---|---|";
+    out += "|---|---|---|---|---|---|---|";
     out += if profiled { "---|---|---|---|\n" } else { "\n" };
     let opt = |v: Option<f64>, digits: usize| v.map_or("".to_string(), |x| format!("{x:.digits$}"));
     for r in rows {
         out.push_str(&format!(
-            "| {} | {:.4} s | {} | {} | {} | {} |",
+            "| {} | {:.4} s | {} | {} | {} | {} | {} |",
             r.name,
             r.median_s,
             r.peak_rss_gb.map_or(String::new(), |g| format!("{g:.2} GB")),
             opt(r.gflop, 1),
             opt(r.gflops_per_s, 1),
-            opt(r.samples_per_s, 0)
+            opt(r.samples_per_s, 0),
+            opt(r.frames_per_s, 1)
         ));
         match (&r.profile, profiled) {
             (Some(p), _) => {

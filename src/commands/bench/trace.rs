@@ -9,8 +9,11 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-/// Ops whose self time is a matrix-product kernel (oneDNN or BLAS underneath).
-const PRODUCTS: [&str; 8] = [
+/// Ops whose self time is a matrix-product kernel (oneDNN or BLAS underneath; for int8,
+/// FBGEMM's, whose self time includes quantizing the input).
+const PRODUCTS: [&str; 10] = [
+    "quantized::linear_dynamic",
+    "quantized::linear_relu_dynamic",
     "aten::mm",
     "aten::addmm",
     "aten::bmm",

@@ -3,9 +3,9 @@
 
 use super::batch_norm::BatchNorm;
 use super::mode::Mode;
-use super::precision::bf16_products;
-use crate::ops::{self, reshaped, untracked_view};
-use std::sync::Mutex;
+use super::precision::{bf16_products, int8_products};
+use crate::ops::{self, reshaped, untracked_view, Int8Linear};
+use std::sync::{Arc, Mutex};
 use tch::nn::{Init, Path};
 use tch::{Kind, Tensor};
 
@@ -31,6 +31,8 @@ pub struct Linear {
     /// The products' parameters of the last pass that did not record gradients for them,
     /// for as long as neither has changed.
     frozen: Mutex<Option<Frozen>>,
+    /// The same for int8 products: the packed weight and what it was made from.
+    packed: Mutex<Option<(Vec<(usize, i64)>, Arc<Int8Linear>)>>,
 }
 
 /// A Linear's parameters as a pass without gradients multiplies by them: the weight
@@ -57,7 +59,7 @@ impl Linear {
     fn with_weight_shape(p: &Path, c_in: i64, shape: &[i64], bias: bool) -> Self {
         let weight = pytorch_uniform(p, "weight", shape, c_in);
         let bias = bias.then(|| pytorch_uniform(p, "bias", &shape[..1], c_in));
-        Linear { weight, bias, frozen: Mutex::new(None) }
+        Linear { weight, bias, frozen: Mutex::new(None), packed: Mutex::new(None) }
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
@@ -88,12 +90,15 @@ impl Linear {
         // BatchNorm, the EVE head's pooled mean) arrive here in float32: everywhere else
         // the products' inputs are made in their dtype.
         let rows = if rows.kind() == kind { rows } else { rows.to_kind(kind) };
-        let frozen = match bn {
-            Some((_, mode)) if mode.train => None,
-            Some((bn, _)) => self.frozen(kind, Some(bn)),
-            None => self.frozen(kind, None),
+        let fold = match bn {
+            Some((_, mode)) if mode.train => Err(()),
+            Some((bn, _)) => Ok(Some(bn)),
+            None => Ok(None),
         };
-        let y = match frozen {
+        if let Some(packed) = fold.ok().and_then(|fold| self.int8(&rows, fold)) {
+            return restore_shape(packed.forward(&rows, relu), shape);
+        }
+        let y = match fold.ok().and_then(|fold| self.frozen(kind, fold)) {
             // The kernel `linear` runs (a product with the transposed weight), without its
             // transpose and dispatch ops on every call, and with the bias and ReLU in one
             // pass where the kernel applies (addmm would copy the bias in first).
@@ -109,12 +114,36 @@ impl Linear {
                 })
             }
         };
-        if shape.len() == 2 {
-            return y;
+        restore_shape(y, shape)
+    }
+
+    /// The int8 packed weight (with `fold`'s BatchNorm folded in) where this thread's
+    /// products are int8 and this pass records no gradient for the layer, on the CPU;
+    /// packed once and kept until a write changes a parameter, as `frozen` keeps its cast.
+    fn int8(&self, rows: &Tensor, fold: Option<&BatchNorm>) -> Option<Arc<Int8Linear>> {
+        if !int8_products() || rows.device() != tch::Device::Cpu || self.records_gradients(fold) {
+            return None;
         }
-        let mut out_shape = shape;
-        *out_shape.last_mut().unwrap() = y.size()[1];
-        untracked_view(&y, &out_shape)
+        let source = self.source(fold)?;
+        let mut cache = self.packed.lock().expect("packed int8 Linear");
+        if cache.as_ref().is_none_or(|(s, _)| *s != source) {
+            let (w, b) = tch::no_grad(|| match fold {
+                Some(bn) => {
+                    let (w, b) = self.cast_folded(bn, Kind::Float);
+                    (w, Some(b))
+                }
+                None => self.cast(Kind::Float),
+            });
+            let packed = Int8Linear::pack(&w, b.as_ref()).unwrap_or_else(|e| panic!("{e:#}"));
+            *cache = Some((source, Arc::new(packed)));
+        }
+        cache.as_ref().map(|(_, p)| p.clone())
+    }
+
+    /// What a frozen cast or packing depends on: each parameter's (and statistic's)
+    /// storage and version; None without the shim that reads versions.
+    fn source(&self, fold: Option<&BatchNorm>) -> Option<Vec<(usize, i64)>> {
+        self.params(fold).map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect()
     }
 
     /// The weight as a `c_out × c_in` matrix.
@@ -162,9 +191,7 @@ impl Linear {
         if self.records_gradients(fold) {
             return None;
         }
-        // What the cast depends on: each parameter's (and statistic's) storage and version.
-        let source: Vec<(usize, i64)> =
-            self.params(fold).map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect::<Option<_>>()?;
+        let source = self.source(fold)?;
         let mut cache = self.frozen.lock().expect("frozen Linear parameters");
         if cache.as_ref().is_none_or(|c| c.source != source || c.kind != kind) {
             let (weight, bias) = tch::no_grad(|| match fold {
@@ -179,4 +206,13 @@ impl Linear {
         let c = cache.as_ref().expect("filled above");
         Some((c.weight_t.shallow_clone(), c.bias.as_ref().map(Tensor::shallow_clone)))
     }
+}
+
+/// `y` (`rows × c_out`) in the shape of the input it came from (`… × c_in`).
+fn restore_shape(y: Tensor, mut shape: Vec<i64>) -> Tensor {
+    if shape.len() == 2 {
+        return y;
+    }
+    *shape.last_mut().unwrap() = y.size()[1];
+    untracked_view(&y, &shape)
 }

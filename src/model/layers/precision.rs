@@ -5,16 +5,16 @@ use std::cell::Cell;
 use tch::{Kind, Tensor};
 
 thread_local! {
-    /// Whether matrix products run in bf16 on this thread, as torch.autocast does.
-    static BF16: Cell<bool> = const { Cell::new(false) };
+    /// The precision of this thread's matrix products, as torch.autocast sets it.
+    static PRODUCTS: Cell<Precision> = const { Cell::new(Precision::F32) };
 }
 
 /// Runs `f` with the matrix products of every Linear in `precision`; the previous setting
 /// is restored afterwards.
 pub fn with_precision<T>(precision: Precision, f: impl FnOnce() -> T) -> T {
-    let before = BF16.with(|c| c.replace(precision == Precision::Bf16));
+    let before = PRODUCTS.with(|c| c.replace(precision));
     let out = f();
-    BF16.with(|c| c.set(before));
+    PRODUCTS.with(|c| c.set(before));
     out
 }
 
@@ -29,7 +29,13 @@ pub fn full_precision(x: &Tensor) -> Tensor {
 
 /// Whether the matrix products run in bf16 on this thread (`with_precision`).
 pub(super) fn bf16_products() -> bool {
-    BF16.with(Cell::get)
+    PRODUCTS.with(Cell::get) == Precision::Bf16
+}
+
+/// Whether the Linear layers of this thread's passes without gradients run in int8
+/// (`with_precision`); everything else then computes in float32.
+pub(super) fn int8_products() -> bool {
+    PRODUCTS.with(Cell::get) == Precision::Int8
 }
 
 /// The dtype in which this thread's products take their inputs: what the layers feed a
