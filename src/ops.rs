@@ -270,6 +270,7 @@ mod sys {
     // SAFETY: the packed parameters are immutable once made, and libtorch's quantized
     // linear reads them from any thread.
     unsafe impl Send for Int8Handle {}
+    // SAFETY: as for Send: every use after packing only reads.
     unsafe impl Sync for Int8Handle {}
 
     impl Drop for Int8Handle {

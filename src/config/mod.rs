@@ -74,6 +74,7 @@ pub struct Config {
     /// The fused kernels' path: `auto`, `portable` or `avx512_bf16` (the same numbers to
     /// float32 rounding; `bench` compares them). Left out of saved configs at `auto`.
     #[serde(skip_serializing_if = "KernelPath::is_auto")]
+    #[schemars(extend("default" = "auto"))]
     pub kernels: KernelPath,
     pub model: ModelConfig,
     pub data: DataConfig,

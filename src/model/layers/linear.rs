@@ -31,16 +31,22 @@ pub struct Linear {
     /// The products' parameters of the last pass that did not record gradients for them,
     /// for as long as neither has changed.
     frozen: Mutex<Option<Frozen>>,
-    /// The same for int8 products: the packed weight and what it was made from.
-    packed: Mutex<Option<(Vec<(usize, i64)>, Arc<Int8Linear>)>>,
+    /// The same for int8 products.
+    packed: Mutex<Option<Packed>>,
 }
+
+/// What a frozen cast or packing was made from: each parameter's storage and version.
+type Source = Vec<(usize, i64)>;
+
+/// A Linear's int8 packed weight, with what it was made from.
+type Packed = (Source, Arc<Int8Linear>);
 
 /// A Linear's parameters as a pass without gradients multiplies by them: the weight
 /// transposed (`c_in × c_out`: a view in float32, a cast in bf16) and the bias, in the
 /// products' dtype, with what they were made from.
 #[derive(Debug)]
 struct Frozen {
-    source: Vec<(usize, i64)>,
+    source: Source,
     kind: Kind,
     weight_t: Tensor,
     bias: Option<Tensor>,
@@ -142,7 +148,7 @@ impl Linear {
 
     /// What a frozen cast or packing depends on: each parameter's (and statistic's)
     /// storage and version; None without the shim that reads versions.
-    fn source(&self, fold: Option<&BatchNorm>) -> Option<Vec<(usize, i64)>> {
+    fn source(&self, fold: Option<&BatchNorm>) -> Option<Source> {
         self.params(fold).map(|t| Some((t.data_ptr() as usize, crate::ops::version(t)?))).collect()
     }
 
