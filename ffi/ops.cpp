@@ -638,6 +638,16 @@ extern "C" bool rmo_int8_linear_forward(const rmo_int8_linear *l, const rmo_tens
 
 extern "C" void rmo_int8_free(rmo_int8_linear *l) { delete l; }
 
+// `body` must not throw (the Rust side catches its panics), so nothing unwinds through the
+// pool.
+extern "C" bool rmo_parallel_for(int64_t n, int64_t grain, rmo_range_fn body, void *ctx) {
+  return rm::guarded(false, [&] {
+    at::parallel_for(0, n, std::max<int64_t>(1, grain),
+                     [&](int64_t begin, int64_t end) { body(ctx, begin, end); });
+    return true;
+  });
+}
+
 // The version counter of a tensor's data: it changes with every in-place write.
 extern "C" int64_t rmo_version(const rmo_tensor *t) {
   return rm::guarded(int64_t{-1}, [&] { return static_cast<int64_t>(t->_version()); });

@@ -53,6 +53,11 @@ rmo_int8_linear *rmo_int8_prepack(const rmo_tensor *w, const rmo_tensor *b);
 bool rmo_int8_linear_forward(const rmo_int8_linear *l, const rmo_tensor *x, bool relu,
                              rmo_tensor **out);
 void rmo_int8_free(rmo_int8_linear *l);
+// body(ctx, begin, end) over [0, n) on libtorch's intra-op pool, at least `grain` items per
+// call: work outside libtorch's ops (the neighbour search) runs on the pool's own threads
+// rather than on threads of its own, which the pool's spinning threads would compete with.
+typedef void (*rmo_range_fn)(void *ctx, int64_t begin, int64_t end);
+bool rmo_parallel_for(int64_t n, int64_t grain, rmo_range_fn body, void *ctx);
 // The version counter of a tensor's data (-1 where it cannot be read).
 int64_t rmo_version(const rmo_tensor *t);
 // Whether autograd records operations on this thread.

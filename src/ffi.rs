@@ -68,6 +68,12 @@ pub mod ops {
         pub fn rmo_int8_prepack(w: Handle, b: Handle) -> *mut c_void;
         pub fn rmo_int8_linear_forward(l: *const c_void, x: Handle, relu: bool, out: Out) -> bool;
         pub fn rmo_int8_free(l: *mut c_void);
+        pub fn rmo_parallel_for(
+            n: i64,
+            grain: i64,
+            body: extern "C" fn(ctx: *mut c_void, begin: i64, end: i64),
+            ctx: *mut c_void,
+        ) -> bool;
         pub fn rmo_version(t: Handle) -> i64;
         pub fn rmo_grad_enabled() -> bool;
         pub fn rmo_kernel_path() -> *const c_char;

@@ -166,6 +166,13 @@ impl Int8Linear {
     }
 }
 
+/// Runs `body(i)` for every i in `0..n` on libtorch's intra-op pool (the threads its ops
+/// run on), `grain` items per task at least; false, running nothing, without the shim.
+/// A panic in `body` is raised again here once the pool has finished.
+pub fn parallel_for(n: usize, grain: usize, body: &(dyn Fn(usize) + Sync)) -> bool {
+    FUSED && sys::parallel_for(n, grain, body)
+}
+
 /// The fused kernels' path: `avx512_bf16` (chosen where the CPU has AVX512-BF16) or
 /// `portable`; None without the kernels.
 pub fn kernel_path() -> Option<String> {
@@ -298,6 +305,34 @@ mod sys {
         unsafe { Tensor::from_ptr(out as *mut _) }
     }
 
+    /// What the pool's threads call: the body and the first panic any of them raised.
+    struct Task<'a> {
+        body: &'a (dyn Fn(usize) + Sync),
+        panic: std::sync::Mutex<Option<Box<dyn std::any::Any + Send>>>,
+    }
+
+    extern "C" fn run_range(ctx: *mut std::ffi::c_void, begin: i64, end: i64) {
+        // SAFETY: `ctx` is the Task that parallel_for keeps alive until the pool returns.
+        let task = unsafe { &*(ctx as *const Task) };
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            (begin as usize..end as usize).for_each(|i| (task.body)(i))
+        }));
+        if let Err(p) = caught {
+            task.panic.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(p);
+        }
+    }
+
+    pub fn parallel_for(n: usize, grain: usize, body: &(dyn Fn(usize) + Sync)) -> bool {
+        let task = Task { body, panic: std::sync::Mutex::new(None) };
+        // SAFETY: `task` outlives the call, which returns once every range has run;
+        // `run_range` never unwinds (it catches panics).
+        let ok = unsafe { ffi::rmo_parallel_for(n as i64, grain as i64, run_range, &task as *const Task as *mut _) };
+        if let Some(p) = task.panic.into_inner().unwrap_or_else(|e| e.into_inner()) {
+            std::panic::resume_unwind(p);
+        }
+        ok
+    }
+
     pub fn kernel_path() -> String {
         // SAFETY: a static NUL-terminated string.
         unsafe { std::ffi::CStr::from_ptr(ffi::rmo_kernel_path()) }.to_string_lossy().into_owned()
@@ -353,6 +388,9 @@ mod sys {
     }
     pub fn grad_enabled() -> bool {
         unreachable!("only asked where the shim was built")
+    }
+    pub fn parallel_for(_: usize, _: usize, _: &(dyn Fn(usize) + Sync)) -> bool {
+        unreachable!("only called where the shim was built")
     }
     pub fn kernel_path() -> String {
         unreachable!("only asked where the shim was built")

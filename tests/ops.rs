@@ -390,3 +390,27 @@ fn training_in_int8_is_refused_by_name() {
     assert!(!out.status.success(), "int8 training ran: {err}");
     assert!(err.contains("precision: int8 is for inference only"), "{err}");
 }
+
+#[test]
+fn parallel_for_runs_every_item_once_on_the_pool_and_raises_a_bodys_panic() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    if !common::shim_built(ops::FUSED, "the intra-op pool's entry (ffi/ops.cpp)") {
+        return;
+    }
+    let hits: Vec<AtomicUsize> = (0..1000).map(|_| AtomicUsize::new(0)).collect();
+    assert!(ops::parallel_for(hits.len(), 7, &|i| {
+        hits[i].fetch_add(1, Ordering::Relaxed);
+    }));
+    assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1), "each item exactly once");
+    assert!(ops::parallel_for(0, 1, &|_| panic!("no items, no calls")));
+    let caught = std::panic::catch_unwind(|| {
+        ops::parallel_for(64, 1, &|i| assert!(i != 40, "item 40 fails"));
+    });
+    let message = caught.expect_err("the panic is raised again");
+    let text = message
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| message.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_default();
+    assert!(text.contains("item 40 fails"), "{text}");
+}

@@ -38,6 +38,19 @@ fn par_blocks(out: &mut [i64], nq: usize, width: usize, block: impl Fn(usize, us
         items.into_iter().for_each(|(b, q0, chunk)| block(b, q0, chunk));
         return;
     }
+    // On libtorch's own threads where the shim is built: threads of our own would compete
+    // for the cores with the pool's, which spin a while after each op (a paper-size
+    // stream frame spent 25 ms outside its ops this way, 9 ms with OMP_WAIT_POLICY=passive).
+    if crate::ops::FUSED {
+        let items: Vec<_> = items.into_iter().map(std::sync::Mutex::new).collect();
+        let ran = crate::ops::parallel_for(items.len(), 1, &|i| {
+            let mut item = items[i].lock().expect("each block is taken once");
+            let (b, q0, chunk) = &mut *item;
+            block(*b, *q0, chunk)
+        });
+        assert!(ran, "the intra-op pool refused the neighbour search");
+        return;
+    }
     let mut buckets: Vec<Vec<(usize, usize, &mut [i64])>> = (0..n_threads).map(|_| Vec::new()).collect();
     for (i, item) in items.into_iter().enumerate() {
         buckets[i % n_threads].push(item);
