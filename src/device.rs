@@ -49,8 +49,27 @@ pub struct Runtime {
     /// libtorch intra-op threads; 0 keeps libtorch's default.
     pub num_threads: i64,
     pub allocator_cache: AllocatorCache,
-    pub kernels: crate::config::KernelPath,
+    pub kernels: KernelPath,
     pub seed: i64,
+}
+
+/// Which path of the fused CPU kernels runs (`ffi/ops.cpp`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum KernelPath {
+    /// The fastest this CPU runs: `avx512_bf16` where it has AVX512-BF16, else `portable`.
+    #[default]
+    Auto,
+    /// Plain C++ loops, compiled for AVX-512, AVX2 and baseline x86-64.
+    Portable,
+    /// AVX-512 intrinsics with the bf16 conversion instructions.
+    Avx512Bf16,
+}
+
+impl KernelPath {
+    pub fn is_auto(&self) -> bool {
+        *self == KernelPath::Auto
+    }
 }
 
 /// The `allocator_cache` key: what happens to freed CPU tensors of a megabyte and more.
@@ -164,8 +183,7 @@ pub fn init_runtime(rt: &Runtime, local_rank: usize) -> Result<Device> {
 
 /// Switches the fused kernels to the `kernels` key's path; `auto` keeps the one chosen for
 /// this CPU when the library loaded.
-fn select_kernels(path: crate::config::KernelPath) -> Result<()> {
-    use crate::config::KernelPath;
+fn select_kernels(path: KernelPath) -> Result<()> {
     let name = match path {
         KernelPath::Auto => return Ok(()),
         KernelPath::Portable => "portable",

@@ -19,7 +19,7 @@ mod validate;
 pub use args::ConfigArgs;
 pub use sections::*;
 
-use crate::device::{AllocatorCache, Runtime};
+use crate::device::{AllocatorCache, KernelPath, Runtime};
 use crate::distributed::DistributedConfig;
 use crate::task::Task;
 use anyhow::{bail, Result};

@@ -246,25 +246,6 @@ impl std::fmt::Display for Precision {
     }
 }
 
-/// Which path of the fused CPU kernels runs (`ffi/ops.cpp`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum KernelPath {
-    /// The fastest this CPU runs: `avx512_bf16` where it has AVX512-BF16, else `portable`.
-    #[default]
-    Auto,
-    /// Plain C++ loops, compiled for AVX-512, AVX2 and baseline x86-64.
-    Portable,
-    /// AVX-512 intrinsics with the bf16 conversion instructions.
-    Avx512Bf16,
-}
-
-impl KernelPath {
-    pub fn is_auto(&self) -> bool {
-        *self == KernelPath::Auto
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
