@@ -34,6 +34,7 @@
 #include <cstring>
 #include <exception>
 #include <string>
+#include <tuple>
 #include <type_traits>
 #include <vector>
 
@@ -134,7 +135,7 @@ RMO_CLONES void forward_block(const T *__restrict__ L, const T *__restrict__ V, 
   for (int64_t k = 0; k < K; ++k)
     for (int64_t d = 0; d < D; ++d) {
       const float a = e[k * D + d] * s[d];
-      A[k * D + d] = store<T>(a);
+      if (A) A[k * D + d] = store<T>(a);
       m[d] += a * load(V[k * D + d]);
     }
   for (int64_t d = 0; d < D; ++d) R[d] = store<T>(m[d]);
@@ -220,7 +221,9 @@ void forward_typed(const at::Tensor &L, const at::Tensor &V, at::Tensor &A, at::
                    float scale) {
   const int64_t K = L.size(2), D = L.size(3), rows = L.size(0) * L.size(1);
   const T *l = L.data_ptr<T>(), *v = V.data_ptr<T>();
-  T *a = A.data_ptr<T>(), *r = R.data_ptr<T>();
+  T *a = A.defined() ? A.data_ptr<T>() : nullptr, *r = R.data_ptr<T>();
+  // Row i's block of the map, or none where the map is not written.
+  const auto map_at = [&](int64_t i) { return a ? a + i * K * D : nullptr; };
 #ifdef RMO_HAVE_AVX512_PATH
   // bf16 only: in float32 its strided walk (16 rows of each block at once) ran slower than
   // the portable kernel once the blocks no longer fit the cache (5.0 against 3.0–3.6 ms at
@@ -229,7 +232,7 @@ void forward_typed(const at::Tensor &L, const at::Tensor &V, at::Tensor &A, at::
       K <= rmo_avx512::kMaxNeighbours) {
     at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
       for (int64_t i = begin; i < end; ++i)
-        rmo_avx512::forward_block<T>(l + i * K * D, v + i * K * D, a + i * K * D, r + i * D, K, D,
+        rmo_avx512::forward_block<T>(l + i * K * D, v + i * K * D, map_at(i), r + i * D, K, D,
                                      scale);
     });
     return;
@@ -238,7 +241,7 @@ void forward_typed(const at::Tensor &L, const at::Tensor &V, at::Tensor &A, at::
   at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
     std::vector<float> e(K * D), m(D), s(D);
     for (int64_t i = begin; i < end; ++i)
-      forward_block<T>(l + i * K * D, v + i * K * D, a + i * K * D, r + i * D, K, D, scale,
+      forward_block<T>(l + i * K * D, v + i * K * D, map_at(i), r + i * D, K, D, scale,
                        e.data(), m.data(), s.data());
   });
 }
@@ -387,11 +390,12 @@ struct RelativeFeatures : public torch::autograd::Function<RelativeFeatures> {
   }
 };
 
-// (r, a) of contiguous L, V of one dtype.
+// (r, a) of contiguous L, V of one dtype; without `map`, a is left undefined and not
+// written.
 std::pair<at::Tensor, at::Tensor> fused_forward(const at::Tensor &L, const at::Tensor &V,
-                                                double scale) {
+                                                double scale, bool map = true) {
   RECORD_FUNCTION("radarmoseve::softmax_weighted_sum", std::vector<c10::IValue>({L, V}));
-  at::Tensor A = at::empty_like(L);
+  at::Tensor A = map ? at::empty_like(L) : at::Tensor();
   at::Tensor R = at::empty({L.size(0), L.size(1), L.size(3)}, L.options());
   if (L.scalar_type() == at::kFloat)
     forward_typed<float>(L, V, A, R, static_cast<float>(scale));
@@ -457,17 +461,22 @@ extern "C" bool rmo_softmax_weighted_sum_applies(const rmo_tensor *L, const rmo_
 // (r B×N×D, a B×N×K×D) into *r and *a (new tensors), with autograd where grad mode is on
 // and an input requires grad. Returns false with the reason in rmo_last_error.
 extern "C" bool rmo_softmax_weighted_sum(const rmo_tensor *L, const rmo_tensor *V, double scale,
-                                         rmo_tensor **r, rmo_tensor **a) {
-  return hand_over(
-      [&]() -> std::pair<at::Tensor, at::Tensor> {
-        const at::Tensor l = L->contiguous(), v = V->contiguous();
-        if (at::GradMode::is_enabled() && (l.requires_grad() || v.requires_grad())) {
-          auto out = SoftmaxWeightedSum::apply(l, v, scale);
-          return {out[0], out[1]};
-        }
-        return fused_forward(l, v, scale);
-      },
-      r, a);
+                                         bool map, rmo_tensor **r, rmo_tensor **a) {
+  return rm::guarded(false, [&] {
+    const at::Tensor l = L->contiguous(), v = V->contiguous();
+    at::Tensor R, A;
+    if (at::GradMode::is_enabled() && (l.requires_grad() || v.requires_grad())) {
+      // Backward needs the map: made whether asked for or not.
+      auto out = SoftmaxWeightedSum::apply(l, v, scale);
+      R = out[0];
+      A = out[1];
+    } else {
+      std::tie(R, A) = fused_forward(l, v, scale, map);
+    }
+    *r = new at::Tensor(std::move(R));
+    *a = A.defined() ? new at::Tensor(std::move(A)) : nullptr;
+    return true;
+  });
 }
 
 // The checks of rmo_relative_applies, which may throw (an undefined tensor, say).

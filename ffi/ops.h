@@ -21,9 +21,10 @@ typedef struct rmo_tensor rmo_tensor;
 // threw).
 bool rmo_softmax_weighted_sum_applies(const rmo_tensor *logits, const rmo_tensor *values);
 // Softmax over K of logits / scale and the weighted sum of values: r B×N×D and the map a
-// B×N×K×D, as new tensors in *r and *a.
+// B×N×K×D, as new tensors in *r and *a; without `map`, where no gradient is recorded, the
+// map is not written and *a is null.
 bool rmo_softmax_weighted_sum(const rmo_tensor *logits, const rmo_tensor *values, double scale,
-                              rmo_tensor **r, rmo_tensor **a);
+                              bool map, rmo_tensor **r, rmo_tensor **a);
 // Whether relative_features's kernel takes these inputs (false also where a check threw).
 bool rmo_relative_applies(const rmo_tensor *q, const rmo_tensor *k, const rmo_tensor *v,
                           const rmo_tensor *idx, const rmo_tensor *pos);

@@ -57,7 +57,7 @@ pub mod ops {
 
     extern "C" {
         pub fn rmo_softmax_weighted_sum_applies(l: Handle, v: Handle) -> bool;
-        pub fn rmo_softmax_weighted_sum(l: Handle, v: Handle, scale: f64, r: Out, a: Out) -> bool;
+        pub fn rmo_softmax_weighted_sum(l: Handle, v: Handle, scale: f64, map: bool, r: Out, a: Out) -> bool;
         pub fn rmo_relative_applies(q: Handle, k: Handle, v: Handle, idx: Handle, p: Handle) -> bool;
         pub fn rmo_relative_features(q: Handle, k: Handle, v: Handle, idx: Handle, p: Handle, qk: Out, vp: Out)
             -> bool;

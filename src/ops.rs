@@ -49,12 +49,19 @@ pub const FUSED: bool = cfg!(fused_ops);
 /// The attention's last step over `B×N×K×D` logits and values: the weights
 /// `a = softmax_K(logits / temperature)` and the weighted sum `r = Σ_K a · values`
 /// (`B×N×D`), returned as (r, a). The fused CPU kernel reads each query's K×D block once
-/// forward and once backward; elsewhere (CUDA, other dtypes, `fused: false`, and while
-/// tracing, so that exported graphs are plain libtorch ops) the same as libtorch's ops,
-/// which scale the fresh `logits` in place.
-pub fn softmax_weighted_sum(logits: Tensor, values: &Tensor, temperature: f64, fused: bool) -> (Tensor, Tensor) {
+/// forward and once backward, and without `map` in a pass that records no gradient does
+/// not write the map (a third of its memory traffic), returning none; elsewhere (CUDA,
+/// other dtypes, `fused: false`, and while tracing, so that exported graphs are plain
+/// libtorch ops) the same as libtorch's ops, which scale the fresh `logits` in place.
+pub fn softmax_weighted_sum(
+    logits: Tensor,
+    values: &Tensor,
+    temperature: f64,
+    fused: bool,
+    map: bool,
+) -> (Tensor, Option<Tensor>) {
     if fused && FUSED && sys::applies(&logits, values) {
-        return sys::softmax_weighted_sum(&logits, values, 1.0 / temperature);
+        return sys::softmax_weighted_sum(&logits, values, 1.0 / temperature, map);
     }
     let mut a = logits;
     let _ = a.g_div_scalar_(temperature);
@@ -63,7 +70,7 @@ pub fn softmax_weighted_sum(logits: Tensor, values: &Tensor, temperature: f64, f
     // float32 and back.
     let a = a.softmax(-2, a.kind());
     let r = (&a * values).sum_dim_intlist(2, false, a.kind());
-    (r, a)
+    (r, Some(a))
 }
 
 /// The attention's inputs over each query's neighbours: `q − keys[idx] + pos` and
@@ -210,11 +217,15 @@ mod sys {
         unsafe { ffi::rmo_softmax_weighted_sum_applies(ptr(l), ptr(v)) }
     }
 
-    pub fn softmax_weighted_sum(l: &Tensor, v: &Tensor, scale: f64) -> (Tensor, Tensor) {
-        take_pair("fused softmax and weighted sum", |r, a| {
-            // SAFETY: live input handles, read only; `r` and `a` are slots for the outputs.
-            unsafe { ffi::rmo_softmax_weighted_sum(ptr(l), ptr(v), scale, r, a) }
-        })
+    pub fn softmax_weighted_sum(l: &Tensor, v: &Tensor, scale: f64, map: bool) -> (Tensor, Option<Tensor>) {
+        let (mut r, mut a) = (std::ptr::null_mut(), std::ptr::null_mut());
+        // SAFETY: live input handles, read only; `r` and `a` are slots for the outputs.
+        if !unsafe { ffi::rmo_softmax_weighted_sum(ptr(l), ptr(v), scale, map, &mut r, &mut a) } {
+            panic!("fused softmax and weighted sum failed: {}", crate::ffi::last_error(ffi::rmo_last_error));
+        }
+        // SAFETY: on success `r` points at a new at::Tensor, and `a` too unless it is null
+        // (no map asked and none made); nothing else owns them.
+        unsafe { (Tensor::from_ptr(r as *mut _), (!a.is_null()).then(|| Tensor::from_ptr(a as *mut _))) }
     }
 
     pub fn relative_applies(q: &Tensor, k: &Tensor, v: &Tensor, idx: &Tensor, p: &Tensor) -> bool {
@@ -377,7 +388,7 @@ mod sys {
     pub fn offsets(_: &Tensor, _: &Tensor, _: &Tensor, _: bool, _: bool) -> Tensor {
         unreachable!("the fused kernels are used only where they were built")
     }
-    pub fn softmax_weighted_sum(_: &Tensor, _: &Tensor, _: f64) -> (Tensor, Tensor) {
+    pub fn softmax_weighted_sum(_: &Tensor, _: &Tensor, _: f64, _: bool) -> (Tensor, Option<Tensor>) {
         unreachable!("the fused kernels are used only where they were built")
     }
     pub fn relative_features(_: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor, _: &Tensor) -> (Tensor, Tensor) {

@@ -44,7 +44,7 @@ fn the_tensor_shim_returns_libtorchs_error_for_an_undefined_tensor() {
         let (mut x, mut y) = (std::ptr::null_mut(), std::ptr::null_mut());
         // SAFETY: a live (undefined) tensor handle and two output slots; libtorch throws
         // on the undefined tensor inside the call.
-        let ok = unsafe { ffi::ops::rmo_softmax_weighted_sum(h, h, 1.0, &mut x, &mut y) };
+        let ok = unsafe { ffi::ops::rmo_softmax_weighted_sum(h, h, 1.0, true, &mut x, &mut y) };
         assert!(!ok && x.is_null() && y.is_null());
         let why = ffi::last_error(ffi::ops::rmo_last_error);
         assert!(why.contains("undefined"), "{why}");

@@ -13,7 +13,8 @@ fn run(logits: &Tensor, values: &Tensor, weights: (&Tensor, &Tensor), through_ma
     let l = logits.detach().set_requires_grad(true);
     let v = values.detach().set_requires_grad(true);
     // The kernel takes fresh logits (the libtorch path scales them in place).
-    let (r, a) = softmax_weighted_sum(&l * 1.0, &(&v * 1.0), 4.0, fused);
+    let (r, a) = softmax_weighted_sum(&l * 1.0, &(&v * 1.0), 4.0, fused, true);
+    let a = a.expect("the map, asked for");
     let mut loss = (&r * weights.0).sum(Kind::Float);
     if through_map {
         loss += (&a * weights.1).sum(Kind::Float);
@@ -77,13 +78,28 @@ fn fused_softmax_weighted_sum_matches_libtorch_forward_and_backward() {
         }
         // More neighbours than the AVX-512 path holds in registers take the portable one.
         check(Kind::Float, (1, 2, 70, 16), 1e-6);
+        // Without gradients and without the map asked for, none is written, and the sum is
+        // the same to the bit.
+        for kind in [Kind::Float, Kind::BFloat16] {
+            let l = (Tensor::randn([1, 6, 16, 40], (Kind::Float, Device::Cpu)) * 4.0).to_kind(kind);
+            let v = Tensor::randn([1, 6, 16, 40], (Kind::Float, Device::Cpu)).to_kind(kind);
+            let (with, map) = tch::no_grad(|| softmax_weighted_sum(&l * 1.0, &v, 4.0, true, true));
+            let (without, none) = tch::no_grad(|| softmax_weighted_sum(&l * 1.0, &v, 4.0, true, false));
+            assert!(map.is_some() && none.is_none(), "{path} {kind:?}: the map only where asked");
+            assert!(with.equal(&without), "{path} {kind:?}: the same weighted sum");
+            // A pass that records gradients keeps the map for backward, and returns it.
+            let lg = (&l * 1.0).set_requires_grad(true);
+            assert!(softmax_weighted_sum(&lg * 1.0, &v, 4.0, true, false).1.is_some());
+        }
     });
 }
 
 #[test]
 fn dtypes_the_kernel_lacks_take_libtorchs_ops() {
     let x = Tensor::randn([1, 2, 3, 4], (Kind::Double, Device::Cpu));
-    let (r, a) = softmax_weighted_sum(&x * 1.0, &x, 2.0, true);
+    let (r, a) = softmax_weighted_sum(&x * 1.0, &x, 2.0, true, false);
+    // libtorch's path always has the map.
+    let a = a.expect("libtorch's map");
     let want = (&x / 2.0).softmax(-2, Kind::Double);
     assert!(a.allclose(&want, 1e-12, 1e-12, false), "float64 takes libtorch's path exactly");
     assert!(r.allclose(&(&want * &x).sum_dim_intlist(2, false, Kind::Double), 1e-12, 1e-12, false));
@@ -237,7 +253,7 @@ fn a_batchnorm_folds_into_its_linear_outside_training() {
     assert!(rel_err(&refolded, &unfolded(eval).detach()) < 1e-6, "the fold follows the write");
     assert!(!refolded.equal(&folded));
     // Training mode normalises by the batch's statistics: never folded.
-    let train = Mode { train: true, dropout: 0.0, fused: true };
+    let train = Mode { train: true, dropout: 0.0, fused: true, maps: false };
     let trained = tch::no_grad(|| lin.forward_bn_relu(&x, &bn, train));
     assert!(rel_err(&trained, &tch::no_grad(|| bn.forward(&lin.forward(&x), train).relu())) < 1e-6);
 }

@@ -134,7 +134,7 @@ fn ransac_recovers_the_speed_despite_a_moving_minority() {
 fn cpu_dropout_keeps_the_expected_share_scales_and_replays() {
     use radarmoseve::model::Mode;
     let x = Tensor::ones([1_000_000], (Kind::Float, Device::Cpu));
-    let train = Mode { train: true, dropout: 0.2, fused: true };
+    let train = Mode { train: true, dropout: 0.2, fused: true, maps: false };
     tch::manual_seed(3);
     let a = train.dropout(x.shallow_clone());
     tch::manual_seed(3);

@@ -34,8 +34,9 @@ pub struct PointAttention {
     hood: Neighbourhood,
 }
 
-/// Output features (`B×N×d_points`, with the residual) and the attention map (`B×N×K'×D`).
-pub type Attended = (Tensor, Tensor);
+/// Output features (`B×N×d_points`, with the residual) and the attention map (`B×N×K'×D`),
+/// where the pass computed it (`ops::softmax_weighted_sum`).
+pub type Attended = (Tensor, Option<Tensor>);
 
 impl PointAttention {
     /// SelfAttention(d_points, D, K, mode).
@@ -114,7 +115,7 @@ impl PointAttention {
         // ReLU and dropout commute (the kept values are scaled by a positive factor).
         let a = mode.dropout(self.fc_gamma[0].forward_relu(&qk));
         let logits = mode.dropout(self.fc_gamma[1].forward(&a));
-        let (r, a) = softmax_weighted_sum(logits, &vp, (self.dim as f64).sqrt(), mode.fused);
+        let (r, a) = softmax_weighted_sum(logits, &vp, (self.dim as f64).sqrt(), mode.fused, mode.maps);
         (mode.dropout(self.fc2.forward(&r)) + residual, a)
     }
 }

@@ -71,7 +71,7 @@ impl Model {
     /// EVE: ego speed `B×1`; MOS: logits `B×N×2`. `x1` is the current frame, `x2` the
     /// previous one, both `B×N×4`.
     pub fn forward(&self, x1: &Tensor, x2: &Tensor, train: bool, trace: &mut Trace) -> Tensor {
-        let mode = self.mode(train);
+        let mode = Mode { maps: trace.is_on(), ..self.mode(train) };
         let out = layers::with_precision(self.precision, || match &self.net {
             Net::Eve(n) => n.forward(x1, x2, &self.shared, mode, trace),
             Net::Mos(n) => n.forward(x1, x2, &self.shared, mode, trace),
@@ -81,7 +81,7 @@ impl Model {
     }
 
     fn mode(&self, train: bool) -> Mode {
-        Mode { train, dropout: self.dropout, fused: self.fused_attention }
+        Mode { train, dropout: self.dropout, fused: self.fused_attention, maps: false }
     }
 
     fn staged(&self) -> &dyn Staged {

@@ -149,14 +149,14 @@ impl Encoder {
         // of it, which a strided view would make each time.
         let xyz = x.narrow(-1, 0, 3).contiguous();
         let (feats, attn) = self.transformer1.forward_self(&xyz, &self.fc1.forward(&self.features.of(x)), &s.nb, mode);
-        trace.record("transformer1", &[&feats, &attn]);
+        trace.record_attended("transformer1", &feats, attn.as_ref());
         let mut levels = vec![Level { xyz, feats }];
         for (i, (td, tf)) in self.transition_downs.iter().zip(&self.transformers).enumerate() {
             let last = levels.last().unwrap();
             let (xyz, f) = td.forward(&last.xyz, &last.feats, &s.nb, mode);
             trace.record(&format!("transition_downs.{i}"), &[&xyz, &f]);
             let (feats, attn) = tf.forward_self(&xyz, &f, &s.nb, mode);
-            trace.record(&format!("transformers.{i}"), &[&feats, &attn]);
+            trace.record_attended(&format!("transformers.{i}"), &feats, attn.as_ref());
             levels.push(Level { xyz, feats });
         }
         levels
@@ -187,7 +187,7 @@ impl Encoder {
         };
         let p = previous.last().unwrap();
         let (f, attn) = cross.forward_cross((&c.xyz, &c.feats), (&p.xyz, &p.feats), &s.nb, mode);
-        trace.record("cross_attention", &[&f, &attn]);
+        trace.record_attended("cross_attention", &f, attn.as_ref());
         f
     }
 }
@@ -311,14 +311,14 @@ impl MosNet {
     fn decoder(&self, f: &Tensor, levels: &[Level], s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {
         let top = levels.last().unwrap();
         let (mut feats, attn) = self.transformer2.forward_self(&top.xyz, &self.fc2.forward(f), &s.nb, mode);
-        trace.record("decoder.transformer2", &[&feats, &attn]);
+        trace.record_attended("decoder.transformer2", &feats, attn.as_ref());
         let mut xyz = top.xyz.shallow_clone();
         for (i, (tu, tf)) in self.transition_ups.iter().zip(&self.transformers).enumerate() {
             let fine = &levels[levels.len() - 2 - i];
             let up = tu.forward((&xyz, &feats), (&fine.xyz, &fine.feats), &s.nb, mode);
             trace.record(&format!("decoder.transition_ups.{i}"), &[&up]);
             let (f, attn) = tf.forward_self(&fine.xyz, &up, &s.nb, mode);
-            trace.record(&format!("decoder.transformers.{i}"), &[&f, &attn]);
+            trace.record_attended(&format!("decoder.transformers.{i}"), &f, attn.as_ref());
             feats = f;
             xyz = fine.xyz.shallow_clone();
         }

@@ -20,6 +20,20 @@ impl Trace {
         Trace { enabled: true, ..Trace::default() }
     }
 
+    /// Whether this trace records (the attention maps are then computed).
+    pub fn is_on(&self) -> bool {
+        self.enabled
+    }
+
+    /// An attention block's features and map; the map exists wherever the trace is on
+    /// (`Mode::maps` follows `is_on`).
+    pub fn record_attended(&mut self, module: &str, feats: &Tensor, map: Option<&Tensor>) {
+        if self.enabled {
+            let map = map.expect("a recording trace asks for the attention maps");
+            self.record(module, &[feats, map]);
+        }
+    }
+
     pub fn record(&mut self, module: &str, outputs: &[&Tensor]) {
         if !self.enabled {
             return;

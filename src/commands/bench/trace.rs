@@ -129,7 +129,11 @@ impl TraceSummary {
     pub fn markdown(&self, title: &str, top: usize) -> String {
         let pct = |t: f64| format!("{:.1} %", 100.0 * t / self.span_ms);
         let ops: f64 = self.per_op.values().map(|(_, t)| t).sum();
-        let names: Vec<&str> = PRODUCTS.iter().filter(|p| self.per_op.contains_key(**p)).map(|p| &p[6..]).collect();
+        let names: Vec<&str> = PRODUCTS
+            .iter()
+            .filter(|p| self.per_op.contains_key(**p))
+            .map(|p| p.rsplit("::").next().unwrap_or(p))
+            .collect();
         let ratio = self.products_ratio().map_or(String::new(), |r| format!(", {r:.2}× the matrix products' time"));
         let mut out = format!(
             "{title}: {:.1} ms from the first op to the last, {} op calls ({} `copy_`){ratio}\n\n",

@@ -11,11 +11,14 @@ pub struct Mode {
     pub dropout: f64,
     /// Whether fused kernels may stand in for libtorch's ops (`ops`).
     pub fused: bool,
+    /// Whether the attention maps are wanted (a parity trace records them); without, a
+    /// pass that records no gradient skips writing them.
+    pub maps: bool,
 }
 
 impl Mode {
     pub fn eval() -> Self {
-        Mode { train: false, dropout: 0.0, fused: true }
+        Mode { train: false, dropout: 0.0, fused: true, maps: false }
     }
 
     pub fn dropout(&self, x: Tensor) -> Tensor {
