@@ -237,7 +237,7 @@ fn batchnorm_momentum_is_changeable_and_counts_batches() {
     let bn = BatchNorm::new(&vs.root(), 3, &momentum);
     tch::manual_seed(3);
     let x = Tensor::randn([40, 3], (Kind::Float, Device::Cpu)) * 2.0 + 1.0;
-    let train = Mode { train: true, dropout: 0.0, fused: true };
+    let train = Mode { train: true, dropout: 0.0, fused: true, maps: false };
     let vars = vs.variables();
     let (mean, var) = (x.mean_dim(0, false, Kind::Float), x.var_dim(0, true, false));
     let _ = bn.forward(&x, train);
