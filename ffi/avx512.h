@@ -38,17 +38,32 @@ RMO_AVX512 inline __mmask16 lanes(int64_t n) {
   return n >= 16 ? static_cast<__mmask16>(0xFFFF) : static_cast<__mmask16>((1u << n) - 1u);
 }
 
-RMO_AVX512 inline __m512 load16(const float *p, __mmask16 m) { return _mm512_maskz_loadu_ps(m, p); }
+// Masked loads and stores only for a row's last, partial chunk: a masked store ran the
+// bias kernel at two thirds of the portable loop's speed on an AMD EPYC.
+constexpr __mmask16 kAll = 0xFFFF;
+
+RMO_AVX512 inline __m512 load16(const float *p, __mmask16 m) {
+  return m == kAll ? _mm512_loadu_ps(p) : _mm512_maskz_loadu_ps(m, p);
+}
 RMO_AVX512 inline __m512 load16(const c10::BFloat16 *p, __mmask16 m) {
-  const __m256i h = _mm256_maskz_loadu_epi16(m, p);
+  const __m256i h = m == kAll ? _mm256_loadu_si256(reinterpret_cast<const __m256i *>(p))
+                              : _mm256_maskz_loadu_epi16(m, p);
   return _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(h), 16));
 }
-RMO_AVX512 inline void store16(float *p, __m512 x, __mmask16 m) { _mm512_mask_storeu_ps(p, m, x); }
+RMO_AVX512 inline void store16(float *p, __m512 x, __mmask16 m) {
+  if (m == kAll)
+    _mm512_storeu_ps(p, x);
+  else
+    _mm512_mask_storeu_ps(p, m, x);
+}
 RMO_AVX512 inline void store16(c10::BFloat16 *p, __m512 x, __mmask16 m) {
   const __m256bh h = _mm512_cvtneps_pbh(x);
   __m256i bits;
   __builtin_memcpy(&bits, &h, sizeof bits);
-  _mm256_mask_storeu_epi16(p, m, bits);
+  if (m == kAll)
+    _mm256_storeu_si256(reinterpret_cast<__m256i *>(p), bits);
+  else
+    _mm256_mask_storeu_epi16(p, m, bits);
 }
 
 // exp(x) for x <= 0, as ops.cpp's exp_nonpositive: x = n ln2 + r, exp(r) by its Taylor

@@ -226,8 +226,9 @@ void forward_typed(const at::Tensor &L, const at::Tensor &V, at::Tensor &A, at::
   const auto map_at = [&](int64_t i) { return a ? a + i * K * D : nullptr; };
 #ifdef RMO_HAVE_AVX512_PATH
   // bf16 only: in float32 its strided walk (16 rows of each block at once) ran slower than
-  // the portable kernel once the blocks no longer fit the cache (5.0 against 3.0–3.6 ms at
-  // the paper's first level, 1×512×16×512, 2 threads, on a 2-core AMD EPYC).
+  // the portable kernel once the blocks no longer fit the cache (an int8 stream frame's
+  // float32 softmax at the paper's size: 12.5–13.0 against 9.0–10.2 ms, 2 threads, on a
+  // 2-core AMD EPYC).
   if (std::is_same_v<T, c10::BFloat16> && path().load() == Path::Avx512Bf16 &&
       K <= rmo_avx512::kMaxNeighbours) {
     at::parallel_for(0, rows, grain(K, D), [&](int64_t begin, int64_t end) {
