@@ -104,7 +104,7 @@ def main():
     print("| method | points called moving | of the points in moving boxes, called moving | "
           "of the points called moving, outside every box |")
     print("|---|---|---|---|")
-    for name, k in [("learned MOS (p > 0.5)", "net"), (f"|v'| > {a.threshold} m/s, the same speed", "thr")]:
+    for name, k in [("learned MOS (p > 0.5)", "net"), (f"abs(v') > {a.threshold} m/s, the same speed", "thr")]:
         print(f"| {name} | {pct(t[k], t['points'])} | {pct(t[k + '_in_moving'], t['in_moving'])} | "
               f"{pct(t[k + '_outside'], t[k])} |")
 
