@@ -96,15 +96,17 @@ impl Linear {
         // BatchNorm, the EVE head's pooled mean) arrive here in float32: everywhere else
         // the products' inputs are made in their dtype.
         let rows = if rows.kind() == kind { rows } else { rows.to_kind(kind) };
+        // What a frozen product folds in: nothing, or `bn` outside training; None where
+        // training's BatchNorm (the batch's statistics) rules a frozen product out.
         let fold = match bn {
-            Some((_, mode)) if mode.train => Err(()),
-            Some((bn, _)) => Ok(Some(bn)),
-            None => Ok(None),
+            Some((_, mode)) if mode.train => None,
+            Some((bn, _)) => Some(Some(bn)),
+            None => Some(None),
         };
-        if let Some(packed) = fold.ok().and_then(|fold| self.int8(&rows, fold)) {
+        if let Some(packed) = fold.and_then(|fold| self.int8(&rows, fold)) {
             return restore_shape(packed.forward(&rows, relu), shape);
         }
-        let y = match fold.ok().and_then(|fold| self.frozen(kind, fold)) {
+        let y = match fold.and_then(|fold| self.frozen(kind, fold)) {
             // The kernel `linear` runs (a product with the transposed weight), without its
             // transpose and dispatch ops on every call, and with the bias and ReLU in one
             // pass where the kernel applies (addmm would copy the bias in first).
