@@ -27,7 +27,10 @@ def main():
     print("# int8 against float32\n")
     print(f"Written by `scripts/int8_check.sh` ({machine()}). Each run evaluated on its test split with")
     print("`precision=f32` and `precision=int8` (the Linear layers' products in int8: weights per output")
-    print("channel, inputs per call, FBGEMM). Limits: EVE MAE at most +2 %, MOS mIoU at most −0.005.\n")
+    print("channel, inputs per call, FBGEMM): on its own test split, where MOS takes the compensation pass's")
+    print("float32 ego speeds of training, and on the benchmark sequences it never saw (`RUN on SEQUENCE`),")
+    print("where the compensation pass ran in the same precision. Limits: EVE MAE at most +2 %, MOS mIoU at")
+    print("most −0.005.\n")
     print("| run | frames | row | f32 | int8 | change | within the limit |")
     print("|---|---|---|---|---|---|---|")
     worst = []
@@ -57,6 +60,7 @@ def main():
                     print(f"| {run} | {cat} | MOS `{rid}` mIoU ({label}) | {a:.4f} | {b:.4f} | {b - a:+.4f} | "
                           f"{'yes' if ok else '**no**'} |")
     print(f"\n{sum(worst)} of {len(worst)} rows within the limits.")
+    print("\nCommand: `scripts/int8_check.sh` (RUN ... and SEQUENCES as its header says).")
 
 
 if __name__ == "__main__":
