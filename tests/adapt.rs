@@ -70,18 +70,7 @@ fn outputs(run: &Path) -> Vec<(String, Vec<u8>)> {
             out.push((format!("{stage}/{f}"), std::fs::read(run.join(stage).join(f)).unwrap()));
         }
     }
-    let metrics: Vec<serde_json::Value> = std::fs::read_to_string(run.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            for k in common::TIMING_KEYS {
-                v.as_object_mut().unwrap().remove(k);
-            }
-            v
-        })
-        .collect();
-    out.push(("metrics".into(), serde_json::to_vec(&metrics).unwrap()));
+    out.push(("metrics".into(), serde_json::to_vec(&common::metrics_without_timings(run)).unwrap()));
     let labels = PathBuf::from(format!("{}-pseudo-labels", run.display()));
     out.extend(tree(&labels));
     out

@@ -439,18 +439,10 @@ fn interrupted_and_resumed_training_equals_an_uninterrupted_run() {
             assert!(t.equal(&b[k]), "{file}: {k} differs between the resumed and the uninterrupted run");
         }
     }
-    let strip = |rows: Vec<serde_json::Value>| -> Vec<serde_json::Value> {
-        rows.into_iter()
-            .map(|mut r| {
-                let o = r.as_object_mut().unwrap();
-                for timing in common::TIMING_KEYS {
-                    o.remove(timing);
-                }
-                r
-            })
-            .collect()
-    };
-    assert_eq!(strip(metrics(&dir.join("whole/tiny"))), strip(metrics(&dir.join("cut/tiny"))));
+    assert_eq!(
+        common::metrics_without_timings(&dir.join("whole/tiny")),
+        common::metrics_without_timings(&dir.join("cut/tiny"))
+    );
 }
 
 /// The Doppler-fit head through the EVE stage, the velocity pass, evaluate and infer: its

@@ -52,21 +52,6 @@ fn stage_files(run: &Path) -> Vec<(String, Vec<u8>)> {
         .collect()
 }
 
-/// metrics.jsonl without the timing fields, which differ between runs.
-fn metrics(run: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(run.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            for k in common::TIMING_KEYS {
-                v.as_object_mut().unwrap().remove(k);
-            }
-            v
-        })
-        .collect()
-}
-
 #[test]
 fn a_save_that_fails_at_any_of_its_writes_resumes_exactly() {
     if !common::fault_hook() {
@@ -79,7 +64,8 @@ fn a_save_that_fails_at_any_of_its_writes_resumes_exactly() {
     let with = |name: &str| [base.clone(), vec![format!("experiment={name}")]].concat();
     let o = run_env("train-eve", &with("whole"), &[]);
     assert!(o.status.success(), "{}", text(&o));
-    let (want_files, want_metrics) = (stage_files(&runs.join("whole")), metrics(&runs.join("whole")));
+    let (want_files, want_metrics) =
+        (stage_files(&runs.join("whole")), common::metrics_without_timings(&runs.join("whole")));
     // Writes: config.yaml, then per epoch last, optimizer, (best,) state.json and
     // metrics.jsonl, then the finished state. Fail each write of epoch 2 in turn.
     let mut failed = 0;
@@ -95,7 +81,7 @@ fn a_save_that_fails_at_any_of_its_writes_resumes_exactly() {
         assert!(o.status.success(), "resume after a failed write {n}:\n{}", text(&o));
         let run = runs.join(&name);
         assert_eq!(stage_files(&run), want_files, "write {n}: the checkpoints differ from an uninterrupted run");
-        assert_eq!(metrics(&run), want_metrics, "write {n}: metrics.jsonl differs");
+        assert_eq!(common::metrics_without_timings(&run), want_metrics, "write {n}: metrics.jsonl differs");
         let left: Vec<_> = std::fs::read_dir(run.join("eve")).unwrap().flatten().map(|e| e.file_name()).collect();
         assert!(left.iter().all(|f| !f.to_string_lossy().ends_with(".new")), "write {n}: staged files left: {left:?}");
     }

@@ -230,7 +230,8 @@ pub enum Precision {
     #[default]
     F32,
     Bf16,
-    /// Inference only (`infer`, the stream, `bench`): the Linear layers' products in int8,
+    /// Inference only (`infer`, `view`, `evaluate`, `compensate`, the stream, `bench`'s
+    /// inference rows; training refuses it): the Linear layers' products in int8,
     /// weights quantized per output channel and inputs per call (dynamic quantization
     /// through libtorch's quantized engine), everything else in float32, on the CPU.
     Int8,

@@ -224,7 +224,7 @@ fn stage_pairs(s: &Session, obj: &dyn Objective, st: &StageSettings) -> Result<(
 /// Trains one stage. Returns the stage state; a stop signal returns a `Stopped` error.
 pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSignal) -> Result<StageState> {
     if s.cfg().precision == crate::config::Precision::Int8 {
-        bail!("precision: int8 is for inference only (infer, the stream, bench --only inference|stream); train in f32 or bf16");
+        bail!("precision: int8 is for inference only (infer, view, evaluate, compensate, bench --only inference|stream); train in f32 or bf16");
     }
     let start = resume_or_start(s, task, opts)?;
     if let Start::Done(state) = start {

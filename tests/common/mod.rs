@@ -6,7 +6,23 @@ use std::path::PathBuf;
 use tch::Tensor;
 
 /// metrics.jsonl's wall-clock fields, which differ between identical runs.
-pub const TIMING_KEYS: [&str; 4] = ["epoch_time_s", "train_samples_per_s", "data_wait_s", "val_time_s"];
+const TIMING_KEYS: [&str; 4] = ["epoch_time_s", "train_samples_per_s", "data_wait_s", "val_time_s"];
+
+/// A run's metrics.jsonl without the wall-clock fields: what identical runs share.
+#[allow(dead_code)] // not every test binary uses it
+pub fn metrics_without_timings(run: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            for k in TIMING_KEYS {
+                v.as_object_mut().unwrap().remove(k);
+            }
+            v
+        })
+        .collect()
+}
 
 /// The file `make test` counts skipped tests from (one `binary::test<TAB>reason` line each).
 pub const SKIP_LEDGER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/target/skipped-tests.tsv");
