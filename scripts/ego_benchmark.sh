@@ -10,7 +10,7 @@
 #   scripts/ego_benchmark.sh [OUT (default checkpoints/ego-bench)] [extra overrides]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=target/release/radarmoseve
+BIN=${BIN:-target/release/radarmoseve}
 OUT=${1:-checkpoints/ego-bench}
 shift || true
 EPOCHS=${EPOCHS:-4}

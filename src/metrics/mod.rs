@@ -91,13 +91,21 @@ impl Calibration {
         Some(Calibration { within_1_sigma: within(1.0), within_2_sigma: within(2.0 * tail), confidently_wrong: wrong })
     }
 
-    /// The split-conformal factor s for σ under which at least `share` of these frames
-    /// lie within sσ: the ⌈share · (n + 1)⌉-th smallest |error| / σ (the largest where
-    /// that is past n), just above it. None without frames with a σ.
+    /// The factor s for σ under which a new frame from the same distribution as these lies
+    /// within sσ with probability `share`: the |error| / σ at rank share · (n + 1), the
+    /// rank a new frame's ratio has in expectation, interpolated between the two frames
+    /// about it (below the first, the first; past the last, the last). Split-conformal
+    /// prediction takes the rank above it instead, which guarantees at least `share`: for
+    /// a σ that is to mean what it says, not cover more, with the 10–80 frames a
+    /// calibration group has, that rounding alone over-covers 1σ by 2–8 points.
+    /// None without frames with a σ.
     pub fn quantile(pred: &[f32], truth: &[f32], sigma: &[f32], share: f64) -> Option<f64> {
         let ratios = error_ratios(pred, truth, sigma)?;
-        let rank = ((share * (ratios.len() + 1) as f64).ceil() as usize).clamp(1, ratios.len());
-        Some((ratios[rank - 1] * (1.0 + 1e-6)).clamp(SCALE_RANGE.0, SCALE_RANGE.1))
+        let rank = (share * (ratios.len() + 1) as f64).clamp(1.0, ratios.len() as f64);
+        let (below, frac) = (rank.floor() as usize, rank.fract());
+        let above = (below + 1).min(ratios.len());
+        let value = ratios[below - 1] + frac * (ratios[above - 1] - ratios[below - 1]);
+        Some((value * (1.0 + 1e-6)).clamp(SCALE_RANGE.0, SCALE_RANGE.1))
     }
 
     /// The factor s for σ under which these frames' shares outside sσ and outside 2sσ
@@ -326,7 +334,7 @@ mod tests {
     }
 
     #[test]
-    fn two_conformal_sigmas_hold_both_levels_where_one_scale_cannot() {
+    fn two_sigmas_hold_both_levels_where_one_scale_cannot() {
         // The heavy-tailed frames above: σ scaled for 1σ, σ₂ for 2σ.
         let truth = vec![0.0f32; 100];
         let pred: Vec<f32> = (0..100).map(|i| if i < 60 { 0.01 } else { 0.2 + 0.05 * (i - 60) as f32 }).collect();
@@ -335,8 +343,9 @@ mod tests {
         let scaled: Vec<f32> = sigma.iter().map(|x| x * s1 as f32).collect();
         let tail = Calibration::quantile(&pred, &truth, &scaled, GAUSSIAN_2_SIGMA).unwrap() / 2.0;
         let c = Calibration::compute_with_tail(&pred, &truth, &scaled, tail as f32).unwrap();
-        // ⌈0.6827 · 101⌉ = 69 frames within 1σ, ⌈0.9545 · 101⌉ = 97 within 2σ₂.
-        assert_eq!((c.within_1_sigma, c.within_2_sigma), (0.69, 0.97));
+        // Rank 0.6827 · 101 = 68.95: 68 frames within 1σ, and the bound 0.95 of the way
+        // to the 69th; rank 0.9545 · 101 = 96.4: 96 within 2σ₂.
+        assert_eq!((c.within_1_sigma, c.within_2_sigma), (0.68, 0.96));
         assert!(tail > 1.3, "the tail is heavier than a Gaussian's: {tail}");
         // With one σ (tail 1) the same scale leaves 2σ short, and calls more frames
         // confidently wrong.
@@ -347,8 +356,27 @@ mod tests {
     #[test]
     fn the_quantile_is_of_the_frames_with_a_sigma() {
         let q = |share| Calibration::quantile(&[1.0, 2.0, 3.0, 9.0], &[0.0; 4], &[1.0, 1.0, 1.0, f32::NAN], share);
-        assert!((q(0.5).unwrap() - 2.0).abs() < 1e-5, "rank ⌈0.5 · 4⌉ = 2 of 3");
+        assert!((q(0.5).unwrap() - 2.0).abs() < 1e-5, "rank 0.5 · 4 = 2 of 3");
+        assert!((q(0.625).unwrap() - 2.5).abs() < 1e-5, "rank 2.5: halfway between the 2nd and 3rd");
         assert!((q(0.99).unwrap() - 3.0).abs() < 1e-5, "past n: the largest");
+        assert!((q(0.1).unwrap() - 1.0).abs() < 1e-5, "below the first: the first");
         assert_eq!(Calibration::quantile(&[1.0], &[0.0], &[f32::NAN], 0.5), None);
+    }
+
+    #[test]
+    fn the_quantile_covers_new_frames_at_its_share_on_average() {
+        // 20 calibration frames, then 200 new ones from the same distribution, many times:
+        // the mean share of new frames within the bound is the share asked for (where the
+        // conformal rank ⌈0.6827 · 21⌉ = 15 of 20 would give 15/21 = 0.714).
+        let mut rng = crate::rng::Rng::new(7);
+        let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.f64() as f32).collect() };
+        let (mut covered, trials) = (0.0, 400);
+        for _ in 0..trials {
+            let cal = draw(20);
+            let s = Calibration::quantile(&cal, &[0.0; 20], &[1.0; 20], GAUSSIAN_1_SIGMA).unwrap() as f32;
+            covered += draw(200).iter().filter(|e| **e < s).count() as f64 / 200.0;
+        }
+        let mean = covered / trials as f64;
+        assert!((mean - GAUSSIAN_1_SIGMA).abs() < 0.01, "{mean}");
     }
 }

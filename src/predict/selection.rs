@@ -142,22 +142,25 @@ fn choices(scorer: &Scorer, frames: &[(Candidates, f32)]) -> Vec<Picked> {
         .collect()
 }
 
-/// The fewest validation frames of a group (a kind of choice, dense or sparse) that get a
-/// σ scale of their own; a group with fewer takes its kind's, a kind with fewer all frames'.
-const MIN_CALIBRATION: usize = 10;
+/// How many frames a group's parent (a kind of choice's, or all frames') scale counts as
+/// when a group (a kind of choice, dense or sparse) sets its own: the group's scale is
+/// the mean of the logs of its own quantile, weighted by its frames, and its parent's,
+/// weighted by this. A 68 % quantile of ten frames is noisy enough to miss the 60–76 %
+/// band by itself, and a hard cut at some size would jump from one scale to the other.
+const PRIOR_FRAMES: f64 = 10.0;
 
 /// σ calibrated on the validation split's frames in the scorer's domain (out of it, σ
-/// covers the candidates rather than measures an error), split-conformal: one σ for 1σ and
+/// covers the candidates rather than measures an error), each at the quantile whose expected
+/// coverage of a new frame is its level (`Calibration::quantile`): one σ for 1σ and
 /// one for 2σ, since the errors are heavy-tailed (most frames right to centimetres, a few
 /// that take a convoy off by metres) and one Gaussian σ cannot hold both a Gaussian's
 /// 68.27 % within 1σ and 95.45 % within 2σ.
 struct Calibrated {
     /// By kind of choice, for frames that are not sparse: each puts 68.27 % of its kind's
-    /// frames within 1σ (a kind with fewer than `MIN_CALIBRATION` frames takes all its
-    /// kind's frames' scale, and with fewer still all frames').
+    /// frames within 1σ, drawn towards the kind's scale, and that towards all frames',
+    /// as far as `PRIOR_FRAMES` says.
     scales: [f64; CHOSEN],
-    /// The same for the sparse frames (`SPARSE_POINTS`), whose fit's σ errs otherwise;
-    /// with too few, the kind's.
+    /// The same for the sparse frames (`SPARSE_POINTS`), whose fit's σ errs otherwise.
     sparse: [f64; CHOSEN],
     /// σ₂ / σ: puts 95.45 % of all the frames within 2σ₂ once σ is scaled.
     tail: f64,
@@ -174,30 +177,32 @@ fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> Calibrated {
         let s: Vec<f32> = kept.iter().map(|(c, _)| c.sigma).collect();
         (p, t, s)
     };
-    // The scale of the frames `keep` takes, or `fallback` with fewer than MIN_CALIBRATION.
-    let scale = |keep: &dyn Fn(&Picked) -> bool, fallback: f64| {
+    // The scale of the frames `keep` takes, drawn towards `parent` (`PRIOR_FRAMES`), and
+    // their number.
+    let scale = |keep: &dyn Fn(&Picked) -> bool, parent: f64| {
         let (p, t, s) = columns(keep);
-        let own = p.len() >= MIN_CALIBRATION;
-        let value =
-            if own { Calibration::quantile(&p, &t, &s, GAUSSIAN_1_SIGMA).unwrap_or(fallback) } else { fallback };
-        (value, p.len(), own)
+        let n = p.len() as f64;
+        let value = match Calibration::quantile(&p, &t, &s, GAUSSIAN_1_SIGMA) {
+            Some(own) => ((n * own.ln() + PRIOR_FRAMES * parent.ln()) / (n + PRIOR_FRAMES)).exp(),
+            None => parent,
+        };
+        (value, p.len())
     };
-    let (all, _, _) = scale(&|_| true, 1.0);
+    let (p, t, s) = columns(&|_| true);
+    let all = Calibration::quantile(&p, &t, &s, GAUSSIAN_1_SIGMA).unwrap_or(1.0);
     let (mut scales, mut sparse) = ([all; CHOSEN], [all; CHOSEN]);
     let mut said = Vec::new();
     for kind in Chosen::ALL {
         let k = kind as usize;
-        let (of_kind, _, _) = scale(&|c| c.kind == k, all);
+        let (of_kind, _) = scale(&|c| c.kind == k, all);
         let mut part = |frames: bool, what: &str| {
-            let (value, n, own) = scale(&|c| c.kind == k && c.sparse == frames, of_kind);
-            let whose = if own { "its own" } else { "its kind's" };
-            said.push(format!("{} ({what}) {value:.3} ({n} val frames, {whose})", kind.name()));
+            let (value, n) = scale(&|c| c.kind == k && c.sparse == frames, of_kind);
+            said.push(format!("{} ({what}) {value:.3} ({n} val frames)", kind.name()));
             value
         };
         scales[k] = part(false, "dense");
         sparse[k] = part(true, "sparse");
     }
-    let (p, t, s) = columns(&|_| true);
     let scaled: Vec<f32> = s
         .iter()
         .zip(&known)
@@ -277,7 +282,7 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     let calibrated = calibrated.note;
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen and whether the frame is sparse (its largest set under {SPARSE_POINTS} points) so that 68.27 % of the validation frames of each lie within 1σ, and a second σ₂ for 2σ and 3σ so that 95.45 % of them lie within 2σ₂ (split-conformal): {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen and whether the frame is sparse (its largest set under {SPARSE_POINTS} points) so that a new frame like the validation frames of each lies within 1σ with probability 68.27 % (each group's scale drawn towards its kind's, and the kind's towards all frames', as if the parent were {PRIOR_FRAMES} frames), and a second σ₂ for 2σ and 3σ so that one lies within 2σ₂ with probability 95.45 %: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },
