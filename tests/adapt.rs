@@ -61,8 +61,8 @@ fn adapt(out: &Path, data: &Path, extra: &[&str]) -> Output {
     radarmoseve(&args)
 }
 
-/// The files that must match between runs: models, optimizer states, metrics without
-/// timings, and every file of the pseudo-labelled dataset.
+/// The files that must match between runs: models, optimizer states, MOS's mean teacher,
+/// metrics without timings, and every file of the pseudo-labelled dataset.
 fn outputs(run: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();
     for stage in ["eve", "mos"] {
@@ -70,6 +70,7 @@ fn outputs(run: &Path) -> Vec<(String, Vec<u8>)> {
             out.push((format!("{stage}/{f}"), std::fs::read(run.join(stage).join(f)).unwrap()));
         }
     }
+    out.push(("mos/teacher".into(), std::fs::read(run.join("mos/teacher.safetensors")).unwrap()));
     out.push(("metrics".into(), serde_json::to_vec(&common::metrics_without_timings(run)).unwrap()));
     let labels = PathBuf::from(format!("{}-pseudo-labels", run.display()));
     out.extend(tree(&labels));
@@ -115,9 +116,17 @@ fn adapt_trains_from_the_source_on_pseudo_labels_that_never_read_the_targets_own
     let cfg = std::fs::read_to_string(out.join("config.yaml")).unwrap();
     let source = std::fs::canonicalize(&source().0).unwrap();
     assert!(cfg.contains(&format!("init_from: {}", source.display())), "{cfg}");
-    for f in ["metrics.jsonl", "eve/best.safetensors", "mos/best.safetensors", "velocity_pred"] {
+    for f in
+        ["metrics.jsonl", "eve/best.safetensors", "mos/best.safetensors", "mos/teacher.safetensors", "velocity_pred"]
+    {
         assert!(out.join(f).exists(), "{f} missing");
     }
+    // MOS trains with the mean teacher, and logs its term; EVE has none.
+    assert!(cfg.contains("consistency_weight: 1"), "{cfg}");
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    let consistency: Vec<&str> = metrics.lines().filter(|l| l.contains("train_consistency")).collect();
+    assert!(!consistency.is_empty() && consistency.iter().all(|l| l.contains("\"stage\":\"mos\"")), "{metrics}");
+    assert!(!out.join("eve/teacher.safetensors").exists());
     assert!(std::fs::read_dir(out.join("tb")).unwrap().count() > 0, "no TensorBoard events");
     // The pseudo-labels: some static, some moving, some unknown (-1); untrusted frames'
     // speeds unknown; and the target's test split left out.

@@ -275,8 +275,13 @@ fn adapt_splits(frames: &[Frame], splits: Option<&BTreeMap<Split, Vec<u32>>>) ->
     out
 }
 
+/// The mean-teacher consistency weight an adaptation trains with, unless overridden. The
+/// student starts as the teacher (the source's models), so it needs no ramp-up.
+const CONSISTENCY: f64 = 1.0;
+
 /// The source's config on the pseudo-labels, starting from the source's models, in the
-/// new run folder; the user's overrides first, so that these four stay.
+/// new run folder, with the mean teacher; the user's overrides after that, so that they
+/// can change it, and before the last four, so that those stay.
 fn adapted_config(
     source: &RunDir,
     source_abs: &Path,
@@ -286,7 +291,8 @@ fn adapted_config(
 ) -> Result<Config> {
     let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = out.file_name().expect("checked by labels_dir").to_string_lossy();
-    let mut all = overrides.to_vec();
+    let mut all = vec![format!("train.consistency_weight={CONSISTENCY}")];
+    all.extend(overrides.iter().cloned());
     all.extend([
         format!("data_path={}", labels.display()),
         format!("train.init_from={}", source_abs.display()),

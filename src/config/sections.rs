@@ -47,6 +47,31 @@ pub struct TrainConfig {
     /// initialisation: fine-tuning (`adapt` sets it). Its architecture must be this run's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub init_from: Option<String>,
+    /// MOS only: the weight of the mean-teacher consistency loss, the mean squared
+    /// difference between the student's moving probability and a teacher's over every
+    /// sampled point, labelled or not; the teacher is an exponential moving average of the
+    /// student's weights (`teacher_decay`) and predicts without dropout, from BatchNorm's
+    /// running statistics. 0 turns it off. `adapt` sets it (`--consistency`): where
+    /// pseudo-labels leave points unknown, it is what trains on them.
+    #[serde(skip_serializing_if = "is_zero")]
+    #[schemars(range(min = 0))]
+    pub consistency_weight: f64,
+    /// The teacher's weights after each step: this times themselves plus (1 − this) times
+    /// the student's.
+    #[serde(skip_serializing_if = "is_default_decay")]
+    #[schemars(range(min = 0, max = 1))]
+    pub teacher_decay: f64,
+}
+
+/// The mean teacher's default decay: its weights average about the last 100 steps.
+const TEACHER_DECAY: f64 = 0.99;
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+fn is_default_decay(x: &f64) -> bool {
+    *x == TEACHER_DECAY
 }
 
 /// The validation value that selects MOS's best epoch.
@@ -74,6 +99,8 @@ impl Default for TrainConfig {
             out_dir: "checkpoints".into(),
             mos_selection: MosSelection::Frame,
             init_from: None,
+            consistency_weight: 0.0,
+            teacher_decay: TEACHER_DECAY,
         }
     }
 }

@@ -37,6 +37,8 @@ metrics! {
     /// The Doppler-fit head's terms: smooth L1 on its speed and the NLL of its σ.
     TrainFit => "train_fit",
     TrainNll => "train_nll",
+    /// MOS's mean-teacher consistency term (`train.consistency_weight`), unweighted.
+    TrainConsistency => "train_consistency",
     TrainSamplesPerS => "train_samples_per_s",
     /// Time spent averaging gradients over ranks, per step (distributed runs).
     AllreduceMsPerStep => "allreduce_ms_per_step",

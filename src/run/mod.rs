@@ -158,6 +158,11 @@ impl RunDir {
         self.stage_dir(task).join("optimizer.safetensors")
     }
 
+    /// The mean teacher's weights after the last epoch (`train.consistency_weight`).
+    pub fn teacher(&self, task: Task) -> PathBuf {
+        self.stage_dir(task).join("teacher.safetensors")
+    }
+
     fn state_path(&self, task: Task) -> PathBuf {
         self.stage_dir(task).join("state.json")
     }

@@ -43,8 +43,15 @@ impl Policy {
     }
 }
 
-/// Writes `saves` as staged files for `RunDir::commit`; returns their final paths.
-pub fn stage(s: &Session, task: Task, model: &Model, opt: &Adam, saves: &[Save]) -> Result<Vec<PathBuf>> {
+/// Writes `saves` as staged files for `RunDir::commit`; returns their final paths. A
+/// mean teacher is saved with `last`, for an exact resume.
+pub fn stage(
+    s: &Session,
+    task: Task,
+    (model, teacher): (&Model, Option<&Model>),
+    opt: &Adam,
+    saves: &[Save],
+) -> Result<Vec<PathBuf>> {
     let mut paths = vec![];
     for save in saves {
         match save {
@@ -53,6 +60,11 @@ pub fn stage(s: &Session, task: Task, model: &Model, opt: &Adam, saves: &[Save])
                 weights::save(&model.vs, &RunDir::staged(&last))?;
                 opt.save(&RunDir::staged(&optimizer))?;
                 paths.extend([last, optimizer]);
+                if let Some(teacher) = teacher {
+                    let path = s.run().teacher(task);
+                    weights::save(&teacher.vs, &RunDir::staged(&path))?;
+                    paths.push(path);
+                }
             }
             Save::Best => {
                 let best = s.run().best(task);

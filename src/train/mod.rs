@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod logger;
 pub mod objective;
 pub mod optim;
+mod teacher;
 mod trainer;
 mod velocities;
 
@@ -18,6 +19,7 @@ pub use velocities::predict_velocities;
 use crate::config::StageSettings;
 use crate::data::pairs::Pairs;
 use crate::data::Split;
+use crate::model::Model;
 use crate::run::{Session, StageState};
 use crate::task::Task;
 use crate::weights;
@@ -28,6 +30,7 @@ use optim::Adam;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use teacher::Teacher;
 use trainer::Trainer;
 
 /// Asks a running stage to stop after the current batch (Ctrl-C sets it).
@@ -258,11 +261,27 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
     s.cluster().broadcast_variables(&model.vs)?;
     opt.set_steps(s.cluster().agree(&[opt.steps()])?[0]);
     s.cluster().broadcast(opt.moments())?;
+    let teacher = mean_teacher(s, task, &model, state.epochs_done > 0)?;
     let policy = checkpoint::Policy { selection: obj.selection(), has_val: !val.pairs.is_empty() };
     let loggers = loggers(s, &format!("{task}/{}", policy.selection.metric))?;
-    let mut trainer = Trainer { s, obj: obj.as_ref(), model, opt, settings, policy, loggers };
+    let mut trainer = Trainer { s, obj: obj.as_ref(), model, teacher, opt, settings, policy, loggers };
     trainer.fit(&mut state, &train, &val, stop)?;
     Ok(state)
+}
+
+/// MOS's mean teacher where `train.consistency_weight` asks for one: the student as it
+/// starts, or on resume the teacher saved with `last` (rank 0's, on every replica).
+fn mean_teacher(s: &Session, task: Task, student: &Model, resumed: bool) -> Result<Option<Teacher>> {
+    let t = &s.cfg().train;
+    if task != Task::Mos || t.consistency_weight == 0.0 {
+        return Ok(None);
+    }
+    let teacher = Teacher::new(s.model(task), student, t.teacher_decay, t.consistency_weight);
+    if resumed && s.cluster().is_writer() {
+        weights::load(&teacher.model.vs, &s.run().teacher(task))?;
+    }
+    s.cluster().broadcast_variables(&teacher.model.vs)?;
+    Ok(Some(teacher))
 }
 
 /// The console on every rank (only rank 0's prints); TensorBoard, with the config as

@@ -12,6 +12,7 @@ use super::checkpoint::{self, Policy};
 use super::logger::{EpochEnd, Logger};
 use super::objective::Objective;
 use super::optim::{step_decay, Adam};
+use super::teacher::Teacher;
 use super::{epoch_seed, StopSignal, Stopped};
 use crate::config::StageSettings;
 use crate::data::loader::{batches, EpochPlan};
@@ -29,6 +30,8 @@ pub struct Trainer<'a> {
     pub s: &'a Session,
     pub obj: &'a dyn Objective,
     pub model: Model,
+    /// MOS's mean teacher, where `train.consistency_weight` asks for one.
+    pub teacher: Option<Teacher>,
     pub opt: Adam,
     pub settings: StageSettings,
     pub policy: Policy,
@@ -83,11 +86,16 @@ impl Trainer<'_> {
         let values = self.obj.validate(s, &self.model, val.pairs.clone())?;
         let saves = self.policy.after_epoch(-1, &values, state);
         if s.cluster().is_writer() {
-            let staged = checkpoint::stage(s, task, &self.model, &self.opt, &saves)?;
+            let staged = checkpoint::stage(s, task, self.models(), &self.opt, &saves)?;
             s.run().commit(task, state, &staged)?;
             println!("{task} epoch 0 ({what}): {}", self.obj.summary(&values));
         }
         Ok(())
+    }
+
+    /// The student and its teacher, for the checkpoints.
+    fn models(&self) -> (&Model, Option<&Model>) {
+        (&self.model, self.teacher.as_ref().map(|t| &t.model))
     }
 
     /// The epoch's seed (dropout masks and random FPS starts replay exactly on resume),
@@ -128,6 +136,9 @@ impl Trainer<'_> {
             let (loss, parts) = self.backward(&b)?;
             let step = self.after_backward(&loss, &parts, &b, &mut tally, (sc, saved), stop)?;
             self.opt.step(sc.lr);
+            if let Some(teacher) = &self.teacher {
+                teacher.update(&self.model);
+            }
             self.after_step(&step, &parts, &b, sc, &mut tally)?;
             bar.advance();
             bar.say(format!("loss {:.4}", step.loss));
@@ -151,7 +162,12 @@ impl Trainer<'_> {
         if let Some(failure) = self.model.take_sync_failure() {
             bail!(failure);
         }
-        let (loss, parts) = self.obj.loss(&out, b, &x1, &seg);
+        let (mut loss, mut parts) = self.obj.loss(&out, b, &x1, &seg);
+        if let Some(teacher) = &self.teacher {
+            let consistency = teacher.consistency(&out, &x1, &b.x2.to_device(device));
+            parts.push((Metric::TrainConsistency, consistency.double_value(&[])));
+            loss = loss + consistency * teacher.weight;
+        }
         self.opt.zero_grad();
         loss.backward();
         Ok((loss, parts))
@@ -232,7 +248,7 @@ impl Trainer<'_> {
         state.epochs_done = sc.epoch + 1;
         state.history.push(record.clone());
         if s.cluster().is_writer() {
-            let staged = checkpoint::stage(s, task, &self.model, &self.opt, &saves)?;
+            let staged = checkpoint::stage(s, task, self.models(), &self.opt, &saves)?;
             s.run().commit(task, state, &staged)?;
         }
         let end = EpochEnd {
