@@ -7,7 +7,7 @@
 #   road2  a second hard road seed
 # Rows per target, on its test split: the source only (its models on the target, as
 # `compensate --run` and `evaluate` give them), adapted (`adapt`, the source's schedule,
-# at each seed), supervised on the target's own labels (configs/deploy.yaml, the upper
+# at each seed, with its mean teacher and without it), supervised on the target's own labels (configs/deploy.yaml, the upper
 # bound, at each of SUPERVISED_SEEDS), and the geometric rows. Then scripts/adapt_table.py writes
 # docs/results/adapt-benchmark.md.
 #   scripts/adapt_benchmark.sh [OUT (default checkpoints/adapt-bench)]
@@ -33,14 +33,20 @@ for name in $TARGETS; do
     "$BIN" compensate --run "$SOURCE" "data_path=$data"
     "$BIN" evaluate --run "$SOURCE" "data_path=$data"
   fi
+  # Adapted as `adapt` does by default (with the mean teacher), and with the pseudo-labels'
+  # cross entropy alone (train.consistency_weight=0): the mean teacher's ablation.
   for s in $SEEDS; do
-    adapted="$OUT/runs/$name-adapted-seed$s"
-    if [ ! -f "$adapted/results-$name.json" ]; then
-      resume=$([ -d "$adapted" ] && echo --resume || true)
-      "$BIN" adapt --run "$SOURCE" --data "$data" --out "$adapted" $resume "seed=$s"
-      "$BIN" compensate --run "$adapted" "data_path=$data"
-      "$BIN" evaluate --run "$adapted" "data_path=$data"
-    fi
+    for variant in adapted adapted-hard; do
+      adapted="$OUT/runs/$name-$variant-seed$s"
+      extra=$([ "$variant" = adapted-hard ] && echo train.consistency_weight=0 || true)
+      if [ ! -f "$adapted/results-$name.json" ]; then
+        resume=$([ -d "$adapted" ] && echo --resume || true)
+        # shellcheck disable=SC2086 # $resume and $extra are empty or one word
+        "$BIN" adapt --run "$SOURCE" --data "$data" --out "$adapted" $resume "seed=$s" $extra
+        "$BIN" compensate --run "$adapted" "data_path=$data"
+        "$BIN" evaluate --run "$adapted" "data_path=$data"
+      fi
+    done
   done
   for s in $SUPERVISED_SEEDS; do
     supervised="$name-supervised-seed$s"

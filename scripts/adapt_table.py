@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The domain-shift benchmark's tables (scripts/adapt_benchmark.sh): per target and frame
 category, the deployed ego estimate's MAE and MOS's mIoU (over the split's confusion, and
-per frame) and moving recall, for the source only, adapted and supervised-on-target runs
+per frame) and moving recall, for the source only, adapted (with the mean teacher and
+without it) and supervised-on-target runs
 (mean ± std over the seeds) beside the geometric rows; then the issue's checks.
 
     python3 scripts/adapt_table.py checkpoints/adapt-bench checkpoints/deploy 1 2
@@ -79,9 +80,12 @@ def main():
         src = load(source / f"results-{name}.json")
         if src is None:
             continue
-        adapted = [load(out / "runs" / f"{name}-adapted-seed{s}" / f"results-{name}.json") for s in seeds]
-        supervised = [load(out / "runs" / f"{name}-supervised-seed{s}" / "results.json") for s in seeds]
-        adapted, supervised = [r for r in adapted if r], [r for r in supervised if r]
+        def found(paths):
+            return [r for r in map(load, paths) if r]
+
+        adapted = found(out / "runs" / f"{name}-adapted-seed{s}" / f"results-{name}.json" for s in seeds)
+        hard = found(out / "runs" / f"{name}-adapted-hard-seed{s}" / f"results-{name}.json" for s in seeds)
+        supervised = found(out / "runs" / f"{name}-supervised-seed{s}" / "results.json" for s in seeds)
         print(f"## {name}: {what}\n")
         for cat, sec in sections(src):
             def of(runs):
@@ -94,6 +98,7 @@ def main():
                 return f"{len(runs)} seed{'' if len(runs) == 1 else 's'}"
 
             rows = [("source only", [sec]), (f"adapted ({seeds_of(adapted)})", of(adapted)),
+                    (f"adapted, pseudo-labels only, no mean teacher ({seeds_of(hard)})", of(hard)),
                     (f"supervised on the target ({seeds_of(supervised)})", of(supervised))]
             got = {}
             for label, secs in rows:
@@ -101,7 +106,7 @@ def main():
                 got[label.split(" (")[0]] = values
                 print(f"| **{label}** | " + " | ".join(cell([v[k] for v in values]) for k in range(4)) + " |")
             geo = {}
-            every = [sec] + of(adapted) + of(supervised)
+            every = [sec] + of(adapted) + of(hard) + of(supervised)
             for label, eve_id, mos_id in GEOMETRIC:
                 values = [measures(s, eve_id, mos_id) for s in every]
                 geo[label] = [mean_of([v[k] for v in values]) for k in range(4)]
