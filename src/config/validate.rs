@@ -158,6 +158,12 @@ impl TrainConfig {
         if !(self.doppler_loss_weight >= 0.0 && self.doppler_loss_weight.is_finite()) {
             bail!("train.doppler_loss_weight = {}: must be zero or positive", self.doppler_loss_weight);
         }
+        if !(self.consistency_weight >= 0.0 && self.consistency_weight.is_finite()) {
+            bail!("train.consistency_weight = {}: must be zero or positive", self.consistency_weight);
+        }
+        if !(0.0..=1.0).contains(&self.teacher_decay) {
+            bail!("train.teacher_decay = {}: must be in [0, 1]", self.teacher_decay);
+        }
         if !(0.0..=1.0).contains(&self.bn_momentum) || !(0.0..=1.0).contains(&self.bn_momentum_floor) {
             bail!("train.bn_momentum and train.bn_momentum_floor must be in [0, 1]");
         }
