@@ -162,12 +162,15 @@ impl Trainer<'_> {
         if let Some(failure) = self.model.take_sync_failure() {
             bail!(failure);
         }
-        let (mut loss, mut parts) = self.obj.loss(&out, b, &x1, &seg);
-        if let Some(teacher) = &self.teacher {
-            let consistency = teacher.consistency(&out, &x1, &b.x2.to_device(device));
-            parts.push((Metric::TrainConsistency, consistency.double_value(&[])));
-            loss = loss + consistency * teacher.weight;
-        }
+        let (loss, mut parts) = self.obj.loss(&out, b, &x1, &seg);
+        let loss = match &self.teacher {
+            Some(teacher) => {
+                let consistency = teacher.consistency(&out, &x1, &x2);
+                parts.push((Metric::TrainConsistency, consistency.double_value(&[])));
+                loss + consistency * teacher.weight
+            }
+            None => loss,
+        };
         self.opt.zero_grad();
         loss.backward();
         Ok((loss, parts))
