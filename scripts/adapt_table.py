@@ -160,9 +160,9 @@ def real_frames(out, seeds):
     for line in text.splitlines():
         if line.startswith("### "):
             name = line[4:].strip()
-        # The threshold's name holds `|`: the three numbers are the last cells.
+        # The three numbers are the last cells.
         cells = [c.strip().rstrip(" %") for c in line.strip().strip("|").split("|")]
-        kind = "learned" if line.startswith("| learned MOS") else "threshold" if line.startswith("| |v'|") else None
+        kind = "learned" if line.startswith("| learned MOS") else "threshold" if line.startswith("| abs(v')") else None
         if name and kind:
             runs.setdefault(name, {})[kind] = [float(c) for c in cells[-3:]]
     adapted = [runs[f"tj4d-adapted-seed{s}"]["learned"] for s in seeds if f"tj4d-adapted-seed{s}" in runs]
