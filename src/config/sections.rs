@@ -51,7 +51,7 @@ pub struct TrainConfig {
     /// difference between the student's moving probability and a teacher's over every
     /// sampled point, labelled or not; the teacher is an exponential moving average of the
     /// student's weights (`teacher_decay`) and predicts without dropout, from BatchNorm's
-    /// running statistics. 0 turns it off. `adapt` sets it (`--consistency`): where
+    /// running statistics. 0 turns it off. `adapt` sets it to 1 unless overridden: where
     /// pseudo-labels leave points unknown, it is what trains on them.
     #[serde(skip_serializing_if = "is_zero")]
     #[schemars(range(min = 0))]

@@ -97,7 +97,8 @@ impl Calibration {
     /// about it (below the first, the first; past the last, the last). Split-conformal
     /// prediction takes the rank above it instead, which guarantees at least `share`: for
     /// a σ that is to mean what it says, not cover more, with the 10–80 frames a
-    /// calibration group has, that rounding alone over-covers 1σ by 2–8 points.
+    /// calibration group has, that rounding alone over-covers 1σ by 1–5 points (10
+    /// frames: rank 8, so 8/11 = 0.727 of new frames).
     /// None without frames with a σ.
     pub fn quantile(pred: &[f32], truth: &[f32], sigma: &[f32], share: f64) -> Option<f64> {
         let ratios = error_ratios(pred, truth, sigma)?;
