@@ -7,9 +7,9 @@
 #   road2  a second hard road seed
 # Rows per target, on its test split: the source only (its models on the target, as
 # `compensate --run` and `evaluate` give them), adapted (`adapt`, the source's schedule,
-# at each seed, with its mean teacher and without it), supervised on the target's own labels (configs/deploy.yaml, the upper
-# bound, at each of SUPERVISED_SEEDS), and the geometric rows. Then scripts/adapt_table.py writes
-# docs/results/adapt-benchmark.md.
+# at each seed, with its mean teacher and without it), supervised on the target's own
+# labels (configs/deploy.yaml, the upper bound, at each of SUPERVISED_SEEDS), and the
+# geometric rows. Then scripts/adapt_table.py writes docs/results/adapt-benchmark.md.
 #   scripts/adapt_benchmark.sh [OUT (default checkpoints/adapt-bench)]
 set -euo pipefail
 cd "$(dirname "$0")/.."

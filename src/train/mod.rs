@@ -239,6 +239,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
     let model = s.model(task);
     model.set_bn_sync(s.cluster().batchnorm_group());
     let mut opt = Adam::new(&model.vs, s.cfg().weight_decay);
+    let resumed = matches!(start, Start::Resume(_));
     let mut state = match start {
         Start::Resume(state) => {
             if s.cluster().is_writer() {
@@ -261,7 +262,7 @@ pub fn train_stage(s: &Session, task: Task, opts: StageOptions, stop: &StopSigna
     s.cluster().broadcast_variables(&model.vs)?;
     opt.set_steps(s.cluster().agree(&[opt.steps()])?[0]);
     s.cluster().broadcast(opt.moments())?;
-    let teacher = mean_teacher(s, task, &model, state.epochs_done > 0)?;
+    let teacher = mean_teacher(s, task, &model, resumed)?;
     let policy = checkpoint::Policy { selection: obj.selection(), has_val: !val.pairs.is_empty() };
     let loggers = loggers(s, &format!("{task}/{}", policy.selection.metric))?;
     let mut trainer = Trainer { s, obj: obj.as_ref(), model, teacher, opt, settings, policy, loggers };
@@ -276,7 +277,7 @@ fn mean_teacher(s: &Session, task: Task, student: &Model, resumed: bool) -> Resu
     if task != Task::Mos || t.consistency_weight == 0.0 {
         return Ok(None);
     }
-    let teacher = Teacher::new(s.model(task), student, t.teacher_decay, t.consistency_weight);
+    let teacher = Teacher::new(s.model(task), student, t.teacher_decay, t.consistency_weight)?;
     if resumed && s.cluster().is_writer() {
         weights::load(&teacher.model.vs, &s.run().teacher(task))?;
     }

@@ -6,6 +6,7 @@
 //! what a smoothed version of the model itself says.
 
 use crate::model::{Model, Trace};
+use anyhow::Result;
 use tch::{Kind, Tensor};
 
 pub struct Teacher {
@@ -18,28 +19,24 @@ pub struct Teacher {
 
 impl Teacher {
     /// A teacher equal to `student` (its weights and buffers), built as `fresh` is.
-    pub fn new(mut fresh: Model, student: &Model, decay: f64, weight: f64) -> Teacher {
+    pub fn new(mut fresh: Model, student: &Model, decay: f64, weight: f64) -> Result<Teacher> {
+        fresh.vs.copy(&student.vs)?;
         fresh.vs.freeze();
-        let teacher = Teacher { model: fresh, decay, weight };
-        teacher.follow(student, 0.0);
-        teacher
+        Ok(Teacher { model: fresh, decay, weight })
     }
 
-    /// One step of the average: every variable (weights and BatchNorm's buffers) moves
-    /// (1 − decay) of the way to the student's.
+    /// One step of the average: every floating-point variable (weights and BatchNorm's
+    /// statistics) moves (1 − decay) of the way to the student's, in place; an integer
+    /// buffer (BatchNorm's batch count) takes the student's.
     pub fn update(&self, student: &Model) {
-        self.follow(student, self.decay);
-    }
-
-    fn follow(&self, student: &Model, keep: f64) {
         let own = self.model.vs.variables();
         tch::no_grad(|| {
             for (name, s) in student.vs.variables() {
                 let mut t = own.get(&name).expect("the teacher is built as the student").shallow_clone();
-                if keep == 0.0 || !s.is_floating_point() {
-                    t.copy_(&s);
+                if s.is_floating_point() {
+                    let _ = t.lerp_(&s, 1.0 - self.decay);
                 } else {
-                    t.copy_(&(&t * keep + &s * (1.0 - keep)));
+                    t.copy_(&s);
                 }
             }
         });
@@ -76,7 +73,10 @@ mod tests {
     fn the_teacher_starts_as_the_student_and_moves_a_decays_share_towards_it() {
         let student = model();
         tch::manual_seed(5);
-        let teacher = Teacher::new(model(), &student, 0.9, 1.0);
+        let teacher = Teacher::new(model(), &student, 0.9, 1.0).unwrap();
+        // A pass before the update, so that the frozen teacher's cached products exist.
+        let x = Tensor::randn([2, 64, 4], (Kind::Float, Device::Cpu)) * 5.0;
+        let _ = teacher.model.forward(&x, &x.flip([1]), false, &mut Trace::off());
         let (s, t) = (student.vs.variables(), teacher.model.vs.variables());
         assert!(s.iter().all(|(k, v)| v.equal(&t[k])), "a fresh teacher differs from its student");
         let before: Vec<(String, Tensor)> = t.iter().map(|(k, v)| (k.clone(), v.copy())).collect();
@@ -95,12 +95,19 @@ mod tests {
                 assert!(now.equal(&s[&k]), "{k}: an integer buffer is the student's");
             }
         }
+        // The teacher predicts from its new weights, not from products cached before the
+        // update: as a model that was never frozen, given the same weights, does.
+        let mut plain = model();
+        plain.vs.copy(&teacher.model.vs).unwrap();
+        let pass = |m: &Model| tch::no_grad(|| m.forward(&x, &x.flip([1]), false, &mut Trace::off()));
+        let gap = (pass(&teacher.model) - pass(&plain)).abs().max().double_value(&[]);
+        assert!(gap < 1e-4, "the updated teacher predicts {gap} off its weights");
     }
 
     #[test]
     fn consistency_is_zero_where_student_and_teacher_agree_and_trains_the_student() {
         let student = model();
-        let teacher = Teacher::new(model(), &student, 0.99, 1.0);
+        let teacher = Teacher::new(model(), &student, 0.99, 1.0).unwrap();
         let x1 = Tensor::randn([2, 64, 4], (Kind::Float, Device::Cpu)) * 5.0;
         let x2 = Tensor::randn([2, 64, 4], (Kind::Float, Device::Cpu)) * 5.0;
         let same = tch::no_grad(|| student.forward(&x1, &x2, false, &mut Trace::off()));
