@@ -9,8 +9,11 @@
 # test split. Each variant once: MOS on the paper's input, with the ego-motion's evidence
 # (model.mos_evidence) and with the Doppler-fit head's static weights as well
 # (model.mos_static_weight), and with the residual head on top (model.mos_head=residual,
-# the threshold at step 0, kept unless an epoch beats it on validation). Then the per-category tables, mean ± std over the seeds, and the
-# targets (scripts/mos_table.py); the README's multi-sequence MOS tables come from it.
+# the threshold at step 0, kept unless an epoch beats it on validation), and the same with
+# the points' support (model.mos_support: the head starts from the threshold that calls a
+# lone return static). Then the per-category tables, mean ± std over the seeds, and the
+# targets (scripts/mos_table.py), each variant's written to
+# docs/results/mos-benchmark-<variant>.md (PAGES=0: printed only).
 #   scripts/mos_benchmark.sh [OUT (default checkpoints/mos-bench)] [extra overrides]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,11 +22,13 @@ OUT=${1:-checkpoints/mos-bench}
 shift || true
 EVE_EPOCHS=${EVE_EPOCHS:-4}
 SEEDS=${SEEDS:-"1 2"}
-# name:model.mos_evidence:train.mos_selection:model.mos_static_weight:model.mos_head; the paper's input
+# name:model.mos_evidence:train.mos_selection:model.mos_static_weight:model.mos_head:model.mos_support; the paper's input
 # and with the ego-motion's evidence, each with MOS's best epoch chosen by the mean of the
 # frames' mIoU (the reference's) and by the validation split's mIoU; then the evidence and
-# the head's static weights, by the split's mIoU; then the residual head with all of it.
-VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split evidence-split:true:split weight-split:true:split:true residual:true:split:true:residual"}
+# the head's static weights, by the split's mIoU; then the residual head with all of it,
+# without and with the support.
+VARIANTS=${VARIANTS:-"paper:false:frame evidence:true:frame split:false:split evidence-split:true:split weight-split:true:split:true residual:true:split:true:residual support:true:split:true:residual:true"}
+PAGES=${PAGES:-1}
 SEQUENCES=${SEQUENCES:-"road-a road-b water"}
 source scripts/sequences.sh
 make_sequences "$BIN" "$OUT"
@@ -43,14 +48,14 @@ base_variant() {
   echo "$v"
 }
 for variant in $VARIANTS; do
-  IFS=: read -r vname evidence selection weight head <<<"$variant"
-  selection=${selection:-frame} weight=${weight:-false} head=${head:-paper}
+  IFS=: read -r vname evidence selection weight head support <<<"$variant"
+  selection=${selection:-frame} weight=${weight:-false} head=${head:-paper} support=${support:-false}
   for seed in $SEEDS; do
     for name in $SEQUENCES; do
       exp=$(run_name "$vname" "$name" "$seed")
       run=(--config configs/demo.yaml "data_path=$OUT/data/$name" model.eve_head=doppler_fit "eve.epoch=$EVE_EPOCHS"
            "model.mos_evidence=$evidence" "train.mos_selection=$selection" "model.mos_static_weight=$weight"
-           "model.mos_head=$head" "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
+           "model.mos_head=$head" "model.mos_support=$support" "seed=$seed" "train.out_dir=$OUT/runs" "experiment=$exp" "$@")
       [ -f "$OUT/runs/$exp/results-frames-mos.csv" ] && continue
       base=$OUT/runs/$(run_name "$(base_variant "$evidence" "$name" "$seed")" "$name" "$seed")
       if [ "$OUT/runs/$exp" != "$base" ] && [ -f "$base/results-frames-mos.csv" ]; then
@@ -74,5 +79,12 @@ for variant in $VARIANTS; do
       [ -f "$r/results-$to.json" ] || "$BIN" evaluate --run "$r" "data_path=$OUT/data/$to" >/dev/null
     done
   done
-  python3 scripts/mos_table.py "$OUT" "$vname" $SEEDS
+  page=/dev/null
+  [ "$PAGES" = 1 ] && page=docs/results/mos-benchmark-$vname.md
+  {
+    echo "# The MOS benchmark: $vname"
+    echo
+    echo "Written by \`VARIANTS=$variant SEEDS=\"$SEEDS\" scripts/mos_benchmark.sh\` (EVE $EVE_EPOCHS epochs) at commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown) (binary $BIN), on $("$BIN" info | sed -n 's/^machine: //p'), $(date -u +%Y-%m-%d). Training seeds $SEEDS; mean ± std over them."
+    python3 scripts/mos_table.py "$OUT" "$vname" $SEEDS
+  } | tee "$page"
 done

@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
 """The MOS benchmark's tables (scripts/mos_benchmark.sh): per sequence (and across
 sequences), per frame category, each MOS method's mIoU (frame), moving IoU (frame) and
-moving recall, mean ± std over the training seeds; then, per table, the issue's three
-checks: the learned model against the best geometric row, against the threshold with the
-true velocity, and its moving recall against the threshold's on its own input. The
+moving recall, mean ± std over the training seeds; then, per table, the three targets:
+the learned model's mIoU over the split against the threshold with the true velocity
+(+0.02, in every category with at least 10 pairs), its moving recall against that
+threshold's (at least 0.95 of it), and, over the whole test split, its false moving calls
+on multipath ghosts (at most half the threshold's). The
 "no point moving" row is the floor of the per-frame mean: a frame without movers scores 1
 when nothing is labelled moving, so the mIoU over the split (confusion) is given too.
 
@@ -25,6 +27,7 @@ METHODS = [
     "learned-mos-full-frame",
     "threshold-pass",
     "threshold-pass-propagated",
+    "threshold-pass-supported",
     "threshold-pass-planar",
     "threshold-ransac-paper",
     "threshold-ransac-full",
@@ -44,7 +47,11 @@ LABELS = {
     "the best epoch by the validation split's mIoU",
     "residual": "the same with the residual head (model.mos_head=residual): the threshold's logit plus a learned "
     "correction, epoch 0 (the threshold) kept unless an epoch beats it on validation",
+    "support": "the same with the points' support (model.mos_support=true): the residual head starts from the "
+    "threshold that calls an unsupported point static",
 }
+# The targets' categories: those with at least this many MOS pairs.
+MIN_PAIRS = 10
 
 
 def miou(row):
@@ -91,24 +98,40 @@ def table(title, files):
     return checks
 
 
-def verdicts(title, checks):
-    """The three targets per category, on the seeds' means."""
+def split_miou(row):
+    return row["iou_confusion"]["mean"]
+
+
+def ghost_share(results, method):
+    """The share of the split's multipath ghosts that `method` calls moving."""
+    o = next((r for r in results.get("origins") or [] if r["id"] == method), None)
+    c = (o or {}).get("false_moving", {}).get("ghost")
+    return c["wrong"] / c["points"] if c and c["points"] else None
+
+
+def verdicts(title, checks, runs):
+    """The targets per category with at least MIN_PAIRS pairs, on the seeds' means."""
     out = []
+    truth_id = "threshold-true-velocity"
     for name, pairs, by_id in checks:
-        learned = mean([miou(r) for r in by_id[LEARNED]])
-        geo = {m: mean([miou(r) for r in by_id[m]]) for m in GEOMETRIC if m in by_id}
+        if pairs < MIN_PAIRS or truth_id not in by_id:
+            continue
+        learned = mean([split_miou(r) for r in by_id[LEARNED]])
+        geo = {m: mean([split_miou(r) for r in by_id[m]]) for m in GEOMETRIC if m in by_id}
         best = max(geo, key=geo.get)
-        truth = geo.get("threshold-true-velocity")
+        truth = geo[truth_id]
         lr = mean([recall(r) for r in by_id[LEARNED]])
-        tr = mean([recall(r) for r in by_id.get("threshold-pass", [])])
-        floor = mean([miou(r) for r in by_id.get("all-static", [])])
+        tr = mean([recall(r) for r in by_id[truth_id]])
+        ghosts = "-"
+        if name == "all":
+            lg = mean([ghost_share(r, LEARNED) for r in runs])
+            tg = mean([ghost_share(r, truth_id) for r in runs])
+            if lg is not None and tg:
+                ghosts = f"{lg:.3f} / {tg:.3f} {'met' if lg <= tg / 2 else 'missed'}"
         out.append(
-            f"| {title} | {name} | {pairs} | {learned:.3f} | "
-            + (f"{floor:.3f} | " if floor is not None else "- | ")
-            + f"{by_id[best][0]['method']}: {geo[best]:.3f} | "
-            f"{learned - geo[best]:+.3f} {'met' if learned >= geo[best] + 0.02 else 'missed'} | "
-            + (f"{learned - truth:+.3f} {'met' if learned >= truth else 'missed'} | " if truth is not None else "- | ")
-            + (f"{lr:.3f} / {tr:.3f} {'met' if lr >= tr - 0.05 else 'missed'} |" if tr is not None else "- |")
+            f"| {title} | {name} | {pairs} | {learned:.3f} | {by_id[best][0]['method']}: {geo[best]:.3f} | "
+            f"{truth:.3f} | {learned - truth:+.3f} {'met' if learned >= truth + 0.02 else 'missed'} | "
+            f"{lr:.3f} / {tr:.3f} {'met' if lr >= 0.95 * tr else 'missed'} | {ghosts} |"
         )
     return out
 
@@ -121,17 +144,18 @@ def main():
     run = lambda seq, s: out / "runs" / (f"{seq}-seed{s}" if variant == "paper" else f"{seq}-{variant}-seed{s}")
     print(f"\n### MOS trained on {LABELS.get(variant, variant)}\n")
     lines = []
-    for name in ["road-a", "road-b", "water"]:
-        title = f"{name}, trained and tested on it"
-        lines += verdicts(name, table(title, [run(name, s) / "results.json" for s in seeds]))
-    for a, b in [("road-a", "road-b"), ("road-b", "road-a")]:
-        title = f"trained on {a}, tested on {b}"
-        files = [run(a, s) / f"results-{b}.json" for s in seeds]
-        lines += verdicts(f"{a} → {b}", table(title, files))
-    print("\n#### The targets, on the seeds' means\n")
+    tables = [(name, f"{name}, trained and tested on it", [run(name, s) / "results.json" for s in seeds])
+              for name in ["road-a", "road-b", "water"]]
+    tables += [(f"{a} → {b}", f"trained on {a}, tested on {b}", [run(a, s) / f"results-{b}.json" for s in seeds])
+               for a, b in [("road-a", "road-b"), ("road-b", "road-a")]]
+    for short, title, files in tables:
+        runs = [json.loads(f.read_text()) for f in files if f.exists()]
+        lines += verdicts(short, table(title, files), runs)
+    print(f"\n#### The targets, on the seeds' means (categories with at least {MIN_PAIRS} pairs; mIoU over the split)\n")
     print(
-        "| sequence | frames | pairs | learned mIoU | no point moving | best geometric row | learned − best (target ≥ +0.02) | "
-        "learned − true-velocity threshold (target ≥ 0) | moving recall, learned / threshold on the pass's speed (target: ≥ threshold − 0.05) |"
+        "| sequence | frames | pairs | learned | best geometric row | threshold, true velocity | "
+        "learned − true-velocity threshold (target ≥ +0.02) | moving recall, learned / true-velocity threshold "
+        "(target ≥ 0.95×) | ghosts called moving, learned / true-velocity threshold (target ≤ ½) |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     print("\n".join(lines))

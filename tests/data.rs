@@ -694,7 +694,7 @@ fn mos_samples_carry_the_static_weight_of_each_of_their_points() {
         num_point: 128,
         augment: None,
         compensation: Some(Arc::new(speeds.collect())),
-        evidence: Some(radarmoseve::egomotion::Evidence { band: 0.15, margin: None }),
+        evidence: Some(radarmoseve::egomotion::Evidence { band: 0.15, margin: None, support: None }),
         static_weights: Some(Arc::new(weighed)),
     };
     let plan = EpochPlan {

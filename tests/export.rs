@@ -476,9 +476,10 @@ fn the_stream_equals_the_three_frame_path() {
 /// The same with the Doppler-fit head, whose frame levels carry the frame itself to the
 /// fit; its σ comes through the stream and the exported decoder as well, and MOS takes
 /// frames compensated with its planar velocity (`model.ego_motion=planar`), with the
-/// ego-motion's evidence and the residual head (`model.mos_head=residual`), whose frame
-/// levels carry the threshold's margin to the decoder and which, untrained, is the
-/// threshold on |v'|.
+/// ego-motion's evidence, the points' support (`model.mos_support`, computed inside the
+/// export) and the residual head (`model.mos_head=residual`), whose frame levels carry the
+/// threshold's margin to the decoder and which, untrained, is the threshold on |v'| that
+/// calls unsupported points static.
 #[test]
 fn the_doppler_fit_head_streams_and_exports_as_the_three_frame_path() {
     let planar = [
@@ -486,6 +487,7 @@ fn the_doppler_fit_head_streams_and_exports_as_the_three_frame_path() {
         "model.ego_motion=planar".into(),
         "model.mos_evidence=true".into(),
         "model.mos_head=residual".into(),
+        "model.mos_support=true".into(),
     ];
     stream_equals_the_three_frame_path("stream-fit", &planar);
 }
@@ -521,8 +523,9 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         (piece("eve_encode"), piece("eve_decode"), piece("mos_encode"), piece("mos_decode"));
     let (mut eve_levels, mut mos_levels): (Vec<Tensor>, Vec<Option<Tensor>>) = (Vec::new(), Vec::new());
     let mut streamed = Vec::new();
-    // The points above the threshold in the frames compared (none would compare nothing).
-    let mut above = 0;
+    // The points above the threshold in the frames compared, and those of them without
+    // support (none would compare nothing).
+    let (mut above, mut alone) = (0, 0);
     assert!(samples[4].equal(&stream.sample(&frames[4])), "one deterministic sample a frame");
     for (t, f) in frames.iter().enumerate() {
         let out = stream.push(f);
@@ -550,14 +553,19 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
                     p[3] + forward * p[1] / xy + lateral * p[0] / xy
                 })
                 .collect();
-            let got = d.mos_input(&x, &EveOutput::of(&eve)).select(-1, 3).reshape([-1]);
+            let compensated = d.mos_input(&x, &EveOutput::of(&eve)).narrow(-1, 0, 4);
+            let got = compensated.select(-1, 3).reshape([-1]);
             let by_hand = Tensor::from_slice(&by_hand);
             assert!(rel(&got, &by_hand) < 1e-5, "frame {t}: planar compensation");
-            // Untrained, the residual head calls moving exactly the points the threshold does.
-            let threshold = got.abs().gt(cfg.baselines.mos_threshold).to_kind(tch::Kind::Int64);
+            // Untrained, the residual head calls moving exactly the points the threshold
+            // does that have support.
+            let threshold = got.abs().gt(cfg.baselines.mos_threshold);
+            let supported = cfg.baselines.support().of(&compensated).reshape([-1]);
+            let want = threshold.logical_and(&supported).to_kind(tch::Kind::Int64);
             let calls = logits.argmax(-1, false).reshape([-1]);
-            assert!(calls.equal(&threshold), "frame {t}: the untrained residual head is the threshold");
+            assert!(calls.equal(&want), "frame {t}: the untrained residual head is the supported threshold");
             above += threshold.sum(tch::Kind::Int64).int64_value(&[]);
+            alone += threshold.logical_and(&supported.logical_not()).sum(tch::Kind::Int64).int64_value(&[]);
             // Both σs at three times the unscaled model's (a frame that fell back keeps its own).
             let x1 = radarmoseve::egomotion::to_xy_plane(&samples[t - a]);
             let u = EveOutput::of(&tch::no_grad(|| unscaled.as_ref().unwrap().eve(&x, &x1))).row(0);
@@ -574,7 +582,7 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         assert!(rel(out.logits.as_ref().unwrap(), &logits) < 1e-5, "frame {t}: logits");
         assert_eq!(out.moving.as_ref().unwrap().len(), cfg.num_point as usize);
     }
-    assert!(!fit || above > 0, "some point above the threshold");
+    assert!(!fit || (above > 0 && alone > 0), "some point above the threshold ({above}), some of them alone ({alone})");
     // The exported pieces, one frame at a time.
     for (t, p) in samples.iter().enumerate() {
         eve_levels.push(eve_enc.forward_ts(&[p]).unwrap());

@@ -624,10 +624,10 @@ fn the_doppler_fit_head_trains_evaluates_and_flags_uncertain_frames() {
 /// speed compensating MOS's input), the learned selection in place of the head's
 /// estimate (`model.eve_estimate=selection`, fitted by the velocity pass) and MOS on the
 /// ego-motion's evidence (`model.mos_evidence`, scaled by the selection's σs) and the
-/// Doppler-fit head's static weights (`model.mos_static_weight`), with the residual MOS
-/// head (`model.mos_head=residual`, the threshold at step 0, validated as epoch 0 and kept
-/// unless an epoch beats it) through every command of a run: the pipeline, evaluate,
-/// export and infer in both modes.
+/// Doppler-fit head's static weights (`model.mos_static_weight`) and the points' support
+/// (`model.mos_support`), with the residual MOS head (`model.mos_head=residual`, the
+/// supported threshold at step 0, validated as epoch 0 and kept unless an epoch beats it)
+/// through every command of a run: the pipeline, evaluate, export and infer in both modes.
 #[test]
 fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer() {
     let dir = common::tmpdir("planar");
@@ -641,6 +641,7 @@ fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer
             "model.mos_evidence=true",
             "model.mos_static_weight=true",
             "model.mos_head=residual",
+            "model.mos_support=true",
             "eve.epoch=1",
             "mos.epoch=1",
         ]
@@ -678,7 +679,9 @@ fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer
     );
     let results: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("results.json")).unwrap()).unwrap();
-    assert!(results["mos"].as_array().unwrap().iter().any(|r| r["method"] == "RadarMOSEVE (learned)"), "{results}");
+    let mos = results["mos"].as_array().unwrap();
+    assert!(mos.iter().any(|r| r["method"] == "RadarMOSEVE (learned)"), "{results}");
+    assert!(mos.iter().any(|r| r["id"] == "threshold-pass-supported"), "the supported threshold's row: {results}");
     let eve = results["eve"].as_array().unwrap();
     let mae =
         |prefix: &str| eve.iter().find(|r| r["method"].as_str().unwrap().starts_with(prefix)).unwrap()["mae"].as_f64();

@@ -124,12 +124,16 @@ impl Default for Config {
 impl Config {
     /// The ego-motion's evidence MOS takes (`model.mos_evidence`): within the full-frame
     /// RANSAC's band, the static set the selection refits; with the threshold's margin
-    /// where the residual head starts from it (`model.mos_head: residual`).
+    /// where the residual head starts from it (`model.mos_head: residual`); with the points'
+    /// support where MOS takes it (`model.mos_support`).
     pub fn mos_evidence(&self) -> Option<crate::egomotion::Evidence> {
         let margin = (self.model.mos_head == MosHead::Residual).then_some(self.baselines.mos_threshold);
-        self.model
-            .mos_evidence
-            .then_some(crate::egomotion::Evidence { band: self.baselines.ransac_full_threshold, margin })
+        let support = self.model.mos_support.then(|| self.baselines.support());
+        self.model.mos_evidence.then_some(crate::egomotion::Evidence {
+            band: self.baselines.ransac_full_threshold,
+            margin,
+            support,
+        })
     }
 
     pub fn to_yaml(&self) -> String {

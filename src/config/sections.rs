@@ -141,6 +141,15 @@ pub struct BaselineConfig {
     /// moving where most of its points pass the threshold; r chosen on the validation
     /// split from these.
     pub cluster_radii: Vec<f64>,
+    /// A point is supported by another within this (m) whose v' is within
+    /// `support_doppler` of its own: MOS's support evidence (`model.mos_support`) and the
+    /// threshold that calls unsupported points static.
+    #[schemars(extend("exclusiveMinimum" = 0))]
+    pub support_radius: f64,
+    /// The most a supporting point's v' may differ from the point's own (m/s); see
+    /// `support_radius`.
+    #[schemars(extend("exclusiveMinimum" = 0))]
+    pub support_doppler: f64,
 }
 
 impl Default for BaselineConfig {
@@ -158,11 +167,18 @@ impl Default for BaselineConfig {
             consensus_windows: vec![0.5, 1.0, 2.0, 3.0, 4.0, 6.0],
             consensus_min_inliers: 5,
             cluster_radii: vec![0.5, 1.0, 2.0, 4.0],
+            support_radius: 3.0,
+            support_doppler: 1.0,
         }
     }
 }
 
 impl BaselineConfig {
+    /// The support a moving return needs (`support_radius`, `support_doppler`).
+    pub fn support(&self) -> crate::egomotion::Support {
+        crate::egomotion::Support { radius: self.support_radius, doppler: self.support_doppler }
+    }
+
     /// The settings of "RANSAC, full frame".
     pub fn full_frame_ransac(&self) -> crate::egomotion::Adaptive {
         crate::egomotion::Adaptive {
@@ -341,6 +357,12 @@ pub struct ModelConfig {
     /// untrained model is validated as epoch 0, so that training keeps what improves on
     /// it. Needs `model.mos_evidence`.
     pub mos_head: MosHead,
+    /// MOS also sees, per point, whether another point within `baselines.support_radius`
+    /// has a v' within `baselines.support_doppler` of its own (`egomotion::Support`): a
+    /// real object returns several such points, a spurious detection one. With
+    /// `model.mos_head: residual`, the head starts from the threshold that also calls an
+    /// unsupported point static. Needs `model.mos_evidence`.
+    pub mos_support: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
@@ -423,6 +445,7 @@ impl Default for ModelConfig {
             mos_evidence: false,
             mos_static_weight: false,
             mos_head: MosHead::Paper,
+            mos_support: false,
             eve_head: EveHead::Regress,
             eve_irls_steps: 3,
             eve_irls_width: 0.15,

@@ -90,6 +90,9 @@ impl ModelConfig {
         if self.mos_head == MosHead::Residual && !self.mos_evidence {
             bail!("model.mos_head = residual: needs model.mos_evidence = true (the threshold's margin is in units of the ego-motion's σ, part of its evidence)");
         }
+        if self.mos_support && !self.mos_evidence {
+            bail!("model.mos_support = true: needs model.mos_evidence = true (the support is one of the evidence's channels)");
+        }
         if self.mos_static_weight && self.eve_head != EveHead::DopplerFit {
             bail!(
                 "model.mos_static_weight = true: needs model.eve_head = doppler_fit (the paper's head weighs no point)"
@@ -182,6 +185,8 @@ impl BaselineConfig {
             ("baselines.icp_max_distance", self.icp_max_distance),
             ("baselines.icp_moving_residual", self.icp_moving_residual),
             ("baselines.ransac_full_threshold", self.ransac_full_threshold),
+            ("baselines.support_radius", self.support_radius),
+            ("baselines.support_doppler", self.support_doppler),
         ] {
             if !(v > 0.0 && v.is_finite()) {
                 bail!("{key} = {v}: must be a positive number");

@@ -51,16 +51,20 @@ const EVIDENCE_CLIP: f64 = 10.0;
 /// the point is in the static set the estimate explains, |v'| < band. With `margin` (the
 /// residual MOS head's, `model.mos_head: residual`), a third channel: the threshold's own
 /// margin (|v'| − τ) in the same units, clipped alike, whose sign is the threshold's call.
+/// With `support` (`model.mos_support`), a last channel, whether the point is
+/// `supported`; and the margin of an unsupported point is made negative, so that the
+/// residual head starts from the threshold that calls a lone return static.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Evidence {
     pub band: f64,
     /// The threshold τ (m/s) on |v'|, where MOS takes its margin.
     pub margin: Option<f64>,
+    pub support: Option<Support>,
 }
 
 impl Evidence {
     pub fn channels(&self) -> i64 {
-        2 + self.margin.is_some() as i64
+        2 + self.margin.is_some() as i64 + self.support.is_some() as i64
     }
 
     pub fn of(&self, compensated: &Tensor, sigma: &Tensor) -> Tensor {
@@ -73,11 +77,44 @@ impl Evidence {
         let v = compensated.select(-1, 3);
         let scaled = (&v / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
         let in_static_set = v.abs().lt(self.band).to_kind(compensated.kind());
+        let supported = self.support.map(|s| s.of(compensated));
         let mut columns = vec![scaled, in_static_set];
         if let Some(threshold) = self.margin {
-            columns.push(((v.abs() - threshold) / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP));
+            let margin = ((v.abs() - threshold) / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
+            columns.push(match &supported {
+                Some(supported) => margin.where_self(supported, &-margin.abs()),
+                None => margin,
+            });
         }
+        columns.extend(supported.map(|s| s.to_kind(compensated.kind())));
         Tensor::stack(&columns, -1)
+    }
+}
+
+/// What makes a moving return real rather than a lone spurious detection: a real object
+/// returns more than one point, close together and with nearly one Doppler velocity; a
+/// spurious detection's random Doppler stands alone (`baselines.support_radius`,
+/// `baselines.support_doppler`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Support {
+    /// Another point within this (m)…
+    pub radius: f64,
+    /// …whose v' is within this (m/s) supports a point.
+    pub doppler: f64,
+}
+
+impl Support {
+    /// Whether each of the compensated points `B×N×4` has another point within `radius` of
+    /// it whose v' is within `doppler` of its own, `B×N` (bool). A copy of the point
+    /// itself (the sampler repeats the points of a small frame) is no support.
+    pub fn of(&self, compensated: &Tensor) -> Tensor {
+        let xyz = compensated.narrow(-1, 0, 3);
+        let v = compensated.narrow(-1, 3, 1);
+        let d2 = (xyz.unsqueeze(2) - xyz.unsqueeze(1)).square().sum_dim_intlist(-1, false, compensated.kind());
+        let dv = (&v - v.transpose(1, 2)).abs();
+        let distinct = d2.gt(0.0).logical_or(&dv.gt(0.0));
+        let near = d2.lt(self.radius * self.radius).logical_and(&dv.lt(self.doppler));
+        near.logical_and(&distinct).any_dim(-1, false)
     }
 }
 
@@ -143,7 +180,7 @@ mod tests {
         // 0.3, 0.1 and 2.0 m/s; σ (lateral 0.2, forward 0.4), band 0.15.
         let x = Tensor::from_slice(&[0.0f32, 10.0, 0.0, 0.3, 5.0, 0.0, 1.0, 0.1, 3.0, 3.0, 0.0, 2.0]).view([1, 3, 4]);
         let sigma = Tensor::from_slice(&[0.2f32, 0.4]);
-        let e = Evidence { band: 0.15, margin: None }.of(&x, &sigma);
+        let e = Evidence { band: 0.15, margin: None, support: None }.of(&x, &sigma);
         let got = Vec::<f32>::try_from(e.flatten(0, -1)).unwrap();
         let diagonal = (0.5f32 * 0.2 * 0.2 + 0.5 * 0.4 * 0.4 + 0.15 * 0.15).sqrt();
         let want = [
@@ -158,16 +195,50 @@ mod tests {
             assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
         }
         // With the threshold's margin: (|v'| − 0.6) in the same units, its sign the call.
-        let e = Evidence { band: 0.15, margin: Some(0.6) }.of(&x, &sigma);
+        let e = Evidence { band: 0.15, margin: Some(0.6), support: None }.of(&x, &sigma);
         let margin = Vec::<f32>::try_from(e.select(-1, 2).flatten(0, -1)).unwrap();
         assert!((margin[0] - (0.3 - 0.6) / (0.4f32 * 0.4 + 0.15 * 0.15).sqrt()).abs() < 1e-5, "{margin:?}");
         assert!((margin[2] - (2.0 - 0.6) / diagonal).abs() < 1e-5, "{margin:?}");
         assert!(margin[0] < 0.0 && margin[1] < 0.0 && margin[2] > 0.0);
         // Far out of the static set: clipped.
         let fast = Tensor::from_slice(&[0.0f32, 10.0, 0.0, -30.0]).view([1, 1, 4]);
-        let e = Evidence { band: 0.15, margin: Some(0.6) }.of(&fast, &Tensor::from_slice(&[0.0f32, 0.0]));
+        let e =
+            Evidence { band: 0.15, margin: Some(0.6), support: None }.of(&fast, &Tensor::from_slice(&[0.0f32, 0.0]));
         let c = EVIDENCE_CLIP as f32;
         assert_eq!(Vec::<f32>::try_from(e.flatten(0, -1)).unwrap(), vec![-c, 0.0, c]);
+    }
+
+    #[test]
+    fn a_point_is_supported_by_another_point_near_it_in_space_and_doppler() {
+        let points = [
+            [10.0f32, 20.0, 0.0, 3.0],
+            [11.0, 21.0, 0.5, 3.4],   // 1.5 m and 0.4 m/s from the first: they support each other
+            [-20.0, 30.0, 0.0, -2.0], // alone
+            [0.0, 40.0, 0.0, 5.0],
+            [0.5, 40.0, 0.0, 7.0], // near the one before, but 2 m/s apart: neither supported
+            [-5.0, 10.0, 0.0, 1.0],
+            [-5.0, 10.0, 0.0, 1.0], // a copy of the one before (a repeated sample): no support
+            [14.0, 20.0, 0.0, 3.0], // 4 m from the first: past the radius
+        ];
+        let x = points_to_tensor(&points).unsqueeze(0);
+        let support = Support { radius: 3.0, doppler: 1.0 };
+        let got = Vec::<bool>::try_from(support.of(&x).flatten(0, -1)).unwrap();
+        assert_eq!(got, [true, true, false, false, false, false, false, false]);
+        // The evidence's last channel; the margin of the lone fast point turns negative,
+        // that of the supported ones keeps its value and sign.
+        let e = Evidence { band: 0.15, margin: Some(0.6), support: Some(support) };
+        let out = e.of(&x, &Tensor::from_slice(&[0.0f32, 0.0]));
+        assert_eq!(out.size(), [1, 8, e.channels()]);
+        assert_eq!(e.channels(), 4);
+        let margin = Vec::<f32>::try_from(out.select(-1, 2).flatten(0, -1)).unwrap();
+        let plain = Vec::<f32>::try_from(
+            Evidence { support: None, ..e }.of(&x, &Tensor::from_slice(&[0.0f32, 0.0])).select(-1, 2).flatten(0, -1),
+        )
+        .unwrap();
+        assert!(plain[2] > 0.0 && margin[2] == -plain[2], "{margin:?} vs {plain:?}");
+        assert!(margin[0] > 0.0 && margin[0] == plain[0] && margin[1] == plain[1]);
+        let flag = Vec::<f32>::try_from(out.select(-1, 3).flatten(0, -1)).unwrap();
+        assert_eq!(flag, got.iter().map(|&s| s as u8 as f32).collect::<Vec<_>>());
     }
 
     #[test]

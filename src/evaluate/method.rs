@@ -37,6 +37,8 @@ pub enum MethodId {
     /// The threshold with the velocity pass's speed (the network's or the selection's).
     ThresholdPass,
     ThresholdPassPropagated,
+    /// The threshold with the velocity pass's speed, unsupported points static.
+    ThresholdPassSupported,
     ThresholdPassPlanar,
     /// The threshold with the sensor's true velocity.
     ThresholdTrueVelocity,

@@ -42,6 +42,7 @@ const MOS: &[&dyn MosMethod] = &[
     &mos::IcpResidual,
     &mos::Threshold(mos::Source::Pass),
     &mos::Propagated,
+    &mos::Supported,
     &mos::Threshold(mos::Source::PassPlanar),
     &mos::Threshold(mos::Source::TrueVelocity),
     &mos::AllStatic,

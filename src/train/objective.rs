@@ -39,7 +39,11 @@ pub fn objective(s: &Session, task: Task) -> Result<Box<dyn Objective>> {
     Ok(match task {
         Task::Eve => Box::new(EveObjective { device: s.device(), doppler_weight: s.cfg().train.doppler_loss_weight }),
         Task::Mos => Box::new(MosObjective {
-            residual: s.cfg().model.mos_head == MosHead::Residual,
+            untrained: (s.cfg().model.mos_head == MosHead::Residual).then_some(if s.cfg().model.mos_support {
+                "the threshold on |v'|, unsupported points static, as the residual head starts"
+            } else {
+                "the threshold on |v'|, as the residual head starts"
+            }),
             selection: s.cfg().train.mos_selection,
             speeds: s.predicted_speeds()?,
             class_weights: Tensor::from_slice(&s.cfg().train.class_weights.map(|w| w as f32)).to_device(s.device()),
@@ -114,7 +118,8 @@ fn mos_selection(choice: MosSelection) -> Selection {
 }
 
 struct MosObjective {
-    residual: bool,
+    /// What the residual head is at step 0; `None` for the paper's head.
+    untrained: Option<&'static str>,
     selection: MosSelection,
     speeds: Arc<Speeds>,
     class_weights: Tensor,
@@ -153,7 +158,7 @@ impl Objective for MosObjective {
     }
 
     fn untrained(&self) -> Option<&'static str> {
-        self.residual.then_some("the threshold on |v'|, as the residual head starts")
+        self.untrained
     }
 }
 

@@ -5,6 +5,7 @@ mod full_frame;
 mod icp_residual;
 mod learned;
 mod propagated;
+mod supported;
 mod threshold;
 
 pub use all_static::AllStatic;
@@ -12,4 +13,5 @@ pub use full_frame::FullFrame;
 pub use icp_residual::IcpResidual;
 pub use learned::Network;
 pub use propagated::Propagated;
+pub use supported::Supported;
 pub use threshold::{Source, Threshold};
