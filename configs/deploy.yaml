@@ -1,5 +1,5 @@
 # The system this project recommends deploying, sized like configs/demo.yaml (2 CPU cores:
-# D = 64, N = 256) so that `make demo` trains it next to the paper's. Six switches away
+# D = 64, N = 256) so that `make demo` trains it next to the paper's. Seven switches away
 # from the paper's model (docs/deployment.md says why each, and where each is worse):
 #   model.eve_head: doppler_fit     EVE fits the Doppler equation through learned static
 #                                   weights, with a σ calibrated on the validation split;
@@ -13,6 +13,9 @@
 #                                   learned correction that starts at zero; the untrained
 #                                   model (the threshold) is kept unless an epoch beats it
 #                                   on validation;
+#   model.mos_support: true         MOS sees whether another point within 3 m has nearly
+#                                   its v'; the residual head starts from the threshold
+#                                   that calls such lone returns (spurious ones) static;
 #   train.mos_selection: split      MOS's best epoch by the validation split's mIoU, which,
 #                                   unlike the per-frame mean, does not reward calling
 #                                   nothing moving.
@@ -43,6 +46,7 @@ model:
   mos_evidence: true
   mos_static_weight: true
   mos_head: residual
+  mos_support: true
 train:
   mos_selection: split
 eve:
