@@ -37,7 +37,7 @@ impl MosMethod for Supported {
 }
 
 /// |v'| > threshold after compensating the current frame with `speed`, and supported.
-pub fn supported_threshold(x: &RawSample, speed: f32, threshold: f64, support: Support) -> Vec<i64> {
+fn supported_threshold(x: &RawSample, speed: f32, threshold: f64, support: Support) -> Vec<i64> {
     let compensated = compensate(&points_to_tensor(&x.cur).unsqueeze(0), &Tensor::from_slice(&[speed]));
     let moving = compensated.select(-1, 3).abs().gt(threshold).logical_and(&support.of(&compensated));
     Vec::<i64>::try_from(moving.to_kind(tch::Kind::Int64).flatten(0, -1)).expect("int64 labels")
