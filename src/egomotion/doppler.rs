@@ -62,9 +62,17 @@ pub struct Evidence {
     pub support: Option<Support>,
 }
 
+/// The evidence's channels before the margin: v' in σ, and the static set.
+pub const EVIDENCE_BASE_CHANNELS: i64 = 2;
+
 impl Evidence {
     pub fn channels(&self) -> i64 {
-        2 + self.margin.is_some() as i64 + self.support.is_some() as i64
+        Evidence::channels_with(self.margin.is_some(), self.support.is_some())
+    }
+
+    /// The channels of an evidence with or without the margin and the support.
+    pub fn channels_with(margin: bool, support: bool) -> i64 {
+        EVIDENCE_BASE_CHANNELS + margin as i64 + support as i64
     }
 
     pub fn of(&self, compensated: &Tensor, sigma: &Tensor) -> Tensor {

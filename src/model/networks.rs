@@ -6,6 +6,7 @@ use super::layers::{BnSettings, Mlp, Mode};
 use super::trace::Trace;
 use super::transition::{TransitionDown, TransitionUp};
 use crate::config::{EveHead, ModelConfig, MosHead, MosVelocity, NetConfig, ObjectAttention, ScenarioAttention};
+use crate::egomotion::{Evidence, EVIDENCE_BASE_CHANNELS};
 use crate::neighbours::NeighbourSearch;
 use tch::nn::Path;
 use tch::{Kind, Tensor};
@@ -43,18 +44,16 @@ pub struct Encoder {
     features: Features,
 }
 
-/// The evidence's channels (`egomotion::Evidence`): v' in σ, and the static set; then,
-/// for the residual head, the threshold's margin, at `MARGIN_CHANNEL` of MOS's input; then
-/// the support (`model.mos_support`).
-const EVIDENCE_CHANNELS: i64 = 2;
-const MARGIN_CHANNEL: i64 = 4 + EVIDENCE_CHANNELS;
+/// Where the residual head's margin is in MOS's input: after x, y, z, v' and the
+/// evidence's first channels (`egomotion::Evidence`).
+const MARGIN_CHANNEL: i64 = 4 + EVIDENCE_BASE_CHANNELS;
 
 /// The channels MOS takes after v' from the ego motion: the evidence
 /// (`model.mos_evidence`, with the margin for `model.mos_head: residual` and the support
 /// for `model.mos_support`), then the static weight (`model.mos_static_weight`).
 fn ego_input_channels(m: &ModelConfig) -> i64 {
-    let residual = m.mos_head == MosHead::Residual;
-    (EVIDENCE_CHANNELS + residual as i64 + m.mos_support as i64) * m.mos_evidence as i64 + m.mos_static_weight as i64
+    let evidence = Evidence::channels_with(m.mos_head == MosHead::Residual, m.mos_support);
+    evidence * m.mos_evidence as i64 + m.mos_static_weight as i64
 }
 
 /// The residual head's scale of the margin at step 0: a point 1σ past the threshold is
