@@ -13,7 +13,8 @@
 # the points' support (model.mos_support: the head starts from the threshold that calls a
 # lone return static). Then the per-category tables, mean ± std over the seeds, and the
 # targets (scripts/mos_table.py), each variant's written to
-# docs/results/mos-benchmark-<variant>.md (PAGES=0: printed only).
+# docs/results/mos-benchmark-<variant>.md (PAGES=0: printed only; BUILT_AT names the
+# commit a copied BIN was built at).
 #   scripts/mos_benchmark.sh [OUT (default checkpoints/mos-bench)] [extra overrides]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -79,12 +80,16 @@ for variant in $VARIANTS; do
       [ -f "$r/results-$to.json" ] || "$BIN" evaluate --run "$r" "data_path=$OUT/data/$to" >/dev/null
     done
   done
+  # BUILT_AT: the commit a copied BIN was built at, where the checkout has moved on since.
+  head=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
+  built="at commit $head"
+  [ -n "${BUILT_AT:-}" ] && [ "$BUILT_AT" != "$head" ] && built="with the binary built at commit $BUILT_AT (the table written at $head)"
   page=/dev/null
   [ "$PAGES" = 1 ] && page=docs/results/mos-benchmark-$vname.md
   {
     echo "# The MOS benchmark: $vname"
     echo
-    echo "Written by \`VARIANTS=$variant SEEDS=\"$SEEDS\" scripts/mos_benchmark.sh\` (EVE $EVE_EPOCHS epochs) at commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown) (binary $BIN), on $("$BIN" info | sed -n 's/^machine: //p'), $(date -u +%Y-%m-%d). Training seeds $SEEDS; mean ± std over them."
+    echo "Written by \`VARIANTS=$variant SEEDS=\"$SEEDS\" scripts/mos_benchmark.sh\` (EVE $EVE_EPOCHS epochs) $built, on $("$BIN" info | sed -n 's/^machine: //p'), $(date -u +%Y-%m-%d). Training seeds $SEEDS; mean ± std over them."
     python3 scripts/mos_table.py "$OUT" "$vname" $SEEDS
   } | tee "$page"
 done
