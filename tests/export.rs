@@ -513,8 +513,14 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         before
     });
     let d = deployable();
-    let frames = generate(&SynthParams::new(Preset::Road, Difficulty::Hard, 9, 3)).frames;
+    let mut frames = generate(&SynthParams::new(Preset::Road, Difficulty::Hard, 9, 3)).frames;
     let a = 2;
+    // Frames 4 and 6, a apart, cut below num_point: their samples hold every point.
+    for t in [4, 6] {
+        let n = cfg.num_point as usize / 2;
+        frames[t].points.truncate(n);
+        frames[t].labels.iter_mut().for_each(|l| l.truncate(n));
+    }
     let mut stream = Stream::new(&d, cfg.num_point as usize, a, Device::Cpu);
     let samples: Vec<Tensor> = frames.iter().map(|f| stream.sample(f)).collect();
     export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
@@ -523,13 +529,21 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         (piece("eve_encode"), piece("eve_decode"), piece("mos_encode"), piece("mos_decode"));
     let (mut eve_levels, mut mos_levels): (Vec<Tensor>, Vec<Option<Tensor>>) = (Vec::new(), Vec::new());
     let mut streamed = Vec::new();
-    // The points above the threshold in the frames compared, and those of them without
-    // support (none would compare nothing).
-    let (mut above, mut alone) = (0, 0);
+    // The points above the threshold in the frames compared, those of them without
+    // support (none would compare nothing), and those whose support is in their frame but
+    // not in its sample (none would not show that the support comes from the frame).
+    let (mut above, mut alone, mut beyond) = (0, 0, 0);
+    let whole: Vec<Tensor> = frames
+        .iter()
+        .map(|f| radarmoseve::egomotion::to_xy_plane(&radarmoseve::points::points_to_tensor(&f.points)).unsqueeze(0))
+        .collect();
+    // Where a frame has at most num_point points its sample holds every one of them, and
+    // the three-frame path, whose support comes from its inputs, is the stream.
+    let whole_in_sample = |t: usize| [t, t - a].iter().all(|&i| frames[i].points.len() <= cfg.num_point as usize);
     assert!(samples[4].equal(&stream.sample(&frames[4])), "one deterministic sample a frame");
     for (t, f) in frames.iter().enumerate() {
         let out = stream.push(f);
-        streamed.push((out.sigma, out.lateral, out.lateral_sigma));
+        streamed.push((out.sigma, out.lateral, out.lateral_sigma, out.logits.as_ref().map(|l| l.shallow_clone())));
         assert!(out.sample.equal(&samples[t].squeeze_dim(0)));
         assert_eq!((out.speed.is_some(), out.moving.is_some()), (t >= a, t >= 2 * a), "frame {t}");
         assert!(stream.held().len() <= a && stream.held().last() == Some(&(t as u32)));
@@ -553,21 +567,35 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
                     p[3] + forward * p[1] / xy + lateral * p[0] / xy
                 })
                 .collect();
-            let compensated = d.mos_input(&x, &EveOutput::of(&eve)).narrow(-1, 0, 4);
+            let compensated = d.mos_input(&x, &EveOutput::of(&eve), &whole[t]).narrow(-1, 0, 4);
             let got = compensated.select(-1, 3).reshape([-1]);
             let by_hand = Tensor::from_slice(&by_hand);
             assert!(rel(&got, &by_hand) < 1e-5, "frame {t}: planar compensation");
             // Untrained, the residual head calls moving exactly the points the threshold
             // does that have support.
+            // Support from every point of the frame, compensated alike.
+            let support = cfg.baselines.support();
+            let frame = radarmoseve::egomotion::compensate_planar(&whole[t], &EveOutput::of(&eve).velocity());
             let threshold = got.abs().gt(cfg.baselines.mos_threshold);
-            let supported = cfg.baselines.support().of(&compensated).reshape([-1]);
+            let supported = support.of(&compensated, &frame).reshape([-1]);
             let want = threshold.logical_and(&supported).to_kind(tch::Kind::Int64);
-            let calls = logits.argmax(-1, false).reshape([-1]);
+            // The three-frame path given the whole frames.
+            let x1 = radarmoseve::egomotion::to_xy_plane(&samples[t - a]);
+            let e1 = tch::no_grad(|| d.eve(&x1, &radarmoseve::egomotion::to_xy_plane(&samples[t - 2 * a])));
+            let by_frames = tch::no_grad(|| {
+                d.mos(
+                    &d.mos_input(&x, &EveOutput::of(&eve), &whole[t]),
+                    &d.mos_input(&x1, &EveOutput::of(&e1), &whole[t - a]),
+                )
+            });
+            let calls = by_frames.argmax(-1, false).reshape([-1]);
             assert!(calls.equal(&want), "frame {t}: the untrained residual head is the supported threshold");
+            assert!(rel(out.logits.as_ref().unwrap(), &by_frames) < 1e-5, "frame {t}: the stream's logits");
             above += threshold.sum(tch::Kind::Int64).int64_value(&[]);
             alone += threshold.logical_and(&supported.logical_not()).sum(tch::Kind::Int64).int64_value(&[]);
+            let in_sample = support.of(&compensated, &compensated).reshape([-1]);
+            beyond += supported.logical_and(&in_sample.logical_not()).sum(tch::Kind::Int64).int64_value(&[]);
             // Both σs at three times the unscaled model's (a frame that fell back keeps its own).
-            let x1 = radarmoseve::egomotion::to_xy_plane(&samples[t - a]);
             let u = EveOutput::of(&tch::no_grad(|| unscaled.as_ref().unwrap().eve(&x, &x1))).row(0);
             let fallback = radarmoseve::egomotion::FALLBACK_SIGMA as f32;
             for (s, s1) in [(e.sigma, u.sigma), (e.lateral_sigma, u.lateral_sigma)] {
@@ -579,30 +607,40 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
         let got_speed = Tensor::from_slice(&[out.speed.unwrap()]).view([1, 1]);
         assert!(rel(&got_speed, &speed) < 1e-5, "frame {t}: speed {got_speed} vs {speed}");
         assert_eq!(out.sigma.is_some_and(|s| s > 0.0), fit, "frame {t}: a σ exactly with the Doppler-fit head");
-        assert!(rel(out.logits.as_ref().unwrap(), &logits) < 1e-5, "frame {t}: logits");
+        if !fit || whole_in_sample(t) {
+            assert!(rel(out.logits.as_ref().unwrap(), &logits) < 1e-5, "frame {t}: logits");
+        }
         assert_eq!(out.moving.as_ref().unwrap().len(), cfg.num_point as usize);
     }
     assert!(!fit || (above > 0 && alone > 0), "some point above the threshold ({above}), some of them alone ({alone})");
+    assert!(!fit || beyond > 0, "some point supported only by points its sample left out");
+    assert!(!fit || (2 * a..frames.len()).any(whole_in_sample), "some frame pair whose samples hold every point");
     // The exported pieces, one frame at a time.
     for (t, p) in samples.iter().enumerate() {
         eve_levels.push(eve_enc.forward_ts(&[p]).unwrap());
         let speed = (t >= a).then(|| eve_dec.forward_ts(&[&eve_levels[t], &eve_levels[t - a]]).unwrap());
-        mos_levels.push(speed.as_ref().map(|s| mos_enc.forward_ts(&[p, s]).unwrap()));
+        let raw = radarmoseve::points::points_to_tensor(&frames[t].points).unsqueeze(0);
+        mos_levels.push(speed.as_ref().map(|s| mos_enc.forward_ts(&[p, s, &raw]).unwrap()));
         if t < 2 * a {
             continue;
         }
         let cur = mos_levels[t].as_ref().unwrap();
         let logits = mos_dec.forward_ts(&[cur, mos_levels[t - a].as_ref().unwrap()]).unwrap();
-        let (s, l) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
+        let (s, _) = tch::no_grad(|| d.forward(&samples[t], &samples[t - a], &samples[t - 2 * a]));
         let exported = EveOutput::of(speed.as_ref().unwrap());
-        assert!(rel(&exported.forward, &s) < 1e-5 && rel(&logits, &l) < 1e-5, "exported pieces, frame {t}");
+        let (sigma, lateral, lateral_sigma, streamed_logits) = &streamed[t];
+        assert!(rel(&exported.forward, &s) < 1e-5, "exported pieces, frame {t}: speed");
+        assert!(
+            rel(&logits, streamed_logits.as_ref().unwrap()) < 1e-5,
+            "exported pieces, frame {t}: the stream's logits"
+        );
         // The exported decoder's σ, lateral speed and its σ are the stream's.
         let e = exported.row(0);
         let close = |a: Option<f32>, b: Option<f32>| match (a, b) {
             (Some(a), Some(b)) => (a - b).abs() <= 1e-5 * b.abs().max(1.0),
             (a, b) => a.is_none() && b.is_none(),
         };
-        let (sigma, lateral, lateral_sigma) = streamed[t];
+        let (sigma, lateral, lateral_sigma) = (*sigma, *lateral, *lateral_sigma);
         assert!(close(e.sigma, sigma) && close(e.lateral, lateral), "frame {t}: exported σ and lateral");
         assert!(close(e.lateral_sigma, lateral_sigma), "frame {t}: exported lateral σ");
         assert_eq!(e.lateral_sigma.is_some(), fit, "frame {t}: a lateral σ exactly with the Doppler-fit head");
@@ -647,14 +685,21 @@ fn the_selection_runs_inside_stream_pt_on_whole_frames_and_equals_infer() {
 }
 
 /// The same with MOS taking the ego-motion's evidence (`model.mos_evidence`), computed
-/// inside the traced MOS piece from the estimate's σs, and the Doppler-fit head's static
-/// weights (`model.mos_static_weight`), which the EVE piece hands the MOS piece with its
-/// estimate.
+/// inside the traced MOS piece from the estimate's σs, with the threshold's margin
+/// (`model.mos_head=residual`) and the points' support from every point of the frame
+/// (`model.mos_support`), and the Doppler-fit head's static weights
+/// (`model.mos_static_weight`), which the EVE piece hands the MOS piece with its estimate.
 #[test]
 fn the_mos_evidence_and_static_weights_run_inside_stream_pt_and_equal_infer() {
     stream_pt_equals_infer(
         "stream-pt-evidence",
-        &["model.eve_head=doppler_fit".into(), "model.mos_evidence=true".into(), "model.mos_static_weight=true".into()],
+        &[
+            "model.eve_head=doppler_fit".into(),
+            "model.mos_evidence=true".into(),
+            "model.mos_static_weight=true".into(),
+            "model.mos_head=residual".into(),
+            "model.mos_support=true".into(),
+        ],
     );
 }
 

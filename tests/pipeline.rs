@@ -699,8 +699,6 @@ fn planar_ego_motion_and_the_selection_run_through_the_pipeline_export_and_infer
         args.extend(extra);
         let said = run("infer", &args);
         assert!(said.contains("predicted"), "{said}");
-        // The hard frames have more points than the 64 sampled: the support's warning.
-        assert!(said.contains("have more points than num_point; MOS's support"), "{said}");
         let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
         let ok: Vec<&str> = summary.lines().filter(|l| l.contains(",ok,")).collect();
         assert!(!ok.is_empty(), "{name}: {said}");

@@ -131,7 +131,7 @@ fn write_models(d: &Deployable, n: i64, dir: &Path, bar: &Progress) -> Result<()
     // mos.pt takes compensated frames, with the ego motion's columns where MOS takes them
     // (the evidence, the static weights).
     let eve = EveOutput::of(&estimate);
-    let mos_in: Vec<Tensor> = tch::no_grad(|| xy[..2].iter().map(|x| d.with_ego_inputs(x, &eve)).collect());
+    let mos_in: Vec<Tensor> = tch::no_grad(|| xy[..2].iter().map(|x| d.with_ego_inputs(x, &eve, x)).collect());
     trace_to(bar, &dir.join(MODELS[1]), "mos", &mos_in, &mut |x| vec![d.mos(&x[0], &x[1])])?;
     // A traced method returns one tensor, so the whole is traced with speed and logits
     // packed side by side and wrapped by TorchScript into the (speed, logits) pair.
@@ -226,8 +226,8 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// and t − a → EVE output of t), `stream_select.pt` (every raw point of t and that
 /// output → the ego estimate of t: the learned selection's in the Doppler-fit head's
 /// layout with the head's static weights of the sample, or the output as it is),
-/// `stream_mos_encode.pt` (raw frame and its estimate →
-/// packed levels of the compensated frame), `stream_mos_decode.pt` (levels of t and t − a
+/// `stream_mos_encode.pt` (raw sample, its frame's estimate and every raw point of
+/// the frame, where the support comes from → packed levels of the compensated sample), `stream_mos_decode.pt` (levels of t and t − a
 /// → logits of t).
 fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, bar: &Progress) -> Result<()> {
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
@@ -235,12 +235,19 @@ fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, b
     let eve = EveOutput::of(estimate);
     let (eve_shapes, mos_shapes) = tch::no_grad(|| {
         let x = to_xy_plane(&ex[0]);
-        (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &eve))))
+        (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &eve, &x))))
     });
     let eve_packed: Vec<Tensor> =
         tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&to_xy_plane(p)))).collect());
-    let mos_packed: Vec<Tensor> =
-        tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.mos.encode(&d.mos_input(&to_xy_plane(p), &eve)))).collect());
+    let mos_packed: Vec<Tensor> = tch::no_grad(|| {
+        ex[..2]
+            .iter()
+            .map(|p| {
+                let x = to_xy_plane(p);
+                pack(&d.mos.encode(&d.mos_input(&x, &eve, &x)))
+            })
+            .collect()
+    });
     trace_to(bar, &paths[0], STREAM[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
     trace_to(bar, &paths[1], STREAM[1], &eve_packed, &mut |x| {
         vec![d.eve.decode(&unpack(&x[0], &eve_shapes), Some(&unpack(&x[1], &eve_shapes)))]
@@ -248,8 +255,11 @@ fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, b
     trace_to(bar, &paths[2], STREAM[2], &[ex[0].shallow_clone(), network.shallow_clone()], &mut |x| {
         vec![selected(d, &x[0], &x[1])]
     })?;
-    trace_to(bar, &paths[3], STREAM[3], &[ex[0].shallow_clone(), estimate.shallow_clone()], &mut |x| {
-        vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &EveOutput::of(&x[1]))))]
+    // The whole frame the support comes from, traced at another size than the sample's:
+    // the graph reads none of its sizes.
+    let whole = example(ex[0].size()[1] + 37, 103);
+    trace_to(bar, &paths[3], STREAM[3], &[ex[0].shallow_clone(), estimate.shallow_clone(), whole], &mut |x| {
+        vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &EveOutput::of(&x[1]), &to_xy_plane(&x[2]))))]
     })?;
     trace_to(bar, &paths[4], STREAM[4], &mos_packed, &mut |x| {
         vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]

@@ -58,7 +58,7 @@ class Stream(torch.nn.Module):
             speed = out[0, 0:1]
             if out.size(1) > 2:
                 sigma = out[0, 2:3]
-            m = self.mos_enc(sample, out)
+            m = self.mos_enc(sample, out, p.unsqueeze(0))
             if self.has_mos[0]:
                 moving = torch.softmax(self.mos_dec(m, self.mos_ring[0]), -1)[0, :, 1]
                 s = sample[0]

@@ -51,9 +51,6 @@ pub struct InferSummary {
     /// The frame interval a used, and where it came from.
     pub frame_interval: u32,
     pub interval_from: String,
-    /// With `model.mos_support`, the frames with more points than `num_point`, whose
-    /// support MOS counted among the sampled points only.
-    pub subsampled_support: usize,
 }
 
 /// The recording `infer` reads.
@@ -159,11 +156,6 @@ pub fn infer(
         frames_per_s: job.done.predicted as f64 / job.done.secs.max(1e-9),
         frame_interval: cfg.data.frame_interval,
         interval_from: p.interval_from.clone(),
-        subsampled_support: if cfg.model.mos_support {
-            rec.frames.iter().filter(|f| f.points.len() > cfg.num_point as usize).count()
-        } else {
-            0
-        },
     })
 }
 
@@ -494,13 +486,6 @@ impl Args {
             s.frames_per_s,
             self.out.display()
         );
-        if s.subsampled_support > 0 {
-            // A dense frame's movers lose their support in the sample: say so, with how often.
-            println!(
-                "infer: warning: {} of {} frames have more points than num_point; MOS's support (model.mos_support) counted only the sampled points there, which leaves a dense frame's movers without support (docs/deployment.md)",
-                s.subsampled_support, s.frames
-            );
-        }
         Ok(())
     }
 }

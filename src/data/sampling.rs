@@ -46,6 +46,9 @@ pub struct Sample {
     shift: [f32; 3],
     comp_speed: Option<[Velocity; 2]>,
     static_weight: Option<[Vec<f32>; 2]>,
+    /// Every point of both frames, flat `x y z v` as measured, where the evidence takes
+    /// the points' support (`egomotion::Support`), which comes from the whole frame.
+    whole: Option<[Vec<f32>; 2]>,
 }
 
 /// A label as the losses and metrics read it: an unknown point is the cross entropy's
@@ -104,6 +107,7 @@ pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rn
         };
         [at(&raw1, t), at(&raw2, prev)]
     });
+    let whole = spec.evidence.and_then(|e| e.support).map(|_| [cur, old].map(|f| f.points.concat()));
     Sample {
         frames: (t, prev),
         raw: [raw1, raw2],
@@ -113,6 +117,7 @@ pub fn draw(ds: &Dataset, (t, prev): (u32, u32), spec: &SampleSpec, rng: &mut Rn
         shift,
         comp_speed,
         static_weight,
+        whole,
     }
 }
 
@@ -131,6 +136,30 @@ pub struct Batch {
     pub frames: Vec<(u32, u32)>,
 }
 
+/// Points `B×N×4` (v in the XY plane) of frame `i` of each sample, compensated with its
+/// speed where MOS is; as they are where it is not.
+fn compensated(x: &Tensor, samples: &[Sample], i: usize) -> Tensor {
+    if samples[0].comp_speed.is_none() {
+        return x.shallow_clone();
+    }
+    // Exactly the forward compensation where the lateral speeds are 0.
+    let v: Vec<f32> = samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].planar()).collect();
+    compensate_planar(x, &Tensor::from_slice(&v))
+}
+
+/// Every point of frame `i` of each sample, v in the XY plane, `B×M×4` with M the largest
+/// frame's size and the smaller frames padded with rows of NaN (which support nothing).
+fn whole_frames(samples: &[Sample], i: usize) -> Tensor {
+    let frames: Vec<&[f32]> =
+        samples.iter().map(|s| s.whole.as_ref().expect("every frame in every sample")[i].as_slice()).collect();
+    let m = frames.iter().map(|f| f.len() / 4).max().unwrap_or(0).max(1);
+    let mut flat = vec![f32::NAN; samples.len() * m * 4];
+    for (row, f) in flat.chunks_mut(m * 4).zip(&frames) {
+        row[..f.len()].copy_from_slice(f);
+    }
+    to_xy_plane(&Tensor::from_slice(&flat).view([samples.len() as i64, m as i64, 4]))
+}
+
 pub fn collate(samples: &[Sample], spec: &SampleSpec) -> Batch {
     let num_point = spec.num_point;
     let b = samples.len() as i64;
@@ -142,17 +171,16 @@ pub fn collate(samples: &[Sample], spec: &SampleSpec) -> Batch {
     let scale = stack(&|s| std::slice::from_ref(&s.scale), 1);
     let shift = stack(&|s| &s.shift, 3);
     let frame = |i: usize| {
-        let mut x = to_xy_plane(&stack(&|s| &s.raw[i], 4));
-        if samples[0].comp_speed.is_some() {
-            // Exactly the forward compensation where the lateral speeds are 0.
-            let v: Vec<f32> = samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].planar()).collect();
-            x = compensate_planar(&x, &Tensor::from_slice(&v));
-        }
+        let x = compensated(&to_xy_plane(&stack(&|s| &s.raw[i], 4)), samples, i);
         // The evidence of the points as measured, before the augmentation moves them.
         let evidence = spec.evidence.map(|evidence| {
             let sigma: Vec<f32> =
                 samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].sigma.unwrap_or([f32::NAN; 2])).collect();
-            evidence.of(&x, &Tensor::from_slice(&sigma))
+            let frame = match &samples[0].whole {
+                Some(_) => compensated(&whole_frames(samples, i), samples, i),
+                None => x.shallow_clone(),
+            };
+            evidence.of(&x, &Tensor::from_slice(&sigma), &frame)
         });
         let weights = samples[0].static_weight.is_some().then(|| {
             let w = stack(&|s| &s.static_weight.as_ref().expect("static weights in every sample")[i], 1);

@@ -53,7 +53,9 @@ const EVIDENCE_CLIP: f64 = 10.0;
 /// margin (|v'| − τ) in the same units, clipped alike, whose sign is the threshold's call.
 /// With `support` (`model.mos_support`), a last channel, whether the point is
 /// `supported`; and the margin of an unsupported point is made negative, so that the
-/// residual head starts from the threshold that calls a lone return static.
+/// residual head starts from the threshold that calls a lone return static. A point's
+/// support comes from every point of its frame, not only from the points MOS sees: a dense
+/// radar's frame is a sample, and a mover's few returns are rarely all in it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Evidence {
     pub band: f64,
@@ -75,7 +77,10 @@ impl Evidence {
         EVIDENCE_BASE_CHANNELS + margin as i64 + support as i64
     }
 
-    pub fn of(&self, compensated: &Tensor, sigma: &Tensor) -> Tensor {
+    /// The evidence of `compensated` points `B×N×4`, with the frames' σ `B×2` and every
+    /// point of their frames `B×M×4`, compensated alike (rows of NaN pad a frame; the
+    /// points themselves where they are the whole frame), where the support comes from.
+    pub fn of(&self, compensated: &Tensor, sigma: &Tensor, frame: &Tensor) -> Tensor {
         let b = compensated.size()[0];
         let sigma = sigma.reshape([b, 1, 2]).to_kind(compensated.kind());
         let xyz = compensated.narrow(-1, 0, 3);
@@ -85,7 +90,7 @@ impl Evidence {
         let v = compensated.select(-1, 3);
         let scaled = (&v / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
         let in_static_set = v.abs().lt(self.band).to_kind(compensated.kind());
-        let supported = self.support.map(|s| s.of(compensated));
+        let supported = self.support.map(|s| s.of(compensated, frame));
         let mut columns = vec![scaled, in_static_set];
         if let Some(threshold) = self.margin {
             let margin = ((v.abs() - threshold) / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
@@ -112,14 +117,15 @@ pub struct Support {
 }
 
 impl Support {
-    /// Whether each of the compensated points `B×N×4` has another point within `radius` of
-    /// it whose v' is within `doppler` of its own, `B×N` (bool). A copy of the point
-    /// itself (the sampler repeats the points of a small frame) is no support.
-    pub fn of(&self, compensated: &Tensor) -> Tensor {
-        let xyz = compensated.narrow(-1, 0, 3);
+    /// Whether each of the compensated points `B×N×4` has another point of its frame
+    /// (`B×M×4`, compensated alike; rows of NaN are padding) within `radius` of it whose
+    /// v' is within `doppler` of its own, `B×N` (bool). A copy of the point itself (the
+    /// point in its frame, or repeated by the sampler) is no support.
+    pub fn of(&self, compensated: &Tensor, frame: &Tensor) -> Tensor {
+        let (xyz, others) = (compensated.narrow(-1, 0, 3), frame.narrow(-1, 0, 3).to_kind(compensated.kind()));
         let v = compensated.narrow(-1, 3, 1);
-        let d2 = (xyz.unsqueeze(2) - xyz.unsqueeze(1)).square().sum_dim_intlist(-1, false, compensated.kind());
-        let dv = (&v - v.transpose(1, 2)).abs();
+        let d2 = (xyz.unsqueeze(2) - others.unsqueeze(1)).square().sum_dim_intlist(-1, false, compensated.kind());
+        let dv = (&v - frame.narrow(-1, 3, 1).to_kind(compensated.kind()).transpose(1, 2)).abs();
         let distinct = d2.gt(0.0).logical_or(&dv.gt(0.0));
         let near = d2.lt(self.radius * self.radius).logical_and(&dv.lt(self.doppler));
         near.logical_and(&distinct).any_dim(-1, false)
@@ -188,7 +194,7 @@ mod tests {
         // 0.3, 0.1 and 2.0 m/s; σ (lateral 0.2, forward 0.4), band 0.15.
         let x = Tensor::from_slice(&[0.0f32, 10.0, 0.0, 0.3, 5.0, 0.0, 1.0, 0.1, 3.0, 3.0, 0.0, 2.0]).view([1, 3, 4]);
         let sigma = Tensor::from_slice(&[0.2f32, 0.4]);
-        let e = Evidence { band: 0.15, margin: None, support: None }.of(&x, &sigma);
+        let e = Evidence { band: 0.15, margin: None, support: None }.of(&x, &sigma, &x);
         let got = Vec::<f32>::try_from(e.flatten(0, -1)).unwrap();
         let diagonal = (0.5f32 * 0.2 * 0.2 + 0.5 * 0.4 * 0.4 + 0.15 * 0.15).sqrt();
         let want = [
@@ -203,15 +209,18 @@ mod tests {
             assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
         }
         // With the threshold's margin: (|v'| − 0.6) in the same units, its sign the call.
-        let e = Evidence { band: 0.15, margin: Some(0.6), support: None }.of(&x, &sigma);
+        let e = Evidence { band: 0.15, margin: Some(0.6), support: None }.of(&x, &sigma, &x);
         let margin = Vec::<f32>::try_from(e.select(-1, 2).flatten(0, -1)).unwrap();
         assert!((margin[0] - (0.3 - 0.6) / (0.4f32 * 0.4 + 0.15 * 0.15).sqrt()).abs() < 1e-5, "{margin:?}");
         assert!((margin[2] - (2.0 - 0.6) / diagonal).abs() < 1e-5, "{margin:?}");
         assert!(margin[0] < 0.0 && margin[1] < 0.0 && margin[2] > 0.0);
         // Far out of the static set: clipped.
         let fast = Tensor::from_slice(&[0.0f32, 10.0, 0.0, -30.0]).view([1, 1, 4]);
-        let e =
-            Evidence { band: 0.15, margin: Some(0.6), support: None }.of(&fast, &Tensor::from_slice(&[0.0f32, 0.0]));
+        let e = Evidence { band: 0.15, margin: Some(0.6), support: None }.of(
+            &fast,
+            &Tensor::from_slice(&[0.0f32, 0.0]),
+            &fast,
+        );
         let c = EVIDENCE_CLIP as f32;
         assert_eq!(Vec::<f32>::try_from(e.flatten(0, -1)).unwrap(), vec![-c, 0.0, c]);
     }
@@ -230,17 +239,30 @@ mod tests {
         ];
         let x = points_to_tensor(&points).unsqueeze(0);
         let support = Support { radius: 3.0, doppler: 1.0 };
-        let got = Vec::<bool>::try_from(support.of(&x).flatten(0, -1)).unwrap();
+        let got = Vec::<bool>::try_from(support.of(&x, &x).flatten(0, -1)).unwrap();
         assert_eq!(got, [true, true, false, false, false, false, false, false]);
+        // Seen as a sample of a larger frame, NaN-padded: a point's support is in the frame.
+        let frame = points_to_tensor(&[
+            [10.0f32, 20.0, 0.0, 3.0],
+            [-21.0, 31.0, 0.0, -2.5], // supports the lone point, which the sample left out
+            [f32::NAN; 4],
+        ])
+        .unsqueeze(0);
+        let sample = x.narrow(1, 0, 3);
+        let from_frame = Vec::<bool>::try_from(support.of(&sample, &frame).flatten(0, -1)).unwrap();
+        assert_eq!(from_frame, [false, true, true], "support from the frame, not the sample");
         // The evidence's last channel; the margin of the lone fast point turns negative,
         // that of the supported ones keeps its value and sign.
         let e = Evidence { band: 0.15, margin: Some(0.6), support: Some(support) };
-        let out = e.of(&x, &Tensor::from_slice(&[0.0f32, 0.0]));
+        let out = e.of(&x, &Tensor::from_slice(&[0.0f32, 0.0]), &x);
         assert_eq!(out.size(), [1, 8, e.channels()]);
         assert_eq!(e.channels(), 4);
         let margin = Vec::<f32>::try_from(out.select(-1, 2).flatten(0, -1)).unwrap();
         let plain = Vec::<f32>::try_from(
-            Evidence { support: None, ..e }.of(&x, &Tensor::from_slice(&[0.0f32, 0.0])).select(-1, 2).flatten(0, -1),
+            Evidence { support: None, ..e }
+                .of(&x, &Tensor::from_slice(&[0.0f32, 0.0]), &x)
+                .select(-1, 2)
+                .flatten(0, -1),
         )
         .unwrap();
         assert!(plain[2] > 0.0 && margin[2] == -plain[2], "{margin:?} vs {plain:?}");

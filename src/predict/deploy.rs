@@ -129,37 +129,48 @@ impl Deployable {
     }
 
     /// (P_t, P_{t−a}, P_{t−2a}) raw → (ego speed of t `B×1`, logits of t `B×N×2`); the
-    /// selection, where the run has one, chooses among the sets of these points.
+    /// selection, where the run has one, chooses among the sets of these points, and they
+    /// are the whole frames the support comes from.
     pub fn forward(&self, p0: &Tensor, p1: &Tensor, p2: &Tensor) -> (Tensor, Tensor) {
         let (x0, x1, x2) = (to_xy_plane(p0), to_xy_plane(p1), to_xy_plane(p2));
         let s0 = self.estimate(&x0, EveOutput::of(&self.eve(&x0, &x1)));
         let s1 = self.estimate(&x1, EveOutput::of(&self.eve(&x1, &x2)));
-        let logits = self.mos(&self.mos_input(&x0, &s0), &self.mos_input(&x1, &s1));
+        let logits = self.mos(&self.mos_input(&x0, &s0, &x0), &self.mos_input(&x1, &s1, &x1));
         (s0.forward, logits)
     }
 
-    /// A frame (v in the XY plane) as MOS takes it: compensated with its forward speed
-    /// or, for planar ego-motion, with its forward and lateral speed; unless the model was
-    /// trained on the raw velocity.
-    pub fn mos_input(&self, x: &Tensor, eve: &EveOutput) -> Tensor {
-        let compensated = match (self.compensated, self.planar) {
+    /// Points (v in the XY plane) as MOS takes them: compensated with their frame's forward
+    /// speed or, for planar ego-motion, with its forward and lateral speed; unless the model
+    /// was trained on the raw velocity. With the ego inputs after v' (`with_ego_inputs`),
+    /// whose support comes from every point of the `frame` (`B×M×4`, v in the XY plane).
+    pub fn mos_input(&self, x: &Tensor, eve: &EveOutput, frame: &Tensor) -> Tensor {
+        // Only the support reads the frame.
+        let frame = if self.evidence.is_some_and(|e| e.support.is_some()) {
+            self.compensated(frame, eve)
+        } else {
+            frame.shallow_clone()
+        };
+        self.with_ego_inputs(&self.compensated(x, eve), eve, &frame)
+    }
+
+    fn compensated(&self, x: &Tensor, eve: &EveOutput) -> Tensor {
+        match (self.compensated, self.planar) {
             (false, _) => x.shallow_clone(),
             (true, false) => compensate(x, &eve.forward),
             (true, true) => compensate_planar(x, &eve.velocity()),
-        };
-        self.with_ego_inputs(&compensated, eve)
+        }
     }
 
     /// Compensated points `B×N×4` with what MOS takes from the ego motion after v': the
-    /// evidence (`model.mos_evidence`), then the static weight (`model.mos_static_weight`),
-    /// whose `B×N` weights `eve` gives for these very points; as they are, where it takes
-    /// neither.
-    pub fn with_ego_inputs(&self, compensated: &Tensor, eve: &EveOutput) -> Tensor {
+    /// evidence (`model.mos_evidence`; its support from the compensated `frame` `B×M×4`),
+    /// then the static weight (`model.mos_static_weight`), whose `B×N` weights `eve` gives
+    /// for these very points; as they are, where it takes neither.
+    pub fn with_ego_inputs(&self, compensated: &Tensor, eve: &EveOutput, frame: &Tensor) -> Tensor {
         let mut columns = vec![compensated.shallow_clone()];
         if let Some(evidence) = &self.evidence {
             // Config validation makes the evidence need the Doppler-fit head, which gives both σs.
             let sigma = eve.velocity_sigma().expect("the Doppler-fit head's σs");
-            columns.push(evidence.of(compensated, &sigma));
+            columns.push(evidence.of(compensated, &sigma, frame));
         }
         if self.static_weight {
             // Config validation makes the weights need the Doppler-fit head, which gives them.

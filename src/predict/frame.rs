@@ -160,6 +160,8 @@ impl<'a> Predictor<'a> {
                 chunks.push(idx);
             }
         }
+        // The support comes from every point of each frame.
+        let whole = [cur, prev].map(|f| selection::frame_points(&f.points).unsqueeze(0).to_device(self.device));
         let (mut sum, mut count) = (vec![0f64; m], vec![0u32; m]);
         for group in chunks.chunks(self.batch) {
             let x1 = Tensor::stack(
@@ -171,8 +173,11 @@ impl<'a> Predictor<'a> {
             );
             let x2 = Tensor::stack(&group.iter().map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
             let (s1, s2) = (self.estimate_for(estimates.0, &x1), self.estimate_for(estimates.1, &x2));
-            let c1 = self.net.mos_input(&to_xy_plane(&x1.to_device(self.device)), &s1);
-            let c2 = self.net.mos_input(&to_xy_plane(&x2.to_device(self.device)), &s2);
+            let g = group.len() as i64;
+            let c1 =
+                self.net.mos_input(&to_xy_plane(&x1.to_device(self.device)), &s1, &whole[0].expand([g, -1, -1], false));
+            let c2 =
+                self.net.mos_input(&to_xy_plane(&x2.to_device(self.device)), &s2, &whole[1].expand([g, -1, -1], false));
             let prob = self.net.mos(&c1, &c2).softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
             let prob = Vec::<f32>::try_from(prob.flatten(0, -1)).unwrap();
             for (j, &i) in group.iter().flatten().enumerate() {

@@ -101,15 +101,16 @@ impl<'a> Stream<'a> {
             let x = to_xy_plane(&raw.to_device(self.device));
             let eve = self.net.eve.encode(&x);
             let previous = (self.ring.len() == self.interval).then(|| self.ring.front().unwrap());
+            // The selection and the support see every point of the frame, not the sample.
+            let whole = selection::frame_points(&frame.points).unsqueeze(0).to_device(self.device);
             let speed = previous.map(|p| {
                 let network = EveOutput::of(&self.net.eve.decode(&eve, Some(&p.eve)));
                 if !self.net.selects() {
                     return network;
                 }
-                // The selection sees every point of the frame, not the sample.
-                self.net.estimate(&selection::frame_points(&frame.points).unsqueeze(0).to_device(self.device), network)
+                self.net.estimate(&whole, network)
             });
-            let mos = speed.as_ref().map(|s| self.net.mos.encode(&self.net.mos_input(&x, s)));
+            let mos = speed.as_ref().map(|s| self.net.mos.encode(&self.net.mos_input(&x, s, &whole)));
             let logits = match (previous, &mos) {
                 (Some(Entry { mos: Some(prev_mos), .. }), Some(cur_mos)) => {
                     Some(self.net.mos.decode(cur_mos, Some(prev_mos)))

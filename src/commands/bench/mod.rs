@@ -285,7 +285,7 @@ fn inference(opts: &BenchOptions) -> BenchRow {
 /// static weights, where it takes those, of the current frame's points for both).
 fn mos_inputs(d: &Deployable, x1: &Tensor, x2: &Tensor) -> (Tensor, Tensor) {
     let e = EveOutput::of(&d.eve(x1, x2));
-    (d.mos_input(x1, &e), d.mos_input(x2, &e))
+    (d.mos_input(x1, &e, x1), d.mos_input(x2, &e, x2))
 }
 
 /// One frame through the streaming predictor once its ring is full: each network's

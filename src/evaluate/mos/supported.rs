@@ -36,9 +36,11 @@ impl MosMethod for Supported {
     }
 }
 
-/// |v'| > threshold after compensating the current frame with `speed`, and supported.
+/// |v'| > threshold after compensating the current frame with `speed`, and supported by
+/// a point of the whole frame, compensated alike.
 fn supported_threshold(x: &RawSample, speed: f32, threshold: f64, support: Support) -> Vec<i64> {
-    let compensated = compensate(&points_to_tensor(&x.cur).unsqueeze(0), &Tensor::from_slice(&[speed]));
-    let moving = compensated.select(-1, 3).abs().gt(threshold).logical_and(&support.of(&compensated));
+    let compensated = |p: &[[f32; 4]]| compensate(&points_to_tensor(p).unsqueeze(0), &Tensor::from_slice(&[speed]));
+    let (sample, frame) = (compensated(&x.cur), compensated(&x.full));
+    let moving = sample.select(-1, 3).abs().gt(threshold).logical_and(&support.of(&sample, &frame));
     Vec::<i64>::try_from(moving.to_kind(tch::Kind::Int64).flatten(0, -1)).expect("int64 labels")
 }
