@@ -9,6 +9,7 @@ without it) and supervised-on-target runs
 """
 import datetime
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -60,7 +61,10 @@ def machine():
     flags = next((l.split(":", 1)[1].split() for l in open("/proc/cpuinfo") if l.startswith("flags")), [])
     wide = [f for f in flags if f.startswith(("avx512", "amx")) or f in ("avx2",)]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    return f"commit {commit}, {cpu} ({', '.join(wide) or 'no AVX'}), {platform.system()}, {datetime.date.today()}"
+    # BUILT_AT: the commit a copied BIN was built at, where the checkout has moved on since.
+    built = os.environ.get("BUILT_AT", commit)
+    at = f"commit {commit}" if built == commit else f"the binary of commit {built}, the tables of {commit}"
+    return f"{at}, {cpu} ({', '.join(wide) or 'no AVX'}), {platform.system()}, {datetime.date.today()}"
 
 
 def main():
