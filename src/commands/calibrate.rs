@@ -3,7 +3,8 @@
 //! to the Doppler (Kellner et al. 2013, as the EVE baseline); then the spread of the
 //! residuals within 0.5 m/s of it (a robust standard deviation, 1.4826 × the median
 //! absolute deviation, so that moving points and clutter do not inflate it), the share of points
-//! far off the fit, points per frame and the range distribution.
+//! far off the fit, points per frame and the range distribution; and the same fit with the
+//! Doppler read as horizontal, which some radars' fits better (`Reading`).
 
 use crate::data::Frame;
 use crate::egomotion::{ransac_ego_velocity, robust_residual_sigma, xy_plane_points, OFF_FIT};
@@ -31,6 +32,20 @@ pub struct Calibration {
     /// |Forward ego speed| of the fit (m/s), which needs no odometry: median and 90th
     /// percentile over the frames.
     pub speed: [f64; 2],
+    /// The same fit with v read as the horizontal component of the velocity, as it is
+    /// (`Reading::Horizontal`): its residual σ and share off the fit, to set beside
+    /// `residual_sigma` and `off_fit`, which read v the project's way.
+    pub horizontal: [f64; 2],
+}
+
+/// How a frame's Doppler v is read for the fit. The project reads it as the velocity
+/// along the 3-D line of sight and moves it into the XY plane (v / cos φ, as the reference
+/// does). A radar whose elevation φ is poorly resolved, or whose v already is the
+/// horizontal component, fits the static world better with v as it is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Reading {
+    Radial,
+    Horizontal,
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -42,9 +57,12 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 }
 
 /// A frame's RANSAC ego-velocity fit's |forward speed| and the Doppler residuals around
-/// it, in the XY plane.
-fn residuals(f: &Frame) -> Option<(f64, Vec<f64>)> {
-    let pts = xy_plane_points(&f.points);
+/// it, with v read as `reading` says.
+fn residuals(f: &Frame, reading: Reading) -> Option<(f64, Vec<f64>)> {
+    let pts = match reading {
+        Reading::Radial => xy_plane_points(&f.points),
+        Reading::Horizontal => f.points.clone(),
+    };
     let fit = ransac_ego_velocity(&pts, THRESHOLD, ITERATIONS, f.number as u64)?;
     Some((fit.forward_speed().abs(), pts.iter().filter_map(|p| fit.residual(p)).collect()))
 }
@@ -56,7 +74,8 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         .flat_map(|f| f.points.iter().map(|p| (p[0] as f64).hypot(p[1] as f64).hypot(p[2] as f64)))
         .collect();
     let (mut sigmas, mut stds, mut speeds, mut off, mut total) = (Vec::new(), Vec::new(), Vec::new(), 0usize, 0usize);
-    for (speed, r) in frames.iter().filter(|f| f.points.len() >= 10).filter_map(residuals) {
+    let fitted = |reading| frames.iter().filter(|f| f.points.len() >= 10).filter_map(move |f| residuals(f, reading));
+    for (speed, r) in fitted(Reading::Radial) {
         speeds.push(speed);
         sigmas.push(robust_residual_sigma(&r));
         let near: Vec<f64> = r.iter().copied().filter(|x| x.abs() <= CORE).collect();
@@ -64,6 +83,12 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         stds.push((near.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / near.len().max(1) as f64).sqrt());
         off += r.iter().filter(|x| x.abs() > OFF_FIT).count();
         total += r.len();
+    }
+    let (mut horizontal_sigmas, mut horizontal_off, mut horizontal_total) = (Vec::new(), 0usize, 0usize);
+    for (_, r) in fitted(Reading::Horizontal) {
+        horizontal_sigmas.push(robust_residual_sigma(&r));
+        horizontal_off += r.iter().filter(|x| x.abs() > OFF_FIT).count();
+        horizontal_total += r.len();
     }
     Calibration {
         frames: frames.len(),
@@ -73,7 +98,19 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         residual_std: quantile(&mut stds, 0.5),
         off_fit: off as f64 / total.max(1) as f64,
         speed: [quantile(&mut speeds, 0.5), quantile(&mut speeds, 0.9)],
+        horizontal: [quantile(&mut horizontal_sigmas, 0.5), horizontal_off as f64 / horizontal_total.max(1) as f64],
     }
+}
+
+/// The line under the row that sets the two readings of v side by side.
+pub fn readings(c: &Calibration) -> String {
+    format!(
+        "Doppler read as radial (the project's reading, v / cos φ in the XY plane): residual σ {:.3} m/s, {:.1} % off the fit; read as horizontal (v as it is): {:.3} m/s, {:.1} % off the fit (docs/data.md#the-doppler-velocity)",
+        c.residual_sigma,
+        100.0 * c.off_fit,
+        c.horizontal[0],
+        100.0 * c.horizontal[1]
+    )
 }
 
 pub const HEADER: &str = "| source | frames | points / frame (p10, median, p90) | range m (median, p90) | static Doppler residual σ, robust (m/s) | std within ±0.3 (m/s) | points off the fit (> 0.5 m/s) | ego speed of the fit m/s (median, p90) |\n|---|---|---|---|---|---|---|---|";
@@ -108,6 +145,47 @@ pub fn command(
     if header {
         println!("{}", HEADER);
     }
-    println!("{}", row(&name, &measure(&rec.frames)));
+    let c = measure(&rec.frames);
+    println!("{}", row(&name, &c));
+    // On stderr, so that the row on stdout stays a table row to paste or collect.
+    eprintln!("{}", readings(&c));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Static points ahead at up to 30° of elevation, for a sensor moving forward at 15 m/s,
+    /// with v the velocity along the 3-D line of sight or its horizontal component.
+    fn frames(reading: Reading) -> Vec<Frame> {
+        (0..3)
+            .map(|n| {
+                let points = (0..60)
+                    .map(|i| {
+                        let (x, y) = (-20.0 + (i as f32) * 0.7, 8.0 + ((i * 7 + n) % 13) as f32);
+                        let z = (i % 5) as f32 * 0.15 * y.hypot(x);
+                        let along = match reading {
+                            Reading::Radial => (x * x + y * y + z * z).sqrt(),
+                            Reading::Horizontal => x.hypot(y),
+                        };
+                        [x, y, z, -15.0 * y / along]
+                    })
+                    .collect();
+                Frame { number: n as u32, points, labels: None, ego_speed: None }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_doppler_is_measured_in_both_readings_and_the_right_one_fits() {
+        let radial = measure(&frames(Reading::Radial));
+        assert!(radial.residual_sigma < 1e-3 && radial.off_fit == 0.0, "{radial:?}");
+        assert!(radial.horizontal[1] > 0.2, "elevated points are off the horizontal fit: {radial:?}");
+        let horizontal = measure(&frames(Reading::Horizontal));
+        assert!(horizontal.horizontal[0] < 1e-3 && horizontal.horizontal[1] == 0.0, "{horizontal:?}");
+        assert!(horizontal.off_fit > 0.2, "elevated points are off the radial fit: {horizontal:?}");
+        let line = readings(&horizontal);
+        assert!(line.contains("read as horizontal (v as it is): 0.000 m/s, 0.0 % off the fit"), "{line}");
+    }
 }
