@@ -56,8 +56,11 @@ for name in $TARGETS; do
 done
 # The real TJ4DRadSet frames (outside the repository; skipped where absent): the source and
 # each seed's adaptation to them (every frame at frame interval 1, as they are 41
-# consecutive frames), each run's stream compared with the sample's boxes.
+# consecutive frames), each run's stream compared with the sample's boxes. The sample's
+# Doppler is read as horizontal (TJ4D_READ), the reading `data calibrate` fits better
+# without labels (1.5 % of its points off the fit, against 4.5 % read as radial).
 TJ4D=${TJ4D:-../shared/data/real/tj4d_sample}
+TJ4D_READ=${TJ4D_READ:-data.doppler=horizontal}
 PYTHON=${PYTHON:-.venv/bin/python}
 if [ -d "$TJ4D/training/label_2" ]; then
   mkdir -p "$OUT/tj4d"
@@ -66,7 +69,8 @@ if [ -d "$TJ4D/training/label_2" ]; then
     real="$OUT/runs/tj4d-adapted-seed$s"
     if [ ! -f "$real/mos/state.json" ] || ! grep -q '"finished": *true' "$real/mos/state.json"; then
       resume=$([ -d "$real" ] && echo --resume || true)
-      "$BIN" adapt --run "$SOURCE" --data "$TJ4D" --format tj4d --out "$real" $resume "seed=$s" data.frame_interval=1
+      "$BIN" adapt --run "$SOURCE" --data "$TJ4D" --format tj4d --out "$real" $resume "seed=$s" data.frame_interval=1 \
+        $TJ4D_READ
     fi
     runs="$runs $real"
   done
@@ -74,7 +78,7 @@ if [ -d "$TJ4D/training/label_2" ]; then
   for run in $runs; do
     name=$(basename "$run")
     [ -d "$OUT/tj4d/$name" ] || "$BIN" infer --run "$run" --data "$TJ4D" --format tj4d --out "$OUT/tj4d/$name" \
-      data.frame_interval=1 >&2
+      data.frame_interval=1 $TJ4D_READ >&2
     echo "### $name"
     "$PYTHON" scripts/tj4d_boxes.py --infer "$OUT/tj4d/$name" --data "$TJ4D" --threshold "$threshold" --margin 0
     echo

@@ -20,7 +20,7 @@
 use crate::baselines::clusters;
 use crate::config::BaselineConfig;
 use crate::data::{Frame, UNKNOWN};
-use crate::egomotion::{ransac_adaptive, robust_residual_sigma, xy_plane_points, Adaptive};
+use crate::egomotion::{ransac_adaptive, robust_residual_sigma, Adaptive, Doppler};
 use serde::Serialize;
 
 /// How confident a pseudo-label must be.
@@ -52,15 +52,18 @@ pub struct Labeller {
     /// The moving threshold: max(this, 6 σ) (m/s): the threshold baseline's.
     pub moving_floor: f64,
     pub ransac: Adaptive,
+    /// How the target's Doppler is read (`data.doppler`).
+    pub doppler: Doppler,
 }
 
 impl Labeller {
-    pub fn new(settings: Settings, baselines: &BaselineConfig) -> Labeller {
+    pub fn new(settings: Settings, baselines: &BaselineConfig, doppler: Doppler) -> Labeller {
         Labeller {
             settings,
             static_floor: baselines.ransac_full_threshold,
             moving_floor: baselines.mos_threshold,
             ransac: baselines.full_frame_ransac(),
+            doppler,
         }
     }
 }
@@ -97,7 +100,7 @@ impl Labeller {
     pub fn label(&self, f: &Frame, teacher: Option<Teaching>, seed: u64) -> Labelled {
         let unknown = |verdict| Labelled { labels: vec![UNKNOWN; f.points.len()], speed: None, verdict };
         let Some(t) = teacher else { return unknown(Verdict::NoTeacher) };
-        let pts = xy_plane_points(&f.points);
+        let pts = self.doppler.xy_plane_points(&f.points);
         let Some(fit) = ransac_adaptive(&pts, &self.ransac, seed) else { return unknown(Verdict::NoFit) };
         if (fit.forward_speed() - t.speed as f64).abs() > self.settings.agree {
             return unknown(Verdict::Disagree);
@@ -176,7 +179,7 @@ mod tests {
 
     fn labeller() -> Labeller {
         let settings = Settings { agree: 0.3, veto: 0.9, radius: 1.0, min_cluster: 2 };
-        Labeller::new(settings, &BaselineConfig::default())
+        Labeller::new(settings, &BaselineConfig::default(), Doppler::Radial)
     }
 
     /// A frame driving forward at 5 m/s: 40 static points around it, a car of three

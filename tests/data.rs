@@ -9,7 +9,7 @@ use radarmoseve::data::sampling::SampleSpec;
 use radarmoseve::data::synth::{generate, Difficulty, Preset, SynthParams};
 use radarmoseve::data::{moseve, nuscenes, pairs, tj4d, vod, LabelKind, Split};
 use radarmoseve::egomotion::ransac_ego_velocity;
-use radarmoseve::egomotion::{compensate, compensated_doppler, to_xy_plane, xy_plane_points};
+use radarmoseve::egomotion::{compensate, to_xy_plane, Doppler};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tch::Tensor;
@@ -59,7 +59,7 @@ fn vod_frames_give_the_speed_their_own_compensation_implies() {
         let labels = f.frame.labels.as_ref().unwrap();
         assert!(labels.contains(&0) && labels.len() == f.frame.points.len());
         // RANSAC on the raw Doppler agrees with the speed the compensation implies.
-        let fit = ransac_ego_velocity(&xy_plane_points(&f.frame.points), 0.2, 300, 1).unwrap();
+        let fit = ransac_ego_velocity(&Doppler::Radial.xy_plane_points(&f.frame.points), 0.2, 300, 1).unwrap();
         let e = (fit.forward_speed() - f.ego_velocity[0]).abs();
         assert!(e < 0.1, "frame {}: RANSAC {} vs implied {}", f.frame.number, fit.forward_speed(), f.ego_velocity[0]);
     }
@@ -80,7 +80,7 @@ fn tj4d_frames_read_and_ransac_speed_is_consistent() {
         .iter()
         .map(|f| {
             assert!((2000..4000).contains(&f.points.len()) && f.labels.is_none() && f.ego_speed.is_none());
-            ransac_ego_velocity(&xy_plane_points(&f.points), 0.25, 300, 7).unwrap().forward_speed()
+            ransac_ego_velocity(&Doppler::Radial.xy_plane_points(&f.points), 0.25, 300, 7).unwrap().forward_speed()
         })
         .collect();
     for w in speeds.windows(2) {
@@ -141,13 +141,10 @@ fn a_rear_radar_turned_by_its_mounting_gives_a_positive_forward_speed() {
             .iter()
             .zip(&y.frame.points)
             .all(|(a, b)| a.iter().zip(b).all(|(p, q)| (p - q).abs() < 1e-4)));
-        let fit = radarmoseve::egomotion::ransac_adaptive(
-            &radarmoseve::egomotion::xy_plane_points(&y.frame.points),
-            &ransac,
-            1,
-        )
-        .unwrap()
-        .forward_speed();
+        let fit =
+            radarmoseve::egomotion::ransac_adaptive(&Doppler::Radial.xy_plane_points(&y.frame.points), &ransac, 1)
+                .unwrap()
+                .forward_speed();
         assert!((fit as f32 - after).abs() < 0.3, "{}: RANSAC on the turned points {fit} vs {after}", r.file);
     }
     let err = nuscenes::read(&src, Some(&common::tmpdir("no-tables")), None).unwrap_err();
@@ -197,7 +194,7 @@ fn synthetic_sequences_are_deterministic_and_physical() {
         assert!((params.min_points..=params.max_points).contains(&f.points.len()), "{} points", f.points.len());
         let speed = f.ego_speed.unwrap();
         assert!((0.0..=15.0).contains(&speed));
-        let v = compensated_doppler(&f.points, speed);
+        let v = Doppler::Radial.compensated(&f.points, speed);
         for (vi, l) in v.iter().zip(f.labels.as_ref().unwrap()) {
             if *l == 1 {
                 mov.push(vi.abs())
@@ -368,7 +365,14 @@ fn loader_is_deterministic_resamples_and_augments() {
         epoch,
         shard: Shard::WHOLE,
     };
-    let spec = SampleSpec { num_point: 1024, augment: None, compensation: None, evidence: None, static_weights: None };
+    let spec = SampleSpec {
+        num_point: 1024,
+        augment: None,
+        compensation: None,
+        evidence: None,
+        static_weights: None,
+        doppler: Default::default(),
+    };
     let a: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let b: Vec<_> = batches(ds.clone(), spec.clone(), plan(0)).take(2).collect();
     let c: Vec<_> = batches(ds.clone(), spec.clone(), plan(1)).take(2).collect();
@@ -382,6 +386,15 @@ fn loader_is_deterministic_resamples_and_augments() {
     // Speed ground truth comes with the batch.
     let s = Vec::<f32>::try_from(a[0].speed.flatten(0, -1)).unwrap();
     assert_eq!(s[0], ds.frames[&t].ego_speed.unwrap());
+    // v moved into the XY plane (1/cos φ ≥ 1), unless the radar's Doppler is read as
+    // horizontal (`data.doppler`): the same draw, v as it is.
+    let horizontal = SampleSpec { doppler: radarmoseve::egomotion::Doppler::Horizontal, ..spec };
+    let h: Vec<_> = batches(ds.clone(), horizontal, plan(0)).take(1).collect();
+    let v = |x: &Tensor| x.select(-1, 3).abs();
+    assert!(v(&a[0].x1).ge_tensor(&v(&h[0].x1)).all().int64_value(&[]) == 1);
+    assert!(v(&a[0].x1).gt_tensor(&(v(&h[0].x1) + 1e-3)).any().int64_value(&[]) == 1, "some elevated points");
+    let raw = radarmoseve::egomotion::to_xy_plane(&h[0].x1);
+    assert!(raw.equal(&a[0].x1), "the radial reading is the horizontal one moved into the XY plane");
 }
 
 /// What `synth` and `convert` write reads under the authors' rules: 5-column point files,
@@ -426,7 +439,7 @@ fn written_datasets_follow_the_reference_reading_rules() {
 
 /// RANSAC's consensus on a whole frame: (inliers, of which moving).
 fn ransac_consensus(f: &radarmoseve::data::Frame, threshold: f64) -> (usize, usize) {
-    let pts = xy_plane_points(&f.points);
+    let pts = Doppler::Radial.xy_plane_points(&f.points);
     let Some(fit) = ransac_ego_velocity(&pts, threshold, 200, f.number as u64) else {
         return (0, 0);
     };
@@ -582,7 +595,7 @@ fn the_recorded_lateral_speed_is_the_one_the_doppler_shows() {
         if m.yaw_rate.abs() <= 0.1 || f.points.len() < 20 {
             continue;
         }
-        let fit = ransac_adaptive(&xy_plane_points(&f.points), &a, f.number as u64).unwrap();
+        let fit = ransac_adaptive(&Doppler::Radial.xy_plane_points(&f.points), &a, f.number as u64).unwrap();
         assert!(m.lateral.abs() > 0.05, "frame {}: a turn moves the sensor sideways", f.number);
         errors.push(((fit.velocity[0] - m.lateral).abs(), (fit.velocity[1] - m.forward).abs()));
     }
@@ -696,6 +709,7 @@ fn mos_samples_carry_the_static_weight_of_each_of_their_points() {
         compensation: Some(Arc::new(speeds.collect())),
         evidence: Some(radarmoseve::egomotion::Evidence { band: 0.15, margin: None, support: None }),
         static_weights: Some(Arc::new(weighed)),
+        doppler: Default::default(),
     };
     let plan = EpochPlan {
         pairs: pairs::eve_pairs(&ds, Split::Train, 10, 5, true).pairs,
@@ -722,7 +736,6 @@ fn mos_samples_carry_the_static_weight_of_each_of_their_points() {
 #[test]
 fn every_synthetic_point_has_an_origin_that_explains_its_label_and_doppler() {
     use radarmoseve::data::origins::Origin;
-    use radarmoseve::egomotion::compensated_doppler_planar;
     let params = SynthParams::new(Preset::Road, Difficulty::Hard, 300, 21);
     let dir = common::tmpdir("origins").join("ds");
     generate(&params).write(&dir).unwrap();
@@ -737,7 +750,7 @@ fn every_synthetic_point_has_an_origin_that_explains_its_label_and_doppler() {
             assert_eq!(*o == Origin::Mover, l == 1, "frame {}: a {} labelled {l}", f.number, o.name());
         }
         let m = ds.motion[&f.number];
-        let v = compensated_doppler_planar(&f.points, [m.lateral, m.forward]);
+        let v = Doppler::Radial.compensated_planar(&f.points, [m.lateral, m.forward]);
         for (o, v) in origins.iter().zip(v) {
             let e = share_above.entry(*o).or_default();
             e.0 += (v.abs() > params.moving_threshold as f32) as usize;

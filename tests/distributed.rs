@@ -216,6 +216,7 @@ fn gradient_worker() {
         compensation: None,
         evidence: None,
         static_weights: None,
+        doppler: Default::default(),
     };
     let first_batch = |rank| {
         let plan = EpochPlan {

@@ -688,7 +688,9 @@ fn the_selection_runs_inside_stream_pt_on_whole_frames_and_equals_infer() {
 /// inside the traced MOS piece from the estimate's σs, with the threshold's margin
 /// (`model.mos_head=residual`) and the points' support from every point of the frame
 /// (`model.mos_support`), and the Doppler-fit head's static weights
-/// (`model.mos_static_weight`), which the EVE piece hands the MOS piece with its estimate.
+/// (`model.mos_static_weight`), which the EVE piece hands the MOS piece with its estimate;
+/// and v read as horizontal (`data.doppler=horizontal`), which every traced piece takes as
+/// it is.
 #[test]
 fn the_mos_evidence_and_static_weights_run_inside_stream_pt_and_equal_infer() {
     stream_pt_equals_infer(
@@ -699,6 +701,7 @@ fn the_mos_evidence_and_static_weights_run_inside_stream_pt_and_equal_infer() {
             "model.mos_static_weight=true".into(),
             "model.mos_head=residual".into(),
             "model.mos_support=true".into(),
+            "data.doppler=horizontal".into(),
         ],
     );
 }
@@ -742,6 +745,7 @@ fn stream_pt_equals_infer(name: &str, overrides: &[String]) {
     let meta = &got["meta"];
     assert_eq!((meta["num_point"].as_i64(), meta["frame_interval"].as_u64()), (Some(cfg.num_point), Some(10)));
     assert_eq!(meta["version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(meta["doppler"], serde_json::to_value(cfg.data.doppler).unwrap());
     let config = RunDir { root: dir.join("run") }.config_path();
     assert_eq!(meta["config_hash"].as_str(), Some(radarmoseve::fsutil::content_hash(&config).unwrap().as_str()));
     println!("stream.pt from Python: {:.1} frames/s", got["fps"].as_f64().unwrap());

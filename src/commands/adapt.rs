@@ -92,7 +92,13 @@ impl Args {
             reuse(&labels, &record)?;
         } else {
             let input = self.from.input();
-            pseudo_label(&source_abs, &input, Labeller::new(self.settings, &source_cfg.baselines), record, &labels)?;
+            pseudo_label(
+                &source_abs,
+                &input,
+                Labeller::new(self.settings, &source_cfg.baselines, cfg.data.doppler),
+                record,
+                &labels,
+            )?;
         }
         let s = Session::open(cfg, false)?;
         let opts = StageOptions { resume: self.resume, force: false };

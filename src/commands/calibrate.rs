@@ -4,10 +4,10 @@
 //! residuals within 0.5 m/s of it (a robust standard deviation, 1.4826 × the median
 //! absolute deviation, so that moving points and clutter do not inflate it), the share of points
 //! far off the fit, points per frame and the range distribution; and the same fit with the
-//! Doppler read as horizontal, which some radars' fits better (`Reading`).
+//! Doppler read as horizontal, which some radars' fits better (`Doppler`).
 
 use crate::data::Frame;
-use crate::egomotion::{ransac_ego_velocity, robust_residual_sigma, xy_plane_points, OFF_FIT};
+use crate::egomotion::{ransac_ego_velocity, robust_residual_sigma, Doppler, OFF_FIT};
 use serde::Serialize;
 
 const CORE: f64 = 0.3;
@@ -32,20 +32,10 @@ pub struct Calibration {
     /// |Forward ego speed| of the fit (m/s), which needs no odometry: median and 90th
     /// percentile over the frames.
     pub speed: [f64; 2],
-    /// The same fit with v read as the horizontal component of the velocity, as it is
-    /// (`Reading::Horizontal`): its residual σ and share off the fit, to set beside
-    /// `residual_sigma` and `off_fit`, which read v the project's way.
+    /// The same fit with v read as the horizontal component of the velocity
+    /// (`Doppler::Horizontal`): its residual σ and share off the fit, to set beside
+    /// `residual_sigma` and `off_fit`, which read it as radial (`data.doppler`'s default).
     pub horizontal: [f64; 2],
-}
-
-/// How a frame's Doppler v is read for the fit. The project reads it as the velocity
-/// along the 3-D line of sight and moves it into the XY plane (v / cos φ, as the reference
-/// does). A radar whose elevation φ is poorly resolved, or whose v already is the
-/// horizontal component, fits the static world better with v as it is.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Reading {
-    Radial,
-    Horizontal,
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -58,11 +48,8 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 
 /// A frame's RANSAC ego-velocity fit's |forward speed| and the Doppler residuals around
 /// it, with v read as `reading` says.
-fn residuals(f: &Frame, reading: Reading) -> Option<(f64, Vec<f64>)> {
-    let pts = match reading {
-        Reading::Radial => xy_plane_points(&f.points),
-        Reading::Horizontal => f.points.clone(),
-    };
+fn residuals(f: &Frame, reading: Doppler) -> Option<(f64, Vec<f64>)> {
+    let pts = reading.xy_plane_points(&f.points);
     let fit = ransac_ego_velocity(&pts, THRESHOLD, ITERATIONS, f.number as u64)?;
     Some((fit.forward_speed().abs(), pts.iter().filter_map(|p| fit.residual(p)).collect()))
 }
@@ -75,7 +62,7 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         .collect();
     let (mut sigmas, mut stds, mut speeds, mut off, mut total) = (Vec::new(), Vec::new(), Vec::new(), 0usize, 0usize);
     let fitted = |reading| frames.iter().filter(|f| f.points.len() >= 10).filter_map(move |f| residuals(f, reading));
-    for (speed, r) in fitted(Reading::Radial) {
+    for (speed, r) in fitted(Doppler::Radial) {
         speeds.push(speed);
         sigmas.push(robust_residual_sigma(&r));
         let near: Vec<f64> = r.iter().copied().filter(|x| x.abs() <= CORE).collect();
@@ -85,7 +72,7 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         total += r.len();
     }
     let (mut horizontal_sigmas, mut horizontal_off, mut horizontal_total) = (Vec::new(), 0usize, 0usize);
-    for (_, r) in fitted(Reading::Horizontal) {
+    for (_, r) in fitted(Doppler::Horizontal) {
         horizontal_sigmas.push(robust_residual_sigma(&r));
         horizontal_off += r.iter().filter(|x| x.abs() > OFF_FIT).count();
         horizontal_total += r.len();
@@ -158,7 +145,7 @@ mod tests {
 
     /// Static points ahead at up to 30° of elevation, for a sensor moving forward at 15 m/s,
     /// with v the velocity along the 3-D line of sight or its horizontal component.
-    fn frames(reading: Reading) -> Vec<Frame> {
+    fn frames(reading: Doppler) -> Vec<Frame> {
         (0..3)
             .map(|n| {
                 let points = (0..60)
@@ -166,8 +153,8 @@ mod tests {
                         let (x, y) = (-20.0 + (i as f32) * 0.7, 8.0 + ((i * 7 + n) % 13) as f32);
                         let z = (i % 5) as f32 * 0.15 * y.hypot(x);
                         let along = match reading {
-                            Reading::Radial => (x * x + y * y + z * z).sqrt(),
-                            Reading::Horizontal => x.hypot(y),
+                            Doppler::Radial => (x * x + y * y + z * z).sqrt(),
+                            Doppler::Horizontal => x.hypot(y),
                         };
                         [x, y, z, -15.0 * y / along]
                     })
@@ -179,10 +166,10 @@ mod tests {
 
     #[test]
     fn the_doppler_is_measured_in_both_readings_and_the_right_one_fits() {
-        let radial = measure(&frames(Reading::Radial));
+        let radial = measure(&frames(Doppler::Radial));
         assert!(radial.residual_sigma < 1e-3 && radial.off_fit == 0.0, "{radial:?}");
         assert!(radial.horizontal[1] > 0.2, "elevated points are off the horizontal fit: {radial:?}");
-        let horizontal = measure(&frames(Reading::Horizontal));
+        let horizontal = measure(&frames(Doppler::Horizontal));
         assert!(horizontal.horizontal[0] < 1e-3 && horizontal.horizontal[1] == 0.0, "{horizontal:?}");
         assert!(horizontal.off_fit > 0.2, "elevated points are off the radial fit: {horizontal:?}");
         let line = readings(&horizontal);

@@ -12,7 +12,6 @@
 //! `stream_select.pt` reads no shape back into Rust and takes any number of points. Every file carries `radarmoseve.json` (N, a, the model's sizes, the config's hash,
 //! the project's version) as a TorchScript extra file.
 
-use crate::egomotion::to_xy_plane;
 use crate::model::{EveOutput, Level};
 use crate::neighbours::NeighbourBackend;
 use crate::predict::Deployable;
@@ -123,7 +122,7 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
 /// Traces every model into `dir`.
 fn write_models(d: &Deployable, n: i64, dir: &Path, bar: &Progress) -> Result<()> {
     let ex: Vec<Tensor> = (0..3).map(|i| example(n, 100 + i)).collect();
-    let xy: Vec<Tensor> = ex.iter().map(to_xy_plane).collect();
+    let xy: Vec<Tensor> = ex.iter().map(|x| d.to_xy_plane(x)).collect();
     // An estimate as MOS's encoder takes it: either head's width, or the selection's.
     let estimate = tch::no_grad(|| selected(d, &ex[0], &d.eve(&xy[0], &xy[1])));
     export_stream(d, &ex, &estimate, dir, bar)?;
@@ -160,6 +159,8 @@ fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
         "nblocks": m.nblocks,
         "input_channels": ["x", "y", "z", "v"],
         "axes": "x right, y forward, z up (m); v the radial velocity (m/s), negative for a static point ahead of a forward-moving sensor",
+        // How the modules read v: along the 3-D line of sight, or its horizontal component.
+        "doppler": cfg.data.doppler,
         "eve_velocity": m.eve_velocity,
         "mos_velocity": m.mos_velocity,
         "mos_evidence": m.mos_evidence,
@@ -231,24 +232,24 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// → logits of t).
 fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, bar: &Progress) -> Result<()> {
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
-    let network = tch::no_grad(|| d.eve(&to_xy_plane(&ex[0]), &to_xy_plane(&ex[1])));
+    let network = tch::no_grad(|| d.eve(&d.to_xy_plane(&ex[0]), &d.to_xy_plane(&ex[1])));
     let eve = EveOutput::of(estimate);
     let (eve_shapes, mos_shapes) = tch::no_grad(|| {
-        let x = to_xy_plane(&ex[0]);
+        let x = d.to_xy_plane(&ex[0]);
         (shapes(&d.eve.encode(&x)), shapes(&d.mos.encode(&d.mos_input(&x, &eve, &x))))
     });
     let eve_packed: Vec<Tensor> =
-        tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&to_xy_plane(p)))).collect());
+        tch::no_grad(|| ex[..2].iter().map(|p| pack(&d.eve.encode(&d.to_xy_plane(p)))).collect());
     let mos_packed: Vec<Tensor> = tch::no_grad(|| {
         ex[..2]
             .iter()
             .map(|p| {
-                let x = to_xy_plane(p);
+                let x = d.to_xy_plane(p);
                 pack(&d.mos.encode(&d.mos_input(&x, &eve, &x)))
             })
             .collect()
     });
-    trace_to(bar, &paths[0], STREAM[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&to_xy_plane(&x[0])))])?;
+    trace_to(bar, &paths[0], STREAM[0], &ex[..1], &mut |x| vec![pack(&d.eve.encode(&d.to_xy_plane(&x[0])))])?;
     trace_to(bar, &paths[1], STREAM[1], &eve_packed, &mut |x| {
         vec![d.eve.decode(&unpack(&x[0], &eve_shapes), Some(&unpack(&x[1], &eve_shapes)))]
     })?;
@@ -259,7 +260,7 @@ fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, b
     // the graph reads none of its sizes.
     let whole = example(ex[0].size()[1] + 37, 103);
     trace_to(bar, &paths[3], STREAM[3], &[ex[0].shallow_clone(), estimate.shallow_clone(), whole], &mut |x| {
-        vec![pack(&d.mos.encode(&d.mos_input(&to_xy_plane(&x[0]), &EveOutput::of(&x[1]), &to_xy_plane(&x[2]))))]
+        vec![pack(&d.mos.encode(&d.mos_input(&d.to_xy_plane(&x[0]), &EveOutput::of(&x[1]), &d.to_xy_plane(&x[2]))))]
     })?;
     trace_to(bar, &paths[4], STREAM[4], &mos_packed, &mut |x| {
         vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]
@@ -273,7 +274,7 @@ fn selected(d: &Deployable, raw: &Tensor, network: &Tensor) -> Tensor {
     if !d.selects() {
         return network.shallow_clone();
     }
-    d.estimate(&to_xy_plane(raw), EveOutput::of(network)).packed()
+    d.estimate(&d.to_xy_plane(raw), EveOutput::of(network)).packed()
 }
 
 /// Builds `moseve.pt` and `stream.pt` from the traced pieces in a stage folder (argv 1)

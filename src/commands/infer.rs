@@ -7,7 +7,7 @@
 use crate::data::bag::{self, msgs::Header, output::OutBag, output::Points};
 use crate::data::source::{self, ReadOptions, SourceFormat};
 use crate::data::Frame;
-use crate::egomotion::{ransac_adaptive, xy_plane_points};
+use crate::egomotion::ransac_adaptive;
 use crate::predict::{
     history, Deployable, EgoEstimate, Estimates, Flag, Limits, Predictor, Stream, Trust, DEFAULT_VOTES,
 };
@@ -284,8 +284,9 @@ impl Job<'_> {
                     streamed(&mut stream, f, a)
                 }
             };
-            let ransac_speed = ransac_adaptive(&xy_plane_points(&f.points), &ransac, seed ^ f.number as u64)
-                .map_or(String::new(), |fit| format!("{:.4}", fit.forward_speed()));
+            let ransac_speed =
+                ransac_adaptive(&self.cfg.data.doppler.xy_plane_points(&f.points), &ransac, seed ^ f.number as u64)
+                    .map_or(String::new(), |fit| format!("{:.4}", fit.forward_speed()));
             let truth = f.ego_speed.map_or(String::new(), |s| format!("{s:.4}"));
             let (count, number) = (f.points.len().to_string(), f.number.to_string());
             match result {

@@ -184,7 +184,14 @@ impl Args {
                 Outcome::Predicted { estimate, flag, rows } => {
                     let tail = p.net.sigma_tail() as f32;
                     (
-                        Some(Predicted::new(estimate, tail, flag.map(Flag::name), rows, self.object_radius)),
+                        Some(Predicted::new(
+                            estimate,
+                            tail,
+                            flag.map(Flag::name),
+                            rows,
+                            self.object_radius,
+                            p.cfg.data.doppler,
+                        )),
                         "ok".to_string(),
                     )
                 }

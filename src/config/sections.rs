@@ -239,6 +239,10 @@ pub struct DataConfig {
     /// Which frames the velocity pass predicts: `reference` (those whose pair passes the
     /// EVE filter, as the authors' code) or `all` (every frame with t − a, as at deployment).
     pub velocity_frames: VelocityFrames,
+    /// What the radar's Doppler v is: `radial` (along the 3-D line of sight, moved into the
+    /// XY plane by 1/cos φ, as the reference) or `horizontal` (its horizontal component, as
+    /// it is); `data calibrate` fits both.
+    pub doppler: crate::egomotion::Doppler,
 }
 
 impl DataConfig {
@@ -258,6 +262,7 @@ impl Default for DataConfig {
             speed_noise: 0.2,
             frame_rate_hz: 10.0,
             velocity_frames: VelocityFrames::Reference,
+            doppler: crate::egomotion::Doppler::Radial,
         }
     }
 }

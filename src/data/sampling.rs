@@ -3,7 +3,7 @@
 
 use super::Dataset;
 use super::{Speeds, StaticWeights};
-use crate::egomotion::{compensate_planar, static_weight_input, static_weights_at, to_xy_plane, Velocity};
+use crate::egomotion::{compensate_planar, static_weight_input, static_weights_at, Doppler, Velocity};
 use crate::rng::Rng;
 use std::sync::Arc;
 use tch::{Kind, Tensor};
@@ -33,6 +33,8 @@ pub struct SampleSpec {
     /// velocity pass; each sampled point takes the weight of those nearest to it, appended
     /// after the evidence.
     pub static_weights: Option<Arc<StaticWeights>>,
+    /// How the frames' v is moved into the XY plane (`data.doppler`).
+    pub doppler: Doppler,
 }
 
 /// One drawn pair, before collation.
@@ -149,7 +151,7 @@ fn compensated(x: &Tensor, samples: &[Sample], i: usize) -> Tensor {
 
 /// Every point of frame `i` of each sample, v in the XY plane, `B×M×4` with M the largest
 /// frame's size and the smaller frames padded with rows of NaN (which support nothing).
-fn whole_frames(samples: &[Sample], i: usize) -> Tensor {
+fn whole_frames(samples: &[Sample], i: usize, doppler: Doppler) -> Tensor {
     let frames: Vec<&[f32]> =
         samples.iter().map(|s| s.whole.as_ref().expect("every frame in every sample")[i].as_slice()).collect();
     let m = frames.iter().map(|f| f.len() / 4).max().unwrap_or(0).max(1);
@@ -157,7 +159,7 @@ fn whole_frames(samples: &[Sample], i: usize) -> Tensor {
     for (row, f) in flat.chunks_mut(m * 4).zip(&frames) {
         row[..f.len()].copy_from_slice(f);
     }
-    to_xy_plane(&Tensor::from_slice(&flat).view([samples.len() as i64, m as i64, 4]))
+    doppler.to_xy_plane(&Tensor::from_slice(&flat).view([samples.len() as i64, m as i64, 4]))
 }
 
 pub fn collate(samples: &[Sample], spec: &SampleSpec) -> Batch {
@@ -171,13 +173,13 @@ pub fn collate(samples: &[Sample], spec: &SampleSpec) -> Batch {
     let scale = stack(&|s| std::slice::from_ref(&s.scale), 1);
     let shift = stack(&|s| &s.shift, 3);
     let frame = |i: usize| {
-        let x = compensated(&to_xy_plane(&stack(&|s| &s.raw[i], 4)), samples, i);
+        let x = compensated(&spec.doppler.to_xy_plane(&stack(&|s| &s.raw[i], 4)), samples, i);
         // The evidence of the points as measured, before the augmentation moves them.
         let evidence = spec.evidence.map(|evidence| {
             let sigma: Vec<f32> =
                 samples.iter().flat_map(|s| s.comp_speed.unwrap()[i].sigma.unwrap_or([f32::NAN; 2])).collect();
             let frame = match &samples[0].whole {
-                Some(_) => compensated(&whole_frames(samples, i), samples, i),
+                Some(_) => compensated(&whole_frames(samples, i, spec.doppler), samples, i),
                 None => x.shallow_clone(),
             };
             evidence.of(&x, &Tensor::from_slice(&sigma), &frame)

@@ -2,6 +2,7 @@
 //! speed s has radial velocity (in the XY plane) v = −s · y / |xy|.
 
 use crate::points::{points_to_tensor, tensor_to_points};
+use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
 /// A frame's ego velocity in the XY plane (m/s): forward (along y) and lateral (along x,
@@ -165,23 +166,48 @@ pub fn compensate_planar(x: &Tensor, velocity: &Tensor) -> Tensor {
     Tensor::cat(&[xyz, v.unsqueeze(-1)], -1)
 }
 
-/// A frame's raw points with v moved into the XY plane (the baselines' input).
-pub fn xy_plane_points(raw: &[[f32; 4]]) -> Vec<[f32; 4]> {
-    tensor_to_points(&to_xy_plane(&points_to_tensor(raw)))
+/// What a radar's Doppler velocity v is (`data.doppler`), which decides how it is moved
+/// into the XY plane, where the ego motion and the compensation are planar:
+/// - `radial`: the velocity along the 3-D line of sight, moved by 1/cos φ (`to_xy_plane`),
+///   as the reference reads it;
+/// - `horizontal`: already the horizontal component, taken as it is. A radar whose
+///   elevation φ is poorly resolved fits the static world better so: 1/cos φ of a noisy
+///   φ adds noise to every elevated point (`data calibrate` fits both readings).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Doppler {
+    #[default]
+    Radial,
+    Horizontal,
 }
 
-/// The compensated radial velocity v' of each raw point, for a forward ego speed: the
-/// planar one with no lateral speed, which changes no bit of the forward compensation.
-pub fn compensated_doppler(raw: &[[f32; 4]], speed: f32) -> Vec<f32> {
-    compensated_doppler_planar(raw, [0.0, speed as f64])
-}
+impl Doppler {
+    /// Points `…×4` with v in the XY plane.
+    pub fn to_xy_plane(self, x: &Tensor) -> Tensor {
+        match self {
+            Doppler::Radial => to_xy_plane(x),
+            Doppler::Horizontal => x.shallow_clone(),
+        }
+    }
 
-/// The compensated radial velocity v' of each raw point, for a planar ego velocity
-/// (lateral, forward).
-pub fn compensated_doppler_planar(raw: &[[f32; 4]], velocity: [f64; 2]) -> Vec<f32> {
-    let x = to_xy_plane(&points_to_tensor(raw).unsqueeze(0));
-    let v = Tensor::from_slice(&velocity.map(|c| c as f32));
-    Vec::<f32>::try_from(compensate_planar(&x, &v).select(-1, 3).flatten(0, -1)).expect("float32 velocities")
+    /// A frame's raw points with v in the XY plane (the baselines' input).
+    pub fn xy_plane_points(self, raw: &[[f32; 4]]) -> Vec<[f32; 4]> {
+        tensor_to_points(&self.to_xy_plane(&points_to_tensor(raw)))
+    }
+
+    /// The compensated velocity v' of each raw point, for a forward ego speed: the planar
+    /// one with no lateral speed, which changes no bit of the forward compensation.
+    pub fn compensated(self, raw: &[[f32; 4]], speed: f32) -> Vec<f32> {
+        self.compensated_planar(raw, [0.0, speed as f64])
+    }
+
+    /// The compensated velocity v' of each raw point, for a planar ego velocity
+    /// (lateral, forward).
+    pub fn compensated_planar(self, raw: &[[f32; 4]], velocity: [f64; 2]) -> Vec<f32> {
+        let x = self.to_xy_plane(&points_to_tensor(raw).unsqueeze(0));
+        let v = Tensor::from_slice(&velocity.map(|c| c as f32));
+        Vec::<f32>::try_from(compensate_planar(&x, &v).select(-1, 3).flatten(0, -1)).expect("float32 velocities")
+    }
 }
 
 #[cfg(test)]
@@ -269,6 +295,19 @@ mod tests {
         assert!(margin[0] > 0.0 && margin[0] == plain[0] && margin[1] == plain[1]);
         let flag = Vec::<f32>::try_from(out.select(-1, 3).flatten(0, -1)).unwrap();
         assert_eq!(flag, got.iter().map(|&s| s as u8 as f32).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_radial_doppler_is_moved_into_the_xy_plane_and_a_horizontal_one_is_taken_as_it_is() {
+        // 30° above the horizon, 10 m/s along the line of sight: 10 / cos 30° in the plane.
+        let x = Tensor::from_slice(&[0.0f32, 3f32.sqrt(), 1.0, -10.0]).view([1, 1, 4]);
+        let radial = Vec::<f32>::try_from(Doppler::Radial.to_xy_plane(&x).flatten(0, -1)).unwrap();
+        assert!((radial[3] + 10.0 / (3f32.sqrt() / 2.0)).abs() < 1e-4, "{radial:?}");
+        assert!(Doppler::Horizontal.to_xy_plane(&x).equal(&x));
+        // A static point ahead of a sensor at 5 m/s whose v is horizontal: v' = 0 when read so.
+        let raw = [[0.0f32, 3f32.sqrt(), 1.0, -5.0]];
+        assert_eq!(Doppler::Horizontal.compensated(&raw, 5.0), [0.0]);
+        assert!(Doppler::Radial.compensated(&raw, 5.0)[0] < -0.5);
     }
 
     #[test]

@@ -14,8 +14,8 @@ mod static_weight;
 mod weighted;
 
 pub use doppler::{
-    compensate, compensate_planar, compensated_doppler, compensated_doppler_planar, forward_projection, to_xy_plane,
-    xy_plane_points, Evidence, Support, Velocity, EVIDENCE_BASE_CHANNELS,
+    compensate, compensate_planar, forward_projection, to_xy_plane, Doppler, Evidence, Support, Velocity,
+    EVIDENCE_BASE_CHANNELS,
 };
 pub use fit::{fit_ego_velocity, robust_residual_sigma, OFF_FIT};
 pub use ransac::{

@@ -79,7 +79,8 @@ pub fn evaluate(s: &Session, split: Split) -> Result<Evaluation> {
         }
     }
     let th = s.cfg().baselines.mos_threshold;
-    let origins = mos_data.as_ref().and_then(|m| origins::table(s.data(), m.samples.get(s), &mos, th));
+    let origins =
+        mos_data.as_ref().and_then(|m| origins::table(s.data(), m.samples.get(s), &mos, th, s.cfg().data.doppler));
     if let Some(errors) = &origins {
         notes.push(format!("errors by origin (origins.csv): a static origin's share of points called moving; a mover's share missed, split at |v'| = {th} m/s with the sensor's true velocity (motion.csv), which the threshold with the true velocity cannot see below"));
         for e in errors.iter().filter(|e| e.unmatched > 0) {

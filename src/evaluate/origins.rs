@@ -8,7 +8,7 @@ use super::method::{MethodId, MosRows, Scored};
 use super::samples::RawSample;
 use crate::data::origins::Origin;
 use crate::data::Dataset;
-use crate::egomotion::compensated_doppler_planar;
+use crate::egomotion::Doppler;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 
@@ -53,7 +53,13 @@ pub struct OriginErrors {
 
 /// The table, where the dataset records each point's origin and the sensor's true motion
 /// (the synthetic data does); none otherwise.
-pub fn table(ds: &Dataset, samples: &[RawSample], mos: &[MosRows], threshold: f64) -> Option<Vec<OriginErrors>> {
+pub fn table(
+    ds: &Dataset,
+    samples: &[RawSample],
+    mos: &[MosRows],
+    threshold: f64,
+    doppler: Doppler,
+) -> Option<Vec<OriginErrors>> {
     if ds.origins.is_empty() || ds.motion.is_empty() {
         return None;
     }
@@ -79,7 +85,7 @@ pub fn table(ds: &Dataset, samples: &[RawSample], mos: &[MosRows], threshold: f6
             };
             let v = true_speed
                 .entry(*frame)
-                .or_insert_with(|| compensated_doppler_planar(&f.points, [motion.lateral, motion.forward]));
+                .or_insert_with(|| doppler.compensated_planar(&f.points, [motion.lateral, motion.forward]));
             let identity: Vec<usize>;
             let index: Option<&[usize]> = match m.scored {
                 Scored::Frame => {
@@ -162,7 +168,7 @@ mod tests {
             rows: vec![(7, vec![1, 0, 1], vec![1, 0, 0])],
             scored: Scored::Sampled,
         };
-        let t = table(&ds, &[sample], &[threshold, sampled], 0.6).unwrap();
+        let t = table(&ds, &[sample], &[threshold, sampled], 0.6, Doppler::Radial).unwrap();
         let c = |points, wrong| Count { points, wrong };
         assert_eq!(t[0].false_moving[&Origin::World], c(1, 0));
         assert_eq!(t[0].false_moving[&Origin::Ghost], c(1, 1));
@@ -172,6 +178,6 @@ mod tests {
         assert_eq!((t[1].movers_below, t[1].movers_above, t[1].unmatched), (c(0, 0), c(1, 0), 0));
         // Without origins there is no table.
         let bare = Dataset { origins: Default::default(), ..ds };
-        assert!(table(&bare, &[], &[], 0.6).is_none());
+        assert!(table(&bare, &[], &[], 0.6, Doppler::Radial).is_none());
     }
 }

@@ -1,7 +1,6 @@
 //! The evaluated frame pairs as plain points, for the classical methods: the same samples
 //! the learned models are evaluated on.
 
-use crate::egomotion::xy_plane_points;
 use crate::points::tensor_to_points;
 use crate::run::Session;
 use crate::task::Task;
@@ -32,7 +31,7 @@ pub fn raw_samples(s: &Session, pairs: Vec<(u32, u32)>) -> Vec<RawSample> {
         let speeds = Vec::<f32>::try_from(b.speed.flatten(0, -1)).unwrap();
         for (i, &(frame, _)) in b.frames.iter().enumerate() {
             let row = i as i64;
-            let full = xy_plane_points(&s.data().frames[&frame].points);
+            let full = s.cfg().data.doppler.xy_plane_points(&s.data().frames[&frame].points);
             let cur = tensor_to_points(&b.x1.get(row));
             out.push(RawSample {
                 frame,

@@ -40,10 +40,11 @@ impl<'a> Predicted<'a> {
         flag: Option<&'static str>,
         rows: &'a [([f32; 4], f32)],
         object_radius: f64,
+        doppler: crate::egomotion::Doppler,
     ) -> Predicted<'a> {
         let points: Vec<[f32; 4]> = rows.iter().map(|(p, _)| *p).collect();
         let v = estimate.velocity();
-        let compensated = crate::egomotion::compensated_doppler_planar(&points, [v.lateral as f64, v.forward as f64]);
+        let compensated = doppler.compensated_planar(&points, [v.lateral as f64, v.forward as f64]);
         Predicted { estimate, sigma_tail, flag, rows, compensated, objects: objects(rows, object_radius) }
     }
 }
@@ -273,7 +274,7 @@ mod tests {
         let e = EgoEstimate { speed: 2.0, sigma: Some(0.1), lateral: None, lateral_sigma: None };
         // The second point is static, straight ahead: its compensated Doppler is 0.
         let rows = [([1.0, 2.0, 3.0, -1.5], 0.75), ([0.0, 10.0, 0.0, -2.0], 0.25)];
-        let p = Predicted::new(&e, 1.0, None, &rows, 1.0);
+        let p = Predicted::new(&e, 1.0, None, &rows, 1.0, crate::egomotion::Doppler::Radial);
         let frame = LiveFrame { number: 7, stamp_ns: 1_500_000_000, frame_id: "radar", predicted: None };
         let c = point_cloud(&frame, &p);
         assert_eq!(c.data.len(), 2 * POINT_STRIDE as usize);

@@ -3,7 +3,7 @@
 use super::selection;
 use crate::config::{Config, EgoMotion, EveEstimate, MosVelocity};
 use crate::egomotion::select::Ready;
-use crate::egomotion::{compensate, compensate_planar, static_weight_input, to_xy_plane, Evidence};
+use crate::egomotion::{compensate, compensate_planar, static_weight_input, Doppler, Evidence};
 use crate::model::{EveOutput, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
@@ -27,6 +27,8 @@ pub struct Deployable {
     static_weight: bool,
     /// The learned selection that replaces EVE's estimate (`model.eve_estimate`).
     selector: Option<Ready>,
+    /// How a raw frame's v is moved into the XY plane (`data.doppler`).
+    doppler: Doppler,
 }
 
 impl Deployable {
@@ -78,6 +80,7 @@ impl Deployable {
             evidence: cfg.mos_evidence(),
             static_weight: m.mos_static_weight,
             selector: None,
+            doppler: cfg.data.doppler,
         }
     }
 
@@ -112,6 +115,17 @@ impl Deployable {
         self.selector.as_ref().map_or(1.0, Ready::tail)
     }
 
+    /// Raw points `…×4` with v in the XY plane, as the networks take them (`data.doppler`).
+    pub fn to_xy_plane(&self, raw: &Tensor) -> Tensor {
+        self.doppler.to_xy_plane(raw)
+    }
+
+    /// A frame's raw points as the selection and the support take them: `M×4`, v in the
+    /// XY plane.
+    pub fn frame_points(&self, raw: &[[f32; 4]]) -> Tensor {
+        selection::frame_points(raw, self.doppler)
+    }
+
     /// Whether the estimate is the learned selection's.
     pub fn selects(&self) -> bool {
         self.selector.is_some()
@@ -132,7 +146,7 @@ impl Deployable {
     /// selection, where the run has one, chooses among the sets of these points, and they
     /// are the whole frames the support comes from.
     pub fn forward(&self, p0: &Tensor, p1: &Tensor, p2: &Tensor) -> (Tensor, Tensor) {
-        let (x0, x1, x2) = (to_xy_plane(p0), to_xy_plane(p1), to_xy_plane(p2));
+        let (x0, x1, x2) = (self.to_xy_plane(p0), self.to_xy_plane(p1), self.to_xy_plane(p2));
         let s0 = self.estimate(&x0, EveOutput::of(&self.eve(&x0, &x1)));
         let s1 = self.estimate(&x1, EveOutput::of(&self.eve(&x1, &x2)));
         let logits = self.mos(&self.mos_input(&x0, &s0, &x0), &self.mos_input(&x1, &s1, &x1));

@@ -8,10 +8,10 @@
 //! every point gets at least `votes` predictions. The ego speed of a frame is the mean of
 //! `votes` EVE predictions on independent resamples of (t, t − a).
 
-use super::{selection, Deployable};
+use super::Deployable;
 use crate::config::Config;
 use crate::data::{sampling, Frame, Weighed};
-use crate::egomotion::{static_weights_at, to_xy_plane};
+use crate::egomotion::static_weights_at;
 use crate::model::{EgoEstimate, EveOutput};
 use crate::points::{points_to_tensor, tensor_to_points};
 use crate::rng::Rng;
@@ -106,7 +106,9 @@ impl<'a> Predictor<'a> {
         let mut rng = Rng::derive(seed, &[cur.number as u64, 1]);
         let x1 = Tensor::stack(&(0..self.votes).map(|_| resample(cur, self.n, &mut rng)).collect::<Vec<_>>(), 0);
         let x2 = Tensor::stack(&(0..self.votes).map(|_| resample(prev, self.n, &mut rng)).collect::<Vec<_>>(), 0);
-        let s = self.net.eve(&to_xy_plane(&x1.to_device(self.device)), &to_xy_plane(&x2.to_device(self.device)));
+        let s = self
+            .net
+            .eve(&self.net.to_xy_plane(&x1.to_device(self.device)), &self.net.to_xy_plane(&x2.to_device(self.device)));
         let s = EveOutput::of(&s);
         let weighed = s.static_weight.as_ref().filter(|_| self.net.takes_static_weights()).map(|w| {
             let points = Tensor::cat(&[x1.narrow(-1, 0, 3), w.to_device(Device::Cpu).unsqueeze(-1)], -1);
@@ -122,7 +124,7 @@ impl<'a> Predictor<'a> {
             return FrameEstimate { ego: network, weighed };
         }
         // The selection sees every point of the frame and the network's mean estimate.
-        let full = selection::frame_points(&cur.points).unsqueeze(0).to_device(self.device);
+        let full = self.net.frame_points(&cur.points).unsqueeze(0).to_device(self.device);
         FrameEstimate { ego: self.net.estimate(&full, EveOutput::of_estimate(network)).row(0), weighed }
     }
 
@@ -161,7 +163,7 @@ impl<'a> Predictor<'a> {
             }
         }
         // The support comes from every point of each frame.
-        let whole = [cur, prev].map(|f| selection::frame_points(&f.points).unsqueeze(0).to_device(self.device));
+        let whole = [cur, prev].map(|f| self.net.frame_points(&f.points).unsqueeze(0).to_device(self.device));
         let (mut sum, mut count) = (vec![0f64; m], vec![0u32; m]);
         for group in chunks.chunks(self.batch) {
             let x1 = Tensor::stack(
@@ -174,10 +176,16 @@ impl<'a> Predictor<'a> {
             let x2 = Tensor::stack(&group.iter().map(|_| resample(prev, self.n, rng)).collect::<Vec<_>>(), 0);
             let (s1, s2) = (self.estimate_for(estimates.0, &x1), self.estimate_for(estimates.1, &x2));
             let g = group.len() as i64;
-            let c1 =
-                self.net.mos_input(&to_xy_plane(&x1.to_device(self.device)), &s1, &whole[0].expand([g, -1, -1], false));
-            let c2 =
-                self.net.mos_input(&to_xy_plane(&x2.to_device(self.device)), &s2, &whole[1].expand([g, -1, -1], false));
+            let c1 = self.net.mos_input(
+                &self.net.to_xy_plane(&x1.to_device(self.device)),
+                &s1,
+                &whole[0].expand([g, -1, -1], false),
+            );
+            let c2 = self.net.mos_input(
+                &self.net.to_xy_plane(&x2.to_device(self.device)),
+                &s2,
+                &whole[1].expand([g, -1, -1], false),
+            );
             let prob = self.net.mos(&c1, &c2).softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
             let prob = Vec::<f32>::try_from(prob.flatten(0, -1)).unwrap();
             for (j, &i) in group.iter().flatten().enumerate() {

@@ -13,7 +13,7 @@ use crate::config::Config;
 use crate::egomotion::select::{
     nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, FEATURES, SPARSE_POINTS,
 };
-use crate::egomotion::to_xy_plane;
+use crate::egomotion::Doppler;
 use crate::metrics::{Calibration, EveMetrics, GAUSSIAN_1_SIGMA, GAUSSIAN_2_SIGMA};
 use crate::model::{EgoEstimate, EveOutput};
 use crate::points::points_to_tensor;
@@ -33,8 +33,8 @@ pub fn sets(cfg: &Config) -> Sets {
 }
 
 /// A frame's raw points as the selection takes them: `M×4`, v in the XY plane.
-pub fn frame_points(raw: &[[f32; 4]]) -> Tensor {
-    to_xy_plane(&points_to_tensor(raw))
+pub fn frame_points(raw: &[[f32; 4]], doppler: Doppler) -> Tensor {
+    doppler.to_xy_plane(&points_to_tensor(raw))
 }
 
 /// The selection's estimate of a frame (`points` `M×4`, v in the XY plane) from the first
@@ -88,7 +88,12 @@ pub fn apply(selector: &Selector, s: &Session, rows: &[SpeedRow]) -> Vec<SpeedRo
     rows.iter()
         .inspect(|_| bar.advance())
         .map(|r| {
-            let e = estimate(&selector, &frame_points(&s.data().frames[&r.frames.0].points), &network_of(r)).row(0);
+            let e = estimate(
+                &selector,
+                &frame_points(&s.data().frames[&r.frames.0].points, s.cfg().data.doppler),
+                &network_of(r),
+            )
+            .row(0);
             let known = |v: Option<f32>| v.unwrap_or(f32::NAN);
             SpeedRow {
                 speed: e.speed,
@@ -109,7 +114,7 @@ fn labelled(selector: &Ready, s: &Session, rows: &[SpeedRow], split: &str) -> Ve
         .inspect(|_| bar.advance())
         .map(|r| {
             let (v, sigma) = candidate_of(&network_of(r));
-            let points = frame_points(&s.data().frames[&r.frames.0].points);
+            let points = frame_points(&s.data().frames[&r.frames.0].points, s.cfg().data.doppler);
             (selector.candidates(&points, &v, sigma.as_ref()), r.truth)
         })
         .collect()

@@ -9,9 +9,8 @@
 //! `a` frames, so a stream costs one encoder pass per frame per network, where the
 //! three-frame `Deployable::forward` encodes five frames.
 
-use super::{selection, Deployable};
+use super::Deployable;
 use crate::data::{sampling, Frame};
-use crate::egomotion::to_xy_plane;
 use crate::model::{EveOutput, Level};
 use std::collections::VecDeque;
 use tch::{Device, Kind, Tensor};
@@ -98,11 +97,11 @@ impl<'a> Stream<'a> {
         }
         tch::no_grad(|| {
             let raw = self.sample(frame);
-            let x = to_xy_plane(&raw.to_device(self.device));
+            let x = self.net.to_xy_plane(&raw.to_device(self.device));
             let eve = self.net.eve.encode(&x);
             let previous = (self.ring.len() == self.interval).then(|| self.ring.front().unwrap());
             // The selection and the support see every point of the frame, not the sample.
-            let whole = selection::frame_points(&frame.points).unsqueeze(0).to_device(self.device);
+            let whole = self.net.frame_points(&frame.points).unsqueeze(0).to_device(self.device);
             let speed = previous.map(|p| {
                 let network = EveOutput::of(&self.net.eve.decode(&eve, Some(&p.eve)));
                 if !self.net.selects() {

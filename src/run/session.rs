@@ -179,6 +179,7 @@ impl Session {
             compensation: speeds.cloned(),
             evidence,
             static_weights,
+            doppler: d.doppler,
         }
     }
 

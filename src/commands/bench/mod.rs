@@ -343,7 +343,7 @@ fn stream(opts: &BenchOptions) -> Vec<BenchRow> {
 fn selection(opts: &BenchOptions, points: &[[f32; 4]]) -> BenchRow {
     use crate::predict::selection;
     let ready = crate::egomotion::select::Selector::untrained(selection::sets(&opts.cfg), 0.5).on(opts.device);
-    let full = selection::frame_points(points).to_device(opts.device);
+    let full = selection::frame_points(points, opts.cfg.data.doppler).to_device(opts.device);
     let estimate = crate::model::EgoEstimate { speed: 8.0, sigma: None, lateral: Some(0.0), lateral_sigma: None };
     let network = crate::model::EveOutput::repeated(estimate, 1, opts.device);
     let timing = time(opts, "selection", || {
@@ -387,6 +387,7 @@ fn loader(opts: &BenchOptions) -> BenchRow {
         compensation: None,
         evidence: None,
         static_weights: None,
+        doppler: opts.cfg.data.doppler,
     };
     let mut samples = 0;
     let t = Instant::now();

@@ -7,7 +7,6 @@ pub mod video;
 use crate::data::categories::Category;
 use crate::data::{Frame, Split};
 use crate::egomotion::ransac_ego_velocity;
-use crate::egomotion::xy_plane_points;
 use crate::metrics::Metric;
 use crate::predict::{history, Deployable, Predictor};
 use crate::run::{EpochRecord, Session};
@@ -340,7 +339,7 @@ pub fn predict_view<'a>(s: &'a Session, predictor: &Predictor, n: u32) -> Result
     let (prev, older) =
         history(cur, s.cfg().data.frame_interval, |k| s.data().frames.get(&k)).map_err(anyhow::Error::msg)?;
     let (estimate, moving_prob) = predictor.frame((cur, prev, older), s.cfg().seed as u64, &mut Default::default());
-    let compensated_v = crate::egomotion::compensated_doppler(&cur.points, estimate.speed);
+    let compensated_v = s.cfg().data.doppler.compensated(&cur.points, estimate.speed);
     Ok(View { frame: cur, moving_prob, compensated_v, speed: estimate.speed })
 }
 
@@ -385,7 +384,7 @@ fn render_into(s: &Session, frames: &[u32], out: &Path, written: &mut Vec<(PathB
             }
             let n: u32 = f[0].parse()?;
             let frame = get(n)?;
-            let pts = xy_plane_points(&frame.points);
+            let pts = s.cfg().data.doppler.xy_plane_points(&frame.points);
             let ransac = ransac_ego_velocity(&pts, b.ransac_threshold, b.ransac_iterations, n as u64)
                 .map_or(f64::NAN, |r| r.forward_speed());
             rows.push(SpeedPoint {
