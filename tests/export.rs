@@ -383,7 +383,7 @@ fn export_is_all_or_nothing() {
             .collect()
     };
     let before = files(&out);
-    assert_eq!(before.len(), 10, "{:?}", before.keys());
+    assert_eq!(before.len(), 11, "{:?}", before.keys());
     let o = export(&["--force"], Some("5"));
     assert!(!o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(files(&out) == before, "a failed --force export changed the folder");
@@ -593,6 +593,12 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
             assert!(rel(out.logits.as_ref().unwrap(), &by_frames) < 1e-5, "frame {t}: the stream's logits");
             above += threshold.sum(tch::Kind::Int64).int64_value(&[]);
             alone += threshold.logical_and(&supported.logical_not()).sum(tch::Kind::Int64).int64_value(&[]);
+            // Every point of the frame, sampled or not, is the supported threshold's call at
+            // its own v': the stream swaps its nearest sampled point's threshold for its own.
+            let all =
+                support.of(&frame, &frame).logical_and(&frame.select(-1, 3).abs().gt(cfg.baselines.mos_threshold));
+            let streamed_all = Tensor::from_slice(out.frame_moving.as_ref().unwrap()).gt(0.5);
+            assert!(streamed_all.equal(&all.reshape([-1])), "frame {t}: every point's own supported threshold");
             let in_sample = support.of(&compensated, &compensated).reshape([-1]);
             beyond += supported.logical_and(&in_sample.logical_not()).sum(tch::Kind::Int64).int64_value(&[]);
             // Both σs at three times the unscaled model's (a frame that fell back keeps its own).
@@ -824,5 +830,5 @@ fn progress_bars_draw_on_a_terminal_and_stay_off_logs() {
     assert!(text.contains("wrote") && !text.contains("export [") && !text.contains("steps"), "{text}");
     let on_tty = std::process::Command::new(script).args(["-qec", &export("tty"), "/dev/null"]).output().unwrap();
     let text = String::from_utf8_lossy(&on_tty.stdout);
-    assert!(on_tty.status.success() && text.contains("export [") && text.contains("/9 steps"), "{text}");
+    assert!(on_tty.status.success() && text.contains("export [") && text.contains("/10 steps"), "{text}");
 }

@@ -83,8 +83,14 @@ fn module_bytes(module: &CModule) -> Result<Vec<u8>> {
 
 /// The files an export writes, the whole models and the streaming pieces.
 const MODELS: [&str; 4] = ["eve.pt", "mos.pt", "moseve.pt", "stream.pt"];
-const STREAM: [&str; 5] =
-    ["stream_eve_encode", "stream_eve_decode", "stream_select", "stream_mos_encode", "stream_mos_decode"];
+const STREAM: [&str; 6] = [
+    "stream_eve_encode",
+    "stream_eve_decode",
+    "stream_select",
+    "stream_mos_encode",
+    "stream_mos_decode",
+    "stream_threshold",
+];
 
 /// Writes `eve.pt`, `mos.pt`, `moseve.pt` and the streaming pieces into `out` (default:
 /// `<run>/export`). Existing files are replaced only with `force`. All or nothing: every
@@ -108,8 +114,8 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let _ = std::fs::remove_dir_all(&stage);
     std::fs::create_dir_all(&stage).with_context(|| format!("cannot create {}", stage.display()))?;
     let meta = metadata(&cfg, &run)?;
-    // Eight traced modules, then the assembly of moseve.pt and stream.pt.
-    let bar = Progress::new("export", 9, "steps", true);
+    // Nine traced modules, then the assembly of moseve.pt and stream.pt.
+    let bar = Progress::new("export", 10, "steps", true);
     let made = write_models(&d, cfg.num_point, &stage, &bar)
         .and_then(|()| assemble(&stage, &meta))
         .inspect(|()| bar.advance())
@@ -227,9 +233,11 @@ fn shapes(levels: &[Level]) -> Vec<(i64, i64)> {
 /// and t − a → EVE output of t), `stream_select.pt` (every raw point of t and that
 /// output → the ego estimate of t: the learned selection's in the Doppler-fit head's
 /// layout with the head's static weights of the sample, or the output as it is),
-/// `stream_mos_encode.pt` (raw sample, its frame's estimate and every raw point of
-/// the frame, where the support comes from → packed levels of the compensated sample), `stream_mos_decode.pt` (levels of t and t − a
-/// → logits of t).
+/// `stream_mos_encode.pt` (raw sample, its frame's estimate and every raw point of the
+/// frame, where the support comes from → packed levels of the compensated sample),
+/// `stream_mos_decode.pt` (levels of t and t − a → logits of t), `stream_threshold.pt`
+/// (every raw point of a frame and its estimate → each point's threshold logit under the
+/// residual MOS head, zeros under the paper's; `Deployable::threshold_logits`).
 fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, bar: &Progress) -> Result<()> {
     let paths: Vec<PathBuf> = STREAM.iter().map(|n| dir.join(format!("{n}.pt"))).collect();
     let network = tch::no_grad(|| d.eve(&d.to_xy_plane(&ex[0]), &d.to_xy_plane(&ex[1])));
@@ -259,11 +267,16 @@ fn export_stream(d: &Deployable, ex: &[Tensor], estimate: &Tensor, dir: &Path, b
     // The whole frame the support comes from, traced at another size than the sample's:
     // the graph reads none of its sizes.
     let whole = example(ex[0].size()[1] + 37, 103);
-    trace_to(bar, &paths[3], STREAM[3], &[ex[0].shallow_clone(), estimate.shallow_clone(), whole], &mut |x| {
+    let inputs = [ex[0].shallow_clone(), estimate.shallow_clone(), whole.shallow_clone()];
+    trace_to(bar, &paths[3], STREAM[3], &inputs, &mut |x| {
         vec![pack(&d.mos.encode(&d.mos_input(&d.to_xy_plane(&x[0]), &EveOutput::of(&x[1]), &d.to_xy_plane(&x[2]))))]
     })?;
     trace_to(bar, &paths[4], STREAM[4], &mos_packed, &mut |x| {
         vec![d.mos.decode(&unpack(&x[0], &mos_shapes), Some(&unpack(&x[1], &mos_shapes)))]
+    })?;
+    trace_to(bar, &paths[5], STREAM[5], &[whole, estimate.shallow_clone()], &mut |x| {
+        let frame = d.to_xy_plane(&x[0]);
+        vec![d.threshold_logits(&frame, &EveOutput::of(&x[1])).unwrap_or_else(|| frame.select(-1, 0).zeros_like())]
     })?;
     Ok(())
 }

@@ -26,10 +26,10 @@ class Stream(torch.nn.Module):
     mos_ring: List[torch.Tensor]
     has_mos: List[bool]
 
-    def __init__(self, eve_enc, eve_dec, select, mos_enc, mos_dec, num_point: int, interval: int):
+    def __init__(self, eve_enc, eve_dec, select, mos_enc, mos_dec, threshold, num_point: int, interval: int):
         super().__init__()
         self.eve_enc, self.eve_dec, self.select = eve_enc, eve_dec, select
-        self.mos_enc, self.mos_dec = mos_enc, mos_dec
+        self.mos_enc, self.mos_dec, self.threshold = mos_enc, mos_dec, threshold
         self.num_point = num_point
         self.interval = interval
         self.eve_ring, self.mos_ring, self.has_mos = [], [], []
@@ -60,12 +60,17 @@ class Stream(torch.nn.Module):
                 sigma = out[0, 2:3]
             m = self.mos_enc(sample, out, p.unsqueeze(0))
             if self.has_mos[0]:
-                moving = torch.softmax(self.mos_dec(m, self.mos_ring[0]), -1)[0, :, 1]
+                # Each point takes its nearest sampled point's moving logit, with that
+                # point's threshold logit swapped for its own (src/predict/stream.rs).
+                logits = self.mos_dec(m, self.mos_ring[0])[0]
                 s = sample[0]
                 dx = p[:, 0].unsqueeze(1) - s[:, 0].unsqueeze(0)
                 dy = p[:, 1].unsqueeze(1) - s[:, 1].unsqueeze(0)
                 dz = p[:, 2].unsqueeze(1) - s[:, 2].unsqueeze(0)
-                prob = moving[(dx * dx + dy * dy + dz * dz).argmin(1)]
+                near = (dx * dx + dy * dy + dz * dz).argmin(1)
+                own = self.threshold(p.unsqueeze(0), out)[0]
+                moving = (logits[:, 1] - logits[:, 0])[near] - own[slots[near]] + own
+                prob = torch.sigmoid(moving)
             self.eve_ring.pop(0)
             self.mos_ring.pop(0)
             self.has_mos.pop(0)
@@ -90,7 +95,7 @@ def save(module, name):
         sys.exit(f"cannot write {path}: {e.strerror}")
 
 save(torch.jit.script(MosEve(piece("moseve-packed.pt"))), "moseve.pt")
-pieces = [piece(f"stream_{n}.pt") for n in ("eve_encode", "eve_decode", "select", "mos_encode", "mos_decode")]
+pieces = [piece(f"stream_{n}.pt") for n in ("eve_encode", "eve_decode", "select", "mos_encode", "mos_decode", "threshold")]
 save(torch.jit.script(Stream(*pieces, cfg["num_point"], cfg["frame_interval"])), "stream.pt")
 for name in sorted(os.listdir(stage)):
     if name.endswith(".pt") and name not in ("moseve-packed.pt", "moseve.pt", "stream.pt"):

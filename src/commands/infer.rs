@@ -378,7 +378,7 @@ fn whole_frame(
 /// the frame's one sample (`StreamOutput::moving_of`).
 fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     let out = stream.push(f);
-    let (Some(speed), Some(moving)) = (out.speed, out.moving_of(&f.points)) else {
+    let (Some(speed), Some(moving)) = (out.speed, out.frame_moving) else {
         return Err(format!("no history (the stream needs the {} consecutive frames before it, with points)", 2 * a));
     };
     let estimate = EgoEstimate { speed, sigma: out.sigma, lateral: out.lateral, lateral_sigma: out.lateral_sigma };

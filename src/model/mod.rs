@@ -134,6 +134,15 @@ impl Model {
         }
     }
 
+    /// MOS's residual head's threshold logit of points with this margin `B×N×1`
+    /// (`MosNet::threshold_logit`); none for EVE and the paper's MOS head.
+    pub fn threshold_logit(&self, margin: &Tensor) -> Option<Tensor> {
+        match &self.net {
+            Net::Mos(n) => n.threshold_logit(margin),
+            Net::Eve(_) => None,
+        }
+    }
+
     pub fn num_parameters(&self) -> i64 {
         self.vs.trainable_variables().iter().map(Tensor::numel).sum::<usize>() as i64
     }

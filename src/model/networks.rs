@@ -303,9 +303,18 @@ impl MosNet {
     /// The residual head's logits: the threshold's own on the points' margin `B×N×1`,
     /// plus the network's; the network's alone for the paper's head.
     fn with_threshold(&self, logits: Tensor, margin: impl FnOnce() -> Tensor) -> Tensor {
-        let Some(scale) = &self.margin_scale else { return logits };
-        let moving = margin().to_kind(logits.kind()) * scale.to_kind(logits.kind());
+        if self.margin_scale.is_none() {
+            return logits;
+        }
+        let moving = self.threshold_logit(&margin().to_kind(logits.kind())).expect("the residual head");
         logits + Tensor::cat(&[moving.zeros_like(), moving], -1)
+    }
+
+    /// The residual head's threshold logit of points with this margin `B×N×1` (the
+    /// evidence's, `egomotion::Evidence`): its learned scale times the margin, the part of
+    /// the moving logit that is each point's own; none for the paper's head.
+    pub fn threshold_logit(&self, margin: &Tensor) -> Option<Tensor> {
+        Some(margin * self.margin_scale.as_ref()?.to_kind(margin.kind()))
     }
 
     fn decoder(&self, f: &Tensor, levels: &[Level], s: &Shared, mode: Mode, trace: &mut Trace) -> Tensor {

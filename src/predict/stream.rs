@@ -40,22 +40,31 @@ pub struct StreamOutput {
     pub lateral_sigma: Option<f32>,
     /// Per sampled point, the moving probability: known from the 2a-th frame on.
     pub moving: Option<Vec<f32>>,
+    /// Per point of the frame pushed, in its order, the moving probability (`frame_moving`):
+    /// known with `moving`.
+    pub frame_moving: Option<Vec<f32>>,
     /// The MOS logits `1×N×2`, as the networks return them.
     pub logits: Option<Tensor>,
 }
 
-impl StreamOutput {
-    /// The moving probability of each of `points` (the frame that was pushed): its nearest
-    /// sampled point's, its own where it was sampled. None before the stream has its
-    /// history.
-    pub fn moving_of(&self, points: &[[f32; 4]]) -> Option<Vec<f32>> {
-        let moving = self.moving.as_ref()?;
-        let xyz = |t: &Tensor| t.narrow(1, 0, 3).unsqueeze(0);
-        let all = crate::points::points_to_tensor(points);
-        let nearest = crate::neighbours::square_distance(&xyz(&all), &xyz(&self.sample)).argmin(-1, false);
-        let nearest = Vec::<i64>::try_from(nearest.flatten(0, -1)).expect("int64 indices");
-        Some(nearest.iter().map(|&j| moving[j as usize]).collect())
+/// The moving probability of every point of a frame (raw `M×4`) from the logits of its
+/// sample (raw `N×4`, point ⌊i·M/N⌋ in slot i; logits `1×N×2`): the moving logit (moving
+/// less static) of the point's nearest sampled point, its own where it was sampled. With
+/// the residual head's threshold logits of every point (`M`,
+/// `Deployable::threshold_logits`), the nearest sampled point's threshold is swapped for
+/// the point's own: the network's correction is shared with the neighbourhood, the
+/// threshold is each point's.
+fn frame_moving(frame: &Tensor, sample: &Tensor, logits: &Tensor, threshold: Option<&Tensor>) -> Vec<f32> {
+    let xyz = |t: &Tensor| t.narrow(1, 0, 3).unsqueeze(0);
+    let nearest = crate::neighbours::square_distance(&xyz(frame), &xyz(sample)).argmin(-1, false).squeeze_dim(0);
+    let l = logits.squeeze_dim(0);
+    let mut moving = (l.select(-1, 1) - l.select(-1, 0)).index_select(0, &nearest);
+    if let Some(own) = threshold {
+        let (m, n) = (frame.size()[0], sample.size()[0]);
+        let slot = (&nearest * m).floor_divide_scalar(n);
+        moving = moving - own.index_select(0, &slot) + own;
     }
+    Vec::<f32>::try_from(moving.sigmoid().to_device(Device::Cpu)).expect("float32 probabilities")
 }
 
 pub struct Stream<'a> {
@@ -92,6 +101,7 @@ impl<'a> Stream<'a> {
                 lateral: None,
                 lateral_sigma: None,
                 moving: None,
+                frame_moving: None,
                 logits: None,
             };
         }
@@ -116,6 +126,10 @@ impl<'a> Stream<'a> {
                 }
                 _ => None,
             };
+            let frame_moving = logits.as_ref().zip(speed.as_ref()).map(|(l, s)| {
+                let threshold = self.net.threshold_logits(&whole, s).map(|t| t.squeeze_dim(0));
+                frame_moving(&whole.squeeze_dim(0), &x.squeeze_dim(0), l, threshold.as_ref())
+            });
             let row = speed.as_ref().map(|s| s.row(0));
             let out = StreamOutput {
                 frame: frame.number,
@@ -128,6 +142,7 @@ impl<'a> Stream<'a> {
                     let p = l.softmax(-1, Kind::Float).select(-1, 1).to_device(Device::Cpu);
                     Vec::<f32>::try_from(p.flatten(0, -1)).expect("float32 probabilities")
                 }),
+                frame_moving,
                 logits: logits.map(|l| l.to_device(Device::Cpu)),
             };
             if self.ring.len() == self.interval {
