@@ -37,8 +37,8 @@ fn rel(a: &Tensor, b: &Tensor) -> f64 {
 fn exported_models_agree_with_rust_in_python_and_tch() {
     let dir = common::tmpdir("export");
     let cfg = common::make_run(&dir.join("run"));
-    let paths = export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
-    assert!(export(&dir.join("run"), Some(&dir.join("out")), false).is_err(), "never overwrites without --force");
+    let paths = export(&dir.join("run"), Some(&dir.join("out")), false, &[]).unwrap();
+    assert!(export(&dir.join("run"), Some(&dir.join("out")), false, &[]).is_err(), "never overwrites without --force");
 
     // Inputs the export never saw (it traced with seeds 100–102).
     let p: Vec<Tensor> = (0..3).map(|i| frame(cfg.num_point, 7 + i)).collect();
@@ -89,6 +89,51 @@ save_file({"speed": s.contiguous(), "logits": l.contiguous()}, sys.argv[3])
         }
         other => panic!("python torch.jit.load failed: {other:?}"),
     }
+}
+
+/// `export`'s overrides reach the modules and their metadata: a run exported for a radar
+/// whose Doppler is horizontal (`data.doppler=horizontal`) takes v as it is, so it gives
+/// on a frame what the run as trained gives on the same frame with v along the 3-D line
+/// of sight (v · cos φ).
+#[test]
+fn export_overrides_reach_the_modules_and_their_metadata() {
+    let dir = common::tmpdir("export-overrides");
+    let cfg = common::make_run(&dir.join("run"));
+    let radial = export(&dir.join("run"), Some(&dir.join("radial")), false, &[]).unwrap();
+    let horizontal = ["data.doppler=horizontal".to_string()];
+    let paths = export(&dir.join("run"), Some(&dir.join("horizontal")), false, &horizontal).unwrap();
+    // Points up to about 45° above and below the horizon, where the readings differ.
+    let lift = Tensor::from_slice(&[1f32, 1.0, 10.0, 1.0]);
+    let p: Vec<Tensor> = (0..3).map(|i| frame(cfg.num_point, 11 + i) * &lift).collect();
+    let along_sight = |x: &Tensor| {
+        let xyz = x.narrow(-1, 0, 3);
+        let cos = xyz.narrow(-1, 0, 2).square().sum_dim_intlist(-1, true, tch::Kind::Float).sqrt()
+            / xyz.square().sum_dim_intlist(-1, true, tch::Kind::Float).sqrt();
+        Tensor::cat(&[xyz, x.narrow(-1, 3, 1) * cos], -1)
+    };
+    let run = |path: &Path, frames: Vec<Tensor>| {
+        let out = CModule::load(path).unwrap().forward_is(&frames.into_iter().map(IValue::Tensor).collect::<Vec<_>>());
+        let IValue::Tuple(items) = out.unwrap() else { panic!("moseve.pt returns a pair") };
+        let (IValue::Tensor(s), IValue::Tensor(l)) = (&items[0], &items[1]) else { panic!("tensors expected") };
+        (s.shallow_clone(), l.shallow_clone())
+    };
+    let (s_h, l_h) = run(&paths[2], p.iter().map(|x| x.shallow_clone()).collect());
+    let (s_r, l_r) = run(&radial[2], p.iter().map(along_sight).collect());
+    assert!(rel(&s_h, &s_r) < 1e-4 && rel(&l_h, &l_r) < 1e-4, "speed {} logits {}", rel(&s_h, &s_r), rel(&l_h, &l_r));
+    let (_, l_same) = run(&radial[2], p.iter().map(|x| x.shallow_clone()).collect());
+    assert!(rel(&l_h, &l_same) > 1e-3, "the reading changes what the modules compute");
+    if !common::python_with("torch") {
+        return;
+    }
+    let read = "import json, sys, torch\nextra = {'radarmoseve.json': ''}\ntorch.jit.load(sys.argv[1], _extra_files=extra)\nprint(json.dumps(json.loads(extra['radarmoseve.json'])))";
+    let out = Command::new(radarmoseve::python::Python::find().program)
+        .args(["-c", read])
+        .arg(paths.iter().find(|p| p.ends_with("stream.pt")).unwrap())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!((meta["doppler"].as_str(), &meta["overrides"]), (Some("horizontal"), &serde_json::json!(horizontal)));
 }
 
 #[test]
@@ -523,7 +568,7 @@ fn stream_equals_the_three_frame_path(name: &str, overrides: &[String]) {
     }
     let mut stream = Stream::new(&d, cfg.num_point as usize, a, Device::Cpu);
     let samples: Vec<Tensor> = frames.iter().map(|f| stream.sample(f)).collect();
-    export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
+    export(&dir.join("run"), Some(&dir.join("out")), false, &[]).unwrap();
     let piece = |name: &str| CModule::load(dir.join("out").join(format!("stream_{name}.pt"))).unwrap();
     let (eve_enc, eve_dec, mos_enc, mos_dec) =
         (piece("eve_encode"), piece("eve_decode"), piece("mos_encode"), piece("mos_decode"));
@@ -728,7 +773,7 @@ fn stream_pt_equals_infer(name: &str, overrides: &[String]) {
         let text = std::fs::read_to_string(&path).unwrap();
         std::fs::write(&path, text.lines().take(20).map(|l| format!("{l}\n")).collect::<String>()).unwrap();
     }
-    let paths = export(&dir.join("run"), Some(&dir.join("out")), false).unwrap();
+    let paths = export(&dir.join("run"), Some(&dir.join("out")), false, &[]).unwrap();
     let stream_pt = paths.iter().find(|p| p.ends_with("stream.pt")).unwrap();
     // The exported graphs search neighbours with libtorch ops: infer does too here.
     let read = radarmoseve::data::source::ReadOptions::default();

@@ -96,8 +96,11 @@ const STREAM: [&str; 6] = [
 /// `<run>/export`). Existing files are replaced only with `force`. All or nothing: every
 /// file is made in a temporary folder beside `out` and moved in only when all of them
 /// are, so a failure (a full disk) leaves `out` as it was.
-pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<PathBuf>> {
-    let (run, cfg) = RunDir::open(run_dir, &[])?;
+/// `overrides` change the run's config for the modules, as `infer`'s do for its data
+/// (`data.doppler=horizontal` for a radar whose Doppler is horizontal); the modules'
+/// metadata names them.
+pub fn export(run_dir: &Path, out: Option<&Path>, force: bool, overrides: &[String]) -> Result<Vec<PathBuf>> {
+    let (run, cfg) = RunDir::open(run_dir, overrides)?;
     // A stage still training rewrites the checkpoints being exported (and, by default,
     // the run folder is where the export goes): the run's own lock says so.
     let _lock = run.lock()?;
@@ -113,7 +116,7 @@ pub fn export(run_dir: &Path, out: Option<&Path>, force: bool) -> Result<Vec<Pat
     let stage = crate::fsutil::temp_path(&out);
     let _ = std::fs::remove_dir_all(&stage);
     std::fs::create_dir_all(&stage).with_context(|| format!("cannot create {}", stage.display()))?;
-    let meta = metadata(&cfg, &run)?;
+    let meta = metadata(&cfg, &run, overrides)?;
     // Nine traced modules, then the assembly of moseve.pt and stream.pt.
     let bar = Progress::new("export", 10, "steps", true);
     let made = write_models(&d, cfg.num_point, &stage, &bar)
@@ -152,12 +155,14 @@ const PACKED: &str = "moseve-packed.pt";
 
 /// What every exported file says of itself: enough to feed it and to know which run and
 /// code made it.
-fn metadata(cfg: &crate::config::Config, run: &RunDir) -> Result<String> {
+fn metadata(cfg: &crate::config::Config, run: &RunDir, overrides: &[String]) -> Result<String> {
     let m = &cfg.model;
     Ok(serde_json::json!({
         "project": "radarmoseve",
         "version": env!("CARGO_PKG_VERSION"),
         "config_hash": crate::fsutil::content_hash(&run.config_path())?,
+        // What the export changed of that config.
+        "overrides": overrides,
         "num_point": cfg.num_point,
         "frame_interval": cfg.data.frame_interval,
         "transformer_dim": m.transformer_dim,
@@ -330,11 +335,16 @@ pub struct Args {
     /// Replace existing files.
     #[arg(long)]
     force: bool,
+    /// Overrides of the run's config for the modules, such as `data.doppler=horizontal`
+    /// for a radar whose Doppler fits the static world better read so (`data calibrate`).
+    overrides: Vec<String>,
 }
 
 impl Args {
     pub fn run(self) -> Result<()> {
-        export(&self.run, self.out.as_deref(), self.force)?.iter().for_each(|p| println!("wrote {}", p.display()));
+        export(&self.run, self.out.as_deref(), self.force, &self.overrides)?
+            .iter()
+            .for_each(|p| println!("wrote {}", p.display()));
         Ok(())
     }
 }

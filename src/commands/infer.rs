@@ -405,7 +405,8 @@ pub struct Args {
     votes: Option<usize>,
     /// One frame at a time, as a robot sees them (the default): each frame sampled once
     /// (num_point points) and encoded once per network; every point takes the
-    /// prediction of its nearest sampled point.
+    /// prediction of its nearest sampled point, with its own threshold under the residual
+    /// MOS head.
     #[arg(long)]
     stream: bool,
     #[command(flatten)]
