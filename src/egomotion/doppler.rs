@@ -82,27 +82,61 @@ impl Evidence {
     /// point of their frames `B×M×4`, compensated alike (rows of NaN pad a frame; the
     /// points themselves where they are the whole frame), where the support comes from.
     pub fn of(&self, compensated: &Tensor, sigma: &Tensor, frame: &Tensor) -> Tensor {
-        let b = compensated.size()[0];
-        let sigma = sigma.reshape([b, 1, 2]).to_kind(compensated.kind());
-        let xyz = compensated.narrow(-1, 0, 3);
-        let direction = xyz.narrow(-1, 0, 2) / xy_norm(&xyz).clamp_min(MIN_XY_NORM);
-        let projected = (direction * sigma).square().sum_dim_intlist(-1, false, compensated.kind());
-        let unit = (projected + self.band * self.band).sqrt();
+        let unit = self.unit(compensated, sigma);
         let v = compensated.select(-1, 3);
         let scaled = (&v / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
         let in_static_set = v.abs().lt(self.band).to_kind(compensated.kind());
         let supported = self.support.map(|s| s.of(compensated, frame));
         let mut columns = vec![scaled, in_static_set];
         if let Some(threshold) = self.margin {
-            let margin = ((v.abs() - threshold) / &unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP);
+            let margin = threshold_margin(&v, threshold, &unit);
             columns.push(match &supported {
-                Some(supported) => margin.where_self(supported, &-margin.abs()),
+                Some(supported) => vetoed(&margin, supported),
                 None => margin,
             });
         }
         columns.extend(supported.map(|s| s.to_kind(compensated.kind())));
         Tensor::stack(&columns, -1)
     }
+
+    /// The margin channel of `of` alone, `B×N` (none without `margin`): the residual head's
+    /// own part of each point's moving logit. The support changes only the margins of the
+    /// points past τ, so it is searched for those alone: on a dense frame a few per cent
+    /// of the points, where `of` searches every point's.
+    pub fn margin_of(&self, compensated: &Tensor, sigma: &Tensor, frame: &Tensor) -> Option<Tensor> {
+        let margin = threshold_margin(&compensated.select(-1, 3), self.margin?, &self.unit(compensated, sigma));
+        let Some(support) = self.support else { return Some(margin) };
+        let rows: Vec<Tensor> = (0..compensated.size()[0])
+            .map(|i| {
+                let m = margin.get(i);
+                let past = m.gt(0.0).nonzero().squeeze_dim(-1);
+                let points = compensated.get(i).index_select(0, &past).unsqueeze(0);
+                let supported = support.of(&points, &frame.get(i).unsqueeze(0)).squeeze_dim(0);
+                m.index_copy(0, &past, &vetoed(&m.index_select(0, &past), &supported))
+            })
+            .collect();
+        Some(Tensor::stack(&rows, 0))
+    }
+
+    /// The uncertainty the ego motion leaves on each point's v', `B×N`: √(σ_r² + band²).
+    fn unit(&self, compensated: &Tensor, sigma: &Tensor) -> Tensor {
+        let b = compensated.size()[0];
+        let sigma = sigma.reshape([b, 1, 2]).to_kind(compensated.kind());
+        let xyz = compensated.narrow(-1, 0, 3);
+        let direction = xyz.narrow(-1, 0, 2) / xy_norm(&xyz).clamp_min(MIN_XY_NORM);
+        let projected = (direction * sigma).square().sum_dim_intlist(-1, false, compensated.kind());
+        (projected + self.band * self.band).sqrt()
+    }
+}
+
+/// The threshold's margin (|v'| − τ) in units of `unit`, clipped: its sign is the call.
+fn threshold_margin(v: &Tensor, threshold: f64, unit: &Tensor) -> Tensor {
+    ((v.abs() - threshold) / unit).clamp(-EVIDENCE_CLIP, EVIDENCE_CLIP)
+}
+
+/// The margin with an unsupported point's made negative: such a point is static.
+fn vetoed(margin: &Tensor, supported: &Tensor) -> Tensor {
+    margin.where_self(supported, &-margin.abs())
 }
 
 /// What makes a moving return real rather than a lone spurious detection: a real object
@@ -295,6 +329,18 @@ mod tests {
         assert!(margin[0] > 0.0 && margin[0] == plain[0] && margin[1] == plain[1]);
         let flag = Vec::<f32>::try_from(out.select(-1, 3).flatten(0, -1)).unwrap();
         assert_eq!(flag, got.iter().map(|&s| s as u8 as f32).collect::<Vec<_>>());
+        // The margin alone, its support searched for the points past τ only: the same.
+        let alone = e.margin_of(&x, &Tensor::from_slice(&[0.0f32, 0.0]), &x).unwrap();
+        assert!(alone.equal(&out.select(-1, 2)), "{alone} vs {}", out.select(-1, 2));
+        assert!(Evidence { margin: None, ..e }.margin_of(&x, &Tensor::from_slice(&[0.0f32, 0.0]), &x).is_none());
+        // With points below τ, supported or not, beside the fast ones.
+        let slow = [[0.0f32, 10.0, 0.0, 0.1], [0.5, 10.0, 0.0, 0.2], [20.0, 20.0, 0.0, 3.0], [-9.0, 9.0, 0.0, 0.3]];
+        let y = points_to_tensor(&[&points[..], &slow[..]].concat()).unsqueeze(0);
+        let sigma = Tensor::from_slice(&[0.1f32, 0.2]);
+        let alone = e.margin_of(&y, &sigma, &y).unwrap();
+        let channel = e.of(&y, &sigma, &y).select(-1, 2);
+        assert!(alone.equal(&channel), "{alone} vs {channel}");
+        assert!(Vec::<f32>::try_from(alone.flatten(0, -1)).unwrap()[8..].iter().filter(|&&m| m < 0.0).count() == 4);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 use super::selection;
 use crate::config::{Config, EgoMotion, EveEstimate, MosVelocity};
 use crate::egomotion::select::Ready;
-use crate::egomotion::{compensate, compensate_planar, static_weight_input, Doppler, Evidence, EVIDENCE_BASE_CHANNELS};
+use crate::egomotion::{compensate, compensate_planar, static_weight_input, Doppler, Evidence};
 use crate::model::{EveOutput, Model, Trace};
 use crate::neighbours::{FpsStart, NeighbourBackend};
 use crate::run::RunDir;
@@ -181,11 +181,9 @@ impl Deployable {
     /// its nearest sampled point and its threshold from itself (`StreamOutput::moving_of`).
     /// None for the paper's head.
     pub fn threshold_logits(&self, frame: &Tensor, eve: &EveOutput) -> Option<Tensor> {
-        let evidence = self.evidence.filter(|e| e.margin.is_some())?;
         let compensated = self.compensated(frame, eve);
-        let sigma = eve.velocity_sigma()?;
-        let margin = evidence.of(&compensated, &sigma, &compensated).narrow(-1, EVIDENCE_BASE_CHANNELS, 1);
-        Some(self.mos.threshold_logit(&margin)?.squeeze_dim(-1))
+        let margin = self.evidence?.margin_of(&compensated, &eve.velocity_sigma()?, &compensated)?;
+        Some(self.mos.threshold_logit(&margin.unsqueeze(-1))?.squeeze_dim(-1))
     }
 
     /// Compensated points `B×N×4` with what MOS takes from the ego motion after v': the
