@@ -375,7 +375,7 @@ fn whole_frame(
 }
 
 /// Every point of `f` from the stream, once it has 2a frames of history: the networks see
-/// the frame's one sample (`StreamOutput::moving_of`).
+/// the frame's one sample, and each point takes its probability from it (`StreamOutput::frame_moving`).
 fn streamed(stream: &mut Stream, f: &Frame, a: u32) -> FrameResult {
     let out = stream.push(f);
     let (Some(speed), Some(moving)) = (out.speed, out.frame_moving) else {

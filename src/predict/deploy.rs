@@ -178,11 +178,12 @@ impl Deployable {
     /// The residual MOS head's threshold logit of every point of a frame (`B×M×4`, v in
     /// the XY plane) with its estimate, `B×M`: the part of a point's moving logit that is
     /// its own, so that a point the sample left out takes the network's correction from
-    /// its nearest sampled point and its threshold from itself (`StreamOutput::moving_of`).
+    /// its nearest sampled point and its threshold from itself (`StreamOutput::frame_moving`).
     /// None for the paper's head.
     pub fn threshold_logits(&self, frame: &Tensor, eve: &EveOutput) -> Option<Tensor> {
+        let evidence = self.evidence.filter(|e| e.margin.is_some())?;
         let compensated = self.compensated(frame, eve);
-        let margin = self.evidence?.margin_of(&compensated, &eve.velocity_sigma()?, &compensated)?;
+        let margin = evidence.margin_of(&compensated, &eve.velocity_sigma()?, &compensated)?;
         Some(self.mos.threshold_logit(&margin.unsqueeze(-1))?.squeeze_dim(-1))
     }
 
