@@ -60,32 +60,45 @@ pub fn measure(frames: &[Frame]) -> Calibration {
         .iter()
         .flat_map(|f| f.points.iter().map(|p| (p[0] as f64).hypot(p[1] as f64).hypot(p[2] as f64)))
         .collect();
-    let (mut sigmas, mut stds, mut speeds, mut off, mut total) = (Vec::new(), Vec::new(), Vec::new(), 0usize, 0usize);
     let fitted = |reading| frames.iter().filter(|f| f.points.len() >= 10).filter_map(move |f| residuals(f, reading));
-    for (speed, r) in fitted(Doppler::Radial) {
+    let (mut stds, mut speeds) = (Vec::new(), Vec::new());
+    let radial = Spread::of(fitted(Doppler::Radial).map(|(speed, r)| {
         speeds.push(speed);
-        sigmas.push(robust_residual_sigma(&r));
         let near: Vec<f64> = r.iter().copied().filter(|x| x.abs() <= CORE).collect();
         let mean = near.iter().sum::<f64>() / near.len().max(1) as f64;
         stds.push((near.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / near.len().max(1) as f64).sqrt());
-        off += r.iter().filter(|x| x.abs() > OFF_FIT).count();
-        total += r.len();
-    }
-    let (mut horizontal_sigmas, mut horizontal_off, mut horizontal_total) = (Vec::new(), 0usize, 0usize);
-    for (_, r) in fitted(Doppler::Horizontal) {
-        horizontal_sigmas.push(robust_residual_sigma(&r));
-        horizontal_off += r.iter().filter(|x| x.abs() > OFF_FIT).count();
-        horizontal_total += r.len();
-    }
+        r
+    }));
+    let horizontal = Spread::of(fitted(Doppler::Horizontal).map(|(_, r)| r));
     Calibration {
         frames: frames.len(),
         points: [quantile(&mut counts, 0.1), quantile(&mut counts, 0.5), quantile(&mut counts, 0.9)],
         range: [quantile(&mut ranges, 0.5), quantile(&mut ranges, 0.9)],
-        residual_sigma: quantile(&mut sigmas, 0.5),
+        residual_sigma: radial.sigma,
         residual_std: quantile(&mut stds, 0.5),
-        off_fit: off as f64 / total.max(1) as f64,
+        off_fit: radial.off_fit,
         speed: [quantile(&mut speeds, 0.5), quantile(&mut speeds, 0.9)],
-        horizontal: [quantile(&mut horizontal_sigmas, 0.5), horizontal_off as f64 / horizontal_total.max(1) as f64],
+        horizontal: [horizontal.sigma, horizontal.off_fit],
+    }
+}
+
+/// How the frames' residuals spread around their fits, under one reading of v.
+struct Spread {
+    /// The frames' robust residual σ, median over frames.
+    sigma: f64,
+    /// The share of all points with |residual| > OFF_FIT.
+    off_fit: f64,
+}
+
+impl Spread {
+    fn of(frames: impl Iterator<Item = Vec<f64>>) -> Spread {
+        let (mut sigmas, mut off, mut total) = (Vec::new(), 0usize, 0usize);
+        for r in frames {
+            sigmas.push(robust_residual_sigma(&r));
+            off += r.iter().filter(|x| x.abs() > OFF_FIT).count();
+            total += r.len();
+        }
+        Spread { sigma: quantile(&mut sigmas, 0.5), off_fit: off as f64 / total.max(1) as f64 }
     }
 }
 
