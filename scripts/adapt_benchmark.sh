@@ -7,7 +7,7 @@
 #   road2  a second hard road seed
 # Rows per target, on its test split: the source only (its models on the target, as
 # `compensate --run` and `evaluate` give them), adapted (`adapt`, the source's schedule,
-# at each seed, with its mean teacher and without it), supervised on the target's own
+# at each seed, and each ablation of VARIANTS), supervised on the target's own
 # labels (configs/deploy.yaml, the upper bound, at each of SUPERVISED_SEEDS), and the
 # geometric rows. Then scripts/adapt_table.py writes docs/results/adapt-benchmark.md.
 #   scripts/adapt_benchmark.sh [OUT (default checkpoints/adapt-bench)]
@@ -20,6 +20,14 @@ SEEDS=${SEEDS:-"1 2"}
 # The supervised upper bound's seeds (default: the same).
 SUPERVISED_SEEDS=${SUPERVISED_SEEDS:-$SEEDS}
 TARGETS=${TARGETS:-"dense water road2"}
+# What each adapted variant changes of `adapt`'s defaults: clusters of one frame's points
+# (the two-frame clusters' ablation), and the pseudo-labels' cross entropy alone, without
+# the mean teacher (train.consistency_weight=0).
+declare -A ablation=([adapted]="" [adapted-one-frame]="--cluster-frames 1" [adapted-hard]="train.consistency_weight=0")
+VARIANTS=${VARIANTS:-"adapted adapted-one-frame adapted-hard"}
+for variant in $VARIANTS; do
+  [ -n "${ablation[$variant]+set}" ] || { echo "VARIANTS: unknown variant $variant (${!ablation[*]})" >&2; exit 1; }
+done
 [ -f "$SOURCE/mos/best.safetensors" ] || { echo "$SOURCE: no trained source run; run make demo first" >&2; exit 1; }
 declare -A seq=([dense]="road 8181 600 --sensor tj4d" [water]="water 7171 800" [road2]="road 9191 800")
 mkdir -p "$OUT/data" "$OUT/runs"
@@ -33,15 +41,14 @@ for name in $TARGETS; do
     "$BIN" compensate --run "$SOURCE" "data_path=$data"
     "$BIN" evaluate --run "$SOURCE" "data_path=$data"
   fi
-  # Adapted as `adapt` does by default (with the mean teacher), and with the pseudo-labels'
-  # cross entropy alone (train.consistency_weight=0): the mean teacher's ablation.
+  # Adapted as `adapt` does by default, and its ablations.
   for s in $SEEDS; do
-    for variant in adapted adapted-hard; do
+    for variant in $VARIANTS; do
       adapted="$OUT/runs/$name-$variant-seed$s"
-      extra=$([ "$variant" = adapted-hard ] && echo train.consistency_weight=0 || true)
+      extra=${ablation[$variant]}
       if [ ! -f "$adapted/results-$name.json" ]; then
         resume=$([ -d "$adapted" ] && echo --resume || true)
-        # shellcheck disable=SC2086 # $resume and $extra are empty or one word
+        # shellcheck disable=SC2086 # $resume and $extra are empty or words
         "$BIN" adapt --run "$SOURCE" --data "$data" --out "$adapted" $resume "seed=$s" $extra
         "$BIN" compensate --run "$adapted" "data_path=$data"
         "$BIN" evaluate --run "$adapted" "data_path=$data"

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """The domain-shift benchmark's tables (scripts/adapt_benchmark.sh): per target and frame
 category, the deployed ego estimate's MAE and MOS's mIoU (over the split's confusion, and
-per frame) and moving recall, for the source only, adapted (with the mean teacher and
-without it) and supervised-on-target runs
+per frame) and moving recall, for the source only, adapted (and each ablation run) and
+supervised-on-target runs
 (mean ± std over the seeds) beside the geometric rows; then the issue's checks.
 
     python3 scripts/adapt_table.py checkpoints/adapt-bench checkpoints/deploy 1 2
@@ -22,6 +22,12 @@ TARGETS = {
     "water": "hard water, seed 7171, 800 frames",
     "road2": "a second hard road seed, 9191, 800 frames",
 }
+# (run name's variant, row) of `adapt`'s ablations (scripts/adapt_benchmark.sh's VARIANTS),
+# each shown where it was run.
+ABLATIONS = [
+    ("adapted-one-frame", "adapted, clusters of one frame (--cluster-frames 1)"),
+    ("adapted-hard", "adapted, pseudo-labels only, no mean teacher"),
+]
 # (row, EVE id, MOS id) of the geometric rows: each evaluation of a target has them, over
 # the same frames, with RANSAC's hypotheses drawn from the run's seed; the table gives
 # their mean ± std over every evaluation of the target.
@@ -88,7 +94,9 @@ def main():
             return [r for r in map(load, paths) if r]
 
         adapted = found(out / "runs" / f"{name}-adapted-seed{s}" / f"results-{name}.json" for s in seeds)
-        hard = found(out / "runs" / f"{name}-adapted-hard-seed{s}" / f"results-{name}.json" for s in seeds)
+        ablations = [(label, found(out / "runs" / f"{name}-{variant}-seed{s}" / f"results-{name}.json" for s in seeds))
+                     for variant, label in ABLATIONS]
+        ablations = [(label, runs) for label, runs in ablations if runs]
         supervised = found(out / "runs" / f"{name}-supervised-seed{s}" / "results.json" for s in seeds)
         print(f"## {name}: {what}\n")
         for cat, sec in sections(src):
@@ -101,16 +109,16 @@ def main():
             def seeds_of(runs):
                 return f"{len(runs)} seed{'' if len(runs) == 1 else 's'}"
 
-            rows = [("source only", [sec]), (f"adapted ({seeds_of(adapted)})", of(adapted)),
-                    (f"adapted, pseudo-labels only, no mean teacher ({seeds_of(hard)})", of(hard)),
-                    (f"supervised on the target ({seeds_of(supervised)})", of(supervised))]
+            rows = [("source only", [sec]), (f"adapted ({seeds_of(adapted)})", of(adapted))]
+            rows += [(f"{label} ({seeds_of(runs)})", of(runs)) for label, runs in ablations]
+            rows += [(f"supervised on the target ({seeds_of(supervised)})", of(supervised))]
             got = {}
             for label, secs in rows:
                 values = [measures(s, "selection", "learned-mos") for s in secs]
                 got[label.split(" (")[0]] = values
                 print(f"| **{label}** | " + " | ".join(cell([v[k] for v in values]) for k in range(4)) + " |")
             geo = {}
-            every = [sec] + of(adapted) + of(hard) + of(supervised)
+            every = [sec] + of(adapted) + [x for _, runs in ablations for x in of(runs)] + of(supervised)
             for label, eve_id, mos_id in GEOMETRIC:
                 values = [measures(s, eve_id, mos_id) for s in every]
                 geo[label] = [mean_of([v[k] for v in values]) for k in range(4)]

@@ -5,7 +5,7 @@
 //! source's best models, resumable like any run.
 
 use super::infer::{InferMode, Input, Outcome, Prepared, RunAndData};
-use crate::adapt::{Counts, Labeller, Settings, Teaching};
+use crate::adapt::{Before, Counts, FrameFit, Labeller, Settings, Teaching};
 use crate::config::Config;
 use crate::data::{Frame, LabelKind, LayoutMeta, Split};
 use crate::predict::Limits;
@@ -221,12 +221,19 @@ fn pseudo_label(source: &Path, input: &Input, labeller: Labeller, record: Record
     let mut counts = Counts::default();
     let mut out = Vec::new();
     let kept: std::collections::BTreeSet<u32> = splits.values().flatten().copied().collect();
+    // The frame before, where it is the recording's previous one and also kept: a test
+    // frame's points stay out of the labels as out of the dataset.
+    let dt = 1.0 / prepared.rec.rate_hz.unwrap_or(prepared.cfg.data.frame_rate_hz);
+    let mut previous: Option<(&Frame, FrameFit)> = None;
     for f in frames.iter().filter(|f| kept.contains(&f.number)) {
         let teaching = taught.get(&f.number).map(|(speed, moving)| Teaching { speed: *speed, moving });
-        let seed = prepared.cfg.seed as u64 ^ f.number as u64;
-        let l = labeller.label(f, teaching, seed);
+        let fit = labeller.fit(f, prepared.cfg.seed as u64 ^ f.number as u64);
+        let before =
+            previous.as_ref().filter(|(b, _)| b.number + 1 == f.number).map(|(frame, fit)| Before { frame, fit, dt });
+        let l = labeller.label(f, fit.as_ref(), teaching, before);
         counts.add(&l);
         out.push(Frame { number: f.number, points: f.points.clone(), labels: Some(l.labels), ego_speed: l.speed });
+        previous = fit.map(|fit| (f, fit));
     }
     if counts.trusted == 0 {
         bail!(
