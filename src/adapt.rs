@@ -341,4 +341,11 @@ mod tests {
         let off = label(&labeller(), &f, teach(), Some(&earlier([-10.0, 13.7])));
         assert_eq!(off.labels[43], 0);
     }
+
+    #[test]
+    fn settings_recorded_before_two_frame_clusters_read_as_one_frames() {
+        let old: Settings = serde_yaml::from_str("agree: 0.3\nveto: 0.9\nradius: 1.0\nmin_cluster: 2\n").unwrap();
+        assert_eq!(old.cluster_frames, 1);
+        assert_ne!(old, labeller().settings, "a resume with the default settings must not reuse them");
+    }
 }
