@@ -152,6 +152,17 @@ fn adapt_trains_from_the_source_on_pseudo_labels_that_never_read_the_targets_own
         strip(tree(&labels)) == strip(tree(&dir.join("adapted-lying-pseudo-labels"))),
         "the pseudo-labels depend on the target's labels or speeds"
     );
+    // Clusters over two frames (the default) label more points moving than one frame's:
+    // lone returns that persist.
+    let one = dir.join("adapted-one-frame");
+    let o = adapt(&one, &data, &["mos.epoch=1", "eve.epoch=1", "--cluster-frames", "1"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let single = std::fs::read_to_string(PathBuf::from(format!("{}-pseudo-labels/adapt.yaml", one.display()))).unwrap();
+    assert!(record.contains("cluster_frames: 2") && single.contains("cluster_frames: 1"), "{record}\n{single}");
+    let moving = |r: &str| -> usize {
+        r.lines().find_map(|l| l.strip_prefix("moving_points:")).unwrap().trim().parse().unwrap()
+    };
+    assert!(moving(&single) < moving(&record), "{single}\n{record}");
     // The adapted run is scored on the target's truth and exported like any run.
     let run = out.display().to_string();
     let target = format!("data_path={}", data.display());
