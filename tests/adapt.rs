@@ -181,6 +181,48 @@ fn adapt_trains_from_the_source_on_pseudo_labels_that_never_read_the_targets_own
     assert!(out.join("export/stream.pt").is_file());
 }
 
+/// A source with the deployed MOS (the residual head on the ego-motion's evidence and the
+/// points' support) validates its starting threshold as epoch 0 on true labels; adapted,
+/// on pseudo-labels that hold the source's own decisions, it does not, and keeps a
+/// trained epoch.
+#[test]
+fn on_pseudo_labels_the_model_mos_starts_from_is_not_a_baseline_it_must_beat() {
+    let dir = common::tmpdir("adapt-residual");
+    let data = common::synth(&dir, 200, 33);
+    let mut said = String::new();
+    for stage in ["train-eve", "compensate", "train-mos"] {
+        let o = radarmoseve(&strings(&[
+            stage,
+            "--config",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"),
+            &format!("data_path={}", data.display()),
+            &format!("train.out_dir={}", dir.display()),
+            "experiment=source",
+            "eve.epoch=2",
+            "mos.epoch=1",
+            "model.eve_head=doppler_fit",
+            "model.eve_estimate=selection",
+            "model.mos_evidence=true",
+            "model.mos_head=residual",
+            "model.mos_support=true",
+        ]));
+        assert!(o.status.success(), "{stage}: {}", text(&o));
+        said.push_str(&text(&o));
+    }
+    assert!(said.contains("mos epoch 0 (the threshold"), "{said}");
+    let out = dir.join("adapted");
+    let mut args = strings(&["adapt", "--run", &dir.join("source").display().to_string()]);
+    let target = target(&dir.join("target"));
+    args.extend(strings(&["--data", &target.display().to_string(), "--out", &out.display().to_string()]));
+    args.extend(strings(&["eve.epoch=1", "mos.epoch=1"]));
+    let o = radarmoseve(&args);
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert!(!log.contains("mos epoch 0 ("), "{log}");
+    let st = radarmoseve::run::RunDir { root: out }.state(radarmoseve::task::Task::Mos).unwrap().unwrap();
+    assert_eq!(st.best_epoch, Some(0), "the kept epoch is the trained one: {st:?}");
+}
+
 #[test]
 fn adapt_refuses_an_empty_target_a_source_without_mos_the_sources_own_data_and_bad_keys_writing_nothing() {
     let dir = common::tmpdir("adapt-refuse");

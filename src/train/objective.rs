@@ -3,7 +3,7 @@
 
 use crate::config::{MosHead, MosSelection};
 use crate::data::sampling::Batch;
-use crate::data::Speeds;
+use crate::data::{LabelKind, Speeds};
 use crate::egomotion::FALLBACK_SIGMA;
 use crate::loss::{eve_objective_loss, mos_loss};
 use crate::metrics::{value, Calibration, Direction, Metric, Selection, Values};
@@ -39,7 +39,7 @@ pub fn objective(s: &Session, task: Task) -> Result<Box<dyn Objective>> {
     Ok(match task {
         Task::Eve => Box::new(EveObjective { device: s.device(), doppler_weight: s.cfg().train.doppler_loss_weight }),
         Task::Mos => Box::new(MosObjective {
-            untrained: (s.cfg().model.mos_head == MosHead::Residual).then_some(if s.cfg().model.mos_support {
+            untrained: residual_baseline(s).then_some(if s.cfg().model.mos_support {
                 "the threshold on |v'|, unsupported points static, as the residual head starts"
             } else {
                 "the threshold on |v'|, as the residual head starts"
@@ -49,6 +49,15 @@ pub fn objective(s: &Session, task: Task) -> Result<Box<dyn Objective>> {
             class_weights: Tensor::from_slice(&s.cfg().train.class_weights.map(|w| w as f32)).to_device(s.device()),
         }),
     })
+}
+
+/// Whether MOS validates the model it starts from as epoch 0, a baseline a trained epoch
+/// must beat: the residual head's threshold, on true labels. Not on pseudo-labels: they
+/// hold that model's own decisions (the teacher's vetoes of `adapt`, or the threshold the
+/// View-of-Delft reader labels with), so it scores best on them by construction, and a
+/// trained epoch that corrects it would be thrown away.
+fn residual_baseline(s: &Session) -> bool {
+    s.cfg().model.mos_head == MosHead::Residual && s.data().meta.labels != LabelKind::Pseudo
 }
 
 struct EveObjective {
