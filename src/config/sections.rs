@@ -359,8 +359,9 @@ pub struct ModelConfig {
     /// threshold's own on |v'| (`baselines.mos_threshold`), a learned scale times the
     /// point's margin (|v'| − τ) in units of the ego-motion's σ, plus the network's
     /// correction, whose last layer starts at zero. At step 0 it is the threshold; the
-    /// untrained model is validated as epoch 0, so that training keeps what improves on
-    /// it. Needs `model.mos_evidence`.
+    /// model the stage starts from is validated as epoch 0, so that training keeps what
+    /// improves on it, except on pseudo-labels, which hold that model's own decisions.
+    /// Needs `model.mos_evidence`.
     pub mos_head: MosHead,
     /// MOS also sees, per point, whether another point within `baselines.support_radius`
     /// has a v' within `baselines.support_doppler` of its own (`egomotion::Support`): a
