@@ -20,31 +20,40 @@ fn strings(args: &[&str]) -> Vec<String> {
     args.iter().map(|s| s.to_string()).collect()
 }
 
-/// A source run trained stage by stage (tiny config, one epoch a stage) on a road
-/// sequence, shared by the tests of this file.
+/// A source run trained stage by stage (tiny config, three EVE epochs, one MOS epoch) on a
+/// road sequence of `seed` in `dir`, with the deployed estimator, whose speed is a
+/// consistent set's fit (a teacher whose frames the geometry can confirm), and `mos`'s
+/// switches: the run, its data, and what the stages said.
+fn train_source(dir: &Path, seed: u64, mos: &[&str]) -> (PathBuf, PathBuf, String) {
+    let data = common::synth(dir, 200, seed);
+    let mut said = String::new();
+    for stage in ["train-eve", "compensate", "train-mos"] {
+        let mut args = strings(&[
+            stage,
+            "--config",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"),
+            &format!("data_path={}", data.display()),
+            &format!("train.out_dir={}", dir.display()),
+            "experiment=source",
+            "eve.epoch=3",
+            "mos.epoch=1",
+            "model.eve_head=doppler_fit",
+            "model.eve_estimate=selection",
+        ]);
+        args.extend(strings(mos));
+        let o = radarmoseve(&args);
+        assert!(o.status.success(), "{stage}: {}", text(&o));
+        said.push_str(&text(&o));
+    }
+    (dir.join("source"), data, said)
+}
+
+/// The source shared by the tests of this file (the paper's MOS head).
 fn source() -> &'static (PathBuf, PathBuf) {
     static SOURCE: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
     SOURCE.get_or_init(|| {
-        let dir = common::tmpdir("adapt-source");
-        let data = common::synth(&dir, 200, 31);
-        for stage in ["train-eve", "compensate", "train-mos"] {
-            let o = radarmoseve(&strings(&[
-                stage,
-                "--config",
-                concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"),
-                &format!("data_path={}", data.display()),
-                &format!("train.out_dir={}", dir.display()),
-                "experiment=source",
-                "eve.epoch=3",
-                "mos.epoch=1",
-                // The deployed estimator, whose speed is a consistent set's fit: a teacher
-                // whose frames the geometry can confirm.
-                "model.eve_head=doppler_fit",
-                "model.eve_estimate=selection",
-            ]));
-            assert!(o.status.success(), "{stage}: {}", text(&o));
-        }
-        (dir.join("source"), data)
+        let (run, data, _) = train_source(&common::tmpdir("adapt-source"), 31, &[]);
+        (run, data)
     })
 }
 
@@ -188,30 +197,11 @@ fn adapt_trains_from_the_source_on_pseudo_labels_that_never_read_the_targets_own
 #[test]
 fn on_pseudo_labels_the_model_mos_starts_from_is_not_a_baseline_it_must_beat() {
     let dir = common::tmpdir("adapt-residual");
-    let data = common::synth(&dir, 200, 33);
-    let mut said = String::new();
-    for stage in ["train-eve", "compensate", "train-mos"] {
-        let o = radarmoseve(&strings(&[
-            stage,
-            "--config",
-            concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml"),
-            &format!("data_path={}", data.display()),
-            &format!("train.out_dir={}", dir.display()),
-            "experiment=source",
-            "eve.epoch=2",
-            "mos.epoch=1",
-            "model.eve_head=doppler_fit",
-            "model.eve_estimate=selection",
-            "model.mos_evidence=true",
-            "model.mos_head=residual",
-            "model.mos_support=true",
-        ]));
-        assert!(o.status.success(), "{stage}: {}", text(&o));
-        said.push_str(&text(&o));
-    }
+    let residual = ["model.mos_evidence=true", "model.mos_head=residual", "model.mos_support=true"];
+    let (run, _, said) = train_source(&dir, 33, &residual);
     assert!(said.contains("mos epoch 0 (the threshold"), "{said}");
     let out = dir.join("adapted");
-    let mut args = strings(&["adapt", "--run", &dir.join("source").display().to_string()]);
+    let mut args = strings(&["adapt", "--run", &run.display().to_string()]);
     let target = target(&dir.join("target"));
     args.extend(strings(&["--data", &target.display().to_string(), "--out", &out.display().to_string()]));
     args.extend(strings(&["eve.epoch=1", "mos.epoch=1"]));
