@@ -259,6 +259,29 @@ fn smoke_pipeline_trains_logs_and_evaluates() {
     assert!(!out.contains("no MOS rows"), "{out}");
     let cross = radarmoseve::evaluate::Results::read(&run_dir.join("results-data.json")).unwrap();
     assert!(cross.mos.iter().any(|r| r.id == radarmoseve::evaluate::MethodId::LearnedMos), "{:?}", cross.mos);
+    // On other data every parameter chosen on a validation split (the selection, the
+    // consensus window, the paper head's σ) is chosen on the run's own: the other data's
+    // train and validation labels, here all set to a standstill, change none of its rows.
+    let relabelled = dir.join("relabelled");
+    assert!(Command::new("cp").arg("-r").arg(&other).arg(&relabelled).status().unwrap().success());
+    for split in ["train", "val"] {
+        for name in std::fs::read_to_string(relabelled.join(format!("{split}.txt"))).unwrap().split_whitespace() {
+            let frame = name.trim_end_matches(".xyz");
+            std::fs::write(relabelled.join("speed").join(format!("{frame}.txt")), "0 0 0\n").unwrap();
+        }
+    }
+    let out = run(
+        "evaluate",
+        &["--run".into(), run_dir.display().to_string(), format!("data_path={}", relabelled.display())],
+    );
+    assert!(out.contains("not the data evaluated"), "the notes say where the parameters were chosen: {out}");
+    let again = radarmoseve::evaluate::Results::read(&run_dir.join("results-relabelled.json")).unwrap();
+    let maes = |r: &radarmoseve::evaluate::Results| {
+        let rows =
+            r.eve.iter().map(|e| (e.method.clone(), e.metrics.mae, e.calibration.as_ref().map(|c| c.within_1_sigma)));
+        rows.collect::<Vec<_>>()
+    };
+    assert_eq!(maes(&again), maes(&cross), "the other data's labels outside its test split play no part");
     // Another dataset in a folder of the same name is not the one those speeds were made
     // on: it gets a folder of its own, keyed by its fingerprint too, and the first stays.
     let third = common::synth(&dir.join("third"), 400, 78);

@@ -1,6 +1,10 @@
 //! What the methods of one evaluation share, each computed once and only where a method
 //! asks for it: the split's pairs and samples, the learned EVE model and its predictions,
 //! the validation split that methods choose their parameters on, and the MOS inputs.
+//!
+//! On other data than the run's (`evaluate --run RUN data_path=…`) that validation split
+//! is the run's own (`Context::tuning`): a run used on new data brings the parameters it
+//! chose where it was made, and the new data's labels score its test split, nothing else.
 
 use super::fits;
 use super::samples::{raw_samples, RawSample};
@@ -84,6 +88,8 @@ pub struct Context<'a> {
     pub eve: Samples,
     eve_model: OnceCell<Model>,
     predicted: OnceCell<Vec<SpeedRow>>,
+    /// The run's own data, where `s` holds other data.
+    own: OnceCell<Session>,
     validation: OnceCell<Validation>,
     learned: OnceCell<HashMap<u32, Learned>>,
 }
@@ -100,6 +106,7 @@ impl<'a> Context<'a> {
             eve: Samples::new(pairs.pairs),
             eve_model: OnceCell::new(),
             predicted: OnceCell::new(),
+            own: OnceCell::new(),
             validation: OnceCell::new(),
             learned: OnceCell::new(),
         })
@@ -125,9 +132,31 @@ impl<'a> Context<'a> {
         once(&self.learned, || Ok(learned_by_frame(self.predicted()?, self.validation()?.fallback_sigma)))
     }
 
+    /// The session whose train and validation splits choose the methods' parameters: this
+    /// one on the run's own data, the run's own data's on other data.
+    pub fn tuning(&self) -> Result<&Session> {
+        match self.s.other_data() {
+            None => Ok(self.s),
+            Some(_) => once(&self.own, || self.s.own_data()),
+        }
+    }
+
+    /// Where the parameters were chosen, for the methods' notes: nothing on the run's own
+    /// data, the run's data folder on other data.
+    pub fn tuned_on(&self) -> String {
+        match self.s.other_data() {
+            None => String::new(),
+            Some(_) => self.own.get().map_or_else(String::new, |own| {
+                format!(" (the run's own, of data_path {}, not the data evaluated)", own.cfg().data_path)
+            }),
+        }
+    }
+
+    /// The validation split of `tuning`, its samples drawn from that session's data.
     pub fn validation(&self) -> Result<&Validation> {
         once(&self.validation, || {
-            let pairs = self.s.pairs(Task::Eve, Split::Val, None).pairs;
+            let tuning = self.tuning()?;
+            let pairs = tuning.pairs(Task::Eve, Split::Val, None).pairs;
             if pairs.is_empty() {
                 return Ok(Validation {
                     samples: Samples::new(Vec::new()),
@@ -137,7 +166,7 @@ impl<'a> Context<'a> {
                     own_sigma: false,
                 });
             }
-            let (metrics, rows) = evaluate_eve(self.s, self.eve_model()?, pairs.clone())?;
+            let (metrics, rows) = evaluate_eve(tuning, self.eve_model()?, pairs.clone())?;
             let fallback_sigma = sigma_of_mae(metrics.mae);
             Ok(Validation {
                 samples: Samples::new(pairs),
@@ -172,10 +201,17 @@ impl<'a> Context<'a> {
             return Ok(None);
         }
         let laterals = if has_speeds { s.predicted_laterals()? } else { Default::default() };
-        let val = s.pairs(Task::Mos, Split::Val, Some(&speeds)).pairs;
+        let tuning = self.tuning()?;
+        let val_speeds = match (s.other_data(), tuning.velocity_dir().exists()) {
+            (None, _) => speeds.clone(),
+            (Some(_), true) => tuning.predicted_speeds()?,
+            (Some(_), false) => Default::default(),
+        };
+        let val = tuning.pairs(Task::Mos, Split::Val, Some(&val_speeds)).pairs;
         Ok(Some(MosData {
             samples: Samples::new(pairs),
             val: Samples::new(val),
+            val_speeds,
             speeds,
             laterals,
             full_fits: OnceCell::new(),
@@ -187,8 +223,11 @@ impl<'a> Context<'a> {
 pub struct MosData {
     /// The split's MOS pairs and their samples.
     pub samples: Samples,
-    /// The validation split's, for the methods that choose a parameter.
+    /// The validation split's of `Context::tuning`, for the methods that choose a
+    /// parameter, drawn from that session's data.
     pub val: Samples,
+    /// The velocity pass's estimates of that data.
+    pub val_speeds: Arc<Speeds>,
     /// The velocity pass's estimates (the network's, or the selection's in its place).
     pub speeds: Arc<Speeds>,
     /// Their lateral speeds, where the pass solved for them.

@@ -61,6 +61,31 @@ impl Session {
         Session::with_run(cfg, run, Cluster::single(), other)
     }
 
+    /// Where this session holds other data than the run's (`other_data`), a session on the
+    /// run's own data: its config with the `data_path` the run was made on. It reads the
+    /// run, never writes it, and takes no lock: this session holds the run's.
+    pub fn own_data(&self) -> Result<Session> {
+        let made_on = Config::load(Some(&self.run.config_path()), &[])?.data_path;
+        let cfg = Config { data_path: made_on.clone(), ..self.cfg.clone() };
+        let data = crate::data::moseve::read(Path::new(&made_on)).with_context(|| {
+            format!(
+                "{}: the run was made on data_path = {made_on}, which cannot be read; on other data the \
+                 parameters chosen on a validation split are chosen on the run's own, as the run would deploy",
+                self.run.config_path().display()
+            )
+        })?;
+        Ok(Session {
+            cfg,
+            run: self.run.clone(),
+            data: Arc::new(data),
+            device: self.device,
+            cluster: Cluster::single(),
+            other_data: None,
+            static_weights: OnceLock::new(),
+            _lock: None,
+        })
+    }
+
     fn with_run(cfg: Config, run: RunDir, cluster: Cluster, other_data: Option<(String, String)>) -> Result<Session> {
         crate::fsutil::ensure_apart_from_data(&run.root, Path::new(&cfg.data_path), "a run")?;
         crate::fsutil::ensure_outside_datasets(&run.root, "a run")?;

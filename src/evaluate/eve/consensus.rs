@@ -1,5 +1,6 @@
 //! The learned-prior consensus: the best-supported full-frame hypothesis within k σ of the
-//! learned speed, refitted; k chosen on the validation split.
+//! learned speed, refitted; k chosen on the validation split (the run's own on other data,
+//! `Context::tuning`).
 
 use crate::egomotion::consensus_near;
 use crate::evaluate::context::{Context, Learned};
@@ -56,11 +57,14 @@ fn consensus(s: &Session, samples: &[RawSample], learned: &HashMap<u32, Learned>
 /// The window's k: the one of `baselines.consensus_windows` with the lowest MAE on the
 /// validation split (the smallest on a tie), with the note that says so.
 fn choose_window(cx: &Context) -> Result<(f64, String)> {
-    let (s, val) = (cx.s, cx.validation()?);
+    let (s, val) = (cx.tuning()?, cx.validation()?);
     let windows = &s.cfg().baselines.consensus_windows;
     let samples = val.samples.get(s);
     if samples.is_empty() {
-        return Ok((windows[0], format!("the validation split has no pairs: consensus window k = {}", windows[0])));
+        return Ok((
+            windows[0],
+            format!("the validation split{} has no pairs: consensus window k = {}", cx.tuned_on(), windows[0]),
+        ));
     }
     let mut best = (f64::INFINITY, windows[0]);
     let mut tried = Vec::new();
@@ -73,8 +77,9 @@ fn choose_window(cx: &Context) -> Result<(f64, String)> {
         }
     }
     let note = format!(
-        "learned-prior consensus: window k·σ, k = {} chosen on the validation split ({} pairs; val MAE by k {}); σ is the head's own{}",
+        "learned-prior consensus: window k·σ, k = {} chosen on the validation split{} ({} pairs; val MAE by k {}); σ is the head's own{}",
         best.1,
+        cx.tuned_on(),
         samples.len(),
         tried.join(", "),
         if val.own_sigma {

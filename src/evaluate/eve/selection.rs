@@ -15,15 +15,17 @@ pub struct Selection;
 impl EveMethod for Selection {
     /// The run's own selector where the velocity pass fitted it (`model.eve_estimate:
     /// selection`), else one fitted here as the pass would, on the learned model's train
-    /// and validation predictions.
+    /// and validation predictions of the run's own data (`Context::tuning`).
     fn run(&self, cx: &Context, notes: &mut Vec<String>) -> Result<Option<EveRows>> {
         let s = cx.s;
         let (selector, note) = match s.run().selector()? {
             Some(selector) => (selector, "the run's own, fitted by its velocity pass".to_string()),
             None => {
-                let pairs = s.pairs(Task::Eve, Split::Train, None).pairs;
-                let (_, train) = evaluate_eve(s, cx.eve_model()?, pairs)?;
-                selection::fit(s, &train, &cx.validation()?.rows)?
+                let tuning = cx.tuning()?;
+                let pairs = tuning.pairs(Task::Eve, Split::Train, None).pairs;
+                let (_, train) = evaluate_eve(tuning, cx.eve_model()?, pairs)?;
+                let (selector, note) = selection::fit(tuning, &train, &cx.validation()?.rows)?;
+                (selector, format!("{note}; on the train and validation splits{}", cx.tuned_on()))
             }
         };
         notes.push(format!("{NAME}: {note}"));
