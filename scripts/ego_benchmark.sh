@@ -4,7 +4,8 @@
 # assigned stratified, so that validation sees every category), the Doppler-fit head
 # trained on each at two seeds (the demo's config, EVE only, the demo's 4 epochs by
 # default), every run evaluated on its own sequence's test split and, across sequences,
-# the road runs on the other road sequence's. Then the per-category tables, mean ± std
+# the road runs on the other road sequence's and, across domains, on the water
+# sequence's. Then the per-category tables, mean ± std
 # over the seeds (scripts/ego_table.py), printed and written to PAGE (default
 # docs/results/ego-benchmark.md) with the commit, the machine and the date.
 #   scripts/ego_benchmark.sh [OUT (default checkpoints/ego-bench)] [extra overrides]
@@ -25,9 +26,10 @@ for name in road-a road-b water; do
     [ -f "$OUT/runs/$name-seed$seed/results.json" ] || "$BIN" evaluate --run "$OUT/runs/$name-seed$seed"
   done
 done
-# Across sequences: each road run on the other road sequence's test split.
+# Across sequences: each road run on the other road sequence's test split, and across
+# domains on the water sequence's (a run trained on one kind of scene, used on another).
 for seed in $SEEDS; do
-  for pair in "road-a road-b" "road-b road-a"; do
+  for pair in "road-a road-b" "road-b road-a" "road-a water" "road-b water"; do
     read -r from to <<<"$pair"
     [ -f "$OUT/runs/$from-seed$seed/results-$to.json" ] || \
       "$BIN" evaluate --run "$OUT/runs/$from-seed$seed" "data_path=$OUT/data/$to"
