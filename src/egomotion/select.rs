@@ -332,10 +332,22 @@ pub struct Domain {
     /// The largest disagreement still known.
     #[serde(with = "unlimited_as_null")]
     pub disagreement: f64,
+    /// Whether the scorer may choose an unsupported set (`unsupported`): one that neither
+    /// the geometry nor the network speaks for, only the scorer's other features, which
+    /// out of the domain extrapolate. Trusted where the validation frames on which the
+    /// scorer chose such a set came out better for it than the largest set would have; not
+    /// where they came out level or worse, nor where validation shows none. Trusted for a
+    /// selector written before it.
+    #[serde(default = "trusted")]
+    pub unsupported_trusted: bool,
 }
 
 fn one() -> f64 {
     1.0
+}
+
+fn trusted() -> bool {
+    true
 }
 
 /// A limit as JSON writes it: null for none (JSON has no infinity).
@@ -387,7 +399,8 @@ impl Chosen {
 /// A frame's choice: the chosen candidate's velocity `2` (lateral, forward), σ `2` widened
 /// by the scorer's hesitation and scaled (and, out of the domain, widened to every valid
 /// candidate), the chosen row, its kind (`Chosen` as an int64 scalar), every candidate's
-/// probability, and whether the frame is out of the domain (a boolean scalar).
+/// probability, and whether the frame is out of the domain or the scorer's choice one the
+/// domain does not trust (a boolean scalar).
 #[derive(Debug)]
 pub struct Choice {
     pub velocity: Tensor,
@@ -464,6 +477,7 @@ impl Scorer {
             high: to_vec(&z.amax(0, false)),
             margin: f64::INFINITY,
             disagreement: f64::INFINITY,
+            unsupported_trusted: true,
         };
         Scorer {
             mean: to_vec(&mean),
@@ -484,30 +498,36 @@ impl Scorer {
     /// frames are taken in order of disagreement, most first, and the limit falls after
     /// the run whose fallbacks gain the most. So the validation frames are never estimated
     /// worse for the guard, and it catches what the training domain shows of a network
-    /// that left the geometry. Without a domain, or without frames, nothing.
-    pub fn set_limits(&mut self, frames: &[(&Candidates, f64)]) {
-        let Some(domain) = self.domain.as_mut().filter(|_| !frames.is_empty()) else { return };
-        (domain.margin, domain.disagreement) = (f64::INFINITY, f64::INFINITY);
+    /// that left the geometry. Whether an unsupported set is trusted (`Domain`) is what
+    /// the frames where the scorer chose one say. Returns how many of those there were and
+    /// what the largest set would have added to their summed error (m/s; negative where it
+    /// would have taken some away). Without a domain, or without frames, nothing.
+    pub fn set_limits(&mut self, frames: &[(&Candidates, f64)]) -> (usize, f64) {
+        let Some(domain) = self.domain.as_mut().filter(|_| !frames.is_empty()) else { return (0, 0.0) };
+        (domain.margin, domain.disagreement, domain.unsupported_trusted) = (f64::INFINITY, f64::INFINITY, true);
         let weights = self.on(Device::Cpu);
         let n = frames.len();
         let mut novelty: Vec<f64> = frames.iter().map(|(c, _)| weights.novelty(c).double_value(&[])).collect();
         novelty.sort_by(f64::total_cmp);
         let allowed = ((DOMAIN_FALSE_ALARMS * n as f64).floor() as usize).min(n - 1);
         let margin = novelty[n - 1 - allowed];
-        // Each frame's disagreement and what falling back changes of its error.
-        let mut gains: Vec<(f64, f64)> = frames
+        // Each frame's disagreement, what falling back changes of its error, and whether
+        // the scorer chose an unsupported set.
+        let mut gains: Vec<(f64, f64, bool)> = frames
             .iter()
             .map(|(c, truth)| {
                 let error = |row: &Tensor| (c.velocity.get(row.int64_value(&[0])).double_value(&[1]) - truth).abs();
                 let scored = weights.choose(c).chosen.view([1]);
                 let (largest, exists) = largest_set(c);
                 let change = if exists.int64_value(&[]) != 0 { error(&largest) - error(&scored) } else { 0.0 };
-                (disagreement(c).double_value(&[]), change)
+                (disagreement(c).double_value(&[]), change, unsupported(c, &scored).int64_value(&[]) != 0)
             })
             .collect();
+        let unsupported: Vec<f64> = gains.iter().filter(|g| g.2).map(|g| g.1).collect();
+        let said = (unsupported.len(), unsupported.iter().sum::<f64>());
         gains.sort_by(|a, b| b.0.total_cmp(&a.0));
         let (mut sum, mut best, mut flagged) = (0.0, 0.0, 0);
-        for (k, (_, change)) in gains.iter().enumerate() {
+        for (k, (_, change, _)) in gains.iter().enumerate() {
             sum += change;
             if sum < best - 1e-9 {
                 (best, flagged) = (sum, k + 1);
@@ -520,16 +540,17 @@ impl Scorer {
             k => gains[k].0,
         };
         let domain = self.domain.as_mut().expect("a domain");
-        (domain.margin, domain.disagreement) = (margin, limit);
+        (domain.margin, domain.disagreement, domain.unsupported_trusted) = (margin, limit, said.0 > 0 && said.1 > 0.0);
+        said
     }
 
     /// The scorer as tensors on `device`.
     pub fn on(&self, device: Device) -> Weights {
         let t = |v: &[f64]| Tensor::from_slice(v).to_kind(Kind::Float).to_device(device);
         let unbounded = |sign: f64| vec![sign * f64::INFINITY; self.mean.len()];
-        let (low, high, margin, disagreement) = self.domain.as_ref().map_or_else(
-            || (unbounded(-1.0), unbounded(1.0), f64::INFINITY, f64::INFINITY),
-            |d| (d.low.clone(), d.high.clone(), d.margin, d.disagreement),
+        let (low, high, margin, disagreement, unsupported_trusted) = self.domain.as_ref().map_or_else(
+            || (unbounded(-1.0), unbounded(1.0), f64::INFINITY, f64::INFINITY, true),
+            |d| (d.low.clone(), d.high.clone(), d.margin, d.disagreement, d.unsupported_trusted),
         );
         Weights {
             mean: t(&self.mean),
@@ -542,6 +563,7 @@ impl Scorer {
             high: t(&high),
             margin: t(&[margin]),
             disagreement: t(&[disagreement]),
+            unsupported_trusted: t(&[f64::from(u8::from(unsupported_trusted))]).gt(0.5),
         }
     }
 }
@@ -560,6 +582,8 @@ pub struct Weights {
     high: Tensor,
     margin: Tensor,
     disagreement: Tensor,
+    /// A boolean `1`.
+    unsupported_trusted: Tensor,
 }
 
 /// Column 13 of the features: whether a candidate is the network's estimate; 12: its
@@ -579,6 +603,18 @@ fn disagreement(c: &Candidates) -> Tensor {
     let sets = sets_of(c);
     let nearest = c.features.select(1, DISTANCE).masked_fill(&sets.eq(0.0), f64::INFINITY).amin(0, false);
     nearest.where_scalarother(&sets.sum(Kind::Float).gt(0.0), 0.0)
+}
+
+/// Whether candidate `row` (`1`) of a frame is an unsupported set (a boolean scalar): a
+/// consistent set that is not the largest and is more than `DISTANCE_SCALE` from the
+/// network's estimate. Neither the geometry's count nor the network speaks for it; in the
+/// training domain that is rare, a convoy's world that the network missed, and out of it
+/// the scorer's other features extrapolate.
+fn unsupported(c: &Candidates, row: &Tensor) -> Tensor {
+    let f = c.features.index_select(0, row).squeeze_dim(0);
+    let set = f.get(IS_NETWORK).lt(0.5).logical_and(&f.get(IS_LARGEST).lt(0.5));
+    // The distance feature is log(1 + |Δ| / DISTANCE_SCALE): past ln 2 is past the scale.
+    set.logical_and(&f.get(DISTANCE).gt(std::f64::consts::LN_2))
 }
 
 /// The row of a frame's largest consistent set (`1`) and whether it has one.
@@ -604,8 +640,9 @@ impl Weights {
 
     /// The most probable valid candidate, with σ² its own σ² plus the probability-weighted
     /// squared distance of every candidate's velocity from it, times `sigma_scale`; out of
-    /// the domain (`Domain`), the largest set, with σ² widened by the squared distance of
-    /// the farthest valid candidate.
+    /// the domain (`Domain`), or where it is an unsupported set the domain does not trust,
+    /// the largest set, with σ² widened by the squared distance of the farthest valid
+    /// candidate.
     pub fn choose(&self, c: &Candidates) -> Choice {
         let z = (&c.features - &self.mean) / &self.scale;
         let p = (z.matmul(&self.weights) / &self.temperature)
@@ -613,7 +650,8 @@ impl Weights {
             .softmax(-1, Kind::Float);
         let scored = p.argmax(0, true);
         let (largest_row, has_largest) = largest_set(c);
-        let unknown = self.unknown(c);
+        let untrusted = unsupported(c, &scored).logical_and(&self.unsupported_trusted.squeeze().logical_not());
+        let unknown = self.unknown(c).logical_or(&untrusted);
         let chosen = largest_row.where_self(&unknown.logical_and(&has_largest), &scored);
         let velocity = c.velocity.index_select(0, &chosen);
         let hesitation = (p.unsqueeze(-1) * (&c.velocity - &velocity).square()).sum_dim_intlist(0, false, Kind::Float);
@@ -876,5 +914,60 @@ mod tests {
         assert_eq!((read.temperature, read.domain.is_none()), (1.0, true));
         let old = Scorer { domain: None, ..scorer };
         assert_eq!(old.on(Device::Cpu).choose(&far).unknown.int64_value(&[]), 0);
+    }
+
+    /// A scorer that prefers the smaller set (fewer points, and never the network's
+    /// estimate) and knows every frame but for the unsupported sets.
+    fn prefers_the_smaller_set() -> Scorer {
+        let mut weights = vec![0.0; FEATURES];
+        (weights[0], weights[IS_NETWORK as usize]) = (-1.0, -10.0);
+        let domain = Domain {
+            low: vec![-1e9; FEATURES],
+            high: vec![1e9; FEATURES],
+            margin: f64::INFINITY,
+            disagreement: f64::INFINITY,
+            unsupported_trusted: true,
+        };
+        Scorer { weights, domain: Some(domain), ..Scorer::fit(&[], 0.0) }
+    }
+
+    #[test]
+    fn an_unsupported_set_is_chosen_only_where_validation_trusts_it() {
+        // The world at 9 m/s is the largest set; a smaller one at 4 m/s; the network at
+        // 6.5 m/s, 2.5 m/s from it: neither the count nor the network speaks for the 4.
+        let frame = [points(40, 9.0, 20.0), points(20, 4.0, 40.0)].concat();
+        let c = of([0.0, 6.5], 0.1, &frame);
+        let speed = |s: &Scorer, c: &Candidates| column(&s.on(Device::Cpu).choose(c).velocity)[1];
+        let scorer = prefers_the_smaller_set();
+        assert!((speed(&scorer, &c) - 4.0).abs() < 1e-3, "trusted, the scorer's choice");
+        assert_eq!(unsupported(&c, &scorer.on(Device::Cpu).choose(&c).chosen.view([1])).int64_value(&[]), 1);
+        // Validation where the world was right: the largest set would have been better.
+        let mut wrong = scorer.clone();
+        let (n, gain) = wrong.set_limits(&[(&c, 9.0), (&c, 9.0)]);
+        assert_eq!(n, 2);
+        assert!((gain + 10.0).abs() < 1e-3, "the largest set takes 5 m/s off each: {gain}");
+        assert!(!wrong.domain.as_ref().unwrap().unsupported_trusted);
+        let choice = wrong.on(Device::Cpu).choose(&c);
+        assert_eq!(choice.unknown.int64_value(&[]), 1, "an untrusted choice is not known");
+        assert!((column(&choice.velocity)[1] - 9.0).abs() < 1e-3, "it falls back to the largest set");
+        assert!(column(&choice.sigma)[1] >= 5.0 - 1e-3, "σ reaches the set passed over: {:?}", column(&choice.sigma));
+        // Where the smaller set was right, it is trusted.
+        let mut right = scorer.clone();
+        assert_eq!(right.set_limits(&[(&c, 4.0)]).0, 1);
+        assert!(right.domain.as_ref().unwrap().unsupported_trusted);
+        assert!((speed(&right, &c) - 4.0).abs() < 1e-3);
+        // Validation without such a choice (the network beside the smaller set) does not
+        // trust one, and leaves the choice the network supports alone.
+        let near = of([0.0, 4.1], 0.1, &frame);
+        let mut unseen = scorer.clone();
+        assert_eq!(unseen.set_limits(&[(&near, 4.0)]), (0, 0.0));
+        assert!(!unseen.domain.as_ref().unwrap().unsupported_trusted);
+        assert!((speed(&unseen, &near) - 4.0).abs() < 1e-3, "beside the network, the smaller set stays");
+        assert!((speed(&unseen, &c) - 9.0).abs() < 1e-3, "away from it, the largest set");
+        // A selector written before the field trusts it, as it did.
+        let mut older = serde_json::to_value(&unseen).unwrap();
+        older["domain"].as_object_mut().unwrap().remove("unsupported_trusted");
+        let read: Scorer = serde_json::from_value(older).unwrap();
+        assert!((speed(&read, &c) - 4.0).abs() < 1e-3);
     }
 }

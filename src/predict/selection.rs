@@ -262,8 +262,15 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
         }
     }
     let (_, l2, mut scorer) = best.expect("at least one L2 weight");
-    scorer.set_limits(&val_frames.iter().map(|(c, t)| (c, *t as f64)).collect::<Vec<_>>());
+    let (unsupported, gain) = scorer.set_limits(&val_frames.iter().map(|(c, t)| (c, *t as f64)).collect::<Vec<_>>());
     let (margin, disagreement) = scorer.domain.as_ref().map_or((f64::NAN, f64::NAN), |d| (d.margin, d.disagreement));
+    // An unsupported set: neither the largest nor near the network's estimate.
+    let what = "a set that is neither the largest nor within 0.3 m/s of the network's estimate";
+    let unsupported = match (scorer.domain.as_ref().is_some_and(|d| d.unsupported_trusted), unsupported) {
+        (true, n) => format!("The scorer may choose {what}: on the {n} validation frames where it did, the largest set would have added {gain:.2} m/s to their summed error"),
+        (false, 0) => format!("A choice of {what} falls back alike: no validation frame shows one"),
+        (false, n) => format!("A choice of {what} falls back alike: on the {n} validation frames where the scorer made one, it was no better than the largest set (which would have changed their summed error by {gain:+.2} m/s)"),
+    };
     // The disagreement limit as a speed: the feature is log(1 + |Δ| / 0.3 m/s).
     let apart = if disagreement.is_finite() {
         format!("more than {:.2} m/s from every consistent set (the limit past which falling back most lowers the validation MAE)", disagreement.exp_m1() * 0.3)
@@ -287,7 +294,7 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     let calibrated = calibrated.note;
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen and whether the frame is sparse (its largest set under {SPARSE_POINTS} points) so that a new frame like the validation frames of each lies within 1σ with probability 68.27 % (each group's scale drawn towards its kind's, and the kind's towards all frames', as if the parent were {PRIOR_FRAMES} frames), and a second σ₂ for 2σ and 3σ so that one lies within 2σ₂ with probability 95.45 %: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen and whether the frame is sparse (its largest set under {SPARSE_POINTS} points) so that a new frame like the validation frames of each lies within 1σ with probability 68.27 % (each group's scale drawn towards its kind's, and the kind's towards all frames', as if the parent were {PRIOR_FRAMES} frames), and a second σ₂ for 2σ and 3σ so that one lies within 2σ₂ with probability 95.45 %: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate. {unsupported}",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },
