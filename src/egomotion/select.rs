@@ -563,7 +563,7 @@ impl Scorer {
             high: t(&high),
             margin: t(&[margin]),
             disagreement: t(&[disagreement]),
-            unsupported_trusted: t(&[f64::from(u8::from(unsupported_trusted))]).gt(0.5),
+            unsupported_trusted: t(&[if unsupported_trusted { 1.0 } else { 0.0 }]).gt(0.5),
         }
     }
 }

@@ -144,11 +144,11 @@ impl<'a> Context<'a> {
     /// Where the parameters were chosen, for the methods' notes: nothing on the run's own
     /// data, the run's data folder on other data.
     pub fn tuned_on(&self) -> String {
-        match self.s.other_data() {
-            None => String::new(),
-            Some(_) => self.own.get().map_or_else(String::new, |own| {
+        match (self.s.other_data(), self.tuning()) {
+            (Some(_), Ok(own)) => {
                 format!(" (the run's own, of data_path {}, not the data evaluated)", own.cfg().data_path)
-            }),
+            }
+            _ => String::new(),
         }
     }
 
