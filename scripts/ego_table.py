@@ -84,6 +84,7 @@ def checks(out, seeds, evaluations):
                 met = [one is not None and inside(one, WITHIN_1_SIGMA), two is not None and inside(two, WITHIN_2_SIGMA),
                        wrong is not None and wrong <= CONFIDENTLY_WRONG]
                 ratio = "-"
+                # Across domains: the kind of scene (before the dash) differs, road and water.
                 if name == "all" and trained.split("-")[0] != tested.split("-")[0]:
                     best = min(m["mae"] for m in (method(section, n) for n in RANSAC) if m)
                     ratio = f"{row['mae']:.3f} / {best:.3f} = {row['mae'] / best:.2f}"
