@@ -65,7 +65,7 @@ impl Session {
     /// run's own data: its config with the `data_path` the run was made on. It reads the
     /// run, never writes it, and takes no lock: this session holds the run's.
     pub fn own_data(&self) -> Result<Session> {
-        let made_on = Config::load(Some(&self.run.config_path()), &[])?.data_path;
+        let made_on = made_on(&self.run)?;
         let cfg = Config { data_path: made_on.clone(), ..self.cfg.clone() };
         let data = crate::data::moseve::read(Path::new(&made_on)).with_context(|| {
             format!(
@@ -325,8 +325,13 @@ impl Session {
 /// run's velocity folder and tables of that data; where the run already holds a velocity
 /// folder of that name made on other data (two datasets both called `ds`), the name
 /// also carries the start of this data's fingerprint hash, so that both live in one run.
+/// The `data_path` a run was made on, as its config records it.
+fn made_on(run: &RunDir) -> Result<String> {
+    Ok(Config::load(Some(&run.config_path()), &[])?.data_path)
+}
+
 fn other_data(run: &RunDir, cfg: &Config) -> Result<Option<(String, String)>> {
-    let made_on = Config::load(Some(&run.config_path()), &[])?.data_path;
+    let made_on = made_on(run)?;
     if made_on == cfg.data_path {
         return Ok(None);
     }
