@@ -46,7 +46,7 @@ pub const FEATURES: usize = 14;
 /// The scale (m/s) of the distance to the network's estimate: an error a robot notices.
 /// In m/s, not in the network's σ: that σ is fitted on the training frames, where the
 /// network is right more often than on frames it has never seen.
-const DISTANCE_SCALE: f64 = 0.3;
+pub const DISTANCE_SCALE: f64 = 0.3;
 
 /// A frame's candidates, K = `max_sets` + 1 rows: the consistent sets in the order found
 /// (rows past the last set found are not valid), then the network's estimate.

@@ -11,7 +11,7 @@
 use super::SpeedRow;
 use crate::config::Config;
 use crate::egomotion::select::{
-    nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, FEATURES, SPARSE_POINTS,
+    nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, DISTANCE_SCALE, FEATURES, SPARSE_POINTS,
 };
 use crate::egomotion::Doppler;
 use crate::metrics::{Calibration, EveMetrics, GAUSSIAN_1_SIGMA, GAUSSIAN_2_SIGMA};
@@ -262,18 +262,18 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
         }
     }
     let (_, l2, mut scorer) = best.expect("at least one L2 weight");
-    let (unsupported, gain) = scorer.set_limits(&val_frames.iter().map(|(c, t)| (c, *t as f64)).collect::<Vec<_>>());
+    let (frames, gain) = scorer.set_limits(&val_frames.iter().map(|(c, t)| (c, *t as f64)).collect::<Vec<_>>());
     let (margin, disagreement) = scorer.domain.as_ref().map_or((f64::NAN, f64::NAN), |d| (d.margin, d.disagreement));
     // An unsupported set: neither the largest nor near the network's estimate.
-    let what = "a set that is neither the largest nor within 0.3 m/s of the network's estimate";
-    let unsupported = match (scorer.domain.as_ref().is_some_and(|d| d.unsupported_trusted), unsupported) {
+    let what = format!("a set that is neither the largest nor within {DISTANCE_SCALE} m/s of the network's estimate");
+    let unsupported = match (scorer.domain.as_ref().is_some_and(|d| d.unsupported_trusted), frames) {
         (true, n) => format!("The scorer may choose {what}: on the {n} validation frames where it did, the largest set would have added {gain:.2} m/s to their summed error"),
         (false, 0) => format!("A choice of {what} falls back alike: no validation frame shows one"),
         (false, n) => format!("A choice of {what} falls back alike: on the {n} validation frames where the scorer made one, it was no better than the largest set (which would have changed their summed error by {gain:+.2} m/s)"),
     };
-    // The disagreement limit as a speed: the feature is log(1 + |Δ| / 0.3 m/s).
+    // The disagreement limit as a speed: the feature is log(1 + |Δ| / DISTANCE_SCALE).
     let apart = if disagreement.is_finite() {
-        format!("more than {:.2} m/s from every consistent set (the limit past which falling back most lowers the validation MAE)", disagreement.exp_m1() * 0.3)
+        format!("more than {:.2} m/s from every consistent set (the limit past which falling back most lowers the validation MAE)", disagreement.exp_m1() * DISTANCE_SCALE)
     } else {
         "far from every consistent set (no limit here: falling back never lowered the validation MAE)".to_string()
     };

@@ -320,16 +320,16 @@ impl Session {
     }
 }
 
-/// The data folder's name and fingerprint where `cfg.data_path` holds other data than the
-/// run recorded (another path, and not a copy of the same dataset). The name keys the
-/// run's velocity folder and tables of that data; where the run already holds a velocity
-/// folder of that name made on other data (two datasets both called `ds`), the name
-/// also carries the start of this data's fingerprint hash, so that both live in one run.
 /// The `data_path` a run was made on, as its config records it.
 fn made_on(run: &RunDir) -> Result<String> {
     Ok(Config::load(Some(&run.config_path()), &[])?.data_path)
 }
 
+/// The data folder's name and fingerprint where `cfg.data_path` holds other data than the
+/// run recorded (another path, and not a copy of the same dataset). The name keys the
+/// run's velocity folder and tables of that data; where the run already holds a velocity
+/// folder of that name made on other data (two datasets both called `ds`), the name
+/// also carries the start of this data's fingerprint hash, so that both live in one run.
 fn other_data(run: &RunDir, cfg: &Config) -> Result<Option<(String, String)>> {
     let made_on = made_on(run)?;
     if made_on == cfg.data_path {
