@@ -300,6 +300,16 @@ pub struct Scorer {
     /// before it, whose one σ was a compromise of both.
     #[serde(default = "one")]
     pub tail: f64,
+    /// m/s, added in quadrature to a consistent set's least-squares σ (both components):
+    /// the part of a refit's error that does not shrink with that σ (the Doppler's
+    /// quantisation, the angles' noise, which the least squares takes as exact, the set's
+    /// own bias). Without it one scale fits σ to the validation frames, and a block of
+    /// frames whose σ is larger (faster, fewer points) is covered far more than 68 %
+    /// where their errors are not larger. A property of the geometry, not of the scorer:
+    /// fitted on the largest sets of the train and validation frames (`Calibration::floor`).
+    /// 0 for a selector written before it.
+    #[serde(default)]
+    pub floor: f64,
     /// The frames the scorer knows; none for a selector written before it had one, which
     /// then calls every frame known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -431,6 +441,7 @@ impl Scorer {
             sparse_scale: None,
             temperature: 1.0,
             tail: 1.0,
+            floor: 0.0,
             domain: None,
         };
         if frames.is_empty() {
@@ -487,6 +498,7 @@ impl Scorer {
             sparse_scale: None,
             temperature: 1.0,
             tail: 1.0,
+            floor: 0.0,
             domain: Some(domain),
         }
     }
@@ -559,6 +571,7 @@ impl Scorer {
             sigma_scale: t(&self.sigma_scale),
             sparse_scale: t(&self.sparse_scale.unwrap_or(self.sigma_scale)),
             temperature: t(&[self.temperature]),
+            floor: t(&[self.floor]),
             low: t(&low),
             high: t(&high),
             margin: t(&[margin]),
@@ -578,6 +591,7 @@ pub struct Weights {
     sigma_scale: Tensor,
     sparse_scale: Tensor,
     temperature: Tensor,
+    floor: Tensor,
     low: Tensor,
     high: Tensor,
     margin: Tensor,
@@ -638,11 +652,11 @@ impl Weights {
         past(self.novelty(c), &self.margin).logical_or(&past(disagreement(c), &self.disagreement))
     }
 
-    /// The most probable valid candidate, with σ² its own σ² plus the probability-weighted
-    /// squared distance of every candidate's velocity from it, times `sigma_scale`; out of
-    /// the domain (`Domain`), or where it is an unsupported set the domain does not trust,
-    /// the largest set, with σ² widened by the squared distance of the farthest valid
-    /// candidate.
+    /// The most probable valid candidate, with σ² its own σ² (a set's with the floor²) plus
+    /// the probability-weighted squared distance of every candidate's velocity from it,
+    /// times `sigma_scale`; out of the domain (`Domain`), or where it is an unsupported set
+    /// the domain does not trust, the largest set, with σ² widened by the squared distance
+    /// of the farthest valid candidate.
     pub fn choose(&self, c: &Candidates) -> Choice {
         let z = (&c.features - &self.mean) / &self.scale;
         let p = (z.matmul(&self.weights) / &self.temperature)
@@ -655,9 +669,11 @@ impl Weights {
         let chosen = largest_row.where_self(&unknown.logical_and(&has_largest), &scored);
         let velocity = c.velocity.index_select(0, &chosen);
         let hesitation = (p.unsqueeze(-1) * (&c.velocity - &velocity).square()).sum_dim_intlist(0, false, Kind::Float);
-        let own = c.sigma.index_select(0, &chosen).squeeze_dim(0);
         let f = c.features.index_select(0, &chosen).squeeze_dim(0);
         let (network, largest) = (f.get(IS_NETWORK), f.get(IS_LARGEST));
+        // A set's refit has the floor; the network's σ is its own.
+        let own =
+            c.sigma.index_select(0, &chosen).squeeze_dim(0).square() + self.floor.square() * (&network * -1.0 + 1.0);
         let kind = (&network * 2.0 + (largest * -1.0 + 1.0) * (&network * -1.0 + 1.0)).round().to_kind(Kind::Int64);
         let sparse = c.largest.lt(SPARSE_POINTS);
         let scale = self
@@ -667,7 +683,7 @@ impl Weights {
         // Out of the domain, σ reaches every valid candidate, as if the scorer had no say.
         let farthest = ((&c.velocity - &velocity).square() * c.valid.to_kind(Kind::Float).unsqueeze(-1)).amax(0, false);
         let widened = unknown.to_kind(Kind::Float) * farthest;
-        let sigma = ((own.square() + hesitation) * scale.square() + widened).sqrt();
+        let sigma = ((own + hesitation) * scale.square() + widened).sqrt();
         Choice {
             velocity: velocity.squeeze_dim(0),
             sigma,
@@ -678,6 +694,14 @@ impl Weights {
             sparse,
         }
     }
+}
+
+/// The forward speed of a frame's largest consistent set and its σ; none where the frame
+/// has no set.
+pub fn largest_forward(c: &Candidates) -> Option<(f64, f64)> {
+    let (row, exists) = largest_set(c);
+    let row = row.int64_value(&[0]);
+    (exists.int64_value(&[]) != 0).then(|| (c.velocity.double_value(&[row, 1]), c.sigma.double_value(&[row, 1])))
 }
 
 /// The valid candidate nearest the true forward speed: what training teaches the scorer
@@ -805,6 +829,27 @@ mod tests {
         assert_eq!((s.chosen.int64_value(&[]), s.kind.int64_value(&[])), (4, Chosen::Network as i64));
         assert_eq!(column(&s.velocity), [0.2, 8.0]);
         assert_eq!(column(&s.sigma), [0.5, 0.5], "the network's own σ, with nothing to hesitate over");
+    }
+
+    #[test]
+    fn the_floor_widens_a_sets_sigma_and_leaves_the_networks() {
+        let mut scorer = Scorer::fit(&[], 0.0);
+        let world = of([0.0, 9.0], 0.5, &points(40, 9.0, 20.0));
+        let alone = of([0.2, 8.0], 0.5, &points(4, 9.0, 20.0));
+        let sigma = |scorer: &Scorer, c: &Candidates| {
+            let s = scorer.on(Device::Cpu).choose(c);
+            (s.kind.int64_value(&[]), column(&s.sigma))
+        };
+        let (kind, exact) = sigma(&scorer, &world);
+        assert_eq!(kind, Chosen::LargestSet as i64);
+        scorer.floor = 0.02;
+        let (_, floored) = sigma(&scorer, &world);
+        for (e, f) in exact.iter().zip(&floored) {
+            assert!(((f * f - e * e).sqrt() - 0.02).abs() < 1e-5, "the set's σ {exact:?} with the floor: {floored:?}");
+        }
+        let (kind, network) = sigma(&scorer, &alone);
+        assert_eq!(kind, Chosen::Network as i64);
+        assert!(network.iter().all(|s| (s - 0.5).abs() < 1e-6), "the network's σ is its own: {network:?}");
     }
 
     /// Frames where a convoy outnumbers the world: the larger set is the convoy's, the

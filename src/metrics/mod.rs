@@ -130,7 +130,42 @@ impl Calibration {
             .map(|(_, s)| s)?;
         Some(best.clamp(SCALE_RANGE.0, SCALE_RANGE.1))
     }
+
+    /// The floor f (m/s) under which these frames' errors are most likely as Gaussians of
+    /// σ² = a² (σ² + f²), a fitted to them: the part of the error that does not shrink
+    /// with a least-squares σ. Fitted on the frames whose
+    /// |error| is below `core` (m/s), since the tail's errors, a wrong set taken, have
+    /// other causes (the tail has a σ of its own). Of `FLOORS` the likeliest; 0 with
+    /// fewer than `FLOOR_FRAMES` such frames.
+    pub fn floor(pred: &[f32], truth: &[f32], sigma: &[f32], core: f64) -> f64 {
+        let frames: Vec<(f64, f64)> = (pred.iter().zip(truth).zip(sigma))
+            .map(|((p, t), s)| ((*p - *t) as f64, *s as f64))
+            .filter(|(e, s)| e.abs() < core && s.is_finite() && *s >= 0.0)
+            .collect();
+        if frames.len() < FLOOR_FRAMES {
+            return 0.0;
+        }
+        let n = frames.len() as f64;
+        // The negative log likelihood with a at its best for f: Σ ln v + n ln(mean e² / v).
+        let nll = |f: f64| {
+            let v = |s: f64| (s * s + f * f).max(1e-12);
+            let a2 = frames.iter().map(|(e, s)| e * e / v(*s)).sum::<f64>() / n;
+            frames.iter().map(|(_, s)| v(*s).ln()).sum::<f64>() + n * a2.max(1e-300).ln()
+        };
+        FLOORS.iter().copied().map(|f| (nll(f), f)).min_by(|a, b| a.0.total_cmp(&b.0)).map_or(0.0, |(_, f)| f)
+    }
 }
+
+/// The floors `Calibration::floor` tries (m/s): none, then 1 mm/s to 0.26 m/s in steps of
+/// √2, past the largest error a fit of a static world makes.
+const FLOORS: [f64; 18] = [
+    0.0, 0.001, 0.0014, 0.002, 0.0028, 0.004, 0.0057, 0.008, 0.0113, 0.016, 0.0226, 0.032, 0.0453, 0.064, 0.0905,
+    0.128, 0.181, 0.256,
+];
+
+/// The fewest frames `Calibration::floor` fits a floor on: two parameters from fewer say
+/// little.
+const FLOOR_FRAMES: usize = 10;
 
 /// Every frame's |error| / σ, ascending, over the frames with a finite positive σ; None
 /// without any.
@@ -266,6 +301,30 @@ impl MosAccumulator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Frames whose least-squares σ spans 2–20 mm/s and whose errors are Gaussian with
+    /// σ² = 9 (σ² + f²): the floor found is f's step of the grid, and without a floor 0.
+    /// Frames past the core do not move it.
+    #[test]
+    fn the_floor_is_the_error_that_does_not_shrink_with_sigma() {
+        let frames = |floor: f64| {
+            let mut rng = crate::rng::Rng::new(17);
+            let sigma: Vec<f32> = (0..2000).map(|i| 0.002 + 0.018 * (i % 100) as f32 / 99.0).collect();
+            let mut pred: Vec<f32> = sigma
+                .iter()
+                .map(|s| (3.0 * ((*s as f64).powi(2) + floor * floor).sqrt() * rng.normal()) as f32)
+                .collect();
+            // A tenth of the frames took a wrong set: metres off, whatever their σ.
+            pred.iter_mut().step_by(10).for_each(|p| *p += 2.0);
+            (pred, vec![0.0f32; sigma.len()], sigma)
+        };
+        for (floor, expected) in [(0.016, 0.016), (0.0, 0.0)] {
+            let (p, t, s) = frames(floor);
+            assert_eq!(Calibration::floor(&p, &t, &s, 0.3), expected, "floor {floor}");
+        }
+        let (p, t, s) = frames(0.016);
+        assert_eq!(Calibration::floor(&p[..9], &t[..9], &s[..9], 0.3), 0.0, "too few frames to say");
+    }
 
     #[test]
     fn the_scale_brings_both_levels_near_a_gaussians_shares() {

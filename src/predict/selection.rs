@@ -11,7 +11,8 @@
 use super::SpeedRow;
 use crate::config::Config;
 use crate::egomotion::select::{
-    nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, DISTANCE_SCALE, FEATURES, SPARSE_POINTS,
+    largest_forward, nearest, Candidates, Chosen, Ready, Scorer, Selector, Sets, CHOSEN, DISTANCE_SCALE, FEATURES,
+    SPARSE_POINTS,
 };
 use crate::egomotion::Doppler;
 use crate::metrics::{Calibration, EveMetrics, GAUSSIAN_1_SIGMA, GAUSSIAN_2_SIGMA};
@@ -229,6 +230,19 @@ fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> Calibrated {
     Calibrated { scales, sparse, tail, note }
 }
 
+/// The floor of the sets' σ (`Scorer::floor`), fitted on these frames' largest sets whose
+/// error is below `DISTANCE_SCALE` (the rest took something other than the world), and
+/// how many those were. The sets and their refits are geometry alone, so the train
+/// split's frames tell it as truly as the validation split's, and with more frames.
+fn set_floor<'a>(frames: impl Iterator<Item = &'a (Candidates, f32)>) -> (f64, usize) {
+    let fits: Vec<[f64; 3]> = frames
+        .filter_map(|(c, truth)| largest_forward(c).map(|(v, s)| [v, *truth as f64, s]))
+        .filter(|[v, truth, _]| (v - truth).abs() < DISTANCE_SCALE)
+        .collect();
+    let column = |k: usize| fits.iter().map(|f| f[k] as f32).collect::<Vec<f32>>();
+    (Calibration::floor(&column(0), &column(1), &column(2), DISTANCE_SCALE), fits.len())
+}
+
 /// The temperatures tried for the hesitation's probabilities (`Scorer::temperature`).
 const TEMPERATURES: [f64; 7] = [1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01];
 
@@ -262,6 +276,8 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
         }
     }
     let (_, l2, mut scorer) = best.expect("at least one L2 weight");
+    let (floor, floor_frames) = set_floor(train_frames.iter().chain(&val_frames));
+    scorer.floor = floor;
     let (frames, gain) = scorer.set_limits(&val_frames.iter().map(|(c, t)| (c, *t as f64)).collect::<Vec<_>>());
     let (margin, disagreement) = scorer.domain.as_ref().map_or((f64::NAN, f64::NAN), |d| (d.margin, d.disagreement));
     // An unsupported set: neither the largest nor near the network's estimate.
@@ -294,7 +310,7 @@ pub fn fit(s: &Session, train: &[SpeedRow], val: &[SpeedRow]) -> Result<(Selecto
     let calibrated = calibrated.note;
     selector.scorer = scorer;
     let note = format!(
-        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen and whether the frame is sparse (its largest set under {SPARSE_POINTS} points) so that a new frame like the validation frames of each lies within 1σ with probability 68.27 % (each group's scale drawn towards its kind's, and the kind's towards all frames', as if the parent were {PRIOR_FRAMES} frames), and a second σ₂ for 2σ and 3σ so that one lies within 2σ₂ with probability 95.45 %: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate. {unsupported}",
+        "the full frame's consistent sets (sequential RANSAC with {} fixed two-point hypotheses a set: the best-supported set, refitted, removed, and again; at most {MAX_SETS} sets of at least {MIN_POINTS} points, inliers within {} m/s) and the network's estimate{} are the candidates; a conditional logit over {FEATURES} features of each picks one, and the estimate is its own fit. Trained on the train split's {} frames (the target the candidate nearest the true speed), L2 {l2} chosen on the validation split ({} frames; val MAE by L2 {}); σ is the chosen fit's (a set's least-squares σ with a floor of {floor:.4} m/s in quadrature, the likeliest on the largest sets of the {floor_frames} train and validation frames whose error is below {DISTANCE_SCALE} m/s: the error that does not shrink with that σ) widened by the scorer's hesitation (σ² + Σ p_k Δ_k², p at temperature {temperature} of {TEMPERATURES:?}, the one whose tail is nearest a Gaussian's on the validation split), scaled by what was chosen and whether the frame is sparse (its largest set under {SPARSE_POINTS} points) so that a new frame like the validation frames of each lies within 1σ with probability 68.27 % (each group's scale drawn towards its kind's, and the kind's towards all frames', as if the parent were {PRIOR_FRAMES} frames), and a second σ₂ for 2σ and 3σ so that one lies within 2σ₂ with probability 95.45 %: {calibrated}. A frame whose candidates' features reach more than {margin:.2} standard deviations past the train split's range (the margin that calls {:.0} % of the validation frames unknown), or whose network estimate is {apart}, is out of the domain: it falls back to the largest set, and its σ widens to cover every candidate. {unsupported}",
         crate::egomotion::select::HYPOTHESES,
         selector.sets.band,
         if own_sigma { String::new() } else { format!(" (σ {network_sigma:.3} m/s: the head's MAE × sqrt(π/2))") },

@@ -190,6 +190,7 @@ pub fn write_selector(run: &std::path::Path, cfg: &radarmoseve::config::Config) 
         sparse_scale: None,
         temperature: 1.0,
         tail: 1.0,
+        floor: 0.0,
         domain: None,
     };
     let selector = Selector { sets: radarmoseve::predict::selection::sets(cfg), scorer, network_sigma: 0.5 };
