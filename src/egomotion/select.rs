@@ -318,8 +318,13 @@ pub struct Scorer {
 
 /// The training domain of a scorer, in two parts, each with a limit chosen on the
 /// validation split (`Scorer::set_limits`):
-/// - every standardised feature's range over the train split's valid candidates, and how
-///   far past it (in standard deviations of the feature) a frame's candidates may reach;
+/// - every standardised feature's range over the train split's valid candidates, the
+///   consistent sets' and the network's estimate's each their own, and how far past it
+///   (in standard deviations of the feature) a frame's candidates may reach. The
+///   network's estimate is another kind of candidate than a set: in training it explains
+///   a share of the points, at a lateral speed, that few sets reach, and where a frame's
+///   network estimate explains fewer points than in any training frame (the sea clutter
+///   of a water scene read with a network trained on road) the sets' range still holds it;
 /// - the network's disagreement with the geometry: the distance feature of the
 ///   consistent set nearest the network's estimate (log(1 + |Δ| / 0.3 m/s)). In the
 ///   training domain the network lands on one of the frame's sets, the world's, even
@@ -334,8 +339,14 @@ pub struct Scorer {
 /// would leave a robot that ignores σ with the learned error.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Domain {
+    /// The consistent sets' range (for a selector written before `network`, every
+    /// candidate's).
     pub low: Vec<f64>,
     pub high: Vec<f64>,
+    /// The network estimate's own range; none for a selector written before it, whose
+    /// network estimate takes the sets' range.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub network: Option<Range>,
     /// Standard deviations past the range.
     #[serde(with = "unlimited_as_null")]
     pub margin: f64,
@@ -350,6 +361,14 @@ pub struct Domain {
     /// selector written before it.
     #[serde(default = "trusted")]
     pub unsupported_trusted: bool,
+}
+
+/// Every standardised feature's lowest and highest value over the train split's
+/// candidates of one kind.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Range {
+    pub low: Vec<f64>,
+    pub high: Vec<f64>,
 }
 
 fn one() -> f64 {
@@ -480,12 +499,18 @@ impl Scorer {
                 + &w * (2.0 * l2);
             w -= g * RATE;
         }
-        let z = z.masked_fill(&valid.logical_not().unsqueeze(-1), f64::NAN).flatten(0, 1);
-        let known = z.select(1, 0).isnan().logical_not();
-        let z = z.index(&[Some(known)]);
+        // The last row of every frame is the network's estimate, the rows before its sets.
+        let z = z.masked_fill(&valid.logical_not().unsqueeze(-1), f64::NAN);
+        let range = |rows: Tensor| {
+            let known = rows.select(1, 0).isnan().logical_not();
+            let rows = rows.index(&[Some(known)]);
+            Range { low: to_vec(&rows.amin(0, false)), high: to_vec(&rows.amax(0, false)) }
+        };
+        let sets = range(z.narrow(1, 0, k - 1).flatten(0, 1));
         let domain = Domain {
-            low: to_vec(&z.amin(0, false)),
-            high: to_vec(&z.amax(0, false)),
+            low: sets.low,
+            high: sets.high,
+            network: Some(range(z.select(1, k - 1))),
             margin: f64::INFINITY,
             disagreement: f64::INFINITY,
             unsupported_trusted: true,
@@ -564,6 +589,8 @@ impl Scorer {
             || (unbounded(-1.0), unbounded(1.0), f64::INFINITY, f64::INFINITY, true),
             |d| (d.low.clone(), d.high.clone(), d.margin, d.disagreement, d.unsupported_trusted),
         );
+        let network = self.domain.as_ref().and_then(|d| d.network.clone());
+        let network = network.unwrap_or_else(|| Range { low: low.clone(), high: high.clone() });
         Weights {
             mean: t(&self.mean),
             scale: t(&self.scale),
@@ -574,6 +601,8 @@ impl Scorer {
             floor: t(&[self.floor]),
             low: t(&low),
             high: t(&high),
+            network_low: t(&network.low),
+            network_high: t(&network.high),
             margin: t(&[margin]),
             disagreement: t(&[disagreement]),
             unsupported_trusted: t(&[if unsupported_trusted { 1.0 } else { 0.0 }]).gt(0.5),
@@ -594,6 +623,8 @@ pub struct Weights {
     floor: Tensor,
     low: Tensor,
     high: Tensor,
+    network_low: Tensor,
+    network_high: Tensor,
     margin: Tensor,
     disagreement: Tensor,
     /// A boolean `1`.
@@ -639,10 +670,14 @@ fn largest_set(c: &Candidates) -> (Tensor, Tensor) {
 
 impl Weights {
     /// How far a frame's candidates reach past the training domain: the largest distance
-    /// of a valid candidate's standardised feature outside its training range, 0 inside.
+    /// of a valid candidate's standardised feature outside its kind's training range (the
+    /// sets' or the network estimate's), 0 inside.
     pub fn novelty(&self, c: &Candidates) -> Tensor {
         let z = (&c.features - &self.mean) / &self.scale;
-        let past = (&z - &self.high).clamp_min(0.0) + (&self.low - &z).clamp_min(0.0);
+        let network = c.features.select(1, IS_NETWORK).gt(0.5).unsqueeze(-1);
+        let (low, high) =
+            (self.network_low.where_self(&network, &self.low), self.network_high.where_self(&network, &self.high));
+        let past = (&z - high).clamp_min(0.0) + (low - &z).clamp_min(0.0);
         (past.amax(-1, false) * c.valid.to_kind(Kind::Float)).amax(0, false)
     }
 
@@ -969,11 +1004,40 @@ mod tests {
         let domain = Domain {
             low: vec![-1e9; FEATURES],
             high: vec![1e9; FEATURES],
+            network: None,
             margin: f64::INFINITY,
             disagreement: f64::INFINITY,
             unsupported_trusted: true,
         };
         Scorer { weights, domain: Some(domain), ..Scorer::fit(&[], 0.0) }
+    }
+
+    /// The network's estimate has a range of its own: one that explains fewer of the
+    /// frame's points than in any training frame is out of the domain, though a set with
+    /// as few would be in it; a selector written before keeps one range for both.
+    #[test]
+    fn the_networks_estimate_is_held_to_its_own_range() {
+        let mut low = vec![-1e9; FEATURES];
+        low[0] = 0.5;
+        let domain = Domain {
+            low: vec![-1e9; FEATURES],
+            high: vec![1e9; FEATURES],
+            network: Some(Range { low, high: vec![1e9; FEATURES] }),
+            margin: 0.1,
+            disagreement: f64::INFINITY,
+            unsupported_trusted: true,
+        };
+        let scorer = Scorer { domain: Some(domain.clone()), ..Scorer::fit(&[], 0.0) };
+        // The network says 5 m/s, which no point of the world at 9 m/s fits.
+        let frame = of([0.0, 5.0], 0.3, &points(40, 9.0, 20.0));
+        assert_eq!(column(&frame.features.get(4))[0], 0.0, "the network's estimate explains no point");
+        let unknown = |s: &Scorer| s.on(Device::Cpu).choose(&frame).unknown.int64_value(&[]);
+        assert_eq!(unknown(&scorer), 1);
+        let older = Scorer { domain: Some(Domain { network: None, ..domain }), ..scorer.clone() };
+        assert_eq!(unknown(&older), 0);
+        // A frame whose network estimate is the world's is known.
+        let agreed = of([0.0, 9.0], 0.3, &points(40, 9.0, 20.0));
+        assert_eq!(scorer.on(Device::Cpu).choose(&agreed).unknown.int64_value(&[]), 0);
     }
 
     #[test]
