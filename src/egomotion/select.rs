@@ -321,10 +321,11 @@ pub struct Scorer {
 /// - every standardised feature's range over the train split's valid candidates, the
 ///   consistent sets' and the network's estimate's each their own, and how far past it
 ///   (in standard deviations of the feature) a frame's candidates may reach. The
-///   network's estimate is another kind of candidate than a set: in training it explains
-///   a share of the points, at a lateral speed, that few sets reach, and where a frame's
-///   network estimate explains fewer points than in any training frame (the sea clutter
-///   of a water scene read with a network trained on road) the sets' range still holds it;
+///   network's estimate is another kind of candidate than a set: in training it lands on
+///   the world's set, so it explains a large share of the points, where the sets range
+///   from the world to a handful of points. A network estimate that explains fewer points
+///   than in any training frame (a water scene at a standstill, read with a network
+///   trained on road) is out of the domain, though the sets' range would hold it;
 /// - the network's disagreement with the geometry: the distance feature of the
 ///   consistent set nearest the network's estimate (log(1 + |Δ| / 0.3 m/s)). In the
 ///   training domain the network lands on one of the frame's sets, the world's, even
@@ -346,7 +347,7 @@ pub struct Domain {
     /// The network estimate's own range; none for a selector written before it, whose
     /// network estimate takes the sets' range.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub network: Option<Range>,
+    pub network: Option<FeatureRange>,
     /// Standard deviations past the range.
     #[serde(with = "unlimited_as_null")]
     pub margin: f64,
@@ -366,7 +367,7 @@ pub struct Domain {
 /// Every standardised feature's lowest and highest value over the train split's
 /// candidates of one kind.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Range {
+pub struct FeatureRange {
     pub low: Vec<f64>,
     pub high: Vec<f64>,
 }
@@ -504,7 +505,7 @@ impl Scorer {
         let range = |rows: Tensor| {
             let known = rows.select(1, 0).isnan().logical_not();
             let rows = rows.index(&[Some(known)]);
-            Range { low: to_vec(&rows.amin(0, false)), high: to_vec(&rows.amax(0, false)) }
+            FeatureRange { low: to_vec(&rows.amin(0, false)), high: to_vec(&rows.amax(0, false)) }
         };
         let sets = range(z.narrow(1, 0, k - 1).flatten(0, 1));
         let domain = Domain {
@@ -590,7 +591,7 @@ impl Scorer {
             |d| (d.low.clone(), d.high.clone(), d.margin, d.disagreement, d.unsupported_trusted),
         );
         let network = self.domain.as_ref().and_then(|d| d.network.clone());
-        let network = network.unwrap_or_else(|| Range { low: low.clone(), high: high.clone() });
+        let network = network.unwrap_or_else(|| FeatureRange { low: low.clone(), high: high.clone() });
         Weights {
             mean: t(&self.mean),
             scale: t(&self.scale),
@@ -1022,7 +1023,7 @@ mod tests {
         let domain = Domain {
             low: vec![-1e9; FEATURES],
             high: vec![1e9; FEATURES],
-            network: Some(Range { low, high: vec![1e9; FEATURES] }),
+            network: Some(FeatureRange { low, high: vec![1e9; FEATURES] }),
             margin: 0.1,
             disagreement: f64::INFINITY,
             unsupported_trusted: true,
