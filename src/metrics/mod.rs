@@ -133,17 +133,17 @@ impl Calibration {
 
     /// The floor f (m/s) under which these frames' errors are most likely as Gaussians of
     /// σ² = a² (σ² + f²), a fitted to them: the part of the error that does not shrink
-    /// with a least-squares σ. Fitted on the frames whose
-    /// |error| is below `core` (m/s), since the tail's errors, a wrong set taken, have
-    /// other causes (the tail has a σ of its own). Of `FLOORS` the likeliest; 0 with
-    /// fewer than `FLOOR_FRAMES` such frames.
-    pub fn floor(pred: &[f32], truth: &[f32], sigma: &[f32], core: f64) -> f64 {
+    /// with a least-squares σ. Fitted on the frames whose |error| is below `core` (m/s),
+    /// since the tail's errors, a wrong set taken, have other causes (the tail has a σ of
+    /// its own). Of `FLOORS` the likeliest, with the number of frames it was fitted on; 0
+    /// with fewer than `FLOOR_FRAMES` such frames.
+    pub fn floor(pred: &[f32], truth: &[f32], sigma: &[f32], core: f64) -> (f64, usize) {
         let frames: Vec<(f64, f64)> = (pred.iter().zip(truth).zip(sigma))
             .map(|((p, t), s)| ((*p - *t) as f64, *s as f64))
             .filter(|(e, s)| e.abs() < core && s.is_finite() && *s >= 0.0)
             .collect();
         if frames.len() < FLOOR_FRAMES {
-            return 0.0;
+            return (0.0, frames.len());
         }
         let n = frames.len() as f64;
         // The negative log likelihood with a at its best for f: Σ ln v + n ln(mean e² / v).
@@ -152,7 +152,8 @@ impl Calibration {
             let a2 = frames.iter().map(|(e, s)| e * e / v(*s)).sum::<f64>() / n;
             frames.iter().map(|(_, s)| v(*s).ln()).sum::<f64>() + n * a2.max(1e-300).ln()
         };
-        FLOORS.iter().copied().map(|f| (nll(f), f)).min_by(|a, b| a.0.total_cmp(&b.0)).map_or(0.0, |(_, f)| f)
+        let likeliest = FLOORS.iter().copied().map(|f| (nll(f), f)).min_by(|a, b| a.0.total_cmp(&b.0));
+        (likeliest.map_or(0.0, |(_, f)| f), frames.len())
     }
 }
 
@@ -320,10 +321,10 @@ mod tests {
         };
         for (floor, expected) in [(0.016, 0.016), (0.0, 0.0)] {
             let (p, t, s) = frames(floor);
-            assert_eq!(Calibration::floor(&p, &t, &s, 0.3), expected, "floor {floor}");
+            assert_eq!(Calibration::floor(&p, &t, &s, 0.3), (expected, 1800), "floor {floor}: the 200 off left out");
         }
         let (p, t, s) = frames(0.016);
-        assert_eq!(Calibration::floor(&p[..9], &t[..9], &s[..9], 0.3), 0.0, "too few frames to say");
+        assert_eq!(Calibration::floor(&p[..10], &t[..10], &s[..10], 0.3), (0.0, 9), "too few frames to say");
     }
 
     #[test]

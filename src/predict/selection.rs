@@ -235,12 +235,15 @@ fn sigma_scales(chosen: &[Picked], truths: &[f32]) -> Calibrated {
 /// how many those were. The sets and their refits are geometry alone, so the train
 /// split's frames tell it as truly as the validation split's, and with more frames.
 fn set_floor<'a>(frames: impl Iterator<Item = &'a (Candidates, f32)>) -> (f64, usize) {
-    let fits: Vec<[f64; 3]> = frames
-        .filter_map(|(c, truth)| largest_forward(c).map(|(v, s)| [v, *truth as f64, s]))
-        .filter(|[v, truth, _]| (v - truth).abs() < DISTANCE_SCALE)
-        .collect();
-    let column = |k: usize| fits.iter().map(|f| f[k] as f32).collect::<Vec<f32>>();
-    (Calibration::floor(&column(0), &column(1), &column(2), DISTANCE_SCALE), fits.len())
+    let (mut p, mut t, mut s) = (Vec::new(), Vec::new(), Vec::new());
+    for (c, truth) in frames {
+        if let Some((speed, sigma)) = largest_forward(c) {
+            p.push(speed as f32);
+            t.push(*truth);
+            s.push(sigma as f32);
+        }
+    }
+    Calibration::floor(&p, &t, &s, DISTANCE_SCALE)
 }
 
 /// The temperatures tried for the hesitation's probabilities (`Scorer::temperature`).
